@@ -1,0 +1,1 @@
+"""Stereolabs ZED2 over UVC: discovery, capture, calibration, rectification, stereo sources."""

@@ -1,0 +1,118 @@
+"""The public stereo types every image consumer shares, whatever the frames' origin.
+
+Images are rectified: the two optical axes are parallel, rows correspond, and depth follows from
+disparity as ``Z = fx * baseline_m / disparity``. Camera optical frame: z forward, x right, y down.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from robotstack.errors import InputError
+
+
+@dataclass(frozen=True, slots=True)
+class StereoCalibration:
+    """Intrinsics of a rectified stereo pair (both eyes share them after rectification).
+
+    ``width``/``height`` in pixels (one eye); ``fx``, ``fy``, ``cx``, ``cy`` in pixels;
+    ``baseline_m`` the distance between the optical centres (m, > 0), right eye at +x of the left.
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    baseline_m: float
+
+    def __post_init__(self) -> None:
+        for name in ("fx", "fy", "baseline_m"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise InputError(f"must be finite and positive, got {value!r}", field=name)
+        for name in ("cx", "cy"):
+            if not np.isfinite(getattr(self, name)):
+                raise InputError("must be finite", field=name)
+        if self.width <= 0 or self.height <= 0:
+            raise InputError(f"image size must be positive, got {self.width}x{self.height}")
+
+    @property
+    def K(self) -> NDArray[np.float64]:
+        """3x3 intrinsic matrix of either rectified eye."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def P_left(self) -> NDArray[np.float64]:
+        """3x4 projection matrix of the left eye (the reference)."""
+        return np.hstack([self.K, np.zeros((3, 1))])
+
+    @property
+    def P_right(self) -> NDArray[np.float64]:
+        """3x4 projection matrix of the right eye; ``P_right[0, 3] = -fx * baseline_m``."""
+        p = self.P_left
+        p[0, 3] = -self.fx * self.baseline_m
+        return p
+
+    def depth_from_disparity(self, disparity_px: float) -> float:
+        """Depth (m) of a point with the given disparity (px, > 0)."""
+        return self.fx * self.baseline_m / disparity_px
+
+
+@dataclass(frozen=True, slots=True)
+class StereoFrame:
+    """One rectified stereo pair.
+
+    - ``stamp_ns``: exposure time on the stack clock (ns).
+    - ``left``, ``right``: grayscale (H, W) uint8 images, rectified.
+    - ``calibration``: the rectified intrinsics of this pair.
+    - ``sequence``: frame counter of the source, strictly increasing; a gap means dropped frames.
+    - ``original_stamp_ns``: the stamp in the source's own clock domain (V4L2 monotonic, a
+      recording's clock), kept for logs.
+    - ``color_left``: optional (H, W, 3) BGR left image, when colour was requested.
+    """
+
+    stamp_ns: int
+    left: NDArray[np.uint8]
+    right: NDArray[np.uint8]
+    calibration: StereoCalibration
+    sequence: int
+    original_stamp_ns: int | None = None
+    color_left: NDArray[np.uint8] | None = None
+
+    def __post_init__(self) -> None:
+        expected = (self.calibration.height, self.calibration.width)
+        for name in ("left", "right"):
+            image = getattr(self, name)
+            if image.dtype != np.uint8 or image.shape != expected:
+                raise InputError(
+                    f"expected a {expected[1]}x{expected[0]} uint8 grayscale image, got "
+                    f"{image.dtype} {image.shape}",
+                    source=f"stereo frame {self.sequence}",
+                    field=name,
+                )
+
+
+@runtime_checkable
+class StereoSource(Protocol):
+    """Anything that delivers rectified stereo frames: a live ZED2, a video file, an image folder,
+    a dataset recording, the simulator."""
+
+    @property
+    def calibration(self) -> StereoCalibration:
+        """Rectified intrinsics of the frames this source delivers."""
+        ...
+
+    def read(self) -> StereoFrame | None:
+        """The next frame, or ``None`` once the stream has ended. Live sources block until a frame
+        newer than the last one returned arrives (or raise on a persistent failure)."""
+        ...
+
+    def close(self) -> None:
+        """Release the device or files. Safe to call twice."""
+        ...

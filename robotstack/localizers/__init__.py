@@ -1,0 +1,1 @@
+"""Localizers: the hook specs, the localizer contract and the built-in localizers."""

@@ -1,0 +1,1 @@
+"""The runtime: the one place that knows every room and wires them together."""
