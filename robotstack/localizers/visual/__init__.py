@@ -1,0 +1,1 @@
+"""The built-in ``visual-sparse-map`` localizer: ORB front end, sparse maps, localization."""

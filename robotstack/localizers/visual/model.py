@@ -1,0 +1,122 @@
+"""Data model shared by the visual front end, the mapper and the localizer.
+
+Frames: every map's frame is the base_link frame (REP-103: x forward, y left, z up) of its first
+keyframe, unless a start pose was given, then moved by the map's alignment transform into the
+reference map's frame. Camera poses are stored as ``T_map_cam`` (4x4, camera optical frame
+z forward / x right / y down → map). The base_link pose follows from the camera mount
+``T_base_cam``: ``T_map_base = T_map_cam @ inv(T_base_cam)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from robotstack.drivers.zed2.frames import StereoCalibration
+
+#: Camera optical axes expressed in base_link axes (camera z → base x, x → -y, y → -z).
+R_BASE_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def default_camera_mount(height_m: float = 0.0) -> NDArray[np.float64]:
+    """``T_base_cam`` of a forward-looking camera at ``height_m`` above base_link."""
+    mount = np.eye(4)
+    mount[:3, :3] = R_BASE_OPTICAL
+    mount[2, 3] = height_m
+    return mount
+
+
+@dataclass(frozen=True)
+class StereoFeatures:
+    """ORB features of one rectified stereo frame, extracted once and shared by every map.
+
+    - ``keypoints_px``: (N, 2) float32 left-image pixel positions (x right, y down).
+    - ``octaves``: (N,) int8 pyramid level of each keypoint (scale = scale_factor ** octave).
+    - ``descriptors``: (N, 32) uint8 ORB descriptors.
+    - ``right_x_px``: (N,) float32 sub-pixel x of the stereo match in the right image, NaN if none.
+    - ``depth_m``: (N,) float32 depth from disparity (camera z, m), NaN if none or beyond the limit.
+    - ``scale_factor``: pyramid scale factor (1.2); ``stamp_ns`` and ``sequence`` of the frame.
+    """
+
+    stamp_ns: int
+    sequence: int
+    calibration: StereoCalibration
+    keypoints_px: NDArray[np.float32]
+    octaves: NDArray[np.int8]
+    descriptors: NDArray[np.uint8]
+    right_x_px: NDArray[np.float32]
+    depth_m: NDArray[np.float32]
+    scale_factor: float
+
+    def __len__(self) -> int:
+        return len(self.keypoints_px)
+
+
+@dataclass
+class VisualMap:
+    """A visual sparse map: keyframes and map points (ORB-SLAM2 style).
+
+    Keyframes (K of them), their keypoints concatenated (M in all, keyframe ``k`` owns rows
+    ``kf_offsets[k]:kf_offsets[k+1]``):
+
+    - ``kf_stamps_ns`` (K,) int64; ``kf_T_map_cam`` (K, 4, 4) float64 camera-to-map poses.
+    - ``kf_offsets`` (K+1,) int64.
+    - ``kp_px`` (M, 2) float32, ``kp_octave`` (M,) int8, ``kp_depth_m`` (M,) float32 (NaN: none),
+      ``kp_desc`` (M, 32) uint8, ``kp_point`` (M,) int32 index of the observed map point or -1.
+
+    Map points (P):
+
+    - ``pt_xyz`` (P, 3) float64 position in the map frame (m); ``pt_desc`` (P, 32) uint8
+      representative descriptor; ``pt_normal`` (P, 3) float32 mean unit viewing direction (map
+      frame); ``pt_min_dist_m``/``pt_max_dist_m`` (P,) float32 scale-invariance distance range;
+      ``pt_n_obs`` (P,) int32 number of keyframes observing it.
+
+    Graph and metadata:
+
+    - ``covisibility`` (E, 3) int32 rows ``(kf_i, kf_j, shared_points)`` with ``kf_i < kf_j``.
+    - ``reference_line`` (K, 3) float64 base_link positions of the keyframes in the map frame,
+      in driving order: the waypoint follower's line.
+    - ``calibration``: rectified intrinsics the map was built with; ``T_base_cam`` (4, 4) camera
+      mount; ``scale_factor`` ORB pyramid factor; ``condition`` label (free text, e.g. ``"1"``).
+    - ``T_align`` (4, 4): the transform already applied to bring this map into the reference map's
+      frame (identity for the reference itself); ``aligned_to``: the reference map's label or "".
+    """
+
+    kf_stamps_ns: NDArray[np.int64]
+    kf_T_map_cam: NDArray[np.float64]
+    kf_offsets: NDArray[np.int64]
+    kp_px: NDArray[np.float32]
+    kp_octave: NDArray[np.int8]
+    kp_depth_m: NDArray[np.float32]
+    kp_desc: NDArray[np.uint8]
+    kp_point: NDArray[np.int32]
+    pt_xyz: NDArray[np.float64]
+    pt_desc: NDArray[np.uint8]
+    pt_normal: NDArray[np.float32]
+    pt_min_dist_m: NDArray[np.float32]
+    pt_max_dist_m: NDArray[np.float32]
+    pt_n_obs: NDArray[np.int32]
+    covisibility: NDArray[np.int32]
+    reference_line: NDArray[np.float64]
+    calibration: StereoCalibration
+    T_base_cam: NDArray[np.float64]
+    scale_factor: float
+    condition: str
+    T_align: NDArray[np.float64]
+    aligned_to: str = ""
+
+    @property
+    def n_keyframes(self) -> int:
+        """Number of keyframes."""
+        return len(self.kf_stamps_ns)
+
+    @property
+    def n_points(self) -> int:
+        """Number of map points."""
+        return len(self.pt_xyz)
+
+    def keyframe_slice(self, k: int) -> slice:
+        """Rows of keyframe ``k`` in the concatenated keypoint arrays."""
+        return slice(int(self.kf_offsets[k]), int(self.kf_offsets[k + 1]))
