@@ -6,6 +6,7 @@ with ``#`` and blank lines are comments. Readers check every value and name the 
 
 from __future__ import annotations
 
+import decimal
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -14,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.clock import ns_to_seconds, seconds_to_ns
+from robotstack.clock import ns_to_seconds
 from robotstack.errors import InputError
 from robotstack.geometry import Pose2D, quaternion_to_yaw, yaw_to_quaternion
 
@@ -78,7 +79,12 @@ def _parse_line(text: str, where: str) -> tuple[int, list[float]]:
         raise InputError(
             f"quaternion norm is {quat_norm:.6f}, expected 1", source=where, field="qx qy qz qw"
         )
-    return seconds_to_ns(values[0]), values[1:]
+    return _stamp_ns(parts[0]), values[1:]
+
+
+def _stamp_ns(text: str) -> int:
+    """Seconds as written (``1700000000.123456789``) to exact integer nanoseconds."""
+    return int((decimal.Decimal(text) * 1_000_000_000).to_integral_value())
 
 
 def read_tum(path: str | Path) -> Trajectory:
