@@ -1,0 +1,117 @@
+"""The localization pipeline: derived inputs computed once per frame, then every localizer.
+
+Built from ``[[localizer]]`` specs through the plugin manager. Derived inputs (e.g. the ORB front
+end's ``stereo_features``) are computed only when some localizer needs them, once per new raw
+input, in dependency order, and shared by every localizer that declared them; so N visual maps
+cost one feature extraction. Every localizer runs behind :class:`IsolatedLocalizer`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+from robotstack.errors import PluginError
+from robotstack.estimate import PoseEstimate
+from robotstack.localizers.contract import (
+    InputDeriver,
+    InputType,
+    LocalizerContext,
+    LocalizerKind,
+    LocalizerSpec,
+)
+from robotstack.localizers.isolation import IsolatedLocalizer
+from robotstack.plugins import PluginManager
+
+
+@dataclass
+class DeriverState:
+    """One derived input's deriver and its failure count."""
+
+    input_type: InputType
+    derive: InputDeriver
+    errors: int = 0
+    last_error: str | None = None
+
+
+class LocalizationPipeline:
+    """All localizers of a run and the derived inputs they need."""
+
+    def __init__(
+        self,
+        *,
+        manager: PluginManager,
+        specs: Sequence[LocalizerSpec],
+        context: LocalizerContext,
+    ) -> None:
+        plugins = manager.localizer_plugins()
+        input_types = manager.input_types()
+        names = [spec.name for spec in specs]
+        duplicates = sorted({n for n in names if names.count(n) > 1})
+        if duplicates:
+            raise PluginError(f"localizer names must be unique, repeated: {duplicates}")
+        self.localizers: dict[str, IsolatedLocalizer] = {}
+        for spec in specs:
+            if spec.plugin not in plugins:
+                manager.create_localizer(spec, context)  # raises the manager's clear error
+            plugin = plugins[spec.plugin]
+            instance = plugin.factory(spec, context)
+            self.localizers[spec.name] = IsolatedLocalizer(
+                instance, kind=plugin.kind, inputs=plugin.inputs
+            )
+        self._derivers: dict[str, DeriverState] = {}
+        for name in self._derivation_order(input_types):
+            input_type = input_types[name]
+            assert input_type.factory is not None
+            self._derivers[name] = DeriverState(input_type, input_type.factory(context))
+
+    def _derivation_order(self, input_types: Mapping[str, InputType]) -> list[str]:
+        order: list[str] = []
+
+        def visit(name: str, chain: tuple[str, ...]) -> None:
+            if name in chain:
+                raise PluginError(f"derived inputs form a cycle: {' -> '.join((*chain, name))}")
+            input_type = input_types[name]
+            if input_type.factory is None or name in order:
+                return
+            for required in input_type.requires:
+                visit(required, (*chain, name))
+            order.append(name)
+
+        for localizer in self.localizers.values():
+            for name in localizer.inputs:
+                visit(name, ())
+        return order
+
+    def names(self, kind: LocalizerKind) -> list[str]:
+        """Instance names of the localizers of one kind, in configuration order."""
+        return [name for name, loc in self.localizers.items() if loc.kind is kind]
+
+    @property
+    def derivers(self) -> Mapping[str, DeriverState]:
+        """Derived inputs in the order they are computed."""
+        return self._derivers
+
+    def process(self, stamp_ns: int, raw: Mapping[str, object]) -> dict[str, PoseEstimate]:
+        """Derive what the raw inputs allow, then update every localizer that has new data.
+
+        Returns the estimates of the localizers that were updated, by instance name. A deriver
+        that raises leaves its input absent for this step (its consumers are not updated and go
+        stale) and is counted.
+        """
+        available: dict[str, object] = dict(raw)
+        for name, state in self._derivers.items():
+            if not all(req in available for req in state.input_type.requires):
+                continue
+            try:
+                available[name] = state.derive(
+                    {req: available[req] for req in state.input_type.requires}
+                )
+            except Exception as exc:  # isolation: a failing deriver must not stop the others
+                state.errors += 1
+                state.last_error = f"{type(exc).__name__}: {exc}"
+        estimates: dict[str, PoseEstimate] = {}
+        for name, localizer in self.localizers.items():
+            if any(key in available for key in localizer.inputs):
+                estimates[name] = localizer.update(stamp_ns, available)
+        return estimates
