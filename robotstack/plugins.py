@@ -16,7 +16,7 @@ import importlib
 import importlib.metadata
 import os
 import traceback
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import ModuleType
 
@@ -38,11 +38,11 @@ from robotstack.localizers.contract import (
 
 ENTRY_POINT_GROUP = "robotstack"
 
-#: Modules of the built-in plugins, registered through the same hooks as third-party ones.
-BUILTIN_PLUGIN_MODULES: tuple[str, ...] = (
-    "robotstack.localizers.wheel_odometry",
-    "robotstack.localizers.visual.plugin",
-)
+#: Built-in plugins (name -> module), registered through the same hooks as third-party ones.
+BUILTIN_PLUGIN_MODULES: Mapping[str, str] = {
+    "wheel-odometry": "robotstack.localizers.wheel_odometry",
+    "visual-sparse-map": "robotstack.localizers.visual.plugin",
+}
 
 
 @dataclass
@@ -76,7 +76,7 @@ class PluginManager:
         *,
         environ: Mapping[str, str] | None = None,
         autoload: bool = True,
-        builtins: Sequence[str] = BUILTIN_PLUGIN_MODULES,
+        builtins: Mapping[str, str] = BUILTIN_PLUGIN_MODULES,
     ) -> None:
         self._pm = pluggy.PluginManager(hookspecs.PROJECT_NAME)
         self._pm.add_hookspecs(hookspecs)
@@ -85,8 +85,8 @@ class PluginManager:
         self._localizers: dict[str, LocalizerPlugin] | None = None
         self._inputs: dict[str, InputType] | None = None
         self.registration_errors: list[str] = []
-        for module_name in builtins:
-            self._load_builtin(module_name)
+        for name, module_name in builtins.items():
+            self._load_builtin(name, module_name)
         if autoload and self._autoload_enabled():
             self._load_entry_points()
 
@@ -96,16 +96,14 @@ class PluginManager:
         value = self._environ.get("ROBOTSTACK_DISABLE_PLUGIN_AUTOLOAD", "")
         return value in ("", "0")
 
-    def _load_builtin(self, module_name: str) -> None:
-        parts = module_name.split(".")
-        short = (parts[-2] if parts[-1] == "plugin" else parts[-1]).replace("_", "-")
-        info = PluginInfo(name=short, version=None, distribution="robotstack", builtin=True)
+    def _load_builtin(self, name: str, module_name: str) -> None:
+        info = PluginInfo(name=name, version=None, distribution="robotstack", builtin=True)
         try:
             module = importlib.import_module(module_name)
-            self.register(module, name=short, info=info)
+            self.register(module, name=name, info=info)
         except Exception as exc:  # isolate: a broken built-in must not take the host down
             info.error = _describe(exc)
-            self._infos[short] = info
+            self._infos[name] = info
 
     def _load_entry_points(self) -> None:
         only = self._environ.get("ROBOTSTACK_LOAD_PLUGINS")

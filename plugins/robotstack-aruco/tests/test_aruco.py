@@ -140,7 +140,7 @@ def test_marker_map_errors_name_file_and_field(tmp_path: Path) -> None:
 
 
 def test_entry_point_registers_and_failures_are_isolated(marker_file: Path) -> None:
-    manager = PluginManager(environ={"ROBOTSTACK_LOAD_PLUGINS": "aruco"}, builtins=())
+    manager = PluginManager(environ={"ROBOTSTACK_LOAD_PLUGINS": "aruco"}, builtins={})
     plugin = manager.localizer_plugins()["aruco"]
     assert plugin.kind is LocalizerKind.MAP and plugin.distribution == "robotstack-aruco"
     loc = manager.create_localizer(

@@ -64,7 +64,7 @@ class Echo:
 
 
 def _pipeline(plugin: Counting, names: list[tuple[str, str]]) -> LocalizationPipeline:
-    manager = PluginManager(autoload=False, builtins=())
+    manager = PluginManager(autoload=False, builtins={})
     manager.register(plugin, name="counting")
     specs = [LocalizerSpec(name=n, plugin=p) for n, p in names]
     return LocalizationPipeline(

@@ -82,7 +82,7 @@ class UnknownInputPlugin:
 
 
 def _manager(*plugins: tuple[str, object]) -> PluginManager:
-    manager = PluginManager(autoload=False, builtins=())
+    manager = PluginManager(autoload=False, builtins={})
     for name, plugin in plugins:
         manager.register(plugin, name=name)
     return manager
@@ -122,7 +122,7 @@ def test_unknown_plugin_in_config_is_a_clear_error(clock: object) -> None:
 
 
 def test_broken_builtin_is_reported_not_fatal() -> None:
-    manager = PluginManager(autoload=False, builtins=("robotstack.does_not_exist",))
+    manager = PluginManager(autoload=False, builtins={"ghost": "robotstack.does_not_exist"})
     (info,) = manager.plugins()
     assert info.error is not None and "ModuleNotFoundError" in info.error
     assert manager.localizer_plugins() == {}
@@ -155,7 +155,7 @@ def test_entry_points_loaded_and_broken_one_isolated(
 ) -> None:
     _fake_distribution(tmp_path)
     monkeypatch.syspath_prepend(str(tmp_path))
-    manager = PluginManager(environ={}, builtins=())
+    manager = PluginManager(environ={}, builtins={})
     infos = {i.name: i for i in manager.plugins()}
     assert infos["good"].error is None and infos["good"].distribution == "rs-fake-plugins"
     assert infos["broken"].error is not None and "broken on import" in infos["broken"].error
@@ -165,11 +165,11 @@ def test_entry_points_loaded_and_broken_one_isolated(
 def test_environment_switches(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     _fake_distribution(tmp_path)
     monkeypatch.syspath_prepend(str(tmp_path))
-    off = PluginManager(environ={"ROBOTSTACK_DISABLE_PLUGIN_AUTOLOAD": "1"}, builtins=())
+    off = PluginManager(environ={"ROBOTSTACK_DISABLE_PLUGIN_AUTOLOAD": "1"}, builtins={})
     assert off.plugins() == []
-    only_good = PluginManager(environ={"ROBOTSTACK_LOAD_PLUGINS": "good"}, builtins=())
+    only_good = PluginManager(environ={"ROBOTSTACK_LOAD_PLUGINS": "good"}, builtins={})
     assert [i.name for i in only_good.plugins()] == ["good"]
-    none = PluginManager(environ={"ROBOTSTACK_LOAD_PLUGINS": ""}, builtins=())
+    none = PluginManager(environ={"ROBOTSTACK_LOAD_PLUGINS": ""}, builtins={})
     assert none.plugins() == []
 
 
