@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
@@ -24,7 +25,7 @@ def square_loop(side_m: float = 4.0, step_m: float = 0.5) -> ReferenceLine:
     n = int(side_m / step_m)
     pts: list[tuple[float, float]] = []
     corners = [(0.0, 0.0), (side_m, 0.0), (side_m, side_m), (0.0, side_m), (0.0, 0.0)]
-    for (x0, y0), (x1, y1) in zip(corners, corners[1:], strict=False):
+    for (x0, y0), (x1, y1) in itertools.pairwise(corners):
         pts.extend((x0 + (x1 - x0) * i / n, y0 + (y1 - y0) * i / n) for i in range(n))
     pts.append((0.0, 0.0))
     return ReferenceLine.from_points(pts)
@@ -159,11 +160,11 @@ def test_csv_route_errors_name_file_line_and_column(
 
 
 def test_route_file_unreadable(tmp_path: Path) -> None:
-    with pytest.raises(InputError, match="missing.csv: cannot read route"):
+    with pytest.raises(InputError, match=r"missing\.csv: cannot read route"):
         read_route(tmp_path / "missing.csv")
     binary = tmp_path / "binary.csv"
     binary.write_bytes(b"\xff\xfe\x00")
-    with pytest.raises(InputError, match="binary.csv: route is not UTF-8"):
+    with pytest.raises(InputError, match=r"binary\.csv: route is not UTF-8"):
         read_route(binary)
 
 
