@@ -1,0 +1,340 @@
+"""Bundle adjustment of keyframe poses and map points with stereo reprojection residuals.
+
+Each observation of a map point in a keyframe contributes the residuals ``(u_l, v)`` of its
+left-image keypoint and, where the keypoint has a stereo match, ``u_r`` (the right-image x,
+``u_l - fx * baseline_m / depth``), all in pixels divided by the keypoint's pyramid scale
+(``scale_factor ** octave``), as ORB-SLAM2 weights them. The solver is scipy's
+``least_squares`` (trust region reflective, LSMR) with a Huber loss and the sparse Jacobian
+pattern given as ``jac_sparsity``, so the finite-difference Jacobian costs a handful of residual
+evaluations however large the window. Poses are optimised as ``T_cam_map`` (map → camera);
+points live in the map frame (m).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import least_squares
+from scipy.sparse import coo_matrix
+
+from robotstack.drivers.zed2.frames import StereoCalibration
+from robotstack.errors import InputError
+from robotstack.localizers.visual.geometry3d import (
+    invert_pose,
+    params_to_pose,
+    pose_to_params,
+    rotvecs_to_matrices,
+)
+
+#: chi-square 95 % thresholds on the scale-weighted squared error: 2 dof (mono), 3 dof (stereo).
+CHI2_MONO = 5.991
+CHI2_STEREO = 7.815
+#: Huber threshold (scale-weighted pixels) on each residual component.
+HUBER_PX = float(np.sqrt(CHI2_MONO))
+#: Depth (m) below which a projected point counts as behind the camera.
+MIN_DEPTH_M = 1e-3
+
+
+@dataclass(frozen=True)
+class Observations:
+    """Observations of points in cameras, one row each (O rows).
+
+    ``camera`` (O,) index into the pose array; ``point`` (O,) index into the point array;
+    ``uv_px`` (O, 2) left-image keypoint; ``right_x_px`` (O,) right-image x or NaN (mono);
+    ``octave`` (O,) pyramid level (weights the residuals by ``scale_factor ** -octave``).
+    """
+
+    camera: NDArray[np.int64]
+    point: NDArray[np.int64]
+    uv_px: NDArray[np.float64]
+    right_x_px: NDArray[np.float64]
+    octave: NDArray[np.int64]
+
+    def __post_init__(self) -> None:
+        n = len(self.camera)
+        for name in ("point", "uv_px", "right_x_px", "octave"):
+            if len(getattr(self, name)) != n:
+                raise InputError(f"has {len(getattr(self, name))} rows, expected {n}", field=name)
+
+    def __len__(self) -> int:
+        return len(self.camera)
+
+
+def project(
+    rotations: NDArray[np.float64],
+    translations: NDArray[np.float64],
+    points: NDArray[np.float64],
+    calibration: StereoCalibration,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Project map points through per-row ``T_cam_map`` (``rotations`` (N,3,3), ``translations``
+    (N,3)) and return ``(uv_px (N,2), right_x_px (N,), depth_m (N,))``."""
+    cam = np.einsum("nij,nj->ni", rotations, points) + translations
+    depth = cam[:, 2]
+    z = np.maximum(depth, MIN_DEPTH_M)
+    u = calibration.fx * cam[:, 0] / z + calibration.cx
+    v = calibration.fy * cam[:, 1] / z + calibration.cy
+    right = u - calibration.fx * calibration.baseline_m / z
+    return np.stack([u, v], axis=1), right, depth
+
+
+def squared_errors(
+    T_cam_map: NDArray[np.float64],
+    points: NDArray[np.float64],
+    obs: Observations,
+    calibration: StereoCalibration,
+    scale_factor: float,
+) -> NDArray[np.float64]:
+    """Scale-weighted squared reprojection error of each observation (compare with
+    :data:`CHI2_MONO` / :data:`CHI2_STEREO`); ``inf`` for points behind the camera."""
+    uv, right, depth = project(
+        T_cam_map[obs.camera, :3, :3], T_cam_map[obs.camera, :3, 3], points[obs.point], calibration
+    )
+    inv_sigma = scale_factor ** (-obs.octave.astype(np.float64))
+    err = np.sum((uv - obs.uv_px) ** 2, axis=1)
+    stereo = np.isfinite(obs.right_x_px)
+    err[stereo] += (right[stereo] - obs.right_x_px[stereo]) ** 2
+    err = err * inv_sigma**2
+    err[depth <= MIN_DEPTH_M] = np.inf
+    return np.asarray(err, dtype=np.float64)
+
+
+def inlier_mask(
+    T_cam_map: NDArray[np.float64],
+    points: NDArray[np.float64],
+    obs: Observations,
+    calibration: StereoCalibration,
+    scale_factor: float,
+) -> NDArray[np.bool_]:
+    """Observations within the chi-square 95 % gate (mono 2 dof, stereo 3 dof)."""
+    err = squared_errors(T_cam_map, points, obs, calibration, scale_factor)
+    gate = np.where(np.isfinite(obs.right_x_px), CHI2_STEREO, CHI2_MONO)
+    return np.asarray(err < gate, dtype=np.bool_)
+
+
+@dataclass(frozen=True)
+class BundleResult:
+    """Result of :func:`bundle_adjust`: optimised ``T_cam_map`` (K,4,4) and ``points`` (P,3),
+    robust costs before and after, and the solver's evaluation count."""
+
+    T_cam_map: NDArray[np.float64]
+    points: NDArray[np.float64]
+    initial_cost: float
+    final_cost: float
+    n_evaluations: int
+
+
+def bundle_adjust(
+    T_cam_map: NDArray[np.float64],
+    points: NDArray[np.float64],
+    obs: Observations,
+    *,
+    calibration: StereoCalibration,
+    scale_factor: float,
+    fixed_cameras: NDArray[np.bool_],
+    fixed_points: NDArray[np.bool_] | None = None,
+    max_evaluations: int = 30,
+) -> BundleResult:
+    """Jointly refine the free camera poses and free points (robust, sparse).
+
+    ``T_cam_map`` (K, 4, 4) map → camera poses; ``points`` (P, 3) map-frame positions (m);
+    ``fixed_cameras`` (K,) poses held constant (at least one is needed to fix the gauge unless
+    every point is fixed); ``fixed_points`` (P,) points held constant (default: none).
+    """
+    T_cam_map = np.asarray(T_cam_map, dtype=np.float64)
+    points = np.asarray(points, dtype=np.float64)
+    n_cam, n_pt = len(T_cam_map), len(points)
+    fixed_points = np.zeros(n_pt, dtype=bool) if fixed_points is None else fixed_points
+    if len(fixed_cameras) != n_cam or len(fixed_points) != n_pt:
+        raise InputError("fixed masks do not match the number of cameras / points")
+    if not np.any(fixed_cameras) and not np.all(fixed_points):
+        raise InputError("fix at least one camera: the gauge is free", field="fixed_cameras")
+    if len(obs) and (obs.camera.max() >= n_cam or obs.point.max() >= n_pt):
+        raise InputError("observation indexes a camera or point that does not exist")
+
+    free_cam = np.flatnonzero(~fixed_cameras)
+    free_pt = np.flatnonzero(~fixed_points)
+    cam_col = np.full(n_cam, -1, dtype=np.int64)
+    cam_col[free_cam] = np.arange(len(free_cam)) * 6
+    pt_col = np.full(n_pt, -1, dtype=np.int64)
+    pt_col[free_pt] = len(free_cam) * 6 + np.arange(len(free_pt)) * 3
+    n_params = len(free_cam) * 6 + len(free_pt) * 3
+    if n_params == 0 or len(obs) == 0:
+        return BundleResult(T_cam_map.copy(), points.copy(), 0.0, 0.0, 0)
+
+    # Cameras are parametrised by (rotation vector of R_cam_map, centre in the map): a rotation
+    # then leaves the centre in place, which conditions the problem far better than (r, t).
+    rotvecs = np.array([pose_to_params(T)[:3] for T in T_cam_map])
+    base_rot = T_cam_map[:, :3, :3].copy()
+    base_t = T_cam_map[:, :3, 3].copy()
+    centres = -np.einsum("nji,nj->ni", base_rot, base_t)
+    x0 = np.concatenate(
+        [
+            np.concatenate([rotvecs[free_cam], centres[free_cam]], axis=1).ravel(),
+            points[free_pt].ravel(),
+        ]
+    )
+    stereo = np.isfinite(obs.right_x_px)
+    stereo_idx = np.flatnonzero(stereo)
+    weight = scale_factor ** (-obs.octave.astype(np.float64))
+    n_obs = len(obs)
+
+    def unpack(
+        x: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        rot = base_rot.copy()
+        trans = base_t.copy()
+        if len(free_cam):
+            cam_params = x[: len(free_cam) * 6].reshape(-1, 6)
+            rot[free_cam] = rotvecs_to_matrices(cam_params[:, :3])
+            trans[free_cam] = -np.einsum("nij,nj->ni", rot[free_cam], cam_params[:, 3:])
+        pts = points.copy()
+        if len(free_pt):
+            pts[free_pt] = x[len(free_cam) * 6 :].reshape(-1, 3)
+        return rot, trans, pts
+
+    def residuals(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        rot, trans, pts = unpack(x)
+        uv, right, _ = project(rot[obs.camera], trans[obs.camera], pts[obs.point], calibration)
+        r_uv = (uv - obs.uv_px) * weight[:, None]
+        r_right = (right[stereo] - obs.right_x_px[stereo]) * weight[stereo]
+        return np.concatenate([r_uv.ravel(), r_right])
+
+    sparsity = _jacobian_sparsity(
+        obs, cam_col=cam_col, pt_col=pt_col, stereo_idx=stereo_idx, n_obs=n_obs, n_params=n_params
+    )
+    result = least_squares(
+        residuals,
+        x0,
+        jac_sparsity=sparsity,
+        loss="huber",
+        f_scale=HUBER_PX,
+        method="trf",
+        tr_solver="lsmr",
+        # BA normal equations are ill-conditioned: LSMR's default tolerances stop early and the
+        # solver then stalls, so solve each trust-region step tightly.
+        tr_options={"atol": 1e-10, "btol": 1e-10},
+        x_scale=1.0,
+        xtol=1e-8,
+        ftol=1e-4,
+        max_nfev=max_evaluations,
+    )
+    initial = float(np.sum(_huber(residuals(x0))))
+    rot, trans, pts = unpack(result.x)
+    out = np.tile(np.eye(4), (n_cam, 1, 1))
+    out[:, :3, :3] = rot
+    out[:, :3, 3] = trans
+    return BundleResult(out, pts, initial, float(2.0 * result.cost), int(result.nfev))
+
+
+def _huber(r: NDArray[np.float64]) -> NDArray[np.float64]:
+    """scipy's Huber ``rho(r^2)`` scaled as in ``least_squares`` (cost = 0.5 * sum)."""
+    z = (r / HUBER_PX) ** 2
+    rho = np.where(z <= 1.0, z, 2.0 * np.sqrt(z) - 1.0)
+    return np.asarray(rho * HUBER_PX**2, dtype=np.float64)
+
+
+def _jacobian_sparsity(
+    obs: Observations,
+    *,
+    cam_col: NDArray[np.int64],
+    pt_col: NDArray[np.int64],
+    stereo_idx: NDArray[np.int64],
+    n_obs: int,
+    n_params: int,
+) -> coo_matrix:
+    """Which parameters each residual row depends on: its camera's 6 and its point's 3."""
+    row_obs = np.concatenate([np.repeat(np.arange(n_obs), 2), stereo_idx])
+    rows_all = np.arange(len(row_obs))
+    rows: list[NDArray[np.int64]] = []
+    cols: list[NDArray[np.int64]] = []
+    cam_of_row = cam_col[obs.camera[row_obs]]
+    pt_of_row = pt_col[obs.point[row_obs]]
+    has_cam = cam_of_row >= 0
+    has_pt = pt_of_row >= 0
+    for k in range(6):
+        rows.append(rows_all[has_cam])
+        cols.append(cam_of_row[has_cam] + k)
+    for k in range(3):
+        rows.append(rows_all[has_pt])
+        cols.append(pt_of_row[has_pt] + k)
+    r = np.concatenate(rows)
+    c = np.concatenate(cols)
+    return coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(len(row_obs), n_params))
+
+
+def optimize_pose(
+    T_cam_map: NDArray[np.float64],
+    points: NDArray[np.float64],
+    uv_px: NDArray[np.float64],
+    right_x_px: NDArray[np.float64],
+    octave: NDArray[np.int64],
+    *,
+    calibration: StereoCalibration,
+    scale_factor: float,
+    rounds: int = 3,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Motion-only bundle adjustment: refine one ``T_cam_map`` against fixed map points.
+
+    ORB-SLAM2's scheme: a few rounds of robust Levenberg-Marquardt, each followed by the
+    chi-square gate; outliers of a round are left out of the next. Returns the refined pose and
+    the inlier mask over the given correspondences (N rows of ``points``/``uv_px``...).
+    """
+    n = len(points)
+    obs_all = Observations(
+        camera=np.zeros(n, dtype=np.int64),
+        point=np.arange(n, dtype=np.int64),
+        uv_px=np.asarray(uv_px, dtype=np.float64),
+        right_x_px=np.asarray(right_x_px, dtype=np.float64),
+        octave=np.asarray(octave, dtype=np.int64),
+    )
+    pose = np.asarray(T_cam_map, dtype=np.float64)
+    inliers = np.ones(n, dtype=bool)
+    for _ in range(rounds):
+        if np.count_nonzero(inliers) < 6:
+            break
+        pose = _refine_pose_once(
+            pose, points, obs_all, use=inliers, calibration=calibration, scale_factor=scale_factor
+        )
+        inliers = inlier_mask(pose[None], points, obs_all, calibration, scale_factor)
+    return pose, inliers
+
+
+def _refine_pose_once(
+    pose: NDArray[np.float64],
+    points: NDArray[np.float64],
+    obs: Observations,
+    *,
+    use: NDArray[np.bool_],
+    calibration: StereoCalibration,
+    scale_factor: float,
+) -> NDArray[np.float64]:
+    pts = points[use]
+    uv = obs.uv_px[use]
+    right = obs.right_x_px[use]
+    stereo = np.isfinite(right)
+    weight = scale_factor ** (-obs.octave[use].astype(np.float64))
+
+    def residuals(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        T = params_to_pose(x)
+        n = len(pts)
+        p_uv, p_right, _ = project(
+            np.broadcast_to(T[:3, :3], (n, 3, 3)),
+            np.broadcast_to(T[:3, 3], (n, 3)),
+            pts,
+            calibration,
+        )
+        r_uv = (p_uv - uv) * weight[:, None]
+        r_right = (p_right[stereo] - right[stereo]) * weight[stereo]
+        return np.concatenate([r_uv.ravel(), r_right])
+
+    result = least_squares(
+        residuals, pose_to_params(pose), loss="huber", f_scale=HUBER_PX, method="trf", max_nfev=20
+    )
+    return params_to_pose(result.x)
+
+
+def camera_poses_to_cam_map(T_map_cam: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(K, 4, 4) ``T_cam_map`` of (K, 4, 4) ``T_map_cam``."""
+    return np.array([invert_pose(T) for T in T_map_cam]).reshape(-1, 4, 4)
