@@ -1,0 +1,561 @@
+"""Joy Unit protocol profiles: a DBC file (cantools) plus a TOML file mapping roles to its
+messages and signals, and the drive's geometry and limits.
+
+The unit's CAN layout is not public, so nothing of it is code: a profile says which message
+carries the command, the wheel feedback, the status and the battery voltage, which signal plays
+which role, in which unit, and how often each frame is sent. ``load_profile("joyunit-x")`` loads a
+built-in profile from ``profiles/``; any other argument is a path to a profile TOML whose ``dbc``
+key is resolved against the TOML's folder. Every error names the file, the message and the signal.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import cantools
+import cantools.database
+
+from robotstack.config import ConfigView, load_toml
+from robotstack.errors import ConfigError
+
+PROFILES_DIR = Path(__file__).parent / "profiles"
+DEFAULT_PROFILE = "joyunit-x"
+
+#: Wheel speed units: factor to m/s of surface speed, or to rad/s of wheel rotation.
+LINEAR_UNITS: dict[str, float] = {"m/s": 1.0, "mm/s": 1e-3, "km/h": 1.0 / 3.6}
+ANGULAR_UNITS: dict[str, float] = {"rad/s": 1.0, "rpm": math.tau / 60.0}
+
+
+class CommandMode(enum.Enum):
+    """How the command frame carries motion: per-wheel speeds or a body twist (v, omega)."""
+
+    WHEEL_SPEED = "wheel_speed"
+    TWIST = "twist"
+
+
+class FeedbackKind(enum.Enum):
+    """What the feedback frame carries: cumulative encoder counters or wheel speeds."""
+
+    ENCODER_COUNTS = "encoder_counts"
+    WHEEL_SPEED = "wheel_speed"
+
+
+class ChecksumAlgorithm(enum.Enum):
+    """Checksum over every payload byte but the checksum's own (8-bit sum or xor)."""
+
+    SUM8 = "sum8"
+    XOR8 = "xor8"
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Drive geometry. Multipliers calibrate the nominal radius per wheel and the track (as in
+    ros2_control's diff_drive_controller); ``counts_per_rev`` is per motor revolution and
+    ``gear_ratio`` motor revolutions per wheel revolution (encoder profiles only)."""
+
+    wheel_radius_m: float
+    track_width_m: float
+    left_radius_multiplier: float = 1.0
+    right_radius_multiplier: float = 1.0
+    track_multiplier: float = 1.0
+    counts_per_rev: int | None = None
+    gear_ratio: float = 1.0
+
+    @property
+    def left_radius_m(self) -> float:
+        """Calibrated left wheel radius (m)."""
+        return self.wheel_radius_m * self.left_radius_multiplier
+
+    @property
+    def right_radius_m(self) -> float:
+        """Calibrated right wheel radius (m)."""
+        return self.wheel_radius_m * self.right_radius_multiplier
+
+    @property
+    def track_m(self) -> float:
+        """Calibrated track width (m): distance between the wheel contact points."""
+        return self.track_width_m * self.track_multiplier
+
+    @property
+    def counts_per_wheel_rev(self) -> float | None:
+        """Encoder counts per wheel revolution, or None for a wheel-speed profile."""
+        if self.counts_per_rev is None:
+            return None
+        return self.counts_per_rev * self.gear_ratio
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Motion limits (SI) and safety times. ``stop_*`` are the harder profile for fault stops."""
+
+    max_wheel_speed_m_s: float
+    max_forward_m_s: float
+    max_reverse_m_s: float
+    max_yaw_rate_rad_s: float
+    max_linear_accel_m_s2: float
+    max_angular_accel_rad_s2: float
+    max_linear_jerk_m_s3: float
+    max_angular_jerk_rad_s3: float
+    stop_linear_accel_m_s2: float
+    stop_angular_accel_rad_s2: float
+    stop_linear_jerk_m_s3: float
+    stop_angular_jerk_rad_s3: float
+    command_timeout_s: float
+    feedback_watchdog_s: float
+
+
+@dataclass(frozen=True)
+class CommandRole:
+    """The command frame. ``first``/``second`` are the left/right wheel signals (wheel_speed mode)
+    or the linear/angular signals (twist mode, in m/s and rad/s)."""
+
+    message: cantools.database.Message
+    mode: CommandMode
+    first: str
+    second: str
+    unit: str
+    enable: str | None
+    alive_counter: str | None
+    checksum: str | None
+    checksum_algorithm: ChecksumAlgorithm | None
+    checksum_byte: int | None
+    cycle_time_s: float
+    left_sign: int
+    right_sign: int
+
+    @property
+    def counter_modulus(self) -> int:
+        """Number of distinct alive-counter values (1 when there is no counter)."""
+        if self.alive_counter is None:
+            return 1
+        return 1 << int(self.message.get_signal_by_name(self.alive_counter).length)
+
+
+@dataclass(frozen=True)
+class FeedbackRole:
+    """The wheel feedback frame: counters (wrapping at ``counter_bits``) or speeds in ``unit``."""
+
+    message: cantools.database.Message
+    kind: FeedbackKind
+    left: str
+    right: str
+    unit: str | None
+    counter_bits: int | None
+    cycle_time_s: float
+    left_sign: int
+    right_sign: int
+
+    @property
+    def count_modulus(self) -> int | None:
+        """Counter modulus (2**bits), None for a wheel-speed profile."""
+        return None if self.counter_bits is None else 1 << self.counter_bits
+
+
+@dataclass(frozen=True)
+class StatusRole:
+    """The status / heartbeat frame and the meaning of its state values."""
+
+    message: cantools.database.Message
+    state: str
+    fault: str | None
+    estop: str | None
+    cycle_time_s: float
+    ready_state: int
+    host_control_state: int
+    fault_state: int
+
+
+@dataclass(frozen=True)
+class BatteryRole:
+    """Where the battery voltage (V) is; ``cycle_time_s`` is None when it rides on another
+    frame's cycle (e.g. inside the status frame)."""
+
+    message: cantools.database.Message
+    signal: str
+    cycle_time_s: float | None
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A loaded, checked protocol profile."""
+
+    name: str
+    description: str
+    source: Path
+    dbc_path: Path
+    verified: bool
+    database: cantools.database.Database
+    command: CommandRole
+    feedback: FeedbackRole
+    status: StatusRole
+    battery: BatteryRole | None
+    geometry: Geometry
+    limits: Limits
+
+    @property
+    def host_rx_ids(self) -> tuple[int, ...]:
+        """Arbitration IDs the host receives (feedback, status, battery), sorted."""
+        ids = {self.feedback.message.frame_id, self.status.message.frame_id}
+        if self.battery is not None:
+            ids.add(self.battery.message.frame_id)
+        return tuple(sorted(ids))
+
+    @property
+    def all_ids(self) -> tuple[int, ...]:
+        """Every arbitration ID the profile names, sorted."""
+        return tuple(sorted({*self.host_rx_ids, self.command.message.frame_id}))
+
+    def is_extended(self, frame_id: int) -> bool:
+        """Whether ``frame_id`` is a 29-bit ID in this profile."""
+        return bool(self.database.get_message_by_frame_id(frame_id).is_extended_frame)
+
+    def can_filters(self, ids: tuple[int, ...]) -> list[dict[str, Any]]:
+        """python-can receive filters (exact match) for ``ids``, for kernel-side filtering."""
+        filters: list[dict[str, Any]] = []
+        for frame_id in ids:
+            extended = self.is_extended(frame_id)
+            mask = 0x1FFFFFFF if extended else 0x7FF
+            filters.append({"can_id": frame_id, "can_mask": mask, "extended": extended})
+        return filters
+
+    def with_calibration(
+        self,
+        *,
+        left_radius_multiplier: float | None = None,
+        right_radius_multiplier: float | None = None,
+        track_multiplier: float | None = None,
+    ) -> Profile:
+        """A copy with other calibration multipliers (None keeps the profile's value)."""
+        old = self.geometry
+        geometry = replace(
+            old,
+            left_radius_multiplier=_keep(left_radius_multiplier, old.left_radius_multiplier),
+            right_radius_multiplier=_keep(right_radius_multiplier, old.right_radius_multiplier),
+            track_multiplier=_keep(track_multiplier, old.track_multiplier),
+        )
+        return replace(self, geometry=geometry)
+
+
+def _keep(value: float | None, default: float) -> float:
+    return default if value is None else value
+
+
+def builtin_profiles() -> list[str]:
+    """Names of the profiles shipped in ``profiles/``."""
+    return sorted(path.stem for path in PROFILES_DIR.glob("*.toml"))
+
+
+def load_profile(name_or_path: str | Path) -> Profile:
+    """Load a built-in profile by name (``joyunit-x``) or a profile TOML by path.
+
+    Raises :class:`ConfigError` naming the file, key, message and signal of any problem.
+    """
+    text = str(name_or_path)
+    builtin = PROFILES_DIR / f"{text}.toml"
+    if isinstance(name_or_path, str) and "/" not in text and builtin.is_file():
+        path = builtin
+    else:
+        path = Path(name_or_path)
+        if not path.is_file():
+            known = ", ".join(builtin_profiles())
+            raise ConfigError(
+                f"no such profile file or built-in profile (built-in: {known})", source=text
+            )
+    return _parse(path, load_toml(path))
+
+
+_PROFILE_KEYS = frozenset(
+    {"profile", "command", "feedback", "status", "battery", "geometry", "limits"}
+)
+
+
+def _parse(path: Path, data: dict[str, Any]) -> Profile:
+    root = ConfigView(data, source=str(path))
+    root.check_known(_PROFILE_KEYS)
+    meta = root.table("profile", required=True)
+    meta.check_known({"name", "description", "dbc", "verified"})
+    dbc_path = Path(meta.get_str("dbc"))
+    if not dbc_path.is_absolute():
+        dbc_path = path.parent / dbc_path
+    database = _load_dbc(dbc_path, meta)
+    resolver = _Resolver(database, dbc_path, root)
+    geometry = _parse_geometry(root.table("geometry", required=True))
+    feedback = _parse_feedback(root.table("feedback", required=True), resolver)
+    if feedback.kind is FeedbackKind.ENCODER_COUNTS and geometry.counts_per_rev is None:
+        raise root.error("geometry.counts_per_rev", "needed by an encoder_counts feedback")
+    battery_view = root.table("battery")
+    return Profile(
+        name=meta.get_str("name"),
+        description=meta.get_str("description", ""),
+        source=path,
+        dbc_path=dbc_path,
+        verified=meta.get_bool("verified", False),
+        database=database,
+        command=_parse_command(root.table("command", required=True), resolver),
+        feedback=feedback,
+        status=_parse_status(root.table("status", required=True), resolver),
+        battery=_parse_battery(battery_view, resolver) if battery_view.data else None,
+        geometry=geometry,
+        limits=_parse_limits(root.table("limits", required=True)),
+    )
+
+
+def _load_dbc(dbc_path: Path, meta: ConfigView) -> cantools.database.Database:
+    if not dbc_path.is_file():
+        raise meta.error("dbc", f"DBC file not found: {dbc_path}")
+    try:
+        database = cantools.database.load_file(str(dbc_path), database_format="dbc", strict=True)
+    except (cantools.database.UnsupportedDatabaseFormatError, cantools.database.Error) as exc:
+        raise ConfigError(f"cannot parse DBC: {exc}", source=str(dbc_path)) from exc
+    except ValueError as exc:  # cantools reports overlapping signals etc. as ValueError
+        raise ConfigError(f"invalid DBC: {exc}", source=str(dbc_path)) from exc
+    assert isinstance(database, cantools.database.Database)
+    return database
+
+
+class _Resolver:
+    """Looks messages and signals up in the DBC; errors name TOML key, DBC, message, signal."""
+
+    def __init__(self, database: cantools.database.Database, dbc: Path, root: ConfigView):
+        self.database = database
+        self.dbc = dbc
+        self.root = root
+
+    def message(self, view: ConfigView) -> cantools.database.Message:
+        name = view.get_str("message")
+        try:
+            return self.database.get_message_by_name(name)
+        except KeyError:
+            known = ", ".join(m.name for m in self.database.messages)
+            raise view.error(
+                "message", f"message {name!r} is not in {self.dbc.name} (known: {known})"
+            ) from None
+
+    def signal(
+        self, view: ConfigView, key: str, message: cantools.database.Message, *, optional: bool
+    ) -> str | None:
+        if optional and key not in view.data:
+            return None
+        name = view.get_str(key)
+        try:
+            message.get_signal_by_name(name)
+        except KeyError:
+            known = ", ".join(s.name for s in message.signals)
+            raise view.error(
+                key,
+                f"signal {name!r} is not in message {message.name!r} of {self.dbc.name} "
+                f"(known: {known})",
+            ) from None
+        return name
+
+    def required(self, view: ConfigView, key: str, message: cantools.database.Message) -> str:
+        name = self.signal(view, key, message, optional=False)
+        assert name is not None
+        return name
+
+
+def _sign(view: ConfigView, key: str) -> int:
+    value = view.get_int(key, 1)
+    if value not in (-1, 1):
+        raise view.error(key, f"must be 1 or -1, got {value}")
+    return value
+
+
+def _cycle(view: ConfigView, key: str = "cycle_time_s") -> float:
+    return view.get_float(key, positive=True, max=10.0)
+
+
+def _unit(view: ConfigView, key: str, default: str | None = None) -> str:
+    unit = view.get_str(key, default)
+    if unit not in LINEAR_UNITS and unit not in ANGULAR_UNITS:
+        known = ", ".join([*LINEAR_UNITS, *ANGULAR_UNITS])
+        raise view.error(key, f"unknown speed unit {unit!r} (known: {known})")
+    return unit
+
+
+def _checksum_byte(view: ConfigView, message: cantools.database.Message, name: str) -> int:
+    signal = message.get_signal_by_name(name)
+    where = f"signal {name!r} of message {message.name!r}"
+    if signal.length != 8 or signal.is_signed or signal.scale != 1 or signal.offset != 0:
+        raise view.error("checksum", f"{where} must be an unsigned raw 8-bit signal")
+    lsb = signal.start if signal.byte_order == "little_endian" else signal.start - 7
+    if lsb % 8 != 0 or lsb < 0:
+        raise view.error("checksum", f"{where} must occupy one whole byte")
+    return lsb // 8
+
+
+def _parse_command(view: ConfigView, resolver: _Resolver) -> CommandRole:
+    view.check_known(
+        {
+            "message",
+            "mode",
+            "left",
+            "right",
+            "linear",
+            "angular",
+            "unit",
+            "enable",
+            "alive_counter",
+            "checksum",
+            "checksum_algorithm",
+            "cycle_time_s",
+            "left_sign",
+            "right_sign",
+        }
+    )
+    message = resolver.message(view)
+    mode_text = view.get_str("mode")
+    try:
+        mode = CommandMode(mode_text)
+    except ValueError:
+        raise view.error("mode", f"must be wheel_speed or twist, got {mode_text!r}") from None
+    if mode is CommandMode.WHEEL_SPEED:
+        first, second = (resolver.required(view, k, message) for k in ("left", "right"))
+        unit = _unit(view, "unit")
+    else:
+        first, second = (resolver.required(view, k, message) for k in ("linear", "angular"))
+        unit = "m/s"
+    checksum = resolver.signal(view, "checksum", message, optional=True)
+    algorithm = None
+    checksum_byte = None
+    if checksum is not None:
+        text = view.get_str("checksum_algorithm")
+        try:
+            algorithm = ChecksumAlgorithm(text)
+        except ValueError:
+            raise view.error("checksum_algorithm", f"must be sum8 or xor8, got {text!r}") from None
+        checksum_byte = _checksum_byte(view, message, checksum)
+    return CommandRole(
+        message=message,
+        mode=mode,
+        first=first,
+        second=second,
+        unit=unit,
+        enable=resolver.signal(view, "enable", message, optional=True),
+        alive_counter=resolver.signal(view, "alive_counter", message, optional=True),
+        checksum=checksum,
+        checksum_algorithm=algorithm,
+        checksum_byte=checksum_byte,
+        cycle_time_s=_cycle(view),
+        left_sign=_sign(view, "left_sign"),
+        right_sign=_sign(view, "right_sign"),
+    )
+
+
+def _parse_feedback(view: ConfigView, resolver: _Resolver) -> FeedbackRole:
+    view.check_known(
+        {"message", "kind", "left", "right", "unit", "cycle_time_s", "left_sign", "right_sign"}
+    )
+    message = resolver.message(view)
+    kind_text = view.get_str("kind")
+    try:
+        kind = FeedbackKind(kind_text)
+    except ValueError:
+        raise view.error(
+            "kind", f"must be encoder_counts or wheel_speed, got {kind_text!r}"
+        ) from None
+    left = resolver.required(view, "left", message)
+    right = resolver.required(view, "right", message)
+    bits = None
+    unit = None
+    if kind is FeedbackKind.ENCODER_COUNTS:
+        lengths = set()
+        for key, name in (("left", left), ("right", right)):
+            signal = message.get_signal_by_name(name)
+            if signal.is_signed or signal.scale != 1 or signal.offset != 0 or signal.is_float:
+                raise view.error(
+                    key,
+                    f"counter signal {name!r} of message {message.name!r} must be an unsigned "
+                    "raw integer",
+                )
+            lengths.add(int(signal.length))
+        if len(lengths) != 1:
+            raise view.error("right", "left and right counters must have the same bit width")
+        bits = lengths.pop()
+    else:
+        unit = _unit(view, "unit")
+    return FeedbackRole(
+        message=message,
+        kind=kind,
+        left=left,
+        right=right,
+        unit=unit,
+        counter_bits=bits,
+        cycle_time_s=_cycle(view),
+        left_sign=_sign(view, "left_sign"),
+        right_sign=_sign(view, "right_sign"),
+    )
+
+
+def _parse_status(view: ConfigView, resolver: _Resolver) -> StatusRole:
+    view.check_known({"message", "state", "fault", "estop", "cycle_time_s", "states"})
+    message = resolver.message(view)
+    states = view.table("states", required=True)
+    states.check_known({"ready", "host_control", "fault"})
+    return StatusRole(
+        message=message,
+        state=resolver.required(view, "state", message),
+        fault=resolver.signal(view, "fault", message, optional=True),
+        estop=resolver.signal(view, "estop", message, optional=True),
+        cycle_time_s=_cycle(view),
+        ready_state=states.get_int("ready", min=0),
+        host_control_state=states.get_int("host_control", min=0),
+        fault_state=states.get_int("fault", min=0),
+    )
+
+
+def _parse_battery(view: ConfigView, resolver: _Resolver) -> BatteryRole:
+    view.check_known({"message", "signal", "cycle_time_s"})
+    message = resolver.message(view)
+    cycle = _cycle(view) if "cycle_time_s" in view.data else None
+    return BatteryRole(message, resolver.required(view, "signal", message), cycle)
+
+
+def _parse_geometry(view: ConfigView) -> Geometry:
+    view.check_known(
+        {
+            "wheel_radius_m",
+            "track_width_m",
+            "left_radius_multiplier",
+            "right_radius_multiplier",
+            "track_multiplier",
+            "counts_per_rev",
+            "gear_ratio",
+        }
+    )
+    multiplier = {"min": 0.5, "max": 1.5}
+    counts = view.get_int("counts_per_rev", min=1) if "counts_per_rev" in view.data else None
+    return Geometry(
+        wheel_radius_m=view.get_float("wheel_radius_m", positive=True, max=2.0),
+        track_width_m=view.get_float("track_width_m", positive=True, max=5.0),
+        left_radius_multiplier=view.get_float("left_radius_multiplier", 1.0, **multiplier),
+        right_radius_multiplier=view.get_float("right_radius_multiplier", 1.0, **multiplier),
+        track_multiplier=view.get_float("track_multiplier", 1.0, **multiplier),
+        counts_per_rev=counts,
+        gear_ratio=view.get_float("gear_ratio", 1.0, positive=True),
+    )
+
+
+_LIMIT_KEYS = tuple(Limits.__dataclass_fields__)
+
+
+def _parse_limits(view: ConfigView) -> Limits:
+    view.check_known(set(_LIMIT_KEYS))
+    values = {key: view.get_float(key, positive=True) for key in _LIMIT_KEYS}
+    limits = Limits(**values)
+    for key in ("max_forward_m_s", "max_reverse_m_s"):
+        if values[key] > limits.max_wheel_speed_m_s:
+            raise view.error(key, "must not exceed max_wheel_speed_m_s")
+    for normal, hard in (
+        ("max_linear_accel_m_s2", "stop_linear_accel_m_s2"),
+        ("max_angular_accel_rad_s2", "stop_angular_accel_rad_s2"),
+        ("max_linear_jerk_m_s3", "stop_linear_jerk_m_s3"),
+        ("max_angular_jerk_rad_s3", "stop_angular_jerk_rad_s3"),
+    ):
+        if values[hard] < values[normal]:
+            raise view.error(hard, f"the stop profile must not be softer than {normal}")
+    return limits
