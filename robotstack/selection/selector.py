@@ -130,7 +130,7 @@ class MapSelector:
         n = len(self.map_names)
         slot = self._step % self.params.window
         states: list[InputState] = []
-        events: list[str | None] = [None] * n
+        events: list[list[str]] = [[] for _ in range(n)]
         poses = np.zeros((n, 3))
         for i, name in enumerate(self.map_names):
             estimate = map_estimates.get(name)
@@ -142,7 +142,7 @@ class MapSelector:
                 poses[i] = (estimate.pose.x, estimate.pose.y, estimate.pose.yaw)
             elif self._valid[i]:
                 self._valid[i] = False
-                events[i] = detail
+                events[i].append(detail)
             states.append(state)
         present = np.array([s is InputState.OK for s in states], dtype=bool)
         self._maps.push(slot, present, poses)
@@ -268,7 +268,7 @@ class MapSelector:
         v: NDArray[np.float64],
         poses: NDArray[np.float64],
         present: NDArray[np.bool_],
-        events: list[str | None],
+        events: list[list[str]],
     ) -> None:
         """Algorithm 1, then Algorithm 2, on the current poses (eq. 5 distances)."""
         e_th = self.params.e_th_m
@@ -281,7 +281,7 @@ class MapSelector:
             col = int(np.argmax(beats[row]))
             i, j = int(pos[row]), int(pos[col])
             self._valid[i] = False
-            events[i] = (
+            events[i].append(
                 f"alg1: e={e[row, col]:.3f} m >= e_th to {self.map_names[j]} "
                 f"and v={v[i]:.4g} > {v[j]:.4g}"
             )
@@ -293,7 +293,7 @@ class MapSelector:
         for row in np.flatnonzero((e < e_th).all(axis=1)):
             i = int(neg[row])
             self._valid[i] = True
-            events[i] = f"alg2: within e_th of every valid map (max e={e[row].max():.3f} m)"
+            events[i].append(f"alg2: within e_th of every valid map (max e={e[row].max():.3f} m)")
 
     def _select(self, v: NDArray[np.float64]) -> str:
         """Eq. (6): argmin v over M_pos; a tie keeps the current map, else configuration order."""
@@ -310,7 +310,7 @@ class MapSelector:
         selected: str | None,
         odom_state: InputState,
         states: list[InputState],
-        events: list[str | None],
+        events: list[list[str]],
         v: NDArray[np.float64] | None,
         vd: NDArray[np.float64] | None,
         vt: NDArray[np.float64] | None,
@@ -324,7 +324,7 @@ class MapSelector:
                 v_d=_finite_or_none(vd, i),
                 v_theta=_finite_or_none(vt, i),
                 valid=bool(self._valid[i]),
-                event=events[i],
+                event="; ".join(events[i]) or None,
             )
         return StepTrace(self._step, stamp_ns, status, selected, odom_state, maps)
 

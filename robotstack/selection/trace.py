@@ -44,7 +44,8 @@ class MapTrace:
     ``v``, ``v_d`` (m) and ``v_theta`` (rad) are eqs. (4), (2), (3); ``None`` while the map's or
     the interoceptive window holds fewer than w differences. ``window_fill`` counts the map's
     consecutive per-step differences (capped at w). ``valid`` is membership of M_pos after this
-    step; ``event`` says why the map changed set at this step (``None`` when it did not).
+    step; ``event`` says why the map changed set at this step (``None`` when it did not; when
+    Algorithm 1 removes it and Algorithm 2 readmits it in the same step, both, joined by ``; ``).
     """
 
     input: InputState

@@ -1,0 +1,79 @@
+"""Localization error against ground truth in the layout of the paper's Table II: maximum and
+mean ± SD of the planar position error, for the selected output and for each map."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from robotstack.selection.offline import OfflineRun
+from robotstack.selection.steps import EstimateBuffer, StepPolicy
+from robotstack.selection.trace import InputState
+
+#: Row label of the selector's output.
+SELECTED = "selected"
+
+
+@dataclass(frozen=True, slots=True)
+class ErrorStats:
+    """Planar position error (m) over ``count`` steps: maximum, mean and population SD."""
+
+    max_m: float
+    mean_m: float
+    sd_m: float
+    count: int
+
+
+@dataclass(frozen=True, slots=True)
+class ErrorRow:
+    """One row of Table II: a label (``selected`` or a map name), its statistics (``None`` when
+    no step had both a pose and ground truth) and the number of steps in the run."""
+
+    label: str
+    stats: ErrorStats | None
+    steps: int
+
+
+def error_stats(errors_m: NDArray[np.float64]) -> ErrorStats | None:
+    """Statistics of the finite entries of ``errors_m`` (NaN marks "no pose at this step")."""
+    finite = errors_m[np.isfinite(errors_m)]
+    if finite.size == 0:
+        return None
+    return ErrorStats(float(finite.max()), float(finite.mean()), float(finite.std()), finite.size)
+
+
+def step_errors(
+    run: OfflineRun, ground_truth: EstimateBuffer, *, max_age_ns: int
+) -> dict[str, NDArray[np.float64]]:
+    """Per-step planar error (m) of the selected pose (key :data:`SELECTED`) and of each map's
+    pose as the selector saw it; NaN where there was no usable pose or no ground truth (ground
+    truth is interpolated at the step within ``max_age_ns``)."""
+    n = len(run.results)
+    errors = {label: np.full(n, np.nan) for label in (SELECTED, *run.map_names)}
+    for index, (step, result) in enumerate(zip(run.steps, run.results, strict=True)):
+        truth = ground_truth.sample(step.stamp_ns, StepPolicy.INTERPOLATE, max_age_ns)
+        if truth is None or truth.pose is None or not truth.ok:
+            continue
+        if step.stamp_ns - truth.stamp_ns > max_age_ns:
+            continue
+        if result.pose is not None:
+            errors[SELECTED][index] = result.pose.distance_to(truth.pose)
+        for name, m in result.trace.maps.items():
+            pose = step.maps[name].pose if m.input is InputState.OK else None
+            if pose is not None:
+                errors[name][index] = pose.distance_to(truth.pose)
+    return errors
+
+
+def table_ii(errors: dict[str, NDArray[np.float64]]) -> list[ErrorRow]:
+    """Rows of Table II from :func:`step_errors`, the selected output first."""
+    return [ErrorRow(label, error_stats(values), len(values)) for label, values in errors.items()]
+
+
+def format_stats(stats: ErrorStats | None) -> tuple[str, str]:
+    """``("max", "mean ± SD")`` in metres with two decimals, as in the paper."""
+    if stats is None:
+        return ("-", "-")
+    return (f"{stats.max_m:.2f}", f"{stats.mean_m:.2f} ± {stats.sd_m:.2f}")
