@@ -1,0 +1,417 @@
+"""One TOML file that describes a robot: drive and CAN bus, camera and mount, localizers, map
+selector, reference route, waypoint follower, control loop and limits.
+
+Layers, later wins: built-in defaults < the file < ``ROBOTSTACK_*`` environment variables
+(``ROBOTSTACK_CAN__CHANNEL=vcan0``) < CLI flags (``--set can.channel=vcan0``, see
+:func:`flag_overrides`). Every table rejects unknown keys, and every error names the file and the
+dotted key (``robot.toml: follower.lookahead_m: must be > 0, got -1``). Relative paths (route
+file, map files, the profile when it is a path, the camera source's file target) are resolved
+against the folder of the file. The full key reference is in ``docs/navigation.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from robotstack.config import ConfigView, env_overrides, load_layered, merge
+from robotstack.control.follower import FollowerParams
+from robotstack.drivers.joyunit.profile import Limits, Profile
+from robotstack.errors import ConfigError, InputError
+from robotstack.localizers.contract import NAME_PATTERN, LocalizerSpec
+from robotstack.localizers.visual.model import R_BASE_OPTICAL
+from robotstack.runtime.sources import SourceSpec, parse_source_spec
+from robotstack.selection.params import SelectorParams
+
+#: Source schemes whose target is a file or folder (resolved against the config's folder).
+FILE_SOURCE_SCHEMES = frozenset({"video", "kitti", "dataset"})
+CAN_INTERFACES = frozenset({"socketcan", "virtual"})
+#: Limits a robot file may tighten (never loosen) relative to the drive profile.
+TIGHTENABLE_LIMITS = frozenset(
+    {
+        "max_wheel_speed_m_s",
+        "max_forward_m_s",
+        "max_reverse_m_s",
+        "max_yaw_rate_rad_s",
+        "max_linear_accel_m_s2",
+        "max_angular_accel_rad_s2",
+        "max_linear_jerk_m_s3",
+        "max_angular_jerk_rad_s3",
+        "command_timeout_s",
+        "feedback_watchdog_s",
+    }
+)
+_TOP_KEYS = frozenset(
+    {"robot", "can", "camera", "localizer", "selector", "route", "follower", "control", "limits"}
+)
+_FOLLOWER_KEYS = frozenset(f.name for f in dataclasses.fields(FollowerParams))
+
+DEFAULTS: Mapping[str, Any] = {
+    "robot": {"name": "robot"},
+    "can": {"profile": "joyunit-x", "interface": "socketcan", "channel": "can0"},
+    "control": {"rate_hz": 50.0, "max_pose_age_s": 0.3, "status_rate_hz": 4.0},
+}
+
+
+@dataclass(frozen=True)
+class CanConfig:
+    """``[can]``: the drive's protocol profile and the bus it is on.
+
+    - ``profile``: a built-in profile name (``joyunit-x``) or a resolved path to a profile TOML.
+    - ``interface``: python-can interface, ``socketcan`` (real bus) or ``virtual`` (in-process).
+    - ``channel``: ``can0``, ``vcan0``, or a virtual channel name.
+    - ``bitrate``: bit/s when the interface sets it (SocketCAN takes it from ``ip link``), or None.
+    - ``simulator``: run the Joy Unit simulator peer on the bus (``virtual`` interface only).
+    - ``left_radius_multiplier``, ``right_radius_multiplier``, ``track_multiplier``: odometry
+      calibration (``[can.calibration]``), None keeps the profile's.
+    """
+
+    profile: str
+    interface: str
+    channel: str
+    bitrate: int | None = None
+    simulator: bool = False
+    left_radius_multiplier: float | None = None
+    right_radius_multiplier: float | None = None
+    track_multiplier: float | None = None
+
+
+@dataclass(frozen=True)
+class CameraMount:
+    """``[camera.mount]``: pose of the left camera's body frame (REP-103 axes: x forward along
+    the lens axis, y left, z up) in base_link; metres and radians, roll-pitch-yaw about fixed
+    x, y, z. For a ZED2 the left lens sits ``baseline/2`` (60 mm) left of the housing centre."""
+
+    x_m: float = 0.0
+    y_m: float = 0.0
+    z_m: float = 0.0
+    roll_rad: float = 0.0
+    pitch_rad: float = 0.0
+    yaw_rad: float = 0.0
+
+    def T_base_cam(self) -> NDArray[np.float64]:
+        """4x4 base_link ← camera optical frame (z forward, x right, y down) transform."""
+        body = Rotation.from_euler("xyz", [self.roll_rad, self.pitch_rad, self.yaw_rad])
+        transform = np.eye(4)
+        transform[:3, :3] = body.as_matrix() @ R_BASE_OPTICAL
+        transform[:3, 3] = (self.x_m, self.y_m, self.z_m)
+        return transform
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """``[camera]``: the stereo source spec (see :mod:`robotstack.runtime.sources`) and mount."""
+
+    source: str
+    mount: CameraMount
+
+    @property
+    def spec(self) -> SourceSpec:
+        """The parsed source spec."""
+        return parse_source_spec(self.source)
+
+
+@dataclass(frozen=True)
+class RouteConfig:
+    """``[route]``: where the reference line comes from, exactly one of
+
+    - ``map``: the name of a ``[[localizer]]`` whose ``map`` file's keyframe line is used (the
+      maps are aligned into one frame, so any of them serves), or
+    - ``file``: a route file (CSV ``x,y[,yaw]`` or TUM, see
+      :mod:`robotstack.control.reference_line`), resolved path;
+
+    and ``start_index``, the keyframe the run starts from (0 by default).
+    """
+
+    map: str | None
+    file: Path | None
+    start_index: int = 0
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """``[control]``: the control loop.
+
+    - ``rate_hz``: loop rate (Hz, 50 by default), independent of the camera rate.
+    - ``max_pose_age_s``: a selected pose older than this (s), even propagated with odometry,
+      stops the chair.
+    - ``status_rate_hz``: refresh rate of the live status line (Hz).
+    """
+
+    rate_hz: float = 50.0
+    max_pose_age_s: float = 0.3
+    status_rate_hz: float = 4.0
+
+    @property
+    def period_s(self) -> float:
+        """Loop period (s)."""
+        return 1.0 / self.rate_hz
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """A loaded robot description. ``source`` is the file (or ``<defaults>``), ``base_dir`` its
+    folder. ``limits`` holds the ``[limits]`` overrides only; :meth:`limits_for` applies them to
+    a drive profile's limits."""
+
+    name: str
+    source: str
+    base_dir: Path
+    can: CanConfig
+    camera: CameraConfig
+    localizers: tuple[LocalizerSpec, ...]
+    selector: SelectorParams
+    route: RouteConfig
+    follower: FollowerParams
+    control: ControlConfig
+    limits: Mapping[str, float] = field(default_factory=dict)
+
+    def limits_for(self, profile: Profile) -> Limits:
+        """The profile's limits tightened by ``[limits]``; the follower must fit inside them.
+
+        Raises :class:`ConfigError` naming the key when an override would loosen a limit, or
+        when ``follower.max_speed_mps`` / ``max_yaw_rate_radps`` exceed the resulting limits.
+        """
+        base = profile.limits
+        for key, value in self.limits.items():
+            allowed = float(getattr(base, key))
+            if value > allowed:
+                raise ConfigError(
+                    f"may only tighten the drive profile {profile.name!r} ({allowed}), got {value}",
+                    source=self.source,
+                    field=f"limits.{key}",
+                )
+        limits = dataclasses.replace(base, **self.limits)
+        if self.follower.max_speed_mps > limits.max_forward_m_s:
+            raise ConfigError(
+                f"{self.follower.max_speed_mps} m/s exceeds limits.max_forward_m_s "
+                f"({limits.max_forward_m_s})",
+                source=self.source,
+                field="follower.max_speed_mps",
+            )
+        if self.follower.max_yaw_rate_radps > limits.max_yaw_rate_rad_s:
+            raise ConfigError(
+                f"{self.follower.max_yaw_rate_radps} rad/s exceeds limits.max_yaw_rate_rad_s "
+                f"({limits.max_yaw_rate_rad_s})",
+                source=self.source,
+                field="follower.max_yaw_rate_radps",
+            )
+        return limits
+
+
+def flag_overrides(assignments: Sequence[str]) -> dict[str, Any]:
+    """The CLI layer from ``key.sub=value`` assignments; values are TOML literals where they
+    parse (``0.5``, ``true``, ``"x"``), strings otherwise, exactly as environment variables."""
+    environ: dict[str, str] = {}
+    for text in assignments:
+        key, sep, value = text.partition("=")
+        key = key.strip()
+        if not sep or not key or not all(part for part in key.split(".")):
+            raise ConfigError(f"expected KEY=VALUE with a dotted key, got {text!r}", source="--set")
+        environ["ROBOTSTACK_" + key.replace(".", "__").upper()] = value
+    layer: dict[str, Any] = {}
+    for name, value in environ.items():
+        layer = merge(layer, env_overrides({name: value}))
+    return layer
+
+
+def load_robot_config(
+    path: str | Path | None,
+    *,
+    environ: Mapping[str, str],
+    flags: Mapping[str, Any] | None = None,
+) -> RobotConfig:
+    """Load a robot description: defaults < ``path`` < ``environ`` (``ROBOTSTACK_*``) < ``flags``.
+
+    ``path`` None uses the defaults alone (then ``camera.source`` and a route must come from the
+    environment or flags).
+    """
+    root = load_layered(defaults=DEFAULTS, path=path, environ=environ, flags=flags)
+    base_dir = Path(path).resolve().parent if path is not None else Path.cwd()
+    return parse_robot_config(root, base_dir=base_dir)
+
+
+def parse_robot_config(root: ConfigView, *, base_dir: Path) -> RobotConfig:
+    """Build a :class:`RobotConfig` from a merged configuration view."""
+    root.check_known(_TOP_KEYS)
+    robot = root.table("robot")
+    robot.check_known({"name"})
+    localizers = _parse_localizers(root, base_dir)
+    follower_view = root.table("follower")
+    return RobotConfig(
+        name=robot.get_str("name"),
+        source=root.source,
+        base_dir=base_dir,
+        can=_parse_can(root.table("can"), base_dir),
+        camera=_parse_camera(root.table("camera", required=True), base_dir),
+        localizers=localizers,
+        selector=SelectorParams.from_config(root.table("selector")),
+        route=_parse_route(root.table("route"), localizers, base_dir),
+        follower=_parse_follower(follower_view),
+        control=_parse_control(root.table("control")),
+        limits=_parse_limits(root.table("limits")),
+    )
+
+
+def _resolve(base_dir: Path, text: str) -> Path:
+    path = Path(text).expanduser()
+    return path if path.is_absolute() else base_dir / path
+
+
+def _parse_can(view: ConfigView, base_dir: Path) -> CanConfig:
+    view.check_known({"profile", "interface", "channel", "bitrate", "simulator", "calibration"})
+    profile = view.get_str("profile")
+    if not profile:
+        raise view.error("profile", "must not be empty")
+    if "/" in profile or profile.endswith(".toml"):
+        profile = str(_resolve(base_dir, profile))
+    interface = view.get_str("interface")
+    if interface not in CAN_INTERFACES:
+        known = ", ".join(sorted(CAN_INTERFACES))
+        raise view.error("interface", f"unknown interface {interface!r} (known: {known})")
+    channel = view.get_str("channel")
+    if not channel:
+        raise view.error("channel", "must not be empty")
+    bitrate = view.get_int("bitrate", 0, min=0, max=8_000_000) or None
+    simulator = view.get_bool("simulator", False)
+    if simulator and interface != "virtual":
+        raise view.error(
+            "simulator",
+            "the drive simulator runs only on the 'virtual' interface, never a real bus",
+        )
+    calibration = view.table("calibration")
+    keys = ("left_radius_multiplier", "right_radius_multiplier", "track_multiplier")
+    calibration.check_known(set(keys))
+    multipliers = {
+        key: calibration.get_float(key, positive=True, max=2.0) if key in calibration.data else None
+        for key in keys
+    }
+    return CanConfig(
+        profile=profile,
+        interface=interface,
+        channel=channel,
+        bitrate=bitrate,
+        simulator=simulator,
+        **multipliers,
+    )
+
+
+def _parse_camera(view: ConfigView, base_dir: Path) -> CameraConfig:
+    view.check_known({"source", "mount"})
+    text = view.get_str("source")
+    try:
+        spec = parse_source_spec(text)
+    except InputError as exc:
+        raise view.error("source", str(exc)) from exc
+    if spec.scheme in FILE_SOURCE_SCHEMES and spec.target:
+        resolved = _resolve(base_dir, spec.target)
+        query = text.partition("?")[2]
+        text = f"{spec.scheme}:{resolved}" + (f"?{query}" if query else "")
+    mount_view = view.table("mount")
+    names = [f.name for f in dataclasses.fields(CameraMount)]
+    mount_view.check_known(set(names))
+    mount = CameraMount(**{n: mount_view.get_float(n, 0.0) for n in names})
+    for name in ("roll_rad", "pitch_rad", "yaw_rad"):
+        if abs(getattr(mount, name)) > math.pi:
+            raise mount_view.error(name, f"must be within [-pi, pi], got {getattr(mount, name)}")
+    return CameraConfig(source=text, mount=mount)
+
+
+def _parse_localizers(root: ConfigView, base_dir: Path) -> tuple[LocalizerSpec, ...]:
+    views = root.tables("localizer")
+    if not views:
+        raise root.error("localizer", "at least one [[localizer]] entry is needed")
+    specs: list[LocalizerSpec] = []
+    seen: set[str] = set()
+    for view in views:
+        name = view.get_str("name")
+        if not NAME_PATTERN.match(name):
+            raise view.error(
+                "name", f"{name!r} must be lower-case letters, digits, '_', '.', '-' (max 64)"
+            )
+        if name in seen:
+            raise view.error("name", f"localizer name {name!r} is used twice")
+        seen.add(name)
+        plugin = view.get_str("plugin")
+        options = {k: v for k, v in view.data.items() if k not in ("name", "plugin")}
+        specs.append(
+            LocalizerSpec(
+                name=name,
+                plugin=plugin,
+                options=options,
+                base_dir=base_dir,
+                source=f"{root.source}: {view.prefix}",
+            )
+        )
+    return tuple(specs)
+
+
+def _parse_route(
+    view: ConfigView, localizers: Sequence[LocalizerSpec], base_dir: Path
+) -> RouteConfig:
+    view.check_known({"map", "file", "start_index"})
+    start_index = view.get_int("start_index", 0, min=0)
+    has_map, has_file = "map" in view.data, "file" in view.data
+    if has_map and has_file:
+        raise view.error("file", "give either route.map or route.file, not both")
+    if has_file:
+        return RouteConfig(None, _resolve(base_dir, view.get_str("file")), start_index)
+    if has_map:
+        name = view.get_str("map")
+        spec = next((s for s in localizers if s.name == name), None)
+        if spec is None:
+            known = ", ".join(s.name for s in localizers)
+            raise view.error("map", f"no [[localizer]] named {name!r} (known: {known})")
+        if "map" not in spec.options:
+            raise view.error("map", f"localizer {name!r} has no 'map' file to take the line from")
+        return RouteConfig(name, None, start_index)
+    with_map = [s.name for s in localizers if "map" in s.options]
+    if not with_map:
+        raise view.error("file", "no route: set route.file, or add a [[localizer]] with a map")
+    return RouteConfig(with_map[0], None, start_index)
+
+
+def _parse_follower(view: ConfigView) -> FollowerParams:
+    view.check_known(_FOLLOWER_KEYS)
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(FollowerParams):
+        if f.name not in view.data:
+            continue
+        if f.name == "target_heading":
+            values[f.name] = view.get_str(f.name)
+        elif f.name == "interpolate_target":
+            values[f.name] = view.get_bool(f.name)
+        else:
+            values[f.name] = view.get_float(f.name)
+    try:
+        return FollowerParams(**values)
+    except ConfigError as exc:
+        key = exc.field or "follower"
+        message = str(exc).removeprefix(f"{exc.field}: ") if exc.field else str(exc)
+        raise view.error(key, message) from exc
+
+
+def _parse_control(view: ConfigView) -> ControlConfig:
+    view.check_known({"rate_hz", "max_pose_age_s", "status_rate_hz"})
+    return ControlConfig(
+        rate_hz=view.get_float("rate_hz", min=1.0, max=1000.0),
+        max_pose_age_s=view.get_float("max_pose_age_s", positive=True, max=5.0),
+        status_rate_hz=view.get_float("status_rate_hz", positive=True, max=100.0),
+    )
+
+
+def _parse_limits(view: ConfigView) -> dict[str, float]:
+    every = {f.name for f in dataclasses.fields(Limits)}
+    for key in view.data:
+        if key in every and key not in TIGHTENABLE_LIMITS:
+            raise view.error(key, "is a property of the drive profile, not settable per robot")
+    view.check_known(TIGHTENABLE_LIMITS)
+    return {key: view.get_float(key, positive=True) for key in view.data}

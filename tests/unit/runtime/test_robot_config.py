@@ -1,0 +1,236 @@
+"""Robot configuration: layering, the shipped configs, and errors that name the file and key."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robotstack.control.follower import TargetHeading
+from robotstack.drivers.joyunit.profile import load_profile
+from robotstack.errors import ConfigError
+from robotstack.runtime.robot_config import flag_overrides, load_robot_config
+
+CONFIGS = Path(__file__).resolve().parents[3] / "configs"
+
+MINIMAL = """
+[camera]
+source = "kitti:data/seq"
+
+[[localizer]]
+plugin = "wheel-odometry"
+name = "wheel-odometry"
+
+[[localizer]]
+plugin = "visual-sparse-map"
+name = "map1"
+map = "maps/m1.rsmap"
+"""
+
+
+def write(tmp_path: Path, text: str, name: str = "robot.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_minimal_file_takes_defaults_and_resolves_paths(tmp_path: Path) -> None:
+    config = load_robot_config(write(tmp_path, MINIMAL), environ={})
+    assert config.name == "robot"
+    assert config.source == str(tmp_path / "robot.toml")
+    assert (config.can.profile, config.can.interface, config.can.channel) == (
+        "joyunit-x",
+        "socketcan",
+        "can0",
+    )
+    assert config.camera.source == f"kitti:{tmp_path / 'data/seq'}"
+    assert config.route.map == "map1" and config.route.file is None
+    assert config.localizers[1].path_option("map") == tmp_path / "maps/m1.rsmap"
+    assert config.control.rate_hz == 50.0
+    assert config.control.period_s == pytest.approx(0.02)
+    assert config.follower.target_heading is TargetHeading.BEARING
+    assert config.selector.window == 100
+
+
+@pytest.mark.parametrize("name", ["wheelchair.toml", "sim.toml"])
+def test_shipped_configs_load_and_fit_the_drive_limits(name: str) -> None:
+    config = load_robot_config(CONFIGS / name, environ={})
+    limits = config.limits_for(load_profile(config.can.profile))
+    assert config.follower.max_speed_mps <= limits.max_forward_m_s
+    assert [s.plugin for s in config.localizers].count("visual-sparse-map") == 4
+    assert config.route.map == "map1"
+
+
+def test_wheelchair_is_the_real_chair_and_sim_is_simulated() -> None:
+    chair = load_robot_config(CONFIGS / "wheelchair.toml", environ={})
+    sim = load_robot_config(CONFIGS / "sim.toml", environ={})
+    assert (chair.can.interface, chair.can.channel, chair.can.simulator) == (
+        "socketcan",
+        "can0",
+        False,
+    )
+    assert chair.camera.spec.scheme == "zed2"
+    assert (sim.can.interface, sim.can.simulator) == ("virtual", True)
+    assert sim.camera.spec.scheme == "sim"
+
+
+def test_layers_file_then_environment_then_flags(tmp_path: Path) -> None:
+    path = write(tmp_path, MINIMAL + '\n[can]\nchannel = "can1"\n[follower]\nlookahead_m = 1.5\n')
+    assert load_robot_config(path, environ={}).can.channel == "can1"
+    env = {"ROBOTSTACK_CAN__CHANNEL": "vcan0", "ROBOTSTACK_FOLLOWER__LOOKAHEAD_M": "2.0"}
+    from_env = load_robot_config(path, environ=env)
+    assert from_env.can.channel == "vcan0"
+    assert from_env.follower.lookahead_m == 2.0
+    flags = flag_overrides(["can.channel=vcan7", "follower.target_heading=keyframe"])
+    both = load_robot_config(path, environ=env, flags=flags)
+    assert both.can.channel == "vcan7"
+    assert both.follower.lookahead_m == 2.0
+    assert both.follower.target_heading is TargetHeading.KEYFRAME
+
+
+def test_flag_overrides_parse_toml_literals() -> None:
+    layer = flag_overrides(["control.rate_hz=25", "can.simulator=true", "robot.name=chair"])
+    assert layer == {
+        "control": {"rate_hz": 25},
+        "can": {"simulator": True},
+        "robot": {"name": "chair"},
+    }
+    with pytest.raises(ConfigError, match="expected KEY=VALUE"):
+        flag_overrides(["control.rate_hz"])
+    with pytest.raises(ConfigError, match="expected KEY=VALUE"):
+        flag_overrides(["control..rate_hz=1"])
+
+
+def test_camera_mount_builds_the_optical_extrinsic(tmp_path: Path) -> None:
+    text = MINIMAL.replace(
+        '[camera]\nsource = "kitti:data/seq"',
+        '[camera]\nsource = "zed2:/dev/video0"\n[camera.mount]\nx_m = 0.3\nz_m = 1.0\n'
+        f"yaw_rad = {math.pi / 2}",
+    )
+    config = load_robot_config(write(tmp_path, text), environ={})
+    T = config.camera.mount.T_base_cam()
+    assert config.camera.source == "zed2:/dev/video0"
+    # Camera optical z (forward) points along base +y after a 90 degree yaw; x (right) along +x.
+    assert T[:3, 2] == pytest.approx([0.0, 1.0, 0.0], abs=1e-12)
+    assert T[:3, 0] == pytest.approx([1.0, 0.0, 0.0], abs=1e-12)
+    assert T[:3, 3] == pytest.approx([0.3, 0.0, 1.0])
+    assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3))
+
+
+def test_route_file_and_start_index(tmp_path: Path) -> None:
+    config = load_robot_config(
+        write(tmp_path, MINIMAL + '[route]\nfile = "route.csv"\nstart_index = 3\n'), environ={}
+    )
+    assert config.route.file == tmp_path / "route.csv"
+    assert config.route.map is None
+    assert config.route.start_index == 3
+
+
+def test_limits_may_only_tighten_the_profile(tmp_path: Path) -> None:
+    profile = load_profile("joyunit-x")
+    tight = load_robot_config(
+        write(tmp_path, MINIMAL + "[limits]\nmax_forward_m_s = 0.7\ncommand_timeout_s = 0.3\n"),
+        environ={},
+    )
+    limits = tight.limits_for(profile)
+    assert limits.max_forward_m_s == 0.7
+    assert limits.command_timeout_s == 0.3
+    assert limits.max_reverse_m_s == profile.limits.max_reverse_m_s
+    loose = load_robot_config(
+        write(tmp_path, MINIMAL + "[limits]\nmax_forward_m_s = 3.0\n"), environ={}
+    )
+    with pytest.raises(
+        ConfigError, match=r"robot\.toml: limits\.max_forward_m_s: may only tighten"
+    ):
+        loose.limits_for(profile)
+    fast = load_robot_config(
+        write(
+            tmp_path, MINIMAL + "[limits]\nmax_forward_m_s = 0.4\n[follower]\nmax_speed_mps = 0.5\n"
+        ),
+        environ={},
+    )
+    with pytest.raises(ConfigError, match=r"follower\.max_speed_mps: 0\.5 m/s exceeds"):
+        fast.limits_for(profile)
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        ("[follower]\nlookahed_m = 1.0\n", r"follower\.lookahed_m: unknown key"),
+        ("[follower]\nlookahead_m = -1.0\n", r"follower\.lookahead_m: must be a finite number > 0"),
+        ('[follower]\nlookahead_m = "far"\n', r"follower\.lookahead_m: must be a number"),
+        ('[follower]\ntarget_heading = "north"\n', r"follower\.target_heading: must be one of"),
+        ("[selector]\nalpha = 2.0\n", r"selector\.alpha: must be within \[0, 1\]"),
+        ('[can]\ninterface = "pcan"\n', r"can\.interface: unknown interface 'pcan'"),
+        ("[can]\nsimulator = true\n", r"can\.simulator: the drive simulator runs only"),
+        (
+            "[can.calibration]\ntrack_multiplier = 0\n",
+            r"can\.calibration\.track_multiplier: must be > 0",
+        ),
+        ("[control]\nrate_hz = 0.5\n", r"control\.rate_hz: must be >= 1"),
+        (
+            "[limits]\nstop_linear_accel_m_s2 = 1.0\n",
+            r"limits\.stop_linear_accel_m_s2: is a property",
+        ),
+        ("[limits]\nmax_speed = 1.0\n", r"limits\.max_speed: unknown key"),
+        ('[route]\nmap = "map9"\n', r"route\.map: no \[\[localizer\]\] named 'map9'"),
+        (
+            '[route]\nmap = "wheel-odometry"\n',
+            r"route\.map: localizer 'wheel-odometry' has no 'map'",
+        ),
+        ('[route]\nmap = "map1"\nfile = "r.csv"\n', r"route\.file: give either"),
+        ('[robot]\nname = "x"\ncolour = "red"\n', r"robot\.colour: unknown key"),
+        ("[motors]\nx = 1\n", r"robot\.toml: motors: unknown key"),
+        (
+            '[[localizer]]\nplugin = "visual-sparse-map"\nname = "map1"\nmap = "b"\n',
+            r"localizer\[2\]\.name: localizer name 'map1' is used twice",
+        ),
+        (
+            '[[localizer]]\nplugin = "visual-sparse-map"\nname = "Map 2"\n',
+            r"localizer\[2\]\.name: 'Map 2' must be lower-case",
+        ),
+        ('[[localizer]]\nname = "map5"\n', r"localizer\[2\]\.plugin: missing"),
+    ],
+)
+def test_errors_name_the_file_and_key(tmp_path: Path, extra: str, message: str) -> None:
+    path = write(tmp_path, MINIMAL + extra)
+    with pytest.raises(ConfigError, match=message) as info:
+        load_robot_config(path, environ={})
+    assert str(path) in str(info.value)
+
+
+def test_camera_errors(tmp_path: Path) -> None:
+    no_camera = MINIMAL.replace('[camera]\nsource = "kitti:data/seq"\n', "")
+    with pytest.raises(ConfigError, match=r"robot\.toml: camera: missing table"):
+        load_robot_config(write(tmp_path, no_camera), environ={})
+    bad_scheme = MINIMAL.replace("kitti:data/seq", "webcam:0")
+    with pytest.raises(ConfigError, match=r"camera\.source: .*unknown source scheme 'webcam'"):
+        load_robot_config(write(tmp_path, bad_scheme), environ={})
+    bad_mount = MINIMAL + "[camera.mount]\npitch_rad = 4.0\n"
+    with pytest.raises(ConfigError, match=r"camera\.mount\.pitch_rad: must be within"):
+        load_robot_config(write(tmp_path, bad_mount), environ={})
+
+
+def test_no_localizer_and_no_route(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"localizer: at least one"):
+        load_robot_config(write(tmp_path, '[camera]\nsource = "kitti:x"\n'), environ={})
+    only_odometry = (
+        '[camera]\nsource = "kitti:x"\n[[localizer]]\nplugin = "wheel-odometry"\nname = "odo"\n'
+    )
+    with pytest.raises(ConfigError, match=r"route\.file: no route"):
+        load_robot_config(write(tmp_path, only_odometry), environ={})
+
+
+def test_bad_environment_value_is_reported_with_the_key(tmp_path: Path) -> None:
+    path = write(tmp_path, MINIMAL)
+    with pytest.raises(ConfigError, match=r"control\.rate_hz: must be a number"):
+        load_robot_config(path, environ={"ROBOTSTACK_CONTROL__RATE_HZ": "fast"})
+
+
+def test_unreadable_and_invalid_toml(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"missing\.toml: cannot read"):
+        load_robot_config(tmp_path / "missing.toml", environ={})
+    with pytest.raises(ConfigError, match=r"broken\.toml: not valid TOML"):
+        load_robot_config(write(tmp_path, "[can\n", "broken.toml"), environ={})
