@@ -1,0 +1,85 @@
+"""``robotstack scenario``: the embedded-default main job. Generates the synthetic four-map
+scenario, runs the selector on it and prints the paper's Table II layout."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+from rich.console import Console
+from rich.table import Table
+
+from robotstack.cli.select import summary_tables, table_ii_table, write_outputs
+from robotstack.estimate import PoseEstimate
+from robotstack.selection import MapSelector, SelectorParams
+from robotstack.selection.offline import run_offline
+from robotstack.selection.report import SELECTED, error_stats, step_errors
+from robotstack.selection.scenario import Scenario, generate
+from robotstack.selection.steps import StepPolicy, form_steps
+from robotstack.tum import Trajectory, write_tum
+
+
+def _ok_trajectory(estimates: list[PoseEstimate]) -> Trajectory:
+    """The OK estimates of a stream as a trajectory (a TUM file cannot say LOST: it omits)."""
+    kept = [e for e in estimates if e.ok and e.pose is not None]
+    return Trajectory.from_poses2d([e.stamp_ns for e in kept], [e.pose for e in kept if e.pose])
+
+
+def write_inputs(out: Path, scenario: Scenario) -> None:
+    """``gt.tum``, ``odom.tum`` and ``<map>.tum``: the inputs ``robotstack select`` takes."""
+    out.mkdir(parents=True, exist_ok=True)
+    write_tum(out / "gt.tum", scenario.truth_trajectory())
+    write_tum(out / "odom.tum", _ok_trajectory(scenario.odom))
+    for name, estimates in scenario.maps.items():
+        write_tum(out / f"{name}.tum", _ok_trajectory(estimates))
+
+
+@click.command()
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
+@click.option(
+    "--laps",
+    type=click.FloatRange(min=1.0),
+    default=2.0,
+    show_default=True,
+    help="Loops of the ~50 m route.",
+)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Write the inputs (gt, odom, map TUM files), selected.tum and trace.csv.",
+)
+def scenario(seed: int, laps: float, out: Path | None) -> None:
+    """Synthetic multi-map scenario: 4 maps with error bursts, odometry with drift."""
+    generated = generate(seed, laps=laps)
+    params = SelectorParams()
+    odom, maps, truth = generated.buffers()
+    steps = form_steps(
+        generated.stamps_ns,
+        odom=odom,
+        maps=maps,
+        policy=StepPolicy.INTERPOLATE,
+        max_age_ns=params.max_age_ns,
+    )
+    run = run_offline(steps, MapSelector(list(maps), params))
+    errors = step_errors(run, truth, max_age_ns=params.max_age_ns)
+    console = Console()
+    bursts = Table(title=f"scenario (seed {seed}): error bursts (steps)")
+    for column in ("map", "kind", "steps", "detail"):
+        bursts.add_column(column)
+    for b in generated.bursts:
+        bursts.add_row(b.map_name, b.kind, f"{b.start_step}-{b.end_step}", b.detail)
+    console.print(bursts)
+    for table in summary_tables(run, params):
+        console.print(table)
+    console.print(table_ii_table(errors, "localization error vs ground truth (Table II layout)"))
+    selected = error_stats(errors[SELECTED])
+    worst = [s.max_m for name, v in errors.items() if name != SELECTED if (s := error_stats(v))]
+    if selected is not None and worst:
+        console.print(
+            f"selected output: max {selected.max_m:.2f} m over {selected.count} steps; "
+            f"single maps: max {min(worst):.2f}-{max(worst):.2f} m"
+        )
+    if out is not None:
+        write_inputs(out, generated)
+        write_outputs(out, run, errors)
+        console.print(f"wrote {out}/: gt.tum odom.tum map*.tum selected.tum trace.csv")

@@ -1,0 +1,226 @@
+"""``robotstack select``: run the multi-map selector offline on TUM trajectories."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+import click
+import numpy as np
+from numpy.typing import NDArray
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from robotstack.clock import ns_to_seconds
+from robotstack.config import load_layered
+from robotstack.errors import InputError
+from robotstack.estimate import ODOM_FRAME
+from robotstack.selection import MapSelector, SelectorParams, write_trace_csv
+from robotstack.selection.offline import OfflineRun, run_offline
+from robotstack.selection.report import format_stats, step_errors, table_ii
+from robotstack.selection.steps import EstimateBuffer, StepPolicy, form_steps
+from robotstack.tum import Trajectory, read_tum, write_tum
+
+
+def parse_map_option(values: tuple[str, ...]) -> dict[str, Path]:
+    """``NAME=FILE`` pairs in the order given; names must be unique and non-empty."""
+    maps: dict[str, Path] = {}
+    for value in values:
+        name, sep, path = value.partition("=")
+        name = name.strip()
+        if not sep or not name or not path:
+            raise click.BadParameter(f"expected NAME=FILE, got {value!r}", param_hint="--map")
+        if name in maps:
+            raise click.BadParameter(f"map {name!r} given twice", param_hint="--map")
+        maps[name] = Path(path)
+    return maps
+
+
+def step_stamps(trajectories: Mapping[str, Trajectory], step_hz: float | None) -> list[int]:
+    """Step stamps: the first map's stamps, or a fixed rate over the span all maps cover."""
+    first = next(iter(trajectories.values()))
+    if step_hz is None:
+        return [int(s) for s in first.stamps_ns]
+    spans = [(int(t.stamps_ns[0]), int(t.stamps_ns[-1])) for t in trajectories.values() if len(t)]
+    if not spans:
+        return []
+    start, end = max(s for s, _ in spans), min(e for _, e in spans)
+    period_ns = round(1e9 / step_hz)
+    return list(range(start, end + 1, period_ns))
+
+
+def summary_tables(run: OfflineRun, params: SelectorParams) -> list[Table]:
+    """Rich tables: outcome counts and, per map, steps selected and exclusions."""
+    outcome = Table(
+        title=f"selector (w={params.window}, alpha={params.alpha:g}, "
+        f"e_th={params.e_th_m:g} m, max age {params.max_age_s:g} s)"
+    )
+    outcome.add_column("steps")
+    for status in run.status_counts():
+        outcome.add_column(status.value)
+    outcome.add_column("switches")
+    outcome.add_row(
+        str(len(run.results)),
+        *(str(c) for c in run.status_counts().values()),
+        str(run.switches()),
+    )
+    per_map = Table(title="maps")
+    for column in ("map", "selected steps", "left valid set", "valid at end"):
+        per_map.add_column(column)
+    final = set(run.results[-1].trace.valid) if run.results else set()
+    exclusions = run.exclusions()
+    for name, count in run.selection_counts().items():
+        per_map.add_row(name, str(count), str(exclusions[name]), "yes" if name in final else "no")
+    return [outcome, per_map]
+
+
+def table_ii_table(errors: Mapping[str, NDArray[np.float64]], title: str) -> Table:
+    """The paper's Table II layout: maximum and mean ± SD of the planar position error."""
+    table = Table(title=title)
+    for column in ("output", "Maximum [m]", "Mean ± SD [m]", "steps with error"):
+        table.add_column(escape(column))
+    for row in table_ii(dict(errors)):
+        maximum, mean_sd = format_stats(row.stats)
+        counted = row.stats.count if row.stats is not None else 0
+        label = "selected map" if row.label == "selected" else row.label
+        table.add_row(label, maximum, mean_sd, f"{counted}/{row.steps}")
+    return table
+
+
+def error_columns(errors: Mapping[str, NDArray[np.float64]]) -> dict[str, list[float | None]]:
+    """Per-step errors as extra trace CSV columns ``<label>.error_m``."""
+    return {
+        f"{label}.error_m": [float(x) if np.isfinite(x) else None for x in values]
+        for label, values in errors.items()
+    }
+
+
+def write_outputs(
+    out: Path, run: OfflineRun, errors: Mapping[str, NDArray[np.float64]] | None
+) -> None:
+    """``selected.tum`` and ``trace.csv`` (with error columns when ground truth was given)."""
+    out.mkdir(parents=True, exist_ok=True)
+    write_tum(out / "selected.tum", run.selected_trajectory())
+    extra = error_columns(errors) if errors is not None else None
+    write_trace_csv(out / "trace.csv", run.traces, extra_columns=extra)
+
+
+@click.command()
+@click.option(
+    "--odom",
+    "odom_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    help="Interoceptive (wheel odometry) trajectory, TUM.",
+)
+@click.option(
+    "--map",
+    "map_specs",
+    multiple=True,
+    required=True,
+    metavar="NAME=FILE",
+    help="A map localizer's trajectory, TUM; repeat per map (order breaks ties).",
+)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Directory for selected.tum and trace.csv.",
+)
+@click.option(
+    "--gt",
+    "gt_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Ground truth, TUM, in the maps' frame: print the Table II errors.",
+)
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="TOML file with a [selector] table.",
+)
+@click.option("--window", type=click.IntRange(min=1), help="w (steps). Default 100.")
+@click.option("--alpha", type=click.FloatRange(0.0, 1.0), help="alpha of eq. (4). Default 0.2.")
+@click.option(
+    "--e-th", "e_th_m", type=click.FloatRange(min=0.0, min_open=True), help="e_th (m). Default 0.2."
+)
+@click.option(
+    "--max-age",
+    "max_age_s",
+    type=click.FloatRange(min=0.0, min_open=True),
+    help="Pose age (s) beyond which a source counts as missing. Default 0.2.",
+)
+@click.option(
+    "--policy",
+    type=click.Choice([p.value for p in StepPolicy]),
+    default=StepPolicy.INTERPOLATE.value,
+    show_default=True,
+    help="How a step's pose is taken from each stream.",
+)
+@click.option(
+    "--step-hz",
+    type=click.FloatRange(min=0.0, min_open=True),
+    help="Fixed step rate (Hz); default: one step per pose of the first map.",
+)
+def select(
+    *,
+    odom_path: Path,
+    map_specs: tuple[str, ...],
+    out: Path,
+    gt_path: Path | None,
+    config_path: Path | None,
+    window: int | None,
+    alpha: float | None,
+    e_th_m: float | None,
+    max_age_s: float | None,
+    policy: str,
+    step_hz: float | None,
+) -> None:
+    """Run the multi-map selector offline: writes selected.tum and trace.csv to OUT."""
+    map_paths = parse_map_option(map_specs)
+    flags = {
+        key: value
+        for key, value in (
+            ("window", window),
+            ("alpha", alpha),
+            ("e_th_m", e_th_m),
+            ("max_age_s", max_age_s),
+        )
+        if value is not None
+    }
+    view = load_layered(
+        defaults={}, path=config_path, environ=os.environ, flags={"selector": flags}
+    )
+    params = SelectorParams.from_config(view.table("selector"))
+    trajectories = {name: read_tum(path) for name, path in map_paths.items()}
+    odom = EstimateBuffer.from_trajectory(read_tum(odom_path), source="odometry", frame=ODOM_FRAME)
+    maps = {
+        name: EstimateBuffer.from_trajectory(traj, source=name, frame=name)
+        for name, traj in trajectories.items()
+    }
+    stamps = step_stamps(trajectories, step_hz)
+    if not stamps:
+        raise InputError(
+            "no steps: the map trajectories are empty or do not overlap",
+            source=str(next(iter(map_paths.values()))),
+        )
+    steps = form_steps(
+        stamps, odom=odom, maps=maps, policy=StepPolicy(policy), max_age_ns=params.max_age_ns
+    )
+    run = run_offline(steps, MapSelector(list(maps), params))
+    errors = None
+    if gt_path is not None:
+        truth = EstimateBuffer.from_trajectory(read_tum(gt_path), source="truth", frame="map")
+        errors = step_errors(run, truth, max_age_ns=params.max_age_ns)
+    write_outputs(out, run, errors)
+    console = Console()
+    for table in summary_tables(run, params):
+        console.print(table)
+    if errors is not None:
+        console.print(table_ii_table(errors, "localization error vs ground truth (Table II)"))
+    span = ns_to_seconds(stamps[-1] - stamps[0])
+    console.print(
+        f"{len(stamps)} steps over {span:.1f} s; wrote {out / 'selected.tum'}, {out / 'trace.csv'}"
+    )
