@@ -42,6 +42,7 @@ ENTRY_POINT_GROUP = "robotstack"
 BUILTIN_PLUGIN_MODULES: Mapping[str, str] = {
     "wheel-odometry": "robotstack.localizers.wheel_odometry",
     "visual-sparse-map": "robotstack.localizers.visual.plugin",
+    "zenoh-remote": "robotstack.localizers.zenoh_remote",
 }
 
 

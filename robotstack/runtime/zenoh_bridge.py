@@ -1,0 +1,114 @@
+"""Distributed operation over Eclipse Zenoh (optional extra ``robotstack[zenoh]``).
+
+:class:`ZenohBridge` publishes the stack's data under the key space of :mod:`robotstack.keyspace`
+and accepts velocity setpoints; :class:`RemoteLocalizerPublisher` runs on another machine and
+feeds a localizer's estimates to the robot, where the ``zenoh-remote`` localizer hands them to the
+selector. Sessions are configured explicitly (peer mode, multicast scouting off, listen/connect
+endpoints), so nothing leaves the hosts the user names.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Mapping
+from typing import Any
+
+from robotstack.clock import Clock, StampMapper
+from robotstack.errors import InputError
+from robotstack.estimate import PoseEstimate
+from robotstack.keyspace import decode_setpoint, encode_estimate, encode_json, key
+from robotstack.zenoh_session import open_session
+
+__all__ = ["RemoteLocalizerPublisher", "ZenohBridge", "open_session"]
+
+
+class ZenohBridge:
+    """Publishes poses, selection, odometry, status and diagnostics of robot ``robot``, and keeps
+    the newest velocity setpoint received on ``cmd/setpoint`` (stamp mapped into the stack
+    clock at receipt)."""
+
+    def __init__(self, session: Any, *, robot: str, clock: Clock) -> None:
+        self._session = session
+        self._robot = robot
+        self._clock = clock
+        self._publishers: dict[str, Any] = {}
+        self._lock = threading.Lock()
+        self._mapper = StampMapper()
+        self._setpoint: tuple[int, float, float] | None = None
+        self.rejected_setpoints = 0
+        self._subscriber = session.declare_subscriber(
+            key(robot, "cmd", "setpoint"), self._on_setpoint
+        )
+
+    def _put(self, key_expr: str, payload: bytes) -> None:
+        publisher = self._publishers.get(key_expr)
+        if publisher is None:
+            publisher = self._session.declare_publisher(key_expr)
+            self._publishers[key_expr] = publisher
+        publisher.put(payload)
+
+    def publish_estimate(self, estimate: PoseEstimate) -> None:
+        """A localizer's estimate under ``localizer/<source>/pose``."""
+        self._put(key(self._robot, "localizer", estimate.source, "pose"), encode_estimate(estimate))
+
+    def publish_odometry(self, estimate: PoseEstimate) -> None:
+        """The wheel-odometry estimate under ``odometry``."""
+        self._put(key(self._robot, "odometry"), encode_estimate(estimate))
+
+    def publish_selection(self, stamp_ns: int, record: Mapping[str, Any]) -> None:
+        """One selector step under ``selection``."""
+        self._put(key(self._robot, "selection"), encode_json({"stamp_ns": stamp_ns, **record}))
+
+    def publish_status(self, stamp_ns: int, record: Mapping[str, Any]) -> None:
+        """Drive and safety state under ``status``."""
+        self._put(key(self._robot, "status"), encode_json({"stamp_ns": stamp_ns, **record}))
+
+    def publish_diagnostic(self, stamp_ns: int, text: str, *, fault: bool) -> None:
+        """A state change or fault under ``diagnostics``."""
+        self._put(
+            key(self._robot, "diagnostics"),
+            encode_json(
+                {"stamp_ns": stamp_ns, "level": "fault" if fault else "info", "text": text}
+            ),
+        )
+
+    def _on_setpoint(self, sample: Any) -> None:
+        received = self._clock.now_ns()
+        try:
+            stamp, v, omega = decode_setpoint(sample.payload.to_bytes(), where=str(sample.key_expr))
+        except InputError:
+            self.rejected_setpoints += 1
+            return
+        with self._lock:
+            self._setpoint = (self._mapper.map(stamp, received), v, omega)
+
+    def latest_setpoint(self, now_ns: int, max_age_ns: int) -> tuple[float, float] | None:
+        """The newest setpoint ``(v_mps, omega_radps)`` if it is younger than ``max_age_ns``."""
+        with self._lock:
+            setpoint = self._setpoint
+        if setpoint is None or now_ns - setpoint[0] > max_age_ns:
+            return None
+        return setpoint[1], setpoint[2]
+
+    def close(self) -> None:
+        """Undeclare the subscriber and publishers (the session stays the caller's)."""
+        self._subscriber.undeclare()
+        for publisher in self._publishers.values():
+            publisher.undeclare()
+        self._publishers.clear()
+
+
+class RemoteLocalizerPublisher:
+    """On a remote machine: sends estimates of a localizer to robot ``robot`` under
+    ``remote/<name>/pose``. Stamps stay in the remote clock's domain; the robot maps them."""
+
+    def __init__(self, session: Any, *, robot: str, name: str) -> None:
+        self._publisher = session.declare_publisher(key(robot, "remote", name, "pose"))
+
+    def publish(self, estimate: PoseEstimate) -> None:
+        """Send one estimate."""
+        self._publisher.put(encode_estimate(estimate))
+
+    def close(self) -> None:
+        """Undeclare the publisher."""
+        self._publisher.undeclare()
