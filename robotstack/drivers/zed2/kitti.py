@@ -1,0 +1,254 @@
+"""KITTI-layout stereo image folders: calibration, timestamps, ground-truth poses and a source.
+
+A folder holds ``image_l/`` + ``image_r/`` (or ``image_0/`` + ``image_1/``) of already rectified
+images with equal file names, ``calib.txt`` (3x4 projections ``P0``/``P1`` of the left and right
+eye, labelled ``P0: ...`` or as the first two unlabelled lines), optional ``times.txt`` (one stamp
+per frame, seconds) and optional ``poses.txt`` (one 3x4 ``[R | t]`` per frame: the left camera's
+pose in the first left camera's optical frame, metres).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from robotstack.clock import seconds_to_ns
+from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
+from robotstack.drivers.zed2.rectify import Matrix, Rectifier, rectified_calibration
+from robotstack.errors import InputError
+from robotstack.tum import Trajectory
+
+EYE_DIRS = (("image_l", "image_r"), ("image_0", "image_1"))
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff"}
+#: Frame period assumed when a folder has no times.txt: KITTI's 10 Hz.
+DEFAULT_PERIOD_S = 0.1
+
+
+def _rows_of_numbers(path: Path, count: int) -> list[tuple[str | None, NDArray[np.float64]]]:
+    """Lines of ``count`` numbers, each with an optional ``LABEL:`` prefix."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror}", source=str(path)) from exc
+    except UnicodeDecodeError:
+        raise InputError("not UTF-8 text", source=str(path)) from None
+    rows: list[tuple[str | None, NDArray[np.float64]]] = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        label, sep, rest = line.partition(":")
+        if not sep:
+            label, rest = "", line
+        if not rest.strip():
+            continue
+        parts = rest.split()
+        where = f"{path}:{number}"
+        if len(parts) != count:
+            raise InputError(f"expected {count} numbers, got {len(parts)}", source=where)
+        try:
+            values = np.array([float(p) for p in parts], dtype=np.float64)
+        except ValueError:
+            raise InputError("not a number", source=where, field=label.strip() or None) from None
+        if not np.all(np.isfinite(values)):
+            raise InputError("not finite", source=where, field=label.strip() or None)
+        rows.append((label.strip() or None, values))
+    return rows
+
+
+def read_kitti_projections(path: Path | str) -> tuple[Matrix, Matrix]:
+    """``P0`` and ``P1`` (3x4, px) from a KITTI ``calib.txt``."""
+    path = Path(path)
+    rows = [
+        (label, values)
+        for label, values in _rows_of_numbers(path, 12)
+        if label is None or label.startswith("P")
+    ]
+    labelled = {label: values for label, values in rows if label}
+    if labelled:
+        missing = [key for key in ("P0", "P1") if key not in labelled]
+        if missing:
+            raise InputError("projection missing", source=str(path), field=missing[0])
+        return labelled["P0"].reshape(3, 4), labelled["P1"].reshape(3, 4)
+    if len(rows) < 2:
+        raise InputError(f"expected lines P0 and P1, found {len(rows)} line(s)", source=str(path))
+    return rows[0][1].reshape(3, 4), rows[1][1].reshape(3, 4)
+
+
+class KittiCalibration:
+    """A KITTI ``calib.txt``: the images are already rectified, so rectification is a size check."""
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        self.P0, self.P1 = read_kitti_projections(self.path)
+
+    def rectifier(self, eye_size: tuple[int, int]) -> Rectifier:
+        """A pass-through rectifier carrying the calibration for images of ``eye_size``."""
+        calibration = rectified_calibration(self.P0, self.P1, eye_size, source=str(self.path))
+        return Rectifier(calibration, None)
+
+
+def read_kitti_times(path: Path | str) -> NDArray[np.int64]:
+    """Stamps (ns) from a ``times.txt`` of seconds, one per line, strictly increasing."""
+    path = Path(path)
+    stamps = np.array(
+        [seconds_to_ns(float(values[0])) for _, values in _rows_of_numbers(path, 1)],
+        dtype=np.int64,
+    )
+    if len(stamps) > 1 and np.any(np.diff(stamps) <= 0):
+        line = int(np.argmax(np.diff(stamps) <= 0)) + 2
+        raise InputError("times do not strictly increase", source=f"{path}:{line}")
+    return stamps
+
+
+def _rotation_to_quaternion(rotation: Matrix, where: str) -> tuple[float, float, float, float]:
+    """Hamilton ``(qx, qy, qz, qw)`` of a rotation matrix, via OpenCV's Rodrigues."""
+    if abs(np.linalg.det(rotation) - 1.0) > 1e-3 or not np.allclose(
+        rotation @ rotation.T, np.eye(3), atol=1e-3
+    ):
+        raise InputError("pose rotation is not orthonormal", source=where)
+    rvec, _ = cv2.Rodrigues(rotation)
+    angle = float(np.linalg.norm(rvec))
+    if angle < 1e-12:
+        return 0.0, 0.0, 0.0, 1.0
+    axis = rvec.ravel() / angle
+    s = np.sin(angle / 2.0)
+    return float(axis[0] * s), float(axis[1] * s), float(axis[2] * s), float(np.cos(angle / 2.0))
+
+
+def read_kitti_poses(path: Path | str, stamps_ns: NDArray[np.int64] | None = None) -> Trajectory:
+    """Ground truth from a KITTI ``poses.txt`` as a :class:`Trajectory` of left-camera poses.
+
+    Each line is a row-major 3x4 ``[R | t]``: the pose of the left camera (optical frame: x right,
+    y down, z forward) in the first left camera's optical frame, t in metres. ``stamps_ns`` gives
+    one stamp per pose (from ``times.txt``); without it poses are stamped ``i * 0.1 s``.
+    """
+    path = Path(path)
+    rows = _rows_of_numbers(path, 12)
+    if stamps_ns is None:
+        stamps_ns = np.array(
+            [seconds_to_ns(i * DEFAULT_PERIOD_S) for i in range(len(rows))], dtype=np.int64
+        )
+    if len(stamps_ns) != len(rows):
+        raise InputError(f"{len(rows)} poses for {len(stamps_ns)} stamps", source=str(path))
+    out = np.empty((len(rows), 7), dtype=np.float64)
+    for index, (_, values) in enumerate(rows):
+        pose = values.reshape(3, 4)
+        out[index, :3] = pose[:, 3]
+        out[index, 3:] = _rotation_to_quaternion(pose[:, :3], f"{path}:{index + 1}")
+    return Trajectory(np.asarray(stamps_ns, dtype=np.int64), out)
+
+
+def _eye_dirs(directory: Path) -> tuple[Path, Path]:
+    for left_name, right_name in EYE_DIRS:
+        left, right = directory / left_name, directory / right_name
+        if left.is_dir() and right.is_dir():
+            return left, right
+    raise InputError(
+        "no image folders (expected image_l/ + image_r/ or image_0/ + image_1/)",
+        source=str(directory),
+    )
+
+
+def _images(directory: Path) -> list[str]:
+    return sorted(p.name for p in directory.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+
+
+class KittiSource:
+    """A :class:`~robotstack.drivers.zed2.frames.StereoSource` over a KITTI-layout folder.
+
+    Stamps come from ``times.txt`` (else ``i * 0.1 s``) on the recording's own time base;
+    ``stamp_ns`` and ``original_stamp_ns`` are both that time. ``color`` also loads the left image
+    in colour. ``ground_truth()`` returns ``poses.txt`` as a trajectory, or ``None``.
+    """
+
+    def __init__(self, directory: Path | str, *, color: bool = False) -> None:
+        self.directory = Path(directory)
+        if not self.directory.is_dir():
+            raise InputError("not a directory", source=str(self.directory))
+        self._left_dir, self._right_dir = _eye_dirs(self.directory)
+        self._names = _images(self._left_dir)
+        right_names = _images(self._right_dir)
+        if self._names != right_names:
+            only = sorted(set(self._names) ^ set(right_names))
+            raise InputError(
+                f"left and right images differ ({len(self._names)} vs {len(right_names)}; "
+                f"e.g. {only[0] if only else 'order'})",
+                source=str(self.directory),
+            )
+        if not self._names:
+            raise InputError("no images", source=str(self._left_dir))
+        times = self.directory / "times.txt"
+        if times.is_file():
+            self._stamps_ns = read_kitti_times(times)
+            if len(self._stamps_ns) != len(self._names):
+                raise InputError(
+                    f"{len(self._stamps_ns)} times for {len(self._names)} frames", source=str(times)
+                )
+        else:
+            self._stamps_ns = np.array(
+                [seconds_to_ns(i * DEFAULT_PERIOD_S) for i in range(len(self._names))],
+                dtype=np.int64,
+            )
+        first = self._load(self._left_dir / self._names[0], cv2.IMREAD_GRAYSCALE)
+        calib_path = self.directory / "calib.txt"
+        if not calib_path.is_file():
+            raise InputError("calib.txt missing", source=str(self.directory))
+        self._rectifier = KittiCalibration(calib_path).rectifier((first.shape[1], first.shape[0]))
+        self._color = color
+        self._index = 0
+
+    @property
+    def calibration(self) -> StereoCalibration:
+        """The (already rectified) intrinsics of the folder's images."""
+        return self._rectifier.calibration
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+    @property
+    def stamps_ns(self) -> NDArray[np.int64]:
+        """Frame stamps (ns), one per frame."""
+        return self._stamps_ns.copy()
+
+    @staticmethod
+    def _load(path: Path, flags: int) -> NDArray[np.uint8]:
+        image = cv2.imread(str(path), flags)
+        if image is None:
+            raise InputError("cannot read image", source=str(path))
+        if image.dtype != np.uint8:
+            raise InputError(f"expected 8-bit image, got {image.dtype}", source=str(path))
+        return np.asarray(image, dtype=np.uint8)
+
+    def read(self) -> StereoFrame | None:
+        """The next pair, or ``None`` after the last one."""
+        if self._index >= len(self._names):
+            return None
+        name = self._names[self._index]
+        left = self._load(self._left_dir / name, cv2.IMREAD_GRAYSCALE)
+        right = self._load(self._right_dir / name, cv2.IMREAD_GRAYSCALE)
+        left, right = self._rectifier.rectify(left, right)
+        color = self._load(self._left_dir / name, cv2.IMREAD_COLOR) if self._color else None
+        stamp = int(self._stamps_ns[self._index])
+        frame = StereoFrame(stamp, left, right, self.calibration, self._index, stamp, color)
+        self._index += 1
+        return frame
+
+    def ground_truth(self) -> Trajectory | None:
+        """``poses.txt`` as left-camera poses stamped like the frames, or ``None`` if absent."""
+        return read_kitti_ground_truth(self.directory)
+
+    def close(self) -> None:
+        """Nothing to release; further reads return ``None``."""
+        self._index = len(self._names)
+
+
+def read_kitti_ground_truth(directory: Path | str) -> Trajectory | None:
+    """The ground truth of a KITTI folder (``poses.txt`` stamped from ``times.txt`` when present,
+    else ``i * 0.1 s``), or ``None`` when the folder has no ``poses.txt``."""
+    directory = Path(directory)
+    poses = directory / "poses.txt"
+    if not poses.is_file():
+        return None
+    times = directory / "times.txt"
+    return read_kitti_poses(poses, read_kitti_times(times) if times.is_file() else None)

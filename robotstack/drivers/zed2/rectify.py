@@ -1,0 +1,185 @@
+"""Rectification: raw stereo geometry in, precomputed fixed-point remap tables and the rectified
+:class:`StereoCalibration` out.
+
+Conventions are OpenCV's: ``R``, ``T`` take a point from left-camera to right-camera coordinates
+(``X_right = R @ X_left + T``), so for the right eye at +x of the left ``T[0] = -baseline < 0``,
+and the rectified right projection has ``P2[0, 3] = -fx * baseline < 0``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from robotstack.drivers.zed2.frames import StereoCalibration
+from robotstack.errors import InputError
+
+Image = NDArray[np.uint8]
+Matrix = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class StereoRig:
+    """Raw (unrectified) stereo geometry of one resolution.
+
+    ``eye_size`` is ``(width, height)`` of one eye (px); ``K_*`` 3x3 intrinsics (px); ``D_*``
+    distortion ``k1 k2 p1 p2 k3`` (OpenCV order); ``R`` 3x3 and ``T_m`` (3,) (m) map left-camera
+    to right-camera coordinates. ``source`` names where it came from, for error messages.
+    """
+
+    eye_size: tuple[int, int]
+    K_left: Matrix
+    D_left: Matrix
+    K_right: Matrix
+    D_right: Matrix
+    R: Matrix
+    T_m: Matrix
+    source: str
+
+
+@dataclass(frozen=True)
+class RectifiedProjections:
+    """The per-eye rectification of a rig: rotations ``R1``/``R2`` and 3x4 projections
+    ``P1``/``P2`` (px; ``P2[0, 3]`` in px*m), as ``stereoRectify`` or ROS camera_info give them."""
+
+    K_left: Matrix
+    D_left: Matrix
+    R1: Matrix
+    P1: Matrix
+    K_right: Matrix
+    D_right: Matrix
+    R2: Matrix
+    P2: Matrix
+
+
+def stereo_rectify(rig: StereoRig) -> RectifiedProjections:
+    """``cv2.stereoRectify`` with zero disparity and ``alpha = 0`` (only valid pixels kept)."""
+    R1, R2, P1, P2, *_ = (
+        np.asarray(m, dtype=np.float64)
+        for m in cv2.stereoRectify(
+            rig.K_left,
+            rig.D_left,
+            rig.K_right,
+            rig.D_right,
+            rig.eye_size,
+            rig.R,
+            rig.T_m.reshape(3, 1),
+            flags=cv2.CALIB_ZERO_DISPARITY,
+            alpha=0.0,
+        )[:4]
+    )
+    return RectifiedProjections(rig.K_left, rig.D_left, R1, P1, rig.K_right, rig.D_right, R2, P2)
+
+
+def rectified_calibration(
+    P1: Matrix, P2: Matrix, eye_size: tuple[int, int], *, source: str
+) -> StereoCalibration:
+    """The :class:`StereoCalibration` of a rectified pair from its projections; checks that the
+    pair is horizontal, row-aligned, zero-disparity and has the right eye at +x."""
+    P1 = np.asarray(P1, dtype=np.float64)
+    P2 = np.asarray(P2, dtype=np.float64)
+    if P1.shape != (3, 4) or P2.shape != (3, 4):
+        raise InputError(f"projections must be 3x4, got {P1.shape} {P2.shape}", source=source)
+    fx, fy, cx, cy = P1[0, 0], P1[1, 1], P1[0, 2], P1[1, 2]
+    tolerance = 1e-6 * max(abs(fx), 1.0)
+    for name, a, b in (("fx", fx, P2[0, 0]), ("fy", fy, P2[1, 1]), ("cy", cy, P2[1, 2])):
+        if abs(a - b) > tolerance:
+            raise InputError(f"left and right differ in {name} ({a} vs {b})", source=source)
+    if abs(cx - P2[0, 2]) > tolerance:
+        raise InputError(f"not zero-disparity: cx {cx} vs {P2[0, 2]}", source=source)
+    if abs(P2[1, 3] - P1[1, 3]) > tolerance or abs(P2[2, 3] - P1[2, 3]) > tolerance:
+        raise InputError("not a horizontal rectified pair (P[1:, 3] differ)", source=source)
+    tx = P2[0, 3] - P1[0, 3]
+    if not tx < 0:
+        raise InputError(
+            f"P2[0, 3] - P1[0, 3] = {tx:g} must be -fx*baseline < 0 (right eye at +x); "
+            "the baseline sign is wrong",
+            source=source,
+        )
+    return StereoCalibration(
+        width=int(eye_size[0]),
+        height=int(eye_size[1]),
+        fx=float(fx),
+        fy=float(fy),
+        cx=float(cx),
+        cy=float(cy),
+        baseline_m=float(-tx / fx),
+    )
+
+
+FixedPointMaps = tuple[NDArray[np.int16], NDArray[np.uint16]]
+
+
+def _fixed_point_maps(
+    K: Matrix, D: Matrix, R: Matrix, P: Matrix, eye_size: tuple[int, int]
+) -> FixedPointMaps:
+    map1, map2 = cv2.initUndistortRectifyMap(K, D, R, P[:, :3], eye_size, cv2.CV_16SC2)
+    return np.asarray(map1, dtype=np.int16), np.asarray(map2, dtype=np.uint16)
+
+
+class Rectifier:
+    """Rectifies stereo pairs of one eye size with maps computed once (fixed-point ``CV_16SC2``).
+
+    ``maps`` is ``None`` for pairs that are already rectified (e.g. KITTI); then images pass
+    through after a size check.
+    """
+
+    def __init__(
+        self,
+        calibration: StereoCalibration,
+        maps: tuple[FixedPointMaps, ...] | None,
+    ) -> None:
+        self.calibration = calibration
+        self._maps = maps
+
+    @staticmethod
+    def from_projections(
+        projections: RectifiedProjections, eye_size: tuple[int, int], *, source: str
+    ) -> Rectifier:
+        """Maps for both eyes from their rectifying rotations and projections."""
+        calibration = rectified_calibration(projections.P1, projections.P2, eye_size, source=source)
+        maps = tuple(
+            _fixed_point_maps(K, D, R, P, eye_size)
+            for K, D, R, P in (
+                (projections.K_left, projections.D_left, projections.R1, projections.P1),
+                (projections.K_right, projections.D_right, projections.R2, projections.P2),
+            )
+        )
+        return Rectifier(calibration, maps)
+
+    @staticmethod
+    def from_rig(rig: StereoRig) -> Rectifier:
+        """Rectify a raw rig with :func:`stereo_rectify`."""
+        return Rectifier.from_projections(stereo_rectify(rig), rig.eye_size, source=rig.source)
+
+    @property
+    def eye_size(self) -> tuple[int, int]:
+        """``(width, height)`` of one eye (px)."""
+        return self.calibration.width, self.calibration.height
+
+    def _remap(self, image: Image, eye: int) -> Image:
+        if image.shape[:2] != (self.calibration.height, self.calibration.width):
+            raise InputError(
+                f"image {image.shape[1]}x{image.shape[0]} does not match the calibration "
+                f"{self.calibration.width}x{self.calibration.height}",
+                field=("left", "right")[eye],
+            )
+        if self._maps is None:
+            return image
+        map1, map2 = self._maps[eye]
+        return np.asarray(cv2.remap(image, map1, map2, cv2.INTER_LINEAR), dtype=np.uint8)
+
+    def rectify_left(self, image: Image) -> Image:
+        """The left eye's image (gray or BGR) rectified."""
+        return self._remap(image, 0)
+
+    def rectify_right(self, image: Image) -> Image:
+        """The right eye's image (gray or BGR) rectified."""
+        return self._remap(image, 1)
+
+    def rectify(self, left: Image, right: Image) -> tuple[Image, Image]:
+        """Both eyes rectified."""
+        return self._remap(left, 0), self._remap(right, 1)

@@ -1,0 +1,131 @@
+"""The ZED factory calibration file ``SN<serial>.conf`` (INI).
+
+``[LEFT_CAM_<res>]`` / ``[RIGHT_CAM_<res>]`` for res in 2K, FHD, HD, VGA hold
+``fx fy cx cy k1 k2 p1 p2 k3`` (px, OpenCV distortion order). ``[STEREO]`` holds ``Baseline``
+(mm), ``TY`` and ``TZ`` (mm; newer files without the ``_<res>`` suffix, older ones with it) and
+``CV_<res>``, ``RX_<res>``, ``RZ_<res>`` (rad). The rig maps left-camera to right-camera
+coordinates as OpenCV expects: ``R = Rodrigues([RX, CV, RZ])``, ``T = [-Baseline, TY, TZ]``
+(converted to m).
+"""
+
+from __future__ import annotations
+
+import configparser
+import math
+import re
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from robotstack.drivers.zed2.modes import MODES, Mode, mode_for_eye_size
+from robotstack.drivers.zed2.rectify import Matrix, Rectifier, StereoRig
+from robotstack.errors import InputError
+
+RESOLUTIONS = tuple(mode.calib_key for mode in MODES.values())
+INTRINSIC_KEYS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+_SERIAL = re.compile(r"^SN(\d+)\.conf$", re.IGNORECASE)
+
+
+class ZedFactoryCalibration:
+    """A parsed ``SN<serial>.conf``. Rigs and their rectifiers are built per resolution on first
+    use and kept, so the remap tables of a mode are computed once."""
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        match = _SERIAL.match(self.path.name)
+        self.serial: str | None = match.group(1) if match else None
+        parser = configparser.ConfigParser(interpolation=None, strict=True)
+        try:
+            text = self.path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise InputError(
+                f"cannot read calibration: {exc.strerror}", source=str(self.path)
+            ) from exc
+        except UnicodeDecodeError:
+            raise InputError("calibration is not UTF-8 text", source=str(self.path)) from None
+        try:
+            parser.read_string(text, source=str(self.path))
+        except configparser.Error as exc:
+            raise InputError(
+                f"not a valid INI file: {exc.message}", source=str(self.path)
+            ) from None
+        self._parser = parser
+        self._rectifiers: dict[str, Rectifier] = {}
+
+    def resolutions(self) -> list[str]:
+        """The resolution keys (``2K``, ``FHD``, ``HD``, ``VGA``) with both eye sections present."""
+        return [
+            res
+            for res in RESOLUTIONS
+            if self._parser.has_section(f"LEFT_CAM_{res}")
+            and self._parser.has_section(f"RIGHT_CAM_{res}")
+        ]
+
+    def _value(self, section: str, keys: tuple[str, ...]) -> float:
+        """The first of ``keys`` present in ``section``, as a finite float."""
+        where = f"{self.path} [{section}]"
+        if not self._parser.has_section(section):
+            raise InputError("section missing", source=where, field=keys[0])
+        for key in keys:
+            if self._parser.has_option(section, key):
+                text = self._parser.get(section, key)
+                try:
+                    value = float(text)
+                except ValueError:
+                    raise InputError(f"not a number: {text!r}", source=where, field=key) from None
+                if not math.isfinite(value):
+                    raise InputError(f"not finite: {text!r}", source=where, field=key)
+                return value
+        raise InputError(
+            "key missing" + (f" (also tried {', '.join(keys[1:])})" if len(keys) > 1 else ""),
+            source=where,
+            field=keys[0],
+        )
+
+    def _eye(self, side: str, res: str) -> tuple[Matrix, Matrix]:
+        section = f"{side}_CAM_{res}"
+        fx, fy, cx, cy, k1, k2, p1, p2, k3 = (self._value(section, (k,)) for k in INTRINSIC_KEYS)
+        for name, value in (("fx", fx), ("fy", fy)):
+            if value <= 0:
+                raise InputError(
+                    f"must be positive, got {value}", source=f"{self.path} [{section}]", field=name
+                )
+        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        return K, np.array([k1, k2, p1, p2, k3])
+
+    def rig(self, mode: Mode) -> StereoRig:
+        """The raw stereo rig of ``mode``'s resolution."""
+        res = mode.calib_key
+        K_left, D_left = self._eye("LEFT", res)
+        K_right, D_right = self._eye("RIGHT", res)
+        baseline_mm = self._value("STEREO", ("Baseline",))
+        if baseline_mm <= 0:
+            raise InputError(
+                f"must be positive (mm), got {baseline_mm}",
+                source=f"{self.path} [STEREO]",
+                field="Baseline",
+            )
+        ty_mm = self._value("STEREO", (f"TY_{res}", "TY"))
+        tz_mm = self._value("STEREO", (f"TZ_{res}", "TZ"))
+        rotation = np.array(
+            [self._value("STEREO", (f"{axis}_{res}",)) for axis in ("RX", "CV", "RZ")]
+        )
+        R = np.asarray(cv2.Rodrigues(rotation)[0], dtype=np.float64)
+        T_m = np.array([-baseline_mm, ty_mm, tz_mm]) / 1000.0
+        return StereoRig(
+            mode.eye_size, K_left, D_left, K_right, D_right, R, T_m, f"{self.path} ({res})"
+        )
+
+    def rectifier(self, eye_size: tuple[int, int]) -> Rectifier:
+        """The rectifier for one eye of ``eye_size`` ``(width, height)``, computed once."""
+        mode = mode_for_eye_size(*eye_size)
+        if mode is None:
+            raise InputError(
+                f"no ZED mode has a {eye_size[0]}x{eye_size[1]} eye image", source=str(self.path)
+            )
+        rectifier = self._rectifiers.get(mode.calib_key)
+        if rectifier is None:
+            rectifier = Rectifier.from_rig(self.rig(mode))
+            self._rectifiers[mode.calib_key] = rectifier
+        return rectifier
