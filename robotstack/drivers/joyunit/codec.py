@@ -129,6 +129,8 @@ class ProfileCodec:
             raw = message.decode(bytes(msg.data), decode_choices=False, scaling=True)
         except (cantools.database.DecodeError, ValueError) as exc:
             raise MalformedFrameError(f"cannot decode: {exc}", source=message.name) from exc
+        if not isinstance(raw, dict):
+            raise MalformedFrameError("multiplexed or container frame", source=message.name)
         values: dict[str, float] = {}
         for signal in message.signals:
             value = raw.get(signal.name)

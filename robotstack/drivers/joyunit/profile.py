@@ -18,6 +18,8 @@ from typing import Any
 
 import cantools
 import cantools.database
+from can.typechecking import CanFilter
+from cantools.errors import Error as CantoolsError
 
 from robotstack.config import ConfigView, load_toml
 from robotstack.errors import ConfigError
@@ -213,9 +215,9 @@ class Profile:
         """Whether ``frame_id`` is a 29-bit ID in this profile."""
         return bool(self.database.get_message_by_frame_id(frame_id).is_extended_frame)
 
-    def can_filters(self, ids: tuple[int, ...]) -> list[dict[str, Any]]:
+    def can_filters(self, ids: tuple[int, ...]) -> list[CanFilter]:
         """python-can receive filters (exact match) for ``ids``, for kernel-side filtering."""
-        filters: list[dict[str, Any]] = []
+        filters: list[CanFilter] = []
         for frame_id in ids:
             extended = self.is_extended(frame_id)
             mask = 0x1FFFFFFF if extended else 0x7FF
@@ -309,7 +311,7 @@ def _load_dbc(dbc_path: Path, meta: ConfigView) -> cantools.database.Database:
         raise meta.error("dbc", f"DBC file not found: {dbc_path}")
     try:
         database = cantools.database.load_file(str(dbc_path), database_format="dbc", strict=True)
-    except (cantools.database.UnsupportedDatabaseFormatError, cantools.database.Error) as exc:
+    except CantoolsError as exc:
         raise ConfigError(f"cannot parse DBC: {exc}", source=str(dbc_path)) from exc
     except ValueError as exc:  # cantools reports overlapping signals etc. as ValueError
         raise ConfigError(f"invalid DBC: {exc}", source=str(dbc_path)) from exc
@@ -527,14 +529,13 @@ def _parse_geometry(view: ConfigView) -> Geometry:
             "gear_ratio",
         }
     )
-    multiplier = {"min": 0.5, "max": 1.5}
     counts = view.get_int("counts_per_rev", min=1) if "counts_per_rev" in view.data else None
     return Geometry(
         wheel_radius_m=view.get_float("wheel_radius_m", positive=True, max=2.0),
         track_width_m=view.get_float("track_width_m", positive=True, max=5.0),
-        left_radius_multiplier=view.get_float("left_radius_multiplier", 1.0, **multiplier),
-        right_radius_multiplier=view.get_float("right_radius_multiplier", 1.0, **multiplier),
-        track_multiplier=view.get_float("track_multiplier", 1.0, **multiplier),
+        left_radius_multiplier=view.get_float("left_radius_multiplier", 1.0, min=0.5, max=1.5),
+        right_radius_multiplier=view.get_float("right_radius_multiplier", 1.0, min=0.5, max=1.5),
+        track_multiplier=view.get_float("track_multiplier", 1.0, min=0.5, max=1.5),
         counts_per_rev=counts,
         gear_ratio=view.get_float("gear_ratio", 1.0, positive=True),
     )

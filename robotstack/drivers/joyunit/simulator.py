@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import can
 import numpy as np
@@ -177,19 +177,17 @@ class JoyUnitSimulator:
         malformed_fraction: float | None = None,
     ) -> SimFaults:
         """Change the injected faults (None keeps a value); returns the faults now active."""
-        changes = {
-            k: v
-            for k, v in {
-                "fault_code": fault_code,
-                "estop": estop,
-                "silent": silent,
-                "drop_fraction": drop_fraction,
-                "delay_s": delay_s,
-                "malformed_fraction": malformed_fraction,
-            }.items()
-            if v is not None
-        }
-        self.faults = replace(self.faults, **changes)
+        old = self.faults
+        self.faults = SimFaults(
+            fault_code=old.fault_code if fault_code is None else fault_code,
+            estop=old.estop if estop is None else estop,
+            silent=old.silent if silent is None else silent,
+            drop_fraction=old.drop_fraction if drop_fraction is None else drop_fraction,
+            delay_s=old.delay_s if delay_s is None else delay_s,
+            malformed_fraction=(
+                old.malformed_fraction if malformed_fraction is None else malformed_fraction
+            ),
+        )
         return self.faults
 
     def clear_faults(self) -> None:

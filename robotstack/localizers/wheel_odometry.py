@@ -1,0 +1,141 @@
+"""The built-in ``wheel-odometry`` localizer: odom→base_link from Joy Unit wheel feedback.
+
+Configuration (all optional)::
+
+    [[localizer]]
+    plugin = "wheel-odometry"
+    name = "wheel-odometry"
+    profile = "joyunit-x"            # built-in profile name or path (geometry, limits)
+    left_radius_multiplier = 1.0     # calibration overrides of the profile's multipliers
+    right_radius_multiplier = 1.0
+    track_multiplier = 1.0
+
+The ``wheel_odometry`` input is one :class:`~robotstack.drivers.joyunit.feedback.WheelFeedback`
+or a sequence of them (everything since the last update, oldest first).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+from robotstack.drivers.joyunit.feedback import WheelFeedback
+from robotstack.drivers.joyunit.odometry import WheelOdometry
+from robotstack.drivers.joyunit.profile import DEFAULT_PROFILE, load_profile
+from robotstack.errors import ConfigError, InputError
+from robotstack.estimate import ODOM_FRAME, PoseEstimate, Status
+from robotstack.geometry import Pose2D
+from robotstack.localizers.contract import (
+    WHEEL_ODOMETRY,
+    Localizer,
+    LocalizerContext,
+    LocalizerKind,
+    LocalizerSpec,
+    RegisterLocalizer,
+)
+from robotstack.localizers.hookspecs import hookimpl
+
+PLUGIN_NAME = "wheel-odometry"
+_OPTIONS = frozenset(
+    {"profile", "left_radius_multiplier", "right_radius_multiplier", "track_multiplier"}
+)
+
+
+class WheelOdometryLocalizer:
+    """Integrates wheel feedback into poses in frame ``odom`` (see the module docstring)."""
+
+    def __init__(self, name: str, odometry: WheelOdometry) -> None:
+        self._name = name
+        self._odometry = odometry
+
+    @property
+    def name(self) -> str:
+        return self._name
+
+    @property
+    def frame(self) -> str:
+        return ODOM_FRAME
+
+    @property
+    def odometry(self) -> WheelOdometry:
+        """The integrator (counters of rejected samples, distance)."""
+        return self._odometry
+
+    def update(self, stamp_ns: int, inputs: Mapping[str, object]) -> PoseEstimate:
+        """Integrate the new feedback; the estimate is that of the newest sample."""
+        samples = _samples(inputs.get(WHEEL_ODOMETRY))
+        for sample in samples:
+            self._odometry.update(sample)
+        estimate = self._odometry.estimate
+        if estimate is None:
+            return PoseEstimate(
+                stamp_ns, self._name, ODOM_FRAME, Status.INITIALIZING, error="no wheel feedback yet"
+            )
+        return PoseEstimate(
+            estimate.stamp_ns, self._name, ODOM_FRAME, estimate.status, pose=estimate.pose
+        )
+
+    def reset(self, initial_pose: Pose2D | None = None) -> None:
+        self._odometry.reset(initial_pose)
+
+
+def _samples(value: object) -> list[WheelFeedback]:
+    if value is None:
+        return []
+    if isinstance(value, WheelFeedback):
+        return [value]
+    if isinstance(value, Sequence) and all(isinstance(v, WheelFeedback) for v in value):
+        return list(value)
+    raise InputError(
+        f"expected WheelFeedback or a sequence of them, got {type(value).__name__}",
+        field=WHEEL_ODOMETRY,
+    )
+
+
+def _multiplier(spec: LocalizerSpec, key: str) -> float | None:
+    value = spec.options.get(key)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float) or not 0.5 <= value <= 1.5:
+        raise ConfigError(
+            f"must be a number in [0.5, 1.5], got {value!r}", source=spec.source, field=key
+        )
+    return float(value)
+
+
+def create_wheel_odometry(spec: LocalizerSpec, context: LocalizerContext) -> Localizer:
+    """Factory of the ``wheel-odometry`` plugin."""
+    unknown = sorted(set(spec.options) - _OPTIONS)
+    if unknown:
+        raise ConfigError(
+            f"unknown option (known: {', '.join(sorted(_OPTIONS))})",
+            source=spec.source,
+            field=unknown[0],
+        )
+    profile_option = spec.options.get("profile", DEFAULT_PROFILE)
+    if not isinstance(profile_option, str):
+        raise ConfigError("must be a profile name or path", source=spec.source, field="profile")
+    if "/" in profile_option or profile_option.endswith(".toml"):
+        profile = load_profile(spec.path_option("profile"))
+    else:
+        profile = load_profile(profile_option)
+    profile = profile.with_calibration(
+        left_radius_multiplier=_multiplier(spec, "left_radius_multiplier"),
+        right_radius_multiplier=_multiplier(spec, "right_radius_multiplier"),
+        track_multiplier=_multiplier(spec, "track_multiplier"),
+    )
+    odometry = WheelOdometry(
+        profile.geometry, max_wheel_speed_m_s=profile.limits.max_wheel_speed_m_s, source=spec.name
+    )
+    return WheelOdometryLocalizer(spec.name, odometry)
+
+
+@hookimpl
+def robotstack_register_localizers(register: RegisterLocalizer) -> None:
+    """Register the built-in ``wheel-odometry`` localizer."""
+    register(
+        PLUGIN_NAME,
+        create_wheel_odometry,
+        kind=LocalizerKind.INTEROCEPTIVE,
+        inputs=(WHEEL_ODOMETRY,),
+        description="wheel odometry from Joy Unit encoder or wheel-speed feedback (frame odom)",
+    )
