@@ -75,16 +75,19 @@ def match_rows(
         return RowCheck(empty, empty)
     pts_left = np.array([kp_left[m.queryIdx].pt for m in good], dtype=np.float32)
     guess = np.array([kp_right[m.trainIdx].pt for m in good], dtype=np.float32)
-    lk = {"winSize": (15, 15), "maxLevel": 1}
-    pts_right, status, _ = cv2.calcOpticalFlowPyrLK(
-        left, right, pts_left, guess.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk
+    flags = cv2.OPTFLOW_USE_INITIAL_FLOW
+    found, status, _ = cv2.calcOpticalFlowPyrLK(
+        left, right, pts_left, guess.copy(), winSize=(15, 15), maxLevel=1, flags=flags
     )
+    pts_right = np.asarray(found, dtype=np.float32)
     back, status_back, _ = cv2.calcOpticalFlowPyrLK(
-        right, left, pts_right, pts_left.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk
+        right, left, pts_right, pts_left.copy(), winSize=(15, 15), maxLevel=1, flags=flags
     )
     fb_error = np.linalg.norm(back - pts_left, axis=1)
     near_orb = np.linalg.norm(pts_right - guess, axis=1) < 2.0
-    keep = (status.ravel() == 1) & (status_back.ravel() == 1) & (fb_error < fb_max_px) & near_orb
+    keep = (
+        (np.ravel(status) == 1) & (np.ravel(status_back) == 1) & (fb_error < fb_max_px) & near_orb
+    )
     return RowCheck(pts_left[keep], pts_right[keep].astype(np.float32))
 
 

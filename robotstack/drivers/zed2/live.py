@@ -1,0 +1,95 @@
+"""The live camera as a :class:`~robotstack.drivers.zed2.frames.StereoSource`."""
+
+from __future__ import annotations
+
+from robotstack.clock import Clock, ns_to_seconds, seconds_to_ns
+from robotstack.drivers.zed2.capture import CaptureError, CaptureLoop, CaptureThread, RawFrame
+from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
+from robotstack.drivers.zed2.pipeline import RectifierFor, StereoDecoder
+
+
+class LiveStereoSource:
+    """Rectified frames from a :class:`CaptureLoop`.
+
+    ``read`` returns only frames newer than the last one returned; while the camera fails it
+    keeps waiting (the loop re-opens with back-off in the background) and raises
+    :class:`CaptureError` once no frame has arrived for ``give_up_after_s`` (s, on ``clock``).
+    Callers that catch it may read again: the loop keeps retrying until :meth:`close`.
+    With ``threaded=False`` nothing runs in the background: ``read`` steps the loop itself
+    without waiting (for tests, whose fake captures move a manual clock).
+    """
+
+    def __init__(
+        self,
+        loop: CaptureLoop,
+        rectifier_for: RectifierFor,
+        *,
+        clock: Clock,
+        color: bool = False,
+        give_up_after_s: float = 5.0,
+        poll_s: float = 0.05,
+        threaded: bool = True,
+    ) -> None:
+        self.loop = loop
+        settings = loop.settings
+        rectifier = rectifier_for((settings.width // 2, settings.height))
+        self._decoder = StereoDecoder(settings.width, settings.height, rectifier, color=color)
+        self._clock = clock
+        self._give_up_after_ns = seconds_to_ns(give_up_after_s)
+        self._poll_s = poll_s
+        self._started_ns = clock.now_ns()
+        self._thread: CaptureThread | None = None
+        if threaded:
+            self._thread = CaptureThread(loop)
+            self._thread.start()
+
+    @property
+    def calibration(self) -> StereoCalibration:
+        """Rectified intrinsics of the mode being captured."""
+        return self._decoder.rectifier.calibration
+
+    def _frame(self, raw: RawFrame) -> StereoFrame:
+        pair = self._decoder(raw.buffer)
+        return StereoFrame(
+            stamp_ns=raw.stamp_ns,
+            left=pair.left,
+            right=pair.right,
+            calibration=self.calibration,
+            sequence=raw.sequence,
+            original_stamp_ns=raw.original_stamp_ns,
+            color_left=pair.color_left,
+        )
+
+    def _check_alive(self) -> None:
+        status = self.loop.status
+        last_ns = max(status.last_frame_ns or self._started_ns, self._started_ns)
+        silent_ns = self._clock.now_ns() - last_ns
+        if silent_ns > self._give_up_after_ns:
+            reason = status.last_error or "no frames"
+            raise CaptureError(
+                f"no frame for {ns_to_seconds(silent_ns):.1f} s ({reason}; "
+                f"{status.failures} failures, retrying)"
+            )
+
+    def read(self) -> StereoFrame | None:
+        """The next new frame; ``None`` once closed. Raises :class:`CaptureError` on a
+        persistent failure."""
+        while True:
+            raw = self.loop.take()
+            if raw is not None:
+                return self._frame(raw)
+            if self.loop.closed:
+                return None
+            self._check_alive()
+            if self._thread is None:
+                self.loop.step()
+                continue
+            raw = self.loop.wait_frame(self._poll_s)
+            if raw is not None:
+                return self._frame(raw)
+
+    def close(self) -> None:
+        """Stop capturing and release the device. Safe to call twice."""
+        if self._thread is not None:
+            self._thread.stop()
+        self.loop.close()

@@ -1,0 +1,209 @@
+"""Side-by-side recordings: a lossless video of raw (unrectified) frames plus a stamp sidecar.
+
+``run.mkv`` holds the frames (FFV1, grayscale unless colour was asked for); ``run.stamps.csv``
+holds one line per frame, ``sequence,stamp_ns,original_stamp_ns`` (stack clock ns, the camera's
+own clock ns or empty). The calibration may sit beside them as ``run.calib.<ext>``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from robotstack.clock import seconds_to_ns
+from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
+from robotstack.drivers.zed2.pipeline import RectifierFor, StereoDecoder
+from robotstack.errors import InputError
+
+SIDECAR_COLUMNS = ("sequence", "stamp_ns", "original_stamp_ns")
+RECORD_FOURCC = "FFV1"
+
+
+def sidecar_path(video: Path) -> Path:
+    """``run.mkv`` -> ``run.stamps.csv``."""
+    return video.with_name(video.stem + ".stamps.csv")
+
+
+def calibration_sibling(video: Path) -> Path | None:
+    """An existing ``run.calib.*`` beside ``run.mkv``, or ``None``."""
+    matches = sorted(video.parent.glob(video.stem + ".calib.*"))
+    return matches[0] if matches else None
+
+
+@dataclass(frozen=True, slots=True)
+class StampRow:
+    """One sidecar line."""
+
+    sequence: int
+    stamp_ns: int
+    original_stamp_ns: int | None
+
+
+def read_sidecar(path: Path) -> list[StampRow]:
+    """Parse a stamp sidecar; :class:`InputError` naming file, line and column on bad input."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror}", source=str(path)) from exc
+    except UnicodeDecodeError:
+        raise InputError("not UTF-8 text", source=str(path)) from None
+    reader = csv.reader(io.StringIO(text))
+    header = next(reader, None)
+    if header is None or tuple(h.strip() for h in header) != SIDECAR_COLUMNS:
+        raise InputError(f"header must be {','.join(SIDECAR_COLUMNS)}", source=f"{path}:1")
+    rows: list[StampRow] = []
+    for line, fields in enumerate(reader, start=2):
+        if not fields:
+            continue
+        where = f"{path}:{line}"
+        if len(fields) != 3:
+            raise InputError(f"expected 3 columns, got {len(fields)}", source=where)
+        values: list[int | None] = []
+        for name, text_value in zip(SIDECAR_COLUMNS, fields, strict=True):
+            stripped = text_value.strip()
+            if not stripped and name == "original_stamp_ns":
+                values.append(None)
+                continue
+            try:
+                values.append(int(stripped))
+            except ValueError:
+                raise InputError(
+                    f"not an integer: {stripped!r}", source=where, field=name
+                ) from None
+        sequence, stamp, original = values
+        assert sequence is not None and stamp is not None
+        if rows and (sequence <= rows[-1].sequence or stamp <= rows[-1].stamp_ns):
+            raise InputError("sequence and stamp must strictly increase", source=where)
+        rows.append(StampRow(sequence, stamp, original))
+    return rows
+
+
+class Recorder:
+    """Writes raw side-by-side frames (gray (H, W) or BGR (H, W, 3) uint8) and the sidecar.
+
+    The sidecar is flushed per frame, so an interrupted recording stays readable up to the last
+    written frame.
+    """
+
+    def __init__(
+        self, path: Path | str, frame_size: tuple[int, int], fps: float, *, color: bool = False
+    ) -> None:
+        self.path = Path(path)
+        self.frame_size = frame_size
+        self.color = color
+        self._writer = cv2.VideoWriter(
+            str(self.path), cv2.VideoWriter.fourcc(*RECORD_FOURCC), fps, frame_size, color
+        )
+        if not self._writer.isOpened():
+            raise InputError(
+                f"OpenCV cannot write {RECORD_FOURCC} video here (use .mkv or .avi)",
+                source=str(self.path),
+            )
+        self._sidecar = sidecar_path(self.path).open("w", encoding="utf-8", newline="")
+        self._csv = csv.writer(self._sidecar)
+        self._csv.writerow(SIDECAR_COLUMNS)
+        self.frames = 0
+
+    def write(
+        self,
+        image: NDArray[np.uint8],
+        *,
+        sequence: int,
+        stamp_ns: int,
+        original_stamp_ns: int | None,
+    ) -> None:
+        """Append one frame and its stamps."""
+        expected = (self.frame_size[1], self.frame_size[0]) + ((3,) if self.color else ())
+        if image.shape != expected or image.dtype != np.uint8:
+            raise InputError(
+                f"frame {image.dtype} {image.shape} does not match the recording {expected}",
+                source=str(self.path),
+            )
+        self._writer.write(image)
+        self._csv.writerow(
+            (sequence, stamp_ns, "" if original_stamp_ns is None else original_stamp_ns)
+        )
+        self._sidecar.flush()
+        self.frames += 1
+
+    def close(self) -> None:
+        """Finish the video and the sidecar. Safe to call twice."""
+        self._writer.release()
+        if not self._sidecar.closed:
+            self._sidecar.close()
+
+
+class VideoFileSource:
+    """A :class:`~robotstack.drivers.zed2.frames.StereoSource` over a side-by-side video.
+
+    Frames go through the same decode-split-rectify path as the live camera. Stamps come from
+    the sidecar when present (``stamp_ns`` as recorded on the stack clock of the recording);
+    without one from the container's frame times (``CAP_PROP_POS_MSEC``), with
+    ``original_stamp_ns`` ``None``. ``rectifier_for`` gets the eye size the file shows, so the
+    mode (and calibration section) follows from the frame size.
+    """
+
+    def __init__(
+        self, path: Path | str, rectifier_for: RectifierFor, *, color: bool = False
+    ) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise InputError("video file not found", source=str(self.path))
+        self._capture = cv2.VideoCapture(str(self.path))
+        if not self._capture.isOpened():
+            raise InputError("OpenCV cannot open this video", source=str(self.path))
+        width = int(self._capture.get(cv2.CAP_PROP_FRAME_WIDTH))
+        height = int(self._capture.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        if width <= 0 or height <= 0 or width % 2:
+            raise InputError(f"frame size {width}x{height} is not side-by-side", source=str(path))
+        self._decoder = StereoDecoder(
+            width, height, rectifier_for((width // 2, height)), color=color
+        )
+        sidecar = sidecar_path(self.path)
+        self._stamps = read_sidecar(sidecar) if sidecar.is_file() else None
+        self._sidecar = sidecar
+        self._index = 0
+        self._closed = False
+
+    @property
+    def calibration(self) -> StereoCalibration:
+        """Rectified intrinsics of the file's frames."""
+        return self._decoder.rectifier.calibration
+
+    def read(self) -> StereoFrame | None:
+        """The next frame, or ``None`` at the end of the file."""
+        if self._closed:
+            return None
+        if not self._capture.grab():
+            return None
+        pos_msec = self._capture.get(cv2.CAP_PROP_POS_MSEC)
+        ok, buffer = self._capture.retrieve()
+        if not ok or buffer is None:
+            raise InputError("cannot decode frame", source=f"{self.path} frame {self._index}")
+        if self._stamps is not None:
+            if self._index >= len(self._stamps):
+                raise InputError(
+                    f"no stamp for frame {self._index} ({len(self._stamps)} lines)",
+                    source=str(self._sidecar),
+                )
+            row = self._stamps[self._index]
+            sequence, stamp_ns, original_ns = row.sequence, row.stamp_ns, row.original_stamp_ns
+        else:
+            sequence, stamp_ns, original_ns = self._index, seconds_to_ns(pos_msec / 1000), None
+        pair = self._decoder(np.asarray(buffer, dtype=np.uint8))
+        self._index += 1
+        return StereoFrame(
+            stamp_ns, pair.left, pair.right, self.calibration, sequence, original_ns,
+            pair.color_left,
+        )  # fmt: skip
+
+    def close(self) -> None:
+        """Release the file. Safe to call twice."""
+        self._closed = True
+        self._capture.release()
