@@ -127,14 +127,22 @@ class MapSelector:
         whose source differs from its key, stamps after the step, or stamps that run back.
         """
         self._check_stamp(stamp_ns, map_estimates)
+        # Classify every input before any state changes, so a rejected step changes nothing.
+        estimates = [map_estimates.get(name) for name in self.map_names]
+        classified = [
+            self._classify(estimate, stamp_ns, self._last_seen[i], name, name)
+            for i, (name, estimate) in enumerate(zip(self.map_names, estimates, strict=True))
+        ]
+        odom_state, _ = self._classify(
+            odom_estimate, stamp_ns, self._odom_last_seen, "odometry", None
+        )
+
         n = len(self.map_names)
         slot = self._step % self.params.window
-        states: list[InputState] = []
+        states = [state for state, _ in classified]
         events: list[list[str]] = [[] for _ in range(n)]
         poses = np.zeros((n, 3))
-        for i, name in enumerate(self.map_names):
-            estimate = map_estimates.get(name)
-            state, detail = self._classify(estimate, stamp_ns, self._last_seen[i], name, name)
+        for i, (estimate, (state, detail)) in enumerate(zip(estimates, classified, strict=True)):
             if estimate is not None:
                 self._last_seen[i] = estimate.stamp_ns
             if state is InputState.OK:
@@ -143,13 +151,9 @@ class MapSelector:
             elif self._valid[i]:
                 self._valid[i] = False
                 events[i].append(detail)
-            states.append(state)
         present = np.array([s is InputState.OK for s in states], dtype=bool)
         self._maps.push(slot, present, poses)
 
-        odom_state, _ = self._classify(
-            odom_estimate, stamp_ns, self._odom_last_seen, "odometry", None
-        )
         if odom_estimate is not None:
             self._odom_last_seen = odom_estimate.stamp_ns
         odom_pose = np.zeros((1, 3))

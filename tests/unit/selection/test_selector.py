@@ -1,0 +1,256 @@
+"""Behaviour of the selector: equations, Algorithms 1 and 2, and the decided open cases."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from selection_helpers import Driver, map_estimate, odom_estimate, path_pose, stamp
+
+from robotstack.errors import InputError
+from robotstack.estimate import PoseEstimate, Status
+from robotstack.geometry import Pose2D
+from robotstack.selection import InputState, MapSelector, SelectionStatus, SelectorParams
+
+W = 10
+PARAMS = SelectorParams(window=W, alpha=0.2, e_th_m=0.2, max_age_s=0.15)
+NAMES = ("a", "b", "c")
+#: A pure translation: the error stays 0.94 m everywhere (a rotation would have a fixed point).
+JUMP = Pose2D(0.8, -0.5, 0.0)
+
+
+def offset(k: int, error: Pose2D) -> Pose2D:
+    """The true pose at step ``k`` seen through a rigid map-frame error."""
+    return error @ path_pose(k)
+
+
+def test_warm_up_then_all_agreeing_maps_stay_valid() -> None:
+    driver = Driver(NAMES, PARAMS)
+    results = driver.run(5 * W)
+    for result in results[:W]:
+        assert result.status is SelectionStatus.WARMING_UP
+        assert result.pose is None and not result.ok
+    for result in results[W:]:
+        assert result.status is SelectionStatus.SELECTED
+        assert result.trace.valid == NAMES
+        assert result.selected in NAMES
+        assert result.pose == path_pose(result.trace.step)
+    assert all(m.v is not None and m.v < 1e-9 for m in results[-1].trace.maps.values())
+
+
+def test_indicators_follow_equations_1_to_4() -> None:
+    # Map "a" moves 0.2 m and turns 0.05 rad per step; odometry 0.1 m and 0.03 rad.
+    fast = Pose2D(0.2, 0.0, 0.05)
+    selector = MapSelector(["a"], SelectorParams(window=3, alpha=0.25, e_th_m=0.2))
+    result = None
+    for k in range(5):
+        result = selector.step(
+            stamp(k),
+            {"a": map_estimate("a", k, path_pose(k, fast))},
+            odom_estimate(k, path_pose(k)),
+        )
+    assert result is not None
+    trace = result.trace.maps["a"]
+    assert trace.v_d == pytest.approx(0.1, abs=1e-12)
+    assert trace.v_theta == pytest.approx(0.02, abs=1e-12)
+    assert trace.v == pytest.approx(0.25 * 0.1 + 0.75 * 0.02, abs=1e-12)
+
+
+def test_yaw_difference_is_wrapped_before_the_absolute_value() -> None:
+    # The map turns 0.1 rad per step across +-pi; its per-step |dyaw| is 0.1, not ~2 pi.
+    turning = Pose2D(0.1, 0.0, 0.1)
+    start = Pose2D(0.0, 0.0, math.pi - 0.15)
+    selector = MapSelector(["a"], SelectorParams(window=4))
+    result = None
+    for k in range(6):
+        result = selector.step(
+            stamp(k),
+            {"a": map_estimate("a", k, start @ path_pose(k, turning))},
+            odom_estimate(k, path_pose(k, turning)),
+        )
+    assert result is not None
+    assert result.trace.maps["a"].v_theta == pytest.approx(0.0, abs=1e-9)
+
+
+def test_jump_leaves_at_the_step_it_appears_trap_stays_out_and_comes_back() -> None:
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    jump_step = driver.k
+    for _ in range(4 * W):
+        result = driver.step({"b": offset(driver.k, JUMP)})
+        assert result.selected != "b"
+        assert "b" not in result.trace.valid
+    at_jump = driver.results[jump_step].trace.maps["b"]
+    assert at_jump.event is not None and at_jump.event.startswith("alg1:")
+    assert driver.results[jump_step - 1].trace.maps["b"].valid
+    # The trap: once the jump has left the window, b's v is back at the level of the right maps
+    # while its absolute pose is still wrong; it must stay excluded.
+    trapped = driver.results[-1].trace.maps
+    assert trapped["b"].v is not None and trapped["a"].v is not None
+    assert abs(trapped["b"].v - trapped["a"].v) < 1e-9
+    assert not trapped["b"].valid
+    back = driver.step()
+    assert back.trace.maps["b"].valid
+    assert back.trace.maps["b"].event is not None
+    assert back.trace.maps["b"].event.startswith("alg2:")
+    assert back.selected != "b"  # its window still holds the jump back
+
+
+def test_readmission_needs_agreement_with_every_valid_map() -> None:
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    driver.step({"c": offset(driver.k, JUMP)})
+    assert "c" not in driver.selector.valid
+
+    # b sits 0.15 m from a (both valid); c 0.1 m from a but 0.25 m from b: stays out.
+    def shifted(k: int, dx: float) -> Pose2D:
+        return Pose2D(path_pose(k).x + dx, path_pose(k).y, path_pose(k).yaw)
+
+    # b sits 0.15 m from a (both valid); c 0.1 m from a but 0.25 m from b: c stays out.
+    for _ in range(3):
+        result = driver.step({"b": shifted(driver.k, 0.15), "c": shifted(driver.k, -0.1)})
+        assert result.trace.valid == ("a", "b")
+    result = driver.step({"b": shifted(driver.k, 0.15), "c": shifted(driver.k, 0.05)})
+    assert result.trace.valid == ("a", "b", "c")
+    assert result.trace.maps["c"].event == "alg2: within e_th of every valid map (max e=0.100 m)"
+
+
+def test_lost_map_is_excluded_its_pose_ignored_and_its_window_restarts() -> None:
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    far = Pose2D(50.0, 50.0, 0.0)
+    lost = PoseEstimate(stamp(driver.k), "b", "b", Status.LOST, far, error="no features")
+    result = driver.step({"b": lost})
+    trace = result.trace.maps["b"]
+    assert trace.input is InputState.LOST and not trace.valid
+    assert trace.event == "lost: no features"
+    assert result.trace.valid == ("a", "c")  # its far pose caused no alg1 exclusion
+    for _ in range(3):
+        driver.step({"b": PoseEstimate.lost(stamp(driver.k), "b", "b")})
+    fills = []
+    for _ in range(W):
+        result = driver.step()
+        fills.append(result.trace.maps["b"].window_fill)
+        assert "b" not in result.trace.valid  # not readmitted before its window is full again
+    assert fills == list(range(W))
+    result = driver.step()
+    assert result.trace.maps["b"].window_fill == W
+    assert "b" in result.trace.valid
+
+
+def test_stale_and_absent_maps_count_as_missing() -> None:
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    k = driver.k
+    late = PoseEstimate(stamp(k) - 90_000_000, "a", "a", Status.OK, path_pose(k))
+    frozen = map_estimate("b", k, path_pose(k))
+    assert driver.step({"a": late, "b": frozen}).trace.maps["a"].valid
+    # b's localizer stops producing: the same estimate is 0.1 s old (fine), then 0.2 s (stale).
+    assert driver.step({"b": frozen}).trace.maps["b"].valid
+    result = driver.step({"b": frozen, "c": None})
+    maps = result.trace.maps
+    assert maps["a"].input is InputState.OK and maps["a"].valid
+    assert maps["b"].input is InputState.STALE and not maps["b"].valid
+    assert maps["b"].event is not None and maps["b"].event.startswith("stale: pose 0.200 s old")
+    assert maps["c"].input is InputState.ABSENT and not maps["c"].valid
+    assert result.selected == "a"
+
+
+def test_initializing_map_counts_as_missing() -> None:
+    driver = Driver(NAMES, PARAMS)
+    k = driver.k
+    result = driver.step({"a": map_estimate("a", k, None, Status.INITIALIZING)})
+    assert result.trace.maps["a"].input is InputState.INITIALIZING
+    assert result.trace.valid == ("b", "c")
+
+
+def test_selected_map_lost_hands_over_at_the_same_step() -> None:
+    driver = Driver(NAMES, PARAMS)
+    results = driver.run(2 * W)
+    selected = results[-1].selected
+    assert selected is not None
+    result = driver.step({selected: PoseEstimate.lost(stamp(driver.k), selected, selected)})
+    assert result.ok and result.selected not in (None, selected)
+
+
+def test_empty_valid_set_is_no_valid_map_until_reset() -> None:
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    result = driver.step(dict.fromkeys(NAMES))
+    assert result.status is SelectionStatus.NO_VALID_MAP
+    assert result.pose is None and result.selected is None and not result.ok
+    # The maps come back and agree, but nobody is readmitted against an empty valid set.
+    for result in driver.run(3 * W):
+        assert result.status is SelectionStatus.NO_VALID_MAP
+        assert result.trace.valid == ()
+    driver.selector.reset()
+    assert driver.selector.valid == NAMES
+    results = driver.run(W + 1)
+    assert [r.status for r in results[:W]] == [SelectionStatus.WARMING_UP] * W
+    assert results[W].status is SelectionStatus.SELECTED
+
+
+def test_missing_odometry_stops_and_restarts_the_warm_up() -> None:
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    driver.step({"c": offset(driver.k, JUMP)})
+    result = driver.step(odom=None)
+    assert result.status is SelectionStatus.NO_ODOMETRY and result.pose is None
+    assert result.trace.odom_input is InputState.ABSENT
+    stale = odom_estimate(driver.k - 2, path_pose(driver.k - 2))  # 0.2 s old, stamps still ascend
+    assert driver.step(odom=stale).trace.odom_input is InputState.STALE
+    results = [driver.step({"c": offset(driver.k, JUMP)}) for _ in range(W + 1)]
+    assert [r.status for r in results[:W]] == [SelectionStatus.WARMING_UP] * W
+    assert results[W].status is SelectionStatus.SELECTED
+    assert all(r.trace.valid == ("a", "b") for r in results)  # c stays excluded throughout
+
+
+def test_tie_keeps_the_current_map_else_configuration_order() -> None:
+    names = ("a", "b")
+    driver = Driver(names, PARAMS)
+    # a wobbles by 5 cm (agrees within e_th) during the warm-up: b has the lower v.
+    for _ in range(W + 1):
+        k = driver.k
+        wobble = Pose2D(0.05 * (k % 2), 0.0, 0.0)
+        result = driver.step({"a": wobble @ path_pose(k)})
+    assert result.selected == "b"
+    assert result.trace.valid == names
+    results = driver.run(2 * W)
+    last = results[-1].trace.maps
+    assert last["a"].v == last["b"].v  # exactly tied: the same deltas fill both windows
+    assert all(r.selected == "b" for r in results)
+    # Without a current pick (fresh selector), a tie goes to configuration order.
+    fresh = Driver(names, PARAMS)
+    assert fresh.run(W + 1)[-1].selected == "a"
+
+
+@pytest.mark.parametrize(
+    ("names", "message"),
+    [((), "at least one map"), (("a", "a"), "listed twice"), (("a", ""), "non-empty")],
+)
+def test_bad_map_lists(names: tuple[str, ...], message: str) -> None:
+    with pytest.raises(InputError, match=message):
+        MapSelector(names, PARAMS)
+
+
+def test_bad_step_inputs_are_rejected_by_name() -> None:
+    driver = Driver(NAMES, PARAMS)
+    driver.run(3)
+    selector = driver.selector
+    k = driver.k
+    odom = odom_estimate(k, path_pose(k))
+    with pytest.raises(InputError, match="unknown map") as info:
+        selector.step(stamp(k), {"zz": map_estimate("zz", k, path_pose(k))}, odom)
+    assert info.value.field == "zz"
+    with pytest.raises(InputError, match="given as map 'a'"):
+        selector.step(stamp(k), {"a": map_estimate("b", k, path_pose(k))}, odom)
+    with pytest.raises(InputError, match="does not increase"):
+        selector.step(stamp(k - 1), {}, odom)
+    with pytest.raises(InputError, match="lies after the step"):
+        selector.step(stamp(k), {"a": map_estimate("a", k + 1, path_pose(k))}, odom)
+    with pytest.raises(InputError, match="runs back"):
+        selector.step(stamp(k), {"a": map_estimate("a", k - 2, path_pose(k))}, odom)
+    with pytest.raises(InputError, match="non-finite"):
+        Pose2D(math.nan, 0.0, 0.0)
+    # Rejected steps leave the state untouched: the next good step goes on normally.
+    assert driver.step().trace.step == k
