@@ -1,0 +1,450 @@
+"""Localization mode in a visual sparse map: tracking only, the map is never changed.
+
+Per frame (ORB-SLAM2's localization mode):
+
+1. predict the camera pose with a constant-velocity motion model (scaled by the frame interval);
+2. project the points of the local map (keyframes that saw the last frame's matches and their
+   covisible neighbours) that pass the visibility tests, match them on the keypoint grid in a wide
+   window, estimate the pose by PnP RANSAC (``cv2.solvePnPRansac``) and refine it
+   (``cv2.solvePnPRefineLM``);
+3. project the local map again with that pose in a narrow window for more matches, and refine
+   with outlier rejection (χ² test on the reprojection error scaled by the keypoint's octave);
+4. accept the pose when the inliers reach ``min_inliers``, their RMS reprojection error is small
+   and the pose stays within ``max_jump_m``/``max_jump_rad`` of the prediction; otherwise
+   relocalize: retrieve keyframes from the place index, PnP RANSAC on each candidate's matches,
+   the same refinement, and accept only a solution with ``reloc_min_inliers`` inliers that no
+   other candidate contradicts (an ambiguous place is LOST, not a guess).
+
+Output: map→base_link :class:`PoseEstimate` (``T_map_base = T_map_cam @ inv(T_base_cam)``, the
+map's camera mount), planar (x, y, yaw of base_link), ``quality`` = inlier count. The full 3D pose
+of the last OK frame is :attr:`VisualLocalizer.T_map_base`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from robotstack.errors import ConfigError
+from robotstack.estimate import PoseEstimate, Status
+from robotstack.geometry import Pose2D
+from robotstack.localizers.visual.geometry3d import (
+    invert_pose,
+    matrix_to_rotvec,
+    rotation_angle,
+    rotvec_to_matrix,
+    yaw_pose,
+)
+from robotstack.localizers.visual.matching import (
+    KeypointGrid,
+    match_by_projection,
+    visible_points,
+)
+from robotstack.localizers.visual.model import StereoFeatures, VisualMap
+from robotstack.localizers.visual.place import PlaceIndex, point_keyframe_matrix
+
+#: Name of the derived input this localizer consumes.
+STEREO_FEATURES = "stereo_features"
+
+
+@dataclass(frozen=True)
+class LocalizerConfig:
+    """Tuning of the visual localizer (pixels are full-resolution, scaled by the octave).
+
+    - ``min_inliers``: inliers needed to report OK while tracking.
+    - ``reloc_min_inliers``: inliers needed to accept a relocalization (stricter).
+    - ``max_rms``: RMS reprojection error of the inliers, in units of their octave's pixel
+      size (``scale_factor ** octave`` px), above which the pose is refused.
+    - ``wide_radius_px``/``narrow_radius_px``: search windows of the two projection passes.
+    - ``ransac_px``: RANSAC inlier threshold.
+    - ``max_jump_m``/``max_jump_rad``: largest disagreement between a tracked pose and the
+      motion-model prediction.
+    - ``local_keyframes``: keyframes (by shared matches) whose points form the local map.
+    - ``reloc_candidates``: keyframes tried when relocalizing.
+    - ``n_levels``: ORB pyramid levels of the map's features.
+    """
+
+    min_inliers: int = 30
+    reloc_min_inliers: int = 50
+    max_rms: float = 1.5
+    wide_radius_px: float = 15.0
+    narrow_radius_px: float = 4.0
+    ransac_px: float = 4.0
+    max_jump_m: float = 1.0
+    max_jump_rad: float = 0.35
+    local_keyframes: int = 15
+    reloc_candidates: int = 5
+    n_levels: int = 8
+
+    @staticmethod
+    def from_options(options: Mapping[str, Any], *, source: str) -> LocalizerConfig:
+        """Build from a ``[[localizer]]`` table (unknown keys are refused)."""
+        known = {f.name: f.type for f in fields(LocalizerConfig)}
+        values: dict[str, Any] = {}
+        for key, value in options.items():
+            if key not in known:
+                raise ConfigError(
+                    f"unknown option (known: map, {', '.join(sorted(known))})",
+                    source=source,
+                    field=key,
+                )
+            want_int = known[key] in ("int", int)
+            ok = isinstance(value, int) if want_int else isinstance(value, int | float)
+            if not ok or isinstance(value, bool):
+                kind = "an integer" if want_int else "a number"
+                raise ConfigError(f"must be {kind}, got {value!r}", source=source, field=key)
+            values[key] = value
+        config = LocalizerConfig(**values)
+        for f in fields(config):
+            if getattr(config, f.name) <= 0:
+                raise ConfigError("must be positive", source=source, field=f.name)
+        return config
+
+
+@dataclass(frozen=True)
+class _Solution:
+    T_cam_map: NDArray[np.float64]
+    inliers: int
+    rms: float
+    points: NDArray[np.intp]
+
+
+class VisualLocalizer:
+    """Localization-only tracking in one :class:`VisualMap` (one instance per map).
+
+    ``name`` is the instance name, ``frame`` the map id of the estimates. ``stage_timer``, when
+    given (e.g. ``time.perf_counter_ns`` in a benchmark), times the stages into :attr:`stage_ns`;
+    the localizer itself reads no clock.
+    """
+
+    def __init__(
+        self,
+        visual_map: VisualMap,
+        *,
+        name: str,
+        frame: str | None = None,
+        config: LocalizerConfig | None = None,
+        stage_timer: Callable[[], int] | None = None,
+    ) -> None:
+        self.map = visual_map
+        self.config = config or LocalizerConfig()
+        self._name = name
+        self._frame = frame or name
+        self._timer = stage_timer
+        self.stage_ns: dict[str, int] = {}
+        m = visual_map
+        self._K = m.calibration.K
+        self._point_keyframes = point_keyframe_matrix(m)
+        csc = self._point_keyframes.tocsc()
+        self._kf_points = [
+            csc.indices[csc.indptr[k] : csc.indptr[k + 1]] for k in range(m.n_keyframes)
+        ]
+        self._neighbours = _neighbour_lists(m)
+        self._place = PlaceIndex(m, point_keyframes=self._point_keyframes)
+        self._T_base_cam = m.T_base_cam
+        self._T_cam_base = invert_pose(m.T_base_cam)
+        self.reset()
+
+    @property
+    def name(self) -> str:
+        """Instance name."""
+        return self._name
+
+    @property
+    def frame(self) -> str:
+        """The map id: parent frame of the estimates."""
+        return self._frame
+
+    @property
+    def T_map_base(self) -> NDArray[np.float64] | None:
+        """4x4 map→base_link pose of the last OK frame (``None`` while lost)."""
+        return self._T_map_base
+
+    def reset(self, initial_pose: Pose2D | None = None) -> None:
+        """Forget the tracking state; ``initial_pose`` (map frame, base_link) seeds the search."""
+        self._T_cam_map: NDArray[np.float64] | None = None
+        self._velocity: NDArray[np.float64] | None = None
+        self._last_stamp_ns: int | None = None
+        self._last_dt_ns: int | None = None
+        self._local_kfs: NDArray[np.intp] = np.zeros(0, np.intp)
+        self._T_map_base: NDArray[np.float64] | None = None
+        self.stage_ns = {}
+        if initial_pose is not None and self.map.n_keyframes:
+            line = self.map.reference_line
+            nearest = int(
+                np.argmin(np.hypot(line[:, 0] - initial_pose.x, line[:, 1] - initial_pose.y))
+            )
+            T_map_base = yaw_pose(
+                initial_pose.x, initial_pose.y, initial_pose.yaw, float(line[nearest, 2])
+            )
+            self._T_cam_map = invert_pose(T_map_base @ self._T_base_cam)
+            self._local_kfs = np.array([nearest], dtype=np.intp)
+
+    def _tick(self) -> int:
+        return self._timer() if self._timer is not None else 0
+
+    def _tock(self, stage: str, start: int) -> None:
+        if self._timer is not None:
+            self.stage_ns[stage] = self.stage_ns.get(stage, 0) + self._timer() - start
+
+    def update(self, stamp_ns: int, inputs: Mapping[str, object]) -> PoseEstimate:
+        """Localize one frame's features (``inputs["stereo_features"]``)."""
+        features = inputs.get(STEREO_FEATURES)
+        if not isinstance(features, StereoFeatures):
+            return PoseEstimate.lost(stamp_ns, self._name, self._frame, "no stereo features")
+        mismatch = self._calibration_mismatch(features)
+        if mismatch:
+            return PoseEstimate.lost(stamp_ns, self._name, self._frame, mismatch)
+        grid = KeypointGrid(features.keypoints_px, features.octaves, features.calibration)
+        solution: _Solution | None = None
+        error = "no map points matched"
+        if self._T_cam_map is not None:
+            predicted = self._predict(stamp_ns)
+            solution = self._track(features, grid, predicted)
+            if solution is None:
+                error = "tracking failed"
+            elif not self._close(solution.T_cam_map, predicted):
+                solution, error = None, "pose jumped away from the motion model"
+        if solution is None:
+            start = self._tick()
+            solution, reloc_error = self._relocalize(features, grid)
+            self._tock("relocalization", start)
+            if solution is None:
+                error = f"{error}; relocalization: {reloc_error}"
+                self._lose(stamp_ns)
+                return PoseEstimate.lost(stamp_ns, self._name, self._frame, error)
+        self._accept(stamp_ns, solution)
+        T_map_base = invert_pose(solution.T_cam_map) @ self._T_cam_base
+        self._T_map_base = T_map_base
+        yaw = math.atan2(T_map_base[1, 0], T_map_base[0, 0])
+        return PoseEstimate(
+            stamp_ns,
+            self._name,
+            self._frame,
+            Status.OK,
+            pose=Pose2D(float(T_map_base[0, 3]), float(T_map_base[1, 3]), yaw),
+            quality=float(solution.inliers),
+        )
+
+    def _calibration_mismatch(self, features: StereoFeatures) -> str | None:
+        a, b = features.calibration, self.map.calibration
+        if (a.width, a.height) != (b.width, b.height) or not math.isclose(a.fx, b.fx, rel_tol=0.01):
+            return (
+                f"frame calibration ({a.width}x{a.height}, fx {a.fx:.1f}) differs from the "
+                f"map's ({b.width}x{b.height}, fx {b.fx:.1f})"
+            )
+        return None
+
+    def _predict(self, stamp_ns: int) -> NDArray[np.float64]:
+        assert self._T_cam_map is not None
+        if self._velocity is None or self._last_stamp_ns is None or not self._last_dt_ns:
+            return self._T_cam_map
+        ratio = min(max((stamp_ns - self._last_stamp_ns) / self._last_dt_ns, 0.0), 3.0)
+        step = np.eye(4)
+        step[:3, :3] = rotvec_to_matrix(matrix_to_rotvec(self._velocity[:3, :3]) * ratio)
+        step[:3, 3] = self._velocity[:3, 3] * ratio
+        return step @ self._T_cam_map
+
+    def _close(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
+        delta = a @ invert_pose(b)
+        moved = float(np.linalg.norm(invert_pose(a)[:3, 3] - invert_pose(b)[:3, 3]))
+        return moved <= self.config.max_jump_m and (
+            rotation_angle(delta[:3, :3]) <= self.config.max_jump_rad
+        )
+
+    def _accept(self, stamp_ns: int, solution: _Solution) -> None:
+        if self._T_cam_map is not None and self._last_stamp_ns is not None:
+            self._velocity = solution.T_cam_map @ invert_pose(self._T_cam_map)
+            self._last_dt_ns = stamp_ns - self._last_stamp_ns
+        else:
+            self._velocity = None
+        self._T_cam_map = solution.T_cam_map
+        self._last_stamp_ns = stamp_ns
+        self._local_kfs = self._keyframes_seeing(solution.points)
+
+    def _lose(self, stamp_ns: int) -> None:
+        self._T_cam_map = None
+        self._velocity = None
+        self._last_stamp_ns = stamp_ns
+        self._T_map_base = None
+
+    def _keyframes_seeing(self, points: NDArray[np.intp]) -> NDArray[np.intp]:
+        """Keyframes that observe the most of ``points``, best first."""
+        if len(points) == 0:
+            return np.zeros(0, np.intp)
+        counts = np.asarray(self._point_keyframes[points].sum(axis=0)).ravel()
+        order = np.argsort(-counts, kind="stable")[: self.config.local_keyframes]
+        return order[counts[order] > 0].astype(np.intp)
+
+    def _local_points(self, keyframes: NDArray[np.intp]) -> NDArray[np.intp]:
+        """Points of the given keyframes and of the best keyframe's covisible neighbours."""
+        if len(keyframes) == 0:
+            return np.zeros(0, np.intp)
+        chosen = set(keyframes.tolist())
+        chosen.update(self._neighbours[int(keyframes[0])][:10].tolist())
+        return np.unique(np.concatenate([self._kf_points[k] for k in chosen])).astype(np.intp)
+
+    def _project_and_match(
+        self,
+        features: StereoFeatures,
+        grid: KeypointGrid,
+        T_cam_map: NDArray[np.float64],
+        local: NDArray[np.intp],
+        radius_px: float,
+    ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """Map points (ids) and keypoints (rows) matched by projection with ``T_cam_map``."""
+        m = self.map
+        vis = visible_points(
+            T_cam_map,
+            m.pt_xyz[local],
+            normals_map=m.pt_normal[local],
+            min_distance_m=m.pt_min_dist_m[local],
+            max_distance_m=m.pt_max_dist_m[local],
+            calibration=features.calibration,
+            scale_factor=m.scale_factor,
+            n_levels=self.config.n_levels,
+        )
+        matches = match_by_projection(
+            features,
+            grid,
+            vis.uv_px,
+            m.pt_desc[local[vis.index]],
+            radius_px=radius_px * np.power(m.scale_factor, vis.octave, dtype=np.float64),
+            predicted_octave=vis.octave,
+            right_u_px=vis.right_u_px,
+        )
+        return local[vis.index[matches.rows]], matches.keypoints
+
+    def _track(
+        self, features: StereoFeatures, grid: KeypointGrid, predicted: NDArray[np.float64]
+    ) -> _Solution | None:
+        local = self._local_points(self._local_kfs)
+        start = self._tick()
+        points, keypoints = self._project_and_match(
+            features, grid, predicted, local, self.config.wide_radius_px
+        )
+        self._tock("projection_match", start)
+        start = self._tick()
+        pose = self._ransac(features, points, keypoints)
+        self._tock("pnp", start)
+        if pose is None:
+            return None
+        return self._refine_with_local_map(features, grid, pose, self._keyframes_seeing(points))
+
+    def _ransac(
+        self, features: StereoFeatures, points: NDArray[np.intp], keypoints: NDArray[np.intp]
+    ) -> NDArray[np.float64] | None:
+        """PnP RANSAC then LM refinement on the inliers; ``None`` below 15 inliers."""
+        if len(points) < 15:
+            return None
+        obj = self.map.pt_xyz[points].astype(np.float64)
+        img = features.keypoints_px[keypoints].astype(np.float64)
+        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
+            obj,
+            img,
+            self._K,
+            None,
+            iterationsCount=200,
+            reprojectionError=self.config.ransac_px,
+            confidence=0.999,
+            flags=cv2.SOLVEPNP_EPNP,
+        )
+        if not ok or inliers is None or len(inliers) < 15:
+            return None
+        idx = inliers.ravel()
+        rvec, tvec = cv2.solvePnPRefineLM(obj[idx], img[idx], self._K, None, rvec, tvec)
+        pose = np.eye(4)
+        pose[:3, :3] = rotvec_to_matrix(np.asarray(rvec, dtype=np.float64))
+        pose[:3, 3] = np.asarray(tvec, dtype=np.float64).ravel()
+        return pose
+
+    def _refine_with_local_map(
+        self,
+        features: StereoFeatures,
+        grid: KeypointGrid,
+        pose: NDArray[np.float64],
+        keyframes: NDArray[np.intp],
+    ) -> _Solution | None:
+        """Narrow projection search around ``pose``, then robust refinement (χ² 5.991 on the
+        octave-scaled reprojection error, three rounds)."""
+        local = self._local_points(keyframes)
+        start = self._tick()
+        points, keypoints = self._project_and_match(
+            features, grid, pose, local, self.config.narrow_radius_px
+        )
+        self._tock("projection_match", start)
+        if len(points) < self.config.min_inliers:
+            return None
+        start = self._tick()
+        obj = self.map.pt_xyz[points].astype(np.float64)
+        img = features.keypoints_px[keypoints].astype(np.float64)
+        sigma2 = (self.map.scale_factor ** features.octaves[keypoints].astype(np.float64)) ** 2
+        rvec: Any = matrix_to_rotvec(pose[:3, :3]).reshape(3, 1)
+        tvec: Any = pose[:3, 3].reshape(3, 1).copy()
+        inlier = np.ones(len(points), dtype=bool)
+        err2 = np.zeros(len(points))
+        for _ in range(3):
+            if inlier.sum() < 6:
+                break
+            rvec, tvec = cv2.solvePnPRefineLM(obj[inlier], img[inlier], self._K, None, rvec, tvec)
+            projected = np.asarray(
+                cv2.projectPoints(obj, rvec, tvec, self._K, None)[0], dtype=np.float64
+            ).reshape(-1, 2)
+            err2 = np.sum((projected - img) ** 2, axis=1)
+            inlier = err2 < 5.991 * sigma2
+        self._tock("pnp", start)
+        n_in = int(inlier.sum())
+        if n_in < self.config.min_inliers:
+            return None
+        rms = float(np.sqrt(np.mean(err2[inlier] / sigma2[inlier])))
+        if rms > self.config.max_rms:
+            return None
+        result = np.eye(4)
+        result[:3, :3] = rotvec_to_matrix(np.asarray(rvec, dtype=np.float64))
+        result[:3, 3] = np.asarray(tvec, dtype=np.float64).ravel()
+        return _Solution(result, n_in, rms, points[inlier])
+
+    def _relocalize(
+        self, features: StereoFeatures, grid: KeypointGrid
+    ) -> tuple[_Solution | None, str]:
+        candidates = self._place.candidates(
+            features.descriptors, max_candidates=self.config.reloc_candidates
+        )
+        if not candidates:
+            return None, "no keyframe recognised"
+        solutions: list[_Solution] = []
+        for candidate in candidates:
+            pose = self._ransac(features, candidate.points, candidate.keypoints)
+            if pose is None:
+                continue
+            keyframes = np.r_[candidate.keyframe, self._keyframes_seeing(candidate.points)]
+            solution = self._refine_with_local_map(features, grid, pose, keyframes.astype(np.intp))
+            if solution is not None and solution.inliers >= self.config.reloc_min_inliers:
+                solutions.append(solution)
+        if not solutions:
+            return None, f"no candidate reached {self.config.reloc_min_inliers} inliers"
+        solutions.sort(key=lambda s: -s.inliers)
+        best = solutions[0]
+        for other in solutions[1:]:
+            if other.inliers >= 0.8 * best.inliers and not self._close(
+                other.T_cam_map, best.T_cam_map
+            ):
+                return None, "ambiguous place: candidates disagree"
+        return best, ""
+
+
+def _neighbour_lists(visual_map: VisualMap) -> list[NDArray[np.intp]]:
+    """Covisible keyframes of every keyframe, most shared points first."""
+    cov = visual_map.covisibility
+    result: list[NDArray[np.intp]] = []
+    for k in range(visual_map.n_keyframes):
+        rows = cov[(cov[:, 0] == k) | (cov[:, 1] == k)]
+        other = np.where(rows[:, 0] == k, rows[:, 1], rows[:, 0])
+        result.append(other[np.argsort(-rows[:, 2], kind="stable")].astype(np.intp))
+    return result
