@@ -34,6 +34,8 @@ from robotstack.selection.params import SelectorParams
 #: Source schemes whose target is a file or folder (resolved against the config's folder).
 FILE_SOURCE_SCHEMES = frozenset({"video", "kitti", "dataset"})
 CAN_INTERFACES = frozenset({"socketcan", "virtual"})
+#: The interoceptive localizer whose drive profile must be ``can.profile``.
+ODOMETRY_PLUGIN = "wheel-odometry"
 #: Limits a robot file may tighten (never loosen) relative to the drive profile.
 TIGHTENABLE_LIMITS = frozenset(
     {
@@ -70,8 +72,8 @@ class CanConfig:
     - ``channel``: ``can0``, ``vcan0``, or a virtual channel name.
     - ``bitrate``: bit/s when the interface sets it (SocketCAN takes it from ``ip link``), or None.
     - ``simulator``: run the Joy Unit simulator peer on the bus (``virtual`` interface only).
-    - ``left_radius_multiplier``, ``right_radius_multiplier``, ``track_multiplier``: odometry
-      calibration (``[can.calibration]``), None keeps the profile's.
+
+    Odometry calibration multipliers are options of the ``wheel-odometry`` ``[[localizer]]``.
     """
 
     profile: str
@@ -79,9 +81,6 @@ class CanConfig:
     channel: str
     bitrate: int | None = None
     simulator: bool = False
-    left_radius_multiplier: float | None = None
-    right_radius_multiplier: float | None = None
-    track_multiplier: float | None = None
 
 
 @dataclass(frozen=True)
@@ -244,18 +243,18 @@ def parse_robot_config(root: ConfigView, *, base_dir: Path) -> RobotConfig:
     root.check_known(_TOP_KEYS)
     robot = root.table("robot")
     robot.check_known({"name"})
-    localizers = _parse_localizers(root, base_dir)
-    follower_view = root.table("follower")
+    can = _parse_can(root.table("can"), base_dir)
+    localizers = _parse_localizers(root, base_dir, can.profile)
     return RobotConfig(
         name=robot.get_str("name"),
         source=root.source,
         base_dir=base_dir,
-        can=_parse_can(root.table("can"), base_dir),
+        can=can,
         camera=_parse_camera(root.table("camera", required=True), base_dir),
         localizers=localizers,
         selector=SelectorParams.from_config(root.table("selector")),
         route=_parse_route(root.table("route"), localizers, base_dir),
-        follower=_parse_follower(follower_view),
+        follower=_parse_follower(root.table("follower")),
         control=_parse_control(root.table("control")),
         limits=_parse_limits(root.table("limits")),
     )
@@ -266,13 +265,19 @@ def _resolve(base_dir: Path, text: str) -> Path:
     return path if path.is_absolute() else base_dir / path
 
 
+def _profile_ref(base_dir: Path, text: str) -> str:
+    """A built-in profile name as is; a profile path (with a '/' or a .toml suffix) resolved."""
+    if "/" in text or text.endswith(".toml"):
+        return str(_resolve(base_dir, text))
+    return text
+
+
 def _parse_can(view: ConfigView, base_dir: Path) -> CanConfig:
-    view.check_known({"profile", "interface", "channel", "bitrate", "simulator", "calibration"})
+    view.check_known({"profile", "interface", "channel", "bitrate", "simulator"})
     profile = view.get_str("profile")
     if not profile:
         raise view.error("profile", "must not be empty")
-    if "/" in profile or profile.endswith(".toml"):
-        profile = str(_resolve(base_dir, profile))
+    profile = _profile_ref(base_dir, profile)
     interface = view.get_str("interface")
     if interface not in CAN_INTERFACES:
         known = ", ".join(sorted(CAN_INTERFACES))
@@ -287,20 +292,8 @@ def _parse_can(view: ConfigView, base_dir: Path) -> CanConfig:
             "simulator",
             "the drive simulator runs only on the 'virtual' interface, never a real bus",
         )
-    calibration = view.table("calibration")
-    keys = ("left_radius_multiplier", "right_radius_multiplier", "track_multiplier")
-    calibration.check_known(set(keys))
-    multipliers = {
-        key: calibration.get_float(key, positive=True, max=2.0) if key in calibration.data else None
-        for key in keys
-    }
     return CanConfig(
-        profile=profile,
-        interface=interface,
-        channel=channel,
-        bitrate=bitrate,
-        simulator=simulator,
-        **multipliers,
+        profile=profile, interface=interface, channel=channel, bitrate=bitrate, simulator=simulator
     )
 
 
@@ -325,7 +318,11 @@ def _parse_camera(view: ConfigView, base_dir: Path) -> CameraConfig:
     return CameraConfig(source=text, mount=mount)
 
 
-def _parse_localizers(root: ConfigView, base_dir: Path) -> tuple[LocalizerSpec, ...]:
+def _parse_localizers(
+    root: ConfigView, base_dir: Path, can_profile: str
+) -> tuple[LocalizerSpec, ...]:
+    """The ``[[localizer]]`` specs. A ``wheel-odometry`` entry takes ``can.profile`` as its
+    ``profile`` unless it names the same one itself: the drive has one geometry."""
     views = root.tables("localizer")
     if not views:
         raise root.error("localizer", "at least one [[localizer]] entry is needed")
@@ -342,6 +339,11 @@ def _parse_localizers(root: ConfigView, base_dir: Path) -> tuple[LocalizerSpec, 
         seen.add(name)
         plugin = view.get_str("plugin")
         options = {k: v for k, v in view.data.items() if k not in ("name", "plugin")}
+        if plugin == ODOMETRY_PLUGIN:
+            given = options.setdefault("profile", can_profile)
+            if not isinstance(given, str) or _profile_ref(base_dir, given) != can_profile:
+                raise view.error("profile", f"{given!r} differs from can.profile {can_profile!r}")
+            options["profile"] = can_profile
         specs.append(
             LocalizerSpec(
                 name=name,

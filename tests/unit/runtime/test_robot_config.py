@@ -119,6 +119,30 @@ def test_camera_mount_builds_the_optical_extrinsic(tmp_path: Path) -> None:
     assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3))
 
 
+def test_wheel_odometry_takes_the_drive_profile(tmp_path: Path) -> None:
+    text = MINIMAL + '[can]\nprofile = "joyunit-x-wheelspeed"\n'
+    config = load_robot_config(write(tmp_path, text), environ={})
+    assert config.localizers[0].options["profile"] == "joyunit-x-wheelspeed"
+    mismatch = (
+        MINIMAL.replace(
+            'name = "wheel-odometry"\n', 'name = "wheel-odometry"\nprofile = "joyunit-x"\n', 1
+        )
+        + '[can]\nprofile = "joyunit-x-wheelspeed"\n'
+    )
+    with pytest.raises(ConfigError, match=r"localizer\[0\]\.profile: 'joyunit-x' differs"):
+        load_robot_config(write(tmp_path, mismatch), environ={})
+    (tmp_path / "drive.toml").write_text("")
+    as_path = (
+        MINIMAL.replace(
+            'name = "wheel-odometry"\n', 'name = "wheel-odometry"\nprofile = "./drive.toml"\n', 1
+        )
+        + '[can]\nprofile = "drive.toml"\n'
+    )
+    config = load_robot_config(write(tmp_path, as_path), environ={})
+    assert config.can.profile == str(tmp_path / "drive.toml")
+    assert config.localizers[0].options["profile"] == str(tmp_path / "drive.toml")
+
+
 def test_route_file_and_start_index(tmp_path: Path) -> None:
     config = load_robot_config(
         write(tmp_path, MINIMAL + '[route]\nfile = "route.csv"\nstart_index = 3\n'), environ={}
@@ -165,9 +189,10 @@ def test_limits_may_only_tighten_the_profile(tmp_path: Path) -> None:
         ("[selector]\nalpha = 2.0\n", r"selector\.alpha: must be within \[0, 1\]"),
         ('[can]\ninterface = "pcan"\n', r"can\.interface: unknown interface 'pcan'"),
         ("[can]\nsimulator = true\n", r"can\.simulator: the drive simulator runs only"),
+        ("[can.calibration]\ntrack_multiplier = 1.0\n", r"can\.calibration: unknown key"),
         (
-            "[can.calibration]\ntrack_multiplier = 0\n",
-            r"can\.calibration\.track_multiplier: must be > 0",
+            '[[localizer]]\nplugin = "wheel-odometry"\nname = "odo2"\nprofile = 3\n',
+            r"localizer\[2\]\.profile: 3 differs from can\.profile",
         ),
         ("[control]\nrate_hz = 0.5\n", r"control\.rate_hz: must be >= 1"),
         (
