@@ -118,9 +118,10 @@ class _Solution:
 class VisualLocalizer:
     """Localization-only tracking in one :class:`VisualMap` (one instance per map).
 
-    ``name`` is the instance name, ``frame`` the map id of the estimates. ``stage_timer``, when
-    given (e.g. ``time.perf_counter_ns`` in a benchmark), times the stages into :attr:`stage_ns`;
-    the localizer itself reads no clock.
+    ``name`` is the instance name, ``frame`` the map id of the estimates. ``camera_mount``
+    (``T_base_cam`` of the robot running it) defaults to the mount stored in the map.
+    ``stage_timer``, when given (e.g. ``time.perf_counter_ns`` in a benchmark), times the stages
+    into :attr:`stage_ns`; the localizer itself reads no clock.
     """
 
     def __init__(
@@ -130,6 +131,7 @@ class VisualLocalizer:
         name: str,
         frame: str | None = None,
         config: LocalizerConfig | None = None,
+        camera_mount: NDArray[np.float64] | None = None,
         stage_timer: Callable[[], int] | None = None,
     ) -> None:
         self.map = visual_map
@@ -147,8 +149,8 @@ class VisualLocalizer:
         ]
         self._neighbours = _neighbour_lists(m)
         self._place = PlaceIndex(m, point_keyframes=self._point_keyframes)
-        self._T_base_cam = m.T_base_cam
-        self._T_cam_base = invert_pose(m.T_base_cam)
+        self._T_base_cam = m.T_base_cam if camera_mount is None else camera_mount
+        self._T_cam_base = invert_pose(self._T_base_cam)
         self.reset()
 
     @property
