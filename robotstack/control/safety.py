@@ -76,6 +76,11 @@ class SafetySupervisor:
         return self._latched
 
     @property
+    def latched_reason(self) -> str | None:
+        """Why the drive is held stopped, None when no fault is latched."""
+        return None if self._latched is None else self._latched.reason
+
+    @property
     def shutting_down(self) -> bool:
         """True once :meth:`shutdown` was called."""
         return self._shutdown_reason is not None

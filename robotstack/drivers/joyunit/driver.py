@@ -55,6 +55,8 @@ class Supervisor(Protocol):
 
     @property
     def shutting_down(self) -> bool: ...
+    @property
+    def latched_reason(self) -> str | None: ...
 
     def setpoint(self, v_m_s: float, omega_rad_s: float, stamp_ns: int) -> None: ...
     def feedback(self, stamp_ns: int) -> None: ...
@@ -267,6 +269,11 @@ class JoyUnitDriver:
     def set_velocity(self, v_m_s: float, omega_rad_s: float) -> None:
         """A fresh setpoint (m/s, rad/s) for the next cycles, stamped now."""
         self.supervisor.setpoint(v_m_s, omega_rad_s, self.clock.now_ns())
+
+    @property
+    def fault(self) -> str | None:
+        """The latched fault that holds the drive stopped, None when there is none."""
+        return self.supervisor.latched_reason
 
     def reset(self) -> str | None:
         """Clear a latched fault (None) or say why not."""

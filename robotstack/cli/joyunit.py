@@ -1,0 +1,423 @@
+"""``robotstack joyunit``: monitor, drive, simulate, record and replay a Joy Unit CAN bus.
+
+Every command takes ``--profile`` (built-in name or path) and ``--interface``, ``--channel``,
+``--bitrate``. SIGINT and SIGTERM end every command cleanly; ``drive`` ramps to zero, sends the
+disable frame and closes the bus first.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import math
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from types import FrameType
+from typing import Any, TypeVar
+
+import can
+import click
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
+from robotstack.clock import NS_PER_S, Clock, MonotonicClock
+from robotstack.control.safety import SafetySupervisor
+from robotstack.control.smoother import SmootherLimits, VelocitySmoother
+from robotstack.drivers.joyunit.bus import DEFAULT_CHANNEL, DEFAULT_INTERFACE, open_bus
+from robotstack.drivers.joyunit.codec import MalformedFrameError, ProfileCodec, frame_stamp_ns
+from robotstack.drivers.joyunit.driver import JoyUnitDriver
+from robotstack.drivers.joyunit.feedback import BatteryReading, DriveStatus, WheelFeedback
+from robotstack.drivers.joyunit.logs import read_log
+from robotstack.drivers.joyunit.odometry import WheelOdometry, unwrap_delta
+from robotstack.drivers.joyunit.profile import DEFAULT_PROFILE, Profile, load_profile
+from robotstack.drivers.joyunit.simulator import JoyUnitSimulator, SimNoise, run_simulator
+from robotstack.errors import ConfigError
+
+F = TypeVar("F", bound=Callable[..., Any])
+#: Assumed bitrate for the bus-load figure when --bitrate is not given (bit/s).
+NOMINAL_BITRATE = 500_000
+
+
+def smoother_limits(profile: Profile) -> SmootherLimits:
+    """The smoother's limits from a profile's limits and calibrated track."""
+    lim = profile.limits
+    return SmootherLimits(
+        max_forward_m_s=lim.max_forward_m_s,
+        max_reverse_m_s=lim.max_reverse_m_s,
+        max_yaw_rate_rad_s=lim.max_yaw_rate_rad_s,
+        max_wheel_speed_m_s=lim.max_wheel_speed_m_s,
+        track_m=profile.geometry.track_m,
+        max_linear_accel_m_s2=lim.max_linear_accel_m_s2,
+        max_angular_accel_rad_s2=lim.max_angular_accel_rad_s2,
+        max_linear_jerk_m_s3=lim.max_linear_jerk_m_s3,
+        max_angular_jerk_rad_s3=lim.max_angular_jerk_rad_s3,
+        stop_linear_accel_m_s2=lim.stop_linear_accel_m_s2,
+        stop_angular_accel_rad_s2=lim.stop_angular_accel_rad_s2,
+        stop_linear_jerk_m_s3=lim.stop_linear_jerk_m_s3,
+        stop_angular_jerk_rad_s3=lim.stop_angular_jerk_rad_s3,
+    )
+
+
+def build_driver(
+    *, bus: can.BusABC, profile: Profile, clock: Clock, rate_hz: float = 50.0
+) -> JoyUnitDriver:
+    """A driver wired to a safety supervisor and a ruckig smoother from the profile's limits."""
+    supervisor = SafetySupervisor(
+        command_timeout_s=profile.limits.command_timeout_s,
+        feedback_watchdog_s=profile.limits.feedback_watchdog_s,
+        start_ns=clock.now_ns(),
+    )
+    return JoyUnitDriver(
+        bus=bus,
+        profile=profile,
+        clock=clock,
+        supervisor=supervisor,
+        smoother=VelocitySmoother(smoother_limits(profile)),
+        rate_hz=rate_hz,
+    )
+
+
+@contextlib.contextmanager
+def stop_on_signals(stop: threading.Event) -> Iterator[list[str]]:
+    """Set ``stop`` on SIGINT/SIGTERM while inside; yields the list of signal names received."""
+    received: list[str] = []
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        received.append(signal.Signals(signum).name)
+        stop.set()
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield received
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def bus_options(func: F) -> F:
+    """--profile, --interface, --channel, --bitrate."""
+    options = [
+        click.option(
+            "--profile",
+            default=DEFAULT_PROFILE,
+            show_default=True,
+            help="Built-in profile name or path to a profile TOML.",
+        ),
+        click.option("--interface", default=DEFAULT_INTERFACE, show_default=True),
+        click.option("--channel", default=DEFAULT_CHANNEL, show_default=True),
+        click.option("--bitrate", type=int, default=None, help="Bit rate (bit/s), if settable."),
+    ]
+    for option in reversed(options):
+        func = option(func)
+    return func
+
+
+def _open(
+    profile: Profile, interface: str, channel: str, bitrate: int | None, **kwargs: Any
+) -> can.BusABC:
+    if interface == "virtual":
+        kwargs.setdefault("receive_own_messages", False)
+    return open_bus(interface=interface, channel=channel, bitrate=bitrate, **kwargs)
+
+
+def _wait(stop: threading.Event, duration_s: float | None) -> None:
+    stop.wait(duration_s)
+
+
+@click.group()
+def joyunit() -> None:
+    """Joy Unit X drive over CAN (profiles, driver, simulator, logs)."""
+
+
+@joyunit.command()
+@bus_options
+@click.option("--duration", type=float, default=None, help="Stop after this many seconds.")
+def monitor(
+    *, profile: str, interface: str, channel: str, bitrate: int | None, duration: float | None
+) -> None:
+    """Live decoded view (listen only: sends nothing)."""
+    prof = load_profile(profile)
+    codec = ProfileCodec(prof)
+    clock = MonotonicClock()
+    odometry = WheelOdometry(prof.geometry, max_wheel_speed_m_s=prof.limits.max_wheel_speed_m_s)
+    bus = _open(prof, interface, channel, bitrate)
+    state: dict[str, Any] = {"status": None, "battery": None, "speeds": None}
+    counts: collections.Counter[str] = collections.Counter()
+    bits: collections.deque[tuple[int, int]] = collections.deque()
+    lock = threading.Lock()
+    last_fb: list[WheelFeedback] = []
+
+    def on_message(msg: can.Message) -> None:
+        now = clock.now_ns()
+        with lock:
+            counts["frames"] += 1
+            overhead = 67 if msg.is_extended_id else 47
+            bits.append((now, overhead + 8 * len(msg.data)))
+            if msg.is_error_frame:
+                counts["error frames"] += 1
+                return
+            try:
+                decoded = codec.decode(msg, frame_stamp_ns(msg), frame_stamp_ns(msg))
+            except MalformedFrameError:
+                key = "other IDs" if msg.arbitration_id not in prof.all_ids else "malformed"
+                counts[key] += 1
+                return
+            if isinstance(decoded, WheelFeedback):
+                counts["feedback"] += 1
+                if last_fb and decoded.speeds_rad_s is None:
+                    state["speeds"] = _count_speeds(prof, last_fb[0], decoded)
+                elif decoded.speeds_rad_s is not None:
+                    radius = prof.geometry.wheel_radius_m
+                    state["speeds"] = tuple(s * radius for s in decoded.speeds_rad_s)
+                last_fb[:] = [decoded]
+                odometry.update(decoded)
+            elif isinstance(decoded, DriveStatus):
+                counts["status"] += 1
+                state["status"] = decoded
+                if decoded.battery_voltage_v is not None:
+                    state["battery"] = decoded.battery_voltage_v
+            elif isinstance(decoded, BatteryReading):
+                counts["battery"] += 1
+                state["battery"] = decoded.voltage_v
+
+    def render() -> Table:
+        with lock:
+            now = clock.now_ns()
+            while bits and now - bits[0][0] > NS_PER_S:
+                bits.popleft()
+            load = sum(b for _, b in bits) / (bitrate or NOMINAL_BITRATE)
+            table = Table(title=f"joyunit monitor — {prof.name} on {interface}:{channel}")
+            table.add_column("item")
+            table.add_column("value")
+            speeds = state["speeds"]
+            table.add_row(
+                "wheel speeds (m/s)",
+                "-" if speeds is None else f"{speeds[0]:+.3f} {speeds[1]:+.3f}",
+            )
+            pose = odometry.pose
+            table.add_row(
+                "odometry (m, rad)", f"x {pose.x:+.3f} y {pose.y:+.3f} yaw {pose.yaw:+.3f}"
+            )
+            status: DriveStatus | None = state["status"]
+            table.add_row("state", "-" if status is None else str(status.state))
+            table.add_row("faults", "-" if status is None else (status.fault_reason or "none"))
+            battery = state["battery"]
+            table.add_row("battery (V)", "-" if battery is None else f"{battery:.2f}")
+            for key in ("frames", "feedback", "status", "battery", "malformed", "other IDs"):
+                table.add_row(key, str(counts[key]))
+            table.add_row("error frames", str(counts["error frames"]))
+            table.add_row("odometry rejects", str(odometry.counters.rejected_jumps))
+            table.add_row("bus load", f"{100 * load:.1f} % of {bitrate or NOMINAL_BITRATE} bit/s")
+            return table
+
+    stop = threading.Event()
+    notifier = can.Notifier(bus, [on_message], timeout=0.1)
+    try:
+        with stop_on_signals(stop), Live(render(), refresh_per_second=4) as live:
+            deadline = None if duration is None else clock.now_ns() + round(duration * NS_PER_S)
+            while not stop.wait(0.25):
+                live.update(render())
+                if deadline is not None and clock.now_ns() >= deadline:
+                    break
+                if notifier.exception is not None:
+                    raise ConfigError(f"receive failed: {notifier.exception}", source=channel)
+    finally:
+        notifier.stop()
+        bus.shutdown()
+
+
+def _count_speeds(
+    profile: Profile, previous: WheelFeedback, current: WheelFeedback
+) -> tuple[float, float]:
+    assert previous.counts is not None and current.counts is not None
+    assert current.count_modulus is not None
+    dt_s = (current.stamp_ns - previous.stamp_ns) / NS_PER_S
+    per_rev = profile.geometry.counts_per_wheel_rev
+    if dt_s <= 0 or per_rev is None:
+        return (0.0, 0.0)
+    radii = (profile.geometry.left_radius_m, profile.geometry.right_radius_m)
+    modulus = current.count_modulus
+    left, right = (
+        unwrap_delta(c, p, modulus) / per_rev * math.tau * r / dt_s
+        for c, p, r in zip(current.counts, previous.counts, radii, strict=True)
+    )
+    return (left, right)
+
+
+@joyunit.command()
+@bus_options
+@click.option("--v", "v_m_s", type=float, default=0.0, show_default=True, help="m/s")
+@click.option("--omega", "omega_rad_s", type=float, default=0.0, show_default=True, help="rad/s")
+@click.option("--duration", type=float, default=3.0, show_default=True, help="s")
+@click.option("--rate", "rate_hz", type=float, default=50.0, show_default=True, help="Hz")
+def drive(
+    *,
+    profile: str,
+    interface: str,
+    channel: str,
+    bitrate: int | None,
+    v_m_s: float,
+    omega_rad_s: float,
+    duration: float,
+    rate_hz: float,
+) -> None:
+    """Drive at (--v, --omega) for --duration s, smoothed and supervised, then stop."""
+    prof = load_profile(profile)
+    clock = MonotonicClock()
+    bus = _open(prof, interface, channel, bitrate)
+    driver = build_driver(bus=bus, profile=prof, clock=clock, rate_hz=rate_hz)
+    stop = threading.Event()
+    console = Console(stderr=True)
+    if not prof.verified:
+        console.print(
+            f"[yellow]profile {prof.name!r} is not verified against a real unit "
+            "(see its README before driving a real chair)[/yellow]"
+        )
+    reason = "duration elapsed"
+    with stop_on_signals(stop) as received:
+        driver.start()
+        try:
+            deadline = clock.now_ns() + round(duration * NS_PER_S)
+            # Setpoints refresh well inside the command timeout; motion stops if this loop stops.
+            while clock.now_ns() < deadline and not stop.wait(0.1):
+                driver.set_velocity(v_m_s, omega_rad_s)
+                latched = driver.fault
+                if latched is not None:
+                    reason = f"fault: {latched}"
+                    break
+            if received:
+                reason = f"signal {received[0]}"
+        finally:
+            driver.shutdown(reason)
+    pose = driver.odometry.pose
+    console.print(
+        f"stopped ({reason}); odometry x {pose.x:+.3f} m y {pose.y:+.3f} m yaw {pose.yaw:+.3f} rad;"
+        f" sent {driver.counters.sent}, feedback {driver.counters.feedback}, "
+        f"malformed {driver.counters.malformed}, send errors {driver.counters.send_errors}"
+    )
+
+
+@joyunit.command()
+@bus_options
+@click.option("--noise/--no-noise", default=False, show_default=True, help="Realistic slip/noise.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--duration", type=float, default=None, help="Stop after this many seconds.")
+@click.option("--initial-counts", type=int, default=0, help="Start encoder counters here.")
+def sim(
+    *,
+    profile: str,
+    interface: str,
+    channel: str,
+    bitrate: int | None,
+    noise: bool,
+    seed: int,
+    duration: float | None,
+    initial_counts: int,
+) -> None:
+    """Run the Joy Unit simulator peer on the bus until SIGINT/SIGTERM (or --duration)."""
+    prof = load_profile(profile)
+    clock = MonotonicClock()
+    bus = _open(prof, interface, channel, bitrate)
+    simulator = JoyUnitSimulator(
+        bus=bus,
+        profile=prof,
+        start_ns=clock.now_ns(),
+        noise=SimNoise.realistic() if noise else None,
+        seed=seed,
+        initial_counts=(initial_counts, initial_counts),
+    )
+    stop = threading.Event()
+    console = Console(stderr=True)
+    console.print(f"simulating {prof.name} on {interface}:{channel} (SIGINT/SIGTERM to stop)")
+    timer = None if duration is None else threading.Timer(duration, stop.set)
+    try:
+        with stop_on_signals(stop):
+            if timer is not None:
+                timer.start()
+            run_simulator(simulator, clock, stop)
+    finally:
+        if timer is not None:
+            timer.cancel()
+        bus.shutdown()
+    gt = simulator.ground_truth
+    c = simulator.counters
+    console.print(
+        f"simulator stopped: commands {c.commands}, malformed {c.malformed_commands}, "
+        f"sent {c.sent}, command timeouts {c.command_timeouts}; "
+        f"ground truth x {gt.x:+.3f} y {gt.y:+.3f} yaw {gt.yaw:+.3f}"
+    )
+
+
+@joyunit.command()
+@bus_options
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--duration", type=float, default=None, help="Stop after this many seconds.")
+def record(
+    *,
+    profile: str,
+    interface: str,
+    channel: str,
+    bitrate: int | None,
+    file: Path,
+    duration: float | None,
+) -> None:
+    """Record every frame to FILE (.log candump, .asc, .blf) until SIGINT/SIGTERM."""
+    prof = load_profile(profile)
+    if file.suffix.lower() not in (".log", ".asc", ".blf"):
+        raise ConfigError("use a .log, .asc or .blf file", source=str(file))
+    bus = _open(prof, interface, channel, bitrate)
+    logger = can.Logger(str(file))
+    notifier = can.Notifier(bus, [logger], timeout=0.1)
+    stop = threading.Event()
+    try:
+        with stop_on_signals(stop):
+            _wait(stop, duration)
+    finally:
+        notifier.stop()
+        logger.stop()
+        bus.shutdown()
+    if notifier.exception is not None:
+        raise ConfigError(f"receive failed: {notifier.exception}", source=channel)
+    Console(stderr=True).print(f"recorded to {file}")
+
+
+@joyunit.command()
+@bus_options
+@click.argument("file", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--log-channel", default=None, help="Replay only frames of this log channel.")
+@click.option("--only-profile/--all-ids", default=True, show_default=True)
+def replay(
+    *,
+    profile: str,
+    interface: str,
+    channel: str,
+    bitrate: int | None,
+    file: Path,
+    log_channel: str | None,
+    only_profile: bool,
+) -> None:
+    """Replay FILE onto the bus at its recorded pace (until done or SIGINT/SIGTERM)."""
+    prof = load_profile(profile)
+    bus = _open(prof, interface, channel, bitrate)
+    stop = threading.Event()
+    sent = skipped = 0
+    ids = set(prof.all_ids)
+    try:
+        with stop_on_signals(stop):
+            for msg in can.MessageSync(read_log(file), timestamps=True, skip=60.0):
+                if stop.is_set():
+                    break
+                if (log_channel is not None and str(msg.channel) != log_channel) or (
+                    only_profile and msg.arbitration_id not in ids
+                ):
+                    skipped += 1
+                    continue
+                msg.channel = None
+                bus.send(msg)
+                sent += 1
+    finally:
+        bus.shutdown()
+    Console(stderr=True).print(f"replayed {sent} frames, skipped {skipped}")
