@@ -1,0 +1,46 @@
+"""The per-step trace and its CSV export."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import pytest
+from selection_helpers import Driver, path_pose
+
+from robotstack.errors import InputError
+from robotstack.geometry import Pose2D
+from robotstack.selection import SelectorParams, write_trace_csv
+from robotstack.selection.trace import MAP_COLUMNS, STEP_COLUMNS
+
+
+def test_csv_has_one_row_per_step_with_every_map_column(tmp_path: Path) -> None:
+    driver = Driver(("a", "b"), SelectorParams(window=3))
+    driver.run(5)
+    driver.step({"b": Pose2D(1.0, 1.0, 0.0) @ path_pose(driver.k)})
+    path = tmp_path / "trace.csv"
+    errors = [0.1 * k for k in range(len(driver.results))]
+    write_trace_csv(path, [r.trace for r in driver.results], extra_columns={"a.error_m": errors})
+    with path.open(encoding="utf-8") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 6
+    assert list(rows[0]) == [
+        *STEP_COLUMNS,
+        *(f"{m}.{c}" for m in ("a", "b") for c in MAP_COLUMNS),
+        "a.error_m",
+    ]
+    assert rows[0]["status"] == "warming_up" and rows[0]["a.v"] == ""
+    assert rows[4]["status"] == "selected" and float(rows[4]["a.v"]) >= 0.0
+    assert rows[5]["b.valid"] == "0" and rows[5]["b.event"].startswith("alg1:")
+    assert rows[5]["valid_set"] == "a"
+    assert float(rows[5]["a.error_m"]) == pytest.approx(0.5)
+
+
+def test_extra_columns_must_cover_every_step(tmp_path: Path) -> None:
+    driver = Driver(("a",), SelectorParams(window=3))
+    driver.run(2)
+    with pytest.raises(InputError, match="1 values for 2 steps"):
+        write_trace_csv(
+            tmp_path / "t.csv", [r.trace for r in driver.results], extra_columns={"x": [0.0]}
+        )
+    assert not (tmp_path / "t.csv").exists()
