@@ -1,0 +1,329 @@
+"""Trajectory evaluation against ground truth (numpy only): the metrics of paper 001.
+
+- Association: every ground-truth stamp is a localization try; the estimate with the nearest
+  stamp within ``max_dt_ns`` answers it, or the try failed (no estimate: the localizer was LOST).
+- Position error, 3D and planar (x, y), and rotation error (3D angle and yaw): max, mean ± SD,
+  RMSE, raw and after a rigid alignment of the estimate onto the ground truth (least squares,
+  Umeyama/Kabsch without scale: SE(3) on 3D positions, SE(2) on planar ones).
+- Failure ratio: failed tries / all tries (paper 001, Table IV). Failure time: from a failed try
+  to the next successful one (s), per failure episode: max, mean ± SD.
+
+Trajectories are :class:`robotstack.tum.Trajectory` (stamps in ns, positions in m, Hamilton
+quaternions). KITTI pose files (12 values a line, camera optical frame) are read by
+:func:`read_kitti_poses`, stamped from ``times.txt`` when present.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from robotstack.clock import seconds_to_ns
+from robotstack.errors import InputError
+from robotstack.geometry import wrap_angles
+from robotstack.tum import Trajectory, read_tum
+
+#: KITTI's frame rate, used to stamp pose files that come without ``times.txt``.
+KITTI_FRAME_PERIOD_NS = 100_000_000
+
+
+def quaternions_to_matrices(q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(N, 3, 3) rotations of (N, 4) Hamilton quaternions ``(qx, qy, qz, qw)``."""
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], 1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], 1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], 1),
+        ],
+        axis=1,
+    )
+
+
+def matrices_to_quaternions(r: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(N, 4) unit quaternions ``(qx, qy, qz, qw)`` (qw ≥ 0) of (N, 3, 3) rotations."""
+    out = np.empty((len(r), 4))
+    for i, m in enumerate(r):
+        tr = m[0, 0] + m[1, 1] + m[2, 2]
+        if tr > 0:
+            s = 2.0 * math.sqrt(tr + 1.0)
+            q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4]
+        elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+            s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+            q = [s / 4, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+        elif m[1, 1] > m[2, 2]:
+            s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+            q = [(m[0, 1] + m[1, 0]) / s, s / 4, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+        else:
+            s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+            q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4, (m[1, 0] - m[0, 1]) / s]
+        out[i] = q
+    out *= np.where(out[:, 3:4] < 0, -1.0, 1.0)
+    out /= np.linalg.norm(out, axis=1, keepdims=True)
+    return out
+
+
+def trajectory_from_matrices(
+    stamps_ns: NDArray[np.int64], poses: NDArray[np.float64]
+) -> Trajectory:
+    """A trajectory of (N, 4, 4) poses."""
+    rows = np.hstack([poses[:, :3, 3], matrices_to_quaternions(poses[:, :3, :3])])
+    return Trajectory(np.asarray(stamps_ns, dtype=np.int64), rows)
+
+
+def read_kitti_poses(
+    path: str | Path,
+    *,
+    times_path: str | Path | None = None,
+    camera_mount: NDArray[np.float64] | None = None,
+) -> Trajectory:
+    """A KITTI pose file (per line the 12 values of a 3x4 ``T_world_cam``).
+
+    Stamps come from ``times_path`` or a ``times.txt`` beside the file (seconds), else frame
+    ``i`` is at ``i * 0.1 s``. With ``camera_mount`` (``M = T_base_cam``) the camera poses
+    become base_link poses, ``T_world_base = M T_world_cam M⁻¹``, in a world frame that is the
+    base_link of the camera's world origin (for a forward camera: x forward, z up).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"cannot read KITTI poses: {exc}", source=str(path)) from exc
+    rows: list[list[float]] = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        parts = line.split()
+        if len(parts) != 12:
+            raise InputError(f"expected 12 values, got {len(parts)}", source=f"{path}:{number}")
+        try:
+            values = [float(p) for p in parts]
+        except ValueError:
+            raise InputError("not a number", source=f"{path}:{number}") from None
+        if not all(math.isfinite(v) for v in values):
+            raise InputError("not finite", source=f"{path}:{number}")
+        rows.append(values)
+    poses = np.tile(np.eye(4), (len(rows), 1, 1))
+    poses[:, :3, :] = np.asarray(rows, dtype=np.float64).reshape(-1, 3, 4)
+    if camera_mount is not None:
+        poses = camera_mount @ poses @ np.linalg.inv(camera_mount)
+    times = Path(times_path) if times_path is not None else path.with_name("times.txt")
+    if times.is_file():
+        stamps = read_times(times)
+        if len(stamps) != len(poses):
+            raise InputError(
+                f"{len(stamps)} times for {len(poses)} poses of {path}", source=str(times)
+            )
+    else:
+        stamps = np.arange(len(poses), dtype=np.int64) * KITTI_FRAME_PERIOD_NS
+    return trajectory_from_matrices(stamps, poses)
+
+
+def read_times(path: str | Path) -> NDArray[np.int64]:
+    """A KITTI ``times.txt``: one time (s) a line, → int ns."""
+    path = Path(path)
+    stamps: list[int] = []
+    for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            value = float(line)
+        except ValueError:
+            raise InputError(f"not a time: {line!r}", source=f"{path}:{number}") from None
+        stamps.append(seconds_to_ns(value))
+    return np.asarray(stamps, dtype=np.int64)
+
+
+def read_trajectory(
+    path: str | Path,
+    *,
+    kitti: bool | None = None,
+    camera_mount: NDArray[np.float64] | None = None,
+) -> Trajectory:
+    """A TUM or KITTI file; ``kitti=None`` tells them apart by the first line's column count.
+    ``camera_mount`` applies to KITTI files (see :func:`read_kitti_poses`)."""
+    path = Path(path)
+    if kitti is None:
+        try:
+            with path.open(encoding="utf-8") as handle:
+                first = next((ln for ln in handle if ln.strip() and not ln.startswith("#")), "")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise InputError(f"cannot read trajectory: {exc}", source=str(path)) from exc
+        kitti = len(first.split()) == 12
+    return read_kitti_poses(path, camera_mount=camera_mount) if kitti else read_tum(path)
+
+
+@dataclass(frozen=True)
+class ErrorStats:
+    """Summary of an error sample: ``count``, ``max``, ``mean``, ``std``, ``rmse`` (NaN if
+    empty)."""
+
+    count: int
+    max: float
+    mean: float
+    std: float
+    rmse: float
+
+    @staticmethod
+    def of(values: NDArray[np.float64]) -> ErrorStats:
+        """Statistics of a 1-D sample."""
+        v = np.asarray(values, dtype=np.float64)
+        if len(v) == 0:
+            nan = float("nan")
+            return ErrorStats(0, nan, nan, nan, nan)
+        return ErrorStats(
+            len(v),
+            float(v.max()),
+            float(v.mean()),
+            float(v.std()),
+            float(np.sqrt(np.mean(v * v))),
+        )
+
+
+def associate(
+    gt_stamps_ns: NDArray[np.int64], est_stamps_ns: NDArray[np.int64], *, max_dt_ns: int
+) -> NDArray[np.int64]:
+    """For each ground-truth stamp the index of the nearest estimate within ``max_dt_ns``, or -1;
+    each estimate answers at most one stamp (the nearest)."""
+    result = np.full(len(gt_stamps_ns), -1, dtype=np.int64)
+    if len(est_stamps_ns) == 0 or len(gt_stamps_ns) == 0:
+        return result
+    pos = np.searchsorted(est_stamps_ns, gt_stamps_ns)
+    left = np.clip(pos - 1, 0, len(est_stamps_ns) - 1)
+    right = np.clip(pos, 0, len(est_stamps_ns) - 1)
+    d_left = np.abs(gt_stamps_ns - est_stamps_ns[left])
+    d_right = np.abs(est_stamps_ns[right] - gt_stamps_ns)
+    nearest = np.where(d_right < d_left, right, left)
+    dt = np.minimum(d_left, d_right)
+    candidate = np.where(dt <= max_dt_ns, nearest, -1)
+    # an estimate claimed by several stamps keeps only the closest one
+    order = np.lexsort((dt, candidate))
+    seen: set[int] = set()
+    for i in order:
+        c = int(candidate[i])
+        if c >= 0 and c not in seen:
+            seen.add(c)
+            result[i] = c
+    return result
+
+
+def fit_rigid(
+    source: NDArray[np.float64], target: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Least-squares rotation and translation with ``target ≈ R @ source + t`` (Umeyama without
+    scale, via SVD; works in any dimension: (N, 3) for SE(3), (N, 2) for SE(2))."""
+    if len(source) < source.shape[1]:
+        raise InputError(f"alignment needs at least {source.shape[1]} matched poses")
+    mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
+    cov = (target - mu_t).T @ (source - mu_s) / len(source)
+    u, _, vt = np.linalg.svd(cov)
+    d = np.ones(source.shape[1])
+    d[-1] = np.sign(np.linalg.det(u @ vt)) or 1.0
+    rotation = u @ np.diag(d) @ vt
+    return rotation, mu_t - rotation @ mu_s
+
+
+@dataclass(frozen=True)
+class AccuracyResult:
+    """Errors of the matched poses under one alignment (``"none"``, ``"se3"``, ``"se2"``)."""
+
+    alignment: str
+    position_3d_m: ErrorStats
+    position_planar_m: ErrorStats
+    rotation_rad: ErrorStats
+    yaw_rad: ErrorStats
+    T_align: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class EvaluationResult:
+    """All metrics of one estimate against ground truth."""
+
+    tries: int
+    localized: int
+    failure_ratio: float
+    failure_time_s: ErrorStats
+    accuracy: tuple[AccuracyResult, ...]
+
+
+def _yaw(r: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.arctan2(r[:, 1, 0], r[:, 0, 0])
+
+
+def accuracy(gt: NDArray[np.float64], est: NDArray[np.float64], alignment: str) -> AccuracyResult:
+    """Errors of matched (N, 4, 4) pose pairs after ``alignment`` of ``est`` onto ``gt``."""
+    T = np.eye(4)
+    if alignment == "se3":
+        T[:3, :3], T[:3, 3] = fit_rigid(est[:, :3, 3], gt[:, :3, 3])
+    elif alignment == "se2":
+        r2, t2 = fit_rigid(est[:, :2, 3], gt[:, :2, 3])
+        T[:2, :2], T[:2, 3] = r2, t2
+    elif alignment != "none":
+        raise InputError(f"unknown alignment {alignment!r} (none, se3, se2)", field="align")
+    aligned = T @ est
+    diff = aligned[:, :3, 3] - gt[:, :3, 3]
+    rel = np.einsum("nji,njk->nik", gt[:, :3, :3], aligned[:, :3, :3])
+    cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    yaw_err = np.abs(wrap_angles(_yaw(aligned[:, :3, :3]) - _yaw(gt[:, :3, :3])))
+    return AccuracyResult(
+        alignment=alignment,
+        position_3d_m=ErrorStats.of(np.linalg.norm(diff, axis=1)),
+        position_planar_m=ErrorStats.of(np.linalg.norm(diff[:, :2], axis=1)),
+        rotation_rad=ErrorStats.of(np.arccos(cos)),
+        yaw_rad=ErrorStats.of(yaw_err),
+        T_align=T,
+    )
+
+
+def failure_times_s(
+    stamps_ns: NDArray[np.int64], success: NDArray[np.bool_]
+) -> NDArray[np.float64]:
+    """Per failure episode, the time (s) from its first failed try to the next success; an
+    episode still open at the end lasts until the last try."""
+    times: list[float] = []
+    start: int | None = None
+    for stamp, ok in zip(stamps_ns.tolist(), success.tolist(), strict=True):
+        if not ok and start is None:
+            start = stamp
+        elif ok and start is not None:
+            times.append((stamp - start) / 1e9)
+            start = None
+    if start is not None:
+        times.append((int(stamps_ns[-1]) - start) / 1e9)
+    return np.asarray(times, dtype=np.float64)
+
+
+def to_matrices(trajectory: Trajectory) -> NDArray[np.float64]:
+    """(N, 4, 4) poses of a trajectory."""
+    poses = np.tile(np.eye(4), (len(trajectory), 1, 1))
+    poses[:, :3, :3] = quaternions_to_matrices(trajectory.rows[:, 3:7])
+    poses[:, :3, 3] = trajectory.rows[:, :3]
+    return poses
+
+
+def evaluate(
+    gt: Trajectory,
+    est: Trajectory,
+    *,
+    max_dt_ns: int = 20_000_000,
+    alignments: tuple[str, ...] = ("none",),
+) -> EvaluationResult:
+    """Accuracy (per alignment), failure ratio and failure time of ``est`` against ``gt``."""
+    match = associate(gt.stamps_ns, est.stamps_ns, max_dt_ns=max_dt_ns)
+    ok = match >= 0
+    gt_m = to_matrices(gt)[ok]
+    est_m = to_matrices(est)[match[ok]]
+    results = tuple(accuracy(gt_m, est_m, a) for a in alignments) if ok.any() else ()
+    tries = len(gt)
+    return EvaluationResult(
+        tries=tries,
+        localized=int(ok.sum()),
+        failure_ratio=float(1.0 - ok.mean()) if tries else float("nan"),
+        failure_time_s=ErrorStats.of(failure_times_s(gt.stamps_ns, ok)),
+        accuracy=results,
+    )
