@@ -13,7 +13,13 @@ from robotstack.cli.select import summary_tables, table_ii_table, write_outputs
 from robotstack.estimate import PoseEstimate
 from robotstack.selection import MapSelector, SelectorParams
 from robotstack.selection.offline import run_offline
-from robotstack.selection.report import SELECTED, error_stats, step_errors
+from robotstack.selection.report import (
+    SELECTED,
+    argmin_v_errors,
+    error_stats,
+    format_stats,
+    step_errors,
+)
 from robotstack.selection.scenario import Scenario, generate
 from robotstack.selection.steps import StepPolicy, form_steps
 from robotstack.tum import Trajectory, write_tum
@@ -72,6 +78,13 @@ def scenario(seed: int, laps: float, out: Path | None) -> None:
     for table in summary_tables(run, params):
         console.print(table)
     console.print(table_ii_table(errors, "localization error vs ground truth (Table II layout)"))
+    naive = error_stats(argmin_v_errors(run, errors))
+    if naive is not None:
+        maximum, mean_sd = format_stats(naive)
+        console.print(
+            f"ablation, argmin v over all maps without the valid set: max {maximum} m, "
+            f"mean ± SD {mean_sd} m"
+        )
     selected = error_stats(errors[SELECTED])
     worst = [s.max_m for name, v in errors.items() if name != SELECTED if (s := error_stats(v))]
     if selected is not None and worst:

@@ -77,3 +77,14 @@ def format_stats(stats: ErrorStats | None) -> tuple[str, str]:
     if stats is None:
         return ("-", "-")
     return (f"{stats.max_m:.2f}", f"{stats.mean_m:.2f} ± {stats.sd_m:.2f}")
+
+
+def argmin_v_errors(run: OfflineRun, errors: dict[str, NDArray[np.float64]]) -> NDArray[np.float64]:
+    """Ablation: per-step error of eq. (6) taken over every map with a defined v, ignoring the
+    valid set (what simply picking the smallest v does, which the paper's trap defeats)."""
+    out = np.full(len(run.results), np.nan)
+    for index, result in enumerate(run.results):
+        candidates = [(m.v, name) for name, m in result.trace.maps.items() if m.v is not None]
+        if candidates:
+            out[index] = errors[min(candidates)[1]][index]
+    return out

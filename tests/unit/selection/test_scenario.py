@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 
 from robotstack.selection import MapSelector, SelectorParams
 from robotstack.selection.offline import OfflineRun, run_offline
-from robotstack.selection.report import SELECTED, error_stats, step_errors
+from robotstack.selection.report import SELECTED, argmin_v_errors, error_stats, step_errors
 from robotstack.selection.scenario import Scenario, generate, loop_length_m, loop_pose
 from robotstack.selection.steps import StepPolicy, form_steps
 
@@ -55,7 +55,7 @@ def test_selected_output_stays_accurate_while_single_maps_fail(seed0: Seed0) -> 
     assert selected.max_m < PARAMS.e_th_m
     for name in result.map_names:
         stats = error_stats(errors[name])
-        assert stats is not None and stats.max_m > 1.0
+        assert stats is not None and stats.max_m > 3.0 * PARAMS.e_th_m
 
 
 def test_bursts_are_detected_and_the_trap_stays_excluded(seed0: Seed0) -> None:
@@ -93,3 +93,11 @@ def test_generation_is_deterministic() -> None:
     a, b = generate(5, laps=1.0), generate(5, laps=1.0)
     assert a.maps["map3"][400].pose == b.maps["map3"][400].pose
     assert a.odom[-1].pose == b.odom[-1].pose
+
+
+def test_the_trap_defeats_argmin_v_without_the_valid_set(seed0: Seed0) -> None:
+    _, result, errors = seed0
+    naive = error_stats(argmin_v_errors(result, errors))
+    selected = error_stats(errors[SELECTED])
+    assert naive is not None and selected is not None
+    assert naive.max_m > 3.0 * PARAMS.e_th_m > selected.max_m

@@ -1,0 +1,101 @@
+"""``robotstack scenario`` and ``robotstack select`` end to end (click runner, temp files)."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from robotstack.cli.main import cli
+from robotstack.errors import ConfigError, InputError
+from robotstack.tum import read_tum
+
+MAPS = ("map1", "map2", "map3", "map4")
+
+
+@pytest.fixture(scope="module")
+def scenario_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("scenario")
+    result = CliRunner().invoke(cli, ["scenario", "--seed", "3", "--laps", "1", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "selected map" in result.output and "Maximum [m]" in result.output
+    return out
+
+
+def select_args(src: Path, out: Path, *extra: str) -> list[str]:
+    args = ["select", "--odom", str(src / "odom.tum"), "--out", str(out)]
+    for name in MAPS:
+        args += ["--map", f"{name}={src / f'{name}.tum'}"]
+    return [*args, *extra]
+
+
+def test_scenario_writes_the_inputs_and_outputs(scenario_dir: Path) -> None:
+    for name in ("gt", "odom", *MAPS, "selected"):
+        assert len(read_tum(scenario_dir / f"{name}.tum")) > 100
+    with (scenario_dir / "trace.csv").open(encoding="utf-8") as handle:
+        rows = list(csv.DictReader(handle))
+    assert {"selected.error_m", "map1.error_m", "map4.v", "map4.event"} <= set(rows[0])
+
+
+def test_select_reproduces_the_run_from_files(scenario_dir: Path, tmp_path: Path) -> None:
+    result = CliRunner().invoke(
+        cli, select_args(scenario_dir, tmp_path, "--gt", str(scenario_dir / "gt.tum"))
+    )
+    assert result.exit_code == 0, result.output
+    assert "Table II" in result.output
+    selected = read_tum(tmp_path / "selected.tum")
+    scenario_selected = read_tum(scenario_dir / "selected.tum")
+    assert len(selected) == len(scenario_selected)
+    assert (tmp_path / "trace.csv").exists()
+
+
+def test_select_flags_and_config_layers(scenario_dir: Path, tmp_path: Path) -> None:
+    config = tmp_path / "robot.toml"
+    config.write_text("[selector]\nwindow = 0\n", encoding="utf-8")
+    result = CliRunner().invoke(cli, select_args(scenario_dir, tmp_path, "--config", str(config)))
+    assert isinstance(result.exception, ConfigError)
+    assert "robot.toml: selector.window" in str(result.exception)
+    result = CliRunner().invoke(
+        cli,
+        select_args(
+            scenario_dir,
+            tmp_path,
+            "--config",
+            str(config),
+            "--window",
+            "20",
+            "--policy",
+            "latest",
+            "--step-hz",
+            "5",
+        ),
+    )
+    assert result.exit_code == 0, result.output
+    assert "w=20" in result.output
+    result = CliRunner().invoke(cli, select_args(scenario_dir, tmp_path, "--alpha", "1.5"))
+    assert result.exit_code == 2 and "alpha" in result.output
+
+
+@pytest.mark.parametrize("spec", ["map1", "=x.tum", "map1="])
+def test_bad_map_specs_are_usage_errors(spec: str, tmp_path: Path) -> None:
+    args = ["select", "--odom", "o.tum", "--map", spec, "--out", str(tmp_path)]
+    result = CliRunner().invoke(cli, args)
+    assert result.exit_code == 2 and "NAME=FILE" in result.output
+
+
+def test_duplicate_map_names_and_bad_files_are_named(scenario_dir: Path, tmp_path: Path) -> None:
+    m1 = str(scenario_dir / "map1.tum")
+    args = ["select", "--odom", str(scenario_dir / "odom.tum"), "--out", str(tmp_path)]
+    result = CliRunner().invoke(cli, [*args, "--map", f"a={m1}", "--map", f"a={m1}"])
+    assert result.exit_code == 2 and "given twice" in result.output
+    bad = tmp_path / "bad.tum"
+    bad.write_text("1.0 0 0 0 0 0 0 1\n0.5 0 0 0 0 0 0 1\n", encoding="utf-8")
+    result = CliRunner().invoke(cli, [*args, "--map", f"a={m1}", "--map", f"b={bad}"])
+    assert isinstance(result.exception, InputError)
+    assert "bad.tum:2" in str(result.exception)
+    nan = tmp_path / "nan.tum"
+    nan.write_text("1.0 nan 0 0 0 0 0 1\n", encoding="utf-8")
+    result = CliRunner().invoke(cli, [*args, "--map", f"a={nan}"])
+    assert isinstance(result.exception, InputError) and "nan.tum:1" in str(result.exception)
