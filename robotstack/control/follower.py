@@ -21,7 +21,8 @@ Target orientation θ_T (``target_heading``):
 
 The follower is pure: no clock, no I/O; state is the progress along the line and whether the goal
 was reached. It fails to a stop: no pose → zero with state ``no_localization``; farther than
-``max_cross_track_m`` from the line → zero with ``off_route``; within ``goal_tolerance_m`` of the
+``max_cross_track_m`` from the line (searched forward from the progress, which then stays
+where it is) → zero with ``off_route``; within ``goal_tolerance_m`` of the
 last keyframe (or past it) once progress reached the final stretch → zero with ``goal_reached``,
 latched until :meth:`WaypointFollower.reset`.
 
@@ -138,8 +139,9 @@ class FollowerCommand:
     - ``progress_index``: x_N, the keyframe nearest the progress point; ``target_index``: the
       keyframe x_T (with ``interpolate_target``, the first keyframe at or after the target point).
     - ``progress_m``: arc length of the progress point (m); ``remaining_m``: arc length left (m).
-    - ``cross_track_error_m``: signed distance to the line, positive left of it (m); ``None``
-      without a pose.
+    - ``cross_track_error_m``: signed distance to the nearest point of the line at or ahead of
+      the progress, positive left of it (m); ``None`` without a pose. Behind the progress point
+      it includes the along-track gap; measure path error against the whole line instead.
     - ``heading_error_rad``: θ_D, signed and wrapped; ``distance_to_target_m``: t_D (m); both
       ``None`` when no target was computed.
     """
@@ -219,11 +221,12 @@ class WaypointFollower:
         p = self._params
         line = self._line
         proj = line.project(pose.x, pose.y, from_s_m=self._progress_m, window_m=p.search_window_m)
-        self._progress_m = max(self._progress_m, proj.s_m)
         if self._goal_reached:
             return self._stopped(FollowerState.GOAL_REACHED, proj.cross_track_m)
         if proj.distance_m > p.max_cross_track_m:
+            # Progress stays: off the line, the nearest point says nothing about where we are.
             return self._stopped(FollowerState.OFF_ROUTE, proj.cross_track_m)
+        self._progress_m = max(self._progress_m, proj.s_m)
         remaining_m = line.length_m - self._progress_m
         last = line.points_m[-1]
         to_goal_m = math.hypot(float(last[0]) - pose.x, float(last[1]) - pose.y)

@@ -224,14 +224,17 @@ def test_on_the_overlap_progress_stays_on_the_second_pass() -> None:
 
 def test_progress_only_moves_forward() -> None:
     follower = WaypointFollower(straight())
-    follower.command(Pose2D(4.0, 0.0, 0.0))
-    reached = follower.progress_m
-    assert reached == pytest.approx(2.0)  # search window 2 m from 0
-    follower.command(Pose2D(4.0, 0.0, 0.0))
-    assert follower.progress_m == pytest.approx(4.0)
-    back = follower.command(Pose2D(1.0, 0.0, 0.0))
+    for x in (1.0, 2.5, 4.0):
+        follower.command(Pose2D(x, 0.0, 0.0))
+        assert follower.progress_m == pytest.approx(x)
+    back = follower.command(Pose2D(3.5, 0.0, 0.0))
+    assert back.state is FollowerState.FOLLOWING
     assert back.progress_m == pytest.approx(4.0)
     assert back.progress_index == 8
+    assert back.cross_track_error_m == pytest.approx(0.5)  # distance to the progress point
+    far_back = follower.command(Pose2D(1.0, 0.0, 0.0))
+    assert far_back.state is FollowerState.OFF_ROUTE
+    assert far_back.progress_m == pytest.approx(4.0)
 
 
 @settings(max_examples=60, deadline=None)
@@ -308,6 +311,18 @@ def test_far_from_the_line_stops_off_route() -> None:
     assert cmd.state is FollowerState.OFF_ROUTE
     assert (cmd.v_mps, cmd.omega_radps) == (0.0, 0.0)
     assert cmd.cross_track_error_m == pytest.approx(-0.7)
+
+
+def test_off_route_does_not_advance_progress() -> None:
+    """A robot far from the line (or placed mid-route without ``start_index``) stops, and the
+    progress does not walk along the line towards it."""
+    follower = WaypointFollower(straight(), FollowerParams(max_cross_track_m=0.5))
+    for _ in range(5):
+        cmd = follower.command(Pose2D(6.0, 0.0, 0.0))
+        assert cmd.state is FollowerState.OFF_ROUTE
+    assert follower.progress_m == 0.0
+    follower.reset(start_index=12)  # s = 6 m: the operator says where the run starts
+    assert follower.command(Pose2D(6.0, 0.0, 0.0)).state is FollowerState.FOLLOWING
 
 
 def test_map_switch_offset_does_not_jump_progress_or_command() -> None:

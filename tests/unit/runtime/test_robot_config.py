@@ -26,7 +26,7 @@ name = "wheel-odometry"
 [[localizer]]
 plugin = "visual-sparse-map"
 name = "map1"
-map = "maps/m1.rsmap"
+map = "maps/m1.map"
 """
 
 
@@ -47,7 +47,7 @@ def test_minimal_file_takes_defaults_and_resolves_paths(tmp_path: Path) -> None:
     )
     assert config.camera.source == f"kitti:{tmp_path / 'data/seq'}"
     assert config.route.map == "map1" and config.route.file is None
-    assert config.localizers[1].path_option("map") == tmp_path / "maps/m1.rsmap"
+    assert config.localizers[1].path_option("map") == tmp_path / "maps/m1.map"
     assert config.control.rate_hz == 50.0
     assert config.control.period_s == pytest.approx(0.02)
     assert config.follower.target_heading is TargetHeading.BEARING
