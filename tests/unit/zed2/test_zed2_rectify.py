@@ -1,0 +1,85 @@
+"""The sign proof: a pair rendered from a known calibration, parsed back from its factory file
+and rectified, has matched features on the same row, and the right eye sits at +x."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+from zed2_render import SAMPLE_BASELINE_MM, make_plane, render_pair
+
+from robotstack.drivers.zed2.modes import MODES
+from robotstack.drivers.zed2.rectify import Rectifier, stereo_rectify
+from robotstack.drivers.zed2.rowcheck import match_rows
+from robotstack.drivers.zed2.zed_conf import ZedFactoryCalibration
+from robotstack.errors import InputError
+
+Pair = tuple[NDArray[np.uint8], NDArray[np.uint8]]
+
+
+def test_rectified_pair_is_row_aligned(conf_path: Path, vga_pair: Pair) -> None:
+    calib = ZedFactoryCalibration(conf_path)
+    rectifier = calib.rectifier(MODES["VGA"].eye_size)
+    raw = match_rows(*vga_pair)
+    assert len(raw) > 200
+    assert raw.summary()["p95_abs_dy_px"] > 0.5  # the raw pair is not aligned: the check can fail
+    check = match_rows(*rectifier.rectify(*vga_pair))
+    summary = check.summary()
+    assert len(check) > 200
+    assert summary["p95_abs_dy_px"] < 0.5
+    assert summary["median_abs_dy_px"] < 0.2
+    assert summary["negative_disparity_share"] == 0.0
+
+
+def test_projection_signs_and_baseline(conf_path: Path) -> None:
+    calib = ZedFactoryCalibration(conf_path)
+    projections = stereo_rectify(calib.rig(MODES["VGA"]))
+    fx = projections.P1[0, 0]
+    assert projections.P2[0, 3] < 0
+    rectified = calib.rectifier(MODES["VGA"].eye_size).calibration
+    assert projections.P2[0, 3] == pytest.approx(-fx * rectified.baseline_m)
+    # |T| includes the small TY/TZ offsets.
+    assert rectified.baseline_m == pytest.approx(SAMPLE_BASELINE_MM / 1000, abs=2e-4)
+    assert rectified.P_right[0, 3] == pytest.approx(projections.P2[0, 3])
+    assert (rectified.width, rectified.height) == (672, 376)
+
+
+def test_wrong_rotation_sign_breaks_alignment(conf_path: Path, vga_pair: Pair) -> None:
+    rig = ZedFactoryCalibration(conf_path).rig(MODES["VGA"])
+    wrong = Rectifier.from_rig(replace(rig, R=rig.R.T))
+    check = match_rows(*wrong.rectify(*vga_pair))
+    assert check.summary()["p95_abs_dy_px"] > 0.5
+
+
+def test_wrong_baseline_sign_is_refused(conf_path: Path) -> None:
+    rig = ZedFactoryCalibration(conf_path).rig(MODES["VGA"])
+    flipped = replace(rig, T_m=rig.T_m * np.array([-1.0, 1.0, 1.0]))
+    with pytest.raises(InputError, match="baseline sign is wrong"):
+        Rectifier.from_rig(flipped)
+
+
+def test_maps_are_fixed_point_and_built_once_per_mode(conf_path: Path) -> None:
+    calib = ZedFactoryCalibration(conf_path)
+    first = calib.rectifier((672, 376))
+    assert calib.rectifier((672, 376)) is first
+    assert calib.rectifier((1280, 720)) is not first
+    assert first._maps is not None
+    map1, map2 = first._maps[0]
+    assert map1.dtype == np.int16 and map1.shape == (376, 672, 2)
+    assert map2.dtype == np.uint16
+    with pytest.raises(InputError, match="no ZED mode has a 640x480 eye image"):
+        calib.rectifier((640, 480))
+    with pytest.raises(InputError, match="does not match the calibration"):
+        first.rectify_left(np.zeros((720, 1280), np.uint8))
+
+
+@pytest.mark.slow
+def test_rectified_hd720_pair_is_row_aligned(conf_path: Path) -> None:
+    calib = ZedFactoryCalibration(conf_path)
+    pair = render_pair(calib.rig(MODES["HD720"]), make_plane(seed=2))
+    check = match_rows(*calib.rectifier((1280, 720)).rectify(*pair))
+    assert len(check) > 200
+    assert check.summary()["p95_abs_dy_px"] < 0.5
