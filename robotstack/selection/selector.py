@@ -319,17 +319,21 @@ class MapSelector:
         vd: NDArray[np.float64] | None,
         vt: NDArray[np.float64] | None,
     ) -> StepTrace:
-        maps: dict[str, MapTrace] = {}
-        for i, name in enumerate(self.map_names):
-            maps[name] = MapTrace(
+        v_list, vd_list, vt_list = (_as_optional_floats(a, len(states)) for a in (v, vd, vt))
+        fills = self._maps.fill.tolist()
+        valid = self._valid.tolist()
+        maps = {
+            name: MapTrace(
                 input=states[i],
-                window_fill=int(self._maps.fill[i]),
-                v=_finite_or_none(v, i),
-                v_d=_finite_or_none(vd, i),
-                v_theta=_finite_or_none(vt, i),
-                valid=bool(self._valid[i]),
+                window_fill=fills[i],
+                v=v_list[i],
+                v_d=vd_list[i],
+                v_theta=vt_list[i],
+                valid=valid[i],
                 event="; ".join(events[i]) or None,
             )
+            for i, name in enumerate(self.map_names)
+        }
         return StepTrace(self._step, stamp_ns, status, selected, odom_state, maps)
 
 
@@ -338,7 +342,8 @@ def _distances(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.flo
     return np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
 
 
-def _finite_or_none(values: NDArray[np.float64] | None, index: int) -> float | None:
-    if values is None or math.isnan(values[index]):
-        return None
-    return float(values[index])
+def _as_optional_floats(values: NDArray[np.float64] | None, n: int) -> list[float | None]:
+    """Python floats, ``None`` for NaN (or everywhere when ``values`` is ``None``)."""
+    if values is None:
+        return [None] * n
+    return [None if math.isnan(x) else x for x in values.tolist()]
