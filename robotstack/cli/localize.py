@@ -1,0 +1,193 @@
+"""``robotstack localize``: localize a stereo stream in one or more visual maps.
+
+The front end runs once per frame and every map's localizer consumes its features (the
+localization pipeline). Outputs in ``--out``: ``NAME.tum`` per map (the frames it localized,
+stamped from the source: KITTI ``times.txt`` seconds when present) and ``status.csv`` (every
+frame, every map: status, inlier count, error).
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import click
+import numpy as np
+from numpy.typing import NDArray
+from rich.console import Console
+from rich.table import Table
+
+from robotstack.cli.select import parse_map_option
+from robotstack.clock import MonotonicClock, ns_to_seconds
+from robotstack.estimate import PoseEstimate
+from robotstack.evaluation import matrices_to_quaternions
+from robotstack.geometry import yaw_to_quaternion
+from robotstack.localizers.contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
+from robotstack.localizers.visual.plugin import PLUGIN_NAME
+from robotstack.plugins import PluginManager
+from robotstack.runtime.pipeline import LocalizationPipeline
+from robotstack.runtime.sources import open_source
+from robotstack.tum import Trajectory, write_tum
+
+
+@dataclass
+class MapTrack:
+    """What one map's localizer produced over a run."""
+
+    stamps_ns: list[int] = field(default_factory=list)
+    rows: list[NDArray[np.float64]] = field(default_factory=list)
+    tries: int = 0
+    inliers: list[float] = field(default_factory=list)
+
+    def add(self, estimate: PoseEstimate, T_map_base: NDArray[np.float64] | None) -> None:
+        """Record one estimate; OK ones become a TUM row (3D when the localizer has it)."""
+        self.tries += 1
+        if not estimate.ok or estimate.pose is None:
+            return
+        if T_map_base is not None:
+            quat = matrices_to_quaternions(T_map_base[None, :3, :3])[0]
+            row = np.r_[T_map_base[:3, 3], quat]
+        else:
+            pose = estimate.pose
+            row = np.array([pose.x, pose.y, 0.0, *yaw_to_quaternion(pose.yaw)])
+        self.stamps_ns.append(estimate.stamp_ns)
+        self.rows.append(row)
+        self.inliers.append(estimate.quality or 0.0)
+
+    def trajectory(self) -> Trajectory:
+        """The localized poses."""
+        rows = np.array(self.rows, dtype=np.float64).reshape(-1, 7)
+        return Trajectory(np.array(self.stamps_ns, dtype=np.int64), rows)
+
+
+def parse_frames(text: str | None) -> slice:
+    """``START:STOP:STEP`` (any part may be empty) → a slice of frame indices."""
+    if text is None:
+        return slice(None)
+    parts = text.split(":")
+    if len(parts) > 3:
+        raise click.BadParameter(f"expected START:STOP:STEP, got {text!r}", param_hint="--frames")
+    try:
+        values = [int(p) if p.strip() else None for p in parts]
+    except ValueError:
+        raise click.BadParameter(f"not integers: {text!r}", param_hint="--frames") from None
+    if len(values) == 3 and values[2] is not None and values[2] <= 0:
+        raise click.BadParameter("STEP must be positive", param_hint="--frames")
+    return slice(*values)
+
+
+def wanted(index: int, frames: slice) -> bool:
+    """Whether frame ``index`` (from 0) falls in the slice (non-negative bounds)."""
+    start = frames.start or 0
+    step = frames.step or 1
+    return (
+        index >= start
+        and (frames.stop is None or index < frames.stop)
+        and ((index - start) % step == 0)
+    )
+
+
+def localize_stream(
+    source_spec: str,
+    maps: Mapping[str, Path],
+    *,
+    frames: slice = slice(None),
+    resources: Mapping[str, object] | None = None,
+    status_csv: Path | None = None,
+) -> dict[str, MapTrack]:
+    """Run every map's localizer over the source's frames; returns each map's track."""
+    clock = MonotonicClock()
+    context = LocalizerContext(clock=clock, resources=dict(resources or {}))
+    specs = [
+        LocalizerSpec(name=name, plugin=PLUGIN_NAME, options={"map": str(path)}, source="--map")
+        for name, path in maps.items()
+    ]
+    pipeline = LocalizationPipeline(manager=PluginManager(), specs=specs, context=context)
+    tracks = {name: MapTrack() for name in maps}
+    source = open_source(source_spec, clock=clock)
+    writer = None
+    handle = status_csv.open("w", newline="", encoding="utf-8") if status_csv else None
+    try:
+        if handle is not None:
+            writer = csv.writer(handle)
+            writer.writerow(["stamp_s", "sequence", "map", "status", "inliers", "error"])
+        index = -1
+        while (frame := source.read()) is not None:
+            index += 1
+            if not wanted(index, frames):
+                continue
+            # with wheel odometry in the raw inputs, the selector would consume these estimates
+            errors_before = sum(d.errors for d in pipeline.derivers.values())
+            estimates = pipeline.process(frame.stamp_ns, {STEREO_FRAME: frame})
+            if sum(d.errors for d in pipeline.derivers.values()) > errors_before:
+                failed = "; ".join(d.last_error or "" for d in pipeline.derivers.values())
+                estimates = {
+                    name: PoseEstimate.lost(frame.stamp_ns, name, name, f"front end: {failed}")
+                    for name in maps
+                }
+            for name, estimate in estimates.items():
+                inner = pipeline.localizers[name].inner
+                T_map_base = getattr(inner, "T_map_base", None) if estimate.ok else None
+                tracks[name].add(estimate, T_map_base)
+                if writer is not None:
+                    writer.writerow(
+                        [
+                            f"{ns_to_seconds(frame.stamp_ns):.9f}",
+                            frame.sequence,
+                            name,
+                            estimate.status.value,
+                            "" if estimate.quality is None else f"{estimate.quality:g}",
+                            estimate.error or "",
+                        ]
+                    )
+    finally:
+        source.close()
+        if handle is not None:
+            handle.close()
+    return tracks
+
+
+@click.command("localize")
+@click.option("--map", "map_options", multiple=True, required=True, help="NAME=FILE, repeatable.")
+@click.option("--source", "source_spec", required=True, help="Stereo source, e.g. kitti:DIR.")
+@click.option(
+    "--out",
+    "out_dir",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Output folder (NAME.tum per map, status.csv).",
+)
+@click.option("--frames", "frames_text", default=None, help="Frame slice START:STOP:STEP.")
+@click.option("--features", type=click.IntRange(100, 10000), default=None, help="ORB features.")
+def localize(
+    map_options: tuple[str, ...],
+    source_spec: str,
+    out_dir: Path,
+    frames_text: str | None,
+    features: int | None,
+) -> None:
+    """Localize a stereo stream in every --map; write NAME.tum per map."""
+    maps = parse_map_option(map_options)
+    frames = parse_frames(frames_text)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    resources: dict[str, object] = {}
+    if features is not None:
+        resources["visual_frontend"] = {"n_features": features}
+    tracks = localize_stream(
+        source_spec, maps, frames=frames, resources=resources, status_csv=out_dir / "status.csv"
+    )
+    table = Table(title=f"localization of {source_spec}")
+    for column in ("map", "frames", "localized", "failure ratio", "mean inliers", "file"):
+        table.add_column(column)
+    for name, track in tracks.items():
+        path = out_dir / f"{name}.tum"
+        write_tum(path, track.trajectory())
+        ok = len(track.stamps_ns)
+        ratio = 1.0 - ok / track.tries if track.tries else float("nan")
+        mean_inliers = float(np.mean(track.inliers)) if track.inliers else float("nan")
+        table.add_row(
+            name, str(track.tries), str(ok), f"{ratio:.1%}", f"{mean_inliers:.0f}", str(path)
+        )
+    Console().print(table)
