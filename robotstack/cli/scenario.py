@@ -54,7 +54,8 @@ def write_inputs(out: Path, scenario: Scenario) -> None:
     type=click.Path(file_okay=False, path_type=Path),
     help="Write the inputs (gt, odom, map TUM files), selected.tum and trace.csv.",
 )
-def scenario(seed: int, laps: float, out: Path | None) -> None:
+@click.option("--plot", is_flag=True, help="With --out, also write fig4.png.")
+def scenario(seed: int, laps: float, out: Path | None, plot: bool) -> None:
     """Synthetic multi-map scenario: 4 maps with error bursts, odometry with drift."""
     generated = generate(seed, laps=laps)
     params = SelectorParams()
@@ -94,5 +95,8 @@ def scenario(seed: int, laps: float, out: Path | None) -> None:
         )
     if out is not None:
         write_inputs(out, generated)
-        write_outputs(out, run, errors)
-        console.print(f"wrote {out}/: gt.tum odom.tum map*.tum selected.tum trace.csv")
+        write_outputs(out, run, errors, plot=plot)
+        console.print(
+            f"wrote {out}/: gt.tum odom.tum map*.tum selected.tum trace.csv"
+            + (" fig4.png" if plot else "")
+        )

@@ -19,6 +19,7 @@ from robotstack.errors import InputError
 from robotstack.estimate import ODOM_FRAME
 from robotstack.selection import MapSelector, SelectorParams, write_trace_csv
 from robotstack.selection.offline import OfflineRun, run_offline
+from robotstack.selection.plot import plot_fig4
 from robotstack.selection.report import format_stats, step_errors, table_ii
 from robotstack.selection.steps import EstimateBuffer, StepPolicy, form_steps
 from robotstack.tum import Trajectory, read_tum, write_tum
@@ -98,13 +99,20 @@ def error_columns(errors: Mapping[str, NDArray[np.float64]]) -> dict[str, list[f
 
 
 def write_outputs(
-    out: Path, run: OfflineRun, errors: Mapping[str, NDArray[np.float64]] | None
+    out: Path,
+    run: OfflineRun,
+    errors: Mapping[str, NDArray[np.float64]] | None,
+    *,
+    plot: bool = False,
 ) -> None:
-    """``selected.tum`` and ``trace.csv`` (with error columns when ground truth was given)."""
+    """``selected.tum`` and ``trace.csv`` (with error columns when ground truth was given),
+    and ``fig4.png`` when ``plot``."""
     out.mkdir(parents=True, exist_ok=True)
     write_tum(out / "selected.tum", run.selected_trajectory())
     extra = error_columns(errors) if errors is not None else None
     write_trace_csv(out / "trace.csv", run.traces, extra_columns=extra)
+    if plot:
+        plot_fig4(out / "fig4.png", run.traces, errors)
 
 
 @click.command()
@@ -164,6 +172,7 @@ def write_outputs(
     type=click.FloatRange(min=0.0, min_open=True),
     help="Fixed step rate (Hz); default: one step per pose of the first map.",
 )
+@click.option("--plot", is_flag=True, help="Also write fig4.png (v, error, M_pos over steps).")
 def select(
     *,
     odom_path: Path,
@@ -177,6 +186,7 @@ def select(
     max_age_s: float | None,
     policy: str,
     step_hz: float | None,
+    plot: bool,
 ) -> None:
     """Run the multi-map selector offline: writes selected.tum and trace.csv to OUT."""
     map_paths = parse_map_option(map_specs)
@@ -214,7 +224,7 @@ def select(
     if gt_path is not None:
         truth = EstimateBuffer.from_trajectory(read_tum(gt_path), source="truth", frame="map")
         errors = step_errors(run, truth, max_age_ns=params.max_age_ns)
-    write_outputs(out, run, errors)
+    write_outputs(out, run, errors, plot=plot)
     console = Console()
     for table in summary_tables(run, params):
         console.print(table)

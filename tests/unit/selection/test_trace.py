@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
+import numpy as np
 import pytest
 from selection_helpers import Driver, path_pose
 
@@ -44,3 +45,14 @@ def test_extra_columns_must_cover_every_step(tmp_path: Path) -> None:
             tmp_path / "t.csv", [r.trace for r in driver.results], extra_columns={"x": [0.0]}
         )
     assert not (tmp_path / "t.csv").exists()
+
+
+def test_fig4_plot_is_written(tmp_path: Path) -> None:
+    from robotstack.selection.plot import plot_fig4
+
+    driver = Driver(("a", "b"), SelectorParams(window=3))
+    driver.run(6)
+    path = tmp_path / "fig4.png"
+    traces = [r.trace for r in driver.results]
+    plot_fig4(path, traces, {"a": np.zeros(6), "b": np.ones(6)})
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
