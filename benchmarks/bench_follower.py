@@ -1,16 +1,19 @@
 """Waypoint follower figures: cost of one ``command()`` and closed-loop path-following error.
 
-Run: ``.venv/bin/python benchmarks/bench_follower.py``. The closed loop drives an ideal unicycle
-(no smoother, no drive dynamics) at 50 Hz along a 4 x 8 m rounded loop (0.3 m keyframe spacing)
-with Gaussian noise on the pose fed to the follower; the error is that of the *true* pose against
+Run: ``.venv/bin/python benchmarks/bench_follower.py``. The closed loop drives a unicycle at 50 Hz
+along a 4 x 8 m rounded loop (0.3 m keyframe spacing) with Gaussian noise on the pose fed to the
+follower, either ideal (the command is the velocity) or through the ruckig smoother with the
+limits of ``configs/wheelchair.toml`` (no motor lag); the error is that of the *true* pose against
 the line (as paper 001 Table III measures it against the closest waypoint).
 """
 
 from __future__ import annotations
 
 import math
+import os
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -21,7 +24,12 @@ from robotstack.control.follower import (
     WaypointFollower,
 )
 from robotstack.control.reference_line import ReferenceLine
+from robotstack.control.smoother import SmootherLimits, VelocitySmoother
+from robotstack.drivers.joyunit.profile import load_profile
 from robotstack.geometry import Pose2D
+from robotstack.runtime.robot_config import load_robot_config
+
+WHEELCHAIR = Path(__file__).resolve().parents[1] / "configs" / "wheelchair.toml"
 
 DT_S = 0.02
 
@@ -77,10 +85,26 @@ def step(pose: Pose2D, v: float, w: float) -> Pose2D:
     )
 
 
+def wheelchair_smoother() -> VelocitySmoother:
+    """The ruckig smoother with the limits of configs/wheelchair.toml on the joyunit-x profile."""
+    config = load_robot_config(WHEELCHAIR, environ=os.environ)
+    profile = load_profile(config.can.profile)
+    limits = config.limits_for(profile)
+    names = [f for f in SmootherLimits.__dataclass_fields__ if f != "track_m"]
+    return VelocitySmoother(
+        SmootherLimits(track_m=profile.geometry.track_m, **{n: getattr(limits, n) for n in names})
+    )
+
+
 def closed_loop(
-    params: FollowerParams, sigma_m: float, sigma_rad: float, seed: int
+    params: FollowerParams,
+    sigma_m: float,
+    sigma_rad: float,
+    seed: int,
+    smoother: VelocitySmoother | None = None,
 ) -> tuple[float, float, bool]:
-    """(RMSE, max) of the true pose's distance to the line (m), and whether the goal was reached."""
+    """(RMSE, max) of the true pose's distance to the line (m), and whether the goal was reached.
+    With ``smoother``, the follower's command goes through it (jerk-limited) before the robot."""
     line = rounded_loop()
     follower = WaypointFollower(line, params)
     rng = np.random.default_rng(seed)
@@ -104,7 +128,11 @@ def closed_loop(
                 max(errors),
                 cmd.state is FollowerState.GOAL_REACHED,
             )
-        pose = step(pose, cmd.v_mps, cmd.omega_radps)
+        if smoother is None:
+            pose = step(pose, cmd.v_mps, cmd.omega_radps)
+        else:
+            shaped = smoother.step(cmd.v_mps, cmd.omega_radps, DT_S)
+            pose = step(pose, shaped.v_m_s, shaped.omega_rad_s)
     return math.sqrt(statistics.fmean(e * e for e in errors)), max(errors), False
 
 
@@ -131,13 +159,20 @@ def main() -> None:
         ("bearing, 0.6 m interpolated", FollowerParams(lookahead_m=0.6, interpolate_target=True)),
         ("keyframe yaw, lookahead 1.0 m", FollowerParams(target_heading=TargetHeading.KEYFRAME)),
     ]
-    for label, params in variants:
-        for sigma_m, sigma_rad in (
-            (0.0, 0.0),
-            (0.03, math.radians(1.0)),
-            (0.10, math.radians(3.0)),
-        ):
-            runs = [closed_loop(params, sigma_m, sigma_rad, seed) for seed in range(3)]
+    noises = ((0.0, 0.0), (0.03, math.radians(1.0)), (0.10, math.radians(3.0)))
+    rows = [(label, params, False) for label, params in variants]
+    rows += [
+        ("+ smoother, lookahead 1.0 m", FollowerParams(), True),
+        ("+ smoother, lookahead 0.6 m", FollowerParams(lookahead_m=0.6), True),
+    ]
+    for label, params, smoothed in rows:
+        for sigma_m, sigma_rad in noises:
+            runs = [
+                closed_loop(
+                    params, sigma_m, sigma_rad, seed, wheelchair_smoother() if smoothed else None
+                )
+                for seed in range(3)
+            ]
             rmse = max(r[0] for r in runs)
             worst = max(r[1] for r in runs)
             done = sum(r[2] for r in runs)
