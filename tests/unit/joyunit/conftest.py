@@ -61,6 +61,12 @@ def profile(request: pytest.FixtureRequest) -> Profile:
 
 
 @pytest.fixture
+def make_rig() -> type[Rig]:
+    """The :class:`Rig` class, for tests that build several."""
+    return Rig
+
+
+@pytest.fixture
 def rig(profile: Profile) -> Iterator[Rig]:
     r = Rig(profile)
     yield r

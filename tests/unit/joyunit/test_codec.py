@@ -120,7 +120,9 @@ def test_malformed_frames(profile: Profile) -> None:
     with pytest.raises(MalformedFrameError, match="wrong length"):
         codec.decode(short, 0, None)
     with pytest.raises(MalformedFrameError, match="unknown frame ID"):
-        codec.decode(can.Message(arbitration_id=0x7FE, is_extended_id=False, data=b"\0" * 8), 0, None)
+        codec.decode(
+            can.Message(arbitration_id=0x7FE, is_extended_id=False, data=b"\0" * 8), 0, None
+        )
     # Same number, other ID width: not the profile's frame.
     flipped = can.Message(
         arbitration_id=good.arbitration_id & 0x7FF,

@@ -112,7 +112,7 @@ def test_counter_signal_must_be_raw_unsigned(tmp_path: Path) -> None:
     text = text.replace('left = "LeftCount"', 'left = "BatteryVoltage"')
     text = text.replace('right = "RightCount"', 'right = "FaultCode"')
     toml.write_text(text)
-    with pytest.raises(ConfigError, match="BatteryVoltage.*unsigned raw integer"):
+    with pytest.raises(ConfigError, match=r"BatteryVoltage.*unsigned raw integer"):
         load_profile(toml)
 
 
