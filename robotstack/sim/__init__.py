@@ -1,0 +1,6 @@
+"""Simulated world with environmental conditions: stereo rendering, wheelchair, recordings.
+
+Reproduces the experiment of paper 000 (Section III): one indoor route driven under four
+conditions (mid-day / night x blinds open / closed), with the changes on the window side.
+See ``docs/sim.md``.
+"""
