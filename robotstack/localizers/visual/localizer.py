@@ -416,7 +416,9 @@ class VisualLocalizer:
         self, features: StereoFeatures, grid: KeypointGrid
     ) -> tuple[_Solution | None, str]:
         candidates = self._place.candidates(
-            features.descriptors, max_candidates=self.config.reloc_candidates
+            features.descriptors,
+            max_candidates=self.config.reloc_candidates,
+            neighbours=self._neighbours,
         )
         if not candidates:
             return None, "no keyframe recognised"

@@ -2,14 +2,16 @@
 
 Built when a map is loaded (nothing extra is stored in the map file): every map point's
 descriptor goes into an OpenCV FLANN LSH index (multi-probe locality-sensitive hashing over the
-256 descriptor bits). A query frame's descriptors are looked up (two nearest neighbours, Hamming
-threshold and ratio test); each matched point votes for every keyframe observing it. The
-keyframes with the most votes are the relocalization candidates, and the point matches behind
-their votes are the 2D-3D correspondences for PnP.
+256 descriptor bits). A query frame's descriptors are looked up (three nearest neighbours, Hamming
+threshold, look-alikes of the nearest kept); each matched point votes for every keyframe observing
+it. The keyframes with the most votes, one per neighbourhood of covisible keyframes, are the
+relocalization candidates, and the point matches behind their votes are the 2D-3D
+correspondences for PnP.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -51,7 +53,7 @@ def point_keyframe_matrix(visual_map: VisualMap) -> scipy.sparse.csr_matrix:
 class PlaceIndex:
     """LSH index of a map's point descriptors, for keyframe retrieval.
 
-    ``max_hamming``/``ratio``: acceptance of a descriptor match (bits; best/second).
+    ``max_hamming``/``ratio``: acceptance of a descriptor match (bits; nearest / other).
     """
 
     def __init__(
@@ -82,35 +84,51 @@ class PlaceIndex:
             self._matcher.add([np.ascontiguousarray(visual_map.pt_desc)])
             self._matcher.train()
 
-    def match(self, descriptors: NDArray[np.uint8]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-        """Query rows and map point ids of the accepted descriptor matches (one per point)."""
+    def match(
+        self, descriptors: NDArray[np.uint8]
+    ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
+        """Accepted (query row, map point, Hamming distance) pairs.
+
+        Of the three nearest map descriptors of a query, every one within ``max_hamming`` and
+        within ``1 / ratio`` of the nearest distance is kept: a unique point keeps one match, a
+        repeated structure keeps its look-alikes, so that every place it could be gets votes
+        (and relocalization can see the ambiguity instead of guessing).
+        """
+        empty = np.zeros(0, np.intp)
         if self._n_points < 2 or len(descriptors) == 0:
-            return np.zeros(0, np.intp), np.zeros(0, np.intp)
-        knn = self._matcher.knnMatch(np.ascontiguousarray(descriptors), k=2)
-        rows, points, dists = [], [], []
-        for row, pair in enumerate(knn):
-            if not pair:
+            return empty, empty, np.zeros(0)
+        knn = self._matcher.knnMatch(np.ascontiguousarray(descriptors), k=3)
+        rows: list[int] = []
+        points: list[int] = []
+        dists: list[float] = []
+        for row, neighbours in enumerate(knn):
+            if not neighbours:
                 continue
-            best = pair[0]
-            second = pair[1].distance if len(pair) > 1 else np.inf
-            if best.distance <= self.max_hamming and best.distance < self.ratio * second:
-                rows.append(row)
-                points.append(best.trainIdx)
-                dists.append(best.distance)
-        q = np.asarray(rows, dtype=np.intp)
-        p = np.asarray(points, dtype=np.intp)
-        d = np.asarray(dists, dtype=np.float64)
-        order = np.lexsort((d, p))
-        q, p = q[order], p[order]
-        unique = np.r_[True, p[1:] != p[:-1]][: len(p)]
-        return q[unique], p[unique]
+            limit = min(float(self.max_hamming), neighbours[0].distance / self.ratio)
+            for n in neighbours:
+                if n.distance <= limit:
+                    rows.append(row)
+                    points.append(n.trainIdx)
+                    dists.append(n.distance)
+        return (
+            np.asarray(rows, dtype=np.intp),
+            np.asarray(points, dtype=np.intp),
+            np.asarray(dists, dtype=np.float64),
+        )
 
     def candidates(
-        self, descriptors: NDArray[np.uint8], *, max_candidates: int = 5, min_votes: int = 15
+        self,
+        descriptors: NDArray[np.uint8],
+        *,
+        max_candidates: int = 5,
+        min_votes: int = 15,
+        neighbours: Sequence[NDArray[np.intp]] | None = None,
     ) -> list[PlaceCandidate]:
         """Keyframes by descending votes (at least ``min_votes``, and at least 60 % of the best,
-        as ORB-SLAM2 keeps candidates scoring 75 % of the best)."""
-        rows, points = self.match(descriptors)
+        as ORB-SLAM2 keeps candidates scoring 75 % of the best). With ``neighbours`` (covisible
+        keyframes of each keyframe), a keyframe next to a better candidate is skipped: the
+        candidates are distinct places."""
+        rows, points, dists = self.match(descriptors)
         if len(points) == 0:
             return []
         indicator = np.zeros(self._n_points, dtype=np.float32)
@@ -119,14 +137,25 @@ class PlaceIndex:
         best = float(votes.max(initial=0.0))
         if best < min_votes:
             return []
-        order = np.argsort(-votes, kind="stable")[:max_candidates]
+        order = np.argsort(-votes, kind="stable")
         result: list[PlaceCandidate] = []
+        covered: set[int] = set()
         for kf in order:
-            if votes[kf] < max(min_votes, 0.6 * best):
+            if votes[kf] < max(min_votes, 0.6 * best) or len(result) >= max_candidates:
                 break
+            if int(kf) in covered:
+                continue
+            if neighbours is not None:
+                covered.update(neighbours[int(kf)].tolist())
             column = self._keyframe_points[:, int(kf)]
             observed = np.zeros(self._n_points, dtype=bool)
             observed[column.indices] = True
-            mine = observed[points]
+            mine = np.flatnonzero(observed[points])
+            # one point per query row and one row per point, the closest first
+            mine = mine[np.argsort(dists[mine], kind="stable")]
+            _, first_row = np.unique(rows[mine], return_index=True)
+            mine = mine[np.sort(first_row)]
+            _, first_point = np.unique(points[mine], return_index=True)
+            mine = mine[np.sort(first_point)]
             result.append(PlaceCandidate(int(kf), int(votes[kf]), rows[mine], points[mine]))
         return result

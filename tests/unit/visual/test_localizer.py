@@ -1,0 +1,181 @@
+"""Localization mode: tracking, relocalization, LOST instead of a wrong pose, plugin wiring."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from posed_scene import CALIB, MOUNT, base_pose, corridor_map, observe, world_points
+
+from robotstack.clock import ManualClock
+from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
+from robotstack.errors import ConfigError
+from robotstack.estimate import Status
+from robotstack.geometry import Pose2D
+from robotstack.localizers.contract import LocalizerContext, LocalizerSpec
+from robotstack.localizers.visual import plugin as visual_plugin
+from robotstack.localizers.visual.localizer import (
+    STEREO_FEATURES,
+    LocalizerConfig,
+    VisualLocalizer,
+)
+from robotstack.localizers.visual.mapfile import save_map
+from robotstack.localizers.visual.posed_map import map_from_posed_frames
+from robotstack.plugins import PluginManager
+from robotstack.runtime.pipeline import LocalizationPipeline
+
+
+@pytest.fixture(scope="module")
+def corridor() -> tuple:
+    return corridor_map(seed=1)
+
+
+def run(loc: VisualLocalizer, xyz, desc, path: list[tuple[float, float, float]], seed: int):
+    out = []
+    for i, (x, y, yaw) in enumerate(path):
+        feats = observe(xyz, desc, base_pose(x, y, yaw) @ MOUNT, seed=seed + i, stamp_ns=i * 10**8)
+        out.append(loc.update(feats.stamp_ns, {STEREO_FEATURES: feats}))
+    return out
+
+
+def test_tracks_between_keyframes_accurately(corridor) -> None:
+    visual_map, xyz, desc = corridor
+    loc = VisualLocalizer(visual_map, name="map1")
+    path = [(0.5 + 0.3 * i, 0.15, 0.04) for i in range(60)]
+    estimates = run(loc, xyz, desc, path, seed=500)
+    assert all(e.ok for e in estimates)
+    err = [
+        math.hypot(e.pose.x - x, e.pose.y - y) for e, (x, y, _) in zip(estimates, path, strict=True)
+    ]
+    yaw_err = [abs(e.pose.yaw - yaw) for e, (_, _, yaw) in zip(estimates, path, strict=True)]
+    assert max(err) < 0.05 and max(yaw_err) < math.radians(0.5)
+    assert all(e.quality >= 100 for e in estimates)
+    assert estimates[0].frame == "map1" and estimates[0].source == "map1"
+    # the camera is 1 m above base_link: the base pose is back on the floor
+    assert abs(loc.T_map_base[2, 3]) < 0.05
+
+
+def test_unrelated_map_is_lost_never_ok(corridor) -> None:
+    visual_map, _, _ = corridor
+    other_xyz, other_desc = world_points(seed=77)
+    loc = VisualLocalizer(visual_map, name="wrong")
+    estimates = run(loc, other_xyz, other_desc, [(1.0 + i, 0.0, 0.0) for i in range(20)], 900)
+    assert all(e.status is Status.LOST for e in estimates)
+    assert all(e.pose is None and e.error for e in estimates)
+
+
+def test_kidnapped_robot_relocalizes_without_a_wrong_pose(corridor) -> None:
+    visual_map, xyz, desc = corridor
+    loc = VisualLocalizer(visual_map, name="m")
+    path = [(2.0 + 0.3 * i, 0.0, 0.0) for i in range(5)] + [
+        (30.0 + 0.3 * i, -0.2, 0.3) for i in range(5)
+    ]
+    estimates = run(loc, xyz, desc, path, seed=1200)
+    for e, (x, y, _) in zip(estimates, path, strict=True):
+        assert e.ok, e.error
+        assert math.hypot(e.pose.x - x, e.pose.y - y) < 0.1
+
+
+def test_outside_the_map_is_lost(corridor) -> None:
+    visual_map, xyz, desc = corridor
+    loc = VisualLocalizer(visual_map, name="m")
+    # facing the blank end wall region past the mapped stretch: points unseen by any keyframe
+    estimates = run(loc, xyz, desc, [(52.0, 0.0, 0.0), (53.0, 0.0, 0.0)], seed=1300)
+    assert not any(e.ok for e in estimates)
+
+
+def test_repeated_place_is_ambiguous_and_lost() -> None:
+    xyz, desc = world_points(seed=5)
+    first = xyz[:, 0] < 20.0
+    xyz = np.vstack([xyz[first], xyz[first] + [20.0, 0.0, 0.0]])
+    desc = np.vstack([desc[first], desc[first]])
+    xs = np.arange(0.0, 36.0, 1.0)
+    poses = [base_pose(float(x)) @ MOUNT for x in xs]
+    feats = [observe(xyz, desc, p, seed=i, stamp_ns=i * 10**9) for i, p in enumerate(poses)]
+    visual_map = map_from_posed_frames(feats, poses, T_base_cam=MOUNT)
+    loc = VisualLocalizer(visual_map, name="m")
+    (estimate,) = run(loc, xyz, desc, [(8.3, 0.0, 0.0)], seed=2000)
+    assert estimate.status is Status.LOST
+    assert "ambiguous" in estimate.error
+    # a prior breaks the tie: tracking from it is fine
+    loc.reset(Pose2D(28.3, 0.0, 0.0))
+    (estimate,) = run(loc, xyz, desc, [(28.3, 0.0, 0.0)], seed=2001)
+    assert estimate.ok and abs(estimate.pose.x - 28.3) < 0.1
+
+
+def test_calibration_mismatch_and_missing_features_are_lost(corridor) -> None:
+    visual_map, xyz, desc = corridor
+    loc = VisualLocalizer(visual_map, name="m")
+    assert loc.update(0, {}).error == "no stereo features"
+    feats = observe(xyz, desc, base_pose(3.0) @ MOUNT, seed=1)
+    other = StereoCalibration(1280, 720, 700.0, 700.0, 640.0, 360.0, 0.12)
+    bad = type(feats)(**{**feats.__dict__, "calibration": other})
+    estimate = loc.update(0, {STEREO_FEATURES: bad})
+    assert not estimate.ok and "differs from the map" in estimate.error
+
+
+def test_pose_jump_against_motion_model_is_refused(corridor) -> None:
+    visual_map, xyz, desc = corridor
+    config = LocalizerConfig(max_jump_m=0.5)
+    loc = VisualLocalizer(visual_map, name="m", config=config)
+    run(loc, xyz, desc, [(5.0, 0.0, 0.0), (5.2, 0.0, 0.0)], seed=3000)
+    assert loc._velocity is not None
+    # tracking predicts 5.4; the frame is at 9 m: the tracker must not accept a jump; the
+    # relocalizer then finds the place afresh (a confirmed, independent solution)
+    (estimate,) = run(loc, xyz, desc, [(9.0, 0.0, 0.0)], seed=3100)
+    assert estimate.ok and abs(estimate.pose.x - 9.0) < 0.1
+
+
+def test_config_from_options() -> None:
+    config = LocalizerConfig.from_options({"min_inliers": 40, "max_rms": 2}, source="cfg.toml")
+    assert config.min_inliers == 40 and config.max_rms == 2
+    with pytest.raises(ConfigError, match=r"cfg\.toml: bogus"):
+        LocalizerConfig.from_options({"bogus": 1}, source="cfg.toml")
+    with pytest.raises(ConfigError, match="min_inliers"):
+        LocalizerConfig.from_options({"min_inliers": 2.5}, source="cfg.toml")
+    with pytest.raises(ConfigError, match="ransac_px"):
+        LocalizerConfig.from_options({"ransac_px": -1.0}, source="cfg.toml")
+
+
+def test_plugin_front_end_runs_once_for_all_maps(corridor, tmp_path: Path, monkeypatch) -> None:
+    visual_map, xyz, desc = corridor
+    save_map(visual_map, tmp_path / "a.map")
+    save_map(visual_map, tmp_path / "b.map")
+    calls = []
+
+    def fake_extract(self, frame: StereoFrame):
+        calls.append(frame.sequence)
+        return observe(xyz, desc, base_pose(4.0) @ MOUNT, seed=frame.sequence)
+
+    monkeypatch.setattr(visual_plugin.FrontEnd, "extract", fake_extract)
+    manager = PluginManager(autoload=False)
+    specs = [
+        LocalizerSpec("a", "visual-sparse-map", {"map": "a.map"}, base_dir=tmp_path),
+        LocalizerSpec(
+            "b", "visual-sparse-map", {"map": "b.map", "frame": "shared"}, base_dir=tmp_path
+        ),
+    ]
+    pipeline = LocalizationPipeline(
+        manager=manager, specs=specs, context=LocalizerContext(clock=ManualClock())
+    )
+    image = np.zeros((CALIB.height, CALIB.width), np.uint8)
+    for seq in range(3):
+        estimates = pipeline.process(
+            seq, {"stereo_frame": StereoFrame(seq, image, image, CALIB, seq)}
+        )
+        assert set(estimates) == {"a", "b"}
+        assert all(e.ok for e in estimates.values())
+    assert calls == [0, 1, 2]
+    assert estimates["b"].frame == "shared"
+    assert abs(estimates["a"].pose.x - 4.0) < 0.1
+
+
+def test_plugin_factory_errors(tmp_path: Path) -> None:
+    context = LocalizerContext(clock=ManualClock())
+    with pytest.raises(ConfigError, match="map"):
+        visual_plugin.create_visual_localizer(LocalizerSpec("a", "visual-sparse-map", {}), context)
+    with pytest.raises(ConfigError, match="visual_frontend: bogus"):
+        visual_plugin.frontend_config({"bogus": 1})
+    assert visual_plugin.frontend_config({"n_features": 800}).n_features == 800
