@@ -1,5 +1,5 @@
-"""One TOML file that describes a robot: drive and CAN bus, camera and mount, localizers, map
-selector, reference route, waypoint follower, control loop and limits.
+"""One TOML file that describes a robot: drive and CAN bus, camera and mount, visual front end,
+localizers, map selector, reference route, waypoint follower, control loop and limits.
 
 Layers, later wins: built-in defaults < the file < ``ROBOTSTACK_*`` environment variables
 (``ROBOTSTACK_CAN__CHANNEL=vcan0``) < CLI flags (``--set can.channel=vcan0``, see
@@ -27,6 +27,7 @@ from robotstack.control.follower import FollowerParams
 from robotstack.drivers.joyunit.profile import Limits, Profile
 from robotstack.errors import ConfigError, InputError
 from robotstack.localizers.contract import NAME_PATTERN, LocalizerSpec
+from robotstack.localizers.visual.frontend import FrontEndConfig
 from robotstack.localizers.visual.model import R_BASE_OPTICAL
 from robotstack.runtime.sources import SourceSpec, parse_source_spec
 from robotstack.selection.params import SelectorParams
@@ -52,9 +53,19 @@ TIGHTENABLE_LIMITS = frozenset(
     }
 )
 _TOP_KEYS = frozenset(
-    {"robot", "can", "camera", "localizer", "selector", "route", "follower", "control", "limits"}
+    {
+        "robot",
+        "can",
+        "camera",
+        "frontend",
+        "localizer",
+        "selector",
+        "route",
+        "follower",
+        "control",
+        "limits",
+    }
 )
-_FOLLOWER_KEYS = frozenset(f.name for f in dataclasses.fields(FollowerParams))
 
 DEFAULTS: Mapping[str, Any] = {
     "robot": {"name": "robot"},
@@ -107,10 +118,11 @@ class CameraMount:
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """``[camera]``: the stereo source spec (see :mod:`robotstack.runtime.sources`) and mount."""
+    """``[camera]``: the stereo source spec (see :mod:`robotstack.runtime.sources`) and the
+    mount, ``None`` when ``[camera.mount]`` is absent (then each map's stored mount is used)."""
 
     source: str
-    mount: CameraMount
+    mount: CameraMount | None
 
     @property
     def spec(self) -> SourceSpec:
@@ -158,14 +170,16 @@ class ControlConfig:
 @dataclass(frozen=True)
 class RobotConfig:
     """A loaded robot description. ``source`` is the file (or ``<defaults>``), ``base_dir`` its
-    folder. ``limits`` holds the ``[limits]`` overrides only; :meth:`limits_for` applies them to
-    a drive profile's limits."""
+    folder. ``frontend`` is the ORB front end of the ``visual-sparse-map`` plugin (the run's
+    ``"visual_frontend"`` resource). ``limits`` holds the ``[limits]`` overrides only;
+    :meth:`limits_for` applies them to a drive profile's limits."""
 
     name: str
     source: str
     base_dir: Path
     can: CanConfig
     camera: CameraConfig
+    frontend: FrontEndConfig
     localizers: tuple[LocalizerSpec, ...]
     selector: SelectorParams
     route: RouteConfig
@@ -251,10 +265,11 @@ def parse_robot_config(root: ConfigView, *, base_dir: Path) -> RobotConfig:
         base_dir=base_dir,
         can=can,
         camera=_parse_camera(root.table("camera", required=True), base_dir),
+        frontend=_build(root.table("frontend"), FrontEndConfig),
         localizers=localizers,
         selector=SelectorParams.from_config(root.table("selector")),
         route=_parse_route(root.table("route"), localizers, base_dir),
-        follower=_parse_follower(root.table("follower")),
+        follower=_build(root.table("follower"), FollowerParams),
         control=_parse_control(root.table("control")),
         limits=_parse_limits(root.table("limits")),
     )
@@ -308,6 +323,8 @@ def _parse_camera(view: ConfigView, base_dir: Path) -> CameraConfig:
         resolved = _resolve(base_dir, spec.target)
         query = text.partition("?")[2]
         text = f"{spec.scheme}:{resolved}" + (f"?{query}" if query else "")
+    if "mount" not in view.data:
+        return CameraConfig(source=text, mount=None)
     mount_view = view.table("mount")
     names = [f.name for f in dataclasses.fields(CameraMount)]
     mount_view.check_known(set(names))
@@ -316,6 +333,39 @@ def _parse_camera(view: ConfigView, base_dir: Path) -> CameraConfig:
         if abs(getattr(mount, name)) > math.pi:
             raise mount_view.error(name, f"must be within [-pi, pi], got {getattr(mount, name)}")
     return CameraConfig(source=text, mount=mount)
+
+
+def _typed_values(view: ConfigView, cls: type[Any]) -> dict[str, Any]:
+    """The keys of ``view`` that are fields of dataclass ``cls``, each read with the type of the
+    field's default (so a wrong type is an error naming the key); unknown keys are errors."""
+    known = dataclasses.fields(cls)
+    view.check_known({f.name for f in known})
+    values: dict[str, Any] = {}
+    for f in known:
+        if f.name not in view.data:
+            continue
+        default = f.default
+        if isinstance(default, bool):
+            values[f.name] = view.get_bool(f.name)
+        elif isinstance(default, int):
+            values[f.name] = view.get_int(f.name)
+        elif isinstance(default, float):
+            values[f.name] = view.get_float(f.name)
+        else:
+            values[f.name] = view.get_str(f.name)
+    return values
+
+
+def _build(view: ConfigView, cls: type[Any]) -> Any:
+    """``cls(**values)``, its own range errors re-homed on this file and key."""
+    try:
+        return cls(**_typed_values(view, cls))
+    except InputError as exc:
+        where = ": ".join(part for part in (exc.source, exc.field) if part)
+        message = str(exc).removeprefix(f"{where}: ") if where else str(exc)
+        if exc.field:
+            raise view.error(exc.field, message) from exc
+        raise ConfigError(message, source=view.source, field=view.prefix or None) from exc
 
 
 def _parse_localizers(
@@ -379,26 +429,6 @@ def _parse_route(
     if not with_map:
         raise view.error("file", "no route: set route.file, or add a [[localizer]] with a map")
     return RouteConfig(with_map[0], None, start_index)
-
-
-def _parse_follower(view: ConfigView) -> FollowerParams:
-    view.check_known(_FOLLOWER_KEYS)
-    values: dict[str, Any] = {}
-    for f in dataclasses.fields(FollowerParams):
-        if f.name not in view.data:
-            continue
-        if f.name == "target_heading":
-            values[f.name] = view.get_str(f.name)
-        elif f.name == "interpolate_target":
-            values[f.name] = view.get_bool(f.name)
-        else:
-            values[f.name] = view.get_float(f.name)
-    try:
-        return FollowerParams(**values)
-    except ConfigError as exc:
-        key = exc.field or "follower"
-        message = str(exc).removeprefix(f"{exc.field}: ") if exc.field else str(exc)
-        raise view.error(key, message) from exc
 
 
 def _parse_control(view: ConfigView) -> ControlConfig:

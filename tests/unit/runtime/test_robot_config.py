@@ -8,9 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from robotstack.clock import ManualClock
 from robotstack.control.follower import TargetHeading
 from robotstack.drivers.joyunit.profile import load_profile
-from robotstack.errors import ConfigError
+from robotstack.errors import ConfigError, InputError
+from robotstack.localizers.contract import LocalizerContext
+from robotstack.localizers.visual.frontend import FrontEndConfig
+from robotstack.plugins import PluginManager
 from robotstack.runtime.robot_config import flag_overrides, load_robot_config
 
 CONFIGS = Path(__file__).resolve().parents[3] / "configs"
@@ -61,6 +65,22 @@ def test_shipped_configs_load_and_fit_the_drive_limits(name: str) -> None:
     assert config.follower.max_speed_mps <= limits.max_forward_m_s
     assert [s.plugin for s in config.localizers].count("visual-sparse-map") == 4
     assert config.route.map == "map1"
+
+
+@pytest.mark.parametrize("name", ["wheelchair.toml", "sim.toml"])
+def test_shipped_localizer_entries_are_accepted_by_their_plugins(name: str) -> None:
+    config = load_robot_config(CONFIGS / name, environ={})
+    manager = PluginManager(environ={}, autoload=False)
+    context = LocalizerContext(ManualClock(0))
+    odometry = manager.create_localizer(config.localizers[0], context)
+    assert getattr(odometry, "frame", None) == "odom"
+    # The maps are built by `robotstack map` / the demo; where absent, the error names the file.
+    visual = config.localizers[1]
+    if visual.path_option("map").is_file():
+        assert getattr(manager.create_localizer(visual, context), "frame", None) == "map"
+    else:
+        with pytest.raises(InputError, match=r"\.map: cannot read map"):
+            manager.create_localizer(visual, context)
 
 
 def test_wheelchair_is_the_real_chair_and_sim_is_simulated() -> None:
@@ -143,6 +163,16 @@ def test_wheel_odometry_takes_the_drive_profile(tmp_path: Path) -> None:
     assert config.localizers[0].options["profile"] == str(tmp_path / "drive.toml")
 
 
+def test_mount_absent_means_the_maps_own_and_frontend_defaults(tmp_path: Path) -> None:
+    config = load_robot_config(write(tmp_path, MINIMAL), environ={})
+    assert config.camera.mount is None
+    assert config.frontend == FrontEndConfig()
+    tuned = load_robot_config(
+        write(tmp_path, MINIMAL + "[frontend]\nn_features = 800\nstereo_ratio = 0.8\n"), environ={}
+    )
+    assert (tuned.frontend.n_features, tuned.frontend.stereo_ratio) == (800, 0.8)
+
+
 def test_route_file_and_start_index(tmp_path: Path) -> None:
     config = load_robot_config(
         write(tmp_path, MINIMAL + '[route]\nfile = "route.csv"\nstart_index = 3\n'), environ={}
@@ -195,6 +225,10 @@ def test_limits_may_only_tighten_the_profile(tmp_path: Path) -> None:
             r"localizer\[2\]\.profile: 3 differs from can\.profile",
         ),
         ("[control]\nrate_hz = 0.5\n", r"control\.rate_hz: must be >= 1"),
+        ("[frontend]\nn_features = 10\n", r"frontend\.n_features: out of range: 10"),
+        ("[frontend]\nn_features = 1500.0\n", r"frontend\.n_features: must be an integer"),
+        ("[frontend]\nn_feature = 1500\n", r"frontend\.n_feature: unknown key"),
+        ("[follower]\ninterpolate_target = 1\n", r"follower\.interpolate_target: must be true"),
         (
             "[limits]\nstop_linear_accel_m_s2 = 1.0\n",
             r"limits\.stop_linear_accel_m_s2: is a property",
