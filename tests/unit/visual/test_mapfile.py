@@ -1,0 +1,174 @@
+"""Map files: round trip, compact saving, and clear errors for every kind of bad file."""
+
+from __future__ import annotations
+
+import io
+import zipfile
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from posed_scene import corridor_map
+
+from robotstack.errors import InputError
+from robotstack.localizers.visual.mapfile import (
+    FORMAT_VERSION,
+    compact,
+    load_map,
+    map_summary,
+    save_map,
+)
+from robotstack.localizers.visual.model import VisualMap
+
+
+@pytest.fixture(scope="module")
+def visual_map() -> VisualMap:
+    return corridor_map(seed=3, end_m=12.0)[0]
+
+
+def rewrite(path: Path, **changes: np.ndarray) -> None:
+    """Replace (or with ``None`` drop) arrays of a map file, keeping the others."""
+    with np.load(path, allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    for key, value in changes.items():
+        if value is None:
+            arrays.pop(key)
+        else:
+            arrays[key] = value
+    with path.open("wb") as handle:  # a path not ending in .npz would get the suffix added
+        np.savez_compressed(handle, **arrays)
+
+
+def test_round_trip_keeps_every_field(visual_map: VisualMap, tmp_path: Path) -> None:
+    path = tmp_path / "m.map"
+    save_map(visual_map, path, compact_keypoints=False)
+    back = load_map(path)
+    for name in visual_map.__dataclass_fields__:
+        a, b = getattr(visual_map, name), getattr(back, name)
+        if isinstance(a, np.ndarray):
+            assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), name
+        else:
+            assert a == b, name
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_compact_drops_only_unobserved_keypoints(visual_map: VisualMap, tmp_path: Path) -> None:
+    small = compact(visual_map)
+    assert np.all(small.kp_point >= 0)
+    assert len(small.kp_px) == int(np.sum(visual_map.kp_point >= 0))
+    for k in range(visual_map.n_keyframes):
+        full = visual_map.kp_point[visual_map.keyframe_slice(k)]
+        assert np.array_equal(small.kp_point[small.keyframe_slice(k)], full[full >= 0])
+    path = tmp_path / "c.map"
+    save_map(visual_map, path)
+    assert len(load_map(path).kp_px) == len(small.kp_px)
+
+
+def test_summary(visual_map: VisualMap) -> None:
+    summary = map_summary(visual_map)
+    assert summary["keyframes"] == 13
+    assert summary["route_length_m"] == pytest.approx(12.0)
+    assert summary["condition"] == "c1"
+
+
+def test_truncated_file(visual_map: VisualMap, tmp_path: Path) -> None:
+    path = tmp_path / "t.map"
+    save_map(visual_map, path)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(InputError, match=r"t\.map: .*truncated"):
+        load_map(path)
+
+
+def test_corrupted_array(visual_map: VisualMap, tmp_path: Path) -> None:
+    path = tmp_path / "x.map"
+    save_map(visual_map, path)
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(buffer, "w", zipfile.ZIP_STORED) as dst:
+        for item in src.infolist():
+            dst.writestr(item.filename, src.read(item.filename))
+    data = bytearray(buffer.getvalue())
+    offset = data.index(b"pt_xyz.npy") + 200  # inside the stored array's bytes
+    data[offset : offset + 8] = b"\xff" * 8
+    path.write_bytes(bytes(data))
+    with pytest.raises(InputError, match=r"x\.map: pt_xyz: corrupted"):
+        load_map(path)
+
+
+def test_not_a_map_and_missing_file(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="cannot read map"):
+        load_map(tmp_path / "absent.map")
+    (tmp_path / "text.map").write_text("hello")
+    with pytest.raises(InputError, match=r"text\.map: not a readable map file"):
+        load_map(tmp_path / "text.map")
+    np.save(tmp_path / "bare.npy", np.zeros(3))
+    with pytest.raises(InputError, match="bare array"):
+        load_map(tmp_path / "bare.npy")
+    np.savez(tmp_path / "other.npz", format=np.array("something-else"))
+    with pytest.raises(InputError, match=r"other\.npz: format: not a visual map"):
+        load_map(tmp_path / "other.npz")
+
+
+def test_wrong_version(visual_map: VisualMap, tmp_path: Path) -> None:
+    path = tmp_path / "v.map"
+    save_map(visual_map, path)
+    rewrite(path, version=np.array(FORMAT_VERSION + 1, dtype=np.int32))
+    with pytest.raises(InputError, match=r"v\.map: version: unsupported map format version 2"):
+        load_map(path)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("pt_xyz", None, "missing from the map file"),
+        ("pt_xyz", np.zeros((5, 3), np.float32), "expected dtype float64"),
+        ("kp_desc", np.zeros((3, 32), np.uint8), "expected shape"),
+        ("calibration", np.zeros(3), "expected float64"),
+        ("condition", np.array([1, 2]), "expected a text scalar"),
+    ],
+)
+def test_bad_fields_are_named(
+    visual_map: VisualMap, tmp_path: Path, field: str, value: np.ndarray | None, message: str
+) -> None:
+    path = tmp_path / "f.map"
+    save_map(visual_map, path)
+    rewrite(path, **{field: value})
+    with pytest.raises(InputError, match=f"f\\.map: {field}: {message}"):
+        load_map(path)
+
+
+def test_object_arrays_are_refused(visual_map: VisualMap, tmp_path: Path) -> None:
+    path = tmp_path / "p.map"
+    save_map(visual_map, path)
+    with np.load(path, allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    arrays["condition"] = np.array([{"evil": 1}], dtype=object)
+    with path.open("wb") as handle:
+        np.savez(handle, allow_pickle=True, **arrays)
+    with pytest.raises(InputError, match=r"p\.map: condition: unreadable array"):
+        load_map(path)
+
+
+def test_inconsistent_indices(visual_map: VisualMap, tmp_path: Path) -> None:
+    bad_points = visual_map.kp_point.copy()
+    bad_points[0] = visual_map.n_points
+    with pytest.raises(InputError, match="kp_point: point indices"):
+        save_map(replace(visual_map, kp_point=bad_points), tmp_path / "a.map")
+    bad_offsets = visual_map.kf_offsets.copy()
+    bad_offsets[-1] -= 1
+    with pytest.raises(InputError, match="kf_offsets"):
+        save_map(replace(visual_map, kf_offsets=bad_offsets), tmp_path / "b.map")
+    bad_pose = visual_map.kf_T_map_cam.copy()
+    bad_pose[0, :3, :3] *= 2.0
+    with pytest.raises(InputError, match="kf_T_map_cam: rotations"):
+        save_map(replace(visual_map, kf_T_map_cam=bad_pose), tmp_path / "c.map")
+    nan_xyz = visual_map.pt_xyz.copy()
+    nan_xyz[3, 1] = np.nan
+    with pytest.raises(InputError, match="pt_xyz: contains non-finite"):
+        save_map(replace(visual_map, pt_xyz=nan_xyz), tmp_path / "d.map")
+    bad_cov = visual_map.covisibility.copy()
+    bad_cov[0, 1] = visual_map.n_keyframes
+    with pytest.raises(InputError, match="covisibility"):
+        save_map(replace(visual_map, covisibility=bad_cov), tmp_path / "e.map")
+    assert not list(tmp_path.iterdir())  # nothing written for a bad map
