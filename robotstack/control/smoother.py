@@ -145,12 +145,32 @@ class VelocitySmoother:
         inp.target_velocity = list(target)
         inp.target_acceleration = [0.0, 0.0]
         inp.max_velocity = [limits.max_wheel_speed_m_s, limits.max_yaw_rate_rad_s]
+        stop_accel = (limits.stop_linear_accel_m_s2, limits.stop_angular_accel_rad_s2)
+        stop_jerk = (limits.stop_linear_jerk_m_s3, limits.stop_angular_jerk_rad_s3)
         if hard:
-            inp.max_acceleration = [limits.stop_linear_accel_m_s2, limits.stop_angular_accel_rad_s2]
-            inp.max_jerk = [limits.stop_linear_jerk_m_s3, limits.stop_angular_jerk_rad_s3]
+            inp.max_acceleration = list(stop_accel)
+            inp.max_jerk = list(stop_jerk)
         else:
-            inp.max_acceleration = [limits.max_linear_accel_m_s2, limits.max_angular_accel_rad_s2]
-            inp.max_jerk = [limits.max_linear_jerk_m_s3, limits.max_angular_jerk_rad_s3]
+            accel = [limits.max_linear_accel_m_s2, limits.max_angular_accel_rad_s2]
+            jerk = [limits.max_linear_jerk_m_s3, limits.max_angular_jerk_rad_s3]
+            bounds = (
+                (-limits.max_reverse_m_s, limits.max_forward_m_s),
+                (-limits.max_yaw_rate_rad_s, limits.max_yaw_rate_rad_s),
+            )
+            current = (
+                (state.v_m_s, state.accel_m_s2),
+                (state.omega_rad_s, state.angular_accel_rad_s2),
+            )
+            for i, ((v, a), (low, high)) in enumerate(zip(current, bounds, strict=True)):
+                # Leaving a hard ramp: if the normal limits cannot take the acceleration back to
+                # zero without overshooting the speed limits, finish with the stop jerk (and
+                # no more than the acceleration it already has).
+                settle = v + a * abs(a) / (2.0 * jerk[i])
+                if abs(a) > accel[i] or not low <= settle <= high:
+                    accel[i] = min(max(accel[i], abs(a)), stop_accel[i])
+                    jerk[i] = stop_jerk[i]
+            inp.max_acceleration = accel
+            inp.max_jerk = jerk
         result = self._otg.calculate(inp, self._trajectory)
         if result not in (Result.Working, Result.Finished):
             raise RuntimeError(f"ruckig returned {result}")
