@@ -35,13 +35,19 @@ def integrate(steps: list[Pose2D]) -> list[Pose2D]:
 @settings(max_examples=60, deadline=None)
 @given(
     paths,
-    st.lists(st.tuples(st.floats(-0.09, 0.09), st.floats(-0.09, 0.09)), min_size=4, max_size=4),
+    st.lists(
+        st.tuples(st.floats(0.0, 0.099), st.floats(-math.pi, math.pi)).map(
+            lambda rd: (rd[0] * math.cos(rd[1]), rd[0] * math.sin(rd[1]))
+        ),
+        min_size=4,
+        max_size=4,
+    ),
 )
 def test_maps_agreeing_with_odometry_all_stay_valid(
     steps: list[Pose2D], shifts: list[tuple[float, float]]
 ) -> None:
-    # Each map sees the true path through a constant shift < e_th / 2: pairwise e < e_th and the
-    # relative motion equals the odometry's.
+    # Each map sees the true path through a constant shift shorter than e_th / 2: pairwise
+    # e < e_th, and the relative motion equals the odometry's.
     truth = integrate(steps)
     selector = MapSelector(NAMES, PARAMS)
     for k, pose in enumerate(truth):
