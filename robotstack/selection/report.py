@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from robotstack.errors import InputError
 from robotstack.selection.offline import OfflineRun
 from robotstack.selection.steps import EstimateBuffer, StepPolicy
 from robotstack.selection.trace import InputState
@@ -50,6 +51,8 @@ def step_errors(
     """Per-step planar error (m) of the selected pose (key :data:`SELECTED`) and of each map's
     pose as the selector saw it; NaN where there was no usable pose or no ground truth (ground
     truth is interpolated at the step within ``max_age_ns``)."""
+    if SELECTED in run.map_names:
+        raise InputError(f"a map may not be named {SELECTED!r} in an error report", field=SELECTED)
     n = len(run.results)
     errors = {label: np.full(n, np.nan) for label in (SELECTED, *run.map_names)}
     for index, (step, result) in enumerate(zip(run.steps, run.results, strict=True)):

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import csv
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -99,3 +101,21 @@ def test_duplicate_map_names_and_bad_files_are_named(scenario_dir: Path, tmp_pat
     nan.write_text("1.0 nan 0 0 0 0 0 1\n", encoding="utf-8")
     result = CliRunner().invoke(cli, [*args, "--map", f"a={nan}"])
     assert isinstance(result.exception, InputError) and "nan.tum:1" in str(result.exception)
+
+
+def test_map_named_selected_is_rejected_with_ground_truth(
+    scenario_dir: Path, tmp_path: Path
+) -> None:
+    args = ["select", "--odom", str(scenario_dir / "odom.tum"), "--out", str(tmp_path)]
+    args += ["--map", f"selected={scenario_dir / 'map1.tum'}", "--gt", str(scenario_dir / "gt.tum")]
+    result = CliRunner().invoke(cli, args)
+    assert isinstance(result.exception, InputError) and "may not be named" in str(result.exception)
+
+
+def test_errors_become_one_line_and_exit_status_2(tmp_path: Path) -> None:
+    missing = tmp_path / "none.tum"
+    command = [sys.executable, "-m", "robotstack", "select", "--odom", str(missing)]
+    command += ["--map", f"a={missing}", "--out", str(tmp_path)]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=60, check=False)
+    assert done.returncode == 2
+    assert done.stderr.startswith("error: ") and "none.tum" in done.stderr
