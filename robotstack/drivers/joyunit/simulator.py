@@ -56,10 +56,10 @@ class SimNoise:
     def realistic() -> SimNoise:
         """Imperfections giving an odometry drift of roughly 1-2 % of distance, with yaw drift."""
         return SimNoise(
-            left_radius_error=0.006,
-            right_radius_error=-0.004,
-            track_error=0.02,
-            slip_sigma=0.02,
+            left_radius_error=0.004,
+            right_radius_error=0.0035,
+            track_error=0.01,
+            slip_sigma=0.01,
             encoder_noise_counts=2.0,
             speed_noise_rad_s=0.01,
         )
