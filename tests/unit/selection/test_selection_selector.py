@@ -254,3 +254,19 @@ def test_bad_step_inputs_are_rejected_by_name() -> None:
         Pose2D(math.nan, 0.0, 0.0)
     # Rejected steps leave the state untouched: the next good step goes on normally.
     assert driver.step().trace.step == k
+
+
+def test_disagreeing_maps_with_equal_v_both_stay_valid() -> None:
+    # Algorithm 1 flags only the strictly larger v: a map offset from the very start, with the
+    # same motion, cannot be told from the right one (the paper assumes a correct start).
+    # Positions are exact binary fractions, so both maps' differences are bit-identical.
+    selector = MapSelector(("a", "b"), PARAMS)
+    for k in range(W + 3):
+        pose = Pose2D(0.125 * k, 0.0, 0.0)
+        shifted = Pose2D(pose.x + 1.0, 0.5, 0.0)
+        maps = {"a": map_estimate("a", k, pose), "b": map_estimate("b", k, shifted)}
+        result = selector.step(stamp(k), maps, odom_estimate(k, pose))
+    last = result.trace.maps
+    assert last["a"].v is not None and last["a"].v == last["b"].v
+    assert result.trace.valid == ("a", "b")
+    assert result.selected == "a"
