@@ -331,10 +331,12 @@ def sim(
     )
     stop = threading.Event()
     console = Console(stderr=True)
-    console.print(f"simulating {prof.name} on {interface}:{channel} (SIGINT/SIGTERM to stop)")
     timer = None if duration is None else threading.Timer(duration, stop.set)
     try:
         with stop_on_signals(stop):
+            console.print(
+                f"simulating {prof.name} on {interface}:{channel} (SIGINT/SIGTERM to stop)"
+            )
             if timer is not None:
                 timer.start()
             run_simulator(simulator, clock, stop)

@@ -25,7 +25,12 @@ from robotstack.tum import write_tum
     help="CAN log (.log candump, .asc, .blf).",
 )
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--log-channel", default=None, help="Use only frames of this log channel.")
+@click.option(
+    "--log-channel",
+    default=None,
+    help="Use only frames of this log channel: a name in candump logs (can0), a number in "
+    "ASC/BLF logs (0-based, as python-can reads them).",
+)
 def odometry(
     *,
     profile: str,
