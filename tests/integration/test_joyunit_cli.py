@@ -204,3 +204,74 @@ def test_sim_process_exits_cleanly_on_signal(signum: signal.Signals) -> None:
             process.kill()
     assert process.returncode == 0, rest
     assert "simulator stopped" in rest
+
+
+class SimThread:
+    """The simulator peer in a thread on a fresh virtual channel, in real time."""
+
+    def __init__(self, profile_name: str = "joyunit-x") -> None:
+        self.channel = unique_channel()
+        clock = MonotonicClock()
+        self.bus = open_bus(interface="virtual", channel=self.channel, ignore_config=True)
+        self.sim = JoyUnitSimulator(
+            bus=self.bus, profile=load_profile(profile_name), start_ns=clock.now_ns()
+        )
+        self.stop = threading.Event()
+        self.thread = threading.Thread(
+            target=run_simulator, args=(self.sim, clock, self.stop), daemon=True
+        )
+
+    def __enter__(self) -> SimThread:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join(timeout=2.0)
+        self.bus.shutdown()
+
+
+def test_monitor_shows_decoded_frames() -> None:
+    with SimThread() as peer:
+        result = CliRunner().invoke(
+            joyunit,
+            ["monitor", "--interface", "virtual", "--channel", peer.channel, "--duration", "0.8"],
+        )
+    assert result.exit_code == 0, result.output
+    assert "joyunit monitor" in result.output and "bus load" in result.output
+    assert "battery (V)" in result.output and "25.20" in result.output
+
+
+def test_record_then_replay(tmp_path: Path) -> None:
+    log = tmp_path / "rec.log"
+    with SimThread() as peer:
+        result = CliRunner().invoke(
+            joyunit,
+            [
+                "record",
+                str(log),
+                "--interface",
+                "virtual",
+                "--channel",
+                peer.channel,
+                "--duration",
+                "0.5",
+            ],
+        )
+    assert result.exit_code == 0, result.output
+    recorded = list(can.LogReader(str(log)))
+    assert len(recorded) > 10
+    channel = unique_channel()
+    listener = open_bus(interface="virtual", channel=channel, ignore_config=True)
+    try:
+        result = CliRunner().invoke(
+            joyunit, ["replay", str(log), "--interface", "virtual", "--channel", channel]
+        )
+        assert result.exit_code == 0, result.output
+        received = []
+        while (msg := listener.recv(0)) is not None:
+            received.append(msg)
+    finally:
+        listener.shutdown()
+    assert [m.arbitration_id for m in received] == [m.arbitration_id for m in recorded]
+    assert f"replayed {len(recorded)} frames" in result.output
