@@ -117,6 +117,10 @@ def test_flag_overrides_parse_toml_literals() -> None:
         "can": {"simulator": True},
         "robot": {"name": "chair"},
     }
+    # Only the first '=' separates: a source spec keeps its query.
+    assert flag_overrides(["camera.source=zed2:auto?mode=VGA&fps=15"]) == {
+        "camera": {"source": "zed2:auto?mode=VGA&fps=15"}
+    }
     with pytest.raises(ConfigError, match="expected KEY=VALUE"):
         flag_overrides(["control.rate_hz"])
     with pytest.raises(ConfigError, match="expected KEY=VALUE"):
