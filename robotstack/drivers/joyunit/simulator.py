@@ -105,7 +105,8 @@ class JoyUnitSimulator:
     """The simulated drive; see the module docstring.
 
     Keyword-only arguments: ``bus`` (python-can bus, receives commands, sends feedback),
-    ``profile``, ``start_ns`` (its clock's time at construction), ``noise`` and ``seed`` (for
+    ``profile``, ``clock`` (optional: then ``step()`` may omit ``now_ns``, and the start time is
+    the clock's now) or ``start_ns`` (the time at construction), ``noise`` and ``seed`` (for
     slip and encoder noise), ``initial_counts`` (encoder counters at start, e.g. near wraparound),
     ``motor_time_constant_s`` (first-order motor lag), ``max_wheel_accel_m_s2`` (per wheel),
     ``command_timeout_s`` (its own: no valid command for that long → stop and leave host control),
@@ -117,7 +118,8 @@ class JoyUnitSimulator:
         *,
         bus: can.BusABC,
         profile: Profile,
-        start_ns: int = 0,
+        clock: Clock | None = None,
+        start_ns: int | None = None,
         noise: SimNoise | None = None,
         seed: int = 0,
         initial_counts: tuple[int, int] = (0, 0),
@@ -127,8 +129,11 @@ class JoyUnitSimulator:
         command_timeout_s: float = 0.25,
         battery_voltage_v: float = 25.2,
     ) -> None:
+        if start_ns is None:
+            start_ns = 0 if clock is None else clock.now_ns()
         self.bus = bus
         self.profile = profile
+        self.clock = clock
         self.codec = ProfileCodec(profile)
         self.noise = noise or SimNoise()
         self.faults = SimFaults()
@@ -213,8 +218,13 @@ class JoyUnitSimulator:
 
     # -- stepping --------------------------------------------------------------------------
 
-    def step(self, now_ns: int) -> None:
-        """Advance to ``now_ns``: take received commands, integrate, publish due frames."""
+    def step(self, now_ns: int | None = None) -> None:
+        """Advance to ``now_ns`` (default: the clock's now): take received commands, integrate,
+        publish due frames."""
+        if now_ns is None:
+            if self.clock is None:
+                raise ValueError("step() without now_ns needs a simulator built with a clock")
+            now_ns = self.clock.now_ns()
         if now_ns < self._now_ns:
             raise ValueError(f"simulator time cannot run backwards ({now_ns} < {self._now_ns})")
         self._receive()

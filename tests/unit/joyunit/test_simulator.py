@@ -202,3 +202,22 @@ def test_time_cannot_run_backwards(peer: Peer) -> None:
     peer.run(0.1)
     with pytest.raises(ValueError, match="backwards"):
         peer.sim.step(0)
+
+
+def test_step_from_its_own_clock(profile: Profile) -> None:
+    from robotstack.clock import ManualClock
+
+    clock = ManualClock(5_000_000_000)
+    host, unit = virtual_bus_pair()
+    sim = JoyUnitSimulator(bus=unit, profile=profile, clock=clock)
+    try:
+        clock.advance_s(0.1)
+        sim.step()
+        assert sim.now_ns == clock.now_ns()
+        assert host.recv(0) is not None
+    finally:
+        host.shutdown()
+        unit.shutdown()
+    no_clock = JoyUnitSimulator(bus=virtual_bus_pair()[1], profile=profile)
+    with pytest.raises(ValueError, match="clock"):
+        no_clock.step()
