@@ -218,6 +218,21 @@ def test_kernel_receive_filters_drop_other_ids(
     assert filtered.recv(timeout=hil_timing.timeout(0.2)) is None
 
 
+# ZED2 side-by-side YUYV sizes (2K, 1080p, 720p, VGA): both eyes in one frame.
+ZED2_SIDE_BY_SIDE = [(4416, 1242), (3840, 1080), (2560, 720), (1344, 376)]
+
+
+@pytest.mark.parametrize(
+    ("width", "height"), ZED2_SIDE_BY_SIDE, ids=[f"{w}x{h}" for w, h in ZED2_SIDE_BY_SIDE]
+)
+def test_vivid_hdmi_input_takes_zed2_sizes(
+    vivid_device: VividDevice, width: int, height: int
+) -> None:
+    """vivid's HDMI input scales to any size; its webcam input (0) snaps to fixed sizes."""
+    vivid_device.select_input(3)
+    assert vivid_device.set_format(width, height, "YUYV") == (width, height, "YUYV")
+
+
 def test_vivid_side_by_side_yuyv_through_opencv(
     vivid_device: VividDevice, hil_timing: HilTiming
 ) -> None:
