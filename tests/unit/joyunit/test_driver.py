@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import threading
 from typing import TYPE_CHECKING
 
@@ -246,3 +247,20 @@ def _eventually(condition: object, timeout_s: float = 10.0) -> bool:
             return True
         waiter.wait(0.01)
     return False
+
+
+def test_odometry_across_counter_wraparound(make_rig: type[Rig]) -> None:
+    profile = load_profile("joyunit-x")
+    modulus = profile.feedback.count_modulus
+    assert modulus is not None
+    rig = make_rig(profile, initial_counts=(modulus - 200, modulus - 50))
+    try:
+        rig.run(10.0, v=1.0, omega=-0.1)
+        per_rev = profile.geometry.counts_per_wheel_rev
+        assert per_rev is not None
+        metres_per_wrap = modulus / per_rev * math.tau * profile.geometry.wheel_radius_m
+        assert rig.sim.distance_m > 2 * metres_per_wrap  # each counter wrapped at least twice
+        assert rig.driver.odometry.counters.rejected_jumps == 0
+        assert rig.driver.odometry.pose.distance_to(rig.sim.ground_truth) < 0.01
+    finally:
+        rig.close()
