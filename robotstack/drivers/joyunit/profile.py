@@ -289,6 +289,15 @@ def _parse(path: Path, data: dict[str, Any]) -> Profile:
     feedback = _parse_feedback(root.table("feedback", required=True), resolver)
     if feedback.kind is FeedbackKind.ENCODER_COUNTS and geometry.counts_per_rev is None:
         raise root.error("geometry.counts_per_rev", "needed by an encoder_counts feedback")
+    command = _parse_command(root.table("command", required=True), resolver)
+    limits_view = root.table("limits", required=True)
+    limits = _parse_limits(limits_view)
+    for key, timeout_s, cycle_s, what in (
+        ("feedback_watchdog_s", limits.feedback_watchdog_s, feedback.cycle_time_s, "feedback"),
+        ("command_timeout_s", limits.command_timeout_s, command.cycle_time_s, "command"),
+    ):
+        if timeout_s < 2 * cycle_s:
+            raise limits_view.error(key, f"must be at least twice the {what} cycle ({cycle_s} s)")
     battery_view = root.table("battery")
     return Profile(
         name=meta.get_str("name"),
@@ -297,12 +306,12 @@ def _parse(path: Path, data: dict[str, Any]) -> Profile:
         dbc_path=dbc_path,
         verified=meta.get_bool("verified", False),
         database=database,
-        command=_parse_command(root.table("command", required=True), resolver),
+        command=command,
         feedback=feedback,
         status=_parse_status(root.table("status", required=True), resolver),
         battery=_parse_battery(battery_view, resolver) if battery_view.data else None,
         geometry=geometry,
-        limits=_parse_limits(root.table("limits", required=True)),
+        limits=limits,
     )
 
 

@@ -136,3 +136,12 @@ def test_with_calibration_overrides_only_given_values() -> None:
     profile = load_profile("joyunit-x").with_calibration(left_radius_multiplier=1.01)
     assert profile.geometry.left_radius_m == pytest.approx(0.3048 * 1.01)
     assert profile.geometry.right_radius_multiplier == 1.0
+
+
+def test_watchdog_must_cover_two_feedback_cycles(tmp_path: Path) -> None:
+    toml, _ = _copy(tmp_path)
+    toml.write_text(
+        toml.read_text().replace("feedback_watchdog_s = 0.2", "feedback_watchdog_s = 0.03")
+    )
+    with pytest.raises(ConfigError, match=r"limits\.feedback_watchdog_s: must be at least twice"):
+        load_profile(toml)
