@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from robotstack.clock import Clock, ns_to_seconds, seconds_to_ns
 from robotstack.drivers.zed2.capture import CaptureError, CaptureLoop, CaptureThread, RawFrame
 from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
@@ -15,8 +17,9 @@ class LiveStereoSource:
     keeps waiting (the loop re-opens with back-off in the background) and raises
     :class:`CaptureError` once no frame has arrived for ``give_up_after_s`` (s, on ``clock``).
     Callers that catch it may read again: the loop keeps retrying until :meth:`close`.
-    With ``threaded=False`` nothing runs in the background: ``read`` steps the loop itself
-    without waiting (for tests, whose fake captures move a manual clock).
+    With ``synchronous_wait`` nothing runs in the background: ``read`` steps the loop itself and
+    calls ``synchronous_wait(delay_s)`` for each back-off (tests pass a manual clock's
+    ``advance_s``).
     """
 
     def __init__(
@@ -28,7 +31,7 @@ class LiveStereoSource:
         color: bool = False,
         give_up_after_s: float = 5.0,
         poll_s: float = 0.05,
-        threaded: bool = True,
+        synchronous_wait: Callable[[float], object] | None = None,
     ) -> None:
         self.loop = loop
         settings = loop.settings
@@ -39,7 +42,8 @@ class LiveStereoSource:
         self._poll_s = poll_s
         self._started_ns = clock.now_ns()
         self._thread: CaptureThread | None = None
-        if threaded:
+        self._synchronous_wait = synchronous_wait
+        if synchronous_wait is None:
             self._thread = CaptureThread(loop)
             self._thread.start()
 
@@ -80,9 +84,16 @@ class LiveStereoSource:
                 return self._frame(raw)
             if self.loop.closed:
                 return None
+            delay_s = 0.0
+            if self._synchronous_wait is not None:
+                delay_s = self.loop.step()
+                raw = self.loop.take()
+                if raw is not None:
+                    return self._frame(raw)
             self._check_alive()
-            if self._thread is None:
-                self.loop.step()
+            if self._synchronous_wait is not None:
+                if delay_s > 0:
+                    self._synchronous_wait(delay_s)
                 continue
             raw = self.loop.wait_frame(self._poll_s)
             if raw is not None:
