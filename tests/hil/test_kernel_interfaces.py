@@ -205,17 +205,19 @@ def test_kernel_receive_filters_drop_other_ids(
         seen = [CAN_FRAME.unpack(everything.recv(CAN_FRAME.size))[0] for _ in range(11)]
         assert seen == [*range(0x200, 0x20A), 0x100], "the frames were not all on the bus"
 
+        # 0x100 was sent last and a socket's queue is FIFO: receiving it first proves that
+        # none of the ten 0x2xx frames was queued, whatever the timing.
         only_0x100.settimeout(hil_timing.timeout(10))
         can_id, dlc, data = CAN_FRAME.unpack(only_0x100.recv(CAN_FRAME.size))
         assert (can_id, data[:dlc]) == (0x100, b"\x01")
-        only_0x100.settimeout(hil_timing.timeout(0.2))
+        only_0x100.settimeout(0.05)
         with pytest.raises(TimeoutError):
             only_0x100.recv(CAN_FRAME.size)
 
     msg = filtered.recv(timeout=hil_timing.timeout(10))
     assert msg is not None
     assert msg.arbitration_id == 0x100
-    assert filtered.recv(timeout=hil_timing.timeout(0.2)) is None
+    assert filtered.recv(timeout=0.05) is None
 
 
 # ZED2 side-by-side YUYV sizes (2K, 1080p, 720p, VGA): both eyes in one frame.
