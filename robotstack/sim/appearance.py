@@ -190,10 +190,10 @@ def bake_surface(world: World, condition: Condition, index: int) -> SurfaceAppea
         light += sun
     grey = condition.black_level + condition.gain * albedo.astype(np.float32) * light
     baked = np.clip(grey, 0, 255).astype(np.uint8)
-    levels = [baked]
-    while len(levels) < MAX_LEVELS and min(levels[-1].shape) >= 2 * MIN_LEVEL_PX:
-        levels.append(cv2.pyrDown(levels[-1]))
-    return SurfaceAppearance(surface, texture, tuple(levels))
+    greys = [baked]
+    while len(greys) < MAX_LEVELS and min(greys[-1].shape) >= 2 * MIN_LEVEL_PX:
+        greys.append(np.asarray(cv2.pyrDown(greys[-1]), np.uint8))
+    return SurfaceAppearance(surface, texture, tuple(greys))
 
 
 class Appearance:

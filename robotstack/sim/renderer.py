@@ -5,8 +5,9 @@ outside the view are culled in one vectorised step; each remaining tile is clipp
 plane, projected, and its texture warped into the tile's screen bounding box with the plane's exact
 homography (``cv2.warpPerspective``, bilinear, from the mip level that matches the tile's screen
 scale). Occlusion uses a depth buffer of inverse depth, which is affine in pixel coordinates on a
-plane, so it costs one broadcast add per tile. The result is a pinhole image without lens
-distortion: the simulated frames are already rectified. Sensor noise and vignetting are added per
+plane, so it costs one broadcast add per tile. A tile covers exactly the pixels whose centres
+fall inside its projected outline: per image row the outline's span is found from its edges, so
+surface edges (and occlusion boundaries) are placed to the pixel centre. The result is a pinhole image without lens distortion: the simulated frames are already rectified. Sensor noise and vignetting are added per
 frame, seeded by (seed, frame sequence, eye), so a run is reproducible.
 """
 
@@ -27,7 +28,9 @@ from robotstack.sim.conditions import Condition
 from robotstack.sim.world import Surface, World
 
 NEAR_M = 0.05
-_SUBPIXEL_BITS = 4
+#: Pixel centres this close (px) outside a tile's outline still count as inside, so that tiles
+#: meeting at an edge or a corner never leave a crack between them.
+EDGE_TOLERANCE_PX = 0.01
 
 
 @dataclass(frozen=True)
@@ -196,15 +199,15 @@ class StereoRenderer:
                 flags=cv2.INTER_LINEAR,
                 borderMode=cv2.BORDER_REPLICATE,
             )
-            mask = np.zeros((bh, bw), np.uint8)
-            corners = np.stack([px - x0, py - y0], axis=1) * (1 << _SUBPIXEL_BITS)
-            cv2.fillConvexPoly(mask, corners.astype(np.int32), 1, cv2.LINE_8, _SUBPIXEL_BITS)
             inverse = np.float32(coeff_a[owner]) * self._u[:, x0:x1] + (
                 np.float32(coeff_b[owner]) * self._v[y0:y1] + np.float32(coeff_c[owner])
             )
             zview = zbuf[y0:y1, x0:x1]
+            lo, hi = _row_spans(px, py, y0, y1)
+            columns = self._u[:, x0:x1]
             take = np.greater(inverse, zview)
-            take &= mask.view(bool)
+            take &= columns >= lo
+            take &= columns <= hi
             np.copyto(zview, inverse, where=take)
             np.copyto(image[y0:y1, x0:x1], warped, where=take)
         return EyeImage(image, zbuf)
@@ -216,11 +219,13 @@ class StereoRenderer:
         R_cw: NDArray[np.float64],
         centre: NDArray[np.float64],
     ) -> NDArray[np.float64]:
-        """Texel (x, y) of a texture of ``shape`` on ``surface`` -> image pixel (homogeneous)."""
-        sx = shape[1] / surface.width_m
-        sy = shape[0] / surface.height_m
+        """Texel (x, y) of a framed texture level of ``shape`` (one texel of frame on each side)
+        on ``surface`` -> image pixel (homogeneous)."""
+        sx = (shape[1] - 2) / surface.width_m
+        sy = (shape[0] - 2) / surface.height_m
         cu, cv_ = R_cw @ surface.u / sx, R_cw @ surface.v / sy
-        t = R_cw @ (surface.origin - centre) + 0.5 * (cu + cv_)
+        # Texel centre (x, y) lies at surface coordinates ((x - 1 + 0.5) / sx, (y - 1 + 0.5) / sy).
+        t = R_cw @ (surface.origin - centre) - 0.5 * (cu + cv_)
         return np.asarray(self._K @ np.column_stack([cu, cv_, t]), dtype=np.float64)
 
     def sensor(
@@ -277,6 +282,29 @@ class StereoRenderer:
             sequence=sequence,
             original_stamp_ns=stamp_ns,
         )
+
+
+def _row_spans(
+    px: NDArray[np.float64], py: NDArray[np.float64], y0: int, y1: int
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """For the convex outline (px, py) and image rows y0..y1-1: per row, the column range
+    [lo, hi] (as (rows, 1) arrays) of the pixel centres inside (empty rows get lo > hi)."""
+    rows = np.arange(y0, y1, dtype=np.float64)[None, :]
+    bx = np.append(px[1:], px[0])
+    by = np.append(py[1:], py[0])
+    orientation = 1.0 if float(np.sum(px * by - bx * py)) > 0 else -1.0
+    # Inside edge i: a_u * u + a_v * v + c >= 0 (c loosened by the tolerance, in pixels).
+    a_u = (orientation * (py - by))[:, None]
+    a_v = (orientation * (bx - px))[:, None]
+    c = -(a_u[:, 0] * px + a_v[:, 0] * py) + EDGE_TOLERANCE_PX * np.hypot(a_u[:, 0], a_v[:, 0])
+    rest = a_v * rows + c[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = -rest / a_u
+    lo = np.max(np.where(a_u > 0, bound, -np.inf), axis=0)
+    hi = np.min(np.where(a_u < 0, bound, np.inf), axis=0)
+    empty = ((a_u == 0) & (rest < 0)).any(axis=0)
+    lo[empty] = np.inf
+    return lo.astype(np.float32)[:, None], hi.astype(np.float32)[:, None]
 
 
 def _clip_near(cam: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -365,6 +365,16 @@ def window_frame(rng: np.random.Generator, width: int, height: int, px_per_m: fl
     return np.clip(image.astype(np.int16) + 20, 0, 255).astype(np.uint8)
 
 
+def paint_light(rng: np.random.Generator, width: int, height: int, px_per_m: float) -> Image:
+    """Plain light paint (grey 200, featureless): for markers and geometry checks."""
+    return np.full((height, width), 200, np.uint8)
+
+
+def paint_dark(rng: np.random.Generator, width: int, height: int, px_per_m: float) -> Image:
+    """Plain dark paint (grey 30, featureless): for markers and geometry checks."""
+    return np.full((height, width), 30, np.uint8)
+
+
 GENERATORS: dict[str, Generator] = {
     "posters": posters,
     "shelves": shelves,
@@ -376,6 +386,8 @@ GENERATORS: dict[str, Generator] = {
     "blinds_day": blinds_day,
     "blinds_night": blinds_night,
     "window_frame": window_frame,
+    "paint_light": paint_light,
+    "paint_dark": paint_dark,
 }
 
 
