@@ -7,8 +7,9 @@ homography (``cv2.warpPerspective``, bilinear, from the mip level that matches t
 scale). Occlusion uses a depth buffer of inverse depth, which is affine in pixel coordinates on a
 plane, so it costs one broadcast add per tile. A tile covers exactly the pixels whose centres
 fall inside its projected outline: per image row the outline's span is found from its edges, so
-surface edges (and occlusion boundaries) are placed to the pixel centre. The result is a pinhole image without lens distortion: the simulated frames are already rectified. Sensor noise and vignetting are added per
-frame, seeded by (seed, frame sequence, eye), so a run is reproducible.
+surface edges (and occlusion boundaries) are placed to the pixel centre. The result is a pinhole
+image without lens distortion: the simulated frames are already rectified. Sensor noise and
+vignetting are added per frame, seeded by (seed, frame sequence, eye), so a run is reproducible.
 """
 
 from __future__ import annotations
