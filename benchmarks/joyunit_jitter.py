@@ -1,13 +1,17 @@
 """Control-loop period jitter of the Joy Unit driver thread at 50 and 100 Hz, idle and with both
 cores loaded by busy processes. Driver and simulator run on a virtual bus in real time.
 
-Run: .venv/bin/python benchmarks/joyunit_jitter.py [--seconds 5]
+Run: .venv/bin/python benchmarks/joyunit_jitter.py [--seconds 5] [--fifo]
+
+``--fifo`` runs the driver and simulator threads with SCHED_FIFO priority 10 (needs root or
+CAP_SYS_NICE); the load processes always stay SCHED_OTHER, so they cannot starve the machine.
 """
 
 from __future__ import annotations
 
 import argparse
 import multiprocessing
+import os
 import threading
 
 import numpy as np
@@ -20,6 +24,7 @@ from robotstack.drivers.joyunit.virtual import virtual_bus_pair
 
 
 def burn(stop: multiprocessing.synchronize.Event) -> None:
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     x = 0
     while not stop.is_set():
         for _ in range(100_000):
@@ -51,7 +56,9 @@ def measure(rate_hz: float, seconds: float) -> np.ndarray:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument("--fifo", action="store_true", help="SCHED_FIFO 10 for the driver")
     args = parser.parse_args()
+    policy = "SCHED_FIFO 10" if args.fifo else "SCHED_OTHER"
     for loaded in (False, True):
         stop = multiprocessing.Event()
         burners = [
@@ -60,18 +67,22 @@ def main() -> None:
         ]
         for p in burners:
             p.start()
+        if args.fifo:  # after the load processes exist: they keep SCHED_OTHER
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
         try:
             for rate in (50.0, 100.0):
                 periods = measure(rate, args.seconds)
                 nominal = 1000.0 / rate
                 error = np.abs(periods - nominal)
                 print(
-                    f"{rate:.0f} Hz {'loaded (2 busy procs)' if loaded else 'idle':>21}: "
+                    f"{policy} {rate:.0f} Hz {'loaded (2 busy)' if loaded else 'idle':>15}: "
                     f"period p50 {np.percentile(periods, 50):.3f} ms; |period - {nominal:.0f} ms| "
                     f"p50 {np.percentile(error, 50):.3f} p99 {np.percentile(error, 99):.3f} "
                     f"max {error.max():.3f} ms over {len(periods)} cycles"
                 )
         finally:
+            if args.fifo:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
             stop.set()
             for p in burners:
                 p.join()

@@ -253,6 +253,12 @@ def _count_speeds(
 @click.option("--omega", "omega_rad_s", type=float, default=0.0, show_default=True, help="rad/s")
 @click.option("--duration", type=float, default=3.0, show_default=True, help="s")
 @click.option("--rate", "rate_hz", type=float, default=50.0, show_default=True, help="Hz")
+@click.option(
+    "--realtime-priority",
+    type=click.IntRange(1, 99),
+    default=None,
+    help="Run the control and receive threads SCHED_FIFO at this priority (root/CAP_SYS_NICE).",
+)
 def drive(
     *,
     profile: str,
@@ -263,6 +269,7 @@ def drive(
     omega_rad_s: float,
     duration: float,
     rate_hz: float,
+    realtime_priority: int | None,
 ) -> None:
     """Drive at (--v, --omega) for --duration s, smoothed and supervised, then stop."""
     prof = load_profile(profile)
@@ -278,7 +285,7 @@ def drive(
         )
     reason = "duration elapsed"
     with stop_on_signals(stop) as received:
-        driver.start()
+        driver.start(realtime_priority=realtime_priority)
         try:
             deadline = clock.now_ns() + round(duration * NS_PER_S)
             # Setpoints refresh well inside the command timeout; motion stops if this loop stops.

@@ -15,8 +15,10 @@ below, so this module does not import ``robotstack.control``.
 from __future__ import annotations
 
 import collections
+import contextlib
+import os
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -114,6 +116,29 @@ class TickResult:
 
 
 FeedbackCallback = Callable[[WheelFeedback, PoseEstimate], None]
+
+
+@contextlib.contextmanager
+def _inherited_priority(priority: int | None) -> Iterator[None]:
+    """Make threads started inside inherit SCHED_FIFO ``priority``; the calling thread gets its
+    own policy back afterwards."""
+    if priority is None:
+        yield
+        return
+    if not 1 <= priority <= 99:
+        raise ConfigError(f"must be in [1, 99], got {priority}", field="realtime_priority")
+    policy = os.sched_getscheduler(0)
+    param = os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError as exc:
+        raise ConfigError(
+            "SCHED_FIFO needs root or CAP_SYS_NICE", field="realtime_priority"
+        ) from exc
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, policy, param)
 
 
 class JoyUnitDriver:
@@ -333,14 +358,20 @@ class JoyUnitDriver:
 
     # -- threads and shutdown ----------------------------------------------------------------
 
-    def start(self) -> None:
-        """Start the receive Notifier and the control-loop thread."""
+    def start(self, *, realtime_priority: int | None = None) -> None:
+        """Start the receive Notifier and the control-loop thread.
+
+        ``realtime_priority`` (1-99) runs both threads with SCHED_FIFO at that priority (Linux;
+        needs root or CAP_SYS_NICE): on a loaded machine it keeps the control period within
+        about a millisecond (see ``benchmarks/joyunit_jitter.py``). Neither thread busy-waits.
+        """
         if self._thread is not None:
             return
-        self._notifier = can.Notifier(self.bus, [self], timeout=0.1)
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._loop, name="joyunit-control", daemon=True)
-        self._thread.start()
+        with _inherited_priority(realtime_priority):
+            self._notifier = can.Notifier(self.bus, [self], timeout=0.1)
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._loop, name="joyunit-control", daemon=True)
+            self._thread.start()
 
     def _loop(self) -> None:
         next_ns = self.clock.now_ns()

@@ -264,3 +264,29 @@ def test_odometry_across_counter_wraparound(make_rig: type[Rig]) -> None:
         assert rig.driver.odometry.pose.distance_to(rig.sim.ground_truth) < 0.01
     finally:
         rig.close()
+
+
+def test_realtime_priority_applies_to_driver_threads_only() -> None:
+    import os
+
+    from robotstack.cli.joyunit import build_driver
+    from robotstack.errors import ConfigError
+
+    profile = load_profile("joyunit-x")
+    host, unit = virtual_bus_pair()
+    driver = build_driver(bus=host, profile=profile, clock=MonotonicClock())
+    try:
+        with pytest.raises(ConfigError, match="realtime_priority"):
+            driver.start(realtime_priority=0)
+        before = os.sched_getscheduler(0)
+        try:
+            driver.start(realtime_priority=5)
+        except ConfigError as exc:
+            pytest.skip(f"not permitted here: {exc}")
+        thread = driver._thread
+        assert thread is not None and thread.native_id is not None
+        assert os.sched_getscheduler(thread.native_id) == os.SCHED_FIFO
+        assert os.sched_getscheduler(0) == before
+    finally:
+        driver.shutdown("test over", max_wait_s=0.5)
+        unit.shutdown()
