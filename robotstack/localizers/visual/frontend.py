@@ -8,7 +8,7 @@ follows ORB-SLAM2:
 - stereo matching of every left keypoint against the right keypoints of the same row band
   (± 2 px × the octave's scale), octave within ±1, disparity in ``(0, fx]``, Hamming distance
   below a threshold and clearly better than the best match elsewhere on the row (ratio test);
-- sub-pixel refinement of each match by a sum-of-absolute-differences search of an 11x11 patch
+- sub-pixel refinement of each match by a sum-of-absolute-differences search of a 9x9 patch
   on the keypoint's pyramid level (±5 px along the row) and a parabola through the three best
   costs, outliers above 2.1 × the median cost dropped;
 - depth ``Z = fx * baseline_m / disparity``; points farther than
@@ -20,6 +20,7 @@ Pixel coordinates: x right, y down, left image, of the full-resolution image.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -125,10 +126,17 @@ class FrontEnd:
     """ORB extraction and stereo matching: ``extract(frame) -> StereoFeatures``.
 
     Holds only the OpenCV detector; no per-frame state, so one instance may serve every map.
+    ``stage_timer``, when given (e.g. ``time.perf_counter_ns`` in a benchmark), accumulates the
+    time of the stages ``orb`` and ``stereo`` into :attr:`stage_ns` (ns); the front end itself
+    reads no clock.
     """
 
-    def __init__(self, config: FrontEndConfig | None = None) -> None:
+    def __init__(
+        self, config: FrontEndConfig | None = None, *, stage_timer: Callable[[], int] | None = None
+    ) -> None:
         self.config = config or FrontEndConfig()
+        self._timer = stage_timer
+        self.stage_ns: dict[str, int] = {}
         c = self.config
         self._orb = cv2.ORB.create(
             nfeatures=int(c.n_features * c.candidate_factor),
@@ -162,9 +170,15 @@ class FrontEnd:
 
     def extract(self, frame: StereoFrame) -> StereoFeatures:
         """Features of one rectified stereo frame (see the module docstring)."""
+        start = self._timer() if self._timer else 0
         left = self._detect(frame.left, self.config.n_features)
         right = self._detect(frame.right, self.config.n_features)
+        middle = self._timer() if self._timer else 0
         right_x = self._match_stereo(frame, left, right)
+        if self._timer:
+            end = self._timer()
+            self.stage_ns["orb"] = self.stage_ns.get("orb", 0) + middle - start
+            self.stage_ns["stereo"] = self.stage_ns.get("stereo", 0) + end - middle
         calib = frame.calibration
         disparity = left.xy[:, 0] - right_x
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -238,58 +252,74 @@ class FrontEnd:
         li: NDArray[np.intp],
         ri: NDArray[np.intp],
     ) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
-        """SAD patch search along the row on each keypoint's pyramid level, parabola fit."""
-        w, search = 5, 5
-        refined = np.full(len(li), np.nan, dtype=np.float32)
-        ok = np.zeros(len(li), dtype=bool)
-        costs_all = np.full(len(li), np.inf)
-        octaves = left.octave[li]
+        """SAD patch search along the row on each keypoint's pyramid level, parabola fit.
+
+        The pyramid level is sampled straight from the full image (``cv2.remap``, bilinear, at
+        the coordinates ``cv2.resize`` would sample), so no pyramid is built: a (2w+1)² patch
+        around the left keypoint and a (2w+1) x (2w+1+2L) strip around the right match.
+        """
+        w, search = 4, 5  # 9x9 patch, ±5 px on the level
+        n = len(li)
+        if n == 0:
+            return np.zeros(0, np.float32), np.zeros(0, dtype=bool)
         height, width = frame.left.shape
-        offsets = np.arange(-w, w + 1)
-        shifts = np.arange(-search, search + 1)
-        for octave in np.unique(octaves):
-            sel = np.flatnonzero(octaves == octave)
-            scale = float(self._scales[octave])
-            size = (round(width / scale), round(height / scale))
-            img_l = cv2.resize(frame.left, size, interpolation=cv2.INTER_LINEAR)
-            img_r = cv2.resize(frame.right, size, interpolation=cv2.INTER_LINEAR)
-            ul = np.rint(left.xy[li[sel], 0] / scale).astype(np.int64)
-            vl = np.rint(left.xy[li[sel], 1] / scale).astype(np.int64)
-            ur = np.rint(right.xy[ri[sel], 0] / scale).astype(np.int64)
-            inside = (
-                (vl - w >= 0)
-                & (vl + w < size[1])
-                & (ul - w >= 0)
-                & (ul + w < size[0])
-                & (ur - w - search >= 0)
-                & (ur + w + search < size[0])
+        scale = self._scales[left.octave[li]]
+        ul = np.rint(left.xy[li, 0] / scale)
+        vl = np.rint(left.xy[li, 1] / scale)
+        ur = np.rint(right.xy[ri, 0] / scale)
+        level_w = np.rint(width / scale)
+        level_h = np.rint(height / scale)
+        ok = (
+            (vl - w >= 0)
+            & (vl + w < level_h)
+            & (ul - w >= 0)
+            & (ul + w < level_w)
+            & (ur - w - search >= 0)
+            & (ur + w + search < level_w)
+        )
+        offsets = np.arange(-w, w + 1, dtype=np.float64)
+        strip = np.arange(-w - search, w + search + 1, dtype=np.float64)
+
+        def sample(
+            image: NDArray[np.uint8], cols: NDArray[np.float64], rows: NDArray[np.float64]
+        ) -> NDArray[np.int16]:
+            """Level pixels (cols x rows per match) → full-image bilinear samples."""
+            s = scale[:, None, None]
+            map_x = ((cols[:, None, :] + 0.5) * s - 0.5).astype(np.float32)
+            map_y = ((rows[:, :, None] + 0.5) * s - 0.5).astype(np.float32)
+            map_x, map_y = np.broadcast_arrays(map_x, map_y)
+            shape = map_x.shape
+            out = cv2.remap(
+                image,
+                np.ascontiguousarray(map_x.reshape(-1, shape[2])),
+                np.ascontiguousarray(map_y.reshape(-1, shape[2])),
+                cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_REPLICATE,
             )
-            sel, ul, vl, ur = sel[inside], ul[inside], vl[inside], ur[inside]
-            if len(sel) == 0:
-                continue
-            rows = vl[:, None, None] + offsets[None, :, None]
-            patch_l = img_l[rows, ul[:, None, None] + offsets[None, None, :]].astype(np.int16)
-            patch_l -= patch_l[:, w : w + 1, w : w + 1]
-            cols_r = (
-                ur[:, None, None, None] + shifts[None, :, None, None] + offsets[None, None, None, :]
-            )
-            patch_r = img_r[rows[:, None, :, :], cols_r].astype(np.int16)
-            patch_r -= patch_r[:, :, w : w + 1, w : w + 1]
-            sad = np.abs(patch_r - patch_l[:, None]).sum(axis=(2, 3), dtype=np.float64)
-            best = np.argmin(sad, axis=1)
-            interior = (best > 0) & (best < len(shifts) - 1)
-            idx = np.arange(len(sel))
-            b = np.clip(best, 1, len(shifts) - 2)
-            d1, d2, d3 = sad[idx, b - 1], sad[idx, b], sad[idx, b + 1]
-            denom = 2.0 * (d1 + d3 - 2.0 * d2)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                delta = np.where(denom > 0, (d1 - d3) / denom, np.nan)
-            good = interior & (np.abs(delta) < 1.0)
-            refined[sel] = (scale * (ur + shifts[best] + delta)).astype(np.float32)
-            ok[sel] = good
-            costs_all[sel] = sad[idx, best]
+            return np.asarray(out, dtype=np.int16).reshape(shape)
+
+        rows = vl[:, None] + offsets[None, :]
+        patch_l = sample(frame.left, ul[:, None] + offsets[None, :], rows)
+        patch_l -= patch_l[:, w : w + 1, w : w + 1]
+        strip_r = sample(frame.right, ur[:, None] + strip[None, :], rows)
+        # windows of the strip, one per shift: (n, rows, shifts, cols)
+        windows = np.lib.stride_tricks.sliding_window_view(strip_r, 2 * w + 1, axis=2)
+        centre = strip_r[:, w, w : w + 2 * search + 1]
+        sad = np.abs(windows - centre[:, None, :, None] - patch_l[:, :, None, :]).sum(
+            axis=(1, 3), dtype=np.float64
+        )
+        best = np.argmin(sad, axis=1)
+        idx = np.arange(n)
+        b = np.clip(best, 1, 2 * search - 1)
+        d1, d2, d3 = sad[idx, b - 1], sad[idx, b], sad[idx, b + 1]
+        denom = 2.0 * (d1 + d3 - 2.0 * d2)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            delta = np.where(denom > 0, (d1 - d3) / denom, np.nan)
+        ok &= (best > 0) & (best < 2 * search) & (np.abs(delta) < 1.0)
+        refined = (scale * (ur + best - search + delta)).astype(np.float32)
+        cost = sad[idx, best]
         if np.any(ok):
-            ok &= costs_all <= 2.1 * float(np.median(costs_all[ok]))
+            ok &= cost <= 2.1 * float(np.median(cost[ok]))
         return refined, ok
 
 

@@ -5,10 +5,11 @@ Per frame (ORB-SLAM2's localization mode):
 1. predict the camera pose with a constant-velocity motion model (scaled by the frame interval);
 2. project the points of the local map (keyframes that saw the last frame's matches and their
    covisible neighbours) that pass the visibility tests, match them on the keypoint grid in a wide
-   window, estimate the pose by PnP RANSAC (``cv2.solvePnPRansac``) and refine it
-   (``cv2.solvePnPRefineLM``);
+   window and refine the predicted pose on them (robust motion-only Gauss-Newton with stereo
+   residuals, :mod:`.pose_solver`); if too few matches survive, PnP RANSAC
+   (``cv2.solvePnPRansac``) on them instead;
 3. project the local map again with that pose in a narrow window for more matches, and refine
-   with outlier rejection (χ² test on the reprojection error scaled by the keypoint's octave);
+   again (χ² gate on the reprojection error scaled by the keypoint's octave);
 4. accept the pose when the inliers reach ``min_inliers``, their RMS reprojection error is small
    and the pose stays within ``max_jump_m``/``max_jump_rad`` of the prediction; otherwise
    relocalize: retrieve keyframes from the place index, PnP RANSAC on each candidate's matches,
@@ -48,6 +49,7 @@ from robotstack.localizers.visual.matching import (
 )
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap
 from robotstack.localizers.visual.place import PlaceIndex, point_keyframe_matrix
+from robotstack.localizers.visual.pose_solver import PoseFit, refine_pose
 
 #: Name of the derived input this localizer consumes.
 STEREO_FEATURES = "stereo_features"
@@ -59,8 +61,9 @@ class LocalizerConfig:
 
     - ``min_inliers``: inliers needed to report OK while tracking.
     - ``reloc_min_inliers``: inliers needed to accept a relocalization (stricter).
-    - ``max_rms``: RMS reprojection error of the inliers, in units of their octave's pixel
-      size (``scale_factor ** octave`` px), above which the pose is refused.
+    - ``max_rms``: RMS reprojection error of the inliers per residual component (u, v and, for
+      stereo keypoints, u_right), in units of their octave's pixel size
+      (``scale_factor ** octave`` px), above which the pose is refused.
     - ``wide_radius_px``/``narrow_radius_px``: search windows of the two projection passes.
     - ``ransac_px``: RANSAC inlier threshold.
     - ``max_jump_m``/``max_jump_rad``: largest disagreement between a tracked pose and the
@@ -203,7 +206,12 @@ class VisualLocalizer:
         mismatch = self._calibration_mismatch(features)
         if mismatch:
             return PoseEstimate.lost(stamp_ns, self._name, self._frame, mismatch)
-        grid = KeypointGrid(features.keypoints_px, features.octaves, features.calibration)
+        grid = KeypointGrid(
+            features.keypoints_px,
+            features.octaves,
+            features.calibration,
+            scale_factor=features.scale_factor,
+        )
         solution: _Solution | None = None
         error = "no map points matched"
         if self._T_cam_map is not None:
@@ -332,8 +340,23 @@ class VisualLocalizer:
             features, grid, predicted, local, self.config.wide_radius_px
         )
         self._tock("projection_match", start)
+        if len(points) < self.config.min_inliers:
+            return None
         start = self._tick()
-        pose = self._ransac(features, points, keypoints)
+        fit = refine_pose(
+            predicted,
+            self.map.pt_xyz[points],
+            features.keypoints_px[keypoints].astype(np.float64),
+            features.right_x_px[keypoints].astype(np.float64),
+            features.octaves[keypoints],
+            calibration=features.calibration,
+            scale_factor=self.map.scale_factor,
+            rounds=2,
+        )
+        pose: NDArray[np.float64] | None = fit.T_cam_map
+        if int(fit.inliers.sum()) < self.config.min_inliers:
+            # the prediction was off: a RANSAC solution from the same matches
+            pose = self._ransac(features, points, keypoints)
         self._tock("pnp", start)
         if pose is None:
             return None
@@ -373,8 +396,7 @@ class VisualLocalizer:
         pose: NDArray[np.float64],
         keyframes: NDArray[np.intp],
     ) -> _Solution | None:
-        """Narrow projection search around ``pose``, then robust refinement (χ² 5.991 on the
-        octave-scaled reprojection error, three rounds)."""
+        """Narrow projection search around ``pose``, then robust motion-only refinement."""
         local = self._local_points(keyframes)
         start = self._tick()
         points, keypoints = self._project_and_match(
@@ -384,33 +406,28 @@ class VisualLocalizer:
         if len(points) < self.config.min_inliers:
             return None
         start = self._tick()
-        obj = self.map.pt_xyz[points].astype(np.float64)
-        img = features.keypoints_px[keypoints].astype(np.float64)
-        sigma2 = (self.map.scale_factor ** features.octaves[keypoints].astype(np.float64)) ** 2
-        rvec: Any = matrix_to_rotvec(pose[:3, :3]).reshape(3, 1)
-        tvec: Any = pose[:3, 3].reshape(3, 1).copy()
-        inlier = np.ones(len(points), dtype=bool)
-        err2 = np.zeros(len(points))
-        for _ in range(3):
-            if inlier.sum() < 6:
-                break
-            rvec, tvec = cv2.solvePnPRefineLM(obj[inlier], img[inlier], self._K, None, rvec, tvec)
-            projected = np.asarray(
-                cv2.projectPoints(obj, rvec, tvec, self._K, None)[0], dtype=np.float64
-            ).reshape(-1, 2)
-            err2 = np.sum((projected - img) ** 2, axis=1)
-            inlier = err2 < 5.991 * sigma2
+        fit = refine_pose(
+            pose,
+            self.map.pt_xyz[points],
+            features.keypoints_px[keypoints].astype(np.float64),
+            features.right_x_px[keypoints].astype(np.float64),
+            features.octaves[keypoints],
+            calibration=features.calibration,
+            scale_factor=self.map.scale_factor,
+        )
         self._tock("pnp", start)
-        n_in = int(inlier.sum())
+        return self._solution(fit, points)
+
+    def _solution(self, fit: PoseFit, points: NDArray[np.intp]) -> _Solution | None:
+        """The fit as a solution, if it has enough inliers with a small RMS error."""
+        n_in = int(fit.inliers.sum())
         if n_in < self.config.min_inliers:
             return None
-        rms = float(np.sqrt(np.mean(err2[inlier] / sigma2[inlier])))
+        inl = fit.inliers
+        rms = float(np.sqrt(np.sum(fit.chi2[inl]) / np.sum(fit.components[inl])))
         if rms > self.config.max_rms:
             return None
-        result = np.eye(4)
-        result[:3, :3] = rotvec_to_matrix(np.asarray(rvec, dtype=np.float64))
-        result[:3, 3] = np.asarray(tvec, dtype=np.float64).ravel()
-        return _Solution(result, n_in, rms, points[inlier])
+        return _Solution(fit.T_cam_map, n_in, rms, points[fit.inliers])
 
     def _relocalize(
         self, features: StereoFeatures, grid: KeypointGrid

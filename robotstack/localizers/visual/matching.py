@@ -133,10 +133,24 @@ def visible_points(
     )
 
 
-class KeypointGrid:
-    """A frame's keypoints binned in square cells for radius searches.
+@dataclass(frozen=True)
+class _LevelGrid:
+    """Keypoints of one octave in cells of ``cell_px``: ``order`` (keypoint rows sorted by
+    cell) and ``starts`` (first position of each cell in ``order``, one more at the end)."""
 
-    Build once per frame (cheap) and reuse for every query and every map.
+    cell_px: float
+    n_cols: int
+    n_rows: int
+    order: NDArray[np.intp]
+    starts: NDArray[np.intp]
+
+
+class KeypointGrid:
+    """A frame's keypoints binned per octave in square cells, for radius searches.
+
+    Cells are ``cell_px`` wide at octave 0 and grow with the octave's scale (search radii do
+    too), so a query visits few cells and only keypoints of the octaves it asks for. Build once
+    per frame (cheap) and reuse for every query and every map.
     """
 
     def __init__(
@@ -146,20 +160,23 @@ class KeypointGrid:
         calibration: StereoCalibration,
         *,
         cell_px: float = 16.0,
+        scale_factor: float = 1.2,
     ) -> None:
         self.keypoints_px = keypoints_px.astype(np.float64)
         self.octaves = octaves.astype(np.int64)
-        self.cell_px = float(cell_px)
-        self.n_cols = int(np.ceil(calibration.width / cell_px)) + 1
-        self.n_rows = int(np.ceil(calibration.height / cell_px)) + 1
-        cx, cy = self._cells(self.keypoints_px)
-        cell = np.clip(cy, 0, self.n_rows - 1) * self.n_cols + np.clip(cx, 0, self.n_cols - 1)
-        self._order = np.argsort(cell, kind="stable")
-        self._starts = np.searchsorted(cell[self._order], np.arange(self.n_rows * self.n_cols + 1))
-
-    def _cells(self, px: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-        cells = np.floor(px / self.cell_px).astype(np.int64)
-        return cells[:, 0], cells[:, 1]
+        self._levels: dict[int, _LevelGrid] = {}
+        for level in np.unique(self.octaves).tolist():
+            rows = np.flatnonzero(self.octaves == level)
+            cell = float(cell_px) * scale_factor ** max(level, 0)
+            n_cols = int(np.ceil(calibration.width / cell)) + 1
+            n_rows = int(np.ceil(calibration.height / cell)) + 1
+            cells = np.floor(self.keypoints_px[rows] / cell).astype(np.int64)
+            cell_id = np.clip(cells[:, 1], 0, n_rows - 1) * n_cols + np.clip(
+                cells[:, 0], 0, n_cols - 1
+            )
+            order = np.argsort(cell_id, kind="stable")
+            starts = np.searchsorted(cell_id[order], np.arange(n_rows * n_cols + 1))
+            self._levels[int(level)] = _LevelGrid(cell, n_cols, n_rows, rows[order], starts)
 
     def candidates(
         self,
@@ -170,33 +187,46 @@ class KeypointGrid:
     ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
         """All (query, keypoint) pairs with the keypoint within ``radius_px`` of the query and
         its octave in ``[min_octave, max_octave]`` (all arrays per query)."""
-        n = len(query_px)
-        if n == 0 or len(self.keypoints_px) == 0:
-            return np.zeros(0, np.intp), np.zeros(0, np.intp)
         finite = np.all(np.isfinite(query_px), axis=1)
-        span = int(np.ceil(float(np.max(radius_px[finite], initial=0.0)) / self.cell_px))
-        q_idx = np.flatnonzero(finite)
-        cx, cy = self._cells(query_px[q_idx])
+        queries: list[NDArray[np.intp]] = []
+        keypoints: list[NDArray[np.intp]] = []
+        for level, grid in self._levels.items():
+            wanted = finite & (min_octave <= level) & (max_octave >= level)
+            if not wanted.any():
+                continue
+            span = np.ceil(radius_px / grid.cell_px).astype(np.int64)
+            for s in np.unique(span[wanted]).tolist():
+                q_idx = np.flatnonzero(wanted & (span == s))
+                q, k = self._search(grid, q_idx, query_px[q_idx], int(s))
+                queries.append(q)
+                keypoints.append(k)
+        if not queries:
+            return np.zeros(0, np.intp), np.zeros(0, np.intp)
+        query = np.concatenate(queries)
+        keypoint = np.concatenate(keypoints)
+        d2 = np.sum((self.keypoints_px[keypoint] - query_px[query]) ** 2, axis=1)
+        keep = d2 <= radius_px[query] ** 2
+        return query[keep], keypoint[keep]
+
+    @staticmethod
+    def _search(
+        grid: _LevelGrid, q_idx: NDArray[np.intp], px: NDArray[np.float64], span: int
+    ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """Keypoints of the (2 span + 1)² cells around each query."""
+        cells = np.floor(px / grid.cell_px).astype(np.int64)
         offsets = np.arange(-span, span + 1)
         ox, oy = np.meshgrid(offsets, offsets)
-        ncx = cx[:, None] + ox.ravel()[None, :]
-        ncy = cy[:, None] + oy.ravel()[None, :]
-        inside = (ncx >= 0) & (ncx < self.n_cols) & (ncy >= 0) & (ncy < self.n_rows)
+        ncx = cells[:, 0:1] + ox.ravel()[None, :]
+        ncy = cells[:, 1:2] + oy.ravel()[None, :]
+        inside = (ncx >= 0) & (ncx < grid.n_cols) & (ncy >= 0) & (ncy < grid.n_rows)
         owner = np.broadcast_to(q_idx[:, None], ncx.shape)[inside]
-        cell = (ncy * self.n_cols + ncx)[inside]
-        lo, hi = self._starts[cell], self._starts[cell + 1]
+        cell = (ncy * grid.n_cols + ncx)[inside]
+        lo, hi = grid.starts[cell], grid.starts[cell + 1]
         counts = hi - lo
+        total = int(counts.sum())
         query = np.repeat(owner, counts)
-        offsets_flat = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
-        keypoint = self._order[np.repeat(lo, counts) + offsets_flat]
-        d2 = np.sum((self.keypoints_px[keypoint] - query_px[query]) ** 2, axis=1)
-        octave = self.octaves[keypoint]
-        keep = (
-            (d2 <= radius_px[query] ** 2)
-            & (octave >= min_octave[query])
-            & (octave <= max_octave[query])
-        )
-        return query[keep], keypoint[keep]
+        within = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+        return query, grid.order[np.repeat(lo, counts) + within]
 
 
 @dataclass(frozen=True)

@@ -101,7 +101,7 @@ def map_from_posed_frames(
             T_cam_map = invert_pose(np.asarray(pose, dtype=np.float64))
             proj = project(T_cam_map, xyz, calib)
             front = proj.depth_m > 0.1
-            grid = KeypointGrid(feat.keypoints_px, feat.octaves, calib)
+            grid = KeypointGrid(feat.keypoints_px, feat.octaves, calib, scale_factor=scale_factor)
             matches = match_by_projection(
                 feat,
                 grid,
