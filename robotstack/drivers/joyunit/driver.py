@@ -385,11 +385,16 @@ class JoyUnitDriver:
                 next_ns = now  # overran by more than a cycle: do not burst to catch up
             self.tick(now)
 
-    def shutdown(self, reason: str, *, max_wait_s: float = 3.0) -> None:
-        """Fast ramp to zero, disable frame, close the bus (threaded use; blocks up to
-        ``max_wait_s`` for the ramp). Thread-less users call ``supervisor.shutdown`` and keep
-        ticking until :attr:`disabled`, then :meth:`close`."""
+    def begin_shutdown(self, reason: str) -> None:
+        """Start the fast ramp to zero; the tick that finds the drive stopped sends the disable
+        frames and sets :attr:`disabled`. Thread-less users keep ticking until then, then
+        :meth:`close`."""
         self.supervisor.shutdown(reason)
+
+    def shutdown(self, reason: str, *, max_wait_s: float = 3.0) -> None:
+        """Fast ramp to zero, disable frames, close the bus (blocks up to ``max_wait_s`` for the
+        ramp when the control thread runs)."""
+        self.begin_shutdown(reason)
         thread = self._thread
         if thread is not None:
             deadline = self.clock.now_ns() + round(max_wait_s * NS_PER_S)

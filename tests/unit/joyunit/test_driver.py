@@ -187,7 +187,7 @@ def test_handler_error_latches_instead_of_killing_the_receiver(
 
 def test_shutdown_ramps_sends_disable_and_closes(rig: Rig) -> None:
     rig.run(3.0, v=0.8)
-    rig.driver.supervisor.shutdown("SIGTERM")
+    rig.driver.begin_shutdown("SIGTERM")
     cycles = 0
     while not rig.driver.disabled:
         rig.cycle()
