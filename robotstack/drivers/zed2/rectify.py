@@ -110,18 +110,27 @@ def rectified_calibration(
     )
 
 
-FixedPointMaps = tuple[NDArray[np.int16], NDArray[np.uint16]]
+#: ``remap`` tables of one eye: fixed-point (``CV_16SC2`` int16 (H, W, 2) + uint16 (H, W)
+#: interpolation indices) or float (``CV_32FC1`` x and y).
+RemapTables = tuple[
+    NDArray[np.int16] | NDArray[np.float32], NDArray[np.uint16] | NDArray[np.float32]
+]
+MAP_TYPES = {cv2.CV_16SC2: (np.int16, np.uint16), cv2.CV_32FC1: (np.float32, np.float32)}
 
 
-def _fixed_point_maps(
-    K: Matrix, D: Matrix, R: Matrix, P: Matrix, eye_size: tuple[int, int]
-) -> FixedPointMaps:
-    map1, map2 = cv2.initUndistortRectifyMap(K, D, R, P[:, :3], eye_size, cv2.CV_16SC2)
-    return np.asarray(map1, dtype=np.int16), np.asarray(map2, dtype=np.uint16)
+def _remap_tables(
+    K: Matrix, D: Matrix, R: Matrix, P: Matrix, *, eye_size: tuple[int, int], map_type: int
+) -> RemapTables:
+    if map_type not in MAP_TYPES:
+        raise ValueError(f"map_type must be cv2.CV_16SC2 or cv2.CV_32FC1, got {map_type}")
+    map1, map2 = cv2.initUndistortRectifyMap(K, D, R, P[:, :3], eye_size, map_type)
+    first, second = MAP_TYPES[map_type]
+    return np.asarray(map1, dtype=first), np.asarray(map2, dtype=second)
 
 
 class Rectifier:
-    """Rectifies stereo pairs of one eye size with maps computed once (fixed-point ``CV_16SC2``).
+    """Rectifies stereo pairs of one eye size with maps computed once (fixed-point ``CV_16SC2``
+    by default; ``CV_32FC1`` is the alternative measured in ``benchmarks/zed2_rectify.py``).
 
     ``maps`` is ``None`` for pairs that are already rectified (e.g. KITTI); then images pass
     through after a size check.
@@ -130,19 +139,23 @@ class Rectifier:
     def __init__(
         self,
         calibration: StereoCalibration,
-        maps: tuple[FixedPointMaps, ...] | None,
+        maps: tuple[RemapTables, ...] | None,
     ) -> None:
         self.calibration = calibration
         self._maps = maps
 
     @staticmethod
     def from_projections(
-        projections: RectifiedProjections, eye_size: tuple[int, int], *, source: str
+        projections: RectifiedProjections,
+        eye_size: tuple[int, int],
+        *,
+        source: str,
+        map_type: int = cv2.CV_16SC2,
     ) -> Rectifier:
         """Maps for both eyes from their rectifying rotations and projections."""
         calibration = rectified_calibration(projections.P1, projections.P2, eye_size, source=source)
         maps = tuple(
-            _fixed_point_maps(K, D, R, P, eye_size)
+            _remap_tables(K, D, R, P, eye_size=eye_size, map_type=map_type)
             for K, D, R, P in (
                 (projections.K_left, projections.D_left, projections.R1, projections.P1),
                 (projections.K_right, projections.D_right, projections.R2, projections.P2),
@@ -151,9 +164,11 @@ class Rectifier:
         return Rectifier(calibration, maps)
 
     @staticmethod
-    def from_rig(rig: StereoRig) -> Rectifier:
+    def from_rig(rig: StereoRig, *, map_type: int = cv2.CV_16SC2) -> Rectifier:
         """Rectify a raw rig with :func:`stereo_rectify`."""
-        return Rectifier.from_projections(stereo_rectify(rig), rig.eye_size, source=rig.source)
+        return Rectifier.from_projections(
+            stereo_rectify(rig), rig.eye_size, source=rig.source, map_type=map_type
+        )
 
     @property
     def eye_size(self) -> tuple[int, int]:

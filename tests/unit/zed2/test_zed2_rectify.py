@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from numpy.typing import NDArray
@@ -83,3 +84,13 @@ def test_rectified_hd720_pair_is_row_aligned(conf_path: Path) -> None:
     check = match_rows(*calib.rectifier((1280, 720)).rectify(*pair))
     assert len(check) > 200
     assert check.summary()["p95_abs_dy_px"] < 0.5
+
+
+def test_float_maps_rectify_like_fixed_point_maps(conf_path: Path, vga_pair: Pair) -> None:
+    rig = ZedFactoryCalibration(conf_path).rig(MODES["VGA"])
+    fixed = Rectifier.from_rig(rig).rectify(*vga_pair)
+    floating = Rectifier.from_rig(rig, map_type=cv2.CV_32FC1).rectify(*vga_pair)
+    for a, b in zip(fixed, floating, strict=True):
+        assert np.abs(a.astype(int) - b).max() <= 1
+    with pytest.raises(ValueError, match="map_type"):
+        Rectifier.from_rig(rig, map_type=cv2.CV_32FC2)
