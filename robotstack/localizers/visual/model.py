@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robotstack.drivers.zed2.frames import StereoCalibration
+from robotstack.geometry import wrap_angles
 
 #: Camera optical axes expressed in base_link axes (camera z → base x, x → -y, y → -z).
 R_BASE_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -120,3 +121,12 @@ class VisualMap:
     def keyframe_slice(self, k: int) -> slice:
         """Rows of keyframe ``k`` in the concatenated keypoint arrays."""
         return slice(int(self.kf_offsets[k]), int(self.kf_offsets[k + 1]))
+
+    def reference_poses(self) -> NDArray[np.float64]:
+        """(K, 3) planar base_link poses ``x, y, yaw`` (map frame; m, rad in (-pi, pi]) of the
+        keyframes in driving (stamp) order: ``T_map_base = kf_T_map_cam @ inv(T_base_cam)``, the
+        yaw being the heading of base x projected onto the map's x-y plane."""
+        order = np.argsort(self.kf_stamps_ns, kind="stable")
+        T_map_base = self.kf_T_map_cam[order] @ np.linalg.inv(self.T_base_cam)
+        yaw = wrap_angles(np.arctan2(T_map_base[:, 1, 0], T_map_base[:, 0, 0]))
+        return np.column_stack((T_map_base[:, 0, 3], T_map_base[:, 1, 3], yaw))
