@@ -1,0 +1,219 @@
+"""Builders of a run's components from a :class:`RobotConfig`: drive (bus, driver, optional
+simulator peer), localization pipeline, map selector, reference line, follower and navigator.
+
+Each builder does one thing and takes what it needs, so the navigation runtime
+(:mod:`robotstack.runtime.navigation`) and the simulated demo share one wiring. Nothing here
+starts a thread or reads the wall clock; time comes from the injected ``clock``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import can
+
+from robotstack.clock import NS_PER_S, Clock
+from robotstack.control.follower import WaypointFollower
+from robotstack.control.reference_line import ReferenceLine, read_route
+from robotstack.control.safety import SafetySupervisor
+from robotstack.control.smoother import SmootherLimits, VelocitySmoother
+from robotstack.drivers.joyunit.bus import open_bus
+from robotstack.drivers.joyunit.driver import JoyUnitDriver
+from robotstack.drivers.joyunit.profile import Limits, Profile, load_profile
+from robotstack.drivers.joyunit.simulator import JoyUnitSimulator
+from robotstack.errors import ConfigError, InputError
+from robotstack.localizers.contract import LocalizerContext, LocalizerKind
+from robotstack.localizers.visual.mapfile import load_map
+from robotstack.plugins import PluginManager
+from robotstack.runtime.navigator import Navigator
+from robotstack.runtime.pipeline import LocalizationPipeline
+from robotstack.runtime.robot_config import RobotConfig
+from robotstack.selection.selector import MapSelector
+
+#: SmootherLimits fields taken from the drive's Limits under the same name.
+_SMOOTHER_FROM_LIMITS = tuple(
+    f.name for f in dataclasses.fields(SmootherLimits) if f.name != "track_m"
+)
+
+
+@dataclass
+class Drive:
+    """The drive of a run: the host ``driver`` (with its supervisor and smoother), the
+    simulator peer on the same virtual channel (``None`` on a real bus), the ``profile`` and the
+    effective ``limits`` (profile tightened by ``[limits]``)."""
+
+    driver: JoyUnitDriver
+    simulator: JoyUnitSimulator | None
+    profile: Profile
+    limits: Limits
+
+    def close(self) -> None:
+        """Close the driver (disable frames, bus shutdown), then the simulator's bus."""
+        self.driver.close()
+        if self.simulator is not None:
+            self.simulator.bus.shutdown()
+
+
+def load_drive_profile(cfg: RobotConfig) -> Profile:
+    """The ``can.profile`` drive profile (built-in name or resolved path)."""
+    return load_profile(cfg.can.profile)
+
+
+def build_supervisor(limits: Limits, clock: Clock) -> SafetySupervisor:
+    """A safety supervisor with the limits' command timeout and feedback watchdog, armed now."""
+    return SafetySupervisor(
+        command_timeout_s=limits.command_timeout_s,
+        feedback_watchdog_s=limits.feedback_watchdog_s,
+        start_ns=clock.now_ns(),
+    )
+
+
+def build_smoother(profile: Profile, limits: Limits) -> VelocitySmoother:
+    """A velocity smoother bounded by ``limits`` on the profile's track."""
+    values = {name: float(getattr(limits, name)) for name in _SMOOTHER_FROM_LIMITS}
+    return VelocitySmoother(SmootherLimits(track_m=profile.geometry.track_m, **values))
+
+
+def open_host_bus(cfg: RobotConfig) -> can.BusABC:
+    """The host's bus from ``[can]``; ``virtual`` buses ignore python-can's user config files
+    and never hear their own frames."""
+    if cfg.can.interface == "virtual":
+        return open_bus(
+            interface="virtual",
+            channel=cfg.can.channel,
+            ignore_config=True,
+            receive_own_messages=False,
+        )
+    return open_bus(interface=cfg.can.interface, channel=cfg.can.channel, bitrate=cfg.can.bitrate)
+
+
+def open_simulator(profile: Profile, channel: str, clock: Clock) -> JoyUnitSimulator:
+    """A Joy Unit simulator peer on its own ``virtual`` bus on ``channel``; it stamps frames
+    with its (the stack) clock, and is stepped by the runtime's control loop."""
+    bus = open_bus(
+        interface="virtual",
+        channel=channel,
+        ignore_config=True,
+        receive_own_messages=False,
+        preserve_timestamps=True,
+    )
+    return JoyUnitSimulator(bus=bus, profile=profile, clock=clock)
+
+
+def build_drive(cfg: RobotConfig, clock: Clock) -> Drive:
+    """Profile, limits, bus, driver (supervisor + smoother, ``control.rate_hz``) and, when
+    ``can.simulator`` is set, the simulator peer (opened first, so it hears the first command).
+
+    Raises :class:`ConfigError` when the control period is longer than the limits' command
+    timeout (every cycle would time out)."""
+    profile = load_drive_profile(cfg)
+    limits = cfg.limits_for(profile)
+    if cfg.control.period_s >= limits.command_timeout_s:
+        raise ConfigError(
+            f"period {cfg.control.period_s:.3f} s is not below the command timeout "
+            f"{limits.command_timeout_s:.3f} s",
+            source=cfg.source,
+            field="control.rate_hz",
+        )
+    simulator = open_simulator(profile, cfg.can.channel, clock) if cfg.can.simulator else None
+    try:
+        driver = JoyUnitDriver(
+            bus=open_host_bus(cfg),
+            profile=profile,
+            clock=clock,
+            supervisor=build_supervisor(limits, clock),
+            smoother=build_smoother(profile, limits),
+            rate_hz=cfg.control.rate_hz,
+        )
+    except BaseException:
+        if simulator is not None:
+            simulator.bus.shutdown()
+        raise
+    return Drive(driver, simulator, profile, limits)
+
+
+def build_context(cfg: RobotConfig, clock: Clock) -> LocalizerContext:
+    """The localizers' context: the clock, the front-end settings and the camera mount (only
+    when ``[camera.mount]`` is given; otherwise each map uses its stored mount)."""
+    resources: dict[str, object] = {"visual_frontend": cfg.frontend}
+    if cfg.camera.mount is not None:
+        resources["camera_mount"] = cfg.camera.mount.T_base_cam()
+    return LocalizerContext(clock=clock, resources=resources)
+
+
+def build_pipeline(
+    cfg: RobotConfig, clock: Clock, manager: PluginManager | None = None
+) -> LocalizationPipeline:
+    """Every ``[[localizer]]`` through the plugin manager (a default one when ``None``)."""
+    return LocalizationPipeline(
+        manager=manager if manager is not None else PluginManager(),
+        specs=cfg.localizers,
+        context=build_context(cfg, clock),
+    )
+
+
+def build_selector(cfg: RobotConfig, pipeline: LocalizationPipeline) -> MapSelector:
+    """The multi-map selector over the pipeline's map localizers, with ``[selector]``."""
+    maps = pipeline.names(LocalizerKind.MAP)
+    if not maps:
+        raise ConfigError(
+            "no map localizer among [[localizer]]", source=cfg.source, field="localizer"
+        )
+    return MapSelector(maps, cfg.selector)
+
+
+def load_reference_line(cfg: RobotConfig) -> ReferenceLine:
+    """The line to follow: ``route.file``, or the keyframe poses (x, y, yaw) of the map of the
+    ``[[localizer]]`` named by ``route.map``."""
+    route = cfg.route
+    if route.file is not None:
+        return read_route(route.file)
+    spec = next(s for s in cfg.localizers if s.name == route.map)
+    path = spec.path_option("map")
+    poses = load_map(path).reference_poses()
+    try:
+        return ReferenceLine.from_points(poses[:, :2], poses[:, 2], source=str(path))
+    except InputError as exc:
+        raise ConfigError(
+            f"no usable reference line: {exc}", source=cfg.source, field="route.map"
+        ) from exc
+
+
+def build_follower(cfg: RobotConfig, line: ReferenceLine) -> WaypointFollower:
+    """The waypoint follower on ``line`` with ``[follower]``, started at ``route.start_index``
+    (a :class:`ConfigError` naming the key when the index is off the line)."""
+    start = cfg.route.start_index
+    if start >= len(line):
+        raise ConfigError(
+            f"{start} is outside the reference line's keyframes 0..{len(line) - 1}",
+            source=cfg.source,
+            field="route.start_index",
+        )
+    follower = WaypointFollower(line, cfg.follower)
+    follower.reset(start)
+    return follower
+
+
+def build_navigator(
+    cfg: RobotConfig,
+    *,
+    pipeline: LocalizationPipeline,
+    selector: MapSelector,
+    follower: WaypointFollower,
+    limits: Limits,
+) -> Navigator:
+    """The navigation core: pose age from ``control.max_pose_age_s``, odometry age from the
+    drive's feedback watchdog."""
+    return Navigator(
+        pipeline=pipeline,
+        selector=selector,
+        follower=follower,
+        max_pose_age_s=cfg.control.max_pose_age_s,
+        max_odom_age_s=limits.feedback_watchdog_s,
+    )
+
+
+def control_period_ns(cfg: RobotConfig) -> int:
+    """The control loop's period (ns)."""
+    return round(NS_PER_S / cfg.control.rate_hz)
