@@ -285,8 +285,8 @@ def drive(
         )
     reason = "duration elapsed"
     with stop_on_signals(stop) as received:
-        driver.start(realtime_priority=realtime_priority)
         try:
+            driver.start(realtime_priority=realtime_priority)
             deadline = clock.now_ns() + round(duration * NS_PER_S)
             # Setpoints refresh well inside the command timeout; motion stops if this loop stops.
             while clock.now_ns() < deadline and not stop.wait(0.1):

@@ -275,3 +275,42 @@ def test_record_then_replay(tmp_path: Path) -> None:
         listener.shutdown()
     assert [m.arbitration_id for m in received] == [m.arbitration_id for m in recorded]
     assert f"replayed {len(recorded)} frames" in result.output
+
+
+def test_drive_stops_on_sigterm() -> None:
+    import os
+
+    with SimThread() as peer:
+        waiter = threading.Event()
+
+        def send_sigterm_when_driving() -> None:
+            # Only once drive's own handler is installed, so the test process is never killed.
+            for _ in range(1000):
+                handler = signal.getsignal(signal.SIGTERM)
+                if callable(handler) and peer.sim.host_control:
+                    os.kill(os.getpid(), signal.SIGTERM)
+                    return
+                waiter.wait(0.01)
+
+        killer = threading.Thread(target=send_sigterm_when_driving, daemon=True)
+        killer.start()
+        result = CliRunner().invoke(
+            joyunit,
+            [
+                "drive",
+                "--interface",
+                "virtual",
+                "--channel",
+                peer.channel,
+                "--v",
+                "0.5",
+                "--duration",
+                "20",
+            ],
+        )
+        killer.join(timeout=5)
+        driving_speed = peer.sim.wheel_speeds_m_s
+    assert result.exit_code == 0, result.output
+    assert "stopped (signal SIGTERM)" in result.output
+    assert not peer.sim.host_control  # disable frames arrived
+    assert driving_speed[0] < 0.05  # ramped down before the bus closed
