@@ -298,7 +298,18 @@ def _parse(path: Path, data: dict[str, Any]) -> Profile:
     ):
         if timeout_s < 2 * cycle_s:
             raise limits_view.error(key, f"must be at least twice the {what} cycle ({cycle_s} s)")
+    status = _parse_status(root.table("status", required=True), resolver)
+    if status.message.frame_id == feedback.message.frame_id:
+        raise root.error("status.message", "must differ from feedback.message")
     battery_view = root.table("battery")
+    battery = _parse_battery(battery_view, resolver) if battery_view.data else None
+    if battery is not None and battery.message.frame_id == feedback.message.frame_id:
+        raise root.error("battery.message", "must differ from feedback.message")
+    received = {feedback.message.name, status.message.name}
+    if battery is not None:
+        received.add(battery.message.name)
+    if command.message.name in received:
+        raise root.error("command.message", "must not be a message the host receives")
     return Profile(
         name=meta.get_str("name"),
         description=meta.get_str("description", ""),
@@ -308,8 +319,8 @@ def _parse(path: Path, data: dict[str, Any]) -> Profile:
         database=database,
         command=command,
         feedback=feedback,
-        status=_parse_status(root.table("status", required=True), resolver),
-        battery=_parse_battery(battery_view, resolver) if battery_view.data else None,
+        status=status,
+        battery=battery,
         geometry=geometry,
         limits=limits,
     )

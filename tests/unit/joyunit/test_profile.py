@@ -145,3 +145,13 @@ def test_watchdog_must_cover_two_feedback_cycles(tmp_path: Path) -> None:
     )
     with pytest.raises(ConfigError, match=r"limits\.feedback_watchdog_s: must be at least twice"):
         load_profile(toml)
+
+
+def test_command_must_not_be_a_received_message(tmp_path: Path) -> None:
+    toml, _ = _copy(tmp_path)
+    text = toml.read_text()
+    text = text.replace('[battery]\nmessage = "UnitStatus"', '[battery]\nmessage = "HostCommand"')
+    text = text.replace('signal = "BatteryVoltage"', 'signal = "Checksum"')
+    toml.write_text(text)
+    with pytest.raises(ConfigError, match=r"command\.message: must not be a message the host"):
+        load_profile(toml)
