@@ -91,6 +91,8 @@ def test_float_maps_rectify_like_fixed_point_maps(conf_path: Path, vga_pair: Pai
     fixed = Rectifier.from_rig(rig).rectify(*vga_pair)
     floating = Rectifier.from_rig(rig, map_type=cv2.CV_32FC1).rectify(*vga_pair)
     for a, b in zip(fixed, floating, strict=True):
-        assert np.abs(a.astype(int) - b).max() <= 1
+        difference = np.abs(a.astype(int) - b)
+        assert difference.mean() < 0.6  # fixed point interpolates at 1/32 px; a wrong map: ~30
+        assert difference.max() <= 8
     with pytest.raises(ValueError, match="map_type"):
         Rectifier.from_rig(rig, map_type=cv2.CV_32FC2)

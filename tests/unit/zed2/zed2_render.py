@@ -80,7 +80,7 @@ def make_plane(seed: int = 0, *, distance_m: float = 2.5) -> Plane:
     texture = cv2.resize(noise, (2048, 2048), interpolation=cv2.INTER_CUBIC)
     texture = cv2.GaussianBlur(texture, (0, 0), 1.2)
     normal = np.array([0.15, -0.1, 1.0])
-    return Plane(normal / np.linalg.norm(normal), distance_m, texture, 0.003)
+    return Plane(normal / np.linalg.norm(normal), distance_m, texture, 0.005)
 
 
 def _render_eye(
