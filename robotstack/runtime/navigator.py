@@ -124,9 +124,22 @@ class Navigator:
         return estimate
 
     def on_frame(self, stamp_ns: int, frame: object) -> LocalizationStep:
-        """One localization step at a camera frame stamped ``stamp_ns``."""
+        """One localization step at a camera frame stamped ``stamp_ns``:
+        :meth:`localize` then :meth:`on_estimates`."""
+        return self.on_estimates(stamp_ns, self.localize(stamp_ns, frame))
+
+    def localize(self, stamp_ns: int, frame: object) -> dict[str, PoseEstimate]:
+        """The slow half of a step: the front end and every map localizer on one frame. It
+        touches neither the odometry nor the correction, so a runtime may run it outside the lock
+        that guards :meth:`command` (or in another process, passing the estimates on)."""
+        return self.pipeline.process(stamp_ns, {STEREO_FRAME: frame})
+
+    def on_estimates(
+        self, stamp_ns: int, estimates: Mapping[str, PoseEstimate]
+    ) -> LocalizationStep:
+        """The fast half: the odometry at ``stamp_ns``, one selector step over the maps'
+        ``estimates`` (by localizer name), and the map→odom correction."""
         self.stats.frames += 1
-        estimates = self.pipeline.process(stamp_ns, {STEREO_FRAME: frame})
         maps = {name: estimates[name] for name in self.map_names if name in estimates}
         odometry = self._odom.sample(stamp_ns, StepPolicy.INTERPOLATE, self._max_odom_age_ns)
         result = self.selector.step(stamp_ns, maps, odometry)
@@ -138,7 +151,7 @@ class Navigator:
             self.stats.selections += 1
         else:
             self._fix_ns = None
-        step = LocalizationStep(stamp_ns, estimates, odometry, result)
+        step = LocalizationStep(stamp_ns, dict(estimates), odometry, result)
         self.last_step = step
         return step
 
