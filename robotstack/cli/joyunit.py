@@ -33,6 +33,7 @@ from robotstack.drivers.joyunit.feedback import BatteryReading, DriveStatus, Whe
 from robotstack.drivers.joyunit.logs import read_log
 from robotstack.drivers.joyunit.odometry import WheelOdometry, unwrap_delta
 from robotstack.drivers.joyunit.profile import DEFAULT_PROFILE, Profile, load_profile
+from robotstack.drivers.joyunit.realtime import fifo_priority
 from robotstack.drivers.joyunit.simulator import JoyUnitSimulator, SimNoise, run_simulator
 from robotstack.errors import ConfigError
 
@@ -313,6 +314,12 @@ def drive(
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--duration", type=float, default=None, help="Stop after this many seconds.")
 @click.option("--initial-counts", type=int, default=0, help="Start encoder counters here.")
+@click.option(
+    "--realtime-priority",
+    type=click.IntRange(1, 99),
+    default=None,
+    help="Run the simulator SCHED_FIFO at this priority (root/CAP_SYS_NICE).",
+)
 def sim(
     *,
     profile: str,
@@ -323,6 +330,7 @@ def sim(
     seed: int,
     duration: float | None,
     initial_counts: int,
+    realtime_priority: int | None,
 ) -> None:
     """Run the Joy Unit simulator peer on the bus until SIGINT/SIGTERM (or --duration)."""
     prof = load_profile(profile)
@@ -340,7 +348,7 @@ def sim(
     console = Console(stderr=True)
     timer = None if duration is None else threading.Timer(duration, stop.set)
     try:
-        with stop_on_signals(stop):
+        with stop_on_signals(stop), fifo_priority(realtime_priority):
             console.print(
                 f"simulating {prof.name} on {interface}:{channel} (SIGINT/SIGTERM to stop)"
             )

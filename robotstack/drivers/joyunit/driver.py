@@ -15,10 +15,8 @@ below, so this module does not import ``robotstack.control``.
 from __future__ import annotations
 
 import collections
-import contextlib
-import os
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -30,6 +28,7 @@ from robotstack.drivers.joyunit.codec import MalformedFrameError, ProfileCodec, 
 from robotstack.drivers.joyunit.feedback import BatteryReading, DriveStatus, WheelFeedback
 from robotstack.drivers.joyunit.odometry import WheelOdometry
 from robotstack.drivers.joyunit.profile import Profile
+from robotstack.drivers.joyunit.realtime import fifo_priority
 from robotstack.errors import ConfigError
 from robotstack.estimate import PoseEstimate
 
@@ -116,29 +115,6 @@ class TickResult:
 
 
 FeedbackCallback = Callable[[WheelFeedback, PoseEstimate], None]
-
-
-@contextlib.contextmanager
-def _inherited_priority(priority: int | None) -> Iterator[None]:
-    """Make threads started inside inherit SCHED_FIFO ``priority``; the calling thread gets its
-    own policy back afterwards."""
-    if priority is None:
-        yield
-        return
-    if not 1 <= priority <= 99:
-        raise ConfigError(f"must be in [1, 99], got {priority}", field="realtime_priority")
-    policy = os.sched_getscheduler(0)
-    param = os.sched_getparam(0)
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except PermissionError as exc:
-        raise ConfigError(
-            "SCHED_FIFO needs root or CAP_SYS_NICE", field="realtime_priority"
-        ) from exc
-    try:
-        yield
-    finally:
-        os.sched_setscheduler(0, policy, param)
 
 
 class JoyUnitDriver:
@@ -367,7 +343,7 @@ class JoyUnitDriver:
         """
         if self._thread is not None:
             return
-        with _inherited_priority(realtime_priority):
+        with fifo_priority(realtime_priority):
             self._notifier = can.Notifier(self.bus, [self], timeout=0.1)
             self._stop.clear()
             self._thread = threading.Thread(target=self._loop, name="joyunit-control", daemon=True)
