@@ -66,7 +66,7 @@ def refine_pose(
     calibration: StereoCalibration,
     scale_factor: float,
     rounds: int = 4,
-    iterations: int = 8,
+    iterations: int = 6,
 ) -> PoseFit:
     """Refine ``T_cam_map`` from (N, 3) map points and their keypoints (``uv_px`` (N, 2),
     ``right_x_px`` (N,) NaN where mono, ``octave`` (N,))."""
@@ -108,11 +108,13 @@ def refine_pose(
             a, e = fx * iz, fy * iz
             c, f = -fx * x * iz * iz, -fy * y * iz * iz
             cr = -fx * (x - b) * iz * iz
-            zeros = np.zeros_like(x)
-            J = np.empty((len(x), 3, 6))
-            J[:, 0] = np.stack([c * y, a * zc - c * x, -a * y, a, zeros, c], 1)
-            J[:, 1] = np.stack([f * y - e * zc, -f * x, e * x, zeros, e, f], 1)
-            J[:, 2] = np.stack([cr * y, a * zc - cr * x, -a * y, a, zeros, cr], 1)
+            J = np.zeros((len(x), 3, 6))
+            J[:, 0, 0], J[:, 0, 1], J[:, 0, 2] = c * y, a * zc - c * x, -a * y
+            J[:, 0, 3], J[:, 0, 5] = a, c
+            J[:, 1, 0], J[:, 1, 1], J[:, 1, 2] = f * y - e * zc, -f * x, e * x
+            J[:, 1, 4], J[:, 1, 5] = e, f
+            J[:, 2, 0], J[:, 2, 1], J[:, 2, 2] = cr * y, a * zc - cr * x, -a * y
+            J[:, 2, 3], J[:, 2, 5] = a, cr
             J *= (s * np.sqrt(w))[:, None, None]
             J[:, 2, :] *= st[:, None]
             flat = J.reshape(-1, 6)
@@ -127,7 +129,7 @@ def refine_pose(
             step[:3, :3] = rotvec_to_matrix(delta[:3])
             step[:3, 3] = delta[3:]
             T = step @ T
-            if np.linalg.norm(delta) < 1e-6:
+            if np.linalg.norm(delta) < 1e-5:
                 break
         use = chi2_of(T) < threshold
     chi2 = chi2_of(T)
