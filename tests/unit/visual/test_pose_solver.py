@@ -1,0 +1,64 @@
+"""Motion-only pose refinement: convergence from a perturbed pose, outlier rejection."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from robotstack.drivers.zed2.frames import StereoCalibration
+from robotstack.localizers.visual.geometry3d import rotvec_to_matrix
+from robotstack.localizers.visual.matching import project
+from robotstack.localizers.visual.pose_solver import refine_pose
+
+CALIB = StereoCalibration(640, 480, 400.0, 400.0, 320.0, 240.0, 0.12)
+
+
+def scene(seed: int, n: int = 300):
+    rng = np.random.default_rng(seed)
+    xyz = np.column_stack([rng.uniform(-3, 3, n), rng.uniform(-2, 2, n), rng.uniform(2, 8, n)])
+    T = np.eye(4)
+    T[:3, :3] = rotvec_to_matrix(np.array([0.02, -0.05, 0.01]))
+    T[:3, 3] = [0.1, -0.05, 0.2]
+    proj = project(T, xyz, CALIB)
+    octave = rng.integers(0, 4, n)
+    noise = rng.normal(0, 0.3, (n, 2)) * 1.2 ** octave[:, None]
+    uv = proj.uv_px + noise
+    right = proj.right_u_px + noise[:, 0]
+    right[rng.random(n) < 0.3] = np.nan  # some keypoints without a stereo match
+    return T, xyz, uv, right, octave
+
+
+def perturbed(T: np.ndarray) -> np.ndarray:
+    step = np.eye(4)
+    step[:3, :3] = rotvec_to_matrix(np.array([0.03, 0.02, -0.02]))
+    step[:3, 3] = [0.15, -0.1, 0.3]
+    return step @ T
+
+
+def test_converges_from_a_perturbed_pose() -> None:
+    T, xyz, uv, right, octave = scene(1)
+    fit = refine_pose(perturbed(T), xyz, uv, right, octave, calibration=CALIB, scale_factor=1.2)
+    assert np.abs(fit.T_cam_map[:3, 3] - T[:3, 3]).max() < 0.01
+    assert np.abs(fit.T_cam_map[:3, :3] - T[:3, :3]).max() < 1e-3
+    assert fit.inliers.mean() > 0.9
+    assert set(np.unique(fit.components)) == {2, 3}
+
+
+def test_rejects_outliers() -> None:
+    T, xyz, uv, right, octave = scene(2)
+    rng = np.random.default_rng(3)
+    bad = rng.random(len(xyz)) < 0.25
+    uv[bad] = rng.uniform([0, 0], [640, 480], (int(bad.sum()), 2))
+    right[bad] = np.nan
+    fit = refine_pose(perturbed(T), xyz, uv, right, octave, calibration=CALIB, scale_factor=1.2)
+    assert np.abs(fit.T_cam_map[:3, 3] - T[:3, 3]).max() < 0.02
+    assert np.mean(fit.inliers[bad]) < 0.05
+    assert np.mean(fit.inliers[~bad]) > 0.9
+
+
+def test_points_behind_the_camera_are_outliers() -> None:
+    T, xyz, uv, right, octave = scene(4, n=50)
+    xyz = xyz.copy()
+    xyz[:5, 2] = -3.0
+    fit = refine_pose(T, xyz, uv, right, octave, calibration=CALIB, scale_factor=1.2)
+    assert not fit.inliers[:5].any()
+    assert np.all(np.isinf(fit.chi2[:5]))
