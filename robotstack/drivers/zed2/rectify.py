@@ -1,4 +1,4 @@
-"""Rectification: raw stereo geometry in, precomputed fixed-point remap tables and the rectified
+"""Rectification: raw stereo geometry in, precomputed remap tables and the rectified
 :class:`StereoCalibration` out.
 
 Conventions are OpenCV's: ``R``, ``T`` take a point from left-camera to right-camera coordinates
@@ -115,6 +115,7 @@ def rectified_calibration(
 RemapTables = tuple[
     NDArray[np.int16] | NDArray[np.float32], NDArray[np.uint16] | NDArray[np.float32]
 ]
+DEFAULT_MAP_TYPE = cv2.CV_32FC1
 MAP_TYPES = {cv2.CV_16SC2: (np.int16, np.uint16), cv2.CV_32FC1: (np.float32, np.float32)}
 
 
@@ -129,8 +130,11 @@ def _remap_tables(
 
 
 class Rectifier:
-    """Rectifies stereo pairs of one eye size with maps computed once (fixed-point ``CV_16SC2``
-    by default; ``CV_32FC1`` is the alternative measured in ``benchmarks/zed2_rectify.py``).
+    """Rectifies stereo pairs of one eye size with maps computed once.
+
+    The default map type is :data:`DEFAULT_MAP_TYPE` (float ``CV_32FC1``): with the OpenCV 5.1
+    wheel the fixed-point ``CV_16SC2`` remap measured about twice as slow
+    (``benchmarks/zed2_rectify.py`` prints both).
 
     ``maps`` is ``None`` for pairs that are already rectified (e.g. KITTI); then images pass
     through after a size check.
@@ -150,7 +154,7 @@ class Rectifier:
         eye_size: tuple[int, int],
         *,
         source: str,
-        map_type: int = cv2.CV_16SC2,
+        map_type: int = DEFAULT_MAP_TYPE,
     ) -> Rectifier:
         """Maps for both eyes from their rectifying rotations and projections."""
         calibration = rectified_calibration(projections.P1, projections.P2, eye_size, source=source)
@@ -164,7 +168,7 @@ class Rectifier:
         return Rectifier(calibration, maps)
 
     @staticmethod
-    def from_rig(rig: StereoRig, *, map_type: int = cv2.CV_16SC2) -> Rectifier:
+    def from_rig(rig: StereoRig, *, map_type: int = DEFAULT_MAP_TYPE) -> Rectifier:
         """Rectify a raw rig with :func:`stereo_rectify`."""
         return Rectifier.from_projections(
             stereo_rectify(rig), rig.eye_size, source=rig.source, map_type=map_type

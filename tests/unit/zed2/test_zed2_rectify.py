@@ -62,15 +62,14 @@ def test_wrong_baseline_sign_is_refused(conf_path: Path) -> None:
         Rectifier.from_rig(flipped)
 
 
-def test_maps_are_fixed_point_and_built_once_per_mode(conf_path: Path) -> None:
+def test_maps_are_built_once_per_mode(conf_path: Path) -> None:
     calib = ZedFactoryCalibration(conf_path)
     first = calib.rectifier((672, 376))
     assert calib.rectifier((672, 376)) is first
     assert calib.rectifier((1280, 720)) is not first
     assert first._maps is not None
-    map1, map2 = first._maps[0]
-    assert map1.dtype == np.int16 and map1.shape == (376, 672, 2)
-    assert map2.dtype == np.uint16
+    map_x, map_y = first._maps[0]
+    assert map_x.dtype == map_y.dtype == np.float32 and map_x.shape == (376, 672)
     with pytest.raises(InputError, match="no ZED mode has a 640x480 eye image"):
         calib.rectifier((640, 480))
     with pytest.raises(InputError, match="does not match the calibration"):
@@ -88,8 +87,11 @@ def test_rectified_hd720_pair_is_row_aligned(conf_path: Path) -> None:
 
 def test_float_maps_rectify_like_fixed_point_maps(conf_path: Path, vga_pair: Pair) -> None:
     rig = ZedFactoryCalibration(conf_path).rig(MODES["VGA"])
-    fixed = Rectifier.from_rig(rig).rectify(*vga_pair)
-    floating = Rectifier.from_rig(rig, map_type=cv2.CV_32FC1).rectify(*vga_pair)
+    fixed_point = Rectifier.from_rig(rig, map_type=cv2.CV_16SC2)
+    assert fixed_point._maps is not None
+    assert fixed_point._maps[0][0].dtype == np.int16 and fixed_point._maps[0][0].shape[2] == 2
+    fixed = fixed_point.rectify(*vga_pair)
+    floating = Rectifier.from_rig(rig).rectify(*vga_pair)
     for a, b in zip(fixed, floating, strict=True):
         difference = np.abs(a.astype(int) - b)
         assert difference.mean() < 0.6  # fixed point interpolates at 1/32 px; a wrong map: ~30
