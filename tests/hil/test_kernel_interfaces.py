@@ -183,26 +183,31 @@ def test_kernel_receive_filters_drop_other_ids(
     # python-can hands the filter to the kernel (CAN_RAW_FILTER), not to a Python loop.
     assert kernel_filters(filtered.socket) == [(0x100, CAN_SFF_MASK | CAN_EFF_FLAG)]
 
-    # A bare kernel socket with the same filter, and one without any, as witnesses.
+    # A bare kernel socket with the same filter, and a witness that also takes 0x200-0x20F
+    # (not everything: on a lab PC other programs may use vcan0 at the same time).
+    sff = CAN_SFF_MASK | CAN_EFF_FLAG
     with (
         socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as only_0x100,
-        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as everything,
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as witness,
     ):
         only_0x100.setsockopt(
+            socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, struct.pack("=II", 0x100, sff)
+        )
+        witness.setsockopt(
             socket.SOL_CAN_RAW,
             socket.CAN_RAW_FILTER,
-            struct.pack("=II", 0x100, CAN_SFF_MASK | CAN_EFF_FLAG),
+            struct.pack("=IIII", 0x100, sff, 0x200, sff & ~0xF),
         )
         only_0x100.bind((vcan_channel,))
-        everything.bind((vcan_channel,))
+        witness.bind((vcan_channel,))
 
         tx = socketcan_bus()
         for i in range(10):
             tx.send(can.Message(arbitration_id=0x200 + i, data=b"\x00", is_extended_id=False))
         tx.send(can.Message(arbitration_id=0x100, data=b"\x01", is_extended_id=False))
 
-        everything.settimeout(hil_timing.timeout(10))
-        seen = [CAN_FRAME.unpack(everything.recv(CAN_FRAME.size))[0] for _ in range(11)]
+        witness.settimeout(hil_timing.timeout(10))
+        seen = [CAN_FRAME.unpack(witness.recv(CAN_FRAME.size))[0] for _ in range(11)]
         assert seen == [*range(0x200, 0x20A), 0x100], "the frames were not all on the bus"
 
         # 0x100 was sent last and a socket's queue is FIFO: receiving it first proves that
