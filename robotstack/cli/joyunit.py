@@ -24,8 +24,6 @@ from rich.live import Live
 from rich.table import Table
 
 from robotstack.clock import NS_PER_S, Clock, MonotonicClock
-from robotstack.control.safety import SafetySupervisor
-from robotstack.control.smoother import SmootherLimits, VelocitySmoother
 from robotstack.drivers.joyunit.bus import DEFAULT_CHANNEL, DEFAULT_INTERFACE, open_bus
 from robotstack.drivers.joyunit.codec import MalformedFrameError, ProfileCodec, frame_stamp_ns
 from robotstack.drivers.joyunit.driver import JoyUnitDriver
@@ -42,41 +40,19 @@ F = TypeVar("F", bound=Callable[..., Any])
 NOMINAL_BITRATE = 500_000
 
 
-def smoother_limits(profile: Profile) -> SmootherLimits:
-    """The smoother's limits from a profile's limits and calibrated track."""
-    lim = profile.limits
-    return SmootherLimits(
-        max_forward_m_s=lim.max_forward_m_s,
-        max_reverse_m_s=lim.max_reverse_m_s,
-        max_yaw_rate_rad_s=lim.max_yaw_rate_rad_s,
-        max_wheel_speed_m_s=lim.max_wheel_speed_m_s,
-        track_m=profile.geometry.track_m,
-        max_linear_accel_m_s2=lim.max_linear_accel_m_s2,
-        max_angular_accel_rad_s2=lim.max_angular_accel_rad_s2,
-        max_linear_jerk_m_s3=lim.max_linear_jerk_m_s3,
-        max_angular_jerk_rad_s3=lim.max_angular_jerk_rad_s3,
-        stop_linear_accel_m_s2=lim.stop_linear_accel_m_s2,
-        stop_angular_accel_rad_s2=lim.stop_angular_accel_rad_s2,
-        stop_linear_jerk_m_s3=lim.stop_linear_jerk_m_s3,
-        stop_angular_jerk_rad_s3=lim.stop_angular_jerk_rad_s3,
-    )
-
-
 def build_driver(
     *, bus: can.BusABC, profile: Profile, clock: Clock, rate_hz: float = 50.0
 ) -> JoyUnitDriver:
-    """A driver wired to a safety supervisor and a ruckig smoother from the profile's limits."""
-    supervisor = SafetySupervisor(
-        command_timeout_s=profile.limits.command_timeout_s,
-        feedback_watchdog_s=profile.limits.feedback_watchdog_s,
-        start_ns=clock.now_ns(),
-    )
+    """A driver wired to a safety supervisor and a ruckig smoother from the profile's limits
+    (the runtime's builders, so the CLI drives exactly as the stack does)."""
+    from robotstack.runtime.assembly import build_smoother, build_supervisor
+
     return JoyUnitDriver(
         bus=bus,
         profile=profile,
         clock=clock,
-        supervisor=supervisor,
-        smoother=VelocitySmoother(smoother_limits(profile)),
+        supervisor=build_supervisor(profile.limits, clock),
+        smoother=build_smoother(profile, profile.limits),
         rate_hz=rate_hz,
     )
 
