@@ -181,7 +181,7 @@ class StereoRenderer:
             owner = int(self._tile_owner[tile])
             surface = self.world.surfaces[owner]
             levels = appearance.surfaces[owner].levels
-            texels_per_px = surface.px_per_m * float(pz.mean()) / cal.fx
+            texels_per_px = surface.px_per_m * float(pz.sum()) / (len(pz) * cal.fx)
             level = (
                 0 if texels_per_px < 2.0 else min(len(levels) - 1, int(math.log2(texels_per_px)))
             )
@@ -289,23 +289,36 @@ def _row_spans(
     px: NDArray[np.float64], py: NDArray[np.float64], y0: int, y1: int
 ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     """For the convex outline (px, py) and image rows y0..y1-1: per row, the column range
-    [lo, hi] (as (rows, 1) arrays) of the pixel centres inside (empty rows get lo > hi)."""
-    rows = np.arange(y0, y1, dtype=np.float64)[None, :]
-    bx = np.append(px[1:], px[0])
-    by = np.append(py[1:], py[0])
-    orientation = 1.0 if float(np.sum(px * by - bx * py)) > 0 else -1.0
-    # Inside edge i: a_u * u + a_v * v + c >= 0 (c loosened by the tolerance, in pixels).
-    a_u = (orientation * (py - by))[:, None]
-    a_v = (orientation * (bx - px))[:, None]
-    c = -(a_u[:, 0] * px + a_v[:, 0] * py) + EDGE_TOLERANCE_PX * np.hypot(a_u[:, 0], a_v[:, 0])
-    rest = a_v * rows + c[:, None]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        bound = -rest / a_u
-    lo = np.max(np.where(a_u > 0, bound, -np.inf), axis=0)
-    hi = np.min(np.where(a_u < 0, bound, np.inf), axis=0)
-    empty = ((a_u == 0) & (rest < 0)).any(axis=0)
-    lo[empty] = np.inf
-    return lo.astype(np.float32)[:, None], hi.astype(np.float32)[:, None]
+    [lo, hi] (as (rows, 1) arrays) of the pixel centres inside (empty rows get lo > hi).
+
+    Each edge bounds the columns on one side by a line ``u = m * v + k``; the span is the
+    largest left bound and the smallest right bound (a handful of vector operations per tile)."""
+    xs, ys = px.tolist(), py.tolist()
+    n = len(xs)
+    area2 = sum(xs[i] * ys[(i + 1) % n] - xs[(i + 1) % n] * ys[i] for i in range(n))
+    orientation = 1.0 if area2 > 0 else -1.0
+    rows = np.arange(y0, y1, dtype=np.float32)
+    lo = np.full(len(rows), -np.inf, np.float32)
+    hi = np.full(len(rows), np.inf, np.float32)
+    for i in range(n):
+        ax, ay, bx, by = xs[i], ys[i], xs[(i + 1) % n], ys[(i + 1) % n]
+        # Inside edge i: a_u * u + a_v * v + c >= 0, loosened by the tolerance (pixels).
+        a_u = orientation * (ay - by)
+        a_v = orientation * (bx - ax)
+        norm = math.hypot(a_u, a_v)
+        if norm == 0.0:
+            continue
+        c = -(a_u * ax + a_v * ay) + EDGE_TOLERANCE_PX * norm
+        if a_u == 0.0:  # horizontal edge: rows on its outer side are empty
+            outside = a_v * rows + c < 0
+            lo[outside] = np.inf
+            continue
+        bound = rows * np.float32(-a_v / a_u) + np.float32(-c / a_u)
+        if a_u > 0:
+            np.maximum(lo, bound, out=lo)
+        else:
+            np.minimum(hi, bound, out=hi)
+    return lo[:, None], hi[:, None]
 
 
 def _clip_near(cam: NDArray[np.float64]) -> NDArray[np.float64]:
