@@ -59,13 +59,20 @@ def main() -> None:
     parser.add_argument("--maps", default="1,2,4,8", help="comma-separated map counts")
     parser.add_argument("--frames", type=int, default=50, help="frames per measurement")
     parser.add_argument("--features", type=int, default=None, help="ORB features per frame")
+    parser.add_argument(
+        "--parallel-eyes",
+        action="store_true",
+        help="right-eye ORB in a worker thread (wall time only: its CPU is not in the CPU columns)",
+    )
     args = parser.parse_args()
     cv2.setNumThreads(1)
     if not (KITTI_DIR / "calib.txt").is_file():
         raise SystemExit(f"KITTI data not found at {KITTI_DIR}")
     frames = resized_frames(args.mode)
     default_features = 1000 if args.mode == "vga" else 1500
-    config = FrontEndConfig(n_features=args.features or default_features)
+    config = FrontEndConfig(
+        n_features=args.features or default_features, parallel_eyes=args.parallel_eyes
+    )
     mount = default_camera_mount(0.0)
     gt = read_kitti_ground_truth(KITTI_DIR)
     assert gt is not None
@@ -77,7 +84,8 @@ def main() -> None:
     odd = frames[1::2]
     print(
         f"mode {args.mode} {frames[0].calibration.width}x{frames[0].calibration.height}, "
-        f"{config.n_features} features, map {visual_map.n_keyframes} keyframes "
+        f"{config.n_features} features, parallel eyes {config.parallel_eyes}, "
+        f"map {visual_map.n_keyframes} keyframes "
         f"{visual_map.n_points} points; {args.frames} frames per row"
     )
     header = (

@@ -21,6 +21,7 @@ Pixel coordinates: x right, y down, left image, of the full-resolution image.
 from __future__ import annotations
 
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -48,6 +49,8 @@ class FrontEndConfig:
     - ``stereo_max_hamming``: largest Hamming distance of a stereo match (of 256 bits).
     - ``stereo_ratio``: best / second-best distance along the row must be below this.
     - ``depth_limit_baselines``: depth limit in baselines (ORB-SLAM2 ThDepth).
+    - ``parallel_eyes``: extract the right image's ORB in a worker thread while the caller's
+      thread does the left one (OpenCV releases the GIL: two cores, less latency).
     """
 
     n_features: int = 1500
@@ -59,6 +62,7 @@ class FrontEndConfig:
     stereo_max_hamming: int = 75
     stereo_ratio: float = 0.9
     depth_limit_baselines: float = 40.0
+    parallel_eyes: bool = True
 
     def __post_init__(self) -> None:
         checks = {
@@ -128,7 +132,7 @@ class FrontEnd:
     Holds only the OpenCV detector; no per-frame state, so one instance may serve every map.
     ``stage_timer``, when given (e.g. ``time.perf_counter_ns`` in a benchmark), accumulates the
     time of the stages ``orb`` and ``stereo`` into :attr:`stage_ns` (ns); the front end itself
-    reads no clock.
+    reads no clock. With ``parallel_eyes`` it owns a worker thread: :meth:`close` stops it.
     """
 
     def __init__(
@@ -138,24 +142,35 @@ class FrontEnd:
         self._timer = stage_timer
         self.stage_ns: dict[str, int] = {}
         c = self.config
-        self._orb = cv2.ORB.create(
-            nfeatures=int(c.n_features * c.candidate_factor),
-            scaleFactor=c.scale_factor,
-            nlevels=c.n_levels,
-            edgeThreshold=19,
-            patchSize=31,
-            fastThreshold=c.fast_threshold,
+        # one detector per eye: an OpenCV algorithm object is not shared between threads
+        self._orb_left, self._orb_right = (
+            cv2.ORB.create(
+                nfeatures=int(c.n_features * c.candidate_factor),
+                scaleFactor=c.scale_factor,
+                nlevels=c.n_levels,
+                edgeThreshold=19,
+                patchSize=31,
+                fastThreshold=c.fast_threshold,
+            )
+            for _ in range(2)
         )
+        self._pool = ThreadPoolExecutor(max_workers=1) if c.parallel_eyes else None
         self._scales = c.scale_factor ** np.arange(c.n_levels, dtype=np.float64)
 
-    def _detect(self, image: NDArray[np.uint8], n_keep: int) -> _Orb:
-        keypoints = self._orb.detect(image, None)
+    def close(self) -> None:
+        """Stop the worker thread (if any). Safe to call twice."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def _detect(self, orb: cv2.ORB, image: NDArray[np.uint8], n_keep: int) -> _Orb:
+        keypoints = orb.detect(image, None)
         if keypoints:
             xy = np.asarray(cv2.KeyPoint.convert(keypoints), dtype=np.float32)
             response = np.array([k.response for k in keypoints], dtype=np.float32)
             chosen = spread_over_grid(xy, response, cell_px=self.config.grid_cell_px, n_keep=n_keep)
             keypoints = [keypoints[i] for i in chosen]
-        keypoints, descriptors = self._orb.compute(image, keypoints)
+        keypoints, descriptors = orb.compute(image, keypoints)
         if descriptors is None or len(keypoints) == 0:
             return _Orb(
                 np.zeros((0, 2), np.float32),
@@ -171,8 +186,14 @@ class FrontEnd:
     def extract(self, frame: StereoFrame) -> StereoFeatures:
         """Features of one rectified stereo frame (see the module docstring)."""
         start = self._timer() if self._timer else 0
-        left = self._detect(frame.left, self.config.n_features)
-        right = self._detect(frame.right, self.config.n_features)
+        n = self.config.n_features
+        if self._pool is not None:
+            pending = self._pool.submit(self._detect, self._orb_right, frame.right, n)
+            left = self._detect(self._orb_left, frame.left, n)
+            right = pending.result()
+        else:
+            left = self._detect(self._orb_left, frame.left, n)
+            right = self._detect(self._orb_right, frame.right, n)
         middle = self._timer() if self._timer else 0
         right_x = self._match_stereo(frame, left, right)
         if self._timer:

@@ -194,12 +194,11 @@ class KeypointGrid:
             wanted = finite & (min_octave <= level) & (max_octave >= level)
             if not wanted.any():
                 continue
-            span = np.ceil(radius_px / grid.cell_px).astype(np.int64)
-            for s in np.unique(span[wanted]).tolist():
-                q_idx = np.flatnonzero(wanted & (span == s))
-                q, k = self._search(grid, q_idx, query_px[q_idx], int(s))
-                queries.append(q)
-                keypoints.append(k)
+            q_idx = np.flatnonzero(wanted)
+            span = int(np.ceil(float(radius_px[q_idx].max()) / grid.cell_px))
+            q, k = self._search(grid, q_idx, query_px[q_idx], span)
+            queries.append(q)
+            keypoints.append(k)
         if not queries:
             return np.zeros(0, np.intp), np.zeros(0, np.intp)
         query = np.concatenate(queries)
@@ -215,9 +214,8 @@ class KeypointGrid:
         """Keypoints of the (2 span + 1)² cells around each query."""
         cells = np.floor(px / grid.cell_px).astype(np.int64)
         offsets = np.arange(-span, span + 1)
-        ox, oy = np.meshgrid(offsets, offsets)
-        ncx = cells[:, 0:1] + ox.ravel()[None, :]
-        ncy = cells[:, 1:2] + oy.ravel()[None, :]
+        ncx = cells[:, 0:1] + np.tile(offsets, len(offsets))[None, :]
+        ncy = cells[:, 1:2] + np.repeat(offsets, len(offsets))[None, :]
         inside = (ncx >= 0) & (ncx < grid.n_cols) & (ncy >= 0) & (ncy < grid.n_rows)
         owner = np.broadcast_to(q_idx[:, None], ncx.shape)[inside]
         cell = (ncy * grid.n_cols + ncx)[inside]

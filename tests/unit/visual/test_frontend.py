@@ -106,3 +106,14 @@ def test_blank_image_gives_no_features() -> None:
 def test_config_is_checked() -> None:
     with pytest.raises(ConfigError, match="scale_factor"):
         FrontEndConfig(scale_factor=0.9)
+
+
+def test_parallel_eyes_give_the_same_features() -> None:
+    frame = shifted_pair(9.3)
+    parallel = FrontEnd(FrontEndConfig(parallel_eyes=True))
+    serial = FrontEnd(FrontEndConfig(parallel_eyes=False))
+    a, b = parallel.extract(frame), serial.extract(frame)
+    parallel.close()
+    parallel.close()
+    assert np.array_equal(a.keypoints_px, b.keypoints_px)
+    assert np.array_equal(a.right_x_px, b.right_x_px, equal_nan=True)
