@@ -76,7 +76,7 @@ class LocalizerConfig:
     min_inliers: int = 30
     reloc_min_inliers: int = 50
     max_rms: float = 1.5
-    wide_radius_px: float = 15.0
+    wide_radius_px: float = 10.0
     narrow_radius_px: float = 4.0
     ransac_px: float = 4.0
     max_jump_m: float = 1.0
