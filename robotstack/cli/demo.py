@@ -1,0 +1,107 @@
+"""``robotstack demo``: the main job end to end in the simulator (docs/demo.md)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import click
+from rich.console import Console
+
+from robotstack.errors import InputError
+
+
+def default_cache_dir() -> Path:
+    """``$XDG_CACHE_HOME/robotstack/demo-maps`` (``~/.cache/...`` when unset)."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "robotstack" / "demo-maps"
+
+
+@click.command()
+@click.option("--quick", is_flag=True, help="The ~14 m quick route (about 3 min on 2 cores).")
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("demo-out"),
+    show_default=True,
+    help="Folder for report.json, figures, TUM files, traces and logs.",
+)
+@click.option(
+    "--record",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Record each drive to MCAP (one file per condition: NAME-cond<c>.mcap).",
+)
+@click.option("--workers", type=int, default=2, show_default=True, help="Worker processes.")
+@click.option(
+    "--cache",
+    "cache_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Map cache folder [default: $XDG_CACHE_HOME/robotstack/demo-maps].",
+)
+@click.option("--route", default=None, help="Drive another route of the world (e.g. loop).")
+@click.option(
+    "--conditions",
+    default="1,2,3,4",
+    show_default=True,
+    help="Running conditions (maps are built under the same ones).",
+)
+@click.option("--resolution", default="VGA", show_default=True, help="VGA or HD720.")
+@click.option("--camera-hz", type=float, default=None, help="Localization steps per second.")
+@click.option("--window", type=int, default=None, help="Selector window w (steps).")
+def demo(
+    *,
+    quick: bool,
+    out_dir: Path,
+    record: Path | None,
+    workers: int,
+    cache_dir: Path | None,
+    route: str | None,
+    conditions: str,
+    resolution: str,
+    camera_hz: float | None,
+    window: int | None,
+) -> None:
+    """Build (or reuse) maps 1-4 under conditions 1-4, then drive the route closed-loop under
+    each condition with all four maps, wheel odometry and the map selector (paper 000, Section
+    III), on the Joy Unit simulator over virtual CAN. Prints Table II; writes report.json."""
+    from robotstack.runtime.demo.runner import run_demo
+    from robotstack.runtime.demo.settings import full
+    from robotstack.runtime.demo.settings import quick as quick_settings
+
+    if workers < 1:
+        raise InputError(f"must be >= 1, got {workers}", field="--workers")
+    try:
+        ids = tuple(int(c) for c in conditions.split(",") if c.strip())
+    except ValueError:
+        raise InputError(
+            f"not a list of condition ids: {conditions!r}", field="--conditions"
+        ) from None
+    settings = quick_settings() if quick else full()
+    changes: dict[str, object] = {"conditions": ids, "resolution": resolution.upper()}
+    if route is not None:
+        changes["route_name"] = route
+    if camera_hz is not None:
+        changes["camera_hz"] = camera_hz
+    if window is not None:
+        changes["window"] = window
+    settings = settings.replace(**changes)
+    console = Console()
+    report = run_demo(
+        settings,
+        out_dir=out_dir,
+        cache_dir=cache_dir or default_cache_dir(),
+        workers=workers,
+        record=record,
+        console=console,
+    )
+    timing = report["timing"]
+    console.print(
+        f"maps {timing['maps_s']:.1f} s, drives {timing['drives_s']:.1f} s, "
+        f"total {timing['total_s']:.1f} s; report: {out_dir / 'report.json'}"
+    )
+    for name, goal in report["goals"].items():
+        mark = "[green]met[/green]" if goal["met"] else "[red]NOT met[/red]"
+        console.print(f"  goal {name}: {mark} {goal['values']}")

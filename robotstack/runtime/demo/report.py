@@ -1,0 +1,310 @@
+"""The demo's results: per-condition files, ``report.json`` (schema in docs/demo.md) and the
+Table II print.
+
+Localization error (paper 000, Table II) is the planar distance between a pose and the
+simulator's true pose at the frame's stamp, all in the world frame (= map 1's frame); the
+simulator gives true ground truth, so every map is reported, the running condition's own too.
+Path-following error (paper 001, Table III) is the distance from the TRUE pose, at every control
+cycle, to the whole reference line.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from rich.console import Console
+from rich.table import Table
+
+from robotstack.control.reference_line import ReferenceLine
+from robotstack.errors import InputError
+from robotstack.evaluation import ErrorStats as PathStats
+from robotstack.runtime.demo.session import RunResult
+from robotstack.runtime.demo.settings import CHANGED_REGION_MIN_Y_M
+from robotstack.selection.report import SELECTED, ErrorStats, error_stats, format_stats
+from robotstack.selection.trace import write_trace_csv
+from robotstack.tum import Trajectory, write_tum
+
+SCHEMA = "robotstack-demo-report/1"
+#: In the changed region a selection counts as right when it is the running condition's own map
+#: or a map whose error at that step is below this (m).
+RIGHT_MAP_ERROR_M = 0.1
+
+
+def frame_errors(result: RunResult) -> dict[str, NDArray[np.float64]]:
+    """Per-frame planar error (m) of the selected pose (key ``selected``) and of every map's
+    pose; NaN where there was no pose (not selected / not OK)."""
+    n = len(result.frames)
+    errors = {label: np.full(n, np.nan) for label in (SELECTED, *result.map_names)}
+    for i, record in enumerate(result.frames):
+        if record.selected_pose is not None:
+            errors[SELECTED][i] = record.selected_pose.distance_to(record.truth)
+        for name in result.map_names:
+            estimate = record.estimates.get(name)
+            if estimate is not None and estimate.ok and estimate.pose is not None:
+                errors[name][i] = estimate.pose.distance_to(record.truth)
+    return errors
+
+
+def changed_mask(result: RunResult) -> NDArray[np.bool_]:
+    """Frames whose true pose lies in the changed region."""
+    return np.array([r.truth.y >= CHANGED_REGION_MIN_Y_M for r in result.frames], dtype=bool)
+
+
+def path_errors_m(result: RunResult) -> NDArray[np.float64]:
+    """Distance (m) of the true pose at every control cycle to the whole reference line."""
+    line = ReferenceLine.from_points(result.reference_xy, source="reference line")
+    return np.array(
+        [
+            line.project(x, y, from_s_m=0.0, window_m=line.length_m).distance_m
+            for x, y in result.path_xy
+        ]
+    )
+
+
+def _stats_json(stats: ErrorStats | None) -> dict[str, float | int | None]:
+    if stats is None:
+        return {"max_m": None, "mean_m": None, "sd_m": None, "count": 0}
+    return {"max_m": stats.max_m, "mean_m": stats.mean_m, "sd_m": stats.sd_m, "count": stats.count}
+
+
+def _own_map(result: RunResult) -> str | None:
+    name = f"map{result.condition_id}"
+    return name if name in result.map_names else None
+
+
+def condition_summary(result: RunResult) -> dict[str, Any]:
+    """The ``conditions[c]`` entry of report.json."""
+    errors = frame_errors(result)
+    changed = changed_mask(result)
+    n = len(result.frames)
+    maps: dict[str, Any] = {}
+    for name in result.map_names:
+        ok = np.isfinite(errors[name])
+        entry = _stats_json(error_stats(errors[name]))
+        entry["failure_ratio"] = float(1.0 - ok.mean()) if n else 1.0
+        changed_stats = error_stats(np.where(changed, errors[name], np.nan))
+        entry["changed_region_max_m"] = None if changed_stats is None else changed_stats.max_m
+        entry["selected_steps"] = sum(1 for r in result.frames if r.trace.selected == name)
+        maps[name] = entry
+    selected = _stats_json(error_stats(errors[SELECTED]))
+    selected_ok = np.isfinite(errors[SELECTED])
+    selected["selected_ratio"] = float(selected_ok.mean()) if n else 0.0
+    changed_sel = error_stats(np.where(changed, errors[SELECTED], np.nan))
+    selected["changed_region_max_m"] = None if changed_sel is None else changed_sel.max_m
+    path = PathStats.of(path_errors_m(result))
+    own = _own_map(result)
+    right = 0
+    judged = 0
+    for i, record in enumerate(result.frames):
+        if not changed[i] or record.trace.selected is None:
+            continue
+        judged += 1
+        chosen = record.trace.selected
+        if chosen == own or errors[chosen][i] < RIGHT_MAP_ERROR_M:
+            right += 1
+    return {
+        "condition": result.condition_id,
+        "completed": result.completed,
+        "end_reason": result.end_reason,
+        "sim_time_s": result.sim_time_s,
+        "steps": n,
+        "control_cycles": result.cycles,
+        "selected": selected,
+        "maps": maps,
+        "path_error": {"rmse_m": path.rmse, "max_m": path.max, "mean_m": path.mean},
+        "changed_region": {
+            "min_y_m": CHANGED_REGION_MIN_Y_M,
+            "steps": int(changed.sum()),
+            "selected_steps": judged,
+            "right_map_steps": right,
+            "right_map_ratio": (right / judged) if judged else None,
+        },
+        "nav_states": dict(result.states),
+        "faults": list(result.faults),
+    }
+
+
+def write_condition_files(result: RunResult, folder: Path) -> dict[str, NDArray[np.float64]]:
+    """TUM files (each map, selected, odometry, ground truth; world frame), trace.csv and
+    run.log into ``folder``; returns the per-frame errors."""
+    folder.mkdir(parents=True, exist_ok=True)
+    errors = frame_errors(result)
+    frames = result.frames
+    write_tum(
+        folder / "ground_truth.tum",
+        Trajectory.from_poses2d([r.stamp_ns for r in frames], [r.truth for r in frames]),
+    )
+    sel = [(r.stamp_ns, r.selected_pose) for r in frames if r.selected_pose is not None]
+    write_tum(folder / "selected.tum", Trajectory.from_poses2d(*_unzip(sel)))
+    odo = [(r.stamp_ns, result.start_pose @ r.odometry) for r in frames if r.odometry is not None]
+    write_tum(folder / "odometry.tum", Trajectory.from_poses2d(*_unzip(odo)))
+    for name in result.map_names:
+        rows = [
+            (r.stamp_ns, r.estimates[name].pose)
+            for r in frames
+            if name in r.estimates and r.estimates[name].ok and r.estimates[name].pose is not None
+        ]
+        write_tum(folder / f"{name}.tum", Trajectory.from_poses2d(*_unzip(rows)))
+    extra: dict[str, Sequence[float | None]] = {
+        "true_x_m": [r.truth.x for r in frames],
+        "true_y_m": [r.truth.y for r in frames],
+        "true_yaw_rad": [r.truth.yaw for r in frames],
+        "changed_region": [float(c) for c in changed_mask(result)],
+    }
+    for label, values in errors.items():
+        extra[f"{label}.error_m"] = [None if math.isnan(v) else float(v) for v in values]
+    write_trace_csv(folder / "trace.csv", [r.trace for r in frames], extra_columns=extra)
+    (folder / "run.log").write_text("\n".join(result.log) + "\n", encoding="utf-8")
+    return errors
+
+
+def _unzip(rows: Sequence[tuple[int, Any]]) -> tuple[list[int], list[Any]]:
+    return [r[0] for r in rows], [r[1] for r in rows]
+
+
+def write_report(path: Path, report: Mapping[str, Any]) -> None:
+    """Write report.json atomically (NaN written as null)."""
+    validate_report(report)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(_finite(report), indent=2, sort_keys=False) + "\n", encoding="utf-8")
+    tmp.replace(path)
+
+
+def _finite(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {str(k): _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
+def _need(data: Mapping[str, Any], key: str, kinds: tuple[type, ...], where: str) -> Any:
+    if not isinstance(data, Mapping) or key not in data:
+        raise InputError("missing key", source="report.json", field=f"{where}.{key}".lstrip("."))
+    value = data[key]
+    if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds):
+        names = "/".join(k.__name__ for k in kinds)
+        raise InputError(
+            f"must be {names}, got {type(value).__name__}",
+            source="report.json",
+            field=f"{where}.{key}".lstrip("."),
+        )
+    return value
+
+
+_NUM = (int, float, type(None))
+
+
+def validate_report(report: Mapping[str, Any]) -> None:
+    """Check ``report`` against the documented schema (docs/demo.md); raises
+    :class:`InputError` naming the first bad key."""
+    if _need(report, "schema", (str,), "") != SCHEMA:
+        raise InputError(f"schema must be {SCHEMA!r}", source="report.json", field="schema")
+    conditions = _need(report, "conditions", (dict,), "")
+    if not conditions:
+        raise InputError("no condition", source="report.json", field="conditions")
+    for key, entry in conditions.items():
+        where = f"conditions.{key}"
+        _need(entry, "completed", (bool,), where)
+        selected = _need(entry, "selected", (dict,), where)
+        for stat in ("max_m", "mean_m", "sd_m"):
+            _need(selected, stat, _NUM, f"{where}.selected")
+        maps = _need(entry, "maps", (dict,), where)
+        if not maps:
+            raise InputError("no map", source="report.json", field=f"{where}.maps")
+        for name, m in maps.items():
+            for stat in ("max_m", "mean_m", "sd_m", "failure_ratio"):
+                _need(m, stat, _NUM, f"{where}.maps.{name}")
+        path = _need(entry, "path_error", (dict,), where)
+        for stat in ("rmse_m", "max_m"):
+            _need(path, stat, _NUM, f"{where}.path_error")
+
+
+def _cell(value: float | None) -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value:.2f}"
+
+
+def print_table_ii(console: Console, report: Mapping[str, Any]) -> None:
+    """Table II layout: per condition the selected output and every map (max, mean ± SD), plus
+    the failure ratio, the changed-region maximum and the path-following error."""
+    table = Table(title="Localization error (paper 000, Table II layout; true ground truth)")
+    for header in ("Condition", "Map", "Maximum [m]", "Mean ± SD [m]", "LOST", "max in changed"):
+        table.add_column(header, justify="right" if header != "Map" else "left")
+    for key, entry in report["conditions"].items():
+        sel = entry["selected"]
+        first = f"{key}" + ("" if entry["completed"] else " (not completed)")
+        stats = _as_stats(sel)
+        table.add_row(
+            first,
+            "selected map",
+            *format_stats(stats),
+            f"{1.0 - sel['selected_ratio']:.2f}",
+            _cell(sel["changed_region_max_m"]),
+        )
+        for name, m in entry["maps"].items():
+            label = name + (" (own)" if name == f"map{key}" else "")
+            table.add_row(
+                "",
+                label,
+                *format_stats(_as_stats(m)),
+                f"{m['failure_ratio']:.2f}",
+                _cell(m["changed_region_max_m"]),
+            )
+        path = entry["path_error"]
+        table.add_row(
+            "",
+            "path error",
+            _cell(path["max_m"]),
+            f"RMSE {_cell(path['rmse_m'])}",
+            "",
+            "",
+            end_section=True,
+        )
+    console.print(table)
+
+
+def _as_stats(entry: Mapping[str, Any]) -> ErrorStats | None:
+    if entry.get("max_m") is None:
+        return None
+    return ErrorStats(entry["max_m"], entry["mean_m"], entry["sd_m"], int(entry.get("count", 0)))
+
+
+def goals(report: Mapping[str, Any]) -> dict[str, Any]:
+    """The issue's goals, each with the measured figure and whether it was met."""
+    conditions = report["conditions"]
+    sel_max = [e["selected"]["max_m"] for e in conditions.values()]
+    sel_mean = [e["selected"]["mean_m"] for e in conditions.values()]
+    path_max = [e["path_error"]["max_m"] for e in conditions.values()]
+    hard = {}
+    for key, entry in conditions.items():
+        worst = [
+            m["changed_region_max_m"]
+            for name, m in entry["maps"].items()
+            if name != f"map{key}" and m["changed_region_max_m"] is not None
+        ]
+        hard[key] = max(worst) if worst else None
+
+    def ok(values: list[Any], limit: float) -> bool:
+        return all(v is not None and v <= limit for v in values)
+
+    return {
+        "selected_max_le_0.25_m": {"values": sel_max, "met": ok(sel_max, 0.25)},
+        "selected_mean_le_0.04_m": {"values": sel_mean, "met": ok(sel_mean, 0.04)},
+        "mismatched_map_over_1_m_in_changed_region": {
+            "values": hard,
+            "met": all(v is not None and v > 1.0 for v in hard.values()),
+        },
+        "completed_all": {
+            "values": [e["completed"] for e in conditions.values()],
+            "met": all(e["completed"] for e in conditions.values()),
+        },
+        "path_error_max_le_0.5_m": {"values": path_max, "met": ok(path_max, 0.5)},
+    }

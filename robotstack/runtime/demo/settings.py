@@ -1,0 +1,136 @@
+"""Settings of the demo run: plain data only (they cross into spawned worker processes).
+
+Two presets: :func:`quick` (a ~14 m open route from the aisle onto the window side, the region
+where the conditions differ) and :func:`full` (the world's 49 m ``loop`` around the island).
+
+The selector window: paper 000 used w = 100 steps at its own frame rate (ORB-SLAM2 at 10-15 Hz,
+so 7-10 s of history). Here a localization step is a camera frame at ``camera_hz`` (3 Hz, chosen
+for the compute budget: render + front end + four localizers cost about 0.6-0.9 s per frame on
+a busy 2-core machine), so w = 15 keeps 5 s of history: long enough that the mean of eq. (1)
+smooths the per-frame jitter of a visual pose, short enough that the chair starts after a 5 s
+warm-up and that a map that went wrong is detected within a few metres.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from robotstack.errors import InputError
+from robotstack.sim.routes import Route
+from robotstack.sim.world import World
+
+#: The changed region of the office world: north of the central island (y >= 7.5 m), the window
+#: side, where daylight, sun and blinds differ between the conditions (docs/demo.md).
+CHANGED_REGION_MIN_Y_M = 7.5
+
+#: Corner points (world frame, m) of the quick route: north up the aisle between the island's
+#: blocks, then west along the windows.
+QUICK_POINTS: tuple[tuple[float, float], ...] = ((11.5, 3.5), (11.5, 9.5), (3.0, 9.5))
+
+
+@dataclass(frozen=True)
+class DemoSettings:
+    """Everything a demo run depends on (SI units).
+
+    - ``world``: sim world name; ``conditions``: condition ids (maps 1-4 are built under them);
+    - ``route_name``: a route of the world, or ``"quick"`` for :data:`QUICK_POINTS` (open);
+      ``route_points`` / ``route_closed`` / ``corner_radius_m`` are filled by :meth:`route`;
+    - ``resolution``: camera resolution (``VGA`` or ``HD720``); camera mount
+      ``mount_forward_m``/``mount_left_m``/``mount_height_m`` (as in ``configs/sim.toml``);
+    - ``map_spacing_m``: distance between the frames of a map-construction drive (one keyframe
+      each); ``map_seed``: sensor-noise seed of those drives (the evaluation drives use
+      ``run_seed``, so maps and runs see different noise, as in the paper's two recordings);
+    - ``camera_hz``: localization steps per second; ``control_hz``: the control cycle;
+    - selector: ``window`` (w), ``alpha``, ``e_th_m``; ``max_pose_age_s``: the navigator's
+      limit on the age of the last valid selection;
+    - follower: ``speed_mps`` (V_m), ``lookahead_m``, ``alpha_s``, ``heading_threshold_rad``,
+      ``max_yaw_rate_radps``, ``goal_tolerance_m``;
+    - ``odometry_noise``: realistic wheel slip and encoder noise in the Joy Unit simulator;
+    - ``timeout_factor``: a run that has not reached the goal after this many times the nominal
+      driving time (plus the warm-up) is stopped and reported as not completed;
+    - ``limit_m``: when set, the route is cut to its first ``limit_m`` metres (tests).
+    """
+
+    world: str = "office"
+    conditions: tuple[int, ...] = (1, 2, 3, 4)
+    route_name: str = "quick"
+    resolution: str = "VGA"
+    mount_forward_m: float = 0.35
+    mount_left_m: float = 0.06
+    mount_height_m: float = 1.05
+    map_spacing_m: float = 0.3
+    map_seed: int = 1000
+    run_seed: int = 2000
+    camera_hz: float = 3.0
+    control_hz: float = 50.0
+    window: int = 15
+    alpha: float = 0.2
+    e_th_m: float = 0.2
+    max_pose_age_s: float = 1.0
+    speed_mps: float = 0.5
+    lookahead_m: float = 1.0
+    alpha_s: float = 1.0
+    heading_threshold_rad: float = 0.35
+    max_yaw_rate_radps: float = 0.6
+    goal_tolerance_m: float = 0.2
+    odometry_noise: bool = True
+    timeout_factor: float = 2.5
+    limit_m: float | None = None
+
+    def __post_init__(self) -> None:
+        if not self.conditions:
+            raise InputError("at least one condition is needed", field="conditions")
+        if len(set(self.conditions)) != len(self.conditions):
+            raise InputError(f"conditions repeat: {self.conditions}", field="conditions")
+        for name in ("map_spacing_m", "camera_hz", "control_hz", "speed_mps", "timeout_factor"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InputError(f"must be a positive number, got {value!r}", field=name)
+        if self.camera_hz > self.control_hz:
+            raise InputError("the camera rate cannot exceed the control rate", field="camera_hz")
+        if self.limit_m is not None and not self.limit_m > 1.0:
+            raise InputError(f"must be more than 1 m, got {self.limit_m!r}", field="limit_m")
+
+    @property
+    def frame_every(self) -> int:
+        """Control cycles per camera frame."""
+        return max(1, round(self.control_hz / self.camera_hz))
+
+    def route(self, world: World) -> Route:
+        """The route driven (and mapped), world frame; cut to ``limit_m`` when set."""
+        if self.route_name == "quick":
+            base = Route("quick-demo", list(QUICK_POINTS), closed=False, corner_radius_m=1.5)
+        else:
+            base = world.route(self.route_name)
+        if self.limit_m is None or self.limit_m >= base.length_m:
+            return base
+        return cut_route(base, self.limit_m)
+
+    def replace(self, **changes: object) -> DemoSettings:
+        """A copy with ``changes``."""
+        return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
+
+
+def cut_route(route: Route, length_m: float) -> Route:
+    """An open route along the first ``length_m`` of ``route``: its pose samples every 0.25 m as
+    corner points with a tiny corner radius (so it follows the arcs of the original)."""
+    count = max(2, math.ceil(length_m / 0.25) + 1)
+    points = [route.pose_at(length_m * i / (count - 1)) for i in range(count)]
+    return Route(
+        f"{route.name}-{length_m:g}m",
+        [(p.x, p.y) for p in points],
+        closed=False,
+        corner_radius_m=0.01,
+    )
+
+
+def quick() -> DemoSettings:
+    """``robotstack demo --quick``: the ~14 m quick route at VGA."""
+    return DemoSettings()
+
+
+def full() -> DemoSettings:
+    """``robotstack demo``: the world's 49 m loop at VGA."""
+    return DemoSettings(route_name="loop")
