@@ -6,6 +6,7 @@ import json
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 import numpy as np
@@ -14,6 +15,10 @@ from rich.table import Table
 
 from robotstack.clock import Clock, MonotonicClock, ns_to_seconds, seconds_to_ns
 from robotstack.errors import ConfigError, InputError, RobotstackError
+
+if TYPE_CHECKING:
+    from robotstack.drivers.zed2.capture import CaptureLoop
+    from robotstack.drivers.zed2.modes import Mode
 
 console = Console()
 
@@ -93,23 +98,11 @@ class ProbeResult:
     fallback_stamps: int
 
 
-def probe_mode(
-    device: str, mode_name: str, fps: int, *, seconds: float, clock: Clock
-) -> ProbeResult:
-    """Capture from ``device`` in one mode for ``seconds`` (on ``clock``) and measure."""
-    from robotstack.drivers.zed2.capture import (
-        CaptureLoop,
-        CaptureSettings,
-        CaptureThread,
-        v4l2_factory,
-    )
-    from robotstack.drivers.zed2.modes import get_mode
+def probe_loop(loop: CaptureLoop, mode: Mode, *, seconds: float, clock: Clock) -> ProbeResult:
+    """Run ``loop`` (set up for ``mode``) on a capture thread for ``seconds`` on ``clock``,
+    taking every frame it can, and measure."""
+    from robotstack.drivers.zed2.capture import CaptureThread
 
-    mode = get_mode(mode_name)
-    loop = CaptureLoop(
-        v4l2_factory(device), CaptureSettings(mode.width, mode.height, fps), clock=clock,
-        source=device,
-    )  # fmt: skip
     thread = CaptureThread(loop)
     thread.start()
     first: tuple[int, int] | None = None
@@ -124,7 +117,7 @@ def probe_mode(
     status = loop.status
     accepted = status.accepted
     accepted_text = (
-        f"{accepted.width}x{accepted.height} @ {accepted.fps:g} {accepted.fourcc}"
+        f"{accepted.width}x{accepted.height}@{accepted.fps:g} {accepted.fourcc}"
         if accepted
         else "-"
     )
@@ -133,8 +126,8 @@ def probe_mode(
         span_s = ns_to_seconds(status.last_frame_ns - first[1])
         measured = (status.captured - first[0]) / span_s if span_s > 0 else 0.0
     return ProbeResult(
-        mode.name, fps, accepted_text, status.last_error, status.captured, measured,
-        status.dropped, status.missed, status.fallback_stamps,
+        mode.name, round(loop.settings.fps), accepted_text, status.last_error, status.captured,
+        measured, status.dropped, status.missed, status.fallback_stamps,
     )  # fmt: skip
 
 
@@ -144,6 +137,7 @@ def probe_mode(
 @click.option("--seconds", default=2.0, show_default=True, help="Capture time per mode and rate.")
 def probe(device: str | None, modes: tuple[str, ...], seconds: float) -> None:
     """Try each mode and frame rate: what the device accepts, measured fps, drops."""
+    from robotstack.drivers.zed2.capture import CaptureLoop, CaptureSettings, v4l2_factory
     from robotstack.drivers.zed2.modes import MODES, get_mode
 
     path = _device_or_first(device)
@@ -155,7 +149,11 @@ def probe(device: str | None, modes: tuple[str, ...], seconds: float) -> None:
         table.add_column(column)
     for mode in chosen:
         for fps in mode.fps:
-            r = probe_mode(path, mode.name, fps, seconds=seconds, clock=clock)
+            loop = CaptureLoop(
+                v4l2_factory(path), CaptureSettings(mode.width, mode.height, fps), clock=clock,
+                source=path,
+            )  # fmt: skip
+            r = probe_loop(loop, mode, seconds=seconds, clock=clock)
             table.add_row(
                 r.mode, str(r.fps), r.accepted, str(r.frames), f"{r.measured_fps:.1f}",
                 str(r.dropped), str(r.missed), str(r.fallback_stamps), r.error or "",
@@ -193,9 +191,8 @@ def record(
         CaptureThread,
         v4l2_factory,
     )
-    from robotstack.drivers.zed2.decode import to_bgr, to_gray
     from robotstack.drivers.zed2.modes import parse_mode, resolve_fps
-    from robotstack.drivers.zed2.recording import Recorder
+    from robotstack.drivers.zed2.recording import Recorder, record_live
 
     chosen = parse_mode(mode, snap=snap, source="--mode")
     rate = resolve_fps(chosen, fps, snap=snap, source="--fps")
@@ -211,21 +208,9 @@ def record(
     thread = CaptureThread(loop)
     thread.start()
     deadline = clock.now_ns() + seconds_to_ns(seconds) if seconds else None
-    convert = to_bgr if color else to_gray
     console.print(f"recording {chosen.name} @ {rate} fps from {path} to {out} (Ctrl-C stops)")
     try:
-        while deadline is None or clock.now_ns() < deadline:
-            if max_frames is not None and recorder.frames >= max_frames:
-                break
-            raw = loop.wait_frame(0.1)
-            if raw is None:
-                continue
-            recorder.write(
-                convert(raw.buffer, chosen.width, chosen.height),
-                sequence=raw.sequence,
-                stamp_ns=raw.stamp_ns,
-                original_stamp_ns=raw.original_stamp_ns,
-            )
+        record_live(loop, recorder, clock=clock, deadline_ns=deadline, max_frames=max_frames)
     except KeyboardInterrupt:
         console.print("stopped")
     finally:

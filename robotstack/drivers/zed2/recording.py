@@ -16,7 +16,9 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.clock import seconds_to_ns
+from robotstack.clock import Clock, seconds_to_ns
+from robotstack.drivers.zed2.capture import CaptureLoop
+from robotstack.drivers.zed2.decode import to_bgr, to_gray
 from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
 from robotstack.drivers.zed2.pipeline import RectifierFor, StereoDecoder
 from robotstack.errors import InputError
@@ -137,6 +139,34 @@ class Recorder:
         self._writer.release()
         if not self._sidecar.closed:
             self._sidecar.close()
+
+
+def record_live(
+    loop: CaptureLoop,
+    recorder: Recorder,
+    *,
+    clock: Clock,
+    deadline_ns: int | None = None,
+    max_frames: int | None = None,
+    poll_s: float = 0.1,
+) -> None:
+    """Write every new frame ``loop`` captures (stepped by a running ``CaptureThread``)
+    until ``deadline_ns`` on ``clock`` or ``max_frames`` frames; raw buffers are turned into
+    gray or BGR images as the recorder wants."""
+    width, height = recorder.frame_size
+    convert = to_bgr if recorder.color else to_gray
+    while deadline_ns is None or clock.now_ns() < deadline_ns:
+        if max_frames is not None and recorder.frames >= max_frames:
+            return
+        raw = loop.wait_frame(poll_s)
+        if raw is None:
+            continue
+        recorder.write(
+            convert(raw.buffer, width, height),
+            sequence=raw.sequence,
+            stamp_ns=raw.stamp_ns,
+            original_stamp_ns=raw.original_stamp_ns,
+        )
 
 
 class VideoFileSource:
