@@ -8,6 +8,7 @@ import pytest
 
 from robotstack.geometry import Pose2D
 from robotstack.sim.appearance import appearance_of
+from robotstack.sim.proxy import LocalizationProxy
 from robotstack.sim.renderer import StereoRenderer
 from robotstack.sim.world import World
 
@@ -101,7 +102,7 @@ def test_frames_are_deterministic_for_a_seed(office: World) -> None:
 def test_orb_finds_plenty_of_features_along_the_route(
     office: World, office_renderer: StereoRenderer
 ) -> None:
-    orb = cv2.ORB_create(nfeatures=2000, scaleFactor=1.2, nlevels=8)
+    orb = cv2.ORB.create(nfeatures=2000, scaleFactor=1.2, nlevels=8)
     loop = office.route("loop")
     counts = []
     for station in np.arange(0.0, loop.length_m, 7.0):
@@ -145,3 +146,19 @@ def test_stereo_matching_recovers_the_true_disparity(
         assert valid.mean() > 0.4
         good = np.abs(disparity - truth)[valid] < 1.0
         assert good.mean() > 0.85, (station, good.mean())
+
+
+def test_mismatched_maps_lose_the_window_side_but_not_the_far_side(
+    office_renderer: StereoRenderer,
+) -> None:
+    """The demo's premise, checked without a map builder (see robotstack.sim.proxy)."""
+    proxy = LocalizationProxy(office_renderer)
+    conditions = [1, 2, 3]
+    far, _ = proxy.table((8.0,), conditions)
+    window, _ = proxy.table((32.0, 36.0), conditions)
+    for i in range(len(conditions)):
+        assert window[i, i] > 150 and far[i, i] > 150  # matched maps localize on both sides
+        for j in range(len(conditions)):
+            if i != j:
+                assert far[i, j] > 0.6 * far[j, j], (i, j, far)
+                assert window[i, j] < 0.35 * window[j, j], (i, j, window)
