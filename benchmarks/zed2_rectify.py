@@ -30,21 +30,30 @@ def sample_rig(mode: Mode) -> StereoRig:
                      np.array([-0.12, 0.0004, -0.0006]), "benchmark")  # fmt: skip
 
 
-def measure(mode: Mode, frames: int, map_type: int) -> tuple[float, float, float]:
-    """min, median, p90 of the per-frame time (ms)."""
+def measure(mode: Mode, frames: int, map_type: int) -> dict[str, float]:
+    """Per-frame wall time (min, median, p90) and CPU time of this thread (median), in ms.
+
+    With one OpenCV thread all work runs on the calling thread, so its CPU time is the one-core
+    cost even when other processes share the machine (wall time then includes waiting).
+    """
     rectifier = Rectifier.from_rig(sample_rig(mode), map_type=map_type)
     decoder = StereoDecoder(mode.width, mode.height, rectifier, color=False)
     rng = np.random.default_rng(0)
     buffer = rng.integers(0, 256, (mode.height, mode.width, 2), dtype=np.uint8)
     for _ in range(10):
         decoder(buffer)
-    times = []
+    wall, cpu = [], []
     for _ in range(frames):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.thread_time()
         decoder(buffer)
-        times.append((time.perf_counter() - start) * 1000)
-    values = np.array(times)
-    return float(values.min()), float(np.median(values)), float(np.percentile(values, 90))
+        cpu.append((time.thread_time() - start_cpu) * 1000)
+        wall.append((time.perf_counter() - start) * 1000)
+    return {
+        "min": float(np.min(wall)),
+        "median": float(np.median(wall)),
+        "p90": float(np.percentile(wall, 90)),
+        "cpu_median": float(np.median(cpu)),
+    }
 
 
 def main() -> None:
@@ -59,9 +68,10 @@ def main() -> None:
     print(f"OpenCV {cv2.__version__}, threads {cv2.getNumThreads()}, load {os.getloadavg()[0]:.1f}")
     for name in ("VGA", "HD720"):
         for label, map_type in (("CV_16SC2", cv2.CV_16SC2), ("CV_32FC1", cv2.CV_32FC1)):
-            low, median, p90 = measure(MODES[name], args.frames, map_type)
-            print(f"{name:6s} {label} split+gray+rectify both eyes: min {low:.2f} ms, "
-                  f"median {median:.2f} ms, p90 {p90:.2f} ms ({args.frames} frames)")  # fmt: skip
+            r = measure(MODES[name], args.frames, map_type)
+            print(f"{name:6s} {label} split+gray+rectify both eyes: wall min {r['min']:.2f} ms, "
+                  f"median {r['median']:.2f} ms, p90 {r['p90']:.2f} ms; thread CPU median "
+                  f"{r['cpu_median']:.2f} ms ({args.frames} frames)")  # fmt: skip
 
 
 if __name__ == "__main__":
