@@ -9,7 +9,7 @@ starts a thread or reads the wall clock; time comes from the injected ``clock``.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import can
 
@@ -22,14 +22,19 @@ from robotstack.drivers.joyunit.bus import open_bus
 from robotstack.drivers.joyunit.driver import JoyUnitDriver
 from robotstack.drivers.joyunit.profile import Limits, Profile, load_profile
 from robotstack.drivers.joyunit.simulator import JoyUnitSimulator
+from robotstack.drivers.zed2.frames import StereoSource
 from robotstack.errors import ConfigError, InputError
+from robotstack.geometry import Pose2D
 from robotstack.localizers.contract import LocalizerContext, LocalizerKind
 from robotstack.localizers.visual.mapfile import load_map
 from robotstack.plugins import PluginManager
+from robotstack.runtime.chair_camera import ChairCamera
 from robotstack.runtime.navigator import Navigator
 from robotstack.runtime.pipeline import LocalizationPipeline
 from robotstack.runtime.robot_config import RobotConfig
+from robotstack.runtime.sources import open_source
 from robotstack.selection.selector import MapSelector
+from robotstack.sim.source import SimSource
 
 #: SmootherLimits fields taken from the drive's Limits under the same name.
 _SMOOTHER_FROM_LIMITS = tuple(
@@ -39,14 +44,15 @@ _SMOOTHER_FROM_LIMITS = tuple(
 
 @dataclass
 class Drive:
-    """The drive of a run: the host ``driver`` (with its supervisor and smoother), the
+    """The drive of a run: the host ``driver`` with its ``supervisor`` (and smoother), the
     simulator peer on the same virtual channel (``None`` on a real bus), the ``profile`` and the
     effective ``limits`` (profile tightened by ``[limits]``)."""
 
     driver: JoyUnitDriver
+    supervisor: SafetySupervisor
     simulator: JoyUnitSimulator | None
-    profile: Profile
-    limits: Limits
+    profile: Profile = field(repr=False)
+    limits: Limits = field(repr=False)
 
     def close(self) -> None:
         """Close the driver (disable frames, bus shutdown), then the simulator's bus."""
@@ -88,9 +94,12 @@ def open_host_bus(cfg: RobotConfig) -> can.BusABC:
     return open_bus(interface=cfg.can.interface, channel=cfg.can.channel, bitrate=cfg.can.bitrate)
 
 
-def open_simulator(profile: Profile, channel: str, clock: Clock) -> JoyUnitSimulator:
-    """A Joy Unit simulator peer on its own ``virtual`` bus on ``channel``; it stamps frames
-    with its (the stack) clock, and is stepped by the runtime's control loop."""
+def open_simulator(
+    profile: Profile, channel: str, clock: Clock, start_pose: Pose2D | None = None
+) -> JoyUnitSimulator:
+    """A Joy Unit simulator peer on its own ``virtual`` bus on ``channel``, its ground truth
+    starting at ``start_pose`` (world frame); it stamps frames with its (the stack) clock, and is
+    stepped by the runtime's control loop."""
     bus = open_bus(
         interface="virtual",
         channel=channel,
@@ -98,12 +107,13 @@ def open_simulator(profile: Profile, channel: str, clock: Clock) -> JoyUnitSimul
         receive_own_messages=False,
         preserve_timestamps=True,
     )
-    return JoyUnitSimulator(bus=bus, profile=profile, clock=clock)
+    return JoyUnitSimulator(bus=bus, profile=profile, clock=clock, initial_pose=start_pose)
 
 
-def build_drive(cfg: RobotConfig, clock: Clock) -> Drive:
+def build_drive(cfg: RobotConfig, clock: Clock, *, sim_start: Pose2D | None = None) -> Drive:
     """Profile, limits, bus, driver (supervisor + smoother, ``control.rate_hz``) and, when
-    ``can.simulator`` is set, the simulator peer (opened first, so it hears the first command).
+    ``can.simulator`` is set, the simulator peer (opened first, so it hears the first command)
+    with its ground truth at ``sim_start`` (e.g. :func:`start_pose`).
 
     Raises :class:`ConfigError` when the control period is longer than the limits' command
     timeout (every cycle would time out)."""
@@ -116,13 +126,16 @@ def build_drive(cfg: RobotConfig, clock: Clock) -> Drive:
             source=cfg.source,
             field="control.rate_hz",
         )
-    simulator = open_simulator(profile, cfg.can.channel, clock) if cfg.can.simulator else None
+    simulator = (
+        open_simulator(profile, cfg.can.channel, clock, sim_start) if cfg.can.simulator else None
+    )
+    supervisor = build_supervisor(limits, clock)
     try:
         driver = JoyUnitDriver(
             bus=open_host_bus(cfg),
             profile=profile,
             clock=clock,
-            supervisor=build_supervisor(limits, clock),
+            supervisor=supervisor,
             smoother=build_smoother(profile, limits),
             rate_hz=cfg.control.rate_hz,
         )
@@ -130,7 +143,7 @@ def build_drive(cfg: RobotConfig, clock: Clock) -> Drive:
         if simulator is not None:
             simulator.bus.shutdown()
         raise
-    return Drive(driver, simulator, profile, limits)
+    return Drive(driver, supervisor, simulator, profile, limits)
 
 
 def build_context(cfg: RobotConfig, clock: Clock) -> LocalizerContext:
@@ -178,6 +191,30 @@ def load_reference_line(cfg: RobotConfig) -> ReferenceLine:
         raise ConfigError(
             f"no usable reference line: {exc}", source=cfg.source, field="route.map"
         ) from exc
+
+
+def start_pose(cfg: RobotConfig, line: ReferenceLine) -> Pose2D:
+    """The keyframe pose the route starts from (``route.start_index``, map frame)."""
+    index = min(cfg.route.start_index, len(line) - 1)
+    point = line.points_m[index]
+    return Pose2D(float(point[0]), float(point[1]), float(line.yaws_rad[index]))
+
+
+def open_camera(cfg: RobotConfig, clock: Clock, drive: Drive) -> StereoSource:
+    """The ``camera.source``; a ``sim:`` source with the simulator peer on the bus becomes a
+    :class:`ChairCamera` that renders where the simulated chair is (closed loop)."""
+    source = open_source(cfg.camera.source, clock=clock)
+    simulator = drive.simulator
+    if simulator is None or not isinstance(source, SimSource):
+        return source
+    source.close()
+    return ChairCamera(
+        renderer=source.renderer,
+        condition=source.condition,
+        pose=lambda: simulator.ground_truth,
+        clock=clock,
+        fps=source.fps,
+    )
 
 
 def build_follower(cfg: RobotConfig, line: ReferenceLine) -> WaypointFollower:

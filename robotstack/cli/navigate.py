@@ -1,0 +1,169 @@
+"""``robotstack navigate --config robot.toml``: run the robot (or its simulation) closed loop."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+from collections.abc import Iterator
+from pathlib import Path
+from types import FrameType
+
+import click
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+from rich.text import Text
+
+from robotstack.clock import MonotonicClock
+from robotstack.runtime.navigation import (
+    LOCALIZATION_MODES,
+    NavigationRuntime,
+    RunSummary,
+    StatusSnapshot,
+    build_runtime,
+)
+from robotstack.runtime.recorder import McapRecorder, Recorder
+from robotstack.runtime.robot_config import flag_overrides, load_robot_config
+
+#: Status states shown in red (the chair is held stopped by a fault) or yellow (not moving).
+_RED = frozenset({"fault", "camera_stopped"})
+_GREEN = frozenset({"following"})
+
+
+def status_text(status: StatusSnapshot) -> Text:
+    """One status line: state and reason, selected map and valid set, speeds, rates, faults."""
+    colour = "red" if status.state in _RED else "green" if status.state in _GREEN else "yellow"
+    text = Text()
+    text.append(f"{status.state:<14}", style=f"bold {colour}")
+    text.append(f" {status.reason[:48]:<48} ")
+    valid = ",".join(status.valid) or "-"
+    text.append(f"map {status.selected or '-'} valid {{{valid}}} ", style="cyan")
+    text.append(
+        f"v {status.commanded[0]:+.2f}/{status.sent[0]:+.2f} m/s "
+        f"w {status.commanded[1]:+.2f}/{status.sent[1]:+.2f} rad/s "
+    )
+    text.append(f"loc {status.localization_hz:4.1f} Hz  cam {status.camera}  ")
+    text.append(f"{status.progress_m:5.1f}/{status.progress_m + status.remaining_m:.1f} m ")
+    text.append(f"late<= {status.late_max_ms:.1f} ms")
+    if status.fault is not None:
+        text.append(f"  FAULT {status.fault}", style="bold red")
+    return text
+
+
+def summary_table(summary: RunSummary) -> Table:
+    """The run's summary as a table."""
+    table = Table(title="navigate", show_header=False)
+    table.add_row("ended", summary.reason)
+    table.add_row("control cycles", str(summary.cycles))
+    table.add_row("frames localized", str(summary.frames))
+    table.add_row("valid selections", str(summary.selections))
+    table.add_row("zero commands", str(summary.zero_commands))
+    table.add_row("states", ", ".join(f"{k} {v}" for k, v in sorted(summary.states.items())))
+    table.add_row("camera", summary.camera)
+    late = summary.lateness_ms
+    if late:
+        table.add_row(
+            "loop lateness",
+            f"p50 {late['p50']:.2f} ms  p99 {late['p99']:.2f} ms  max {late['max']:.2f} ms",
+        )
+    table.add_row("faults", "; ".join(summary.faults) or "none")
+    return table
+
+
+@contextlib.contextmanager
+def stop_runtime_on_signals(runtime: NavigationRuntime) -> Iterator[None]:
+    """While inside, SIGINT/SIGTERM begin the runtime's stop (fast ramp, disable, close)."""
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        runtime.request_stop(f"signal {signal.Signals(signum).name}")
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+@click.command("navigate")
+@click.option(
+    "--config",
+    "config_path",
+    required=True,
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Robot description TOML (configs/wheelchair.toml, configs/sim.toml).",
+)
+@click.option(
+    "--set", "assignments", multiple=True, metavar="KEY=VALUE", help="Override a config key."
+)
+@click.option("--record", type=click.Path(dir_okay=False, path_type=Path), help="Write MCAP.")
+@click.option("--foxglove", is_flag=True, help="Serve the live Foxglove WebSocket view.")
+@click.option("--foxglove-host", default="127.0.0.1", show_default=True)
+@click.option("--foxglove-port", default=8765, show_default=True, type=int)
+@click.option("--duration", type=float, default=None, help="Stop after this many seconds.")
+@click.option(
+    "--localization",
+    type=click.Choice(LOCALIZATION_MODES),
+    default="thread",
+    show_default=True,
+    help="Run the front end and map localizers in the camera thread or a worker process.",
+)
+@click.option(
+    "--realtime-priority",
+    type=click.IntRange(1, 99),
+    default=None,
+    help="SCHED_FIFO priority of the control thread (root/CAP_SYS_NICE).",
+)
+def navigate(
+    *,
+    config_path: Path,
+    assignments: tuple[str, ...],
+    record: Path | None,
+    foxglove: bool,
+    foxglove_host: str,
+    foxglove_port: int,
+    duration: float | None,
+    localization: str,
+    realtime_priority: int | None,
+) -> None:
+    """Localize in every map, select one, follow the reference line; SIGINT/SIGTERM stop."""
+    cfg = load_robot_config(config_path, environ=os.environ, flags=flag_overrides(assignments))
+    clock = MonotonicClock()
+    console = Console(stderr=True)
+    recorder: Recorder | None = None
+    if record is not None or foxglove:
+        recorder = McapRecorder(record, live=foxglove, host=foxglove_host, port=foxglove_port)
+        if foxglove:
+            console.print(f"Foxglove live view on ws://{foxglove_host}:{foxglove_port}")
+    try:
+        runtime = build_runtime(
+            cfg,
+            clock,
+            recorder=recorder,
+            localization=localization,
+            realtime_priority=realtime_priority,
+        )
+    except BaseException:
+        if recorder is not None:
+            recorder.close()
+        raise
+    console.print(
+        f"navigating {cfg.name!r} ({cfg.source}): {len(runtime.navigator.map_names)} maps, "
+        f"control {cfg.control.rate_hz:g} Hz, localization in a {localization}"
+    )
+    period_s = 1.0 / cfg.control.status_rate_hz
+    with (
+        stop_runtime_on_signals(runtime),
+        Live(
+            Text("starting"), console=console, refresh_per_second=cfg.control.status_rate_hz
+        ) as live,
+    ):
+        summary = runtime.run(
+            duration_s=duration,
+            status_period_s=period_s,
+            on_status=lambda status: live.update(status_text(status)),
+        )
+    console.print(summary_table(summary))
+    if summary.faults or summary.camera.startswith("camera failed"):
+        raise click.exceptions.Exit(1)

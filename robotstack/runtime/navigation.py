@@ -1,0 +1,570 @@
+"""The navigation runtime: the threads around the pure :class:`Navigator`.
+
+- **Control loop** (its own thread, ``control.rate_hz``, woken by ``Event.wait`` timeouts on
+  the injected clock): poll the drive's feedback into wheel odometry, ask the navigator for this
+  cycle's command (the last map→odom correction moved by the newest odometry, REP-105), give it
+  to the driver as the setpoint, step the simulator peer when there is one, and tick the driver
+  (supervisor, smoother, CAN frame). It never waits for the camera.
+- **Camera thread**: read the stereo source, put the frame's stamp on the stack clock (a replayed
+  source is paced to its recorded rate), run the front end and every map localizer *outside* the
+  lock (in this process, or in a worker process: :mod:`robotstack.runtime.worker`), then one
+  selector step under the lock.
+
+Stops, each stated in :class:`StatusSnapshot`: no valid map / stale pose / stale odometry (the
+navigator commands zero in the next control cycle); the camera stream ended or failed (zero at
+once, then the run ends); a CAN or drive fault (the driver's supervisor stops and latches); goal
+reached; :meth:`NavigationRuntime.request_stop` (SIGINT/SIGTERM in the CLI): fast ramp to zero,
+disable frames, bus closed.
+
+Tests drive :meth:`NavigationRuntime.control_step` and :meth:`NavigationRuntime.camera_step`
+directly with a :class:`~robotstack.clock.ManualClock`; :meth:`NavigationRuntime.start` runs the
+threads on a real clock.
+"""
+
+from __future__ import annotations
+
+import collections
+import enum
+import os
+import threading
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from robotstack.clock import NS_PER_S, Clock
+from robotstack.drivers.joyunit.driver import TickResult
+from robotstack.drivers.zed2.frames import StereoFrame, StereoSource
+from robotstack.errors import ConfigError
+from robotstack.estimate import PoseEstimate
+from robotstack.plugins import PluginManager
+from robotstack.runtime import assembly
+from robotstack.runtime.assembly import Drive
+from robotstack.runtime.navigator import LocalizationStep, NavCommand, Navigator, NavState
+from robotstack.runtime.recorder import Recorder
+from robotstack.runtime.robot_config import RobotConfig
+
+#: A frame whose stamp differs from the stack clock by more than this (ns) at the start comes
+#: from another clock domain (a recording): its stamps are shifted onto the stack clock.
+FOREIGN_STAMP_NS = NS_PER_S
+#: How long (ns) the shutdown ramp may take before the loop is stopped regardless.
+SHUTDOWN_WAIT_NS = 3 * NS_PER_S
+#: Window (ns) over which the localization rate is measured.
+RATE_WINDOW_NS = 2 * NS_PER_S
+#: Where localization runs: in the camera thread, or in a worker process.
+LOCALIZATION_MODES = ("thread", "process")
+#: Control cycles whose lateness is kept for the summary (2 h at 50 Hz).
+LATENESS_KEPT = 360_000
+
+
+class CameraState(enum.StrEnum):
+    """The camera thread's state."""
+
+    STARTING = "starting"
+    RUNNING = "running"
+    ENDED = "ended"  # the source returned no more frames
+    FAILED = "failed"  # the source raised
+
+
+class FrameLocalizer(Protocol):
+    """Runs the front end and the map localizers on one frame (in or out of process)."""
+
+    def localize(self, stamp_ns: int, frame: StereoFrame) -> Mapping[str, PoseEstimate]:
+        """Every map localizer's estimate for ``frame`` stamped ``stamp_ns`` (stack clock)."""
+        ...
+
+    def close(self) -> None:
+        """Release workers (nothing for in-process localization)."""
+        ...
+
+
+class InProcessLocalizer:
+    """Localization in the camera thread of this process (shares the GIL with control)."""
+
+    def __init__(self, navigator: Navigator) -> None:
+        self._navigator = navigator
+
+    def localize(self, stamp_ns: int, frame: StereoFrame) -> Mapping[str, PoseEstimate]:
+        return self._navigator.localize(stamp_ns, frame)
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+class FramePacer:
+    """Puts frame stamps on the stack clock. A first frame within :data:`FOREIGN_STAMP_NS` of
+    the clock is taken as already on it (live cameras map at their boundary); otherwise the
+    source is a recording and every stamp is shifted by the first frame's offset, so it replays
+    at its recorded rate (:meth:`place` returns a stamp ahead of now; the caller waits)."""
+
+    def __init__(self) -> None:
+        self.offset_ns: int | None = None
+
+    def place(self, stamp_ns: int, now_ns: int) -> int:
+        """The stack-clock stamp (ns) of a frame stamped ``stamp_ns`` by its source."""
+        if self.offset_ns is None:
+            foreign = abs(now_ns - stamp_ns) > FOREIGN_STAMP_NS
+            self.offset_ns = now_ns - stamp_ns if foreign else 0
+        return stamp_ns + self.offset_ns
+
+
+@dataclass(frozen=True)
+class StatusSnapshot:
+    """What the status line shows. ``state`` is the navigator's state unless something above it
+    holds the chair (``fault``, ``camera_stopped``, ``shutdown``); ``reason`` says why.
+    Speeds: ``commanded`` (follower, after the navigator's checks) and ``sent`` (smoothed, on
+    the bus), each ``(v m/s, omega rad/s)``."""
+
+    stamp_ns: int
+    state: str
+    reason: str
+    selected: str | None
+    valid: tuple[str, ...]
+    selection_status: str
+    commanded: tuple[float, float]
+    sent: tuple[float, float]
+    enabled: bool
+    localization_hz: float
+    frames: int
+    fault: str | None
+    camera: str
+    cycles: int
+    late_max_ms: float
+    progress_m: float
+    remaining_m: float
+
+
+@dataclass
+class RunSummary:
+    """How a run went: why it ended, counts, faults, and the control loop's lateness
+    (wake-up time minus deadline, ms) percentiles."""
+
+    reason: str
+    cycles: int
+    frames: int
+    selections: int
+    zero_commands: int
+    states: dict[str, int]
+    faults: list[str]
+    camera: str
+    lateness_ms: dict[str, float] = field(default_factory=dict)
+
+
+def lateness_stats(lateness_ns: np.ndarray) -> dict[str, float]:
+    """p50/p99/max (ms) of control-loop lateness samples (ns); empty when there are none."""
+    if len(lateness_ns) == 0:
+        return {}
+    ms = lateness_ns / 1e6
+    return {
+        "p50": float(np.percentile(ms, 50)),
+        "p99": float(np.percentile(ms, 99)),
+        "max": float(ms.max()),
+    }
+
+
+class NavigationRuntime:
+    """The running robot; see the module docstring.
+
+    Keyword-only: ``navigator``, ``drive`` (driver and optional simulator peer), ``source``
+    (stereo frames), ``clock`` (stack clock), ``period_ns`` (control period), ``recorder``
+    (MCAP / live view, optional), ``localizer`` (default: in this process),
+    ``realtime_priority`` (SCHED_FIFO 1-99 for the control thread, optional).
+    """
+
+    def __init__(
+        self,
+        *,
+        navigator: Navigator,
+        drive: Drive,
+        source: StereoSource,
+        clock: Clock,
+        period_ns: int,
+        recorder: Recorder | None = None,
+        localizer: FrameLocalizer | None = None,
+        realtime_priority: int | None = None,
+    ) -> None:
+        if realtime_priority is not None and not 1 <= realtime_priority <= 99:
+            raise ConfigError(
+                f"must be in [1, 99], got {realtime_priority}", field="realtime_priority"
+            )
+        self.navigator = navigator
+        self.drive = drive
+        self.source = source
+        self.clock = clock
+        self.period_ns = period_ns
+        self.recorder = recorder
+        self.localizer: FrameLocalizer = localizer or InProcessLocalizer(navigator)
+        self.realtime_priority = realtime_priority
+        self.pacer = FramePacer()
+        self.camera_state = CameraState.STARTING
+        self.camera_error: str | None = None
+        self.stop_reason: str | None = None
+        self.last_command: NavCommand | None = None
+        self.last_tick: TickResult | None = None
+        self.cycles = 0
+        self.lateness_ns: collections.deque[int] = collections.deque(maxlen=LATENESS_KEPT)
+        self._lock = threading.Lock()  # navigator state: odometry, correction, selection
+        self._record_lock = threading.Lock()
+        self._frame_stamps: collections.deque[int] = collections.deque()
+        self._halt = threading.Event()  # ends the loops at once (after the shutdown ramp)
+        self._finished = threading.Event()  # the control loop has ended
+        self._stop_at_ns: int | None = None
+        self._last_state: str | None = None
+        self._threads: list[threading.Thread] = []
+        self._start_error: BaseException | None = None
+        self._started = threading.Event()
+        self._closed = False
+
+    # -- one control cycle -----------------------------------------------------------------
+
+    def control_step(self, now_ns: int) -> NavCommand:
+        """One control cycle at ``now_ns``: feedback → odometry, command, setpoint, simulator,
+        driver tick. Returns the navigator's command (zero when the camera stopped)."""
+        driver = self.drive.driver
+        simulator = self.drive.simulator
+        if simulator is not None:
+            simulator.step(now_ns)
+        driver.poll()
+        with self._lock:
+            for sample in driver.take_feedback():
+                self.navigator.on_wheel_feedback(sample.stamp_ns, sample)
+            command = self.navigator.command(now_ns)
+        if self.camera_state in (CameraState.ENDED, CameraState.FAILED):
+            why = self.camera_error or "camera stream ended"
+            command = NavCommand(now_ns, 0.0, 0.0, command.state, why, command.pose)
+        driver.set_velocity(command.v_mps, command.omega_radps)
+        tick = driver.tick(now_ns)
+        self.last_command = command
+        self.last_tick = tick
+        self.cycles += 1
+        if command.state is NavState.GOAL_REACHED:
+            self.request_stop("goal reached")
+        elif self.camera_state in (CameraState.ENDED, CameraState.FAILED):
+            self.request_stop(command.reason)
+        self._record_cycle(now_ns, command, tick)
+        return command
+
+    def _record_cycle(self, now_ns: int, command: NavCommand, tick: TickResult) -> None:
+        state = self._state_text(command)
+        changed = state != self._last_state
+        self._last_state = state
+        recorder = self.recorder
+        if recorder is None:
+            return
+        odometry = self.navigator.last_odometry
+        with self._record_lock:
+            recorder.command(
+                now_ns, (command.v_mps, command.omega_radps), (tick.v_m_s, tick.omega_rad_s)
+            )
+            if odometry is not None and odometry.pose is not None:
+                recorder.transforms(
+                    now_ns,
+                    self.navigator.map_frame or "map",
+                    self.navigator.map_to_odom,
+                    odometry.pose,
+                )
+            if changed:
+                fault = state in ("fault", "camera_stopped")
+                recorder.diagnostic(now_ns, f"{state}: {self._reason(command)}", fault=fault)
+
+    def _state_text(self, command: NavCommand) -> str:
+        if self.stop_reason is not None:
+            return "shutdown"
+        if self.drive.driver.fault is not None:
+            return "fault"
+        if self.camera_state in (CameraState.ENDED, CameraState.FAILED):
+            return "camera_stopped"
+        return command.state.value
+
+    def _reason(self, command: NavCommand) -> str:
+        if self.stop_reason is not None:
+            return self.stop_reason
+        fault = self.drive.driver.fault
+        return fault if fault is not None else command.reason
+
+    # -- one camera frame ------------------------------------------------------------------
+
+    def camera_step(self) -> LocalizationStep | None:
+        """Read one frame and run one localization step; ``None`` when no step ran (the source
+        ended or failed, or a stop came while a replayed frame was waiting for its time)."""
+        try:
+            frame = self.source.read()
+        except Exception as exc:  # isolation: a failing camera must stop the chair, not hang it
+            self.camera_error = f"camera failed: {type(exc).__name__}: {exc}"
+            self.camera_state = CameraState.FAILED
+            return None
+        if frame is None:
+            self.camera_state = CameraState.ENDED
+            return None
+        self.camera_state = CameraState.RUNNING
+        now_ns = self.clock.now_ns()
+        stamp_ns = self.pacer.place(frame.stamp_ns, now_ns)
+        if stamp_ns > now_ns and self._halt.wait((stamp_ns - now_ns) / NS_PER_S):
+            return None
+        try:
+            estimates = self.localizer.localize(stamp_ns, frame)
+        except Exception as exc:  # isolation: a failing localization worker stops the chair
+            self.camera_error = f"localization failed: {type(exc).__name__}: {exc}"
+            self.camera_state = CameraState.FAILED
+            return None
+        with self._lock:
+            step = self.navigator.on_estimates(stamp_ns, estimates)
+        done_ns = self.clock.now_ns()
+        self._frame_stamps.append(done_ns)
+        while self._frame_stamps and self._frame_stamps[0] < done_ns - RATE_WINDOW_NS:
+            self._frame_stamps.popleft()
+        self._record_step(step, frame)
+        return step
+
+    def _record_step(self, step: LocalizationStep, frame: StereoFrame) -> None:
+        recorder = self.recorder
+        if recorder is None:
+            return
+        selection = step.selection
+        record = {
+            "status": selection.status.value,
+            "selected": selection.selected,
+            "valid": list(selection.trace.valid),
+            "v": {name: m.v for name, m in selection.trace.maps.items()},
+            "frame_sequence": frame.sequence,
+            "frame_stamp_ns": step.stamp_ns,
+            "frame_original_stamp_ns": frame.original_stamp_ns
+            if frame.original_stamp_ns is not None
+            else frame.stamp_ns,
+        }
+        with self._record_lock:
+            for estimate in step.estimates.values():
+                recorder.estimate(estimate)
+            if step.odometry is not None:
+                recorder.estimate(step.odometry)
+            recorder.selection(step.stamp_ns, record)
+            recorder.image(frame)
+
+    # -- status ----------------------------------------------------------------------------
+
+    def status(self) -> StatusSnapshot:
+        """A snapshot for the status line (safe from any thread)."""
+        now_ns = self.clock.now_ns()
+        command = self.last_command
+        tick = self.last_tick
+        with self._lock:
+            step = self.navigator.last_step
+            frames = self.navigator.stats.frames
+        recent = [s for s in list(self._frame_stamps) if s >= now_ns - RATE_WINDOW_NS]
+        rate_hz = len(recent) / (RATE_WINDOW_NS / NS_PER_S)
+        follower = self.navigator.follower
+        late = max(self.lateness_ns, default=0)
+        return StatusSnapshot(
+            stamp_ns=now_ns,
+            state=self._state_text(command) if command is not None else "starting",
+            reason=self._reason(command) if command is not None else "no control cycle yet",
+            selected=step.selection.selected if step is not None else None,
+            valid=step.selection.trace.valid if step is not None else (),
+            selection_status=step.selection.status.value if step is not None else "no frame",
+            commanded=(command.v_mps, command.omega_radps) if command else (0.0, 0.0),
+            sent=(tick.v_m_s, tick.omega_rad_s) if tick else (0.0, 0.0),
+            enabled=tick.enable if tick else False,
+            localization_hz=rate_hz,
+            frames=frames,
+            fault=self.drive.driver.fault,
+            camera=self.camera_error or self.camera_state.value,
+            cycles=self.cycles,
+            late_max_ms=late / 1e6,
+            progress_m=follower.progress_m,
+            remaining_m=follower.line.length_m - follower.progress_m,
+        )
+
+    # -- threads ---------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Start the control and camera threads (raises if the control thread cannot get its
+        real-time priority)."""
+        if self._threads:
+            return
+        control = threading.Thread(target=self._control_main, name="nav-control", daemon=True)
+        camera = threading.Thread(target=self._camera_main, name="nav-camera", daemon=True)
+        self._threads = [control, camera]
+        control.start()
+        self._started.wait()
+        if self._start_error is not None:
+            raise self._start_error
+        camera.start()
+
+    def _control_main(self) -> None:
+        try:
+            if self.realtime_priority is not None:
+                try:
+                    param = os.sched_param(self.realtime_priority)
+                    os.sched_setscheduler(0, os.SCHED_FIFO, param)
+                except PermissionError as exc:
+                    raise ConfigError(
+                        "SCHED_FIFO needs root or CAP_SYS_NICE", field="realtime_priority"
+                    ) from exc
+        except ConfigError as exc:
+            self._start_error = exc
+            self._finished.set()
+            return
+        finally:
+            self._started.set()
+        try:
+            self._control_loop()
+        finally:
+            self._finished.set()
+
+    def _control_loop(self) -> None:
+        clock = self.clock
+        period = self.period_ns
+        next_ns = clock.now_ns()
+        while not self._halt.is_set():
+            next_ns += period
+            wait_ns = next_ns - clock.now_ns()
+            if wait_ns > 0 and self._halt.wait(wait_ns / NS_PER_S):
+                break
+            now = clock.now_ns()
+            self.lateness_ns.append(max(0, now - next_ns))
+            if now - next_ns > period:
+                next_ns = now  # overran by more than a cycle: do not burst to catch up
+            self.control_step(now)
+            if self.drive.driver.disabled:
+                break
+            if self._stop_at_ns is not None and now > self._stop_at_ns:
+                break  # the ramp did not finish in time: close() sends the disable frames
+
+    def _camera_main(self) -> None:
+        while not self._halt.is_set() and self.stop_reason is None:
+            self.camera_step()
+            if self.camera_state in (CameraState.ENDED, CameraState.FAILED):
+                return
+
+    def request_stop(self, reason: str) -> None:
+        """Begin the stop: fast ramp to zero, then disable frames (the control loop keeps
+        ticking until the driver is disabled). Safe from a signal handler; the first reason is
+        kept."""
+        if self.stop_reason is not None:
+            return
+        self.stop_reason = reason
+        self._stop_at_ns = self.clock.now_ns() + SHUTDOWN_WAIT_NS
+        self.drive.driver.begin_shutdown(reason)
+
+    @property
+    def finished(self) -> bool:
+        """True once the control loop has ended."""
+        return self._finished.is_set()
+
+    def wait(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for the control loop to end; True when it has."""
+        return self._finished.wait(timeout_s)
+
+    def run(
+        self,
+        *,
+        duration_s: float | None = None,
+        status_period_s: float = 0.25,
+        on_status: Callable[[StatusSnapshot], None] | None = None,
+    ) -> RunSummary:
+        """Start, report the status every ``status_period_s``, stop after ``duration_s`` (or on
+        a stop condition / :meth:`request_stop`), then close everything."""
+        self.start()
+        start_ns = self.clock.now_ns()
+        try:
+            while not self.wait(status_period_s):
+                if on_status is not None:
+                    on_status(self.status())
+                elapsed_s = (self.clock.now_ns() - start_ns) / NS_PER_S
+                if duration_s is not None and elapsed_s >= duration_s:
+                    self.request_stop(f"duration {duration_s:g} s reached")
+            if on_status is not None:
+                on_status(self.status())
+        finally:
+            summary = self.close()
+        return summary
+
+    def close(self) -> RunSummary:
+        """Stop the threads (after the shutdown ramp when one is under way), close the source,
+        the localizer workers, the drive (disable frames if not sent yet, bus shutdown) and the
+        recorder. Safe to call twice."""
+        if not self._closed:
+            self._closed = True
+            if self.stop_reason is None:
+                self.request_stop("closed")
+            control = self._threads[0] if self._threads else None
+            if control is not None:
+                control.join(timeout=(SHUTDOWN_WAIT_NS / NS_PER_S) + 1.0)
+            self._halt.set()
+            self.source.close()
+            for thread in self._threads:
+                thread.join(timeout=5.0)
+            self.localizer.close()
+            self.drive.close()
+            if self.recorder is not None:
+                with self._record_lock:
+                    self.recorder.close()
+        return self.summary()
+
+    def summary(self) -> RunSummary:
+        """The run's summary so far."""
+        stats = self.navigator.stats
+        return RunSummary(
+            reason=self.stop_reason or "running",
+            cycles=self.cycles,
+            frames=stats.frames,
+            selections=stats.selections,
+            zero_commands=stats.zero_commands,
+            states=dict(stats.states),
+            faults=[trip.reason for trip in self.drive.supervisor.trips],
+            camera=self.camera_error or self.camera_state.value,
+            lateness_ms=lateness_stats(np.array(self.lateness_ns, dtype=np.float64)),
+        )
+
+
+def build_runtime(
+    cfg: RobotConfig,
+    clock: Clock,
+    *,
+    recorder: Recorder | None = None,
+    manager: PluginManager | None = None,
+    localization: str = "thread",
+    realtime_priority: int | None = None,
+) -> NavigationRuntime:
+    """Everything a run needs from a robot description: reference line, drive (the simulator
+    peer starting at the route's start), pipeline, selector, follower, navigator, camera.
+    ``localization``: ``thread`` (this process) or ``process`` (a worker process, frames through
+    shared memory: :mod:`robotstack.runtime.worker`). Whatever was opened is closed again when a
+    later part fails."""
+    if localization not in LOCALIZATION_MODES:
+        known = ", ".join(LOCALIZATION_MODES)
+        raise ConfigError(f"unknown mode {localization!r} (known: {known})", field="localization")
+    line = assembly.load_reference_line(cfg)
+    drive = assembly.build_drive(cfg, clock, sim_start=assembly.start_pose(cfg, line))
+    opened: list[Callable[[], None]] = [drive.close]
+    try:
+        pipeline = assembly.build_pipeline(cfg, clock, manager)
+        navigator = assembly.build_navigator(
+            cfg,
+            pipeline=pipeline,
+            selector=assembly.build_selector(cfg, pipeline),
+            follower=assembly.build_follower(cfg, line),
+            limits=drive.limits,
+        )
+        localizer: FrameLocalizer | None = None
+        if localization == "process":
+            from robotstack.runtime.worker import ProcessLocalizer
+
+            localizer = ProcessLocalizer(cfg)
+            opened.append(localizer.close)
+        source = assembly.open_camera(cfg, clock, drive)
+        return NavigationRuntime(
+            navigator=navigator,
+            drive=drive,
+            source=source,
+            clock=clock,
+            period_ns=assembly.control_period_ns(cfg),
+            recorder=recorder,
+            localizer=localizer,
+            realtime_priority=realtime_priority,
+        )
+    except BaseException:
+        for close in reversed(opened):
+            close()
+        raise
