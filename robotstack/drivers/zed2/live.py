@@ -15,7 +15,8 @@ class LiveStereoSource:
 
     ``read`` returns only frames newer than the last one returned; while the camera fails it
     keeps waiting (the loop re-opens with back-off in the background) and raises
-    :class:`CaptureError` once no frame has arrived for ``give_up_after_s`` (s, on ``clock``).
+    :class:`CaptureError` once it has handed out no frame for ``give_up_after_s`` (s, on
+    ``clock``): the camera failing, or every frame arriving older than the loop's staleness limit.
     Callers that catch it may read again: the loop keeps retrying until :meth:`close`.
     With ``synchronous_wait`` nothing runs in the background: ``read`` steps the loop itself and
     calls ``synchronous_wait(delay_s)`` for each back-off (tests pass a manual clock's
@@ -40,7 +41,7 @@ class LiveStereoSource:
         self._clock = clock
         self._give_up_after_ns = seconds_to_ns(give_up_after_s)
         self._poll_s = poll_s
-        self._started_ns = clock.now_ns()
+        self._last_progress_ns = clock.now_ns()
         self._thread: CaptureThread | None = None
         self._synchronous_wait = synchronous_wait
         if synchronous_wait is None:
@@ -53,6 +54,7 @@ class LiveStereoSource:
         return self._decoder.rectifier.calibration
 
     def _frame(self, raw: RawFrame) -> StereoFrame:
+        self._last_progress_ns = self._clock.now_ns()
         pair = self._decoder(raw.buffer)
         return StereoFrame(
             stamp_ns=raw.stamp_ns,
@@ -65,11 +67,13 @@ class LiveStereoSource:
         )
 
     def _check_alive(self) -> None:
-        status = self.loop.status
-        last_ns = max(status.last_frame_ns or self._started_ns, self._started_ns)
-        silent_ns = self._clock.now_ns() - last_ns
+        silent_ns = self._clock.now_ns() - self._last_progress_ns
         if silent_ns > self._give_up_after_ns:
-            reason = status.last_error or "no frames"
+            status = self.loop.status
+            if status.failing_since_ns is not None or status.captured == 0:
+                reason = status.last_error or "no frames"
+            else:
+                reason = f"{status.stale} frames discarded as older than stale_s"
             raise CaptureError(
                 f"no frame for {ns_to_seconds(silent_ns):.1f} s ({reason}; "
                 f"{status.failures} failures, retrying)"

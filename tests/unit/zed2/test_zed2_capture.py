@@ -260,3 +260,17 @@ def test_thread_isolates_a_backend_that_raises() -> None:
     thread.stop()
     assert loop.status.last_error is not None and "driver exploded" in loop.status.last_error
     assert len(calls) >= 2
+
+
+def test_live_source_raises_when_every_frame_arrives_stale(
+    camera: FakeCamera, clock: ManualClock, rectifier_for: RectifierFor
+) -> None:
+    camera.retrieve_delay_ns = 800_000_000  # each buffer is 0.8 s old once it is handed over
+    loop = _loop(camera, clock, stale_s=0.5)
+    source = LiveStereoSource(
+        loop, rectifier_for, clock=clock, give_up_after_s=1.0, synchronous_wait=clock.advance_s
+    )
+    with pytest.raises(CaptureError, match="frames discarded as older than stale_s"):
+        source.read()
+    assert loop.status.stale > 0 and loop.status.delivered == 0
+    source.close()

@@ -37,6 +37,7 @@ class FakeCamera:
         self.opens = 0
         self.skip_next = 0
         self.pos_msec_override: float | None = None
+        self.retrieve_delay_ns = 0
         self.captures: list[FakeCapture] = []
 
     def factory(self) -> FakeCapture:
@@ -94,6 +95,7 @@ class FakeCapture:
         return True
 
     def retrieve(self) -> tuple[bool, NDArray[np.uint8] | None]:
+        self.camera.clock.advance(self.camera.retrieve_delay_ns)
         return True, self.camera.buffer()
 
     def release(self) -> None:
