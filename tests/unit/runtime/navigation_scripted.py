@@ -107,7 +107,11 @@ class TickSource:
 
 
 def write_config(
-    directory: Path, *, maps: tuple[str, ...] = ("map1", "map2"), extra: str = ""
+    directory: Path,
+    *,
+    maps: tuple[str, ...] = ("map1", "map2"),
+    simulator: bool = True,
+    extra: str = "",
 ) -> Path:
     """A robot file: Joy Unit simulator on a fresh virtual channel, wheel odometry, scripted
     maps, a straight route along +x from the origin."""
@@ -124,7 +128,7 @@ name = "test"
 [can]
 interface = "virtual"
 channel = "{unique_channel("nav-test")}"
-simulator = true
+simulator = {str(simulator).lower()}
 [camera]
 source = "sim:office"
 [[localizer]]
@@ -157,14 +161,18 @@ def manager() -> PluginManager:
     return pm
 
 
-def build(cfg: RobotConfig, clock: Clock) -> tuple[NavigationRuntime, TickSource]:
-    """The runtime with the simulator peer and a :class:`TickSource`; the scripted maps see the
-    simulator's ground truth."""
+def build(
+    cfg: RobotConfig, clock: Clock, truth: Callable[[], Pose2D] | None = None
+) -> tuple[NavigationRuntime, TickSource]:
+    """The runtime with a :class:`TickSource`; the scripted maps see ``truth()``, by default
+    the simulator peer's ground truth."""
     line = assembly.load_reference_line(cfg)
     drive = assembly.build_drive(cfg, clock, sim_start=assembly.start_pose(cfg, line))
-    assert drive.simulator is not None
     simulator = drive.simulator
-    WORLD.reset(lambda: simulator.ground_truth)
+    if truth is None:
+        assert simulator is not None
+        truth = lambda: simulator.ground_truth  # noqa: E731
+    WORLD.reset(truth)
     pipeline = assembly.build_pipeline(cfg, clock, manager())
     navigator = assembly.build_navigator(
         cfg,
