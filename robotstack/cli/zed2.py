@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import click
-import numpy as np
 from rich.console import Console
 from rich.table import Table
 
@@ -259,30 +258,19 @@ def rectify_check(
         stereo.close()
     if not checks:
         raise InputError("source delivered no frames", source=source)
-    dy = np.concatenate([c.dy_px for c in checks])
-    disparity = np.concatenate([c.disparity_px for c in checks])
-    if not len(dy):
+    combined = RowCheck.concatenate(checks)
+    if not len(combined):
         raise InputError("no features matched between left and right", source=source)
-    median = float(np.median(np.abs(dy)))
-    p95 = float(np.percentile(np.abs(dy), 95))
-    mean = float(np.mean(dy))
-    negative = float(np.mean(disparity < -0.5))
+    summary = combined.summary()
+    p95 = summary["p95_abs_dy_px"]
     if as_json:
-        payload = {
-            "frames": len(checks),
-            "matches": len(dy),
-            "median_abs_dy_px": median,
-            "p95_abs_dy_px": p95,
-            "mean_dy_px": mean,
-            "negative_disparity_share": negative,
-            "image": str(image_path),
-        }
-        click.echo(json.dumps(payload, indent=2))
+        click.echo(json.dumps({"frames": len(checks), **summary, "image": str(image_path)}))
     else:
         console.print(
-            f"{len(checks)} frames, {len(dy)} matches: median |dy| {median:.3f} px, "
-            f"p95 {p95:.3f} px, mean dy {mean:+.3f} px, negative disparity "
-            f"{100 * negative:.1f} %; picture {image_path}"
+            f"{len(checks)} frames, {len(combined)} matches: median |dy| "
+            f"{summary['median_abs_dy_px']:.3f} px, p95 {p95:.3f} px, mean dy "
+            f"{summary['mean_dy_px']:+.3f} px, negative disparity "
+            f"{100 * summary['negative_disparity_share']:.1f} %; picture {image_path}"
         )
     if max_p95_px is not None and p95 > max_p95_px:
         raise RobotstackError(

@@ -38,9 +38,20 @@ class RowCheck:
     def __len__(self) -> int:
         return len(self.left)
 
+    @staticmethod
+    def concatenate(checks: list[RowCheck]) -> RowCheck:
+        """The matches of several pairs together."""
+        if not checks:
+            empty = np.zeros((0, 2), dtype=np.float32)
+            return RowCheck(empty, empty)
+        return RowCheck(
+            np.concatenate([c.left for c in checks]), np.concatenate([c.right for c in checks])
+        )
+
     def summary(self) -> dict[str, float]:
-        """Count, median and 95th percentile of ``|dy|`` (px), mean ``dy`` (px), share of matches
-        with negative disparity."""
+        """``matches`` (count), ``median_abs_dy_px`` and ``p95_abs_dy_px`` of ``|dy|``,
+        ``mean_dy_px``, ``negative_disparity_share`` (matches with ``x_left - x_right < -0.5`` px).
+        """
         if not len(self):
             return {"matches": 0.0}
         abs_dy = np.abs(self.dy_px)
