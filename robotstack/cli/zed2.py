@@ -193,8 +193,8 @@ def record(
     from robotstack.drivers.zed2.modes import parse_mode, resolve_fps
     from robotstack.drivers.zed2.recording import Recorder, record_live
 
-    chosen = parse_mode(mode, snap=snap, source="--mode")
-    rate = resolve_fps(chosen, fps, snap=snap, source="--fps")
+    chosen = parse_mode(mode, snap=snap, source="zed2 record --mode")
+    rate = resolve_fps(chosen, fps, snap=snap, source="zed2 record")
     path = _device_or_first(device)
     clock = MonotonicClock()
     loop = CaptureLoop(

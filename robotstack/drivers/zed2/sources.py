@@ -73,12 +73,14 @@ def _calibration(spec: SourceSpec, fallback: Path | None) -> RectifierFor:
     raise spec.error("no calibration: pass calib=SN<serial>.conf (or a YAML/KITTI file)", "calib")
 
 
-def discovering_factory() -> CaptureFactory:
+def discovering_factory(
+    sysfs_root: Path | str = "/sys", dev_root: Path | str = "/dev"
+) -> CaptureFactory:
     """A factory that scans sysfs on every open, so a re-plugged camera is found at its new
     node."""
 
     def open_first_zed() -> VideoCaptureLike:
-        found = scan().found
+        found = scan(sysfs_root, dev_root).found
         if not found:
             raise CaptureError("no ZED camera found (see `robotstack zed2 list`)")
         return v4l2_factory(found[0].path)()

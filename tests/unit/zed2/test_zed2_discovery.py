@@ -3,10 +3,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from click.testing import CliRunner
 
 from robotstack.cli.zed2 import zed2
+from robotstack.drivers.zed2.capture import CaptureError
 from robotstack.drivers.zed2.discovery import scan
+from robotstack.drivers.zed2.sources import discovering_factory
 
 
 def _node(
@@ -73,3 +76,16 @@ def test_cli_list_reports_found_and_skipped(tmp_path: Path) -> None:
     assert len(payload["skipped"]) == 5
     table = CliRunner().invoke(zed2, ["list", "--sysfs", str(root)])
     assert table.exit_code == 0 and "ZED2" in table.output and "skipped" in table.output
+
+
+def test_discovering_factory_rescans_on_every_open(tmp_path: Path) -> None:
+    sysfs = tmp_path / "sys"
+    factory = discovering_factory(sysfs, tmp_path / "dev")
+    with pytest.raises(CaptureError, match="no ZED camera found"):
+        factory()
+    _fake_sysfs(sysfs)  # plugged in: the next open tries the node found now
+    capture = factory()
+    try:
+        assert not capture.isOpened()  # the fake tree has no real device node
+    finally:
+        capture.release()
