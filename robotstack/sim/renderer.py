@@ -1,15 +1,16 @@
 """Stereo renderer: exact images of the world's planar surfaces from any camera pose.
 
-Each surface is cut into tiles (at most ``world.tile_m`` on a side). Per eye, tiles facing away or
-outside the view are culled in one vectorised step; each remaining tile is clipped against the near
-plane, projected, and its texture warped into the tile's screen bounding box with the plane's exact
-homography (``cv2.warpPerspective``, bilinear, from the mip level that matches the tile's screen
-scale). Occlusion uses a depth buffer of inverse depth, which is affine in pixel coordinates on a
-plane, so it costs one broadcast add per tile. A tile covers exactly the pixels whose centres
-fall inside its projected outline: per image row the outline's span is found from its edges, so
-surface edges (and occlusion boundaries) are placed to the pixel centre. The result is a pinhole
-image without lens distortion: the simulated frames are already rectified. Sensor noise and
-vignetting are added per frame, seeded by (seed, frame sequence, eye), so a run is reproducible.
+Each surface is cut into tiles (at most ``world.tile_size_m(surface)`` on a side). Per eye,
+tiles facing away or outside the view are culled in one vectorised step; each remaining tile is
+clipped against the near plane, projected, and its texture warped into the tile's screen
+bounding box with the plane's exact homography (``cv2.warpPerspective``, bilinear, from the mip
+level that matches the tile's screen scale). Occlusion uses a depth buffer of inverse depth,
+which is affine in pixel coordinates on a plane, so it costs one broadcast add per tile. A tile
+covers exactly the pixels whose centres fall inside its projected outline: per image row the
+outline's span is found from its edges, so surface edges (and occlusion boundaries) are placed
+to the pixel centre. The result is a pinhole image without lens distortion: the simulated frames
+are already rectified. Sensor noise and vignetting are added per frame, seeded by (seed, frame
+sequence, eye), so a run is reproducible.
 """
 
 from __future__ import annotations
@@ -98,8 +99,9 @@ class StereoRenderer:
     def _build_tiles(self) -> None:
         corners, owners, extents = [], [], []
         for index, surface in enumerate(self.world.surfaces):
-            nu = max(1, math.ceil(surface.width_m / self.world.tile_m - 1e-9))
-            nv = max(1, math.ceil(surface.height_m / self.world.tile_m - 1e-9))
+            tile = self.world.tile_size_m(surface)
+            nu = max(1, math.ceil(surface.width_m / tile - 1e-9))
+            nv = max(1, math.ceil(surface.height_m / tile - 1e-9))
             for i in range(nu):
                 for j in range(nv):
                     s0, s1 = surface.width_m * i / nu, surface.width_m * (i + 1) / nu

@@ -117,6 +117,7 @@ class World:
     size_m: tuple[float, float]
     height_m: float
     tile_m: float
+    floor_tile_m: float
     surfaces: tuple[Surface, ...]
     lamps: tuple[Lamp, ...]
     lighting: Lighting
@@ -124,6 +125,12 @@ class World:
     conditions: tuple[Condition, ...]
     description: str = ""
     _albedo: dict[tuple[int, str], NDArray[np.uint8]] = field(default_factory=dict, repr=False)
+
+    def tile_size_m(self, surface: Surface) -> float:
+        """Tile size (m) of ``surface`` for rendering: ``floor_tile_m`` for the room's floor
+        and ceiling (seen at grazing angles, they would otherwise make many small tiles),
+        ``tile_m`` for the rest."""
+        return self.floor_tile_m if surface.name in ("floor", "ceiling") else self.tile_m
 
     def condition(self, key: str | int) -> Condition:
         """A condition by id or name."""
@@ -252,7 +259,9 @@ def parse_world(data: dict[str, object], *, source: str) -> World:
     size = _vec(room, "size_m", 2)
     height = room.get_float("height_m", 3.0, positive=True)
     tex = root.table("textures")
-    tex.check_known({"wall_px_per_m", "floor_px_per_m", "ceiling_px_per_m", "tile_m"})
+    tex.check_known(
+        {"wall_px_per_m", "floor_px_per_m", "ceiling_px_per_m", "tile_m", "floor_tile_m"}
+    )
     wall_px = tex.get_float("wall_px_per_m", 150.0, min=10.0, max=1000.0)
     floor_px = tex.get_float("floor_px_per_m", 90.0, min=10.0, max=1000.0)
     ceiling_px = tex.get_float("ceiling_px_per_m", 60.0, min=10.0, max=1000.0)
@@ -404,6 +413,7 @@ def parse_world(data: dict[str, object], *, source: str) -> World:
         size_m=(size[0], size[1]),
         height_m=height,
         tile_m=tex.get_float("tile_m", 2.0, min=0.25, max=50.0),
+        floor_tile_m=tex.get_float("floor_tile_m", 4.0, min=0.25, max=50.0),
         surfaces=tuple(surfaces),
         lamps=tuple(lamps),
         lighting=lighting,
