@@ -170,6 +170,8 @@ def probe(device: str | None, modes: tuple[str, ...], seconds: float) -> None:
 @click.option("--calib", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Calibration file to store beside the recording.")  # fmt: skip
 @click.option("--color", is_flag=True, help="Record colour (default grayscale).")
+@click.option("--codec", type=click.Choice(["FFV1", "MJPG"]), default="FFV1", show_default=True,
+              help="FFV1 is lossless; MJPG is lossy but about 3x cheaper to encode.")  # fmt: skip
 @click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
 def record(
     *,
@@ -181,9 +183,12 @@ def record(
     max_frames: int | None,
     calib: Path | None,
     color: bool,
+    codec: str,
     out: Path,
 ) -> None:
-    """Record raw side-by-side frames to OUT (.mkv, FFV1) with an OUT-stem .stamps.csv."""
+    """Record raw side-by-side frames to OUT (.mkv) with an OUT-stem .stamps.csv beside it.
+
+    Frames the encoder cannot keep up with are dropped (counted), never duplicated."""
     from robotstack.drivers.zed2.capture import (
         CaptureLoop,
         CaptureSettings,
@@ -201,7 +206,7 @@ def record(
         v4l2_factory(path), CaptureSettings(chosen.width, chosen.height, rate), clock=clock,
         source=path,
     )  # fmt: skip
-    recorder = Recorder(out, (chosen.width, chosen.height), rate, color=color)
+    recorder = Recorder(out, (chosen.width, chosen.height), rate, color=color, codec=codec)
     if calib is not None:
         shutil.copyfile(calib, out.with_name(f"{out.stem}.calib{calib.suffix}"))
     thread = CaptureThread(loop)

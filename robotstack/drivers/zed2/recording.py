@@ -1,6 +1,7 @@
 """Side-by-side recordings: a lossless video of raw (unrectified) frames plus a stamp sidecar.
 
-``run.mkv`` holds the frames (FFV1, grayscale unless colour was asked for); ``run.stamps.csv``
+``run.mkv`` holds the frames (FFV1 lossless by default, or MJPG; grayscale unless colour was
+asked for); ``run.stamps.csv``
 holds one line per frame, ``sequence,stamp_ns,original_stamp_ns`` (stack clock ns, the camera's
 own clock ns or empty). The calibration may sit beside them as ``run.calib.<ext>``.
 """
@@ -24,7 +25,9 @@ from robotstack.drivers.zed2.pipeline import RectifierFor, StereoDecoder
 from robotstack.errors import InputError
 
 SIDECAR_COLUMNS = ("sequence", "stamp_ns", "original_stamp_ns")
-RECORD_FOURCC = "FFV1"
+#: Codecs a recording may use: FFV1 (lossless; ~23 ms CPU per HD720 gray frame here) and
+#: MJPG (lossy, ~8 ms).
+RECORD_CODECS = ("FFV1", "MJPG")
 
 
 def sidecar_path(video: Path) -> Path:
@@ -94,17 +97,27 @@ class Recorder:
     """
 
     def __init__(
-        self, path: Path | str, frame_size: tuple[int, int], fps: float, *, color: bool = False
+        self,
+        path: Path | str,
+        frame_size: tuple[int, int],
+        fps: float,
+        *,
+        color: bool = False,
+        codec: str = "FFV1",
     ) -> None:
         self.path = Path(path)
+        if codec not in RECORD_CODECS:
+            raise InputError(
+                f"codec must be one of {', '.join(RECORD_CODECS)}, got {codec!r}", field="codec"
+            )
         self.frame_size = frame_size
         self.color = color
         self._writer = cv2.VideoWriter(
-            str(self.path), cv2.VideoWriter.fourcc(*RECORD_FOURCC), fps, frame_size, color
+            str(self.path), cv2.VideoWriter.fourcc(*codec), fps, frame_size, color
         )
         if not self._writer.isOpened():
             raise InputError(
-                f"OpenCV cannot write {RECORD_FOURCC} video here (use .mkv or .avi)",
+                f"OpenCV cannot write {codec} video here (use .mkv or .avi)",
                 source=str(self.path),
             )
         self._sidecar = sidecar_path(self.path).open("w", encoding="utf-8", newline="")

@@ -138,3 +138,18 @@ def test_video_without_calibration_is_refused(tmp_path: Path, vga_pair: Pair) ->
         open_source(f"video:{video}", clock=ManualClock())
     with pytest.raises(InputError, match="unknown parameter"):
         open_source(f"video:{video}?calibration=x", clock=ManualClock())
+
+
+def test_mjpg_recording_is_readable(tmp_path: Path, conf_path: Path, vga_pair: Pair) -> None:
+    out = tmp_path / "lossy.mkv"
+    recorder = Recorder(out, (VGA.width, VGA.height), 30, codec="MJPG")
+    recorder.write(np.hstack(vga_pair), sequence=1, stamp_ns=5, original_stamp_ns=None)
+    recorder.close()
+    source = VideoFileSource(out, ZedFactoryCalibration(conf_path).rectifier)
+    frame = source.read()
+    assert frame is not None and frame.stamp_ns == 5
+    expected = ZedFactoryCalibration(conf_path).rectifier(VGA.eye_size).rectify(*vga_pair)[0]
+    assert np.mean(np.abs(frame.left.astype(int) - expected)) < 6  # lossy, but the same image
+    source.close()
+    with pytest.raises(InputError, match="codec must be one of FFV1, MJPG"):
+        Recorder(tmp_path / "x.mkv", (VGA.width, VGA.height), 30, codec="H264")
