@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import collections
 import enum
+import gc
 import os
 import threading
 from collections.abc import Callable, Mapping
@@ -163,13 +164,24 @@ def lateness_stats(lateness_ns: np.ndarray) -> dict[str, float]:
     }
 
 
+def set_fifo_priority(priority: int) -> None:
+    """Run the calling thread SCHED_FIFO at ``priority`` (1-99; Linux, root or CAP_SYS_NICE)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError as exc:
+        raise ConfigError(
+            "SCHED_FIFO needs root or CAP_SYS_NICE", field="realtime_priority"
+        ) from exc
+
+
 class NavigationRuntime:
     """The running robot; see the module docstring.
 
     Keyword-only: ``navigator``, ``drive`` (driver and optional simulator peer), ``source``
     (stereo frames), ``clock`` (stack clock), ``period_ns`` (control period), ``recorder``
     (MCAP / live view, optional), ``localizer`` (default: in this process),
-    ``realtime_priority`` (SCHED_FIFO 1-99 for the control thread, optional).
+    ``realtime_priority`` (SCHED_FIFO 1-99 for the control thread, optional; the camera thread
+    then runs one below it).
     """
 
     def __init__(
@@ -382,6 +394,7 @@ class NavigationRuntime:
         real-time priority)."""
         if self._threads:
             return
+        gc.freeze()  # the maps and models built so far never become garbage: skip them in GC
         control = threading.Thread(target=self._control_main, name="nav-control", daemon=True)
         camera = threading.Thread(target=self._camera_main, name="nav-camera", daemon=True)
         self._threads = [control, camera]
@@ -394,13 +407,7 @@ class NavigationRuntime:
     def _control_main(self) -> None:
         try:
             if self.realtime_priority is not None:
-                try:
-                    param = os.sched_param(self.realtime_priority)
-                    os.sched_setscheduler(0, os.SCHED_FIFO, param)
-                except PermissionError as exc:
-                    raise ConfigError(
-                        "SCHED_FIFO needs root or CAP_SYS_NICE", field="realtime_priority"
-                    ) from exc
+                set_fifo_priority(self.realtime_priority)
         except ConfigError as exc:
             self._start_error = exc
             self._finished.set()
@@ -432,6 +439,10 @@ class NavigationRuntime:
                 break  # the ramp did not finish in time: close() sends the disable frames
 
     def _camera_main(self) -> None:
+        if self.realtime_priority is not None:
+            # Below the control loop, but above ordinary processes: a camera thread preempted
+            # by the machine's other work while it holds the GIL would hold up the control loop.
+            set_fifo_priority(max(1, self.realtime_priority - 1))
         while not self._halt.is_set() and self.stop_reason is None:
             self.camera_step()
             if self.camera_state in (CameraState.ENDED, CameraState.FAILED):
@@ -526,9 +537,11 @@ def build_runtime(
     manager: PluginManager | None = None,
     localization: str = "thread",
     realtime_priority: int | None = None,
+    source: StereoSource | None = None,
 ) -> NavigationRuntime:
     """Everything a run needs from a robot description: reference line, drive (the simulator
-    peer starting at the route's start), pipeline, selector, follower, navigator, camera.
+    peer starting at the route's start), pipeline, selector, follower, navigator, camera
+    (``source`` instead of ``camera.source`` when given).
     ``localization``: ``thread`` (this process) or ``process`` (a worker process, frames through
     shared memory: :mod:`robotstack.runtime.worker`). Whatever was opened is closed again when a
     later part fails."""
@@ -553,11 +566,11 @@ def build_runtime(
 
             localizer = ProcessLocalizer(cfg)
             opened.append(localizer.close)
-        source = assembly.open_camera(cfg, clock, drive)
+        camera = source if source is not None else assembly.open_camera(cfg, clock, drive)
         return NavigationRuntime(
             navigator=navigator,
             drive=drive,
-            source=source,
+            source=camera,
             clock=clock,
             period_ns=assembly.control_period_ns(cfg),
             recorder=recorder,
