@@ -4,10 +4,15 @@ Each observation of a map point in a keyframe contributes the residuals ``(u_l, 
 left-image keypoint and, where the keypoint has a stereo match, ``u_r`` (the right-image x,
 ``u_l - fx * baseline_m / depth``), all in pixels divided by the keypoint's pyramid scale
 (``scale_factor ** octave``), as ORB-SLAM2 weights them. The solver is scipy's
-``least_squares`` (trust region reflective, LSMR) with a Huber loss and the sparse Jacobian
-pattern given as ``jac_sparsity``, so the finite-difference Jacobian costs a handful of residual
-evaluations however large the window. Poses are optimised as ``T_cam_map`` (map → camera);
-points live in the map frame (m).
+``least_squares`` (trust region reflective, LSMR) with the sparse Jacobian pattern given as
+``jac_sparsity``, so the finite-difference Jacobian costs a handful of residual evaluations
+however large the window. The Huber loss is applied per observation (on the norm of its 2 or 3
+weighted residuals, threshold the square root of the chi-square gate) by iteratively reweighted
+least squares: a few rounds, each a plain least-squares solve with the Huber weights of the
+previous round's solution. (scipy's own ``loss="huber"`` acts per residual component and, with
+LSMR, stalls on bundle adjustment problems: its zero curvature in the linear part leaves the
+steps ill-conditioned.) Poses are optimised as ``T_cam_map`` (map → camera); points live in the
+map frame (m).
 """
 
 from __future__ import annotations
@@ -31,8 +36,10 @@ from robotstack.localizers.visual.geometry3d import (
 #: chi-square 95 % thresholds on the scale-weighted squared error: 2 dof (mono), 3 dof (stereo).
 CHI2_MONO = 5.991
 CHI2_STEREO = 7.815
-#: Huber threshold (scale-weighted pixels) on each residual component.
+#: Huber threshold (scale-weighted pixels) of motion-only refinement, per residual component.
 HUBER_PX = float(np.sqrt(CHI2_MONO))
+#: Inner LSMR iterations per trust-region step.
+LSMR_MAX_ITERATIONS = 50
 #: Depth (m) below which a projected point counts as behind the camera.
 MIN_DEPTH_M = 1e-3
 
@@ -135,12 +142,16 @@ def bundle_adjust(
     fixed_cameras: NDArray[np.bool_],
     fixed_points: NDArray[np.bool_] | None = None,
     max_evaluations: int = 30,
+    robust_rounds: int = 2,
 ) -> BundleResult:
     """Jointly refine the free camera poses and free points (robust, sparse).
 
     ``T_cam_map`` (K, 4, 4) map → camera poses; ``points`` (P, 3) map-frame positions (m);
     ``fixed_cameras`` (K,) poses held constant (at least one is needed to fix the gauge unless
-    every point is fixed); ``fixed_points`` (P,) points held constant (default: none).
+    every point is fixed); ``fixed_points`` (P,) points held constant (default: none);
+    ``max_evaluations``: residual evaluations in all (Jacobian evaluations not counted);
+    ``robust_rounds``: Huber reweighting rounds. Costs are the Huber cost of the scale-weighted
+    errors, before and after.
     """
     T_cam_map = np.asarray(T_cam_map, dtype=np.float64)
     points = np.asarray(points, dtype=np.float64)
@@ -204,35 +215,47 @@ def bundle_adjust(
     sparsity = _jacobian_sparsity(
         obs, cam_col=cam_col, pt_col=pt_col, stereo_idx=stereo_idx, n_obs=n_obs, n_params=n_params
     )
-    result = least_squares(
-        residuals,
-        x0,
-        jac_sparsity=sparsity,
-        loss="huber",
-        f_scale=HUBER_PX,
-        method="trf",
-        tr_solver="lsmr",
-        # BA normal equations are ill-conditioned: LSMR's default tolerances stop early and the
-        # solver then stalls, so solve each trust-region step tightly.
-        tr_options={"atol": 1e-10, "btol": 1e-10},
-        x_scale=1.0,
-        xtol=1e-8,
-        ftol=1e-4,
-        max_nfev=max_evaluations,
-    )
-    initial = float(np.sum(_huber(residuals(x0))))
-    rot, trans, pts = unpack(result.x)
+    row_obs = np.concatenate([np.repeat(np.arange(n_obs), 2), stereo_idx])
+    gate = np.where(stereo, CHI2_STEREO, CHI2_MONO)
+
+    def huber_weights(x: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
+        r = residuals(x)
+        chi2 = np.bincount(row_obs, weights=r**2, minlength=n_obs)
+        norm = np.sqrt(chi2)
+        delta = np.sqrt(gate)
+        cost = float(np.sum(np.where(norm <= delta, chi2, 2.0 * delta * norm - gate)))
+        w = np.where(norm <= delta, 1.0, np.sqrt(delta / np.maximum(norm, 1e-12)))
+        return w[row_obs], cost
+
+    x = x0
+    row_weight, initial = huber_weights(x)
+    n_eval = 0
+    for _ in range(robust_rounds):
+        budget = max_evaluations - n_eval
+        if budget <= 0:
+            break
+        w = row_weight
+        result = least_squares(
+            lambda v, w=w: residuals(v) * w,
+            x,
+            jac_sparsity=sparsity,
+            method="trf",
+            tr_solver="lsmr",
+            # Inexact trust-region steps: capping LSMR's iterations costs no accuracy at the
+            # end (the outer iterations correct it) and is several times faster on local windows.
+            tr_options={"maxiter": LSMR_MAX_ITERATIONS},
+            x_scale="jac",
+            ftol=1e-4,
+            max_nfev=budget,
+        )
+        n_eval += int(result.nfev)
+        x = result.x
+        row_weight, final = huber_weights(x)
+    rot, trans, pts = unpack(x)
     out = np.tile(np.eye(4), (n_cam, 1, 1))
     out[:, :3, :3] = rot
     out[:, :3, 3] = trans
-    return BundleResult(out, pts, initial, float(2.0 * result.cost), int(result.nfev))
-
-
-def _huber(r: NDArray[np.float64]) -> NDArray[np.float64]:
-    """scipy's Huber ``rho(r^2)`` scaled as in ``least_squares`` (cost = 0.5 * sum)."""
-    z = (r / HUBER_PX) ** 2
-    rho = np.where(z <= 1.0, z, 2.0 * np.sqrt(z) - 1.0)
-    return np.asarray(rho * HUBER_PX**2, dtype=np.float64)
+    return BundleResult(out, pts, initial, final, n_eval)
 
 
 def _jacobian_sparsity(
