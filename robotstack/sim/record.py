@@ -28,6 +28,9 @@ from robotstack.sim.world import load_world
 from robotstack.tum import Trajectory
 
 CAN_LOG = "can.log"
+#: Channel name written in the candump log (the in-process virtual channel's name is unique per
+#: process; the log must not depend on it, so that a recording is reproducible).
+LOG_CHANNEL = "can0"
 #: Stop a drive that has not finished after this many times its nominal duration (plus 30 s).
 TIMEOUT_FACTOR = 2.0
 
@@ -106,6 +109,7 @@ def record(
     def log(msg: can.Message) -> None:
         nonlocal can_frames
         can_frames += 1
+        msg.channel = LOG_CHANNEL
         logger.on_message_received(msg)
 
     chair.listeners.append(log)

@@ -170,3 +170,12 @@ def test_sim_record_command(tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     image = cv2.imread(str(preview), cv2.IMREAD_GRAYSCALE)
     assert image.shape == (4 * 376, 2 * 672)
+
+
+def test_a_recording_is_reproducible_for_a_seed(recording: Path, tmp_path: Path) -> None:
+    again = tmp_path / "again"
+    record(again, RecordSettings(condition="4", route="quick", fps=4.0, max_frames=FRAMES, seed=9))
+    names = sorted(p.relative_to(recording) for p in recording.rglob("*") if p.is_file())
+    assert names == sorted(p.relative_to(again) for p in again.rglob("*") if p.is_file())
+    for name in names:
+        assert (recording / name).read_bytes() == (again / name).read_bytes(), name
