@@ -46,7 +46,7 @@ def default_cache_dir() -> Path:
     "--conditions",
     default="1,2,3,4",
     show_default=True,
-    help="Running conditions (maps are built under the same ones).",
+    help="Running conditions to drive (maps 1-4 are always built under conditions 1-4).",
 )
 @click.option("--resolution", default="VGA", show_default=True, help="VGA or HD720.")
 @click.option("--camera-hz", type=float, default=None, help="Localization steps per second.")
@@ -80,7 +80,7 @@ def demo(
             f"not a list of condition ids: {conditions!r}", field="--conditions"
         ) from None
     settings = quick_settings() if quick else full()
-    changes: dict[str, object] = {"conditions": ids, "resolution": resolution.upper()}
+    changes: dict[str, object] = {"drives": ids, "resolution": resolution.upper()}
     if route is not None:
         changes["route_name"] = route
     if camera_hz is not None:

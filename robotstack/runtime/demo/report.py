@@ -236,7 +236,7 @@ def print_table_ii(console: Console, report: Mapping[str, Any]) -> None:
     """Table II layout: per condition the selected output and every map (max, mean ± SD), plus
     the failure ratio, the changed-region maximum and the path-following error."""
     table = Table(title="Localization error (paper 000, Table II layout; true ground truth)")
-    for header in ("Condition", "Map", "Maximum [m]", "Mean ± SD [m]", "LOST", "max in changed"):
+    for header in ("Condition", "Map", "Maximum [m]", "Mean ± SD [m]", "no pose", "max in changed"):
         table.add_column(header, justify="right" if header != "Map" else "left")
     for key, entry in report["conditions"].items():
         sel = entry["selected"]

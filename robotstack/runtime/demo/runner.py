@@ -128,7 +128,7 @@ def run_demo(
     with _Executor(workers) as executor, _progress(console) as progress:
         bars = {f"map{c}": progress.add_task(f"map {c} (cond {c})", total=None) for c in conditions}
         bars.update(
-            {f"run{c}": progress.add_task(f"drive cond {c}", total=None) for c in conditions}
+            {f"run{c}": progress.add_task(f"drive cond {c}", total=None) for c in settings.driven}
         )
         maps_start = clock.now_ns()
         map_results = executor.run(
@@ -150,10 +150,10 @@ def run_demo(
                         c,
                         map_paths,
                         str(out_dir),
-                        record_path_for(record, c, len(conditions)),
+                        record_path_for(record, c, len(settings.driven)),
                     ),
                 )
-                for c in conditions
+                for c in settings.driven
             ],
             progress,
             bars,

@@ -50,7 +50,9 @@ class DemoSettings:
     - ``odometry_noise``: realistic wheel slip and encoder noise in the Joy Unit simulator;
     - ``timeout_factor``: a run that has not reached the goal after this many times the nominal
       driving time (plus the warm-up) is stopped and reported as not completed;
-    - ``limit_m``: when set, the route is cut to its first ``limit_m`` metres (tests).
+    - ``start_m``/``limit_m``: when ``limit_m`` is set, the route is cut to the ``limit_m``
+      metres that begin ``start_m`` along it (tests);
+    - ``drives``: the running conditions driven (default: every condition of ``conditions``).
     """
 
     world: str = "office"
@@ -77,7 +79,9 @@ class DemoSettings:
     goal_tolerance_m: float = 0.2
     odometry_noise: bool = True
     timeout_factor: float = 2.5
+    start_m: float = 0.0
     limit_m: float | None = None
+    drives: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         if not self.conditions:
@@ -92,6 +96,19 @@ class DemoSettings:
             raise InputError("the camera rate cannot exceed the control rate", field="camera_hz")
         if self.limit_m is not None and not self.limit_m > 1.0:
             raise InputError(f"must be more than 1 m, got {self.limit_m!r}", field="limit_m")
+        if not (math.isfinite(self.start_m) and self.start_m >= 0.0):
+            raise InputError(f"must be >= 0, got {self.start_m!r}", field="start_m")
+        unknown = sorted(set(self.drives or ()) - set(self.conditions))
+        if unknown:
+            raise InputError(
+                f"condition {unknown[0]} is driven but has no map (maps: {self.conditions})",
+                field="drives",
+            )
+
+    @property
+    def driven(self) -> tuple[int, ...]:
+        """The running conditions driven."""
+        return self.drives if self.drives is not None else self.conditions
 
     @property
     def frame_every(self) -> int:
@@ -104,22 +121,25 @@ class DemoSettings:
             base = Route("quick-demo", list(QUICK_POINTS), closed=False, corner_radius_m=1.5)
         else:
             base = world.route(self.route_name)
-        if self.limit_m is None or self.limit_m >= base.length_m:
+        if self.limit_m is None:
             return base
-        return cut_route(base, self.limit_m)
+        return cut_route(base, self.start_m, min(self.limit_m, base.length_m - self.start_m))
 
     def replace(self, **changes: object) -> DemoSettings:
         """A copy with ``changes``."""
         return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
 
 
-def cut_route(route: Route, length_m: float) -> Route:
-    """An open route along the first ``length_m`` of ``route``: its pose samples every 0.25 m as
-    corner points with a tiny corner radius (so it follows the arcs of the original)."""
+def cut_route(route: Route, start_m: float, length_m: float) -> Route:
+    """An open route along ``length_m`` of ``route`` from arc length ``start_m``: its pose
+    samples every 0.25 m as corner points with a tiny corner radius (so it follows the arcs of
+    the original)."""
+    if length_m <= 1.0:
+        raise InputError(f"a cut route needs more than 1 m, got {length_m:.2f} m", field="limit_m")
     count = max(2, math.ceil(length_m / 0.25) + 1)
-    points = [route.pose_at(length_m * i / (count - 1)) for i in range(count)]
+    points = [route.pose_at(start_m + length_m * i / (count - 1)) for i in range(count)]
     return Route(
-        f"{route.name}-{length_m:g}m",
+        f"{route.name}-{start_m:g}+{length_m:g}m",
         [(p.x, p.y) for p in points],
         closed=False,
         corner_radius_m=0.01,
