@@ -81,27 +81,27 @@ class LiveStereoSource:
 
     def read(self) -> StereoFrame | None:
         """The next new frame; ``None`` once closed. Raises :class:`CaptureError` on a
-        persistent failure."""
+        persistent failure (each call during an outage waits at least ``poll_s`` first, so a
+        caller that retries does not spin)."""
         while True:
             raw = self.loop.take()
             if raw is not None:
                 return self._frame(raw)
             if self.loop.closed:
                 return None
-            delay_s = 0.0
             if self._synchronous_wait is not None:
                 delay_s = self.loop.step()
                 raw = self.loop.take()
                 if raw is not None:
                     return self._frame(raw)
-            self._check_alive()
-            if self._synchronous_wait is not None:
+                self._check_alive()
                 if delay_s > 0:
                     self._synchronous_wait(delay_s)
                 continue
             raw = self.loop.wait_frame(self._poll_s)
             if raw is not None:
                 return self._frame(raw)
+            self._check_alive()
 
     def close(self) -> None:
         """Stop capturing and release the device. Safe to call twice."""
