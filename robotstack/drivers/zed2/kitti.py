@@ -227,6 +227,14 @@ class KittiSource:
         name = self._names[self._index]
         left = self._load(self._left_dir / name, cv2.IMREAD_GRAYSCALE)
         right = self._load(self._right_dir / name, cv2.IMREAD_GRAYSCALE)
+        expected = (self.calibration.height, self.calibration.width)
+        for directory, image in ((self._left_dir, left), (self._right_dir, right)):
+            if image.shape != expected:
+                raise InputError(
+                    f"image is {image.shape[1]}x{image.shape[0]}, the sequence "
+                    f"{expected[1]}x{expected[0]}",
+                    source=str(directory / name),
+                )
         left, right = self._rectifier.rectify(left, right)
         color = self._load(self._left_dir / name, cv2.IMREAD_COLOR) if self._color else None
         stamp = int(self._stamps_ns[self._index])

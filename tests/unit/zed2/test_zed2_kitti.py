@@ -90,6 +90,11 @@ def test_folder_errors_name_the_file(tmp_path: Path) -> None:
         KittiSource(root)
     (root / "times.txt").unlink()
     assert read_kitti_ground_truth(root) is None
+    cv2.imwrite(str(root / "image_1" / "000001.png"), np.zeros((40, 60), np.uint8))
+    source = KittiSource(root)
+    assert source.read() is not None
+    with pytest.raises(InputError, match=r"image_1/000001.png: image is 60x40, the sequence 64x40"):
+        source.read()
     (root / "image_1" / "000002.png").unlink()
     with pytest.raises(InputError, match="left and right images differ"):
         KittiSource(root)
