@@ -239,7 +239,10 @@ class VideoFileSource:
             sequence, stamp_ns, original_ns = row.sequence, row.stamp_ns, row.original_stamp_ns
         else:
             sequence, stamp_ns, original_ns = self._index, seconds_to_ns(pos_msec / 1000), None
-        pair = self._decoder(np.asarray(buffer, dtype=np.uint8))
+        try:
+            pair = self._decoder(np.asarray(buffer, dtype=np.uint8))
+        except InputError as exc:
+            raise InputError(str(exc), source=f"{self.path} frame {self._index}") from exc
         self._index += 1
         return StereoFrame(
             stamp_ns, pair.left, pair.right, self.calibration, sequence, original_ns,
