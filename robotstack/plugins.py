@@ -83,6 +83,8 @@ class PluginManager:
         self._pm.add_hookspecs(hookspecs)
         self._environ = os.environ if environ is None else environ
         self._infos: dict[str, PluginInfo] = {}
+        # registration order: pluggy keeps plugins in a set, and the first to claim a name wins
+        self._registered: list[tuple[str, object]] = []
         self._localizers: dict[str, LocalizerPlugin] | None = None
         self._inputs: dict[str, InputType] | None = None
         self.registration_errors: list[str] = []
@@ -130,6 +132,7 @@ class PluginManager:
         if name in self._infos and self._infos[name].error is None:
             raise PluginError(f"a plugin named {name!r} is already registered")
         self._pm.register(plugin, name=name)
+        self._registered.append((name, plugin))
         info = info or PluginInfo(name=name, version=None, distribution=None)
         info.hooks = sorted(caller.name for caller in (self._pm.get_hookcallers(plugin) or []))
         if isinstance(plugin, ModuleType) and info.version is None:
@@ -173,8 +176,7 @@ class PluginManager:
         localizers: dict[str, LocalizerPlugin] = {}
         inputs: dict[str, InputType] = {i.name: i for i in BUILTIN_INPUTS}
         self.registration_errors = []
-        for plugin in self._pm.get_plugins():
-            plugin_name = self._pm.get_name(plugin) or repr(plugin)
+        for plugin_name, plugin in self._registered:
             reg = _Registration(plugin_name)
             info = self._infos.get(plugin_name)
             distribution = info.distribution if info else None
