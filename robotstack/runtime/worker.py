@@ -55,10 +55,14 @@ class LocalizationWorkerError(RobotstackError):
     """The localization worker failed, refused to start or stopped answering."""
 
 
-def worker_payload(cfg: RobotConfig) -> dict[str, Any]:
-    """The plain data a worker builds its pipeline from (no objects of ours cross over)."""
+def worker_payload(
+    cfg: RobotConfig, plugin_modules: Mapping[str, str] | None = None
+) -> dict[str, Any]:
+    """The plain data a worker builds its pipeline from (no objects of ours cross over).
+    ``plugin_modules`` (name → module) replace the built-in plugin modules when given."""
     mount = cfg.camera.mount
     return {
+        "plugin_modules": None if plugin_modules is None else dict(plugin_modules),
         "specs": [
             {
                 "name": s.name,
@@ -89,7 +93,9 @@ def _pipeline_from_payload(payload: Mapping[str, Any]) -> LocalizationPipeline:
     if payload["camera_mount"] is not None:
         resources["camera_mount"] = np.array(payload["camera_mount"], dtype=np.float64)
     context = LocalizerContext(clock=MonotonicClock(), resources=resources)
-    return LocalizationPipeline(manager=PluginManager(), specs=specs, context=context)
+    modules = payload["plugin_modules"]
+    manager = PluginManager() if modules is None else PluginManager(builtins=modules)
+    return LocalizationPipeline(manager=manager, specs=specs, context=context)
 
 
 def _as_tuple(estimate: PoseEstimate) -> EstimateTuple:
@@ -167,14 +173,22 @@ def worker_main(conn: Connection, payload: dict[str, Any]) -> None:
 
 class ProcessLocalizer:
     """A :class:`~robotstack.runtime.navigation.FrameLocalizer` backed by one spawned worker
-    process (see the module docstring). Blocks until the worker has loaded its maps."""
+    process (see the module docstring). Blocks until the worker has loaded its maps.
+    ``plugin_modules`` replace the worker's built-in plugin modules (name → module; entry
+    points load as usual); ``reply_timeout_s`` bounds one frame's localization."""
 
-    def __init__(self, cfg: RobotConfig, *, reply_timeout_s: float = REPLY_TIMEOUT_S) -> None:
+    def __init__(
+        self,
+        cfg: RobotConfig,
+        *,
+        plugin_modules: Mapping[str, str] | None = None,
+        reply_timeout_s: float = REPLY_TIMEOUT_S,
+    ) -> None:
         context = mp.get_context("spawn")
         self._conn, child = context.Pipe()
         self._process = context.Process(
             target=worker_main,
-            args=(child, worker_payload(cfg)),
+            args=(child, worker_payload(cfg, plugin_modules)),
             name="robotstack-localization",
             daemon=True,
         )
@@ -192,6 +206,11 @@ class ProcessLocalizer:
         if kind != "ready":
             self.close()
             raise LocalizationWorkerError(f"localization worker refused to start: {detail}")
+
+    @property
+    def pid(self) -> int | None:
+        """The worker's process id."""
+        return self._process.pid
 
     def _receive(self, timeout_s: float) -> tuple[str, Any]:
         try:

@@ -69,16 +69,36 @@ class ScriptedMap:
         pass
 
 
-class ScriptedPlugin:
-    @hookimpl
-    def robotstack_register_localizers(self, register: RegisterLocalizer) -> None:
-        register(
-            "scripted-map",
-            ScriptedMap,
-            kind=LocalizerKind.MAP,
-            inputs=(STEREO_FRAME,),
-            description="reports the simulator's true pose",
-        )
+class ImageEcho:
+    """Reports the mean brightness of the left and right images as x and y: shows that a frame
+    crossed a process boundary intact."""
+
+    def __init__(self, spec: LocalizerSpec, context: LocalizerContext) -> None:
+        self.name = spec.name
+        self.frame = "map"
+
+    def update(self, stamp_ns: int, inputs: Mapping[str, object]) -> PoseEstimate:
+        frame = inputs[STEREO_FRAME]
+        assert isinstance(frame, StereoFrame)
+        pose = Pose2D(float(frame.left.mean()), float(frame.right.mean()), 0.0)
+        return PoseEstimate(stamp_ns, self.name, self.frame, Status.OK, pose, quality=0.5)
+
+    def reset(self, initial_pose: Pose2D | None = None) -> None:
+        pass
+
+
+@hookimpl
+def robotstack_register_localizers(register: RegisterLocalizer) -> None:
+    """This module is a plugin: ``scripted-map`` and ``image-echo``."""
+    for name, factory in (("scripted-map", ScriptedMap), ("image-echo", ImageEcho)):
+        register(name, factory, kind=LocalizerKind.MAP, inputs=(STEREO_FRAME,), description=name)
+
+
+#: Plugin modules of the runtime tests (also for a worker process: it imports them by name).
+PLUGIN_MODULES = {
+    "wheel-odometry": "robotstack.localizers.wheel_odometry",
+    "scripted": "navigation_scripted",
+}
 
 
 class TickSource:
@@ -153,12 +173,8 @@ max_pose_age_s = 0.3
 
 
 def manager() -> PluginManager:
-    """Built-in wheel odometry and the scripted maps, nothing autoloaded."""
-    pm = PluginManager(
-        autoload=False, builtins={"wheel-odometry": "robotstack.localizers.wheel_odometry"}
-    )
-    pm.register(ScriptedPlugin(), name="scripted")
-    return pm
+    """Built-in wheel odometry and this module's localizers, nothing autoloaded."""
+    return PluginManager(autoload=False, builtins=PLUGIN_MODULES)
 
 
 def build(

@@ -1,0 +1,165 @@
+"""``navigate`` end to end in the simulator: a tiny visual map of the office (built from rendered
+frames at true poses), the Joy Unit simulator on a virtual bus, the chair's own camera rendering
+where the chair is.
+
+- Closed loop on a manual clock (control 50 Hz, camera 5 Hz, real rendering, front end and
+  visual localization): the chair localizes, follows the keyframe line and stays on it.
+- The CLI on the real clock: runs, records MCAP, prints the summary; SIGTERM stops it with the
+  fast ramp and exit status 0.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from robotstack.cli.navigate import navigate
+from robotstack.clock import ManualClock
+from robotstack.drivers.joyunit.virtual import unique_channel
+from robotstack.localizers.visual.frontend import FrontEnd
+from robotstack.localizers.visual.mapfile import save_map
+from robotstack.localizers.visual.posed_map import map_from_posed_frames
+from robotstack.runtime.navigation import build_runtime
+from robotstack.runtime.navigator import NavState
+from robotstack.runtime.robot_config import load_robot_config
+from robotstack.sim.renderer import StereoRenderer
+from robotstack.sim.world import load_world
+
+pytestmark = pytest.mark.slow  # renders and localizes real frames: ~30-60 s on a busy machine
+PERIOD_NS = 20_000_000
+ROUTE = "quick"  # the office's quick route; the map covers its first 4.8 m
+MAP_LENGTH_M = 4.8
+
+
+@pytest.fixture(scope="module")
+def map_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    world = load_world("office")
+    route = world.route(ROUTE)
+    renderer = StereoRenderer(world, resolution="VGA")
+    front_end = FrontEnd()
+    features, poses = [], []
+    for k, s in enumerate(np.arange(0.0, MAP_LENGTH_M + 0.01, 0.4)):
+        pose = route.pose_at(float(s))
+        frame = renderer.render(pose, world.condition(1), stamp_ns=k * 10**8, sequence=k)
+        features.append(front_end.extract(frame))
+        poses.append(renderer.camera_pose(pose))
+    visual_map = map_from_posed_frames(
+        features, poses, T_base_cam=renderer.T_base_cam, condition="1"
+    )
+    directory = tmp_path_factory.mktemp("nav-map")
+    save_map(visual_map, directory / "map1.map")
+    return directory
+
+
+def write_config(directory: Path, *, max_pose_age_s: float = 0.3) -> Path:
+    path = directory / f"robot-{unique_channel('cfg')}.toml"
+    path.write_text(
+        f"""[robot]
+name = "sim-test"
+[can]
+interface = "virtual"
+channel = "{unique_channel("navigate")}"
+simulator = true
+[camera]
+source = "sim:office?condition=1&route={ROUTE}&fps=5"
+[[localizer]]
+plugin = "wheel-odometry"
+name = "wheel-odometry"
+[[localizer]]
+plugin = "visual-sparse-map"
+name = "map1"
+frame = "map"
+map = "map1.map"
+[selector]
+window = 3
+[route]
+map = "map1"
+[follower]
+max_speed_mps = 0.3
+lookahead_m = 0.8
+goal_tolerance_m = 0.3
+[control]
+rate_hz = 50.0
+max_pose_age_s = {max_pose_age_s}
+"""
+    )
+    return path
+
+
+def test_closed_loop_follows_the_keyframe_line(map_dir: Path) -> None:
+    clock = ManualClock(10**9)
+    cfg = load_robot_config(write_config(map_dir), environ={})
+    runtime = build_runtime(cfg, clock)
+    simulator = runtime.drive.simulator
+    assert simulator is not None
+    line = runtime.navigator.follower.line
+    states = []
+    off_line_m = []
+    try:
+        for cycle in range(12 * 50):  # 12 s of simulated time
+            clock.advance(PERIOD_NS)
+            states.append(runtime.control_step(clock.now_ns()).state)
+            if cycle % 10 == 0:
+                runtime.camera_step()
+            truth = simulator.ground_truth
+            progress = runtime.navigator.follower.progress_m
+            off_line_m.append(
+                line.project(truth.x, truth.y, from_s_m=progress, window_m=2.0).distance_m
+            )
+            if runtime.stop_reason is not None:
+                break
+    finally:
+        summary = runtime.close()
+    assert summary.faults == []
+    assert states.count(NavState.FOLLOWING) > 100, summary.states
+    assert runtime.navigator.follower.progress_m > 2.0
+    assert max(off_line_m) < 0.3
+    assert summary.selections > 10
+
+
+def test_cli_runs_records_and_reports(map_dir: Path, tmp_path: Path) -> None:
+    config = write_config(map_dir, max_pose_age_s=3.0)
+    record = tmp_path / "run.mcap"
+    result = CliRunner().invoke(
+        navigate,
+        ["--config", str(config), "--duration", "4", "--record", str(record)],
+        catch_exceptions=False,
+    )
+    assert result.exit_code == 0, result.output
+    assert "duration 4 s reached" in result.output
+    assert "control cycles" in result.output and "faults" in result.output
+    assert record.stat().st_size > 1000
+
+
+def test_sigterm_ramps_down_and_exits(map_dir: Path) -> None:
+    config = write_config(map_dir)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "robotstack", "navigate", "--config", str(config)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "COLUMNS": "200"},
+    )
+    try:
+        assert process.stdout is not None
+        started = time.monotonic()
+        for text in process.stdout:
+            if text.startswith("navigating"):
+                break
+            assert time.monotonic() - started < 120, "navigate did not start"
+        time.sleep(2.0)  # the loops are running
+        process.send_signal(signal.SIGTERM)
+        output, _ = process.communicate(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 0, output
+    assert "signal SIGTERM" in output
