@@ -20,11 +20,13 @@ N_LEVELS = 8
 
 @dataclass
 class Scene:
-    """World points (N, 3), their descriptors (N, 32) and octave-0 distances (N,)."""
+    """World points (N, 3), their descriptors (N, 32), octave-0 distances (N,) and detector
+    strengths (N,): a frame keeps its strongest visible points, as a feature detector would."""
 
     xyz: NDArray[np.float64]
     desc: NDArray[np.uint8]
     ref_dist: NDArray[np.float64]
+    strength: NDArray[np.float64]
 
 
 def make_scene(rng: np.random.Generator, n_points: int = 8000) -> Scene:
@@ -33,7 +35,7 @@ def make_scene(rng: np.random.Generator, n_points: int = 8000) -> Scene:
         [rng.uniform(-8, 32, n_points), rng.uniform(-4, 4, n_points), rng.uniform(0, 3, n_points)]
     )
     desc = rng.integers(0, 256, (n_points, 32), dtype=np.uint8)
-    return Scene(xyz, desc, rng.uniform(4.0, 9.0, n_points))
+    return Scene(xyz, desc, rng.uniform(4.0, 9.0, n_points), rng.random(n_points))
 
 
 def arc_trajectory(
@@ -58,7 +60,7 @@ def observe(
     sequence: int,
     pixel_noise: float = 0.3,
     max_depth_m: float = 4.8,
-    max_features: int = 1200,
+    max_features: int = 800,
     bit_flips: int = 4,
 ) -> StereoFeatures:
     """StereoFeatures of the scene seen from a camera pose (noisy pixels, flipped bits)."""
@@ -69,8 +71,7 @@ def observe(
         v = CALIB.fy * cam[:, 1] / z + CALIB.cy
     ok = (z > 0.3) & (u >= 0) & (u < CALIB.width) & (v >= 0) & (v < CALIB.height) & (z < 15.0)
     idx = np.flatnonzero(ok)
-    rng.shuffle(idx)
-    idx = idx[:max_features]
+    idx = idx[np.argsort(-scene.strength[idx])][:max_features]
     dist = np.linalg.norm(cam[idx], axis=1)
     octave = np.clip(np.round(np.log(scene.ref_dist[idx] / dist) / np.log(SCALE)), 0, N_LEVELS - 1)
     sigma = pixel_noise * SCALE**octave
