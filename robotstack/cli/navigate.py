@@ -105,9 +105,9 @@ def stop_runtime_on_signals(runtime: NavigationRuntime) -> Iterator[None]:
 @click.option(
     "--localization",
     type=click.Choice(LOCALIZATION_MODES),
-    default="thread",
+    default="process",
     show_default=True,
-    help="Run the front end and map localizers in the camera thread or a worker process.",
+    help="Front end and map localizers in a worker process (own GIL) or the camera thread.",
 )
 @click.option(
     "--realtime-priority",
@@ -155,14 +155,13 @@ def navigate(
     period_s = 1.0 / cfg.control.status_rate_hz
     with (
         stop_runtime_on_signals(runtime),
-        Live(
-            Text("starting"), console=console, refresh_per_second=cfg.control.status_rate_hz
-        ) as live,
+        # refreshed from the run loop, not from a thread of rich's own (one GIL holder less)
+        Live(Text("starting"), console=console, auto_refresh=False) as live,
     ):
         summary = runtime.run(
             duration_s=duration,
             status_period_s=period_s,
-            on_status=lambda status: live.update(status_text(status)),
+            on_status=lambda status: live.update(status_text(status), refresh=True),
         )
     console.print(summary_table(summary))
     if summary.faults or summary.camera.startswith("camera failed"):

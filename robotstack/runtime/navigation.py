@@ -180,8 +180,10 @@ class NavigationRuntime:
     Keyword-only: ``navigator``, ``drive`` (driver and optional simulator peer), ``source``
     (stereo frames), ``clock`` (stack clock), ``period_ns`` (control period), ``recorder``
     (MCAP / live view, optional), ``localizer`` (default: in this process),
-    ``realtime_priority`` (SCHED_FIFO 1-99 for the control thread, optional; the camera thread
-    then runs one below it).
+    ``realtime_priority`` (SCHED_FIFO 1-99 for the control thread, optional; then the camera
+    thread runs one below it, the thread in :meth:`run` two below, a localization worker built
+    by :func:`build_runtime` three below: no thread that holds the GIL is preempted by the
+    machine's other work while the control loop waits for it).
     """
 
     def __init__(
@@ -476,6 +478,11 @@ class NavigationRuntime:
     ) -> RunSummary:
         """Start, report the status every ``status_period_s``, stop after ``duration_s`` (or on
         a stop condition / :meth:`request_stop`), then close everything."""
+        policy = os.sched_getscheduler(0)
+        param = os.sched_getparam(0)
+        if self.realtime_priority is not None:
+            # No thread of this process may hold the GIL while preempted by other processes.
+            set_fifo_priority(max(1, self.realtime_priority - 2))
         self.start()
         start_ns = self.clock.now_ns()
         try:
@@ -489,6 +496,7 @@ class NavigationRuntime:
                 on_status(self.status())
         finally:
             summary = self.close()
+            os.sched_setscheduler(0, policy, param)
         return summary
 
     def close(self) -> RunSummary:
@@ -564,7 +572,8 @@ def build_runtime(
         if localization == "process":
             from robotstack.runtime.worker import ProcessLocalizer
 
-            localizer = ProcessLocalizer(cfg)
+            worker_priority = None if realtime_priority is None else max(1, realtime_priority - 3)
+            localizer = ProcessLocalizer(cfg, realtime_priority=worker_priority)
             opened.append(localizer.close)
         camera = source if source is not None else assembly.open_camera(cfg, clock, drive)
         return NavigationRuntime(

@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import multiprocessing as mp
+import os
 from collections.abc import Mapping
 from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
@@ -56,12 +57,16 @@ class LocalizationWorkerError(RobotstackError):
 
 
 def worker_payload(
-    cfg: RobotConfig, plugin_modules: Mapping[str, str] | None = None
+    cfg: RobotConfig,
+    plugin_modules: Mapping[str, str] | None = None,
+    realtime_priority: int | None = None,
 ) -> dict[str, Any]:
     """The plain data a worker builds its pipeline from (no objects of ours cross over).
-    ``plugin_modules`` (name → module) replace the built-in plugin modules when given."""
+    ``plugin_modules`` (name → module) replace the built-in plugin modules when given;
+    ``realtime_priority``: the worker's SCHED_FIFO priority, or None."""
     mount = cfg.camera.mount
     return {
+        "realtime_priority": realtime_priority,
         "plugin_modules": None if plugin_modules is None else dict(plugin_modules),
         "specs": [
             {
@@ -131,6 +136,9 @@ def _from_tuple(item: EstimateTuple) -> PoseEstimate:
 def worker_main(conn: Connection, payload: dict[str, Any]) -> None:
     """The worker process: build the pipeline, then answer frames until told to stop."""
     try:
+        priority = payload["realtime_priority"]
+        if priority is not None:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
         pipeline = _pipeline_from_payload(payload)
     except Exception as exc:  # reported to the parent, which refuses to start
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
@@ -175,20 +183,22 @@ class ProcessLocalizer:
     """A :class:`~robotstack.runtime.navigation.FrameLocalizer` backed by one spawned worker
     process (see the module docstring). Blocks until the worker has loaded its maps.
     ``plugin_modules`` replace the worker's built-in plugin modules (name → module; entry
-    points load as usual); ``reply_timeout_s`` bounds one frame's localization."""
+    points load as usual); ``realtime_priority`` runs the worker SCHED_FIFO (1-99);
+    ``reply_timeout_s`` bounds one frame's localization."""
 
     def __init__(
         self,
         cfg: RobotConfig,
         *,
         plugin_modules: Mapping[str, str] | None = None,
+        realtime_priority: int | None = None,
         reply_timeout_s: float = REPLY_TIMEOUT_S,
     ) -> None:
         context = mp.get_context("spawn")
         self._conn, child = context.Pipe()
         self._process = context.Process(
             target=worker_main,
-            args=(child, worker_payload(cfg, plugin_modules)),
+            args=(child, worker_payload(cfg, plugin_modules, realtime_priority)),
             name="robotstack-localization",
             daemon=True,
         )
