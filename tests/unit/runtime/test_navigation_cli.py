@@ -1,0 +1,88 @@
+"""``robotstack navigate``: configuration errors name the key and the file; the status line
+states what holds the chair; the summary lists faults."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+from navigation_scripted import write_config
+
+from robotstack.cli.navigate import navigate, status_text, summary_table
+from robotstack.errors import ConfigError
+from robotstack.runtime.navigation import RunSummary, StatusSnapshot
+
+
+def _invoke(*args: str) -> BaseException | None:
+    result = CliRunner().invoke(navigate, list(args))
+    return result.exception
+
+
+def test_a_bad_override_names_the_key(tmp_path: Path) -> None:
+    config = write_config(tmp_path)
+    error = _invoke("--config", str(config), "--set", "control.rate_hz=fast")
+    assert isinstance(error, ConfigError) and "control.rate_hz" in str(error)
+
+
+def test_an_unknown_key_names_the_file(tmp_path: Path) -> None:
+    config = write_config(tmp_path, extra="sped = 3\n")
+    error = _invoke("--config", str(config))
+    assert isinstance(error, ConfigError)
+    assert "robot.toml" in str(error) and "control.sped" in str(error)
+
+
+def test_a_control_period_beyond_the_command_timeout_is_refused(tmp_path: Path) -> None:
+    config = write_config(tmp_path)
+    error = _invoke("--config", str(config), "--set", "control.rate_hz=1.5")
+    assert isinstance(error, ConfigError) and "control.rate_hz" in str(error)
+
+
+def _status(**changes: object) -> StatusSnapshot:
+    values: dict[str, object] = {
+        "stamp_ns": 0,
+        "state": "following",
+        "reason": "following",
+        "selected": "map2",
+        "valid": ("map1", "map2"),
+        "selection_status": "selected",
+        "commanded": (0.4, -0.1),
+        "sent": (0.35, -0.05),
+        "enabled": True,
+        "localization_hz": 9.5,
+        "frames": 10,
+        "fault": None,
+        "camera": "running",
+        "cycles": 100,
+        "late_max_ms": 0.4,
+        "progress_m": 3.0,
+        "remaining_m": 7.0,
+    }
+    values.update(changes)
+    return StatusSnapshot(**values)  # type: ignore[arg-type]
+
+
+def test_status_line_shows_map_valid_set_speeds_rate() -> None:
+    text = status_text(_status()).plain
+    assert "following" in text and "map map2 valid {map1,map2}" in text
+    assert "v +0.40/+0.35 m/s" in text and "loc  9.5 Hz" in text and "3.0/10.0 m" in text
+
+
+@pytest.mark.parametrize(
+    ("state", "reason", "fault"),
+    [
+        ("pose_stale", "last valid selection 0.42 s old", None),
+        ("fault", "drive reports fault 0x4", "drive reports fault 0x4"),
+    ],
+)
+def test_status_line_states_why_the_chair_stands(state: str, reason: str, fault: str) -> None:
+    text = status_text(_status(state=state, reason=reason, fault=fault)).plain
+    assert text.startswith(state) and reason[:40] in text
+    assert ("FAULT" in text) == (fault is not None)
+
+
+def test_summary_lists_faults() -> None:
+    summary = RunSummary("signal SIGINT", 10, 2, 1, 9, {"following": 1}, ["CAN bus-off"], "running")
+    table = summary_table(summary)
+    cells = [str(cell) for column in table.columns for cell in column._cells]
+    assert "signal SIGINT" in cells and "CAN bus-off" in cells
