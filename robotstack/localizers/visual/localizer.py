@@ -71,6 +71,9 @@ class LocalizerConfig:
     - ``local_keyframes``: keyframes (by shared matches) whose points form the local map.
     - ``reloc_candidates``: keyframes tried when relocalizing.
     - ``n_levels``: ORB pyramid levels of the map's features.
+    - ``pixel_sigma_px``: keypoint position noise at octave 0 assumed for the covariance.
+    - ``max_position_sigma_m``: a pose whose position standard deviation (largest axis of the
+      planar covariance) exceeds this is refused: few or badly spread inliers.
     """
 
     min_inliers: int = 30
@@ -84,6 +87,8 @@ class LocalizerConfig:
     local_keyframes: int = 15
     reloc_candidates: int = 5
     n_levels: int = 8
+    pixel_sigma_px: float = 1.0
+    max_position_sigma_m: float = 0.1
 
     @staticmethod
     def from_options(options: Mapping[str, Any], *, source: str) -> LocalizerConfig:
@@ -116,6 +121,7 @@ class _Solution:
     inliers: int
     rms: float
     points: NDArray[np.intp]
+    information: NDArray[np.float64]
 
 
 class VisualLocalizer:
@@ -229,6 +235,17 @@ class VisualLocalizer:
                 error = f"{error}; relocalization: {reloc_error}"
                 self._lose(stamp_ns)
                 return PoseEstimate.lost(stamp_ns, self._name, self._frame, error)
+        covariance = self._planar_covariance(solution)
+        sigma_m = math.sqrt(max(float(np.max(np.linalg.eigvalsh(covariance[:2, :2]))), 0.0))
+        if sigma_m > self.config.max_position_sigma_m:
+            self._lose(stamp_ns)
+            return PoseEstimate.lost(
+                stamp_ns,
+                self._name,
+                self._frame,
+                f"pose too uncertain: position sigma {sigma_m:.3f} m with "
+                f"{solution.inliers} inliers",
+            )
         self._accept(stamp_ns, solution)
         T_map_base = invert_pose(solution.T_cam_map) @ self._T_cam_base
         self._T_map_base = T_map_base
@@ -239,8 +256,29 @@ class VisualLocalizer:
             self._frame,
             Status.OK,
             pose=Pose2D(float(T_map_base[0, 3]), float(T_map_base[1, 3]), yaw),
+            covariance=covariance,
             quality=float(solution.inliers),
         )
+
+    def _planar_covariance(self, solution: _Solution) -> NDArray[np.float64]:
+        """3x3 covariance of base_link (x, y, yaw) in the map, from the fit's information
+        matrix for a keypoint noise of ``pixel_sigma_px`` × octave scale.
+
+        The increment ``(omega, v)`` acts on ``T_cam_map`` from the left, so base_link moves by
+        ``R_map_cam ([t_cam_base]x omega - v)`` and turns by ``-R_map_cam omega``.
+        """
+        try:
+            cov6 = np.linalg.inv(solution.information) * self.config.pixel_sigma_px**2
+        except np.linalg.LinAlgError:
+            return np.full((3, 3), 1e6)
+        R_mc = solution.T_cam_map[:3, :3].T
+        t = self._T_cam_base[:3, 3]
+        lever = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+        J = np.zeros((3, 6))
+        J[:2] = (R_mc @ np.hstack([lever, -np.eye(3)]))[:2]
+        J[2, :3] = -R_mc[2]
+        cov: NDArray[np.float64] = J @ cov6 @ J.T
+        return (cov + cov.T) / 2.0
 
     def _calibration_mismatch(self, features: StereoFeatures) -> str | None:
         a, b = features.calibration, self.map.calibration
@@ -427,7 +465,7 @@ class VisualLocalizer:
         rms = float(np.sqrt(np.sum(fit.chi2[inl]) / np.sum(fit.components[inl])))
         if rms > self.config.max_rms:
             return None
-        return _Solution(fit.T_cam_map, n_in, rms, points[fit.inliers])
+        return _Solution(fit.T_cam_map, n_in, rms, points[fit.inliers], fit.information)
 
     def _relocalize(
         self, features: StereoFeatures, grid: KeypointGrid

@@ -27,13 +27,16 @@ CHI2_STEREO = 7.815
 @dataclass(frozen=True)
 class PoseFit:
     """A refined ``T_cam_map`` (4x4), the inlier mask over the correspondences, each one's
-    scale-normalised squared error (``inf`` behind the camera) and its number of residual
-    components (2 mono, 3 stereo)."""
+    scale-normalised squared error (``inf`` behind the camera), its number of residual
+    components (2 mono, 3 stereo), and the Gauss-Newton information matrix of the inliers
+    (6x6, for the left increment ``(omega, v)``; its inverse is the pose covariance for a
+    keypoint noise of 1 px × the octave's scale)."""
 
     T_cam_map: NDArray[np.float64]
     inliers: NDArray[np.bool_]
     chi2: NDArray[np.float64]
     components: NDArray[np.int64]
+    information: NDArray[np.float64]
 
 
 def _errors(
@@ -83,7 +86,6 @@ def refine_pose(
 
     use = np.ones(len(xyz), dtype=bool)
     T = np.asarray(T_cam_map, dtype=np.float64).copy()
-    fx, fy, b = calib.fx, calib.fy, calib.baseline_m
     for _ in range(rounds):
         if np.count_nonzero(use) < 6:
             break
@@ -103,18 +105,7 @@ def refine_pose(
             norm = np.sqrt(chi2)
             k = np.sqrt(th)
             w = np.where(norm <= k, 1.0, k / np.maximum(norm, 1e-12)) * valid
-            x, y, zc = pc[:, 0], pc[:, 1], pc[:, 2]
-            # d(u, v, ur)/d(pc) = [a 0 c], [0 e f], [a 0 cr]; d(pc)/d(omega, v) = [-[pc]x | I]
-            a, e = fx * iz, fy * iz
-            c, f = -fx * x * iz * iz, -fy * y * iz * iz
-            cr = -fx * (x - b) * iz * iz
-            J = np.zeros((len(x), 3, 6))
-            J[:, 0, 0], J[:, 0, 1], J[:, 0, 2] = c * y, a * zc - c * x, -a * y
-            J[:, 0, 3], J[:, 0, 5] = a, c
-            J[:, 1, 0], J[:, 1, 1], J[:, 1, 2] = f * y - e * zc, -f * x, e * x
-            J[:, 1, 4], J[:, 1, 5] = e, f
-            J[:, 2, 0], J[:, 2, 1], J[:, 2, 2] = cr * y, a * zc - cr * x, -a * y
-            J[:, 2, 3], J[:, 2, 5] = a, cr
+            J = _jacobian(pc, iz, calib)
             J *= (s * np.sqrt(w))[:, None, None]
             J[:, 2, :] *= st[:, None]
             flat = J.reshape(-1, 6)
@@ -133,7 +124,32 @@ def refine_pose(
                 break
         use = chi2_of(T) < threshold
     chi2 = chi2_of(T)
-    return PoseFit(T, chi2 < threshold, chi2, np.where(stereo, 3, 2))
+    inliers = chi2 < threshold
+    pc, iz, _, _ = _errors(T, xyz[inliers], uv_px[inliers], right[inliers], calib)
+    J = _jacobian(pc, iz, calib) * inv_sigma[inliers, None, None]
+    J[:, 2, :] *= stereo[inliers, None]
+    flat = J.reshape(-1, 6)
+    return PoseFit(T, inliers, chi2, np.where(stereo, 3, 2), flat.T @ flat)
+
+
+def _jacobian(
+    pc: NDArray[np.float64], iz: NDArray[np.float64], calib: StereoCalibration
+) -> NDArray[np.float64]:
+    """(N, 3, 6) derivatives of (u, v, u_right) by the left SE(3) increment (omega, v)."""
+    fx, fy, b = calib.fx, calib.fy, calib.baseline_m
+    x, y, zc = pc[:, 0], pc[:, 1], pc[:, 2]
+    # d(u, v, ur)/d(pc) = [a 0 c], [0 e f], [a 0 cr]; d(pc)/d(omega, v) = [-[pc]x | I]
+    a, e = fx * iz, fy * iz
+    c, f = -fx * x * iz * iz, -fy * y * iz * iz
+    cr = -fx * (x - b) * iz * iz
+    J = np.zeros((len(x), 3, 6))
+    J[:, 0, 0], J[:, 0, 1], J[:, 0, 2] = c * y, a * zc - c * x, -a * y
+    J[:, 0, 3], J[:, 0, 5] = a, c
+    J[:, 1, 0], J[:, 1, 1], J[:, 1, 2] = f * y - e * zc, -f * x, e * x
+    J[:, 1, 4], J[:, 1, 5] = e, f
+    J[:, 2, 0], J[:, 2, 1], J[:, 2, 2] = cr * y, a * zc - cr * x, -a * y
+    J[:, 2, 3], J[:, 2, 5] = a, cr
+    return J
 
 
 def _chi2(

@@ -179,3 +179,17 @@ def test_plugin_factory_errors(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="visual_frontend: bogus"):
         visual_plugin.frontend_config({"bogus": 1})
     assert visual_plugin.frontend_config({"n_features": 800}).n_features == 800
+
+
+def test_covariance_reported_and_uncertain_pose_refused(corridor) -> None:
+    visual_map, xyz, desc = corridor
+    loc = VisualLocalizer(visual_map, name="m")
+    (estimate,) = run(loc, xyz, desc, [(6.0, 0.0, 0.0)], seed=4000)
+    cov = estimate.covariance
+    assert cov is not None and np.all(np.linalg.eigvalsh(cov) > 0)
+    assert math.sqrt(cov[0, 0]) < 0.05 and math.sqrt(cov[2, 2]) < math.radians(1.0)
+    strict = VisualLocalizer(
+        visual_map, name="m", config=LocalizerConfig(max_position_sigma_m=1e-5)
+    )
+    (estimate,) = run(strict, xyz, desc, [(6.0, 0.0, 0.0)], seed=4000)
+    assert not estimate.ok and "too uncertain" in estimate.error
