@@ -15,8 +15,9 @@ Deterministic, on a :class:`ManualClock`. Each control cycle (``1 / control_hz``
 Localization is taken as instantaneous in simulated time (the frame is processed at its own
 stamp); on the chair the runtime's odometry propagation carries the pose over the latency.
 Ground truth is the simulator's pose; every map lies in the world frame (see :mod:`.maps`), so
-errors are plain distances in one frame. The wiring below is deliberately small and local until
-``robotstack.runtime.assembly`` provides it.
+errors are plain distances in one frame. The wiring is :mod:`robotstack.runtime.assembly`'s,
+from a :class:`RobotConfig` built by :func:`demo_config`; only the simulator peer is made here,
+with drive noise.
 """
 
 from __future__ import annotations
@@ -28,24 +29,30 @@ from pathlib import Path
 
 import numpy as np
 
-from robotstack.cli.joyunit import build_driver
 from robotstack.clock import NS_PER_S, ManualClock
-from robotstack.control.follower import FollowerParams, WaypointFollower
-from robotstack.control.reference_line import ReferenceLine
-from robotstack.drivers.joyunit import JoyUnitSimulator, SimNoise, load_profile
-from robotstack.drivers.joyunit.virtual import unique_channel, virtual_bus_pair
+from robotstack.config import ConfigView
+from robotstack.drivers.joyunit import JoyUnitDriver, JoyUnitSimulator, SimNoise, open_bus
+from robotstack.drivers.joyunit.virtual import unique_channel
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
-from robotstack.localizers.contract import LocalizerContext, LocalizerSpec
-from robotstack.localizers.visual.mapfile import load_map
 from robotstack.plugins import PluginManager
-from robotstack.runtime.demo.maps import mount_of
+from robotstack.runtime.assembly import (
+    Drive,
+    build_follower,
+    build_navigator,
+    build_pipeline,
+    build_selector,
+    build_smoother,
+    build_supervisor,
+    control_period_ns,
+    load_drive_profile,
+    load_reference_line,
+    open_host_bus,
+)
 from robotstack.runtime.demo.settings import DemoSettings
-from robotstack.runtime.navigator import Navigator, NavState
-from robotstack.runtime.pipeline import LocalizationPipeline
+from robotstack.runtime.navigator import NavState
 from robotstack.runtime.recorder import McapRecorder, NullRecorder, Recorder
-from robotstack.selection.params import SelectorParams
-from robotstack.selection.selector import MapSelector
+from robotstack.runtime.robot_config import RobotConfig, parse_robot_config
 from robotstack.selection.trace import StepTrace
 from robotstack.sim.renderer import StereoRenderer
 from robotstack.sim.world import load_world
@@ -96,19 +103,58 @@ class RunResult:
     start_pose: Pose2D = field(default_factory=Pose2D.identity)
 
 
-def localizer_specs(map_paths: Mapping[str, Path]) -> list[LocalizerSpec]:
-    """Wheel odometry and one visual-sparse-map localizer per map, all maps in :data:`MAP_FRAME`."""
-    specs = [LocalizerSpec(name=ODOMETRY_NAME, plugin="wheel-odometry", source="demo")]
-    for name, path in map_paths.items():
-        specs.append(
-            LocalizerSpec(
-                name=name,
-                plugin="visual-sparse-map",
-                options={"map": str(path), "frame": MAP_FRAME},
-                source="demo",
-            )
-        )
-    return specs
+def demo_config(
+    settings: DemoSettings,
+    condition_id: int,
+    map_paths: Mapping[str, Path],
+    *,
+    reference_map: str,
+    channel: str,
+) -> RobotConfig:
+    """The robot description of one drive (as a ``robot.toml`` would give it, checked by the
+    same parser): Joy Unit on a ``virtual`` channel, the simulated ZED2 and its mount, wheel
+    odometry and one visual-sparse-map localizer per map (all in :data:`MAP_FRAME`), the
+    selector, the route from ``reference_map``'s keyframes, the follower and the control loop."""
+    localizers: list[dict[str, object]] = [{"plugin": "wheel-odometry", "name": ODOMETRY_NAME}]
+    localizers += [
+        {"plugin": "visual-sparse-map", "name": name, "frame": MAP_FRAME, "map": str(path)}
+        for name, path in map_paths.items()
+    ]
+    data = {
+        "robot": {"name": "demo"},
+        "can": {"profile": PROFILE, "interface": "virtual", "channel": channel, "simulator": True},
+        "camera": {
+            "source": f"sim:{settings.world}?condition={condition_id}",
+            "mount": {
+                "x_m": settings.mount_forward_m,
+                "y_m": settings.mount_left_m,
+                "z_m": settings.mount_height_m,
+            },
+        },
+        "localizer": localizers,
+        "selector": {
+            "window": settings.window,
+            "alpha": settings.alpha,
+            "e_th_m": settings.e_th_m,
+            # a map estimate is stamped at its frame, the step's stamp: it is never older
+            "max_age_s": max(0.2, 1.5 / settings.camera_hz),
+        },
+        "route": {"map": reference_map},
+        "follower": {
+            "max_speed_mps": settings.speed_mps,
+            "lookahead_m": settings.lookahead_m,
+            "alpha_s": settings.alpha_s,
+            "heading_threshold_rad": settings.heading_threshold_rad,
+            "max_yaw_rate_radps": settings.max_yaw_rate_radps,
+            "goal_tolerance_m": settings.goal_tolerance_m,
+        },
+        "control": {
+            "rate_hz": settings.control_hz,
+            "max_pose_age_s": settings.max_pose_age_s,
+            "status_rate_hz": 4.0,
+        },
+    }
+    return parse_robot_config(ConfigView(data, source="demo settings"), base_dir=Path.cwd())
 
 
 def run_condition(
@@ -125,60 +171,67 @@ def run_condition(
     world = load_world(settings.world)
     route = settings.route(world)
     condition = world.condition(condition_id)
-    mount = mount_of(settings)
-    renderer = StereoRenderer(
-        world, resolution=settings.resolution, mount=mount, seed=settings.run_seed + condition_id
+    channel = unique_channel("demo")
+    cfg = demo_config(
+        settings, condition_id, map_paths, reference_map=reference_map, channel=channel
     )
-    period_ns = round(NS_PER_S / settings.control_hz)
+    assert cfg.camera.mount is not None
+    renderer = StereoRenderer(
+        world,
+        resolution=settings.resolution,
+        mount=cfg.camera.mount.T_base_cam(),
+        seed=settings.run_seed + condition_id,
+    )
+    period_ns = control_period_ns(cfg)
     clock = ManualClock(0)
-    profile = load_profile(PROFILE)
+    profile = load_drive_profile(cfg)
+    limits = cfg.limits_for(profile)
     start = route.pose_at(0.0)
-    host_bus, unit_bus = virtual_bus_pair(unique_channel("demo"))
+    # The simulator peer with realistic drive imperfections (assembly's peer has none), on the
+    # channel the host bus opens next; stepped explicitly each cycle.
     simulator = JoyUnitSimulator(
-        bus=unit_bus,
+        bus=open_bus(
+            interface="virtual",
+            channel=channel,
+            ignore_config=True,
+            receive_own_messages=False,
+            preserve_timestamps=True,
+        ),
         profile=profile,
         start_ns=0,
         noise=SimNoise.realistic() if settings.odometry_noise else None,
         seed=settings.run_seed + condition_id,
         initial_pose=start,
     )
-    driver = build_driver(bus=host_bus, profile=profile, clock=clock, rate_hz=settings.control_hz)
-    pipeline = LocalizationPipeline(
-        manager=PluginManager(autoload=False, environ={}),
-        specs=localizer_specs(map_paths),
-        context=LocalizerContext(clock, {"camera_mount": mount}),
+    supervisor = build_supervisor(limits, clock)
+    drive = Drive(
+        JoyUnitDriver(
+            bus=open_host_bus(cfg),
+            profile=profile,
+            clock=clock,
+            supervisor=supervisor,
+            smoother=build_smoother(profile, limits),
+            rate_hz=cfg.control.rate_hz,
+        ),
+        supervisor,
+        simulator,
+        profile,
+        limits,
+    )
+    driver = drive.driver
+    pipeline = build_pipeline(cfg, clock, PluginManager(autoload=False, environ={}))
+    line = load_reference_line(cfg)
+    follower = build_follower(cfg, line)
+    navigator = build_navigator(
+        cfg,
+        pipeline=pipeline,
+        selector=build_selector(cfg, pipeline),
+        follower=follower,
+        limits=limits,
     )
     map_names = tuple(map_paths)
-    selector = MapSelector(
-        map_names,
-        SelectorParams(
-            window=settings.window,
-            alpha=settings.alpha,
-            e_th_m=settings.e_th_m,
-            max_age_s=max(0.2, 1.5 / settings.camera_hz),
-        ),
-    )
-    reference = load_map(map_paths[reference_map]).reference_line
-    line = ReferenceLine.from_points(reference, source=f"map {reference_map} keyframes")
-    follower = WaypointFollower(
-        line,
-        FollowerParams(
-            max_speed_mps=settings.speed_mps,
-            lookahead_m=settings.lookahead_m,
-            alpha_s=settings.alpha_s,
-            heading_threshold_rad=settings.heading_threshold_rad,
-            max_yaw_rate_radps=settings.max_yaw_rate_radps,
-            goal_tolerance_m=settings.goal_tolerance_m,
-        ),
-    )
-    navigator = Navigator(
-        pipeline=pipeline,
-        selector=selector,
-        follower=follower,
-        max_pose_age_s=settings.max_pose_age_s,
-    )
     recorder: Recorder = McapRecorder(record_path) if record_path is not None else NullRecorder()
-    result = RunResult(condition_id, map_names, reference_xy=np.asarray(reference[:, :2]))
+    result = RunResult(condition_id, map_names, reference_xy=np.asarray(line.points_m))
     result.start_pose = start
     warmup_s = (settings.window + 1) / settings.camera_hz
     limit_s = warmup_s + settings.timeout_factor * route.length_m / settings.speed_mps + 10.0
@@ -264,8 +317,7 @@ def run_condition(
             progress(expected_cycles, expected_cycles)
     finally:
         recorder.close()
-        driver.close()  # shuts the host bus down
-        unit_bus.shutdown()
+        drive.close()
     return result
 
 
