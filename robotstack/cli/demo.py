@@ -103,5 +103,8 @@ def demo(
         f"total {timing['total_s']:.1f} s; report: {out_dir / 'report.json'}"
     )
     for name, goal in report["goals"].items():
-        mark = "[green]met[/green]" if goal["met"] else "[red]NOT met[/red]"
+        if goal["met"] is None:
+            mark = "[dim]info[/dim]"
+        else:
+            mark = "[green]met[/green]" if goal["met"] else "[red]NOT met[/red]"
         console.print(f"  goal {name}: {mark} {goal['values']}")

@@ -90,6 +90,9 @@ def condition_summary(result: RunResult) -> dict[str, Any]:
         entry["failure_ratio"] = float(1.0 - ok.mean()) if n else 1.0
         changed_stats = error_stats(np.where(changed, errors[name], np.nan))
         entry["changed_region_max_m"] = None if changed_stats is None else changed_stats.max_m
+        entry["changed_region_failure_ratio"] = (
+            float(1.0 - ok[changed].mean()) if changed.any() else None
+        )
         entry["selected_steps"] = sum(1 for r in result.frames if r.trace.selected == name)
         maps[name] = entry
     selected = _stats_json(error_stats(errors[SELECTED]))
@@ -295,6 +298,17 @@ def goals(report: Mapping[str, Any]) -> dict[str, Any]:
     def ok(values: list[Any], limit: float) -> bool:
         return all(v is not None and v <= limit for v in values)
 
+    lost = {
+        key: max(
+            (
+                m["changed_region_failure_ratio"]
+                for name, m in entry["maps"].items()
+                if name != f"map{key}" and m["changed_region_failure_ratio"] is not None
+            ),
+            default=None,
+        )
+        for key, entry in conditions.items()
+    }
     return {
         "selected_max_le_0.25_m": {"values": sel_max, "met": ok(sel_max, 0.25)},
         "selected_mean_le_0.04_m": {"values": sel_mean, "met": ok(sel_mean, 0.04)},
@@ -302,6 +316,8 @@ def goals(report: Mapping[str, Any]) -> dict[str, Any]:
             "values": hard,
             "met": all(v is not None and v > 1.0 for v in hard.values()),
         },
+        # not a goal of the issue: how often the worst mismatched map had no pose (LOST) there
+        "info_mismatched_map_lost_ratio_in_changed_region": {"values": lost, "met": None},
         "completed_all": {
             "values": [e["completed"] for e in conditions.values()],
             "met": all(e["completed"] for e in conditions.values()),
