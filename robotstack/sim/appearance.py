@@ -4,11 +4,12 @@ Illumination (relative, 1.0 ~ a well-lit office) at a surface point is the sum o
 
 - ``ambient`` (inter-reflected light, everywhere),
 - each lit lamp: ``intensity * group_level * (0.35 + 0.65 * lambert) / (1 + (d / radius)^2)``,
+  times ``SHADOW_LEVEL`` where furniture (a box) stands between the lamp and the point,
 - diffuse daylight from the nearest window aperture:
   ``daylight * exp(-d / daylight_decay_m) * (0.4 + 0.6 * facing)``,
 - direct sun: ``sun * lambert_sun`` where the ray towards the sun passes through an aperture
-  (through the gaps between the blind slats for ``sun_pattern = "slats"``); sunlight is not
-  shadowed by furniture.
+  (through the gaps between the blind slats for ``sun_pattern = "slats"``) and no furniture
+  stands in its way.
 
 Aperture surfaces (the windows) get ``0.7 *`` that plus a glow of ``0.9 * daylight`` (the bright
 sky, or backlit slats).
@@ -26,12 +27,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robotstack.sim.conditions import Condition
-from robotstack.sim.world import Surface, World
+from robotstack.sim.world import Box, Surface, World
 
 #: Sample density (per metre) of the smooth illumination terms and of the sun patches.
 SMOOTH_SAMPLES_PER_M = 8.0
 SUN_SAMPLES_PER_M = 60.0
 MIN_LEVEL_PX = 16
+#: Share of a lamp's light that still reaches a point in the shadow of a box (bounce light).
+SHADOW_LEVEL = 0.1
+#: Length (m) of the ray towards the sun tested for furniture in the way, and the sample
+#: density (per metre) of the furniture's sun shadows.
+SUN_RAY_M = 40.0
+SHADOW_SAMPLES_PER_M = 12.0
 MAX_LEVELS = 7
 
 
@@ -72,6 +79,38 @@ def _closest_on(aperture: Surface, points: NDArray[np.float64]) -> NDArray[np.fl
     return aperture.origin + a[:, None] * aperture.u + b[:, None] * aperture.v
 
 
+def blocked_by_boxes(
+    boxes: tuple[Box, ...], points: NDArray[np.float64], ends: NDArray[np.float64]
+) -> NDArray[np.bool_]:
+    """For each segment ``points[i] -> ends[i]`` (or to one shared end (3,)), whether a box
+    stands in the way (slab test against the boxes at once; a point on a box's own face is not
+    blocked by that face)."""
+    if not boxes or len(points) == 0:
+        return np.zeros(len(points), dtype=bool)
+    lo = np.array([b.lo for b in boxes])[:, None, :]  # (B, 1, 3)
+    hi = np.array([b.hi for b in boxes])[:, None, :]
+    direction = (np.broadcast_to(ends, points.shape) - points)[None]  # (1, N, 3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inverse = 1.0 / direction
+        t0 = (lo - points[None]) * inverse
+        t1 = (hi - points[None]) * inverse
+    near = np.nan_to_num(np.minimum(t0, t1), nan=-np.inf)
+    far = np.nan_to_num(np.maximum(t0, t1), nan=np.inf)
+    enter = near.max(axis=2)
+    leave = far.min(axis=2)
+    blocked = (leave - enter > 1e-3) & (leave > 1e-3) & (enter < 1.0 - 1e-3)
+    return np.asarray(blocked.any(axis=0))
+
+
+def _boxes_near(
+    world: World, points: NDArray[np.float64], end: NDArray[np.float64]
+) -> tuple[Box, ...]:
+    """The boxes that can block a segment from ``points`` to ``end`` (bounding-box overlap)."""
+    lo = np.minimum(points.min(axis=0), end)
+    hi = np.maximum(points.max(axis=0), end)
+    return tuple(b for b in world.boxes if (b.lo <= hi).all() and (b.hi >= lo).all())
+
+
 def smooth_illumination(
     world: World, condition: Condition, surface: Surface, points: NDArray[np.float64]
 ) -> NDArray[np.float64]:
@@ -85,7 +124,9 @@ def smooth_illumination(
         d = lamp.position - points
         dist = np.maximum(np.linalg.norm(d, axis=1), 1e-6)
         lambert = np.clip((d @ normal) / dist, 0.0, 1.0)
-        light += level * (0.35 + 0.65 * lambert) / (1.0 + (dist / lamp.radius_m) ** 2)
+        shadow = blocked_by_boxes(_boxes_near(world, points, lamp.position), points, lamp.position)
+        visible = np.where(shadow, SHADOW_LEVEL, 1.0)
+        light += visible * level * (0.35 + 0.65 * lambert) / (1.0 + (dist / lamp.radius_m) ** 2)
     apertures = [s for s in world.surfaces if s.aperture]
     if condition.daylight > 0 and apertures:
         best = np.zeros(len(points))
@@ -103,10 +144,15 @@ def smooth_illumination(
 
 
 def sun_illumination(
-    world: World, condition: Condition, surface: Surface, points: NDArray[np.float64]
+    world: World,
+    condition: Condition,
+    surface: Surface,
+    points: NDArray[np.float64],
+    *,
+    shadows: bool = True,
 ) -> NDArray[np.float64] | None:
     """Direct sun (relative illumination) at ``points``, or ``None`` where none falls on the
-    surface at all."""
+    surface at all; ``shadows=False`` leaves out the furniture in the way."""
     if condition.sun <= 0 or condition.sun_pattern == "none" or surface.aperture:
         return None
     sun = world.lighting.sun_direction
@@ -130,14 +176,21 @@ def sun_illumination(
         lit |= inside
     if not lit.any():
         return None
+    if shadows:
+        candidates = np.nonzero(lit)[0]
+        towards_sun = points[candidates] + SUN_RAY_M * sun
+        lit[candidates[blocked_by_boxes(world.boxes, points[candidates], towards_sun)]] = False
+        if not lit.any():
+            return None
     return condition.sun * lambert * lit.astype(np.float64)
 
 
 def _sun_image(
     world: World, condition: Condition, surface: Surface, shape: tuple[int, ...]
 ) -> NDArray[np.float32] | None:
-    """Sun on the surface at texture size: found on a coarse grid (without slats), then sampled
-    finely only over the lit part."""
+    """Sun on the surface at texture size: found on a coarse grid (without slats), then the
+    window pattern sampled finely over the lit part, times the furniture's shadows sampled at
+    ``SHADOW_SAMPLES_PER_M`` (soft-edged, as under a real sun)."""
     coarse_rate = 4.0
     open_sky = Condition(
         condition.id, condition.name, "", "", sun=condition.sun, sun_pattern="open"
@@ -157,15 +210,20 @@ def _sun_image(
     )
     rate = min(SUN_SAMPLES_PER_M, surface.px_per_m)
     points, nh, nw = _grid(surface, rate, window)
-    fine = sun_illumination(world, condition, surface, points)
+    fine = sun_illumination(world, condition, surface, points, shadows=False)
     if fine is None:
         return None
     image = np.zeros(shape, np.float32)
     sx, sy = shape[1] / surface.width_m, shape[0] / surface.height_m
     x0, y0 = round(window[0] * sx), round(window[1] * sy)
     x1, y1 = round(window[2] * sx), round(window[3] * sy)
+    size = (x1 - x0, y1 - y0)
     patch = fine.reshape(nh, nw).astype(np.float32)
-    image[y0:y1, x0:x1] = cv2.resize(patch, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR)
+    image[y0:y1, x0:x1] = cv2.resize(patch, size, interpolation=cv2.INTER_LINEAR)
+    points, nh, nw = _grid(surface, SHADOW_SAMPLES_PER_M, window)
+    ends = points + SUN_RAY_M * world.lighting.sun_direction
+    free = (~blocked_by_boxes(world.boxes, points, ends)).astype(np.float32).reshape(nh, nw)
+    image[y0:y1, x0:x1] *= cv2.resize(free, size, interpolation=cv2.INTER_LINEAR)
     return image
 
 

@@ -86,6 +86,16 @@ class Lamp:
 
 
 @dataclass(frozen=True)
+class Box:
+    """A piece of furniture as a solid: ``lo`` and ``hi`` (m) are opposite corners of an
+    axis-aligned box standing on the floor. Boxes cast the lamps' shadows."""
+
+    name: str
+    lo: Vec3
+    hi: Vec3
+
+
+@dataclass(frozen=True)
 class Lighting:
     """World-wide lighting parameters: ``ambient`` (relative illumination everywhere), the
     direction towards the sun (azimuth from +x counter-clockwise, elevation, degrees),
@@ -120,6 +130,7 @@ class World:
     floor_tile_m: float
     surfaces: tuple[Surface, ...]
     lamps: tuple[Lamp, ...]
+    boxes: tuple[Box, ...]
     lighting: Lighting
     routes: dict[str, Route]
     conditions: tuple[Condition, ...]
@@ -304,6 +315,7 @@ def parse_world(data: dict[str, object], *, source: str) -> World:
                 aperture=wall.get_bool("aperture", False),
             )
         )
+    boxes: list[Box] = []
     for box in root.tables("box"):
         box.check_known({"name", "min", "max", "height_m", "texture", "top_texture"})
         name = box.get_str("name")
@@ -312,6 +324,7 @@ def parse_world(data: dict[str, object], *, source: str) -> World:
             raise box.error("max", "must be greater than min in x and y")
         top = box.get_float("height_m", positive=True)
         texture = box.get_str("texture")
+        boxes.append(Box(name, np.array([lo[0], lo[1], 0.0]), np.array([hi[0], hi[1], top])))
         corners = [(lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]), (lo[0], hi[1])]
         for k in range(4):
             a, b = corners[k], corners[(k + 1) % 4]
@@ -416,6 +429,7 @@ def parse_world(data: dict[str, object], *, source: str) -> World:
         floor_tile_m=tex.get_float("floor_tile_m", 4.0, min=0.25, max=50.0),
         surfaces=tuple(surfaces),
         lamps=tuple(lamps),
+        boxes=tuple(boxes),
         lighting=lighting,
         routes=routes,
         conditions=conditions,

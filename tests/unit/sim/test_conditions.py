@@ -162,3 +162,22 @@ def test_mismatched_maps_lose_the_window_side_but_not_the_far_side(
             if i != j:
                 assert far[i, j] > 0.6 * far[j, j], (i, j, far)
                 assert window[i, j] < 0.35 * window[j, j], (i, j, window)
+
+
+def test_furniture_casts_shadows(office: World) -> None:
+    from robotstack.sim.appearance import blocked_by_boxes, smooth_illumination
+
+    island = next(b for b in office.boxes if b.name == "island_west")
+    behind = np.array([[7.0, 9.0, 0.0], [7.0, 3.0, 0.0]])  # window side, far side of the island
+    lamp = np.array([7.0, 2.0, 2.9])  # a far-side ceiling lamp
+    assert blocked_by_boxes((island,), behind, lamp).tolist() == [True, False]
+    # A point on the island's own face is not shadowed by it.
+    face = np.array([[7.0, 4.5, 1.0]])
+    assert not blocked_by_boxes((island,), face, lamp).any()
+    # Far-side floor: the same light whether the window side is in sun or at night.
+    floor = office.surfaces[0]
+    points = np.array([[x, 2.5, 0.0] for x in np.linspace(3, 21, 10)])
+    day = smooth_illumination(office, office.condition(1), floor, points)
+    night = smooth_illumination(office, office.condition(3), floor, points)
+    change = np.abs(day - night) / day
+    assert change.max() < 0.15 and change.mean() < 0.06, change
