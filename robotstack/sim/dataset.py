@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from robotstack.clock import Clock
 from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
 from robotstack.errors import InputError
-from robotstack.tum import Trajectory, read_tum
+from robotstack.tum import Trajectory, read_tum, write_tum
 
 if TYPE_CHECKING:
     from robotstack.runtime.sources import SourceSpec
@@ -108,8 +108,6 @@ class DatasetWriter:
     ) -> Path:
         """Write ``frames.csv``, the TUM files (name -> trajectory, e.g. ``groundtruth``) and
         ``metadata.json``; returns the metadata path."""
-        from robotstack.tum import write_tum
-
         with (self.path / FRAMES).open("w", newline="", encoding="utf-8") as handle:
             writer = csv.writer(handle)
             writer.writerow(FRAME_COLUMNS)
