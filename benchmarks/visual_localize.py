@@ -47,8 +47,9 @@ def resized_frames(mode: str) -> list[StereoFrame]:
     )
     frames = []
     while (frame := source.read()) is not None:
-        left = cv2.resize(frame.left, (width, height), interpolation=cv2.INTER_AREA)
-        right = cv2.resize(frame.right, (width, height), interpolation=cv2.INTER_AREA)
+        size = (width, height)
+        left = np.asarray(cv2.resize(frame.left, size, interpolation=cv2.INTER_AREA), np.uint8)
+        right = np.asarray(cv2.resize(frame.right, size, interpolation=cv2.INTER_AREA), np.uint8)
         frames.append(StereoFrame(frame.stamp_ns, left, right, calib, frame.sequence))
     return frames
 
@@ -115,7 +116,7 @@ def main() -> None:
         cpu_ms = (time.thread_time_ns() - cpu_start) / args.frames / 1e6
 
         def stage(name: str, parts: list[dict[str, int]]) -> float:
-            return sum(p.get(name, 0) for p in parts) / args.frames / 1e6
+            return float(sum(p.get(name, 0) for p in parts)) / args.frames / 1e6
 
         locs = [loc.stage_ns for loc in localizers]
         print(
