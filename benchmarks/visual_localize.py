@@ -116,7 +116,7 @@ def main() -> None:
         cpu_ms = (time.thread_time_ns() - cpu_start) / args.frames / 1e6
 
         def stage(name: str, parts: list[dict[str, int]]) -> float:
-            return float(sum(p.get(name, 0) for p in parts)) / args.frames / 1e6
+            return float(sum(p.get(name, 0) for p in parts)) / float(args.frames) / 1e6
 
         locs = [loc.stage_ns for loc in localizers]
         print(
