@@ -82,7 +82,9 @@ class MapperConfig:
       keyframe has this many new points, up to this depth (baselines).
     - ``motion_radius_px`` / ``local_radius_px``: guided search radius (px at octave 0, scaled by
       ``scale_factor ** octave``) after the motion prediction / after the first pose estimate.
-    - ``min_matches``: matches needed to attempt PnP; ``min_inliers``: inliers to accept a pose.
+    - ``min_matches``: matches needed to attempt PnP; ``min_pnp_inliers``: PnP inliers needed to
+      go on to the local map search (ORB-SLAM2: 10); ``min_inliers``: inliers after the local
+      map search to accept a pose (ORB-SLAM2: 30).
     - ``pnp_reprojection_px`` / ``pnp_iterations``: RANSAC gate (px) and iterations.
     - ``local_map_keyframes``: keyframes whose points form the local map for tracking.
     - ``keyframe_tracked_ratio``: new keyframe below this fraction of the reference keyframe's
@@ -105,6 +107,7 @@ class MapperConfig:
     motion_radius_px: float = 7.0
     local_radius_px: float = 3.0
     min_matches: int = 20
+    min_pnp_inliers: int = 10
     min_inliers: int = 30
     pnp_reprojection_px: float = 3.0
     pnp_iterations: int = 100
@@ -133,6 +136,7 @@ class MapperConfig:
             "motion_radius_px": self.motion_radius_px > 0,
             "local_radius_px": self.local_radius_px > 0,
             "min_matches": self.min_matches >= 6,
+            "min_pnp_inliers": self.min_pnp_inliers >= 6,
             "min_inliers": self.min_inliers >= 6,
             "pnp_reprojection_px": self.pnp_reprojection_px > 0,
             "pnp_iterations": self.pnp_iterations >= 10,
@@ -320,7 +324,7 @@ class Mapper:
                 features.stamp_ns, features.sequence, self._T_map_cam0, 0, "init", False
             )
         kf = self._new_keyframe(features, self._T_map_cam0)
-        self._create_points(kf)
+        self._create_points(kf, every_stereo_match=True)
         self._last_T = self._T_map_cam0
         self._last_odom = T_odom_base
         self._last_points = kf.point_ids[kf.point_ids >= 0]
@@ -478,14 +482,14 @@ class Mapper:
             confidence=0.99,
             flags=cv2.SOLVEPNP_ITERATIVE,
         )
-        if not ok or inliers is None or len(inliers) < self.config.min_matches:
+        if not ok or inliers is None or len(inliers) < self.config.min_pnp_inliers:
             return None
         T = np.eye(4)
         T[:3, :3] = rotvec_to_matrix(np.asarray(rvec_out, dtype=np.float64).reshape(3))
         T[:3, 3] = np.asarray(tvec_out, dtype=np.float64).reshape(3)
         rows = np.asarray(inliers).reshape(-1)
         T, good = self._optimize(features, kp[rows], pt[rows], T)
-        if np.count_nonzero(good) < self.config.min_matches:
+        if np.count_nonzero(good) < self.config.min_pnp_inliers:
             return None
         return invert_pose(T)
 
@@ -595,12 +599,13 @@ class Mapper:
         self._last_points = kf.point_ids[kf.point_ids >= 0]
         return culled
 
-    def _create_points(self, kf: _Keyframe) -> None:
+    def _create_points(self, kf: _Keyframe, *, every_stereo_match: bool = False) -> None:
         """New map points from the keyframe's stereo keypoints that have no point yet: all
         those with front-end depth, and the far stereo matches (no front-end depth; depth from
         their disparity, up to ``max_point_depth_baselines``) until there are
         ``min_new_points`` (ORB-SLAM2 adds far points until it has 100; outdoors, with few
-        close points, far ones are what keeps rotation observable)."""
+        close points, far ones are what keeps rotation observable). The first keyframe takes
+        every stereo match (``every_stereo_match``), as ORB-SLAM2's stereo initialisation."""
         f = kf.features
         calib = self.calibration
         free = kf.point_ids < 0
@@ -614,7 +619,8 @@ class Mapper:
             & (far_depth <= self.config.max_point_depth_baselines * calib.baseline_m)
         )
         far = np.flatnonzero(far_ok)
-        far = far[np.argsort(far_depth[far])][: max(self.config.min_new_points - len(close), 0)]
+        if not every_stereo_match:
+            far = far[np.argsort(far_depth[far])][: max(self.config.min_new_points - len(close), 0)]
         cand = np.concatenate([close, far])
         if len(cand) == 0:
             return
