@@ -8,7 +8,10 @@ simulator peer on a virtual bus, wheel odometry, selector, follower, smoother, s
 real monotonic clock. Four maps are built from the KITTI frames in
 ``../shared/data/kitti-stereo-seq2`` (frames 0::2, 1::2, 0::3, 1::3 at their ground-truth poses,
 cached under ``--cache``); the camera replays the 51 frames round and round, each stamped when it
-is read, as fast as localization takes them (full rate). Modes:
+is read, as fast as localization takes them (full rate). The route lies far from the replayed
+drive, so the follower reports ``off_route`` each cycle and the run lasts the whole duration
+(on the maps' own keyframe line the replayed drive reaches the goal within two laps and the run
+ends). Modes:
 
 - ``idle``: no frames (the machine's own scheduling noise under the same runtime);
 - ``thread``: front end + four localizers in the camera thread (shared GIL);
@@ -107,12 +110,15 @@ class LoopSource:
 
 
 def write_config(cache: Path) -> Path:
-    """A robot file: simulator peer on a virtual bus, wheel odometry, the four maps."""
+    """A robot file: simulator peer on a virtual bus, wheel odometry, the four maps, a route
+    away from the drive."""
     maps = "".join(
         f'[[localizer]]\nplugin = "visual-sparse-map"\nname = "{name}"\nframe = "map"\n'
         f'map = "{name}.map"\n\n'
         for name in SUBSETS
     )
+    route = cache / "bench-route.csv"
+    route.write_text("x,y\n1000,1000\n1100,1000\n")
     path = cache / "bench-robot.toml"
     path.write_text(
         f"""[robot]
@@ -130,7 +136,7 @@ name = "wheel-odometry"
 {maps}[selector]
 window = 5
 [route]
-map = "map1"
+file = "bench-route.csv"
 [control]
 rate_hz = 50.0
 max_pose_age_s = 1.0
@@ -164,6 +170,7 @@ def run_mode(
         "lateness_ms": lateness_stats(np.array(runtime.lateness_ns, dtype=np.float64)),
         "period_jitter_ms": lateness_stats(jitter_ns),
         "cycles": summary.cycles,
+        "ended": summary.reason,
         "frames_per_s": summary.frames / seconds,
         "faults": summary.faults,
         "load_before": [round(x, 2) for x in load_before],

@@ -164,5 +164,5 @@ def navigate(
             on_status=lambda status: live.update(status_text(status), refresh=True),
         )
     console.print(summary_table(summary))
-    if summary.faults or summary.camera.startswith("camera failed"):
+    if summary.failed:
         raise click.exceptions.Exit(1)

@@ -44,11 +44,8 @@ from robotstack.runtime import assembly
 from robotstack.runtime.assembly import Drive
 from robotstack.runtime.navigator import LocalizationStep, NavCommand, Navigator, NavState
 from robotstack.runtime.recorder import Recorder
-from robotstack.runtime.robot_config import RobotConfig
+from robotstack.runtime.robot_config import FILE_SOURCE_SCHEMES, RobotConfig
 
-#: A frame whose stamp differs from the stack clock by more than this (ns) at the start comes
-#: from another clock domain (a recording): its stamps are shifted onto the stack clock.
-FOREIGN_STAMP_NS = NS_PER_S
 #: How long (ns) the shutdown ramp may take before the loop is stopped regardless.
 SHUTDOWN_WAIT_NS = 3 * NS_PER_S
 #: Window (ns) over which the localization rate is measured.
@@ -94,19 +91,20 @@ class InProcessLocalizer:
 
 
 class FramePacer:
-    """Puts frame stamps on the stack clock. A first frame within :data:`FOREIGN_STAMP_NS` of
-    the clock is taken as already on it (live cameras map at their boundary); otherwise the
-    source is a recording and every stamp is shifted by the first frame's offset, so it replays
-    at its recorded rate (:meth:`place` returns a stamp ahead of now; the caller waits)."""
+    """Puts frame stamps on the stack clock. A live source (``replay=False``) stamps on the stack
+    clock already (its driver maps at the boundary): stamps are kept. A recording
+    (``replay=True``: ``video``, ``kitti``, ``dataset``) has its own time base: every stamp is
+    shifted by the first frame's offset to the clock, so it replays at its recorded rate
+    (:meth:`place` then returns stamps ahead of now; the caller waits for them)."""
 
-    def __init__(self) -> None:
-        self.offset_ns: int | None = None
+    def __init__(self, *, replay: bool) -> None:
+        self.replay = replay
+        self.offset_ns: int | None = None if replay else 0
 
     def place(self, stamp_ns: int, now_ns: int) -> int:
         """The stack-clock stamp (ns) of a frame stamped ``stamp_ns`` by its source."""
         if self.offset_ns is None:
-            foreign = abs(now_ns - stamp_ns) > FOREIGN_STAMP_NS
-            self.offset_ns = now_ns - stamp_ns if foreign else 0
+            self.offset_ns = now_ns - stamp_ns
         return stamp_ns + self.offset_ns
 
 
@@ -138,8 +136,9 @@ class StatusSnapshot:
 
 @dataclass
 class RunSummary:
-    """How a run went: why it ended, counts, faults, and the control loop's lateness
-    (wake-up time minus deadline, ms) percentiles."""
+    """How a run went: why it ended, counts, faults (latched trips, a failed control loop), the
+    camera's state, ``failed`` (a fault, or the camera or localization failed), and the control
+    loop's lateness (wake-up time minus deadline, ms) percentiles."""
 
     reason: str
     cycles: int
@@ -149,6 +148,7 @@ class RunSummary:
     states: dict[str, int]
     faults: list[str]
     camera: str
+    failed: bool = False
     lateness_ms: dict[str, float] = field(default_factory=dict)
 
 
@@ -180,6 +180,7 @@ class NavigationRuntime:
     Keyword-only: ``navigator``, ``drive`` (driver and optional simulator peer), ``source``
     (stereo frames), ``clock`` (stack clock), ``period_ns`` (control period), ``recorder``
     (MCAP / live view, optional), ``localizer`` (default: in this process),
+    ``replay`` (the source is a recording: see :class:`FramePacer`),
     ``realtime_priority`` (SCHED_FIFO 1-99 for the control thread, optional; then the camera
     thread runs one below it, the thread in :meth:`run` two below, a localization worker built
     by :func:`build_runtime` three below: no thread that holds the GIL is preempted by the
@@ -197,6 +198,7 @@ class NavigationRuntime:
         recorder: Recorder | None = None,
         localizer: FrameLocalizer | None = None,
         realtime_priority: int | None = None,
+        replay: bool = False,
     ) -> None:
         if realtime_priority is not None and not 1 <= realtime_priority <= 99:
             raise ConfigError(
@@ -210,7 +212,10 @@ class NavigationRuntime:
         self.recorder = recorder
         self.localizer: FrameLocalizer = localizer or InProcessLocalizer(navigator)
         self.realtime_priority = realtime_priority
-        self.pacer = FramePacer()
+        self.pacer = FramePacer(replay=replay)
+        self.frames_skipped = 0
+        self.late_max_ns = 0
+        self.control_error: str | None = None
         self.camera_state = CameraState.STARTING
         self.camera_error: str | None = None
         self.stop_reason: str | None = None
@@ -323,7 +328,16 @@ class NavigationRuntime:
             self.camera_state = CameraState.FAILED
             return None
         with self._lock:
-            step = self.navigator.on_estimates(stamp_ns, estimates)
+            last = self.navigator.last_step
+            if last is not None and stamp_ns <= last.stamp_ns:
+                self.frames_skipped += 1  # a repeated stamp: the selector needs increasing ones
+                return None
+            try:
+                step = self.navigator.on_estimates(stamp_ns, estimates)
+            except Exception as exc:  # isolation: a failing selection step stops the chair
+                self.camera_error = f"localization step failed: {type(exc).__name__}: {exc}"
+                self.camera_state = CameraState.FAILED
+                return None
         done_ns = self.clock.now_ns()
         self._frame_stamps.append(done_ns)
         while self._frame_stamps and self._frame_stamps[0] < done_ns - RATE_WINDOW_NS:
@@ -368,7 +382,6 @@ class NavigationRuntime:
         recent = [s for s in list(self._frame_stamps) if s >= now_ns - RATE_WINDOW_NS]
         rate_hz = len(recent) / (RATE_WINDOW_NS / NS_PER_S)
         follower = self.navigator.follower
-        late = max(self.lateness_ns, default=0)
         return StatusSnapshot(
             stamp_ns=now_ns,
             state=self._state_text(command) if command is not None else "starting",
@@ -384,7 +397,7 @@ class NavigationRuntime:
             fault=self.drive.driver.fault,
             camera=self.camera_error or self.camera_state.value,
             cycles=self.cycles,
-            late_max_ms=late / 1e6,
+            late_max_ms=self.late_max_ns / 1e6,
             progress_m=follower.progress_m,
             remaining_m=follower.line.length_m - follower.progress_m,
         )
@@ -418,6 +431,9 @@ class NavigationRuntime:
             self._started.set()
         try:
             self._control_loop()
+        except Exception as exc:  # the loop is gone: say why; close() disables the drive
+            self.control_error = f"control loop failed: {type(exc).__name__}: {exc}"
+            self.request_stop(self.control_error)
         finally:
             self._finished.set()
 
@@ -431,7 +447,9 @@ class NavigationRuntime:
             if wait_ns > 0 and self._halt.wait(wait_ns / NS_PER_S):
                 break
             now = clock.now_ns()
-            self.lateness_ns.append(max(0, now - next_ns))
+            late = max(0, now - next_ns)
+            self.lateness_ns.append(late)
+            self.late_max_ns = max(self.late_max_ns, late)
             if now - next_ns > period:
                 next_ns = now  # overran by more than a cycle: do not burst to catch up
             self.control_step(now)
@@ -531,8 +549,12 @@ class NavigationRuntime:
             selections=stats.selections,
             zero_commands=stats.zero_commands,
             states=dict(stats.states),
-            faults=[trip.reason for trip in self.drive.supervisor.trips],
+            faults=[trip.reason for trip in self.drive.supervisor.trips]
+            + ([self.control_error] if self.control_error else []),
             camera=self.camera_error or self.camera_state.value,
+            failed=bool(self.drive.supervisor.trips)
+            or self.control_error is not None
+            or self.camera_state is CameraState.FAILED,
             lateness_ms=lateness_stats(np.array(self.lateness_ns, dtype=np.float64)),
         )
 
@@ -585,6 +607,7 @@ def build_runtime(
             recorder=recorder,
             localizer=localizer,
             realtime_priority=realtime_priority,
+            replay=source is None and cfg.camera.spec.scheme in FILE_SOURCE_SCHEMES,
         )
     except BaseException:
         for close in reversed(opened):

@@ -22,7 +22,7 @@ from robotstack.drivers.joyunit.bus import open_bus
 from robotstack.drivers.joyunit.codec import ProfileCodec
 from robotstack.estimate import PoseEstimate
 from robotstack.geometry import Pose2D
-from robotstack.runtime.navigation import FOREIGN_STAMP_NS, FramePacer
+from robotstack.runtime.navigation import FramePacer
 from robotstack.selection.trace import SelectionStatus
 
 SPEED_M_S = 0.5
@@ -91,7 +91,7 @@ def test_wall_clock_step_leaves_odometry_and_selection_alone(tmp_path: Path, jum
 
 
 def test_frames_of_a_recording_are_shifted_onto_the_stack_clock() -> None:
-    pacer = FramePacer()
+    pacer = FramePacer(replay=True)
     now = 100 * NS_PER_S
     # a recording stamped from 0: shifted by its first offset, so frame k lies k·66 ms ahead
     assert pacer.place(0, now) == now
@@ -99,10 +99,9 @@ def test_frames_of_a_recording_are_shifted_onto_the_stack_clock() -> None:
     assert pacer.offset_ns == now
 
 
-def test_frames_on_the_stack_clock_are_taken_as_stamped() -> None:
-    pacer = FramePacer()
+def test_frames_of_a_live_source_are_taken_as_stamped() -> None:
+    pacer = FramePacer(replay=False)
     now = 100 * NS_PER_S
-    live = now - 30_000_000  # exposure 30 ms ago, mapped by the capture driver
-    assert pacer.place(live, now) == live
-    assert pacer.place(live + FOREIGN_STAMP_NS * 5, now) == live + FOREIGN_STAMP_NS * 5
-    assert pacer.offset_ns == 0
+    stale = now - 3 * NS_PER_S  # a first frame that waited 3 s in the driver's buffers
+    assert pacer.place(stale, now) == stale
+    assert pacer.place(now - 30_000_000, now) == now - 30_000_000

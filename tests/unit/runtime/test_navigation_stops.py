@@ -168,3 +168,44 @@ def test_stop_request_ramps_down_disables_and_closes(following, clock) -> None: 
     summary = runtime.close()
     assert summary.reason == "signal SIGTERM"
     assert runtime.source.closed
+
+
+def test_a_repeated_frame_stamp_is_skipped(following, clock) -> None:  # type: ignore[no-untyped-def]
+    runtime, _ = following
+    clock.advance(PERIOD_NS)
+    runtime.control_step(clock.now_ns())
+    assert runtime.camera_step() is not None
+    assert runtime.camera_step() is None  # same clock, same stamp: the selector needs a new one
+    assert runtime.frames_skipped == 1 and runtime.camera_state is CameraState.RUNNING
+
+
+def test_a_failing_selection_step_stops_the_chair(following, clock, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    runtime, _ = following
+
+    def broken(*args: object) -> None:
+        raise ValueError("selector bug")
+
+    monkeypatch.setattr(runtime.navigator.selector, "step", broken)
+    clock.advance(PERIOD_NS)
+    runtime.control_step(clock.now_ns())
+    assert runtime.camera_step() is None
+    clock.advance(PERIOD_NS)
+    command = runtime.control_step(clock.now_ns())
+    assert command.v_mps == 0.0 and "selector bug" in command.reason
+    assert runtime.summary().failed
+
+
+def test_a_failing_control_loop_stops_and_disables(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    from robotstack.clock import MonotonicClock
+
+    runtime, _ = build(load(tmp_path), MonotonicClock())
+
+    def broken(now_ns: int) -> None:
+        raise RuntimeError("follower bug")
+
+    monkeypatch.setattr(runtime.navigator, "command", broken)
+    runtime.start()
+    assert runtime.wait(10.0)
+    summary = runtime.close()
+    assert summary.failed and "control loop failed: RuntimeError: follower bug" in summary.faults
+    assert runtime.drive.driver.disabled
