@@ -49,6 +49,13 @@ def default_cache_dir() -> Path:
     help="Running conditions to drive (maps 1-4 are always built under conditions 1-4).",
 )
 @click.option("--resolution", default="VGA", show_default=True, help="VGA or HD720.")
+@click.option(
+    "--mapper",
+    type=click.Choice(["posed", "slam"]),
+    default="posed",
+    show_default=True,
+    help="posed: maps at the simulator's true poses; slam: the stereo mapper + alignment.",
+)
 @click.option("--camera-hz", type=float, default=None, help="Localization steps per second.")
 @click.option("--window", type=int, default=None, help="Selector window w (steps).")
 def demo(
@@ -61,6 +68,7 @@ def demo(
     route: str | None,
     conditions: str,
     resolution: str,
+    mapper: str,
     camera_hz: float | None,
     window: int | None,
 ) -> None:
@@ -80,7 +88,11 @@ def demo(
             f"not a list of condition ids: {conditions!r}", field="--conditions"
         ) from None
     settings = quick_settings() if quick else full()
-    changes: dict[str, object] = {"drives": ids, "resolution": resolution.upper()}
+    changes: dict[str, object] = {
+        "drives": ids,
+        "resolution": resolution.upper(),
+        "mapper": mapper,
+    }
     if route is not None:
         changes["route_name"] = route
     if camera_hz is not None:

@@ -1,12 +1,17 @@
 """Maps 1-4 of the demo: built under conditions 1-4 from a map-construction drive, or reused.
 
 A map-construction drive renders one stereo frame every ``map_spacing_m`` along the route under
-the map's condition (its own sensor-noise seed), runs the ORB front end on each, and builds the
-visual sparse map with :func:`map_from_posed_frames` at the simulator's true camera poses (a
-surveyed drive: the simulator knows them exactly). Every map's frame is therefore the world
-frame, and map 1's frame = the world frame of the route start: aligning maps 2-4 to map 1 is the
-identity, which :func:`build_or_load` checks by comparing keyframe lines, and records in the
-map (``aligned_to = "1"``).
+the map's condition (its own sensor-noise seed) and runs the ORB front end on each. Two builders
+(``DemoSettings.mapper``):
+
+- ``"slam"``: the stereo mapper (:func:`robotstack.localizers.visual.mapping.build_map`,
+  ORB-SLAM2-style tracking, keyframes, local BA), started at the route's known start pose, so
+  map 1's frame is the world frame of the route start; maps 2-4 are then registered to map 1 by
+  :func:`~robotstack.localizers.visual.align.align_map` (planar model: one floor) and moved into
+  its frame. Errors are computed in the world frame = map 1's frame.
+- ``"posed"`` (default): :func:`map_from_posed_frames` at the simulator's true camera poses (a
+  surveyed drive), one keyframe per frame; every map is in the world frame by construction, and
+  the alignment to map 1 is the identity (checked: the keyframe lines coincide).
 
 Cache: a map is stored under a key that hashes everything it depends on (world file, condition,
 route points, spacing, resolution, mount, seed, front-end settings and the map file format
@@ -18,15 +23,18 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from robotstack.localizers.visual.align import AlignmentConfig, align_map, apply_alignment
 from robotstack.localizers.visual.frontend import FrontEnd, FrontEndConfig
 from robotstack.localizers.visual.mapfile import FORMAT_VERSION, load_map, save_map
-from robotstack.localizers.visual.model import VisualMap
+from robotstack.localizers.visual.mapping import build_map as slam_build_map
+from robotstack.localizers.visual.model import StereoFeatures, VisualMap
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
 from robotstack.runtime.demo.settings import DemoSettings
 from robotstack.sim.camera import camera_mount
@@ -68,7 +76,7 @@ def cache_key(settings: DemoSettings, condition_id: int) -> str:
         "seed": settings.map_seed,
         "frontend": dataclasses.asdict(FrontEndConfig()),
         "map_format": FORMAT_VERSION,
-        "builder": "posed-v1",
+        "builder": settings.mapper + "-v1",
     }
     text = json.dumps(data, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
@@ -84,7 +92,8 @@ def map_path(cache_dir: Path, settings: DemoSettings, condition_id: int) -> Path
 def build_map(
     settings: DemoSettings, condition_id: int, *, progress: Progress | None = None
 ) -> VisualMap:
-    """Drive the route under ``condition_id`` and build its map (see the module docstring)."""
+    """Drive the route under ``condition_id`` and build its map (see the module docstring);
+    a ``slam`` map is not yet aligned (see :func:`align_to_reference`)."""
     world = load_world(settings.world)
     route = settings.route(world)
     condition = world.condition(condition_id)
@@ -97,20 +106,48 @@ def build_map(
     )
     front_end = FrontEnd(FrontEndConfig())
     stations = map_stations_m(route.length_m, settings.map_spacing_m, route.closed)
-    features, poses = [], []
     period_ns = round(settings.map_spacing_m / settings.speed_mps * 1e9)
-    for index, s_m in enumerate(stations):
-        pose = route.pose_at(float(s_m))
-        frame = renderer.render(pose, condition, stamp_ns=index * period_ns, sequence=index)
-        features.append(front_end.extract(frame))
-        poses.append(renderer.camera_pose(pose))
-        if progress is not None:
-            progress(index + 1, len(stations))
+    poses: list[NDArray[np.float64]] = []
+
+    def drive() -> Iterator[StereoFeatures]:
+        for index, s_m in enumerate(stations):
+            pose = route.pose_at(float(s_m))
+            frame = renderer.render(pose, condition, stamp_ns=index * period_ns, sequence=index)
+            poses.append(renderer.camera_pose(pose))
+            yield front_end.extract(frame)
+            if progress is not None:
+                progress(index + 1, len(stations))
+
+    if settings.mapper == "slam":
+        return slam_build_map(
+            drive(),
+            calibration=renderer.calibration,
+            T_base_cam=mount,
+            condition=str(condition_id),
+            start_pose=route.pose_at(0.0),
+        )
+    features = list(drive())
     visual_map = map_from_posed_frames(
         features, poses, T_base_cam=mount, condition=str(condition_id)
     )
     visual_map.aligned_to = "1"
     return visual_map
+
+
+def align_to_reference(
+    visual_map: VisualMap, reference: VisualMap, *, source: str
+) -> tuple[VisualMap, dict[str, float | int]]:
+    """``visual_map`` registered to ``reference`` (planar model) and moved into its frame, with
+    the fit's figures; raises :class:`~robotstack.localizers.visual.align.AlignmentError`
+    naming ``source`` when the maps cannot be registered."""
+    fit = align_map(visual_map, reference, config=AlignmentConfig(model="planar"), source=source)
+    aligned = apply_alignment(visual_map, fit.T_align, reference.condition)
+    return aligned, {
+        "alignment_rms_m": fit.rms_m,
+        "alignment_max_m": fit.max_m,
+        "alignment_inliers": int(fit.inliers.sum()),
+        "alignment_keyframes": fit.n_keyframes,
+    }
 
 
 def build_or_load(
@@ -130,6 +167,42 @@ def build_or_load(
     cache_dir.mkdir(parents=True, exist_ok=True)
     save_map(build_map(settings, condition_id, progress=progress), path)
     return path, True
+
+
+def align_maps(
+    settings: DemoSettings, built: dict[str, Path], cache_dir: Path
+) -> dict[str, tuple[Path, dict[str, Any]]]:
+    """Every map in the first map's frame: (file to use, alignment figures) by map name.
+
+    ``posed`` maps already share the world frame (the residual of their keyframe lines to the
+    first map's is reported). ``slam`` maps are registered by :func:`align_to_reference`; an
+    aligned map is cached beside its source (``<stem>.aligned-<reference stem>.map``) with its
+    figures in a ``.json`` sidecar.
+    """
+    names = list(built)
+    reference_path = built[names[0]]
+    reference = load_map(reference_path)
+    out: dict[str, tuple[Path, dict[str, Any]]] = {
+        names[0]: (reference_path, {"aligned_to": names[0], "alignment": "reference"})
+    }
+    for name in names[1:]:
+        path = built[name]
+        if settings.mapper == "posed":
+            residual = alignment_residual_m(reference, load_map(path))
+            out[name] = (
+                path,
+                {"aligned_to": names[0], "alignment": "identity", "residual_m": residual},
+            )
+            continue
+        target = cache_dir / f"{path.stem}.aligned-{reference_path.stem}.map"
+        sidecar = target.with_suffix(".json")
+        if not (target.is_file() and sidecar.is_file()):
+            aligned, figures = align_to_reference(load_map(path), reference, source=str(path))
+            save_map(aligned, target)
+            sidecar.write_text(json.dumps(figures), encoding="utf-8")
+        figures = json.loads(sidecar.read_text(encoding="utf-8"))
+        out[name] = (target, {"aligned_to": names[0], "alignment": "align_map", **figures})
+    return out
 
 
 def alignment_residual_m(reference: VisualMap, other: VisualMap) -> float:

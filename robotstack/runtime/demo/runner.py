@@ -23,7 +23,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from robotstack.clock import MonotonicClock
 from robotstack.localizers.visual.mapfile import load_map
-from robotstack.runtime.demo.maps import alignment_residual_m, build_or_load
+from robotstack.runtime.demo.maps import align_maps, build_or_load
 from robotstack.runtime.demo.plots import write_fig4, write_fig5
 from robotstack.runtime.demo.report import (
     SCHEMA,
@@ -135,11 +135,14 @@ def run_demo(
             [(map_task, (settings, c, str(cache_dir))) for c in conditions], progress, bars
         )
         maps_s = (clock.now_ns() - maps_start) / 1e9
-        map_paths = {f"map{r['condition']}": r["path"] for r in map_results}
+        built = {f"map{r['condition']}": Path(r["path"]) for r in map_results}
         for r in map_results:
             verb = "built" if r["built"] else "reused"
             log.append(f"map{r['condition']}: {verb} {r['path']} in {r['wall_s']:.1f} s")
-        alignment = _alignment(map_paths)
+        align_start = clock.now_ns()
+        aligned = align_maps(settings, built, cache_dir)
+        align_s = (clock.now_ns() - align_start) / 1e9
+        map_paths = {name: str(path) for name, (path, _) in aligned.items()}
         runs_start = clock.now_ns()
         summaries = executor.run(
             [
@@ -163,12 +166,19 @@ def run_demo(
         "schema": SCHEMA,
         "settings": dataclasses.asdict(settings),
         "maps": {
-            name: {"path": p, "built": r["built"], "wall_s": r["wall_s"], **alignment[name]}
-            for (name, p), r in zip(map_paths.items(), map_results, strict=True)
+            name: {
+                "path": map_paths[name],
+                "built": r["built"],
+                "wall_s": r["wall_s"],
+                **_map_figures(Path(map_paths[name])),
+                **aligned[name][1],
+            }
+            for name, r in zip(map_paths, map_results, strict=True)
         },
         "conditions": {str(s["condition"]): s for s in summaries},
         "timing": {
             "maps_s": maps_s,
+            "align_s": align_s,
             "drives_s": runs_s,
             "total_s": (clock.now_ns() - start) / 1e9,
             "workers": workers,
@@ -184,20 +194,9 @@ def run_demo(
     return report
 
 
-def _alignment(map_paths: Mapping[str, str]) -> dict[str, dict[str, Any]]:
-    """Alignment of every map to the first (map 1): the residual between keyframe lines."""
-    names = list(map_paths)
-    reference = load_map(map_paths[names[0]])
-    out: dict[str, dict[str, Any]] = {}
-    for name in names:
-        other = reference if name == names[0] else load_map(map_paths[name])
-        out[name] = {
-            "aligned_to": names[0],
-            "alignment_residual_m": alignment_residual_m(reference, other),
-            "keyframes": other.n_keyframes,
-            "points": other.n_points,
-        }
-    return out
+def _map_figures(path: Path) -> dict[str, Any]:
+    visual_map = load_map(path)
+    return {"keyframes": visual_map.n_keyframes, "points": visual_map.n_points}
 
 
 def _progress(console: Console) -> Progress:

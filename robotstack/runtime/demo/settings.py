@@ -25,6 +25,9 @@ from robotstack.sim.world import World
 #: side, where daylight, sun and blinds differ between the conditions (docs/demo.md).
 CHANGED_REGION_MIN_Y_M = 7.5
 
+#: Map builders (see :mod:`robotstack.runtime.demo.maps`).
+MAPPERS = ("slam", "posed")
+
 #: Corner points (world frame, m) of the quick route: north up the aisle between the island's
 #: blocks, then west along the windows.
 QUICK_POINTS: tuple[tuple[float, float], ...] = ((11.5, 3.5), (11.5, 9.5), (3.0, 9.5))
@@ -39,8 +42,10 @@ class DemoSettings:
       ``route_points`` / ``route_closed`` / ``corner_radius_m`` are filled by :meth:`route`;
     - ``resolution``: camera resolution (``VGA`` or ``HD720``); camera mount
       ``mount_forward_m``/``mount_left_m``/``mount_height_m`` (as in ``configs/sim.toml``);
-    - ``map_spacing_m``: distance between the frames of a map-construction drive (one keyframe
-      each); ``map_seed``: sensor-noise seed of those drives (the evaluation drives use
+    - ``mapper``: ``posed`` (maps at the simulator's true poses, default) or ``slam`` (the
+      stereo mapper, then alignment to map 1), see :mod:`robotstack.runtime.demo.maps`;
+    - ``map_spacing_m``: distance between the frames of a map-construction drive;
+      ``map_seed``: sensor-noise seed of those drives (the evaluation drives use
       ``run_seed``, so maps and runs see different noise, as in the paper's two recordings);
     - ``camera_hz``: localization steps per second; ``control_hz``: the control cycle;
     - selector: ``window`` (w), ``alpha``, ``e_th_m``; ``max_pose_age_s``: the navigator's
@@ -62,6 +67,7 @@ class DemoSettings:
     mount_forward_m: float = 0.35
     mount_left_m: float = 0.06
     mount_height_m: float = 1.05
+    mapper: str = "posed"
     map_spacing_m: float = 0.3
     map_seed: int = 1000
     run_seed: int = 2000
@@ -92,6 +98,10 @@ class DemoSettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise InputError(f"must be a positive number, got {value!r}", field=name)
+        if self.mapper not in MAPPERS:
+            raise InputError(
+                f"must be one of {', '.join(MAPPERS)}, got {self.mapper!r}", field="mapper"
+            )
         if self.camera_hz > self.control_hz:
             raise InputError("the camera rate cannot exceed the control rate", field="camera_hz")
         if self.limit_m is not None and not self.limit_m > 1.0:
