@@ -24,7 +24,10 @@ from robotstack.runtime.navigation import (
     build_runtime,
 )
 from robotstack.runtime.recorder import McapRecorder, Recorder
+from robotstack.runtime.recorders import FanOutRecorder, ZenohRecorder
 from robotstack.runtime.robot_config import flag_overrides, load_robot_config
+from robotstack.runtime.zenoh_bridge import ZenohBridge
+from robotstack.zenoh_session import open_session
 
 #: Status states shown in red (the chair is held stopped by a fault) or yellow (not moving).
 _RED = frozenset({"fault", "camera_stopped"})
@@ -71,6 +74,13 @@ def summary_table(summary: RunSummary) -> Table:
     return table
 
 
+def show(live: Live, zenoh_out: ZenohRecorder | None, status: StatusSnapshot) -> None:
+    """Refresh the status line; publish the status over Zenoh when enabled."""
+    live.update(status_text(status), refresh=True)
+    if zenoh_out is not None:
+        zenoh_out.status(status)
+
+
 @contextlib.contextmanager
 def stop_runtime_on_signals(runtime: NavigationRuntime) -> Iterator[None]:
     """While inside, SIGINT/SIGTERM begin the runtime's stop (fast ramp, disable, close)."""
@@ -101,6 +111,9 @@ def stop_runtime_on_signals(runtime: NavigationRuntime) -> Iterator[None]:
 @click.option("--foxglove", is_flag=True, help="Serve the live Foxglove WebSocket view.")
 @click.option("--foxglove-host", default="127.0.0.1", show_default=True)
 @click.option("--foxglove-port", default=8765, show_default=True, type=int)
+@click.option("--zenoh", is_flag=True, help="Publish estimates, selection, status over Zenoh.")
+@click.option("--zenoh-listen", multiple=True, metavar="ENDPOINT", help="e.g. tcp/0.0.0.0:7447")
+@click.option("--zenoh-connect", multiple=True, metavar="ENDPOINT", help="e.g. tcp/10.0.0.2:7447")
 @click.option("--duration", type=float, default=None, help="Stop after this many seconds.")
 @click.option(
     "--localization",
@@ -123,6 +136,9 @@ def navigate(
     foxglove: bool,
     foxglove_host: str,
     foxglove_port: int,
+    zenoh: bool,
+    zenoh_listen: tuple[str, ...],
+    zenoh_connect: tuple[str, ...],
     duration: float | None,
     localization: str,
     realtime_priority: int | None,
@@ -131,12 +147,21 @@ def navigate(
     cfg = load_robot_config(config_path, environ=os.environ, flags=flag_overrides(assignments))
     clock = MonotonicClock()
     console = Console(stderr=True)
-    recorder: Recorder | None = None
-    if record is not None or foxglove:
-        recorder = McapRecorder(record, live=foxglove, host=foxglove_host, port=foxglove_port)
-        if foxglove:
-            console.print(f"Foxglove live view on ws://{foxglove_host}:{foxglove_port}")
+    recorders: list[Recorder] = []
+    zenoh_out: ZenohRecorder | None = None
+    session = None
     try:
+        if record is not None or foxglove:
+            recorders.append(
+                McapRecorder(record, live=foxglove, host=foxglove_host, port=foxglove_port)
+            )
+            if foxglove:
+                console.print(f"Foxglove live view on ws://{foxglove_host}:{foxglove_port}")
+        if zenoh:
+            session = open_session(listen=zenoh_listen, connect=zenoh_connect)
+            zenoh_out = ZenohRecorder(ZenohBridge(session, robot=cfg.name, clock=clock))
+            recorders.append(zenoh_out)
+        recorder = FanOutRecorder(recorders) if recorders else None
         runtime = build_runtime(
             cfg,
             clock,
@@ -145,8 +170,10 @@ def navigate(
             realtime_priority=realtime_priority,
         )
     except BaseException:
-        if recorder is not None:
-            recorder.close()
+        for opened in recorders:
+            opened.close()
+        if session is not None:
+            session.close()
         raise
     console.print(
         f"navigating {cfg.name!r} ({cfg.source}): {len(runtime.navigator.map_names)} maps, "
@@ -161,8 +188,10 @@ def navigate(
         summary = runtime.run(
             duration_s=duration,
             status_period_s=period_s,
-            on_status=lambda status: live.update(status_text(status), refresh=True),
+            on_status=lambda status: show(live, zenoh_out, status),
         )
+    if session is not None:
+        session.close()
     console.print(summary_table(summary))
     if summary.failed:
         raise click.exceptions.Exit(1)

@@ -1,0 +1,69 @@
+"""``navigate --zenoh``: the runtime's estimates, odometry, selection steps, diagnostics and
+status snapshots go out under the robot's keys (a recording fake session stands in for Zenoh)."""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+from navigation_scripted import build, load, run
+
+from robotstack.clock import ManualClock
+from robotstack.keyspace import KEY_ROOT
+from robotstack.runtime.recorders import FanOutRecorder, ZenohRecorder
+from robotstack.runtime.zenoh_bridge import ZenohBridge
+
+
+class FakeSession:
+    def __init__(self) -> None:
+        self.puts: dict[str, list[bytes]] = defaultdict(list)
+        self.undeclared = 0
+
+    def declare_publisher(self, key: str) -> Any:
+        session = self
+
+        class Publisher:
+            def put(self, payload: bytes) -> None:
+                session.puts[key].append(payload)
+
+            def undeclare(self) -> None:
+                session.undeclared += 1
+
+        return Publisher()
+
+    def declare_subscriber(self, key: str, handler: Any) -> Any:
+        session = self
+
+        class Subscriber:
+            def undeclare(self) -> None:
+                session.undeclared += 1
+
+        return Subscriber()
+
+
+def test_runtime_publishes_under_the_robot_keys(tmp_path: Path) -> None:
+    clock = ManualClock(10**9)
+    runtime, _ = build(load(tmp_path), clock)
+    session = FakeSession()
+    zenoh_out = ZenohRecorder(ZenohBridge(session, robot="test", clock=clock))
+    runtime.recorder = FanOutRecorder([zenoh_out])
+    run(runtime, clock, 60)
+    zenoh_out.status(runtime.status())
+    runtime.request_stop("signal SIGINT")
+    clock.advance(20_000_000)
+    runtime.control_step(clock.now_ns())
+    runtime.close()
+    root = f"{KEY_ROOT}/test"
+    assert {f"{root}/localizer/map1/pose", f"{root}/odometry", f"{root}/selection"} <= set(
+        session.puts
+    )
+    last_selection = json.loads(session.puts[f"{root}/selection"][-1])
+    assert last_selection["status"] == "selected" and last_selection["valid"] == ["map1", "map2"]
+    diagnostics = [json.loads(p)["text"] for p in session.puts[f"{root}/diagnostics"]]
+    assert any(text.startswith("following") for text in diagnostics)
+    assert diagnostics[-1] == "shutdown: signal SIGINT"
+    status = json.loads(session.puts[f"{root}/status"][-1])
+    assert status["state"] == "following" and status["selected"] in ("map1", "map2")
+    assert session.undeclared >= 4  # publishers and the setpoint subscriber
