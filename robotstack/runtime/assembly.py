@@ -34,6 +34,7 @@ from robotstack.runtime.pipeline import LocalizationPipeline
 from robotstack.runtime.robot_config import RobotConfig
 from robotstack.runtime.sources import open_source
 from robotstack.selection.selector import MapSelector
+from robotstack.sim.renderer import StereoRenderer
 from robotstack.sim.source import SimSource
 
 #: SmootherLimits fields taken from the drive's Limits under the same name.
@@ -202,14 +203,23 @@ def start_pose(cfg: RobotConfig, line: ReferenceLine) -> Pose2D:
 
 def open_camera(cfg: RobotConfig, clock: Clock, drive: Drive) -> StereoSource:
     """The ``camera.source``; a ``sim:`` source with the simulator peer on the bus becomes a
-    :class:`ChairCamera` that renders where the simulated chair is (closed loop)."""
+    :class:`ChairCamera` that renders where the simulated chair is (closed loop), from
+    ``[camera.mount]`` when given (else the source's own mount)."""
     source = open_source(cfg.camera.source, clock=clock)
     simulator = drive.simulator
     if simulator is None or not isinstance(source, SimSource):
         return source
     source.close()
+    renderer = source.renderer
+    if cfg.camera.mount is not None:  # the camera sits where the robot description says
+        renderer = StereoRenderer(
+            renderer.world,
+            calibration=renderer.calibration,
+            mount=cfg.camera.mount.T_base_cam(),
+            seed=renderer.seed,
+        )
     return ChairCamera(
-        renderer=source.renderer,
+        renderer=renderer,
         condition=source.condition,
         pose=lambda: simulator.ground_truth,
         clock=clock,
