@@ -9,6 +9,7 @@ starts a thread or reads the wall clock; time comes from the injected ``clock``.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 
 import can
@@ -156,20 +157,45 @@ def build_context(cfg: RobotConfig, clock: Clock) -> LocalizerContext:
     return LocalizerContext(clock=clock, resources=resources)
 
 
+def localizer_kinds(cfg: RobotConfig, manager: PluginManager) -> dict[str, LocalizerKind]:
+    """The kind of each ``[[localizer]]`` (by instance name) from its plugin's registration,
+    without creating any localizer; an unknown plugin is the manager's clear error."""
+    plugins = manager.localizer_plugins()
+    kinds: dict[str, LocalizerKind] = {}
+    for spec in cfg.localizers:
+        if spec.plugin not in plugins:
+            raise ConfigError(
+                f"unknown localizer plugin {spec.plugin!r} (known: {', '.join(sorted(plugins))})",
+                source=spec.source,
+                field="plugin",
+            )
+        kinds[spec.name] = plugins[spec.plugin].kind
+    return kinds
+
+
 def build_pipeline(
-    cfg: RobotConfig, clock: Clock, manager: PluginManager | None = None
+    cfg: RobotConfig,
+    clock: Clock,
+    manager: PluginManager | None = None,
+    *,
+    kinds: Collection[LocalizerKind] | None = None,
 ) -> LocalizationPipeline:
-    """Every ``[[localizer]]`` through the plugin manager (a default one when ``None``)."""
-    return LocalizationPipeline(
-        manager=manager if manager is not None else PluginManager(),
-        specs=cfg.localizers,
-        context=build_context(cfg, clock),
-    )
+    """Every ``[[localizer]]`` through the plugin manager (a default one when ``None``), or only
+    those of ``kinds`` (e.g. the interoceptive ones, when the maps run in a worker process)."""
+    manager = manager if manager is not None else PluginManager()
+    specs = cfg.localizers
+    if kinds is not None:
+        of_kind = localizer_kinds(cfg, manager)
+        specs = tuple(spec for spec in specs if of_kind[spec.name] in kinds)
+    return LocalizationPipeline(manager=manager, specs=specs, context=build_context(cfg, clock))
 
 
-def build_selector(cfg: RobotConfig, pipeline: LocalizationPipeline) -> MapSelector:
-    """The multi-map selector over the pipeline's map localizers, with ``[selector]``."""
-    maps = pipeline.names(LocalizerKind.MAP)
+def build_selector(
+    cfg: RobotConfig, pipeline: LocalizationPipeline, *, map_names: Sequence[str] | None = None
+) -> MapSelector:
+    """The multi-map selector over the pipeline's map localizers (or ``map_names``, when the
+    maps run elsewhere), with ``[selector]``."""
+    maps = list(map_names) if map_names is not None else pipeline.names(LocalizerKind.MAP)
     if not maps:
         raise ConfigError(
             "no map localizer among [[localizer]]", source=cfg.source, field="localizer"
@@ -249,15 +275,17 @@ def build_navigator(
     selector: MapSelector,
     follower: WaypointFollower,
     limits: Limits,
+    map_names: Sequence[str] | None = None,
 ) -> Navigator:
     """The navigation core: pose age from ``control.max_pose_age_s``, odometry age from the
-    drive's feedback watchdog."""
+    drive's feedback watchdog; ``map_names`` when the maps run outside ``pipeline``."""
     return Navigator(
         pipeline=pipeline,
         selector=selector,
         follower=follower,
         max_pose_age_s=cfg.control.max_pose_age_s,
         max_odom_age_s=limits.feedback_watchdog_s,
+        map_names=map_names,
     )
 
 

@@ -39,6 +39,7 @@ from robotstack.drivers.joyunit.driver import TickResult
 from robotstack.drivers.zed2.frames import StereoFrame, StereoSource
 from robotstack.errors import ConfigError
 from robotstack.estimate import PoseEstimate
+from robotstack.localizers.contract import LocalizerKind
 from robotstack.plugins import PluginManager
 from robotstack.runtime import assembly
 from robotstack.runtime.assembly import Drive
@@ -572,8 +573,9 @@ def build_runtime(
     """Everything a run needs from a robot description: reference line, drive (the simulator
     peer starting at the route's start), pipeline, selector, follower, navigator, camera
     (``source`` instead of ``camera.source`` when given).
-    ``localization``: ``thread`` (this process) or ``process`` (a worker process, frames through
-    shared memory: :mod:`robotstack.runtime.worker`). Whatever was opened is closed again when a
+    ``localization``: ``thread`` (this process) or ``process`` (the map localizers in a worker
+    process, frames through shared memory: :mod:`robotstack.runtime.worker`; this process keeps
+    only the wheel odometry, so each map is loaded once). Whatever was opened is closed again when a
     later part fails."""
     if localization not in LOCALIZATION_MODES:
         known = ", ".join(LOCALIZATION_MODES)
@@ -582,21 +584,29 @@ def build_runtime(
     drive = assembly.build_drive(cfg, clock, sim_start=assembly.start_pose(cfg, line))
     opened: list[Callable[[], None]] = [drive.close]
     try:
-        pipeline = assembly.build_pipeline(cfg, clock, manager)
-        navigator = assembly.build_navigator(
-            cfg,
-            pipeline=pipeline,
-            selector=assembly.build_selector(cfg, pipeline),
-            follower=assembly.build_follower(cfg, line),
-            limits=drive.limits,
-        )
         localizer: FrameLocalizer | None = None
+        map_names: list[str] | None = None
+        kinds = None
         if localization == "process":
             from robotstack.runtime.worker import ProcessLocalizer
 
+            # The maps are loaded in the worker only; this process keeps the wheel odometry.
+            manager = manager if manager is not None else PluginManager()
+            of_kind = assembly.localizer_kinds(cfg, manager)
+            map_names = [name for name, kind in of_kind.items() if kind is LocalizerKind.MAP]
+            kinds = {LocalizerKind.INTEROCEPTIVE}
             worker_priority = None if realtime_priority is None else max(1, realtime_priority - 3)
-            localizer = ProcessLocalizer(cfg, realtime_priority=worker_priority)
+            localizer = ProcessLocalizer(cfg, names=map_names, realtime_priority=worker_priority)
             opened.append(localizer.close)
+        pipeline = assembly.build_pipeline(cfg, clock, manager, kinds=kinds)
+        navigator = assembly.build_navigator(
+            cfg,
+            pipeline=pipeline,
+            selector=assembly.build_selector(cfg, pipeline, map_names=map_names),
+            follower=assembly.build_follower(cfg, line),
+            limits=drive.limits,
+            map_names=map_names,
+        )
         camera = source if source is not None else assembly.open_camera(cfg, clock, drive)
         return NavigationRuntime(
             navigator=navigator,

@@ -17,7 +17,7 @@ on the chair (driven by the runtime's threads) and in the simulator (driven by a
 from __future__ import annotations
 
 import enum
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 from robotstack.clock import seconds_to_ns
@@ -80,7 +80,9 @@ class Navigator:
     """Localization + selection + following; see the module docstring.
 
     ``max_pose_age_s``: how old (s) the last valid selection may be before the robot stops;
-    ``max_odom_age_s``: how old the newest odometry may be.
+    ``max_odom_age_s``: how old the newest odometry may be; ``map_names``: the map localizers
+    when they run outside ``pipeline`` (in a worker process that passes their estimates to
+    :meth:`on_estimates`), ``None`` when they are the pipeline's own.
     """
 
     def __init__(
@@ -92,6 +94,7 @@ class Navigator:
         max_pose_age_s: float = 0.3,
         max_odom_age_s: float = 0.2,
         odometry_history_s: float = 2.0,
+        map_names: Sequence[str] | None = None,
     ) -> None:
         odometers = pipeline.names(LocalizerKind.INTEROCEPTIVE)
         if len(odometers) != 1:
@@ -100,7 +103,10 @@ class Navigator:
         self.selector = selector
         self.follower = follower
         self.odom_name = odometers[0]
-        self.map_names = pipeline.names(LocalizerKind.MAP)
+        own_maps = pipeline.names(LocalizerKind.MAP)
+        if map_names is not None and own_maps:
+            raise ValueError(f"map_names given, but the pipeline has map localizers {own_maps}")
+        self.map_names = list(map_names) if map_names is not None else own_maps
         self._odom = EstimateBuffer(self.odom_name)
         self._max_pose_age_ns = seconds_to_ns(max_pose_age_s)
         self._max_odom_age_ns = seconds_to_ns(max_odom_age_s)

@@ -17,7 +17,7 @@ import contextlib
 import dataclasses
 import multiprocessing as mp
 import os
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
 from pathlib import Path
@@ -60,10 +60,12 @@ def worker_payload(
     cfg: RobotConfig,
     plugin_modules: Mapping[str, str] | None = None,
     realtime_priority: int | None = None,
+    names: Collection[str] | None = None,
 ) -> dict[str, Any]:
     """The plain data a worker builds its pipeline from (no objects of ours cross over).
     ``plugin_modules`` (name → module) replace the built-in plugin modules when given;
-    ``realtime_priority``: the worker's SCHED_FIFO priority, or None."""
+    ``realtime_priority``: the worker's SCHED_FIFO priority, or None; ``names``: the
+    ``[[localizer]]`` entries it runs (all when None)."""
     mount = cfg.camera.mount
     return {
         "realtime_priority": realtime_priority,
@@ -77,6 +79,7 @@ def worker_payload(
                 "source": s.source,
             }
             for s in cfg.localizers
+            if names is None or s.name in names
         ],
         "frontend": dataclasses.asdict(cfg.frontend),
         "camera_mount": None if mount is None else mount.T_base_cam().tolist(),
@@ -183,7 +186,8 @@ class ProcessLocalizer:
     """A :class:`~robotstack.runtime.navigation.FrameLocalizer` backed by one spawned worker
     process (see the module docstring). Blocks until the worker has loaded its maps.
     ``plugin_modules`` replace the worker's built-in plugin modules (name → module; entry
-    points load as usual); ``realtime_priority`` runs the worker SCHED_FIFO (1-99);
+    points load as usual); ``names`` selects the ``[[localizer]]`` entries it runs (all when
+    None); ``realtime_priority`` runs the worker SCHED_FIFO (1-99);
     ``reply_timeout_s`` bounds one frame's localization."""
 
     def __init__(
@@ -191,6 +195,7 @@ class ProcessLocalizer:
         cfg: RobotConfig,
         *,
         plugin_modules: Mapping[str, str] | None = None,
+        names: Collection[str] | None = None,
         realtime_priority: int | None = None,
         reply_timeout_s: float = REPLY_TIMEOUT_S,
     ) -> None:
@@ -198,7 +203,7 @@ class ProcessLocalizer:
         self._conn, child = context.Pipe()
         self._process = context.Process(
             target=worker_main,
-            args=(child, worker_payload(cfg, plugin_modules, realtime_priority)),
+            args=(child, worker_payload(cfg, plugin_modules, realtime_priority, names)),
             name="robotstack-localization",
             daemon=True,
         )

@@ -19,11 +19,15 @@ from navigation_scripted import (
     run,
     write_config,
 )
+from navigation_scripted import manager as scripted_manager
 
 from robotstack.clock import ManualClock
 from robotstack.drivers.zed2.frames import StereoFrame
 from robotstack.estimate import Status
+from robotstack.localizers.contract import LocalizerKind
+from robotstack.runtime import assembly
 from robotstack.runtime.navigation import CameraState
+from robotstack.runtime.navigator import NavState
 from robotstack.runtime.robot_config import RobotConfig, load_robot_config
 from robotstack.runtime.worker import LocalizationWorkerError, ProcessLocalizer
 
@@ -88,5 +92,33 @@ def test_a_dead_worker_stops_the_chair(tmp_path: Path) -> None:
         command = runtime.control_step(clock.now_ns())
         assert command.v_mps == 0.0 and "localization worker ended" in command.reason
         assert runtime.stop_reason is not None
+    finally:
+        runtime.close()
+
+
+def test_the_maps_run_only_in_the_worker(tmp_path: Path) -> None:
+    clock = ManualClock(1_000_000_000)
+    cfg = load(tmp_path)
+    runtime, _ = build(cfg, clock)
+    manager = scripted_manager()
+    kinds = assembly.localizer_kinds(cfg, manager)
+    maps = [name for name, kind in kinds.items() if kind is LocalizerKind.MAP]
+    assert maps == ["map1", "map2"]
+    pipeline = assembly.build_pipeline(cfg, clock, manager, kinds={LocalizerKind.INTEROCEPTIVE})
+    assert list(pipeline.localizers) == ["wheel-odometry"]
+    runtime.navigator = assembly.build_navigator(
+        cfg,
+        pipeline=pipeline,
+        selector=assembly.build_selector(cfg, pipeline, map_names=maps),
+        follower=assembly.build_follower(cfg, assembly.load_reference_line(cfg)),
+        limits=runtime.drive.limits,
+        map_names=maps,
+    )
+    runtime.localizer = ProcessLocalizer(cfg, plugin_modules=PLUGIN_MODULES, names=maps)
+    try:
+        commands = run(runtime, clock, 40)
+        assert commands[-1].state is NavState.FOLLOWING, commands[-1].reason
+        step = runtime.navigator.last_step
+        assert step is not None and set(step.estimates) == {"map1", "map2"}
     finally:
         runtime.close()
