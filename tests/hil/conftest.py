@@ -365,6 +365,12 @@ class Peer:
             if not self._pull(remaining):
                 pytest.fail(f"output ended before a line matching {pattern!r}\n{self._describe()}")
 
+    def drain(self) -> list[str]:
+        """Collect the stdout lines that have arrived, without waiting; returns ``lines``."""
+        while self._pull(0.0):
+            pass
+        return self.lines
+
     def send_line(self, text: str) -> None:
         """Write one line to the peer's stdin."""
         assert self.proc.stdin is not None, "peer started without stdin"
@@ -420,13 +426,9 @@ class Peer:
 SpawnPeer = Callable[..., Peer]
 
 
-@pytest.fixture
-def spawn_peer(hil_timing: HilTiming) -> Iterator[SpawnPeer]:
-    """Factory ``spawn_peer(argv, *, name=None, stdin=False, env=None, cwd=None) -> Peer``.
-
-    Every peer still running at teardown is stopped. ``env`` entries are added to the
-    current environment.
-    """
+@contextlib.contextmanager
+def _peer_spawner(timing: HilTiming) -> Iterator[SpawnPeer]:
+    """A ``spawn(argv, ...) -> Peer`` factory whose peers are all stopped on exit."""
     peers: list[Peer] = []
 
     def spawn(
@@ -448,13 +450,34 @@ def spawn_peer(hil_timing: HilTiming) -> Iterator[SpawnPeer]:
             env=full_env,
             cwd=cwd,
         )
-        peer = Peer(name=name or Path(argv[0]).name, proc=proc, timing=hil_timing)
+        peer = Peer(name=name or Path(argv[0]).name, proc=proc, timing=timing)
         peers.append(peer)
         return peer
 
-    yield spawn
-    for peer in peers:
-        peer.stop()
+    try:
+        yield spawn
+    finally:
+        for peer in peers:
+            peer.stop()
+
+
+@pytest.fixture
+def spawn_peer(hil_timing: HilTiming) -> Iterator[SpawnPeer]:
+    """Factory ``spawn_peer(argv, *, name=None, stdin=False, env=None, cwd=None) -> Peer``.
+
+    Every peer still running at teardown is stopped. ``env`` entries are added to the
+    current environment.
+    """
+    with _peer_spawner(hil_timing) as spawn:
+        yield spawn
+
+
+@pytest.fixture(scope="module")
+def module_spawn_peer(hil_timing: HilTiming) -> Iterator[SpawnPeer]:
+    """Like ``spawn_peer``, but its peers live until the end of the test module: start an
+    expensive peer (a Python process costs tens of seconds in the VM) once for several tests."""
+    with _peer_spawner(hil_timing) as spawn:
+        yield spawn
 
 
 @pytest.fixture
