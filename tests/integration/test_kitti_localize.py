@@ -146,3 +146,30 @@ def test_map_is_small_and_cli_round_trip(even_map: Path, kitti, tmp_path: Path) 
     metrics = json.loads(result.output)
     assert metrics["failure_ratio"] == 0.0
     assert metrics["accuracy"]["se3"]["position_3d_m"]["rmse"] < 0.15
+
+
+def test_localize_in_the_mappers_map(kitti) -> None:
+    """The mapper's map of the whole drive (``build_map``; its tracking needs the 1 m frame
+    spacing): every frame localizes, and at keyframe stamps the localized pose agrees with the
+    map's own keyframe pose (the map's drift against ground truth is the mapper's figure)."""
+    from robotstack.localizers.visual.mapping import build_map
+
+    _directory, features, _ = kitti
+    visual_map = build_map(
+        features, calibration=features[0].calibration, T_base_cam=MOUNT, condition="all"
+    )
+    keyframe_of = {int(s): k for k, s in enumerate(visual_map.kf_stamps_ns)}
+    loc = VisualLocalizer(visual_map, name="built")
+    errors, lost = [], []
+    for f in features:
+        estimate = loc.update(f.stamp_ns, {STEREO_FEATURES: f})
+        if not estimate.ok:
+            lost.append(f.sequence)
+        elif f.stamp_ns in keyframe_of:
+            ref = visual_map.kf_T_map_cam[keyframe_of[f.stamp_ns]] @ np.linalg.inv(MOUNT)
+            errors.append(float(np.linalg.norm(loc.T_map_base[:3, 3] - ref[:3, 3])))
+    rmse = float(np.sqrt(np.mean(np.square(errors))))
+    print(f"mapper's map: {len(errors)} keyframes, RMSE vs keyframe poses {rmse:.3f} m")
+    assert lost == []
+    assert len(errors) == visual_map.n_keyframes
+    assert rmse < 0.1

@@ -6,8 +6,7 @@ Per frame (ORB-SLAM2's localization mode):
 2. project the points of the local map (keyframes that saw the last frame's matches and their
    covisible neighbours) that pass the visibility tests, match them on the keypoint grid in a wide
    window and refine the predicted pose on them (robust motion-only Gauss-Newton with stereo
-   residuals, :mod:`.pose_solver`); if too few matches survive, PnP RANSAC
-   (``cv2.solvePnPRansac``) on them instead;
+   residuals, :mod:`.pose_solver`); too few inliers and the frame goes to relocalization;
 3. project the local map again with that pose in a narrow window for more matches, and refine
    again (χ² gate on the reprojection error scaled by the keypoint's octave);
 4. accept the pose when the inliers reach ``min_inliers``, their RMS reprojection error is small
@@ -391,13 +390,10 @@ class VisualLocalizer:
             scale_factor=self.map.scale_factor,
             rounds=2,
         )
-        pose: NDArray[np.float64] | None = fit.T_cam_map
-        if int(fit.inliers.sum()) < self.config.min_inliers:
-            # the prediction was off: a RANSAC solution from the same matches
-            pose = self._ransac(features, points, keypoints)
         self._tock("pnp", start)
-        if pose is None:
-            return None
+        if int(fit.inliers.sum()) < self.config.min_inliers:
+            return None  # the prediction was off: relocalization, with its stricter checks
+        pose = fit.T_cam_map
         return self._refine_with_local_map(features, grid, pose, self._keyframes_seeing(points))
 
     def _ransac(
