@@ -499,12 +499,12 @@ class NavigationRuntime:
         a stop condition / :meth:`request_stop`), then close everything."""
         policy = os.sched_getscheduler(0)
         param = os.sched_getparam(0)
-        if self.realtime_priority is not None:
-            # No thread of this process may hold the GIL while preempted by other processes.
-            set_fifo_priority(max(1, self.realtime_priority - 2))
-        self.start()
-        start_ns = self.clock.now_ns()
         try:
+            if self.realtime_priority is not None:
+                # No thread of this process may hold the GIL while preempted by other processes.
+                set_fifo_priority(max(1, self.realtime_priority - 2))
+            self.start()
+            start_ns = self.clock.now_ns()
             while not self.wait(status_period_s):
                 if on_status is not None:
                     on_status(self.status())
