@@ -362,6 +362,10 @@ class NavigationRuntime:
             if frame.original_stamp_ns is not None
             else frame.stamp_ns,
         }
+        feedback = self.drive.driver.last_feedback
+        if feedback is not None:  # the CAN clock domain next to its mapping (NTP steps show)
+            record["feedback_stamp_ns"] = feedback.stamp_ns
+            record["feedback_original_stamp_ns"] = feedback.original_stamp_ns
         with self._record_lock:
             for estimate in step.estimates.values():
                 recorder.estimate(estimate)

@@ -61,6 +61,9 @@ def test_runtime_publishes_under_the_robot_keys(tmp_path: Path) -> None:
     )
     last_selection = json.loads(session.puts[f"{root}/selection"][-1])
     assert last_selection["status"] == "selected" and last_selection["valid"] == ["map1", "map2"]
+    # both clock domains are kept next to the stack stamps
+    assert last_selection["feedback_original_stamp_ns"] is not None
+    assert last_selection["frame_original_stamp_ns"] == last_selection["frame_stamp_ns"]
     diagnostics = [json.loads(p)["text"] for p in session.puts[f"{root}/diagnostics"]]
     assert any(text.startswith("following") for text in diagnostics)
     assert diagnostics[-1] == "shutdown: signal SIGINT"
