@@ -159,3 +159,48 @@ def test_read_trajectory_tum(tmp_path: Path) -> None:
     back = read_trajectory(tmp_path / "a.tum")
     assert isinstance(back, Trajectory)
     assert np.allclose(to_matrices(back), spiral(5), atol=1e-6)
+
+
+def test_eval_cli_tables_and_json(tmp_path: Path) -> None:
+    import json
+
+    from click.testing import CliRunner
+
+    from robotstack.cli.eval import eval_command
+
+    n = 30
+    gt_poses = spiral(n)
+    est_poses = gt_poses.copy()
+    est_poses[:, :3, 3] += [0.05, 0.0, 0.0]
+    keep = np.ones(n, dtype=bool)
+    keep[10:13] = False
+    write_tum(tmp_path / "gt.tum", trajectory_from_matrices(stamps(n), gt_poses))
+    write_tum(tmp_path / "est.tum", trajectory_from_matrices(stamps(n)[keep], est_poses[keep]))
+    runner = CliRunner()
+    args = ["--gt", str(tmp_path / "gt.tum"), "--est", str(tmp_path / "est.tum"), "--align"]
+    result = runner.invoke(eval_command, args)
+    assert result.exit_code == 0, result.output
+    assert "position 3D [m]" in result.output and "failure ratio" in result.output
+    result = runner.invoke(eval_command, [*args, "--json"])
+    metrics = json.loads(result.output)
+    assert metrics["tries"] == 30 and metrics["localized"] == 27
+    assert metrics["accuracy"]["none"]["position_3d_m"]["rmse"] == pytest.approx(0.05, abs=1e-6)
+    assert metrics["accuracy"]["se3"]["position_3d_m"]["rmse"] < 1e-6
+    assert metrics["failure_time_s"]["max"] == pytest.approx(0.3)
+    result = runner.invoke(eval_command, [*args, "--json", "--frames", "0:10"])
+    assert json.loads(result.output)["failure_ratio"] == 0.0
+
+
+def test_frame_slices() -> None:
+    import click
+
+    from robotstack.cli.localize import parse_frames, wanted
+
+    odd = parse_frames("1::2")
+    assert [i for i in range(8) if wanted(i, odd)] == [1, 3, 5, 7]
+    assert [i for i in range(8) if wanted(i, parse_frames("2:6"))] == [2, 3, 4, 5]
+    assert all(wanted(i, parse_frames(None)) for i in range(5))
+    with pytest.raises(click.BadParameter):
+        parse_frames("1:2:0")
+    with pytest.raises(click.BadParameter):
+        parse_frames("a:b")
