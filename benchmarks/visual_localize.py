@@ -1,10 +1,12 @@
 """Benchmark: visual localization rate against N maps, with per-stage timings.
 
 Real KITTI stereo frames (../shared/data/kitti-stereo-seq2) resized to the ZED2's VGA (672x376)
-or HD720 (1280x720) modes, intrinsics scaled with them. A map is built from the even frames at
-their ground-truth poses; the odd frames are localized, in order, in N copies of it (one
-localizer instance each, the front end once per frame), repeated until ``--frames`` frames have
-run. OpenCV runs single-threaded (``cv2.setNumThreads(1)``), so everything runs on one core.
+or HD720 (1280x720) modes, intrinsics scaled with them, or (``--source sim``) the simulator's
+office rendered at the mode. A map is built from frames at their ground-truth poses (KITTI: the
+even frames; sim: one every 0.5 m); the other frames (KITTI: odd; sim: 0.1 m apart, offset by
+0.25 m) are localized, in order, in N copies of it (one localizer instance each, the front end
+once per frame), repeated until ``--frames`` frames have run. OpenCV runs single-threaded
+(``cv2.setNumThreads(1)``), so everything runs on one core.
 Reports frames/s of the whole step (front end + all localizers) twice: from wall time, and from
 the CPU time of the thread (what an otherwise idle core would deliver: the machine is shared,
 and wall time includes waiting for the CPU), and the mean CPU time per frame of each stage: ORB
@@ -13,6 +15,7 @@ relocalization.
 
     .venv/bin/python benchmarks/visual_localize.py --mode vga --maps 1,2,4,8
     .venv/bin/python benchmarks/visual_localize.py --mode hd720 --maps 1
+    .venv/bin/python benchmarks/visual_localize.py --source sim --mode vga --maps 1,4
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from robotstack.clock import ManualClock
 from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
 from robotstack.drivers.zed2.kitti import KittiSource, read_kitti_ground_truth
 from robotstack.evaluation import to_matrices
@@ -31,6 +35,8 @@ from robotstack.localizers.visual.frontend import FrontEnd, FrontEndConfig
 from robotstack.localizers.visual.localizer import STEREO_FEATURES, VisualLocalizer
 from robotstack.localizers.visual.model import default_camera_mount
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
+from robotstack.runtime.sources import open_source
+from robotstack.sim.source import SimSource
 
 KITTI_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti-stereo-seq2"
 MODES = {"vga": (672, 376), "hd720": (1280, 720)}
@@ -54,10 +60,31 @@ def resized_frames(mode: str) -> list[StereoFrame]:
     return frames
 
 
+def sim_frames(
+    mode: str, *, fps: float, start_m: float, laps: float
+) -> tuple[list[StereoFrame], np.ndarray, np.ndarray]:
+    """Simulator frames (office, condition 1) at the mode, their camera poses and the mount."""
+    resolution = "VGA" if mode == "vga" else "HD720"
+    spec = f"sim:office?resolution={resolution}&fps={fps:g}&start_m={start_m:g}&laps={laps:g}"
+    source = open_source(spec, clock=ManualClock())
+    assert isinstance(source, SimSource)
+    frames = []
+    while (frame := source.read()) is not None:
+        frames.append(frame)
+    mount = np.asarray(source.T_base_cam)
+    return frames, to_matrices(source.ground_truth) @ mount, mount
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--mode", choices=sorted(MODES), default="vga")
     parser.add_argument("--maps", default="1,2,4,8", help="comma-separated map counts")
+    parser.add_argument(
+        "--source",
+        choices=("kitti", "sim"),
+        default="kitti",
+        help="real KITTI frames resized, or the simulator's office (condition 1) at the mode",
+    )
     parser.add_argument("--frames", type=int, default=50, help="frames per measurement")
     parser.add_argument("--features", type=int, default=None, help="ORB features per frame")
     parser.add_argument(
@@ -67,22 +94,29 @@ def main() -> None:
     )
     args = parser.parse_args()
     cv2.setNumThreads(1)
-    if not (KITTI_DIR / "calib.txt").is_file():
-        raise SystemExit(f"KITTI data not found at {KITTI_DIR}")
-    frames = resized_frames(args.mode)
     default_features = 1000 if args.mode == "vga" else 1500
     config = FrontEndConfig(
         n_features=args.features or default_features, parallel_eyes=args.parallel_eyes
     )
-    mount = default_camera_mount(0.0)
-    gt = read_kitti_ground_truth(KITTI_DIR)
-    assert gt is not None
-    T_world_cam = to_matrices(gt)
-    T_map_cam = mount @ np.linalg.inv(T_world_cam[0]) @ T_world_cam
     mapping_front_end = FrontEnd(config)
-    even = [mapping_front_end.extract(f) for f in frames[0::2]]
-    visual_map = map_from_posed_frames(even, list(T_map_cam[0::2]), T_base_cam=mount)
-    odd = frames[1::2]
+    if args.source == "kitti":
+        if not (KITTI_DIR / "calib.txt").is_file():
+            raise SystemExit(f"KITTI data not found at {KITTI_DIR}")
+        frames = resized_frames(args.mode)
+        mount = default_camera_mount(0.0)
+        gt = read_kitti_ground_truth(KITTI_DIR)
+        assert gt is not None
+        T_world_cam = to_matrices(gt)
+        T_map_cam = mount @ np.linalg.inv(T_world_cam[0]) @ T_world_cam
+        even = [mapping_front_end.extract(f) for f in frames[0::2]]
+        visual_map = map_from_posed_frames(even, list(T_map_cam[0::2]), T_base_cam=mount)
+        odd = frames[1::2]
+    else:
+        map_frames, map_poses, mount = sim_frames(args.mode, fps=1.0, start_m=0.0, laps=0.25)
+        map_features = [mapping_front_end.extract(f) for f in map_frames]
+        visual_map = map_from_posed_frames(map_features, list(map_poses), T_base_cam=mount)
+        odd, _, _ = sim_frames(args.mode, fps=5.0, start_m=0.25, laps=0.2)
+        frames = odd
     print(
         f"mode {args.mode} {frames[0].calibration.width}x{frames[0].calibration.height}, "
         f"{config.n_features} features, parallel eyes {config.parallel_eyes}, "
