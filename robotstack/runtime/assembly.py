@@ -3,7 +3,9 @@ simulator peer), localization pipeline, map selector, reference line, follower a
 
 Each builder does one thing and takes what it needs, so the navigation runtime
 (:mod:`robotstack.runtime.navigation`) and the simulated demo share one wiring. Nothing here
-starts a thread or reads the wall clock; time comes from the injected ``clock``.
+starts a thread or reads the wall clock; time comes from the injected ``clock``. The camera and
+simulator modules are imported only by :func:`open_camera`, so the drive builders stay cheap
+to import (the Joy Unit CLI uses them).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import can
 
@@ -29,14 +32,12 @@ from robotstack.geometry import Pose2D
 from robotstack.localizers.contract import LocalizerContext, LocalizerKind
 from robotstack.localizers.visual.mapfile import load_map
 from robotstack.plugins import PluginManager
-from robotstack.runtime.chair_camera import ChairCamera
 from robotstack.runtime.navigator import Navigator
 from robotstack.runtime.pipeline import LocalizationPipeline
-from robotstack.runtime.robot_config import RobotConfig
-from robotstack.runtime.sources import open_source
 from robotstack.selection.selector import MapSelector
-from robotstack.sim.renderer import StereoRenderer
-from robotstack.sim.source import SimSource
+
+if TYPE_CHECKING:  # the robot file's types only: the Joy Unit CLI imports this module lazily
+    from robotstack.runtime.robot_config import RobotConfig
 
 #: SmootherLimits fields taken from the drive's Limits under the same name.
 _SMOOTHER_FROM_LIMITS = tuple(
@@ -231,6 +232,11 @@ def open_camera(cfg: RobotConfig, clock: Clock, drive: Drive) -> StereoSource:
     """The ``camera.source``; a ``sim:`` source with the simulator peer on the bus becomes a
     :class:`ChairCamera` that renders where the simulated chair is (closed loop), from
     ``[camera.mount]`` when given (else the source's own mount)."""
+    from robotstack.runtime.chair_camera import ChairCamera
+    from robotstack.runtime.sources import open_source
+    from robotstack.sim.renderer import StereoRenderer
+    from robotstack.sim.source import SimSource
+
     source = open_source(cfg.camera.source, clock=clock)
     simulator = drive.simulator
     if simulator is None or not isinstance(source, SimSource):
