@@ -17,6 +17,7 @@ from pathlib import Path
 
 import click
 import numpy as np
+from numpy.typing import NDArray
 from rich.console import Console
 from rich.table import Table
 
@@ -48,6 +49,17 @@ def _floats(text: str, count: int, option: str) -> list[float]:
     return values
 
 
+def camera_mount(source: object, mount: str | None) -> NDArray[np.float64]:
+    """``T_base_cam``: from ``--mount`` when given, else the source's own mount when it knows
+    one (the simulator does), else the camera at base_link (KITTI and other datasets)."""
+    if mount:
+        return CameraMount(*_floats(mount, 6, "--mount")).T_base_cam()
+    own = getattr(source, "T_base_cam", None)
+    if isinstance(own, np.ndarray) and own.shape == (4, 4):
+        return np.asarray(own, dtype=np.float64)
+    return CameraMount().T_base_cam()
+
+
 @click.group(name="map")
 def map_group() -> None:
     """Build, align and inspect visual sparse maps."""
@@ -65,7 +77,8 @@ def map_group() -> None:
 @click.option("--start-pose", help="x,y,yaw (m, m, rad) of the first keyframe's base_link.")
 @click.option(
     "--mount",
-    help="Camera mount x,y,z,roll,pitch,yaw (m, rad) in base_link (default: all zero).",
+    help="Camera mount x,y,z,roll,pitch,yaw (m, rad) in base_link (default: the source's own "
+    "mount, else all zero).",
 )
 @click.option("--frames", "frames_text", help="START:STOP:STEP of the source's frames.")
 @click.option("--features", type=int, default=None, help="ORB features per frame.")
@@ -82,14 +95,12 @@ def build(
 ) -> None:
     """Build a map from a stereo source and save it."""
     start = Pose2D(*_floats(start_pose, 3, "--start-pose")) if start_pose else None
-    T_base_cam = CameraMount(*_floats(mount, 6, "--mount")).T_base_cam() if mount else None
-    if T_base_cam is None:
-        T_base_cam = CameraMount().T_base_cam()
     frames = parse_frames(frames_text)
     front_end = FrontEnd(FrontEndConfig(n_features=features) if features else None)
     trajectory = read_tum(odometry) if odometry else None
     console = Console(stderr=True)
     source = open_source(source_spec, clock=MonotonicClock())
+    T_base_cam = camera_mount(source, mount)
     counts = {"frames": 0, "keyframes": 0}
 
     def stream() -> Iterator[StereoFeatures]:

@@ -53,6 +53,7 @@ from robotstack.localizers.visual.geometry3d import (
     check_pose,
     invert_pose,
     matrix_to_rotvec,
+    rotation_angle,
     rotvec_to_matrix,
     transform_points,
     yaw_pose,
@@ -79,7 +80,8 @@ class MapperConfig:
     - ``n_levels``: ORB pyramid levels of the features (for the distance range of points).
     - ``min_init_points``: stereo points the first keyframe needs.
     - ``min_new_points``/``max_point_depth_baselines``: far stereo matches become points until a
-      keyframe has this many new points, up to this depth (baselines).
+      keyframe has this many new points, up to this depth (baselines); ``max_new_points``: at
+      most this many new points per keyframe after the first, closest first (map size).
     - ``motion_radius_px`` / ``local_radius_px``: guided search radius (px at octave 0, scaled by
       ``scale_factor ** octave``) after the motion prediction / after the first pose estimate.
     - ``min_matches``: matches needed to attempt PnP; ``min_pnp_inliers``: PnP inliers needed to
@@ -92,6 +94,10 @@ class MapperConfig:
       addition: with few stereo points, e.g. outdoors, the ratio test alone lets tracking starve
       before it asks for a keyframe); ``max_frames_between_keyframes``/
       ``min_frames_between_keyframes``.
+    - ``min_keyframe_distance_m``/``min_keyframe_angle_rad``: a keyframe (unless tracking is
+      starving) also needs the camera to have moved this far or turned this much since the last
+      one (our addition: ORB-SLAM2 thins keyframes by its busy local-mapping thread; here it
+      keeps the map below 3 MB per 100 m and local BA off most frames).
     - ``close_depth_baselines``: a stereo point is "close" below this depth (baselines);
       ``close_tracked_min``/``close_untracked_min``: the "few close points" test.
     - ``ba_window_keyframes``: keyframes optimised by local BA; ``ba_fixed_keyframes``: most
@@ -103,6 +109,7 @@ class MapperConfig:
     n_levels: int = 8
     min_init_points: int = 50
     min_new_points: int = 300
+    max_new_points: int = 250
     max_point_depth_baselines: float = 100.0
     motion_radius_px: float = 7.0
     local_radius_px: float = 3.0
@@ -114,6 +121,8 @@ class MapperConfig:
     local_map_keyframes: int = 10
     keyframe_tracked_ratio: float = 0.9
     keyframe_min_tracked: int = 100
+    min_keyframe_distance_m: float = 0.75
+    min_keyframe_angle_rad: float = 0.25
     max_frames_between_keyframes: int = 15
     min_frames_between_keyframes: int = 0
     close_depth_baselines: float = 35.0
@@ -132,6 +141,7 @@ class MapperConfig:
             "n_levels": 1 <= self.n_levels <= 16,
             "min_init_points": self.min_init_points >= 10,
             "min_new_points": self.min_new_points >= 0,
+            "max_new_points": self.max_new_points >= 1,
             "max_point_depth_baselines": self.max_point_depth_baselines > 0,
             "motion_radius_px": self.motion_radius_px > 0,
             "local_radius_px": self.local_radius_px > 0,
@@ -143,6 +153,8 @@ class MapperConfig:
             "local_map_keyframes": self.local_map_keyframes >= 1,
             "keyframe_tracked_ratio": 0.0 < self.keyframe_tracked_ratio <= 1.0,
             "keyframe_min_tracked": self.keyframe_min_tracked >= 0,
+            "min_keyframe_distance_m": self.min_keyframe_distance_m >= 0,
+            "min_keyframe_angle_rad": self.min_keyframe_angle_rad >= 0,
             "max_frames_between_keyframes": self.max_frames_between_keyframes >= 1,
             "min_frames_between_keyframes": self.min_frames_between_keyframes >= 0,
             "close_depth_baselines": self.close_depth_baselines > 0,
@@ -295,7 +307,7 @@ class Mapper:
         self._last_points = matched_pt
         self._frames_since_keyframe += 1
         culled = 0
-        inserted = self._need_keyframe(features, matched_kp, matched_pt)
+        inserted = self._need_keyframe(features, T_map_cam, matched_kp, matched_pt)
         if inserted:
             culled = self._insert_keyframe(features, T_map_cam, matched_kp, matched_pt)
         return TrackResult(
@@ -547,7 +559,11 @@ class Mapper:
         return int(np.count_nonzero(n_obs >= self._min_observations()))
 
     def _need_keyframe(
-        self, features: StereoFeatures, matched_kp: NDArray[np.int64], matched_pt: NDArray[np.int64]
+        self,
+        features: StereoFeatures,
+        T_map_cam: Matrix4,
+        matched_kp: NDArray[np.int64],
+        matched_pt: NDArray[np.int64],
     ) -> bool:
         c = self.config
         if self._frames_since_keyframe < c.min_frames_between_keyframes:
@@ -560,13 +576,16 @@ class Mapper:
         tracked_close = int(np.count_nonzero(close & is_matched))
         untracked_close = int(np.count_nonzero(close & ~is_matched))
         need_close = tracked_close < c.close_tracked_min and untracked_close > c.close_untracked_min
-        weak = (
-            tracked < c.keyframe_tracked_ratio * ref_tracked
-            or need_close
-            or tracked < c.keyframe_min_tracked
-        )
+        starving = tracked < c.keyframe_min_tracked
+        weak = tracked < c.keyframe_tracked_ratio * ref_tracked or need_close or starving
         timed_out = self._frames_since_keyframe >= c.max_frames_between_keyframes
-        return (weak or timed_out) and tracked > 15
+        last = self._keyframes[self._last_keyframe_id()].T_map_cam
+        moved = invert_pose(last) @ T_map_cam
+        far_enough = (
+            float(np.linalg.norm(moved[:3, 3])) >= c.min_keyframe_distance_m
+            or rotation_angle(moved[:3, :3]) >= c.min_keyframe_angle_rad
+        )
+        return (weak or timed_out) and (far_enough or starving) and tracked > 15
 
     def _new_keyframe(self, features: StereoFeatures, T_map_cam: Matrix4) -> _Keyframe:
         kf = _Keyframe(
@@ -622,6 +641,11 @@ class Mapper:
         if not every_stereo_match:
             far = far[np.argsort(far_depth[far])][: max(self.config.min_new_points - len(close), 0)]
         cand = np.concatenate([close, far])
+        if not every_stereo_match:
+            depth_order = np.argsort(
+                np.where(np.isfinite(f.depth_m[cand]), f.depth_m[cand], far_depth[cand])
+            )
+            cand = cand[depth_order[: self.config.max_new_points]]
         if len(cand) == 0:
             return
         z = np.where(np.isfinite(f.depth_m[cand]), f.depth_m[cand], far_depth[cand]).astype(

@@ -56,7 +56,7 @@ def test_mapper_culls_redundant_keyframes_of_a_slow_robot() -> None:
     rng = np.random.default_rng(4)
     scene = make_scene(rng)
     frames, mount = sequence(scene, arc_trajectory(14, 0.01, 0.0), rng)
-    config = MapperConfig(max_frames_between_keyframes=2)
+    config = MapperConfig(max_frames_between_keyframes=2, min_keyframe_distance_m=0.0)
     mapper = Mapper(calibration=CALIB, T_base_cam=mount, condition="c", config=config)
     inserted = sum(mapper.add(f).keyframe for f in frames)
     assert inserted >= 6
