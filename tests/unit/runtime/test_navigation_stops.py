@@ -209,3 +209,41 @@ def test_a_failing_control_loop_stops_and_disables(tmp_path: Path, monkeypatch) 
     summary = runtime.close()
     assert summary.failed and "control loop failed: RuntimeError: follower bug" in summary.faults
     assert runtime.drive.driver.disabled
+
+
+class _BlockingLocalizer:
+    """Localization that takes as long as the test says (released by ``go``)."""
+
+    def __init__(self) -> None:
+        import threading
+
+        self.entered = threading.Event()
+        self.go = threading.Event()
+
+    def localize(self, stamp_ns: int, frame: object) -> dict:  # type: ignore[type-arg]
+        self.entered.set()
+        self.go.wait(10.0)
+        return {}
+
+    def close(self) -> None:
+        self.go.set()
+
+
+def test_control_loop_runs_on_while_localization_blocks(tmp_path: Path) -> None:
+    from robotstack.clock import MonotonicClock
+
+    runtime, _ = build(load(tmp_path), MonotonicClock())
+    blocking = _BlockingLocalizer()
+    runtime.localizer = blocking
+    runtime.start()
+    try:
+        assert blocking.entered.wait(10.0)
+        before = runtime.cycles
+        assert not runtime.wait(1.0)  # one second with the camera thread stuck in localization
+        during = runtime.cycles - before
+        assert during >= 10, during  # nominally 50: generous for a loaded machine
+        assert runtime.last_command is not None and runtime.last_command.v_mps == 0.0
+        assert runtime.drive.driver.counters.sent >= runtime.cycles
+    finally:
+        blocking.go.set()
+        runtime.close()
