@@ -112,7 +112,8 @@ def report(name: str, frames: list[StereoFrame], run: dict[str, object], truth) 
     print(
         f"   mapper alone: {n / mapper_cpu:.1f} frames/s CPU; front end "
         f"{1e3 * np.mean(extract):.1f} ms/frame; tracking frames "
-        f"{1e3 * np.mean(track):.1f} ms ({len(track)}), keyframe frames {1e3 * np.mean(keyframe):.1f} ms ({len(keyframe)}: local BA + culling)"
+        f"{1e3 * np.mean(track):.1f} ms ({len(track)}), keyframe frames "
+        f"{1e3 * np.mean(keyframe):.1f} ms ({len(keyframe)}: local BA + culling)"
     )
     print(
         f"   map: {visual_map.n_keyframes} keyframes (culled {run['culled_keyframes']}), "
