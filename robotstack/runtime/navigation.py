@@ -47,6 +47,9 @@ from robotstack.runtime.navigator import LocalizationStep, NavCommand, Navigator
 from robotstack.runtime.recorder import Recorder
 from robotstack.runtime.robot_config import FILE_SOURCE_SCHEMES, RobotConfig
 
+#: A replayed frame this far (ns) behind its time when read is dropped: localization slower
+#: than the recording skips frames instead of falling ever further behind.
+REPLAY_MAX_LAG_NS = 100_000_000
 #: How long (ns) the shutdown ramp may take before the loop is stopped regardless.
 SHUTDOWN_WAIT_NS = 3 * NS_PER_S
 #: Window (ns) over which the localization rate is measured.
@@ -96,7 +99,8 @@ class FramePacer:
     clock already (its driver maps at the boundary): stamps are kept. A recording
     (``replay=True``: ``video``, ``kitti``, ``dataset``) has its own time base: every stamp is
     shifted by the first frame's offset to the clock, so it replays at its recorded rate
-    (:meth:`place` then returns stamps ahead of now; the caller waits for them)."""
+    (:meth:`place` then returns stamps ahead of now; the caller waits for them, and drops those
+    more than :data:`REPLAY_MAX_LAG_NS` behind)."""
 
     def __init__(self, *, replay: bool) -> None:
         self.replay = replay
@@ -320,6 +324,9 @@ class NavigationRuntime:
         self.camera_state = CameraState.RUNNING
         now_ns = self.clock.now_ns()
         stamp_ns = self.pacer.place(frame.stamp_ns, now_ns)
+        if self.pacer.replay and now_ns - stamp_ns > REPLAY_MAX_LAG_NS:
+            self.frames_skipped += 1  # behind the recording: drop it, as a camera's buffer would
+            return None
         if stamp_ns > now_ns and self._halt.wait((stamp_ns - now_ns) / NS_PER_S):
             return None
         try:

@@ -10,16 +10,18 @@ clock and paced, live frames are taken as stamped.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
-from navigation_scripted import PERIOD_NS, build, load
+from navigation_scripted import PERIOD_NS, TickSource, build, load
 
 from robotstack.clock import NS_PER_S, ManualClock
 from robotstack.drivers.joyunit.bus import open_bus
 from robotstack.drivers.joyunit.codec import ProfileCodec
+from robotstack.drivers.zed2.frames import StereoFrame
 from robotstack.estimate import PoseEstimate
 from robotstack.geometry import Pose2D
 from robotstack.runtime.navigation import FramePacer
@@ -105,3 +107,26 @@ def test_frames_of_a_live_source_are_taken_as_stamped() -> None:
     stale = now - 3 * NS_PER_S  # a first frame that waited 3 s in the driver's buffers
     assert pacer.place(stale, now) == stale
     assert pacer.place(now - 30_000_000, now) == now - 30_000_000
+
+
+def test_replay_slower_than_the_recording_drops_frames(tmp_path: Path) -> None:
+    clock = ManualClock(5 * NS_PER_S)
+    runtime, source = build(load(tmp_path), clock)
+    runtime.pacer = FramePacer(replay=True)
+    recorded = iter(range(0, 10**10, 100_000_000))  # a recording at 10 Hz, stamped from 0
+
+    def read() -> StereoFrame:
+        frame = TickSource.read(source)
+        assert frame is not None
+        return dataclasses.replace(frame, stamp_ns=next(recorded))
+
+    source.read = read  # type: ignore[method-assign]
+    try:
+        assert runtime.camera_step() is not None  # frame 0 defines the offset
+        clock.advance(500_000_000)  # localization took 0.5 s: frames 1-3 are history
+        assert [runtime.camera_step() for _ in range(3)] == [None] * 3
+        assert runtime.frames_skipped == 3
+        step = runtime.camera_step()  # frame 4 is 100 ms behind: within the allowed lag
+        assert step is not None and step.stamp_ns == clock.now_ns() - 100_000_000
+    finally:
+        runtime.close()
