@@ -27,17 +27,11 @@ from scipy.sparse import coo_matrix
 from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.errors import InputError
 from robotstack.localizers.visual.geometry3d import (
-    invert_pose,
-    params_to_pose,
     pose_to_params,
     rotvecs_to_matrices,
 )
+from robotstack.localizers.visual.pose_solver import CHI2_MONO, CHI2_STEREO
 
-#: chi-square 95 % thresholds on the scale-weighted squared error: 2 dof (mono), 3 dof (stereo).
-CHI2_MONO = 5.991
-CHI2_STEREO = 7.815
-#: Huber threshold (scale-weighted pixels) of motion-only refinement, per residual component.
-HUBER_PX = float(np.sqrt(CHI2_MONO))
 #: Inner LSMR iterations per trust-region step.
 LSMR_MAX_ITERATIONS = 50
 #: Depth (m) below which a projected point counts as behind the camera.
@@ -285,79 +279,3 @@ def _jacobian_sparsity(
     r = np.concatenate(rows)
     c = np.concatenate(cols)
     return coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(len(row_obs), n_params))
-
-
-def optimize_pose(
-    T_cam_map: NDArray[np.float64],
-    points: NDArray[np.float64],
-    uv_px: NDArray[np.float64],
-    right_x_px: NDArray[np.float64],
-    octave: NDArray[np.int64],
-    *,
-    calibration: StereoCalibration,
-    scale_factor: float,
-    rounds: int = 3,
-) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """Motion-only bundle adjustment: refine one ``T_cam_map`` against fixed map points.
-
-    ORB-SLAM2's scheme: a few rounds of robust Levenberg-Marquardt, each followed by the
-    chi-square gate; outliers of a round are left out of the next. Returns the refined pose and
-    the inlier mask over the given correspondences (N rows of ``points``/``uv_px``...).
-    """
-    n = len(points)
-    obs_all = Observations(
-        camera=np.zeros(n, dtype=np.int64),
-        point=np.arange(n, dtype=np.int64),
-        uv_px=np.asarray(uv_px, dtype=np.float64),
-        right_x_px=np.asarray(right_x_px, dtype=np.float64),
-        octave=np.asarray(octave, dtype=np.int64),
-    )
-    pose = np.asarray(T_cam_map, dtype=np.float64)
-    inliers = np.ones(n, dtype=bool)
-    for _ in range(rounds):
-        if np.count_nonzero(inliers) < 6:
-            break
-        pose = _refine_pose_once(
-            pose, points, obs_all, use=inliers, calibration=calibration, scale_factor=scale_factor
-        )
-        inliers = inlier_mask(pose[None], points, obs_all, calibration, scale_factor)
-    return pose, inliers
-
-
-def _refine_pose_once(
-    pose: NDArray[np.float64],
-    points: NDArray[np.float64],
-    obs: Observations,
-    *,
-    use: NDArray[np.bool_],
-    calibration: StereoCalibration,
-    scale_factor: float,
-) -> NDArray[np.float64]:
-    pts = points[use]
-    uv = obs.uv_px[use]
-    right = obs.right_x_px[use]
-    stereo = np.isfinite(right)
-    weight = scale_factor ** (-obs.octave[use].astype(np.float64))
-
-    def residuals(x: NDArray[np.float64]) -> NDArray[np.float64]:
-        T = params_to_pose(x)
-        n = len(pts)
-        p_uv, p_right, _ = project(
-            np.broadcast_to(T[:3, :3], (n, 3, 3)),
-            np.broadcast_to(T[:3, 3], (n, 3)),
-            pts,
-            calibration,
-        )
-        r_uv = (p_uv - uv) * weight[:, None]
-        r_right = (p_right[stereo] - right[stereo]) * weight[stereo]
-        return np.concatenate([r_uv.ravel(), r_right])
-
-    result = least_squares(
-        residuals, pose_to_params(pose), loss="huber", f_scale=HUBER_PX, method="trf", max_nfev=20
-    )
-    return params_to_pose(result.x)
-
-
-def camera_poses_to_cam_map(T_map_cam: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(K, 4, 4) ``T_cam_map`` of (K, 4, 4) ``T_map_cam``."""
-    return np.array([invert_pose(T) for T in T_map_cam]).reshape(-1, 4, 4)

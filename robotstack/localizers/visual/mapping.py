@@ -40,12 +40,7 @@ from numpy.typing import NDArray
 from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.errors import ConfigError, InputError
 from robotstack.geometry import Pose2D
-from robotstack.localizers.visual.bundle import (
-    Observations,
-    bundle_adjust,
-    inlier_mask,
-    optimize_pose,
-)
+from robotstack.localizers.visual.bundle import Observations, bundle_adjust, inlier_mask
 from robotstack.localizers.visual.culling import recent_points_to_cull, redundant_keyframes
 from robotstack.localizers.visual.frontend import hamming_rows
 from robotstack.localizers.visual.geometry3d import (
@@ -65,6 +60,7 @@ from robotstack.localizers.visual.matching import (
     visible_points,
 )
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap
+from robotstack.localizers.visual.pose_solver import refine_pose
 from robotstack.localizers.visual.posed_map import covisibility_edges
 from robotstack.tum import Trajectory
 
@@ -512,15 +508,17 @@ class Mapper:
         pt: NDArray[np.int64],
         T_cam_map: Matrix4,
     ) -> tuple[Matrix4, NDArray[np.bool_]]:
-        return optimize_pose(
+        """Motion-only bundle adjustment (:func:`.pose_solver.refine_pose`)."""
+        fit = refine_pose(
             T_cam_map,
             self._points.xyz[pt],
             features.keypoints_px[kp].astype(np.float64),
             _close_right_x(features)[kp],
-            features.octaves[kp].astype(np.int64),
+            features.octaves[kp],
             calibration=self.calibration,
             scale_factor=self._scale_factor,
         )
+        return fit.T_cam_map, fit.inliers
 
     def _refine_with_local_map(
         self,

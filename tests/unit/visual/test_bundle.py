@@ -11,14 +11,11 @@ from robotstack.localizers.visual.bundle import (
     Observations,
     bundle_adjust,
     inlier_mask,
-    optimize_pose,
     project,
 )
 from robotstack.localizers.visual.geometry3d import (
     invert_pose,
     params_to_pose,
-    pose_to_params,
-    rotation_angle,
 )
 
 CALIB = StereoCalibration(672, 376, 350.0, 350.0, 336.0, 188.0, 0.12)
@@ -134,28 +131,3 @@ def test_bundle_adjust_refuses_a_free_gauge() -> None:
             scale_factor=SCALE,
             fixed_cameras=np.zeros(2, dtype=bool),
         )
-
-
-def test_optimize_pose_recovers_pose_and_flags_outliers() -> None:
-    rng = np.random.default_rng(7)
-    T_true, pts_true, obs = _scene(rng, n_cam=2)
-    sel = obs.camera == 1
-    uv = obs.uv_px[sel].copy()
-    bad = rng.random(len(uv)) < 0.1
-    uv[bad] += 40.0
-    start = params_to_pose(np.array([0.02, -0.01, 0.01, 0.1, -0.05, 0.2])) @ T_true[1]
-    pose, inliers = optimize_pose(
-        start,
-        pts_true[obs.point[sel]],
-        uv,
-        obs.right_x_px[sel],
-        obs.octave[sel],
-        calibration=CALIB,
-        scale_factor=SCALE,
-    )
-    delta = pose @ invert_pose(T_true[1])
-    assert np.linalg.norm(delta[:3, 3]) < 0.02
-    assert rotation_angle(delta[:3, :3]) < np.radians(0.2)
-    assert not np.any(inliers[bad])
-    assert np.mean(inliers[~bad]) > 0.9
-    assert np.allclose(pose_to_params(pose)[:3], pose_to_params(T_true[1])[:3], atol=1e-3)
