@@ -59,7 +59,9 @@ class LocalizerConfig:
     """Tuning of the visual localizer (pixels are full-resolution, scaled by the octave).
 
     - ``min_inliers``: inliers needed to report OK while tracking.
-    - ``reloc_min_inliers``: inliers needed to accept a relocalization (stricter).
+    - ``reloc_min_inliers``: inliers needed to accept a relocalization (stricter), and at least
+      ``reloc_support_fraction`` of the points a keyframe of this map typically observes (the
+      median): a dense map needs more support than a sparse one.
     - ``max_rms``: RMS reprojection error of the inliers per residual component (u, v and, for
       stereo keypoints, u_right), in units of their octave's pixel size
       (``scale_factor ** octave`` px), above which the pose is refused.
@@ -73,10 +75,14 @@ class LocalizerConfig:
     - ``pixel_sigma_px``: keypoint position noise at octave 0 assumed for the covariance.
     - ``max_position_sigma_m``: a pose whose position standard deviation (largest axis of the
       planar covariance) exceeds this is refused: few or badly spread inliers.
+      ``reloc_max_position_sigma_m``: the same, stricter, for a relocalization (no motion model
+      backs it up; measured: wrong relocalizations in a mismatched condition had 0.03-0.06 m,
+      right ones 0.003-0.017 m).
     """
 
     min_inliers: int = 30
     reloc_min_inliers: int = 50
+    reloc_support_fraction: float = 0.2
     max_rms: float = 1.5
     wide_radius_px: float = 10.0
     narrow_radius_px: float = 4.0
@@ -88,6 +94,7 @@ class LocalizerConfig:
     n_levels: int = 8
     pixel_sigma_px: float = 1.0
     max_position_sigma_m: float = 0.1
+    reloc_max_position_sigma_m: float = 0.025
 
     @staticmethod
     def from_options(options: Mapping[str, Any], *, source: str) -> LocalizerConfig:
@@ -156,6 +163,11 @@ class VisualLocalizer:
             csc.indices[csc.indptr[k] : csc.indptr[k + 1]] for k in range(m.n_keyframes)
         ]
         self._neighbours = _neighbour_lists(m)
+        per_keyframe = [len(p) for p in self._kf_points]
+        typical = float(np.median(per_keyframe)) if per_keyframe else 0.0
+        self._reloc_min_inliers = max(
+            self.config.reloc_min_inliers, math.ceil(self.config.reloc_support_fraction * typical)
+        )
         self._place = PlaceIndex(m, point_keyframes=self._point_keyframes)
         self._T_base_cam = m.T_base_cam if camera_mount is None else camera_mount
         self._T_cam_base = invert_pose(self._T_base_cam)
@@ -235,7 +247,7 @@ class VisualLocalizer:
                 self._lose(stamp_ns)
                 return PoseEstimate.lost(stamp_ns, self._name, self._frame, error)
         covariance = self._planar_covariance(solution)
-        sigma_m = math.sqrt(max(float(np.max(np.linalg.eigvalsh(covariance[:2, :2]))), 0.0))
+        sigma_m = _position_sigma(covariance)
         if sigma_m > self.config.max_position_sigma_m:
             self._lose(stamp_ns)
             return PoseEstimate.lost(
@@ -480,10 +492,18 @@ class VisualLocalizer:
                 continue
             keyframes = np.r_[candidate.keyframe, self._keyframes_seeing(candidate.points)]
             solution = self._refine_with_local_map(features, grid, pose, keyframes.astype(np.intp))
-            if solution is not None and solution.inliers >= self.config.reloc_min_inliers:
+            if (
+                solution is not None
+                and solution.inliers >= self._reloc_min_inliers
+                and _position_sigma(self._planar_covariance(solution))
+                <= self.config.reloc_max_position_sigma_m
+            ):
                 solutions.append(solution)
         if not solutions:
-            return None, f"no candidate reached {self.config.reloc_min_inliers} inliers"
+            return None, (
+                f"no candidate reached {self._reloc_min_inliers} inliers with a position sigma "
+                f"of at most {self.config.reloc_max_position_sigma_m} m"
+            )
         solutions.sort(key=lambda s: -s.inliers)
         best = solutions[0]
         for other in solutions[1:]:
@@ -492,6 +512,11 @@ class VisualLocalizer:
             ):
                 return None, "ambiguous place: candidates disagree"
         return best, ""
+
+
+def _position_sigma(covariance: NDArray[np.float64]) -> float:
+    """Standard deviation (m) along the most uncertain horizontal axis of a planar covariance."""
+    return math.sqrt(max(float(np.max(np.linalg.eigvalsh(covariance[:2, :2]))), 0.0))
 
 
 def _neighbour_lists(visual_map: VisualMap) -> list[NDArray[np.intp]]:
