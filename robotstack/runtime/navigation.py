@@ -44,7 +44,7 @@ from robotstack.plugins import PluginManager
 from robotstack.runtime import assembly
 from robotstack.runtime.assembly import Drive
 from robotstack.runtime.navigator import LocalizationStep, NavCommand, Navigator, NavState
-from robotstack.runtime.recorder import Recorder
+from robotstack.runtime.recorder import Recorder, can_frame_listener
 from robotstack.runtime.robot_config import FILE_SOURCE_SCHEMES, RobotConfig
 
 #: A replayed frame this far (ns) behind its time when read is dropped: localization slower
@@ -184,8 +184,8 @@ class NavigationRuntime:
 
     Keyword-only: ``navigator``, ``drive`` (driver and optional simulator peer), ``source``
     (stereo frames), ``clock`` (stack clock), ``period_ns`` (control period), ``recorder``
-    (MCAP / live view, optional), ``localizer`` (default: in this process),
-    ``replay`` (the source is a recording: see :class:`FramePacer`),
+    (MCAP / live view, optional; it also gets every raw CAN frame of the drive), ``localizer``
+    (default: in this process), ``replay`` (the source is a recording: see :class:`FramePacer`),
     ``realtime_priority`` (SCHED_FIFO 1-99 for the control thread, optional; then the camera
     thread runs one below it, the thread in :meth:`run` two below, a localization worker built
     by :func:`build_runtime` three below: no thread that holds the GIL is preempted by the
@@ -230,6 +230,8 @@ class NavigationRuntime:
         self.lateness_ns: collections.deque[int] = collections.deque(maxlen=LATENESS_KEPT)
         self._lock = threading.Lock()  # navigator state: odometry, correction, selection
         self._record_lock = threading.Lock()
+        if recorder is not None:  # raw CAN frames, both directions, in the control thread
+            drive.driver.add_frame_listener(can_frame_listener(recorder, self._record_lock))
         self._frame_stamps: collections.deque[int] = collections.deque()
         self._halt = threading.Event()  # ends the loops at once (after the shutdown ramp)
         self._finished = threading.Event()  # the control loop has ended

@@ -9,8 +9,9 @@ Topics (all log times are stack-clock ns; the SDK's own clock is never used):
 - ``/camera/left/compressed`` (foxglove.CompressedImage, JPEG, decimated) and
   ``/camera/left/calibration`` (foxglove.CameraCalibration).
 - ``/cmd/commanded`` and ``/cmd/smoothed`` (JSON: v_mps, omega_radps).
-- ``/can/frames`` (JSON: id, dlc, data hex, extended, error frame), ``/diagnostics`` (foxglove.Log:
-  faults and state changes).
+- ``/can/frames`` (JSON: id, dlc, data hex, extended, error frame, original stamp in the
+  interface's clock domain, direction rx/tx), ``/diagnostics`` (foxglove.Log: faults and state
+  changes).
 
 Each :class:`McapRecorder` has a Foxglove context of its own, so two recorders in one process
 (tests) never mix channels.
@@ -19,10 +20,12 @@ Each :class:`McapRecorder` has a Foxglove context of its own, so two recorders i
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+import threading
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
+import can
 import cv2
 import foxglove
 from foxglove.channels import (
@@ -82,9 +85,19 @@ class Recorder(Protocol):
         ...
 
     def can_frame(
-        self, stamp_ns: int, arbitration_id: int, data: bytes, *, is_extended: bool, is_error: bool
+        self,
+        stamp_ns: int,
+        arbitration_id: int,
+        data: bytes,
+        *,
+        is_extended: bool,
+        is_error: bool,
+        original_stamp_ns: int | None = None,
+        received: bool = True,
     ) -> None:
-        """A raw CAN frame seen on the bus."""
+        """A raw CAN frame seen on the bus, stamped on the stack clock; ``original_stamp_ns`` is
+        its stamp in the interface's own clock domain (SocketCAN: the kernel's wall clock;
+        ``None`` when it has none, e.g. a sent frame), ``received`` False for a sent frame."""
         ...
 
     def diagnostic(self, stamp_ns: int, text: str, *, fault: bool) -> None:
@@ -273,7 +286,15 @@ class McapRecorder:
         )
 
     def can_frame(
-        self, stamp_ns: int, arbitration_id: int, data: bytes, *, is_extended: bool, is_error: bool
+        self,
+        stamp_ns: int,
+        arbitration_id: int,
+        data: bytes,
+        *,
+        is_extended: bool,
+        is_error: bool,
+        original_stamp_ns: int | None = None,
+        received: bool = True,
     ) -> None:
         self._log_json(
             "/can/frames",
@@ -284,6 +305,8 @@ class McapRecorder:
                 "data": data.hex(),
                 "extended": is_extended,
                 "error_frame": is_error,
+                "original_stamp_ns": original_stamp_ns,
+                "direction": "rx" if received else "tx",
             },
         )
 
@@ -310,6 +333,36 @@ class McapRecorder:
             self._server = None
 
 
+def can_frame_listener(
+    recorder: Recorder, lock: threading.Lock | None = None
+) -> Callable[[can.Message, int, int | None], None]:
+    """A Joy Unit driver frame listener (``JoyUnitDriver.add_frame_listener``) that records every
+    frame with ``recorder`` (under ``lock`` when the recorder is shared between threads)."""
+
+    def record(msg: can.Message, stamp_ns: int, original_stamp_ns: int | None) -> None:
+        if lock is None:
+            _record_frame(recorder, msg, stamp_ns, original_stamp_ns)
+            return
+        with lock:
+            _record_frame(recorder, msg, stamp_ns, original_stamp_ns)
+
+    return record
+
+
+def _record_frame(
+    recorder: Recorder, msg: can.Message, stamp_ns: int, original_stamp_ns: int | None
+) -> None:
+    recorder.can_frame(
+        stamp_ns,
+        msg.arbitration_id,
+        bytes(msg.data),
+        is_extended=msg.is_extended_id,
+        is_error=msg.is_error_frame,
+        original_stamp_ns=original_stamp_ns,
+        received=msg.is_rx,
+    )
+
+
 class NullRecorder:
     """Records nothing (the default)."""
 
@@ -333,7 +386,15 @@ class NullRecorder:
         """Discard."""
 
     def can_frame(
-        self, stamp_ns: int, arbitration_id: int, data: bytes, *, is_extended: bool, is_error: bool
+        self,
+        stamp_ns: int,
+        arbitration_id: int,
+        data: bytes,
+        *,
+        is_extended: bool,
+        is_error: bool,
+        original_stamp_ns: int | None = None,
+        received: bool = True,
     ) -> None:
         """Discard."""
 

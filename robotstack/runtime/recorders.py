@@ -51,11 +51,25 @@ class FanOutRecorder:
             recorder.command(stamp_ns, commanded, smoothed)
 
     def can_frame(
-        self, stamp_ns: int, arbitration_id: int, data: bytes, *, is_extended: bool, is_error: bool
+        self,
+        stamp_ns: int,
+        arbitration_id: int,
+        data: bytes,
+        *,
+        is_extended: bool,
+        is_error: bool,
+        original_stamp_ns: int | None = None,
+        received: bool = True,
     ) -> None:
         for recorder in self.recorders:
             recorder.can_frame(
-                stamp_ns, arbitration_id, data, is_extended=is_extended, is_error=is_error
+                stamp_ns,
+                arbitration_id,
+                data,
+                is_extended=is_extended,
+                is_error=is_error,
+                original_stamp_ns=original_stamp_ns,
+                received=received,
             )
 
     def diagnostic(self, stamp_ns: int, text: str, *, fault: bool) -> None:
@@ -99,7 +113,15 @@ class ZenohRecorder:
         """Not published (the status carries the speeds)."""
 
     def can_frame(
-        self, stamp_ns: int, arbitration_id: int, data: bytes, *, is_extended: bool, is_error: bool
+        self,
+        stamp_ns: int,
+        arbitration_id: int,
+        data: bytes,
+        *,
+        is_extended: bool,
+        is_error: bool,
+        original_stamp_ns: int | None = None,
+        received: bool = True,
     ) -> None:
         """Not published."""
 

@@ -100,6 +100,7 @@ class DriverCounters:
     sent: int = 0
     send_errors: int = 0
     handler_errors: int = 0
+    listener_errors: int = 0
     ticks: int = 0
 
 
@@ -115,6 +116,11 @@ class TickResult:
 
 
 FeedbackCallback = Callable[[WheelFeedback, PoseEstimate], None]
+#: Called with every frame the driver receives or sends: the python-can message
+#: (``msg.is_rx`` tells the direction), its stack-clock stamp (ns) and its original stamp in the
+#: interface's clock domain (ns; the kernel's wall-clock stamp on SocketCAN, ``None`` for sent
+#: frames and frames without one).
+FrameListener = Callable[[can.Message, int, int | None], None]
 
 
 class JoyUnitDriver:
@@ -122,7 +128,9 @@ class JoyUnitDriver:
 
     Keyword-only: ``bus`` (an open python-can bus; the driver installs the profile's receive
     filters), ``profile``, ``clock`` (stack clock), ``supervisor``, ``smoother``, ``rate_hz``
-    (control-loop rate, default 50), ``odometry`` (default: one built from the profile).
+    (control-loop rate, default 50), ``odometry`` (default: one built from the profile),
+    ``on_frame`` (a :data:`FrameListener`, e.g. a recorder; more with
+    :meth:`add_frame_listener`).
     """
 
     def __init__(
@@ -135,6 +143,7 @@ class JoyUnitDriver:
         smoother: Smoother,
         rate_hz: float = 50.0,
         odometry: WheelOdometry | None = None,
+        on_frame: FrameListener | None = None,
     ) -> None:
         if not 1.0 <= rate_hz <= 1000.0:
             raise ConfigError(
@@ -158,6 +167,7 @@ class JoyUnitDriver:
         self.last_tick: TickResult | None = None
         self.disabled = False
         self.callbacks: list[FeedbackCallback] = []
+        self.frame_listeners: list[FrameListener] = [] if on_frame is None else [on_frame]
         self._rx_ids = frozenset(profile.host_rx_ids)
         self._lock = threading.RLock()
         self._feedback: collections.deque[WheelFeedback] = collections.deque(maxlen=FEEDBACK_BUFFER)
@@ -179,10 +189,32 @@ class JoyUnitDriver:
         received_ns = self.clock.now_ns()
         try:
             with self._lock:
-                self._handle(msg, received_ns)
+                original_ns = frame_stamp_ns(msg) if msg.timestamp > 0 else None
+                stamp_ns = (
+                    received_ns
+                    if original_ns is None
+                    else self.stamps.map(original_ns, received_ns)
+                )
+                self._notify_frame(msg, stamp_ns, original_ns)
+                self._handle(msg, stamp_ns, original_ns)
         except Exception as exc:  # isolate: a handler bug must stop the chair, not the thread
             self.counters.handler_errors += 1
             self.supervisor.trip(f"receive handler error: {type(exc).__name__}: {exc}", received_ns)
+
+    def add_frame_listener(self, listener: FrameListener) -> None:
+        """Call ``listener`` for every frame received or sent from now on (see
+        :data:`FrameListener`). It runs in the receive or control thread with the driver's lock
+        held: keep it short. A listener that raises is counted in
+        ``counters.listener_errors`` and does not stop the chair (it only records)."""
+        with self._lock:
+            self.frame_listeners.append(listener)
+
+    def _notify_frame(self, msg: can.Message, stamp_ns: int, original_ns: int | None) -> None:
+        for listener in self.frame_listeners:
+            try:
+                listener(msg, stamp_ns, original_ns)
+            except Exception:  # isolation: recording must not stop the drive; counted
+                self.counters.listener_errors += 1
 
     def on_error(self, exc: Exception) -> None:
         """The Notifier's receive thread failed (python-can Listener interface): latch. The
@@ -198,18 +230,16 @@ class JoyUnitDriver:
     def __call__(self, msg: can.Message) -> None:
         self.on_message_received(msg)
 
-    def _handle(self, msg: can.Message, received_ns: int) -> None:
+    def _handle(self, msg: can.Message, stamp_ns: int, original_ns: int | None) -> None:
         counters = self.counters
         counters.received += 1
         if msg.is_error_frame:
             counters.error_frames += 1
-            self.supervisor.trip(f"CAN error frame: {describe_error_frame(msg)}", received_ns)
+            self.supervisor.trip(f"CAN error frame: {describe_error_frame(msg)}", stamp_ns)
             return
         if msg.arbitration_id not in self._rx_ids:
             counters.unknown_ids += 1
             return
-        original_ns = frame_stamp_ns(msg) if msg.timestamp > 0 else None
-        stamp_ns = received_ns if original_ns is None else self.stamps.map(original_ns, received_ns)
         try:
             decoded = self.codec.decode(msg, stamp_ns, original_ns)
         except MalformedFrameError:
@@ -325,9 +355,11 @@ class JoyUnitDriver:
             counter=self._counter,
             stamp_s=now / NS_PER_S,
         )
+        msg.is_rx = False
         try:
             self.bus.send(msg, timeout=self.period_ns / NS_PER_S)
             self.counters.sent += 1
+            self._notify_frame(msg, now, None)
         except (can.CanError, OSError) as exc:
             self.counters.send_errors += 1
             self.supervisor.trip(f"CAN send failed: {exc}", now)
