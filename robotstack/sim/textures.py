@@ -365,6 +365,22 @@ def window_frame(rng: np.random.Generator, width: int, height: int, px_per_m: fl
     return np.clip(image.astype(np.int16) + 20, 0, 255).astype(np.uint8)
 
 
+def plain_floor(rng: np.random.Generator, width: int, height: int, px_per_m: float) -> Image:
+    """Light polished concrete: faint, smooth shading only, no corners of its own. Whatever
+    structure it shows comes from the light falling on it (sun patches, slat stripes)."""
+    base = 165 + _low_frequency(rng, width, height, 0.8 * px_per_m, 6.0)
+    return _finish(rng, base, 1.5, 1.0)
+
+
+def cabinet_doors(rng: np.random.Generator, width: int, height: int, px_per_m: float) -> Image:
+    """Rows of plain light cabinet doors (0.6 m wide): faint seams, nothing else."""
+    base = 175 + _low_frequency(rng, width, height, 0.8 * px_per_m, 5.0)
+    step = 0.6 * px_per_m
+    for x in np.arange(step, width, step):
+        base[:, int(x) : int(x) + 2] -= 12.0
+    return _finish(rng, base, 1.5, 1.0)
+
+
 def paint_light(rng: np.random.Generator, width: int, height: int, px_per_m: float) -> Image:
     """Plain light paint (grey 200, featureless): for markers and geometry checks."""
     return np.full((height, width), 200, np.uint8)
@@ -386,6 +402,8 @@ GENERATORS: dict[str, Generator] = {
     "blinds_day": blinds_day,
     "blinds_night": blinds_night,
     "window_frame": window_frame,
+    "plain_floor": plain_floor,
+    "cabinet_doors": cabinet_doors,
     "paint_light": paint_light,
     "paint_dark": paint_dark,
 }

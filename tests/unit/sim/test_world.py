@@ -34,9 +34,10 @@ def test_builtin_office_world(office: World) -> None:
 
 def test_surface_normals_face_into_the_room(office: World) -> None:
     centre = np.array([12.0, 6.0, 1.5])
+    room = {"floor", "ceiling", "west_wall", "north_wall", "east_wall", "south_wall"}
     for surface in office.surfaces:
-        if "/" in surface.name:  # furniture faces outwards, away from its own centre
-            continue
+        if surface.name not in room and surface.slot != "window":
+            continue  # furniture faces outwards, away from its own centre
         towards = centre - surface.corners().mean(axis=0)
         assert float(surface.normal @ towards) > 0, surface.name
 
