@@ -34,6 +34,7 @@ from robotstack.drivers.joyunit.profile import DEFAULT_PROFILE, Profile, load_pr
 from robotstack.drivers.joyunit.realtime import fifo_priority
 from robotstack.drivers.joyunit.simulator import JoyUnitSimulator, SimNoise, run_simulator
 from robotstack.errors import ConfigError
+from robotstack.estimate import PoseEstimate
 
 F = TypeVar("F", bound=Callable[..., Any])
 #: Assumed bitrate for the bus-load figure when --bitrate is not given (bit/s).
@@ -236,6 +237,12 @@ def _count_speeds(
     default=None,
     help="Run the control and receive threads SCHED_FIFO at this priority (root/CAP_SYS_NICE).",
 )
+@click.option(
+    "--record",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write MCAP: raw CAN frames, wheel odometry (/tf, pose), commands, diagnostics.",
+)
 def drive(
     *,
     profile: str,
@@ -247,12 +254,14 @@ def drive(
     duration: float,
     rate_hz: float,
     realtime_priority: int | None,
+    record: Path | None,
 ) -> None:
     """Drive at (--v, --omega) for --duration s, smoothed and supervised, then stop."""
     prof = load_profile(profile)
     clock = MonotonicClock()
     bus = _open(prof, interface, channel, bitrate)
     driver = build_driver(bus=bus, profile=prof, clock=clock, rate_hz=rate_hz)
+    recording = DriveRecording(record, driver) if record is not None else None
     stop = threading.Event()
     console = Console(stderr=True)
     if not prof.verified:
@@ -268,6 +277,8 @@ def drive(
             # Setpoints refresh well inside the command timeout; motion stops if this loop stops.
             while clock.now_ns() < deadline and not stop.wait(0.1):
                 driver.set_velocity(v_m_s, omega_rad_s)
+                if recording is not None:
+                    recording.command(clock.now_ns(), (v_m_s, omega_rad_s))
                 latched = driver.fault
                 if latched is not None:
                     reason = f"fault: {latched}"
@@ -276,12 +287,51 @@ def drive(
                 reason = f"signal {received[0]}"
         finally:
             driver.shutdown(reason)
+            if recording is not None:
+                recording.close(clock.now_ns(), reason)
     pose = driver.odometry.pose
     console.print(
         f"stopped ({reason}); odometry x {pose.x:+.3f} m y {pose.y:+.3f} m yaw {pose.yaw:+.3f} rad;"
         f" sent {driver.counters.sent}, feedback {driver.counters.feedback}, "
         f"malformed {driver.counters.malformed}, send errors {driver.counters.send_errors}"
     )
+
+
+class DriveRecording:
+    """``drive --record``: an MCAP file with every raw CAN frame (both directions), the wheel
+    odometry (``/localizer/wheel-odometry/*`` and odom→base_link on ``/tf``), the setpoint next
+    to the last smoothed command sent (``/cmd/*``, at the setpoint rate) and the stop or fault
+    (``/diagnostics``). The driver's threads and this one share the recorder under a lock."""
+
+    def __init__(self, path: Path, driver: JoyUnitDriver) -> None:
+        from robotstack.runtime.recorder import McapRecorder, can_frame_listener
+
+        self.recorder = McapRecorder(path)
+        self.path = path
+        self.driver = driver
+        self.lock = threading.Lock()
+        driver.add_frame_listener(can_frame_listener(self.recorder, self.lock))
+        driver.callbacks.append(self._odometry)
+
+    def _odometry(self, sample: WheelFeedback, estimate: PoseEstimate) -> None:
+        with self.lock:
+            self.recorder.estimate(estimate)
+            if estimate.pose is not None:
+                self.recorder.transforms(estimate.stamp_ns, "map", None, estimate.pose)
+
+    def command(self, stamp_ns: int, setpoint: tuple[float, float]) -> None:
+        """The setpoint given now and the last command the driver sent (m/s, rad/s)."""
+        tick = self.driver.last_tick
+        sent = (0.0, 0.0) if tick is None else (tick.v_m_s, tick.omega_rad_s)
+        with self.lock:
+            self.recorder.command(stamp_ns, setpoint, sent)
+
+    def close(self, stamp_ns: int, reason: str) -> None:
+        """Record why the drive stopped (a fault when one is latched) and finish the file."""
+        fault = self.driver.fault
+        with self.lock:
+            self.recorder.diagnostic(stamp_ns, f"stopped: {reason}", fault=fault is not None)
+            self.recorder.close()
 
 
 @joyunit.command()
