@@ -3,7 +3,8 @@
 The front end runs once per frame and every map's localizer consumes its features (the
 localization pipeline). Outputs in ``--out``: ``NAME.tum`` per map (the frames it localized,
 stamped from the source: KITTI ``times.txt`` seconds when present) and ``status.csv`` (every
-frame, every map: status, inlier count, error).
+frame, every map: status, inlier count, error); ``--record FILE.mcap`` adds an MCAP recording
+(docs/recording.md).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from robotstack.localizers.contract import STEREO_FRAME, LocalizerContext, Local
 from robotstack.localizers.visual.plugin import PLUGIN_NAME
 from robotstack.plugins import PluginManager
 from robotstack.runtime.pipeline import LocalizationPipeline
+from robotstack.runtime.recorder import McapRecorder, NullRecorder, Recorder
 from robotstack.runtime.sources import open_source
 from robotstack.tum import Trajectory, write_tum
 
@@ -96,8 +98,12 @@ def localize_stream(
     frames: slice = slice(None),
     resources: Mapping[str, object] | None = None,
     status_csv: Path | None = None,
+    recorder: Recorder | None = None,
 ) -> dict[str, MapTrack]:
-    """Run every map's localizer over the source's frames; returns each map's track."""
+    """Run every map's localizer over the source's frames; returns each map's track.
+    ``recorder`` gets every localized frame's image and calibration, every map's estimate
+    (pose and status) and a diagnostic for each front-end failure."""
+    recorder = recorder if recorder is not None else NullRecorder()
     clock = MonotonicClock()
     context = LocalizerContext(clock=clock, resources=dict(resources or {}))
     specs = [
@@ -123,11 +129,14 @@ def localize_stream(
             estimates = pipeline.process(frame.stamp_ns, {STEREO_FRAME: frame})
             if sum(d.errors for d in pipeline.derivers.values()) > errors_before:
                 failed = "; ".join(d.last_error or "" for d in pipeline.derivers.values())
+                recorder.diagnostic(frame.stamp_ns, f"front end failed: {failed}", fault=False)
                 estimates = {
                     name: PoseEstimate.lost(frame.stamp_ns, name, name, f"front end: {failed}")
                     for name in maps
                 }
+            recorder.image(frame)
             for name, estimate in estimates.items():
+                recorder.estimate(estimate)
                 inner = pipeline.localizers[name].inner
                 T_map_base = getattr(inner, "T_map_base", None) if estimate.ok else None
                 tracks[name].add(estimate, T_map_base)
@@ -161,12 +170,20 @@ def localize_stream(
 )
 @click.option("--frames", "frames_text", default=None, help="Frame slice START:STOP:STEP.")
 @click.option("--features", type=click.IntRange(100, 10000), default=None, help="ORB features.")
+@click.option(
+    "--record",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write MCAP: left images (decimated), calibration, every map's pose and status.",
+)
 def localize(
+    *,
     map_options: tuple[str, ...],
     source_spec: str,
     out_dir: Path,
     frames_text: str | None,
     features: int | None,
+    record: Path | None,
 ) -> None:
     """Localize a stereo stream in every --map; write NAME.tum per map."""
     maps = parse_map_option(map_options)
@@ -175,9 +192,19 @@ def localize(
     resources: dict[str, object] = {}
     if features is not None:
         resources["visual_frontend"] = {"n_features": features}
-    tracks = localize_stream(
-        source_spec, maps, frames=frames, resources=resources, status_csv=out_dir / "status.csv"
-    )
+    recorder = McapRecorder(record) if record is not None else None
+    try:
+        tracks = localize_stream(
+            source_spec,
+            maps,
+            frames=frames,
+            resources=resources,
+            status_csv=out_dir / "status.csv",
+            recorder=recorder,
+        )
+    finally:
+        if recorder is not None:
+            recorder.close()
     table = Table(title=f"localization of {source_spec}")
     for column in ("map", "frames", "localized", "failure ratio", "mean inliers", "file"):
         table.add_column(column)

@@ -1,0 +1,175 @@
+"""MCAP recordings of short simulated runs open with the ``mcap`` reader and hold the expected
+channels and message counts.
+
+- The navigation runtime on a manual clock (control 50 Hz, camera 5 Hz, a tiny office map, the
+  Joy Unit simulator on virtual CAN): ``/tf``, each localizer's pose and status, ``/selection``,
+  decimated images, calibration, commands, raw CAN frames (both directions) and diagnostics.
+- ``robotstack localize --record`` on a few simulated frames: images, calibration, the map's
+  pose and status.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from mcap.reader import make_reader
+
+from robotstack.cli.localize import localize
+from robotstack.clock import ManualClock
+from robotstack.drivers.joyunit.virtual import unique_channel
+from robotstack.localizers.visual.frontend import FrontEnd
+from robotstack.localizers.visual.mapfile import save_map
+from robotstack.localizers.visual.posed_map import map_from_posed_frames
+from robotstack.runtime.navigation import build_runtime
+from robotstack.runtime.recorder import McapRecorder
+from robotstack.runtime.robot_config import load_robot_config
+from robotstack.sim.renderer import StereoRenderer
+from robotstack.sim.world import load_world
+
+pytestmark = pytest.mark.slow  # renders and localizes ~35 real frames: ~20-40 s on a busy machine
+PERIOD_NS = 20_000_000
+CAMERA_EVERY = 10  # control cycles per camera step (5 Hz)
+CYCLES = 200  # 4 s of simulated time
+IMAGE_EVERY = 5
+ROUTE = "quick"
+MAP_LENGTH_M = 3.2
+
+
+@pytest.fixture(scope="module")
+def map_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    world = load_world("office")
+    route = world.route(ROUTE)
+    renderer = StereoRenderer(world, resolution="VGA")
+    front_end = FrontEnd()
+    features, poses = [], []
+    for k, s in enumerate(np.arange(0.0, MAP_LENGTH_M + 0.01, 0.4)):
+        pose = route.pose_at(float(s))
+        frame = renderer.render(pose, world.condition(1), stamp_ns=k * 10**8, sequence=k)
+        features.append(front_end.extract(frame))
+        poses.append(renderer.camera_pose(pose))
+    visual_map = map_from_posed_frames(
+        features, poses, T_base_cam=renderer.T_base_cam, condition="1"
+    )
+    directory = tmp_path_factory.mktemp("record-map")
+    save_map(visual_map, directory / "map1.map")
+    return directory
+
+
+def write_config(directory: Path) -> Path:
+    path = directory / f"robot-{unique_channel('cfg')}.toml"
+    path.write_text(
+        f"""[robot]
+name = "record-test"
+[can]
+interface = "virtual"
+channel = "{unique_channel("record-nav")}"
+simulator = true
+[camera]
+source = "sim:office?condition=1&route={ROUTE}&fps=5"
+[[localizer]]
+plugin = "wheel-odometry"
+name = "wheel-odometry"
+[[localizer]]
+plugin = "visual-sparse-map"
+name = "map1"
+frame = "map"
+map = "map1.map"
+[selector]
+window = 3
+[route]
+map = "map1"
+[follower]
+max_speed_mps = 0.3
+lookahead_m = 0.8
+goal_tolerance_m = 0.3
+[control]
+rate_hz = 50.0
+max_pose_age_s = 0.3
+"""
+    )
+    return path
+
+
+def read_mcap(path: Path) -> tuple[Counter[str], dict[str, str], dict[str, list[Any]]]:
+    """Message count and schema name per topic, and the decoded JSON payloads per topic."""
+    counts: Counter[str] = Counter()
+    schemas: dict[str, str] = {}
+    payloads: dict[str, list[Any]] = {}
+    with path.open("rb") as handle:
+        for schema, channel, message in make_reader(handle).iter_messages(log_time_order=False):
+            counts[channel.topic] += 1
+            schemas[channel.topic] = schema.name if schema is not None else ""
+            if channel.message_encoding == "json":
+                payloads.setdefault(channel.topic, []).append(json.loads(message.data))
+    return counts, schemas, payloads
+
+
+def test_navigation_run_records_every_channel(map_dir: Path, tmp_path: Path) -> None:
+    clock = ManualClock(10**9)
+    cfg = load_robot_config(write_config(map_dir), environ={})
+    path = tmp_path / "run.mcap"
+    recorder = McapRecorder(path, image_every=IMAGE_EVERY)
+    runtime = build_runtime(cfg, clock, recorder=recorder)
+    driver = runtime.drive.driver
+    steps = 0
+    try:
+        for cycle in range(CYCLES):
+            clock.advance(PERIOD_NS)
+            runtime.control_step(clock.now_ns())
+            if cycle % CAMERA_EVERY == 0 and runtime.camera_step() is not None:
+                steps += 1
+    finally:
+        summary = runtime.close()  # the disable frames go out (and are recorded) before closing
+    assert summary.faults == [] and steps == CYCLES // CAMERA_EVERY
+    counts, schemas, payloads = read_mcap(path)
+    assert counts == Counter(recorder.counts)  # the file holds every message logged
+
+    assert counts["/cmd/commanded"] == counts["/cmd/smoothed"] == runtime.cycles == CYCLES
+    assert CYCLES - 5 <= counts["/tf"] <= CYCLES  # from the first wheel feedback on
+    assert counts["/selection"] == steps
+    for name in ("map1", "wheel-odometry"):
+        assert counts[f"/localizer/{name}/status"] == steps
+        assert schemas[f"/localizer/{name}/pose"] == "foxglove.PoseInFrame"
+    map_ok = sum(p["status"] == "ok" for p in payloads["/localizer/map1/status"])
+    assert map_ok >= steps - 4 and counts["/localizer/map1/pose"] >= map_ok
+    assert counts["/camera/left/compressed"] == math.ceil(steps / IMAGE_EVERY)
+    assert counts["/camera/left/calibration"] == 1
+    assert schemas["/camera/left/compressed"] == "foxglove.CompressedImage"
+    assert schemas["/tf"] == "foxglove.FrameTransforms"
+
+    frames = payloads["/can/frames"]
+    directions = Counter(f["direction"] for f in frames)
+    assert directions["tx"] == driver.counters.sent >= CYCLES
+    assert directions["rx"] == driver.counters.received > CYCLES // 2
+    assert all(f["original_stamp_ns"] is not None for f in frames if f["direction"] == "rx")
+    selected = [p for p in payloads["/selection"] if p["selected"] == "map1"]
+    assert len(selected) >= steps // 2 and selected[-1]["valid"] == ["map1"]
+    assert counts["/diagnostics"] >= 2  # the navigator's state changes and the shutdown
+
+
+def test_localize_record(map_dir: Path, tmp_path: Path) -> None:
+    path = tmp_path / "localize.mcap"
+    result = CliRunner().invoke(
+        localize,
+        [
+            *("--map", f"map1={map_dir / 'map1.map'}"),
+            *("--source", f"sim:office?condition=1&route={ROUTE}&fps=5"),
+            *("--out", str(tmp_path / "out"), "--frames", "0:6", "--record", str(path)),
+        ],
+        catch_exceptions=False,
+    )
+    assert result.exit_code == 0, result.output
+    counts, schemas, payloads = read_mcap(path)
+    assert counts["/localizer/map1/status"] == 6
+    localized = len((tmp_path / "out" / "map1.tum").read_text().splitlines())
+    assert sum(p["status"] == "ok" for p in payloads["/localizer/map1/status"]) == localized >= 5
+    assert counts["/localizer/map1/pose"] >= localized
+    assert counts["/camera/left/compressed"] == 2 and counts["/camera/left/calibration"] == 1
+    assert schemas["/localizer/map1/pose"] == "foxglove.PoseInFrame"
