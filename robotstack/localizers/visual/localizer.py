@@ -76,8 +76,9 @@ class LocalizerConfig:
     - ``max_position_sigma_m``: a pose whose position standard deviation (largest axis of the
       planar covariance) exceeds this is refused: few or badly spread inliers.
       ``reloc_max_position_sigma_m``: the same, stricter, for a relocalization (no motion model
-      backs it up; measured: wrong relocalizations in a mismatched condition had 0.03-0.06 m,
-      right ones 0.003-0.017 m).
+      backs it up). Measured: right relocalizations 0.003-0.02 m (sim office, KITTI), up to
+      0.04 m (KITTI shrunk to VGA, far scene); wrong ones in a mismatched sim condition
+      0.02-0.06 m: the check removes the weakest, not all.
     """
 
     min_inliers: int = 30
@@ -94,7 +95,7 @@ class LocalizerConfig:
     n_levels: int = 8
     pixel_sigma_px: float = 1.0
     max_position_sigma_m: float = 0.1
-    reloc_max_position_sigma_m: float = 0.025
+    reloc_max_position_sigma_m: float = 0.05
 
     @staticmethod
     def from_options(options: Mapping[str, Any], *, source: str) -> LocalizerConfig:
