@@ -3,10 +3,14 @@ frame, and refuses what it cannot support (no overlap, inconsistent map, a strai
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
+from click.testing import CliRunner
 from visual_synthetic import arc_trajectory, make_scene, sequence
 
+from robotstack.cli.map import map_group
 from robotstack.errors import ConfigError
 from robotstack.localizers.visual.align import (
     AlignmentConfig,
@@ -21,6 +25,7 @@ from robotstack.localizers.visual.geometry3d import (
     rotation_angle,
     yaw_pose,
 )
+from robotstack.localizers.visual.mapfile import load_map, save_map
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
 
 #: map B's frame in map A's (reference ← B): a turn, a shift and a little tilt.
@@ -132,3 +137,32 @@ def test_bad_config_is_refused() -> None:
         AlignmentConfig(model="sim3")
     with pytest.raises(ConfigError, match="min_relocalized"):
         AlignmentConfig(min_relocalized=1)
+
+
+def test_map_align_and_info_cli(reference, curve, tmp_path) -> None:
+    save_map(reference, tmp_path / "a.map")
+    save_map(_map(2, curve[1::2], invert_pose(T_KNOWN), "B"), tmp_path / "b.map")
+    far = [yaw_pose(-6.0, 0.0, np.pi) @ T for T in arc_trajectory(8, 0.25, 0.0)]
+    save_map(_map(5, far, np.eye(4), "C"), tmp_path / "c.map")
+    runner = CliRunner()
+    args = ["align", "--reference", str(tmp_path / "a.map"), str(tmp_path / "b.map")]
+    result = runner.invoke(map_group, [*args, "--json"])
+    assert result.exit_code == 0, result.output
+    aligned = load_map(tmp_path / "b.aligned.map")
+    assert aligned.aligned_to == "A"
+    assert np.linalg.norm(aligned.T_align[:3, 3] - T_KNOWN[:3, 3]) < 0.05
+    # a map that does not overlap is refused by name; the others are still written
+    result = runner.invoke(
+        map_group, [*args, str(tmp_path / "c.map"), "--out-dir", str(tmp_path / "out")]
+    )
+    assert result.exit_code != 0
+    assert "c.map: only" in str(result.exception)
+    assert (tmp_path / "out" / "b.map").is_file()
+    assert not (tmp_path / "out" / "c.map").exists()
+    result = runner.invoke(map_group, ["info", str(tmp_path / "out" / "b.map"), "--json"])
+    assert result.exit_code == 0, result.output
+    info = json.loads(result.output)
+    assert info["aligned_to"] == "A"
+    assert info["keyframes"] == aligned.n_keyframes
+    assert info["mb_per_100_m"] > 0
+    assert 1.0 < info["T_align_translation_m"] < 2.5
