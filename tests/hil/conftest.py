@@ -30,6 +30,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -103,6 +104,34 @@ def find_vivid_capture() -> Path | None:
         if name.startswith("vivid") and name.endswith("vid-cap"):
             return Path("/dev") / node.name
     return None
+
+
+# --------------------------------------------------------------------------- capture
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Inside tools/hil-vm, move pytest's output-capture files off the 9p host mount.
+
+    pytest captures fd 1/2 into unlinked temporary files in ``/tmp``; in the guest ``/tmp`` is
+    the host's, seen through virtio-9p, where truncating an unlinked file fails with ENOENT.
+    The first test that writes anything (a print, an OpenCV warning) then errors at teardown,
+    and so does every later one. Restarting the global capture with ``tempfile.tempdir`` on the
+    guest's tmpfs ``/dev/shm`` keeps fd-level capture working.
+    """
+    shm = Path("/dev/shm")
+    if os.environ.get("HIL_VM") != "1" or not (shm.is_dir() and os.access(shm, os.W_OK)):
+        return
+    capture = config.pluginmanager.getplugin("capturemanager")
+    if capture is None or not capture.is_globally_capturing():
+        return
+    previous = tempfile.tempdir
+    tempfile.tempdir = str(shm)
+    try:
+        capture.stop_global_capturing()
+        capture.start_global_capturing()
+        capture.suspend_global_capture()  # as pytest leaves it between tests
+    finally:
+        tempfile.tempdir = previous
 
 
 # --------------------------------------------------------------------------- timing

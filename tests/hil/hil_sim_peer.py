@@ -5,7 +5,8 @@
 one command per stdin line, answering on stdout:
 
 - ``GT`` → ``GT <x_m> <y_m> <yaw_rad> <commands> <command_timeouts> <sent> <step_errors>``
-- ``SILENT 1|0`` → stop / resume publishing (``inject(silent=...)``), answers ``OK``
+- ``SILENT 1|0`` → stop / resume publishing (``inject(silent=...)``), answers ``OK`` once two
+  more steps have run (so no frame of an earlier step can follow the answer)
 - ``QUIT`` → exit.
 
 ``robotstack joyunit sim`` prints its ground truth only when it ends; the HIL tests need it while
@@ -33,6 +34,15 @@ def main(channel: str, profile_name: str) -> None:
     step_errors = 0
     with can.Bus(interface="socketcan", channel=channel) as bus:
         sim = JoyUnitSimulator(bus=bus, profile=profile, start_ns=clock.now_ns())
+        steps = 0
+        step = sim.step
+
+        def counted_step(now_ns: int | None = None) -> None:
+            nonlocal steps
+            step(now_ns)
+            steps += 1
+
+        sim.step = counted_step  # type: ignore[method-assign]
 
         def run() -> None:
             nonlocal step_errors
@@ -60,6 +70,9 @@ def main(channel: str, profile_name: str) -> None:
                 )
             elif words[0] == "SILENT":
                 sim.inject(silent=words[1] == "1")
+                target = steps + 2
+                while steps < target and thread.is_alive():
+                    stop.wait(0.001)
                 print("OK", flush=True)
             elif words[0] == "QUIT":
                 break

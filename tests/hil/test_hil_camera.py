@@ -11,6 +11,7 @@ Skipped where vivid is absent; run them with ``tools/hil-run``.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import time
 from collections.abc import Callable, Iterator
@@ -87,13 +88,20 @@ def assert_never_frozen(frames: list[StereoFrame]) -> None:
 
 
 def bar_lumas(frame: StereoFrame) -> list[float]:
-    """Median gray level in the middle of each of the eight colour bars (four per eye)."""
+    """Median gray level at the middle of each of the eight colour bars of vivid's picture.
+
+    vivid draws its picture (here 640 px wide) at the top left of a larger frame and leaves the
+    rest black (0), so the picture lies in the left eye: its extent is found where the gray
+    level is above 8 (the black bar is 16)."""
+    eye = frame.left
+    rows = np.flatnonzero(eye[:, 20] > 8)
+    assert rows.size, "the left eye is black: no picture in the left half"
+    row = int(rows[0] + rows[-1]) // 2
+    width = int(np.flatnonzero(eye[row] > 8)[-1]) + 1
     lumas = []
-    for eye in (frame.left, frame.right):
-        height, width = eye.shape
-        for i in range(4):
-            col, row = round((i + 0.5) * width / 4), height // 2
-            lumas.append(float(np.median(eye[row - 4 : row + 5, col - 4 : col + 5])))
+    for i in range(8):
+        col = round((i + 0.5) * width / 8)
+        lumas.append(float(np.median(eye[row - 4 : row + 5, col - 4 : col + 5])))
     return lumas
 
 
@@ -124,9 +132,12 @@ def test_capture_path_at_each_zed2_mode(
     assert last_original is not None
     assert 0 <= now_ns - last_original < hil_timing.timeout(2) * 1e9
 
-    # Y plane, left half = left eye: the eight bars' luma falls from the left eye into the right.
+    # Y samples (not U/V, not a BGR conversion gone wrong), left half = left eye: the 75%
+    # colour bars' luma falls bar by bar (white, yellow, cyan, green, magenta, red, blue, black).
     lumas = bar_lumas(frames[-1])
     assert all(a - b > 5 for a, b in itertools.pairwise(lumas)), lumas
+    assert lumas[-1] > 8  # the black bar, at video black (16), still inside the picture
+    assert int(frames[-1].right.max()) <= 8  # vivid's picture is all in the left half
 
     # The capture thread keeps only the freshest frame: frames nobody took are dropped.
     seen = frames[-1].sequence
@@ -150,7 +161,10 @@ def read_until(
 
 
 def test_vivid_faults_are_reported_retried_and_seen_as_gaps(
-    open_vivid: OpenVivid, vivid_device: VividDevice, hil_timing: HilTiming
+    open_vivid: OpenVivid,
+    vivid_device: VividDevice,
+    hil_timing: HilTiming,
+    record_property: Callable[[str, object], None],
 ) -> None:
     vivid_device.set_control("horizontal_movement", MOVE_LEFT)  # every exposure differs
     source = open_vivid("VGA", 60, give_up_s=hil_timing.timeout(1.0))
@@ -172,10 +186,11 @@ def test_vivid_faults_are_reported_retried_and_seen_as_gaps(
                 f"a reconnect after {control}",
             )
         after = loop.status
-        print(
-            f"{control}: failures +{after.failures - before.failures}, reconnects "
+        record_property(
+            control,
+            f"failures +{after.failures - before.failures}, reconnects "
             f"+{after.reconnects - before.reconnects}, missed +{after.missed - before.missed}, "
-            f"last error {after.last_error!r}"
+            f"last error {after.last_error!r}",
         )
         run = [frames[-1], *got]
         assert_never_frozen(run)
@@ -195,6 +210,12 @@ def test_vivid_faults_are_reported_retried_and_seen_as_gaps(
                 frames.append(read(source))
     finally:
         vivid_device.set_control("percentage_of_dropped_buffers", 0)
-    resumed = read(source)
+    # Each read during the outage raises again after a short wait; a caller retries.
+    deadline = time.monotonic() + hil_timing.timeout(10)
+    resumed = None
+    while resumed is None:
+        assert time.monotonic() < deadline, "no frame after the drops stopped"
+        with contextlib.suppress(CaptureError):
+            resumed = read(source)
     assert resumed.stamp_ns - frames[-1].stamp_ns > hil_timing.timeout(1.0) * 1e9 * 0.5
     assert_never_frozen([frames[-1], resumed])

@@ -61,6 +61,8 @@ MARKER_ID = 0x7A0
 FLOOD_ID = 0x7A5
 CAN_SFF_MASK = 0x7FF
 CAN_EFF_FLAG = 0x80000000
+#: Safety-timeout factor inside tools/hil-vm (see ``profile_path``).
+VM_SAFETY_SCALE = 50.0
 POSE = r"x ([+-]?\d+\.\d+) (?:m )?y ([+-]?\d+\.\d+) (?:m )?yaw ([+-]?\d+\.\d+)"
 
 
@@ -180,8 +182,11 @@ def setpoints(driver: JoyUnitDriver, v_m_s: float, omega_rad_s: float) -> Iterat
 
 @pytest.fixture(scope="module")
 def profile_path(tmp_path_factory: pytest.TempPathFactory, hil_timing: HilTiming) -> Path:
-    """``joyunit-x`` with its safety timeouts scaled for this machine (x1 on a lab PC)."""
-    return scaled_profile(tmp_path_factory.mktemp("profile"), hil_timing.scale)
+    """``joyunit-x`` with its safety timeouts scaled for this machine: x1 on a lab PC; in the VM
+    x50 (watchdog 10 s), as five Python processes on two emulated CPUs starved the simulator
+    of its 50 Hz for 4 s at a time (a x20 watchdog tripped)."""
+    scale = VM_SAFETY_SCALE if hil_timing.in_vm else hil_timing.scale
+    return scaled_profile(tmp_path_factory.mktemp("profile"), scale)
 
 
 @pytest.fixture(scope="module")
@@ -286,6 +291,7 @@ def test_driver_follows_a_profile_odometry_tracks_ground_truth_candump_decodes(
     can_utils: CanUtils,
     spawn_peer: SpawnPeer,
     hil_timing: HilTiming,
+    record_property: Callable[[str, object], None],
 ) -> None:
     command_id = profile.command.message.frame_id
     argv = [can_utils.candump, "-L", f"{vcan_channel},{command_id:03X}:7FF,{MARKER_ID:03X}:7FF"]
@@ -304,7 +310,8 @@ def test_driver_follows_a_profile_odometry_tracks_ground_truth_candump_decodes(
 
         gt0, commands0 = sim.settled(hil_timing)
         driver = make_driver()
-        phases = [(1.5, 0.3, 0.0), (1.5, 0.3, 0.4), (1.5, 0.0, 0.0)]
+        # At rest first: the first ticks of a fresh driver are slow in the VM.
+        phases = [(1.0, 0.0, 0.0), (1.5, 0.3, 0.0), (1.5, 0.3, 0.4), (1.5, 0.0, 0.0)]
         results, ends = run_profile(driver, phases)
         gt1, commands1 = sim.settled(hil_timing)
         driver.poll()
@@ -336,7 +343,8 @@ def test_driver_follows_a_profile_odometry_tracks_ground_truth_candump_decodes(
     moved = gt0.inverse() @ gt1
     odom = driver.odometry.pose
     distance_m = math.hypot(moved.x, moved.y)
-    print(f"ground truth moved {moved}, odometry {odom}, sim commands {commands1 - commands0}")
+    record_property("profile_ground_truth_moved", str(moved))
+    record_property("profile_odometry", str(odom))
     assert distance_m > 0.5, "the simulated chair hardly moved"
     assert moved.yaw > 0.3
     tolerance_m = 0.02 + 0.02 * distance_m
@@ -385,13 +393,17 @@ def test_cansend_feedback_moves_odometry_and_a_fault_status_latches(
         driver.poll()
         received = driver.counters.feedback
 
-        def feedback(left: int, right: int) -> None:
+        def frame(left: int, right: int) -> str:
             data = encoders.encode({"LeftCount": left, "RightCount": right})
-            cansend(can_utils, vcan_channel, encoders.frame_id, data, hil_timing)
+            return f"{encoders.frame_id:03X}#{data.hex().upper()}"
 
-        # Both wheels 400 counts forward, then the right wheel alone 400 more.
-        for counts in [(1000, 1000), (1200, 1200), (1400, 1400), (1400, 1800)]:
-            feedback(*counts)
+        # Both wheels 400 counts forward, then the right wheel alone 400 more. One shell runs
+        # the four cansends back to back: 16-bit counters 0.9 s apart cannot be unwrapped
+        # (the odometry takes such a frame as a new baseline), and from Python each cansend
+        # costs about that much in the VM.
+        counts = [(1000, 1000), (1200, 1200), (1400, 1400), (1400, 1800)]
+        script = "; ".join(f"{can_utils.cansend} {vcan_channel} {frame(*c)}" for c in counts)
+        subprocess.run(["sh", "-ec", script], check=True, timeout=hil_timing.timeout(10))
         hil_timing.wait_until(
             lambda: driver.poll() >= 0 and driver.counters.feedback == received + 4,
             10,
@@ -405,6 +417,7 @@ def test_cansend_feedback_moves_odometry_and_a_fault_status_latches(
             half * math.sin(turn_rad), half * (1 - math.cos(turn_rad)), turn_rad
         )
         odom = driver.odometry.pose
+        assert driver.odometry.counters.rejected_gaps == 0, "cansend frames too far apart"
         assert odom.distance_to(expected) < 1e-6, (odom, expected)
         assert odom.yaw == pytest.approx(expected.yaw, abs=1e-6)
         assert driver.fault is None
@@ -429,7 +442,8 @@ def test_cansend_feedback_moves_odometry_and_a_fault_status_latches(
         assert driver.battery_voltage_v == pytest.approx(24.0)
 
         # Reset needs fresh feedback; then motion resumes with a new setpoint.
-        feedback(1400, 1800)
+        data = encoders.encode({"LeftCount": 1400, "RightCount": 1800})
+        cansend(can_utils, vcan_channel, encoders.frame_id, data, hil_timing)
         hil_timing.wait_until(
             lambda: driver.poll() >= 0 and driver.counters.feedback == received + 5,
             10,
@@ -452,6 +466,7 @@ def test_cangen_flood_neither_stalls_the_control_loop_nor_reaches_python(
     can_utils: CanUtils,
     spawn_peer: SpawnPeer,
     hil_timing: HilTiming,
+    record_property: Callable[[str, object], None],
 ) -> None:
     driver = make_driver()
     bus = driver.bus
@@ -468,6 +483,7 @@ def test_cangen_flood_neither_stalls_the_control_loop_nor_reaches_python(
     bus._recv_internal = counting_recv  # type: ignore[method-assign]
     assert kernel_filter_ids(bus.socket) == set(profile.host_rx_ids)
     window_s = 3.0
+    pause = threading.Event()
 
     def ticks_between(start_ns: int, end_ns: int) -> int:
         return sum(start_ns <= t < end_ns for t in list(driver.tick_stamps_ns))
@@ -476,7 +492,7 @@ def test_cangen_flood_neither_stalls_the_control_loop_nor_reaches_python(
         driver.start()
         hil_timing.wait_until(lambda: driver.counters.feedback > 10, 10, "feedback")
         t0 = driver.clock.now_ns()
-        driver._stop.wait(window_s)
+        pause.wait(window_s)
         t1 = driver.clock.now_ns()
         tx0, sent0 = interface_tx_packets(vcan_channel), driver.counters.sent
         flood = spawn_peer(
@@ -500,7 +516,7 @@ def test_cangen_flood_neither_stalls_the_control_loop_nor_reaches_python(
             lambda: interface_tx_packets(vcan_channel) - tx0 > 1000, 10, "the flood to start"
         )
         t2 = driver.clock.now_ns()
-        driver._stop.wait(window_s)
+        pause.wait(window_s)
         t3 = driver.clock.now_ns()
         assert flood.proc.poll() is None, f"cangen ended\n{flood.stderr}"
         flood.stop()
@@ -509,11 +525,10 @@ def test_cangen_flood_neither_stalls_the_control_loop_nor_reaches_python(
     base_hz = ticks_between(t0, t1) / ((t1 - t0) / NS_PER_S)
     flood_hz = ticks_between(t2, t3) / ((t3 - t2) / NS_PER_S)
     flood_frames = (tx1 - tx0) - (sent1 - sent0)
-    print(
-        f"control loop {base_hz:.1f} Hz before, {flood_hz:.1f} Hz during a flood of "
-        f"{flood_frames} frames ({flood_frames / ((t3 - t0) / NS_PER_S):.0f}/s or more); "
-        f"frames read from the socket by id: {dict(seen)}; fault {driver.fault}"
-    )
+    record_property("flood_loop_hz", f"{base_hz:.1f} before, {flood_hz:.1f} during")
+    record_property("flood_frames_per_s", round(flood_frames / ((t3 - t2) / NS_PER_S)))
+    record_property("flood_socket_reads_by_id", str(dict(seen)))
+    record_property("flood_fault", str(driver.fault))
     assert flood_frames > 20 * (sent1 - sent0), "the flood was not much of a flood"
     assert driver._thread is not None and driver._thread.is_alive()
     assert driver.counters.handler_errors == 0
@@ -530,6 +545,7 @@ def test_link_down_latches_and_up_recovers_only_after_reset(
     make_driver: Callable[[], JoyUnitDriver],
     vcan_link: VcanLink,
     hil_timing: HilTiming,
+    record_property: Callable[[str, object], None],
 ) -> None:
     driver = make_driver()
     with setpoints(driver, 0.2, 0.0):
@@ -547,7 +563,7 @@ def test_link_down_latches_and_up_recovers_only_after_reset(
             10,
             "failed sends to latch a fault",
         )
-        print(f"latched: {driver.fault}")
+        record_property("link_down_fault", str(driver.fault))
         assert "Network is down" in str(driver.fault)
         hil_timing.wait_until(
             lambda: driver.last_tick is not None and driver.last_tick.v_m_s == 0.0,
@@ -572,7 +588,12 @@ def test_link_down_latches_and_up_recovers_only_after_reset(
 
 
 def test_cli_sim_record_monitor_drive_on_vcan0(
-    cli_peers: CliPeers, sim: SimPeer, profile: Profile, hil_timing: HilTiming
+    *,
+    cli_peers: CliPeers,
+    sim: SimPeer,
+    profile: Profile,
+    hil_timing: HilTiming,
+    record_property: Callable[[str, object], None],
 ) -> None:
     peers = cli_peers
     for peer in (peers.sim, peers.record, peers.monitor, peers.drive):
@@ -608,7 +629,7 @@ def test_cli_sim_record_monitor_drive_on_vcan0(
     reason = match.group(1)
     odom = Pose2D(*(float(v) for v in match.groups()[1:4]))
     sent, feedback, malformed, send_errors = (int(v) for v in match.groups()[4:])
-    assert reason == "duration elapsed"
+    assert reason == "duration elapsed", drive_out
     assert feedback > 0 and malformed == 0 and send_errors == 0
 
     sim_out = flat(peers.sim.stderr)
@@ -616,7 +637,8 @@ def test_cli_sim_record_monitor_drive_on_vcan0(
     assert match, sim_out
     commands = int(match.group(1))
     truth = Pose2D(*(float(v) for v in match.groups()[1:4]))
-    print(f"drive odometry {odom}, simulator ground truth {truth}, sent {sent}, took {commands}")
+    record_property("cli_drive_odometry", str(odom))
+    record_property("cli_sim_ground_truth", str(truth))
     distance_m = math.hypot(truth.x, truth.y)
     assert distance_m > 0.4 and truth.yaw > 0.2, truth
     assert odom.distance_to(truth) < 0.02 + 0.02 * distance_m, (odom, truth)
