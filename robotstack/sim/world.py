@@ -11,8 +11,10 @@ described in ``docs/sim.md``; the built-in worlds live in ``robotstack/sim/world
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import zlib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -119,7 +121,8 @@ class Lighting:
 @dataclass(eq=False)
 class World:
     """A loaded world: geometry, lights, routes and conditions. Albedo textures are generated on
-    first use from ``seed`` and cached."""
+    first use from ``seed`` and cached; ``images`` are named albedo images given as they are
+    (e.g. fiducial markers, :mod:`robotstack.sim.markers`), added with :meth:`with_surfaces`."""
 
     name: str
     seed: int
@@ -135,7 +138,36 @@ class World:
     routes: dict[str, Route]
     conditions: tuple[Condition, ...]
     description: str = ""
+    images: Mapping[str, NDArray[np.uint8]] = field(default_factory=dict, repr=False)
     _albedo: dict[tuple[int, str], NDArray[np.uint8]] = field(default_factory=dict, repr=False)
+
+    def with_surfaces(
+        self, surfaces: Sequence[Surface], images: Mapping[str, NDArray[np.uint8]] | None = None
+    ) -> World:
+        """A new world with ``surfaces`` added after this world's own, whose textures may name
+        a generator or one of ``images``: (H, W) uint8 albedo images used as they are, the
+        outermost texel on each side being the frame the renderer samples beyond the surface's
+        edge (so H - 2 texels span ``height_m``). This world is left unchanged."""
+        named = {**self.images, **(images or {})}
+        for surface in surfaces:
+            texture = surface.texture
+            if texture is not None and texture not in named and texture not in textures.GENERATORS:
+                raise InputError(
+                    f"unknown texture {texture!r}: neither a generator nor a given image",
+                    source=self.source,
+                    field=f"surface {surface.name}.texture",
+                )
+        for name, image in named.items():
+            if image.dtype != np.uint8 or image.ndim != 2 or min(image.shape) < 3:
+                raise InputError(
+                    f"must be a 2-D uint8 image of at least 3x3 texels, got {image.dtype} "
+                    f"{image.shape}",
+                    source=self.source,
+                    field=f"images.{name}",
+                )
+        return dataclasses.replace(
+            self, surfaces=(*self.surfaces, *surfaces), images=named, _albedo={}
+        )
 
     def tile_size_m(self, surface: Surface) -> float:
         """Tile size (m) of ``surface`` for rendering: ``floor_tile_m`` for the room's floor
@@ -162,6 +194,8 @@ class World:
         """Albedo image of surface ``index`` painted with ``texture`` (cached, deterministic:
         the seed mixes the world seed, the surface name and the texture name)."""
         key = (index, texture)
+        if texture in self.images:
+            return self.images[texture]
         if key not in self._albedo:
             surface = self.surfaces[index]
             seed = zlib.crc32(f"{self.seed}/{surface.name}/{texture}".encode())
