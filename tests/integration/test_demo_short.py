@@ -16,6 +16,7 @@ import re
 from pathlib import Path
 
 import pytest
+from mcap.reader import make_reader
 
 from robotstack.errors import InputError
 from robotstack.runtime.demo.report import SCHEMA, validate_report
@@ -31,7 +32,13 @@ def short_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str,
     # 4.5 m along the quick route is y = 8 m, inside the changed region; 5 m from there round
     # the corner onto the window leg.
     settings = quick().replace(start_m=4.5, limit_m=5.0, drives=(RUNNING,))
-    report = run_demo(settings, out_dir=root / "out", cache_dir=root / "cache", workers=1)
+    report = run_demo(
+        settings,
+        out_dir=root / "out",
+        cache_dir=root / "cache",
+        workers=1,
+        record=root / "run.mcap",
+    )
     return root, report
 
 
@@ -84,6 +91,23 @@ def test_run_completes_and_report_validates(short_run: tuple[Path, dict[str, obj
         workers=1,
     )
     assert all(not m["built"] for m in again["maps"].values())
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_recording_holds_the_drive(short_run: tuple[Path, dict[str, object]]) -> None:
+    root, report = short_run
+    with (root / "run.mcap").open("rb") as handle:
+        summary = make_reader(handle).get_summary()
+    assert summary is not None and summary.statistics is not None
+    counts = {
+        channel.topic: summary.statistics.channel_message_counts.get(channel_id, 0)
+        for channel_id, channel in summary.channels.items()
+    }
+    entry = report["conditions"][str(RUNNING)]  # type: ignore[index]
+    assert counts["/selection"] == entry["steps"]
+    assert counts["/cmd/smoothed"] == entry["control_cycles"]
+    assert counts["/can/frames"] > entry["control_cycles"]  # commands out + feedback in
 
 
 def test_report_schema_names_the_bad_key() -> None:

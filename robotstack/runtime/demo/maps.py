@@ -13,9 +13,10 @@ the map's condition (its own sensor-noise seed) and runs the ORB front end on ea
   surveyed drive), one keyframe per frame; every map is in the world frame by construction, and
   the alignment to map 1 is the identity (checked: the keyframe lines coincide).
 
-Cache: a map is stored under a key that hashes everything it depends on (world file, condition,
-route points, spacing, resolution, mount, seed, front-end settings and the map file format
-version); a later run with the same key loads it instead of building it.
+Cache: a map is stored under a key that hashes everything it depends on (world file and the
+renderer's ``APPEARANCE_VERSION``, condition, route points, spacing, resolution, mount, seed,
+front-end settings, builder and the map file format version); a later run with the same key
+loads it instead of building it.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from robotstack.localizers.visual.mapping import build_map as slam_build_map
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
 from robotstack.runtime.demo.settings import DemoSettings
+from robotstack.sim import APPEARANCE_VERSION
 from robotstack.sim.camera import camera_mount
 from robotstack.sim.renderer import StereoRenderer
 from robotstack.sim.world import load_world, world_path
@@ -66,6 +68,7 @@ def cache_key(settings: DemoSettings, condition_id: int) -> str:
     route = settings.route(world)
     data = {
         "world": hashlib.sha256(world_path(settings.world).read_bytes()).hexdigest(),
+        "appearance": APPEARANCE_VERSION,
         "condition": condition_id,
         "route": [list(p) for p in route.points],
         "closed": route.closed,

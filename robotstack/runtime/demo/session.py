@@ -51,7 +51,12 @@ from robotstack.runtime.assembly import (
 )
 from robotstack.runtime.demo.settings import DemoSettings
 from robotstack.runtime.navigator import NavState
-from robotstack.runtime.recorder import McapRecorder, NullRecorder, Recorder
+from robotstack.runtime.recorder import (
+    McapRecorder,
+    NullRecorder,
+    Recorder,
+    can_frame_listener,
+)
 from robotstack.runtime.robot_config import RobotConfig, parse_robot_config
 from robotstack.selection.trace import StepTrace
 from robotstack.sim.renderer import StereoRenderer
@@ -231,6 +236,8 @@ def run_condition(
     )
     map_names = tuple(map_paths)
     recorder: Recorder = McapRecorder(record_path) if record_path is not None else NullRecorder()
+    if record_path is not None:
+        driver.add_frame_listener(can_frame_listener(recorder))  # raw CAN, both directions
     result = RunResult(condition_id, map_names, reference_xy=np.asarray(line.points_m))
     result.start_pose = start
     warmup_s = (settings.window + 1) / settings.camera_hz
