@@ -3,7 +3,8 @@ trajectory with the ground truth (ATE after rigid alignment), localize unseen fr
 
 KITTI has no base_link: the camera is mounted with ``default_camera_mount(0.0)``. Figures are
 printed (run with ``-s``); the bounds below are what the mapper achieves with margin, not goals:
-the mapped trajectory comes out about 5 % too long on this drive (see docs/visual-map.md).
+the mapped trajectory comes out about 5 % too long on this drive, because its stereo depth is
+about 4 % longer than the ground-truth motion implies (see docs/visual-mapping.md).
 """
 
 from __future__ import annotations
