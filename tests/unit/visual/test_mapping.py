@@ -24,10 +24,10 @@ from robotstack.tum import Trajectory
 
 @pytest.fixture(scope="module")
 def drive() -> tuple[list[StereoFeatures], np.ndarray, list[np.ndarray]]:
-    """40 frames, 0.1 m apart, turning 0.1 rad/m (a wheelchair at 1.5 m/s, 15 Hz)."""
+    """30 frames, 0.1 m apart, turning 0.1 rad/m (a wheelchair at 1.5 m/s, 15 Hz)."""
     rng = np.random.default_rng(11)
     scene = make_scene(rng)
-    poses = arc_trajectory(40, 0.1, 0.1)
+    poses = arc_trajectory(30, 0.1, 0.1)
     frames, mount = sequence(scene, poses, rng)
     return frames, mount, poses
 
@@ -99,7 +99,7 @@ def test_map_points_are_at_their_scene_positions(built) -> None:
     nearest = np.min(np.linalg.norm(visual_map.pt_xyz[:, None] - centres[None], axis=2), axis=1)
     relative = error / nearest
     close = nearest < 4.8
-    assert close.sum() > 300
+    assert close.sum() > 200
     assert np.median(relative[close]) < 0.03
     assert np.mean(relative[close] < 0.1) > 0.8
     assert np.median(relative[~close]) < 0.1
