@@ -24,7 +24,7 @@ from robotstack.runtime.navigation import (
     build_runtime,
 )
 from robotstack.runtime.recorder import McapRecorder, Recorder
-from robotstack.runtime.recorders import FanOutRecorder, ZenohRecorder
+from robotstack.runtime.recorders import FanOutRecorder, TumRecorder, ZenohRecorder
 from robotstack.runtime.robot_config import flag_overrides, load_robot_config
 from robotstack.runtime.zenoh_bridge import ZenohBridge
 from robotstack.zenoh_session import open_session
@@ -108,6 +108,12 @@ def stop_runtime_on_signals(runtime: NavigationRuntime) -> Iterator[None]:
     "--set", "assignments", multiple=True, metavar="KEY=VALUE", help="Override a config key."
 )
 @click.option("--record", type=click.Path(dir_okay=False, path_type=Path), help="Write MCAP.")
+@click.option(
+    "--tum",
+    "tum_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Write each localizer's trajectory and selected.tum (TUM) into this folder at the end.",
+)
 @click.option("--foxglove", is_flag=True, help="Serve the live Foxglove WebSocket view.")
 @click.option("--foxglove-host", default="127.0.0.1", show_default=True)
 @click.option("--foxglove-port", default=8765, show_default=True, type=int)
@@ -133,6 +139,7 @@ def navigate(
     config_path: Path,
     assignments: tuple[str, ...],
     record: Path | None,
+    tum_dir: Path | None,
     foxglove: bool,
     foxglove_host: str,
     foxglove_port: int,
@@ -157,6 +164,8 @@ def navigate(
             )
             if foxglove:
                 console.print(f"Foxglove live view on ws://{foxglove_host}:{foxglove_port}")
+        if tum_dir is not None:
+            recorders.append(TumRecorder(tum_dir))
         if zenoh:
             session = open_session(listen=zenoh_listen, connect=zenoh_connect)
             zenoh_out = ZenohRecorder(ZenohBridge(session, robot=cfg.name, clock=clock))

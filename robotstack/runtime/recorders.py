@@ -1,6 +1,7 @@
-"""Recorders of a run beyond the MCAP file: several at once, and Zenoh publishing.
+"""Recorders of a run beyond the MCAP file: several at once, TUM trajectories, Zenoh publishing.
 
 :class:`FanOutRecorder` hands every record to each of its recorders (MCAP and Zenoh together).
+:class:`TumRecorder` writes every localizer's trajectory and the selected one as TUM files.
 :class:`ZenohRecorder` publishes through a :class:`~robotstack.runtime.zenoh_bridge.ZenohBridge`
 what the bridge has keys for: estimates (odometry under ``odometry``), selection steps and
 diagnostics; the runtime's status snapshots go out with :meth:`ZenohRecorder.status`.
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 from robotstack.drivers.zed2.frames import StereoFrame
@@ -18,6 +20,10 @@ from robotstack.geometry import Pose2D
 from robotstack.runtime.navigation import StatusSnapshot
 from robotstack.runtime.recorder import Recorder
 from robotstack.runtime.zenoh_bridge import ZenohBridge
+from robotstack.tum import Trajectory, write_tum
+
+#: File stem of the selected trajectory written by :class:`TumRecorder`.
+SELECTED = "selected"
 
 
 class FanOutRecorder:
@@ -79,6 +85,75 @@ class FanOutRecorder:
     def close(self) -> None:
         for recorder in self.recorders:
             recorder.close()
+
+
+class TumRecorder:
+    """A :class:`Recorder` that writes TUM trajectories into ``directory`` when closed:
+    ``<source>.tum`` with every OK estimate of each localizer (map localizers in their map
+    frame, wheel odometry in ``odom``) and ``selected.tum`` with the selected map's pose at
+    each step that selected one (a localizer itself named ``selected`` goes to
+    ``selected-localizer.tum``). A repeated or older stamp of a source is skipped (TUM stamps
+    increase); empty trajectories are not written."""
+
+    def __init__(self, directory: str | Path) -> None:
+        self.directory = Path(directory)
+        self._tracks: dict[str, tuple[list[int], list[Pose2D]]] = {}
+        self._latest: dict[str, PoseEstimate] = {}
+
+    def _add(self, name: str, stamp_ns: int, pose: Pose2D) -> None:
+        stamps, poses = self._tracks.setdefault(name, ([], []))
+        if stamps and stamp_ns <= stamps[-1]:
+            return
+        stamps.append(stamp_ns)
+        poses.append(pose)
+
+    def estimate(self, estimate: PoseEstimate) -> None:
+        self._latest[estimate.source] = estimate
+        if estimate.ok and estimate.pose is not None:
+            name = f"{SELECTED}-localizer" if estimate.source == SELECTED else estimate.source
+            self._add(name, estimate.stamp_ns, estimate.pose)
+
+    def transforms(
+        self, stamp_ns: int, map_frame: str, map_to_odom: Pose2D | None, odom_to_base: Pose2D
+    ) -> None:
+        """Not written (odometry comes with its estimates)."""
+
+    def selection(self, stamp_ns: int, record: Mapping[str, Any]) -> None:
+        selected = record.get("selected")
+        estimate = self._latest.get(selected) if isinstance(selected, str) else None
+        if estimate is not None and estimate.ok and estimate.pose is not None:
+            self._add(SELECTED, estimate.stamp_ns, estimate.pose)
+
+    def image(self, frame: StereoFrame) -> None:
+        """Not written."""
+
+    def command(
+        self, stamp_ns: int, commanded: tuple[float, float], smoothed: tuple[float, float]
+    ) -> None:
+        """Not written."""
+
+    def can_frame(
+        self,
+        stamp_ns: int,
+        arbitration_id: int,
+        data: bytes,
+        *,
+        is_extended: bool,
+        is_error: bool,
+        original_stamp_ns: int | None = None,
+        received: bool = True,
+    ) -> None:
+        """Not written."""
+
+    def diagnostic(self, stamp_ns: int, text: str, *, fault: bool) -> None:
+        """Not written."""
+
+    def close(self) -> None:
+        """Write the files (atomically, each replacing an older one of the same name)."""
+        self.directory.mkdir(parents=True, exist_ok=True)
+        for name, (stamps, poses) in self._tracks.items():
+            write_tum(self.directory / f"{name}.tum", Trajectory.from_poses2d(stamps, poses))
+        self._tracks = {}
 
 
 class ZenohRecorder:

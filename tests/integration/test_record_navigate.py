@@ -29,6 +29,7 @@ from robotstack.localizers.visual.mapfile import save_map
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
 from robotstack.runtime.navigation import build_runtime
 from robotstack.runtime.recorder import McapRecorder
+from robotstack.runtime.recorders import FanOutRecorder, TumRecorder
 from robotstack.runtime.robot_config import load_robot_config
 from robotstack.sim.renderer import StereoRenderer
 from robotstack.sim.world import load_world
@@ -116,7 +117,8 @@ def test_navigation_run_records_every_channel(map_dir: Path, tmp_path: Path) -> 
     cfg = load_robot_config(write_config(map_dir), environ={})
     path = tmp_path / "run.mcap"
     recorder = McapRecorder(path, image_every=IMAGE_EVERY)
-    runtime = build_runtime(cfg, clock, recorder=recorder)
+    tum_dir = tmp_path / "tum"
+    runtime = build_runtime(cfg, clock, recorder=FanOutRecorder([recorder, TumRecorder(tum_dir)]))
     driver = runtime.drive.driver
     steps = 0
     try:
@@ -152,6 +154,12 @@ def test_navigation_run_records_every_channel(map_dir: Path, tmp_path: Path) -> 
     selected = [p for p in payloads["/selection"] if p["selected"] == "map1"]
     assert len(selected) >= steps // 2 and selected[-1]["valid"] == ["map1"]
     assert counts["/diagnostics"] >= 2  # the navigator's state changes and the shutdown
+
+    # the same run as TUM files (navigate --tum): one pose per OK step, selected at each selection
+    assert len((tum_dir / "map1.tum").read_text().splitlines()) == map_ok
+    assert len((tum_dir / "selected.tum").read_text().splitlines()) == len(selected)
+    odometry_lines = (tum_dir / "wheel-odometry.tum").read_text().splitlines()
+    assert steps - 2 <= len(odometry_lines) <= steps
 
 
 def test_localize_record(map_dir: Path, tmp_path: Path) -> None:
