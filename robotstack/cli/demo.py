@@ -18,7 +18,7 @@ def default_cache_dir() -> Path:
 
 
 @click.command()
-@click.option("--quick", is_flag=True, help="The ~14 m quick route (about 3 min on 2 cores).")
+@click.option("--quick", is_flag=True, help="The ~14 m quick route (about 2 CPU-minutes in all).")
 @click.option(
     "--out",
     "out_dir",
