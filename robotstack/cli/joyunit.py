@@ -15,7 +15,7 @@ import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import FrameType
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import can
 import click
@@ -23,6 +23,7 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
+from robotstack.cli.recording_options import open_recorder, recording_options
 from robotstack.clock import NS_PER_S, Clock, MonotonicClock
 from robotstack.drivers.joyunit.bus import DEFAULT_CHANNEL, DEFAULT_INTERFACE, open_bus
 from robotstack.drivers.joyunit.codec import MalformedFrameError, ProfileCodec, frame_stamp_ns
@@ -35,6 +36,9 @@ from robotstack.drivers.joyunit.realtime import fifo_priority
 from robotstack.drivers.joyunit.simulator import JoyUnitSimulator, SimNoise, run_simulator
 from robotstack.errors import ConfigError
 from robotstack.estimate import PoseEstimate
+
+if TYPE_CHECKING:
+    from robotstack.runtime.recorder import McapRecorder
 
 F = TypeVar("F", bound=Callable[..., Any])
 #: Assumed bitrate for the bus-load figure when --bitrate is not given (bit/s).
@@ -237,12 +241,7 @@ def _count_speeds(
     default=None,
     help="Run the control and receive threads SCHED_FIFO at this priority (root/CAP_SYS_NICE).",
 )
-@click.option(
-    "--record",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="Write MCAP: raw CAN frames, wheel odometry (/tf, pose), commands, diagnostics.",
-)
+@recording_options("raw CAN frames, wheel odometry (/tf, pose), commands, diagnostics")
 def drive(
     *,
     profile: str,
@@ -255,15 +254,21 @@ def drive(
     rate_hz: float,
     realtime_priority: int | None,
     record: Path | None,
+    foxglove: bool,
+    foxglove_host: str,
+    foxglove_port: int,
 ) -> None:
     """Drive at (--v, --omega) for --duration s, smoothed and supervised, then stop."""
     prof = load_profile(profile)
     clock = MonotonicClock()
     bus = _open(prof, interface, channel, bitrate)
     driver = build_driver(bus=bus, profile=prof, clock=clock, rate_hz=rate_hz)
-    recording = DriveRecording(record, driver) if record is not None else None
     stop = threading.Event()
     console = Console(stderr=True)
+    recorder = open_recorder(
+        record, foxglove=foxglove, host=foxglove_host, port=foxglove_port, console=console
+    )
+    recording = DriveRecording(recorder, driver) if recorder is not None else None
     if not prof.verified:
         console.print(
             f"[yellow]profile {prof.name!r} is not verified against a real unit "
@@ -298,16 +303,16 @@ def drive(
 
 
 class DriveRecording:
-    """``drive --record``: an MCAP file with every raw CAN frame (both directions), the wheel
-    odometry (``/localizer/wheel-odometry/*`` and odom→base_link on ``/tf``), the setpoint next
-    to the last smoothed command sent (``/cmd/*``, at the setpoint rate) and the stop or fault
-    (``/diagnostics``). The driver's threads and this one share the recorder under a lock."""
+    """``drive --record`` / ``--foxglove``: an MCAP file and/or live view with every raw CAN
+    frame (both directions), the wheel odometry (``/localizer/wheel-odometry/*`` and
+    odom→base_link on ``/tf``), the setpoint next to the last smoothed command sent (``/cmd/*``,
+    at the setpoint rate) and the stop or fault (``/diagnostics``). The driver's threads and
+    this one share the recorder under a lock."""
 
-    def __init__(self, path: Path, driver: JoyUnitDriver) -> None:
-        from robotstack.runtime.recorder import McapRecorder, can_frame_listener
+    def __init__(self, recorder: McapRecorder, driver: JoyUnitDriver) -> None:
+        from robotstack.runtime.recorder import can_frame_listener
 
-        self.recorder = McapRecorder(path)
-        self.path = path
+        self.recorder = recorder
         self.driver = driver
         self.lock = threading.Lock()
         driver.add_frame_listener(can_frame_listener(self.recorder, self.lock))

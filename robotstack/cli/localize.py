@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from rich.console import Console
 from rich.table import Table
 
+from robotstack.cli.recording_options import open_recorder, recording_options
 from robotstack.cli.select import parse_map_option
 from robotstack.clock import MonotonicClock, ns_to_seconds
 from robotstack.estimate import PoseEstimate
@@ -29,7 +30,7 @@ from robotstack.localizers.contract import STEREO_FRAME, LocalizerContext, Local
 from robotstack.localizers.visual.plugin import PLUGIN_NAME
 from robotstack.plugins import PluginManager
 from robotstack.runtime.pipeline import LocalizationPipeline
-from robotstack.runtime.recorder import McapRecorder, NullRecorder, Recorder
+from robotstack.runtime.recorder import NullRecorder, Recorder
 from robotstack.runtime.sources import open_source
 from robotstack.tum import Trajectory, write_tum
 
@@ -170,12 +171,7 @@ def localize_stream(
 )
 @click.option("--frames", "frames_text", default=None, help="Frame slice START:STOP:STEP.")
 @click.option("--features", type=click.IntRange(100, 10000), default=None, help="ORB features.")
-@click.option(
-    "--record",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="Write MCAP: left images (decimated), calibration, every map's pose and status.",
-)
+@recording_options("left images (decimated), calibration, every map's pose and status")
 def localize(
     *,
     map_options: tuple[str, ...],
@@ -184,6 +180,9 @@ def localize(
     frames_text: str | None,
     features: int | None,
     record: Path | None,
+    foxglove: bool,
+    foxglove_host: str,
+    foxglove_port: int,
 ) -> None:
     """Localize a stereo stream in every --map; write NAME.tum per map."""
     maps = parse_map_option(map_options)
@@ -192,7 +191,9 @@ def localize(
     resources: dict[str, object] = {}
     if features is not None:
         resources["visual_frontend"] = {"n_features": features}
-    recorder = McapRecorder(record) if record is not None else None
+    recorder = open_recorder(
+        record, foxglove=foxglove, host=foxglove_host, port=foxglove_port, console=Console()
+    )
     try:
         tracks = localize_stream(
             source_spec,

@@ -65,3 +65,16 @@ def test_drive_record_writes_can_frames_odometry_and_commands(tmp_path: Path) ->
     assert counts["/tf"] == counts["/localizer/wheel-odometry/pose"]
     assert counts["/cmd/commanded"] >= 5 and counts["/cmd/smoothed"] == counts["/cmd/commanded"]
     assert counts["/diagnostics"] == 1 and b"duration elapsed" in diagnostics[0]
+
+
+def test_drive_live_view_starts_and_stops() -> None:
+    result = CliRunner().invoke(
+        joyunit,
+        [
+            *("drive", "--interface", "virtual", "--channel", unique_channel("live")),
+            *("--v", "0.0", "--duration", "0.3", "--foxglove", "--foxglove-port", "0"),
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    assert "Foxglove live view on ws://127.0.0.1:0" in result.output
+    assert "stopped" in result.output
