@@ -15,6 +15,7 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
+from robotstack.cli.recording_options import open_recorder, recording_options
 from robotstack.clock import MonotonicClock
 from robotstack.runtime.navigation import (
     LOCALIZATION_MODES,
@@ -23,7 +24,7 @@ from robotstack.runtime.navigation import (
     StatusSnapshot,
     build_runtime,
 )
-from robotstack.runtime.recorder import McapRecorder, Recorder
+from robotstack.runtime.recorder import Recorder
 from robotstack.runtime.recorders import FanOutRecorder, TumRecorder, ZenohRecorder
 from robotstack.runtime.robot_config import flag_overrides, load_robot_config
 from robotstack.runtime.zenoh_bridge import ZenohBridge
@@ -107,16 +108,13 @@ def stop_runtime_on_signals(runtime: NavigationRuntime) -> Iterator[None]:
 @click.option(
     "--set", "assignments", multiple=True, metavar="KEY=VALUE", help="Override a config key."
 )
-@click.option("--record", type=click.Path(dir_okay=False, path_type=Path), help="Write MCAP.")
+@recording_options("every channel of docs/recording.md")
 @click.option(
     "--tum",
     "tum_dir",
     type=click.Path(file_okay=False, path_type=Path),
     help="Write each localizer's trajectory and selected.tum (TUM) into this folder at the end.",
 )
-@click.option("--foxglove", is_flag=True, help="Serve the live Foxglove WebSocket view.")
-@click.option("--foxglove-host", default="127.0.0.1", show_default=True)
-@click.option("--foxglove-port", default=8765, show_default=True, type=int)
 @click.option("--zenoh", is_flag=True, help="Publish estimates, selection, status over Zenoh.")
 @click.option("--zenoh-listen", multiple=True, metavar="ENDPOINT", help="e.g. tcp/0.0.0.0:7447")
 @click.option("--zenoh-connect", multiple=True, metavar="ENDPOINT", help="e.g. tcp/10.0.0.2:7447")
@@ -158,12 +156,11 @@ def navigate(
     zenoh_out: ZenohRecorder | None = None
     session = None
     try:
-        if record is not None or foxglove:
-            recorders.append(
-                McapRecorder(record, live=foxglove, host=foxglove_host, port=foxglove_port)
-            )
-            if foxglove:
-                console.print(f"Foxglove live view on ws://{foxglove_host}:{foxglove_port}")
+        mcap = open_recorder(
+            record, foxglove=foxglove, host=foxglove_host, port=foxglove_port, console=console
+        )
+        if mcap is not None:
+            recorders.append(mcap)
         if tum_dir is not None:
             recorders.append(TumRecorder(tum_dir))
         if zenoh:
