@@ -27,6 +27,7 @@ LAZY_COMMANDS: dict[str, str] = {
     "eval": "robotstack.cli.eval:eval_command",
     "navigate": "robotstack.cli.navigate:navigate",
     "demo": "robotstack.cli.demo:demo",
+    "export-bag": "robotstack.cli.export_bag:export_bag",
 }
 
 
