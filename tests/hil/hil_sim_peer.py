@@ -1,8 +1,11 @@
 """The Joy Unit simulator as a HIL peer process whose ground truth can be asked for.
 
-``python hil_sim_peer.py CHANNEL PROFILE`` runs :class:`JoyUnitSimulator` on SocketCAN
-``CHANNEL`` with :func:`run_simulator` in a thread (as ``robotstack joyunit sim`` does) and takes
-one command per stdin line, answering on stdout:
+``python hil_sim_peer.py CHANNEL PROFILE`` imports, prints ``LOADED`` and waits for a stdin line
+(so its start-up overlaps other work without its 50 Hz loading the machine), then runs
+:class:`JoyUnitSimulator` on SocketCAN ``CHANNEL`` with :func:`run_simulator` in a thread (as
+``robotstack joyunit sim`` does, stepping every 10 ms instead of 2 ms: one Python step takes
+milliseconds in the VM), prints ``READY`` and takes one command per stdin line, answering on
+stdout:
 
 - ``GT`` → ``GT <x_m> <y_m> <yaw_rad> <commands> <command_timeouts> <sent> <step_errors>``
 - ``SILENT 1|0`` → stop / resume publishing (``inject(silent=...)``), answers ``OK`` once two
@@ -25,9 +28,14 @@ from robotstack.clock import MonotonicClock
 from robotstack.drivers.joyunit.profile import load_profile
 from robotstack.drivers.joyunit.simulator import JoyUnitSimulator, run_simulator
 
+#: Stepping period (s); frames stay due at the profile's cycle times.
+STEP_S = 0.01
+
 
 def main(channel: str, profile_name: str) -> None:
     """Run the simulator until ``QUIT`` or end of stdin."""
+    print("LOADED", flush=True)
+    sys.stdin.readline()
     profile = load_profile(profile_name)
     clock = MonotonicClock()
     stop = threading.Event()
@@ -48,7 +56,7 @@ def main(channel: str, profile_name: str) -> None:
             nonlocal step_errors
             while not stop.is_set():
                 try:
-                    run_simulator(sim, clock, stop)
+                    run_simulator(sim, clock, stop, period_s=STEP_S)
                 except can.CanError as exc:
                     step_errors += 1
                     print(f"STEP-ERROR {exc}", flush=True)
