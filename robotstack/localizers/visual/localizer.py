@@ -90,7 +90,7 @@ class LocalizerConfig:
     ransac_px: float = 4.0
     max_jump_m: float = 1.0
     max_jump_rad: float = 0.35
-    local_keyframes: int = 15
+    local_keyframes: int = 8
     reloc_candidates: int = 5
     n_levels: int = 8
     pixel_sigma_px: float = 1.0
@@ -347,7 +347,7 @@ class VisualLocalizer:
         if len(keyframes) == 0:
             return np.zeros(0, np.intp)
         chosen = set(keyframes.tolist())
-        chosen.update(self._neighbours[int(keyframes[0])][:10].tolist())
+        chosen.update(self._neighbours[int(keyframes[0])][: self.config.local_keyframes].tolist())
         return np.unique(np.concatenate([self._kf_points[k] for k in chosen])).astype(np.intp)
 
     def _project_and_match(
