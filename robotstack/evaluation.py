@@ -10,133 +10,21 @@
 
 Trajectories are :class:`robotstack.tum.Trajectory` (stamps in ns, positions in m, Hamilton
 quaternions). KITTI pose files (12 values a line, camera optical frame) are read by
-:func:`read_kitti_poses`, stamped from ``times.txt`` when present.
+:func:`robotstack.kitti.read_kitti_poses`, stamped from ``times.txt`` when present.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.clock import seconds_to_ns
 from robotstack.errors import InputError
-from robotstack.geometry import wrap_angles
+from robotstack.geometry import quaternions_to_matrices, wrap_angles
+from robotstack.kitti import read_kitti_poses
 from robotstack.tum import Trajectory, read_tum
-
-#: KITTI's frame rate, used to stamp pose files that come without ``times.txt``.
-KITTI_FRAME_PERIOD_NS = 100_000_000
-
-
-def quaternions_to_matrices(q: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(N, 3, 3) rotations of (N, 4) Hamilton quaternions ``(qx, qy, qz, qw)``."""
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], 1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], 1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], 1),
-        ],
-        axis=1,
-    )
-
-
-def matrices_to_quaternions(r: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(N, 4) unit quaternions ``(qx, qy, qz, qw)`` (qw ≥ 0) of (N, 3, 3) rotations."""
-    out = np.empty((len(r), 4))
-    for i, m in enumerate(r):
-        tr = m[0, 0] + m[1, 1] + m[2, 2]
-        if tr > 0:
-            s = 2.0 * math.sqrt(tr + 1.0)
-            q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4]
-        elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-            s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-            q = [s / 4, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-        elif m[1, 1] > m[2, 2]:
-            s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-            q = [(m[0, 1] + m[1, 0]) / s, s / 4, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
-        else:
-            s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-            q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4, (m[1, 0] - m[0, 1]) / s]
-        out[i] = q
-    out *= np.where(out[:, 3:4] < 0, -1.0, 1.0)
-    out /= np.linalg.norm(out, axis=1, keepdims=True)
-    return out
-
-
-def trajectory_from_matrices(
-    stamps_ns: NDArray[np.int64], poses: NDArray[np.float64]
-) -> Trajectory:
-    """A trajectory of (N, 4, 4) poses."""
-    rows = np.hstack([poses[:, :3, 3], matrices_to_quaternions(poses[:, :3, :3])])
-    return Trajectory(np.asarray(stamps_ns, dtype=np.int64), rows)
-
-
-def read_kitti_poses(
-    path: str | Path,
-    *,
-    times_path: str | Path | None = None,
-    camera_mount: NDArray[np.float64] | None = None,
-) -> Trajectory:
-    """A KITTI pose file (per line the 12 values of a 3x4 ``T_world_cam``).
-
-    Stamps come from ``times_path`` or a ``times.txt`` beside the file (seconds), else frame
-    ``i`` is at ``i * 0.1 s``. With ``camera_mount`` (``M = T_base_cam``) the camera poses
-    become base_link poses, ``T_world_base = M T_world_cam M⁻¹``, in a world frame that is the
-    base_link of the camera's world origin (for a forward camera: x forward, z up).
-    """
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read KITTI poses: {exc}", source=str(path)) from exc
-    rows: list[list[float]] = []
-    for number, line in enumerate(text.splitlines(), start=1):
-        if not line.strip():
-            continue
-        parts = line.split()
-        if len(parts) != 12:
-            raise InputError(f"expected 12 values, got {len(parts)}", source=f"{path}:{number}")
-        try:
-            values = [float(p) for p in parts]
-        except ValueError:
-            raise InputError("not a number", source=f"{path}:{number}") from None
-        if not all(math.isfinite(v) for v in values):
-            raise InputError("not finite", source=f"{path}:{number}")
-        rows.append(values)
-    poses = np.tile(np.eye(4), (len(rows), 1, 1))
-    poses[:, :3, :] = np.asarray(rows, dtype=np.float64).reshape(-1, 3, 4)
-    if camera_mount is not None:
-        poses = camera_mount @ poses @ np.linalg.inv(camera_mount)
-    times = Path(times_path) if times_path is not None else path.with_name("times.txt")
-    if times.is_file():
-        stamps = read_times(times)
-        if len(stamps) != len(poses):
-            raise InputError(
-                f"{len(stamps)} times for {len(poses)} poses of {path}", source=str(times)
-            )
-    else:
-        stamps = np.arange(len(poses), dtype=np.int64) * KITTI_FRAME_PERIOD_NS
-    return trajectory_from_matrices(stamps, poses)
-
-
-def read_times(path: str | Path) -> NDArray[np.int64]:
-    """A KITTI ``times.txt``: one time (s) a line, → int ns."""
-    path = Path(path)
-    stamps: list[int] = []
-    for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            value = float(line)
-        except ValueError:
-            raise InputError(f"not a time: {line!r}", source=f"{path}:{number}") from None
-        stamps.append(seconds_to_ns(value))
-    return np.asarray(stamps, dtype=np.int64)
 
 
 def read_trajectory(

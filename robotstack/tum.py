@@ -17,7 +17,12 @@ from numpy.typing import NDArray
 
 from robotstack.clock import ns_to_seconds
 from robotstack.errors import InputError
-from robotstack.geometry import Pose2D, quaternion_to_yaw, yaw_to_quaternion
+from robotstack.geometry import (
+    Pose2D,
+    matrices_to_quaternions,
+    quaternion_to_yaw,
+    yaw_to_quaternion,
+)
 
 TUM_COLUMNS = ("timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
 
@@ -135,3 +140,11 @@ def write_tum(path: str | Path, trajectory: Trajectory) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text("".join(line + "\n" for line in lines), encoding="utf-8")
     tmp.replace(path)
+
+
+def trajectory_from_matrices(
+    stamps_ns: NDArray[np.int64], poses: NDArray[np.float64]
+) -> Trajectory:
+    """A trajectory of (N, 4, 4) poses."""
+    rows = np.hstack([poses[:, :3, 3], matrices_to_quaternions(poses[:, :3, :3])])
+    return Trajectory(np.asarray(stamps_ns, dtype=np.int64), rows)

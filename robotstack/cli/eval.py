@@ -21,9 +21,9 @@ from robotstack.evaluation import (
     ErrorStats,
     EvaluationResult,
     evaluate,
-    read_kitti_poses,
     read_trajectory,
 )
+from robotstack.kitti import read_kitti_poses
 from robotstack.localizers.visual.model import default_camera_mount
 from robotstack.tum import Trajectory
 

@@ -24,8 +24,7 @@ from robotstack.cli.recording_options import open_recorder, recording_options
 from robotstack.cli.select import parse_map_option
 from robotstack.clock import MonotonicClock, ns_to_seconds
 from robotstack.estimate import PoseEstimate
-from robotstack.evaluation import matrices_to_quaternions
-from robotstack.geometry import yaw_to_quaternion
+from robotstack.geometry import matrices_to_quaternions, yaw_to_quaternion
 from robotstack.localizers.contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
 from robotstack.localizers.visual.plugin import PLUGIN_NAME
 from robotstack.plugins import PluginManager

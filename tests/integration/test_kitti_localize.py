@@ -18,12 +18,13 @@ from click.testing import CliRunner
 from robotstack.cli.eval import eval_command
 from robotstack.cli.localize import localize
 from robotstack.drivers.zed2.kitti import KittiSource, read_kitti_ground_truth
-from robotstack.evaluation import evaluate, to_matrices, trajectory_from_matrices
+from robotstack.evaluation import evaluate, to_matrices
 from robotstack.localizers.visual.frontend import FrontEnd
 from robotstack.localizers.visual.localizer import STEREO_FEATURES, VisualLocalizer
 from robotstack.localizers.visual.mapfile import load_map, map_summary, save_map
 from robotstack.localizers.visual.model import StereoFeatures, default_camera_mount
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
+from robotstack.tum import trajectory_from_matrices
 
 MOUNT = default_camera_mount(0.0)  # KITTI has no base_link: the camera turned to REP-103 axes
 pytestmark = pytest.mark.slow  # ~30 s: 51 real frames through the front end, twice

@@ -15,14 +15,12 @@ from robotstack.evaluation import (
     evaluate,
     failure_times_s,
     fit_rigid,
-    matrices_to_quaternions,
-    quaternions_to_matrices,
-    read_kitti_poses,
     read_trajectory,
     to_matrices,
-    trajectory_from_matrices,
 )
-from robotstack.tum import Trajectory, write_tum
+from robotstack.geometry import matrices_to_quaternions, quaternions_to_matrices
+from robotstack.kitti import read_kitti_poses
+from robotstack.tum import Trajectory, trajectory_from_matrices, write_tum
 
 
 def rotation(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -146,7 +144,7 @@ def test_kitti_poses_with_times_and_mount(tmp_path: Path) -> None:
     auto = read_trajectory(tmp_path / "poses.txt")
     assert np.allclose(auto.positions()[1], [0.5, 0.0, 2.0])
     (tmp_path / "times.txt").write_text("0.0\n")
-    with pytest.raises(InputError, match="1 times for 2 poses"):
+    with pytest.raises(InputError, match="2 poses for 1 stamps"):
         read_kitti_poses(tmp_path / "poses.txt")
     (tmp_path / "bad.txt").write_text("1 0 0\n")
     with pytest.raises(InputError, match=r"bad.txt:1"):

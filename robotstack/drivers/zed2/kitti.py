@@ -15,45 +15,28 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.clock import seconds_to_ns
 from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
 from robotstack.drivers.zed2.rectify import Matrix, Rectifier, rectified_calibration
 from robotstack.errors import InputError
+from robotstack.kitti import (
+    KITTI_FRAME_PERIOD_NS,
+    read_kitti_poses,
+    read_kitti_times,
+    read_number_rows,
+)
 from robotstack.tum import Trajectory
+
+__all__ = [
+    "KittiCalibration",
+    "KittiSource",
+    "read_kitti_ground_truth",
+    "read_kitti_poses",
+    "read_kitti_projections",
+    "read_kitti_times",
+]
 
 EYE_DIRS = (("image_l", "image_r"), ("image_0", "image_1"))
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff"}
-#: Frame period assumed when a folder has no times.txt: KITTI's 10 Hz.
-DEFAULT_PERIOD_S = 0.1
-
-
-def _rows_of_numbers(path: Path, count: int) -> list[tuple[str | None, NDArray[np.float64]]]:
-    """Lines of ``count`` numbers, each with an optional ``LABEL:`` prefix."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", source=str(path)) from exc
-    except UnicodeDecodeError:
-        raise InputError("not UTF-8 text", source=str(path)) from None
-    rows: list[tuple[str | None, NDArray[np.float64]]] = []
-    for number, line in enumerate(text.splitlines(), start=1):
-        label, sep, rest = line.partition(":")
-        if not sep:
-            label, rest = "", line
-        if not rest.strip():
-            continue
-        parts = rest.split()
-        where = f"{path}:{number}"
-        if len(parts) != count:
-            raise InputError(f"expected {count} numbers, got {len(parts)}", source=where)
-        try:
-            values = np.array([float(p) for p in parts], dtype=np.float64)
-        except ValueError:
-            raise InputError("not a number", source=where, field=label.strip() or None) from None
-        if not np.all(np.isfinite(values)):
-            raise InputError("not finite", source=where, field=label.strip() or None)
-        rows.append((label.strip() or None, values))
-    return rows
 
 
 def read_kitti_projections(path: Path | str) -> tuple[Matrix, Matrix]:
@@ -61,7 +44,7 @@ def read_kitti_projections(path: Path | str) -> tuple[Matrix, Matrix]:
     path = Path(path)
     rows = [
         (label, values)
-        for label, values in _rows_of_numbers(path, 12)
+        for label, values in read_number_rows(path, 12)
         if label is None or label.startswith("P")
     ]
     labelled = {label: values for label, values in rows if label}
@@ -86,57 +69,6 @@ class KittiCalibration:
         """A pass-through rectifier carrying the calibration for images of ``eye_size``."""
         calibration = rectified_calibration(self.P0, self.P1, eye_size, source=str(self.path))
         return Rectifier(calibration, None)
-
-
-def read_kitti_times(path: Path | str) -> NDArray[np.int64]:
-    """Stamps (ns) from a ``times.txt`` of seconds, one per line, strictly increasing."""
-    path = Path(path)
-    stamps = np.array(
-        [seconds_to_ns(float(values[0])) for _, values in _rows_of_numbers(path, 1)],
-        dtype=np.int64,
-    )
-    if len(stamps) > 1 and np.any(np.diff(stamps) <= 0):
-        line = int(np.argmax(np.diff(stamps) <= 0)) + 2
-        raise InputError("times do not strictly increase", source=f"{path}:{line}")
-    return stamps
-
-
-def _rotation_to_quaternion(rotation: Matrix, where: str) -> tuple[float, float, float, float]:
-    """Hamilton ``(qx, qy, qz, qw)`` of a rotation matrix, via OpenCV's Rodrigues."""
-    if abs(np.linalg.det(rotation) - 1.0) > 1e-3 or not np.allclose(
-        rotation @ rotation.T, np.eye(3), atol=1e-3
-    ):
-        raise InputError("pose rotation is not orthonormal", source=where)
-    rvec, _ = cv2.Rodrigues(rotation)
-    angle = float(np.linalg.norm(rvec))
-    if angle < 1e-12:
-        return 0.0, 0.0, 0.0, 1.0
-    axis = rvec.ravel() / angle
-    s = np.sin(angle / 2.0)
-    return float(axis[0] * s), float(axis[1] * s), float(axis[2] * s), float(np.cos(angle / 2.0))
-
-
-def read_kitti_poses(path: Path | str, stamps_ns: NDArray[np.int64] | None = None) -> Trajectory:
-    """Ground truth from a KITTI ``poses.txt`` as a :class:`Trajectory` of left-camera poses.
-
-    Each line is a row-major 3x4 ``[R | t]``: the pose of the left camera (optical frame: x right,
-    y down, z forward) in the first left camera's optical frame, t in metres. ``stamps_ns`` gives
-    one stamp per pose (from ``times.txt``); without it poses are stamped ``i * 0.1 s``.
-    """
-    path = Path(path)
-    rows = _rows_of_numbers(path, 12)
-    if stamps_ns is None:
-        stamps_ns = np.array(
-            [seconds_to_ns(i * DEFAULT_PERIOD_S) for i in range(len(rows))], dtype=np.int64
-        )
-    if len(stamps_ns) != len(rows):
-        raise InputError(f"{len(rows)} poses for {len(stamps_ns)} stamps", source=str(path))
-    out = np.empty((len(rows), 7), dtype=np.float64)
-    for index, (_, values) in enumerate(rows):
-        pose = values.reshape(3, 4)
-        out[index, :3] = pose[:, 3]
-        out[index, 3:] = _rotation_to_quaternion(pose[:, :3], f"{path}:{index + 1}")
-    return Trajectory(np.asarray(stamps_ns, dtype=np.int64), out)
 
 
 def _eye_dirs(directory: Path) -> tuple[Path, Path]:
@@ -186,10 +118,7 @@ class KittiSource:
                     f"{len(self._stamps_ns)} times for {len(self._names)} frames", source=str(times)
                 )
         else:
-            self._stamps_ns = np.array(
-                [seconds_to_ns(i * DEFAULT_PERIOD_S) for i in range(len(self._names))],
-                dtype=np.int64,
-            )
+            self._stamps_ns = np.arange(len(self._names), dtype=np.int64) * KITTI_FRAME_PERIOD_NS
         first = self._load(self._left_dir / self._names[0], cv2.IMREAD_GRAYSCALE)
         calib_path = self.directory / "calib.txt"
         if not calib_path.is_file():
