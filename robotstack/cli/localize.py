@@ -21,8 +21,14 @@ from rich.console import Console
 from rich.table import Table
 
 from robotstack.cli.recording_options import open_recorder, recording_options
-from robotstack.cli.select import parse_map_option
+from robotstack.cli.select import (
+    parse_map_option,
+    select_trajectories,
+    summary_tables,
+    write_outputs,
+)
 from robotstack.clock import MonotonicClock, ns_to_seconds
+from robotstack.errors import InputError
 from robotstack.estimate import PoseEstimate
 from robotstack.geometry import matrices_to_quaternions, yaw_to_quaternion
 from robotstack.localizers.contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
@@ -31,7 +37,9 @@ from robotstack.plugins import PluginManager
 from robotstack.runtime.pipeline import LocalizationPipeline
 from robotstack.runtime.recorder import NullRecorder, Recorder
 from robotstack.runtime.sources import open_source
-from robotstack.tum import Trajectory, write_tum
+from robotstack.selection.params import SelectorParams
+from robotstack.selection.steps import StepPolicy
+from robotstack.tum import Trajectory, read_tum, write_tum
 
 
 @dataclass
@@ -170,6 +178,20 @@ def localize_stream(
 )
 @click.option("--frames", "frames_text", default=None, help="Frame slice START:STOP:STEP.")
 @click.option("--features", type=click.IntRange(100, 10000), default=None, help="ORB features.")
+@click.option(
+    "--odom",
+    "odom_path",
+    type=click.Path(dir_okay=False, exists=True, path_type=Path),
+    default=None,
+    help="Wheel odometry (TUM): also run the selector, write selected.tum and trace.csv.",
+)
+@click.option(
+    "--window",
+    type=click.IntRange(min=1),
+    default=100,
+    show_default=True,
+    help="Selector window w (steps) with --odom.",
+)
 @recording_options("left images (decimated), calibration, every map's pose and status")
 def localize(
     *,
@@ -178,6 +200,8 @@ def localize(
     out_dir: Path,
     frames_text: str | None,
     features: int | None,
+    odom_path: Path | None,
+    window: int,
     record: Path | None,
     foxglove: bool,
     foxglove_host: str,
@@ -218,3 +242,23 @@ def localize(
             name, str(track.tries), str(ok), f"{ratio:.1%}", f"{mean_inliers:.0f}", str(path)
         )
     Console().print(table)
+    if odom_path is not None:
+        _select(tracks, odom_path, window, out_dir)
+
+
+def _select(tracks: Mapping[str, MapTrack], odom_path: Path, window: int, out_dir: Path) -> None:
+    """The selector over this run: one step per frame any map localized. A map that was LOST
+    at a frame has no pose stamped there, and its previous one is older than the step's max age
+    (half the frame period), so it counts as missing at that step."""
+    trajectories = {name: track.trajectory() for name, track in tracks.items()}
+    stamps = sorted({int(s) for t in trajectories.values() for s in t.stamps_ns})
+    if len(stamps) < 2:
+        raise InputError("too few localized frames to run the selector", source=str(odom_path))
+    half_period_s = float(np.median(np.diff(stamps))) / 2e9
+    params = SelectorParams(window=window, max_age_s=half_period_s)
+    run = select_trajectories(
+        trajectories, read_tum(odom_path), params, stamps=stamps, policy=StepPolicy.INTERPOLATE
+    )
+    write_outputs(out_dir, run, None)
+    for table in summary_tables(run, params):
+        Console().print(table)

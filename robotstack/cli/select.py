@@ -115,6 +115,25 @@ def write_outputs(
         plot_fig4(out / "fig4.png", run.traces, errors)
 
 
+def select_trajectories(
+    maps: Mapping[str, Trajectory],
+    odometry: Trajectory,
+    params: SelectorParams,
+    *,
+    stamps: list[int],
+    policy: StepPolicy,
+) -> OfflineRun:
+    """Run the selector over TUM trajectories (one per map, in order, plus odometry) at the
+    given step stamps (ns)."""
+    odom = EstimateBuffer.from_trajectory(odometry, source="odometry", frame=ODOM_FRAME)
+    buffers = {
+        name: EstimateBuffer.from_trajectory(traj, source=name, frame=name)
+        for name, traj in maps.items()
+    }
+    steps = form_steps(stamps, odom=odom, maps=buffers, policy=policy, max_age_ns=params.max_age_ns)
+    return run_offline(steps, MapSelector(list(buffers), params))
+
+
 @click.command()
 @click.option(
     "--odom",
@@ -205,21 +224,15 @@ def select(
     )
     params = SelectorParams.from_config(view.table("selector"))
     trajectories = {name: read_tum(path) for name, path in map_paths.items()}
-    odom = EstimateBuffer.from_trajectory(read_tum(odom_path), source="odometry", frame=ODOM_FRAME)
-    maps = {
-        name: EstimateBuffer.from_trajectory(traj, source=name, frame=name)
-        for name, traj in trajectories.items()
-    }
     stamps = step_stamps(trajectories, step_hz)
     if not stamps:
         raise InputError(
             "no steps: the map trajectories are empty or do not overlap",
             source=str(next(iter(map_paths.values()))),
         )
-    steps = form_steps(
-        stamps, odom=odom, maps=maps, policy=StepPolicy(policy), max_age_ns=params.max_age_ns
+    run = select_trajectories(
+        trajectories, read_tum(odom_path), params, stamps=stamps, policy=StepPolicy(policy)
     )
-    run = run_offline(steps, MapSelector(list(maps), params))
     errors = None
     if gt_path is not None:
         truth = EstimateBuffer.from_trajectory(read_tum(gt_path), source="truth", frame="map")

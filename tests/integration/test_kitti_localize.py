@@ -24,7 +24,7 @@ from robotstack.localizers.visual.localizer import STEREO_FEATURES, VisualLocali
 from robotstack.localizers.visual.mapfile import load_map, map_summary, save_map
 from robotstack.localizers.visual.model import StereoFeatures, default_camera_mount
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
-from robotstack.tum import trajectory_from_matrices
+from robotstack.tum import read_tum, trajectory_from_matrices, write_tum
 
 MOUNT = default_camera_mount(0.0)  # KITTI has no base_link: the camera turned to REP-103 axes
 pytestmark = pytest.mark.slow  # ~30 s: 51 real frames through the front end, twice
@@ -174,3 +174,47 @@ def test_localize_in_the_mappers_map(kitti) -> None:
     assert lost == []
     assert len(errors) == visual_map.n_keyframes
     assert rmse < 0.1
+
+
+def test_localize_with_odometry_runs_the_selector(even_map: Path, kitti, tmp_path: Path) -> None:
+    """``localize --odom``: the selector runs over the maps' trajectories and the odometry
+    (ground truth with a 1 % scale error): after w steps every frame selects, close to the truth."""
+    directory, features, T_map_cam = kitti
+    T_map_base = T_map_cam @ np.linalg.inv(MOUNT)
+    stamps = np.array([f.stamp_ns for f in features], dtype=np.int64)
+    odometry = tmp_path / "odom.tum"
+    scaled = T_map_base.copy()
+    scaled[:, :3, 3] *= 1.01  # 1 % odometry scale error
+    write_tum(odometry, trajectory_from_matrices(stamps, scaled))
+    out = tmp_path / "sel"
+    result = CliRunner().invoke(
+        localize,
+        [
+            "--map",
+            f"a={even_map}",
+            "--map",
+            f"b={even_map}",
+            "--source",
+            f"kitti:{directory}",
+            "--out",
+            str(out),
+            "--frames",
+            "1::2",
+            "--odom",
+            str(odometry),
+            "--window",
+            "3",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    selected = read_tum(out / "selected.tum")
+    frames = len(range(1, len(features), 2))
+    assert len(selected) == frames - 3  # every step after the window's warm-up selects
+    rows = (out / "trace.csv").read_text().splitlines()
+    assert len(rows) == frames + 1
+    truth = {int(s): T[:2, 3] for s, T in zip(stamps, T_map_base, strict=True)}
+    errors = [
+        np.linalg.norm(p[:2] - truth[int(s)])
+        for s, p in zip(selected.stamps_ns, selected.positions(), strict=True)
+    ]
+    assert max(errors) < 0.3
