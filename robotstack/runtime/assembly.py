@@ -25,7 +25,7 @@ from robotstack.control.smoother import SmootherLimits, VelocitySmoother
 from robotstack.drivers.joyunit.bus import open_bus
 from robotstack.drivers.joyunit.driver import JoyUnitDriver
 from robotstack.drivers.joyunit.profile import Limits, Profile, load_profile
-from robotstack.drivers.joyunit.simulator import JoyUnitSimulator
+from robotstack.drivers.joyunit.simulator import JoyUnitSimulator, SimNoise
 from robotstack.drivers.zed2.frames import StereoSource
 from robotstack.errors import ConfigError, InputError
 from robotstack.geometry import Pose2D
@@ -98,11 +98,18 @@ def open_host_bus(cfg: RobotConfig) -> can.BusABC:
 
 
 def open_simulator(
-    profile: Profile, channel: str, clock: Clock, start_pose: Pose2D | None = None
+    profile: Profile,
+    channel: str,
+    clock: Clock,
+    start_pose: Pose2D | None = None,
+    *,
+    noise: SimNoise | None = None,
+    seed: int = 0,
 ) -> JoyUnitSimulator:
     """A Joy Unit simulator peer on its own ``virtual`` bus on ``channel``, its ground truth
-    starting at ``start_pose`` (world frame); it stamps frames with its (the stack) clock, and is
-    stepped by the runtime's control loop."""
+    starting at ``start_pose`` (world frame), with drive imperfections ``noise`` (none by
+    default) drawn from ``seed``; it stamps frames with its (the stack) clock, and is stepped by
+    the runtime's control loop."""
     bus = open_bus(
         interface="virtual",
         channel=channel,
@@ -110,13 +117,23 @@ def open_simulator(
         receive_own_messages=False,
         preserve_timestamps=True,
     )
-    return JoyUnitSimulator(bus=bus, profile=profile, clock=clock, initial_pose=start_pose)
+    return JoyUnitSimulator(
+        bus=bus, profile=profile, clock=clock, initial_pose=start_pose, noise=noise, seed=seed
+    )
 
 
-def build_drive(cfg: RobotConfig, clock: Clock, *, sim_start: Pose2D | None = None) -> Drive:
+def build_drive(
+    cfg: RobotConfig,
+    clock: Clock,
+    *,
+    sim_start: Pose2D | None = None,
+    sim_noise: SimNoise | None = None,
+    sim_seed: int = 0,
+) -> Drive:
     """Profile, limits, bus, driver (supervisor + smoother, ``control.rate_hz``) and, when
     ``can.simulator`` is set, the simulator peer (opened first, so it hears the first command)
-    with its ground truth at ``sim_start`` (e.g. :func:`start_pose`).
+    with its ground truth at ``sim_start`` (e.g. :func:`start_pose`) and ``sim_noise``/``sim_seed``
+    (see :func:`open_simulator`).
 
     Raises :class:`ConfigError` when the control period is longer than the limits' command
     timeout (every cycle would time out)."""
@@ -130,7 +147,9 @@ def build_drive(cfg: RobotConfig, clock: Clock, *, sim_start: Pose2D | None = No
             field="control.rate_hz",
         )
     simulator = (
-        open_simulator(profile, cfg.can.channel, clock, sim_start) if cfg.can.simulator else None
+        open_simulator(profile, cfg.can.channel, clock, sim_start, noise=sim_noise, seed=sim_seed)
+        if cfg.can.simulator
+        else None
     )
     supervisor = build_supervisor(limits, clock)
     try:

@@ -31,23 +31,19 @@ import numpy as np
 
 from robotstack.clock import NS_PER_S, ManualClock
 from robotstack.config import ConfigView
-from robotstack.drivers.joyunit import JoyUnitDriver, JoyUnitSimulator, SimNoise, open_bus
+from robotstack.drivers.joyunit import SimNoise
 from robotstack.drivers.joyunit.virtual import unique_channel
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
 from robotstack.plugins import PluginManager
 from robotstack.runtime.assembly import (
-    Drive,
+    build_drive,
     build_follower,
     build_navigator,
     build_pipeline,
     build_selector,
-    build_smoother,
-    build_supervisor,
     control_period_ns,
-    load_drive_profile,
     load_reference_line,
-    open_host_bus,
 )
 from robotstack.runtime.demo.settings import DemoSettings
 from robotstack.runtime.navigator import NavState
@@ -189,40 +185,18 @@ def run_condition(
     )
     period_ns = control_period_ns(cfg)
     clock = ManualClock(0)
-    profile = load_drive_profile(cfg)
-    limits = cfg.limits_for(profile)
     start = route.pose_at(0.0)
-    # The simulator peer with realistic drive imperfections (assembly's peer has none), on the
-    # channel the host bus opens next; stepped explicitly each cycle.
-    simulator = JoyUnitSimulator(
-        bus=open_bus(
-            interface="virtual",
-            channel=channel,
-            ignore_config=True,
-            receive_own_messages=False,
-            preserve_timestamps=True,
-        ),
-        profile=profile,
-        start_ns=0,
-        noise=SimNoise.realistic() if settings.odometry_noise else None,
-        seed=settings.run_seed + condition_id,
-        initial_pose=start,
+    # the simulator peer with realistic drive imperfections, stepped explicitly each cycle
+    drive = build_drive(
+        cfg,
+        clock,
+        sim_start=start,
+        sim_noise=SimNoise.realistic() if settings.odometry_noise else None,
+        sim_seed=settings.run_seed + condition_id,
     )
-    supervisor = build_supervisor(limits, clock)
-    drive = Drive(
-        JoyUnitDriver(
-            bus=open_host_bus(cfg),
-            profile=profile,
-            clock=clock,
-            supervisor=supervisor,
-            smoother=build_smoother(profile, limits),
-            rate_hz=cfg.control.rate_hz,
-        ),
-        supervisor,
-        simulator,
-        profile,
-        limits,
-    )
+    simulator = drive.simulator
+    assert simulator is not None
+    limits = drive.limits
     driver = drive.driver
     pipeline = build_pipeline(cfg, clock, PluginManager(autoload=False, environ={}))
     line = load_reference_line(cfg)
