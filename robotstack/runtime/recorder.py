@@ -364,7 +364,7 @@ def _record_frame(
 
 
 class NullRecorder:
-    """Records nothing (the default)."""
+    """Records nothing (the default), and the base of recorders that keep only some channels."""
 
     def estimate(self, estimate: PoseEstimate) -> None:
         """Discard."""

@@ -18,7 +18,7 @@ from robotstack.drivers.zed2.frames import StereoFrame
 from robotstack.estimate import ODOM_FRAME, PoseEstimate
 from robotstack.geometry import Pose2D
 from robotstack.runtime.navigation import StatusSnapshot
-from robotstack.runtime.recorder import Recorder
+from robotstack.runtime.recorder import NullRecorder, Recorder
 from robotstack.runtime.zenoh_bridge import ZenohBridge
 from robotstack.tum import Trajectory, write_tum
 
@@ -87,7 +87,7 @@ class FanOutRecorder:
             recorder.close()
 
 
-class TumRecorder:
+class TumRecorder(NullRecorder):
     """A :class:`Recorder` that writes TUM trajectories into ``directory`` when closed:
     ``<source>.tum`` with every OK estimate of each localizer (map localizers in their map
     frame, wheel odometry in ``odom``) and ``selected.tum`` with the selected map's pose at
@@ -113,40 +113,11 @@ class TumRecorder:
             name = f"{SELECTED}-localizer" if estimate.source == SELECTED else estimate.source
             self._add(name, estimate.stamp_ns, estimate.pose)
 
-    def transforms(
-        self, stamp_ns: int, map_frame: str, map_to_odom: Pose2D | None, odom_to_base: Pose2D
-    ) -> None:
-        """Not written (odometry comes with its estimates)."""
-
     def selection(self, stamp_ns: int, record: Mapping[str, Any]) -> None:
         selected = record.get("selected")
         estimate = self._latest.get(selected) if isinstance(selected, str) else None
         if estimate is not None and estimate.ok and estimate.pose is not None:
             self._add(SELECTED, estimate.stamp_ns, estimate.pose)
-
-    def image(self, frame: StereoFrame) -> None:
-        """Not written."""
-
-    def command(
-        self, stamp_ns: int, commanded: tuple[float, float], smoothed: tuple[float, float]
-    ) -> None:
-        """Not written."""
-
-    def can_frame(
-        self,
-        stamp_ns: int,
-        arbitration_id: int,
-        data: bytes,
-        *,
-        is_extended: bool,
-        is_error: bool,
-        original_stamp_ns: int | None = None,
-        received: bool = True,
-    ) -> None:
-        """Not written."""
-
-    def diagnostic(self, stamp_ns: int, text: str, *, fault: bool) -> None:
-        """Not written."""
 
     def close(self) -> None:
         """Write the files (atomically, each replacing an older one of the same name)."""
@@ -156,7 +127,7 @@ class TumRecorder:
         self._tracks = {}
 
 
-class ZenohRecorder:
+class ZenohRecorder(NullRecorder):
     """A :class:`Recorder` publishing over Zenoh (see the module docstring). Transforms, images,
     per-cycle commands and raw CAN frames stay local (they have no key in the key space, and
     50 Hz traffic belongs in the MCAP file). ``close`` undeclares the bridge; the session is
@@ -171,34 +142,8 @@ class ZenohRecorder:
         else:
             self.bridge.publish_estimate(estimate)
 
-    def transforms(
-        self, stamp_ns: int, map_frame: str, map_to_odom: Pose2D | None, odom_to_base: Pose2D
-    ) -> None:
-        """Not published."""
-
     def selection(self, stamp_ns: int, record: Mapping[str, Any]) -> None:
         self.bridge.publish_selection(stamp_ns, record)
-
-    def image(self, frame: StereoFrame) -> None:
-        """Not published."""
-
-    def command(
-        self, stamp_ns: int, commanded: tuple[float, float], smoothed: tuple[float, float]
-    ) -> None:
-        """Not published (the status carries the speeds)."""
-
-    def can_frame(
-        self,
-        stamp_ns: int,
-        arbitration_id: int,
-        data: bytes,
-        *,
-        is_extended: bool,
-        is_error: bool,
-        original_stamp_ns: int | None = None,
-        received: bool = True,
-    ) -> None:
-        """Not published."""
 
     def diagnostic(self, stamp_ns: int, text: str, *, fault: bool) -> None:
         self.bridge.publish_diagnostic(stamp_ns, text, fault=fault)
