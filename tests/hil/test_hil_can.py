@@ -182,21 +182,19 @@ class CliPeers:
 
 
 @contextlib.contextmanager
-def setpoints(driver: JoyUnitDriver, v_m_s: float, omega_rad_s: float) -> Iterator[list[float]]:
-    """Keep a fresh setpoint coming (as a runtime would) while inside; the yielded one-element
-    list holds v (m/s) and can be changed (``[v, omega]``)."""
-    target = [v_m_s, omega_rad_s]
+def setpoints(driver: JoyUnitDriver, v_m_s: float, omega_rad_s: float) -> Iterator[None]:
+    """Keep the setpoint (m/s, rad/s) fresh, as a runtime would, while inside."""
     stop = threading.Event()
 
     def refresh() -> None:
         while not stop.wait(0.05):
-            driver.set_velocity(target[0], target[1])
+            driver.set_velocity(v_m_s, omega_rad_s)
 
     driver.set_velocity(v_m_s, omega_rad_s)
     thread = threading.Thread(target=refresh, name="setpoints", daemon=True)
     thread.start()
     try:
-        yield target
+        yield
     finally:
         stop.set()
         thread.join()
