@@ -78,15 +78,20 @@ class StampMapper:
     """Maps stamps of a foreign clock domain (e.g. kernel wall-clock CAN stamps, V4L2 monotonic
     buffer stamps) into the stack clock at a driver boundary.
 
-    The offset (stack - foreign) is learned from the first sample as the minimum observed
-    ``stack_now - foreign`` (transport delay only ever adds), and re-learned when the foreign clock
-    jumps (an NTP step) by more than ``jump_threshold_ns`` against the stack clock. A mapped stamp
-    never lies after the stack time it was received at, and never runs backwards.
+    The offset (stack - foreign) is the minimum observed ``stack_now - foreign``: transport and
+    processing delay only ever add, so a sample handled late (a burst after a stall) keeps the
+    offset and is mapped to when it really happened. The offset is re-learned on a clock step of
+    the foreign domain (an NTP step): a step forward shows as a smaller ``stack_now - foreign``
+    and is taken at once; a step back of more than ``jump_threshold_ns`` shows as a foreign stamp
+    that runs backwards against the previous sample (samples of one domain are ordered), which a
+    late sample never does. A mapped stamp never lies after the stack time it was received at,
+    and never runs backwards.
     """
 
     def __init__(self, *, jump_threshold_ns: int = 500_000_000) -> None:
         self._offset_ns: int | None = None
         self._jump_threshold_ns = jump_threshold_ns
+        self._last_foreign_ns: int | None = None
         self._last_mapped_ns: int | None = None
         self.resyncs = 0
 
@@ -94,12 +99,18 @@ class StampMapper:
         """The stack-clock stamp (ns) of a sample stamped ``foreign_ns`` in its own domain and
         received at ``received_stack_ns`` on the stack clock."""
         candidate = received_stack_ns - foreign_ns
-        if self._offset_ns is None or abs(candidate - self._offset_ns) > self._jump_threshold_ns:
-            if self._offset_ns is not None:
-                self.resyncs += 1
+        stepped_back = (
+            self._last_foreign_ns is not None
+            and foreign_ns < self._last_foreign_ns - self._jump_threshold_ns
+        )
+        if self._offset_ns is None:
+            self._offset_ns = candidate
+        elif stepped_back or candidate < self._offset_ns - self._jump_threshold_ns:
+            self.resyncs += 1
             self._offset_ns = candidate
         elif candidate < self._offset_ns:
             self._offset_ns = candidate
+        self._last_foreign_ns = foreign_ns
         mapped = min(foreign_ns + self._offset_ns, received_stack_ns)
         if self._last_mapped_ns is not None and mapped < self._last_mapped_ns:
             mapped = self._last_mapped_ns

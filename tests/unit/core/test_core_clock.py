@@ -47,3 +47,30 @@ def test_stamp_mapper_survives_wall_clock_step() -> None:
     assert all(d >= 0 for d in diffs)
     assert max(diffs) <= period
     assert mapper.resyncs == 1
+
+
+def test_stamp_mapper_keeps_late_burst_at_true_times() -> None:
+    """Frames handled late in one burst (a stalled process) keep their real spacing: the
+    offset learned before the stall stays, nothing is re-learned."""
+    mapper = StampMapper(jump_threshold_ns=500_000_000)
+    wall = 1_700_000_000_000_000_000
+    stack = 5_000_000_000
+    period = 20_000_000
+    for i in range(10):
+        mapper.map(wall + i * period, stack + i * period + 100_000)
+    handled = stack + 10 * period + 2_000_000_000  # 2 s stall, then 10 frames at once
+    burst = [mapper.map(wall + i * period, handled) for i in range(10, 20)]
+    assert [b - a for a, b in itertools.pairwise(burst)] == [period] * 9
+    assert burst[0] == stack + 10 * period + 100_000
+    assert mapper.resyncs == 0
+
+
+def test_stamp_mapper_takes_forward_step_at_once() -> None:
+    mapper = StampMapper(jump_threshold_ns=500_000_000)
+    wall = 1_700_000_000_000_000_000
+    period = 20_000_000
+    mapped = [mapper.map(wall + i * period, 1_000_000_000 + i * period) for i in range(5)]
+    wall += 3_600 * 1_000_000_000  # wall clock stepped forward one hour
+    mapped += [mapper.map(wall + i * period, 1_000_000_000 + i * period) for i in range(5, 10)]
+    assert [b - a for a, b in itertools.pairwise(mapped)] == [period] * 9
+    assert mapper.resyncs == 1
