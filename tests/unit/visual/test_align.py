@@ -77,9 +77,13 @@ def test_recovers_a_known_transform(reference, curve) -> None:
     # points moved with the keyframes: B's points land on A's scene (same world)
     moved_normals = np.linalg.norm(aligned.pt_normal, axis=1)
     np.testing.assert_allclose(moved_normals, 1.0, atol=1e-5)
-    np.testing.assert_allclose(
-        aligned.pt_xyz, (T_KNOWN[:3, :3] @ other.pt_xyz.T).T + T_KNOWN[:3, 3], atol=0.06
-    )
+    R, t = result.T_align[:3, :3], result.T_align[:3, 3]
+    np.testing.assert_allclose(aligned.pt_xyz, other.pt_xyz @ R.T + t, atol=1e-9)
+    # against the truth, within what the alignment bounds above allow: 0.05 m of translation
+    # plus 1 degree of rotation acting at each point's distance from the origin
+    truth_xyz = other.pt_xyz @ T_KNOWN[:3, :3].T + T_KNOWN[:3, 3]
+    allowed = 0.05 + np.radians(1.0) * np.linalg.norm(other.pt_xyz, axis=1)
+    assert np.all(np.linalg.norm(aligned.pt_xyz - truth_xyz, axis=1) <= allowed)
 
 
 def test_maps_in_one_frame_align_to_near_identity(reference, curve) -> None:
