@@ -36,6 +36,8 @@ from robotstack.estimate import PoseEstimate
 FEEDBACK_BUFFER = 2048
 #: Disable frames sent at shutdown (one may be lost on a busy bus).
 DISABLE_FRAMES = 3
+#: Pause (s) of the receive thread after a failed receive, before it tries again.
+RECEIVE_RETRY_S = 0.05
 
 
 class Decision(Protocol):
@@ -101,6 +103,7 @@ class DriverCounters:
     send_errors: int = 0
     handler_errors: int = 0
     listener_errors: int = 0
+    receive_errors: int = 0
     ticks: int = 0
 
 
@@ -217,12 +220,22 @@ class JoyUnitDriver:
                 self.counters.listener_errors += 1
 
     def on_error(self, exc: Exception) -> None:
-        """The Notifier's receive thread failed (python-can Listener interface): latch. The
-        thread then ends; :meth:`tick` keeps reporting it as dead."""
+        """A receive in the Notifier's thread failed (python-can Listener interface): latch, and
+        keep the thread receiving, so that after a transient failure (a link set down and up
+        again: ENETDOWN) an explicit reset brings feedback and motion back. Waits
+        ``RECEIVE_RETRY_S`` so a persistent failure does not spin."""
+        self.counters.receive_errors += 1
         self.supervisor.trip(
             f"CAN receive failed: {type(exc).__name__}: {exc}", self.clock.now_ns()
         )
-        raise NotImplementedError  # tell the Notifier not to swallow the error: the thread ends
+        self._stop.wait(RECEIVE_RETRY_S)
+
+    def _receive_thread_dead(self) -> bool:
+        notifier = self._notifier
+        if notifier is None:
+            return False
+        threads = [r for r in notifier._readers if isinstance(r, threading.Thread)]
+        return any(not thread.is_alive() for thread in threads)
 
     def stop(self) -> None:
         """python-can Listener interface (nothing to release)."""
@@ -321,9 +334,10 @@ class JoyUnitDriver:
     def _tick(self, now: int) -> TickResult:
         self.counters.ticks += 1
         self.tick_stamps_ns.append(now)
-        notifier = self._notifier
-        if notifier is not None and notifier.exception is not None:
-            self.supervisor.trip(f"CAN receive thread stopped: {notifier.exception}", now)
+        if self._receive_thread_dead():
+            notifier = self._notifier
+            reason = notifier.exception if notifier is not None else None
+            self.supervisor.trip(f"CAN receive thread stopped: {reason}", now)
         if is_bus_off(self.bus):
             self.supervisor.trip("CAN bus-off", now)
         last = self._last_tick_ns

@@ -203,9 +203,9 @@ def test_shutdown_ramps_sends_disable_and_closes(rig: Rig) -> None:
         rig.host_bus.send(codec.encode_command(0, 0, enable=False, counter=0))
 
 
-# The Notifier's receive thread ends with the error (by design: it is reported, then latched).
-@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
-def test_threaded_loop_and_dead_receive_thread_latches() -> None:
+def test_threaded_loop_receive_failure_latches_and_reset_recovers() -> None:
+    """A failing receive (ENETDOWN of a downed link) latches; the receive thread keeps going,
+    so once receiving works again an explicit reset brings feedback and motion back."""
     profile = load_profile("joyunit-x")
     clock = MonotonicClock()
     from robotstack.cli.joyunit import build_driver
@@ -231,7 +231,19 @@ def test_threaded_loop_and_dead_receive_thread_latches() -> None:
         host.recv = broken_recv  # type: ignore[method-assign]
         assert _eventually(lambda: driver.fault is not None)
         assert driver.fault is not None and "Network is down" in driver.fault
+        assert driver.counters.receive_errors > 0
         host.recv = original_recv  # type: ignore[method-assign]
+        feedback = driver.counters.feedback
+        assert _eventually(lambda: driver.counters.feedback > feedback + 5)
+        assert driver.fault is not None  # receiving again does not clear the latch by itself
+        assert _eventually(lambda: driver.reset() is None)
+
+        def moving() -> bool:
+            driver.set_velocity(0.3, 0.0)  # refreshed as a follower does, within the timeout
+            return driver.last_tick is not None and driver.last_tick.v_m_s > 0.05
+
+        assert _eventually(moving), (driver.fault, driver.last_tick)
+        assert driver.fault is None
     finally:
         driver.shutdown("test over", max_wait_s=2.0)
         stop.set()
