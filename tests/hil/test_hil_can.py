@@ -123,11 +123,8 @@ def check_odometry(
 ) -> None:
     """Odometry against ground truth (2 cm + 2 % of the distance, 0.02 rad).
 
-    In the VM a mismatch is an expected failure (``pytest.xfail``) with ``diagnostics``: stalls
-    of the receiving process longer than 0.5 s make the driver's ``StampMapper`` take the delay
-    for a clock jump and re-learn its offset, a backlog of frames then maps to the same instant,
-    and the odometry rejects their true motion as impossible jumps (a driver defect that a lab
-    PC rarely shows; reported). On a lab PC it fails.
+    A mismatch fails, in the VM too: late bursts of frames (stalls of the receiving process)
+    keep their true stamps since the StampMapper fix, so their motion is no longer rejected.
     """
     distance_m = math.hypot(truth.x, truth.y)
     assert distance_m > (0.02 if timing.in_vm else min_distance_m), f"hardly moved: {truth}"
@@ -135,8 +132,6 @@ def check_odometry(
         odom.distance_to(truth) < 0.02 + 0.02 * distance_m
         and abs(wrap_angle(odom.yaw - truth.yaw)) < 0.02
     )
-    if not ok and timing.in_vm:
-        pytest.xfail(f"VM: odometry {odom} vs ground truth {truth}; {diagnostics}")
     assert ok, (odom, truth, diagnostics)
 
 
@@ -572,11 +567,8 @@ def test_cansend_feedback_moves_odometry_and_a_fault_status_latches(
     expected = Pose2D(step_m, 0.0, 0.0) @ Pose2D(
         half * math.sin(turn_rad), half * (1 - math.cos(turn_rad)), turn_rad
     )
-    rejected = odometry_counters.rejected_gaps + odometry_counters.rejected_jumps
-    if rejected and hil_timing.in_vm:
-        pytest.xfail(
-            f"VM: cansend frames' stamps mapped too far apart or together: {odometry_counters}"
-        )
+    if odometry_counters.rejected_gaps and hil_timing.in_vm:
+        pytest.xfail(f"VM: cansend processes started 0.9 s or more apart: {odometry_counters}")
     assert odometry_counters.rejected_gaps == 0, "cansend frames 0.9 s or more apart"
     assert odometry_counters.rejected_jumps == 0, "cansend frames handled in one burst"
     assert odom.distance_to(expected) < 1e-6, (odom, expected)
@@ -666,12 +658,6 @@ def test_cangen_flood_neither_stalls_the_control_loop_nor_reaches_python(
     assert driver.counters.unknown_ids == 0
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="driver defect: when the receive thread (python-can Notifier) gets the ENETDOWN of a "
-    "downed link, it ends for good (notifier.exception stays set), so every tick latches again "
-    "and no reset brings motion back; when only the sends see ENETDOWN, the test passes",
-)
 def test_link_down_latches_and_up_recovers_only_after_reset(
     sim: SimPeer,
     make_driver: Callable[[], JoyUnitDriver],
