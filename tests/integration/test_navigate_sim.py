@@ -17,21 +17,16 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 from click.testing import CliRunner
+from sim_maps import posed_route_map
 
 from robotstack.cli.navigate import navigate
 from robotstack.clock import ManualClock
 from robotstack.drivers.joyunit.virtual import unique_channel
-from robotstack.localizers.visual.frontend import FrontEnd
-from robotstack.localizers.visual.mapfile import save_map
-from robotstack.localizers.visual.posed_map import map_from_posed_frames
 from robotstack.runtime.navigation import build_runtime
 from robotstack.runtime.navigator import NavState
 from robotstack.runtime.robot_config import load_robot_config
-from robotstack.sim.renderer import StereoRenderer
-from robotstack.sim.world import load_world
 
 pytestmark = pytest.mark.slow  # renders and localizes real frames: ~30-60 s on a busy machine
 PERIOD_NS = 20_000_000
@@ -41,21 +36,8 @@ MAP_LENGTH_M = 4.8
 
 @pytest.fixture(scope="module")
 def map_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    world = load_world("office")
-    route = world.route(ROUTE)
-    renderer = StereoRenderer(world, resolution="VGA")
-    front_end = FrontEnd()
-    features, poses = [], []
-    for k, s in enumerate(np.arange(0.0, MAP_LENGTH_M + 0.01, 0.4)):
-        pose = route.pose_at(float(s))
-        frame = renderer.render(pose, world.condition(1), stamp_ns=k * 10**8, sequence=k)
-        features.append(front_end.extract(frame))
-        poses.append(renderer.camera_pose(pose))
-    visual_map = map_from_posed_frames(
-        features, poses, T_base_cam=renderer.T_base_cam, condition="1"
-    )
     directory = tmp_path_factory.mktemp("nav-map")
-    save_map(visual_map, directory / "map1.map")
+    posed_route_map(directory / "map1.map", route_name=ROUTE, length_m=MAP_LENGTH_M)
     return directory
 
 
