@@ -111,7 +111,10 @@ def test_capture_path_at_each_zed2_mode(
 ) -> None:
     spec = MODES[mode]
     source = open_vivid(mode, fps)
-    frames = [read(source) for _ in range(3)]
+    frames = [read(source) for _ in range(2)]
+    # drops counted from here on include every frame captured after the next one handed out
+    dropped_before = source.loop.status.dropped
+    frames.append(read(source))
     now_ns = time.monotonic_ns()
     status = source.loop.status
 
@@ -144,7 +147,8 @@ def test_capture_path_at_each_zed2_mode(
     hil_timing.wait_until(lambda: source.loop.status.captured >= seen + 3, 10, "more frames")
     fresh = read(source)
     assert fresh.sequence >= seen + 3
-    assert source.loop.status.dropped >= status.dropped + 2
+    # seen + 1 and seen + 2 were captured after seen was handed out and never taken
+    assert source.loop.status.dropped >= dropped_before + 2
 
 
 def read_until(
