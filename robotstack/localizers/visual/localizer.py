@@ -384,30 +384,48 @@ class VisualLocalizer:
     def _track(
         self, features: StereoFeatures, grid: KeypointGrid, predicted: NDArray[np.float64]
     ) -> _Solution | None:
-        local = self._local_points(self._local_kfs)
-        start = self._tick()
-        points, keypoints = self._project_and_match(
-            features, grid, predicted, local, self.config.wide_radius_px
+        matched = self._match_and_refine(
+            features, grid, predicted, self._local_kfs, self.config.wide_radius_px, rounds=2
         )
+        if matched is None:
+            return None
+        fit, points = matched
+        if int(fit.inliers.sum()) < self.config.min_inliers:
+            return None  # the prediction was off: relocalization, with its stricter checks
+        pose = fit.T_cam_map
+        return self._refine_with_local_map(features, grid, pose, self._keyframes_seeing(points))
+
+    def _match_and_refine(
+        self,
+        features: StereoFeatures,
+        grid: KeypointGrid,
+        pose: NDArray[np.float64],
+        keyframes: NDArray[np.intp],
+        radius_px: float,
+        *,
+        rounds: int,
+    ) -> tuple[PoseFit, NDArray[np.intp]] | None:
+        """Project the local map of ``keyframes`` with ``pose``, match within ``radius_px``, and
+        refine the pose on the matches; ``None`` with fewer than ``min_inliers`` matches."""
+        local = self._local_points(keyframes)
+        start = self._tick()
+        points, keypoints = self._project_and_match(features, grid, pose, local, radius_px)
         self._tock("projection_match", start)
         if len(points) < self.config.min_inliers:
             return None
         start = self._tick()
         fit = refine_pose(
-            predicted,
+            pose,
             self.map.pt_xyz[points],
             features.keypoints_px[keypoints].astype(np.float64),
             features.right_x_px[keypoints].astype(np.float64),
             features.octaves[keypoints],
             calibration=features.calibration,
             scale_factor=self.map.scale_factor,
-            rounds=2,
+            rounds=rounds,
         )
         self._tock("pnp", start)
-        if int(fit.inliers.sum()) < self.config.min_inliers:
-            return None  # the prediction was off: relocalization, with its stricter checks
-        pose = fit.T_cam_map
-        return self._refine_with_local_map(features, grid, pose, self._keyframes_seeing(points))
+        return fit, points
 
     def _ransac(
         self, features: StereoFeatures, points: NDArray[np.intp], keypoints: NDArray[np.intp]
@@ -444,26 +462,10 @@ class VisualLocalizer:
         keyframes: NDArray[np.intp],
     ) -> _Solution | None:
         """Narrow projection search around ``pose``, then robust motion-only refinement."""
-        local = self._local_points(keyframes)
-        start = self._tick()
-        points, keypoints = self._project_and_match(
-            features, grid, pose, local, self.config.narrow_radius_px
+        matched = self._match_and_refine(
+            features, grid, pose, keyframes, self.config.narrow_radius_px, rounds=4
         )
-        self._tock("projection_match", start)
-        if len(points) < self.config.min_inliers:
-            return None
-        start = self._tick()
-        fit = refine_pose(
-            pose,
-            self.map.pt_xyz[points],
-            features.keypoints_px[keypoints].astype(np.float64),
-            features.right_x_px[keypoints].astype(np.float64),
-            features.octaves[keypoints],
-            calibration=features.calibration,
-            scale_factor=self.map.scale_factor,
-        )
-        self._tock("pnp", start)
-        return self._solution(fit, points)
+        return None if matched is None else self._solution(*matched)
 
     def _solution(self, fit: PoseFit, points: NDArray[np.intp]) -> _Solution | None:
         """The fit as a solution, if it has enough inliers with a small RMS error."""
