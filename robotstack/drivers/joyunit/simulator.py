@@ -30,6 +30,8 @@ from robotstack.geometry import Pose2D
 
 #: Physics sub-step (ns).
 SUBSTEP_NS = 2_000_000
+#: How far (ns) the real-time runner lets the simulator fall behind its clock before it skips.
+MAX_LAG_NS = 500_000_000
 #: An ID no profile uses for anything, for malformed "unknown ID" frames.
 UNKNOWN_ID = 0x7FE
 
@@ -99,6 +101,7 @@ class SimCounters:
     malformed_sent: int = 0
     command_timeouts: int = 0
     send_errors: int = 0
+    skipped_ns: int = 0
 
 
 class JoyUnitSimulator:
@@ -237,6 +240,17 @@ class JoyUnitSimulator:
             self._due[name] = due + round(self._cycle_s(name) * NS_PER_S)
         self._integrate_to(now_ns)
         self._flush(now_ns)
+
+    def skip_to(self, t_ns: int) -> None:
+        """Jump the simulator's time to ``t_ns`` without integrating: the chair and its encoders
+        pause over the skipped time (ground truth and feedback stay consistent), and frames
+        due in it are not sent. For a real-time runner that fell behind its clock."""
+        if t_ns <= self._now_ns:
+            return
+        self.counters.skipped_ns += t_ns - self._now_ns
+        self._now_ns = t_ns
+        for name, due in self._due.items():
+            self._due[name] = max(due, t_ns)
 
     def _cycle_s(self, name: str) -> float:
         profile = self.profile
@@ -424,6 +438,10 @@ def run_simulator(
     sim: JoyUnitSimulator, clock: Clock, stop: threading.Event, *, period_s: float = 0.002
 ) -> None:
     """Step ``sim`` on ``clock`` every ``period_s`` until ``stop`` is set (blocks; run it in a
-    thread or as a process's main loop)."""
+    thread or as a process's main loop). A simulator more than ``MAX_LAG_NS`` behind the clock
+    (a machine too slow for real time, e.g. under emulation) skips ahead instead of catching up
+    frame by frame, so each step stays short and ``stop`` is seen."""
     while not stop.wait(period_s):
-        sim.step(clock.now_ns())
+        now = clock.now_ns()
+        sim.skip_to(now - MAX_LAG_NS)
+        sim.step(now)

@@ -221,3 +221,28 @@ def test_step_from_its_own_clock(profile: Profile) -> None:
     no_clock = JoyUnitSimulator(bus=virtual_bus_pair()[1], profile=profile)
     with pytest.raises(ValueError, match="clock"):
         no_clock.step()
+
+
+def test_runner_skips_ahead_when_far_behind_its_clock() -> None:
+    """A simulator far behind its clock (a stall) skips ahead: one short step, then it follows
+    the clock again; nothing integrates over the skipped time."""
+    from robotstack.clock import ManualClock
+    from robotstack.drivers.joyunit.profile import load_profile
+    from robotstack.drivers.joyunit.simulator import MAX_LAG_NS
+
+    profile = load_profile("joyunit-x")
+    host, unit = virtual_bus_pair()
+    clock = ManualClock(0)
+    sim = JoyUnitSimulator(bus=unit, profile=profile, clock=clock)
+    sim.step(clock.advance(20_000_000))
+    before = sim.ground_truth
+    clock.advance(3_600 * 1_000_000_000)  # an hour behind
+    sim.skip_to(clock.now_ns() - MAX_LAG_NS)
+    sim.step(clock.now_ns())
+    assert sim.now_ns == clock.now_ns()
+    assert sim.counters.skipped_ns >= 3_599 * 1_000_000_000
+    assert sim.ground_truth == before  # no command: the chair stood still anyway
+    sim.skip_to(0)  # never backwards
+    assert sim.now_ns == clock.now_ns()
+    host.shutdown()
+    unit.shutdown()
