@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from robotstack.drivers.joyunit.virtual import unique_channel
 from robotstack.localizers.visual.frontend import FrontEnd
 from robotstack.localizers.visual.mapfile import save_map
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
@@ -32,4 +33,43 @@ def posed_route_map(
         features, poses, T_base_cam=renderer.T_base_cam, condition="1"
     )
     save_map(visual_map, path)
+    return path
+
+
+def write_sim_config(
+    directory: Path, *, route: str, name: str, max_pose_age_s: float = 0.3
+) -> Path:
+    """A robot TOML in ``directory`` for the simulator on virtual CAN with ``map1.map`` of
+    ``directory``, wheel odometry and a short selector window; returns its path."""
+    path = directory / f"robot-{unique_channel('cfg')}.toml"
+    path.write_text(
+        f"""[robot]
+name = "{name}"
+[can]
+interface = "virtual"
+channel = "{unique_channel(name)}"
+simulator = true
+[camera]
+source = "sim:office?condition=1&route={route}&fps=5"
+[[localizer]]
+plugin = "wheel-odometry"
+name = "wheel-odometry"
+[[localizer]]
+plugin = "visual-sparse-map"
+name = "map1"
+frame = "map"
+map = "map1.map"
+[selector]
+window = 3
+[route]
+map = "map1"
+[follower]
+max_speed_mps = 0.3
+lookahead_m = 0.8
+goal_tolerance_m = 0.3
+[control]
+rate_hz = 50.0
+max_pose_age_s = {max_pose_age_s}
+"""
+    )
     return path

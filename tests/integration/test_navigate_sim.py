@@ -19,11 +19,10 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from sim_maps import posed_route_map
+from sim_maps import posed_route_map, write_sim_config
 
 from robotstack.cli.navigate import navigate
 from robotstack.clock import ManualClock
-from robotstack.drivers.joyunit.virtual import unique_channel
 from robotstack.runtime.navigation import build_runtime
 from robotstack.runtime.navigator import NavState
 from robotstack.runtime.robot_config import load_robot_config
@@ -41,44 +40,9 @@ def map_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return directory
 
 
-def write_config(directory: Path, *, max_pose_age_s: float = 0.3) -> Path:
-    path = directory / f"robot-{unique_channel('cfg')}.toml"
-    path.write_text(
-        f"""[robot]
-name = "sim-test"
-[can]
-interface = "virtual"
-channel = "{unique_channel("navigate")}"
-simulator = true
-[camera]
-source = "sim:office?condition=1&route={ROUTE}&fps=5"
-[[localizer]]
-plugin = "wheel-odometry"
-name = "wheel-odometry"
-[[localizer]]
-plugin = "visual-sparse-map"
-name = "map1"
-frame = "map"
-map = "map1.map"
-[selector]
-window = 3
-[route]
-map = "map1"
-[follower]
-max_speed_mps = 0.3
-lookahead_m = 0.8
-goal_tolerance_m = 0.3
-[control]
-rate_hz = 50.0
-max_pose_age_s = {max_pose_age_s}
-"""
-    )
-    return path
-
-
 def test_closed_loop_follows_the_keyframe_line(map_dir: Path) -> None:
     clock = ManualClock(10**9)
-    cfg = load_robot_config(write_config(map_dir), environ={})
+    cfg = load_robot_config(write_sim_config(map_dir, route=ROUTE, name="sim-test"), environ={})
     runtime = build_runtime(cfg, clock)
     simulator = runtime.drive.simulator
     assert simulator is not None
@@ -108,7 +72,7 @@ def test_closed_loop_follows_the_keyframe_line(map_dir: Path) -> None:
 
 
 def test_cli_runs_records_and_reports(map_dir: Path, tmp_path: Path) -> None:
-    config = write_config(map_dir, max_pose_age_s=3.0)
+    config = write_sim_config(map_dir, route=ROUTE, name="sim-test", max_pose_age_s=3.0)
     record = tmp_path / "run.mcap"
     result = CliRunner().invoke(
         navigate,
@@ -122,7 +86,7 @@ def test_cli_runs_records_and_reports(map_dir: Path, tmp_path: Path) -> None:
 
 
 def test_sigterm_ramps_down_and_exits(map_dir: Path) -> None:
-    config = write_config(map_dir)
+    config = write_sim_config(map_dir, route=ROUTE, name="sim-test")
     process = subprocess.Popen(
         [sys.executable, "-m", "robotstack", "navigate", "--config", str(config)],
         stdout=subprocess.PIPE,

@@ -19,11 +19,10 @@ from typing import Any
 import pytest
 from click.testing import CliRunner
 from mcap.reader import make_reader
-from sim_maps import posed_route_map
+from sim_maps import posed_route_map, write_sim_config
 
 from robotstack.cli.localize import localize
 from robotstack.clock import ManualClock
-from robotstack.drivers.joyunit.virtual import unique_channel
 from robotstack.runtime.navigation import build_runtime
 from robotstack.runtime.recorder import McapRecorder
 from robotstack.runtime.recorders import FanOutRecorder, TumRecorder
@@ -45,41 +44,6 @@ def map_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return directory
 
 
-def write_config(directory: Path) -> Path:
-    path = directory / f"robot-{unique_channel('cfg')}.toml"
-    path.write_text(
-        f"""[robot]
-name = "record-test"
-[can]
-interface = "virtual"
-channel = "{unique_channel("record-nav")}"
-simulator = true
-[camera]
-source = "sim:office?condition=1&route={ROUTE}&fps=5"
-[[localizer]]
-plugin = "wheel-odometry"
-name = "wheel-odometry"
-[[localizer]]
-plugin = "visual-sparse-map"
-name = "map1"
-frame = "map"
-map = "map1.map"
-[selector]
-window = 3
-[route]
-map = "map1"
-[follower]
-max_speed_mps = 0.3
-lookahead_m = 0.8
-goal_tolerance_m = 0.3
-[control]
-rate_hz = 50.0
-max_pose_age_s = 0.3
-"""
-    )
-    return path
-
-
 def read_mcap(path: Path) -> tuple[Counter[str], dict[str, str], dict[str, list[Any]]]:
     """Message count and schema name per topic, and the decoded JSON payloads per topic."""
     counts: Counter[str] = Counter()
@@ -96,7 +60,7 @@ def read_mcap(path: Path) -> tuple[Counter[str], dict[str, str], dict[str, list[
 
 def test_navigation_run_records_every_channel(map_dir: Path, tmp_path: Path) -> None:
     clock = ManualClock(10**9)
-    cfg = load_robot_config(write_config(map_dir), environ={})
+    cfg = load_robot_config(write_sim_config(map_dir, route=ROUTE, name="record-test"), environ={})
     path = tmp_path / "run.mcap"
     recorder = McapRecorder(path, image_every=IMAGE_EVERY)
     tum_dir = tmp_path / "tum"
