@@ -41,14 +41,12 @@ from robotstack.localizers.visual.geometry3d import (
     rotvec_to_matrix,
     yaw_pose,
 )
-from robotstack.localizers.visual.matching import (
-    KeypointGrid,
-    match_by_projection,
-    visible_points,
-)
+from robotstack.localizers.visual.keypoint_grid import KeypointGrid
+from robotstack.localizers.visual.matching import match_by_projection, visible_points
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap
 from robotstack.localizers.visual.place import PlaceIndex, point_keyframe_matrix
 from robotstack.localizers.visual.pose_solver import PoseFit, refine_pose
+from robotstack.localizers.visual.runs import expand_runs
 
 #: Name of the derived input this localizer consumes.
 STEREO_FEATURES = "stereo_features"
@@ -224,12 +222,7 @@ class VisualLocalizer:
         mismatch = self._calibration_mismatch(features)
         if mismatch:
             return PoseEstimate.lost(stamp_ns, self._name, self._frame, mismatch)
-        grid = KeypointGrid(
-            features.keypoints_px,
-            features.octaves,
-            features.calibration,
-            scale_factor=features.scale_factor,
-        )
+        grid = features.grid
         solution: _Solution | None = None
         error = "no map points matched"
         if self._T_cam_map is not None:
@@ -338,7 +331,10 @@ class VisualLocalizer:
         """Keyframes that observe the most of ``points``, best first."""
         if len(points) == 0:
             return np.zeros(0, np.intp)
-        counts = np.asarray(self._point_keyframes[points].sum(axis=0)).ravel()
+        csr = self._point_keyframes
+        start = csr.indptr[points]
+        run, position = expand_runs(csr.indptr[points + 1] - start)
+        counts = np.bincount(csr.indices[start[run] + position], minlength=self.map.n_keyframes)
         order = np.argsort(-counts, kind="stable")[: self.config.local_keyframes]
         return order[counts[order] > 0].astype(np.intp)
 

@@ -11,8 +11,7 @@ Typical use::
     vis = visible_points(T_cam_map, xyz, normals_map=normals, min_distance_m=dmin,
                          max_distance_m=dmax, calibration=calibration,
                          scale_factor=1.2, n_levels=8)
-    grid = KeypointGrid(features.keypoints_px, features.octaves, calibration)
-    m = match_by_projection(features, grid, vis.uv_px, point_desc[vis.index],
+    m = match_by_projection(features, features.grid, vis.uv_px, point_desc[vis.index],
                             radius_px=4.0 * scale ** vis.octave, predicted_octave=vis.octave)
     # m.rows index into vis.index, m.keypoints into the features
 
@@ -29,11 +28,14 @@ from numpy.typing import NDArray
 
 from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.localizers.visual.frontend import hamming_rows
+from robotstack.localizers.visual.keypoint_grid import KeypointGrid
 from robotstack.localizers.visual.model import StereoFeatures
 
 #: ORB-SLAM2's TH_HIGH / TH_LOW Hamming thresholds (of 256 bits).
 HAMMING_HIGH = 100
 HAMMING_LOW = 50
+#: Bits of an ORB descriptor (the largest Hamming distance).
+HAMMING_BITS = 256
 
 
 @dataclass(frozen=True)
@@ -134,100 +136,6 @@ def visible_points(
 
 
 @dataclass(frozen=True)
-class _LevelGrid:
-    """Keypoints of one octave in cells of ``cell_px``: ``order`` (keypoint rows sorted by
-    cell) and ``starts`` (first position of each cell in ``order``, one more at the end)."""
-
-    cell_px: float
-    n_cols: int
-    n_rows: int
-    order: NDArray[np.intp]
-    starts: NDArray[np.intp]
-
-
-class KeypointGrid:
-    """A frame's keypoints binned per octave in square cells, for radius searches.
-
-    Cells are ``cell_px`` wide at octave 0 and grow with the octave's scale (search radii do
-    too), so a query visits few cells and only keypoints of the octaves it asks for. Build once
-    per frame (cheap) and reuse for every query and every map.
-    """
-
-    def __init__(
-        self,
-        keypoints_px: NDArray[np.float32],
-        octaves: NDArray[np.int8],
-        calibration: StereoCalibration,
-        *,
-        cell_px: float = 16.0,
-        scale_factor: float = 1.2,
-    ) -> None:
-        self.keypoints_px = keypoints_px.astype(np.float64)
-        self.octaves = octaves.astype(np.int64)
-        self._levels: dict[int, _LevelGrid] = {}
-        for level in np.unique(self.octaves).tolist():
-            rows = np.flatnonzero(self.octaves == level)
-            cell = float(cell_px) * scale_factor ** max(level, 0)
-            n_cols = int(np.ceil(calibration.width / cell)) + 1
-            n_rows = int(np.ceil(calibration.height / cell)) + 1
-            cells = np.floor(self.keypoints_px[rows] / cell).astype(np.int64)
-            cell_id = np.clip(cells[:, 1], 0, n_rows - 1) * n_cols + np.clip(
-                cells[:, 0], 0, n_cols - 1
-            )
-            order = np.argsort(cell_id, kind="stable")
-            starts = np.searchsorted(cell_id[order], np.arange(n_rows * n_cols + 1))
-            self._levels[int(level)] = _LevelGrid(cell, n_cols, n_rows, rows[order], starts)
-
-    def candidates(
-        self,
-        query_px: NDArray[np.float64],
-        radius_px: NDArray[np.float64],
-        min_octave: NDArray[np.int64],
-        max_octave: NDArray[np.int64],
-    ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-        """All (query, keypoint) pairs with the keypoint within ``radius_px`` of the query and
-        its octave in ``[min_octave, max_octave]`` (all arrays per query)."""
-        finite = np.all(np.isfinite(query_px), axis=1)
-        queries: list[NDArray[np.intp]] = []
-        keypoints: list[NDArray[np.intp]] = []
-        for level, grid in self._levels.items():
-            wanted = finite & (min_octave <= level) & (max_octave >= level)
-            if not wanted.any():
-                continue
-            q_idx = np.flatnonzero(wanted)
-            span = int(np.ceil(float(radius_px[q_idx].max()) / grid.cell_px))
-            q, k = self._search(grid, q_idx, query_px[q_idx], span)
-            queries.append(q)
-            keypoints.append(k)
-        if not queries:
-            return np.zeros(0, np.intp), np.zeros(0, np.intp)
-        query = np.concatenate(queries)
-        keypoint = np.concatenate(keypoints)
-        d2 = np.sum((self.keypoints_px[keypoint] - query_px[query]) ** 2, axis=1)
-        keep = d2 <= radius_px[query] ** 2
-        return query[keep], keypoint[keep]
-
-    @staticmethod
-    def _search(
-        grid: _LevelGrid, q_idx: NDArray[np.intp], px: NDArray[np.float64], span: int
-    ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-        """Keypoints of the (2 span + 1)² cells around each query."""
-        cells = np.floor(px / grid.cell_px).astype(np.int64)
-        offsets = np.arange(-span, span + 1)
-        ncx = cells[:, 0:1] + np.tile(offsets, len(offsets))[None, :]
-        ncy = cells[:, 1:2] + np.repeat(offsets, len(offsets))[None, :]
-        inside = (ncx >= 0) & (ncx < grid.n_cols) & (ncy >= 0) & (ncy < grid.n_rows)
-        owner = np.broadcast_to(q_idx[:, None], ncx.shape)[inside]
-        cell = (ncy * grid.n_cols + ncx)[inside]
-        lo, hi = grid.starts[cell], grid.starts[cell + 1]
-        counts = hi - lo
-        total = int(counts.sum())
-        query = np.repeat(owner, counts)
-        within = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
-        return query, grid.order[np.repeat(lo, counts) + within]
-
-
-@dataclass(frozen=True)
 class Matches:
     """Accepted matches: ``rows`` (K,) index into the queried points, ``keypoints`` (K,) into the
     frame's keypoints, ``distance`` (K,) Hamming distance (bits)."""
@@ -253,7 +161,11 @@ def best_unique(
     if len(query) == 0:
         empty = np.zeros(0, np.intp)
         return Matches(empty, empty, np.zeros(0, np.int32))
-    order = np.lexsort((distance, query))
+    # (query, keypoint) pairs are unique, so one integer key sorts by query, then distance,
+    # then keypoint: a deterministic order whatever order the candidates came in
+    n_kp = int(keypoint.max()) + 1
+    bits = HAMMING_BITS + 1
+    order = np.argsort((query.astype(np.int64) * bits + distance) * n_kp + keypoint)
     query, keypoint, distance = query[order], keypoint[order], distance[order]
     new_group = np.r_[True, query[1:] != query[:-1]]
     starts = np.flatnonzero(new_group)
@@ -263,7 +175,7 @@ def best_unique(
     second = np.where(has_second, distance[second_idx], np.iinfo(np.int32).max)
     accept = (best <= max_hamming) & (best < ratio * second.astype(np.float64))
     q, k, d = query[starts][accept], keypoint[starts][accept], best[accept]
-    order = np.lexsort((d, k))
+    order = np.argsort((k.astype(np.int64) * bits + d) * (int(query.max()) + 1) + q)
     q, k, d = q[order], k[order], d[order]
     first_of_keypoint = np.r_[True, k[1:] != k[:-1]][: len(k)]
     return Matches(q[first_of_keypoint], k[first_of_keypoint], d[first_of_keypoint])

@@ -10,12 +10,14 @@ z forward / x right / y down → map). The base_link pose follows from the camer
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
 
 from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.geometry import wrap_angles
+from robotstack.localizers.visual.keypoint_grid import KeypointGrid
 
 #: Camera optical axes expressed in base_link axes (camera z → base x, x → -y, y → -z).
 R_BASE_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -39,6 +41,8 @@ class StereoFeatures:
     - ``right_x_px``: (N,) float32 sub-pixel x of the stereo match in the right image, NaN if none.
     - ``depth_m``: (N,) float32 depth from disparity (camera z, m), NaN if none or beyond the limit.
     - ``scale_factor``: pyramid scale factor (1.2); ``stamp_ns`` and ``sequence`` of the frame.
+    - ``grid``: the keypoints binned for radius searches, built on first use and shared by
+      every map's localizer.
     """
 
     stamp_ns: int
@@ -53,6 +57,13 @@ class StereoFeatures:
 
     def __len__(self) -> int:
         return len(self.keypoints_px)
+
+    @cached_property
+    def grid(self) -> KeypointGrid:
+        """The keypoints in a :class:`KeypointGrid` (built once per frame)."""
+        return KeypointGrid(
+            self.keypoints_px, self.octaves, self.calibration, scale_factor=self.scale_factor
+        )
 
 
 @dataclass

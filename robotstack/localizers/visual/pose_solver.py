@@ -39,24 +39,31 @@ class PoseFit:
     information: NDArray[np.float64]
 
 
-def _errors(
+def _residuals(
     T: NDArray[np.float64],
     xyz: NDArray[np.float64],
-    uv_px: NDArray[np.float64],
-    right_x_px: NDArray[np.float64],
+    *,
+    observed: NDArray[np.float64],
+    stereo: NDArray[np.float64],
+    inv_sigma: NDArray[np.float64],
     calib: StereoCalibration,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
-    """Camera-frame points, inverse depth (0 behind the camera), in-front mask and (N, 3) pixel
-    errors (u, v, u_right; 0 behind the camera)."""
+    """Camera-frame points, inverse depth (0 behind the camera), in-front mask and (N, 3)
+    scale-normalised pixel errors (u, v, u_right; u_right 0 where ``stereo`` is 0, all 0
+    behind the camera). ``observed`` (N, 3) holds the keypoint's u, v and right-image x."""
     pc = xyz @ T[:3, :3].T + T[:3, 3]
-    valid = pc[:, 2] > 1e-6
-    inv_z = np.where(valid, 1.0 / np.where(valid, pc[:, 2], 1.0), 0.0)
-    u = calib.fx * pc[:, 0] * inv_z + calib.cx
-    v = calib.fy * pc[:, 1] * inv_z + calib.cy
-    ur = u - calib.fx * calib.baseline_m * inv_z
-    err = np.stack([u - uv_px[:, 0], v - uv_px[:, 1], ur - right_x_px], axis=1)
+    z = pc[:, 2]
+    valid = z > 1e-6
+    iz = np.divide(1.0, z, out=np.zeros_like(z), where=valid)
+    err = np.empty_like(pc)
+    err[:, 0] = calib.fx * pc[:, 0] * iz + calib.cx
+    err[:, 1] = calib.fy * pc[:, 1] * iz + calib.cy
+    err[:, 2] = err[:, 0] - calib.fx * calib.baseline_m * iz
+    err -= observed
+    err[:, 2] *= stereo
+    err *= inv_sigma[:, None]
     err[~valid] = 0.0
-    return pc, inv_z, valid, err
+    return pc, iz, valid, err
 
 
 def refine_pose(
@@ -72,46 +79,42 @@ def refine_pose(
     iterations: int = 6,
 ) -> PoseFit:
     """Refine ``T_cam_map`` from (N, 3) map points and their keypoints (``uv_px`` (N, 2),
-    ``right_x_px`` (N,) NaN where mono, ``octave`` (N,))."""
+    ``right_x_px`` (N,) NaN where mono, ``octave`` (N,)). A round whose χ² gate keeps the same
+    inliers as the round before ends the refinement (the next round would repeat it)."""
     calib = calibration
-    stereo = np.isfinite(right_x_px)
-    right = np.where(stereo, right_x_px, 0.0)
+    stereo_mask = np.isfinite(right_x_px)
+    stereo = stereo_mask.astype(np.float64)
+    observed = np.column_stack([uv_px, np.where(stereo_mask, right_x_px, 0.0)])
     inv_sigma = scale_factor ** (-np.asarray(octave, dtype=np.float64))
-    threshold = np.where(stereo, CHI2_STEREO, CHI2_MONO)
+    threshold = np.where(stereo_mask, CHI2_STEREO, CHI2_MONO)
 
     def chi2_of(pose: NDArray[np.float64]) -> NDArray[np.float64]:
-        return _chi2(
-            pose, xyz, uv_px=uv_px, right=right, stereo=stereo, inv_sigma=inv_sigma, calib=calib
+        _, _, valid, err = _residuals(
+            pose, xyz, observed=observed, stereo=stereo, inv_sigma=inv_sigma, calib=calib
         )
+        chi2: NDArray[np.float64] = np.einsum("ij,ij->i", err, err)
+        chi2[~valid] = np.inf
+        return chi2
 
     use = np.ones(len(xyz), dtype=bool)
     T = np.asarray(T_cam_map, dtype=np.float64).copy()
     for _ in range(rounds):
         if np.count_nonzero(use) < 6:
             break
-        p, uv, r, s, st, th = (
-            xyz[use],
-            uv_px[use],
-            right[use],
-            inv_sigma[use],
-            stereo[use],
-            (threshold[use]),
-        )
+        p, obs, s, st = xyz[use], observed[use], inv_sigma[use], stereo[use]
+        kernel = np.sqrt(threshold[use])
         for _ in range(iterations):
-            pc, iz, valid, err = _errors(T, p, uv, r, calib)
-            err *= s[:, None]
-            err[:, 2] *= st
-            chi2 = np.sum(err * err, axis=1)
-            norm = np.sqrt(chi2)
-            k = np.sqrt(th)
-            w = np.where(norm <= k, 1.0, k / np.maximum(norm, 1e-12)) * valid
+            pc, iz, valid, err = _residuals(T, p, observed=obs, stereo=st, inv_sigma=s, calib=calib)
+            norm = np.sqrt(np.einsum("ij,ij->i", err, err))
+            sqrt_w = np.sqrt(
+                np.where(norm <= kernel, 1.0, kernel / np.maximum(norm, 1e-12)) * valid
+            )
             J = _jacobian(pc, iz, calib)
-            J *= (s * np.sqrt(w))[:, None, None]
+            J *= (s * sqrt_w)[:, None, None]
             J[:, 2, :] *= st[:, None]
             flat = J.reshape(-1, 6)
-            ew = (err * np.sqrt(w)[:, None]).reshape(-1)
             H = flat.T @ flat
-            g = flat.T @ ew
+            g = flat.T @ (err * sqrt_w[:, None]).reshape(-1)
             try:
                 delta = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
             except np.linalg.LinAlgError:
@@ -120,16 +123,26 @@ def refine_pose(
             step[:3, :3] = rotvec_to_matrix(delta[:3])
             step[:3, 3] = delta[3:]
             T = step @ T
-            if np.linalg.norm(delta) < 1e-5:
+            if float(delta @ delta) < 1e-10:
                 break
-        use = chi2_of(T) < threshold
+        gated = chi2_of(T) < threshold
+        if np.array_equal(gated, use):
+            break
+        use = gated
     chi2 = chi2_of(T)
     inliers = chi2 < threshold
-    pc, iz, _, _ = _errors(T, xyz[inliers], uv_px[inliers], right[inliers], calib)
+    pc, iz, _, _ = _residuals(
+        T,
+        xyz[inliers],
+        observed=observed[inliers],
+        stereo=stereo[inliers],
+        inv_sigma=inv_sigma[inliers],
+        calib=calib,
+    )
     J = _jacobian(pc, iz, calib) * inv_sigma[inliers, None, None]
     J[:, 2, :] *= stereo[inliers, None]
     flat = J.reshape(-1, 6)
-    return PoseFit(T, inliers, chi2, np.where(stereo, 3, 2), flat.T @ flat)
+    return PoseFit(T, inliers, chi2, np.where(stereo_mask, 3, 2), flat.T @ flat)
 
 
 def _jacobian(
@@ -140,31 +153,14 @@ def _jacobian(
     x, y, zc = pc[:, 0], pc[:, 1], pc[:, 2]
     # d(u, v, ur)/d(pc) = [a 0 c], [0 e f], [a 0 cr]; d(pc)/d(omega, v) = [-[pc]x | I]
     a, e = fx * iz, fy * iz
-    c, f = -fx * x * iz * iz, -fy * y * iz * iz
-    cr = -fx * (x - b) * iz * iz
+    iz2 = iz * iz
+    c, f = -fx * x * iz2, -fy * y * iz2
+    cr = c + fx * b * iz2
     J = np.zeros((len(x), 3, 6))
     J[:, 0, 0], J[:, 0, 1], J[:, 0, 2] = c * y, a * zc - c * x, -a * y
     J[:, 0, 3], J[:, 0, 5] = a, c
     J[:, 1, 0], J[:, 1, 1], J[:, 1, 2] = f * y - e * zc, -f * x, e * x
     J[:, 1, 4], J[:, 1, 5] = e, f
-    J[:, 2, 0], J[:, 2, 1], J[:, 2, 2] = cr * y, a * zc - cr * x, -a * y
+    J[:, 2, 0], J[:, 2, 1], J[:, 2, 2] = cr * y, a * zc - cr * x, J[:, 0, 2]
     J[:, 2, 3], J[:, 2, 5] = a, cr
     return J
-
-
-def _chi2(
-    T: NDArray[np.float64],
-    xyz: NDArray[np.float64],
-    *,
-    uv_px: NDArray[np.float64],
-    right: NDArray[np.float64],
-    stereo: NDArray[np.bool_],
-    inv_sigma: NDArray[np.float64],
-    calib: StereoCalibration,
-) -> NDArray[np.float64]:
-    """Scale-normalised squared error of every correspondence (``inf`` behind the camera)."""
-    _, _, valid, err = _errors(T, xyz, uv_px, right, calib)
-    err[:, 2] *= stereo
-    chi2: NDArray[np.float64] = np.sum((err * inv_sigma[:, None]) ** 2, axis=1)
-    chi2[~valid] = np.inf
-    return chi2

@@ -19,7 +19,8 @@ from numpy.typing import NDArray
 from robotstack.errors import InputError
 from robotstack.localizers.visual.frontend import hamming_rows
 from robotstack.localizers.visual.geometry3d import invert_pose
-from robotstack.localizers.visual.matching import KeypointGrid, match_by_projection, project
+from robotstack.localizers.visual.keypoint_grid import KeypointGrid
+from robotstack.localizers.visual.matching import match_by_projection, project
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap
 
 #: Keyframes share an edge when they see at least this many points (ORB-SLAM2: 15).

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from robotstack.drivers.zed2.frames import StereoCalibration
+from robotstack.localizers.visual.keypoint_grid import KeypointGrid
 from robotstack.localizers.visual.matching import (
-    KeypointGrid,
     best_unique,
     match_by_projection,
     predict_octave,
@@ -127,3 +127,39 @@ def test_best_unique_ratio_and_one_point_per_keypoint() -> None:
     assert sorted(zip(m.rows.tolist(), m.keypoints.tolist(), strict=True)) == [(1, 10), (2, 13)]
     strict = best_unique(query, keypoint, distance, max_hamming=25, ratio=0.8)
     assert strict.rows.tolist() == [1]
+
+
+def test_best_unique_does_not_depend_on_candidate_order() -> None:
+    rng = np.random.default_rng(11)
+    pairs = rng.permutation(np.array([(q, k) for q in range(40) for k in range(30)]))[:500]
+    distance = rng.integers(0, 8, len(pairs)).astype(np.int32)  # many ties
+    first = best_unique(pairs[:, 0], pairs[:, 1], distance, max_hamming=100, ratio=1.0)
+    shuffle = rng.permutation(len(pairs))
+    again = best_unique(
+        pairs[shuffle, 0], pairs[shuffle, 1], distance[shuffle], max_hamming=100, ratio=1.0
+    )
+    assert len(first) > 0
+    assert first.rows.tolist() == again.rows.tolist()
+    assert first.keypoints.tolist() == again.keypoints.tolist()
+
+
+def test_frame_grid_is_built_once_and_searches_like_a_fresh_one() -> None:
+    rng = np.random.default_rng(4)
+    px = rng.uniform([0, 0], [640, 480], (300, 2))
+    frame = features_at(px, random_descriptors(300, 3), rng.integers(0, 8, 300))
+    assert frame.grid is frame.grid
+    queries = rng.uniform([0, 0], [640, 480], (40, 2))
+    radius, lo = np.full(40, 12.0), rng.integers(-1, 7, 40)
+    fresh = KeypointGrid(frame.keypoints_px, frame.octaves, CALIB, scale_factor=1.2)
+    got = frame.grid.candidates(queries, radius, lo, lo + 1)
+    want = fresh.candidates(queries, radius, lo, lo + 1)
+    assert sorted(zip(*got, strict=True)) == sorted(zip(*want, strict=True))
+    assert len(got[0]) > 0
+
+
+def test_grid_skips_queries_without_a_finite_position_or_level() -> None:
+    px = np.array([[100.0, 100.0], [101.0, 100.0]])
+    frame = features_at(px, random_descriptors(2, 5), np.array([0, 7]))
+    queries = np.array([[100.0, 100.0], [np.nan, 100.0], [101.0, 100.0]])
+    q, k = frame.grid.candidates(queries, np.full(3, 5.0), np.array([0, 0, 8]), np.array([7, 7, 9]))
+    assert sorted(zip(q.tolist(), k.tolist(), strict=True)) == [(0, 0), (0, 1)]
