@@ -7,7 +7,8 @@ Per frame (ORB-SLAM2's localization mode):
    covisible neighbours) that pass the visibility tests, match them on the keypoint grid in a wide
    window and refine the predicted pose on them (robust motion-only Gauss-Newton with stereo
    residuals, :mod:`.pose_solver`); too few inliers and the frame goes to relocalization;
-3. project the local map again with that pose in a narrow window for more matches, and refine
+3. project the local map again with that pose in a narrow window (keypoints one level below
+   the predicted one or at it, as ORB-SLAM2's local-map search) for more matches, and refine
    again (χ² gate on the reprojection error scaled by the keypoint's octave);
 4. accept the pose when the inliers reach ``min_inliers``, their RMS reprojection error is small
    and the pose stays within ``max_jump_m``/``max_jump_rad`` of the prediction; otherwise
@@ -41,7 +42,6 @@ from robotstack.localizers.visual.geometry3d import (
     rotvec_to_matrix,
     yaw_pose,
 )
-from robotstack.localizers.visual.keypoint_grid import KeypointGrid
 from robotstack.localizers.visual.matching import match_by_projection, visible_points
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap
 from robotstack.localizers.visual.place import PlaceIndex, point_keyframe_matrix
@@ -222,19 +222,18 @@ class VisualLocalizer:
         mismatch = self._calibration_mismatch(features)
         if mismatch:
             return PoseEstimate.lost(stamp_ns, self._name, self._frame, mismatch)
-        grid = features.grid
         solution: _Solution | None = None
         error = "no map points matched"
         if self._T_cam_map is not None:
             predicted = self._predict(stamp_ns)
-            solution = self._track(features, grid, predicted)
+            solution = self._track(features, predicted)
             if solution is None:
                 error = "tracking failed"
             elif not self._close(solution.T_cam_map, predicted):
                 solution, error = None, "pose jumped away from the motion model"
         if solution is None:
             start = self._tick()
-            solution, reloc_error = self._relocalize(features, grid)
+            solution, reloc_error = self._relocalize(features)
             self._tock("relocalization", start)
             if solution is None:
                 error = f"{error}; relocalization: {reloc_error}"
@@ -349,12 +348,13 @@ class VisualLocalizer:
     def _project_and_match(
         self,
         features: StereoFeatures,
-        grid: KeypointGrid,
         T_cam_map: NDArray[np.float64],
         local: NDArray[np.intp],
         radius_px: float,
+        octave_range: tuple[int, int],
     ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-        """Map points (ids) and keypoints (rows) matched by projection with ``T_cam_map``."""
+        """Map points (ids) and keypoints (rows) matched by projection with ``T_cam_map``,
+        keypoints within ``octave_range`` of each point's predicted level."""
         m = self.map
         vis = visible_points(
             T_cam_map,
@@ -368,20 +368,24 @@ class VisualLocalizer:
         )
         matches = match_by_projection(
             features,
-            grid,
+            features.grid,
             vis.uv_px,
             m.pt_desc[local[vis.index]],
             radius_px=radius_px * np.power(m.scale_factor, vis.octave, dtype=np.float64),
             predicted_octave=vis.octave,
+            octave_range=octave_range,
             right_u_px=vis.right_u_px,
         )
         return local[vis.index[matches.rows]], matches.keypoints
 
-    def _track(
-        self, features: StereoFeatures, grid: KeypointGrid, predicted: NDArray[np.float64]
-    ) -> _Solution | None:
+    def _track(self, features: StereoFeatures, predicted: NDArray[np.float64]) -> _Solution | None:
         matched = self._match_and_refine(
-            features, grid, predicted, self._local_kfs, self.config.wide_radius_px, rounds=2
+            features,
+            predicted,
+            self._local_kfs,
+            self.config.wide_radius_px,
+            rounds=2,
+            octave_range=(-1, 1),
         )
         if matched is None:
             return None
@@ -389,23 +393,23 @@ class VisualLocalizer:
         if int(fit.inliers.sum()) < self.config.min_inliers:
             return None  # the prediction was off: relocalization, with its stricter checks
         pose = fit.T_cam_map
-        return self._refine_with_local_map(features, grid, pose, self._keyframes_seeing(points))
+        return self._refine_with_local_map(features, pose, self._keyframes_seeing(points))
 
     def _match_and_refine(
         self,
         features: StereoFeatures,
-        grid: KeypointGrid,
         pose: NDArray[np.float64],
         keyframes: NDArray[np.intp],
         radius_px: float,
         *,
         rounds: int,
+        octave_range: tuple[int, int],
     ) -> tuple[PoseFit, NDArray[np.intp]] | None:
         """Project the local map of ``keyframes`` with ``pose``, match within ``radius_px``, and
         refine the pose on the matches; ``None`` with fewer than ``min_inliers`` matches."""
         local = self._local_points(keyframes)
         start = self._tick()
-        points, keypoints = self._project_and_match(features, grid, pose, local, radius_px)
+        points, keypoints = self._project_and_match(features, pose, local, radius_px, octave_range)
         self._tock("projection_match", start)
         if len(points) < self.config.min_inliers:
             return None
@@ -453,13 +457,17 @@ class VisualLocalizer:
     def _refine_with_local_map(
         self,
         features: StereoFeatures,
-        grid: KeypointGrid,
         pose: NDArray[np.float64],
         keyframes: NDArray[np.intp],
     ) -> _Solution | None:
         """Narrow projection search around ``pose``, then robust motion-only refinement."""
         matched = self._match_and_refine(
-            features, grid, pose, keyframes, self.config.narrow_radius_px, rounds=4
+            features,
+            pose,
+            keyframes,
+            self.config.narrow_radius_px,
+            rounds=4,
+            octave_range=(-1, 0),
         )
         return None if matched is None else self._solution(*matched)
 
@@ -474,9 +482,7 @@ class VisualLocalizer:
             return None
         return _Solution(fit.T_cam_map, n_in, rms, points[fit.inliers], fit.information)
 
-    def _relocalize(
-        self, features: StereoFeatures, grid: KeypointGrid
-    ) -> tuple[_Solution | None, str]:
+    def _relocalize(self, features: StereoFeatures) -> tuple[_Solution | None, str]:
         candidates = self._place.candidates(
             features.descriptors,
             max_candidates=self.config.reloc_candidates,
@@ -490,7 +496,7 @@ class VisualLocalizer:
             if pose is None:
                 continue
             keyframes = np.r_[candidate.keyframe, self._keyframes_seeing(candidate.points)]
-            solution = self._refine_with_local_map(features, grid, pose, keyframes.astype(np.intp))
+            solution = self._refine_with_local_map(features, pose, keyframes.astype(np.intp))
             if (
                 solution is not None
                 and solution.inliers >= self._reloc_min_inliers

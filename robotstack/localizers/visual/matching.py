@@ -189,7 +189,7 @@ def match_by_projection(
     *,
     radius_px: NDArray[np.float64] | float,
     predicted_octave: NDArray[np.int64] | None = None,
-    octave_window: int = 1,
+    octave_range: tuple[int, int] = (-1, 1),
     right_u_px: NDArray[np.float64] | None = None,
     max_hamming: int = HAMMING_HIGH,
     ratio: float = 0.8,
@@ -199,8 +199,10 @@ def match_by_projection(
 
     - ``radius_px``: search radius (px) per point or for all (ORB-SLAM2 scales it by the
       predicted octave's scale: pass ``r * scale_factor ** octave``).
-    - ``predicted_octave``/``octave_window``: keypoints must lie within ±window levels of the
-      predicted one (no octave filter when ``None``).
+    - ``predicted_octave``/``octave_range``: keypoints must lie between the predicted level
+      plus ``octave_range[0]`` and plus ``octave_range[1]`` (no octave filter when ``None``);
+      ORB-SLAM2 takes ±1 around the last frame's level when tracking the motion model and
+      ``(-1, 0)`` when searching the local map.
     - ``right_u_px``: when given, keypoints with a stereo match must also agree in the right
       image within the radius (ORB-SLAM2's stereo check).
     - ``exclude_keypoints``: (M,) mask of keypoints already taken (skipped).
@@ -211,8 +213,8 @@ def match_by_projection(
         lo = np.zeros(n, np.int64)
         hi = np.full(n, np.iinfo(np.int64).max)
     else:
-        lo = predicted_octave - octave_window
-        hi = predicted_octave + octave_window
+        lo = predicted_octave + octave_range[0]
+        hi = predicted_octave + octave_range[1]
     query, keypoint = grid.candidates(uv_px, radius, lo, hi)
     if exclude_keypoints is not None:
         keep = ~exclude_keypoints[keypoint]
