@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import click
 import cv2
 import numpy as np
 from rich.console import Console
-from rich.progress import Progress
+from rich.progress import Progress, TaskID
 from rich.table import Table
 
 from robotstack.errors import InputError
@@ -144,3 +145,58 @@ def record(
         f"odometry end-point error {summary.odometry_end_error_m:.3f} m "
         f"({100 * summary.odometry_end_error_m / max(summary.distance_m, 1e-9):.2f} %)"
     )
+
+
+@sim.command()
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path(".cache/maps"),
+    show_default=True,
+    help="Folder for sim-<world>-cond<c>.map (configs/sim.toml reads ../.cache/maps).",
+)
+@click.option("--route", default="loop", show_default=True, help="Route the maps cover.")
+@click.option("--resolution", default="VGA", show_default=True, help="VGA or HD720.")
+@click.option(
+    "--mapper",
+    type=click.Choice(["posed", "slam"]),
+    default=None,
+    help="How the maps are built (default: the demo's; docs/demo.md).",
+)
+@click.option(
+    "--cache",
+    "cache_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="The demo's map cache [default: $XDG_CACHE_HOME/robotstack/demo-maps].",
+)
+def maps(
+    *, out_dir: Path, route: str, resolution: str, mapper: str | None, cache_dir: Path | None
+) -> None:
+    """Build (or reuse the demo's cached) maps 1-4 of ROUTE under conditions 1-4, aligned to
+    map 1, and write them where a robot TOML can name them (configs/sim.toml)."""
+    from robotstack.cli.demo import default_cache_dir
+    from robotstack.runtime.demo.maps import align_maps, build_or_load
+    from robotstack.runtime.demo.settings import full
+
+    settings = full().replace(route_name=route, resolution=resolution.upper())
+    if mapper is not None:
+        settings = settings.replace(mapper=mapper)
+    cache = cache_dir or default_cache_dir()
+    built: dict[str, Path] = {}
+    with Progress(transient=True) as bar:
+        for condition_id in settings.conditions:
+            task = bar.add_task(f"map {condition_id}", total=None)
+
+            def progress(done: int, total: int, task: TaskID = task) -> None:
+                bar.update(task, completed=done, total=total)
+
+            built[f"map{condition_id}"], _ = build_or_load(
+                settings, condition_id, cache, progress=progress
+            )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for name, (path, figures) in align_maps(settings, built, cache).items():
+        target = out_dir / f"sim-{settings.world}-cond{name.removeprefix('map')}.map"
+        shutil.copyfile(path, target)
+        click.echo(f"{target}: {name}, {figures['alignment']} to {figures['aligned_to']}")
