@@ -51,7 +51,9 @@ def status_text(status: StatusSnapshot) -> Text:
     text.append(f"{status.progress_m:5.1f}/{status.progress_m + status.remaining_m:.1f} m ")
     text.append(f"late<= {status.late_max_ms:.1f} ms")
     if status.fault is not None:
-        text.append(f"  FAULT {status.fault}", style="bold red")
+        text.append(f"  FAULT {status.fault} (reset: kill -USR1 {os.getpid()})", style="bold red")
+    if status.reset is not None:
+        text.append(f"  reset {status.reset}")
     return text
 
 
@@ -84,12 +86,17 @@ def show(live: Live, zenoh_out: ZenohRecorder | None, status: StatusSnapshot) ->
 
 @contextlib.contextmanager
 def stop_runtime_on_signals(runtime: NavigationRuntime) -> Iterator[None]:
-    """While inside, SIGINT/SIGTERM begin the runtime's stop (fast ramp, disable, close)."""
+    """While inside, SIGINT/SIGTERM begin the runtime's stop (fast ramp, disable, close) and
+    SIGUSR1 asks for the reset of a latched drive fault."""
 
     def handler(signum: int, _frame: FrameType | None) -> None:
         runtime.request_stop(f"signal {signal.Signals(signum).name}")
 
+    def reset(_signum: int, _frame: FrameType | None) -> None:
+        runtime.request_reset()
+
     previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, reset)
     try:
         yield
     finally:

@@ -118,7 +118,8 @@ class StatusSnapshot:
     """What the status line shows. ``state`` is the navigator's state unless something above it
     holds the chair (``fault``, ``camera_stopped``, ``shutdown``); ``reason`` says why.
     Speeds: ``commanded`` (follower, after the navigator's checks) and ``sent`` (smoothed, on
-    the bus), each ``(v m/s, omega rad/s)``."""
+    the bus), each ``(v m/s, omega rad/s)``. ``reset``: the outcome of the last
+    :meth:`NavigationRuntime.request_reset` (``None`` before the first)."""
 
     stamp_ns: int
     state: str
@@ -137,6 +138,7 @@ class StatusSnapshot:
     late_max_ms: float
     progress_m: float
     remaining_m: float
+    reset: str | None = None
 
 
 @dataclass
@@ -234,6 +236,8 @@ class NavigationRuntime:
             drive.driver.add_frame_listener(can_frame_listener(recorder, self._record_lock))
         self._frame_stamps: collections.deque[int] = collections.deque()
         self._halt = threading.Event()  # ends the loops at once (after the shutdown ramp)
+        self._reset_requested = threading.Event()
+        self.last_reset: str | None = None
         self._finished = threading.Event()  # the control loop has ended
         self._stop_at_ns: int | None = None
         self._last_state: str | None = None
@@ -256,6 +260,9 @@ class NavigationRuntime:
             for sample in driver.take_feedback():
                 self.navigator.on_wheel_feedback(sample.stamp_ns, sample)
             command = self.navigator.command(now_ns)
+        if self._reset_requested.is_set():
+            self._reset_requested.clear()
+            self._reset_fault(now_ns)
         if self.camera_state in (CameraState.ENDED, CameraState.FAILED):
             why = self.camera_error or "camera stream ended"
             command = NavCommand(now_ns, 0.0, 0.0, command.state, why, command.pose)
@@ -270,6 +277,19 @@ class NavigationRuntime:
             self.request_stop(command.reason)
         self._record_cycle(now_ns, command, tick)
         return command
+
+    def _reset_fault(self, now_ns: int) -> None:
+        fault = self.drive.driver.fault
+        if fault is None:
+            self.last_reset = "nothing to reset: no fault latched"
+        else:
+            refused = self.drive.driver.reset()
+            self.last_reset = (
+                f"cleared: {fault}" if refused is None else f"refused: {refused} (latched: {fault})"
+            )
+        if self.recorder is not None:
+            with self._record_lock:
+                self.recorder.diagnostic(now_ns, f"reset {self.last_reset}", fault=False)
 
     def _record_cycle(self, now_ns: int, command: NavCommand, tick: TickResult) -> None:
         state = self._state_text(command)
@@ -414,6 +434,7 @@ class NavigationRuntime:
             late_max_ms=self.late_max_ns / 1e6,
             progress_m=follower.progress_m,
             remaining_m=follower.line.length_m - follower.progress_m,
+            reset=self.last_reset,
         )
 
     # -- threads ---------------------------------------------------------------------------
@@ -491,6 +512,14 @@ class NavigationRuntime:
         self.stop_reason = reason
         self._stop_at_ns = self.clock.now_ns() + SHUTDOWN_WAIT_NS
         self.drive.driver.begin_shutdown(reason)
+
+    def request_reset(self) -> None:
+        """Ask for the explicit reset of a latched drive fault (the safety model's only way
+        back to motion). The control loop tries it at its next cycle: the supervisor refuses
+        while the drive's feedback is stale or during shutdown, and a fault the unit still
+        reports latches again at its next frame. The outcome is :attr:`last_reset` (and
+        ``status().reset``). Safe from a signal handler."""
+        self._reset_requested.set()
 
     @property
     def finished(self) -> bool:

@@ -3,13 +3,15 @@ states what holds the chair; the summary lists faults."""
 
 from __future__ import annotations
 
+import os
+import signal
 from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
 from navigation_scripted import write_config
 
-from robotstack.cli.navigate import navigate, status_text, summary_table
+from robotstack.cli.navigate import navigate, status_text, stop_runtime_on_signals, summary_table
 from robotstack.errors import ConfigError
 from robotstack.runtime.navigation import RunSummary, StatusSnapshot
 
@@ -86,3 +88,31 @@ def test_summary_lists_faults() -> None:
     table = summary_table(summary)
     cells = [str(cell) for column in table.columns for cell in column._cells]
     assert "signal SIGINT" in cells and "CAN bus-off" in cells
+
+
+def test_status_line_tells_how_to_reset_and_what_the_last_reset_did() -> None:
+    text = status_text(_status(state="fault", fault="drive reports fault 0x4")).plain
+    assert f"kill -USR1 {os.getpid()}" in text
+    text = status_text(_status(reset="refused: no feedback from the drive for 0.300 s")).plain
+    assert "reset refused: no feedback" in text
+
+
+def test_sigusr1_asks_for_a_reset_and_the_handlers_are_restored() -> None:
+    class Runtime:
+        def __init__(self) -> None:
+            self.resets = 0
+            self.stops: list[str] = []
+
+        def request_reset(self) -> None:
+            self.resets += 1
+
+        def request_stop(self, reason: str) -> None:
+            self.stops.append(reason)
+
+    runtime = Runtime()
+    before = signal.getsignal(signal.SIGUSR1)
+    with stop_runtime_on_signals(runtime):  # type: ignore[arg-type]
+        os.kill(os.getpid(), signal.SIGUSR1)
+        os.kill(os.getpid(), signal.SIGTERM)
+    assert runtime.resets == 1 and runtime.stops == ["signal SIGTERM"]
+    assert signal.getsignal(signal.SIGUSR1) == before

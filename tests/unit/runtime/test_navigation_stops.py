@@ -140,6 +140,35 @@ def test_drive_fault_stops_and_latches(following, clock) -> None:  # type: ignor
     assert runtime.status().state == "fault" and runtime.last_tick.v_m_s == 0.0
 
 
+def test_explicit_reset_resumes_only_once_the_drive_is_healthy(following, clock) -> None:  # type: ignore[no-untyped-def]
+    runtime, _ = following
+    simulator = runtime.drive.simulator
+    runtime.request_reset()
+    run(runtime, clock, 1)
+    assert runtime.status().reset == "nothing to reset: no fault latched"
+    simulator.inject(fault_code=0x4)
+    run(runtime, clock, 30)
+    assert runtime.status().state == "fault"
+    runtime.request_reset()  # the unit still reports the fault: it latches again
+    run(runtime, clock, 30)
+    assert runtime.status().reset.startswith("cleared: ")
+    assert runtime.status().state == "fault" and runtime.last_tick.v_m_s == 0.0
+    simulator.clear_faults()
+    simulator.inject(silent=True)
+    run(runtime, clock, 30)
+    runtime.request_reset()  # no feedback: refused
+    run(runtime, clock, 1)
+    assert runtime.status().reset.startswith("refused: no feedback from the drive")
+    simulator.inject(silent=False)
+    run(runtime, clock, 5)
+    runtime.request_reset()
+    commands = run(runtime, clock, 100)
+    assert runtime.status().reset.startswith("cleared: ")
+    assert runtime.drive.driver.fault is None
+    assert commands[-1].state is NavState.FOLLOWING
+    assert runtime.last_tick.v_m_s > 0.1  # moving again, through the smoother's ramp
+
+
 def test_drive_silence_trips_the_watchdog(following, clock) -> None:  # type: ignore[no-untyped-def]
     runtime, _ = following
     runtime.drive.simulator.inject(silent=True)
