@@ -17,7 +17,7 @@ map frame (m).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -115,6 +115,41 @@ def inlier_mask(
 
 
 @dataclass(frozen=True)
+class PoseFactors:
+    """Priors on the base_link poses of the cameras, for a robot driving on one floor with wheel
+    odometry (all optional; ``T_base_cam`` maps the camera optical frame into base_link).
+
+    - Floor: every free camera's base_link lies at height ``floor_z_m`` (m, map frame) with its
+      z axis along the map's: residuals ``(z - floor_z_m) / floor_sigma_m`` and the map-frame x
+      and y components of the base z axis over ``tilt_sigma_rad``. ``floor_sigma_m = None``
+      turns them off.
+    - Odometry: factor ``i`` says that base_link of camera ``odom_second[i]`` lies at the planar
+      motion ``odom_motion[i]`` = (dx m, dy m, dyaw rad), expressed in the base_link frame of
+      camera ``odom_first[i]``, with standard deviations ``odom_sigma[i]`` (3 per factor).
+    """
+
+    T_base_cam: NDArray[np.float64]
+    floor_z_m: float = 0.0
+    floor_sigma_m: float | None = None
+    tilt_sigma_rad: float = 0.002
+    odom_first: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    odom_second: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    odom_motion: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
+    odom_sigma: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
+
+    def __post_init__(self) -> None:
+        n = len(self.odom_first)
+        if len(self.odom_second) != n or self.odom_motion.shape != (n, 3):
+            raise InputError("odometry factors: first, second and motion differ in length")
+        if self.odom_sigma.shape != (n, 3) or np.any(self.odom_sigma <= 0):
+            raise InputError("odometry factors need (N, 3) positive sigmas", field="odom_sigma")
+        if self.floor_sigma_m is not None and not (
+            self.floor_sigma_m > 0 and self.tilt_sigma_rad > 0
+        ):
+            raise InputError("floor sigmas must be positive", field="floor_sigma_m")
+
+
+@dataclass(frozen=True)
 class BundleResult:
     """Result of :func:`bundle_adjust`: optimised ``T_cam_map`` (K,4,4) and ``points`` (P,3),
     robust costs before and after, and the solver's evaluation count."""
@@ -137,6 +172,7 @@ def bundle_adjust(
     fixed_points: NDArray[np.bool_] | None = None,
     max_evaluations: int = 30,
     robust_rounds: int = 2,
+    factors: PoseFactors | None = None,
 ) -> BundleResult:
     """Jointly refine the free camera poses and free points (robust, sparse).
 
@@ -144,8 +180,10 @@ def bundle_adjust(
     ``fixed_cameras`` (K,) poses held constant (at least one is needed to fix the gauge unless
     every point is fixed); ``fixed_points`` (P,) points held constant (default: none);
     ``max_evaluations``: residual evaluations in all (Jacobian evaluations not counted);
-    ``robust_rounds``: Huber reweighting rounds. Costs are the Huber cost of the scale-weighted
-    errors, before and after.
+    ``robust_rounds``: Huber reweighting rounds; ``factors``: floor and odometry priors on the
+    cameras' base_link poses (:class:`PoseFactors`; plain least squares, not reweighted). Costs
+    are the Huber cost of the scale-weighted errors plus the priors' squared residuals, before
+    and after.
     """
     T_cam_map = np.asarray(T_cam_map, dtype=np.float64)
     points = np.asarray(points, dtype=np.float64)
@@ -165,7 +203,7 @@ def bundle_adjust(
     pt_col = np.full(n_pt, -1, dtype=np.int64)
     pt_col[free_pt] = len(free_cam) * 6 + np.arange(len(free_pt)) * 3
     n_params = len(free_cam) * 6 + len(free_pt) * 3
-    if n_params == 0 or len(obs) == 0:
+    if n_params == 0 or (len(obs) == 0 and factors is None):
         return BundleResult(T_cam_map.copy(), points.copy(), 0.0, 0.0, 0)
 
     # Cameras are parametrised by (rotation vector of R_cam_map, centre in the map): a rotation
@@ -199,27 +237,38 @@ def bundle_adjust(
             pts[free_pt] = x[len(free_cam) * 6 :].reshape(-1, 3)
         return rot, trans, pts
 
+    prior_terms = _prior_terms(factors, fixed_cameras)
+
     def residuals(x: NDArray[np.float64]) -> NDArray[np.float64]:
         rot, trans, pts = unpack(x)
         uv, right, _ = project(rot[obs.camera], trans[obs.camera], pts[obs.point], calibration)
         r_uv = (uv - obs.uv_px) * weight[:, None]
         r_right = (right[stereo] - obs.right_x_px[stereo]) * weight[stereo]
-        return np.concatenate([r_uv.ravel(), r_right])
+        r_prior = _prior_residuals(factors, rot, trans, prior_terms)
+        return np.concatenate([r_uv.ravel(), r_right, r_prior])
 
+    n_reproj = 2 * n_obs + len(stereo_idx)
     sparsity = _jacobian_sparsity(
-        obs, cam_col=cam_col, pt_col=pt_col, stereo_idx=stereo_idx, n_obs=n_obs, n_params=n_params
+        obs,
+        cam_col=cam_col,
+        pt_col=pt_col,
+        stereo_idx=stereo_idx,
+        n_obs=n_obs,
+        n_params=n_params,
+        prior_rows=_prior_rows(factors, prior_terms),
     )
     row_obs = np.concatenate([np.repeat(np.arange(n_obs), 2), stereo_idx])
     gate = np.where(stereo, CHI2_STEREO, CHI2_MONO)
 
     def huber_weights(x: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
         r = residuals(x)
-        chi2 = np.bincount(row_obs, weights=r**2, minlength=n_obs)
+        chi2 = np.bincount(row_obs, weights=r[:n_reproj] ** 2, minlength=n_obs)
         norm = np.sqrt(chi2)
         delta = np.sqrt(gate)
         cost = float(np.sum(np.where(norm <= delta, chi2, 2.0 * delta * norm - gate)))
+        cost += float(np.sum(r[n_reproj:] ** 2))
         w = np.where(norm <= delta, 1.0, np.sqrt(delta / np.maximum(norm, 1e-12)))
-        return w[row_obs], cost
+        return np.concatenate([w[row_obs], np.ones(len(r) - n_reproj)]), cost
 
     x = x0
     row_weight, initial = huber_weights(x)
@@ -252,6 +301,89 @@ def bundle_adjust(
     return BundleResult(out, pts, initial, final, n_eval)
 
 
+def _prior_terms(
+    factors: PoseFactors | None, fixed_cameras: NDArray[np.bool_]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Cameras with a floor prior (the free ones, when the floor is on) and the odometry
+    factors that involve at least one free camera."""
+    if factors is None:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    floor = (
+        np.flatnonzero(~fixed_cameras).astype(np.int64)
+        if factors.floor_sigma_m is not None
+        else np.zeros(0, np.int64)
+    )
+    loose = ~(fixed_cameras[factors.odom_first] & fixed_cameras[factors.odom_second])
+    return floor, np.flatnonzero(loose).astype(np.int64)
+
+
+def base_poses(
+    T_base_cam: NDArray[np.float64], rot: NDArray[np.float64], trans: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """base_link poses ``(R_map_base (K,3,3), p_map_base (K,3))`` of cameras given by their
+    ``T_cam_map`` rotations (K,3,3) and translations (K,3)."""
+    T_cam_base = np.linalg.inv(T_base_cam)
+    R_map_cam = np.transpose(rot, (0, 2, 1))
+    centre = -np.einsum("nij,nj->ni", R_map_cam, trans)
+    position = np.einsum("nij,j->ni", R_map_cam, T_cam_base[:3, 3]) + centre
+    return R_map_cam @ T_cam_base[:3, :3], position
+
+
+def planar_motion(
+    R: NDArray[np.float64],
+    p: NDArray[np.float64],
+    first: NDArray[np.int64],
+    second: NDArray[np.int64],
+) -> NDArray[np.float64]:
+    """(N, 3) planar motion (dx m, dy m, dyaw rad) of base_link ``second`` in the frame of
+    base_link ``first`` (yaw from the rotation's x axis, wrapped to (-pi, pi])."""
+    yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+    d = p[second, :2] - p[first, :2]
+    c, s = np.cos(yaw[first]), np.sin(yaw[first])
+    dyaw = np.angle(np.exp(1j * (yaw[second] - yaw[first])))
+    return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], dyaw])
+
+
+def _prior_residuals(
+    factors: PoseFactors | None,
+    rot: NDArray[np.float64],
+    trans: NDArray[np.float64],
+    terms: tuple[NDArray[np.int64], NDArray[np.int64]],
+) -> NDArray[np.float64]:
+    """Weighted floor (3 per camera) and odometry (3 per factor) residuals."""
+    floor, rows = terms
+    if factors is None or (len(floor) == 0 and len(rows) == 0):
+        return np.zeros(0)
+    R, p = base_poses(factors.T_base_cam, rot, trans)
+    out = []
+    if len(floor):
+        assert factors.floor_sigma_m is not None
+        out.append((p[floor, 2] - factors.floor_z_m) / factors.floor_sigma_m)
+        out.append(R[floor, 0, 2] / factors.tilt_sigma_rad)
+        out.append(R[floor, 1, 2] / factors.tilt_sigma_rad)
+    if len(rows):
+        motion = planar_motion(R, p, factors.odom_first[rows], factors.odom_second[rows])
+        diff = motion - factors.odom_motion[rows]
+        diff[:, 2] = np.angle(np.exp(1j * diff[:, 2]))
+        out.append((diff / factors.odom_sigma[rows]).ravel())
+    return np.concatenate(out)
+
+
+def _prior_rows(
+    factors: PoseFactors | None, terms: tuple[NDArray[np.int64], NDArray[np.int64]]
+) -> list[NDArray[np.int64]]:
+    """The cameras each prior residual row depends on (one or two), row by row, in the order
+    of :func:`_prior_residuals`: (R,) for floor rows, then (R, 2) for odometry rows."""
+    floor, rows = terms
+    if factors is None:
+        return []
+    out = [np.tile(floor, 3)] if len(floor) else []
+    if len(rows):
+        pairs = np.column_stack([factors.odom_first[rows], factors.odom_second[rows]])
+        out.append(np.repeat(pairs, 3, axis=0))
+    return out
+
+
 def _jacobian_sparsity(
     obs: Observations,
     *,
@@ -260,8 +392,10 @@ def _jacobian_sparsity(
     stereo_idx: NDArray[np.int64],
     n_obs: int,
     n_params: int,
+    prior_rows: list[NDArray[np.int64]],
 ) -> coo_matrix:
-    """Which parameters each residual row depends on: its camera's 6 and its point's 3."""
+    """Which parameters each residual row depends on: its camera's 6 and its point's 3; a
+    prior row its camera's (or its two cameras') 6."""
     row_obs = np.concatenate([np.repeat(np.arange(n_obs), 2), stereo_idx])
     rows_all = np.arange(len(row_obs))
     rows: list[NDArray[np.int64]] = []
@@ -276,6 +410,17 @@ def _jacobian_sparsity(
     for k in range(3):
         rows.append(rows_all[has_pt])
         cols.append(pt_of_row[has_pt] + k)
+    n_rows = len(row_obs)
+    for block in prior_rows:
+        cams = block.reshape(len(block), -1)
+        index = np.arange(n_rows, n_rows + len(block))
+        n_rows += len(block)
+        for j in range(cams.shape[1]):
+            col = cam_col[cams[:, j]]
+            free = col >= 0
+            for k in range(6):
+                rows.append(index[free])
+                cols.append(col[free] + k)
     r = np.concatenate(rows)
     c = np.concatenate(cols)
-    return coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(len(row_obs), n_params))
+    return coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(n_rows, n_params))

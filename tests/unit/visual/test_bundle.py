@@ -9,6 +9,7 @@ from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.errors import InputError
 from robotstack.localizers.visual.bundle import (
     Observations,
+    PoseFactors,
     bundle_adjust,
     inlier_mask,
     project,
@@ -16,7 +17,10 @@ from robotstack.localizers.visual.bundle import (
 from robotstack.localizers.visual.geometry3d import (
     invert_pose,
     params_to_pose,
+    rotation_angle,
+    yaw_pose,
 )
+from robotstack.localizers.visual.model import default_camera_mount
 
 CALIB = StereoCalibration(672, 376, 350.0, 350.0, 336.0, 188.0, 0.12)
 SCALE = 1.2
@@ -130,4 +134,102 @@ def test_bundle_adjust_refuses_a_free_gauge() -> None:
             calibration=CALIB,
             scale_factor=SCALE,
             fixed_cameras=np.zeros(2, dtype=bool),
+        )
+
+
+def _base_pose(T_cam_map: np.ndarray, mount: np.ndarray) -> np.ndarray:
+    return invert_pose(T_cam_map) @ invert_pose(mount)
+
+
+def test_floor_and_odometry_factors_place_a_camera_without_observations() -> None:
+    """Two cameras, no point seen by both: the free one ends where the odometry factor says
+    (0.5 m ahead, turned 0.1 rad) and level on the floor, from a tilted, misplaced start."""
+    mount = default_camera_mount(1.0)
+    first = yaw_pose(1.0, 2.0, 0.3) @ mount
+    truth = yaw_pose(1.0, 2.0, 0.3) @ yaw_pose(0.5, 0.0, 0.1) @ mount
+    start = params_to_pose(np.array([0.05, -0.03, 0.02, 0.1, 0.2, -0.1])) @ invert_pose(truth)
+    factors = PoseFactors(
+        T_base_cam=mount,
+        floor_z_m=0.0,
+        floor_sigma_m=0.005,
+        odom_first=np.array([0]),
+        odom_second=np.array([1]),
+        odom_motion=np.array([[0.5, 0.0, 0.1]]),
+        odom_sigma=np.array([[0.01, 0.01, 0.005]]),
+    )
+    no_obs = Observations(
+        np.zeros(0, np.int64),
+        np.zeros(0, np.int64),
+        np.zeros((0, 2)),
+        np.zeros(0),
+        np.zeros(0, np.int64),
+    )
+    result = bundle_adjust(
+        np.array([invert_pose(first), start]),
+        np.zeros((1, 3)),
+        no_obs,
+        calibration=CALIB,
+        scale_factor=SCALE,
+        fixed_cameras=np.array([True, False]),
+        fixed_points=np.array([True]),
+        factors=factors,
+        max_evaluations=50,
+        robust_rounds=1,
+    )
+    got = _base_pose(result.T_cam_map[1], mount)
+    want = truth @ invert_pose(mount)
+    np.testing.assert_allclose(got[:3, 3], want[:3, 3], atol=2e-3)
+    assert rotation_angle(got[:3, :3].T @ want[:3, :3]) < 1e-3
+    np.testing.assert_allclose(result.T_cam_map[0], invert_pose(first))  # fixed stays
+
+
+def test_odometry_factor_is_weighed_against_the_reprojections() -> None:
+    """A wrong odometry factor with a loose sigma barely moves a well-observed camera; with a
+    tight sigma it pulls the camera towards itself."""
+    rng = np.random.default_rng(5)
+    T_true, pts_true, obs = _scene(rng, n_cam=3, n_pt=200)
+    mount = np.eye(4)  # base_link = camera: the motion is then in the optical frame's x-y
+    base = [invert_pose(T) for T in T_true]
+    honest = invert_pose(base[1]) @ base[2]
+    wrong = np.array([[honest[0, 3] + 0.3, honest[1, 3], np.arctan2(honest[1, 0], honest[0, 0])]])
+    fixed = np.array([True, True, False])
+    errors = []
+    for sigma in (10.0, 1e-4):
+        factors = PoseFactors(
+            T_base_cam=mount,
+            odom_first=np.array([1]),
+            odom_second=np.array([2]),
+            odom_motion=wrong,
+            odom_sigma=np.full((1, 3), sigma),
+        )
+        result = bundle_adjust(
+            T_true,
+            pts_true,
+            obs,
+            calibration=CALIB,
+            scale_factor=SCALE,
+            fixed_cameras=fixed,
+            fixed_points=np.ones(len(pts_true), dtype=bool),
+            factors=factors,
+            max_evaluations=60,
+        )
+        errors.append(
+            float(np.linalg.norm(invert_pose(result.T_cam_map[2])[:3, 3] - base[2][:3, 3]))
+        )
+    assert errors[0] < 0.01
+    assert errors[1] > 0.2
+
+
+def test_pose_factors_refuse_mismatched_arrays() -> None:
+    with pytest.raises(InputError, match="differ in length"):
+        PoseFactors(
+            T_base_cam=np.eye(4), odom_first=np.array([0]), odom_second=np.zeros(0, np.int64)
+        )
+    with pytest.raises(InputError, match="positive sigmas"):
+        PoseFactors(
+            T_base_cam=np.eye(4),
+            odom_first=np.array([0]),
+            odom_second=np.array([1]),
+            odom_motion=np.zeros((1, 3)),
+            odom_sigma=np.zeros((1, 3)),
         )
