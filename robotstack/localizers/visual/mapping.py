@@ -29,6 +29,7 @@ Frames (see :mod:`.model`): poses ``T_map_cam`` map the camera optical frame int
 
 from __future__ import annotations
 
+import itertools
 from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -40,7 +41,14 @@ from numpy.typing import NDArray
 from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.errors import ConfigError, InputError
 from robotstack.geometry import Pose2D
-from robotstack.localizers.visual.bundle import Observations, bundle_adjust, inlier_mask
+from robotstack.localizers.visual.bundle import (
+    Observations,
+    PoseFactors,
+    base_poses,
+    bundle_adjust,
+    inlier_mask,
+    planar_motion,
+)
 from robotstack.localizers.visual.culling import recent_points_to_cull, redundant_keyframes
 from robotstack.localizers.visual.frontend import hamming_rows
 from robotstack.localizers.visual.geometry3d import (
@@ -53,9 +61,10 @@ from robotstack.localizers.visual.geometry3d import (
     transform_points,
     yaw_pose,
 )
+from robotstack.localizers.visual.keypoint_grid import KeypointGrid
+from robotstack.localizers.visual.loop_closing import LoopConfig, LoopEdge, optimize_pose_graph
 from robotstack.localizers.visual.matching import (
     HAMMING_LOW,
-    KeypointGrid,
     match_by_projection,
     visible_points,
 )
@@ -100,6 +109,21 @@ class MapperConfig:
       keyframes held fixed around them; ``ba_max_evaluations``: solver budget per local BA.
     - ``cull_found_ratio``, ``cull_min_keyframes``: map point culling.
     - ``redundancy_ratio``, ``redundancy_observers``: keyframe culling.
+    - ``floor``: the robot drives on one floor (our addition): base_link keeps the first
+      keyframe's height and stays level, as a prior in local BA (``floor_sigma_m``,
+      ``tilt_sigma_rad``) and by projecting every tracked pose onto that plane (yaw and x, y
+      kept). Keeps the map gravity-aligned; off for cars on sloped roads (KITTI).
+    - Wheel odometry (our addition; used when frames come with ``T_odom_base``): local BA adds
+      a factor on the planar motion between consecutive keyframes with standard deviations
+      ``odom_sigma_m + odom_sigma_fraction * distance`` (x, y) and ``odom_sigma_rad +
+      odom_sigma_fraction * |dyaw|`` (yaw); a frame that vision cannot place is placed by the
+      odometry prediction and becomes a keyframe (its new points let tracking resume), instead
+      of stopping the map.
+    - ``loop_closing`` (needs ``floor``): when the map is finished, keyframes that come back to
+      a place mapped ``loop.min_rank_gap`` keyframes earlier are placed against the old
+      keyframes' points (descriptor matching, PnP, refinement); those loop edges correct the
+      keyframe chain by a planar pose graph (:mod:`.loop_closing`) and every point moves with
+      its reference keyframe (the oldest that observes it).
     """
 
     n_levels: int = 8
@@ -131,6 +155,14 @@ class MapperConfig:
     cull_min_keyframes: int = 2
     redundancy_ratio: float = 0.9
     redundancy_observers: int = 3
+    floor: bool = False
+    floor_sigma_m: float = 0.005
+    tilt_sigma_rad: float = 0.002
+    odom_sigma_m: float = 0.005
+    odom_sigma_rad: float = 0.005
+    odom_sigma_fraction: float = 0.01
+    loop_closing: bool = False
+    loop: LoopConfig = field(default_factory=LoopConfig)
 
     def __post_init__(self) -> None:
         checks = {
@@ -161,16 +193,24 @@ class MapperConfig:
             "cull_min_keyframes": self.cull_min_keyframes >= 1,
             "redundancy_ratio": 0.0 < self.redundancy_ratio <= 1.0,
             "redundancy_observers": self.redundancy_observers >= 1,
+            "floor_sigma_m": self.floor_sigma_m > 0,
+            "tilt_sigma_rad": self.tilt_sigma_rad > 0,
+            "odom_sigma_m": self.odom_sigma_m > 0,
+            "odom_sigma_rad": self.odom_sigma_rad > 0,
+            "odom_sigma_fraction": self.odom_sigma_fraction >= 0,
         }
         for name, ok in checks.items():
             if not ok:
                 raise ConfigError(f"out of range: {getattr(self, name)!r}", field=name)
+        if self.loop_closing and not self.floor:
+            raise ConfigError("loop closing needs floor (its pose graph is planar)", field="loop")
 
 
 @dataclass(frozen=True)
 class TrackResult:
     """What the mapper did with one frame: its ``T_map_cam``, the inlier map points, how it was
-    tracked (``"init"``, ``"motion"`` or ``"keyframe"``: the last-keyframe fallback), whether it
+    tracked (``"init"``, ``"motion"``, ``"keyframe"``: the last-keyframe fallback, or
+    ``"odometry"``: placed by the wheel odometry's prediction alone), whether it
     became a keyframe, and how many keyframes local culling removed."""
 
     stamp_ns: int
@@ -188,6 +228,7 @@ class _Keyframe:
     T_map_cam: Matrix4
     point_ids: NDArray[np.int64]
     rank: int
+    T_odom_base: Matrix4 | None = None
     bad: bool = False
 
 
@@ -253,6 +294,7 @@ class Mapper:
             yaw_pose(start_pose.x, start_pose.y, start_pose.yaw) if start_pose else np.eye(4)
         )
         self._T_map_cam0 = T_map_base0 @ self.T_base_cam
+        self._floor_z_m = float(T_map_base0[2, 3])
         self._keyframes: list[_Keyframe] = []
         self._points = _Points()
         self._scale_factor = 1.2
@@ -266,6 +308,7 @@ class Mapper:
         self.n_local_ba = 0
         self.n_culled_points = 0
         self.n_culled_keyframes = 0
+        self.n_loops = 0
 
     # ------------------------------------------------------------------ public
 
@@ -296,16 +339,22 @@ class Mapper:
         if not self._keyframes:
             return self._initialize(features, T_odom_base)
         prediction = self._predict(T_odom_base)
-        T_map_cam, matched_kp, matched_pt, method = self._track(features, prediction)
+        T_map_cam, matched_kp, matched_pt, method = self._track(
+            features, prediction, odometry=T_odom_base is not None and self._last_odom is not None
+        )
+        if self.config.floor:
+            T_map_cam = self._on_floor(T_map_cam)
         self._last_odom = T_odom_base
         self._velocity = invert_pose(self._last_T) @ T_map_cam if self._last_T is not None else None
         self._last_T = T_map_cam
         self._last_points = matched_pt
         self._frames_since_keyframe += 1
         culled = 0
-        inserted = self._need_keyframe(features, T_map_cam, matched_kp, matched_pt)
+        inserted = method == "odometry" or self._need_keyframe(
+            features, T_map_cam, matched_kp, matched_pt
+        )
         if inserted:
-            culled = self._insert_keyframe(features, T_map_cam, matched_kp, matched_pt)
+            culled = self._insert_keyframe(features, T_map_cam, matched_kp, matched_pt, T_odom_base)
         return TrackResult(
             features.stamp_ns,
             features.sequence,
@@ -320,6 +369,8 @@ class Mapper:
         """The map built so far (keyframes in driving order, points renumbered)."""
         if not self._keyframes:
             raise InputError("no frame had enough stereo depth to start a map", source="mapper")
+        if self.config.loop_closing:
+            self._close_loops()
         return self._export()
 
     # ------------------------------------------------------------------ tracking
@@ -331,7 +382,7 @@ class Mapper:
             return TrackResult(
                 features.stamp_ns, features.sequence, self._T_map_cam0, 0, "init", False
             )
-        kf = self._new_keyframe(features, self._T_map_cam0)
+        kf = self._new_keyframe(features, self._T_map_cam0, T_odom_base)
         self._create_points(kf, every_stereo_match=True)
         self._last_T = self._T_map_cam0
         self._last_odom = T_odom_base
@@ -350,8 +401,11 @@ class Mapper:
         return self._last_T
 
     def _track(
-        self, features: StereoFeatures, prediction: Matrix4
+        self, features: StereoFeatures, prediction: Matrix4, *, odometry: bool
     ) -> tuple[Matrix4, NDArray[np.int64], NDArray[np.int64], str]:
+        """Place the frame (see the module docstring); with ``odometry`` (the prediction is the
+        wheel odometry's), a frame vision cannot place keeps the prediction and the map
+        points found around it."""
         grid = KeypointGrid(features.keypoints_px, features.octaves, self.calibration)
         local = self._local_points()
         result = self._track_by_projection(features, grid, local, prediction)
@@ -360,6 +414,11 @@ class Mapper:
         result = self._track_last_keyframe(features, grid, local)
         if result is not None:
             return (*result, "keyframe")
+        if odometry:
+            kp, pt = self._search_local(
+                features, grid, local, prediction, self.config.local_radius_px
+            )
+            return prediction, kp, pt, "odometry"
         raise TrackingLostError(
             f"tracking lost: fewer than {self.config.min_inliers} inlier map points against the "
             f"local map and against the last keyframe (stamp {features.stamp_ns} ns)",
@@ -368,14 +427,19 @@ class Mapper:
 
     def _local_points(self) -> NDArray[np.int64]:
         """Point ids of the local map: keyframes sharing the last frame's points, plus the last
-        keyframe's best covisible neighbours."""
+        two keyframes and their best covisible neighbours."""
         votes: Counter[int] = Counter()
         for pid in self._last_points:
             votes.update(self._points.obs[int(pid)].keys())
         last_kf = self._last_keyframe_id()
-        votes[last_kf] += 1
-        for kf, shared in self._covisible(last_kf).most_common(self.config.local_map_keyframes):
-            votes[kf] += shared
+        # The keyframe before the last one too: a keyframe placed by odometry alone may share
+        # no points with the map, and tracking must find the older points again.
+        for k in (last_kf, self._previous_keyframe_id(last_kf)):
+            if k is None:
+                continue
+            votes[k] += 1
+            for kf, shared in self._covisible(k).most_common(self.config.local_map_keyframes):
+                votes[kf] += shared
         kfs = [kf for kf, _ in votes.most_common(self.config.local_map_keyframes)]
         if kfs:
             self._ref_kf = kfs[0]
@@ -585,12 +649,15 @@ class Mapper:
         )
         return (weak or timed_out) and (far_enough or starving) and tracked > 15
 
-    def _new_keyframe(self, features: StereoFeatures, T_map_cam: Matrix4) -> _Keyframe:
+    def _new_keyframe(
+        self, features: StereoFeatures, T_map_cam: Matrix4, T_odom_base: Matrix4 | None
+    ) -> _Keyframe:
         kf = _Keyframe(
             features=features,
             T_map_cam=T_map_cam.copy(),
             point_ids=np.full(len(features), -1, dtype=np.int64),
             rank=len(self._keyframes),
+            T_odom_base=T_odom_base,
         )
         self._keyframes.append(kf)
         self._frames_since_keyframe = 0
@@ -602,8 +669,9 @@ class Mapper:
         T_map_cam: Matrix4,
         matched_kp: NDArray[np.int64],
         matched_pt: NDArray[np.int64],
+        T_odom_base: Matrix4 | None,
     ) -> int:
-        kf = self._new_keyframe(features, T_map_cam)
+        kf = self._new_keyframe(features, T_map_cam, T_odom_base)
         kf_id = kf.rank
         kf.point_ids[matched_kp] = matched_pt
         for kp, pid in zip(matched_kp.tolist(), matched_pt.tolist(), strict=True):
@@ -780,6 +848,9 @@ class Mapper:
         for pid in ids.tolist():
             outside.update(k for k in self._points.obs[pid] if k not in window)
         fixed = [k for k, _ in outside.most_common(c.ba_fixed_keyframes)]
+        previous = self._previous_keyframe_id(kf_id)
+        if previous is not None and previous not in window and previous not in fixed:
+            fixed.append(previous)  # ties the new keyframe to the odometry chain
         if 0 in window:
             window.remove(0)
             fixed.append(0)
@@ -821,6 +892,7 @@ class Mapper:
             scale_factor=self._scale_factor,
             fixed_cameras=fixed_mask,
             max_evaluations=c.ba_max_evaluations,
+            factors=self._pose_factors(cams),
         )
         self.n_local_ba += 1
         for i, k in enumerate(window):
@@ -836,6 +908,147 @@ class Mapper:
                 self._points.bad[pid] = True
         self._update_points(ids)
         self._last_T = self._keyframes[kf_id].T_map_cam.copy()
+
+    def _previous_keyframe_id(self, kf_id: int) -> int | None:
+        """The keyframe before ``kf_id`` in driving order (culled ones skipped)."""
+        earlier = [k for k in range(kf_id) if not self._keyframes[k].bad]
+        return earlier[-1] if earlier else None
+
+    def _pose_factors(self, cams: list[int]) -> PoseFactors | None:
+        """Floor prior and odometry factors between consecutive keyframes among ``cams`` (see
+        :class:`MapperConfig`); ``None`` when neither applies."""
+        c = self.config
+        chain = [k for k in sorted(cams) if self._keyframes[k].T_odom_base is not None]
+        pairs = [(a, b) for a, b in itertools.pairwise(chain) if self._previous_keyframe_id(b) == a]
+        if not c.floor and not pairs:
+            return None
+        index = {k: i for i, k in enumerate(cams)}
+        motion = np.zeros((len(pairs), 3))
+        for row, (a, b) in enumerate(pairs):
+            Ta, Tb = self._keyframes[a].T_odom_base, self._keyframes[b].T_odom_base
+            assert Ta is not None and Tb is not None
+            motion[row] = planar_motion(
+                np.array([Ta[:3, :3], Tb[:3, :3]]),
+                np.array([Ta[:3, 3], Tb[:3, 3]]),
+                np.array([0]),
+                np.array([1]),
+            )[0]
+        distance = np.hypot(motion[:, 0], motion[:, 1])
+        sigma_xy = c.odom_sigma_m + c.odom_sigma_fraction * distance
+        sigma_yaw = c.odom_sigma_rad + c.odom_sigma_fraction * np.abs(motion[:, 2])
+        return PoseFactors(
+            T_base_cam=self.T_base_cam,
+            floor_z_m=self._floor_z_m,
+            floor_sigma_m=c.floor_sigma_m if c.floor else None,
+            tilt_sigma_rad=c.tilt_sigma_rad,
+            odom_first=np.array([index[a] for a, _ in pairs], dtype=np.int64),
+            odom_second=np.array([index[b] for _, b in pairs], dtype=np.int64),
+            odom_motion=motion,
+            odom_sigma=np.column_stack([sigma_xy, sigma_xy, sigma_yaw]),
+        )
+
+    def _on_floor(self, T_map_cam: Matrix4) -> Matrix4:
+        """``T_map_cam`` with its base_link moved onto the floor plane (x, y, yaw kept)."""
+        R, p = base_poses(
+            self.T_base_cam,
+            invert_pose(T_map_cam)[None, :3, :3],
+            invert_pose(T_map_cam)[None, :3, 3],
+        )
+        yaw = float(np.arctan2(R[0, 1, 0], R[0, 0, 0]))
+        return yaw_pose(float(p[0, 0]), float(p[0, 1]), yaw, self._floor_z_m) @ self.T_base_cam
+
+    # ------------------------------------------------------------------ loop closing
+
+    def _planar_pose(self, T_map_cam: Matrix4) -> tuple[float, float, float]:
+        """(x, y, yaw) of the base_link of a camera pose."""
+        T = T_map_cam @ self.T_cam_base
+        return float(T[0, 3]), float(T[1, 3]), float(np.arctan2(T[1, 0], T[0, 0]))
+
+    def _close_loops(self) -> None:
+        """Detect loops, correct the keyframe chain and the points (see :class:`MapperConfig`)."""
+        lc = self.config.loop
+        kfs = [k for k, kf in enumerate(self._keyframes) if not kf.bad]
+        planar = np.array([self._planar_pose(self._keyframes[k].T_map_cam) for k in kfs])
+        loops: list[LoopEdge] = []
+        for i, k in enumerate(kfs):
+            if i < lc.min_rank_gap:
+                continue
+            old = planar[: i - lc.min_rank_gap + 1]
+            distance = np.hypot(old[:, 0] - planar[i, 0], old[:, 1] - planar[i, 1])
+            turn = np.abs(np.angle(np.exp(1j * (old[:, 2] - planar[i, 2]))))
+            near = np.flatnonzero((distance <= lc.max_distance_m) & (turn <= lc.max_angle_rad))
+            if len(near) == 0:
+                continue
+            j = int(near[np.argmin(distance[near])])
+            T_loop = self._place_against(
+                k, [kfs[n] for n in range(i - lc.min_rank_gap + 1)], kfs[j]
+            )
+            if T_loop is None:
+                continue
+            x, y, yaw = self._planar_pose(T_loop)
+            if np.hypot(x - planar[i, 0], y - planar[i, 1]) > lc.max_distance_m:
+                continue
+            c, s = np.cos(planar[j, 2]), np.sin(planar[j, 2])
+            dx, dy = x - planar[j, 0], y - planar[j, 1]
+            dyaw = float(np.angle(np.exp(1j * (yaw - planar[j, 2]))))
+            loops.append(LoopEdge(j, i, (c * dx + s * dy, -s * dx + c * dy, dyaw)))
+        self.n_loops = len(loops)
+        if not loops:
+            return
+        corrected = optimize_pose_graph(planar, loops, lc)
+        delta: dict[int, Matrix4] = {}
+        for (x, y, yaw), k in zip(corrected.tolist(), kfs, strict=True):
+            kf = self._keyframes[k]
+            new = yaw_pose(x, y, yaw, self._floor_z_m) @ self.T_base_cam
+            delta[k] = new @ invert_pose(kf.T_map_cam)
+            kf.T_map_cam = new
+        pts = self._points
+        good = np.flatnonzero(~pts.bad)
+        for pid in good.tolist():
+            observers = [k for k in pts.obs[pid] if k in delta]
+            if observers:
+                D = delta[min(observers)]
+                pts.xyz[pid] = D[:3, :3] @ pts.xyz[pid] + D[:3, 3]
+        self._update_points(good)
+
+    def _place_against(self, k: int, old: list[int], candidate: int) -> Matrix4 | None:
+        """``T_map_cam`` of keyframe ``k`` solved against the points of ``candidate`` and its
+        covisible keyframes among ``old`` (descriptor matching, PnP, refinement with a
+        projection search), or ``None`` with fewer than ``loop.min_inliers`` inliers."""
+        allowed = set(old)
+        neighbours = [candidate] + [
+            n
+            for n, _ in self._covisible(candidate).most_common(self.config.local_map_keyframes)
+            if n in allowed
+        ]
+        ids = np.concatenate([self._keyframes[n].point_ids for n in neighbours])
+        ids = np.unique(ids[ids >= 0])
+        ids = ids[~self._points.bad[ids]]
+        features = self._keyframes[k].features
+        if len(ids) < self.config.min_matches:
+            return None
+        knn = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(
+            features.descriptors, self._points.desc[ids], k=2
+        )
+        pairs = [
+            (pair[0].queryIdx, pair[0].trainIdx)
+            for pair in knn
+            if len(pair) == 2
+            and pair[0].distance <= HAMMING_LOW
+            and pair[0].distance < 0.7 * pair[1].distance
+        ]
+        if len(pairs) < self.config.min_matches:
+            return None
+        kp = np.array([a for a, _ in pairs], dtype=np.int64)
+        pt = ids[np.array([b for _, b in pairs], dtype=np.int64)]
+        pose = self._solve_pnp(features, kp, pt, self._keyframes[k].T_map_cam)
+        if pose is None:
+            return None
+        grid = KeypointGrid(features.keypoints_px, features.octaves, self.calibration)
+        refined = self._refine_with_local_map(features, grid, ids, pose)
+        if refined is None or len(refined[2]) < self.config.loop.min_inliers:
+            return None
+        return refined[0]
 
     def _cull_keyframes(self, kf_id: int) -> int:
         covisible = self._covisible(kf_id)

@@ -1,0 +1,150 @@
+"""Loop closing for the stereo mapper: a planar pose graph over the keyframes.
+
+When the route comes back to a place mapped much earlier, the mapper (:mod:`.mapping`) places
+a keyframe against the old keyframes' map points (PnP and refinement): that pose, expressed
+relative to the old keyframe, is a *loop edge*. The drift accumulated in between shows as the
+disagreement between the loop edge and the chain of keyframe poses. :func:`optimize_pose_graph`
+spreads it over the chain: nodes are the keyframes' planar base_link poses (x, y, yaw; the map
+is on one floor), edges are the relative planar motions between consecutive keyframes as the
+map has them (standard deviation growing with the distance, so the correction is distributed by
+distance travelled) and the loop edges (tight). The first keyframe is fixed (it carries the map
+frame). Solved by ``scipy.optimize.least_squares`` with a sparse Jacobian pattern.
+
+Units: metres, radians. Poses are ``(x, y, yaw)`` of base_link in the map frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import least_squares
+from scipy.sparse import lil_matrix
+
+from robotstack.errors import ConfigError, InputError
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Settings of loop detection (in :class:`~.mapping.Mapper`) and of the pose graph.
+
+    - ``min_rank_gap``: a loop candidate is at least this many keyframes older than the
+      keyframe closing the loop (the recent ones are its local map already).
+    - ``max_distance_m`` / ``max_angle_rad``: candidates lie within this distance and heading
+      difference of the keyframe's present pose (the drift must be smaller).
+    - ``min_inliers``: inliers of the PnP + refinement against the old keyframes' points that
+      accept a loop edge.
+    - ``chain_sigma_m`` + ``chain_sigma_fraction`` × distance (x, y) and ``chain_sigma_rad`` +
+      ``chain_sigma_fraction`` × |dyaw| (yaw): standard deviations of the edges between
+      consecutive keyframes; ``loop_sigma_m`` / ``loop_sigma_rad``: of a loop edge.
+    """
+
+    min_rank_gap: int = 20
+    max_distance_m: float = 2.0
+    max_angle_rad: float = 0.6
+    min_inliers: int = 50
+    chain_sigma_m: float = 0.005
+    chain_sigma_rad: float = 0.002
+    chain_sigma_fraction: float = 0.02
+    loop_sigma_m: float = 0.02
+    loop_sigma_rad: float = 0.01
+
+    def __post_init__(self) -> None:
+        checks = {
+            "min_rank_gap": self.min_rank_gap >= 2,
+            "max_distance_m": self.max_distance_m > 0,
+            "max_angle_rad": self.max_angle_rad > 0,
+            "min_inliers": self.min_inliers >= 10,
+            "chain_sigma_m": self.chain_sigma_m > 0,
+            "chain_sigma_rad": self.chain_sigma_rad > 0,
+            "chain_sigma_fraction": self.chain_sigma_fraction >= 0,
+            "loop_sigma_m": self.loop_sigma_m > 0,
+            "loop_sigma_rad": self.loop_sigma_rad > 0,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ConfigError(f"out of range: {getattr(self, name)!r}", field=name)
+
+
+@dataclass(frozen=True)
+class LoopEdge:
+    """A loop edge: base_link of keyframe ``second`` lies at ``motion`` (dx m, dy m, dyaw rad)
+    in the base_link frame of keyframe ``first`` (node indices of the pose graph)."""
+
+    first: int
+    second: int
+    motion: tuple[float, float, float]
+
+
+def wrap(angle: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Angles wrapped to (-pi, pi]."""
+    return np.asarray(-(np.mod(-np.asarray(angle) + np.pi, 2.0 * np.pi) - np.pi))
+
+
+def relative(
+    poses: NDArray[np.float64], first: NDArray[np.intp], second: NDArray[np.intp]
+) -> NDArray[np.float64]:
+    """(E, 3) planar motion of ``poses[second]`` in the frame of ``poses[first]`` ((K, 3) x, y,
+    yaw)."""
+    a, b = poses[first], poses[second]
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    return np.column_stack([c * dx + s * dy, -s * dx + c * dy, wrap(b[:, 2] - a[:, 2])])
+
+
+def optimize_pose_graph(
+    poses: NDArray[np.float64], loops: list[LoopEdge], config: LoopConfig
+) -> NDArray[np.float64]:
+    """The keyframe chain ``poses`` ((K, 3) x, y, yaw in driving order) corrected to agree with
+    the ``loops`` (see the module docstring); node 0 is fixed. Without loops, ``poses``."""
+    poses = np.asarray(poses, dtype=np.float64)
+    n = len(poses)
+    if poses.ndim != 2 or poses.shape[1] != 3:
+        raise InputError(f"poses must be (K, 3), got {poses.shape}", field="poses")
+    if not loops or n < 2:
+        return poses.copy()
+    for edge in loops:
+        if not (0 <= edge.first < n and 0 <= edge.second < n and edge.first != edge.second):
+            raise InputError(f"loop edge {edge} names a node outside 0..{n - 1}", field="loops")
+    chain_a = np.arange(n - 1)
+    chain_b = np.arange(1, n)
+    first = np.concatenate([chain_a, [e.first for e in loops]]).astype(np.intp)
+    second = np.concatenate([chain_b, [e.second for e in loops]]).astype(np.intp)
+    chain = relative(poses, chain_a, chain_b)
+    measured = np.vstack([chain, np.array([e.motion for e in loops], dtype=np.float64)])
+    distance = np.hypot(chain[:, 0], chain[:, 1])
+    sigma = np.vstack(
+        [
+            np.column_stack(
+                [
+                    config.chain_sigma_m + config.chain_sigma_fraction * distance,
+                    config.chain_sigma_m + config.chain_sigma_fraction * distance,
+                    config.chain_sigma_rad + config.chain_sigma_fraction * np.abs(chain[:, 2]),
+                ]
+            ),
+            np.tile(
+                [config.loop_sigma_m, config.loop_sigma_m, config.loop_sigma_rad], (len(loops), 1)
+            ),
+        ]
+    )
+
+    def unpack(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.vstack([poses[:1], x.reshape(-1, 3)])
+
+    def residuals(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        diff = relative(unpack(x), first, second) - measured
+        diff[:, 2] = wrap(diff[:, 2])
+        return np.asarray((diff / sigma).ravel())
+
+    sparsity = lil_matrix((3 * len(first), 3 * (n - 1)), dtype=np.int8)
+    for row, (a, b) in enumerate(zip(first.tolist(), second.tolist(), strict=True)):
+        for node in (a, b):
+            if node > 0:
+                sparsity[3 * row : 3 * row + 3, 3 * (node - 1) : 3 * node] = 1
+    result = least_squares(
+        residuals, poses[1:].ravel(), jac_sparsity=sparsity, method="trf", x_scale="jac"
+    )
+    out = unpack(result.x)
+    out[:, 2] = wrap(out[:, 2])
+    return out

@@ -1,0 +1,67 @@
+"""Planar pose graph of loop closing: a loop edge pulls a drifted keyframe chain back, spread
+along the chain; without loops nothing moves; bad edges and settings are refused."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from robotstack.errors import ConfigError, InputError
+from robotstack.localizers.visual.loop_closing import (
+    LoopConfig,
+    LoopEdge,
+    optimize_pose_graph,
+    relative,
+    wrap,
+)
+
+
+def _circle(n: int, radius_m: float, yaw_bias_rad: float = 0.0) -> np.ndarray:
+    """(n, 3) poses around a circle starting at the origin heading +x; every step's heading
+    change is off by ``yaw_bias_rad`` (a drifting chain)."""
+    poses = np.zeros((n, 3))
+    step = 2.0 * np.pi * radius_m / n
+    turn = 2.0 * np.pi / n + yaw_bias_rad
+    for i in range(1, n):
+        x, y, yaw = poses[i - 1]
+        mid = yaw + turn / 2.0
+        poses[i] = (x + step * np.cos(mid), y + step * np.sin(mid), yaw + turn)
+    poses[:, 2] = wrap(poses[:, 2])
+    return poses
+
+
+def _error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])
+
+
+def test_loop_edge_corrects_a_drifted_chain() -> None:
+    truth = _circle(60, 4.0)
+    drifted = _circle(60, 4.0, yaw_bias_rad=0.004)
+    before = _error(drifted, truth)
+    assert before.max() > 0.5  # the chain ends far from where it began
+    # the last keyframe, seen against the first one's points, lies where the truth says
+    motion = relative(truth, np.array([0]), np.array([59]))[0]
+    loop = LoopEdge(0, 59, (float(motion[0]), float(motion[1]), float(motion[2])))
+    corrected = optimize_pose_graph(drifted, [loop], LoopConfig())
+    after = _error(corrected, truth)
+    assert after[0] == 0.0  # node 0 carries the map frame
+    assert after[-1] < 0.05
+    assert after.max() < 0.35 * before.max()
+    # consecutive steps keep their length (the correction is a bend, not a stretch)
+    steps = np.hypot(*np.diff(corrected[:, :2], axis=0).T)
+    np.testing.assert_allclose(steps, steps.mean(), rtol=0.05)
+
+
+def test_without_loops_nothing_moves() -> None:
+    poses = _circle(10, 2.0, 0.01)
+    np.testing.assert_array_equal(optimize_pose_graph(poses, [], LoopConfig()), poses)
+
+
+def test_bad_edges_and_settings_are_refused() -> None:
+    poses = _circle(10, 2.0)
+    with pytest.raises(InputError, match=r"outside 0\.\.9"):
+        optimize_pose_graph(poses, [LoopEdge(0, 12, (0.0, 0.0, 0.0))], LoopConfig())
+    with pytest.raises(InputError, match=r"\(K, 3\)"):
+        optimize_pose_graph(poses[:, :2], [LoopEdge(0, 1, (0.0, 0.0, 0.0))], LoopConfig())
+    with pytest.raises(ConfigError, match="min_rank_gap"):
+        LoopConfig(min_rank_gap=1)
