@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 
 from robotstack.errors import ConfigError, InputError
 from robotstack.evaluation import fit_rigid
+from robotstack.geometry import Pose2D
 from robotstack.localizers.visual.geometry3d import (
     Matrix4,
     invert_pose,
@@ -114,7 +115,8 @@ class AlignmentResult:
     ``T_align`` (4x4): reference map frame ← map frame. ``keyframes``: indices of the relocalized
     keyframes; ``inliers``: which of them the fit used; ``residuals_m``: their position residuals
     (m) after the fit. ``rms_m``/``max_m``: RMS / largest inlier residual; ``rotation_rms_rad``:
-    RMS rotation disagreement of the inliers; ``spread_m``: the geometry figure tested.
+    RMS rotation disagreement of the inliers; ``spread_m``: the geometry figure tested;
+    ``n_seeded``: relocalized keyframes that were tracked from the guess (0 without one).
     """
 
     T_align: Matrix4
@@ -127,6 +129,7 @@ class AlignmentResult:
     max_m: float
     rotation_rms_rad: float
     spread_m: float
+    n_seeded: int = 0
 
     @property
     def n_relocalized(self) -> int:
@@ -186,11 +189,17 @@ def relocalize_keyframes(
     reference: VisualMap,
     *,
     localizer_config: LocalizerConfig | None = None,
-) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    guess: Matrix4 | None = None,
+) -> tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.bool_]]:
     """Relocalize every keyframe of ``visual_map`` in ``reference`` independently.
 
-    Returns the indices of the keyframes that relocalized and their (N, 4, 4) base_link poses in
-    the reference map frame (the map's own camera mount applied).
+    With ``guess`` (reference map frame ← map frame), a keyframe that place recognition cannot
+    relocalize is tracked in the reference from its guessed pose (``guess`` times its pose in
+    the map: the localizer's tracking from a known pose, with its checks).
+
+    Returns the indices of the keyframes that relocalized, their (N, 4, 4) base_link poses in
+    the reference map frame (the map's own camera mount applied) and which of them came from
+    the guess.
     """
     a, b = visual_map.calibration, reference.calibration
     if (a.width, a.height) != (b.width, b.height) or not math.isclose(a.fx, b.fx, rel_tol=0.01):
@@ -204,14 +213,29 @@ def relocalize_keyframes(
     )
     found: list[int] = []
     poses: list[NDArray[np.float64]] = []
+    seeded: list[bool] = []
+    guessed = None if guess is None else guess @ keyframe_base_poses(visual_map)
     for k in range(visual_map.n_keyframes):
-        localizer.reset()
         features = keyframe_features(visual_map, k)
-        estimate = localizer.update(features.stamp_ns, {STEREO_FEATURES: features})
-        if estimate.ok and localizer.T_map_base is not None:
-            found.append(k)
-            poses.append(localizer.T_map_base.copy())
-    return np.asarray(found, dtype=np.intp), np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+        starts = [None] if guessed is None else [None, _planar_pose(guessed[k])]
+        for start in starts:
+            localizer.reset(start)
+            estimate = localizer.update(features.stamp_ns, {STEREO_FEATURES: features})
+            if estimate.ok and localizer.T_map_base is not None:
+                found.append(k)
+                poses.append(localizer.T_map_base.copy())
+                seeded.append(start is not None)
+                break
+    return (
+        np.asarray(found, dtype=np.intp),
+        np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4),
+        np.asarray(seeded, dtype=bool),
+    )
+
+
+def _planar_pose(T: Matrix4) -> Pose2D:
+    """The planar (x, y, yaw) part of a base_link pose."""
+    return Pose2D(float(T[0, 3]), float(T[1, 3]), math.atan2(T[1, 0], T[0, 0]))
 
 
 def _project_planar(T: Matrix4) -> Matrix4:
@@ -294,15 +318,19 @@ def align_map(
     config: AlignmentConfig | None = None,
     localizer_config: LocalizerConfig | None = None,
     source: str = "map",
+    guess: Matrix4 | None = None,
 ) -> AlignmentResult:
     """Register ``visual_map`` to ``reference`` (see the module docstring).
 
+    ``guess``: an approximate ``T_align`` (e.g. the identity for maps built from the same known
+    start pose with odometry): keyframes place recognition misses are tracked from it
+    (:func:`relocalize_keyframes`); the fit and its checks are the same.
     Raises :class:`AlignmentError` (naming ``source``) when the alignment is not supported.
     """
     c = config or AlignmentConfig()
     n_kf = visual_map.n_keyframes
-    keyframes, in_reference = relocalize_keyframes(
-        visual_map, reference, localizer_config=localizer_config
+    keyframes, in_reference, seeded = relocalize_keyframes(
+        visual_map, reference, localizer_config=localizer_config, guess=guess
     )
 
     def refuse(message: str) -> AlignmentError:
@@ -353,6 +381,7 @@ def align_map(
         max_m=worst,
         rotation_rms_rad=float(np.sqrt(np.mean(rot[inliers] ** 2))),
         spread_m=spread,
+        n_seeded=int(np.count_nonzero(seeded)),
     )
 
 

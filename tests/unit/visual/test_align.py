@@ -25,6 +25,7 @@ from robotstack.localizers.visual.geometry3d import (
     rotation_angle,
     yaw_pose,
 )
+from robotstack.localizers.visual.localizer import LocalizerConfig
 from robotstack.localizers.visual.mapfile import load_map, save_map
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
 
@@ -134,6 +135,29 @@ def test_straight_route_is_degenerate_for_se3_but_fine_planar() -> None:
     result = align_map(other, reference, config=AlignmentConfig(model="planar"))
     delta = result.T_align @ invert_pose(T)
     assert np.linalg.norm(delta[:3, 3]) < 0.05
+
+
+def test_a_guess_lets_keyframes_be_tracked_where_place_recognition_fails(reference, curve) -> None:
+    """Place recognition made impossible (it would need 10000 inliers): without a guess nothing
+    relocalizes; with the right guess (maps from one start pose) the keyframes are tracked from
+    it and the fit is checked as usual; a guess 2 m off finds nothing and is refused."""
+    T = yaw_pose(0.1, -0.05, 0.02)  # the map's frame is a little off
+    other = _map(9, curve[1::2], invert_pose(T), "B")
+    blind = LocalizerConfig(reloc_min_inliers=10000)
+    planar = AlignmentConfig(model="planar")
+    with pytest.raises(AlignmentError, match="only 0 of"):
+        align_map(other, reference, config=planar, localizer_config=blind)
+    result = align_map(other, reference, config=planar, localizer_config=blind, guess=np.eye(4))
+    assert result.n_seeded == result.n_relocalized >= 0.8 * other.n_keyframes
+    delta = result.T_align @ invert_pose(T)
+    assert np.linalg.norm(delta[:3, 3]) < 0.02
+    assert rotation_angle(delta[:3, :3]) < np.radians(0.3)
+    with pytest.raises(AlignmentError, match="relocalized"):
+        align_map(
+            other, reference, config=planar, localizer_config=blind, guess=yaw_pose(2.0, 0.0, 0.0)
+        )
+    plain = align_map(other, reference, config=planar, guess=np.eye(4))
+    assert plain.n_seeded < plain.n_relocalized  # place recognition is tried first
 
 
 def test_bad_config_is_refused() -> None:
