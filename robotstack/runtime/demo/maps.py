@@ -5,10 +5,12 @@ the map's condition (its own sensor-noise seed) and runs the ORB front end on ea
 (``DemoSettings.mapper``):
 
 - ``"slam"``: the stereo mapper (:func:`robotstack.localizers.visual.mapping.build_map`,
-  ORB-SLAM2-style tracking, keyframes, local BA), started at the route's known start pose, so
-  map 1's frame is the world frame of the route start; maps 2-4 are then registered to map 1 by
-  :func:`~robotstack.localizers.visual.align.align_map` (planar model: one floor) and moved into
-  its frame. Errors are computed in the world frame = map 1's frame.
+  ORB-SLAM2-style tracking, keyframes, local BA) with the drive's wheel odometry
+  (:func:`drive_odometry`) as motion prior and BA factor and the floor prior, started at the
+  route's known start pose, so map 1's frame is the world frame of the route start; maps 2-4
+  are then registered to map 1 by :func:`~robotstack.localizers.visual.align.align_map`
+  (planar model: one floor; the identity as the guess, since every map starts at that pose)
+  and moved into its frame. Errors are computed in the world frame = map 1's frame.
 - ``"posed"`` (default): :func:`map_from_posed_frames` at the simulator's true camera poses (a
   surveyed drive), one keyframe per frame; every map is in the world frame by construction, and
   the alignment to map 1 is the identity (checked: the keyframe lines coincide).
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -31,9 +34,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from robotstack.drivers.joyunit import SimNoise
+from robotstack.drivers.joyunit.odometry import integrate_arc
+from robotstack.drivers.joyunit.profile import load_profile
+from robotstack.geometry import Pose2D
 from robotstack.localizers.visual.align import AlignmentConfig, align_map, apply_alignment
 from robotstack.localizers.visual.frontend import FrontEnd, FrontEndConfig
 from robotstack.localizers.visual.mapfile import FORMAT_VERSION, load_map, save_map
+from robotstack.localizers.visual.mapping import MapperConfig
 from robotstack.localizers.visual.mapping import build_map as slam_build_map
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
@@ -42,9 +50,19 @@ from robotstack.sim import APPEARANCE_VERSION
 from robotstack.sim.camera import camera_mount
 from robotstack.sim.renderer import StereoRenderer
 from robotstack.sim.world import load_world, world_path
+from robotstack.tum import Trajectory
 
 #: Progress callback: (frames done, frames in all).
 Progress = Callable[[int, int], None]
+
+#: Drive profile of the simulated chair (its wheel geometry for the mapping drive's odometry).
+PROFILE = "joyunit-x"
+
+#: Settings of the ``slam`` builder: the floor prior and loop closing on (the chair drives on
+#: one floor; the full route is closed), and enough new points per keyframe that a turn does not
+#: leave tracking with only the close points that rotate out of view (the default 250 closest
+#: lost track at the quick route's corner).
+SLAM_CONFIG = MapperConfig(floor=True, loop_closing=True, min_new_points=1000, max_new_points=1000)
 
 
 def mount_of(settings: DemoSettings) -> NDArray[np.float64]:
@@ -79,7 +97,7 @@ def cache_key(settings: DemoSettings, condition_id: int) -> str:
         "seed": settings.map_seed,
         "frontend": dataclasses.asdict(FrontEndConfig()),
         "map_format": FORMAT_VERSION,
-        "builder": settings.mapper + "-v1",
+        "builder": settings.mapper + ("-v2" if settings.mapper == "slam" else "-v1"),
     }
     text = json.dumps(data, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
@@ -122,12 +140,21 @@ def build_map(
                 progress(index + 1, len(stations))
 
     if settings.mapper == "slam":
+        odometry = drive_odometry(
+            [route.pose_at(float(s_m)) for s_m in stations],
+            period_ns,
+            noise=SimNoise.realistic() if settings.odometry_noise else SimNoise(),
+            control_period_s=1.0 / settings.control_hz,
+            seed=settings.map_seed + condition_id,
+        )
         return slam_build_map(
             drive(),
             calibration=renderer.calibration,
             T_base_cam=mount,
             condition=str(condition_id),
             start_pose=route.pose_at(0.0),
+            odometry=odometry,
+            config=SLAM_CONFIG,
         )
     features = list(drive())
     visual_map = map_from_posed_frames(
@@ -137,18 +164,68 @@ def build_map(
     return visual_map
 
 
+def drive_odometry(
+    truth: list[Pose2D],
+    period_ns: int,
+    *,
+    noise: SimNoise,
+    control_period_s: float,
+    seed: int,
+) -> Trajectory:
+    """Wheel odometry (odom → base_link, TUM stamps ``i * period_ns``) of a drive through the
+    true poses ``truth`` (world frame, one per frame), as the Joy Unit simulator's drive model
+    makes it: between consecutive poses the chair drives the circular arc through both, each
+    wheel covering its true ground distance
+    (differential drive with the true track = nominal × (1 + ``noise.track_error``)); its
+    encoder reports that distance through the wheel's true radius (nominal ×
+    (1 + radius error)) with longitudinal slip (``noise.slip_sigma`` per control period, summed
+    over the interval), and the odometry integrates it with the nominal geometry. Seeded; the
+    odometry starts at the origin. Never the truth itself: a mapper must see the drift."""
+    geometry = load_profile(PROFILE).geometry
+    track = geometry.track_m
+    true_track = track * (1.0 + noise.track_error)
+    cycles = max(1.0, period_ns * 1e-9 / control_period_s)
+    slip_sigma = noise.slip_sigma / np.sqrt(cycles)
+    rng = np.random.default_rng(seed)
+    poses = [Pose2D(0.0, 0.0, 0.0)]
+    for a, b in itertools.pairwise(truth):
+        step = b.relative_to(a)
+        dyaw = float(np.angle(np.exp(1j * (b.yaw - a.yaw))))
+        chord = float(np.hypot(step.x, step.y))
+        ds = chord * (0.5 * dyaw) / np.sin(0.5 * dyaw) if abs(dyaw) > 1e-9 else chord  # arc
+        measured = []
+        for side, radius_error in (
+            (-1.0, noise.left_radius_error),
+            (1.0, noise.right_radius_error),
+        ):
+            ground = ds + side * dyaw * true_track / 2.0
+            slip = rng.normal(0.0, slip_sigma) if slip_sigma > 0 else 0.0
+            measured.append(ground * (1.0 - slip) / (1.0 + radius_error))
+        left, right = measured
+        poses.append(integrate_arc(poses[-1], 0.5 * (left + right), (right - left) / track))
+    return Trajectory.from_poses2d([i * period_ns for i in range(len(poses))], poses)
+
+
 def align_to_reference(
     visual_map: VisualMap, reference: VisualMap, *, source: str
 ) -> tuple[VisualMap, dict[str, float | int]]:
     """``visual_map`` registered to ``reference`` (planar model) and moved into its frame, with
     the fit's figures; raises :class:`~robotstack.localizers.visual.align.AlignmentError`
     naming ``source`` when the maps cannot be registered."""
-    fit = align_map(visual_map, reference, config=AlignmentConfig(model="planar"), source=source)
+    fit = align_map(
+        visual_map,
+        reference,
+        config=AlignmentConfig(model="planar"),
+        source=source,
+        guess=np.eye(4),
+    )
     aligned = apply_alignment(visual_map, fit.T_align, reference.condition)
     return aligned, {
         "alignment_rms_m": fit.rms_m,
         "alignment_max_m": fit.max_m,
         "alignment_inliers": int(fit.inliers.sum()),
+        "alignment_relocalized": fit.n_relocalized,
+        "alignment_from_guess": fit.n_seeded,
         "alignment_keyframes": fit.n_keyframes,
     }
 

@@ -1,0 +1,84 @@
+"""Benchmark: the demo's ``slam`` maps 1-4 against the simulator's truth.
+
+Builds maps 1-4 exactly as ``robotstack demo --mapper slam`` does
+(:func:`robotstack.runtime.demo.maps.build_map`: map-construction drive, wheel odometry with
+drive noise, mapper with floor prior and loop closing), registers maps 2-4 to map 1
+(:func:`~robotstack.runtime.demo.maps.align_to_reference`), and reports per map: keyframes,
+the mapping rate (render + front end + mapper, CPU time of this process), the keyframe line's
+planar distance to the true route at the keyframes' stations (max, RMS), and for
+maps 2-4 the alignment (relocalized / from the guess / inliers, residual RMS and max) and the
+aligned line's error. Nothing is cached.
+
+    .venv/bin/python benchmarks/demo_slam_maps.py            # quick route
+    .venv/bin/python benchmarks/demo_slam_maps.py --full     # the 49 m loop
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from robotstack.localizers.visual.align import AlignmentError
+from robotstack.localizers.visual.model import VisualMap
+from robotstack.runtime.demo.maps import align_to_reference, build_map, map_stations_m
+from robotstack.runtime.demo.settings import DemoSettings, full, quick
+from robotstack.sim.world import load_world
+
+
+def line_error_m(visual_map: VisualMap, settings: DemoSettings) -> NDArray[np.float64]:
+    """Planar distance of each keyframe's base_link to the true pose at its station."""
+    route = settings.route(load_world(settings.world))
+    stations = map_stations_m(route.length_m, settings.map_spacing_m, route.closed)
+    period_ns = round(settings.map_spacing_m / settings.speed_mps * 1e9)
+    truth = [
+        route.pose_at(float(stations[round(int(s) / period_ns)])) for s in visual_map.kf_stamps_ns
+    ]
+    xy = np.array([(p.x, p.y) for p in truth])
+    return np.asarray(np.hypot(*(visual_map.reference_line[:, :2] - xy).T))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--full", action="store_true", help="the 49 m loop instead of quick")
+    args = parser.parse_args()
+    cv2.setNumThreads(1)
+    settings = (full() if args.full else quick()).replace(mapper="slam")
+    maps: dict[int, VisualMap] = {}
+    for c in settings.conditions:
+        frames = [0]
+
+        def progress(done: int, _total: int, frames: list[int] = frames) -> None:
+            frames[0] = done
+
+        t0 = time.process_time()
+        maps[c] = build_map(settings, c, progress=progress)
+        cpu = time.process_time() - t0
+        err = line_error_m(maps[c], settings)
+        print(
+            f"map {c}: {maps[c].n_keyframes} keyframes, {frames[0]} frames, "
+            f"{frames[0] / cpu:.1f} frames/s CPU (render + front end + mapper); line error "
+            f"max {err.max():.3f} m, RMS {np.sqrt(np.mean(err**2)):.3f} m",
+            flush=True,
+        )
+    reference = maps[settings.conditions[0]]
+    for c in settings.conditions[1:]:
+        try:
+            aligned, fig = align_to_reference(maps[c], reference, source=f"map {c}")
+        except AlignmentError as error:
+            print(f"align {c}: refused: {error}")
+            continue
+        err = line_error_m(aligned, settings)
+        print(
+            f"align {c}: {fig['alignment_relocalized']}/{fig['alignment_keyframes']} relocalized "
+            f"({fig['alignment_from_guess']} tracked from the guess), "
+            f"{fig['alignment_inliers']} inliers, residual RMS {fig['alignment_rms_m']:.3f} m, "
+            f"max {fig['alignment_max_m']:.3f} m; aligned line error max {err.max():.3f} m"
+        )
+
+
+if __name__ == "__main__":
+    main()
