@@ -44,7 +44,8 @@ MAX_LEVELS = 7
 
 @dataclass(frozen=True)
 class SurfaceAppearance:
-    """Baked grey-level texture of one surface and its mip pyramid (``levels[0]`` full size)."""
+    """Baked grey-level texture of one surface and its mip pyramid (``levels[0]`` full size);
+    no levels where the surface is not there under the condition (``Surface.present``)."""
 
     surface: Surface
     texture: str
@@ -239,6 +240,8 @@ def _resize(
 def bake_surface(world: World, condition: Condition, index: int) -> SurfaceAppearance:
     """Albedo x illumination through the camera response, for surface ``index``."""
     surface = world.surfaces[index]
+    if not surface.present(condition):
+        return SurfaceAppearance(surface, "", ())
     texture = surface.texture_for(condition)
     albedo = world.albedo(index, texture)
     points, nh, nw = _grid(surface, SMOOTH_SAMPLES_PER_M)

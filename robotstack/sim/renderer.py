@@ -145,7 +145,8 @@ class StereoRenderer:
         R_cw = T_world_cam[:3, :3].T
         centre = T_world_cam[:3, 3]
         offsets = np.einsum("ij,ij->i", self._normals, self._origins - centre)  # < 0: facing
-        tiles = np.nonzero(offsets[self._tile_owner] < -1e-9)[0]
+        present = np.array([bool(a.levels) for a in appearance.surfaces])
+        tiles = np.nonzero((offsets[self._tile_owner] < -1e-9) & present[self._tile_owner])[0]
         cam = (self._tile_corners[tiles] - centre) @ R_cw.T  # (T, 4, 3)
         x, y, z = cam[:, :, 0], cam[:, :, 1], cam[:, :, 2]
         # Frustum culling: drop a tile when all its corners lie outside one bounding plane.

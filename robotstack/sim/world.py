@@ -36,7 +36,11 @@ Vec3 = NDArray[np.float64]
 class Surface:
     """A textured rectangle: ``origin`` is the world point (m) of the texture's top-left corner,
     ``u``/``v`` unit vectors along texture columns (right) and rows (down), ``width_m`` x
-    ``height_m`` its extent. The visible side is the one ``normal`` points to."""
+    ``height_m`` its extent. The visible side is the one ``normal`` points to. Surfaces that
+    share a ``pattern`` (and a size) show the very same texture: one product twice, or one
+    object in two places. ``present_in`` lists the condition ids under which the surface is there
+    at all (movable furniture, e.g. a mobile partition that stands elsewhere at night); ``None``
+    means always."""
 
     name: str
     origin: Vec3
@@ -48,6 +52,12 @@ class Surface:
     slot: str | None
     px_per_m: float
     aperture: bool = False
+    pattern: str | None = None
+    present_in: tuple[int, ...] | None = None
+
+    def present(self, condition: Condition) -> bool:
+        """Whether the surface is there under ``condition``."""
+        return self.present_in is None or condition.id in self.present_in
 
     @property
     def normal(self) -> Vec3:
@@ -192,13 +202,14 @@ class World:
 
     def albedo(self, index: int, texture: str) -> NDArray[np.uint8]:
         """Albedo image of surface ``index`` painted with ``texture`` (cached, deterministic:
-        the seed mixes the world seed, the surface name and the texture name)."""
+        the seed mixes the world seed, the surface's pattern, else its name, and the texture
+        name)."""
         key = (index, texture)
         if texture in self.images:
             return self.images[texture]
         if key not in self._albedo:
             surface = self.surfaces[index]
-            seed = zlib.crc32(f"{self.seed}/{surface.name}/{texture}".encode())
+            seed = zlib.crc32(f"{self.seed}/{surface.pattern or surface.name}/{texture}".encode())
             self._albedo[key] = textures.generate(
                 texture,
                 seed,
@@ -232,6 +243,8 @@ def _wall(
     slot: str | None,
     px_per_m: float,
     aperture: bool = False,
+    pattern: str | None = None,
+    present_in: tuple[int, ...] | None = None,
 ) -> Surface:
     a, b = np.array([start[0], start[1], 0.0]), np.array([end[0], end[1], 0.0])
     length = float(np.linalg.norm(b - a))
@@ -247,6 +260,8 @@ def _wall(
         slot,
         px_per_m,
         aperture,
+        pattern,
+        present_in,
     )
 
 
@@ -331,7 +346,9 @@ def parse_world(data: dict[str, object], *, source: str) -> World:
         ),
     ]
     for wall in root.tables("wall"):
-        wall.check_known({"name", "from", "to", "z_m", "texture", "slot", "aperture"})
+        wall.check_known(
+            {"name", "from", "to", "z_m", "texture", "slot", "aperture", "pattern", "present_in"}
+        )
         z = _vec(wall, "z_m", 2, [0.0, height])
         if not z[0] < z[1]:
             raise wall.error("z_m", "bottom must lie below top")
@@ -347,6 +364,8 @@ def parse_world(data: dict[str, object], *, source: str) -> World:
                 **_texture_or_slot(wall),
                 px_per_m=wall_px,
                 aperture=wall.get_bool("aperture", False),
+                pattern=wall.get_str("pattern") if "pattern" in wall.data else None,
+                present_in=_condition_ids(wall) if "present_in" in wall.data else None,
             )
         )
     boxes: list[Box] = []
@@ -446,6 +465,13 @@ def parse_world(data: dict[str, object], *, source: str) -> World:
                     f"unknown texture {name!r}", source=source, field=f"condition[{i}].slots"
                 )
     for surface in surfaces:
+        unknown = sorted(set(surface.present_in or ()) - set(ids))
+        if unknown:
+            raise InputError(
+                f"unknown condition id {unknown[0]} (known: {', '.join(map(str, ids))})",
+                source=source,
+                field=f"surface {surface.name}.present_in",
+            )
         if surface.texture is not None and surface.texture not in textures.GENERATORS:
             raise InputError(
                 f"unknown texture {surface.texture!r} "
@@ -469,6 +495,18 @@ def parse_world(data: dict[str, object], *, source: str) -> World:
         conditions=conditions,
         description=root.get_str("description", ""),
     )
+
+
+def _condition_ids(view: ConfigView) -> tuple[int, ...]:
+    """``present_in``: a non-empty list of condition ids (checked against the conditions later)."""
+    value = view.data["present_in"]
+    if (
+        not isinstance(value, list)
+        or not value
+        or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+    ):
+        raise view.error("present_in", "must be a non-empty list of condition ids")
+    return tuple(int(v) for v in value)
 
 
 def _texture_or_slot(view: ConfigView) -> dict[str, str | None]:

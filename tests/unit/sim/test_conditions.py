@@ -182,3 +182,28 @@ def test_furniture_casts_shadows(office: World) -> None:
     night = smooth_illumination(office, office.condition(3), floor, points)
     change = np.abs(day - night) / day
     assert change.max() < 0.15 and change.mean() < 0.06, change
+
+
+def test_the_partition_stands_elsewhere_at_night(
+    office: World, office_renderer: StereoRenderer
+) -> None:
+    """One mobile partition: in bay 2 by day, parked 2.2 m further west at night, so a map of
+    the other time of day sees the same printed panels 2.2 m away."""
+    index = {s.name: i for i, s in enumerate(office.surfaces)}
+    day, night = index["partition_day"], index["partition_night"]
+    assert np.array_equal(office.albedo(day, "posters"), office.albedo(night, "posters"))
+    assert office.surfaces[night].origin[0] - office.surfaces[day].origin[0] == pytest.approx(-2.2)
+    T_world_cam = office_renderer.camera_pose(Pose2D(9.0, 9.5, np.pi))
+    cal = office_renderer.calibration
+    point = np.linalg.inv(T_world_cam) @ np.array([6.6, 11.0, 1.0, 1.0])  # on the day panels
+    u, v = (
+        round(cal.fx * point[0] / point[2] + cal.cx),
+        round(cal.fy * point[1] / point[2] + cal.cy),
+    )
+    for condition in office.conditions:
+        view = office_renderer.render_eye(appearance_of(office, condition), T_world_cam)
+        depth_m = float(view.depth_m()[v, u])
+        if condition.time_of_day == "midday":
+            assert depth_m == pytest.approx(point[2], abs=0.02), condition.label
+        else:  # the panels are not there: the view goes past, towards the windows
+            assert depth_m > point[2] + 1.0, condition.label

@@ -65,6 +65,9 @@ def _room_data() -> dict[str, Any]:
             "condition[0].slots",
         ),
         (lambda d: d["condition"][0].update(sun_pattern="zigzag"), "condition[0].sun_pattern"),
+        (lambda d: d["wall"][0].update(present_in=[]), "present_in"),
+        (lambda d: d["wall"][0].update(present_in=["night"]), "present_in"),
+        (lambda d: d["wall"][0].update(present_in=[2]), "surface w.present_in"),
         (lambda d: d["condition"].append({"id": 1, "name": "again"}), "condition.id"),
         (lambda d: d.update(condition=[]), "condition"),
         (lambda d: d.update(route=[{"name": "r", "points": [[0, 0], [1, 0]]}]), "points"),
@@ -144,3 +147,35 @@ def test_open_route_clamps_at_its_ends() -> None:
     end = route.pose_at(route.length_m + 10.0)
     assert (end.x, end.y) == pytest.approx((3.0, 3.0))
     assert end.yaw == pytest.approx(math.pi / 2)
+
+
+def test_a_pattern_is_one_texture_in_two_places_and_present_in_moves_it() -> None:
+    data = _room_data()
+    data["condition"].append({"id": 2, "name": "night"})
+    data["wall"] += [
+        {
+            "name": "a",
+            "from": [1, 1],
+            "to": [1, 3],
+            "texture": "posters",
+            "pattern": "screen",
+            "present_in": [1],
+        },
+        {
+            "name": "b",
+            "from": [3, 1],
+            "to": [3, 3],
+            "texture": "posters",
+            "pattern": "screen",
+            "present_in": [2],
+        },
+        {"name": "c", "from": [2, 1], "to": [2, 3], "texture": "posters"},
+    ]
+    world = parse_world(data, source="t.toml")
+    index = {s.name: i for i, s in enumerate(world.surfaces)}
+    a, b, c = (world.albedo(index[n], "posters") for n in "abc")
+    assert np.array_equal(a, b)  # the same print
+    assert a.shape == c.shape and not np.array_equal(a, c)  # another surface, another print
+    day, night = world.condition(1), world.condition(2)
+    assert [world.surfaces[index[n]].present(day) for n in "abc"] == [True, False, True]
+    assert [world.surfaces[index[n]].present(night) for n in "abc"] == [False, True, True]
