@@ -1,7 +1,8 @@
 """Stereo renderer: exact images of the world's planar surfaces from any camera pose.
 
 Each surface is cut into tiles (at most ``world.tile_size_m(surface)`` on a side). Per eye,
-tiles facing away or outside the view are culled in one vectorised step; each remaining tile is
+tiles facing away, outside the view or of a surface that is not there under the condition
+(movable furniture standing elsewhere) are culled in one vectorised step; each remaining tile is
 clipped against the near plane, projected, and its texture warped into the tile's screen
 bounding box with the plane's exact homography (``cv2.warpPerspective``, bilinear, from the mip
 level that matches the tile's screen scale). Occlusion uses a depth buffer of inverse depth,

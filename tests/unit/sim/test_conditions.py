@@ -157,12 +157,18 @@ def test_mismatched_maps_lose_the_window_side_but_not_the_far_side(
     conditions = [1, 2, 3]
     far, _ = proxy.table((8.0,), conditions)
     window, _ = proxy.table((32.0, 36.0), conditions)
-    for i in range(len(conditions)):
+    for i, a in enumerate(conditions):
         assert window[i, i] > 150 and far[i, i] > 150  # matched maps localize on both sides
-        for j in range(len(conditions)):
+        for j, b in enumerate(conditions):
             if i != j:
                 assert far[i, j] > 0.6 * far[j, j], (i, j, far)
-                assert window[i, j] < 0.35 * window[j, j], (i, j, window)
+                same_time = office_renderer.world.condition(a).time_of_day == (
+                    office_renderer.world.condition(b).time_of_day
+                )
+                # blinds open vs closed by day: the partition stands in the same place, its
+                # panels match; day vs night: it stands 2.2 m away, almost nothing matches
+                limit = 0.6 if same_time else 0.1
+                assert window[i, j] < limit * window[j, j], (i, j, window)
 
 
 def test_furniture_casts_shadows(office: World) -> None:
