@@ -17,8 +17,8 @@ the map's condition (its own sensor-noise seed) and runs the ORB front end on ea
 
 Cache: a map is stored under a key that hashes everything it depends on (world file and the
 renderer's ``APPEARANCE_VERSION``, condition, route points, spacing, resolution, mount, seed,
-front-end settings, builder and the map file format version); a later run with the same key
-loads it instead of building it.
+front-end settings, builder (and the ``slam`` builder's :data:`SLAM_CONFIG`) and the map file
+format version); a later run with the same key loads it instead of building it.
 """
 
 from __future__ import annotations
@@ -59,10 +59,17 @@ Progress = Callable[[int, int], None]
 PROFILE = "joyunit-x"
 
 #: Settings of the ``slam`` builder: the floor prior and loop closing on (the chair drives on
-#: one floor; the full route is closed), and enough new points per keyframe that a turn does not
+#: one floor; the full route is closed); enough new points per keyframe that a turn does not
 #: leave tracking with only the close points that rotate out of view (the default 250 closest
-#: lost track at the quick route's corner).
-SLAM_CONFIG = MapperConfig(floor=True, loop_closing=True, min_new_points=1000, max_new_points=1000)
+#: lost track at the quick route's corner); a keyframe after 0.5 m rather than 0.75 m (the
+#: keyframe lines came out 0.04-0.06 m from the route instead of 0.06-0.08 m, quick route).
+SLAM_CONFIG = MapperConfig(
+    floor=True,
+    loop_closing=True,
+    min_new_points=1000,
+    max_new_points=1000,
+    min_keyframe_distance_m=0.5,
+)
 
 
 def mount_of(settings: DemoSettings) -> NDArray[np.float64]:
@@ -97,8 +104,10 @@ def cache_key(settings: DemoSettings, condition_id: int) -> str:
         "seed": settings.map_seed,
         "frontend": dataclasses.asdict(FrontEndConfig()),
         "map_format": FORMAT_VERSION,
-        "builder": settings.mapper + ("-v2" if settings.mapper == "slam" else "-v1"),
+        "builder": settings.mapper + "-v1",
     }
+    if settings.mapper == "slam":
+        data["mapper_config"] = dataclasses.asdict(SLAM_CONFIG)
     text = json.dumps(data, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
