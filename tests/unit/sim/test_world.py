@@ -152,23 +152,10 @@ def test_open_route_clamps_at_its_ends() -> None:
 def test_a_pattern_is_one_texture_in_two_places_and_present_in_moves_it() -> None:
     data = _room_data()
     data["condition"].append({"id": 2, "name": "night"})
+    screen = {"texture": "posters", "pattern": "screen"}  # one object in two places
     data["wall"] += [
-        {
-            "name": "a",
-            "from": [1, 1],
-            "to": [1, 3],
-            "texture": "posters",
-            "pattern": "screen",
-            "present_in": [1],
-        },
-        {
-            "name": "b",
-            "from": [3, 1],
-            "to": [3, 3],
-            "texture": "posters",
-            "pattern": "screen",
-            "present_in": [2],
-        },
+        {"name": "a", "from": [1, 1], "to": [1, 3], **screen, "present_in": [1]},
+        {"name": "b", "from": [3, 1], "to": [3, 3], **screen, "present_in": [2]},
         {"name": "c", "from": [2, 1], "to": [2, 3], "texture": "posters"},
     ]
     world = parse_world(data, source="t.toml")
