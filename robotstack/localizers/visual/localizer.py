@@ -69,6 +69,11 @@ class LocalizerConfig:
       motion-model prediction.
     - ``local_keyframes``: keyframes (by shared matches) whose points form the local map.
     - ``reloc_candidates``: keyframes tried when relocalizing.
+    - ``reloc_interval_s``: while lost, a relocalization is tried at most once per this much
+      frame time (the first lost frame always tries). A relocalization costs 35-50 ms of CPU
+      against a dense 50 m map, so a lost map tried on every frame would dominate the frame
+      budget of all maps; a map that comes back waits at most this long (its selector window
+      restarts anyway). Frames in between are LOST with the reason stated.
     - ``n_levels``: ORB pyramid levels of the map's features.
     - ``pixel_sigma_px``: keypoint position noise at octave 0 assumed for the covariance.
     - ``max_position_sigma_m``: a pose whose position standard deviation (largest axis of the
@@ -90,6 +95,7 @@ class LocalizerConfig:
     max_jump_rad: float = 0.35
     local_keyframes: int = 8
     reloc_candidates: int = 5
+    reloc_interval_s: float = 0.3
     n_levels: int = 8
     pixel_sigma_px: float = 1.0
     max_position_sigma_m: float = 0.1
@@ -195,6 +201,7 @@ class VisualLocalizer:
         self._last_dt_ns: int | None = None
         self._local_kfs: NDArray[np.intp] = np.zeros(0, np.intp)
         self._T_map_base: NDArray[np.float64] | None = None
+        self._last_reloc_ns: int | None = None
         self.stage_ns = {}
         if initial_pose is not None and self.map.n_keyframes:
             line = self.map.reference_line
@@ -232,6 +239,17 @@ class VisualLocalizer:
             elif not self._close(solution.T_cam_map, predicted):
                 solution, error = None, "pose jumped away from the motion model"
         if solution is None:
+            # tracking just failed: relocalize at once; lost before: at the interval
+            wait_ns = self._reloc_wait_ns(stamp_ns) if self._T_cam_map is None else 0
+            if wait_ns > 0:
+                self._lose(stamp_ns)
+                return PoseEstimate.lost(
+                    stamp_ns,
+                    self._name,
+                    self._frame,
+                    f"{error}; next relocalization in {wait_ns / 1e9:.2f} s",
+                )
+            self._last_reloc_ns = stamp_ns
             start = self._tick()
             solution, reloc_error = self._relocalize(features)
             self._tock("relocalization", start)
@@ -263,6 +281,13 @@ class VisualLocalizer:
             covariance=covariance,
             quality=float(solution.inliers),
         )
+
+    def _reloc_wait_ns(self, stamp_ns: int) -> int:
+        """Frame time (ns) until the next relocalization may be tried; 0 or less: now."""
+        if self._last_reloc_ns is None or stamp_ns < self._last_reloc_ns:
+            return 0  # first try, or the stream went back in time (a replay restarted)
+        interval_ns = round(self.config.reloc_interval_s * 1e9)
+        return self._last_reloc_ns + interval_ns - stamp_ns
 
     def _planar_covariance(self, solution: _Solution) -> NDArray[np.float64]:
         """3x3 covariance of base_link (x, y, yaw) in the map, from the fit's information

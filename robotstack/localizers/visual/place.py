@@ -2,11 +2,12 @@
 
 Built when a map is loaded (nothing extra is stored in the map file): every map point's
 descriptor goes into an OpenCV FLANN LSH index (multi-probe locality-sensitive hashing over the
-256 descriptor bits). A query frame's descriptors are looked up (three nearest neighbours, Hamming
-threshold, look-alikes of the nearest kept); each matched point votes for every keyframe observing
-it. The keyframes with the most votes, one per neighbourhood of covisible keyframes, are the
-relocalization candidates, and the point matches behind their votes are the 2D-3D
-correspondences for PnP.
+256 descriptor bits). Every second descriptor of a query frame is looked up (three nearest
+neighbours, Hamming threshold, look-alikes of the nearest kept); each matched point votes for
+every keyframe observing it. The keyframes with the most votes, one per neighbourhood of
+covisible keyframes, are the relocalization candidates. The 2D-3D correspondences for PnP come
+from matching all of the frame's descriptors to the points each candidate observes (a few
+hundred: brute force, ratio test), as ORB-SLAM2's ``SearchByBoW`` does for its candidates.
 """
 
 from __future__ import annotations
@@ -53,7 +54,15 @@ def point_keyframe_matrix(visual_map: VisualMap) -> scipy.sparse.csr_matrix:
 class PlaceIndex:
     """LSH index of a map's point descriptors, for keyframe retrieval.
 
-    ``max_hamming``/``ratio``: acceptance of a descriptor match (bits; nearest / other).
+    ``max_hamming``/``ratio``: acceptance of a descriptor match (bits; nearest / other): for
+    the votes, every neighbour within ``1 / ratio`` of the nearest; for a candidate's
+    correspondences, the nearest below ``ratio`` x the second nearest.
+    ``query_stride``: only every n-th query descriptor is looked up (the front end's are spread
+    over the image grid, so every second one still covers it).
+
+    Index settings (4 hash tables of 16-bit keys, multi-probe level 1) and the stride of 2
+    were measured on the demo's dense office maps (52 000 points, 165 keyframes): see
+    docs/visual-map.md ("Relocalization cost").
     """
 
     def __init__(
@@ -62,10 +71,12 @@ class PlaceIndex:
         *,
         max_hamming: int = 64,
         ratio: float = 0.8,
+        query_stride: int = 2,
         point_keyframes: scipy.sparse.csr_matrix | None = None,
     ) -> None:
         self.max_hamming = max_hamming
         self.ratio = ratio
+        self.query_stride = query_stride
         self.point_keyframes = (
             point_keyframes if point_keyframes is not None else point_keyframe_matrix(visual_map)
         )
@@ -73,13 +84,14 @@ class PlaceIndex:
         self._matcher = cv2.FlannBasedMatcher(
             {
                 "algorithm": _FLANN_INDEX_LSH,
-                "table_number": 8,
-                "key_size": 14,
+                "table_number": 4,
+                "key_size": 16,
                 "multi_probe_level": 1,
             },
             {"checks": 64},
         )
         self._n_points = visual_map.n_points
+        self._pt_desc = visual_map.pt_desc
         if self._n_points:
             self._matcher.add([np.ascontiguousarray(visual_map.pt_desc)])
             self._matcher.train()
@@ -97,7 +109,8 @@ class PlaceIndex:
         empty = np.zeros(0, np.intp)
         if self._n_points < 2 or len(descriptors) == 0:
             return empty, empty, np.zeros(0)
-        knn = self._matcher.knnMatch(np.ascontiguousarray(descriptors), k=3)
+        queried = np.arange(0, len(descriptors), self.query_stride)
+        knn = self._matcher.knnMatch(np.ascontiguousarray(descriptors[queried]), k=3)
         rows: list[int] = []
         points: list[int] = []
         dists: list[float] = []
@@ -107,7 +120,7 @@ class PlaceIndex:
             limit = min(float(self.max_hamming), neighbours[0].distance / self.ratio)
             for n in neighbours:
                 if n.distance <= limit:
-                    rows.append(row)
+                    rows.append(int(queried[row]))
                     points.append(n.trainIdx)
                     dists.append(n.distance)
         return (
@@ -115,6 +128,32 @@ class PlaceIndex:
             np.asarray(points, dtype=np.intp),
             np.asarray(dists, dtype=np.float64),
         )
+
+    def match_keyframe(
+        self, descriptors: NDArray[np.uint8], keyframe: int
+    ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """(query rows, map point ids) matched between all query descriptors and the points
+        ``keyframe`` observes (brute force over that keyframe's points): nearest within
+        ``max_hamming`` and below ``ratio`` x the second nearest, one query row per point."""
+        points = self._keyframe_points[:, keyframe].indices.astype(np.intp)
+        empty = np.zeros(0, np.intp)
+        if len(points) < 2 or len(descriptors) == 0:
+            return empty, empty
+        distance, nearest = cv2.batchDistance(
+            np.ascontiguousarray(descriptors),
+            np.ascontiguousarray(self._pt_desc[points]),
+            cv2.CV_32S,
+            normType=cv2.NORM_HAMMING,
+            K=2,
+        )
+        best, second = distance[:, 0].astype(np.float64), distance[:, 1].astype(np.float64)
+        train = nearest[:, 0].astype(np.intp)
+        ok = np.flatnonzero((best <= self.max_hamming) & (best < self.ratio * second))
+        ok = ok[np.lexsort((ok, best[ok], train[ok]))]  # by point, then distance, then row
+        first = np.ones(len(ok), dtype=bool)
+        first[1:] = train[ok][1:] != train[ok][:-1]
+        rows = ok[first]
+        return rows, points[train[rows]]
 
     def candidates(
         self,
@@ -128,7 +167,7 @@ class PlaceIndex:
         as ORB-SLAM2 keeps candidates scoring 75 % of the best). With ``neighbours`` (covisible
         keyframes of each keyframe), a keyframe next to a better candidate is skipped: the
         candidates are distinct places."""
-        rows, points, dists = self.match(descriptors)
+        _, points, _ = self.match(descriptors)
         if len(points) == 0:
             return []
         indicator = np.zeros(self._n_points, dtype=np.float32)
@@ -147,15 +186,6 @@ class PlaceIndex:
                 continue
             if neighbours is not None:
                 covered.update(neighbours[int(kf)].tolist())
-            column = self._keyframe_points[:, int(kf)]
-            observed = np.zeros(self._n_points, dtype=bool)
-            observed[column.indices] = True
-            mine = np.flatnonzero(observed[points])
-            # one point per query row and one row per point, the closest first
-            mine = mine[np.argsort(dists[mine], kind="stable")]
-            _, first_row = np.unique(rows[mine], return_index=True)
-            mine = mine[np.sort(first_row)]
-            _, first_point = np.unique(points[mine], return_index=True)
-            mine = mine[np.sort(first_point)]
-            result.append(PlaceCandidate(int(kf), int(votes[kf]), rows[mine], points[mine]))
+            keypoints, points = self.match_keyframe(descriptors, int(kf))
+            result.append(PlaceCandidate(int(kf), int(votes[kf]), keypoints, points))
         return result

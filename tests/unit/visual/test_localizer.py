@@ -193,3 +193,34 @@ def test_covariance_reported_and_uncertain_pose_refused(corridor) -> None:
     )
     (estimate,) = run(strict, xyz, desc, [(6.0, 0.0, 0.0)], seed=4000)
     assert not estimate.ok and "too uncertain" in estimate.error
+
+
+def test_lost_map_relocalizes_at_the_interval_and_at_once_after_tracking(corridor) -> None:
+    visual_map, xyz, desc = corridor
+    other_xyz, other_desc = world_points(seed=78)
+    loc = VisualLocalizer(visual_map, name="m", config=LocalizerConfig(reloc_interval_s=0.3))
+    calls: list[int] = []
+    relocalize = loc._relocalize
+
+    def counted(features):  # type: ignore[no-untyped-def]
+        calls.append(features.stamp_ns)
+        return relocalize(features)
+
+    loc._relocalize = counted  # type: ignore[method-assign]
+
+    def frame(x: float, i: int, world: tuple) -> dict:  # type: ignore[type-arg]
+        feats = observe(*world, base_pose(x, 0.0, 0.0) @ MOUNT, seed=3000 + i, stamp_ns=i * 10**8)
+        return {STEREO_FEATURES: feats}
+
+    unseen = (other_xyz, other_desc)
+    lost = [loc.update(i * 10**8, frame(1.0, i, unseen)) for i in range(7)]  # 0.0 .. 0.6 s
+    assert not any(e.ok for e in lost)
+    assert calls == [0, 3 * 10**8, 6 * 10**8]  # the first lost frame, then every 0.3 s
+    assert "next relocalization in 0.20 s" in lost[1].error
+    back = loc.update(7 * 10**8, frame(2.0, 7, (xyz, desc)))
+    assert not back.ok and calls[-1] == 6 * 10**8  # 0.1 s after the last try: deferred
+    found = [loc.update(i * 10**8, frame(2.0 + 0.3 * (i - 8), i, (xyz, desc))) for i in (9, 10)]
+    assert all(e.ok for e in found) and calls[-1] == 9 * 10**8
+    # tracking that fails right after a relocalization tries again at once
+    assert not loc.update(11 * 10**8, frame(2.6, 11, unseen)).ok
+    assert calls[-1] == 11 * 10**8
