@@ -4,7 +4,9 @@ Real KITTI stereo frames (../shared/data/kitti-stereo-seq2) resized to the ZED2'
 or HD720 (1280x720) modes, intrinsics scaled with them, or (``--source sim``) the simulator's
 office rendered at the mode. A map is built from frames at their ground-truth poses (KITTI: the
 even frames; sim: one every 0.5 m); the other frames (KITTI: odd; sim: 0.1 m apart, offset by
-0.25 m) are localized, in order, in N copies of it (one localizer instance each, the front end
+0.25 m) are localized, in order, in N copies of it (sim with ``--conditions``: in maps built
+under those conditions, so that the maps of other conditions are lost on the window side and
+relocalize, as in multi-map use) (one localizer instance each, the front end
 once per frame), repeated until ``--frames`` frames have run. OpenCV runs single-threaded
 (``cv2.setNumThreads(1)``), so everything runs on one core.
 Reports frames/s of the whole step (front end + all localizers) twice: from wall time, and from
@@ -16,6 +18,7 @@ relocalization.
     .venv/bin/python benchmarks/visual_localize.py --mode vga --maps 1,2,4,8
     .venv/bin/python benchmarks/visual_localize.py --mode hd720 --maps 1
     .venv/bin/python benchmarks/visual_localize.py --source sim --mode vga --maps 1,4
+    .venv/bin/python benchmarks/visual_localize.py --source sim --conditions 1,2,3,4 --start-m 27
 """
 
 from __future__ import annotations
@@ -61,11 +64,14 @@ def resized_frames(mode: str) -> list[StereoFrame]:
 
 
 def sim_frames(
-    mode: str, *, fps: float, start_m: float, laps: float
+    mode: str, *, fps: float, start_m: float, laps: float, condition: int = 1
 ) -> tuple[list[StereoFrame], np.ndarray, np.ndarray]:
-    """Simulator frames (office, condition 1) at the mode, their camera poses and the mount."""
+    """Simulator frames (office loop) at the mode, their camera poses and the mount."""
     resolution = "VGA" if mode == "vga" else "HD720"
-    spec = f"sim:office?resolution={resolution}&fps={fps:g}&start_m={start_m:g}&laps={laps:g}"
+    spec = (
+        f"sim:office?resolution={resolution}&fps={fps:g}&start_m={start_m:g}&laps={laps:g}"
+        f"&condition={condition}"
+    )
     source = open_source(spec, clock=ManualClock())
     assert isinstance(source, SimSource)
     frames = []
@@ -86,6 +92,20 @@ def main() -> None:
         help="real KITTI frames resized, or the simulator's office (condition 1) at the mode",
     )
     parser.add_argument("--frames", type=int, default=50, help="frames per measurement")
+    parser.add_argument(
+        "--conditions",
+        default=None,
+        help="sim only: map k is built under condition k of this list (cycled, e.g. 1,2,3,4), "
+        "not N copies of one map; the frames run under --run-condition",
+    )
+    parser.add_argument("--run-condition", type=int, default=1, help="sim: condition driven")
+    parser.add_argument(
+        "--start-m",
+        type=float,
+        default=0.0,
+        help="sim: where along the loop the stretch starts (0: south side, unchanged in all "
+        "conditions; 27: the window side, where conditions differ)",
+    )
     parser.add_argument("--features", type=int, default=None, help="ORB features per frame")
     parser.add_argument(
         "--parallel-eyes",
@@ -109,14 +129,29 @@ def main() -> None:
         T_world_cam = to_matrices(gt)
         T_map_cam = mount @ np.linalg.inv(T_world_cam[0]) @ T_world_cam
         even = [mapping_front_end.extract(f) for f in frames[0::2]]
-        visual_map = map_from_posed_frames(even, list(T_map_cam[0::2]), T_base_cam=mount)
+        maps = [map_from_posed_frames(even, list(T_map_cam[0::2]), T_base_cam=mount)]
         odd = frames[1::2]
     else:
-        map_frames, map_poses, mount = sim_frames(args.mode, fps=1.0, start_m=0.0, laps=0.25)
-        map_features = [mapping_front_end.extract(f) for f in map_frames]
-        visual_map = map_from_posed_frames(map_features, list(map_poses), T_base_cam=mount)
-        odd, _, _ = sim_frames(args.mode, fps=5.0, start_m=0.25, laps=0.2)
+        by_condition = {}
+        conditions = [int(c) for c in (args.conditions or "1").split(",")]
+        for condition in sorted(set(conditions)):
+            map_frames, map_poses, mount = sim_frames(
+                args.mode, fps=1.0, start_m=args.start_m, laps=0.25, condition=condition
+            )
+            map_features = [mapping_front_end.extract(f) for f in map_frames]
+            by_condition[condition] = map_from_posed_frames(
+                map_features, list(map_poses), T_base_cam=mount
+            )
+        maps = [by_condition[c] for c in conditions]
+        odd, _, _ = sim_frames(
+            args.mode,
+            fps=5.0,
+            start_m=args.start_m + 0.25,
+            laps=0.2,
+            condition=args.run_condition,
+        )
         frames = odd
+    visual_map = maps[0]
     print(
         f"mode {args.mode} {frames[0].calibration.width}x{frames[0].calibration.height}, "
         f"{config.n_features} features, parallel eyes {config.parallel_eyes}, "
@@ -131,7 +166,7 @@ def main() -> None:
     for n_maps in (int(n) for n in args.maps.split(",")):
         front_end = FrontEnd(config, stage_timer=time.thread_time_ns)
         localizers = [
-            VisualLocalizer(visual_map, name=f"m{i}", stage_timer=time.thread_time_ns)
+            VisualLocalizer(maps[i % len(maps)], name=f"m{i}", stage_timer=time.thread_time_ns)
             for i in range(n_maps)
         ]
         ok = 0
