@@ -26,10 +26,12 @@ from scipy.sparse import coo_matrix
 
 from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.errors import InputError
+from robotstack.geometry import wrap_angles
 from robotstack.localizers.visual.geometry3d import (
     pose_to_params,
     rotvecs_to_matrices,
 )
+from robotstack.localizers.visual.loop_closing import relative
 from robotstack.localizers.visual.pose_solver import CHI2_MONO, CHI2_STEREO
 
 #: Inner LSMR iterations per trust-region step.
@@ -336,12 +338,10 @@ def planar_motion(
     second: NDArray[np.int64],
 ) -> NDArray[np.float64]:
     """(N, 3) planar motion (dx m, dy m, dyaw rad) of base_link ``second`` in the frame of
-    base_link ``first`` (yaw from the rotation's x axis, wrapped to (-pi, pi])."""
-    yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
-    d = p[second, :2] - p[first, :2]
-    c, s = np.cos(yaw[first]), np.sin(yaw[first])
-    dyaw = np.angle(np.exp(1j * (yaw[second] - yaw[first])))
-    return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], dyaw])
+    base_link ``first``, from rotations ``R`` (K, 3, 3) and positions ``p`` (K, 3) (yaw from
+    the rotation's x axis; :func:`.loop_closing.relative`)."""
+    poses = np.column_stack([p[:, 0], p[:, 1], np.arctan2(R[:, 1, 0], R[:, 0, 0])])
+    return relative(poses, first, second)
 
 
 def _prior_residuals(
@@ -364,7 +364,7 @@ def _prior_residuals(
     if len(rows):
         motion = planar_motion(R, p, factors.odom_first[rows], factors.odom_second[rows])
         diff = motion - factors.odom_motion[rows]
-        diff[:, 2] = np.angle(np.exp(1j * diff[:, 2]))
+        diff[:, 2] = wrap_angles(diff[:, 2])
         out.append((diff / factors.odom_sigma[rows]).ravel())
     return np.concatenate(out)
 

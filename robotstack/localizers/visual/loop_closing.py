@@ -23,6 +23,7 @@ from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 
 from robotstack.errors import ConfigError, InputError
+from robotstack.geometry import wrap_angles
 
 
 @dataclass(frozen=True)
@@ -77,11 +78,6 @@ class LoopEdge:
     motion: tuple[float, float, float]
 
 
-def wrap(angle: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Angles wrapped to (-pi, pi]."""
-    return np.asarray(-(np.mod(-np.asarray(angle) + np.pi, 2.0 * np.pi) - np.pi))
-
-
 def relative(
     poses: NDArray[np.float64], first: NDArray[np.intp], second: NDArray[np.intp]
 ) -> NDArray[np.float64]:
@@ -90,7 +86,7 @@ def relative(
     a, b = poses[first], poses[second]
     c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
     dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
-    return np.column_stack([c * dx + s * dy, -s * dx + c * dy, wrap(b[:, 2] - a[:, 2])])
+    return np.column_stack([c * dx + s * dy, -s * dx + c * dy, wrap_angles(b[:, 2] - a[:, 2])])
 
 
 def optimize_pose_graph(
@@ -134,7 +130,7 @@ def optimize_pose_graph(
 
     def residuals(x: NDArray[np.float64]) -> NDArray[np.float64]:
         diff = relative(unpack(x), first, second) - measured
-        diff[:, 2] = wrap(diff[:, 2])
+        diff[:, 2] = wrap_angles(diff[:, 2])
         return np.asarray((diff / sigma).ravel())
 
     sparsity = lil_matrix((3 * len(first), 3 * (n - 1)), dtype=np.int8)
@@ -146,5 +142,5 @@ def optimize_pose_graph(
         residuals, poses[1:].ravel(), jac_sparsity=sparsity, method="trf", x_scale="jac"
     )
     out = unpack(result.x)
-    out[:, 2] = wrap(out[:, 2])
+    out[:, 2] = wrap_angles(out[:, 2])
     return out

@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 
 from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.errors import ConfigError, InputError
-from robotstack.geometry import Pose2D
+from robotstack.geometry import Pose2D, wrap_angles
 from robotstack.localizers.visual.bundle import (
     Observations,
     PoseFactors,
@@ -62,7 +62,12 @@ from robotstack.localizers.visual.geometry3d import (
     yaw_pose,
 )
 from robotstack.localizers.visual.keypoint_grid import KeypointGrid
-from robotstack.localizers.visual.loop_closing import LoopConfig, LoopEdge, optimize_pose_graph
+from robotstack.localizers.visual.loop_closing import (
+    LoopConfig,
+    LoopEdge,
+    optimize_pose_graph,
+    relative,
+)
 from robotstack.localizers.visual.matching import (
     HAMMING_LOW,
     match_by_projection,
@@ -975,7 +980,7 @@ class Mapper:
                 continue
             old = planar[: i - lc.min_rank_gap + 1]
             distance = np.hypot(old[:, 0] - planar[i, 0], old[:, 1] - planar[i, 1])
-            turn = np.abs(np.angle(np.exp(1j * (old[:, 2] - planar[i, 2]))))
+            turn = np.abs(wrap_angles(old[:, 2] - planar[i, 2]))
             near = np.flatnonzero((distance <= lc.max_distance_m) & (turn <= lc.max_angle_rad))
             if len(near) == 0:
                 continue
@@ -985,13 +990,12 @@ class Mapper:
             )
             if T_loop is None:
                 continue
-            x, y, yaw = self._planar_pose(T_loop)
-            if np.hypot(x - planar[i, 0], y - planar[i, 1]) > lc.max_distance_m:
+            loop_pose = np.array([self._planar_pose(T_loop)])
+            if np.hypot(*(loop_pose[0, :2] - planar[i, :2])) > lc.max_distance_m:
                 continue
-            c, s = np.cos(planar[j, 2]), np.sin(planar[j, 2])
-            dx, dy = x - planar[j, 0], y - planar[j, 1]
-            dyaw = float(np.angle(np.exp(1j * (yaw - planar[j, 2]))))
-            loops.append(LoopEdge(j, i, (c * dx + s * dy, -s * dx + c * dy, dyaw)))
+            one, two = np.array([0]), np.array([1])
+            dx, dy, dyaw = relative(np.vstack([planar[j], loop_pose]), one, two)[0].tolist()
+            loops.append(LoopEdge(j, i, (dx, dy, dyaw)))
         self.n_loops = len(loops)
         if not loops:
             return

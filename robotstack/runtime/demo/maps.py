@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 from robotstack.drivers.joyunit import SimNoise
 from robotstack.drivers.joyunit.odometry import integrate_arc
 from robotstack.drivers.joyunit.profile import load_profile
-from robotstack.geometry import Pose2D
+from robotstack.geometry import Pose2D, wrap_angle
 from robotstack.localizers.visual.align import AlignmentConfig, align_map, apply_alignment
 from robotstack.localizers.visual.frontend import FrontEnd, FrontEndConfig
 from robotstack.localizers.visual.mapfile import FORMAT_VERSION, load_map, save_map
@@ -199,7 +199,7 @@ def drive_odometry(
     poses = [Pose2D(0.0, 0.0, 0.0)]
     for a, b in itertools.pairwise(truth):
         step = b.relative_to(a)
-        dyaw = float(np.angle(np.exp(1j * (b.yaw - a.yaw))))
+        dyaw = wrap_angle(b.yaw - a.yaw)
         chord = float(np.hypot(step.x, step.y))
         ds = chord * (0.5 * dyaw) / np.sin(0.5 * dyaw) if abs(dyaw) > 1e-9 else chord  # arc
         measured = []

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from robotstack.errors import ConfigError, InputError
+from robotstack.geometry import wrap_angles
 from robotstack.localizers.visual.loop_closing import (
     LoopConfig,
     LoopEdge,
     optimize_pose_graph,
     relative,
-    wrap,
 )
 
 
@@ -26,7 +26,7 @@ def _circle(n: int, radius_m: float, yaw_bias_rad: float = 0.0) -> np.ndarray:
         x, y, yaw = poses[i - 1]
         mid = yaw + turn / 2.0
         poses[i] = (x + step * np.cos(mid), y + step * np.sin(mid), yaw + turn)
-    poses[:, 2] = wrap(poses[:, 2])
+    poses[:, 2] = wrap_angles(poses[:, 2])
     return poses
 
 
