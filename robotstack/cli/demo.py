@@ -17,6 +17,24 @@ def default_cache_dir() -> Path:
     return Path(base) / "robotstack" / "demo-maps"
 
 
+#: ``--cache DIR``: the demo's map cache (``demo`` and ``sim maps`` share it).
+cache_option = click.option(
+    "--cache",
+    "cache_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Map cache folder [default: $XDG_CACHE_HOME/robotstack/demo-maps].",
+)
+#: ``--mapper``: how the demo's maps are built (docs/demo.md).
+mapper_option = click.option(
+    "--mapper",
+    type=click.Choice(["posed", "slam"]),
+    default="posed",
+    show_default=True,
+    help="posed: maps at the simulator's true poses; slam: the stereo mapper + alignment.",
+)
+
+
 @click.command()
 @click.option("--quick", is_flag=True, help="The ~14 m quick route (about 2 CPU-minutes in all).")
 @click.option(
@@ -34,13 +52,7 @@ def default_cache_dir() -> Path:
     help="Record each drive to MCAP (one file per condition: NAME-cond<c>.mcap).",
 )
 @click.option("--workers", type=int, default=2, show_default=True, help="Worker processes.")
-@click.option(
-    "--cache",
-    "cache_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=None,
-    help="Map cache folder [default: $XDG_CACHE_HOME/robotstack/demo-maps].",
-)
+@cache_option
 @click.option("--route", default=None, help="Drive another route of the world (e.g. loop).")
 @click.option(
     "--conditions",
@@ -49,13 +61,7 @@ def default_cache_dir() -> Path:
     help="Running conditions to drive (maps 1-4 are always built under conditions 1-4).",
 )
 @click.option("--resolution", default="VGA", show_default=True, help="VGA or HD720.")
-@click.option(
-    "--mapper",
-    type=click.Choice(["posed", "slam"]),
-    default="posed",
-    show_default=True,
-    help="posed: maps at the simulator's true poses; slam: the stereo mapper + alignment.",
-)
+@mapper_option
 @click.option("--camera-hz", type=float, default=None, help="Localization steps per second.")
 @click.option("--window", type=int, default=None, help="Selector window w (steps).")
 def demo(

@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.progress import Progress, TaskID
 from rich.table import Table
 
+from robotstack.cli.demo import cache_option, default_cache_dir, mapper_option
 from robotstack.errors import InputError
 from robotstack.geometry import Pose2D
 
@@ -158,31 +159,17 @@ def record(
 )
 @click.option("--route", default="loop", show_default=True, help="Route the maps cover.")
 @click.option("--resolution", default="VGA", show_default=True, help="VGA or HD720.")
-@click.option(
-    "--mapper",
-    type=click.Choice(["posed", "slam"]),
-    default=None,
-    help="How the maps are built (default: the demo's; docs/demo.md).",
-)
-@click.option(
-    "--cache",
-    "cache_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=None,
-    help="The demo's map cache [default: $XDG_CACHE_HOME/robotstack/demo-maps].",
-)
+@mapper_option
+@cache_option
 def maps(
-    *, out_dir: Path, route: str, resolution: str, mapper: str | None, cache_dir: Path | None
+    *, out_dir: Path, route: str, resolution: str, mapper: str, cache_dir: Path | None
 ) -> None:
     """Build (or reuse the demo's cached) maps 1-4 of ROUTE under conditions 1-4, aligned to
     map 1, and write them where a robot TOML can name them (configs/sim.toml)."""
-    from robotstack.cli.demo import default_cache_dir
     from robotstack.runtime.demo.maps import align_maps, build_or_load
     from robotstack.runtime.demo.settings import full
 
-    settings = full().replace(route_name=route, resolution=resolution.upper())
-    if mapper is not None:
-        settings = settings.replace(mapper=mapper)
+    settings = full().replace(route_name=route, resolution=resolution.upper(), mapper=mapper)
     cache = cache_dir or default_cache_dir()
     built: dict[str, Path] = {}
     with Progress(transient=True) as bar:
