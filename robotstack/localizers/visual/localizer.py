@@ -42,7 +42,7 @@ from robotstack.localizers.visual.geometry3d import (
     rotvec_to_matrix,
     yaw_pose,
 )
-from robotstack.localizers.visual.matching import match_by_projection, visible_points
+from robotstack.localizers.visual.matching import search_by_projection
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap
 from robotstack.localizers.visual.place import PlaceIndex, point_keyframe_matrix
 from robotstack.localizers.visual.pose_solver import PoseFit, refine_pose
@@ -381,25 +381,18 @@ class VisualLocalizer:
         """Map points (ids) and keypoints (rows) matched by projection with ``T_cam_map``,
         keypoints within ``octave_range`` of each point's predicted level."""
         m = self.map
-        vis = visible_points(
+        vis, matches = search_by_projection(
+            features,
             T_cam_map,
-            m.pt_xyz[local],
+            xyz_map=m.pt_xyz[local],
             normals_map=m.pt_normal[local],
             min_distance_m=m.pt_min_dist_m[local],
             max_distance_m=m.pt_max_dist_m[local],
-            calibration=features.calibration,
+            descriptors=m.pt_desc[local],
             scale_factor=m.scale_factor,
             n_levels=self.config.n_levels,
-        )
-        matches = match_by_projection(
-            features,
-            features.grid,
-            vis.uv_px,
-            m.pt_desc[local[vis.index]],
-            radius_px=radius_px * np.power(m.scale_factor, vis.octave, dtype=np.float64),
-            predicted_octave=vis.octave,
+            radius_px=radius_px,
             octave_range=octave_range,
-            right_u_px=vis.right_u_px,
         )
         return local[vis.index[matches.rows]], matches.keypoints
 

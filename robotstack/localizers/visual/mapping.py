@@ -61,7 +61,6 @@ from robotstack.localizers.visual.geometry3d import (
     transform_points,
     yaw_pose,
 )
-from robotstack.localizers.visual.keypoint_grid import KeypointGrid
 from robotstack.localizers.visual.loop_closing import (
     LoopConfig,
     LoopEdge,
@@ -70,8 +69,7 @@ from robotstack.localizers.visual.loop_closing import (
 )
 from robotstack.localizers.visual.matching import (
     HAMMING_LOW,
-    match_by_projection,
-    visible_points,
+    search_by_projection,
 )
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap
 from robotstack.localizers.visual.pose_solver import refine_pose
@@ -411,18 +409,15 @@ class Mapper:
         """Place the frame (see the module docstring); with ``odometry`` (the prediction is the
         wheel odometry's), a frame vision cannot place keeps the prediction and the map
         points found around it."""
-        grid = KeypointGrid(features.keypoints_px, features.octaves, self.calibration)
         local = self._local_points()
-        result = self._track_by_projection(features, grid, local, prediction)
+        result = self._track_by_projection(features, local, prediction)
         if result is not None:
             return (*result, "motion")
-        result = self._track_last_keyframe(features, grid, local)
+        result = self._track_last_keyframe(features, local)
         if result is not None:
             return (*result, "keyframe")
         if odometry:
-            kp, pt = self._search_local(
-                features, grid, local, prediction, self.config.local_radius_px
-            )
+            kp, pt = self._search_local(features, local, prediction, self.config.local_radius_px)
             return prediction, kp, pt, "odometry"
         raise TrackingLostError(
             f"tracking lost: fewer than {self.config.min_inliers} inlier map points against the "
@@ -455,7 +450,6 @@ class Mapper:
     def _search_local(
         self,
         features: StereoFeatures,
-        grid: KeypointGrid,
         local: NDArray[np.int64],
         T_map_cam: Matrix4,
         radius_px: float,
@@ -463,52 +457,43 @@ class Mapper:
         count_visible: bool = False,
     ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         pts = self._points
-        T_cam_map = invert_pose(T_map_cam)
-        vis = visible_points(
-            T_cam_map,
-            pts.xyz[local],
+        vis, matches = search_by_projection(
+            features,
+            invert_pose(T_map_cam),
+            xyz_map=pts.xyz[local],
             normals_map=pts.normal[local],
             min_distance_m=pts.min_dist[local],
             max_distance_m=pts.max_dist[local],
-            calibration=self.calibration,
+            descriptors=pts.desc[local],
             scale_factor=self._scale_factor,
             n_levels=self.config.n_levels,
+            radius_px=radius_px,
         )
         ids = local[vis.index]
         if count_visible:
             pts.visible[ids] += 1
-        matches = match_by_projection(
-            features,
-            grid,
-            vis.uv_px,
-            pts.desc[ids],
-            radius_px=radius_px * np.power(self._scale_factor, vis.octave, dtype=np.float64),
-            predicted_octave=vis.octave,
-            right_u_px=vis.right_u_px,
-        )
         return matches.keypoints.astype(np.int64), ids[matches.rows]
 
     def _track_by_projection(
         self,
         features: StereoFeatures,
-        grid: KeypointGrid,
         local: NDArray[np.int64],
         prediction: Matrix4,
     ) -> tuple[Matrix4, NDArray[np.int64], NDArray[np.int64]] | None:
-        kp, pt = self._search_local(features, grid, local, prediction, self.config.motion_radius_px)
+        kp, pt = self._search_local(features, local, prediction, self.config.motion_radius_px)
         if len(kp) < self.config.min_matches:
             kp, pt = self._search_local(
-                features, grid, local, prediction, 2.0 * self.config.motion_radius_px
+                features, local, prediction, 2.0 * self.config.motion_radius_px
             )
         if len(kp) < self.config.min_matches:
             return None
         pose = self._solve_pnp(features, kp, pt, prediction)
         if pose is None:
             return None
-        return self._refine_with_local_map(features, grid, local, pose)
+        return self._refine_with_local_map(features, local, pose)
 
     def _track_last_keyframe(
-        self, features: StereoFeatures, grid: KeypointGrid, local: NDArray[np.int64]
+        self, features: StereoFeatures, local: NDArray[np.int64]
     ) -> tuple[Matrix4, NDArray[np.int64], NDArray[np.int64]] | None:
         kf = self._keyframes[self._last_keyframe_id()]
         kf_kp = np.flatnonzero(kf.point_ids >= 0)
@@ -533,7 +518,7 @@ class Mapper:
         pose = self._solve_pnp(features, kp, pt, kf.T_map_cam)
         if pose is None:
             return None
-        return self._refine_with_local_map(features, grid, local, pose)
+        return self._refine_with_local_map(features, local, pose)
 
     def _solve_pnp(
         self,
@@ -592,12 +577,11 @@ class Mapper:
     def _refine_with_local_map(
         self,
         features: StereoFeatures,
-        grid: KeypointGrid,
         local: NDArray[np.int64],
         T_map_cam: Matrix4,
     ) -> tuple[Matrix4, NDArray[np.int64], NDArray[np.int64]] | None:
         kp, pt = self._search_local(
-            features, grid, local, T_map_cam, self.config.local_radius_px, count_visible=True
+            features, local, T_map_cam, self.config.local_radius_px, count_visible=True
         )
         if len(kp) < self.config.min_inliers:
             return None
@@ -1048,8 +1032,7 @@ class Mapper:
         pose = self._solve_pnp(features, kp, pt, self._keyframes[k].T_map_cam)
         if pose is None:
             return None
-        grid = KeypointGrid(features.keypoints_px, features.octaves, self.calibration)
-        refined = self._refine_with_local_map(features, grid, ids, pose)
+        refined = self._refine_with_local_map(features, ids, pose)
         if refined is None or len(refined[2]) < self.config.loop.min_inliers:
             return None
         return refined[0]

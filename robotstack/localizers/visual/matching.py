@@ -225,3 +225,45 @@ def match_by_projection(
         query, keypoint = query[stereo_ok], keypoint[stereo_ok]
     distance = hamming_rows(descriptors[query], features.descriptors[keypoint])
     return best_unique(query, keypoint, distance, max_hamming=max_hamming, ratio=ratio)
+
+
+def search_by_projection(
+    features: StereoFeatures,
+    T_cam_map: NDArray[np.float64],
+    *,
+    xyz_map: NDArray[np.float64],
+    normals_map: NDArray[np.float32] | NDArray[np.float64],
+    min_distance_m: NDArray[np.float32] | NDArray[np.float64],
+    max_distance_m: NDArray[np.float32] | NDArray[np.float64],
+    descriptors: NDArray[np.uint8],
+    scale_factor: float,
+    n_levels: int,
+    radius_px: float,
+    octave_range: tuple[int, int] = (-1, 1),
+) -> tuple[VisiblePoints, Matches]:
+    """ORB-SLAM2's ``SearchByProjection`` of a set of map points (row-aligned arrays: map-frame
+    positions (m), mean viewing directions, scale-invariance distances (m), descriptors) into a
+    frame seen with ``T_cam_map``: :func:`visible_points`, then :func:`match_by_projection` on
+    the frame's grid within ``radius_px`` × the predicted octave's scale, with the stereo check.
+    ``Matches.rows`` index into ``VisiblePoints.index``, which indexes the given points."""
+    vis = visible_points(
+        T_cam_map,
+        xyz_map,
+        normals_map=normals_map,
+        min_distance_m=min_distance_m,
+        max_distance_m=max_distance_m,
+        calibration=features.calibration,
+        scale_factor=scale_factor,
+        n_levels=n_levels,
+    )
+    matches = match_by_projection(
+        features,
+        features.grid,
+        vis.uv_px,
+        descriptors[vis.index],
+        radius_px=radius_px * np.power(scale_factor, vis.octave, dtype=np.float64),
+        predicted_octave=vis.octave,
+        octave_range=octave_range,
+        right_u_px=vis.right_u_px,
+    )
+    return vis, matches
