@@ -20,6 +20,7 @@ import numpy as np
 import scipy.sparse
 from numpy.typing import NDArray
 
+from robotstack.localizers.visual.matching import best_unique
 from robotstack.localizers.visual.model import VisualMap
 
 #: FLANN's id of the LSH index.
@@ -96,38 +97,24 @@ class PlaceIndex:
             self._matcher.add([np.ascontiguousarray(visual_map.pt_desc)])
             self._matcher.train()
 
-    def match(
-        self, descriptors: NDArray[np.uint8]
-    ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
-        """Accepted (query row, map point, Hamming distance) pairs.
+    def voted_points(self, descriptors: NDArray[np.uint8]) -> NDArray[np.intp]:
+        """Map points that every ``query_stride``-th query descriptor votes for.
 
         Of the three nearest map descriptors of a query, every one within ``max_hamming`` and
-        within ``1 / ratio`` of the nearest distance is kept: a unique point keeps one match, a
-        repeated structure keeps its look-alikes, so that every place it could be gets votes
+        within ``1 / ratio`` of the nearest distance gets the vote: a unique point one, a
+        repeated structure all its look-alikes, so that every place it could be gets votes
         (and relocalization can see the ambiguity instead of guessing).
         """
-        empty = np.zeros(0, np.intp)
         if self._n_points < 2 or len(descriptors) == 0:
-            return empty, empty, np.zeros(0)
-        queried = np.arange(0, len(descriptors), self.query_stride)
-        knn = self._matcher.knnMatch(np.ascontiguousarray(descriptors[queried]), k=3)
-        rows: list[int] = []
+            return np.zeros(0, np.intp)
+        queried = np.ascontiguousarray(descriptors[:: self.query_stride])
         points: list[int] = []
-        dists: list[float] = []
-        for row, neighbours in enumerate(knn):
+        for neighbours in self._matcher.knnMatch(queried, k=3):
             if not neighbours:
                 continue
             limit = min(float(self.max_hamming), neighbours[0].distance / self.ratio)
-            for n in neighbours:
-                if n.distance <= limit:
-                    rows.append(int(queried[row]))
-                    points.append(n.trainIdx)
-                    dists.append(n.distance)
-        return (
-            np.asarray(rows, dtype=np.intp),
-            np.asarray(points, dtype=np.intp),
-            np.asarray(dists, dtype=np.float64),
-        )
+            points.extend(n.trainIdx for n in neighbours if n.distance <= limit)
+        return np.asarray(points, dtype=np.intp)
 
     def match_keyframe(
         self, descriptors: NDArray[np.uint8], keyframe: int
@@ -146,14 +133,14 @@ class PlaceIndex:
             normType=cv2.NORM_HAMMING,
             K=2,
         )
-        best, second = distance[:, 0].astype(np.float64), distance[:, 1].astype(np.float64)
-        train = nearest[:, 0].astype(np.intp)
-        ok = np.flatnonzero((best <= self.max_hamming) & (best < self.ratio * second))
-        ok = ok[np.lexsort((ok, best[ok], train[ok]))]  # by point, then distance, then row
-        first = np.ones(len(ok), dtype=bool)
-        first[1:] = train[ok][1:] != train[ok][:-1]
-        rows = ok[first]
-        return rows, points[train[rows]]
+        matches = best_unique(
+            np.repeat(np.arange(len(descriptors)), 2),
+            nearest.ravel().astype(np.intp),
+            distance.ravel().astype(np.int32),
+            max_hamming=self.max_hamming,
+            ratio=self.ratio,
+        )
+        return matches.rows, points[matches.keypoints]
 
     def candidates(
         self,
@@ -167,7 +154,7 @@ class PlaceIndex:
         as ORB-SLAM2 keeps candidates scoring 75 % of the best). With ``neighbours`` (covisible
         keyframes of each keyframe), a keyframe next to a better candidate is skipped: the
         candidates are distinct places."""
-        _, points, _ = self.match(descriptors)
+        points = self.voted_points(descriptors)
         if len(points) == 0:
             return []
         indicator = np.zeros(self._n_points, dtype=np.float32)
