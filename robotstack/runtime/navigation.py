@@ -36,6 +36,7 @@ import numpy as np
 
 from robotstack.clock import NS_PER_S, Clock
 from robotstack.drivers.joyunit.driver import TickResult
+from robotstack.drivers.joyunit.realtime import set_fifo_priority
 from robotstack.drivers.zed2.frames import StereoFrame, StereoSource
 from robotstack.errors import ConfigError
 from robotstack.estimate import PoseEstimate
@@ -169,16 +170,6 @@ def lateness_stats(lateness_ns: np.ndarray) -> dict[str, float]:
         "p99": float(np.percentile(ms, 99)),
         "max": float(ms.max()),
     }
-
-
-def set_fifo_priority(priority: int) -> None:
-    """Run the calling thread SCHED_FIFO at ``priority`` (1-99; Linux, root or CAP_SYS_NICE)."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except PermissionError as exc:
-        raise ConfigError(
-            "SCHED_FIFO needs root or CAP_SYS_NICE", field="realtime_priority"
-        ) from exc
 
 
 class NavigationRuntime:

@@ -9,6 +9,16 @@ from collections.abc import Iterator
 from robotstack.errors import ConfigError
 
 
+def set_fifo_priority(priority: int) -> None:
+    """Run the calling thread SCHED_FIFO at ``priority`` (1-99; Linux, root or CAP_SYS_NICE)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError as exc:
+        raise ConfigError(
+            "SCHED_FIFO needs root or CAP_SYS_NICE", field="realtime_priority"
+        ) from exc
+
+
 @contextlib.contextmanager
 def fifo_priority(priority: int | None) -> Iterator[None]:
     """Run the calling thread, and every thread it starts inside, with SCHED_FIFO ``priority``
@@ -21,12 +31,7 @@ def fifo_priority(priority: int | None) -> Iterator[None]:
         raise ConfigError(f"must be in [1, 99], got {priority}", field="realtime_priority")
     policy = os.sched_getscheduler(0)
     param = os.sched_getparam(0)
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except PermissionError as exc:
-        raise ConfigError(
-            "SCHED_FIFO needs root or CAP_SYS_NICE", field="realtime_priority"
-        ) from exc
+    set_fifo_priority(priority)
     try:
         yield
     finally:
