@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from robotstack.clock import seconds_to_ns
 from robotstack.errors import InputError
+from robotstack.textfile import read_text
 from robotstack.tum import Trajectory, trajectory_from_matrices
 
 #: KITTI's frame period, used to stamp pose files that come without ``times.txt``.
@@ -25,12 +26,7 @@ def read_number_rows(path: str | Path, count: int) -> list[tuple[str | None, NDA
     """Lines of ``count`` finite numbers, each with an optional ``LABEL:`` prefix; blank lines
     are skipped."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", source=str(path)) from exc
-    except UnicodeDecodeError:
-        raise InputError("not UTF-8 text", source=str(path)) from None
+    text = read_text(path)
     rows: list[tuple[str | None, NDArray[np.float64]]] = []
     for number, line in enumerate(text.splitlines(), start=1):
         label, sep, rest = line.partition(":")

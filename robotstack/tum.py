@@ -23,6 +23,7 @@ from robotstack.geometry import (
     quaternion_to_yaw,
     yaw_to_quaternion,
 )
+from robotstack.textfile import read_text
 
 TUM_COLUMNS = ("timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
 
@@ -95,12 +96,7 @@ def _stamp_ns(text: str) -> int:
 def read_tum(path: str | Path) -> Trajectory:
     """Read a TUM file; raise :class:`InputError` naming the file and line on bad input."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"cannot read trajectory: {exc.strerror}", source=str(path)) from exc
-    except UnicodeDecodeError as exc:
-        raise InputError("trajectory is not UTF-8 text", source=str(path)) from exc
+    text = read_text(path, "trajectory")
     stamps: list[int] = []
     rows: list[list[float]] = []
     for number, line in enumerate(text.splitlines(), start=1):

@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from robotstack.errors import InputError
 from robotstack.geometry import wrap_angles
+from robotstack.textfile import read_text
 from robotstack.tum import read_tum
 
 #: Segments shorter than this (m) count as zero length (a keyframe repeated in place).
@@ -245,12 +246,7 @@ def read_route(path: str | Path) -> ReferenceLine:
 
 
 def _read_csv_route(path: Path) -> ReferenceLine:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"cannot read route: {exc.strerror}", source=str(path)) from exc
-    except UnicodeDecodeError as exc:
-        raise InputError("route is not UTF-8 text", source=str(path)) from exc
+    text = read_text(path, "route")
     rows: list[list[float]] = []
     width: int | None = None
     seen_data = False

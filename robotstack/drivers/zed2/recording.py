@@ -23,6 +23,7 @@ from robotstack.drivers.zed2.decode import to_bgr, to_gray
 from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
 from robotstack.drivers.zed2.pipeline import RectifierFor, StereoDecoder
 from robotstack.errors import InputError
+from robotstack.textfile import read_text
 
 SIDECAR_COLUMNS = ("sequence", "stamp_ns", "original_stamp_ns")
 #: Codecs a recording may use: FFV1 (lossless; ~23 ms CPU per HD720 gray frame here) and
@@ -52,12 +53,7 @@ class StampRow:
 
 def read_sidecar(path: Path) -> list[StampRow]:
     """Parse a stamp sidecar; :class:`InputError` naming file, line and column on bad input."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", source=str(path)) from exc
-    except UnicodeDecodeError:
-        raise InputError("not UTF-8 text", source=str(path)) from None
+    text = read_text(path)
     reader = csv.reader(io.StringIO(text))
     header = next(reader, None)
     if header is None or tuple(h.strip() for h in header) != SIDECAR_COLUMNS:

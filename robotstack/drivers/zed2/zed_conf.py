@@ -21,6 +21,7 @@ import numpy as np
 from robotstack.drivers.zed2.modes import MODES, Mode, mode_for_eye_size
 from robotstack.drivers.zed2.rectify import Matrix, Rectifier, StereoRig
 from robotstack.errors import InputError
+from robotstack.textfile import read_text
 
 RESOLUTIONS = tuple(mode.calib_key for mode in MODES.values())
 INTRINSIC_KEYS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
@@ -36,14 +37,7 @@ class ZedFactoryCalibration:
         match = _SERIAL.match(self.path.name)
         self.serial: str | None = match.group(1) if match else None
         parser = configparser.ConfigParser(interpolation=None, strict=True)
-        try:
-            text = self.path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise InputError(
-                f"cannot read calibration: {exc.strerror}", source=str(self.path)
-            ) from exc
-        except UnicodeDecodeError:
-            raise InputError("calibration is not UTF-8 text", source=str(self.path)) from None
+        text = read_text(self.path, "calibration")
         try:
             parser.read_string(text, source=str(self.path))
         except configparser.Error as exc:
