@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 from robotstack.drivers.zed2.frames import StereoFrame
 from robotstack.errors import ConfigError
 from robotstack.localizers.visual.model import StereoFeatures
+from robotstack.localizers.visual.runs import expand_runs
 
 #: Bytes of one ORB descriptor.
 DESCRIPTOR_BYTES = 32
@@ -253,10 +254,8 @@ class FrontEnd:
         band = 2.0 * self._scales[left.octave]
         lo = np.searchsorted(right_y, left.xy[:, 1] - band, side="left")
         hi = np.searchsorted(right_y, left.xy[:, 1] + band, side="right")
-        counts = hi - lo
-        li = np.repeat(np.arange(len(left.xy)), counts)
-        starts = np.repeat(lo - np.cumsum(counts) + counts, counts)
-        ri = order[np.arange(len(li)) + starts]
+        li, position = expand_runs(hi - lo)
+        ri = order[lo[li] + position]
         dx = left.xy[li, 0] - right.xy[ri, 0]
         keep = (
             (dx >= 0.0)

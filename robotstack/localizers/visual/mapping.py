@@ -74,6 +74,7 @@ from robotstack.localizers.visual.matching import (
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap
 from robotstack.localizers.visual.pose_solver import refine_pose
 from robotstack.localizers.visual.posed_map import covisibility_edges
+from robotstack.localizers.visual.runs import expand_runs
 from robotstack.tum import Trajectory
 
 
@@ -765,8 +766,7 @@ class Mapper:
         # Representative descriptor: all ordered pairs (i, j) within each point's observations.
         size_of = np.repeat(group_size, group_size)
         start_of = np.repeat(group_start, group_size)
-        member = np.repeat(np.arange(len(o_pt)), size_of)
-        offset = np.arange(len(member)) - np.repeat(np.cumsum(size_of) - size_of, size_of)
+        member, offset = expand_runs(size_of)
         partner = np.repeat(start_of, size_of) + offset
         d = hamming_rows(desc[member], desc[partner])
         pair_order = np.lexsort((d, member))
