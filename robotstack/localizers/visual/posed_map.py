@@ -19,7 +19,6 @@ from numpy.typing import NDArray
 from robotstack.errors import InputError
 from robotstack.localizers.visual.frontend import hamming_rows
 from robotstack.localizers.visual.geometry3d import invert_pose
-from robotstack.localizers.visual.keypoint_grid import KeypointGrid
 from robotstack.localizers.visual.matching import match_by_projection, project
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap
 
@@ -102,10 +101,9 @@ def map_from_posed_frames(
             T_cam_map = invert_pose(np.asarray(pose, dtype=np.float64))
             proj = project(T_cam_map, xyz, calib)
             front = proj.depth_m > 0.1
-            grid = KeypointGrid(feat.keypoints_px, feat.octaves, calib, scale_factor=scale_factor)
             matches = match_by_projection(
                 feat,
-                grid,
+                feat.grid,
                 proj.uv_px[front],
                 np.concatenate(point_desc_first)[candidates[front]],
                 radius_px=radius_px * scale_factor**2,
