@@ -328,8 +328,7 @@ class NavigationRuntime:
         try:
             frame = self.source.read()
         except Exception as exc:  # isolation: a failing camera must stop the chair, not hang it
-            self.camera_error = f"camera failed: {type(exc).__name__}: {exc}"
-            self.camera_state = CameraState.FAILED
+            self._camera_failed("camera failed", exc)
             return None
         if frame is None:
             self.camera_state = CameraState.ENDED
@@ -345,8 +344,7 @@ class NavigationRuntime:
         try:
             estimates = self.localizer.localize(stamp_ns, frame)
         except Exception as exc:  # isolation: a failing localization worker stops the chair
-            self.camera_error = f"localization failed: {type(exc).__name__}: {exc}"
-            self.camera_state = CameraState.FAILED
+            self._camera_failed("localization failed", exc)
             return None
         with self._lock:
             last = self.navigator.last_step
@@ -356,8 +354,7 @@ class NavigationRuntime:
             try:
                 step = self.navigator.on_estimates(stamp_ns, estimates)
             except Exception as exc:  # isolation: a failing selection step stops the chair
-                self.camera_error = f"localization step failed: {type(exc).__name__}: {exc}"
-                self.camera_state = CameraState.FAILED
+                self._camera_failed("localization step failed", exc)
                 return None
         done_ns = self.clock.now_ns()
         self._frame_stamps.append(done_ns)
@@ -365,6 +362,12 @@ class NavigationRuntime:
             self._frame_stamps.popleft()
         self._record_step(step, frame)
         return step
+
+    def _camera_failed(self, what: str, exc: Exception) -> None:
+        """End the camera side with ``what`` and the exception as the reason (the control loop
+        then commands zero and ends the run)."""
+        self.camera_error = f"{what}: {type(exc).__name__}: {exc}"
+        self.camera_state = CameraState.FAILED
 
     def _record_step(self, step: LocalizationStep, frame: StereoFrame) -> None:
         recorder = self.recorder
