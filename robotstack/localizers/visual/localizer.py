@@ -70,7 +70,7 @@ class LocalizerConfig:
     - ``local_keyframes``: keyframes (by shared matches) whose points form the local map.
     - ``reloc_candidates``: keyframes tried when relocalizing.
     - ``reloc_interval_s``: while lost, a relocalization is tried at most once per this much
-      frame time (the first lost frame always tries). A relocalization costs 35-50 ms of CPU
+      frame time (the first lost frame always tries). A relocalization costs 55-70 ms of CPU
       against a dense 50 m map, so a lost map tried on every frame would dominate the frame
       budget of all maps; a map that comes back waits at most this long (its selector window
       restarts anyway). Frames in between are LOST with the reason stated.

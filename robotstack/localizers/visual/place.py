@@ -63,7 +63,7 @@ class PlaceIndex:
 
     Index settings (4 hash tables of 16-bit keys, multi-probe level 1) and the stride of 2
     were measured on the demo's dense office maps (52 000 points, 165 keyframes): see
-    docs/visual-map.md ("Relocalization cost").
+    docs/visual-map.md ("Speed").
     """
 
     def __init__(
