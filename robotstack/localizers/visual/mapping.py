@@ -69,6 +69,7 @@ from robotstack.localizers.visual.loop_closing import (
 )
 from robotstack.localizers.visual.matching import (
     HAMMING_LOW,
+    match_descriptors,
     search_by_projection,
 )
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap
@@ -97,6 +98,10 @@ class MapperConfig:
       go on to the local map search (ORB-SLAM2: 10); ``min_inliers``: inliers after the local
       map search to accept a pose (ORB-SLAM2: 30).
     - ``pnp_reprojection_px`` / ``pnp_iterations``: RANSAC gate (px) and iterations.
+    - ``reference_ratios``, ``reference_radii_px``, ``reference_pnp_iterations``: the
+      wide-baseline fallback (see :meth:`Mapper._track_reference`): ratio tests of its
+      descriptor matches (one PnP hypothesis each), radii of its converging guided searches,
+      RANSAC iterations.
     - ``local_map_keyframes``: keyframes whose points form the local map for tracking.
     - ``keyframe_tracked_ratio``: new keyframe below this fraction of the reference keyframe's
       tracked points; ``keyframe_min_tracked``: also below this many tracked points (our
@@ -142,6 +147,9 @@ class MapperConfig:
     min_inliers: int = 30
     pnp_reprojection_px: float = 3.0
     pnp_iterations: int = 100
+    reference_ratios: tuple[float, ...] = (0.7, 0.8, 0.9)
+    reference_radii_px: tuple[float, ...] = (15.0, 7.0, 3.0)
+    reference_pnp_iterations: int = 500
     local_map_keyframes: int = 10
     keyframe_tracked_ratio: float = 0.9
     keyframe_min_tracked: int = 100
@@ -182,6 +190,10 @@ class MapperConfig:
             "min_inliers": self.min_inliers >= 6,
             "pnp_reprojection_px": self.pnp_reprojection_px > 0,
             "pnp_iterations": self.pnp_iterations >= 10,
+            "reference_ratios": all(0.0 < r <= 1.0 for r in self.reference_ratios),
+            "reference_radii_px": bool(self.reference_radii_px)
+            and all(r > 0 for r in self.reference_radii_px),
+            "reference_pnp_iterations": self.reference_pnp_iterations >= 10,
             "local_map_keyframes": self.local_map_keyframes >= 1,
             "keyframe_tracked_ratio": 0.0 < self.keyframe_tracked_ratio <= 1.0,
             "keyframe_min_tracked": self.keyframe_min_tracked >= 0,
@@ -213,7 +225,8 @@ class MapperConfig:
 @dataclass(frozen=True)
 class TrackResult:
     """What the mapper did with one frame: its ``T_map_cam``, the inlier map points, how it was
-    tracked (``"init"``, ``"motion"``, ``"keyframe"``: the last-keyframe fallback, or
+    tracked (``"init"``, ``"motion"``, ``"keyframe"``: the wide-baseline fallback against the
+    local map (ORB-SLAM2's TrackReferenceKeyFrame), or
     ``"odometry"``: placed by the wheel odometry's prediction alone), whether it
     became a keyframe, and how many keyframes local culling removed."""
 
@@ -414,7 +427,7 @@ class Mapper:
         result = self._track_by_projection(features, local, prediction)
         if result is not None:
             return (*result, "motion")
-        result = self._track_last_keyframe(features, local)
+        result = self._track_reference(features, local, prediction)
         if result is not None:
             return (*result, "keyframe")
         if odometry:
@@ -493,33 +506,101 @@ class Mapper:
             return None
         return self._refine_with_local_map(features, local, pose)
 
-    def _track_last_keyframe(
-        self, features: StereoFeatures, local: NDArray[np.int64]
+    def _track_reference(
+        self, features: StereoFeatures, local: NDArray[np.int64], prediction: Matrix4
     ) -> tuple[Matrix4, NDArray[np.int64], NDArray[np.int64]] | None:
-        kf = self._keyframes[self._last_keyframe_id()]
-        kf_kp = np.flatnonzero(kf.point_ids >= 0)
-        kf_kp = kf_kp[~self._points.bad[kf.point_ids[kf_kp]]]
-        if len(kf_kp) < self.config.min_matches:
+        """Wide-baseline fallback when the motion model fails (ORB-SLAM2's
+        TrackReferenceKeyFrame, with PnP hypotheses in place of a bag-of-words search): the
+        frame's descriptors are matched by brute force to the local map's points, each match
+        set (ratio tests ``reference_ratios``) gives a PnP RANSAC hypothesis, the prediction is
+        one more; each hypothesis converges by guided searches of shrinking radius
+        (``reference_radii_px``) and pose refinement, and the one with most inliers wins.
+
+        Far points dominate the matches after a large motion and constrain translation weakly
+        (KITTI every 3rd frame: a 1 m lateral offset keeps 250 of 258 inliers), so no single
+        hypothesis is trusted: the competition picks the one the most points agree with."""
+        c = self.config
+        pts = self._points
+        hypotheses = [prediction]
+        for ratio in c.reference_ratios:
+            m = match_descriptors(
+                features.descriptors, pts.desc[local], max_hamming=HAMMING_LOW, ratio=ratio
+            )
+            if len(m) < c.min_matches:
+                continue
+            kp, pt = m.rows.astype(np.int64), local[m.keypoints]
+            T_cam_map, good = self._optimize(features, kp, pt, invert_pose(prediction))
+            if np.count_nonzero(good) >= c.min_pnp_inliers:
+                hypotheses.append(invert_pose(T_cam_map))
+            guess = self._pnp_hypothesis(
+                features.keypoints_px[kp], pts.xyz[pt], iterations=c.reference_pnp_iterations
+            )
+            if guess is not None:
+                hypotheses.append(guess)
+        best: tuple[Matrix4, int] | None = None
+        for T_map_cam in hypotheses:
+            converged = self._converge(features, local, T_map_cam)
+            if converged is not None and (best is None or converged[1] > best[1]):
+                best = converged
+        if best is None or best[1] < c.min_inliers:
             return None
-        matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
-        knn = matcher.knnMatch(features.descriptors, kf.features.descriptors[kf_kp], k=2)
-        frame_kp, kf_rows = [], []
-        for pair in knn:
-            if (
-                len(pair) == 2
-                and pair[0].distance <= HAMMING_LOW
-                and pair[0].distance < 0.7 * pair[1].distance
-            ):
-                frame_kp.append(pair[0].queryIdx)
-                kf_rows.append(pair[0].trainIdx)
-        if len(frame_kp) < self.config.min_matches:
+        return self._refine_with_local_map(features, local, best[0])
+
+    def _converge(
+        self, features: StereoFeatures, local: NDArray[np.int64], T_map_cam: Matrix4
+    ) -> tuple[Matrix4, int] | None:
+        """Guided search and refinement over ``reference_radii_px``: the pose and its
+        inlier count, or ``None`` when a search finds fewer than ``min_pnp_inliers``."""
+        n_good = 0
+        for radius in self.config.reference_radii_px:
+            kp, pt = self._search_local(features, local, T_map_cam, radius)
+            if len(kp) < self.config.min_pnp_inliers:
+                return None
+            T_cam_map, good = self._optimize(features, kp, pt, invert_pose(T_map_cam))
+            T_map_cam = invert_pose(T_cam_map)
+            n_good = int(np.count_nonzero(good))
+        return T_map_cam, n_good
+
+    def _pnp_hypothesis(
+        self,
+        uv_px: NDArray[np.float32],
+        xyz_map: NDArray[np.float64],
+        *,
+        iterations: int,
+        guess: Matrix4 | None = None,
+    ) -> Matrix4 | None:
+        """``T_map_cam`` of PnP with RANSAC (EPnP minimal sets, or the iterative solver from
+        ``guess``) on matched pixels (N, 2) and map positions (N, 3, m), or ``None`` below
+        ``min_pnp_inliers`` inliers."""
+        if guess is None:
+            rvec, tvec = np.zeros((3, 1)), np.zeros((3, 1))
+            flags = cv2.SOLVEPNP_EPNP
+        else:
+            T_cam_map = invert_pose(guess)
+            rvec = matrix_to_rotvec(T_cam_map[:3, :3]).reshape(3, 1)
+            tvec = T_cam_map[:3, 3].reshape(3, 1).copy()
+            flags = cv2.SOLVEPNP_ITERATIVE
+        ok, rvec_out, tvec_out, inliers = cv2.solvePnPRansac(
+            np.asarray(xyz_map, dtype=np.float64),
+            np.asarray(uv_px, dtype=np.float64),
+            self.calibration.K,
+            None,
+            rvec=rvec,
+            tvec=tvec,
+            useExtrinsicGuess=guess is not None,
+            iterationsCount=iterations,
+            reprojectionError=self.config.pnp_reprojection_px,
+            confidence=0.999,
+            flags=flags,
+        )
+        if not ok or inliers is None or len(inliers) < self.config.min_pnp_inliers:
             return None
-        kp = np.asarray(frame_kp, np.int64)
-        pt = kf.point_ids[kf_kp[np.asarray(kf_rows, np.int64)]]
-        pose = self._solve_pnp(features, kp, pt, kf.T_map_cam)
-        if pose is None:
+        T = np.eye(4)
+        T[:3, :3] = rotvec_to_matrix(np.asarray(rvec_out, dtype=np.float64).reshape(3))
+        T[:3, 3] = np.asarray(tvec_out, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(T)):
             return None
-        return self._refine_with_local_map(features, local, pose)
+        return invert_pose(T)
 
     def _solve_pnp(
         self,
@@ -528,30 +609,17 @@ class Mapper:
         pt: NDArray[np.int64],
         guess: Matrix4,
     ) -> Matrix4 | None:
-        """PnP with RANSAC, then motion-only BA on its inliers; ``T_map_cam`` or ``None``."""
-        T_cam_map = invert_pose(guess)
-        rvec = matrix_to_rotvec(T_cam_map[:3, :3]).reshape(3, 1)
-        tvec = T_cam_map[:3, 3].reshape(3, 1).copy()
-        ok, rvec_out, tvec_out, inliers = cv2.solvePnPRansac(
-            self._points.xyz[pt].astype(np.float64),
-            features.keypoints_px[kp].astype(np.float64),
-            self.calibration.K,
-            None,
-            rvec=rvec,
-            tvec=tvec,
-            useExtrinsicGuess=True,
-            iterationsCount=self.config.pnp_iterations,
-            reprojectionError=self.config.pnp_reprojection_px,
-            confidence=0.99,
-            flags=cv2.SOLVEPNP_ITERATIVE,
+        """PnP with RANSAC from ``guess``, then motion-only BA on the whole match set (its
+        gate decides the inliers); ``T_map_cam`` or ``None``."""
+        pose = self._pnp_hypothesis(
+            features.keypoints_px[kp],
+            self._points.xyz[pt],
+            iterations=self.config.pnp_iterations,
+            guess=guess,
         )
-        if not ok or inliers is None or len(inliers) < self.config.min_pnp_inliers:
+        if pose is None:
             return None
-        T = np.eye(4)
-        T[:3, :3] = rotvec_to_matrix(np.asarray(rvec_out, dtype=np.float64).reshape(3))
-        T[:3, 3] = np.asarray(tvec_out, dtype=np.float64).reshape(3)
-        rows = np.asarray(inliers).reshape(-1)
-        T, good = self._optimize(features, kp[rows], pt[rows], T)
+        T, good = self._optimize(features, kp, pt, invert_pose(pose))
         if np.count_nonzero(good) < self.config.min_pnp_inliers:
             return None
         return invert_pose(T)
@@ -1015,20 +1083,13 @@ class Mapper:
         features = self._keyframes[k].features
         if len(ids) < self.config.min_matches:
             return None
-        knn = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(
-            features.descriptors, self._points.desc[ids], k=2
+        m = match_descriptors(
+            features.descriptors, self._points.desc[ids], max_hamming=HAMMING_LOW, ratio=0.7
         )
-        pairs = [
-            (pair[0].queryIdx, pair[0].trainIdx)
-            for pair in knn
-            if len(pair) == 2
-            and pair[0].distance <= HAMMING_LOW
-            and pair[0].distance < 0.7 * pair[1].distance
-        ]
-        if len(pairs) < self.config.min_matches:
+        if len(m) < self.config.min_matches:
             return None
-        kp = np.array([a for a, _ in pairs], dtype=np.int64)
-        pt = ids[np.array([b for _, b in pairs], dtype=np.int64)]
+        kp = m.rows.astype(np.int64)
+        pt = ids[m.keypoints]
         pose = self._solve_pnp(features, kp, pt, self._keyframes[k].T_map_cam)
         if pose is None:
             return None

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -179,6 +180,36 @@ def best_unique(
     q, k, d = q[order], k[order], d[order]
     first_of_keypoint = np.r_[True, k[1:] != k[:-1]][: len(k)]
     return Matches(q[first_of_keypoint], k[first_of_keypoint], d[first_of_keypoint])
+
+
+def match_descriptors(
+    query: NDArray[np.uint8],
+    train: NDArray[np.uint8],
+    *,
+    max_hamming: int,
+    ratio: float,
+) -> Matches:
+    """Brute-force descriptor matching (no geometry): each query row's two nearest ``train``
+    rows by Hamming distance, then :func:`best_unique` (nearest ≤ ``max_hamming`` and below
+    ``ratio`` × the second nearest; each train row to its closest query). ``Matches.rows``
+    index ``query``, ``Matches.keypoints`` index ``train``."""
+    empty = np.zeros(0, np.intp)
+    if len(train) < 2 or len(query) == 0:
+        return Matches(empty, empty, np.zeros(0, np.int32))
+    distance, nearest = cv2.batchDistance(
+        np.ascontiguousarray(query),
+        np.ascontiguousarray(train),
+        cv2.CV_32S,
+        normType=cv2.NORM_HAMMING,
+        K=2,
+    )
+    return best_unique(
+        np.repeat(np.arange(len(query), dtype=np.intp), 2),
+        nearest.ravel().astype(np.intp),
+        distance.ravel().astype(np.int32),
+        max_hamming=max_hamming,
+        ratio=ratio,
+    )
 
 
 def match_by_projection(

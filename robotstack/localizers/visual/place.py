@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse
 from numpy.typing import NDArray
 
-from robotstack.localizers.visual.matching import best_unique
+from robotstack.localizers.visual.matching import match_descriptors
 from robotstack.localizers.visual.model import VisualMap
 
 #: FLANN's id of the LSH index.
@@ -123,22 +123,8 @@ class PlaceIndex:
         ``keyframe`` observes (brute force over that keyframe's points): nearest within
         ``max_hamming`` and below ``ratio`` x the second nearest, one query row per point."""
         points = self._keyframe_points[:, keyframe].indices.astype(np.intp)
-        empty = np.zeros(0, np.intp)
-        if len(points) < 2 or len(descriptors) == 0:
-            return empty, empty
-        distance, nearest = cv2.batchDistance(
-            np.ascontiguousarray(descriptors),
-            np.ascontiguousarray(self._pt_desc[points]),
-            cv2.CV_32S,
-            normType=cv2.NORM_HAMMING,
-            K=2,
-        )
-        matches = best_unique(
-            np.repeat(np.arange(len(descriptors)), 2),
-            nearest.ravel().astype(np.intp),
-            distance.ravel().astype(np.int32),
-            max_hamming=self.max_hamming,
-            ratio=self.ratio,
+        matches = match_descriptors(
+            descriptors, self._pt_desc[points], max_hamming=self.max_hamming, ratio=self.ratio
         )
         return matches.rows, points[matches.keypoints]
 

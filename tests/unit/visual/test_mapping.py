@@ -145,6 +145,28 @@ def test_odometry_prior_lets_tracking_survive_a_frame_drop(drive) -> None:
     assert np.linalg.norm((after_gap.T_map_cam @ invert_pose(mount))[:3, 3] - truth) < 0.05
 
 
+def test_wide_baseline_fallback_places_a_frame_after_a_gap_without_odometry(drive) -> None:
+    """Frames 10-14 dropped and no odometry: the constant-velocity prediction is 0.5 m short
+    and the search window tiny (0.5 px), so the motion model fails; the fallback (descriptor matches to
+    the local map, competing pose hypotheses) places the frame."""
+    frames, mount, poses = drive
+    kept = frames[:10] + frames[15:30]
+    results: list[TrackResult] = []
+    build_map(
+        kept,
+        calibration=CALIB,
+        T_base_cam=mount,
+        condition="c",
+        config=MapperConfig(motion_radius_px=0.5),
+        on_frame=results.append,
+    )
+    after_gap = results[10]
+    assert after_gap.method == "keyframe"
+    for r, truth in zip(results[10:], poses[15:30], strict=True):
+        T_map_base = r.T_map_cam @ invert_pose(mount)
+        assert np.linalg.norm(T_map_base[:3, 3] - truth[:3, 3]) < 0.05
+
+
 def test_tracking_loss_is_a_clear_error(drive) -> None:
     frames, mount, _ = drive
     rng = np.random.default_rng(99)
