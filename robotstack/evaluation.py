@@ -100,25 +100,40 @@ def associate(
     return result
 
 
-def fit_rigid(
-    source: NDArray[np.float64], target: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Least-squares rotation and translation with ``target ≈ R @ source + t`` (Umeyama without
-    scale, via SVD; works in any dimension: (N, 3) for SE(3), (N, 2) for SE(2))."""
+def fit_similarity(
+    source: NDArray[np.float64], target: NDArray[np.float64], *, with_scale: bool
+) -> tuple[float, NDArray[np.float64], NDArray[np.float64]]:
+    """Least-squares scale, rotation and translation with ``target ≈ s * R @ source + t``
+    (Umeyama via SVD; ``s`` is 1 unless ``with_scale``; any dimension: (N, 3), (N, 2))."""
     if len(source) < source.shape[1]:
         raise InputError(f"alignment needs at least {source.shape[1]} matched poses")
     mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
     cov = (target - mu_t).T @ (source - mu_s) / len(source)
-    u, _, vt = np.linalg.svd(cov)
+    u, sv, vt = np.linalg.svd(cov)
     d = np.ones(source.shape[1])
     d[-1] = np.sign(np.linalg.det(u @ vt)) or 1.0
     rotation = u @ np.diag(d) @ vt
-    return rotation, mu_t - rotation @ mu_s
+    scale = 1.0
+    if with_scale:
+        variance = float(np.mean(np.sum((source - mu_s) ** 2, axis=1)))
+        scale = float(np.sum(sv * d) / variance) if variance > 0 else 1.0
+    return scale, rotation, mu_t - scale * rotation @ mu_s
+
+
+def fit_rigid(
+    source: NDArray[np.float64], target: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Least-squares rotation and translation with ``target ≈ R @ source + t`` (Umeyama without
+    scale; :func:`fit_similarity`)."""
+    _, rotation, translation = fit_similarity(source, target, with_scale=False)
+    return rotation, translation
 
 
 @dataclass(frozen=True)
 class AccuracyResult:
-    """Errors of the matched poses under one alignment (``"none"``, ``"se3"``, ``"se2"``)."""
+    """Errors of the matched poses under one alignment (``"none"``, ``"se3"``, ``"se2"``,
+    ``"sim3"``: SE(3) with a scale, evo's ``-as``, for a trajectory whose scale is off).
+    ``T_align`` is the rigid part; ``scale`` multiplies the estimate's positions first."""
 
     alignment: str
     position_3d_m: ErrorStats
@@ -126,6 +141,7 @@ class AccuracyResult:
     rotation_rad: ErrorStats
     yaw_rad: ErrorStats
     T_align: NDArray[np.float64]
+    scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -146,14 +162,21 @@ def _yaw(r: NDArray[np.float64]) -> NDArray[np.float64]:
 def accuracy(gt: NDArray[np.float64], est: NDArray[np.float64], alignment: str) -> AccuracyResult:
     """Errors of matched (N, 4, 4) pose pairs after ``alignment`` of ``est`` onto ``gt``."""
     T = np.eye(4)
-    if alignment == "se3":
-        T[:3, :3], T[:3, 3] = fit_rigid(est[:, :3, 3], gt[:, :3, 3])
+    scale = 1.0
+    if alignment in ("se3", "sim3"):
+        scale, T[:3, :3], T[:3, 3] = fit_similarity(
+            est[:, :3, 3], gt[:, :3, 3], with_scale=alignment == "sim3"
+        )
     elif alignment == "se2":
         r2, t2 = fit_rigid(est[:, :2, 3], gt[:, :2, 3])
         T[:2, :2], T[:2, 3] = r2, t2
     elif alignment != "none":
-        raise InputError(f"unknown alignment {alignment!r} (none, se3, se2)", field="align")
-    aligned = T @ est
+        raise InputError(
+            f"unknown alignment {alignment!r} (none, se3, se2, sim3)", field="align"
+        )
+    scaled = est.copy()
+    scaled[:, :3, 3] *= scale
+    aligned = T @ scaled
     diff = aligned[:, :3, 3] - gt[:, :3, 3]
     rel = np.einsum("nji,njk->nik", gt[:, :3, :3], aligned[:, :3, :3])
     cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
@@ -165,6 +188,7 @@ def accuracy(gt: NDArray[np.float64], est: NDArray[np.float64], alignment: str) 
         rotation_rad=ErrorStats.of(np.arccos(cos)),
         yaw_rad=ErrorStats.of(yaw_err),
         T_align=T,
+        scale=scale,
     )
 
 

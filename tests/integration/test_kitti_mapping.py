@@ -70,6 +70,7 @@ def test_map_from_all_frames_follows_the_ground_truth(kitti, tmp_path: Path) -> 
     est = visual_map.kf_T_map_cam @ invert_pose(MOUNT)
     raw = accuracy(truth, est, "none")
     aligned = accuracy(truth, est, "se3")
+    similar = accuracy(truth, est, "sim3")
     length = float(np.sum(np.linalg.norm(np.diff(visual_map.reference_line, axis=0), axis=1)))
     true_length = float(np.sum(np.linalg.norm(np.diff(truth[:, :3, 3], axis=0), axis=1)))
     print(
@@ -78,10 +79,14 @@ def test_map_from_all_frames_follows_the_ground_truth(kitti, tmp_path: Path) -> 
         f"after SE(3) alignment {aligned.position_3d_m.rmse:.3f} m "
         f"(max {aligned.position_3d_m.max:.3f}); rotation RMSE "
         f"{np.degrees(aligned.rotation_rad.rmse):.2f} deg; length {length:.2f} m vs "
-        f"{true_length:.2f} m"
+        f"{true_length:.2f} m; after Sim(3) alignment {similar.position_3d_m.rmse:.3f} m "
+        f"(scale {similar.scale:.3f})"
     )
+    # bounds just under twice the measured figures (0.63 m, 0.67 deg, 0.040 m): a twofold
+    # regression fails; SE(3) is dominated by the excerpt's scale disagreement, Sim(3) is not
     assert aligned.position_3d_m.rmse < 1.0
-    assert np.degrees(aligned.rotation_rad.rmse) < 1.5
+    assert np.degrees(aligned.rotation_rad.rmse) < 1.2
+    assert similar.position_3d_m.rmse < 0.075
     assert abs(length / true_length - 1.0) < 0.08
     # the map survives its file format and keeps its reference line
     path = tmp_path / "kitti.map"
@@ -115,5 +120,5 @@ def test_odd_frames_localize_in_a_map_of_the_even_frames(kitti) -> None:
         f"{keyframes.position_3d_m.rmse:.3f} m; odd frames lost {len(lost)}/25, position RMSE "
         f"after SE(3) alignment {aligned.position_3d_m.rmse:.3f} m"
     )
-    assert len(lost) <= 2
-    assert aligned.position_3d_m.rmse < 1.0
+    assert lost == []
+    assert aligned.position_3d_m.rmse < 1.0  # measured 0.63 m (scale-dominated, see above)

@@ -67,7 +67,7 @@ def test_maps_follow_the_route_in_the_world_frame(conditions) -> None:
             f"{visual_map.n_points} points, keyframe ATE {result.position_3d_m.rmse:.3f} m "
             f"(max {result.position_3d_m.max:.3f})"
         )
-        assert result.position_3d_m.max < 0.15
+        assert result.position_3d_m.max < 0.11  # measured 0.049-0.060 m
 
 
 def test_second_condition_aligns_to_the_first(conditions) -> None:
@@ -91,13 +91,14 @@ def test_second_condition_aligns_to_the_first(conditions) -> None:
             f"{placed.position_3d_m.max:.3f}), yaw RMSE {math.degrees(placed.yaw_rad.rmse):.2f} deg"
         )
         assert result.inlier_ratio >= 0.5
-        assert placed.position_3d_m.max < 0.15
-        assert math.degrees(placed.yaw_rad.rmse) < 1.0
+        assert placed.position_3d_m.max < 0.14  # measured 0.075 m
+        assert math.degrees(placed.yaw_rad.rmse) < 0.6  # measured 0.27-0.31 deg
     # built from the same start pose, the two maps are already aligned: near identity
     same_start = _build(features2, mount2, _start(truth2), "2")
     near = align_map(same_start, reference, source="condition 2")
     line = same_start.reference_line
     moved = np.linalg.norm(transform_points(near.T_align, line) - line, axis=1)
     print(f"same start pose: T_align moves the keyframes by at most {moved.max():.3f} m")
-    assert moved.max() < 0.1  # (its translation is a pose 18 m away: not the figure to test)
+    # measured 0.048 m (T_align's translation is a pose 18 m away: not the figure to test)
+    assert moved.max() < 0.09
     assert near.rotation_rad < math.radians(1.5)

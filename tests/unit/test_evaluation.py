@@ -80,6 +80,22 @@ def test_aligned_errors_vanish_for_a_rigidly_moved_estimate() -> None:
     assert result.failure_ratio == 0.0 and result.failure_time_s.count == 0
 
 
+def test_sim3_alignment_removes_a_scale_error_that_se3_cannot() -> None:
+    gt_poses = spiral()
+    moved = np.eye(4)
+    moved[:3, :3] = rotation(np.array([0.3, 0.0, 1.0]), -0.6)
+    moved[:3, 3] = [1.0, 4.0, -0.5]
+    est_poses = gt_poses.copy()
+    est_poses[:, :3, 3] *= 1.05  # a trajectory 5 % too long, as a stereo depth bias gives
+    est_poses = moved @ est_poses
+    gt = trajectory_from_matrices(stamps(40), gt_poses)
+    est = trajectory_from_matrices(stamps(40), est_poses)
+    se3, sim3 = evaluate(gt, est, alignments=("se3", "sim3")).accuracy
+    assert se3.position_3d_m.rmse > 0.05
+    assert sim3.position_3d_m.max < 1e-9 and sim3.rotation_rad.max < 1e-6
+    assert sim3.scale == pytest.approx(1 / 1.05) and se3.scale == 1.0
+
+
 def test_position_noise_statistics() -> None:
     gt_poses = spiral(4)
     est_poses = gt_poses.copy()

@@ -147,8 +147,8 @@ def test_odometry_prior_lets_tracking_survive_a_frame_drop(drive) -> None:
 
 def test_wide_baseline_fallback_places_a_frame_after_a_gap_without_odometry(drive) -> None:
     """Frames 10-14 dropped and no odometry: the constant-velocity prediction is 0.5 m short
-    and the search window tiny (0.5 px), so the motion model fails; the fallback (descriptor matches to
-    the local map, competing pose hypotheses) places the frame."""
+    and the search window tiny (0.5 px), so the motion model fails; the fallback (descriptor
+    matches to the local map, competing pose hypotheses) places the frame."""
     frames, mount, poses = drive
     kept = frames[:10] + frames[15:30]
     results: list[TrackResult] = []
