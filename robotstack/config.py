@@ -3,7 +3,9 @@
 Files are parsed with :mod:`tomllib`, never executed. Environment overrides name a dotted key with
 double underscores: ``ROBOTSTACK_CAN__CHANNEL=vcan0`` sets ``can.channel``; values are parsed as
 TOML literals where they can be (``0.5``, ``true``, ``"x"``) and taken as strings otherwise.
-Every error names the file (or variable) and the key.
+Errors name the source and the key. The layers are merged before they are checked, so a bad
+value from the environment or a flag is reported under the file's name (``<defaults>`` without a
+file) and its dotted key; only a variable that conflicts with another is named itself.
 """
 
 from __future__ import annotations

@@ -22,7 +22,9 @@ hookimpl = pluggy.HookimplMarker(PROJECT_NAME)
 def robotstack_register_localizers(register: RegisterLocalizer) -> None:
     """Register localizer types.
 
-    Called once, when the plugin manager is first asked for localizers. Call
+    Called for each plugin, after its ``robotstack_register_inputs``, whenever the plugin manager
+    collects registrations: the first time it is asked for localizers or input types after a
+    plugin was registered (so again after each later registration). Call
     ``register(name, factory, kind=..., inputs=(...), description=...)`` once per localizer type.
     ``name`` must match ``[a-z0-9][a-z0-9_.-]*`` and be unique across all plugins; the host rejects
     a duplicate or invalid name and reports it against the plugin. ``inputs`` names the input
@@ -35,7 +37,8 @@ def robotstack_register_localizers(register: RegisterLocalizer) -> None:
 def robotstack_register_inputs(register: RegisterInput) -> None:
     """Register derived input types.
 
-    Called once, before localizers are built. Call
+    Called for each plugin, before its ``robotstack_register_localizers``, whenever the plugin
+    manager collects registrations (see there). Call
     ``register(name, description=..., requires=(...), factory=...)`` to declare an input stream
     derived from other inputs, e.g. ORB features from the stereo frame. The runtime builds the
     deriver with ``factory(context)`` once per run and calls it once per new frame; every localizer
