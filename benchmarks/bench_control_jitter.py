@@ -33,7 +33,6 @@ from robotstack.control.follower import WaypointFollower
 from robotstack.control.reference_line import ReferenceLine
 from robotstack.control.smoother import SmootherLimits, VelocitySmoother
 from robotstack.drivers.joyunit.profile import load_profile
-from robotstack.drivers.zed2.frames import StereoFrame
 from robotstack.geometry import Pose2D
 from robotstack.localizers.visual.frontend import FrontEnd, FrontEndConfig
 from robotstack.localizers.visual.localizer import STEREO_FEATURES, VisualLocalizer
@@ -41,6 +40,7 @@ from robotstack.localizers.visual.model import VisualMap
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
 from robotstack.sim.renderer import StereoRenderer
 from robotstack.sim.world import load_world
+from robotstack.stereo import StereoFrame
 
 PERIOD_S = 0.02
 

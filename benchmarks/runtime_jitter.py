@@ -34,9 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from robotstack.clock import Clock, MonotonicClock
+from robotstack.datasets.kitti import KittiSource, read_kitti_ground_truth
 from robotstack.drivers.joyunit.virtual import unique_channel
-from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
-from robotstack.drivers.zed2.kitti import KittiSource, read_kitti_ground_truth
 from robotstack.evaluation import to_matrices
 from robotstack.localizers.visual.frontend import FrontEnd
 from robotstack.localizers.visual.mapfile import save_map
@@ -44,6 +43,7 @@ from robotstack.localizers.visual.model import default_camera_mount
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
 from robotstack.runtime.navigation import build_runtime, lateness_stats
 from robotstack.runtime.robot_config import load_robot_config
+from robotstack.stereo import StereoCalibration, StereoFrame
 
 KITTI_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti-stereo-seq2"
 SUBSETS = {"map1": (0, 2), "map2": (1, 2), "map3": (0, 3), "map4": (1, 3)}

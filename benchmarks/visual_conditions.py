@@ -22,8 +22,8 @@ from robotstack.localizers.visual.frontend import FrontEnd
 from robotstack.localizers.visual.localizer import STEREO_FEATURES, VisualLocalizer
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
-from robotstack.runtime.sources import open_source
 from robotstack.sim.source import DEFAULT_SPEED_M_S, SimSource
+from robotstack.sources import open_source
 
 
 def drive(

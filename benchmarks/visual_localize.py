@@ -31,15 +31,15 @@ import cv2
 import numpy as np
 
 from robotstack.clock import ManualClock
-from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
-from robotstack.drivers.zed2.kitti import KittiSource, read_kitti_ground_truth
+from robotstack.datasets.kitti import KittiSource, read_kitti_ground_truth
 from robotstack.evaluation import to_matrices
 from robotstack.localizers.visual.frontend import FrontEnd, FrontEndConfig
 from robotstack.localizers.visual.localizer import STEREO_FEATURES, VisualLocalizer
 from robotstack.localizers.visual.model import default_camera_mount
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
-from robotstack.runtime.sources import open_source
 from robotstack.sim.source import SimSource
+from robotstack.sources import open_source
+from robotstack.stereo import StereoCalibration, StereoFrame
 
 KITTI_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti-stereo-seq2"
 MODES = {"vga": (672, 376), "hd720": (1280, 720)}

@@ -25,8 +25,7 @@ import cv2
 import numpy as np
 
 from robotstack.clock import ManualClock
-from robotstack.drivers.zed2.frames import StereoFrame
-from robotstack.drivers.zed2.kitti import read_kitti_ground_truth
+from robotstack.datasets.kitti import read_kitti_ground_truth
 from robotstack.evaluation import accuracy, to_matrices
 from robotstack.localizers.visual.align import align_map
 from robotstack.localizers.visual.frontend import FrontEnd
@@ -34,7 +33,8 @@ from robotstack.localizers.visual.geometry3d import invert_pose
 from robotstack.localizers.visual.mapfile import save_map
 from robotstack.localizers.visual.mapping import Mapper
 from robotstack.localizers.visual.model import VisualMap, default_camera_mount
-from robotstack.runtime.sources import open_source
+from robotstack.sources import open_source
+from robotstack.stereo import StereoFrame
 from robotstack.tum import Trajectory
 
 SIM = "sim:office?condition={condition}&route=loop"

@@ -1,4 +1,5 @@
-"""KITTI odometry text files: ``poses.txt`` (ground truth) and ``times.txt`` (stamps).
+"""KITTI odometry text files: ``poses.txt`` (ground truth), ``times.txt`` (stamps) and
+``calib.txt`` (the rectified projections).
 
 ``poses.txt`` has one row-major 3x4 ``[R | t]`` per line: the left camera's pose (optical frame:
 x right, y down, z forward) in the first left camera's optical frame, t in metres. ``times.txt``
@@ -102,3 +103,22 @@ def read_kitti_poses(
     if len(stamps_ns) != len(poses):
         raise InputError(f"{len(poses)} poses for {len(stamps_ns)} stamps", source=str(path))
     return trajectory_from_matrices(np.asarray(stamps_ns, dtype=np.int64), poses)
+
+
+def read_kitti_projections(path: Path | str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``P0`` and ``P1`` (3x4, px) from a KITTI ``calib.txt``."""
+    path = Path(path)
+    rows = [
+        (label, values)
+        for label, values in read_number_rows(path, 12)
+        if label is None or label.startswith("P")
+    ]
+    labelled = {label: values for label, values in rows if label}
+    if labelled:
+        missing = [key for key in ("P0", "P1") if key not in labelled]
+        if missing:
+            raise InputError("projection missing", source=str(path), field=missing[0])
+        return labelled["P0"].reshape(3, 4), labelled["P1"].reshape(3, 4)
+    if len(rows) < 2:
+        raise InputError(f"expected lines P0 and P1, found {len(rows)} line(s)", source=str(path))
+    return rows[0][1].reshape(3, 4), rows[1][1].reshape(3, 4)

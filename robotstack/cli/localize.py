@@ -36,9 +36,9 @@ from robotstack.localizers.visual.plugin import PLUGIN_NAME
 from robotstack.plugins import PluginManager
 from robotstack.runtime.pipeline import LocalizationPipeline
 from robotstack.runtime.recorder import NullRecorder, Recorder
-from robotstack.runtime.sources import open_source
 from robotstack.selection.params import SelectorParams
 from robotstack.selection.steps import StepPolicy
+from robotstack.sources import open_source
 from robotstack.tum import Trajectory, read_tum, write_tum
 
 

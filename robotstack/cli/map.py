@@ -32,7 +32,7 @@ from robotstack.localizers.visual.mapfile import load_map, map_summary, save_map
 from robotstack.localizers.visual.mapping import TrackResult, build_map
 from robotstack.localizers.visual.model import StereoFeatures
 from robotstack.runtime.robot_config import CameraMount
-from robotstack.runtime.sources import open_source
+from robotstack.sources import open_source
 from robotstack.tum import read_tum
 
 

@@ -189,6 +189,7 @@ def record(
     """Record raw side-by-side frames to OUT (.mkv) with an OUT-stem .stamps.csv beside it.
 
     Frames the encoder cannot keep up with are dropped (counted), never duplicated."""
+    from robotstack.datasets.video import Recorder
     from robotstack.drivers.zed2.capture import (
         CaptureLoop,
         CaptureSettings,
@@ -196,7 +197,7 @@ def record(
         v4l2_factory,
     )
     from robotstack.drivers.zed2.modes import parse_mode, resolve_fps
-    from robotstack.drivers.zed2.recording import Recorder, record_live
+    from robotstack.drivers.zed2.record import record_live
 
     chosen = parse_mode(mode, snap=snap, source="zed2 record --mode")
     rate = resolve_fps(chosen, fps, snap=snap, source="zed2 record")
@@ -242,7 +243,7 @@ def rectify_check(
     import cv2
 
     from robotstack.drivers.zed2.rowcheck import RowCheck, draw_row_check, match_rows
-    from robotstack.runtime.sources import open_source
+    from robotstack.sources import open_source
 
     if max_frames <= 0:
         raise ConfigError("must be positive", field="--frames")

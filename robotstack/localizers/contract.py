@@ -27,7 +27,7 @@ from robotstack.clock import Clock
 from robotstack.estimate import PoseEstimate
 from robotstack.geometry import Pose2D
 
-#: Raw rectified stereo pair: a :class:`robotstack.drivers.zed2.frames.StereoFrame`.
+#: Raw rectified stereo pair: a :class:`robotstack.stereo.StereoFrame`.
 STEREO_FRAME = "stereo_frame"
 #: Wheel encoder feedback from the drive, as published by the Joy Unit driver.
 WHEEL_ODOMETRY = "wheel_odometry"

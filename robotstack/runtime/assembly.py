@@ -26,7 +26,6 @@ from robotstack.drivers.joyunit.bus import open_bus
 from robotstack.drivers.joyunit.driver import JoyUnitDriver
 from robotstack.drivers.joyunit.profile import Limits, Profile, load_profile
 from robotstack.drivers.joyunit.simulator import JoyUnitSimulator, SimNoise
-from robotstack.drivers.zed2.frames import StereoSource
 from robotstack.errors import ConfigError, InputError
 from robotstack.geometry import Pose2D
 from robotstack.localizers.contract import LocalizerContext, LocalizerKind
@@ -35,6 +34,7 @@ from robotstack.plugins import PluginManager
 from robotstack.runtime.navigator import Navigator
 from robotstack.runtime.pipeline import LocalizationPipeline
 from robotstack.selection.selector import MapSelector
+from robotstack.stereo import StereoSource
 
 if TYPE_CHECKING:  # the robot file's types only: the Joy Unit CLI imports this module lazily
     from robotstack.runtime.robot_config import RobotConfig
@@ -252,9 +252,9 @@ def open_camera(cfg: RobotConfig, clock: Clock, drive: Drive) -> StereoSource:
     :class:`ChairCamera` that renders where the simulated chair is (closed loop), from
     ``[camera.mount]`` when given (else the source's own mount)."""
     from robotstack.runtime.chair_camera import ChairCamera
-    from robotstack.runtime.sources import open_source
     from robotstack.sim.renderer import StereoRenderer
     from robotstack.sim.source import SimSource
+    from robotstack.sources import open_source
 
     source = open_source(cfg.camera.source, clock=clock)
     simulator = drive.simulator

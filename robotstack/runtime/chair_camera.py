@@ -13,14 +13,14 @@ import threading
 from collections.abc import Callable
 
 from robotstack.clock import NS_PER_S, Clock
-from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
 from robotstack.geometry import Pose2D
 from robotstack.sim.conditions import Condition
 from robotstack.sim.renderer import StereoRenderer
+from robotstack.stereo import StereoCalibration, StereoFrame
 
 
 class ChairCamera:
-    """A :class:`~robotstack.drivers.zed2.frames.StereoSource` rendering at ``pose()`` (world
+    """A :class:`~robotstack.stereo.StereoSource` rendering at ``pose()`` (world
     frame, read at each frame's exposure), stamped with ``clock``, at most ``fps`` frames per
     second. Keyword-only: ``renderer``, ``condition``, ``pose``, ``clock``, ``fps``."""
 

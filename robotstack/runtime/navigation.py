@@ -37,7 +37,6 @@ import numpy as np
 from robotstack.clock import NS_PER_S, Clock
 from robotstack.drivers.joyunit.driver import TickResult
 from robotstack.drivers.joyunit.realtime import set_fifo_priority
-from robotstack.drivers.zed2.frames import StereoFrame, StereoSource
 from robotstack.errors import ConfigError
 from robotstack.estimate import PoseEstimate
 from robotstack.localizers.contract import LocalizerKind
@@ -47,6 +46,7 @@ from robotstack.runtime.assembly import Drive
 from robotstack.runtime.navigator import LocalizationStep, NavCommand, Navigator, NavState
 from robotstack.runtime.recorder import Recorder, can_frame_listener
 from robotstack.runtime.robot_config import FILE_SOURCE_SCHEMES, RobotConfig
+from robotstack.stereo import StereoFrame, StereoSource
 
 #: A replayed frame this far (ns) behind its time when read is dropped: localization slower
 #: than the recording skips frames instead of falling ever further behind.

@@ -49,9 +49,9 @@ from foxglove.messages import (
     Vector3,
 )
 
-from robotstack.drivers.zed2.frames import StereoFrame
 from robotstack.estimate import PoseEstimate
 from robotstack.geometry import Pose2D, yaw_to_quaternion
+from robotstack.stereo import StereoFrame
 
 BASE_FRAME = "base_link"
 CAMERA_FRAME = "camera_left_optical"

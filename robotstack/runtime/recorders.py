@@ -14,12 +14,12 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from robotstack.drivers.zed2.frames import StereoFrame
 from robotstack.estimate import ODOM_FRAME, PoseEstimate
 from robotstack.geometry import Pose2D
 from robotstack.runtime.navigation import StatusSnapshot
 from robotstack.runtime.recorder import NullRecorder, Recorder
 from robotstack.runtime.zenoh_bridge import ZenohBridge
+from robotstack.stereo import StereoFrame
 from robotstack.tum import Trajectory, write_tum
 
 #: File stem of the selected trajectory written by :class:`TumRecorder`.

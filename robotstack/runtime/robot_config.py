@@ -29,11 +29,15 @@ from robotstack.errors import ConfigError, InputError
 from robotstack.localizers.contract import NAME_PATTERN, LocalizerSpec
 from robotstack.localizers.visual.frontend import FrontEndConfig
 from robotstack.localizers.visual.model import R_BASE_OPTICAL
-from robotstack.runtime.sources import SourceSpec, parse_source_spec
 from robotstack.selection.params import SelectorParams
+from robotstack.sources import SOURCES, SourceSpec, SourceTarget, parse_source_spec
 
-#: Source schemes whose target is a file or folder (resolved against the config's folder).
-FILE_SOURCE_SCHEMES = frozenset({"video", "kitti", "dataset"})
+#: Schemes that replay recorded files, whose targets are paths (the registry's facts).
+FILE_SOURCE_SCHEMES = frozenset(
+    scheme
+    for scheme, kind in SOURCES.items()
+    if kind.replay and kind.target is SourceTarget.PATH
+)
 CAN_INTERFACES = frozenset({"socketcan", "virtual"})
 #: The interoceptive localizer whose drive profile must be ``can.profile``.
 ODOMETRY_PLUGIN = "wheel-odometry"
@@ -118,7 +122,7 @@ class CameraMount:
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """``[camera]``: the stereo source spec (see :mod:`robotstack.runtime.sources`) and the
+    """``[camera]``: the stereo source spec (see :mod:`robotstack.sources`) and the
     mount, ``None`` when ``[camera.mount]`` is absent (then each map's stored mount is used)."""
 
     source: str
@@ -319,7 +323,7 @@ def _parse_camera(view: ConfigView, base_dir: Path) -> CameraConfig:
         spec = parse_source_spec(text)
     except InputError as exc:
         raise view.error("source", str(exc)) from exc
-    if spec.scheme in FILE_SOURCE_SCHEMES and spec.target:
+    if spec.kind.target is SourceTarget.PATH and spec.target:
         resolved = _resolve(base_dir, spec.target)
         query = text.partition("?")[2]
         text = f"{spec.scheme}:{resolved}" + (f"?{query}" if query else "")

@@ -26,7 +26,6 @@ from typing import Any
 import numpy as np
 
 from robotstack.clock import MonotonicClock
-from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
 from robotstack.errors import RobotstackError
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
@@ -34,6 +33,7 @@ from robotstack.localizers.contract import STEREO_FRAME, LocalizerContext, Local
 from robotstack.plugins import PluginManager
 from robotstack.runtime.pipeline import LocalizationPipeline
 from robotstack.runtime.robot_config import RobotConfig
+from robotstack.stereo import StereoCalibration, StereoFrame
 
 #: How long (s) the worker may take to load its maps.
 START_TIMEOUT_S = 300.0

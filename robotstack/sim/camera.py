@@ -13,8 +13,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.errors import InputError
+from robotstack.stereo import StereoCalibration
 
 ZED2_BASELINE_M = 0.12
 

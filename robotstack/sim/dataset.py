@@ -28,12 +28,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robotstack.clock import Clock
-from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
 from robotstack.errors import InputError
+from robotstack.stereo import StereoCalibration, StereoFrame
 from robotstack.tum import Trajectory, read_tum, write_tum
 
 if TYPE_CHECKING:
-    from robotstack.runtime.sources import SourceSpec
+    from robotstack.sources import SourceSpec
 
 FORMAT = "robotstack-dataset"
 VERSION = 1

@@ -23,12 +23,12 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
 from robotstack.geometry import Pose2D
 from robotstack.sim.appearance import Appearance, appearance_of
 from robotstack.sim.camera import base_to_world, calibration_for, camera_mount
 from robotstack.sim.conditions import Condition
 from robotstack.sim.world import Surface, World
+from robotstack.stereo import StereoCalibration, StereoFrame
 
 NEAR_M = 0.05
 #: Pixel centres this close (px) outside a tile's outline still count as inside, so that tiles

@@ -24,7 +24,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robotstack.clock import NS_PER_S, Clock
-from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
 from robotstack.errors import InputError
 from robotstack.geometry import Pose2D
 from robotstack.sim.camera import DEFAULT_CAMERA_HEIGHT_M, camera_mount
@@ -32,10 +31,11 @@ from robotstack.sim.conditions import Condition
 from robotstack.sim.renderer import StereoRenderer
 from robotstack.sim.routes import Route
 from robotstack.sim.world import World, load_world
+from robotstack.stereo import StereoCalibration, StereoFrame
 from robotstack.tum import Trajectory
 
 if TYPE_CHECKING:
-    from robotstack.runtime.sources import SourceSpec
+    from robotstack.sources import SourceSpec
 
 DEFAULT_SPEED_M_S = 0.5
 DEFAULT_FPS = 15.0

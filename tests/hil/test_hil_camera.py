@@ -1,6 +1,6 @@
 """The ZED2 capture path against the kernel's vivid V4L2 driver.
 
-Each test opens the source as the stack does, ``robotstack.runtime.sources.open_source`` with a
+Each test opens the source as the stack does, ``robotstack.sources.open_source`` with a
 ``zed2:/dev/videoN?...`` spec (an explicit node: discovery rightly skips vivid, it is no ZED),
 so V4L2 open, YUYV at the ZED2 side-by-side size, raw buffers, the Y-plane grayscale path,
 rectification, the freshest-frame thread and the buffer stamps all run against a kernel driver.
@@ -24,10 +24,10 @@ import pytest
 
 from robotstack.clock import MonotonicClock
 from robotstack.drivers.zed2.capture import CaptureError
-from robotstack.drivers.zed2.frames import StereoFrame
 from robotstack.drivers.zed2.live import LiveStereoSource
 from robotstack.drivers.zed2.modes import MODES
-from robotstack.runtime.sources import open_source
+from robotstack.sources import open_source
+from robotstack.stereo import StereoFrame
 
 # Fixture types live in tests/hil/conftest.py, which is not importable as a module.
 HilTiming: TypeAlias = Any

@@ -17,7 +17,7 @@ from click.testing import CliRunner
 
 from robotstack.cli.eval import eval_command
 from robotstack.cli.localize import localize
-from robotstack.drivers.zed2.kitti import KittiSource, read_kitti_ground_truth
+from robotstack.datasets.kitti import KittiSource, read_kitti_ground_truth
 from robotstack.evaluation import evaluate, to_matrices
 from robotstack.localizers.visual.frontend import FrontEnd
 from robotstack.localizers.visual.localizer import STEREO_FEATURES, VisualLocalizer

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robotstack.drivers.zed2.kitti import KittiSource, read_kitti_ground_truth
+from robotstack.datasets.kitti import KittiSource, read_kitti_ground_truth
 from robotstack.evaluation import accuracy, to_matrices
 from robotstack.localizers.visual.frontend import FrontEnd
 from robotstack.localizers.visual.geometry3d import invert_pose

@@ -17,7 +17,7 @@ from robotstack.localizers.visual.frontend import FrontEnd
 from robotstack.localizers.visual.geometry3d import invert_pose, transform_points
 from robotstack.localizers.visual.mapping import build_map
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap
-from robotstack.runtime.sources import open_source
+from robotstack.sources import open_source
 
 pytestmark = pytest.mark.slow  # renders and maps 2 x 80 VGA frames
 #: 8 m of the office loop through its first corner, 0.1 m per frame.

@@ -14,7 +14,6 @@ from robotstack_aruco.localizer import R_BASE_OPTICAL, ArucoLocalizer
 from robotstack_aruco.markers import MarkerMap, load_marker_map
 
 from robotstack.clock import ManualClock
-from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
 from robotstack.errors import InputError
 from robotstack.estimate import Status
 from robotstack.localizers.contract import (
@@ -25,6 +24,7 @@ from robotstack.localizers.contract import (
 )
 from robotstack.localizers.isolation import IsolatedLocalizer
 from robotstack.plugins import PluginManager
+from robotstack.stereo import StereoCalibration, StereoFrame
 
 CALIB = StereoCalibration(
     width=672, height=376, fx=350.0, fy=350.0, cx=336.0, cy=188.0, baseline_m=0.12

@@ -1,11 +1,12 @@
-"""Stereolabs ZED2 over UVC: discovery, capture, calibration, rectification, stereo sources.
+"""Stereolabs ZED2 over UVC: discovery, capture, calibration, rectification, the live source.
 
-- ``frames``: the shared ``StereoCalibration`` / ``StereoFrame`` / ``StereoSource`` types;
 - ``modes``, ``discovery``, ``capture`` (V4L2 open and the newest-frame loop), ``decode``
-  (YUYV to gray), ``pipeline`` (decode, split, rectify), ``live`` (the camera as a source);
-- ``zed_conf``, ``camera_yaml``, ``kitti``, ``calibration`` (calibration files), ``rectify``;
-- ``recording`` (side-by-side videos with a stamp sidecar), ``sources`` (the source-spec
-  openers), ``rowcheck`` (row error of matched features).
+  (YUYV to gray), ``pipeline`` (decode, split, rectify), ``live`` (the camera as a source),
+  ``record`` (the camera's raw frames to a side-by-side video);
+- ``zed_conf``, ``camera_yaml``, ``calibration`` (calibration files: ZED, YAML, KITTI
+  ``calib.txt``), ``rectify``;
+- ``sources`` (the ``zed2:`` opener), ``rowcheck`` (row error of matched features).
 
-See docs/zed2.md.
+The stereo types are core's (:mod:`robotstack.stereo`); file sources are
+:mod:`robotstack.datasets`'. See docs/zed2.md.
 """

@@ -8,13 +8,29 @@ from pathlib import Path
 import cv2
 
 from robotstack.drivers.zed2.camera_yaml import OpenCvStereoCalibration, RosStereoCalibration
-from robotstack.drivers.zed2.kitti import KittiCalibration
 from robotstack.drivers.zed2.pipeline import RectifierFor
+from robotstack.drivers.zed2.rectify import Rectifier
 from robotstack.drivers.zed2.zed_conf import ZedFactoryCalibration
 from robotstack.errors import InputError
+from robotstack.kitti import read_kitti_projections
+from robotstack.stereo import rectified_calibration
 
 #: Where the ZED SDK keeps factory calibration files, then robotstack's own folder.
 ZED_CALIBRATION_DIRS = (Path("/usr/local/zed/settings"), Path.home() / ".robotstack" / "calib")
+
+
+class KittiCalibration:
+    """A KITTI ``calib.txt``: the images are already rectified, so rectification is a size check."""
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        self.P0, self.P1 = read_kitti_projections(self.path)
+
+    def rectifier(self, eye_size: tuple[int, int]) -> Rectifier:
+        """A pass-through rectifier carrying the calibration for images of ``eye_size``."""
+        calibration = rectified_calibration(self.P0, self.P1, eye_size, source=str(self.path))
+        return Rectifier(calibration, None)
+
 
 
 def _has_key(path: Path, key: str) -> bool:

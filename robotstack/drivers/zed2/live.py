@@ -1,4 +1,4 @@
-"""The live camera as a :class:`~robotstack.drivers.zed2.frames.StereoSource`."""
+"""The live camera as a :class:`~robotstack.stereo.StereoSource`."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ from collections.abc import Callable
 
 from robotstack.clock import Clock, ns_to_seconds, seconds_to_ns
 from robotstack.drivers.zed2.capture import CaptureError, CaptureLoop, CaptureThread, RawFrame
-from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
 from robotstack.drivers.zed2.pipeline import RectifierFor, StereoDecoder
+from robotstack.stereo import StereoCalibration, StereoFrame
 
 
 class LiveStereoSource:

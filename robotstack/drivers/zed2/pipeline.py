@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 
 from robotstack.drivers.zed2.decode import split_side_by_side, to_bgr, to_gray
 from robotstack.drivers.zed2.rectify import Rectifier
+from robotstack.stereo import StereoCalibration
 
 Image = NDArray[np.uint8]
 
@@ -40,6 +41,11 @@ class StereoDecoder:
         self.rectifier = rectifier
         self.color = color
 
+    @property
+    def calibration(self) -> StereoCalibration:
+        """Rectified intrinsics of the pairs it returns."""
+        return self.rectifier.calibration
+
     def __call__(self, buffer: Image) -> DecodedPair:
         gray = to_gray(buffer, self.frame_width, self.frame_height)
         left, right = self.rectifier.rectify(*split_side_by_side(gray))
@@ -48,3 +54,15 @@ class StereoDecoder:
             bgr = to_bgr(buffer, self.frame_width, self.frame_height)
             color_left = self.rectifier.rectify_left(split_side_by_side(bgr)[0])
         return DecodedPair(left, right, color_left)
+
+
+def decoder_for(
+    rectifier_for: RectifierFor, *, color: bool = False
+) -> Callable[[int, int], StereoDecoder]:
+    """The decoder for side-by-side frames of ``(width, height)`` px, rectified with
+    ``rectifier_for((width // 2, height))``: what a video file source takes."""
+
+    def build(width: int, height: int) -> StereoDecoder:
+        return StereoDecoder(width, height, rectifier_for((width // 2, height)), color=color)
+
+    return build

@@ -24,7 +24,6 @@ from numpy.typing import NDArray
 from scipy.optimize import least_squares
 from scipy.sparse import coo_matrix
 
-from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.errors import InputError
 from robotstack.geometry import wrap_angles
 from robotstack.localizers.visual.geometry3d import (
@@ -33,6 +32,7 @@ from robotstack.localizers.visual.geometry3d import (
 )
 from robotstack.localizers.visual.loop_closing import relative
 from robotstack.localizers.visual.pose_solver import CHI2_MONO, CHI2_STEREO
+from robotstack.stereo import StereoCalibration
 
 #: Inner LSMR iterations per trust-region step.
 LSMR_MAX_ITERATIONS = 50

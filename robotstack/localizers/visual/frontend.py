@@ -28,10 +28,10 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.drivers.zed2.frames import StereoFrame
 from robotstack.errors import ConfigError
 from robotstack.localizers.visual.model import StereoFeatures
 from robotstack.localizers.visual.runs import expand_runs
+from robotstack.stereo import StereoFrame
 
 #: Bytes of one ORB descriptor.
 DESCRIPTOR_BYTES = 32

@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.localizers.visual.runs import expand_runs
+from robotstack.stereo import StereoCalibration
 
 
 class KeypointGrid:

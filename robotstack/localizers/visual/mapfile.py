@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.errors import InputError, RobotstackError
 from robotstack.localizers.visual.model import VisualMap
+from robotstack.stereo import StereoCalibration
 
 FORMAT_NAME = "robotstack-visual-map"
 FORMAT_VERSION = 1

@@ -38,7 +38,6 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.errors import ConfigError, InputError
 from robotstack.geometry import Pose2D, wrap_angles
 from robotstack.localizers.visual.bundle import (
@@ -75,6 +74,7 @@ from robotstack.localizers.visual.model import StereoFeatures, VisualMap
 from robotstack.localizers.visual.pose_solver import refine_pose
 from robotstack.localizers.visual.posed_map import covisibility_edges
 from robotstack.localizers.visual.runs import expand_runs
+from robotstack.stereo import StereoCalibration
 from robotstack.tum import Trajectory
 
 

@@ -26,10 +26,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.localizers.visual.frontend import hamming_rows
 from robotstack.localizers.visual.keypoint_grid import KeypointGrid
 from robotstack.localizers.visual.model import StereoFeatures
+from robotstack.stereo import StereoCalibration
 
 #: ORB-SLAM2's TH_HIGH / TH_LOW Hamming thresholds (of 256 bits).
 HAMMING_HIGH = 100

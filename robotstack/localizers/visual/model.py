@@ -15,9 +15,9 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.geometry import wrap_angles
 from robotstack.localizers.visual.keypoint_grid import KeypointGrid
+from robotstack.stereo import StereoCalibration
 
 #: Camera optical axes expressed in base_link axes (camera z → base x, x → -y, y → -z).
 R_BASE_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])

@@ -24,7 +24,6 @@ from typing import Any
 
 import numpy as np
 
-from robotstack.drivers.zed2.frames import StereoFrame
 from robotstack.errors import ConfigError, InputError
 from robotstack.localizers.contract import (
     STEREO_FRAME,
@@ -45,6 +44,7 @@ from robotstack.localizers.visual.localizer import (
 )
 from robotstack.localizers.visual.mapfile import load_map
 from robotstack.localizers.visual.model import StereoFeatures
+from robotstack.stereo import StereoFrame
 
 PLUGIN_NAME = "visual-sparse-map"
 _OWN_OPTIONS = ("map", "frame")

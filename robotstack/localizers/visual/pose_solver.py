@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.localizers.visual.geometry3d import rotvec_to_matrix
+from robotstack.stereo import StereoCalibration
 
 CHI2_MONO = 5.991
 CHI2_STEREO = 7.815

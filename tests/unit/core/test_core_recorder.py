@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import make_reader
 
-from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
 from robotstack.runtime.recorder import McapRecorder
+from robotstack.stereo import StereoCalibration, StereoFrame
 
 CALIB = StereoCalibration(width=64, height=48, fx=50.0, fy=50.0, cx=32.0, cy=24.0, baseline_m=0.12)
 

@@ -11,7 +11,6 @@ import numpy as np
 
 from robotstack.clock import Clock, ManualClock
 from robotstack.drivers.joyunit.virtual import unique_channel
-from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
 from robotstack.localizers.contract import (
@@ -26,6 +25,7 @@ from robotstack.plugins import PluginManager
 from robotstack.runtime import assembly
 from robotstack.runtime.navigation import NavigationRuntime
 from robotstack.runtime.robot_config import RobotConfig, load_robot_config
+from robotstack.stereo import StereoCalibration, StereoFrame
 
 PERIOD_NS = 20_000_000  # 50 Hz control
 CALIBRATION = StereoCalibration(width=8, height=4, fx=4.0, fy=4.0, cx=4.0, cy=2.0, baseline_m=0.12)

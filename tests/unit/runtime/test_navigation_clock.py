@@ -21,11 +21,11 @@ from navigation_scripted import PERIOD_NS, TickSource, build, load
 from robotstack.clock import NS_PER_S, ManualClock
 from robotstack.drivers.joyunit.bus import open_bus
 from robotstack.drivers.joyunit.codec import ProfileCodec
-from robotstack.drivers.zed2.frames import StereoFrame
 from robotstack.estimate import PoseEstimate
 from robotstack.geometry import Pose2D
 from robotstack.runtime.navigation import FramePacer
 from robotstack.selection.trace import SelectionStatus
+from robotstack.stereo import StereoFrame
 
 SPEED_M_S = 0.5
 WALL_START_S = 1_765_500_000.0  # a wall-clock epoch stamp, as the kernel gives

@@ -22,7 +22,6 @@ from navigation_scripted import (
 from navigation_scripted import manager as scripted_manager
 
 from robotstack.clock import ManualClock
-from robotstack.drivers.zed2.frames import StereoFrame
 from robotstack.estimate import Status
 from robotstack.localizers.contract import LocalizerKind
 from robotstack.runtime import assembly
@@ -30,6 +29,7 @@ from robotstack.runtime.navigation import CameraState
 from robotstack.runtime.navigator import NavState
 from robotstack.runtime.robot_config import RobotConfig, load_robot_config
 from robotstack.runtime.worker import LocalizationWorkerError, ProcessLocalizer
+from robotstack.stereo import StereoFrame
 
 
 def _frame(left: int, right: int, sequence: int) -> StereoFrame:

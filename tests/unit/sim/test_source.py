@@ -5,10 +5,10 @@ from __future__ import annotations
 import pytest
 
 from robotstack.clock import ManualClock
-from robotstack.drivers.zed2.frames import StereoSource
 from robotstack.errors import InputError
-from robotstack.runtime.sources import open_source
 from robotstack.sim.source import SimSource
+from robotstack.sources import open_source
+from robotstack.stereo import StereoSource
 
 
 def test_sim_source_drives_the_route_at_the_set_speed() -> None:

@@ -9,9 +9,9 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap, default_camera_mount
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
+from robotstack.stereo import StereoCalibration
 
 CALIB = StereoCalibration(672, 376, 340.0, 340.0, 336.0, 188.0, 0.12)
 MOUNT = default_camera_mount(1.0)

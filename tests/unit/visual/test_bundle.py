@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.errors import InputError
 from robotstack.localizers.visual.bundle import (
     Observations,
@@ -21,6 +20,7 @@ from robotstack.localizers.visual.geometry3d import (
     yaw_pose,
 )
 from robotstack.localizers.visual.model import default_camera_mount
+from robotstack.stereo import StereoCalibration
 
 CALIB = StereoCalibration(672, 376, 350.0, 350.0, 336.0, 188.0, 0.12)
 SCALE = 1.2

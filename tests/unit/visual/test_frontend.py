@@ -6,7 +6,6 @@ import cv2
 import numpy as np
 import pytest
 
-from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
 from robotstack.errors import ConfigError
 from robotstack.localizers.visual.frontend import (
     FrontEnd,
@@ -14,6 +13,7 @@ from robotstack.localizers.visual.frontend import (
     hamming_rows,
     spread_over_grid,
 )
+from robotstack.stereo import StereoCalibration, StereoFrame
 
 WIDTH, HEIGHT = 672, 376
 CALIB = StereoCalibration(WIDTH, HEIGHT, 350.0, 350.0, 336.0, 188.0, 0.12)

@@ -10,7 +10,6 @@ import pytest
 from posed_scene import CALIB, MOUNT, base_pose, corridor_map, observe, world_points
 
 from robotstack.clock import ManualClock
-from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
 from robotstack.errors import ConfigError
 from robotstack.estimate import Status
 from robotstack.geometry import Pose2D
@@ -25,6 +24,7 @@ from robotstack.localizers.visual.mapfile import save_map
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
 from robotstack.plugins import PluginManager
 from robotstack.runtime.pipeline import LocalizationPipeline
+from robotstack.stereo import StereoCalibration, StereoFrame
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.localizers.visual.keypoint_grid import KeypointGrid
 from robotstack.localizers.visual.matching import (
     best_unique,
@@ -14,6 +13,7 @@ from robotstack.localizers.visual.matching import (
     visible_points,
 )
 from robotstack.localizers.visual.model import StereoFeatures
+from robotstack.stereo import StereoCalibration
 
 CALIB = StereoCalibration(640, 480, 400.0, 400.0, 320.0, 240.0, 0.12)
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.localizers.visual.geometry3d import rotvec_to_matrix
 from robotstack.localizers.visual.matching import project
 from robotstack.localizers.visual.pose_solver import refine_pose
+from robotstack.stereo import StereoCalibration
 
 CALIB = StereoCalibration(640, 480, 400.0, 400.0, 320.0, 240.0, 0.12)
 

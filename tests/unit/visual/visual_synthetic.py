@@ -9,9 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.localizers.visual.geometry3d import invert_pose, transform_points, yaw_pose
 from robotstack.localizers.visual.model import StereoFeatures, default_camera_mount
+from robotstack.stereo import StereoCalibration
 
 CALIB = StereoCalibration(672, 376, 340.0, 340.0, 336.0, 188.0, 0.12)
 SCALE = 1.2

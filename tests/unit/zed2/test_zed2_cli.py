@@ -10,7 +10,7 @@ from click.testing import CliRunner
 from numpy.typing import NDArray
 
 from robotstack.cli.zed2 import zed2
-from robotstack.drivers.zed2.recording import Recorder
+from robotstack.datasets.video import Recorder
 from robotstack.drivers.zed2.rowcheck import match_rows
 from robotstack.errors import RobotstackError
 

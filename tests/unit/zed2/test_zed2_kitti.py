@@ -7,14 +7,10 @@ import numpy as np
 import pytest
 
 from robotstack.clock import ManualClock
-from robotstack.drivers.zed2.kitti import (
-    KittiSource,
-    read_kitti_ground_truth,
-    read_kitti_poses,
-    read_kitti_projections,
-)
+from robotstack.datasets.kitti import KittiSource, read_kitti_ground_truth
 from robotstack.errors import InputError
-from robotstack.runtime.sources import open_source
+from robotstack.kitti import read_kitti_poses, read_kitti_projections
+from robotstack.sources import open_source
 
 P0 = "7.0e+02 0 6.0e+02 0 0 7.0e+02 1.8e+02 0 0 0 1 0"
 P1 = "7.0e+02 0 6.0e+02 -3.5e+02 0 7.0e+02 1.8e+02 0 0 0 1 0"

@@ -11,9 +11,11 @@ from zed2_fakes import FakeCamera, FakeCapture
 
 from robotstack.cli.zed2 import probe_loop
 from robotstack.clock import ManualClock
+from robotstack.datasets.video import Recorder, VideoFileSource, read_sidecar
 from robotstack.drivers.zed2.capture import CaptureLoop, CaptureSettings, CaptureThread
 from robotstack.drivers.zed2.modes import MODES
-from robotstack.drivers.zed2.recording import Recorder, VideoFileSource, read_sidecar, record_live
+from robotstack.drivers.zed2.pipeline import decoder_for
+from robotstack.drivers.zed2.record import record_live
 from robotstack.drivers.zed2.zed_conf import ZedFactoryCalibration
 
 VGA = MODES["VGA"]
@@ -85,7 +87,7 @@ def test_record_live_writes_frames_and_stamps(
     assert all(r.original_stamp_ns is not None for r in rows)
     assert np.all(np.diff([r.stamp_ns for r in rows]) > 0)
     rectifier = ZedFactoryCalibration(conf_path).rectifier
-    source = VideoFileSource(out, rectifier)
+    source = VideoFileSource(out, decoder_for(rectifier))
     frame = source.read()
     assert frame is not None and frame.stamp_ns == rows[0].stamp_ns
     left, _ = rectifier(VGA.eye_size).rectify(camera.image[:, :672], camera.image[:, 672:])

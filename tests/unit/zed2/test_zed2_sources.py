@@ -10,7 +10,7 @@ from robotstack.clock import ManualClock, MonotonicClock
 from robotstack.drivers.zed2.capture import CaptureError
 from robotstack.drivers.zed2.live import LiveStereoSource
 from robotstack.errors import ConfigError, InputError
-from robotstack.runtime.sources import open_source
+from robotstack.sources import open_source
 
 
 def test_explicit_device_path_bypasses_discovery(tmp_path: Path, conf_path: Path) -> None:
@@ -35,8 +35,10 @@ def test_spec_parameters_are_checked(conf_path: Path) -> None:
         open_source(f"zed2:/dev/video0?fps=25&calib={conf_path}", clock=clock)
     with pytest.raises(InputError, match="snap: expected 0/1"):
         open_source(f"zed2:/dev/video0?snap=maybe&calib={conf_path}", clock=clock)
-    with pytest.raises(InputError, match="give_up_s: must be positive"):
+    with pytest.raises(InputError, match="give_up_s: must be > 0"):
         open_source(f"zed2:/dev/video0?give_up_s=0&calib={conf_path}", clock=clock)
+    with pytest.raises(InputError, match="stale_s: must be finite"):
+        open_source(f"zed2:/dev/video0?stale_s=inf&calib={conf_path}", clock=clock)
     with pytest.raises(InputError, match="unknown parameter"):
         open_source("zed2:/dev/video0?resolution=HD720", clock=clock)
     with pytest.raises(InputError, match="no calibration"):

@@ -11,13 +11,14 @@ import pytest
 from numpy.typing import NDArray
 
 from robotstack.clock import ManualClock
+from robotstack.datasets.video import Recorder, VideoFileSource, read_sidecar
 from robotstack.drivers.zed2.capture import CaptureLoop, CaptureSettings, VideoCaptureLike
 from robotstack.drivers.zed2.live import LiveStereoSource
 from robotstack.drivers.zed2.modes import MODES
-from robotstack.drivers.zed2.recording import Recorder, VideoFileSource, read_sidecar
+from robotstack.drivers.zed2.pipeline import decoder_for
 from robotstack.drivers.zed2.zed_conf import ZedFactoryCalibration
 from robotstack.errors import InputError
-from robotstack.runtime.sources import open_source
+from robotstack.sources import open_source
 
 Pair = tuple[NDArray[np.uint8], NDArray[np.uint8]]
 VGA = MODES["VGA"]
@@ -95,7 +96,8 @@ def test_colour_recording_and_colour_output(
 ) -> None:
     video = tmp_path / "colour.avi"
     _write_video(video, _frames(vga_pair, 2), "MJPG", color=True)
-    source = VideoFileSource(video, ZedFactoryCalibration(conf_path).rectifier, color=True)
+    rectifier_for = ZedFactoryCalibration(conf_path).rectifier
+    source = VideoFileSource(video, decoder_for(rectifier_for, color=True))
     first = source.read()
     assert first is not None and first.color_left is not None
     assert first.color_left.shape == (376, 672, 3) and first.left.shape == (376, 672)
@@ -145,7 +147,7 @@ def test_mjpg_recording_is_readable(tmp_path: Path, conf_path: Path, vga_pair: P
     recorder = Recorder(out, (VGA.width, VGA.height), 30, codec="MJPG")
     recorder.write(np.hstack(vga_pair), sequence=1, stamp_ns=5, original_stamp_ns=None)
     recorder.close()
-    source = VideoFileSource(out, ZedFactoryCalibration(conf_path).rectifier)
+    source = VideoFileSource(out, decoder_for(ZedFactoryCalibration(conf_path).rectifier))
     frame = source.read()
     assert frame is not None and frame.stamp_ns == 5
     expected = ZedFactoryCalibration(conf_path).rectifier(VGA.eye_size).rectify(*vga_pair)[0]

@@ -16,11 +16,11 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.drivers.zed2.frames import StereoFrame
 from robotstack.errors import ConfigError
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
 from robotstack.localizers.contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
+from robotstack.stereo import StereoFrame
 from robotstack_aruco.markers import MarkerMap, load_marker_map
 
 #: Camera optical axes (z forward, x right, y down) in base_link axes (x forward, y left, z up).

@@ -10,25 +10,51 @@ from __future__ import annotations
 
 import csv
 import io
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.clock import Clock, seconds_to_ns
-from robotstack.drivers.zed2.capture import CaptureLoop
-from robotstack.drivers.zed2.decode import to_bgr, to_gray
-from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
-from robotstack.drivers.zed2.pipeline import RectifierFor, StereoDecoder
+from robotstack.clock import seconds_to_ns
 from robotstack.errors import InputError
+from robotstack.stereo import StereoCalibration, StereoFrame
 from robotstack.textfile import read_text
 
 SIDECAR_COLUMNS = ("sequence", "stamp_ns", "original_stamp_ns")
 #: Codecs a recording may use: FFV1 (lossless; ~23 ms CPU per HD720 gray frame here) and
 #: MJPG (lossy, ~8 ms).
 RECORD_CODECS = ("FFV1", "MJPG")
+
+
+class DecodedPair(Protocol):
+    """Rectified grayscale eyes of one frame and, when asked for, the rectified BGR left eye."""
+
+    @property
+    def left(self) -> NDArray[np.uint8]: ...
+    @property
+    def right(self) -> NDArray[np.uint8]: ...
+    @property
+    def color_left(self) -> NDArray[np.uint8] | None: ...
+
+
+class SideBySideDecoder(Protocol):
+    """Turns one side-by-side frame of a fixed size into a rectified pair (the camera driver's
+    decode-split-rectify path, e.g. :class:`robotstack.drivers.zed2.pipeline.StereoDecoder`)."""
+
+    @property
+    def calibration(self) -> StereoCalibration:
+        """Rectified intrinsics of the pairs it returns."""
+        ...
+
+    def __call__(self, buffer: NDArray[np.uint8]) -> DecodedPair: ...
+
+
+#: Builds the decoder for side-by-side frames of ``(width, height)`` px (both eyes together).
+DecoderFor = Callable[[int, int], SideBySideDecoder]
 
 
 def sidecar_path(video: Path) -> Path:
@@ -150,47 +176,17 @@ class Recorder:
             self._sidecar.close()
 
 
-def record_live(
-    loop: CaptureLoop,
-    recorder: Recorder,
-    *,
-    clock: Clock,
-    deadline_ns: int | None = None,
-    max_frames: int | None = None,
-    poll_s: float = 0.1,
-) -> None:
-    """Write every new frame ``loop`` captures (stepped by a running ``CaptureThread``)
-    until ``deadline_ns`` on ``clock`` or ``max_frames`` frames; raw buffers are turned into
-    gray or BGR images as the recorder wants."""
-    width, height = recorder.frame_size
-    convert = to_bgr if recorder.color else to_gray
-    while deadline_ns is None or clock.now_ns() < deadline_ns:
-        if max_frames is not None and recorder.frames >= max_frames:
-            return
-        raw = loop.wait_frame(poll_s)
-        if raw is None:
-            continue
-        recorder.write(
-            convert(raw.buffer, width, height),
-            sequence=raw.sequence,
-            stamp_ns=raw.stamp_ns,
-            original_stamp_ns=raw.original_stamp_ns,
-        )
-
-
 class VideoFileSource:
-    """A :class:`~robotstack.drivers.zed2.frames.StereoSource` over a side-by-side video.
+    """A :class:`~robotstack.stereo.StereoSource` over a side-by-side video.
 
-    Frames go through the same decode-split-rectify path as the live camera. Stamps come from
-    the sidecar when present (``stamp_ns`` as recorded on the stack clock of the recording);
-    without one from the container's frame times (``CAP_PROP_POS_MSEC``), with
-    ``original_stamp_ns`` ``None``. ``rectifier_for`` gets the eye size the file shows, so the
-    mode (and calibration section) follows from the frame size.
+    ``decoder_for`` gets the frame size the file shows and returns the decoder its frames go
+    through (the same decode-split-rectify path as the live camera), so the mode (and
+    calibration section) follows from the frame size. Stamps come from the sidecar when present
+    (``stamp_ns`` as recorded on the stack clock of the recording); without one from the
+    container's frame times (``CAP_PROP_POS_MSEC``), with ``original_stamp_ns`` ``None``.
     """
 
-    def __init__(
-        self, path: Path | str, rectifier_for: RectifierFor, *, color: bool = False
-    ) -> None:
+    def __init__(self, path: Path | str, decoder_for: DecoderFor) -> None:
         self.path = Path(path)
         if not self.path.is_file():
             raise InputError("video file not found", source=str(self.path))
@@ -201,9 +197,7 @@ class VideoFileSource:
         height = int(self._capture.get(cv2.CAP_PROP_FRAME_HEIGHT))
         if width <= 0 or height <= 0 or width % 2:
             raise InputError(f"frame size {width}x{height} is not side-by-side", source=str(path))
-        self._decoder = StereoDecoder(
-            width, height, rectifier_for((width // 2, height)), color=color
-        )
+        self._decoder = decoder_for(width, height)
         sidecar = sidecar_path(self.path)
         self._stamps = read_sidecar(sidecar) if sidecar.is_file() else None
         self._sidecar = sidecar
@@ -213,7 +207,7 @@ class VideoFileSource:
     @property
     def calibration(self) -> StereoCalibration:
         """Rectified intrinsics of the file's frames."""
-        return self._decoder.rectifier.calibration
+        return self._decoder.calibration
 
     def read(self) -> StereoFrame | None:
         """The next frame, or ``None`` at the end of the file."""

@@ -1,4 +1,4 @@
-"""The public stereo types every image consumer shares, whatever the frames' origin.
+"""The stereo types every image producer and consumer shares, whatever the frames' origin.
 
 Images are rectified: the two optical axes are parallel, rows correspond, and depth follows from
 disparity as ``Z = fx * baseline_m / disparity``. Camera optical frame: z forward, x right, y down.
@@ -62,6 +62,42 @@ class StereoCalibration:
     def depth_from_disparity(self, disparity_px: float) -> float:
         """Depth (m) of a point with the given disparity (px, > 0)."""
         return self.fx * self.baseline_m / disparity_px
+
+
+def rectified_calibration(
+    P1: NDArray[np.float64], P2: NDArray[np.float64], eye_size: tuple[int, int], *, source: str
+) -> StereoCalibration:
+    """The :class:`StereoCalibration` of a rectified pair from its projections; checks that the
+    pair is horizontal, row-aligned, zero-disparity and has the right eye at +x."""
+    P1 = np.asarray(P1, dtype=np.float64)
+    P2 = np.asarray(P2, dtype=np.float64)
+    if P1.shape != (3, 4) or P2.shape != (3, 4):
+        raise InputError(f"projections must be 3x4, got {P1.shape} {P2.shape}", source=source)
+    fx, fy, cx, cy = P1[0, 0], P1[1, 1], P1[0, 2], P1[1, 2]
+    tolerance = 1e-6 * max(abs(fx), 1.0)
+    for name, a, b in (("fx", fx, P2[0, 0]), ("fy", fy, P2[1, 1]), ("cy", cy, P2[1, 2])):
+        if abs(a - b) > tolerance:
+            raise InputError(f"left and right differ in {name} ({a} vs {b})", source=source)
+    if abs(cx - P2[0, 2]) > tolerance:
+        raise InputError(f"not zero-disparity: cx {cx} vs {P2[0, 2]}", source=source)
+    if abs(P2[1, 3] - P1[1, 3]) > tolerance or abs(P2[2, 3] - P1[2, 3]) > tolerance:
+        raise InputError("not a horizontal rectified pair (P[1:, 3] differ)", source=source)
+    tx = P2[0, 3] - P1[0, 3]
+    if not tx < 0:
+        raise InputError(
+            f"P2[0, 3] - P1[0, 3] = {tx:g} must be -fx*baseline < 0 (right eye at +x); "
+            "the baseline sign is wrong",
+            source=source,
+        )
+    return StereoCalibration(
+        width=int(eye_size[0]),
+        height=int(eye_size[1]),
+        fx=float(fx),
+        fy=float(fy),
+        cx=float(cx),
+        cy=float(cy),
+        baseline_m=float(-tx / fx),
+    )
 
 
 @dataclass(frozen=True, slots=True)

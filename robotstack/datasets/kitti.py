@@ -1,4 +1,4 @@
-"""KITTI-layout stereo image folders: calibration, timestamps, ground-truth poses and a source.
+"""KITTI-layout stereo image folders as a stereo source, with their ground truth.
 
 A folder holds ``image_l/`` + ``image_r/`` (or ``image_0/`` + ``image_1/``) of already rectified
 images with equal file names, ``calib.txt`` (3x4 projections ``P0``/``P1`` of the left and right
@@ -15,60 +15,20 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
-from robotstack.drivers.zed2.rectify import Matrix, Rectifier, rectified_calibration
+from robotstack.clock import Clock
 from robotstack.errors import InputError
 from robotstack.kitti import (
     KITTI_FRAME_PERIOD_NS,
     read_kitti_poses,
+    read_kitti_projections,
     read_kitti_times,
-    read_number_rows,
 )
+from robotstack.sources import SourceSpec
+from robotstack.stereo import StereoCalibration, StereoFrame, rectified_calibration
 from robotstack.tum import Trajectory
-
-__all__ = [
-    "KittiCalibration",
-    "KittiSource",
-    "read_kitti_ground_truth",
-    "read_kitti_poses",
-    "read_kitti_projections",
-    "read_kitti_times",
-]
 
 EYE_DIRS = (("image_l", "image_r"), ("image_0", "image_1"))
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff"}
-
-
-def read_kitti_projections(path: Path | str) -> tuple[Matrix, Matrix]:
-    """``P0`` and ``P1`` (3x4, px) from a KITTI ``calib.txt``."""
-    path = Path(path)
-    rows = [
-        (label, values)
-        for label, values in read_number_rows(path, 12)
-        if label is None or label.startswith("P")
-    ]
-    labelled = {label: values for label, values in rows if label}
-    if labelled:
-        missing = [key for key in ("P0", "P1") if key not in labelled]
-        if missing:
-            raise InputError("projection missing", source=str(path), field=missing[0])
-        return labelled["P0"].reshape(3, 4), labelled["P1"].reshape(3, 4)
-    if len(rows) < 2:
-        raise InputError(f"expected lines P0 and P1, found {len(rows)} line(s)", source=str(path))
-    return rows[0][1].reshape(3, 4), rows[1][1].reshape(3, 4)
-
-
-class KittiCalibration:
-    """A KITTI ``calib.txt``: the images are already rectified, so rectification is a size check."""
-
-    def __init__(self, path: Path | str) -> None:
-        self.path = Path(path)
-        self.P0, self.P1 = read_kitti_projections(self.path)
-
-    def rectifier(self, eye_size: tuple[int, int]) -> Rectifier:
-        """A pass-through rectifier carrying the calibration for images of ``eye_size``."""
-        calibration = rectified_calibration(self.P0, self.P1, eye_size, source=str(self.path))
-        return Rectifier(calibration, None)
 
 
 def _eye_dirs(directory: Path) -> tuple[Path, Path]:
@@ -87,7 +47,7 @@ def _images(directory: Path) -> list[str]:
 
 
 class KittiSource:
-    """A :class:`~robotstack.drivers.zed2.frames.StereoSource` over a KITTI-layout folder.
+    """A :class:`~robotstack.stereo.StereoSource` over a KITTI-layout folder (already rectified).
 
     Stamps come from ``times.txt`` (else ``i * 0.1 s``) on the recording's own time base;
     ``stamp_ns`` and ``original_stamp_ns`` are both that time. ``color`` also loads the left image
@@ -123,14 +83,17 @@ class KittiSource:
         calib_path = self.directory / "calib.txt"
         if not calib_path.is_file():
             raise InputError("calib.txt missing", source=str(self.directory))
-        self._rectifier = KittiCalibration(calib_path).rectifier((first.shape[1], first.shape[0]))
+        P0, P1 = read_kitti_projections(calib_path)
+        self._calibration = rectified_calibration(
+            P0, P1, (first.shape[1], first.shape[0]), source=str(calib_path)
+        )
         self._color = color
         self._index = 0
 
     @property
     def calibration(self) -> StereoCalibration:
         """The (already rectified) intrinsics of the folder's images."""
-        return self._rectifier.calibration
+        return self._calibration
 
     def __len__(self) -> int:
         return len(self._names)
@@ -164,7 +127,6 @@ class KittiSource:
                     f"{expected[1]}x{expected[0]}",
                     source=str(directory / name),
                 )
-        left, right = self._rectifier.rectify(left, right)
         color = self._load(self._left_dir / name, cv2.IMREAD_COLOR) if self._color else None
         stamp = int(self._stamps_ns[self._index])
         frame = StereoFrame(stamp, left, right, self.calibration, self._index, stamp, color)
@@ -189,3 +151,10 @@ def read_kitti_ground_truth(directory: Path | str) -> Trajectory | None:
         return None
     times = directory / "times.txt"
     return read_kitti_poses(poses, read_kitti_times(times) if times.is_file() else None)
+
+
+def open_kitti(spec: SourceSpec, *, clock: Clock) -> KittiSource:
+    """``kitti:DIR?color=0``: a KITTI-layout folder; stamps from ``times.txt`` (the clock is not
+    used)."""
+    spec.check_known({"color"})
+    return KittiSource(spec.target, color=spec.get_flag("color"))
