@@ -1,8 +1,13 @@
 """The plugin manager: a typed facade over pluggy, so no other code calls ``pm.hook.*``.
 
 Built-in plugins and third-party plugins (entry-point group ``robotstack``) go through the same
-hooks. Loading is isolated: a plugin that fails to import or to register is reported by name and
-skipped, never fatal.
+hooks (:mod:`robotstack.hookspecs`). Loading is isolated: a plugin that fails to import, that
+implements a hook robotstack does not have (pluggy's ``check_pending``: a misspelled hook name), or
+whose registration hook raises is reported by name and skipped, never fatal.
+
+Each plugin's registration hooks are called through pluggy's hook caller with the other plugins'
+implementations left out (``subset_hook_caller``; wrappers stay), so hookwrappers and pluggy's
+tracing apply, and a plugin that raises loses only its own registrations.
 
 Environment:
 - ``ROBOTSTACK_DISABLE_PLUGIN_AUTOLOAD`` (any non-empty value but ``0``): load no entry points.
@@ -22,9 +27,9 @@ from types import ModuleType
 
 import pluggy
 
+from robotstack import hookspecs
 from robotstack.errors import PluginError
-from robotstack.localizers import hookspecs
-from robotstack.localizers.contract import (
+from robotstack.localizer_contract import (
     BUILTIN_INPUTS,
     NAME_PATTERN,
     InputDeriverFactory,
@@ -56,13 +61,6 @@ class PluginInfo:
     hooks: list[str] = field(default_factory=list)
     error: str | None = None
     builtin: bool = False
-
-
-@dataclass
-class _Registration:
-    plugin_name: str
-    localizers: dict[str, LocalizerPlugin] = field(default_factory=dict)
-    inputs: dict[str, InputType] = field(default_factory=dict)
 
 
 class PluginManager:
@@ -128,10 +126,19 @@ class PluginManager:
                 self._infos[entry_point.name] = info
 
     def register(self, plugin: object, *, name: str, info: PluginInfo | None = None) -> None:
-        """Register a plugin object (a module or an instance with hook implementations)."""
+        """Register a plugin object (a module or an instance with hook implementations).
+
+        Raises :class:`PluginError`, and registers nothing, when the name is taken or the plugin
+        implements a ``robotstack_*`` hook that does not exist."""
         if name in self._infos and self._infos[name].error is None:
             raise PluginError(f"a plugin named {name!r} is already registered")
         self._pm.register(plugin, name=name)
+        try:
+            # every earlier plugin passed this check, so only this one can be pending
+            self._pm.check_pending()
+        except pluggy.PluginValidationError as exc:
+            self._pm.unregister(plugin)
+            raise PluginError(f"plugin {name!r}: {exc} (misspelled?)") from None
         self._registered.append((name, plugin))
         info = info or PluginInfo(name=name, version=None, distribution=None)
         info.hooks = sorted(caller.name for caller in (self._pm.get_hookcallers(plugin) or []))
@@ -177,17 +184,12 @@ class PluginManager:
         inputs: dict[str, InputType] = {i.name: i for i in BUILTIN_INPUTS}
         self.registration_errors = []
         for plugin_name, plugin in self._registered:
-            reg = _Registration(plugin_name)
             info = self._infos.get(plugin_name)
-            distribution = info.distribution if info else None
+            registrar = _Registrar(localizers, inputs, info.distribution if info else None)
             try:
-                self._call_one(
-                    plugin, "robotstack_register_inputs", _InputRegistrar(reg, inputs, distribution)
-                )
-                self._call_one(
-                    plugin,
-                    "robotstack_register_localizers",
-                    _LocalizerRegistrar(reg, localizers, distribution),
+                self._call_for(plugin, "robotstack_register_inputs", registrar.register_input)
+                self._call_for(
+                    plugin, "robotstack_register_localizers", registrar.register_localizer
                 )
             except Exception as exc:  # isolate a plugin whose registration hook raises
                 message = f"plugin {plugin_name!r}: {_describe(exc)}"
@@ -195,8 +197,8 @@ class PluginManager:
                 if info is not None:
                     info.error = message
                 continue
-            inputs.update(reg.inputs)
-            localizers.update(reg.localizers)
+            inputs.update(registrar.inputs)
+            localizers.update(registrar.localizers)
         for loc in localizers.values():
             missing = [name for name in loc.inputs if name not in inputs]
             if missing:
@@ -208,25 +210,41 @@ class PluginManager:
         }
         self._inputs = inputs
 
-    def _call_one(self, plugin: object, hook_name: str, registrar: object) -> None:
-        hook = getattr(self._pm.hook, hook_name)
-        impls = [impl for impl in hook.get_hookimpls() if impl.plugin is plugin]
-        for impl in impls:
-            impl.function(registrar)
+    def _call_for(self, plugin: object, hook_name: str, register: object) -> None:
+        """Call ``hook_name(register=...)`` for ``plugin``'s implementation alone, if it has one,
+        through pluggy's hook caller: the other plugins' implementations are left out, their
+        wrappers kept (they wrap each plugin's call)."""
+        implementers = [
+            impl.plugin
+            for impl in getattr(self._pm.hook, hook_name).get_hookimpls()
+            if not (impl.wrapper or impl.hookwrapper)
+        ]
+        if not any(other is plugin for other in implementers):
+            return
+        others = [other for other in implementers if other is not plugin]
+        self._pm.subset_hook_caller(hook_name, others)(register=register)
 
 
-class _LocalizerRegistrar:
+class _Registrar:
+    """What one plugin registers in one collection: :meth:`register_input` is the registrar passed
+    to its ``robotstack_register_inputs``, :meth:`register_localizer` to its
+    ``robotstack_register_localizers``. Names are checked against ``existing_*`` (what the
+    plugins before it registered) and its own; the host keeps nothing if the plugin's hooks
+    raise."""
+
     def __init__(
         self,
-        reg: _Registration,
-        existing: Mapping[str, LocalizerPlugin],
+        existing_localizers: Mapping[str, LocalizerPlugin],
+        existing_inputs: Mapping[str, InputType],
         distribution: str | None,
     ) -> None:
-        self._reg = reg
-        self._existing = existing
+        self._existing_localizers = existing_localizers
+        self._existing_inputs = existing_inputs
         self._distribution = distribution
+        self.localizers: dict[str, LocalizerPlugin] = {}
+        self.inputs: dict[str, InputType] = {}
 
-    def __call__(
+    def register_localizer(
         self,
         name: str,
         factory: LocalizerFactory,
@@ -235,8 +253,9 @@ class _LocalizerRegistrar:
         inputs: tuple[str, ...],
         description: str,
     ) -> None:
+        """See ``robotstack_register_localizers``."""
         _check_name(name, "localizer")
-        if name in self._existing or name in self._reg.localizers:
+        if name in self._existing_localizers or name in self.localizers:
             raise PluginError(f"localizer name {name!r} is already registered")
         if not isinstance(kind, LocalizerKind):
             raise PluginError(f"localizer {name!r}: kind must be a LocalizerKind")
@@ -244,23 +263,11 @@ class _LocalizerRegistrar:
             raise PluginError(f"localizer {name!r}: factory is not callable")
         if not inputs:
             raise PluginError(f"localizer {name!r} declares no inputs")
-        self._reg.localizers[name] = LocalizerPlugin(
+        self.localizers[name] = LocalizerPlugin(
             name, factory, kind, tuple(inputs), description, self._distribution
         )
 
-
-class _InputRegistrar:
-    def __init__(
-        self,
-        reg: _Registration,
-        existing: Mapping[str, InputType],
-        distribution: str | None,
-    ) -> None:
-        self._reg = reg
-        self._existing = existing
-        self._distribution = distribution
-
-    def __call__(
+    def register_input(
         self,
         name: str,
         *,
@@ -268,12 +275,13 @@ class _InputRegistrar:
         requires: tuple[str, ...],
         factory: InputDeriverFactory,
     ) -> None:
+        """See ``robotstack_register_inputs``."""
         _check_name(name, "input")
-        if name in self._existing or name in self._reg.inputs:
+        if name in self._existing_inputs or name in self.inputs:
             raise PluginError(f"input name {name!r} is already registered")
         if not requires:
             raise PluginError(f"derived input {name!r} must require at least one input")
-        self._reg.inputs[name] = InputType(
+        self.inputs[name] = InputType(
             name, description, tuple(requires), factory, self._distribution
         )
 

@@ -31,7 +31,7 @@ from robotstack.clock import MonotonicClock, ns_to_seconds
 from robotstack.errors import InputError
 from robotstack.estimate import PoseEstimate
 from robotstack.geometry import matrices_to_quaternions, yaw_to_quaternion
-from robotstack.localizers.contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
+from robotstack.localizer_contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
 from robotstack.localizers.visual.plugin import PLUGIN_NAME
 from robotstack.plugins import PluginManager
 from robotstack.runtime.pipeline import LocalizationPipeline

@@ -8,7 +8,7 @@ from collections.abc import Mapping
 from robotstack.errors import RobotstackError
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
-from robotstack.localizers.contract import Localizer, LocalizerKind
+from robotstack.localizer_contract import Localizer, LocalizerKind
 
 
 class IsolatedLocalizer:

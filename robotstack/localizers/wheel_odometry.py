@@ -18,13 +18,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
+from robotstack import hookimpl
 from robotstack.drivers.joyunit.feedback import WheelFeedback
 from robotstack.drivers.joyunit.odometry import WheelOdometry
 from robotstack.drivers.joyunit.profile import DEFAULT_PROFILE, load_profile
 from robotstack.errors import ConfigError, InputError
 from robotstack.estimate import ODOM_FRAME, PoseEstimate, Status
 from robotstack.geometry import Pose2D
-from robotstack.localizers.contract import (
+from robotstack.localizer_contract import (
     WHEEL_ODOMETRY,
     Localizer,
     LocalizerContext,
@@ -32,7 +33,6 @@ from robotstack.localizers.contract import (
     LocalizerSpec,
     RegisterLocalizer,
 )
-from robotstack.localizers.hookspecs import hookimpl
 
 PLUGIN_NAME = "wheel-odometry"
 _OPTIONS = frozenset(

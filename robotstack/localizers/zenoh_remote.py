@@ -23,19 +23,19 @@ from collections.abc import Mapping
 from dataclasses import replace
 from typing import Any
 
+from robotstack import hookimpl
 from robotstack.clock import StampMapper, seconds_to_ns
 from robotstack.errors import ConfigError, InputError
 from robotstack.estimate import PoseEstimate
 from robotstack.geometry import Pose2D
 from robotstack.keyspace import decode_estimate, key
-from robotstack.localizers.contract import (
+from robotstack.localizer_contract import (
     STEREO_FRAME,
     LocalizerContext,
     LocalizerKind,
     LocalizerSpec,
     RegisterLocalizer,
 )
-from robotstack.localizers.hookspecs import hookimpl
 from robotstack.zenoh_session import open_session
 
 

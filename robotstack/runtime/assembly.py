@@ -28,7 +28,7 @@ from robotstack.drivers.joyunit.profile import Limits, Profile, load_profile
 from robotstack.drivers.joyunit.simulator import JoyUnitSimulator, SimNoise
 from robotstack.errors import ConfigError, InputError
 from robotstack.geometry import Pose2D
-from robotstack.localizers.contract import LocalizerContext, LocalizerKind
+from robotstack.localizer_contract import LocalizerContext, LocalizerKind
 from robotstack.localizers.visual.mapfile import load_map
 from robotstack.plugins import PluginManager
 from robotstack.runtime.navigator import Navigator

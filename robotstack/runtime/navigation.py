@@ -39,7 +39,7 @@ from robotstack.drivers.joyunit.driver import TickResult
 from robotstack.drivers.joyunit.realtime import set_fifo_priority
 from robotstack.errors import ConfigError
 from robotstack.estimate import PoseEstimate
-from robotstack.localizers.contract import LocalizerKind
+from robotstack.localizer_contract import LocalizerKind
 from robotstack.plugins import PluginManager
 from robotstack.runtime import assembly
 from robotstack.runtime.assembly import Drive

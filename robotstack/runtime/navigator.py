@@ -24,7 +24,7 @@ from robotstack.clock import seconds_to_ns
 from robotstack.control.follower import FollowerCommand, FollowerState, WaypointFollower
 from robotstack.estimate import PoseEstimate
 from robotstack.geometry import Pose2D
-from robotstack.localizers.contract import STEREO_FRAME, WHEEL_ODOMETRY, LocalizerKind
+from robotstack.localizer_contract import STEREO_FRAME, WHEEL_ODOMETRY, LocalizerKind
 from robotstack.runtime.pipeline import LocalizationPipeline
 from robotstack.selection.selector import MapSelector, SelectionResult
 from robotstack.selection.steps import EstimateBuffer, StepPolicy

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from robotstack.errors import PluginError
 from robotstack.estimate import PoseEstimate
-from robotstack.localizers.contract import (
+from robotstack.localizer_contract import (
     InputDeriver,
     InputType,
     LocalizerContext,

@@ -26,7 +26,7 @@ from robotstack.config import ConfigView, env_overrides, load_layered, merge
 from robotstack.control.follower import FollowerParams
 from robotstack.drivers.joyunit.profile import Limits, Profile
 from robotstack.errors import ConfigError, InputError
-from robotstack.localizers.contract import NAME_PATTERN, LocalizerSpec
+from robotstack.localizer_contract import NAME_PATTERN, LocalizerSpec
 from robotstack.localizers.visual.frontend import FrontEndConfig
 from robotstack.localizers.visual.model import R_BASE_OPTICAL
 from robotstack.selection.params import SelectorParams

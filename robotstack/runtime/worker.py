@@ -29,7 +29,7 @@ from robotstack.clock import MonotonicClock
 from robotstack.errors import RobotstackError
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
-from robotstack.localizers.contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
+from robotstack.localizer_contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
 from robotstack.plugins import PluginManager
 from robotstack.runtime.pipeline import LocalizationPipeline
 from robotstack.runtime.robot_config import RobotConfig

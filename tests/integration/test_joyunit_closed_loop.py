@@ -12,7 +12,7 @@ from robotstack.clock import ManualClock
 from robotstack.drivers.joyunit import JoyUnitSimulator, SimNoise, load_profile
 from robotstack.drivers.joyunit.virtual import virtual_bus_pair
 from robotstack.geometry import Pose2D, wrap_angle
-from robotstack.localizers.contract import WHEEL_ODOMETRY, LocalizerContext, LocalizerSpec
+from robotstack.localizer_contract import WHEEL_ODOMETRY, LocalizerContext, LocalizerSpec
 from robotstack.plugins import PluginManager
 
 SIDE_M = 13.0

@@ -16,7 +16,7 @@ from robotstack.errors import InputError
 from robotstack.estimate import ODOM_FRAME, PoseEstimate, Status
 from robotstack.geometry import Pose2D
 from robotstack.keyspace import decode_estimate, encode_estimate, key
-from robotstack.localizers.contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
+from robotstack.localizer_contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
 from robotstack.localizers.zenoh_remote import ZenohRemoteLocalizer
 from robotstack.runtime.zenoh_bridge import RemoteLocalizerPublisher, ZenohBridge, open_session
 from robotstack.selection.params import SelectorParams

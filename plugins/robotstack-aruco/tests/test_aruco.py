@@ -16,7 +16,7 @@ from robotstack_aruco.markers import MarkerMap, load_marker_map
 from robotstack.clock import ManualClock
 from robotstack.errors import InputError
 from robotstack.estimate import Status
-from robotstack.localizers.contract import (
+from robotstack.localizer_contract import (
     STEREO_FRAME,
     LocalizerContext,
     LocalizerKind,

@@ -20,7 +20,7 @@ import pytest
 from robotstack.clock import ManualClock
 from robotstack.estimate import ODOM_FRAME, PoseEstimate, Status
 from robotstack.geometry import Pose2D
-from robotstack.localizers.contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
+from robotstack.localizer_contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
 from robotstack.localizers.visual.frontend import FrontEnd
 from robotstack.localizers.visual.mapfile import save_map
 from robotstack.localizers.visual.posed_map import map_from_posed_frames

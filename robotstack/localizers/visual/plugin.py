@@ -24,8 +24,9 @@ from typing import Any
 
 import numpy as np
 
+from robotstack import hookimpl
 from robotstack.errors import ConfigError, InputError
-from robotstack.localizers.contract import (
+from robotstack.localizer_contract import (
     STEREO_FRAME,
     InputDeriver,
     Localizer,
@@ -35,7 +36,6 @@ from robotstack.localizers.contract import (
     RegisterInput,
     RegisterLocalizer,
 )
-from robotstack.localizers.hookspecs import hookimpl
 from robotstack.localizers.visual.frontend import FrontEnd, FrontEndConfig
 from robotstack.localizers.visual.localizer import (
     STEREO_FEATURES,

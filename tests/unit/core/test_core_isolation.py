@@ -4,7 +4,7 @@ from collections.abc import Mapping
 
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
-from robotstack.localizers.contract import LocalizerKind
+from robotstack.localizer_contract import LocalizerKind
 from robotstack.localizers.isolation import IsolatedLocalizer
 
 

@@ -4,11 +4,12 @@ from collections.abc import Mapping
 
 import pytest
 
+from robotstack import hookimpl
 from robotstack.clock import ManualClock
 from robotstack.errors import PluginError
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
-from robotstack.localizers.contract import (
+from robotstack.localizer_contract import (
     STEREO_FRAME,
     WHEEL_ODOMETRY,
     LocalizerContext,
@@ -17,7 +18,6 @@ from robotstack.localizers.contract import (
     RegisterInput,
     RegisterLocalizer,
 )
-from robotstack.localizers.hookspecs import hookimpl
 from robotstack.plugins import PluginManager
 from robotstack.runtime.pipeline import LocalizationPipeline
 

@@ -5,15 +5,16 @@ from __future__ import annotations
 
 import inspect
 import textwrap
-from collections.abc import Mapping
+from collections.abc import Generator, Mapping
 from pathlib import Path
 
 import pytest
 
+from robotstack import hookimpl, hookspecs
+from robotstack.errors import PluginError
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
-from robotstack.localizers import hookspecs
-from robotstack.localizers.contract import (
+from robotstack.localizer_contract import (
     STEREO_FRAME,
     LocalizerContext,
     LocalizerKind,
@@ -21,7 +22,6 @@ from robotstack.localizers.contract import (
     RegisterInput,
     RegisterLocalizer,
 )
-from robotstack.localizers.hookspecs import hookimpl
 from robotstack.plugins import PluginManager
 
 PROJECT_ROOT = Path(__file__).resolve().parents[3]
@@ -81,6 +81,24 @@ class UnknownInputPlugin:
         )
 
 
+class MisspelledHookPlugin:
+    @hookimpl
+    def robotstack_register_localizer(self, register: RegisterLocalizer) -> None:  # no "s"
+        raise AssertionError("a hook that does not exist must never be called")
+
+
+class WrapperPlugin:
+    """Wraps every plugin's localizer registration (a pluggy new-style wrapper)."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    @hookimpl(wrapper=True)
+    def robotstack_register_localizers(self, register: RegisterLocalizer) -> Generator[None]:
+        self.calls += 1
+        return (yield)
+
+
 def _manager(*plugins: tuple[str, object]) -> PluginManager:
     manager = PluginManager(autoload=False, builtins={})
     for name, plugin in plugins:
@@ -121,6 +139,48 @@ def test_unknown_plugin_in_config_is_a_clear_error(clock: object) -> None:
         manager.create_localizer(spec, LocalizerContext(clock=clock))  # type: ignore[arg-type]
 
 
+def test_misspelled_hook_is_rejected_by_name() -> None:
+    manager = _manager(("good", GoodPlugin()))
+    with pytest.raises(PluginError, match=r"plugin 'typo'.*robotstack_register_localizer\b"):
+        manager.register(MisspelledHookPlugin(), name="typo")
+    assert [i.name for i in manager.plugins()] == ["good"]
+    assert list(manager.localizer_plugins()) == ["fixed"]
+
+
+def test_misspelled_hook_in_a_builtin_is_reported_like_a_broken_plugin(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    (tmp_path / "rs_typo_plugin.py").write_text(
+        textwrap.dedent("""
+        from robotstack import hookimpl
+        @hookimpl
+        def robotstack_register_localizer(register):
+            raise AssertionError("never called")
+    """)
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    manager = PluginManager(autoload=False, builtins={"typo": "rs_typo_plugin"})
+    (info,) = manager.plugins()
+    assert info.name == "typo" and info.error is not None
+    assert "unknown hook 'robotstack_register_localizer'" in info.error
+    assert manager.localizer_plugins() == {}
+
+
+def test_hooks_are_called_through_pluggy_so_wrappers_apply() -> None:
+    wrapper = WrapperPlugin()
+    manager = _manager(("wrap", wrapper), ("good", GoodPlugin()), ("bad", BadNamePlugin()))
+    assert list(manager.localizer_plugins()) == ["fixed"]
+    assert wrapper.calls == 2  # once around each plugin's own registration
+    assert any("'bad'" in e and "must match" in e for e in manager.registration_errors)
+
+
+def test_hookimpl_is_exported_at_the_top_level() -> None:
+    import robotstack
+
+    assert robotstack.hookimpl is hookimpl
+    assert "hookimpl" in robotstack.__all__
+
+
 def test_broken_builtin_is_reported_not_fatal() -> None:
     manager = PluginManager(autoload=False, builtins={"ghost": "robotstack.does_not_exist"})
     (info,) = manager.plugins()
@@ -132,8 +192,8 @@ def _fake_distribution(root: Path) -> None:
     """Two entry points in group robotstack: one working, one whose import raises."""
     (root / "rs_good_plugin.py").write_text(
         textwrap.dedent("""
-        from robotstack.localizers.hookspecs import hookimpl
-        from robotstack.localizers.contract import LocalizerKind, STEREO_FRAME
+        from robotstack import hookimpl
+        from robotstack.localizer_contract import LocalizerKind, STEREO_FRAME
         __version__ = "1.2.3"
         @hookimpl
         def robotstack_register_localizers(register):

@@ -12,7 +12,7 @@ from robotstack.drivers.joyunit.profile import PROFILES_DIR
 from robotstack.errors import ConfigError, InputError
 from robotstack.estimate import Status
 from robotstack.geometry import Pose2D
-from robotstack.localizers.contract import (
+from robotstack.localizer_contract import (
     WHEEL_ODOMETRY,
     Localizer,
     LocalizerContext,

@@ -9,18 +9,18 @@ from pathlib import Path
 
 import numpy as np
 
+from robotstack import hookimpl
 from robotstack.clock import Clock, ManualClock
 from robotstack.drivers.joyunit.virtual import unique_channel
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
-from robotstack.localizers.contract import (
+from robotstack.localizer_contract import (
     STEREO_FRAME,
     LocalizerContext,
     LocalizerKind,
     LocalizerSpec,
     RegisterLocalizer,
 )
-from robotstack.localizers.hookspecs import hookimpl
 from robotstack.plugins import PluginManager
 from robotstack.runtime import assembly
 from robotstack.runtime.navigation import NavigationRuntime

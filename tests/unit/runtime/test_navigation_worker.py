@@ -23,7 +23,7 @@ from navigation_scripted import manager as scripted_manager
 
 from robotstack.clock import ManualClock
 from robotstack.estimate import Status
-from robotstack.localizers.contract import LocalizerKind
+from robotstack.localizer_contract import LocalizerKind
 from robotstack.runtime import assembly
 from robotstack.runtime.navigation import CameraState
 from robotstack.runtime.navigator import NavState

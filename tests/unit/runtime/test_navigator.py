@@ -8,12 +8,13 @@ from collections.abc import Mapping
 import numpy as np
 import pytest
 
+from robotstack import hookimpl
 from robotstack.clock import ManualClock
 from robotstack.control.follower import FollowerParams, WaypointFollower
 from robotstack.control.reference_line import ReferenceLine
 from robotstack.estimate import ODOM_FRAME, PoseEstimate, Status
 from robotstack.geometry import Pose2D
-from robotstack.localizers.contract import (
+from robotstack.localizer_contract import (
     STEREO_FRAME,
     WHEEL_ODOMETRY,
     LocalizerContext,
@@ -21,7 +22,6 @@ from robotstack.localizers.contract import (
     LocalizerSpec,
     RegisterLocalizer,
 )
-from robotstack.localizers.hookspecs import hookimpl
 from robotstack.plugins import PluginManager
 from robotstack.runtime.navigator import Navigator, NavState
 from robotstack.runtime.pipeline import LocalizationPipeline

@@ -12,7 +12,7 @@ from robotstack.clock import ManualClock
 from robotstack.control.follower import TargetHeading
 from robotstack.drivers.joyunit.profile import load_profile
 from robotstack.errors import ConfigError, InputError
-from robotstack.localizers.contract import LocalizerContext
+from robotstack.localizer_contract import LocalizerContext
 from robotstack.localizers.visual.frontend import FrontEndConfig
 from robotstack.plugins import PluginManager
 from robotstack.runtime.robot_config import flag_overrides, load_robot_config

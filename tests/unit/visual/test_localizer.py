@@ -13,7 +13,7 @@ from robotstack.clock import ManualClock
 from robotstack.errors import ConfigError
 from robotstack.estimate import Status
 from robotstack.geometry import Pose2D
-from robotstack.localizers.contract import LocalizerContext, LocalizerSpec
+from robotstack.localizer_contract import LocalizerContext, LocalizerSpec
 from robotstack.localizers.visual import plugin as visual_plugin
 from robotstack.localizers.visual.localizer import (
     STEREO_FEATURES,

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from robotstack.errors import ConfigError
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
-from robotstack.localizers.contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
+from robotstack.localizer_contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
 from robotstack.stereo import StereoFrame
 from robotstack_aruco.markers import MarkerMap, load_marker_map
 

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from robotstack.localizers.contract import STEREO_FRAME, LocalizerKind, RegisterLocalizer
-from robotstack.localizers.hookspecs import hookimpl
+from robotstack import hookimpl
+from robotstack.localizer_contract import STEREO_FRAME, LocalizerKind, RegisterLocalizer
 from robotstack_aruco import __version__
 from robotstack_aruco.localizer import ArucoLocalizer
 

@@ -2,15 +2,18 @@
 
 Every hook is named ``robotstack_*``, is typed, and says when it is called and what it may return.
 Built-in localizers register through these hooks exactly as third-party plugins do. Plugins
-implement them with :data:`hookimpl`; the host calls them only through the typed facade in
-:mod:`robotstack.plugins`.
+implement them with :data:`hookimpl` (also ``robotstack.hookimpl``); the host calls them only
+through the typed facade in :mod:`robotstack.plugins`, which sits beside this module.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import pluggy
 
-from robotstack.localizers.contract import RegisterInput, RegisterLocalizer
+if TYPE_CHECKING:  # the annotations only; importing robotstack.hookimpl stays light
+    from robotstack.localizer_contract import RegisterInput, RegisterLocalizer
 
 PROJECT_NAME = "robotstack"
 
