@@ -31,14 +31,14 @@ from robotstack.clock import MonotonicClock, ns_to_seconds
 from robotstack.errors import InputError
 from robotstack.estimate import PoseEstimate
 from robotstack.geometry import matrices_to_quaternions, yaw_to_quaternion
-from robotstack.localizers.contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
+from robotstack.localizer_contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
 from robotstack.localizers.visual.plugin import PLUGIN_NAME
 from robotstack.plugins import PluginManager
 from robotstack.runtime.pipeline import LocalizationPipeline
 from robotstack.runtime.recorder import NullRecorder, Recorder
-from robotstack.runtime.sources import open_source
 from robotstack.selection.params import SelectorParams
 from robotstack.selection.steps import StepPolicy
+from robotstack.sources import open_source
 from robotstack.tum import Trajectory, read_tum, write_tum
 
 

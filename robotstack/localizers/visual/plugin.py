@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from robotstack.drivers.zed2.frames import StereoFrame
+from robotstack import hookimpl
 from robotstack.errors import ConfigError, InputError
-from robotstack.localizers.contract import (
+from robotstack.localizer_contract import (
     STEREO_FRAME,
     InputDeriver,
     Localizer,
@@ -36,7 +36,6 @@ from robotstack.localizers.contract import (
     RegisterInput,
     RegisterLocalizer,
 )
-from robotstack.localizers.hookspecs import hookimpl
 from robotstack.localizers.visual.frontend import FrontEnd, FrontEndConfig
 from robotstack.localizers.visual.localizer import (
     STEREO_FEATURES,
@@ -45,6 +44,7 @@ from robotstack.localizers.visual.localizer import (
 )
 from robotstack.localizers.visual.mapfile import load_map
 from robotstack.localizers.visual.model import StereoFeatures
+from robotstack.stereo import StereoFrame
 
 PLUGIN_NAME = "visual-sparse-map"
 _OWN_OPTIONS = ("map", "frame")
