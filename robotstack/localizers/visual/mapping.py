@@ -116,6 +116,8 @@ class MapperConfig:
       ``close_tracked_min``/``close_untracked_min``: the "few close points" test.
     - ``ba_window_keyframes``: keyframes optimised by local BA; ``ba_fixed_keyframes``: most
       keyframes held fixed around them; ``ba_max_evaluations``: solver budget per local BA.
+    - ``fuse_keyframes``/``fuse_radius_px``: point fusion with the best covisible keyframes
+      (:meth:`Mapper._fuse`; 0 turns it off) and its search radius (px at octave 0).
     - ``cull_found_ratio``, ``cull_min_keyframes``: map point culling.
     - ``redundancy_ratio``, ``redundancy_observers``: keyframe culling.
     - ``floor``: the robot drives on one floor (our addition): base_link keeps the first
@@ -163,6 +165,8 @@ class MapperConfig:
     ba_window_keyframes: int = 5
     ba_fixed_keyframes: int = 3
     ba_max_evaluations: int = 8
+    fuse_keyframes: int = 10
+    fuse_radius_px: float = 3.0
     cull_found_ratio: float = 0.25
     cull_min_keyframes: int = 2
     redundancy_ratio: float = 0.9
@@ -205,6 +209,8 @@ class MapperConfig:
             "ba_window_keyframes": self.ba_window_keyframes >= 1,
             "ba_fixed_keyframes": self.ba_fixed_keyframes >= 1,
             "ba_max_evaluations": self.ba_max_evaluations >= 1,
+            "fuse_keyframes": self.fuse_keyframes >= 0,
+            "fuse_radius_px": self.fuse_radius_px > 0,
             "cull_found_ratio": 0.0 <= self.cull_found_ratio <= 1.0,
             "cull_min_keyframes": self.cull_min_keyframes >= 1,
             "redundancy_ratio": 0.0 < self.redundancy_ratio <= 1.0,
@@ -326,6 +332,7 @@ class Mapper:
         self.n_culled_points = 0
         self.n_culled_keyframes = 0
         self.n_loops = 0
+        self.n_fused = 0
 
     # ------------------------------------------------------------------ public
 
@@ -737,6 +744,7 @@ class Mapper:
         self._create_points(kf)
         self._update_points(np.unique(matched_pt))
         self._cull_points()
+        self._fuse(kf_id)
         self._local_bundle_adjustment(kf_id)
         culled = self._cull_keyframes(kf_id)
         self._last_points = kf.point_ids[kf.point_ids >= 0]
@@ -847,6 +855,82 @@ class Mapper:
         first = np.r_[True, owner[by_median][1:] != owner[by_median][:-1]]
         best[owner[by_median][first]] = by_median[first]
         pts.desc[uniq] = desc[best]
+
+    def _fuse(self, kf_id: int) -> None:
+        """ORB-SLAM2's SearchInNeighbors: the new keyframe's points are projected into its
+        ``fuse_keyframes`` best covisible keyframes and theirs into it; a point that lands on a
+        keypoint without a point gains that observation, one that lands on another point's
+        keypoint is merged with it (the one with more observations stays). Tracking misses
+        some points; without this their keypoints become duplicate points that split the
+        observations bundle adjustment needs."""
+        neighbours = [k for k, _ in self._covisible(kf_id).most_common(self.config.fuse_keyframes)]
+        touched: set[int] = set()
+        ids = self._keyframes[kf_id].point_ids
+        own = ids[ids >= 0]
+        for k in neighbours:
+            touched |= self._fuse_into(k, own)
+            theirs = self._keyframes[k].point_ids
+            touched |= self._fuse_into(kf_id, theirs[theirs >= 0])
+            own = ids[ids >= 0]
+        alive = [p for p in touched if not self._points.bad[p]]
+        if alive:
+            self._update_points(np.asarray(sorted(alive), dtype=np.int64))
+        self.n_fused += len(touched)
+
+    def _fuse_into(self, kf_id: int, pids: NDArray[np.int64]) -> set[int]:
+        """Project ``pids`` into keyframe ``kf_id`` and fuse (see :meth:`_fuse`); the point
+        ids that gained observations."""
+        pts = self._points
+        kf = self._keyframes[kf_id]
+        pids = np.unique(pids[~pts.bad[pids]])
+        pids = np.asarray([p for p in pids.tolist() if kf_id not in pts.obs[p]], dtype=np.int64)
+        if len(pids) == 0:
+            return set()
+        vis, matches = search_by_projection(
+            kf.features,
+            invert_pose(kf.T_map_cam),
+            xyz_map=pts.xyz[pids],
+            normals_map=pts.normal[pids],
+            min_distance_m=pts.min_dist[pids],
+            max_distance_m=pts.max_dist[pids],
+            descriptors=pts.desc[pids],
+            scale_factor=self._scale_factor,
+            n_levels=self.config.n_levels,
+            radius_px=self.config.fuse_radius_px,
+            max_hamming=HAMMING_LOW,
+            ratio=1.0,
+        )
+        touched: set[int] = set()
+        for row, kp in zip(matches.rows.tolist(), matches.keypoints.tolist(), strict=True):
+            pid = int(pids[vis.index[row]])
+            if pts.bad[pid] or kf_id in pts.obs[pid]:
+                continue
+            other = int(kf.point_ids[kp])
+            if other < 0:
+                kf.point_ids[kp] = pid
+                pts.obs[pid][kf_id] = kp
+                touched.add(pid)
+            elif other != pid and not pts.bad[other]:
+                keep, drop = (
+                    (pid, other) if len(pts.obs[pid]) >= len(pts.obs[other]) else (other, pid)
+                )
+                self._replace_point(drop, keep)
+                touched.add(keep)
+        return touched
+
+    def _replace_point(self, drop: int, keep: int) -> None:
+        """Move ``drop``'s observations to ``keep`` (ORB-SLAM2's MapPoint::Replace)."""
+        pts = self._points
+        for k, kp in list(pts.obs[drop].items()):
+            if k in pts.obs[keep]:
+                self._keyframes[k].point_ids[kp] = -1
+            else:
+                self._keyframes[k].point_ids[kp] = keep
+                pts.obs[keep][k] = kp
+        pts.obs[drop] = {}
+        pts.found[keep] += pts.found[drop]
+        pts.visible[keep] += pts.visible[drop]
+        pts.bad[drop] = True
 
     def _covisible(self, kf_id: int) -> Counter[int]:
         """Keyframes sharing points with ``kf_id`` and how many."""

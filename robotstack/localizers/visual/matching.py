@@ -271,11 +271,14 @@ def search_by_projection(
     n_levels: int,
     radius_px: float,
     octave_range: tuple[int, int] = (-1, 1),
+    max_hamming: int = HAMMING_HIGH,
+    ratio: float = 0.8,
 ) -> tuple[VisiblePoints, Matches]:
     """ORB-SLAM2's ``SearchByProjection`` of a set of map points (row-aligned arrays: map-frame
     positions (m), mean viewing directions, scale-invariance distances (m), descriptors) into a
     frame seen with ``T_cam_map``: :func:`visible_points`, then :func:`match_by_projection` on
-    the frame's grid within ``radius_px`` × the predicted octave's scale, with the stereo check.
+    the frame's grid within ``radius_px`` × the predicted octave's scale, with the stereo check
+    (``max_hamming`` and ``ratio`` as there).
     ``Matches.rows`` index into ``VisiblePoints.index``, which indexes the given points."""
     vis = visible_points(
         T_cam_map,
@@ -296,5 +299,7 @@ def search_by_projection(
         predicted_octave=vis.octave,
         octave_range=octave_range,
         right_u_px=vis.right_u_px,
+        max_hamming=max_hamming,
+        ratio=ratio,
     )
     return vis, matches
