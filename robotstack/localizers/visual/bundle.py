@@ -3,16 +3,24 @@
 Each observation of a map point in a keyframe contributes the residuals ``(u_l, v)`` of its
 left-image keypoint and, where the keypoint has a stereo match, ``u_r`` (the right-image x,
 ``u_l - fx * baseline_m / depth``), all in pixels divided by the keypoint's pyramid scale
-(``scale_factor ** octave``), as ORB-SLAM2 weights them. The solver is scipy's
-``least_squares`` (trust region reflective, LSMR) with the sparse Jacobian pattern given as
-``jac_sparsity``, so the finite-difference Jacobian costs a handful of residual evaluations
-however large the window. The Huber loss is applied per observation (on the norm of its 2 or 3
-weighted residuals, threshold the square root of the chi-square gate) by iteratively reweighted
-least squares: a few rounds, each a plain least-squares solve with the Huber weights of the
-previous round's solution. (scipy's own ``loss="huber"`` acts per residual component and, with
-LSMR, stalls on bundle adjustment problems: its zero curvature in the linear part leaves the
-steps ill-conditioned.) Poses are optimised as ``T_cam_map`` (map → camera); points live in the
-map frame (m).
+(``scale_factor ** octave``), as ORB-SLAM2 weights them. Floor and wheel-odometry priors on the
+cameras' base_link poses (:class:`PoseFactors`) join the same problem.
+
+The solver is scipy's ``least_squares`` (trust region reflective, LSMR) with an analytic sparse
+Jacobian: every residual block (stereo u, v, u_r; mono u, v; floor; odometry) has its
+derivatives written out, so one Jacobian costs about one residual evaluation. The Huber loss is
+applied per observation (on the norm of its 2 or 3 weighted residuals, threshold the square
+root of the chi-square gate) by iteratively reweighted least squares: a few rounds, each a plain
+least-squares solve with the Huber weights of the previous round's solution. (scipy's own
+``loss="huber"`` acts per residual component and, with LSMR, stalls on bundle adjustment
+problems: its zero curvature in the linear part leaves the steps ill-conditioned.)
+
+Parametrisation: a camera ``T_cam_map`` (map → camera) is ``(omega, c)``: its rotation is
+``exp(omega) · R0`` (a left-multiplied so(3) increment on the round's starting rotation ``R0``,
+rad) and ``c`` its centre in the map (m), so ``x_cam = R (p - c)``; a rotation then leaves the
+centre in place, which conditions the problem far better than ``(r, t)``. Points are map-frame
+positions (m). The Jacobians by ``omega`` carry the left Jacobian of SO(3), so they are exact
+away from the starting point too.
 """
 
 from __future__ import annotations
@@ -22,20 +30,19 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
-from scipy.sparse import coo_matrix
+from scipy.sparse import csr_matrix
 
 from robotstack.drivers.zed2.frames import StereoCalibration
 from robotstack.errors import InputError
 from robotstack.geometry import wrap_angles
-from robotstack.localizers.visual.geometry3d import (
-    pose_to_params,
-    rotvecs_to_matrices,
-)
-from robotstack.localizers.visual.loop_closing import relative
+from robotstack.localizers.visual.geometry3d import rotvecs_to_matrices
+from robotstack.localizers.visual.loop_closing import relative, relative_jacobians
 from robotstack.localizers.visual.pose_solver import CHI2_MONO, CHI2_STEREO
 
-#: Inner LSMR iterations per trust-region step.
+#: Inner LSMR iterations per trust-region step of a local BA.
 LSMR_MAX_ITERATIONS = 50
+#: Inner LSMR iterations per trust-region step of a full BA (long chains need more).
+FULL_LSMR_MAX_ITERATIONS = 200
 #: Depth (m) below which a projected point counts as behind the camera.
 MIN_DEPTH_M = 1e-3
 
@@ -74,12 +81,58 @@ def project(
     """Project map points through per-row ``T_cam_map`` (``rotations`` (N,3,3), ``translations``
     (N,3)) and return ``(uv_px (N,2), right_x_px (N,), depth_m (N,))``."""
     cam = np.einsum("nij,nj->ni", rotations, points) + translations
+    return _pixels(cam, calibration)
+
+
+def _pixels(
+    cam: NDArray[np.float64], calibration: StereoCalibration
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """``(uv_px (N,2), right_x_px (N,), depth_m (N,))`` of camera-frame points (N, 3)."""
     depth = cam[:, 2]
     z = np.maximum(depth, MIN_DEPTH_M)
     u = calibration.fx * cam[:, 0] / z + calibration.cx
     v = calibration.fy * cam[:, 1] / z + calibration.cy
     right = u - calibration.fx * calibration.baseline_m / z
     return np.stack([u, v], axis=1), right, depth
+
+
+def _pixel_jacobians(
+    cam: NDArray[np.float64], calibration: StereoCalibration
+) -> NDArray[np.float64]:
+    """(N, 3, 3) derivatives of (u, v, u_r) of :func:`_pixels` by the camera-frame point (the
+    depth clamped at :data:`MIN_DEPTH_M` has no derivative)."""
+    fx, fy, b = calibration.fx, calibration.fy, calibration.baseline_m
+    in_front = cam[:, 2] > MIN_DEPTH_M
+    iz = 1.0 / np.maximum(cam[:, 2], MIN_DEPTH_M)
+    iz2 = np.where(in_front, iz * iz, 0.0)
+    D = np.zeros((len(cam), 3, 3))
+    D[:, 0, 0] = D[:, 2, 0] = fx * iz
+    D[:, 1, 1] = fy * iz
+    D[:, 0, 2] = -fx * cam[:, 0] * iz2
+    D[:, 1, 2] = -fy * cam[:, 1] * iz2
+    D[:, 2, 2] = D[:, 0, 2] + fx * b * iz2
+    return D
+
+
+def skew(vectors: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(N, 3, 3) cross-product matrices ``[v]x`` of (N, 3) vectors."""
+    S = np.zeros((len(vectors), 3, 3))
+    S[:, 0, 1], S[:, 0, 2] = -vectors[:, 2], vectors[:, 1]
+    S[:, 1, 0], S[:, 1, 2] = vectors[:, 2], -vectors[:, 0]
+    S[:, 2, 0], S[:, 2, 1] = -vectors[:, 1], vectors[:, 0]
+    return S
+
+
+def left_jacobians(rotvecs: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(N, 3, 3) left Jacobians of SO(3) at (N, 3) rotation vectors (rad):
+    ``exp(w + e) = exp(J_l(w) e) exp(w)`` to first order in ``e``."""
+    theta = np.linalg.norm(rotvecs, axis=1)
+    small = theta < 1e-6
+    t = np.where(small, 1.0, theta)
+    a = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(t)) / t**2)
+    b = np.where(small, 1.0 / 6.0 - theta**2 / 120.0, (t - np.sin(t)) / t**3)
+    W = skew(rotvecs)
+    return np.asarray(np.eye(3) + a[:, None, None] * W + b[:, None, None] * (W @ W))
 
 
 def squared_errors(
@@ -154,7 +207,7 @@ class PoseFactors:
 @dataclass(frozen=True)
 class BundleResult:
     """Result of :func:`bundle_adjust`: optimised ``T_cam_map`` (K,4,4) and ``points`` (P,3),
-    robust costs before and after, and the solver's evaluation count."""
+    robust costs before and after, and the solver's residual evaluation count."""
 
     T_cam_map: NDArray[np.float64]
     points: NDArray[np.float64]
@@ -176,7 +229,7 @@ def bundle_adjust(
     robust_rounds: int = 2,
     factors: PoseFactors | None = None,
 ) -> BundleResult:
-    """Jointly refine the free camera poses and free points (robust, sparse).
+    """Jointly refine the free camera poses and free points (robust, sparse; local BA).
 
     ``T_cam_map`` (K, 4, 4) map → camera poses; ``points`` (P, 3) map-frame positions (m);
     ``fixed_cameras`` (K,) poses held constant (at least one is needed to fix the gauge unless
@@ -187,6 +240,95 @@ def bundle_adjust(
     are the Huber cost of the scale-weighted errors plus the priors' squared residuals, before
     and after.
     """
+    return _adjust(
+        T_cam_map,
+        points,
+        obs,
+        calibration=calibration,
+        scale_factor=scale_factor,
+        fixed_cameras=fixed_cameras,
+        fixed_points=fixed_points,
+        max_evaluations=max_evaluations,
+        robust_rounds=robust_rounds,
+        factors=factors,
+        lsmr_iterations=LSMR_MAX_ITERATIONS,
+    )
+
+
+def full_bundle_adjust(
+    T_cam_map: NDArray[np.float64],
+    points: NDArray[np.float64],
+    obs: Observations,
+    *,
+    calibration: StereoCalibration,
+    scale_factor: float,
+    factors: PoseFactors | None = None,
+    max_evaluations: int = 60,
+    robust_rounds: int = 3,
+) -> BundleResult:
+    """Whole-map bundle adjustment (after loop closing): every keyframe pose and every point is
+    refined, except camera 0, which carries the map frame and is held fixed.
+
+    Same residuals, Huber weighting and factors as :func:`bundle_adjust` (same units and
+    frames); the Jacobian is sparse (9 non-zeros per reprojection row), so a few hundred
+    keyframes and tens of thousands of observations stay a matter of seconds. The trust-region
+    steps are solved more exactly than in a local BA (:data:`FULL_LSMR_MAX_ITERATIONS`): a
+    correction spread along a long chain converges slowly with inexact steps.
+    """
+    T_cam_map = np.asarray(T_cam_map, dtype=np.float64)
+    if len(T_cam_map) < 2:
+        raise InputError("full bundle adjustment needs at least two cameras", field="T_cam_map")
+    fixed = np.zeros(len(T_cam_map), dtype=bool)
+    fixed[0] = True
+    return _adjust(
+        T_cam_map,
+        points,
+        obs,
+        calibration=calibration,
+        scale_factor=scale_factor,
+        fixed_cameras=fixed,
+        fixed_points=None,
+        max_evaluations=max_evaluations,
+        robust_rounds=robust_rounds,
+        factors=factors,
+        lsmr_iterations=FULL_LSMR_MAX_ITERATIONS,
+    )
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Parameter columns of the free cameras (6 each: omega, centre) and points (3 each);
+    -1 for fixed ones."""
+
+    cam_col: NDArray[np.int64]
+    pt_col: NDArray[np.int64]
+    n_params: int
+
+
+def _layout(fixed_cameras: NDArray[np.bool_], fixed_points: NDArray[np.bool_]) -> _Layout:
+    free_cam = np.flatnonzero(~fixed_cameras)
+    free_pt = np.flatnonzero(~fixed_points)
+    cam_col = np.full(len(fixed_cameras), -1, dtype=np.int64)
+    cam_col[free_cam] = np.arange(len(free_cam)) * 6
+    pt_col = np.full(len(fixed_points), -1, dtype=np.int64)
+    pt_col[free_pt] = len(free_cam) * 6 + np.arange(len(free_pt)) * 3
+    return _Layout(cam_col, pt_col, len(free_cam) * 6 + len(free_pt) * 3)
+
+
+def _adjust(
+    T_cam_map: NDArray[np.float64],
+    points: NDArray[np.float64],
+    obs: Observations,
+    *,
+    calibration: StereoCalibration,
+    scale_factor: float,
+    fixed_cameras: NDArray[np.bool_],
+    fixed_points: NDArray[np.bool_] | None,
+    max_evaluations: int,
+    robust_rounds: int,
+    factors: PoseFactors | None,
+    lsmr_iterations: int,
+) -> BundleResult:
     T_cam_map = np.asarray(T_cam_map, dtype=np.float64)
     points = np.asarray(points, dtype=np.float64)
     n_cam, n_pt = len(T_cam_map), len(points)
@@ -197,110 +339,262 @@ def bundle_adjust(
         raise InputError("fix at least one camera: the gauge is free", field="fixed_cameras")
     if len(obs) and (obs.camera.max() >= n_cam or obs.point.max() >= n_pt):
         raise InputError("observation indexes a camera or point that does not exist")
-
-    free_cam = np.flatnonzero(~fixed_cameras)
-    free_pt = np.flatnonzero(~fixed_points)
-    cam_col = np.full(n_cam, -1, dtype=np.int64)
-    cam_col[free_cam] = np.arange(len(free_cam)) * 6
-    pt_col = np.full(n_pt, -1, dtype=np.int64)
-    pt_col[free_pt] = len(free_cam) * 6 + np.arange(len(free_pt)) * 3
-    n_params = len(free_cam) * 6 + len(free_pt) * 3
-    if n_params == 0 or (len(obs) == 0 and factors is None):
+    layout = _layout(fixed_cameras, fixed_points)
+    if layout.n_params == 0 or (len(obs) == 0 and factors is None):
         return BundleResult(T_cam_map.copy(), points.copy(), 0.0, 0.0, 0)
 
-    # Cameras are parametrised by (rotation vector of R_cam_map, centre in the map): a rotation
-    # then leaves the centre in place, which conditions the problem far better than (r, t).
-    rotvecs = np.array([pose_to_params(T)[:3] for T in T_cam_map])
-    base_rot = T_cam_map[:, :3, :3].copy()
-    base_t = T_cam_map[:, :3, 3].copy()
-    centres = -np.einsum("nji,nj->ni", base_rot, base_t)
-    x0 = np.concatenate(
-        [
-            np.concatenate([rotvecs[free_cam], centres[free_cam]], axis=1).ravel(),
-            points[free_pt].ravel(),
-        ]
-    )
-    stereo = np.isfinite(obs.right_x_px)
-    stereo_idx = np.flatnonzero(stereo)
-    weight = scale_factor ** (-obs.octave.astype(np.float64))
-    n_obs = len(obs)
-
-    def unpack(
-        x: NDArray[np.float64],
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        rot = base_rot.copy()
-        trans = base_t.copy()
-        if len(free_cam):
-            cam_params = x[: len(free_cam) * 6].reshape(-1, 6)
-            rot[free_cam] = rotvecs_to_matrices(cam_params[:, :3])
-            trans[free_cam] = -np.einsum("nij,nj->ni", rot[free_cam], cam_params[:, 3:])
-        pts = points.copy()
-        if len(free_pt):
-            pts[free_pt] = x[len(free_cam) * 6 :].reshape(-1, 3)
-        return rot, trans, pts
-
-    prior_terms = _prior_terms(factors, fixed_cameras)
-
-    def residuals(x: NDArray[np.float64]) -> NDArray[np.float64]:
-        rot, trans, pts = unpack(x)
-        uv, right, _ = project(rot[obs.camera], trans[obs.camera], pts[obs.point], calibration)
-        r_uv = (uv - obs.uv_px) * weight[:, None]
-        r_right = (right[stereo] - obs.right_x_px[stereo]) * weight[stereo]
-        r_prior = _prior_residuals(factors, rot, trans, prior_terms)
-        return np.concatenate([r_uv.ravel(), r_right, r_prior])
-
-    n_reproj = 2 * n_obs + len(stereo_idx)
-    sparsity = _jacobian_sparsity(
+    problem = _Problem(
         obs,
-        cam_col=cam_col,
-        pt_col=pt_col,
-        stereo_idx=stereo_idx,
-        n_obs=n_obs,
-        n_params=n_params,
-        prior_rows=_prior_rows(factors, prior_terms),
+        calibration=calibration,
+        scale_factor=scale_factor,
+        factors=factors,
+        fixed_cameras=fixed_cameras,
+        layout=layout,
     )
-    row_obs = np.concatenate([np.repeat(np.arange(n_obs), 2), stereo_idx])
-    gate = np.where(stereo, CHI2_STEREO, CHI2_MONO)
-
-    def huber_weights(x: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
-        r = residuals(x)
-        chi2 = np.bincount(row_obs, weights=r[:n_reproj] ** 2, minlength=n_obs)
-        norm = np.sqrt(chi2)
-        delta = np.sqrt(gate)
-        cost = float(np.sum(np.where(norm <= delta, chi2, 2.0 * delta * norm - gate)))
-        cost += float(np.sum(r[n_reproj:] ** 2))
-        w = np.where(norm <= delta, 1.0, np.sqrt(delta / np.maximum(norm, 1e-12)))
-        return np.concatenate([w[row_obs], np.ones(len(r) - n_reproj)]), cost
-
-    x = x0
-    row_weight, initial = huber_weights(x)
+    state = _State(
+        T_cam_map[:, :3, :3].copy(),
+        -np.einsum("nji,nj->ni", T_cam_map[:, :3, :3], T_cam_map[:, :3, 3]),
+        points.copy(),
+    )
+    initial, row_weight = problem.huber(state)
     n_eval = 0
     for _ in range(robust_rounds):
         budget = max_evaluations - n_eval
         if budget <= 0:
             break
-        w = row_weight
+        start = state
         result = least_squares(
-            lambda v, w=w: residuals(v) * w,
-            x,
-            jac_sparsity=sparsity,
+            lambda x, s=start, w=row_weight: problem.residuals(s.moved(x, layout)) * w,
+            start.params(layout),
+            jac=lambda x, s=start, w=row_weight: problem.jacobian(s, x, w),
             method="trf",
             tr_solver="lsmr",
             # Inexact trust-region steps: capping LSMR's iterations costs no accuracy at the
             # end (the outer iterations correct it) and is several times faster on local windows.
-            tr_options={"maxiter": LSMR_MAX_ITERATIONS},
+            tr_options={"maxiter": lsmr_iterations},
             x_scale="jac",
             ftol=1e-4,
             max_nfev=budget,
         )
         n_eval += int(result.nfev)
-        x = result.x
-        row_weight, final = huber_weights(x)
-    rot, trans, pts = unpack(x)
+        state = start.moved(result.x, layout)
+        final, row_weight = problem.huber(state)
     out = np.tile(np.eye(4), (n_cam, 1, 1))
-    out[:, :3, :3] = rot
-    out[:, :3, 3] = trans
-    return BundleResult(out, pts, initial, final, n_eval)
+    out[:, :3, :3] = state.rot
+    out[:, :3, 3] = -np.einsum("nij,nj->ni", state.rot, state.centre)
+    return BundleResult(out, state.points, initial, final, n_eval)
+
+
+@dataclass(frozen=True)
+class _State:
+    """Camera rotations ``R_cam_map`` (K,3,3) and centres (K,3, map frame, m), points (P,3)."""
+
+    rot: NDArray[np.float64]
+    centre: NDArray[np.float64]
+    points: NDArray[np.float64]
+    omega: NDArray[np.float64] | None = None  # (K, 3) increments that gave ``rot``, if any
+
+    def params(self, layout: _Layout) -> NDArray[np.float64]:
+        """Parameter vector at this state (zero rotation increments)."""
+        x = np.zeros(layout.n_params)
+        cams = layout.cam_col >= 0
+        cols = layout.cam_col[cams]
+        for k in range(3):
+            x[cols + 3 + k] = self.centre[cams, k]
+        pts = layout.pt_col >= 0
+        for k in range(3):
+            x[layout.pt_col[pts] + k] = self.points[pts, k]
+        return x
+
+    def moved(self, x: NDArray[np.float64], layout: _Layout) -> _State:
+        """The state of parameter vector ``x`` (increments relative to this state)."""
+        rot, centre, pts = self.rot.copy(), self.centre.copy(), self.points.copy()
+        omega = np.zeros((len(rot), 3))
+        cams = np.flatnonzero(layout.cam_col >= 0)
+        if len(cams):
+            block = x[layout.cam_col[cams][:, None] + np.arange(6)]
+            omega[cams] = block[:, :3]
+            rot[cams] = rotvecs_to_matrices(block[:, :3]) @ self.rot[cams]
+            centre[cams] = block[:, 3:]
+        free = np.flatnonzero(layout.pt_col >= 0)
+        if len(free):
+            pts[free] = x[layout.pt_col[free][:, None] + np.arange(3)]
+        return _State(rot, centre, pts, omega)
+
+
+class _Problem:
+    """Residuals (rows: u, v of every observation, u_r of the stereo ones, then the priors),
+    their analytic Jacobian and the Huber weights of one bundle adjustment."""
+
+    def __init__(
+        self,
+        obs: Observations,
+        *,
+        calibration: StereoCalibration,
+        scale_factor: float,
+        factors: PoseFactors | None,
+        fixed_cameras: NDArray[np.bool_],
+        layout: _Layout,
+    ) -> None:
+        self.obs = obs
+        self.calibration = calibration
+        self.layout = layout
+        self.factors = factors
+        self.stereo = np.flatnonzero(np.isfinite(obs.right_x_px))
+        self.weight = scale_factor ** (-obs.octave.astype(np.float64))
+        n_obs = len(obs)
+        self.n_reproj = 2 * n_obs + len(self.stereo)
+        # residual row -> observation, and each observation's rows for u, v, u_r (-1: mono)
+        self.row_obs = np.concatenate([np.repeat(np.arange(n_obs), 2), self.stereo])
+        self.obs_rows = np.column_stack(
+            [2 * np.arange(n_obs), 2 * np.arange(n_obs) + 1, np.full(n_obs, -1)]
+        )
+        self.obs_rows[self.stereo, 2] = 2 * n_obs + np.arange(len(self.stereo))
+        self.gate = np.where(np.isfinite(obs.right_x_px), CHI2_STEREO, CHI2_MONO)
+        self.floor, self.odom = _prior_terms(factors, fixed_cameras)
+        self.n_prior = 3 * len(self.floor) + 3 * len(self.odom)
+
+    def residuals(self, s: _State) -> NDArray[np.float64]:
+        obs = self.obs
+        cam = np.einsum("nij,nj->ni", s.rot[obs.camera], s.points[obs.point] - s.centre[obs.camera])
+        uv, right, _ = _pixels(cam, self.calibration)
+        r_uv = (uv - obs.uv_px) * self.weight[:, None]
+        st = self.stereo
+        r_right = (right[st] - obs.right_x_px[st]) * self.weight[st]
+        return np.concatenate([r_uv.ravel(), r_right, self._prior_residuals(s)])
+
+    def jacobian(
+        self, start: _State, x: NDArray[np.float64], row_weight: NDArray[np.float64]
+    ) -> csr_matrix:
+        """Sparse Jacobian of :meth:`residuals` times ``row_weight`` by the parameters ``x``
+        (relative to ``start``)."""
+        s = start.moved(x, self.layout)
+        assert s.omega is not None
+        obs = self.obs
+        rot = s.rot[obs.camera]
+        cam = np.einsum("nij,nj->ni", rot, s.points[obs.point] - s.centre[obs.camera])
+        D = _pixel_jacobians(cam, self.calibration) * self.weight[:, None, None]
+        Jl = left_jacobians(s.omega)[obs.camera]
+        J_omega = -D @ skew(cam) @ Jl
+        J_point = D @ rot
+        rows: list[NDArray[np.int64]] = []
+        cols: list[NDArray[np.int64]] = []
+        vals: list[NDArray[np.float64]] = []
+        for c in range(3):  # residual component u, v, u_r
+            r = self.obs_rows[:, c]
+            has = r >= 0
+            cam_c = self.layout.cam_col[obs.camera]
+            pt_c = self.layout.pt_col[obs.point]
+            on_cam, on_pt = has & (cam_c >= 0), has & (pt_c >= 0)
+            for k in range(3):
+                rows += [r[on_cam], r[on_cam], r[on_pt]]
+                cols += [cam_c[on_cam] + k, cam_c[on_cam] + 3 + k, pt_c[on_pt] + k]
+                vals += [J_omega[on_cam, c, k], -J_point[on_cam, c, k], J_point[on_pt, c, k]]
+        self._prior_jacobian(s, rows, cols, vals)
+        row = np.concatenate(rows)
+        return csr_matrix(
+            (np.concatenate(vals) * row_weight[row], (row, np.concatenate(cols))),
+            shape=(self.n_reproj + self.n_prior, self.layout.n_params),
+        )
+
+    def huber(self, s: _State) -> tuple[float, NDArray[np.float64]]:
+        """Robust cost of ``s`` and the per-row weights (square roots of the Huber weights of
+        each observation; 1 for prior rows)."""
+        r = self.residuals(s)
+        chi2 = np.bincount(self.row_obs, weights=r[: self.n_reproj] ** 2, minlength=len(self.obs))
+        norm = np.sqrt(chi2)
+        delta = np.sqrt(self.gate)
+        cost = float(np.sum(np.where(norm <= delta, chi2, 2.0 * delta * norm - self.gate)))
+        cost += float(np.sum(r[self.n_reproj :] ** 2))
+        w = np.where(norm <= delta, 1.0, np.sqrt(delta / np.maximum(norm, 1e-12)))
+        return cost, np.concatenate([w[self.row_obs], np.ones(self.n_prior)])
+
+    def _prior_residuals(self, s: _State) -> NDArray[np.float64]:
+        """Weighted floor (z, tilt x, tilt y per camera) and odometry (3 per factor) residuals."""
+        f = self.factors
+        if f is None or self.n_prior == 0:
+            return np.zeros(0)
+        R, p = base_poses_of_centres(f.T_base_cam, s.rot, s.centre)
+        out = []
+        if len(self.floor):
+            assert f.floor_sigma_m is not None
+            fl = self.floor
+            out.append(
+                np.column_stack(
+                    [
+                        (p[fl, 2] - f.floor_z_m) / f.floor_sigma_m,
+                        R[fl, 0, 2] / f.tilt_sigma_rad,
+                        R[fl, 1, 2] / f.tilt_sigma_rad,
+                    ]
+                ).ravel()
+            )
+        if len(self.odom):
+            rows = self.odom
+            motion = planar_motion(R, p, f.odom_first[rows], f.odom_second[rows])
+            diff = motion - f.odom_motion[rows]
+            diff[:, 2] = wrap_angles(diff[:, 2])
+            out.append((diff / f.odom_sigma[rows]).ravel())
+        return np.concatenate(out)
+
+    def _prior_jacobian(
+        self,
+        s: _State,
+        rows: list[NDArray[np.int64]],
+        cols: list[NDArray[np.int64]],
+        vals: list[NDArray[np.float64]],
+    ) -> None:
+        """Append the prior rows' Jacobian entries (by the cameras' omega and centre)."""
+        f = self.factors
+        if f is None or self.n_prior == 0:
+            return
+        assert s.omega is not None
+        T_cam_base = np.linalg.inv(f.T_base_cam)
+        R_map_cam = np.transpose(s.rot, (0, 2, 1))
+        Jl = left_jacobians(s.omega)
+        # d(R_map_cam a)/d(omega) = R_map_cam [a]x J_l
+        d_pos = R_map_cam @ skew(np.tile(T_cam_base[:3, 3], (len(s.rot), 1))) @ Jl
+        R, p = base_poses_of_centres(f.T_base_cam, s.rot, s.centre)
+        row0 = self.n_reproj
+
+        def add(row: NDArray[np.int64], cam: NDArray[np.int64], J: NDArray[np.float64]) -> None:
+            col = self.layout.cam_col[cam]
+            free = col >= 0
+            for k in range(6):
+                rows.append(row[free])
+                cols.append(col[free] + k)
+                vals.append(J[free, k])
+
+        if len(self.floor):
+            assert f.floor_sigma_m is not None
+            fl = self.floor
+            d_z = R_map_cam[fl] @ skew(np.tile(T_cam_base[:3, 2], (len(fl), 1))) @ Jl[fl]
+            base = row0 + 3 * np.arange(len(fl))
+            J = np.zeros((len(fl), 3, 6))
+            J[:, 0, :3] = d_pos[fl, 2] / f.floor_sigma_m
+            J[:, 0, 5] = 1.0 / f.floor_sigma_m
+            J[:, 1, :3] = d_z[:, 0] / f.tilt_sigma_rad
+            J[:, 2, :3] = d_z[:, 1] / f.tilt_sigma_rad
+            for c in range(3):
+                add(base + c, fl, J[:, c])
+            row0 += 3 * len(fl)
+        if len(self.odom):
+            planar = np.zeros((len(s.rot), 3, 6))  # d(x, y, yaw)/d(omega, c) per camera
+            planar[:, :2, :3] = d_pos[:, :2]
+            planar[:, 0, 3] = planar[:, 1, 4] = 1.0
+            d_x = R_map_cam @ skew(np.tile(T_cam_base[:3, 0], (len(s.rot), 1))) @ Jl
+            b0, b1 = R[:, 0, 0], R[:, 1, 0]
+            planar[:, 2, :3] = (b0[:, None] * d_x[:, 1] - b1[:, None] * d_x[:, 0]) / np.maximum(
+                b0**2 + b1**2, 1e-12
+            )[:, None]
+            poses = np.column_stack([p[:, 0], p[:, 1], np.arctan2(b1, b0)])
+            first, second = f.odom_first[self.odom], f.odom_second[self.odom]
+            Ja, Jb = relative_jacobians(poses, first, second)
+            sigma = f.odom_sigma[self.odom][:, :, None]
+            base = row0 + 3 * np.arange(len(self.odom))
+            for cams, Jm in ((first, Ja), (second, Jb)):
+                J = (Jm @ planar[cams]) / sigma
+                for c in range(3):
+                    add(base + c, cams, J[:, c])
 
 
 def _prior_terms(
@@ -319,16 +613,24 @@ def _prior_terms(
     return floor, np.flatnonzero(loose).astype(np.int64)
 
 
+def base_poses_of_centres(
+    T_base_cam: NDArray[np.float64], rot: NDArray[np.float64], centre: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """base_link poses ``(R_map_base (K,3,3), p_map_base (K,3))`` of cameras given by their
+    ``T_cam_map`` rotations (K,3,3) and centres in the map (K,3, m)."""
+    T_cam_base = np.linalg.inv(T_base_cam)
+    R_map_cam = np.transpose(rot, (0, 2, 1))
+    position = np.einsum("nij,j->ni", R_map_cam, T_cam_base[:3, 3]) + centre
+    return R_map_cam @ T_cam_base[:3, :3], position
+
+
 def base_poses(
     T_base_cam: NDArray[np.float64], rot: NDArray[np.float64], trans: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """base_link poses ``(R_map_base (K,3,3), p_map_base (K,3))`` of cameras given by their
     ``T_cam_map`` rotations (K,3,3) and translations (K,3)."""
-    T_cam_base = np.linalg.inv(T_base_cam)
-    R_map_cam = np.transpose(rot, (0, 2, 1))
-    centre = -np.einsum("nij,nj->ni", R_map_cam, trans)
-    position = np.einsum("nij,j->ni", R_map_cam, T_cam_base[:3, 3]) + centre
-    return R_map_cam @ T_cam_base[:3, :3], position
+    centre = -np.einsum("nji,nj->ni", rot, trans)
+    return base_poses_of_centres(T_base_cam, rot, centre)
 
 
 def planar_motion(
@@ -342,85 +644,3 @@ def planar_motion(
     the rotation's x axis; :func:`.loop_closing.relative`)."""
     poses = np.column_stack([p[:, 0], p[:, 1], np.arctan2(R[:, 1, 0], R[:, 0, 0])])
     return relative(poses, first, second)
-
-
-def _prior_residuals(
-    factors: PoseFactors | None,
-    rot: NDArray[np.float64],
-    trans: NDArray[np.float64],
-    terms: tuple[NDArray[np.int64], NDArray[np.int64]],
-) -> NDArray[np.float64]:
-    """Weighted floor (3 per camera) and odometry (3 per factor) residuals."""
-    floor, rows = terms
-    if factors is None or (len(floor) == 0 and len(rows) == 0):
-        return np.zeros(0)
-    R, p = base_poses(factors.T_base_cam, rot, trans)
-    out = []
-    if len(floor):
-        assert factors.floor_sigma_m is not None
-        out.append((p[floor, 2] - factors.floor_z_m) / factors.floor_sigma_m)
-        out.append(R[floor, 0, 2] / factors.tilt_sigma_rad)
-        out.append(R[floor, 1, 2] / factors.tilt_sigma_rad)
-    if len(rows):
-        motion = planar_motion(R, p, factors.odom_first[rows], factors.odom_second[rows])
-        diff = motion - factors.odom_motion[rows]
-        diff[:, 2] = wrap_angles(diff[:, 2])
-        out.append((diff / factors.odom_sigma[rows]).ravel())
-    return np.concatenate(out)
-
-
-def _prior_rows(
-    factors: PoseFactors | None, terms: tuple[NDArray[np.int64], NDArray[np.int64]]
-) -> list[NDArray[np.int64]]:
-    """The cameras each prior residual row depends on (one or two), row by row, in the order
-    of :func:`_prior_residuals`: (R,) for floor rows, then (R, 2) for odometry rows."""
-    floor, rows = terms
-    if factors is None:
-        return []
-    out = [np.tile(floor, 3)] if len(floor) else []
-    if len(rows):
-        pairs = np.column_stack([factors.odom_first[rows], factors.odom_second[rows]])
-        out.append(np.repeat(pairs, 3, axis=0))
-    return out
-
-
-def _jacobian_sparsity(
-    obs: Observations,
-    *,
-    cam_col: NDArray[np.int64],
-    pt_col: NDArray[np.int64],
-    stereo_idx: NDArray[np.int64],
-    n_obs: int,
-    n_params: int,
-    prior_rows: list[NDArray[np.int64]],
-) -> coo_matrix:
-    """Which parameters each residual row depends on: its camera's 6 and its point's 3; a
-    prior row its camera's (or its two cameras') 6."""
-    row_obs = np.concatenate([np.repeat(np.arange(n_obs), 2), stereo_idx])
-    rows_all = np.arange(len(row_obs))
-    rows: list[NDArray[np.int64]] = []
-    cols: list[NDArray[np.int64]] = []
-    cam_of_row = cam_col[obs.camera[row_obs]]
-    pt_of_row = pt_col[obs.point[row_obs]]
-    has_cam = cam_of_row >= 0
-    has_pt = pt_of_row >= 0
-    for k in range(6):
-        rows.append(rows_all[has_cam])
-        cols.append(cam_of_row[has_cam] + k)
-    for k in range(3):
-        rows.append(rows_all[has_pt])
-        cols.append(pt_of_row[has_pt] + k)
-    n_rows = len(row_obs)
-    for block in prior_rows:
-        cams = block.reshape(len(block), -1)
-        index = np.arange(n_rows, n_rows + len(block))
-        n_rows += len(block)
-        for j in range(cams.shape[1]):
-            col = cam_col[cams[:, j]]
-            free = col >= 0
-            for k in range(6):
-                rows.append(index[free])
-                cols.append(col[free] + k)
-    r = np.concatenate(rows)
-    c = np.concatenate(cols)
-    return coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(n_rows, n_params))

@@ -8,7 +8,8 @@ spreads it over the chain: nodes are the keyframes' planar base_link poses (x, y
 is on one floor), edges are the relative planar motions between consecutive keyframes as the
 map has them (standard deviation growing with the distance, so the correction is distributed by
 distance travelled) and the loop edges (tight). The first keyframe is fixed (it carries the map
-frame). Solved by ``scipy.optimize.least_squares`` with a sparse Jacobian pattern.
+frame). Solved by ``scipy.optimize.least_squares`` with the analytic sparse Jacobian
+(:func:`relative_jacobians`).
 
 Units: metres, radians. Poses are ``(x, y, yaw)`` of base_link in the map frame.
 """
@@ -20,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
+from scipy.sparse import csr_matrix
 
 from robotstack.errors import ConfigError, InputError
 from robotstack.geometry import wrap_angles
@@ -89,6 +90,24 @@ def relative(
     return np.column_stack([c * dx + s * dy, -s * dx + c * dy, wrap_angles(b[:, 2] - a[:, 2])])
 
 
+def relative_jacobians(
+    poses: NDArray[np.float64], first: NDArray[np.intp], second: NDArray[np.intp]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(E, 3, 3) derivatives of :func:`relative` by ``poses[first]`` and by ``poses[second]``
+    (rows dx, dy, dyaw; columns x, y, yaw)."""
+    a, b = poses[first], poses[second]
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    Jb = np.zeros((len(a), 3, 3))
+    Jb[:, 0, 0], Jb[:, 0, 1] = c, s
+    Jb[:, 1, 0], Jb[:, 1, 1] = -s, c
+    Jb[:, 2, 2] = 1.0
+    Ja = -Jb
+    Ja[:, 0, 2] = -s * dx + c * dy
+    Ja[:, 1, 2] = -c * dx - s * dy
+    return Ja, Jb
+
+
 def optimize_pose_graph(
     poses: NDArray[np.float64], loops: list[LoopEdge], config: LoopConfig
 ) -> NDArray[np.float64]:
@@ -133,14 +152,24 @@ def optimize_pose_graph(
         diff[:, 2] = wrap_angles(diff[:, 2])
         return np.asarray((diff / sigma).ravel())
 
-    sparsity = lil_matrix((3 * len(first), 3 * (n - 1)), dtype=np.int8)
-    for row, (a, b) in enumerate(zip(first.tolist(), second.tolist(), strict=True)):
-        for node in (a, b):
-            if node > 0:
-                sparsity[3 * row : 3 * row + 3, 3 * (node - 1) : 3 * node] = 1
-    result = least_squares(
-        residuals, poses[1:].ravel(), jac_sparsity=sparsity, method="trf", x_scale="jac"
-    )
+    scale = 1.0 / sigma[:, :, None]
+    rows = np.repeat(np.arange(3 * len(first)).reshape(-1, 3, 1), 3, axis=2)
+
+    def jacobian(x: NDArray[np.float64]) -> csr_matrix:
+        Ja, Jb = relative_jacobians(unpack(x), first, second)
+        data, r, c = [], [], []
+        for node, J in ((first, Ja), (second, Jb)):
+            free = node > 0  # node 0 is fixed
+            col = 3 * (node[free] - 1)[:, None, None] + np.arange(3)[None, None, :]
+            data.append((J * scale)[free].ravel())
+            r.append(rows[free].ravel())
+            c.append(np.broadcast_to(col, (int(free.sum()), 3, 3)).ravel())
+        return csr_matrix(
+            (np.concatenate(data), (np.concatenate(r), np.concatenate(c))),
+            shape=(3 * len(first), 3 * (n - 1)),
+        )
+
+    result = least_squares(residuals, poses[1:].ravel(), jac=jacobian, method="trf", x_scale="jac")
     out = unpack(result.x)
     out[:, 2] = wrap_angles(out[:, 2])
     return out
