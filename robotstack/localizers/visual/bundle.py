@@ -295,6 +295,32 @@ def full_bundle_adjust(
     )
 
 
+def bundle_cost(
+    T_cam_map: NDArray[np.float64],
+    points: NDArray[np.float64],
+    obs: Observations,
+    *,
+    calibration: StereoCalibration,
+    scale_factor: float,
+    fixed_cameras: NDArray[np.bool_],
+    factors: PoseFactors | None = None,
+) -> float:
+    """The cost that :func:`bundle_adjust` minimises, at the given poses and points: Huber cost
+    of the scale-weighted reprojection errors plus the squared prior residuals (floor on the
+    free cameras, odometry factors touching a free camera)."""
+    T_cam_map = np.asarray(T_cam_map, dtype=np.float64)
+    layout = _layout(fixed_cameras, np.zeros(len(points), dtype=bool))
+    problem = _Problem(
+        obs,
+        calibration=calibration,
+        scale_factor=scale_factor,
+        factors=factors,
+        fixed_cameras=fixed_cameras,
+        layout=layout,
+    )
+    return problem.huber(_State.of(T_cam_map, np.asarray(points, dtype=np.float64)))[0]
+
+
 @dataclass(frozen=True)
 class _Layout:
     """Parameter columns of the free cameras (6 each: omega, centre) and points (3 each);
@@ -351,11 +377,7 @@ def _adjust(
         fixed_cameras=fixed_cameras,
         layout=layout,
     )
-    state = _State(
-        T_cam_map[:, :3, :3].copy(),
-        -np.einsum("nji,nj->ni", T_cam_map[:, :3, :3], T_cam_map[:, :3, 3]),
-        points.copy(),
-    )
+    state = _State.of(T_cam_map, points)
     initial, row_weight = problem.huber(state)
     n_eval = 0
     for _ in range(robust_rounds):
@@ -393,6 +415,12 @@ class _State:
     centre: NDArray[np.float64]
     points: NDArray[np.float64]
     omega: NDArray[np.float64] | None = None  # (K, 3) increments that gave ``rot``, if any
+
+    @staticmethod
+    def of(T_cam_map: NDArray[np.float64], points: NDArray[np.float64]) -> _State:
+        """The state of poses ``T_cam_map`` (K, 4, 4) and points (P, 3)."""
+        rot = T_cam_map[:, :3, :3].copy()
+        return _State(rot, -np.einsum("nji,nj->ni", rot, T_cam_map[:, :3, 3]), points.copy())
 
     def params(self, layout: _Layout) -> NDArray[np.float64]:
         """Parameter vector at this state (zero rotation increments)."""

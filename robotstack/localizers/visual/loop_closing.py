@@ -108,6 +108,48 @@ def relative_jacobians(
     return Ja, Jb
 
 
+@dataclass(frozen=True)
+class PoseGraph:
+    """Edges of the planar pose graph (E of them): base_link of node ``second[e]`` lies at
+    ``measured[e]`` (dx m, dy m, dyaw rad) in the frame of node ``first[e]``, with standard
+    deviations ``sigma[e]`` (3 each). Node 0 is fixed."""
+
+    first: NDArray[np.intp]
+    second: NDArray[np.intp]
+    measured: NDArray[np.float64]
+    sigma: NDArray[np.float64]
+
+    def residuals(self, poses: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(E, 3) whitened residuals of the edges at ``poses`` ((K, 3) x, y, yaw)."""
+        diff = relative(poses, self.first, self.second) - self.measured
+        diff[:, 2] = wrap_angles(diff[:, 2])
+        return np.asarray(diff / self.sigma)
+
+
+def pose_graph(poses: NDArray[np.float64], loops: list[LoopEdge], config: LoopConfig) -> PoseGraph:
+    """The graph of :func:`optimize_pose_graph`: the chain edges between consecutive ``poses``
+    ((K, 3) x, y, yaw in driving order) as they are now, then the ``loops``."""
+    n = len(poses)
+    for edge in loops:
+        if not (0 <= edge.first < n and 0 <= edge.second < n and edge.first != edge.second):
+            raise InputError(f"loop edge {edge} names a node outside 0..{n - 1}", field="loops")
+    chain_a = np.arange(n - 1)
+    chain_b = np.arange(1, n)
+    chain = relative(poses, chain_a, chain_b)
+    distance = np.hypot(chain[:, 0], chain[:, 1])
+    chain_xy = config.chain_sigma_m + config.chain_sigma_fraction * distance
+    chain_yaw = config.chain_sigma_rad + config.chain_sigma_fraction * np.abs(chain[:, 2])
+    loop_sigma = [config.loop_sigma_m, config.loop_sigma_m, config.loop_sigma_rad]
+    return PoseGraph(
+        first=np.concatenate([chain_a, [e.first for e in loops]]).astype(np.intp),
+        second=np.concatenate([chain_b, [e.second for e in loops]]).astype(np.intp),
+        measured=np.vstack([chain, np.array([e.motion for e in loops], dtype=np.float64)]),
+        sigma=np.vstack(
+            [np.column_stack([chain_xy, chain_xy, chain_yaw]), np.tile(loop_sigma, (len(loops), 1))]
+        ),
+    )
+
+
 def optimize_pose_graph(
     poses: NDArray[np.float64], loops: list[LoopEdge], config: LoopConfig
 ) -> NDArray[np.float64]:
@@ -119,40 +161,13 @@ def optimize_pose_graph(
         raise InputError(f"poses must be (K, 3), got {poses.shape}", field="poses")
     if not loops or n < 2:
         return poses.copy()
-    for edge in loops:
-        if not (0 <= edge.first < n and 0 <= edge.second < n and edge.first != edge.second):
-            raise InputError(f"loop edge {edge} names a node outside 0..{n - 1}", field="loops")
-    chain_a = np.arange(n - 1)
-    chain_b = np.arange(1, n)
-    first = np.concatenate([chain_a, [e.first for e in loops]]).astype(np.intp)
-    second = np.concatenate([chain_b, [e.second for e in loops]]).astype(np.intp)
-    chain = relative(poses, chain_a, chain_b)
-    measured = np.vstack([chain, np.array([e.motion for e in loops], dtype=np.float64)])
-    distance = np.hypot(chain[:, 0], chain[:, 1])
-    sigma = np.vstack(
-        [
-            np.column_stack(
-                [
-                    config.chain_sigma_m + config.chain_sigma_fraction * distance,
-                    config.chain_sigma_m + config.chain_sigma_fraction * distance,
-                    config.chain_sigma_rad + config.chain_sigma_fraction * np.abs(chain[:, 2]),
-                ]
-            ),
-            np.tile(
-                [config.loop_sigma_m, config.loop_sigma_m, config.loop_sigma_rad], (len(loops), 1)
-            ),
-        ]
-    )
+    graph = pose_graph(poses, loops, config)
+    first, second = graph.first, graph.second
 
     def unpack(x: NDArray[np.float64]) -> NDArray[np.float64]:
         return np.vstack([poses[:1], x.reshape(-1, 3)])
 
-    def residuals(x: NDArray[np.float64]) -> NDArray[np.float64]:
-        diff = relative(unpack(x), first, second) - measured
-        diff[:, 2] = wrap_angles(diff[:, 2])
-        return np.asarray((diff / sigma).ravel())
-
-    scale = 1.0 / sigma[:, :, None]
+    scale = 1.0 / graph.sigma[:, :, None]
     rows = np.repeat(np.arange(3 * len(first)).reshape(-1, 3, 1), 3, axis=2)
 
     def jacobian(x: NDArray[np.float64]) -> csr_matrix:
@@ -169,7 +184,13 @@ def optimize_pose_graph(
             shape=(3 * len(first), 3 * (n - 1)),
         )
 
-    result = least_squares(residuals, poses[1:].ravel(), jac=jacobian, method="trf", x_scale="jac")
+    result = least_squares(
+        lambda x: graph.residuals(unpack(x)).ravel(),
+        poses[1:].ravel(),
+        jac=jacobian,
+        method="trf",
+        x_scale="jac",
+    )
     out = unpack(result.x)
     out[:, 2] = wrap_angles(out[:, 2])
     return out

@@ -49,8 +49,7 @@ def _problem(
         fixed_cameras=fixed,
         layout=layout,
     )
-    rot = T0[:, :3, :3].copy()
-    state = _State(rot, -np.einsum("nji,nj->ni", rot, T0[:, :3, 3]), pts0)
+    state = _State.of(T0, pts0)
     # away from the start: the rotation increments are not zero, so the left Jacobian counts
     x = state.params(layout) + rng.normal(0.0, 0.05, layout.n_params)
     return problem, state, x
@@ -115,8 +114,7 @@ def test_solution_matches_scipys_finite_difference_solve() -> None:
         fixed_cameras=fixed,
         layout=layout,
     )
-    rot = T0[:, :3, :3].copy()
-    start = _State(rot, -np.einsum("nji,nj->ni", rot, T0[:, :3, 3]), pts0)
+    start = _State.of(T0, pts0)
     _, weights = problem.huber(start)
     reference = least_squares(
         lambda x: problem.residuals(start.moved(x, layout)) * weights,
