@@ -8,7 +8,8 @@ spreads it over the chain: nodes are the keyframes' planar base_link poses (x, y
 is on one floor), edges are the relative planar motions between consecutive keyframes as the
 map has them (standard deviation growing with the distance, so the correction is distributed by
 distance travelled) and the loop edges (tight). The first keyframe is fixed (it carries the map
-frame). Solved by ``scipy.optimize.least_squares`` with a sparse Jacobian pattern.
+frame). Solved by ``scipy.optimize.least_squares`` with the analytic sparse Jacobian
+(:func:`relative_jacobians`).
 
 Units: metres, radians. Poses are ``(x, y, yaw)`` of base_link in the map frame.
 """
@@ -20,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
+from scipy.sparse import csr_matrix
 
 from robotstack.errors import ConfigError, InputError
 from robotstack.geometry import wrap_angles
@@ -89,6 +90,66 @@ def relative(
     return np.column_stack([c * dx + s * dy, -s * dx + c * dy, wrap_angles(b[:, 2] - a[:, 2])])
 
 
+def relative_jacobians(
+    poses: NDArray[np.float64], first: NDArray[np.intp], second: NDArray[np.intp]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(E, 3, 3) derivatives of :func:`relative` by ``poses[first]`` and by ``poses[second]``
+    (rows dx, dy, dyaw; columns x, y, yaw)."""
+    a, b = poses[first], poses[second]
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    Jb = np.zeros((len(a), 3, 3))
+    Jb[:, 0, 0], Jb[:, 0, 1] = c, s
+    Jb[:, 1, 0], Jb[:, 1, 1] = -s, c
+    Jb[:, 2, 2] = 1.0
+    Ja = -Jb
+    Ja[:, 0, 2] = -s * dx + c * dy
+    Ja[:, 1, 2] = -c * dx - s * dy
+    return Ja, Jb
+
+
+@dataclass(frozen=True)
+class PoseGraph:
+    """Edges of the planar pose graph (E of them): base_link of node ``second[e]`` lies at
+    ``measured[e]`` (dx m, dy m, dyaw rad) in the frame of node ``first[e]``, with standard
+    deviations ``sigma[e]`` (3 each). Node 0 is fixed."""
+
+    first: NDArray[np.intp]
+    second: NDArray[np.intp]
+    measured: NDArray[np.float64]
+    sigma: NDArray[np.float64]
+
+    def residuals(self, poses: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(E, 3) whitened residuals of the edges at ``poses`` ((K, 3) x, y, yaw)."""
+        diff = relative(poses, self.first, self.second) - self.measured
+        diff[:, 2] = wrap_angles(diff[:, 2])
+        return np.asarray(diff / self.sigma)
+
+
+def pose_graph(poses: NDArray[np.float64], loops: list[LoopEdge], config: LoopConfig) -> PoseGraph:
+    """The graph of :func:`optimize_pose_graph`: the chain edges between consecutive ``poses``
+    ((K, 3) x, y, yaw in driving order) as they are now, then the ``loops``."""
+    n = len(poses)
+    for edge in loops:
+        if not (0 <= edge.first < n and 0 <= edge.second < n and edge.first != edge.second):
+            raise InputError(f"loop edge {edge} names a node outside 0..{n - 1}", field="loops")
+    chain_a = np.arange(n - 1)
+    chain_b = np.arange(1, n)
+    chain = relative(poses, chain_a, chain_b)
+    distance = np.hypot(chain[:, 0], chain[:, 1])
+    chain_xy = config.chain_sigma_m + config.chain_sigma_fraction * distance
+    chain_yaw = config.chain_sigma_rad + config.chain_sigma_fraction * np.abs(chain[:, 2])
+    loop_sigma = [config.loop_sigma_m, config.loop_sigma_m, config.loop_sigma_rad]
+    return PoseGraph(
+        first=np.concatenate([chain_a, [e.first for e in loops]]).astype(np.intp),
+        second=np.concatenate([chain_b, [e.second for e in loops]]).astype(np.intp),
+        measured=np.vstack([chain, np.array([e.motion for e in loops], dtype=np.float64)]),
+        sigma=np.vstack(
+            [np.column_stack([chain_xy, chain_xy, chain_yaw]), np.tile(loop_sigma, (len(loops), 1))]
+        ),
+    )
+
+
 def optimize_pose_graph(
     poses: NDArray[np.float64], loops: list[LoopEdge], config: LoopConfig
 ) -> NDArray[np.float64]:
@@ -100,46 +161,35 @@ def optimize_pose_graph(
         raise InputError(f"poses must be (K, 3), got {poses.shape}", field="poses")
     if not loops or n < 2:
         return poses.copy()
-    for edge in loops:
-        if not (0 <= edge.first < n and 0 <= edge.second < n and edge.first != edge.second):
-            raise InputError(f"loop edge {edge} names a node outside 0..{n - 1}", field="loops")
-    chain_a = np.arange(n - 1)
-    chain_b = np.arange(1, n)
-    first = np.concatenate([chain_a, [e.first for e in loops]]).astype(np.intp)
-    second = np.concatenate([chain_b, [e.second for e in loops]]).astype(np.intp)
-    chain = relative(poses, chain_a, chain_b)
-    measured = np.vstack([chain, np.array([e.motion for e in loops], dtype=np.float64)])
-    distance = np.hypot(chain[:, 0], chain[:, 1])
-    sigma = np.vstack(
-        [
-            np.column_stack(
-                [
-                    config.chain_sigma_m + config.chain_sigma_fraction * distance,
-                    config.chain_sigma_m + config.chain_sigma_fraction * distance,
-                    config.chain_sigma_rad + config.chain_sigma_fraction * np.abs(chain[:, 2]),
-                ]
-            ),
-            np.tile(
-                [config.loop_sigma_m, config.loop_sigma_m, config.loop_sigma_rad], (len(loops), 1)
-            ),
-        ]
-    )
+    graph = pose_graph(poses, loops, config)
+    first, second = graph.first, graph.second
 
     def unpack(x: NDArray[np.float64]) -> NDArray[np.float64]:
         return np.vstack([poses[:1], x.reshape(-1, 3)])
 
-    def residuals(x: NDArray[np.float64]) -> NDArray[np.float64]:
-        diff = relative(unpack(x), first, second) - measured
-        diff[:, 2] = wrap_angles(diff[:, 2])
-        return np.asarray((diff / sigma).ravel())
+    scale = 1.0 / graph.sigma[:, :, None]
+    rows = np.repeat(np.arange(3 * len(first)).reshape(-1, 3, 1), 3, axis=2)
 
-    sparsity = lil_matrix((3 * len(first), 3 * (n - 1)), dtype=np.int8)
-    for row, (a, b) in enumerate(zip(first.tolist(), second.tolist(), strict=True)):
-        for node in (a, b):
-            if node > 0:
-                sparsity[3 * row : 3 * row + 3, 3 * (node - 1) : 3 * node] = 1
+    def jacobian(x: NDArray[np.float64]) -> csr_matrix:
+        Ja, Jb = relative_jacobians(unpack(x), first, second)
+        data, r, c = [], [], []
+        for node, J in ((first, Ja), (second, Jb)):
+            free = node > 0  # node 0 is fixed
+            col = 3 * (node[free] - 1)[:, None, None] + np.arange(3)[None, None, :]
+            data.append((J * scale)[free].ravel())
+            r.append(rows[free].ravel())
+            c.append(np.broadcast_to(col, (int(free.sum()), 3, 3)).ravel())
+        return csr_matrix(
+            (np.concatenate(data), (np.concatenate(r), np.concatenate(c))),
+            shape=(3 * len(first), 3 * (n - 1)),
+        )
+
     result = least_squares(
-        residuals, poses[1:].ravel(), jac_sparsity=sparsity, method="trf", x_scale="jac"
+        lambda x: graph.residuals(unpack(x)).ravel(),
+        poses[1:].ravel(),
+        jac=jacobian,
+        method="trf",
+        x_scale="jac",
     )
     out = unpack(result.x)
     out[:, 2] = wrap_angles(out[:, 2])
