@@ -44,8 +44,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.drivers.zed2.frames import StereoCalibration
-from robotstack.drivers.zed2.kitti import KittiSource
+from robotstack.datasets.kitti import KittiSource
 from robotstack.localizers.visual import mapping
 from robotstack.localizers.visual.bundle import (
     BundleResult,
@@ -68,6 +67,7 @@ from robotstack.localizers.visual.loop_closing import (
     relative_jacobians,
 )
 from robotstack.localizers.visual.model import VisualMap, default_camera_mount
+from robotstack.stereo import StereoCalibration
 
 try:
     import gtsam
