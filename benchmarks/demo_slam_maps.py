@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from robotstack.localizers.visual.align import AlignmentError
 from robotstack.localizers.visual.model import VisualMap
+from robotstack.runtime.blas import single_threaded_blas
 from robotstack.runtime.demo.maps import align_to_reference, build_map, map_stations_m
 from robotstack.runtime.demo.settings import DemoSettings, full, quick
 from robotstack.sim.world import load_world
@@ -46,6 +47,7 @@ def main() -> None:
     parser.add_argument("--full", action="store_true", help="the 49 m loop instead of quick")
     args = parser.parse_args()
     cv2.setNumThreads(1)
+    single_threaded_blas()  # as the CLI runs
     settings = (full() if args.full else quick()).replace(mapper="slam")
     maps: dict[int, VisualMap] = {}
     for c in settings.conditions:

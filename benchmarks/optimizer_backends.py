@@ -67,6 +67,7 @@ from robotstack.localizers.visual.loop_closing import (
     relative_jacobians,
 )
 from robotstack.localizers.visual.model import VisualMap, default_camera_mount
+from robotstack.runtime.blas import single_threaded_blas
 from robotstack.stereo import StereoCalibration
 
 try:
@@ -512,6 +513,7 @@ def main() -> int:
     parser.add_argument("--only", choices=["kitti", "sim"], default=None)
     args = parser.parse_args()
     cv2.setNumThreads(1)
+    single_threaded_blas()  # as the CLI runs
     if gtsam is None:
         print("gtsam is not installed: scipy only (pip install 'gtsam>=4.3,<5')")
     if args.only != "sim" and not (KITTI_DIR / "calib.txt").is_file():

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import cv2
 
+from robotstack.runtime.blas import single_threaded_blas
 from robotstack.sim.proxy import LocalizationProxy
 from robotstack.sim.renderer import StereoRenderer
 from robotstack.sim.world import load_world
@@ -20,6 +21,7 @@ SIDES = {"far (south leg)": (6.0, 10.0, 14.0), "window (north leg)": (28.0, 32.0
 
 def main() -> None:
     cv2.setNumThreads(1)
+    single_threaded_blas()  # as the CLI runs
     world = load_world("office")
     proxy = LocalizationProxy(StereoRenderer(world, seed=1))
     ids = [c.id for c in world.conditions]

@@ -16,6 +16,7 @@ import time
 import cv2
 import numpy as np
 
+from robotstack.runtime.blas import single_threaded_blas
 from robotstack.sim.appearance import appearance_of
 from robotstack.sim.renderer import StereoRenderer
 from robotstack.sim.world import load_world
@@ -28,6 +29,7 @@ def main() -> None:
     parser.add_argument("--resolutions", default="VGA,HD720")
     args = parser.parse_args()
     cv2.setNumThreads(1)
+    single_threaded_blas()  # as the CLI runs
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     world = load_world("office")
     condition = world.condition(args.condition)

@@ -37,6 +37,7 @@ from robotstack.localizers.visual.frontend import FrontEnd, FrontEndConfig
 from robotstack.localizers.visual.localizer import STEREO_FEATURES, VisualLocalizer
 from robotstack.localizers.visual.model import default_camera_mount
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
+from robotstack.runtime.blas import single_threaded_blas
 from robotstack.sim.source import SimSource
 from robotstack.sources import open_source
 from robotstack.stereo import StereoCalibration, StereoFrame
@@ -114,6 +115,7 @@ def main() -> None:
     )
     args = parser.parse_args()
     cv2.setNumThreads(1)
+    single_threaded_blas()  # as the CLI runs
     default_features = 1000 if args.mode == "vga" else 1500
     config = FrontEndConfig(
         n_features=args.features or default_features, parallel_eyes=args.parallel_eyes

@@ -33,6 +33,7 @@ from robotstack.localizers.visual.geometry3d import invert_pose
 from robotstack.localizers.visual.mapfile import save_map
 from robotstack.localizers.visual.mapping import Mapper
 from robotstack.localizers.visual.model import VisualMap, default_camera_mount
+from robotstack.runtime.blas import single_threaded_blas
 from robotstack.sources import open_source
 from robotstack.stereo import StereoFrame
 from robotstack.tum import Trajectory
@@ -143,6 +144,7 @@ def main() -> None:
     parser.add_argument("--align-condition", default=None, help="sim condition of a second map")
     args = parser.parse_args()
     cv2.setNumThreads(1)
+    single_threaded_blas()  # as the CLI runs
     spec = args.source or SIM.format(condition=args.condition)
     frames, mount, truth = load(spec, args.frames)
     first = report(spec, frames, build(frames, mount, args.condition), truth)

@@ -7,6 +7,9 @@ from pathlib import Path
 import pytest
 
 from robotstack.clock import ManualClock
+from robotstack.runtime.blas import single_threaded_blas
+
+single_threaded_blas()  # as the CLI and the runtime's workers run
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = PROJECT_ROOT.parent / "shared" / "data"

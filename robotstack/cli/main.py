@@ -13,6 +13,7 @@ from rich.table import Table
 
 from robotstack import __version__
 from robotstack.errors import RobotstackError
+from robotstack.runtime.blas import single_threaded_blas
 
 #: Command name -> "module:attribute" of a click command, imported on first use.
 LAZY_COMMANDS: dict[str, str] = {
@@ -124,9 +125,13 @@ def plugins(as_json: bool) -> None:
 
 
 def main() -> None:
-    """Run the CLI; a :class:`RobotstackError` becomes a one-line message and exit status 2."""
+    """Run the CLI; a :class:`RobotstackError` becomes a one-line message and exit status 2.
+
+    With ``standalone_mode=False`` click returns the code of a ``ctx.exit(code)`` instead of
+    exiting; it is passed on, so a command that failed at run time exits nonzero."""
+    single_threaded_blas()
     try:
-        cli(standalone_mode=False)
+        code = cli(standalone_mode=False)
     except click.exceptions.Abort:
         click.echo("aborted", err=True)
         sys.exit(130)
@@ -138,3 +143,5 @@ def main() -> None:
     except RobotstackError as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(2)
+    if isinstance(code, int) and code != 0:
+        sys.exit(code)

@@ -31,6 +31,7 @@ from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
 from robotstack.localizer_contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
 from robotstack.plugins import PluginManager
+from robotstack.runtime.blas import single_threaded_blas
 from robotstack.runtime.pipeline import LocalizationPipeline
 from robotstack.runtime.robot_config import RobotConfig
 from robotstack.stereo import StereoCalibration, StereoFrame
@@ -139,6 +140,7 @@ def _from_tuple(item: EstimateTuple) -> PoseEstimate:
 def worker_main(conn: Connection, payload: dict[str, Any]) -> None:
     """The worker process: build the pipeline, then answer frames until told to stop."""
     try:
+        single_threaded_blas()
         priority = payload["realtime_priority"]
         if priority is not None:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))

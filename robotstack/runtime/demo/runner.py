@@ -23,6 +23,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from robotstack.clock import MonotonicClock
 from robotstack.localizers.visual.mapfile import load_map
+from robotstack.runtime.blas import single_threaded_blas
 from robotstack.runtime.demo.maps import align_maps, build_or_load
 from robotstack.runtime.demo.plots import write_fig4, write_fig5
 from robotstack.runtime.demo.report import (
@@ -42,6 +43,7 @@ _SINK: dict[str, Any] = {"queue": None}
 
 
 def _init_worker(progress_queue: Any) -> None:
+    single_threaded_blas()
     _SINK["queue"] = progress_queue
 
 
