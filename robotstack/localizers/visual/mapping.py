@@ -41,10 +41,12 @@ from numpy.typing import NDArray
 from robotstack.errors import ConfigError, InputError
 from robotstack.geometry import Pose2D, wrap_angles
 from robotstack.localizers.visual.bundle import (
+    BundleResult,
     Observations,
     PoseFactors,
     base_poses,
     bundle_adjust,
+    full_bundle_adjust,
     inlier_mask,
     planar_motion,
 )
@@ -116,8 +118,9 @@ class MapperConfig:
       ``close_tracked_min``/``close_untracked_min``: the "few close points" test.
     - ``ba_window_keyframes``: keyframes optimised by local BA; ``ba_fixed_keyframes``: most
       keyframes held fixed around them; ``ba_max_evaluations``: solver budget per local BA.
-    - ``fuse_keyframes``/``fuse_radius_px``: point fusion with the best covisible keyframes
-      (:meth:`Mapper._fuse`; 0 turns it off) and its search radius (px at octave 0).
+    - ``fuse_keyframes``/``fuse_radius_px``/``fuse_ratio``: point fusion with the best
+      covisible keyframes (:meth:`Mapper._fuse`; 0 turns it off), its search radius (px at
+      octave 0) and ratio test (1: none, as ORB-SLAM2's Fuse).
     - ``cull_found_ratio``, ``cull_min_keyframes``: map point culling.
     - ``redundancy_ratio``, ``redundancy_observers``: keyframe culling.
     - ``floor``: the robot drives on one floor (our addition): base_link keeps the first
@@ -167,6 +170,7 @@ class MapperConfig:
     ba_max_evaluations: int = 8
     fuse_keyframes: int = 10
     fuse_radius_px: float = 3.0
+    fuse_ratio: float = 1.0
     cull_found_ratio: float = 0.25
     cull_min_keyframes: int = 2
     redundancy_ratio: float = 0.9
@@ -211,6 +215,7 @@ class MapperConfig:
             "ba_max_evaluations": self.ba_max_evaluations >= 1,
             "fuse_keyframes": self.fuse_keyframes >= 0,
             "fuse_radius_px": self.fuse_radius_px > 0,
+            "fuse_ratio": 0.0 < self.fuse_ratio <= 1.0,
             "cull_found_ratio": 0.0 <= self.cull_found_ratio <= 1.0,
             "cull_min_keyframes": self.cull_min_keyframes >= 1,
             "redundancy_ratio": 0.0 < self.redundancy_ratio <= 1.0,
@@ -333,6 +338,7 @@ class Mapper:
         self.n_culled_keyframes = 0
         self.n_loops = 0
         self.n_fused = 0
+        self.n_global_ba = 0
 
     # ------------------------------------------------------------------ public
 
@@ -856,14 +862,18 @@ class Mapper:
         best[owner[by_median][first]] = by_median[first]
         pts.desc[uniq] = desc[best]
 
-    def _fuse(self, kf_id: int) -> None:
+    def _fuse(self, kf_id: int, neighbours: list[int] | None = None) -> None:
         """ORB-SLAM2's SearchInNeighbors: the new keyframe's points are projected into its
-        ``fuse_keyframes`` best covisible keyframes and theirs into it; a point that lands on a
+        ``fuse_keyframes`` best covisible keyframes (or ``neighbours``: the other side of a
+        loop) and theirs into it; a point that lands on a
         keypoint without a point gains that observation, one that lands on another point's
         keypoint is merged with it (the one with more observations stays). Tracking misses
         some points; without this their keypoints become duplicate points that split the
         observations bundle adjustment needs."""
-        neighbours = [k for k, _ in self._covisible(kf_id).most_common(self.config.fuse_keyframes)]
+        if neighbours is None:
+            neighbours = [
+                k for k, _ in self._covisible(kf_id).most_common(self.config.fuse_keyframes)
+            ]
         touched: set[int] = set()
         ids = self._keyframes[kf_id].point_ids
         own = ids[ids >= 0]
@@ -898,7 +908,7 @@ class Mapper:
             n_levels=self.config.n_levels,
             radius_px=self.config.fuse_radius_px,
             max_hamming=HAMMING_LOW,
-            ratio=1.0,
+            ratio=self.config.fuse_ratio,
         )
         touched: set[int] = set()
         for row, kp in zip(matches.rows.tolist(), matches.keypoints.tolist(), strict=True):
@@ -1000,6 +1010,53 @@ class Mapper:
             window.remove(oldest)
             fixed.append(oldest)
         cams = window + fixed
+        fixed_mask = np.zeros(len(cams), dtype=bool)
+        fixed_mask[len(window) :] = True
+        obs, kf_arr = self._observations(cams, ids)
+        result = bundle_adjust(
+            self._cameras(cams),
+            self._points.xyz[ids],
+            obs,
+            calibration=self.calibration,
+            scale_factor=self._scale_factor,
+            fixed_cameras=fixed_mask,
+            max_evaluations=c.ba_max_evaluations,
+            factors=self._pose_factors(cams),
+        )
+        self.n_local_ba += 1
+        self._apply_bundle(result, window, ids, obs, kf_arr)
+        self._last_T = self._keyframes[kf_id].T_map_cam.copy()
+
+    def _global_bundle_adjustment(self) -> None:
+        """Every keyframe and every point seen twice, the first keyframe fixed
+        (:func:`.bundle.full_bundle_adjust`), after a loop correction (ORB-SLAM2's global BA)."""
+        cams = [k for k, kf in enumerate(self._keyframes) if not kf.bad]
+        ids = np.flatnonzero(~self._points.bad)
+        n_obs = np.array([len(self._points.obs[int(p)]) for p in ids], dtype=np.int64)
+        ids = ids[n_obs >= 2].astype(np.int64)
+        if len(cams) < 2 or len(ids) == 0:
+            return
+        obs, kf_arr = self._observations(cams, ids)
+        result = full_bundle_adjust(
+            self._cameras(cams),
+            self._points.xyz[ids],
+            obs,
+            calibration=self.calibration,
+            scale_factor=self._scale_factor,
+            factors=self._pose_factors(cams),
+        )
+        self.n_global_ba += 1
+        self._apply_bundle(result, cams[1:], ids, obs, kf_arr, first=1)
+
+    def _cameras(self, cams: list[int]) -> NDArray[np.float64]:
+        """``T_cam_map`` (N, 4, 4) of the keyframes ``cams``."""
+        return np.array([invert_pose(self._keyframes[k].T_map_cam) for k in cams])
+
+    def _observations(
+        self, cams: list[int], ids: NDArray[np.int64]
+    ) -> tuple[Observations, NDArray[np.int64]]:
+        """The observations of points ``ids`` by keyframes ``cams`` (camera and point indices
+        into those lists) and each observation's keyframe id."""
         cam_index = {k: i for i, k in enumerate(cams)}
         pt_index = {pid: i for i, pid in enumerate(ids.tolist())}
         rows_cam, rows_pt, rows_kp = [], [], []
@@ -1021,22 +1078,22 @@ class Mapper:
             uv[sel] = f.keypoints_px[kp_arr[sel]]
             right[sel] = _close_right_x(f)[kp_arr[sel]]
             octave[sel] = f.octaves[kp_arr[sel]]
-        obs = Observations(cam_arr, np.asarray(rows_pt, np.int64), uv, right, octave)
-        T_cam_map = np.array([invert_pose(self._keyframes[k].T_map_cam) for k in cams])
-        fixed_mask = np.zeros(len(cams), dtype=bool)
-        fixed_mask[len(window) :] = True
-        result = bundle_adjust(
-            T_cam_map,
-            self._points.xyz[ids],
-            obs,
-            calibration=self.calibration,
-            scale_factor=self._scale_factor,
-            fixed_cameras=fixed_mask,
-            max_evaluations=c.ba_max_evaluations,
-            factors=self._pose_factors(cams),
-        )
-        self.n_local_ba += 1
-        for i, k in enumerate(window):
+        return Observations(cam_arr, np.asarray(rows_pt, np.int64), uv, right, octave), kf_arr
+
+    def _apply_bundle(
+        self,
+        result: BundleResult,
+        free: list[int],
+        ids: NDArray[np.int64],
+        obs: Observations,
+        kf_arr: NDArray[np.int64],
+        *,
+        first: int = 0,
+    ) -> None:
+        """Write a bundle adjustment's poses (of the free keyframes, camera indices from
+        ``first``) and points back; drop the observations it rejected and points left without
+        any."""
+        for i, k in enumerate(free, start=first):
             self._keyframes[k].T_map_cam = invert_pose(result.T_cam_map[i])
         self._points.xyz[ids] = result.points
         good = inlier_mask(
@@ -1048,7 +1105,6 @@ class Mapper:
             if not self._points.obs[pid]:
                 self._points.bad[pid] = True
         self._update_points(ids)
-        self._last_T = self._keyframes[kf_id].T_map_cam.copy()
 
     def _previous_keyframe_id(self, kf_id: int) -> int | None:
         """The keyframe before ``kf_id`` in driving order (culled ones skipped)."""
@@ -1150,6 +1206,11 @@ class Mapper:
                 D = delta[min(observers)]
                 pts.xyz[pid] = D[:3, :3] @ pts.xyz[pid] + D[:3, 3]
         self._update_points(good)
+        for edge in loops:
+            before = kfs[edge.first]
+            side = [k for k, _ in self._covisible(before).most_common(self.config.fuse_keyframes)]
+            self._fuse(kfs[edge.second], [before, *side])
+        self._global_bundle_adjustment()
 
     def _place_against(self, k: int, old: list[int], candidate: int) -> Matrix4 | None:
         """``T_map_cam`` of keyframe ``k`` solved against the points of ``candidate`` and its

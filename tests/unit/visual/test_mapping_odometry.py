@@ -125,10 +125,13 @@ def test_a_closed_loop_is_detected_and_closed() -> None:
         mapper.add(f)
     visual_map = mapper.finish()
     assert mapper.n_loops >= 1
+    assert mapper.n_global_ba == 1  # the whole map refined once after the correction
     stamps = [f.stamp_ns for f in frames]
     idx = [stamps.index(int(s)) for s in visual_map.kf_stamps_ns]
     truth = np.array([poses[i][:3, 3] for i in idx])
-    assert np.max(np.linalg.norm(visual_map.reference_line - truth, axis=1)) < 0.05
+    error = np.linalg.norm(visual_map.reference_line - truth, axis=1)
+    print(f"loop: {mapper.n_loops} edges, keyframe line max {error.max():.4f} m")
+    assert error.max() < 0.05
 
 
 def test_loop_closing_needs_the_floor() -> None:
