@@ -1,9 +1,15 @@
 """The demo's results: per-condition files, ``report.json`` (schema in docs/demo.md) and the
 Table II print.
 
-Localization error (paper 000, Table II) is the planar distance between a pose and the
-simulator's true pose at the frame's stamp, all in the world frame (= map 1's frame); the
-simulator gives true ground truth, so every map is reported, the running condition's own too.
+Localization error (paper 000, Table II) is reported under two protocols, both in the world
+frame (= map 1's frame):
+
+- ``truth``: the planar distance between a pose and the simulator's true pose at the frame's
+  stamp; every map is reported, the running condition's own too.
+- ``paper``: paper 000's own protocol, which had no ground truth: the distance to the
+  localization in the running condition's own map at the same step (frames where that map had
+  no pose are left out); the own map's row is zero by construction and omitted. It is what a
+  lab can measure on the chair, and it hides the own map's error.
 Path-following error (paper 001, Table III) is the distance from the TRUE pose, at every control
 cycle, to the whole reference line.
 """
@@ -24,7 +30,8 @@ from rich.table import Table
 from robotstack.control.reference_line import ReferenceLine
 from robotstack.errors import InputError
 from robotstack.evaluation import ErrorStats as PathStats
-from robotstack.runtime.demo.session import RunResult
+from robotstack.geometry import Pose2D
+from robotstack.runtime.demo.session import FrameRecord, RunResult
 from robotstack.runtime.demo.settings import CHANGED_REGION_MIN_Y_M
 from robotstack.selection.report import SELECTED, ErrorStats, error_stats, format_stats
 from robotstack.selection.trace import write_trace_csv
@@ -36,19 +43,33 @@ SCHEMA = "robotstack-demo-report/1"
 RIGHT_MAP_ERROR_M = 0.1
 
 
-def frame_errors(result: RunResult) -> dict[str, NDArray[np.float64]]:
+def frame_errors(
+    result: RunResult, reference: str | None = None
+) -> dict[str, NDArray[np.float64]]:
     """Per-frame planar error (m) of the selected pose (key ``selected``) and of every map's
-    pose; NaN where there was no pose (not selected / not OK)."""
+    pose against the true pose, or with ``reference`` (a map name) against that map's pose at
+    the same frame (the paper's protocol); NaN where a pose or the reference is missing."""
     n = len(result.frames)
     errors = {label: np.full(n, np.nan) for label in (SELECTED, *result.map_names)}
     for i, record in enumerate(result.frames):
+        truth = record.truth if reference is None else _map_pose(record, reference)
+        if truth is None:
+            continue
         if record.selected_pose is not None:
-            errors[SELECTED][i] = record.selected_pose.distance_to(record.truth)
+            errors[SELECTED][i] = record.selected_pose.distance_to(truth)
         for name in result.map_names:
-            estimate = record.estimates.get(name)
-            if estimate is not None and estimate.ok and estimate.pose is not None:
-                errors[name][i] = estimate.pose.distance_to(record.truth)
+            pose = _map_pose(record, name)
+            if pose is not None:
+                errors[name][i] = pose.distance_to(truth)
     return errors
+
+
+def _map_pose(record: FrameRecord, name: str) -> Pose2D | None:
+    estimate = record.estimates.get(name)
+    if estimate is not None and estimate.ok and estimate.pose is not None:
+        pose: Pose2D = estimate.pose
+        return pose
+    return None
 
 
 def changed_mask(result: RunResult) -> NDArray[np.bool_]:
@@ -128,8 +149,26 @@ def condition_summary(result: RunResult) -> dict[str, Any]:
             "right_map_steps": right,
             "right_map_ratio": (right / judged) if judged else None,
         },
+        "paper_protocol": _paper_protocol(result, own),
         "nav_states": dict(result.states),
         "faults": list(result.faults),
+    }
+
+
+def _paper_protocol(result: RunResult, own: str | None) -> dict[str, Any]:
+    """Paper 000's Table II protocol (see the module docstring): errors against the
+    localization in the running condition's own map."""
+    if own is None:
+        return {"reference": None, "selected": _stats_json(None), "maps": {}}
+    errors = frame_errors(result, reference=own)
+    return {
+        "reference": own,
+        "selected": _stats_json(error_stats(errors[SELECTED])),
+        "maps": {
+            name: _stats_json(error_stats(errors[name]))
+            for name in result.map_names
+            if name != own
+        },
     }
 
 
@@ -272,6 +311,26 @@ def print_table_ii(console: Console, report: Mapping[str, Any]) -> None:
             end_section=True,
         )
     console.print(table)
+    paper = Table(
+        title="Paper 000's protocol: error against the localization in the own map "
+        "(hides the own map's error)"
+    )
+    for header in ("Condition", "Map", "Maximum [m]", "Mean ± SD [m]"):
+        paper.add_column(header, justify="right" if header != "Map" else "left")
+    for key, entry in report["conditions"].items():
+        protocol = entry.get("paper_protocol")
+        if not protocol or protocol["reference"] is None:
+            continue
+        paper.add_row(f"{key}", "selected map", *format_stats(_as_stats(protocol["selected"])))
+        names = list(protocol["maps"])
+        for i, name in enumerate(names):
+            paper.add_row(
+                "",
+                name,
+                *format_stats(_as_stats(protocol["maps"][name])),
+                end_section=i == len(names) - 1,
+            )
+    console.print(paper)
 
 
 def _as_stats(entry: Mapping[str, Any]) -> ErrorStats | None:
