@@ -2,17 +2,25 @@
 
 - ``map build --source SOURCE --out FILE``: run the front end and the mapper over a stereo
   source (``kitti:DIR``, ``sim:office?condition=1&route=loop``, ``video:...``, ``zed2:...``) and
-  save the map (:mod:`robotstack.localizers.visual.mapfile` format).
+  save the map (:mod:`robotstack.localizers.visual.mapfile` format); optionally the keyframe
+  and every-frame trajectories as TUM files. Every frame vision could not place (a wheel
+  odometry bridge) is logged, and the tracking methods are summed up at the end.
 - ``map align --reference A.map B.map ...``: register each map to the reference
   (:mod:`robotstack.localizers.visual.align`), print the residuals, write the aligned maps.
-- ``map info FILE``: keyframes, points, reference line length, file size, condition, alignment.
+- ``map info FILE``: keyframes, points, reference line length, file size, condition, alignment;
+  ``--keyframes-tum OUT`` writes the keyframe trajectory.
+
+Outputs are checked before the work starts and never overwritten without ``--force``
+(:mod:`robotstack.cli.outputs`).
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections import Counter
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import click
@@ -22,18 +30,19 @@ from rich.console import Console
 from rich.table import Table
 
 from robotstack.cli.localize import parse_frames, wanted
-from robotstack.clock import MonotonicClock
+from robotstack.cli.outputs import check_outputs, prepare_directory
+from robotstack.clock import MonotonicClock, ns_to_seconds
 from robotstack.errors import InputError, RobotstackError
 from robotstack.geometry import Pose2D
 from robotstack.localizers.visual.align import AlignmentConfig, align_map, apply_alignment
 from robotstack.localizers.visual.frontend import FrontEnd, FrontEndConfig
-from robotstack.localizers.visual.geometry3d import rotation_angle
+from robotstack.localizers.visual.geometry3d import invert_pose, rotation_angle
 from robotstack.localizers.visual.mapfile import load_map, map_summary, save_map
-from robotstack.localizers.visual.mapping import TrackResult, build_map
-from robotstack.localizers.visual.model import StereoFeatures
+from robotstack.localizers.visual.mapping import MapperConfig, TrackResult, build_map
+from robotstack.localizers.visual.model import StereoFeatures, VisualMap
 from robotstack.runtime.robot_config import CameraMount
-from robotstack.runtime.sources import open_source
-from robotstack.tum import read_tum
+from robotstack.runtime.sources import open_source, parse_source_spec
+from robotstack.tum import Trajectory, read_tum, trajectory_from_matrices, write_tum
 
 
 def _floats(text: str, count: int, option: str) -> list[float]:
@@ -60,6 +69,94 @@ def camera_mount(source: object, mount: str | None) -> NDArray[np.float64]:
     return CameraMount().T_base_cam()
 
 
+TRAJECTORY_FRAMES = ("base_link", "camera")
+
+
+def pose_trajectory(
+    stamps_ns: NDArray[np.int64],
+    T_map_cam: NDArray[np.float64],
+    T_base_cam: NDArray[np.float64],
+    frame: str,
+) -> Trajectory:
+    """Poses in the map frame, stamped (ns): of base_link (``T_map_cam · T_base_cam⁻¹``,
+    robotstack's localizer convention) or of the left camera's optical frame (``T_map_cam``, as
+    ORB-SLAM writes its trajectories)."""
+    if frame not in TRAJECTORY_FRAMES:
+        raise InputError(f"unknown frame {frame!r} ({', '.join(TRAJECTORY_FRAMES)})")
+    poses = np.asarray(T_map_cam, dtype=np.float64).reshape(-1, 4, 4)
+    if frame == "base_link":
+        poses = poses @ invert_pose(T_base_cam)
+    return trajectory_from_matrices(np.asarray(stamps_ns, dtype=np.int64), poses)
+
+
+def default_floor(source_spec: str) -> bool:
+    """The floor prior's default: on for the chair's own sources (it drives on one floor), off
+    for ``kitti:`` folders (a car on sloped roads)."""
+    return parse_source_spec(source_spec).scheme != "kitti"
+
+
+@dataclass
+class BuildLog:
+    """Counts of a build's frames by tracking method (:class:`TrackResult.method`; frames
+    skipped before the map could start count as ``"waiting"``), the tracked frames' poses and
+    the keyframes culled."""
+
+    methods: Counter[str] = field(default_factory=Counter)
+    stamps_ns: list[int] = field(default_factory=list)
+    T_map_cam: list[NDArray[np.float64]] = field(default_factory=list)
+    keyframes_inserted: int = 0
+    keyframes_culled: int = 0
+
+    def add(self, result: TrackResult) -> str:
+        """Count one frame; return its method (``"waiting"`` for a frame before the map)."""
+        waiting = result.method == "init" and not result.keyframe
+        method = "waiting" if waiting else result.method
+        self.methods[method] += 1
+        self.keyframes_inserted += int(result.keyframe)
+        self.keyframes_culled += result.culled_keyframes
+        if not waiting:
+            self.stamps_ns.append(result.stamp_ns)
+            self.T_map_cam.append(result.T_map_cam)
+        return method
+
+    @property
+    def frames(self) -> int:
+        """Frames the mapper was given."""
+        return sum(self.methods.values())
+
+    def summary(self) -> str:
+        """``tracking: motion 480, keyframe 3, odometry 2 (bridges), ...`` in a fixed order."""
+        names = {"odometry": "odometry (bridges)", "keyframe": "last-keyframe fallback"}
+        parts = [
+            f"{names.get(m, m)} {self.methods[m]}"
+            for m in ("init", "motion", "keyframe", "odometry", "waiting")
+            if self.methods[m]
+        ]
+        return (
+            f"tracking: {', '.join(parts)}; {self.keyframes_inserted} keyframes inserted, "
+            f"{self.keyframes_culled} culled"
+        )
+
+
+def keyframe_trajectory(visual_map: VisualMap, frame: str) -> Trajectory:
+    """The map's keyframes (driving order, after bundle adjustment and loop closing) as a
+    trajectory in ``frame`` (see :func:`pose_trajectory`)."""
+    return pose_trajectory(
+        visual_map.kf_stamps_ns, visual_map.kf_T_map_cam, visual_map.T_base_cam, frame
+    )
+
+
+TRAJECTORY_FRAME_OPTION = click.option(
+    "--trajectory-frame",
+    type=click.Choice(TRAJECTORY_FRAMES),
+    default="base_link",
+    show_default=True,
+    help="Whose pose the TUM files hold, in the map frame: base_link (robotstack's convention, "
+    "as the localizers write) or the left camera's optical frame (as ORB-SLAM writes).",
+)
+FORCE_OPTION = click.option("--force", is_flag=True, help="Overwrite existing output files.")
+
+
 @click.group(name="map")
 def map_group() -> None:
     """Build, align and inspect visual sparse maps."""
@@ -72,7 +169,20 @@ def map_group() -> None:
 @click.option(
     "--odometry",
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    help="Wheel odometry (TUM, odom→base_link, stamped like the source) as motion prior.",
+    help="Wheel odometry (TUM, odom→base_link, stamped like the source): motion prior, "
+    "odometry factor in local BA, and the bridge over frames vision cannot place.",
+)
+@click.option(
+    "--floor/--no-floor",
+    default=None,
+    help="Floor prior: base_link stays at the first keyframe's height and level. Default: on, "
+    "except for kitti: sources (a car on sloped roads); the chair drives on one floor.",
+)
+@click.option(
+    "--loop-closing/--no-loop-closing",
+    default=False,
+    show_default=True,
+    help="Close loops when the map is finished (planar pose graph: needs the floor prior).",
 )
 @click.option("--start-pose", help="x,y,yaw (m, m, rad) of the first keyframe's base_link.")
 @click.option(
@@ -82,26 +192,66 @@ def map_group() -> None:
 )
 @click.option("--frames", "frames_text", help="START:STOP:STEP of the source's frames.")
 @click.option("--features", type=int, default=None, help="ORB features per frame.")
+@click.option(
+    "--trajectory",
+    "kf_tum",
+    type=click.Path(path_type=Path),
+    help="Write the keyframe trajectory (TUM, after bundle adjustment and loop closing).",
+)
+@click.option(
+    "--frames-trajectory",
+    "frames_tum",
+    type=click.Path(path_type=Path),
+    help="Write every placed frame's pose as tracked (TUM; frames before the map started are "
+    "left out).",
+)
+@TRAJECTORY_FRAME_OPTION
+@FORCE_OPTION
 def build(
     *,
     source_spec: str,
     out_path: Path,
     condition: str,
     odometry: Path | None,
+    floor: bool | None,
+    loop_closing: bool,
     start_pose: str | None,
     mount: str | None,
     frames_text: str | None,
     features: int | None,
+    kf_tum: Path | None,
+    frames_tum: Path | None,
+    trajectory_frame: str,
+    force: bool,
 ) -> None:
-    """Build a map from a stereo source and save it."""
+    """Build a map from a stereo source and save it.
+
+    Logs every frame placed by wheel odometry alone (vision lost it: a bridge) and ends with
+    the count of frames per tracking method. Without odometry a frame vision cannot place
+    stops the build (exit status 2, nothing written).
+    """
+    outputs = {"--out": out_path, "--trajectory": kf_tum, "--frames-trajectory": frames_tum}
+    check_outputs(outputs, force=force)
+    on_floor = default_floor(source_spec) if floor is None else floor
+    if loop_closing and not on_floor:
+        raise click.UsageError(
+            "--loop-closing needs the floor prior (its pose graph is planar), which is off "
+            "(--no-floor, or the default for kitti: sources): pass --floor or drop --loop-closing"
+        )
+    config = MapperConfig(floor=on_floor, loop_closing=loop_closing)
     start = Pose2D(*_floats(start_pose, 3, "--start-pose")) if start_pose else None
     frames = parse_frames(frames_text)
     front_end = FrontEnd(FrontEndConfig(n_features=features) if features else None)
     trajectory = read_tum(odometry) if odometry else None
-    console = Console(stderr=True)
+    console = Console(stderr=True, soft_wrap=True)
     source = open_source(source_spec, clock=MonotonicClock())
     T_base_cam = camera_mount(source, mount)
-    counts = {"frames": 0, "keyframes": 0}
+    log = BuildLog()
+    console.print(
+        f"floor prior {'on' if on_floor else 'off'}"
+        f"{' (default for this source)' if floor is None else ''}, loop closing "
+        f"{'on' if loop_closing else 'off'}, wheel odometry {odometry or 'none'}"
+    )
 
     def stream() -> Iterator[StereoFeatures]:
         index = -1
@@ -111,11 +261,15 @@ def build(
                 yield front_end.extract(frame)
 
     def progress(result: TrackResult) -> None:
-        counts["frames"] += 1
-        counts["keyframes"] += int(result.keyframe)
-        if counts["frames"] % 25 == 0:
+        if log.add(result) == "odometry":
             console.print(
-                f"frame {result.sequence}: {counts['keyframes']} keyframes inserted, "
+                f"frame {result.sequence} ({ns_to_seconds(result.stamp_ns):.3f} s): vision "
+                f"could not place it ({result.n_inliers} inliers); bridged by wheel odometry, "
+                "new keyframe"
+            )
+        if log.frames % 25 == 0:
+            console.print(
+                f"frame {result.sequence}: {log.keyframes_inserted} keyframes inserted, "
                 f"{result.n_inliers} inliers"
             )
 
@@ -127,15 +281,30 @@ def build(
             condition=condition,
             start_pose=start,
             odometry=trajectory,
+            config=config,
             on_frame=progress,
         )
     finally:
         source.close()
-    out_path.parent.mkdir(parents=True, exist_ok=True)
+        console.print(log.summary())
+    check_outputs(outputs, force=force)  # nothing appeared there during the build
+    for path in outputs.values():
+        if path is not None:
+            prepare_directory(path)
     save_map(visual_map, out_path)
+    if kf_tum is not None:
+        write_tum(kf_tum, keyframe_trajectory(visual_map, trajectory_frame))
+    if frames_tum is not None:
+        frames_trajectory = pose_trajectory(
+            np.array(log.stamps_ns, dtype=np.int64),
+            np.array(log.T_map_cam, dtype=np.float64),
+            T_base_cam,
+            trajectory_frame,
+        )
+        write_tum(frames_tum, frames_trajectory)
     summary = map_summary(visual_map)
     click.echo(
-        f"{out_path}: {counts['frames']} frames, {summary['keyframes']} keyframes, "
+        f"{out_path}: {log.frames} frames, {summary['keyframes']} keyframes, "
         f"{summary['map_points']} points, route {float(summary['route_length_m']):.1f} m, "  # type: ignore[arg-type]
         f"{out_path.stat().st_size / 1e6:.2f} MB"
     )
@@ -225,9 +394,25 @@ def align(
 @map_group.command()
 @click.argument("path", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON.")
-def info(path: Path, as_json: bool) -> None:
-    """Summarise a map file."""
+@click.option(
+    "--keyframes-tum",
+    "kf_tum",
+    type=click.Path(path_type=Path),
+    help="Write the map's keyframe trajectory (TUM, driving order).",
+)
+@TRAJECTORY_FRAME_OPTION
+@FORCE_OPTION
+def info(
+    path: Path, as_json: bool, kf_tum: Path | None, trajectory_frame: str, force: bool
+) -> None:
+    """Summarise a map file (and write its keyframe trajectory)."""
+    check_outputs({"--keyframes-tum": kf_tum}, force=force)
+    if kf_tum is not None and kf_tum.resolve() == path.resolve():
+        raise click.BadParameter("is the map itself", param_hint="--keyframes-tum")
     visual_map = load_map(path)
+    if kf_tum is not None:
+        prepare_directory(kf_tum)
+        write_tum(kf_tum, keyframe_trajectory(visual_map, trajectory_frame))
     summary = map_summary(visual_map)
     size = path.stat().st_size
     length = float(summary["route_length_m"])  # type: ignore[arg-type]
