@@ -71,6 +71,7 @@ from robotstack.tum import Trajectory, read_tum
 ROOT = Path(__file__).resolve().parents[1]
 KITTI = ROOT.parent / "shared" / "data" / "kitti-stereo-seq2"
 HARNESS = ROOT.parent / "shared" / "peers" / "orbslam3" / "run_orbslam3.py"
+TIMEOUT_S = 1800  # per ORB-SLAM3 run
 
 
 @dataclass
@@ -274,22 +275,26 @@ def orbslam3_once(
 ) -> tuple[dict[str, Any], float]:
     """One harness run (``map`` mode); its JSON and the child's CPU seconds."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    done = subprocess.run(
-        [
-            str(python),
-            str(HARNESS),
-            "map",
-            "--seq",
-            str(folder.resolve()),
-            "--vocab",
-            str(vocab.resolve()),
-            "--out",
-            str(out.resolve()),
-        ],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
+    try:
+        done = subprocess.run(
+            [
+                str(python),
+                str(HARNESS),
+                "map",
+                "--seq",
+                str(folder.resolve()),
+                "--vocab",
+                str(vocab.resolve()),
+                "--out",
+                str(out.resolve()),
+            ],
+            capture_output=True,
+            text=True,
+            check=False,
+            timeout=TIMEOUT_S,
+        )
+    except subprocess.TimeoutExpired:
+        raise RuntimeError(f"no result within {TIMEOUT_S} s") from None
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     report = out / "map.json"
