@@ -95,6 +95,11 @@ def default_floor(source_spec: str) -> bool:
     return parse_source_spec(source_spec).scheme != "kitti"
 
 
+#: Tracking methods of :class:`TrackResult` by vision (the rest are logged frame by frame).
+VISION_METHODS = frozenset({"init", "motion", "keyframe"})
+METHOD_NAMES = {"odometry": "odometry (bridges)", "keyframe": "last-keyframe fallback"}
+
+
 @dataclass
 class BuildLog:
     """Counts of a build's frames by tracking method (:class:`TrackResult.method`; frames
@@ -107,8 +112,8 @@ class BuildLog:
     keyframes_inserted: int = 0
     keyframes_culled: int = 0
 
-    def add(self, result: TrackResult) -> str:
-        """Count one frame; return its method (``"waiting"`` for a frame before the map)."""
+    def add(self, result: TrackResult) -> None:
+        """Count one frame (``"waiting"``: a frame before the map could start)."""
         waiting = result.method == "init" and not result.keyframe
         method = "waiting" if waiting else result.method
         self.methods[method] += 1
@@ -117,7 +122,6 @@ class BuildLog:
         if not waiting:
             self.stamps_ns.append(result.stamp_ns)
             self.T_map_cam.append(result.T_map_cam)
-        return method
 
     @property
     def frames(self) -> int:
@@ -125,17 +129,29 @@ class BuildLog:
         return sum(self.methods.values())
 
     def summary(self) -> str:
-        """``tracking: motion 480, keyframe 3, odometry 2 (bridges), ...`` in a fixed order."""
-        names = {"odometry": "odometry (bridges)", "keyframe": "last-keyframe fallback"}
-        parts = [
-            f"{names.get(m, m)} {self.methods[m]}"
-            for m in ("init", "motion", "keyframe", "odometry", "waiting")
-            if self.methods[m]
-        ]
+        """``tracking: motion 480, ..., odometry (bridges) 2; ...``: the known methods in a fixed
+        order, then any other the mapper reported."""
+        order = ["init", "motion", "keyframe", "odometry", "waiting"]
+        order += sorted(set(self.methods) - set(order))
+        parts = [f"{METHOD_NAMES.get(m, m)} {self.methods[m]}" for m in order if self.methods[m]]
         return (
             f"tracking: {', '.join(parts)}; {self.keyframes_inserted} keyframes inserted, "
             f"{self.keyframes_culled} culled"
         )
+
+
+def placement_line(result: TrackResult) -> str | None:
+    """The log line of a frame vision did not track (``None`` for one it did): an odometry
+    bridge, or any other placement the mapper reports."""
+    if result.method in VISION_METHODS:
+        return None
+    where = f"frame {result.sequence} ({ns_to_seconds(result.stamp_ns):.3f} s)"
+    if result.method == "odometry":
+        return (
+            f"{where}: vision could not place it ({result.n_inliers} inliers); bridged by wheel "
+            f"odometry{', new keyframe' if result.keyframe else ''}"
+        )
+    return f"{where}: not tracked by vision: placed by {result.method!r}"
 
 
 def keyframe_trajectory(visual_map: VisualMap, frame: str) -> Trajectory:
@@ -261,12 +277,9 @@ def build(
                 yield front_end.extract(frame)
 
     def progress(result: TrackResult) -> None:
-        if log.add(result) == "odometry":
-            console.print(
-                f"frame {result.sequence} ({ns_to_seconds(result.stamp_ns):.3f} s): vision "
-                f"could not place it ({result.n_inliers} inliers); bridged by wheel odometry, "
-                "new keyframe"
-            )
+        log.add(result)
+        if (line := placement_line(result)) is not None:
+            console.print(line)
         if log.frames % 25 == 0:
             console.print(
                 f"frame {result.sequence}: {log.keyframes_inserted} keyframes inserted, "

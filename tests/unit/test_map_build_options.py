@@ -139,6 +139,7 @@ def test_logs_every_odometry_bridge_and_sums_up_the_methods(
         _result(4, "keyframe", False),
         _result(5, "odometry", True),
         _result(6, "motion", False),
+        _result(7, "submap", True),  # a method this CLI does not know yet is logged too
     ]
     result = _build(
         ["--source", f"kitti:{kitti_dir}", "--out", str(tmp_path / "m.map")],
@@ -148,7 +149,8 @@ def test_logs_every_odometry_bridge_and_sums_up_the_methods(
     bridges = [line for line in result.output.splitlines() if "bridged by wheel odometry" in line]
     assert [line.split()[1] for line in bridges] == ["3", "5"]
     assert "frame 3 (0.300 s)" in bridges[0]
+    assert "frame 7 (0.700 s): not tracked by vision: placed by 'submap'" in result.output
     assert (
-        "tracking: init 1, motion 2, last-keyframe fallback 1, odometry (bridges) 2, waiting 1; "
-        "3 keyframes inserted, 0 culled"
+        "tracking: init 1, motion 2, last-keyframe fallback 1, odometry (bridges) 2, waiting 1, "
+        "submap 1; 4 keyframes inserted, 0 culled"
     ) in result.output
