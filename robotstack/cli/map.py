@@ -180,7 +180,9 @@ def map_group() -> None:
 
 @map_group.command()
 @click.option("--source", "source_spec", required=True, help="Stereo source spec.")
-@click.option("--out", "out_path", required=True, type=click.Path(path_type=Path))
+@click.option(
+    "--out", "out_path", required=True, type=click.Path(path_type=Path), help="Map file to write."
+)
 @click.option("--condition", default="", help="Condition label stored in the map.")
 @click.option(
     "--odometry",
@@ -242,8 +244,8 @@ def build(
 ) -> None:
     """Build a map from a stereo source and save it.
 
-    Logs every frame placed by wheel odometry alone (vision lost it: a bridge) and ends with
-    the count of frames per tracking method. Without odometry a frame vision cannot place
+    Logs every frame vision did not track (a wheel odometry bridge) and ends with the count of
+    frames per tracking method. Without odometry a frame vision cannot place
     stops the build (exit status 2, nothing written).
     """
     outputs = {"--out": out_path, "--trajectory": kf_tum, "--frames-trajectory": frames_tum}
