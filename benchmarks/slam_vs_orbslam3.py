@@ -320,23 +320,39 @@ def startup_cpu_s(python: Path, vocab: Path, folder: Path, work: Path) -> float:
     return cpu
 
 
-def run_orbslam3(sequence: Sequence, python: Path, vocab: Path, out: Path, startup_s: float) -> Row:
-    """ORB-SLAM3 stereo SLAM over the folder (a failure is a row, not an exception)."""
+def longest_run(ok: NDArray[np.bool_]) -> slice:
+    """The longest stretch of consecutive ``True`` (empty slice if none)."""
+    best, start = slice(0, 0), None
+    for i, flag in enumerate([*ok.tolist(), False]):
+        if flag and start is None:
+            start = i
+        elif not flag and start is not None:
+            if i - start > best.stop - best.start:
+                best = slice(start, i)
+            start = None
+    return best
+
+
+def run_orbslam3(
+    sequence: Sequence, *, system: str, python: Path, vocab: Path, out: Path, startup_s: float
+) -> Row:
+    """ORB-SLAM3 stereo SLAM over the folder (a failure is a row, not an exception). When it
+    loses track, the note gives the frames it was lost at and the ATE of its longest tracked
+    stretch: after a loss ORB-SLAM3 may go on in a new map (its keyframe file then holds only
+    the active map's keyframes), so the ATE over all tracked frames can mix two maps' frames."""
     n = len(sequence.stamps_ns)
-    row = Row(sequence.name, "ORB-SLAM3", n)
+    row = Row(sequence.name, system, n)
     try:
         report, cpu = orbslam3_once(python, vocab, sequence.folder, out)
     except RuntimeError as error:
         row.note = f"FAILED: {error}"
         return row
     records = report["frames"]
-    ok = [r for r in records if r["ok"] and r["T_wc"] is not None]
-    row.tracked = len(ok)
-    row.ate_frames_m = ate_m(
-        sequence,
-        np.array([round(r["t"] * 1e9) for r in ok], np.int64),
-        np.array([r["T_wc"] for r in ok], np.float64).reshape(-1, 4, 4),
-    )
+    ok = np.array([bool(r["ok"]) and r["T_wc"] is not None for r in records])
+    stamps = np.array([round(r["t"] * 1e9) for r in records], np.int64)
+    poses = np.array([r["T_wc"] if r["T_wc"] is not None else np.eye(4) for r in records])
+    row.tracked = int(ok.sum())
+    row.ate_frames_m = ate_m(sequence, stamps[ok], poses[ok])
     kf_path = out / "map-keyframes.tum"
     if kf_path.is_file() and kf_path.stat().st_size > 0:
         keyframes = read_tum(kf_path)
@@ -344,10 +360,15 @@ def run_orbslam3(sequence: Sequence, python: Path, vocab: Path, out: Path, start
         row.ate_kf_m = ate_m(sequence, keyframes.stamps_ns, to_matrices(keyframes))
     row.cpu_ms = 1e3 * max(cpu - startup_s, 0.0) / n
     row.wall_ms = float(np.mean([r["ms"] for r in records]))
-    states = report["run"]["states"]
-    lost = {s: c for s, c in states.items() if s != "OK"}
+    lost = [i for i, r in enumerate(records) if r["state"] != "OK"]
     if lost:
-        row.note = "states " + ", ".join(f"{s} {c}" for s, c in sorted(lost.items()))
+        states = sorted({records[i]["state"] for i in lost})
+        run = longest_run(ok)
+        ate = ate_m(sequence, stamps[run], poses[run])
+        row.note = (
+            f"{', '.join(states)} at {len(lost)} frames ({lost[0]}..{lost[-1]}); longest "
+            f"tracked stretch {run.stop - run.start} frames, ATE {_num(ate, '.3f')} m"
+        )
     return row
 
 
@@ -388,6 +409,12 @@ def main() -> int:
     )
     parser.add_argument("--vocab", type=Path, help="default: PEER_VENV/ORBvoc.txt")
     parser.add_argument("--no-orbslam3", action="store_true", help="robotstack only")
+    parser.add_argument(
+        "--orbslam3-runs",
+        type=int,
+        default=3,
+        help="ORB-SLAM3 runs per sequence (its threads make runs differ; robotstack's do not)",
+    )
     parser.add_argument("--keep", type=Path, help="keep the exported folders and outputs here")
     args = parser.parse_args()
     cv2.setNumThreads(1)
@@ -443,10 +470,18 @@ def main() -> int:
                     odometry = sequence.odometry if with_odometry else None
                     rows.append(run_robotstack(sequence, system, config, odometry))
                     print(f"done: {sequence.name}, {system}", flush=True)
-                if startup is not None:
-                    out = work / f"{sequence.folder.name}-orbslam3"
-                    rows.append(run_orbslam3(sequence, python, vocab, out, startup))
-                    print(f"done: {sequence.name}, ORB-SLAM3", flush=True)
+                for run in range(args.orbslam3_runs if startup is not None else 0):
+                    system = f"ORB-SLAM3 #{run + 1}"
+                    row = run_orbslam3(
+                        sequence,
+                        system=system,
+                        python=python,
+                        vocab=vocab,
+                        out=work / f"{sequence.folder.name}-orbslam3-{run + 1}",
+                        startup_s=startup or 0.0,
+                    )
+                    rows.append(row)
+                    print(f"done: {sequence.name}, {system}", flush=True)
         print()
         print_table(rows)
     return 0
