@@ -16,8 +16,10 @@ rectified images.
 - ORB-SLAM3 (GPL, never a robotstack dependency): ``../shared/peers/orbslam3/run_orbslam3.py
   map`` (stereo SLAM over every frame, paced by the stamps as ORB-SLAM3's stereo_kitti example,
   keyframe trajectory saved after 3 s of settling) run by the peer venv's python
-  (``--peer-venv``, default ``../peer-venv`` from the repository root); skipped with a message
-  when that venv, the vocabulary or the harness is absent.
+  (``--peer-venv``, default ``../peer-venv`` from the repository root), ``--orbslam3-runs``
+  times per sequence (3: its tracking, local mapping and loop closing threads make runs
+  differ; robotstack's single-threaded runs repeat exactly); skipped with a message when that
+  venv, the vocabulary or the harness is absent.
 
 Per run: frames, frames tracked (robotstack: placed, any method; ORB-SLAM3: state OK),
 keyframes, ATE = position RMSE of the left camera after a rigid SE(3) fit
