@@ -322,26 +322,18 @@ def startup_cpu_s(python: Path, vocab: Path, folder: Path, work: Path) -> float:
     return cpu
 
 
-def longest_run(ok: NDArray[np.bool_]) -> slice:
-    """The longest stretch of consecutive ``True`` (empty slice if none)."""
-    best, start = slice(0, 0), None
-    for i, flag in enumerate([*ok.tolist(), False]):
-        if flag and start is None:
-            start = i
-        elif not flag and start is not None:
-            if i - start > best.stop - best.start:
-                best = slice(start, i)
-            start = None
-    return best
+#: ORB-SLAM3 states of a map that has not started: after a loss it starts a new map.
+NEW_MAP_STATES = frozenset({"NO_IMAGES_YET", "NOT_INITIALIZED"})
 
 
 def run_orbslam3(
     sequence: Sequence, *, system: str, python: Path, vocab: Path, out: Path, startup_s: float
 ) -> Row:
     """ORB-SLAM3 stereo SLAM over the folder (a failure is a row, not an exception). When it
-    loses track, the note gives the frames it was lost at and the ATE of its longest tracked
-    stretch: after a loss ORB-SLAM3 may go on in a new map (its keyframe file then holds only
-    the active map's keyframes), so the ATE over all tracked frames can mix two maps' frames."""
+    loses track and starts a new map (state ``NO_IMAGES_YET``/``NOT_INITIALIZED`` after the
+    loss), the frames ATE is that of the frames before the loss (the later ones are in the new
+    map's frame: one rigid fit cannot align both) and its keyframe file holds only the new
+    map's keyframes; the note says so."""
     n = len(sequence.stamps_ns)
     row = Row(sequence.name, system, n)
     try:
@@ -362,15 +354,21 @@ def run_orbslam3(
         row.ate_kf_m = ate_m(sequence, keyframes.stamps_ns, to_matrices(keyframes))
     row.cpu_ms = 1e3 * max(cpu - startup_s, 0.0) / n
     row.wall_ms = float(np.mean([r["ms"] for r in records]))
-    lost = [i for i, r in enumerate(records) if r["state"] != "OK"]
+    started = int(np.argmax(ok)) if ok.any() else len(records)
+    lost = [i for i, r in enumerate(records) if i > started and r["state"] != "OK"]
     if lost:
-        states = sorted({records[i]["state"] for i in lost})
-        run = longest_run(ok)
-        ate = ate_m(sequence, stamps[run], poses[run])
-        row.note = (
-            f"{', '.join(states)} at {len(lost)} frames ({lost[0]}..{lost[-1]}); longest "
-            f"tracked stretch {run.stop - run.start} frames, ATE {_num(ate, '.3f')} m"
-        )
+        first = lost[0]
+        states = ", ".join(sorted({records[i]["state"] for i in lost}))
+        where = f"{states} at {len(lost)} frames ({first}..{lost[-1]})"
+        if any(records[i]["state"] in NEW_MAP_STATES for i in lost):
+            before = ok[:first]
+            row.ate_frames_m = ate_m(sequence, stamps[:first][before], poses[:first][before])
+            row.note = (
+                f"{where}: lost, then a new map; ATE frames: the {int(before.sum())} frames "
+                "before the loss; keyframes: the new map's"
+            )
+        else:
+            row.note = f"{where}, then tracked in the same map"
     return row
 
 
