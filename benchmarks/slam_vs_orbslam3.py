@@ -236,9 +236,9 @@ def run_robotstack(
             config=config,
             on_frame=results.append,
         )
-    except TrackingLostError as error:
+    except TrackingLostError:
         visual_map = None
-        row.note = f"FAILED: {error}"
+        row.note = f"FAILED: tracking lost at frame {len(results)} (TrackingLostError)"
     cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     placed = [r for r in results if r.method != "init" or r.keyframe]
     row.tracked = len(placed)
@@ -358,17 +358,16 @@ def run_orbslam3(
     lost = [i for i, r in enumerate(records) if i > started and r["state"] != "OK"]
     if lost:
         first = lost[0]
-        states = ", ".join(sorted({records[i]["state"] for i in lost}))
-        where = f"{states} at {len(lost)} frames ({first}..{lost[-1]})"
+        where = f"{len(lost)} frames not OK up to {lost[-1]}"
         if any(records[i]["state"] in NEW_MAP_STATES for i in lost):
             before = ok[:first]
             row.ate_frames_m = ate_m(sequence, stamps[:first][before], poses[:first][before])
             row.note = (
-                f"{where}: lost, then a new map; ATE frames: the {int(before.sum())} frames "
-                "before the loss; keyframes: the new map's"
+                f"lost at frame {first} ({where}), then a new map: ATE frames of the "
+                f"{int(before.sum())} frames before, keyframes of the new map"
             )
         else:
-            row.note = f"{where}, then tracked in the same map"
+            row.note = f"lost at frame {first} ({where}), then tracked in the same map"
     return row
 
 
