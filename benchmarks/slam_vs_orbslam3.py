@@ -44,7 +44,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +52,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from robotstack.cli.map import BuildLog
 from robotstack.drivers.joyunit import SimNoise
 from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
 from robotstack.drivers.zed2.kitti import KittiSource, read_kitti_ground_truth
@@ -60,7 +61,6 @@ from robotstack.localizers.visual.frontend import FrontEnd
 from robotstack.localizers.visual.mapping import (
     MapperConfig,
     TrackingLostError,
-    TrackResult,
     build_map,
 )
 from robotstack.localizers.visual.model import default_camera_mount
@@ -103,7 +103,6 @@ class Row:
     cpu_ms: float | None = None
     wall_ms: float | None = None
     note: str = ""
-    extra: dict[str, object] = field(default_factory=dict)
 
 
 # ---------------------------------------------------------------- KITTI-layout export
@@ -223,7 +222,7 @@ def run_robotstack(
         frames.append(frame)
     source.close()
     front_end = FrontEnd()
-    results: list[TrackResult] = []
+    log = BuildLog()
     row = Row(sequence.name, system, len(frames))
     cpu0, wall0 = time.process_time(), time.perf_counter()
     try:
@@ -234,28 +233,25 @@ def run_robotstack(
             condition=sequence.name,
             odometry=odometry,
             config=config,
-            on_frame=results.append,
+            on_frame=log.add,
         )
     except TrackingLostError:
         visual_map = None
-        row.note = f"FAILED: tracking lost at frame {len(results)} (TrackingLostError)"
+        row.note = f"FAILED: tracking lost at frame {log.frames} (TrackingLostError)"
     cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
-    placed = [r for r in results if r.method != "init" or r.keyframe]
-    row.tracked = len(placed)
-    done = max(len(results), 1)
+    row.tracked = len(log.stamps_ns)
+    done = log.frames + (1 if visual_map is None else 0)  # the frame it was lost at, too
     row.cpu_ms, row.wall_ms = 1e3 * cpu / done, 1e3 * wall / done
     row.ate_frames_m = ate_m(
         sequence,
-        np.array([r.stamp_ns for r in placed], np.int64),
-        np.array([r.T_map_cam for r in placed]).reshape(-1, 4, 4),
+        np.array(log.stamps_ns, np.int64),
+        np.array(log.T_map_cam).reshape(-1, 4, 4),
     )
-    methods = {m: sum(r.method == m for r in placed) for m in ("motion", "keyframe", "odometry")}
-    row.extra["methods"] = methods
     if visual_map is not None:
         row.keyframes = visual_map.n_keyframes
         row.ate_kf_m = ate_m(sequence, visual_map.kf_stamps_ns, visual_map.kf_T_map_cam)
-        if methods["odometry"]:
-            row.note = f"{methods['odometry']} frames bridged by odometry"
+        if log.methods["odometry"]:
+            row.note = f"{log.methods['odometry']} frames bridged by odometry"
     return row
 
 
