@@ -124,7 +124,7 @@ def monitor(
     prof = load_profile(profile)
     codec = ProfileCodec(prof)
     clock = MonotonicClock()
-    odometry = WheelOdometry(prof.geometry, max_wheel_speed_m_s=prof.limits.max_wheel_speed_m_s)
+    odometry = WheelOdometry.from_profile(prof)
     bus = _open(prof, interface, channel, bitrate)
     state: dict[str, Any] = {"status": None, "battery": None, "speeds": None}
     counts: collections.Counter[str] = collections.Counter()

@@ -123,9 +123,7 @@ def create_wheel_odometry(spec: LocalizerSpec, context: LocalizerContext) -> Loc
         right_radius_multiplier=_multiplier(spec, "right_radius_multiplier"),
         track_multiplier=_multiplier(spec, "track_multiplier"),
     )
-    odometry = WheelOdometry(
-        profile.geometry, max_wheel_speed_m_s=profile.limits.max_wheel_speed_m_s, source=spec.name
-    )
+    odometry = WheelOdometry.from_profile(profile, source=spec.name)
     return WheelOdometryLocalizer(spec.name, odometry)
 
 

@@ -4,7 +4,8 @@ Host side: :meth:`ProfileCodec.encode_command` and :meth:`ProfileCodec.decode` (
 battery). Unit side (the simulator): :meth:`ProfileCodec.decode_command` and the ``encode_*``
 feedback and status methods. A frame that cannot be used (wrong length, undecodable, a value
 outside the DBC range, a bad checksum) raises :class:`MalformedFrameError`, which names the
-message and signal; callers count it and go on.
+message and signal; callers count it and go on. Only the signals the profile uses are checked
+and returned: a bad value in a signal nobody reads does not drop the frame.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from robotstack.drivers.joyunit.profile import (
     CommandMode,
     FeedbackKind,
     Profile,
+    message_key,
 )
 from robotstack.errors import InputError
 
@@ -88,10 +90,17 @@ class ProfileCodec:
 
     def __init__(self, profile: Profile) -> None:
         self.profile = profile
-        self._by_id: dict[int, cantools.database.Message] = {
-            m.frame_id: m for m in profile.database.messages
+        self._by_key: dict[tuple[int, bool], cantools.database.Message] = {
+            message_key(m): m for m in profile.database.messages
         }
         self._neutral = {m.frame_id: _neutral(m) for m in profile.database.messages}
+        self._used = _used_signals(profile)
+        control = profile.control
+        self._feedback_key = message_key(profile.feedback.message)
+        self._status_key = None if control is None else message_key(control.status.message)
+        self._battery_key = (
+            None if profile.battery is None else message_key(profile.battery.message)
+        )
 
     # -- unit conversions ---------------------------------------------------------------
 
@@ -112,8 +121,8 @@ class ProfileCodec:
     # -- generic ------------------------------------------------------------------------
 
     def _message_for(self, msg: can.Message) -> cantools.database.Message:
-        message = self._by_id.get(msg.arbitration_id)
-        if message is None or bool(message.is_extended_frame) != bool(msg.is_extended_id):
+        message = self._by_key.get((msg.arbitration_id, bool(msg.is_extended_id)))
+        if message is None:
             raise MalformedFrameError(f"unknown frame ID 0x{msg.arbitration_id:x}")
         return message
 
@@ -132,7 +141,7 @@ class ProfileCodec:
         if not isinstance(raw, dict):
             raise MalformedFrameError("multiplexed or container frame", source=message.name)
         values: dict[str, float] = {}
-        for signal in message.signals:
+        for signal in self._used.get(message_key(message), message.signals):
             value = raw.get(signal.name)
             if not isinstance(value, int | float) or not math.isfinite(value):
                 raise MalformedFrameError(
@@ -306,11 +315,12 @@ class ProfileCodec:
         """
         message, values = self._decode_values(msg)
         profile = self.profile
-        if message.frame_id == profile.feedback.message.frame_id:
+        key = message_key(message)
+        if key == self._feedback_key:
             return self._feedback(values, stamp_ns, original_stamp_ns)
-        if message.frame_id == profile.status.message.frame_id:
+        if key == self._status_key:
             return self._status(values, stamp_ns)
-        if profile.battery is not None and message.frame_id == profile.battery.message.frame_id:
+        if profile.battery is not None and key == self._battery_key:
             return BatteryReading(stamp_ns, values[profile.battery.signal])
         raise MalformedFrameError("not a frame the host receives", source=message.name)
 
@@ -349,6 +359,37 @@ class ProfileCodec:
             faulted=state == role.fault_state,
             battery_voltage_v=voltage,
         )
+
+
+def _used_signals(profile: Profile) -> dict[tuple[int, bool], list[cantools.database.Signal]]:
+    """The signals each role's message contributes, by message key."""
+    names: dict[cantools.database.Message, set[str]] = {}
+    feedback = profile.feedback
+    names.setdefault(feedback.message, set()).update((feedback.left, feedback.right))
+    if profile.battery is not None:
+        names.setdefault(profile.battery.message, set()).add(profile.battery.signal)
+    control = profile.control
+    if control is not None:
+        status = control.status
+        names.setdefault(status.message, set()).update(
+            n for n in (status.state, status.fault, status.estop) if n is not None
+        )
+        command = control.command
+        names.setdefault(command.message, set()).update(
+            n
+            for n in (
+                command.first,
+                command.second,
+                command.enable,
+                command.alive_counter,
+                command.checksum,
+            )
+            if n is not None
+        )
+    return {
+        message_key(message): [s for s in message.signals if s.name in used]
+        for message, used in names.items()
+    }
 
 
 def frame_stamp_ns(msg: can.Message) -> int:

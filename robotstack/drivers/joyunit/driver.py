@@ -159,9 +159,7 @@ class JoyUnitDriver:
         self.supervisor = supervisor
         self.smoother = smoother
         self.period_ns = round(NS_PER_S / rate_hz)
-        self.odometry = odometry or WheelOdometry(
-            profile.geometry, max_wheel_speed_m_s=profile.limits.max_wheel_speed_m_s
-        )
+        self.odometry = odometry or WheelOdometry.from_profile(profile)
         self.counters = DriverCounters()
         self.stamps = StampMapper()
         self.status: DriveStatus | None = None

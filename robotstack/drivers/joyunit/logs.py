@@ -1,45 +1,78 @@
-"""Offline wheel odometry from recorded CAN logs (python-can formats: .log candump, .asc, .blf).
+"""Offline wheel odometry from recorded CAN logs, in every format python-can reads (.log
+candump, .asc, .blf, .trc, .csv, .mf4).
 
-A log taken on a real vehicle bus carries many other IDs, several channels and frames of odd
-lengths: only frames of the chosen channel whose ID the profile's feedback uses are integrated;
-everything else is counted by why it was skipped. Stamps are the log's own (its clock domain is
-the trajectory's); the original stamp is kept in each :class:`WheelFeedback` as well.
+Logs are read as streams: memory stays bounded however long the log is. A log taken on a real
+vehicle bus carries many other IDs, several channels and frames of odd lengths: only frames of
+the chosen channel whose ID (and ID width: 0x123 as an 11-bit and as a 29-bit ID are different
+frames) the profile's feedback uses are integrated; everything else is counted by why it was
+skipped. A candump line that is not a frame is skipped and counted with its line number; a
+stamp that is not a finite time, or a file the format's reader rejects, is an
+:class:`InputError` naming the file and the line or frame. Stamps are the log's own (its clock
+domain is the trajectory's); the original stamp is kept in each :class:`WheelFeedback` as well.
 """
 
 from __future__ import annotations
 
 import collections
+import math
+import struct
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
+import can.io.blf
 
 from robotstack.drivers.joyunit.codec import MalformedFrameError, ProfileCodec, frame_stamp_ns
 from robotstack.drivers.joyunit.feedback import WheelFeedback
 from robotstack.drivers.joyunit.odometry import OdometryCounters, WheelOdometry
-from robotstack.drivers.joyunit.profile import Profile
+from robotstack.drivers.joyunit.profile import Profile, message_key
 from robotstack.errors import InputError
 from robotstack.geometry import Pose2D
 from robotstack.tum import Trajectory
 
-LOG_SUFFIXES = (".log", ".asc", ".blf")
+LOG_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv", ".mf4")
+#: Stamps beyond this many seconds (year 2286 as Unix time) are not a time.
+MAX_STAMP_S = 1e10
+#: How many line numbers of skipped candump lines are kept for the report.
+KEPT_LINE_NUMBERS = 5
+#: What the format readers raise on a damaged file.
+_READER_ERRORS = (
+    ValueError,
+    OSError,
+    EOFError,
+    KeyError,
+    IndexError,
+    struct.error,
+    zlib.error,
+    can.CanError,
+    can.io.blf.BLFParseError,
+)
 
 
 @dataclass
 class LogStats:
-    """What reading a log did with its frames."""
+    """What reading a log did with its frames. ``bad_lines`` counts candump lines that are not a
+    frame (``bad_line_numbers`` keeps the first few); ``feedback_channels`` counts the frames of
+    the feedback's ID per log channel."""
 
     frames: int = 0
     used: int = 0
     skipped: collections.Counter[str] = field(default_factory=collections.Counter)
     odometry: OdometryCounters = field(default_factory=OdometryCounters)
     channels: collections.Counter[str] = field(default_factory=collections.Counter)
+    feedback_channels: collections.Counter[str] = field(default_factory=collections.Counter)
+    bad_lines: int = 0
+    bad_line_numbers: list[int] = field(default_factory=list)
+
+    def rejected_share(self) -> float:
+        """Share of the used feedback samples that odometry rejected as implausible."""
+        return self.odometry.rejected_jumps / self.used if self.used else 0.0
 
 
-def read_log(path: str | Path) -> Iterator[can.Message]:
-    """Frames of a python-can log file; errors name the file."""
-    path = Path(path)
+def check_log_path(path: Path) -> None:
+    """Raise :class:`InputError` unless ``path`` is an existing log of a readable format."""
     if path.suffix.lower() not in LOG_SUFFIXES:
         raise InputError(
             f"unsupported log format {path.suffix!r} (use {', '.join(LOG_SUFFIXES)})",
@@ -47,10 +80,106 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
         )
     if not path.is_file():
         raise InputError("no such file", source=str(path))
+
+
+def read_log(path: str | Path, stats: LogStats | None = None) -> Iterator[can.Message]:
+    """Frames of a CAN log file, streamed; errors name the file and the line or frame."""
+    path = Path(path)
+    check_log_path(path)
+    stats = stats if stats is not None else LogStats()
+    if path.suffix.lower() == ".log":
+        yield from _read_candump(path, stats)
+        return
+    index = 0
     try:
-        yield from can.LogReader(str(path))
-    except (ValueError, OSError, can.CanError) as exc:
+        reader = can.LogReader(str(path))
+    except (*_READER_ERRORS, ImportError) as exc:
         raise InputError(f"cannot read log: {exc}", source=str(path)) from exc
+    with reader:
+        frames = iter(reader)
+        while True:
+            try:
+                msg = next(frames)
+            except StopIteration:
+                return
+            except _READER_ERRORS as exc:
+                raise InputError(
+                    f"cannot read log after frame {index}: {exc}", source=str(path)
+                ) from exc
+            index += 1
+            _check_stamp(msg.timestamp, path, f"frame {index}")
+            yield msg
+
+
+def _check_stamp(stamp_s: float, path: Path, where: str) -> None:
+    if not (math.isfinite(stamp_s) and abs(stamp_s) < MAX_STAMP_S):
+        raise InputError(f"stamp {stamp_s!r} is not a time in seconds", source=f"{path}:{where}")
+
+
+def _read_candump(path: Path, stats: LogStats) -> Iterator[can.Message]:
+    """candump -L lines: ``(stamp) channel ID#DATA`` (``ID##FDATA`` for CAN FD, ``ID#R`` remote,
+    an optional ``R``/``T`` direction)."""
+    try:
+        with path.open("r", encoding="ascii", errors="replace") as lines:
+            for number, line in enumerate(lines, start=1):
+                text = line.strip()
+                if not text:
+                    continue
+                msg = _candump_frame(text)
+                if msg is None:
+                    stats.bad_lines += 1
+                    if len(stats.bad_line_numbers) < KEPT_LINE_NUMBERS:
+                        stats.bad_line_numbers.append(number)
+                    continue
+                _check_stamp(msg.timestamp, path, f"line {number}")
+                yield msg
+    except OSError as exc:
+        raise InputError(f"cannot read log: {exc.strerror}", source=str(path)) from exc
+
+
+_CAN_ERR_FLAG = 0x20000000
+
+
+def _candump_frame(text: str) -> can.Message | None:
+    """One candump line as a frame, or None when it is not one."""
+    parts = text.split()
+    if len(parts) == 4 and parts[3] in ("R", "T", "r", "t"):
+        parts = parts[:3]
+    if len(parts) != 3 or not (parts[0].startswith("(") and parts[0].endswith(")")):
+        return None
+    stamp_text, channel, frame = parts
+    can_id_text, sep, data = frame.partition("#")
+    if not sep or not 1 <= len(can_id_text) <= 8:
+        return None
+    try:
+        stamp = float(stamp_text[1:-1])
+        can_id = int(can_id_text, 16)
+        is_fd = data.startswith("#")
+        if is_fd:
+            data = data[2:]
+        if data[:1] in ("R", "r"):
+            return can.Message(
+                timestamp=stamp,
+                arbitration_id=can_id & 0x1FFFFFFF,
+                is_extended_id=len(can_id_text) > 3,
+                is_remote_frame=True,
+                dlc=int(data[1:] or "0"),
+                channel=channel,
+            )
+        payload = bytes.fromhex(data)
+    except ValueError:
+        return None
+    if can_id & _CAN_ERR_FLAG:
+        return can.Message(timestamp=stamp, is_error_frame=True, channel=channel)
+    return can.Message(
+        timestamp=stamp,
+        arbitration_id=can_id & 0x1FFFFFFF,
+        is_extended_id=len(can_id_text) > 3,
+        data=payload,
+        is_fd=is_fd,
+        channel=channel,
+        check=False,
+    )
 
 
 def feedback_from_log(
@@ -59,21 +188,23 @@ def feedback_from_log(
     """Decoded wheel feedback of a log, oldest first, stamped with the log's stamps (ns)."""
     codec = ProfileCodec(profile)
     stats = stats if stats is not None else LogStats()
-    feedback_id = profile.feedback.message.frame_id
+    feedback_key = message_key(profile.feedback.message)
+    profile_keys = profile.all_keys
     last_stamp: int | None = None
-    for msg in read_log(path):
+    for msg in read_log(path, stats):
         stats.frames += 1
-        msg_channel = None if msg.channel is None else str(msg.channel)
-        stats.channels[msg_channel or "-"] += 1
-        if channel is not None and msg_channel != channel:
-            stats.skipped["other channel"] += 1
-            continue
+        msg_channel = "-" if msg.channel is None else str(msg.channel)
+        stats.channels[msg_channel] += 1
         if msg.is_error_frame:
             stats.skipped["error frame"] += 1
             continue
-        if msg.arbitration_id != feedback_id:
-            reason = "other profile frame" if msg.arbitration_id in profile.all_ids else "other ID"
-            stats.skipped[reason] += 1
+        key = (msg.arbitration_id, bool(msg.is_extended_id))
+        if key != feedback_key:
+            stats.skipped["other profile frame" if key in profile_keys else "other ID"] += 1
+            continue
+        stats.feedback_channels[msg_channel] += 1
+        if channel is not None and msg_channel != channel:
+            stats.skipped["other channel"] += 1
             continue
         stamp = frame_stamp_ns(msg)
         try:
@@ -92,26 +223,72 @@ def feedback_from_log(
         yield decoded
 
 
+@dataclass(frozen=True, slots=True)
+class OdometrySample:
+    """One integrated feedback sample: the pose (odom→base_link) at ``stamp_ns`` (the log's
+    clock, ns), each wheel's distance since the start (m, calibrated radii, forward positive)
+    and surface speed (m/s), and whether odometry accepted the sample."""
+
+    stamp_ns: int
+    pose: Pose2D
+    left_distance_m: float
+    right_distance_m: float
+    left_speed_m_s: float
+    right_speed_m_s: float
+    accepted: bool
+
+
+def odometry_samples(
+    path: str | Path,
+    profile: Profile,
+    *,
+    channel: str | None = None,
+    stats: LogStats | None = None,
+) -> Iterator[OdometrySample]:
+    """Integrate a log's feedback sample by sample (streamed)."""
+    stats = stats if stats is not None else LogStats()
+    odometry = WheelOdometry.from_profile(profile)
+    stats.odometry = odometry.counters
+    left = right = 0.0
+    previous_ns: int | None = None
+    for sample in feedback_from_log(path, profile, channel=channel, stats=stats):
+        accepted_before = odometry.counters.accepted
+        estimate = odometry.update(sample)
+        assert estimate.pose is not None
+        step = odometry.last_step
+        accepted = odometry.counters.accepted > accepted_before
+        speeds = (0.0, 0.0)
+        if accepted and step is not None and previous_ns is not None:
+            left += step[0]
+            right += step[1]
+            dt_s = (sample.stamp_ns - previous_ns) / 1e9
+            speeds = (step[0] / dt_s, step[1] / dt_s)
+        previous_ns = sample.stamp_ns
+        yield OdometrySample(
+            estimate.stamp_ns, estimate.pose, left, right, speeds[0], speeds[1], accepted
+        )
+
+
+def no_feedback_error(path: str | Path, profile: Profile, channel: str | None) -> InputError:
+    """The error for a log without a usable feedback frame."""
+    return InputError(
+        f"no {profile.feedback.message.name} frames of profile {profile.name!r} in the log"
+        + (f" on channel {channel!r}" if channel else ""),
+        source=str(path),
+    )
+
+
 def odometry_from_log(
     path: str | Path, profile: Profile, *, channel: str | None = None
 ) -> tuple[Trajectory, LogStats]:
-    """The odom→base_link trajectory of a log, and what was skipped."""
+    """The odom→base_link trajectory of a log, and what was skipped (held in memory: for
+    long logs stream :func:`odometry_samples` instead)."""
     stats = LogStats()
-    odometry = WheelOdometry(
-        profile.geometry, max_wheel_speed_m_s=profile.limits.max_wheel_speed_m_s
-    )
     stamps: list[int] = []
     poses: list[Pose2D] = []
-    for sample in feedback_from_log(path, profile, channel=channel, stats=stats):
-        estimate = odometry.update(sample)
-        assert estimate.pose is not None
-        stamps.append(estimate.stamp_ns)
-        poses.append(estimate.pose)
-    stats.odometry = odometry.counters
+    for sample in odometry_samples(path, profile, channel=channel, stats=stats):
+        stamps.append(sample.stamp_ns)
+        poses.append(sample.pose)
     if not stamps:
-        raise InputError(
-            f"no {profile.feedback.message.name} frames of profile {profile.name!r} in the log"
-            + (f" on channel {channel!r}" if channel else ""),
-            source=str(path),
-        )
+        raise no_feedback_error(path, profile, channel)
     return Trajectory.from_poses2d(stamps, poses), stats

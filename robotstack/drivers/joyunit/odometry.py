@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 from robotstack.clock import NS_PER_S
 from robotstack.drivers.joyunit.feedback import WheelFeedback
-from robotstack.drivers.joyunit.profile import Geometry
+from robotstack.drivers.joyunit.profile import Geometry, Profile
 from robotstack.estimate import ODOM_FRAME, PoseEstimate, Status
 from robotstack.geometry import Pose2D
 
@@ -60,10 +60,13 @@ class OdometryCounters:
 class WheelOdometry:
     """Integrates wheel feedback into poses in frame ``odom``.
 
-    ``max_wheel_speed_m_s`` bounds plausible wheel motion; a sample implying more than
+    ``max_wheel_speed_m_s`` bounds plausible wheel surface speed (a profile's
+    ``feedback.max_plausible_speed_m_s``, see :meth:`from_profile`); a sample implying more than
     ``jump_margin`` times it (plus two counts of slack) is rejected. Intervals longer than
     ``max_gap_s`` are not integrated (speed profiles) or not unwrapped when ambiguous (counters);
-    the pose holds and the sample becomes the new baseline.
+    the pose holds and the sample becomes the new baseline. ``last_step`` is the (left, right)
+    wheel distance (m) of the last interval, None before the first interval and when the last
+    interval was not integrated.
     """
 
     def __init__(
@@ -86,6 +89,16 @@ class WheelOdometry:
         self._rejected_in_row = 0
         self._distance_m = 0.0
         self._estimate: PoseEstimate | None = None
+        self.last_step: tuple[float, float] | None = None
+
+    @classmethod
+    def from_profile(cls, profile: Profile, *, source: str = "wheel-odometry") -> WheelOdometry:
+        """Odometry with the profile's geometry and its feedback's plausibility gate."""
+        return cls(
+            profile.geometry,
+            max_wheel_speed_m_s=profile.feedback.max_plausible_speed_m_s,
+            source=source,
+        )
 
     @property
     def pose(self) -> Pose2D:
@@ -109,6 +122,7 @@ class WheelOdometry:
         self._rejected_in_row = 0
         self._distance_m = 0.0
         self._estimate = None
+        self.last_step = None
 
     def update(self, sample: WheelFeedback) -> PoseEstimate:
         """Integrate one sample; returns the estimate at the sample's stamp (INITIALIZING for the
@@ -126,6 +140,7 @@ class WheelOdometry:
             return self._estimate
         dt_ns = sample.stamp_ns - last.stamp_ns
         step = self._wheel_distances(last, sample, dt_ns)
+        self.last_step = step
         if step is not None:
             dl, dr = step
             ds = 0.5 * (dl + dr)

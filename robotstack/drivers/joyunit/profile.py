@@ -6,6 +6,11 @@ carries the command, the wheel feedback, the status and the battery voltage, whi
 which role, in which unit, and how often each frame is sent. ``load_profile("joyunit-x")`` loads a
 built-in profile from ``profiles/``; any other argument is a path to a profile TOML whose ``dbc``
 key is resolved against the TOML's folder. Every error names the file, the message and the signal.
+
+A *receive-only* profile has only ``[profile]``, ``[feedback]`` and ``[geometry]``: it serves
+odometry, monitoring, recording and replay of any vehicle's CAN; the control tables
+(``[command]``, ``[status]``, ``[limits]``) come together or not at all, and reading one of them
+from a receive-only profile raises :class:`ConfigError` naming what is missing.
 """
 
 from __future__ import annotations
@@ -30,6 +35,26 @@ DEFAULT_PROFILE = "joyunit-x"
 #: Wheel speed units: factor to m/s of surface speed, or to rad/s of wheel rotation.
 LINEAR_UNITS: dict[str, float] = {"m/s": 1.0, "mm/s": 1e-3, "km/h": 1.0 / 3.6}
 ANGULAR_UNITS: dict[str, float] = {"rad/s": 1.0, "rpm": math.tau / 60.0}
+#: How DBC files spell those units (lower case) besides the names above.
+_UNIT_SPELLINGS: dict[str, str] = {
+    "mps": "m/s",
+    "m/sec": "m/s",
+    "mm/sec": "mm/s",
+    "kph": "km/h",
+    "kmh": "km/h",
+    "km/hr": "km/h",
+    "kmph": "km/h",
+    "rad/sec": "rad/s",
+    "1/min": "rpm",
+    "r/min": "rpm",
+    "rev/min": "rpm",
+    "u/min": "rpm",
+}
+#: The control tables: a profile has all of them (it can drive) or none (receive-only).
+CONTROL_TABLES = ("command", "status", "limits")
+#: Wheel radius assumed by a receive-only profile with linear-unit feedback that gives none: it
+#: cancels out (feedback is turned into rotation with it and back into distance with it).
+NOMINAL_RADIUS_M = 1.0
 
 
 class CommandMode(enum.Enum):
@@ -139,7 +164,8 @@ class CommandRole:
 
 @dataclass(frozen=True)
 class FeedbackRole:
-    """The wheel feedback frame: counters (wrapping at ``counter_bits``) or speeds in ``unit``."""
+    """The wheel feedback frame: counters (wrapping at ``counter_bits``) or speeds in ``unit``.
+    ``max_plausible_speed_m_s`` bounds wheel surface speeds odometry believes (its gate)."""
 
     message: cantools.database.Message
     kind: FeedbackKind
@@ -150,6 +176,7 @@ class FeedbackRole:
     cycle_time_s: float
     left_sign: int
     right_sign: int
+    max_plausible_speed_m_s: float
 
     @property
     def count_modulus(self) -> int | None:
@@ -182,8 +209,18 @@ class BatteryRole:
 
 
 @dataclass(frozen=True)
+class ControlRoles:
+    """What driving needs besides feedback: the command and status frames and the limits."""
+
+    command: CommandRole
+    status: StatusRole
+    limits: Limits
+
+
+@dataclass(frozen=True)
 class Profile:
-    """A loaded, checked protocol profile."""
+    """A loaded, checked protocol profile. ``control`` is None for a receive-only profile;
+    ``warnings`` are what loading noticed without refusing (printed by the commands)."""
 
     name: str
     description: str
@@ -191,25 +228,66 @@ class Profile:
     dbc_path: Path
     verified: bool
     database: cantools.database.Database
-    command: CommandRole
     feedback: FeedbackRole
-    status: StatusRole
     battery: BatteryRole | None
     geometry: Geometry
-    limits: Limits
+    control: ControlRoles | None
+    warnings: tuple[str, ...] = ()
+
+    def require_control(self, purpose: str) -> ControlRoles:
+        """The control tables, or :class:`ConfigError` saying that ``purpose`` needs them."""
+        if self.control is None:
+            tables = ", ".join(f"[{t}]" for t in CONTROL_TABLES)
+            raise ConfigError(
+                f"profile {self.name!r} is receive-only: {purpose} needs {tables} "
+                "(it serves odometry, monitor, record and replay as it is)",
+                source=str(self.source),
+            )
+        return self.control
+
+    @property
+    def command(self) -> CommandRole:
+        """The command frame (:class:`ConfigError` for a receive-only profile)."""
+        return self.require_control("sending commands").command
+
+    @property
+    def status(self) -> StatusRole:
+        """The status frame (:class:`ConfigError` for a receive-only profile)."""
+        return self.require_control("the unit's status").status
+
+    @property
+    def limits(self) -> Limits:
+        """Motion limits (:class:`ConfigError` for a receive-only profile)."""
+        return self.require_control("motion limits").limits
+
+    def _role_messages(self) -> list[cantools.database.Message]:
+        messages = [self.feedback.message]
+        if self.control is not None:
+            messages.append(self.control.status.message)
+        if self.battery is not None:
+            messages.append(self.battery.message)
+        return messages
 
     @property
     def host_rx_ids(self) -> tuple[int, ...]:
         """Arbitration IDs the host receives (feedback, status, battery), sorted."""
-        ids = {self.feedback.message.frame_id, self.status.message.frame_id}
-        if self.battery is not None:
-            ids.add(self.battery.message.frame_id)
-        return tuple(sorted(ids))
+        return tuple(sorted({m.frame_id for m in self._role_messages()}))
 
     @property
     def all_ids(self) -> tuple[int, ...]:
         """Every arbitration ID the profile names, sorted."""
-        return tuple(sorted({*self.host_rx_ids, self.command.message.frame_id}))
+        ids = set(self.host_rx_ids)
+        if self.control is not None:
+            ids.add(self.control.command.message.frame_id)
+        return tuple(sorted(ids))
+
+    @property
+    def all_keys(self) -> frozenset[tuple[int, bool]]:
+        """Every (arbitration ID, extended) the profile names."""
+        messages = self._role_messages()
+        if self.control is not None:
+            messages.append(self.control.command.message)
+        return frozenset(message_key(m) for m in messages)
 
     def is_extended(self, frame_id: int) -> bool:
         """Whether ``frame_id`` is a 29-bit ID in this profile."""
@@ -246,6 +324,11 @@ def _keep(value: float | None, default: float) -> float:
     return default if value is None else value
 
 
+def message_key(message: cantools.database.Message) -> tuple[int, bool]:
+    """(arbitration ID, extended): 0x123 as an 11-bit and as a 29-bit ID are different frames."""
+    return (int(message.frame_id), bool(message.is_extended_frame))
+
+
 def builtin_profiles() -> list[str]:
     """Names of the profiles shipped in ``profiles/``."""
     return sorted(path.stem for path in PROFILES_DIR.glob("*.toml"))
@@ -279,37 +362,51 @@ def _parse(path: Path, data: dict[str, Any]) -> Profile:
     root = ConfigView(data, source=str(path))
     root.check_known(_PROFILE_KEYS)
     meta = root.table("profile", required=True)
-    meta.check_known({"name", "description", "dbc", "verified"})
+    meta.check_known({"name", "description", "dbc", "verified", "strict"})
     dbc_path = Path(meta.get_str("dbc"))
     if not dbc_path.is_absolute():
         dbc_path = path.parent / dbc_path
-    database = _load_dbc(dbc_path, meta)
+    database = _load_dbc(dbc_path, meta, strict=meta.get_bool("strict", True))
     resolver = _Resolver(database, dbc_path, root)
-    geometry = _parse_geometry(root.table("geometry", required=True))
-    feedback = _parse_feedback(root.table("feedback", required=True), resolver)
+    warnings: list[str] = []
+    present = [t for t in CONTROL_TABLES if t in data]
+    if present and len(present) < len(CONTROL_TABLES):
+        missing = ", ".join(f"[{t}]" for t in CONTROL_TABLES if t not in data)
+        raise root.error(
+            present[0],
+            f"the control tables come together: missing {missing} (or remove "
+            f"{', '.join(f'[{t}]' for t in present)} for a receive-only profile)",
+        )
+    command = _parse_command(root.table("command"), resolver, warnings) if present else None
+    limits_view = root.table("limits")
+    limits = _parse_limits(limits_view) if present else None
+    feedback_view = root.table("feedback", required=True)
+    feedback = _parse_feedback(feedback_view, resolver, limits, warnings)
+    radius_optional = command is None and feedback.unit in LINEAR_UNITS
+    geometry_view = root.table("geometry", required=True)
+    geometry = _parse_geometry(geometry_view, radius_optional=radius_optional)
+    if radius_optional and "wheel_radius_m" in geometry_view.data:
+        warnings.append(
+            f"{path}: geometry.wheel_radius_m has no effect: the feedback is in "
+            f"{feedback.unit}, a surface speed, and the profile sends no commands"
+        )
     if feedback.kind is FeedbackKind.ENCODER_COUNTS and geometry.counts_per_rev is None:
         raise root.error("geometry.counts_per_rev", "needed by an encoder_counts feedback")
-    command = _parse_command(root.table("command", required=True), resolver)
-    limits_view = root.table("limits", required=True)
-    limits = _parse_limits(limits_view)
-    for key, timeout_s, cycle_s, what in (
-        ("feedback_watchdog_s", limits.feedback_watchdog_s, feedback.cycle_time_s, "feedback"),
-        ("command_timeout_s", limits.command_timeout_s, command.cycle_time_s, "command"),
-    ):
-        if timeout_s < 2 * cycle_s:
-            raise limits_view.error(key, f"must be at least twice the {what} cycle ({cycle_s} s)")
-    status = _parse_status(root.table("status", required=True), resolver)
-    if status.message.frame_id == feedback.message.frame_id:
-        raise root.error("status.message", "must differ from feedback.message")
+    control = None
+    if command is not None and limits is not None:
+        for key, timeout_s, cycle_s, what in (
+            ("feedback_watchdog_s", limits.feedback_watchdog_s, feedback.cycle_time_s, "feedback"),
+            ("command_timeout_s", limits.command_timeout_s, command.cycle_time_s, "command"),
+        ):
+            if timeout_s < 2 * cycle_s:
+                raise limits_view.error(
+                    key, f"must be at least twice the {what} cycle ({cycle_s} s)"
+                )
+        status = _parse_status(root.table("status"), resolver)
+        control = ControlRoles(command, status, limits)
     battery_view = root.table("battery")
     battery = _parse_battery(battery_view, resolver) if battery_view.data else None
-    if battery is not None and battery.message.frame_id == feedback.message.frame_id:
-        raise root.error("battery.message", "must differ from feedback.message")
-    received = {feedback.message.name, status.message.name}
-    if battery is not None:
-        received.add(battery.message.name)
-    if command.message.name in received:
-        raise root.error("command.message", "must not be a message the host receives")
+    _check_role_ids(root, resolver, feedback, control, battery)
     return Profile(
         name=meta.get_str("name"),
         description=meta.get_str("description", ""),
@@ -317,24 +414,60 @@ def _parse(path: Path, data: dict[str, Any]) -> Profile:
         dbc_path=dbc_path,
         verified=meta.get_bool("verified", False),
         database=database,
-        command=command,
         feedback=feedback,
-        status=status,
         battery=battery,
         geometry=geometry,
-        limits=limits,
+        control=control,
+        warnings=tuple(warnings),
     )
 
 
-def _load_dbc(dbc_path: Path, meta: ConfigView) -> cantools.database.Database:
+def _check_role_ids(
+    root: ConfigView,
+    resolver: _Resolver,
+    feedback: FeedbackRole,
+    control: ControlRoles | None,
+    battery: BatteryRole | None,
+) -> None:
+    """Every role's frame must be the only message of its ID in the DBC, and the frames the host
+    receives must differ from the feedback and from the command."""
+    roles: list[tuple[str, cantools.database.Message]] = [("feedback.message", feedback.message)]
+    if control is not None:
+        roles.append(("status.message", control.status.message))
+    if battery is not None:
+        roles.append(("battery.message", battery.message))
+    for key, message in roles[1:]:
+        if message_key(message) == message_key(feedback.message):
+            raise root.error(key, "must differ from feedback.message")
+    if control is not None:
+        command = control.command.message
+        if any(message_key(m) == message_key(command) for _, m in roles):
+            raise root.error("command.message", "must not be a message the host receives")
+        roles.append(("command.message", command))
+    for key, message in roles:
+        others = [
+            m.name
+            for m in resolver.database.messages
+            if m is not message and message_key(m) == message_key(message)
+        ]
+        if others:
+            raise root.error(
+                key,
+                f"message {message.name!r} shares ID 0x{message.frame_id:x} with "
+                f"{', '.join(others)} in {resolver.dbc.name}: frames of that ID are ambiguous",
+            )
+
+
+def _load_dbc(dbc_path: Path, meta: ConfigView, *, strict: bool) -> cantools.database.Database:
     if not dbc_path.is_file():
         raise meta.error("dbc", f"DBC file not found: {dbc_path}")
+    hint = "" if not strict else " (a full vehicle DBC may need strict = false in [profile])"
     try:
-        database = cantools.database.load_file(str(dbc_path), database_format="dbc", strict=True)
+        database = cantools.database.load_file(str(dbc_path), database_format="dbc", strict=strict)
     except CantoolsError as exc:
-        raise ConfigError(f"cannot parse DBC: {exc}", source=str(dbc_path)) from exc
+        raise ConfigError(f"cannot parse DBC: {exc}{hint}", source=str(dbc_path)) from exc
     except ValueError as exc:  # cantools reports overlapping signals etc. as ValueError
-        raise ConfigError(f"invalid DBC: {exc}", source=str(dbc_path)) from exc
+        raise ConfigError(f"invalid DBC: {exc}{hint}", source=str(dbc_path)) from exc
     assert isinstance(database, cantools.database.Database)
     return database
 
@@ -399,6 +532,34 @@ def _unit(view: ConfigView, key: str, default: str | None = None) -> str:
     return unit
 
 
+def _check_signal_unit(
+    view: ConfigView,
+    key: str,
+    *,
+    message: cantools.database.Message,
+    name: str,
+    unit: str,
+    warnings: list[str],
+) -> None:
+    """The DBC's unit string of signal ``name`` against the profile's ``unit``: a known unit that
+    differs is an error, an unknown spelling a warning, no unit string nothing."""
+    dbc_unit = (message.get_signal_by_name(name).unit or "").strip()
+    if not dbc_unit:
+        return
+    spelled = dbc_unit.lower()
+    known = spelled if spelled in (*LINEAR_UNITS, *ANGULAR_UNITS) else _UNIT_SPELLINGS.get(spelled)
+    where = f"signal {name!r} of message {message.name!r}"
+    if known is None:
+        warnings.append(
+            f"{view.source}: {view.prefix}.{key}: {where} has DBC unit {dbc_unit!r}, "
+            f"which robotstack does not know; the profile says {unit!r}"
+        )
+    elif known != unit:
+        raise view.error(
+            "unit", f"is {unit!r} but the DBC gives {where} the unit {dbc_unit!r} ({known})"
+        )
+
+
 def _checksum_byte(view: ConfigView, message: cantools.database.Message, name: str) -> int:
     signal = message.get_signal_by_name(name)
     where = f"signal {name!r} of message {message.name!r}"
@@ -410,7 +571,7 @@ def _checksum_byte(view: ConfigView, message: cantools.database.Message, name: s
     return lsb // 8
 
 
-def _parse_command(view: ConfigView, resolver: _Resolver) -> CommandRole:
+def _parse_command(view: ConfigView, resolver: _Resolver, warnings: list[str]) -> CommandRole:
     view.check_known(
         {
             "message",
@@ -438,6 +599,8 @@ def _parse_command(view: ConfigView, resolver: _Resolver) -> CommandRole:
     if mode is CommandMode.WHEEL_SPEED:
         first, second = (resolver.required(view, k, message) for k in ("left", "right"))
         unit = _unit(view, "unit")
+        for key, name in (("left", first), ("right", second)):
+            _check_signal_unit(view, key, message=message, name=name, unit=unit, warnings=warnings)
     else:
         first, second = (resolver.required(view, k, message) for k in ("linear", "angular"))
         unit = "m/s"
@@ -468,9 +631,21 @@ def _parse_command(view: ConfigView, resolver: _Resolver) -> CommandRole:
     )
 
 
-def _parse_feedback(view: ConfigView, resolver: _Resolver) -> FeedbackRole:
+def _parse_feedback(
+    view: ConfigView, resolver: _Resolver, limits: Limits | None, warnings: list[str]
+) -> FeedbackRole:
     view.check_known(
-        {"message", "kind", "left", "right", "unit", "cycle_time_s", "left_sign", "right_sign"}
+        {
+            "message",
+            "kind",
+            "left",
+            "right",
+            "unit",
+            "cycle_time_s",
+            "left_sign",
+            "right_sign",
+            "max_plausible_speed_m_s",
+        }
     )
     message = resolver.message(view)
     kind_text = view.get_str("kind")
@@ -500,6 +675,12 @@ def _parse_feedback(view: ConfigView, resolver: _Resolver) -> FeedbackRole:
         bits = lengths.pop()
     else:
         unit = _unit(view, "unit")
+        for key, name in (("left", left), ("right", right)):
+            _check_signal_unit(view, key, message=message, name=name, unit=unit, warnings=warnings)
+    if "max_plausible_speed_m_s" in view.data or limits is None:
+        plausible = view.get_float("max_plausible_speed_m_s", positive=True)
+    else:
+        plausible = limits.max_wheel_speed_m_s
     return FeedbackRole(
         message=message,
         kind=kind,
@@ -510,6 +691,7 @@ def _parse_feedback(view: ConfigView, resolver: _Resolver) -> FeedbackRole:
         cycle_time_s=_cycle(view),
         left_sign=_sign(view, "left_sign"),
         right_sign=_sign(view, "right_sign"),
+        max_plausible_speed_m_s=plausible,
     )
 
 
@@ -537,7 +719,7 @@ def _parse_battery(view: ConfigView, resolver: _Resolver) -> BatteryRole:
     return BatteryRole(message, resolver.required(view, "signal", message), cycle)
 
 
-def _parse_geometry(view: ConfigView) -> Geometry:
+def _parse_geometry(view: ConfigView, *, radius_optional: bool) -> Geometry:
     view.check_known(
         {
             "wheel_radius_m",
@@ -551,7 +733,9 @@ def _parse_geometry(view: ConfigView) -> Geometry:
     )
     counts = view.get_int("counts_per_rev", min=1) if "counts_per_rev" in view.data else None
     return Geometry(
-        wheel_radius_m=view.get_float("wheel_radius_m", positive=True, max=2.0),
+        wheel_radius_m=view.get_float(
+            "wheel_radius_m", NOMINAL_RADIUS_M if radius_optional else None, positive=True, max=2.0
+        ),
         track_width_m=view.get_float("track_width_m", positive=True, max=5.0),
         left_radius_multiplier=view.get_float("left_radius_multiplier", 1.0, min=0.5, max=1.5),
         right_radius_multiplier=view.get_float("right_radius_multiplier", 1.0, min=0.5, max=1.5),
