@@ -171,9 +171,7 @@ def accuracy(gt: NDArray[np.float64], est: NDArray[np.float64], alignment: str) 
         r2, t2 = fit_rigid(est[:, :2, 3], gt[:, :2, 3])
         T[:2, :2], T[:2, 3] = r2, t2
     elif alignment != "none":
-        raise InputError(
-            f"unknown alignment {alignment!r} (none, se3, se2, sim3)", field="align"
-        )
+        raise InputError(f"unknown alignment {alignment!r} (none, se3, se2, sim3)", field="align")
     scaled = est.copy()
     scaled[:, :3, 3] *= scale
     aligned = T @ scaled

@@ -3,6 +3,11 @@
 Every command takes ``--profile`` (built-in name or path) and ``--interface``, ``--channel``,
 ``--bitrate``. SIGINT and SIGTERM end every command cleanly; ``drive`` ramps to zero, sends the
 disable frame and closes the bus first.
+
+Exit status: 0 when the command did what was asked (``drive``: the duration elapsed or a signal
+stopped it); 1 when ``drive`` stopped on a latched fault (no feedback, a unit fault, a bus error)
+or a receive failed; 2 (one ``error:`` line) for bad input: a profile, a receive-only profile
+given to ``drive`` or ``sim``, an existing output without ``--force``, an unreadable log.
 """
 
 from __future__ import annotations
@@ -23,19 +28,21 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
+from robotstack.cli.odometry import calibrated_profile, calibration_options
 from robotstack.cli.recording_options import open_recorder, recording_options
 from robotstack.clock import NS_PER_S, Clock, MonotonicClock
 from robotstack.drivers.joyunit.bus import DEFAULT_CHANNEL, DEFAULT_INTERFACE, open_bus
 from robotstack.drivers.joyunit.codec import MalformedFrameError, ProfileCodec, frame_stamp_ns
 from robotstack.drivers.joyunit.driver import JoyUnitDriver
 from robotstack.drivers.joyunit.feedback import BatteryReading, DriveStatus, WheelFeedback
-from robotstack.drivers.joyunit.logs import read_log
+from robotstack.drivers.joyunit.logs import LOG_SUFFIXES, LogStats, check_log_path, read_log
 from robotstack.drivers.joyunit.odometry import WheelOdometry, unwrap_delta
 from robotstack.drivers.joyunit.profile import DEFAULT_PROFILE, Profile, load_profile
 from robotstack.drivers.joyunit.realtime import fifo_priority
 from robotstack.drivers.joyunit.simulator import JoyUnitSimulator, SimNoise, run_simulator
 from robotstack.errors import ConfigError
 from robotstack.estimate import PoseEstimate
+from robotstack.outputs import atomic_output
 
 if TYPE_CHECKING:
     from robotstack.runtime.recorder import McapRecorder
@@ -109,6 +116,14 @@ def _wait(stop: threading.Event, duration_s: float | None) -> None:
     stop.wait(duration_s)
 
 
+def _load(profile: str) -> Profile:
+    """The profile, its load warnings printed."""
+    prof = load_profile(profile)
+    for warning in prof.warnings:
+        click.echo(f"warning: {warning}", err=True)
+    return prof
+
+
 @click.group()
 def joyunit() -> None:
     """Joy Unit X drive over CAN (profiles, driver, simulator, logs)."""
@@ -121,7 +136,7 @@ def monitor(
     *, profile: str, interface: str, channel: str, bitrate: int | None, duration: float | None
 ) -> None:
     """Live decoded view (listen only: sends nothing)."""
-    prof = load_profile(profile)
+    prof = _load(profile)
     codec = ProfileCodec(prof)
     clock = MonotonicClock()
     odometry = WheelOdometry.from_profile(prof)
@@ -144,7 +159,8 @@ def monitor(
             try:
                 decoded = codec.decode(msg, frame_stamp_ns(msg), frame_stamp_ns(msg))
             except MalformedFrameError:
-                key = "other IDs" if msg.arbitration_id not in prof.all_ids else "malformed"
+                frame_key = (msg.arbitration_id, bool(msg.is_extended_id))
+                key = "malformed" if frame_key in prof.all_keys else "other IDs"
                 counts[key] += 1
                 return
             if isinstance(decoded, WheelFeedback):
@@ -242,6 +258,7 @@ def _count_speeds(
     help="Run the control and receive threads SCHED_FIFO at this priority (root/CAP_SYS_NICE).",
 )
 @recording_options("raw CAN frames, wheel odometry (/tf, pose), commands, diagnostics")
+@calibration_options
 def drive(
     *,
     profile: str,
@@ -257,9 +274,21 @@ def drive(
     foxglove: bool,
     foxglove_host: str,
     foxglove_port: int,
+    calibration: Path | None,
+    left_radius_multiplier: float | None,
+    right_radius_multiplier: float | None,
+    track_multiplier: float | None,
 ) -> None:
-    """Drive at (--v, --omega) for --duration s, smoothed and supervised, then stop."""
-    prof = load_profile(profile)
+    """Drive at (--v, --omega) for --duration s, smoothed and supervised, then stop (exit 1 when a
+    fault stopped it)."""
+    prof = calibrated_profile(
+        _load(profile),
+        calibration,
+        left_radius_multiplier,
+        right_radius_multiplier,
+        track_multiplier,
+    )
+    prof.require_control("joyunit drive")
     clock = MonotonicClock()
     bus = _open(prof, interface, channel, bitrate)
     driver = build_driver(bus=bus, profile=prof, clock=clock, rate_hz=rate_hz)
@@ -295,11 +324,15 @@ def drive(
             if recording is not None:
                 recording.close(clock.now_ns(), reason)
     pose = driver.odometry.pose
-    console.print(
+    click.echo(
         f"stopped ({reason}); odometry x {pose.x:+.3f} m y {pose.y:+.3f} m yaw {pose.yaw:+.3f} rad;"
         f" sent {driver.counters.sent}, feedback {driver.counters.feedback}, "
-        f"malformed {driver.counters.malformed}, send errors {driver.counters.send_errors}"
+        f"malformed {driver.counters.malformed}, send errors {driver.counters.send_errors}",
+        err=True,
     )
+    if driver.fault is not None:
+        click.echo(f"error: the drive stopped on a latched fault: {driver.fault}", err=True)
+        raise click.exceptions.Exit(1)
 
 
 class DriveRecording:
@@ -364,7 +397,8 @@ def sim(
     realtime_priority: int | None,
 ) -> None:
     """Run the Joy Unit simulator peer on the bus until SIGINT/SIGTERM (or --duration)."""
-    prof = load_profile(profile)
+    prof = _load(profile)
+    prof.require_control("joyunit sim")
     clock = MonotonicClock()
     bus = _open(prof, interface, channel, bitrate)
     simulator = JoyUnitSimulator(
@@ -403,6 +437,7 @@ def sim(
 @bus_options
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--duration", type=float, default=None, help="Stop after this many seconds.")
+@click.option("--force", is_flag=True, help="Replace an existing FILE.")
 def record(
     *,
     profile: str,
@@ -411,30 +446,34 @@ def record(
     bitrate: int | None,
     file: Path,
     duration: float | None,
+    force: bool,
 ) -> None:
-    """Record every frame to FILE (.log candump, .asc, .blf) until SIGINT/SIGTERM."""
-    prof = load_profile(profile)
-    if file.suffix.lower() not in (".log", ".asc", ".blf"):
-        raise ConfigError("use a .log, .asc or .blf file", source=str(file))
-    bus = _open(prof, interface, channel, bitrate)
-    logger = can.Logger(str(file))
-    notifier = can.Notifier(bus, [logger], timeout=0.1)
-    stop = threading.Event()
-    try:
-        with stop_on_signals(stop):
-            _wait(stop, duration)
-    finally:
-        notifier.stop()
-        logger.stop()
-        bus.shutdown()
-    if notifier.exception is not None:
-        raise ConfigError(f"receive failed: {notifier.exception}", source=channel)
-    Console(stderr=True).print(f"recorded to {file}")
+    """Record every frame to FILE (.log candump, .asc, .blf, .trc, .csv, .mf4) until
+    SIGINT/SIGTERM. FILE appears only when recording ended without a receive failure."""
+    prof = _load(profile)
+    if file.suffix.lower() not in LOG_SUFFIXES:
+        raise ConfigError(f"use a {', '.join(LOG_SUFFIXES)} file", source=str(file))
+    with atomic_output(file, force=force) as temporary:
+        bus = _open(prof, interface, channel, bitrate)
+        logger = can.Logger(str(temporary))
+        notifier = can.Notifier(bus, [logger], timeout=0.1)
+        stop = threading.Event()
+        try:
+            with stop_on_signals(stop):
+                _wait(stop, duration)
+        finally:
+            notifier.stop()
+            logger.stop()
+            bus.shutdown()
+        if notifier.exception is not None:
+            click.echo(f"error: receive failed: {notifier.exception}", err=True)
+            raise click.exceptions.Exit(1)
+    click.echo(f"recorded to {file}", err=True)
 
 
 @joyunit.command()
 @bus_options
-@click.argument("file", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--log-channel", default=None, help="Replay only frames of this log channel.")
 @click.option("--only-profile/--all-ids", default=True, show_default=True)
 def replay(
@@ -448,18 +487,20 @@ def replay(
     only_profile: bool,
 ) -> None:
     """Replay FILE onto the bus at its recorded pace (until done or SIGINT/SIGTERM)."""
-    prof = load_profile(profile)
+    prof = _load(profile)
+    check_log_path(file)
     bus = _open(prof, interface, channel, bitrate)
     stop = threading.Event()
     sent = skipped = 0
-    ids = set(prof.all_ids)
+    keys = prof.all_keys
+    stats = LogStats()
     try:
         with stop_on_signals(stop):
-            for msg in can.MessageSync(read_log(file), timestamps=True, skip=60.0):
+            for msg in can.MessageSync(read_log(file, stats), timestamps=True, skip=60.0):
                 if stop.is_set():
                     break
                 if (log_channel is not None and str(msg.channel) != log_channel) or (
-                    only_profile and msg.arbitration_id not in ids
+                    only_profile and (msg.arbitration_id, bool(msg.is_extended_id)) not in keys
                 ):
                     skipped += 1
                     continue
@@ -468,4 +509,5 @@ def replay(
                 sent += 1
     finally:
         bus.shutdown()
-    Console(stderr=True).print(f"replayed {sent} frames, skipped {skipped}")
+    bad = f", {stats.bad_lines} lines that are not frames" if stats.bad_lines else ""
+    click.echo(f"replayed {sent} frames, skipped {skipped}{bad}", err=True)

@@ -5,8 +5,9 @@ Configuration (all optional)::
     [[localizer]]
     plugin = "wheel-odometry"
     name = "wheel-odometry"
-    profile = "joyunit-x"            # built-in profile name or path (geometry, limits)
-    left_radius_multiplier = 1.0     # calibration overrides of the profile's multipliers
+    profile = "joyunit-x"            # built-in profile name or path (geometry, plausibility)
+    calibration = "chair-cal.toml"   # a calibration file (robotstack odometry calibrate)
+    left_radius_multiplier = 1.0     # single multipliers: override the file and the profile
     right_radius_multiplier = 1.0
     track_multiplier = 1.0
 
@@ -19,6 +20,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 from robotstack import hookimpl
+from robotstack.drivers.joyunit.calibration import Calibration, load_calibration
 from robotstack.drivers.joyunit.feedback import WheelFeedback
 from robotstack.drivers.joyunit.odometry import WheelOdometry
 from robotstack.drivers.joyunit.profile import DEFAULT_PROFILE, load_profile
@@ -36,7 +38,13 @@ from robotstack.localizer_contract import (
 
 PLUGIN_NAME = "wheel-odometry"
 _OPTIONS = frozenset(
-    {"profile", "left_radius_multiplier", "right_radius_multiplier", "track_multiplier"}
+    {
+        "profile",
+        "calibration",
+        "left_radius_multiplier",
+        "right_radius_multiplier",
+        "track_multiplier",
+    }
 )
 
 
@@ -118,11 +126,15 @@ def create_wheel_odometry(spec: LocalizerSpec, context: LocalizerContext) -> Loc
         profile = load_profile(spec.path_option("profile"))
     else:
         profile = load_profile(profile_option)
-    profile = profile.with_calibration(
-        left_radius_multiplier=_multiplier(spec, "left_radius_multiplier"),
-        right_radius_multiplier=_multiplier(spec, "right_radius_multiplier"),
-        track_multiplier=_multiplier(spec, "track_multiplier"),
+    calibration = Calibration()
+    if spec.options.get("calibration") is not None:
+        calibration = load_calibration(spec.path_option("calibration"))
+    flags = Calibration(
+        _multiplier(spec, "left_radius_multiplier"),
+        _multiplier(spec, "right_radius_multiplier"),
+        _multiplier(spec, "track_multiplier"),
     )
+    profile = calibration.overridden(flags).apply(profile)
     odometry = WheelOdometry.from_profile(profile, source=spec.name)
     return WheelOdometryLocalizer(spec.name, odometry)
 

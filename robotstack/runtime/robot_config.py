@@ -34,9 +34,7 @@ from robotstack.sources import SOURCES, SourceSpec, SourceTarget, parse_source_s
 
 #: Schemes that replay recorded files, whose targets are paths (the registry's facts).
 FILE_SOURCE_SCHEMES = frozenset(
-    scheme
-    for scheme, kind in SOURCES.items()
-    if kind.replay and kind.target is SourceTarget.PATH
+    scheme for scheme, kind in SOURCES.items() if kind.replay and kind.target is SourceTarget.PATH
 )
 CAN_INTERFACES = frozenset({"socketcan", "virtual"})
 #: The interoceptive localizer whose drive profile must be ``can.profile``.

@@ -161,8 +161,9 @@ def test_drive_without_a_unit_latches_and_stops() -> None:
             "5",
         ],
     )
-    assert result.exit_code == 0, result.output
+    assert result.exit_code == 1, result.output
     assert "fault: no feedback from the drive" in result.output
+    assert "error: the drive stopped on a latched fault" in result.output
 
 
 def test_build_driver_uses_profile_limits() -> None:

@@ -75,6 +75,7 @@ def test_drive_live_view_starts_and_stops() -> None:
             *("--v", "0.0", "--duration", "0.3", "--foxglove", "--foxglove-port", "0"),
         ],
     )
-    assert result.exit_code == 0, result.output
+    # No unit on the bus: the watchdog latches, so drive exits 1 after closing the live view.
+    assert result.exit_code == 1, result.output
     assert "Foxglove live view on ws://127.0.0.1:0" in result.output
     assert "stopped" in result.output

@@ -32,7 +32,6 @@ class KittiCalibration:
         return Rectifier(calibration, None)
 
 
-
 def _has_key(path: Path, key: str) -> bool:
     storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     try:
