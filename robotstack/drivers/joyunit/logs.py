@@ -90,10 +90,12 @@ def read_log(path: str | Path, stats: LogStats | None = None) -> Iterator[can.Me
     if path.suffix.lower() == ".log":
         yield from _read_candump(path, stats)
         return
+    errors = _reader_errors(path)
+    opening: tuple[type[BaseException], ...] = (*errors, ImportError)
     index = 0
     try:
         reader = can.LogReader(str(path))
-    except (*_READER_ERRORS, ImportError) as exc:
+    except opening as exc:
         raise InputError(f"cannot read log: {exc}", source=str(path)) from exc
     with reader:
         frames = iter(reader)
@@ -102,13 +104,24 @@ def read_log(path: str | Path, stats: LogStats | None = None) -> Iterator[can.Me
                 msg = next(frames)
             except StopIteration:
                 return
-            except _READER_ERRORS as exc:
+            except errors as exc:
                 raise InputError(
                     f"cannot read log after frame {index}: {exc}", source=str(path)
                 ) from exc
             index += 1
             _check_stamp(msg.timestamp, path, f"frame {index}")
             yield msg
+
+
+def _reader_errors(path: Path) -> tuple[type[BaseException], ...]:
+    """What the reader of ``path``'s format raises on a damaged file."""
+    if path.suffix.lower() != ".mf4":
+        return _READER_ERRORS
+    try:
+        from asammdf.blocks.utils import MdfException
+    except ImportError:  # python-can then says that .mf4 needs asammdf
+        return _READER_ERRORS
+    return (*_READER_ERRORS, MdfException)
 
 
 def _check_stamp(stamp_s: float, path: Path, where: str) -> None:
