@@ -141,7 +141,9 @@ class ProfileCodec:
         if not isinstance(raw, dict):
             raise MalformedFrameError("multiplexed or container frame", source=message.name)
         values: dict[str, float] = {}
-        for signal in self._used.get(message_key(message), message.signals):
+        for signal in self._used.get(
+            (msg.arbitration_id, bool(msg.is_extended_id)), message.signals
+        ):
             value = raw.get(signal.name)
             if not isinstance(value, int | float) or not math.isfinite(value):
                 raise MalformedFrameError(
@@ -315,7 +317,7 @@ class ProfileCodec:
         """
         message, values = self._decode_values(msg)
         profile = self.profile
-        key = message_key(message)
+        key = (msg.arbitration_id, bool(msg.is_extended_id))
         if key == self._feedback_key:
             return self._feedback(values, stamp_ns, original_stamp_ns)
         if key == self._status_key:

@@ -69,9 +69,15 @@ def test_calibrated_on_the_first_half_within_one_percent(car_drive: Any, tmp_pat
         *("--calibration", str(cal)),
     )
     assert result.exit_code == 0, result.output
+    before = end_error_share(raw, car_drive.truth)
+    after = end_error_share(calibrated, car_drive.truth)
+    print(  # the figure docs/joyunit.md quotes (pytest -s)
+        f"car drive {car_drive.distance_m:.0f} m: end error {100 * before:.1f} % of distance "
+        f"uncalibrated, {100 * after:.2f} % calibrated on the first half"
+    )
     assert car_drive.distance_m > 950
-    assert end_error_share(raw, car_drive.truth) > 0.1
-    assert end_error_share(calibrated, car_drive.truth) < 0.01
+    assert before > 0.1
+    assert after < 0.01
 
 
 def test_wheels_csv_and_channel_report(car_drive: Any, tmp_path: Path) -> None:

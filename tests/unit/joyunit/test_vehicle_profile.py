@@ -3,6 +3,7 @@ collisions, and range checks on the used signals only."""
 
 from __future__ import annotations
 
+import math
 import shutil
 from pathlib import Path
 
@@ -142,3 +143,32 @@ def test_extended_frame_with_the_feedback_number_is_another_id() -> None:
     assert (msg.arbitration_id, True) not in profile.all_keys
     with pytest.raises(MalformedFrameError, match="unknown frame ID"):
         codec.decode(msg, 0, 0)
+
+
+@pytest.mark.parametrize("unit", ["m/s", "mm/s", "km/h", "rad/s", "rpm"])
+def test_every_feedback_speed_unit_decodes_to_wheel_rotation(tmp_path: Path, unit: str) -> None:
+    source = PROFILES_DIR / "joyunit-x-wheelspeed.toml"
+    text = source.read_text()
+    assert 'unit = "rpm"' in text
+    (tmp_path / "p.toml").write_text(text.replace('unit = "rpm"', f'unit = "{unit}"'))
+    dbc = (PROFILES_DIR / "joyunit-x-wheelspeed.dbc").read_text().replace('"rpm"', '""')
+    (tmp_path / "joyunit-x-wheelspeed.dbc").write_text(dbc)
+    profile = load_profile(tmp_path / "p.toml")
+    codec = ProfileCodec(profile)
+    radius = profile.geometry.wheel_radius_m
+    per_unit_rad_s = {
+        "m/s": 1 / radius,
+        "mm/s": 1e-3 / radius,
+        "km/h": 1 / 3.6 / radius,
+        "rad/s": 1.0,
+        "rpm": math.tau / 60,
+    }
+    rad_s = (
+        100.0 * per_unit_rad_s[unit]
+    )  # the signal reads 100 of the unit (within range, 1e-4 resolution)
+    frame = codec.encode_feedback_speeds(rad_s, -rad_s)
+    raw = profile.feedback.message.decode(frame.data)
+    assert abs(raw["RearLeftRpm"]) == pytest.approx(100.0, abs=0.01)
+    decoded = codec.decode(frame, 0, 0)
+    assert isinstance(decoded, WheelFeedback) and decoded.speeds_rad_s is not None
+    assert decoded.speeds_rad_s == pytest.approx((rad_s, -rad_s), rel=1e-3)
