@@ -28,7 +28,11 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from robotstack.cli.odometry import calibrated_profile, calibration_options
+from robotstack.cli.odometry import (
+    calibrated_profile,
+    calibration_options,
+    load_profile_reporting,
+)
 from robotstack.cli.recording_options import open_recorder, recording_options
 from robotstack.clock import NS_PER_S, Clock, MonotonicClock
 from robotstack.drivers.joyunit.bus import DEFAULT_CHANNEL, DEFAULT_INTERFACE, open_bus
@@ -37,7 +41,7 @@ from robotstack.drivers.joyunit.driver import JoyUnitDriver
 from robotstack.drivers.joyunit.feedback import BatteryReading, DriveStatus, WheelFeedback
 from robotstack.drivers.joyunit.logs import LOG_SUFFIXES, LogStats, check_log_path, read_log
 from robotstack.drivers.joyunit.odometry import WheelOdometry, unwrap_delta
-from robotstack.drivers.joyunit.profile import DEFAULT_PROFILE, Profile, load_profile
+from robotstack.drivers.joyunit.profile import DEFAULT_PROFILE, Profile
 from robotstack.drivers.joyunit.realtime import fifo_priority
 from robotstack.drivers.joyunit.simulator import JoyUnitSimulator, SimNoise, run_simulator
 from robotstack.errors import ConfigError
@@ -116,14 +120,6 @@ def _wait(stop: threading.Event, duration_s: float | None) -> None:
     stop.wait(duration_s)
 
 
-def _load(profile: str) -> Profile:
-    """The profile, its load warnings printed."""
-    prof = load_profile(profile)
-    for warning in prof.warnings:
-        click.echo(f"warning: {warning}", err=True)
-    return prof
-
-
 @click.group()
 def joyunit() -> None:
     """Joy Unit X drive over CAN (profiles, driver, simulator, logs)."""
@@ -136,7 +132,7 @@ def monitor(
     *, profile: str, interface: str, channel: str, bitrate: int | None, duration: float | None
 ) -> None:
     """Live decoded view (listen only: sends nothing)."""
-    prof = _load(profile)
+    prof = load_profile_reporting(profile)
     codec = ProfileCodec(prof)
     clock = MonotonicClock()
     odometry = WheelOdometry.from_profile(prof)
@@ -282,7 +278,7 @@ def drive(
     """Drive at (--v, --omega) for --duration s, smoothed and supervised, then stop (exit 1 when a
     fault stopped it)."""
     prof = calibrated_profile(
-        _load(profile),
+        load_profile_reporting(profile),
         calibration,
         left_radius_multiplier,
         right_radius_multiplier,
@@ -397,7 +393,7 @@ def sim(
     realtime_priority: int | None,
 ) -> None:
     """Run the Joy Unit simulator peer on the bus until SIGINT/SIGTERM (or --duration)."""
-    prof = _load(profile)
+    prof = load_profile_reporting(profile)
     prof.require_control("joyunit sim")
     clock = MonotonicClock()
     bus = _open(prof, interface, channel, bitrate)
@@ -450,7 +446,7 @@ def record(
 ) -> None:
     """Record every frame to FILE (.log candump, .asc, .blf, .trc, .csv, .mf4) until
     SIGINT/SIGTERM. FILE appears only when recording ended without a receive failure."""
-    prof = _load(profile)
+    prof = load_profile_reporting(profile)
     if file.suffix.lower() not in LOG_SUFFIXES:
         raise ConfigError(f"use a {', '.join(LOG_SUFFIXES)} file", source=str(file))
     with atomic_output(file, force=force) as temporary:
@@ -487,7 +483,7 @@ def replay(
     only_profile: bool,
 ) -> None:
     """Replay FILE onto the bus at its recorded pace (until done or SIGINT/SIGTERM)."""
-    prof = _load(profile)
+    prof = load_profile_reporting(profile)
     check_log_path(file)
     bus = _open(prof, interface, channel, bitrate)
     stop = threading.Event()

@@ -76,7 +76,8 @@ def calibrated_profile(
     return base.overridden(flags).apply(profile)
 
 
-def _load(profile: str) -> Profile:
+def load_profile_reporting(profile: str) -> Profile:
+    """:func:`load_profile`, printing what loading warned about on stderr."""
     prof = load_profile(profile)
     for warning in prof.warnings:
         click.echo(f"warning: {warning}", err=True)
@@ -154,7 +155,7 @@ def odometry(
     if log_file is None or out is None:
         raise click.UsageError("--log and --out are required (or use a subcommand)")
     prof = calibrated_profile(
-        _load(profile),
+        load_profile_reporting(profile),
         calibration,
         left_radius_multiplier,
         right_radius_multiplier,
@@ -162,8 +163,9 @@ def odometry(
     )
     check_log_path(log_file)
     outputs = [out] if wheels is None else [out, wheels]
-    if len(set(outputs)) != len(outputs):
-        raise InputError("--out and --wheels name the same file", source=str(out))
+    resolved = [path.resolve() for path in outputs]
+    if len(set(resolved)) != len(resolved) or log_file.resolve() in resolved:
+        raise InputError("--log, --out and --wheels must name different files", source=str(out))
     for path in outputs:
         check_output(path, force=force)
     stats = LogStats()
@@ -285,7 +287,14 @@ def _end_point(text: str) -> tuple[float, float]:
 @click.option("--from", "start_s", type=float, default=None, help="Fit from this stamp (s).")
 @click.option("--to", "end_s", type=float, default=None, help="Fit up to this stamp (s).")
 @click.option("--umbmark", is_flag=True, help="Fit from UMBmark end positions instead.")
-@click.option("--side", "side_m", type=float, default=4.0, show_default=True, help="m")
+@click.option(
+    "--side",
+    "side_m",
+    type=click.FloatRange(min=0.5),
+    default=4.0,
+    show_default=True,
+    help="UMBmark square side (m).",
+)
 @click.option("--cw", multiple=True, help="UMBmark clockwise run end X,Y (m); repeat per run.")
 @click.option("--ccw", multiple=True, help="UMBmark counter-clockwise run end X,Y (m).")
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path))
@@ -305,7 +314,7 @@ def calibrate(
     out: Path,
 ) -> None:
     """Fit the left/right radius and track multipliers and write a calibration TOML."""
-    prof = _load(profile)
+    prof = load_profile_reporting(profile)
     geometry = prof.geometry
     current = (
         geometry.left_radius_multiplier,

@@ -17,6 +17,7 @@ lie in [0.5, 1.5]; a file may leave any of them out (the profile's value stays).
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -85,7 +86,8 @@ def calibration_toml(values: tuple[float, float, float], *, method: str, profile
     """The text of a calibration file holding all three multipliers."""
     lines = ["[calibration]"]
     lines += [f"{key} = {value:.6f}" for key, value in zip(MULTIPLIER_KEYS, values, strict=True)]
-    lines += [f"method = {method!r}".replace("'", '"'), f"profile = {profile!r}".replace("'", '"')]
+    # A JSON string is a TOML basic string.
+    lines += [f"method = {json.dumps(method)}", f"profile = {json.dumps(profile)}"]
     return "\n".join(lines) + "\n"
 
 

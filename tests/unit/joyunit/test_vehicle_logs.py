@@ -293,3 +293,24 @@ def test_calibration_reaches_the_localizer_and_flags_override(tmp_path: Path) ->
     cal.write_text("[calibration]\nleft_radius_multiplier = 2.0\n")
     with pytest.raises(ConfigError, match=r"cal\.toml: calibration\.left_radius_multiplier"):
         load_calibration(cal)
+
+
+def test_calibrate_names_a_reference_outside_the_interval(car_drive: Any, tmp_path: Path) -> None:
+    result = CliRunner().invoke(
+        odometry,
+        [
+            *("calibrate", "--profile", PROFILE, "--log", str(car_drive.log)),
+            *("--reference", str(car_drive.reference), "--from", f"{car_drive.mid_s + 10}"),
+            *("--out", str(tmp_path / "cal.toml")),
+        ],
+        standalone_mode=False,
+    )
+    assert isinstance(result.exception, InputError)
+    assert "does not overlap the log in the chosen interval" in str(result.exception)
+    assert not (tmp_path / "cal.toml").exists()
+
+
+def test_the_log_is_never_an_output(car_drive: Any) -> None:
+    log = str(car_drive.log)
+    result = run("--profile", PROFILE, "--log", log, "--out", log, "--force")
+    assert isinstance(result.exception, InputError) and "different files" in str(result.exception)
