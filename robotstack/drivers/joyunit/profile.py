@@ -55,6 +55,7 @@ CONTROL_TABLES = ("command", "status", "limits")
 #: Wheel radius assumed by a receive-only profile with linear-unit feedback that gives none: it
 #: cancels out (feedback is turned into rotation with it and back into distance with it).
 NOMINAL_RADIUS_M = 1.0
+_DRIVING = "driving (joyunit drive, joyunit sim, navigate)"
 
 
 class CommandMode(enum.Enum):
@@ -248,17 +249,17 @@ class Profile:
     @property
     def command(self) -> CommandRole:
         """The command frame (:class:`ConfigError` for a receive-only profile)."""
-        return self.require_control("sending commands").command
+        return self.require_control(_DRIVING).command
 
     @property
     def status(self) -> StatusRole:
         """The status frame (:class:`ConfigError` for a receive-only profile)."""
-        return self.require_control("the unit's status").status
+        return self.require_control(_DRIVING).status
 
     @property
     def limits(self) -> Limits:
         """Motion limits (:class:`ConfigError` for a receive-only profile)."""
-        return self.require_control("motion limits").limits
+        return self.require_control(_DRIVING).limits
 
     def _role_messages(self) -> list[cantools.database.Message]:
         messages = [self.feedback.message]

@@ -46,7 +46,10 @@ def test_the_example_receive_only_profile_is_short_and_loads() -> None:
     assert profile.control is None and profile.warnings == ()
     assert profile.feedback.max_plausible_speed_m_s == 70.0
     assert profile.host_rx_ids == (0x1A0,)
-    with pytest.raises(ConfigError, match=r"receive-only: motion limits needs \[command\]"):
+    with pytest.raises(
+        ConfigError,
+        match=r"receive-only: driving \(joyunit drive, joyunit sim, navigate\) needs \[command\]",
+    ):
         _ = profile.limits
 
 
