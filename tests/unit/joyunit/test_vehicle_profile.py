@@ -175,3 +175,17 @@ def test_every_feedback_speed_unit_decodes_to_wheel_rotation(tmp_path: Path, uni
     decoded = codec.decode(frame, 0, 0)
     assert isinstance(decoded, WheelFeedback) and decoded.speeds_rad_s is not None
     assert decoded.speeds_rad_s == pytest.approx((rad_s, -rad_s), rel=1e-3)
+
+
+def test_receive_only_profile_serves_monitor_and_record(tmp_path: Path) -> None:
+    for args in (["monitor"], ["record", str(tmp_path / "cap.log")]):
+        result = CliRunner().invoke(
+            joyunit,
+            [
+                *args,
+                *("--profile", str(CAR_PROFILE), "--interface", "virtual"),
+                *("--channel", unique_channel(), "--duration", "0.3"),
+            ],
+        )
+        assert result.exit_code == 0, (args, result.output)
+    assert (tmp_path / "cap.log").exists()
