@@ -228,6 +228,7 @@ def bundle_adjust(
     max_evaluations: int = 30,
     robust_rounds: int = 2,
     factors: PoseFactors | None = None,
+    lsmr_iterations: int = LSMR_MAX_ITERATIONS,
 ) -> BundleResult:
     """Jointly refine the free camera poses and free points (robust, sparse; local BA).
 
@@ -236,23 +237,60 @@ def bundle_adjust(
     every point is fixed); ``fixed_points`` (P,) points held constant (default: none);
     ``max_evaluations``: residual evaluations in all (Jacobian evaluations not counted);
     ``robust_rounds``: Huber reweighting rounds; ``factors``: floor and odometry priors on the
-    cameras' base_link poses (:class:`PoseFactors`; plain least squares, not reweighted). Costs
-    are the Huber cost of the scale-weighted errors plus the priors' squared residuals, before
-    and after.
+    cameras' base_link poses (:class:`PoseFactors`; plain least squares, not reweighted);
+    ``lsmr_iterations``: inner LSMR iterations per trust-region step. Costs are the Huber cost
+    of the scale-weighted errors plus the priors' squared residuals, before and after.
     """
-    return _adjust(
-        T_cam_map,
-        points,
+    T_cam_map = np.asarray(T_cam_map, dtype=np.float64)
+    points = np.asarray(points, dtype=np.float64)
+    n_cam, n_pt = len(T_cam_map), len(points)
+    fixed_points = np.zeros(n_pt, dtype=bool) if fixed_points is None else fixed_points
+    if len(fixed_cameras) != n_cam or len(fixed_points) != n_pt:
+        raise InputError("fixed masks do not match the number of cameras / points")
+    if not np.any(fixed_cameras) and not np.all(fixed_points):
+        raise InputError("fix at least one camera: the gauge is free", field="fixed_cameras")
+    if len(obs) and (obs.camera.max() >= n_cam or obs.point.max() >= n_pt):
+        raise InputError("observation indexes a camera or point that does not exist")
+    layout = _layout(fixed_cameras, fixed_points)
+    if layout.n_params == 0 or (len(obs) == 0 and factors is None):
+        return BundleResult(T_cam_map.copy(), points.copy(), 0.0, 0.0, 0)
+
+    problem = _Problem(
         obs,
         calibration=calibration,
         scale_factor=scale_factor,
-        fixed_cameras=fixed_cameras,
-        fixed_points=fixed_points,
-        max_evaluations=max_evaluations,
-        robust_rounds=robust_rounds,
         factors=factors,
-        lsmr_iterations=LSMR_MAX_ITERATIONS,
+        fixed_cameras=fixed_cameras,
+        layout=layout,
     )
+    state = _State.of(T_cam_map, points)
+    initial, row_weight = problem.huber(state)
+    n_eval = 0
+    for _ in range(robust_rounds):
+        budget = max_evaluations - n_eval
+        if budget <= 0:
+            break
+        start = state
+        result = least_squares(
+            lambda x, s=start, w=row_weight: problem.residuals(s.moved(x, layout)) * w,
+            start.params(layout),
+            jac=lambda x, s=start, w=row_weight: problem.jacobian(s, x, w),
+            method="trf",
+            tr_solver="lsmr",
+            # Inexact trust-region steps: capping LSMR's iterations costs no accuracy at the
+            # end (the outer iterations correct it) and is several times faster on local windows.
+            tr_options={"maxiter": lsmr_iterations},
+            x_scale="jac",
+            ftol=1e-4,
+            max_nfev=budget,
+        )
+        n_eval += int(result.nfev)
+        state = start.moved(result.x, layout)
+        final, row_weight = problem.huber(state)
+    out = np.tile(np.eye(4), (n_cam, 1, 1))
+    out[:, :3, :3] = state.rot
+    out[:, :3, 3] = -np.einsum("nij,nj->ni", state.rot, state.centre)
+    return BundleResult(out, state.points, initial, final, n_eval)
 
 
 def full_bundle_adjust(
@@ -280,14 +318,13 @@ def full_bundle_adjust(
         raise InputError("full bundle adjustment needs at least two cameras", field="T_cam_map")
     fixed = np.zeros(len(T_cam_map), dtype=bool)
     fixed[0] = True
-    return _adjust(
+    return bundle_adjust(
         T_cam_map,
         points,
         obs,
         calibration=calibration,
         scale_factor=scale_factor,
         fixed_cameras=fixed,
-        fixed_points=None,
         max_evaluations=max_evaluations,
         robust_rounds=robust_rounds,
         factors=factors,
@@ -339,72 +376,6 @@ def _layout(fixed_cameras: NDArray[np.bool_], fixed_points: NDArray[np.bool_]) -
     pt_col = np.full(len(fixed_points), -1, dtype=np.int64)
     pt_col[free_pt] = len(free_cam) * 6 + np.arange(len(free_pt)) * 3
     return _Layout(cam_col, pt_col, len(free_cam) * 6 + len(free_pt) * 3)
-
-
-def _adjust(
-    T_cam_map: NDArray[np.float64],
-    points: NDArray[np.float64],
-    obs: Observations,
-    *,
-    calibration: StereoCalibration,
-    scale_factor: float,
-    fixed_cameras: NDArray[np.bool_],
-    fixed_points: NDArray[np.bool_] | None,
-    max_evaluations: int,
-    robust_rounds: int,
-    factors: PoseFactors | None,
-    lsmr_iterations: int,
-) -> BundleResult:
-    T_cam_map = np.asarray(T_cam_map, dtype=np.float64)
-    points = np.asarray(points, dtype=np.float64)
-    n_cam, n_pt = len(T_cam_map), len(points)
-    fixed_points = np.zeros(n_pt, dtype=bool) if fixed_points is None else fixed_points
-    if len(fixed_cameras) != n_cam or len(fixed_points) != n_pt:
-        raise InputError("fixed masks do not match the number of cameras / points")
-    if not np.any(fixed_cameras) and not np.all(fixed_points):
-        raise InputError("fix at least one camera: the gauge is free", field="fixed_cameras")
-    if len(obs) and (obs.camera.max() >= n_cam or obs.point.max() >= n_pt):
-        raise InputError("observation indexes a camera or point that does not exist")
-    layout = _layout(fixed_cameras, fixed_points)
-    if layout.n_params == 0 or (len(obs) == 0 and factors is None):
-        return BundleResult(T_cam_map.copy(), points.copy(), 0.0, 0.0, 0)
-
-    problem = _Problem(
-        obs,
-        calibration=calibration,
-        scale_factor=scale_factor,
-        factors=factors,
-        fixed_cameras=fixed_cameras,
-        layout=layout,
-    )
-    state = _State.of(T_cam_map, points)
-    initial, row_weight = problem.huber(state)
-    n_eval = 0
-    for _ in range(robust_rounds):
-        budget = max_evaluations - n_eval
-        if budget <= 0:
-            break
-        start = state
-        result = least_squares(
-            lambda x, s=start, w=row_weight: problem.residuals(s.moved(x, layout)) * w,
-            start.params(layout),
-            jac=lambda x, s=start, w=row_weight: problem.jacobian(s, x, w),
-            method="trf",
-            tr_solver="lsmr",
-            # Inexact trust-region steps: capping LSMR's iterations costs no accuracy at the
-            # end (the outer iterations correct it) and is several times faster on local windows.
-            tr_options={"maxiter": lsmr_iterations},
-            x_scale="jac",
-            ftol=1e-4,
-            max_nfev=budget,
-        )
-        n_eval += int(result.nfev)
-        state = start.moved(result.x, layout)
-        final, row_weight = problem.huber(state)
-    out = np.tile(np.eye(4), (n_cam, 1, 1))
-    out[:, :3, :3] = state.rot
-    out[:, :3, 3] = -np.einsum("nij,nj->ni", state.rot, state.centre)
-    return BundleResult(out, state.points, initial, final, n_eval)
 
 
 @dataclass(frozen=True)

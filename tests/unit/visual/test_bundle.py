@@ -26,6 +26,35 @@ CALIB = StereoCalibration(672, 376, 350.0, 350.0, 336.0, 188.0, 0.12)
 SCALE = 1.2
 
 
+def observe_all(
+    rng: np.random.Generator,
+    T_cam_map: np.ndarray,
+    points: np.ndarray,
+    *,
+    pixel_noise: float = 0.3,
+    stereo_fraction: float = 0.8,
+) -> Observations:
+    """Every point in every camera where it projects into the image (0.1 m or more ahead), with
+    pixel noise scaled by a random octave; ``stereo_fraction`` of them with a right-image x."""
+    cams, pts = np.meshgrid(np.arange(len(T_cam_map)), np.arange(len(points)), indexing="ij")
+    cams, pts = cams.ravel(), pts.ravel()
+    uv, right, depth = project(T_cam_map[cams, :3, :3], T_cam_map[cams, :3, 3], points[pts], CALIB)
+    inside = (
+        (uv[:, 0] >= 0) & (uv[:, 0] < CALIB.width) & (uv[:, 1] >= 0) & (uv[:, 1] < CALIB.height)
+    )
+    inside &= depth > 0.1
+    octave = rng.integers(0, 3, len(cams))
+    noise = rng.normal(0.0, pixel_noise, (len(cams), 3)) * (SCALE**octave)[:, None]
+    right = np.where(rng.random(len(cams)) < stereo_fraction, right + noise[:, 2], np.nan)
+    return Observations(
+        camera=cams[inside],
+        point=pts[inside],
+        uv_px=(uv + noise[:, :2])[inside],
+        right_x_px=right[inside],
+        octave=octave[inside],
+    )
+
+
 def _scene(rng: np.random.Generator, n_cam: int = 6, n_pt: int = 300) -> tuple:
     """Cameras moving along +z (optical), points in front of them, all observed where visible."""
     T_map_cam = np.tile(np.eye(4), (n_cam, 1, 1))
@@ -35,23 +64,7 @@ def _scene(rng: np.random.Generator, n_cam: int = 6, n_pt: int = 300) -> tuple:
     points = np.column_stack(
         [rng.uniform(-4, 4, n_pt), rng.uniform(-2, 2, n_pt), rng.uniform(3, 8, n_pt)]
     )
-    cams, pts = np.meshgrid(np.arange(n_cam), np.arange(n_pt), indexing="ij")
-    cams, pts = cams.ravel(), pts.ravel()
-    uv, right, depth = project(T_cam_map[cams, :3, :3], T_cam_map[cams, :3, 3], points[pts], CALIB)
-    inside = (
-        (uv[:, 0] >= 0) & (uv[:, 0] < CALIB.width) & (uv[:, 1] >= 0) & (uv[:, 1] < CALIB.height)
-    )
-    inside &= depth > 0.1
-    octave = rng.integers(0, 3, len(cams))
-    noise = rng.normal(0.0, 0.3, (len(cams), 3)) * (SCALE**octave)[:, None]
-    right = np.where(rng.random(len(cams)) < 0.8, right + noise[:, 2], np.nan)
-    obs = Observations(
-        camera=cams[inside],
-        point=pts[inside],
-        uv_px=(uv + noise[:, :2])[inside],
-        right_x_px=right[inside],
-        octave=octave[inside],
-    )
+    obs = observe_all(rng, T_cam_map, points)
     return T_cam_map, points, obs
 
 

@@ -8,7 +8,9 @@ from scipy.optimize import least_squares
 from test_bundle import CALIB, SCALE, _perturb, _scene
 
 from robotstack.localizers.visual.bundle import (
+    Observations,
     PoseFactors,
+    _Layout,
     _layout,
     _Problem,
     _State,
@@ -16,6 +18,19 @@ from robotstack.localizers.visual.bundle import (
 )
 from robotstack.localizers.visual.loop_closing import relative, relative_jacobians
 from robotstack.localizers.visual.model import default_camera_mount
+
+
+def _problem_of(
+    obs: Observations, fixed: np.ndarray, layout: _Layout, factors: PoseFactors | None
+) -> _Problem:
+    return _Problem(
+        obs,
+        calibration=CALIB,
+        scale_factor=SCALE,
+        factors=factors,
+        fixed_cameras=fixed,
+        layout=layout,
+    )
 
 
 def _problem(
@@ -41,14 +56,7 @@ def _problem(
         else None
     )
     layout = _layout(fixed, fixed_points)
-    problem = _Problem(
-        obs,
-        calibration=CALIB,
-        scale_factor=SCALE,
-        factors=factors,
-        fixed_cameras=fixed,
-        layout=layout,
-    )
+    problem = _problem_of(obs, fixed, layout, factors)
     state = _State.of(T0, pts0)
     # away from the start: the rotation increments are not zero, so the left Jacobian counts
     x = state.params(layout) + rng.normal(0.0, 0.05, layout.n_params)
@@ -106,14 +114,7 @@ def test_solution_matches_scipys_finite_difference_solve() -> None:
         robust_rounds=1,
     )
     layout = _layout(fixed, np.zeros(len(pts0), dtype=bool))
-    problem = _Problem(
-        obs,
-        calibration=CALIB,
-        scale_factor=SCALE,
-        factors=None,
-        fixed_cameras=fixed,
-        layout=layout,
-    )
+    problem = _problem_of(obs, fixed, layout, None)
     start = _State.of(T0, pts0)
     _, weights = problem.huber(start)
     reference = least_squares(

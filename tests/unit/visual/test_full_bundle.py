@@ -5,14 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_bundle import CALIB, SCALE
+from test_bundle import CALIB, SCALE, observe_all
 
 from robotstack.errors import InputError
 from robotstack.localizers.visual.bundle import (
     Observations,
     full_bundle_adjust,
     inlier_mask,
-    project,
     squared_errors,
 )
 from robotstack.localizers.visual.geometry3d import invert_pose, params_to_pose
@@ -31,21 +30,7 @@ def _strip(rng: np.random.Generator, n_cam: int) -> tuple[np.ndarray, np.ndarray
             rng.uniform(4.0, 8.0, n_pt),
         ]
     )
-    cams, pts = np.meshgrid(np.arange(n_cam), np.arange(n_pt), indexing="ij")
-    cams, pts = cams.ravel(), pts.ravel()
-    uv, right, _ = project(T_cam_map[cams, :3, :3], T_cam_map[cams, :3, 3], points[pts], CALIB)
-    inside = (uv[:, 0] >= 0) & (uv[:, 0] < CALIB.width) & (uv[:, 1] >= 0)
-    inside &= uv[:, 1] < CALIB.height
-    octave = rng.integers(0, 3, len(cams))
-    noise = rng.normal(0.0, 0.5, (len(cams), 3)) * (SCALE**octave)[:, None]
-    right = np.where(rng.random(len(cams)) < 0.7, right + noise[:, 2], np.nan)
-    obs = Observations(
-        camera=cams[inside],
-        point=pts[inside],
-        uv_px=(uv + noise[:, :2])[inside],
-        right_x_px=right[inside],
-        octave=octave[inside],
-    )
+    obs = observe_all(rng, T_cam_map, points, pixel_noise=0.5, stereo_fraction=0.7)
     return T_cam_map, points, obs
 
 
