@@ -8,21 +8,19 @@ closing), capturing every local bundle adjustment the mapper asks for (its input
 keyframe, every point seen by two or more keyframes; on the sim map with the floor prior).
 Each problem is then solved by
 
-- ``scipy``: the product (``bundle.bundle_adjust`` with the mapper's budget,
-  ``bundle.full_bundle_adjust``, ``loop_closing.optimize_pose_graph``: scipy
-  ``least_squares``, analytic sparse Jacobians);
-- ``gtsam``: the same residual model in gtsam 4.3 (``GenericStereoFactor3D`` /
-  ``GenericProjectionFactorCal3_S2`` with Huber noise models, the floor and odometry factors as
-  ``CustomFactor`` with analytic Jacobians, ``BetweenFactorPose2``, tight priors holding the
-  fixed poses, ``LevenbergMarquardtOptimizer``, local BA capped at 3 and at 10 iterations);
-  skipped with a message where gtsam is not installed.
+- ``scipy``: ``bundle.bundle_adjust`` (scipy ``least_squares``, analytic sparse Jacobian; the
+  mapper's budget for local BA, 60 evaluations and 3 Huber rounds for a full BA) and
+  ``loop_closing.optimize_pose_graph``;
+- ``gtsam``: ``full_bundle.gtsam_bundle_adjust`` (the same residual model as a gtsam 4.3
+  factor graph, Levenberg-Marquardt; local BA capped at 3 and at 10 iterations, full BA at
+  100) and, for the pose graph, ``BetweenFactorPose2`` edges with the same sigmas.
 
 Every solution is scored with the product's own cost (``bundle.bundle_cost``: Huber cost of the
 scale-weighted reprojection errors plus the priors; for the pose graph the sum of its squared
 whitened residuals) and the RMS reprojection error (px at octave 0, observations within the
-chi-square gate). Times are the process's CPU time (all threads) per problem, graph
-construction included, and of that the optimizer call alone (gtsam's ``optimize()``); the
-local-BA row sums costs, iterations and times over all of a run's problems (RMS: their mean).
+chi-square gate). Times are the process's CPU time per problem (gtsam: building the graph in
+Python included); the local-BA rows sum costs, iterations and times over all of a run's
+problems (RMS: their mean).
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/optimizer_backends.py
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/optimizer_backends.py --only kitti
@@ -41,6 +39,7 @@ from typing import Any
 from unittest import mock
 
 import cv2
+import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
@@ -53,34 +52,26 @@ from robotstack.localizers.visual.bundle import (
     PoseFactors,
     bundle_adjust,
     bundle_cost,
-    full_bundle_adjust,
     inlier_mask,
     squared_errors,
 )
 from robotstack.localizers.visual.frontend import FrontEnd
+from robotstack.localizers.visual.full_bundle import gtsam_bundle_adjust
 from robotstack.localizers.visual.geometry3d import invert_pose
 from robotstack.localizers.visual.loop_closing import (
     LoopConfig,
     LoopEdge,
     optimize_pose_graph,
     pose_graph,
-    relative,
-    relative_jacobians,
 )
 from robotstack.localizers.visual.model import VisualMap, default_camera_mount
-
-try:
-    import gtsam
-except ImportError:  # the benchmark then reports scipy alone
-    gtsam = None
 
 KITTI_DIR = Path("../shared/data/kitti-stereo-seq2")
 #: gtsam Levenberg-Marquardt iteration caps (local BA as cheap as the mapper's budget allows).
 GTSAM_LOCAL_ITERATIONS = (3, 10)
 GTSAM_FULL_ITERATIONS = 100
-#: Prior sigma (rad, m) that holds a fixed camera: ``NonlinearEqualityPose3`` made LM three
-#: times slower on these problems; the fixed poses are copied back unchanged.
-FIXED_SIGMA = 1e-6
+#: scipy residual-evaluation budget of a full BA.
+SCIPY_FULL_EVALUATIONS = 60
 
 
 @dataclasses.dataclass(frozen=True)
@@ -229,7 +220,6 @@ class Score:
     rms_px: float
     iterations: int
     cpu_s: float
-    solve_s: float  # of which the optimizer itself (gtsam: without building the graph)
 
 
 def score(p: BundleProblem, T_cam_map: NDArray[np.float64], points: NDArray[np.float64]) -> tuple:
@@ -256,178 +246,48 @@ def timed(solve: Callable[[], Any]) -> tuple[Any, float]:
 
 
 def scipy_bundle(p: BundleProblem, full: bool) -> Score:
-    kw = {"calibration": p.calibration, "scale_factor": p.scale_factor, "factors": p.factors}
-    if full:
-        result, cpu = timed(lambda: full_bundle_adjust(p.T_cam_map, p.points, p.obs, **kw))
-    else:
-        result, cpu = timed(
-            lambda: bundle_adjust(
-                p.T_cam_map,
-                p.points,
-                p.obs,
-                fixed_cameras=p.fixed_cameras,
-                max_evaluations=p.max_evaluations,
-                **kw,
-            )
+    """``bundle_adjust`` with the mapper's budget, or with a full BA's (60 evaluations, 3
+    Huber rounds)."""
+    result, cpu = timed(
+        lambda: bundle_adjust(
+            p.T_cam_map,
+            p.points,
+            p.obs,
+            calibration=p.calibration,
+            scale_factor=p.scale_factor,
+            fixed_cameras=p.fixed_cameras,
+            factors=p.factors,
+            max_evaluations=SCIPY_FULL_EVALUATIONS if full else p.max_evaluations,
+            robust_rounds=3 if full else 2,
         )
+    )
     cost, rms = score(p, result.T_cam_map, result.points)
-    return Score(cost, rms, result.n_evaluations, cpu, cpu)
+    return Score(cost, rms, result.n_evaluations, cpu)
 
 
 # ---------------------------------------------------------------------------------- gtsam
 
 
-def _floor_error(
-    C: Any, z0: float, sigma_z: float, sigma_tilt: float
-) -> Callable[[Any, Any, Any], NDArray[np.float64]]:
-    """gtsam CustomFactor: the floor prior of :class:`PoseFactors` on one camera pose."""
-    ad = C.inverse().AdjointMap()
-    e3 = np.array([0.0, 0.0, 1.0])
-
-    def error(this: Any, values: Any, H: Any) -> NDArray[np.float64]:
-        B = values.atPose3(this.keys()[0]).compose(C)
-        R = B.rotation().matrix()
-        r = np.array(
-            [(B.translation()[2] - z0) / sigma_z, R[0, 2] / sigma_tilt, R[1, 2] / sigma_tilt]
-        )
-        if H is not None:
-            JB = np.zeros((3, 6))
-            JB[0, 3:] = R[2] / sigma_z
-            JB[1:, :3] = -(R @ _skew(e3))[:2] / sigma_tilt
-            H[0] = JB @ ad
-        return r
-
-    return error
-
-
-def _skew(v: NDArray[np.float64]) -> NDArray[np.float64]:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def _planar(B: Any) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(x, y, yaw) of a base_link Pose3 and its 3x6 derivative by B's right increment."""
-    R = B.rotation().matrix()
-    t = B.translation()
-    b = R[:, 0]
-    P = np.zeros((3, 6))
-    P[:2, 3:] = R[:2]
-    db = -R @ _skew(np.array([1.0, 0.0, 0.0]))
-    P[2, :3] = (b[0] * db[1] - b[1] * db[0]) / (b[0] ** 2 + b[1] ** 2)
-    return np.array([t[0], t[1], np.arctan2(b[1], b[0])]), P
-
-
-def _odometry_error(
-    C: Any, motion: NDArray[np.float64], sigma: NDArray[np.float64]
-) -> Callable[[Any, Any, Any], NDArray[np.float64]]:
-    """gtsam CustomFactor: one odometry factor of :class:`PoseFactors` between two cameras."""
-    ad = C.inverse().AdjointMap()
-    one, two = np.array([0]), np.array([1])
-
-    def error(this: Any, values: Any, H: Any) -> NDArray[np.float64]:
-        keys = this.keys()
-        pa, Pa = _planar(values.atPose3(keys[0]).compose(C))
-        pb, Pb = _planar(values.atPose3(keys[1]).compose(C))
-        poses = np.array([pa, pb])
-        diff = relative(poses, one, two)[0] - motion
-        diff[2] = (diff[2] + np.pi) % (2.0 * np.pi) - np.pi
-        if H is not None:
-            Ja, Jb = relative_jacobians(poses, one, two)
-            H[0] = (Ja[0] @ Pa @ ad) / sigma[:, None]
-            H[1] = (Jb[0] @ Pb @ ad) / sigma[:, None]
-        return diff / sigma
-
-    return error
-
-
 def gtsam_bundle(p: BundleProblem, iterations: int) -> Score:
-    def solve() -> tuple[NDArray[np.float64], NDArray[np.float64], int, float]:
-        X = lambda k: gtsam.symbol("x", k)  # noqa: E731
-        L = lambda j: gtsam.symbol("l", j)  # noqa: E731
-        c = p.calibration
-        K3 = gtsam.Cal3_S2Stereo(c.fx, c.fy, 0.0, c.cx, c.cy, c.baseline_m)
-        K2 = gtsam.Cal3_S2(c.fx, c.fy, 0.0, c.cx, c.cy)
-        graph = gtsam.NonlinearFactorGraph()
-        values = gtsam.Values()
-        fixed = gtsam.noiseModel.Isotropic.Sigma(6, FIXED_SIGMA)
-        for k, T in enumerate(p.T_cam_map):
-            pose = gtsam.Pose3(invert_pose(T))
-            values.insert(X(k), pose)
-            if p.fixed_cameras[k]:
-                graph.add(gtsam.PriorFactorPose3(X(k), pose, fixed))
-        for j, xyz in enumerate(p.points):
-            values.insert(L(j), gtsam.Point3(*xyz))
-        huber2 = gtsam.noiseModel.mEstimator.Huber.Create(np.sqrt(5.991))
-        huber3 = gtsam.noiseModel.mEstimator.Huber.Create(np.sqrt(7.815))
-        sigmas = p.scale_factor ** p.obs.octave.astype(np.float64)
-        models: dict[tuple[int, int], Any] = {}
-        o = p.obs
-        for i in range(len(o)):
-            stereo = bool(np.isfinite(o.right_x_px[i]))
-            key = (int(o.octave[i]), 3 if stereo else 2)
-            if key not in models:
-                models[key] = gtsam.noiseModel.Robust.Create(
-                    huber3 if stereo else huber2,
-                    gtsam.noiseModel.Isotropic.Sigma(key[1], float(sigmas[i])),
-                )
-            u, v = float(o.uv_px[i, 0]), float(o.uv_px[i, 1])
-            if stereo:
-                graph.add(
-                    gtsam.GenericStereoFactor3D(
-                        gtsam.StereoPoint2(u, float(o.right_x_px[i]), v),
-                        models[key],
-                        X(int(o.camera[i])),
-                        L(int(o.point[i])),
-                        K3,
-                    )
-                )
-            else:
-                graph.add(
-                    gtsam.GenericProjectionFactorCal3_S2(
-                        np.array([u, v]), models[key], X(int(o.camera[i])), L(int(o.point[i])), K2
-                    )
-                )
-        f = p.factors
-        if f is not None:
-            C = gtsam.Pose3(invert_pose(f.T_base_cam))
-            if f.floor_sigma_m is not None:
-                unit = gtsam.noiseModel.Unit.Create(3)
-                error = _floor_error(C, f.floor_z_m, f.floor_sigma_m, f.tilt_sigma_rad)
-                for k in np.flatnonzero(~p.fixed_cameras).tolist():
-                    graph.add(gtsam.CustomFactor(unit, [X(k)], error))
-            for a, b, motion, sigma in zip(
-                f.odom_first.tolist(),
-                f.odom_second.tolist(),
-                f.odom_motion,
-                f.odom_sigma,
-                strict=True,
-            ):
-                if p.fixed_cameras[a] and p.fixed_cameras[b]:
-                    continue
-                graph.add(
-                    gtsam.CustomFactor(
-                        gtsam.noiseModel.Unit.Create(3),
-                        [X(a), X(b)],
-                        _odometry_error(C, motion, sigma),
-                    )
-                )
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(iterations)
-        optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
-        result, solve_s = timed(optimizer.optimize)
-        T_out = p.T_cam_map.copy()
-        for k in np.flatnonzero(~p.fixed_cameras).tolist():
-            T_out[k] = invert_pose(result.atPose3(X(k)).matrix())
-        pts = np.array([result.atPoint3(L(j)) for j in range(len(p.points))])
-        return T_out, pts, int(optimizer.iterations()), solve_s
-
-    (T_out, pts, n_iter, solve_s), cpu = timed(solve)
-    cost, rms = score(p, T_out, pts)
-    return Score(cost, rms, n_iter, cpu, solve_s)
+    result, cpu = timed(
+        lambda: gtsam_bundle_adjust(
+            p.T_cam_map,
+            p.points,
+            p.obs,
+            calibration=p.calibration,
+            scale_factor=p.scale_factor,
+            fixed_cameras=p.fixed_cameras,
+            factors=p.factors,
+            max_iterations=iterations,
+        )
+    )
+    cost, rms = score(p, result.T_cam_map, result.points)
+    return Score(cost, rms, result.n_evaluations, cpu)
 
 
 def scipy_graph(g: GraphProblem) -> Score:
     out, cpu = timed(lambda: optimize_pose_graph(g.poses, g.loops, g.config))
-    return Score(graph_cost(g, out), float("nan"), 0, cpu, cpu)
+    return Score(graph_cost(g, out), float("nan"), 0, cpu)
 
 
 def graph_cost(g: GraphProblem, poses: NDArray[np.float64]) -> float:
@@ -435,7 +295,7 @@ def graph_cost(g: GraphProblem, poses: NDArray[np.float64]) -> float:
 
 
 def gtsam_graph(g: GraphProblem) -> Score:
-    def solve() -> tuple[NDArray[np.float64], int, float]:
+    def solve() -> tuple[NDArray[np.float64], int]:
         edges = pose_graph(g.poses, g.loops, g.config)
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
@@ -448,17 +308,17 @@ def gtsam_graph(g: GraphProblem) -> Score:
             noise = gtsam.noiseModel.Diagonal.Sigmas(s)
             graph.add(gtsam.BetweenFactorPose2(a, b, gtsam.Pose2(*m), noise))
         optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values)
-        result, solve_s = timed(optimizer.optimize)
+        result = optimizer.optimize()
         out = np.array(
             [
                 [result.atPose2(k).x(), result.atPose2(k).y(), result.atPose2(k).theta()]
                 for k in range(len(g.poses))
             ]
         )
-        return out, int(optimizer.iterations()), solve_s
+        return out, int(optimizer.iterations())
 
-    (out, n_iter, solve_s), cpu = timed(solve)
-    return Score(graph_cost(g, out), float("nan"), n_iter, cpu, solve_s)
+    (out, n_iter), cpu = timed(solve)
+    return Score(graph_cost(g, out), float("nan"), n_iter, cpu)
 
 
 # ---------------------------------------------------------------------------------- report
@@ -468,7 +328,7 @@ def row(problem: str, size: str, backend: str, s: Score) -> None:
     rms = "" if np.isnan(s.rms_px) else f"{s.rms_px:.3f}"
     print(
         f"| {problem} | {size} | {backend} | {s.cost:.1f} | {rms} | {s.iterations} | "
-        f"{1e3 * s.cpu_s:.0f} | {1e3 * s.solve_s:.0f} |"
+        f"{1e3 * s.cpu_s:.0f} |"
     )
 
 
@@ -478,33 +338,26 @@ def total(scores: list[Score]) -> Score:
         float(np.mean([s.rms_px for s in scores])),
         sum(s.iterations for s in scores),
         sum(s.cpu_s for s in scores),
-        sum(s.solve_s for s in scores),
     )
 
 
 def run(captured: Captured) -> None:
-    backends: list[tuple[str, Callable[[BundleProblem, bool], Score]]] = [
-        ("scipy (analytic)", scipy_bundle)
-    ]
     n_obs = sum(len(p.obs) for p in captured.local)
     size = f"{len(captured.local)} problems, {n_obs} obs"
     name = f"{captured.name} local BA (sum)"
-    row(name, size, "scipy (analytic)", total([scipy_bundle(p, False) for p in captured.local]))
-    if gtsam is not None:
-        for cap in GTSAM_LOCAL_ITERATIONS:
-            scores = [gtsam_bundle(p, cap) for p in captured.local]
-            row(name, size, f"gtsam LM (<= {cap} it)", total(scores))
-        backends.append(("gtsam LM", lambda p, _full: gtsam_bundle(p, GTSAM_FULL_ITERATIONS)))
+    row(name, size, "scipy", total([scipy_bundle(p, False) for p in captured.local]))
+    for cap in GTSAM_LOCAL_ITERATIONS:
+        scores = [gtsam_bundle(p, cap) for p in captured.local]
+        row(name, size, f"gtsam LM (<= {cap} it)", total(scores))
     for g in captured.graphs:
         size = f"{len(g.poses)} nodes, {len(g.loops)} loops"
-        row(f"{captured.name} pose graph", size, "scipy (analytic)", scipy_graph(g))
-        if gtsam is not None:
-            row(f"{captured.name} pose graph", size, "gtsam LM", gtsam_graph(g))
+        row(f"{captured.name} pose graph", size, "scipy", scipy_graph(g))
+        row(f"{captured.name} pose graph", size, "gtsam LM", gtsam_graph(g))
     if captured.full is not None:
         p = captured.full
         size = f"{len(p.T_cam_map)} keyframes, {len(p.points)} points, {len(p.obs)} obs"
-        for name, solve in backends:
-            row(f"{captured.name} full BA", size, name, solve(p, True))
+        row(f"{captured.name} full BA", size, "scipy", scipy_bundle(p, True))
+        row(f"{captured.name} full BA", size, "gtsam LM", gtsam_bundle(p, GTSAM_FULL_ITERATIONS))
 
 
 def main() -> int:
@@ -512,8 +365,6 @@ def main() -> int:
     parser.add_argument("--only", choices=["kitti", "sim"], default=None)
     args = parser.parse_args()
     cv2.setNumThreads(1)
-    if gtsam is None:
-        print("gtsam is not installed: scipy only (pip install 'gtsam>=4.3,<5')")
     if args.only != "sim" and not (KITTI_DIR / "calib.txt").is_file():
         print(f"KITTI excerpt not found at {KITTI_DIR}", file=sys.stderr)
         return 1
@@ -522,8 +373,8 @@ def main() -> int:
         runs.append(capture_kitti())
     if args.only != "kitti":
         runs.append(capture_sim())
-    print("| problem | size | backend | final cost | RMS px | iterations | CPU ms | solver ms |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| problem | size | backend | final cost | RMS px | iterations | CPU ms |")
+    print("|---|---|---|---|---|---|---|")
     for captured in runs:
         run(captured)
     return 0

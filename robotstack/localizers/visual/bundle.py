@@ -39,10 +39,8 @@ from robotstack.localizers.visual.geometry3d import rotvecs_to_matrices
 from robotstack.localizers.visual.loop_closing import relative, relative_jacobians
 from robotstack.localizers.visual.pose_solver import CHI2_MONO, CHI2_STEREO
 
-#: Inner LSMR iterations per trust-region step of a local BA.
+#: Inner LSMR iterations per trust-region step.
 LSMR_MAX_ITERATIONS = 50
-#: Inner LSMR iterations per trust-region step of a full BA (long chains need more).
-FULL_LSMR_MAX_ITERATIONS = 200
 #: Depth (m) below which a projected point counts as behind the camera.
 MIN_DEPTH_M = 1e-3
 
@@ -228,7 +226,6 @@ def bundle_adjust(
     max_evaluations: int = 30,
     robust_rounds: int = 2,
     factors: PoseFactors | None = None,
-    lsmr_iterations: int = LSMR_MAX_ITERATIONS,
 ) -> BundleResult:
     """Jointly refine the free camera poses and free points (robust, sparse; local BA).
 
@@ -237,9 +234,9 @@ def bundle_adjust(
     every point is fixed); ``fixed_points`` (P,) points held constant (default: none);
     ``max_evaluations``: residual evaluations in all (Jacobian evaluations not counted);
     ``robust_rounds``: Huber reweighting rounds; ``factors``: floor and odometry priors on the
-    cameras' base_link poses (:class:`PoseFactors`; plain least squares, not reweighted);
-    ``lsmr_iterations``: inner LSMR iterations per trust-region step. Costs are the Huber cost
-    of the scale-weighted errors plus the priors' squared residuals, before and after.
+    cameras' base_link poses (:class:`PoseFactors`; plain least squares, not reweighted). Costs
+    are the Huber cost of the scale-weighted errors plus the priors' squared residuals, before
+    and after. The whole-map BA is :func:`.full_bundle.full_bundle_adjust` (gtsam).
     """
     T_cam_map = np.asarray(T_cam_map, dtype=np.float64)
     points = np.asarray(points, dtype=np.float64)
@@ -279,7 +276,7 @@ def bundle_adjust(
             tr_solver="lsmr",
             # Inexact trust-region steps: capping LSMR's iterations costs no accuracy at the
             # end (the outer iterations correct it) and is several times faster on local windows.
-            tr_options={"maxiter": lsmr_iterations},
+            tr_options={"maxiter": LSMR_MAX_ITERATIONS},
             x_scale="jac",
             ftol=1e-4,
             max_nfev=budget,
@@ -291,45 +288,6 @@ def bundle_adjust(
     out[:, :3, :3] = state.rot
     out[:, :3, 3] = -np.einsum("nij,nj->ni", state.rot, state.centre)
     return BundleResult(out, state.points, initial, final, n_eval)
-
-
-def full_bundle_adjust(
-    T_cam_map: NDArray[np.float64],
-    points: NDArray[np.float64],
-    obs: Observations,
-    *,
-    calibration: StereoCalibration,
-    scale_factor: float,
-    factors: PoseFactors | None = None,
-    max_evaluations: int = 60,
-    robust_rounds: int = 3,
-) -> BundleResult:
-    """Whole-map bundle adjustment (after loop closing): every keyframe pose and every point is
-    refined, except camera 0, which carries the map frame and is held fixed.
-
-    Same residuals, Huber weighting and factors as :func:`bundle_adjust` (same units and
-    frames); the Jacobian is sparse (9 non-zeros per reprojection row), so a few hundred
-    keyframes and tens of thousands of observations stay a matter of seconds. The trust-region
-    steps are solved more exactly than in a local BA (:data:`FULL_LSMR_MAX_ITERATIONS`): a
-    correction spread along a long chain converges slowly with inexact steps.
-    """
-    T_cam_map = np.asarray(T_cam_map, dtype=np.float64)
-    if len(T_cam_map) < 2:
-        raise InputError("full bundle adjustment needs at least two cameras", field="T_cam_map")
-    fixed = np.zeros(len(T_cam_map), dtype=bool)
-    fixed[0] = True
-    return bundle_adjust(
-        T_cam_map,
-        points,
-        obs,
-        calibration=calibration,
-        scale_factor=scale_factor,
-        fixed_cameras=fixed,
-        max_evaluations=max_evaluations,
-        robust_rounds=robust_rounds,
-        factors=factors,
-        lsmr_iterations=FULL_LSMR_MAX_ITERATIONS,
-    )
 
 
 def bundle_cost(
