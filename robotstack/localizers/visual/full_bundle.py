@@ -91,8 +91,9 @@ def gtsam_bundle_adjust(
     factors: PoseFactors | None = None,
     max_iterations: int = 100,
 ) -> BundleResult:
-    """The problem of :func:`.bundle.bundle_adjust` (free points only) solved by gtsam's
-    Levenberg-Marquardt; costs before and after are :func:`.bundle.bundle_cost`."""
+    """The problem of :func:`.bundle.bundle_adjust` (all points free; points without an
+    observation are returned as given) solved by gtsam's Levenberg-Marquardt, at most
+    ``max_iterations``; costs before and after are :func:`.bundle.bundle_cost`."""
     T_cam_map = np.asarray(T_cam_map, dtype=np.float64)
     points = np.asarray(points, dtype=np.float64)
     if len(fixed_cameras) != len(T_cam_map):
@@ -130,7 +131,9 @@ def gtsam_bundle_adjust(
     T_out = T_cam_map.copy()
     for k in np.flatnonzero(~fixed_cameras).tolist():
         T_out[k] = invert_pose(result.atPose3(_camera(k)).matrix())
-    pts_out = np.array([result.atPoint3(_point(j)) for j in range(len(points))]).reshape(-1, 3)
+    pts_out = points.copy()
+    for j in np.unique(obs.point).tolist():
+        pts_out[j] = result.atPoint3(_point(j))
     return BundleResult(
         T_out,
         pts_out,
@@ -169,8 +172,8 @@ def _graph(
         values.insert(_camera(k), pose)
         if fixed_cameras[k]:
             graph.add(gtsam.PriorFactorPose3(_camera(k), pose, hold))
-    for j, xyz in enumerate(points):
-        values.insert(_point(j), np.array(xyz, dtype=np.float64))
+    for j in np.unique(obs.point).tolist():  # a point nothing observes is no variable
+        values.insert(_point(j), np.array(points[j], dtype=np.float64))
     kernels = {
         2: gtsam.noiseModel.mEstimator.Huber.Create(float(np.sqrt(CHI2_MONO))),
         3: gtsam.noiseModel.mEstimator.Huber.Create(float(np.sqrt(CHI2_STEREO))),
