@@ -242,12 +242,7 @@ def bundle_adjust(
     points = np.asarray(points, dtype=np.float64)
     n_cam, n_pt = len(T_cam_map), len(points)
     fixed_points = np.zeros(n_pt, dtype=bool) if fixed_points is None else fixed_points
-    if len(fixed_cameras) != n_cam or len(fixed_points) != n_pt:
-        raise InputError("fixed masks do not match the number of cameras / points")
-    if not np.any(fixed_cameras) and not np.all(fixed_points):
-        raise InputError("fix at least one camera: the gauge is free", field="fixed_cameras")
-    if len(obs) and (obs.camera.max() >= n_cam or obs.point.max() >= n_pt):
-        raise InputError("observation indexes a camera or point that does not exist")
+    check_problem(n_cam, n_pt, obs, fixed_cameras, fixed_points)
     layout = _layout(fixed_cameras, fixed_points)
     if layout.n_params == 0 or (len(obs) == 0 and factors is None):
         return BundleResult(T_cam_map.copy(), points.copy(), 0.0, 0.0, 0)
@@ -288,6 +283,23 @@ def bundle_adjust(
     out[:, :3, :3] = state.rot
     out[:, :3, 3] = -np.einsum("nij,nj->ni", state.rot, state.centre)
     return BundleResult(out, state.points, initial, final, n_eval)
+
+
+def check_problem(
+    n_cameras: int,
+    n_points: int,
+    obs: Observations,
+    fixed_cameras: NDArray[np.bool_],
+    fixed_points: NDArray[np.bool_],
+) -> None:
+    """Refuse (:class:`InputError`) masks of the wrong length, a free gauge (no fixed camera
+    while some point is free) and observations of cameras or points that do not exist."""
+    if len(fixed_cameras) != n_cameras or len(fixed_points) != n_points:
+        raise InputError("fixed masks do not match the number of cameras / points")
+    if not np.any(fixed_cameras) and not np.all(fixed_points):
+        raise InputError("fix at least one camera: the gauge is free", field="fixed_cameras")
+    if len(obs) and (obs.camera.max() >= n_cameras or obs.point.max() >= n_points):
+        raise InputError("observation indexes a camera or point that does not exist")
 
 
 def bundle_cost(

@@ -32,6 +32,7 @@ from robotstack.localizers.visual.bundle import (
     Observations,
     PoseFactors,
     bundle_cost,
+    check_problem,
     skew,
 )
 from robotstack.localizers.visual.geometry3d import invert_pose
@@ -96,12 +97,7 @@ def gtsam_bundle_adjust(
     ``max_iterations``; costs before and after are :func:`.bundle.bundle_cost`."""
     T_cam_map = np.asarray(T_cam_map, dtype=np.float64)
     points = np.asarray(points, dtype=np.float64)
-    if len(fixed_cameras) != len(T_cam_map):
-        raise InputError("fixed mask does not match the number of cameras", field="fixed_cameras")
-    if not np.any(fixed_cameras):
-        raise InputError("fix at least one camera: the gauge is free", field="fixed_cameras")
-    if len(obs) and (obs.camera.max() >= len(T_cam_map) or obs.point.max() >= len(points)):
-        raise InputError("observation indexes a camera or point that does not exist")
+    check_problem(len(T_cam_map), len(points), obs, fixed_cameras, np.zeros(len(points), bool))
 
     def cost(T: NDArray[np.float64], pts: NDArray[np.float64]) -> float:
         return bundle_cost(

@@ -154,9 +154,10 @@ def _base_pose(T_cam_map: np.ndarray, mount: np.ndarray) -> np.ndarray:
     return invert_pose(T_cam_map) @ invert_pose(mount)
 
 
-def test_floor_and_odometry_factors_place_a_camera_without_observations() -> None:
-    """Two cameras, no point seen by both: the free one ends where the odometry factor says
-    (0.5 m ahead, turned 0.1 rad) and level on the floor, from a tilted, misplaced start."""
+def camera_without_observations() -> tuple:
+    """Two cameras, no observation: camera 0 fixed, camera 1 started tilted and misplaced;
+    floor and odometry factors (0.5 m ahead, turned 0.1 rad) say where it is. Returns
+    ``(T_cam_map (2,4,4), empty observations, factors, true base_link pose of camera 1)``."""
     mount = default_camera_mount(1.0)
     first = yaw_pose(1.0, 2.0, 0.3) @ mount
     truth = yaw_pose(1.0, 2.0, 0.3) @ yaw_pose(0.5, 0.0, 0.1) @ mount
@@ -177,8 +178,21 @@ def test_floor_and_odometry_factors_place_a_camera_without_observations() -> Non
         np.zeros(0),
         np.zeros(0, np.int64),
     )
+    return np.array([invert_pose(first), start]), no_obs, factors, truth @ invert_pose(mount)
+
+
+def assert_base_pose(T_cam_map: np.ndarray, factors: PoseFactors, want: np.ndarray) -> None:
+    """The base_link pose of camera ``T_cam_map`` is ``want`` (2 mm, 1 mrad)."""
+    got = _base_pose(T_cam_map, factors.T_base_cam)
+    np.testing.assert_allclose(got[:3, 3], want[:3, 3], atol=2e-3)
+    assert rotation_angle(got[:3, :3].T @ want[:3, :3]) < 1e-3
+
+
+def test_floor_and_odometry_factors_place_a_camera_without_observations() -> None:
+    """The free camera ends where the odometry factor says and level on the floor."""
+    T_cam_map, no_obs, factors, want = camera_without_observations()
     result = bundle_adjust(
-        np.array([invert_pose(first), start]),
+        T_cam_map,
         np.zeros((1, 3)),
         no_obs,
         calibration=CALIB,
@@ -189,11 +203,8 @@ def test_floor_and_odometry_factors_place_a_camera_without_observations() -> Non
         max_evaluations=50,
         robust_rounds=1,
     )
-    got = _base_pose(result.T_cam_map[1], mount)
-    want = truth @ invert_pose(mount)
-    np.testing.assert_allclose(got[:3, 3], want[:3, 3], atol=2e-3)
-    assert rotation_angle(got[:3, :3].T @ want[:3, :3]) < 1e-3
-    np.testing.assert_allclose(result.T_cam_map[0], invert_pose(first))  # fixed stays
+    assert_base_pose(result.T_cam_map[1], factors, want)
+    np.testing.assert_allclose(result.T_cam_map[0], T_cam_map[0])  # fixed stays
 
 
 def test_odometry_factor_is_weighed_against_the_reprojections() -> None:

@@ -6,7 +6,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_bundle import CALIB, SCALE, observe_all
+from test_bundle import (
+    CALIB,
+    SCALE,
+    assert_base_pose,
+    camera_without_observations,
+    observe_all,
+)
 
 from robotstack.errors import InputError
 from robotstack.localizers.visual.bundle import (
@@ -20,10 +26,7 @@ from robotstack.localizers.visual.full_bundle import full_bundle_adjust
 from robotstack.localizers.visual.geometry3d import (
     invert_pose,
     params_to_pose,
-    rotation_angle,
-    yaw_pose,
 )
-from robotstack.localizers.visual.model import default_camera_mount
 
 
 def _strip(rng: np.random.Generator, n_cam: int) -> tuple[np.ndarray, np.ndarray, Observations]:
@@ -114,37 +117,12 @@ def test_full_bundle_adjust_keeps_the_floor() -> None:
 def test_gtsam_priors_place_a_camera_without_observations() -> None:
     """The floor and odometry factors as gtsam CustomFactors: as the scipy solver does in
     ``test_bundle``, the free camera ends where the odometry says, level on the floor."""
-    mount = default_camera_mount(1.0)
-    first = yaw_pose(1.0, 2.0, 0.3) @ mount
-    truth = yaw_pose(1.0, 2.0, 0.3) @ yaw_pose(0.5, 0.0, 0.1) @ mount
-    start = params_to_pose(np.array([0.05, -0.03, 0.02, 0.1, 0.2, -0.1])) @ invert_pose(truth)
-    factors = PoseFactors(
-        T_base_cam=mount,
-        floor_sigma_m=0.005,
-        odom_first=np.array([0]),
-        odom_second=np.array([1]),
-        odom_motion=np.array([[0.5, 0.0, 0.1]]),
-        odom_sigma=np.array([[0.01, 0.01, 0.005]]),
-    )
-    empty = Observations(
-        np.zeros(0, np.int64),
-        np.zeros(0, np.int64),
-        np.zeros((0, 2)),
-        np.zeros(0),
-        np.zeros(0, np.int64),
-    )
+    T_cam_map, no_obs, factors, want = camera_without_observations()
     result = full_bundle_adjust(
-        np.array([invert_pose(first), start]),
-        np.zeros((1, 3)),
-        empty,
-        calibration=CALIB,
-        scale_factor=SCALE,
-        factors=factors,
+        T_cam_map, np.zeros((1, 3)), no_obs, calibration=CALIB, scale_factor=SCALE, factors=factors
     )
-    got = invert_pose(result.T_cam_map[1]) @ invert_pose(mount)
-    want = truth @ invert_pose(mount)
-    np.testing.assert_allclose(got[:3, 3], want[:3, 3], atol=1e-3)
-    assert rotation_angle(got[:3, :3].T @ want[:3, :3]) < 1e-3
+    assert_base_pose(result.T_cam_map[1], factors, want)
+    np.testing.assert_array_equal(result.T_cam_map[0], T_cam_map[0])
     assert result.final_cost < 1e-6 * result.initial_cost
 
 
