@@ -257,7 +257,7 @@ def bundle_adjust(
     )
     state = _State.of(T_cam_map, points)
     initial, row_weight = problem.huber(state)
-    n_eval = 0
+    final, n_eval = initial, 0
     for _ in range(robust_rounds):
         budget = max_evaluations - n_eval
         if budget <= 0:
@@ -282,6 +282,7 @@ def bundle_adjust(
     out = np.tile(np.eye(4), (n_cam, 1, 1))
     out[:, :3, :3] = state.rot
     out[:, :3, 3] = -np.einsum("nij,nj->ni", state.rot, state.centre)
+    out[fixed_cameras] = T_cam_map[fixed_cameras]  # as given, not through their centres
     return BundleResult(out, state.points, initial, final, n_eval)
 
 
