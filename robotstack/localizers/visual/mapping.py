@@ -46,12 +46,12 @@ from robotstack.localizers.visual.bundle import (
     PoseFactors,
     base_poses,
     bundle_adjust,
-    full_bundle_adjust,
     inlier_mask,
     planar_motion,
 )
 from robotstack.localizers.visual.culling import recent_points_to_cull, redundant_keyframes
 from robotstack.localizers.visual.frontend import hamming_rows
+from robotstack.localizers.visual.full_bundle import full_bundle_adjust
 from robotstack.localizers.visual.geometry3d import (
     Matrix4,
     check_pose,
@@ -1029,7 +1029,8 @@ class Mapper:
 
     def _global_bundle_adjustment(self) -> None:
         """Every keyframe and every point seen twice, the first keyframe fixed
-        (:func:`.bundle.full_bundle_adjust`), after a loop correction (ORB-SLAM2's global BA)."""
+        (:func:`.full_bundle.full_bundle_adjust`, gtsam), after a loop correction (ORB-SLAM2's
+        global BA)."""
         cams = [k for k, kf in enumerate(self._keyframes) if not kf.bad]
         ids = np.flatnonzero(~self._points.bad)
         n_obs = np.array([len(self._points.obs[int(p)]) for p in ids], dtype=np.int64)

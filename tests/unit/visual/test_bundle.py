@@ -26,6 +26,35 @@ CALIB = StereoCalibration(672, 376, 350.0, 350.0, 336.0, 188.0, 0.12)
 SCALE = 1.2
 
 
+def observe_all(
+    rng: np.random.Generator,
+    T_cam_map: np.ndarray,
+    points: np.ndarray,
+    *,
+    pixel_noise: float = 0.3,
+    stereo_fraction: float = 0.8,
+) -> Observations:
+    """Every point in every camera where it projects into the image (0.1 m or more ahead), with
+    pixel noise scaled by a random octave; ``stereo_fraction`` of them with a right-image x."""
+    cams, pts = np.meshgrid(np.arange(len(T_cam_map)), np.arange(len(points)), indexing="ij")
+    cams, pts = cams.ravel(), pts.ravel()
+    uv, right, depth = project(T_cam_map[cams, :3, :3], T_cam_map[cams, :3, 3], points[pts], CALIB)
+    inside = (
+        (uv[:, 0] >= 0) & (uv[:, 0] < CALIB.width) & (uv[:, 1] >= 0) & (uv[:, 1] < CALIB.height)
+    )
+    inside &= depth > 0.1
+    octave = rng.integers(0, 3, len(cams))
+    noise = rng.normal(0.0, pixel_noise, (len(cams), 3)) * (SCALE**octave)[:, None]
+    right = np.where(rng.random(len(cams)) < stereo_fraction, right + noise[:, 2], np.nan)
+    return Observations(
+        camera=cams[inside],
+        point=pts[inside],
+        uv_px=(uv + noise[:, :2])[inside],
+        right_x_px=right[inside],
+        octave=octave[inside],
+    )
+
+
 def _scene(rng: np.random.Generator, n_cam: int = 6, n_pt: int = 300) -> tuple:
     """Cameras moving along +z (optical), points in front of them, all observed where visible."""
     T_map_cam = np.tile(np.eye(4), (n_cam, 1, 1))
@@ -35,23 +64,7 @@ def _scene(rng: np.random.Generator, n_cam: int = 6, n_pt: int = 300) -> tuple:
     points = np.column_stack(
         [rng.uniform(-4, 4, n_pt), rng.uniform(-2, 2, n_pt), rng.uniform(3, 8, n_pt)]
     )
-    cams, pts = np.meshgrid(np.arange(n_cam), np.arange(n_pt), indexing="ij")
-    cams, pts = cams.ravel(), pts.ravel()
-    uv, right, depth = project(T_cam_map[cams, :3, :3], T_cam_map[cams, :3, 3], points[pts], CALIB)
-    inside = (
-        (uv[:, 0] >= 0) & (uv[:, 0] < CALIB.width) & (uv[:, 1] >= 0) & (uv[:, 1] < CALIB.height)
-    )
-    inside &= depth > 0.1
-    octave = rng.integers(0, 3, len(cams))
-    noise = rng.normal(0.0, 0.3, (len(cams), 3)) * (SCALE**octave)[:, None]
-    right = np.where(rng.random(len(cams)) < 0.8, right + noise[:, 2], np.nan)
-    obs = Observations(
-        camera=cams[inside],
-        point=pts[inside],
-        uv_px=(uv + noise[:, :2])[inside],
-        right_x_px=right[inside],
-        octave=octave[inside],
-    )
+    obs = observe_all(rng, T_cam_map, points)
     return T_cam_map, points, obs
 
 
@@ -141,9 +154,10 @@ def _base_pose(T_cam_map: np.ndarray, mount: np.ndarray) -> np.ndarray:
     return invert_pose(T_cam_map) @ invert_pose(mount)
 
 
-def test_floor_and_odometry_factors_place_a_camera_without_observations() -> None:
-    """Two cameras, no point seen by both: the free one ends where the odometry factor says
-    (0.5 m ahead, turned 0.1 rad) and level on the floor, from a tilted, misplaced start."""
+def camera_without_observations() -> tuple:
+    """Two cameras, no observation: camera 0 fixed, camera 1 started tilted and misplaced;
+    floor and odometry factors (0.5 m ahead, turned 0.1 rad) say where it is. Returns
+    ``(T_cam_map (2,4,4), empty observations, factors, true base_link pose of camera 1)``."""
     mount = default_camera_mount(1.0)
     first = yaw_pose(1.0, 2.0, 0.3) @ mount
     truth = yaw_pose(1.0, 2.0, 0.3) @ yaw_pose(0.5, 0.0, 0.1) @ mount
@@ -164,8 +178,21 @@ def test_floor_and_odometry_factors_place_a_camera_without_observations() -> Non
         np.zeros(0),
         np.zeros(0, np.int64),
     )
+    return np.array([invert_pose(first), start]), no_obs, factors, truth @ invert_pose(mount)
+
+
+def assert_base_pose(T_cam_map: np.ndarray, factors: PoseFactors, want: np.ndarray) -> None:
+    """The base_link pose of camera ``T_cam_map`` is ``want`` (2 mm, 1 mrad)."""
+    got = _base_pose(T_cam_map, factors.T_base_cam)
+    np.testing.assert_allclose(got[:3, 3], want[:3, 3], atol=2e-3)
+    assert rotation_angle(got[:3, :3].T @ want[:3, :3]) < 1e-3
+
+
+def test_floor_and_odometry_factors_place_a_camera_without_observations() -> None:
+    """The free camera ends where the odometry factor says and level on the floor."""
+    T_cam_map, no_obs, factors, want = camera_without_observations()
     result = bundle_adjust(
-        np.array([invert_pose(first), start]),
+        T_cam_map,
         np.zeros((1, 3)),
         no_obs,
         calibration=CALIB,
@@ -176,11 +203,8 @@ def test_floor_and_odometry_factors_place_a_camera_without_observations() -> Non
         max_evaluations=50,
         robust_rounds=1,
     )
-    got = _base_pose(result.T_cam_map[1], mount)
-    want = truth @ invert_pose(mount)
-    np.testing.assert_allclose(got[:3, 3], want[:3, 3], atol=2e-3)
-    assert rotation_angle(got[:3, :3].T @ want[:3, :3]) < 1e-3
-    np.testing.assert_allclose(result.T_cam_map[0], invert_pose(first))  # fixed stays
+    assert_base_pose(result.T_cam_map[1], factors, want)
+    np.testing.assert_allclose(result.T_cam_map[0], T_cam_map[0])  # fixed stays
 
 
 def test_odometry_factor_is_weighed_against_the_reprojections() -> None:
