@@ -50,6 +50,8 @@ def status_text(status: StatusSnapshot) -> Text:
     text.append(f"loc {status.localization_hz:4.1f} Hz  cam {status.camera}  ")
     text.append(f"{status.progress_m:5.1f}/{status.progress_m + status.remaining_m:.1f} m ")
     text.append(f"late<= {status.late_max_ms:.1f} ms")
+    if status.recording_dropped:
+        text.append(f"  rec dropped {status.recording_dropped}", style="yellow")
     if status.fault is not None:
         text.append(f"  FAULT {status.fault} (reset: kill -USR1 {os.getpid()})", style="bold red")
     if status.reset is not None:
@@ -73,6 +75,10 @@ def summary_table(summary: RunSummary) -> Table:
             "loop lateness",
             f"p50 {late['p50']:.2f} ms  p99 {late['p99']:.2f} ms  max {late['max']:.2f} ms",
         )
+    if summary.recording_drops or summary.recording_error:
+        drops = ", ".join(f"{k} {v}" for k, v in sorted(summary.recording_drops.items()))
+        parts = [f"dropped {drops}" if drops else "", summary.recording_error or ""]
+        table.add_row("recording", "; ".join(part for part in parts if part))
     table.add_row("faults", "; ".join(summary.faults) or "none")
     return table
 

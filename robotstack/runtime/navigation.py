@@ -1,14 +1,20 @@
 """The navigation runtime: the threads around the pure :class:`Navigator`.
 
 - **Control loop** (its own thread, ``control.rate_hz``, woken by ``Event.wait`` timeouts on
-  the injected clock): poll the drive's feedback into wheel odometry, ask the navigator for this
-  cycle's command (the last map→odom correction moved by the newest odometry, REP-105), give it
-  to the driver as the setpoint, step the simulator peer when there is one, and tick the driver
-  (supervisor, smoother, CAN frame). It never waits for the camera.
+  the injected clock): step the simulator peer when there is one, poll the drive's feedback into
+  wheel odometry, run the selector step of every frame the camera thread has localized since the
+  last cycle, ask the navigator for this cycle's command (the last map→odom correction moved by
+  the newest odometry, REP-105), give it to the driver as the setpoint and tick the driver
+  (supervisor, smoother, CAN frame). It owns the navigator: no lock guards it, and the control
+  loop never waits for the camera or the recorder.
 - **Camera thread**: read the stereo source, put the frame's stamp on the stack clock (a replayed
-  source is paced to its recorded rate), run the front end and every map localizer *outside* the
-  lock (in this process, or in a worker process: :mod:`robotstack.runtime.worker`), then one
-  selector step under the lock.
+  source is paced to its recorded rate), run the front end and every map localizer (in this
+  process, or in a worker process: :mod:`robotstack.runtime.worker`) and hand the estimates to
+  the control loop through a queue whose ``put`` never blocks.
+- **Recording** (:mod:`robotstack.runtime.recording_queue`): every record (the raw CAN frames
+  too, from the driver's frame listener) goes on a bounded queue drained by a thread of its own
+  that owns the recorder, so image encoding and file writes never hold up the control loop; a
+  record beyond the bound is dropped and counted per channel (status line and summary).
 
 Stops, each stated in :class:`StatusSnapshot`: no valid map / stale pose / stale odometry (the
 navigator commands zero in the next control cycle); the camera stream ended or failed (zero at
@@ -27,6 +33,7 @@ import collections
 import enum
 import gc
 import os
+import queue
 import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -46,6 +53,7 @@ from robotstack.runtime import assembly
 from robotstack.runtime.assembly import Drive
 from robotstack.runtime.navigator import LocalizationStep, NavCommand, Navigator, NavState
 from robotstack.runtime.recorder import Recorder, can_frame_listener
+from robotstack.runtime.recording_queue import RecordingQueue
 from robotstack.runtime.robot_config import FILE_SOURCE_SCHEMES, RobotConfig
 
 #: A replayed frame this far (ns) behind its time when read is dropped: localization slower
@@ -59,6 +67,9 @@ RATE_WINDOW_NS = 2 * NS_PER_S
 LOCALIZATION_MODES = ("thread", "process")
 #: Control cycles whose lateness is kept for the summary (2 h at 50 Hz).
 LATENESS_KEPT = 360_000
+#: Localized frames that may wait for the control loop's selector step; the camera thread skips
+#: a frame beyond it (localization faster than the control rate gains nothing).
+MAX_PENDING_FRAMES = 2
 
 
 class CameraState(enum.StrEnum):
@@ -68,6 +79,24 @@ class CameraState(enum.StrEnum):
     RUNNING = "running"
     ENDED = "ended"  # the source returned no more frames
     FAILED = "failed"  # the source raised
+
+
+@dataclass(frozen=True)
+class CameraStatus:
+    """The camera thread's state and, when it failed, why (replaced as one, never mutated)."""
+
+    state: CameraState
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class LocalizedFrame:
+    """What the camera thread hands to the control loop: the frame (stamp ``stamp_ns`` on the
+    stack clock) and every map localizer's estimate for it."""
+
+    stamp_ns: int
+    frame: StereoFrame
+    estimates: Mapping[str, PoseEstimate]
 
 
 class FrameLocalizer(Protocol):
@@ -140,13 +169,15 @@ class StatusSnapshot:
     progress_m: float
     remaining_m: float
     reset: str | None = None
+    recording_dropped: int = 0
 
 
 @dataclass
 class RunSummary:
     """How a run went: why it ended, counts, faults (latched trips, a failed control loop), the
-    camera's state, ``failed`` (a fault, or the camera or localization failed), and the control
-    loop's lateness (wake-up time minus deadline, ms) percentiles."""
+    camera's state, ``failed`` (a fault, or the camera or localization failed), the control
+    loop's lateness (wake-up time minus deadline, ms) percentiles, and the records the recording
+    queue dropped per channel (``recording_error``: the recorder's first failure)."""
 
     reason: str
     cycles: int
@@ -158,6 +189,8 @@ class RunSummary:
     camera: str
     failed: bool = False
     lateness_ms: dict[str, float] = field(default_factory=dict)
+    recording_drops: dict[str, int] = field(default_factory=dict)
+    recording_error: str | None = None
 
 
 def lateness_stats(lateness_ns: np.ndarray) -> dict[str, float]:
@@ -180,9 +213,14 @@ class NavigationRuntime:
     (MCAP / live view, optional; it also gets every raw CAN frame of the drive), ``localizer``
     (default: in this process), ``replay`` (the source is a recording: see :class:`FramePacer`),
     ``realtime_priority`` (SCHED_FIFO 1-99 for the control thread, optional; then the camera
-    thread runs one below it, the thread in :meth:`run` two below, a localization worker built
-    by :func:`build_runtime` three below: no thread that holds the GIL is preempted by the
-    machine's other work while the control loop waits for it).
+    thread runs one below it, the thread in :meth:`run` and the recording thread two below, a
+    localization worker built by :func:`build_runtime` three below: no thread that holds the GIL
+    is preempted by the machine's other work while the control loop waits for it).
+
+    Thread ownership: the control thread owns the navigator, the driver's setpoint and every
+    ``last_*``/``cycles``/lateness field; the camera thread owns the source, the pacer and
+    :attr:`camera`; the recording thread owns the recorder. Other threads only read single
+    attributes (each replaced whole) or put on queues.
     """
 
     def __init__(
@@ -208,28 +246,31 @@ class NavigationRuntime:
         self.clock = clock
         self.period_ns = period_ns
         self.recorder = recorder
+        self.recording = RecordingQueue(recorder) if recorder is not None else None
         self.localizer: FrameLocalizer = localizer or InProcessLocalizer(navigator)
         self.realtime_priority = realtime_priority
         self.pacer = FramePacer(replay=replay)
         self.frames_skipped = 0
         self.late_max_ns = 0
         self.control_error: str | None = None
-        self.camera_state = CameraState.STARTING
-        self.camera_error: str | None = None
+        self.localization_error: str | None = None  # a failed selection step (control thread)
+        self.camera = CameraStatus(CameraState.STARTING)
         self.stop_reason: str | None = None
-        self.last_command: NavCommand | None = None
-        self.last_tick: TickResult | None = None
+        self.last_cycle: tuple[NavCommand, TickResult] | None = None
         self.cycles = 0
         self.lateness_ns: collections.deque[int] = collections.deque(maxlen=LATENESS_KEPT)
-        self._lock = threading.Lock()  # navigator state: odometry, correction, selection
-        self._record_lock = threading.Lock()
-        if recorder is not None:  # raw CAN frames, both directions, in the control thread
-            drive.driver.add_frame_listener(can_frame_listener(recorder, self._record_lock))
+        self._localized: queue.SimpleQueue[LocalizedFrame] = queue.SimpleQueue()
+        self._last_localized_ns: int | None = None  # camera thread
+        self._frames_handed = 0  # camera thread
+        self._frames_taken = 0  # control thread
+        if self.recording is not None:  # raw CAN frames, both directions: enqueued only
+            drive.driver.add_frame_listener(can_frame_listener(self.recording))
         self._frame_stamps: collections.deque[int] = collections.deque()
         self._halt = threading.Event()  # ends the loops at once (after the shutdown ramp)
         self._reset_requested = threading.Event()
         self.last_reset: str | None = None
         self._finished = threading.Event()  # the control loop has ended
+        self._stop_claimed = threading.Lock()  # acquired once, never released: the first stop
         self._stop_at_ns: int | None = None
         self._last_state: str | None = None
         self._threads: list[threading.Thread] = []
@@ -237,37 +278,82 @@ class NavigationRuntime:
         self._started = threading.Event()
         self._closed = False
 
+    @property
+    def camera_state(self) -> CameraState:
+        """The camera thread's state."""
+        return self.camera.state
+
+    @property
+    def camera_error(self) -> str | None:
+        """Why the camera thread failed (``None`` unless it did)."""
+        return self.camera.error
+
+    @property
+    def last_command(self) -> NavCommand | None:
+        """The navigator's command of the last control cycle."""
+        return self.last_cycle[0] if self.last_cycle is not None else None
+
+    @property
+    def last_tick(self) -> TickResult | None:
+        """The driver's tick of the last control cycle."""
+        return self.last_cycle[1] if self.last_cycle is not None else None
+
     # -- one control cycle -----------------------------------------------------------------
 
     def control_step(self, now_ns: int) -> NavCommand:
-        """One control cycle at ``now_ns``: feedback → odometry, command, setpoint, simulator,
-        driver tick. Returns the navigator's command (zero when the camera stopped)."""
+        """One control cycle at ``now_ns``: simulator, feedback → odometry, the selector steps
+        of the frames localized since the last cycle, command, setpoint, driver tick. Returns
+        the navigator's command (zero when the camera or a selection step stopped)."""
         driver = self.drive.driver
         simulator = self.drive.simulator
         if simulator is not None:
             simulator.step(now_ns)
         driver.poll()
-        with self._lock:
-            for sample in driver.take_feedback():
-                self.navigator.on_wheel_feedback(sample.stamp_ns, sample)
-            command = self.navigator.command(now_ns)
+        for sample in driver.take_feedback():
+            self.navigator.on_wheel_feedback(sample.stamp_ns, sample)
+        self._select_localized()
+        command = self.navigator.command(now_ns)
         if self._reset_requested.is_set():
             self._reset_requested.clear()
             self._reset_fault(now_ns)
-        if self.camera_state in (CameraState.ENDED, CameraState.FAILED):
-            why = self.camera_error or "camera stream ended"
-            command = NavCommand(now_ns, 0.0, 0.0, command.state, why, command.pose)
+        stopped = self._localization_stopped()
+        if stopped is not None:
+            command = NavCommand(now_ns, 0.0, 0.0, command.state, stopped, command.pose)
         driver.set_velocity(command.v_mps, command.omega_radps)
         tick = driver.tick(now_ns)
-        self.last_command = command
-        self.last_tick = tick
+        self.last_cycle = (command, tick)
         self.cycles += 1
         if command.state is NavState.GOAL_REACHED:
             self.request_stop("goal reached")
-        elif self.camera_state in (CameraState.ENDED, CameraState.FAILED):
+        elif stopped is not None:
             self.request_stop(command.reason)
         self._record_cycle(now_ns, command, tick)
         return command
+
+    def _localization_stopped(self) -> str | None:
+        """Why localization has stopped for good (camera ended or failed, a selection step
+        failed), or ``None``."""
+        if self.localization_error is not None:
+            return self.localization_error
+        camera = self.camera
+        if camera.state in (CameraState.ENDED, CameraState.FAILED):
+            return camera.error or "camera stream ended"
+        return None
+
+    def _select_localized(self) -> None:
+        """One selector step per frame the camera thread localized since the last cycle."""
+        while self.localization_error is None:
+            try:
+                localized = self._localized.get_nowait()
+            except queue.Empty:
+                return
+            self._frames_taken += 1
+            try:
+                step = self.navigator.on_estimates(localized.stamp_ns, localized.estimates)
+            except Exception as exc:  # isolation: a failing selection step stops the chair
+                self.localization_error = f"localization step failed: {type(exc).__name__}: {exc}"
+                return
+            self._record_step(step, localized.frame)
 
     def _reset_fault(self, now_ns: int) -> None:
         fault = self.drive.driver.fault
@@ -278,39 +364,37 @@ class NavigationRuntime:
             self.last_reset = (
                 f"cleared: {fault}" if refused is None else f"refused: {refused} (latched: {fault})"
             )
-        if self.recorder is not None:
-            with self._record_lock:
-                self.recorder.diagnostic(now_ns, f"reset {self.last_reset}", fault=False)
+        if self.recording is not None:
+            self.recording.diagnostic(now_ns, f"reset {self.last_reset}", fault=False)
 
     def _record_cycle(self, now_ns: int, command: NavCommand, tick: TickResult) -> None:
         state = self._state_text(command)
         changed = state != self._last_state
         self._last_state = state
-        recorder = self.recorder
-        if recorder is None:
+        recording = self.recording
+        if recording is None:
             return
         odometry = self.navigator.last_odometry
-        with self._record_lock:
-            recorder.command(
-                now_ns, (command.v_mps, command.omega_radps), (tick.v_m_s, tick.omega_rad_s)
+        recording.command(
+            now_ns, (command.v_mps, command.omega_radps), (tick.v_m_s, tick.omega_rad_s)
+        )
+        if odometry is not None and odometry.pose is not None:
+            recording.transforms(
+                now_ns,
+                self.navigator.map_frame or "map",
+                self.navigator.map_to_odom,
+                odometry.pose,
             )
-            if odometry is not None and odometry.pose is not None:
-                recorder.transforms(
-                    now_ns,
-                    self.navigator.map_frame or "map",
-                    self.navigator.map_to_odom,
-                    odometry.pose,
-                )
-            if changed:
-                fault = state in ("fault", "camera_stopped")
-                recorder.diagnostic(now_ns, f"{state}: {self._reason(command)}", fault=fault)
+        if changed:
+            fault = state in ("fault", "camera_stopped")
+            recording.diagnostic(now_ns, f"{state}: {self._reason(command)}", fault=fault)
 
     def _state_text(self, command: NavCommand) -> str:
         if self.stop_reason is not None:
             return "shutdown"
         if self.drive.driver.fault is not None:
             return "fault"
-        if self.camera_state in (CameraState.ENDED, CameraState.FAILED):
+        if self._localization_stopped() is not None:
             return "camera_stopped"
         return command.state.value
 
@@ -322,18 +406,21 @@ class NavigationRuntime:
 
     # -- one camera frame ------------------------------------------------------------------
 
-    def camera_step(self) -> LocalizationStep | None:
-        """Read one frame and run one localization step; ``None`` when no step ran (the source
-        ended or failed, or a stop came while a replayed frame was waiting for its time)."""
+    def camera_step(self) -> LocalizedFrame | None:
+        """Read one frame, localize it in every map and hand it to the control loop (whose next
+        cycle runs its selector step); ``None`` when no frame was handed over (the source ended
+        or failed, the frame was skipped, or a stop came while a replayed frame was waiting for
+        its time)."""
         try:
             frame = self.source.read()
         except Exception as exc:  # isolation: a failing camera must stop the chair, not hang it
             self._camera_failed("camera failed", exc)
             return None
         if frame is None:
-            self.camera_state = CameraState.ENDED
+            self.camera = CameraStatus(CameraState.ENDED)
             return None
-        self.camera_state = CameraState.RUNNING
+        if self.camera.state is not CameraState.RUNNING:
+            self.camera = CameraStatus(CameraState.RUNNING)
         now_ns = self.clock.now_ns()
         stamp_ns = self.pacer.place(frame.stamp_ns, now_ns)
         if self.pacer.replay and now_ns - stamp_ns > REPLAY_MAX_LAG_NS:
@@ -341,37 +428,37 @@ class NavigationRuntime:
             return None
         if stamp_ns > now_ns and self._halt.wait((stamp_ns - now_ns) / NS_PER_S):
             return None
+        if self._last_localized_ns is not None and stamp_ns <= self._last_localized_ns:
+            self.frames_skipped += 1  # a repeated stamp: the selector needs increasing ones
+            return None
+        if self._frames_handed - self._frames_taken >= MAX_PENDING_FRAMES:
+            self.frames_skipped += 1  # the control loop has not taken the last ones yet
+            return None
         try:
             estimates = self.localizer.localize(stamp_ns, frame)
         except Exception as exc:  # isolation: a failing localization worker stops the chair
             self._camera_failed("localization failed", exc)
             return None
-        with self._lock:
-            last = self.navigator.last_step
-            if last is not None and stamp_ns <= last.stamp_ns:
-                self.frames_skipped += 1  # a repeated stamp: the selector needs increasing ones
-                return None
-            try:
-                step = self.navigator.on_estimates(stamp_ns, estimates)
-            except Exception as exc:  # isolation: a failing selection step stops the chair
-                self._camera_failed("localization step failed", exc)
-                return None
+        self._last_localized_ns = stamp_ns
+        localized = LocalizedFrame(stamp_ns, frame, estimates)
+        self._frames_handed += 1
+        self._localized.put(localized)
         done_ns = self.clock.now_ns()
         self._frame_stamps.append(done_ns)
         while self._frame_stamps and self._frame_stamps[0] < done_ns - RATE_WINDOW_NS:
             self._frame_stamps.popleft()
-        self._record_step(step, frame)
-        return step
+        if self.recording is not None:
+            self.recording.image(frame)
+        return localized
 
     def _camera_failed(self, what: str, exc: Exception) -> None:
         """End the camera side with ``what`` and the exception as the reason (the control loop
         then commands zero and ends the run)."""
-        self.camera_error = f"{what}: {type(exc).__name__}: {exc}"
-        self.camera_state = CameraState.FAILED
+        self.camera = CameraStatus(CameraState.FAILED, f"{what}: {type(exc).__name__}: {exc}")
 
     def _record_step(self, step: LocalizationStep, frame: StereoFrame) -> None:
-        recorder = self.recorder
-        if recorder is None:
+        recording = self.recording
+        if recording is None:
             return
         selection = step.selection
         record = {
@@ -389,24 +476,21 @@ class NavigationRuntime:
         if feedback is not None:  # the CAN clock domain next to its mapping (NTP steps show)
             record["feedback_stamp_ns"] = feedback.stamp_ns
             record["feedback_original_stamp_ns"] = feedback.original_stamp_ns
-        with self._record_lock:
-            for estimate in step.estimates.values():
-                recorder.estimate(estimate)
-            if step.odometry is not None:
-                recorder.estimate(step.odometry)
-            recorder.selection(step.stamp_ns, record)
-            recorder.image(frame)
+        for estimate in step.estimates.values():
+            recording.estimate(estimate)
+        if step.odometry is not None:
+            recording.estimate(step.odometry)
+        recording.selection(step.stamp_ns, record)
 
     # -- status ----------------------------------------------------------------------------
 
     def status(self) -> StatusSnapshot:
         """A snapshot for the status line (safe from any thread)."""
         now_ns = self.clock.now_ns()
-        command = self.last_command
-        tick = self.last_tick
-        with self._lock:
-            step = self.navigator.last_step
-            frames = self.navigator.stats.frames
+        cycle = self.last_cycle
+        command, tick = cycle if cycle is not None else (None, None)
+        step = self.navigator.last_step
+        frames = self.navigator.stats.frames
         recent = [s for s in list(self._frame_stamps) if s >= now_ns - RATE_WINDOW_NS]
         rate_hz = len(recent) / (RATE_WINDOW_NS / NS_PER_S)
         follower = self.navigator.follower
@@ -423,12 +507,13 @@ class NavigationRuntime:
             localization_hz=rate_hz,
             frames=frames,
             fault=self.drive.driver.fault,
-            camera=self.camera_error or self.camera_state.value,
+            camera=self.camera.error or self.camera.state.value,
             cycles=self.cycles,
             late_max_ms=self.late_max_ns / 1e6,
             progress_m=follower.progress_m,
             remaining_m=follower.line.length_m - follower.progress_m,
             reset=self.last_reset,
+            recording_dropped=sum(self.recording.drops().values()) if self.recording else 0,
         )
 
     # -- threads ---------------------------------------------------------------------------
@@ -446,6 +531,9 @@ class NavigationRuntime:
         self._started.wait()
         if self._start_error is not None:
             raise self._start_error
+        if self.recording is not None:
+            # started from this thread: it inherits this thread's policy (two below control)
+            self.recording.start()
         camera.start()
 
     def _control_main(self) -> None:
@@ -499,12 +587,12 @@ class NavigationRuntime:
 
     def request_stop(self, reason: str) -> None:
         """Begin the stop: fast ramp to zero, then disable frames (the control loop keeps
-        ticking until the driver is disabled). Safe from a signal handler; the first reason is
-        kept."""
-        if self.stop_reason is not None:
+        ticking until the driver is disabled). Atomic and safe from a signal handler: the first
+        caller's reason is kept, later calls return at once."""
+        if not self._stop_claimed.acquire(blocking=False):
             return
-        self.stop_reason = reason
         self._stop_at_ns = self.clock.now_ns() + SHUTDOWN_WAIT_NS
+        self.stop_reason = reason
         self.drive.driver.begin_shutdown(reason)
 
     def request_reset(self) -> None:
@@ -571,9 +659,8 @@ class NavigationRuntime:
                 thread.join(timeout=5.0)
             self.localizer.close()
             self.drive.close()
-            if self.recorder is not None:
-                with self._record_lock:
-                    self.recorder.close()
+            if self.recording is not None:
+                self.recording.close()
         return self.summary()
 
     def summary(self) -> RunSummary:
@@ -588,11 +675,14 @@ class NavigationRuntime:
             states=dict(stats.states),
             faults=[trip.reason for trip in self.drive.supervisor.trips]
             + ([self.control_error] if self.control_error else []),
-            camera=self.camera_error or self.camera_state.value,
+            camera=self.localization_error or self.camera.error or self.camera.state.value,
             failed=bool(self.drive.supervisor.trips)
             or self.control_error is not None
-            or self.camera_state is CameraState.FAILED,
+            or self.localization_error is not None
+            or self.camera.state is CameraState.FAILED,
             lateness_ms=lateness_stats(np.array(self.lateness_ns, dtype=np.float64)),
+            recording_drops=self.recording.drops() if self.recording is not None else {},
+            recording_error=self.recording.error if self.recording is not None else None,
         )
 
 

@@ -25,6 +25,7 @@ from robotstack.localizers.hookspecs import hookimpl
 from robotstack.plugins import PluginManager
 from robotstack.runtime import assembly
 from robotstack.runtime.navigation import NavigationRuntime
+from robotstack.runtime.recorder import Recorder
 from robotstack.runtime.robot_config import RobotConfig, load_robot_config
 
 PERIOD_NS = 20_000_000  # 50 Hz control
@@ -178,10 +179,14 @@ def manager() -> PluginManager:
 
 
 def build(
-    cfg: RobotConfig, clock: Clock, truth: Callable[[], Pose2D] | None = None
+    cfg: RobotConfig,
+    clock: Clock,
+    truth: Callable[[], Pose2D] | None = None,
+    *,
+    recorder: Recorder | None = None,
 ) -> tuple[NavigationRuntime, TickSource]:
-    """The runtime with a :class:`TickSource`; the scripted maps see ``truth()``, by default
-    the simulator peer's ground truth."""
+    """The runtime with a :class:`TickSource` (and ``recorder``); the scripted maps see
+    ``truth()``, by default the simulator peer's ground truth."""
     line = assembly.load_reference_line(cfg)
     drive = assembly.build_drive(cfg, clock, sim_start=assembly.start_pose(cfg, line))
     simulator = drive.simulator
@@ -204,6 +209,7 @@ def build(
         source=source,
         clock=clock,
         period_ns=assembly.control_period_ns(cfg),
+        recorder=recorder,
     )
     return runtime, source
 

@@ -67,8 +67,11 @@ def test_wall_clock_step_leaves_odometry_and_selection_alone(tmp_path: Path, jum
             runtime.control_step(clock.now_ns())
             if runtime.navigator.last_odometry is not None:  # from the second sample on
                 odometry.append(runtime.navigator.last_odometry)
+            step = runtime.navigator.last_step  # a frame's selector step runs in the next cycle
+            if step is not None and (not steps or steps[-1] is not step):
+                steps.append(step)
             if cycle % 5 == 0:
-                steps.append(runtime.camera_step())
+                runtime.camera_step()
     finally:
         unit.shutdown()
         runtime.close()

@@ -217,7 +217,7 @@ def test_a_failing_selection_step_stops_the_chair(following, clock, monkeypatch)
     monkeypatch.setattr(runtime.navigator.selector, "step", broken)
     clock.advance(PERIOD_NS)
     runtime.control_step(clock.now_ns())
-    assert runtime.camera_step() is None
+    assert runtime.camera_step() is not None  # localized; its selector step is the control's
     clock.advance(PERIOD_NS)
     command = runtime.control_step(clock.now_ns())
     assert command.v_mps == 0.0 and "selector bug" in command.reason

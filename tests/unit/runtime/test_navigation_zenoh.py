@@ -45,10 +45,9 @@ class FakeSession:
 
 def test_runtime_publishes_under_the_robot_keys(tmp_path: Path) -> None:
     clock = ManualClock(10**9)
-    runtime, _ = build(load(tmp_path), clock)
     session = FakeSession()
     zenoh_out = ZenohRecorder(ZenohBridge(session, robot="test", clock=clock))
-    runtime.recorder = FanOutRecorder([zenoh_out])
+    runtime, _ = build(load(tmp_path), clock, recorder=FanOutRecorder([zenoh_out]))
     run(runtime, clock, 60)
     zenoh_out.status(runtime.status())
     runtime.request_stop("signal SIGINT")

@@ -1,0 +1,177 @@
+"""The recording queue: producers hand records over, one drain thread owns the recorder.
+
+The control and camera threads never call the recorder (JPEG encoding, MCAP and WebSocket
+writes): each :class:`RecordingQueue` method puts one record on a :class:`queue.SimpleQueue`
+(its ``put`` never blocks and takes no lock another thread holds while working), and the drain
+thread (:meth:`RecordingQueue.start`) calls the recorder. Before :meth:`~RecordingQueue.start`
+(one thread stepping the loops on a manual clock: tests, the demo) each record is written at
+once by its caller. Each channel (the
+:class:`~robotstack.runtime.recorder.Recorder` method a record is for) has a bound on the
+records waiting; a record beyond it is dropped and counted (:meth:`RecordingQueue.drops`), so a
+slow or hung recorder costs records, never a control cycle.
+
+Counters are written without locks, each by one thread: the records put and dropped per channel
+under the producing thread's id, the records done per channel by the drain thread. A reader sums
+them (a figure may be one record behind, never corrupted).
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from robotstack.drivers.zed2.frames import StereoFrame
+from robotstack.estimate import PoseEstimate
+from robotstack.geometry import Pose2D
+from robotstack.runtime.recorder import Recorder
+
+#: Records that may wait per channel (an image holds its frame: a few; the rest are small).
+DEFAULT_CAPACITY = {"image": 4}
+DEFAULT_CHANNEL_CAPACITY = 512
+#: How long (s) :meth:`RecordingQueue.close` waits for the drain thread to write what is queued.
+CLOSE_WAIT_S = 10.0
+
+_Record = tuple[str, Callable[[], None]]
+
+
+class RecordingQueue:
+    """A :class:`~robotstack.runtime.recorder.Recorder` that queues every record for
+    ``recorder``, written by a drain thread of its own (:meth:`start`; until then each record
+    is written at once by its caller). ``capacity``: records per channel that may
+    be not yet written, the one in the recorder included (default :data:`DEFAULT_CAPACITY`,
+    else :data:`DEFAULT_CHANNEL_CAPACITY`)."""
+
+    def __init__(self, recorder: Recorder, *, capacity: Mapping[str, int] | None = None) -> None:
+        self.recorder = recorder
+        self._capacity = dict(DEFAULT_CAPACITY if capacity is None else capacity)
+        self._queue: queue.SimpleQueue[_Record | None] = queue.SimpleQueue()
+        self._put: dict[tuple[str, int], int] = {}  # (channel, producer thread id) -> records
+        self._dropped: dict[tuple[str, int], int] = {}
+        self._done: dict[str, int] = {}  # drain thread only
+        self._thread: threading.Thread | None = None
+        self._closed = False
+        self.error: str | None = None  # the recorder's first failure (it is kept being called)
+        self.failures = 0
+        self.hung = False  # close() gave up waiting for the drain thread
+
+    # -- producers (any thread; never block) -------------------------------------------------
+
+    def _offer(self, channel: str, write: Callable[[], None]) -> None:
+        if self._thread is None and not self._closed:
+            self._write((channel, write))
+            return
+        key = (channel, threading.get_ident())
+        if self._closed or self._waiting(channel) >= self._capacity.get(
+            channel, DEFAULT_CHANNEL_CAPACITY
+        ):
+            self._dropped[key] = self._dropped.get(key, 0) + 1
+            return
+        self._put[key] = self._put.get(key, 0) + 1
+        self._queue.put((channel, write))
+
+    def _waiting(self, channel: str) -> int:
+        put = sum(n for (ch, _), n in list(self._put.items()) if ch == channel)
+        return put - self._done.get(channel, 0)
+
+    def estimate(self, estimate: PoseEstimate) -> None:
+        self._offer("estimate", lambda: self.recorder.estimate(estimate))
+
+    def transforms(
+        self, stamp_ns: int, map_frame: str, map_to_odom: Pose2D | None, odom_to_base: Pose2D
+    ) -> None:
+        self._offer(
+            "transforms",
+            lambda: self.recorder.transforms(stamp_ns, map_frame, map_to_odom, odom_to_base),
+        )
+
+    def selection(self, stamp_ns: int, record: Mapping[str, Any]) -> None:
+        self._offer("selection", lambda: self.recorder.selection(stamp_ns, record))
+
+    def image(self, frame: StereoFrame) -> None:
+        self._offer("image", lambda: self.recorder.image(frame))
+
+    def command(
+        self, stamp_ns: int, commanded: tuple[float, float], smoothed: tuple[float, float]
+    ) -> None:
+        self._offer("command", lambda: self.recorder.command(stamp_ns, commanded, smoothed))
+
+    def can_frame(
+        self,
+        stamp_ns: int,
+        arbitration_id: int,
+        data: bytes,
+        *,
+        is_extended: bool,
+        is_error: bool,
+        original_stamp_ns: int | None = None,
+        received: bool = True,
+    ) -> None:
+        self._offer(
+            "can_frame",
+            lambda: self.recorder.can_frame(
+                stamp_ns,
+                arbitration_id,
+                data,
+                is_extended=is_extended,
+                is_error=is_error,
+                original_stamp_ns=original_stamp_ns,
+                received=received,
+            ),
+        )
+
+    def diagnostic(self, stamp_ns: int, text: str, *, fault: bool) -> None:
+        self._offer("diagnostic", lambda: self.recorder.diagnostic(stamp_ns, text, fault=fault))
+
+    # -- figures -------------------------------------------------------------------------------
+
+    def drops(self) -> dict[str, int]:
+        """Records dropped so far, per channel (only channels with drops)."""
+        out: dict[str, int] = {}
+        for (channel, _), n in list(self._dropped.items()):
+            out[channel] = out.get(channel, 0) + n
+        return out
+
+    def written(self) -> dict[str, int]:
+        """Records handed to the recorder so far, per channel."""
+        return dict(self._done)
+
+    # -- the drain thread ----------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Start the drain thread (once)."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._main, name="recording", daemon=True)
+            self._thread.start()
+
+    def _main(self) -> None:
+        while (item := self._queue.get()) is not None:
+            self._write(item)
+
+    def _write(self, item: _Record) -> None:
+        channel, write = item
+        try:
+            write()
+        except Exception as exc:  # a failing recorder costs records, never the run
+            self.failures += 1
+            if self.error is None:
+                self.error = f"recorder failed on {channel}: {type(exc).__name__}: {exc}"
+        self._done[channel] = self._done.get(channel, 0) + 1
+
+    def close(self) -> None:
+        """Refuse new records, write what is queued and close the recorder (in the drain thread
+        when it runs, waiting up to :data:`CLOSE_WAIT_S`; :attr:`hung` when it did not finish in
+        time: a hung recorder is left to its daemon thread)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._thread is None:
+            self._write(("close", self.recorder.close))
+            return
+        self._queue.put(("close", self.recorder.close))
+        self._queue.put(None)
+        self._thread.join(CLOSE_WAIT_S)
+        self.hung = self._thread.is_alive()
+        if self.hung and self.error is None:
+            self.error = f"recorder still busy {CLOSE_WAIT_S:g} s after close: records lost"
