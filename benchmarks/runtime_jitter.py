@@ -1,7 +1,7 @@
 """The navigation runtime's 50 Hz control loop while four visual localizers run at full rate.
 
 Run: ``.venv/bin/python benchmarks/runtime_jitter.py [--seconds 20] [--modes idle,thread,process]
-[--fifo 10]``.
+[--fifo 10] [--record]``.
 
 The whole runtime runs as ``robotstack navigate`` runs it (control thread, camera thread, Joy Unit
 simulator peer on a virtual bus, wheel odometry, selector, follower, smoother, supervisor), on a
@@ -17,9 +17,17 @@ ends). Modes:
 - ``thread``: front end + four localizers in the camera thread (shared GIL);
 - ``process``: the same in a worker process, frames through shared memory.
 
-Figures per mode: control-loop lateness (wake-up minus deadline) and period jitter
-(|tick period - 20 ms|), p50/p99/max in ms, localization frames/s, and the load average before
-and after (the machine is shared: compare modes of one invocation only).
+``--record`` records the run as ``robotstack navigate --record`` does (MCAP file, every image
+JPEG-encoded) and adds an HD720 (1280x720) image stream at 15 Hz, the ZED2's recording mode: a
+thread at the camera thread's priority hands the KITTI images, resized to 1280x720, to the
+runtime's recording path exactly as the camera thread hands over its frames (the replayed
+KITTI frames are localized and recorded at the localization rate besides).
+
+Figures per mode: control-loop lateness (wake-up minus deadline), command lateness (the end of
+the control step, with its CAN frames sent, minus the deadline) and period jitter
+(|tick period - 20 ms|), p50/p99/max in ms, localization frames/s, images recorded and dropped,
+and the load average before and after (the machine is shared: compare modes of one invocation
+only).
 """
 
 from __future__ import annotations
@@ -28,12 +36,17 @@ import argparse
 import json
 import os
 import sys
+import tempfile
 import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from robotstack.clock import Clock, MonotonicClock
+from robotstack.drivers.joyunit.realtime import set_fifo_priority
 from robotstack.drivers.joyunit.virtual import unique_channel
 from robotstack.drivers.zed2.frames import StereoCalibration, StereoFrame
 from robotstack.drivers.zed2.kitti import KittiSource, read_kitti_ground_truth
@@ -43,11 +56,15 @@ from robotstack.localizers.visual.mapfile import save_map
 from robotstack.localizers.visual.model import default_camera_mount
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
 from robotstack.runtime.navigation import build_runtime, lateness_stats
+from robotstack.runtime.recorder import McapRecorder
 from robotstack.runtime.robot_config import load_robot_config
 
 KITTI_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti-stereo-seq2"
 SUBSETS = {"map1": (0, 2), "map2": (1, 2), "map3": (0, 3), "map4": (1, 3)}
 MOUNT = default_camera_mount(0.0)
+#: The recorded image stream of ``--record``: ZED2 HD720 at 15 Hz.
+RECORD_SIZE = (1280, 720)
+RECORD_HZ = 15.0
 
 
 def load_frames() -> list[StereoFrame]:
@@ -109,6 +126,98 @@ class LoopSource:
         self._closed.set()
 
 
+def hd720_frames(frames: list[StereoFrame]) -> list[StereoFrame]:
+    """The KITTI frames resized to 1280x720 (intrinsics scaled alike), for the recorded stream."""
+    width, height = RECORD_SIZE
+    out = []
+    for frame in frames:
+        c = frame.calibration
+        sx, sy = width / c.width, height / c.height
+        calibration = StereoCalibration(
+            width, height, c.fx * sx, c.fy * sy, c.cx * sx, c.cy * sy, c.baseline_m
+        )
+        left = np.asarray(cv2.resize(frame.left, RECORD_SIZE), dtype=np.uint8)
+        right = np.asarray(cv2.resize(frame.right, RECORD_SIZE), dtype=np.uint8)
+        out.append(StereoFrame(frame.stamp_ns, left, right, calibration, frame.sequence))
+    return out
+
+
+def record_image(runtime: object) -> Callable[[StereoFrame], None]:
+    """How the runtime's camera thread records a frame: through the recording queue when the
+    runtime has one, else (before the queue) the recorder under the runtime's record lock."""
+    queue = getattr(runtime, "recording", None)
+    if queue is not None:
+        return queue.image  # type: ignore[no-any-return]
+    lock: threading.Lock = runtime._record_lock  # type: ignore[attr-defined]
+    recorder = runtime.recorder  # type: ignore[attr-defined]
+
+    def under_lock(frame: StereoFrame) -> None:
+        with lock:
+            recorder.image(frame)
+
+    return under_lock
+
+
+class ImageStream:
+    """A thread that records ``frames`` round and round at ``rate_hz`` with ``record`` (SCHED_FIFO
+    ``priority`` when given), each restamped with ``clock`` when handed over."""
+
+    def __init__(
+        self,
+        frames: list[StereoFrame],
+        record: Callable[[StereoFrame], None],
+        clock: Clock,
+        rate_hz: float,
+        priority: int | None,
+    ) -> None:
+        self._frames = frames
+        self._record = record
+        self._clock = clock
+        self._period_s = 1.0 / rate_hz
+        self._priority = priority
+        self._stop = threading.Event()
+        self.handed = 0
+        self._thread = threading.Thread(target=self._main, name="bench-images", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def _main(self) -> None:
+        if self._priority is not None:
+            set_fifo_priority(self._priority)
+        next_s = time.monotonic()
+        while not self._stop.is_set():
+            frame = self._frames[self.handed % len(self._frames)]
+            self._record(
+                StereoFrame(
+                    self._clock.now_ns(), frame.left, frame.right, frame.calibration, self.handed
+                )
+            )
+            self.handed += 1
+            next_s += self._period_s
+            self._stop.wait(max(0.0, next_s - time.monotonic()))
+
+
+def time_control_step(runtime: object, clock: Clock) -> list[int]:
+    """Wrap the runtime's control step: the returned list gets, per cycle, the end of the step
+    minus its deadline (ns): the wake-up lateness plus the step's own time."""
+    done_late: list[int] = []
+    lateness = runtime.lateness_ns  # type: ignore[attr-defined]
+    step = runtime.control_step  # type: ignore[attr-defined]
+
+    def timed(now_ns: int) -> object:
+        result = step(now_ns)
+        done_late.append(clock.now_ns() - now_ns + lateness[-1])
+        return result
+
+    runtime.control_step = timed  # type: ignore[attr-defined]
+    return done_late
+
+
 def write_config(cache: Path) -> Path:
     """A robot file: simulator peer on a virtual bus, wheel odometry, the four maps, a route
     away from the drive."""
@@ -146,29 +255,56 @@ max_pose_age_s = 1.0
 
 
 def run_mode(
-    mode: str, frames: list[StereoFrame], config: Path, seconds: float, fifo: int | None
+    mode: str,
+    frames: list[StereoFrame],
+    config: Path,
+    *,
+    seconds: float,
+    fifo: int | None,
+    recorded: list[StereoFrame] | None,
 ) -> dict[str, object]:
-    """One run of ``seconds``; the figures of the mode."""
+    """One run of ``seconds``; the figures of the mode (``recorded``: the HD720 stream of
+    ``--record``, ``None`` for no recording)."""
     clock = MonotonicClock()
     cfg = load_robot_config(config, environ={})
     source = LoopSource([] if mode == "idle" else frames, clock)
     load_before = os.getloadavg()
-    runtime = build_runtime(
-        cfg,
-        clock,
-        localization="process" if mode == "process" else "thread",
-        realtime_priority=fifo,
-        source=source,
-    )
-    summary = runtime.run(duration_s=seconds, status_period_s=0.5)
+    with tempfile.TemporaryDirectory(prefix="robotstack-bench-") as tmp:
+        recorder = (
+            McapRecorder(Path(tmp) / "run.mcap", image_every=1) if recorded is not None else None
+        )
+        runtime = build_runtime(
+            cfg,
+            clock,
+            recorder=recorder,
+            localization="process" if mode == "process" else "thread",
+            realtime_priority=fifo,
+            source=source,
+        )
+        done_late = time_control_step(runtime, clock)
+        stream = None
+        if recorded is not None:
+            camera_priority = None if fifo is None else max(1, fifo - 1)
+            stream = ImageStream(recorded, record_image(runtime), clock, RECORD_HZ, camera_priority)
+            stream.start()
+        try:
+            summary = runtime.run(duration_s=seconds, status_period_s=0.5)
+        finally:
+            if stream is not None:
+                stream.stop()
+        images = recorder.counts.get("/camera/left/compressed", 0) if recorder else 0
     load_after = os.getloadavg()
     ticks = np.array(runtime.drive.driver.tick_stamps_ns, dtype=np.int64)
     jitter_ns = np.abs(np.diff(ticks) - runtime.period_ns).astype(np.float64)
     return {
-        "mode": mode + ("" if fifo is None else f"+fifo{fifo}"),
+        "mode": mode + ("" if fifo is None else f"+fifo{fifo}") + ("+record" if recorded else ""),
         "switch_interval_s": sys.getswitchinterval(),
         "lateness_ms": lateness_stats(np.array(runtime.lateness_ns, dtype=np.float64)),
+        "command_lateness_ms": lateness_stats(np.array(done_late, dtype=np.float64)),
         "period_jitter_ms": lateness_stats(jitter_ns),
+        "images_recorded": images,
+        "images_streamed": stream.handed if stream is not None else 0,
+        "recording_drops": dict(getattr(summary, "recording_drops", {})),
         "cycles": summary.cycles,
         "ended": summary.reason,
         "frames_per_s": summary.frames / seconds,
@@ -180,12 +316,16 @@ def run_mode(
 
 def line(result: dict[str, object]) -> str:
     late = result["lateness_ms"]
+    done = result["command_lateness_ms"]
     jit = result["period_jitter_ms"]
-    assert isinstance(late, dict) and isinstance(jit, dict)
+    assert isinstance(late, dict) and isinstance(done, dict) and isinstance(jit, dict)
     return (
-        f"{result['mode']:14s} lateness p50 {late['p50']:6.2f} p99 {late['p99']:6.2f} "
-        f"max {late['max']:7.2f} ms | period jitter p50 {jit['p50']:6.2f} p99 {jit['p99']:6.2f} "
+        f"{result['mode']:22s} lateness p50 {late['p50']:6.2f} p99 {late['p99']:6.2f} "
+        f"max {late['max']:7.2f} ms | command p50 {done['p50']:6.2f} p99 {done['p99']:6.2f} "
+        f"max {done['max']:7.2f} ms | period jitter p50 {jit['p50']:6.2f} p99 {jit['p99']:6.2f} "
         f"max {jit['max']:7.2f} ms | loc {result['frames_per_s']:5.2f} frames/s (x4 maps) | "
+        f"images {result['images_recorded']} (streamed {result['images_streamed']}, dropped "
+        f"{result['recording_drops'] or 0}) | "
         f"load {result['load_before'][0]:.2f} -> {result['load_after'][0]:.2f}"  # type: ignore[index]
     )
 
@@ -198,6 +338,9 @@ def main() -> None:
     parser.add_argument(
         "--switch-interval", type=float, default=None, help="sys.setswitchinterval (s)"
     )
+    parser.add_argument(
+        "--record", action="store_true", help="Record to MCAP with an HD720 15 Hz image stream."
+    )
     parser.add_argument("--cache", type=Path, default=Path("/tmp/robotstack-bench-kitti-maps"))
     parser.add_argument("--json", type=Path, default=None, help="Also write the figures here.")
     args = parser.parse_args()
@@ -208,9 +351,12 @@ def main() -> None:
     frames = load_frames()
     build_maps(frames, args.cache)
     config = write_config(args.cache)
+    recorded = hd720_frames(frames) if args.record else None
     results = []
     for mode in args.modes.split(","):
-        result = run_mode(mode, frames, config, args.seconds, args.fifo)
+        result = run_mode(
+            mode, frames, config, seconds=args.seconds, fifo=args.fifo, recorded=recorded
+        )
         print(line(result), flush=True)
         results.append(result)
     if args.json is not None:

@@ -14,7 +14,10 @@ Topics (all log times are stack-clock ns; the SDK's own clock is never used):
   changes).
 
 Each :class:`McapRecorder` has a Foxglove context of its own, so two recorders in one process
-(tests) never mix channels.
+(tests) never mix channels. MCAP chunks are LZ4-compressed: the SDK compresses a chunk while
+it holds the GIL, and zstd (its default) took about 5 ms a chunk with HD720 images at 15 Hz,
+long enough to stall the control loop in another thread (``benchmarks/runtime_jitter.py
+--record``); LZ4 takes a fraction of that, and JPEG payloads barely compress either way.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from foxglove.channels import (
     LogChannel,
     PoseInFrameChannel,
 )
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from foxglove.messages import (
     CameraCalibration,
     CompressedImage,
@@ -158,7 +162,12 @@ class McapRecorder:
     ) -> None:
         self._context = foxglove.Context()
         self._writer = (
-            foxglove.open_mcap(Path(path), allow_overwrite=True, context=self._context)
+            foxglove.open_mcap(
+                Path(path),
+                allow_overwrite=True,
+                context=self._context,
+                writer_options=MCAPWriteOptions(compression=MCAPCompression.Lz4),
+            )
             if path is not None
             else None
         )
