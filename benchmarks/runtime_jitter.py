@@ -55,9 +55,12 @@ from robotstack.localizers.visual.frontend import FrontEnd
 from robotstack.localizers.visual.mapfile import save_map
 from robotstack.localizers.visual.model import default_camera_mount
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
-from robotstack.runtime.navigation import build_runtime, lateness_stats
+from robotstack.runtime.assembly import build_runtime
+from robotstack.runtime.navigation import NavigationRuntime
+from robotstack.runtime.navigator import NavCommand
 from robotstack.runtime.recorder import McapRecorder
 from robotstack.runtime.robot_config import load_robot_config
+from robotstack.runtime.run_status import percentiles_ms
 
 KITTI_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti-stereo-seq2"
 SUBSETS = {"map1": (0, 2), "map2": (1, 2), "map3": (0, 3), "map4": (1, 3)}
@@ -142,22 +145,6 @@ def hd720_frames(frames: list[StereoFrame]) -> list[StereoFrame]:
     return out
 
 
-def record_image(runtime: object) -> Callable[[StereoFrame], None]:
-    """How the runtime's camera thread records a frame: through the recording queue when the
-    runtime has one, else (before the queue) the recorder under the runtime's record lock."""
-    queue = getattr(runtime, "recording", None)
-    if queue is not None:
-        return queue.image  # type: ignore[no-any-return]
-    lock: threading.Lock = runtime._record_lock  # type: ignore[attr-defined]
-    recorder = runtime.recorder  # type: ignore[attr-defined]
-
-    def under_lock(frame: StereoFrame) -> None:
-        with lock:
-            recorder.image(frame)
-
-    return under_lock
-
-
 class ImageStream:
     """A thread that records ``frames`` round and round at ``rate_hz`` with ``record`` (SCHED_FIFO
     ``priority`` when given), each restamped with ``clock`` when handed over."""
@@ -202,19 +189,19 @@ class ImageStream:
             self._stop.wait(max(0.0, next_s - time.monotonic()))
 
 
-def time_control_step(runtime: object, clock: Clock) -> list[int]:
+def time_control_step(runtime: NavigationRuntime, clock: Clock) -> list[int]:
     """Wrap the runtime's control step: the returned list gets, per cycle, the end of the step
     minus its deadline (ns): the wake-up lateness plus the step's own time."""
     done_late: list[int] = []
-    lateness = runtime.lateness_ns  # type: ignore[attr-defined]
-    step = runtime.control_step  # type: ignore[attr-defined]
+    control = runtime.control
+    step = control.step
 
-    def timed(now_ns: int) -> object:
+    def timed(now_ns: int) -> NavCommand:
         result = step(now_ns)
-        done_late.append(clock.now_ns() - now_ns + lateness[-1])
+        done_late.append(clock.now_ns() - now_ns + control.lateness_ns[-1])
         return result
 
-    runtime.control_step = timed  # type: ignore[attr-defined]
+    control.step = timed  # type: ignore[method-assign]
     return done_late
 
 
@@ -285,7 +272,10 @@ def run_mode(
         stream = None
         if recorded is not None:
             camera_priority = None if fifo is None else max(1, fifo - 1)
-            stream = ImageStream(recorded, record_image(runtime), clock, RECORD_HZ, camera_priority)
+            assert runtime.recording is not None
+            stream = ImageStream(
+                recorded, runtime.recording.image, clock, RECORD_HZ, camera_priority
+            )
             stream.start()
         try:
             summary = runtime.run(duration_s=seconds, status_period_s=0.5)
@@ -295,16 +285,16 @@ def run_mode(
         images = recorder.counts.get("/camera/left/compressed", 0) if recorder else 0
     load_after = os.getloadavg()
     ticks = np.array(runtime.drive.driver.tick_stamps_ns, dtype=np.int64)
-    jitter_ns = np.abs(np.diff(ticks) - runtime.period_ns).astype(np.float64)
+    jitter_ns = np.abs(np.diff(ticks) - runtime.control.period_ns)
     return {
         "mode": mode + ("" if fifo is None else f"+fifo{fifo}") + ("+record" if recorded else ""),
         "switch_interval_s": sys.getswitchinterval(),
-        "lateness_ms": lateness_stats(np.array(runtime.lateness_ns, dtype=np.float64)),
-        "command_lateness_ms": lateness_stats(np.array(done_late, dtype=np.float64)),
-        "period_jitter_ms": lateness_stats(jitter_ns),
+        "lateness_ms": percentiles_ms(runtime.control.lateness_ns),
+        "command_lateness_ms": percentiles_ms(done_late),
+        "period_jitter_ms": percentiles_ms(jitter_ns.tolist()),
         "images_recorded": images,
         "images_streamed": stream.handed if stream is not None else 0,
-        "recording_drops": dict(getattr(summary, "recording_drops", {})),
+        "recording_drops": summary.recording_drops,
         "cycles": summary.cycles,
         "ended": summary.reason,
         "frames_per_s": summary.frames / seconds,

@@ -17,16 +17,12 @@ from rich.text import Text
 
 from robotstack.cli.recording_options import open_recorder, recording_options
 from robotstack.clock import MonotonicClock
-from robotstack.runtime.navigation import (
-    LOCALIZATION_MODES,
-    NavigationRuntime,
-    RunSummary,
-    StatusSnapshot,
-    build_runtime,
-)
+from robotstack.runtime.assembly import LOCALIZATION_MODES, build_runtime
+from robotstack.runtime.navigation import NavigationRuntime
 from robotstack.runtime.recorder import Recorder
 from robotstack.runtime.recorders import FanOutRecorder, TumRecorder, ZenohRecorder
 from robotstack.runtime.robot_config import flag_overrides, load_robot_config
+from robotstack.runtime.run_status import RunSummary, StatusSnapshot
 from robotstack.runtime.zenoh_bridge import ZenohBridge
 from robotstack.zenoh_session import open_session
 

@@ -1,17 +1,19 @@
 """Builders of a run's components from a :class:`RobotConfig`: drive (bus, driver, optional
-simulator peer), localization pipeline, map selector, reference line, follower and navigator.
+simulator peer), localization pipeline, map selector, reference line, follower and navigator,
+and :func:`build_runtime`, the whole navigation runtime from them.
 
 Each builder does one thing and takes what it needs, so the navigation runtime
 (:mod:`robotstack.runtime.navigation`) and the simulated demo share one wiring. Nothing here
 starts a thread or reads the wall clock; time comes from the injected ``clock``. The camera and
-simulator modules are imported only by :func:`open_camera`, so the drive builders stay cheap
+simulator modules are imported only by :func:`open_camera`, the runtime (and with it the
+recorder's OpenCV and Foxglove) only by :func:`build_runtime`, so the drive builders stay cheap
 to import (the Joy Unit CLI uses them).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -37,6 +39,9 @@ from robotstack.runtime.pipeline import LocalizationPipeline
 from robotstack.selection.selector import MapSelector
 
 if TYPE_CHECKING:  # the robot file's types only: the Joy Unit CLI imports this module lazily
+    from robotstack.runtime.localization_loop import FrameLocalizer
+    from robotstack.runtime.navigation import NavigationRuntime
+    from robotstack.runtime.recorder import Recorder
     from robotstack.runtime.robot_config import RobotConfig
 
 #: SmootherLimits fields taken from the drive's Limits under the same name.
@@ -317,3 +322,75 @@ def build_navigator(
 def control_period_ns(cfg: RobotConfig) -> int:
     """The control loop's period (ns)."""
     return round(NS_PER_S / cfg.control.rate_hz)
+
+
+#: Where localization runs: in the camera thread, or in a worker process.
+LOCALIZATION_MODES = ("thread", "process")
+
+
+def build_runtime(
+    cfg: RobotConfig,
+    clock: Clock,
+    *,
+    recorder: Recorder | None = None,
+    manager: PluginManager | None = None,
+    localization: str = "thread",
+    realtime_priority: int | None = None,
+    source: StereoSource | None = None,
+) -> NavigationRuntime:
+    """Everything a run needs from a robot description: reference line, drive (the simulator
+    peer starting at the route's start), pipeline, selector, follower, navigator, camera
+    (``source`` instead of ``camera.source`` when given).
+    ``localization``: ``thread`` (this process) or ``process`` (the map localizers in a worker
+    process, frames through shared memory: :mod:`robotstack.runtime.worker`; this process keeps
+    only the wheel odometry, so each map is loaded once). Whatever was opened is closed again when a
+    later part fails."""
+    from robotstack.runtime.navigation import NavigationRuntime
+    from robotstack.runtime.robot_config import FILE_SOURCE_SCHEMES
+
+    if localization not in LOCALIZATION_MODES:
+        known = ", ".join(LOCALIZATION_MODES)
+        raise ConfigError(f"unknown mode {localization!r} (known: {known})", field="localization")
+    line = load_reference_line(cfg)
+    drive = build_drive(cfg, clock, sim_start=start_pose(cfg, line))
+    opened: list[Callable[[], None]] = [drive.close]
+    try:
+        localizer: FrameLocalizer | None = None
+        map_names: list[str] | None = None
+        kinds = None
+        if localization == "process":
+            from robotstack.runtime.worker import ProcessLocalizer
+
+            # The maps are loaded in the worker only; this process keeps the wheel odometry.
+            manager = manager if manager is not None else PluginManager()
+            of_kind = localizer_kinds(cfg, manager)
+            map_names = [name for name, kind in of_kind.items() if kind is LocalizerKind.MAP]
+            kinds = {LocalizerKind.INTEROCEPTIVE}
+            worker_priority = None if realtime_priority is None else max(1, realtime_priority - 3)
+            localizer = ProcessLocalizer(cfg, names=map_names, realtime_priority=worker_priority)
+            opened.append(localizer.close)
+        pipeline = build_pipeline(cfg, clock, manager, kinds=kinds)
+        navigator = build_navigator(
+            cfg,
+            pipeline=pipeline,
+            selector=build_selector(cfg, pipeline, map_names=map_names),
+            follower=build_follower(cfg, line),
+            limits=drive.limits,
+            map_names=map_names,
+        )
+        camera = source if source is not None else open_camera(cfg, clock, drive)
+        return NavigationRuntime(
+            navigator=navigator,
+            drive=drive,
+            source=camera,
+            clock=clock,
+            period_ns=control_period_ns(cfg),
+            recorder=recorder,
+            localizer=localizer,
+            realtime_priority=realtime_priority,
+            replay=source is None and cfg.camera.spec.scheme in FILE_SOURCE_SCHEMES,
+        )
+    except BaseException:
+        for close in reversed(opened):
+            close()
+        raise

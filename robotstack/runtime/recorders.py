@@ -17,8 +17,8 @@ from typing import Any
 from robotstack.drivers.zed2.frames import StereoFrame
 from robotstack.estimate import ODOM_FRAME, PoseEstimate
 from robotstack.geometry import Pose2D
-from robotstack.runtime.navigation import StatusSnapshot
 from robotstack.runtime.recorder import NullRecorder, Recorder
+from robotstack.runtime.run_status import StatusSnapshot
 from robotstack.runtime.zenoh_bridge import ZenohBridge
 from robotstack.tum import Trajectory, write_tum
 

@@ -23,7 +23,7 @@ from sim_maps import posed_route_map, write_sim_config
 
 from robotstack.cli.navigate import navigate
 from robotstack.clock import ManualClock
-from robotstack.runtime.navigation import build_runtime
+from robotstack.runtime.assembly import build_runtime
 from robotstack.runtime.navigator import NavState
 from robotstack.runtime.robot_config import load_robot_config
 
@@ -52,9 +52,9 @@ def test_closed_loop_follows_the_keyframe_line(map_dir: Path) -> None:
     try:
         for cycle in range(12 * 50):  # 12 s of simulated time
             clock.advance(PERIOD_NS)
-            states.append(runtime.control_step(clock.now_ns()).state)
+            states.append(runtime.control.step(clock.now_ns()).state)
             if cycle % 10 == 0:
-                runtime.camera_step()
+                runtime.localization.step()
             truth = simulator.ground_truth
             progress = runtime.navigator.follower.progress_m
             off_line_m.append(

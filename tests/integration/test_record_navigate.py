@@ -23,7 +23,7 @@ from sim_maps import posed_route_map, write_sim_config
 
 from robotstack.cli.localize import localize
 from robotstack.clock import ManualClock
-from robotstack.runtime.navigation import build_runtime
+from robotstack.runtime.assembly import build_runtime
 from robotstack.runtime.recorder import McapRecorder
 from robotstack.runtime.recorders import FanOutRecorder, TumRecorder
 from robotstack.runtime.robot_config import load_robot_config
@@ -70,8 +70,8 @@ def test_navigation_run_records_every_channel(map_dir: Path, tmp_path: Path) -> 
     try:
         for cycle in range(CYCLES):
             clock.advance(PERIOD_NS)
-            runtime.control_step(clock.now_ns())
-            if cycle % CAMERA_EVERY == 0 and runtime.camera_step() is not None:
+            runtime.control.step(clock.now_ns())
+            if cycle % CAMERA_EVERY == 0 and runtime.localization.step() is not None:
                 steps += 1
     finally:
         summary = runtime.close()  # the disable frames go out (and are recorded) before closing
@@ -79,7 +79,7 @@ def test_navigation_run_records_every_channel(map_dir: Path, tmp_path: Path) -> 
     counts, schemas, payloads = read_mcap(path)
     assert counts == Counter(recorder.counts)  # the file holds every message logged
 
-    assert counts["/cmd/commanded"] == counts["/cmd/smoothed"] == runtime.cycles == CYCLES
+    assert counts["/cmd/commanded"] == counts["/cmd/smoothed"] == runtime.control.cycles == CYCLES
     assert CYCLES - 5 <= counts["/tf"] <= CYCLES  # from the first wheel feedback on
     assert counts["/selection"] == steps
     for name in ("map1", "wheel-odometry"):

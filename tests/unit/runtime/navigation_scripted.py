@@ -231,7 +231,7 @@ def run(
     commands = []
     for i in range(cycles):
         clock.advance(PERIOD_NS)
-        commands.append(runtime.control_step(clock.now_ns()))
+        commands.append(runtime.control.step(clock.now_ns()))
         if camera and i % frame_every == 0:
-            runtime.camera_step()
+            runtime.localization.step()
     return commands

@@ -13,7 +13,7 @@ from navigation_scripted import write_config
 
 from robotstack.cli.navigate import navigate, status_text, stop_runtime_on_signals, summary_table
 from robotstack.errors import ConfigError
-from robotstack.runtime.navigation import RunSummary, StatusSnapshot
+from robotstack.runtime.run_status import RunSummary, StatusSnapshot
 
 
 def _invoke(*args: str) -> BaseException | None:

@@ -24,7 +24,7 @@ from robotstack.drivers.joyunit.codec import ProfileCodec
 from robotstack.drivers.zed2.frames import StereoFrame
 from robotstack.estimate import PoseEstimate
 from robotstack.geometry import Pose2D
-from robotstack.runtime.navigation import FramePacer
+from robotstack.runtime.localization_loop import FramePacer
 from robotstack.selection.trace import SelectionStatus
 
 SPEED_M_S = 0.5
@@ -64,14 +64,14 @@ def test_wall_clock_step_leaves_odometry_and_selection_alone(tmp_path: Path, jum
             wall_s = WALL_START_S + elapsed_s + (jump_s if cycle >= JUMP_AT_CYCLE else 0.0)
             counts = round(SPEED_M_S * elapsed_s * counts_per_m)
             unit.send(codec.encode_feedback_counts(counts, counts, stamp_s=wall_s))
-            runtime.control_step(clock.now_ns())
+            runtime.control.step(clock.now_ns())
             if runtime.navigator.last_odometry is not None:  # from the second sample on
                 odometry.append(runtime.navigator.last_odometry)
             step = runtime.navigator.last_step  # a frame's selector step runs in the next cycle
             if step is not None and (not steps or steps[-1] is not step):
                 steps.append(step)
             if cycle % 5 == 0:
-                runtime.camera_step()
+                runtime.localization.step()
     finally:
         unit.shutdown()
         runtime.close()
@@ -115,7 +115,7 @@ def test_frames_of_a_live_source_are_taken_as_stamped() -> None:
 def test_replay_slower_than_the_recording_drops_frames(tmp_path: Path) -> None:
     clock = ManualClock(5 * NS_PER_S)
     runtime, source = build(load(tmp_path), clock)
-    runtime.pacer = FramePacer(replay=True)
+    runtime.localization.pacer = FramePacer(replay=True)
     recorded = iter(range(0, 10**10, 100_000_000))  # a recording at 10 Hz, stamped from 0
 
     def read() -> StereoFrame:
@@ -125,11 +125,11 @@ def test_replay_slower_than_the_recording_drops_frames(tmp_path: Path) -> None:
 
     source.read = read  # type: ignore[method-assign]
     try:
-        assert runtime.camera_step() is not None  # frame 0 defines the offset
+        assert runtime.localization.step() is not None  # frame 0 defines the offset
         clock.advance(500_000_000)  # localization took 0.5 s: frames 1-3 are history
-        assert [runtime.camera_step() for _ in range(3)] == [None] * 3
-        assert runtime.frames_skipped == 3
-        step = runtime.camera_step()  # frame 4 is 100 ms behind: within the allowed lag
+        assert [runtime.localization.step() for _ in range(3)] == [None] * 3
+        assert runtime.localization.frames_skipped == 3
+        step = runtime.localization.step()  # frame 4 is 100 ms behind: within the allowed lag
         assert step is not None and step.stamp_ns == clock.now_ns() - 100_000_000
     finally:
         runtime.close()

@@ -11,7 +11,8 @@ import pytest
 from navigation_scripted import PERIOD_NS, WORLD, build, load, run
 
 from robotstack.clock import ManualClock
-from robotstack.runtime.navigation import CameraState, NavigationRuntime
+from robotstack.runtime.localization_loop import CameraState
+from robotstack.runtime.navigation import NavigationRuntime
 from robotstack.runtime.navigator import NavState
 
 
@@ -35,11 +36,11 @@ def test_follows_the_line_once_localized(following) -> None:  # type: ignore[no-
     status = runtime.status()
     assert status.state == "following" and status.selected in ("map1", "map2")
     assert status.valid == ("map1", "map2")
-    assert runtime.last_tick is not None and runtime.last_tick.v_m_s > 0.1
+    assert runtime.control.last_tick is not None and runtime.control.last_tick.v_m_s > 0.1
     truth = runtime.drive.simulator.ground_truth
     assert truth.x > 0.2 and abs(truth.y) < 0.05
     # map→odom: the pose used for control is the simulator's truth, propagated by odometry
-    pose = runtime.last_command.pose
+    pose = runtime.control.last_command.pose
     assert pose is not None and abs(pose.x - truth.x) < 0.05
 
 
@@ -47,10 +48,10 @@ def test_selected_localizer_lost_stops_within_one_cycle(following, clock) -> Non
     runtime, _ = following
     WORLD.lost = {"map1", "map2"}
     clock.advance(PERIOD_NS)
-    runtime.control_step(clock.now_ns())
-    runtime.camera_step()  # the localization step that sees the loss
+    runtime.control.step(clock.now_ns())
+    runtime.localization.step()  # the localization step that sees the loss
     clock.advance(PERIOD_NS)
-    command = runtime.control_step(clock.now_ns())  # the very next cycle
+    command = runtime.control.step(clock.now_ns())  # the very next cycle
     assert command.state is NavState.NOT_LOCALIZED and command.v_mps == 0.0
     assert command.omega_radps == 0.0
     assert "no_valid_map" in runtime.status().reason
@@ -70,10 +71,10 @@ def test_all_maps_invalid_stops(following, clock) -> None:  # type: ignore[no-un
     WORLD.lost = {"map1"}
     WORLD.initializing = {"map2"}  # neither map is in the valid set any more
     clock.advance(PERIOD_NS)
-    runtime.control_step(clock.now_ns())
-    runtime.camera_step()
+    runtime.control.step(clock.now_ns())
+    runtime.localization.step()
     clock.advance(PERIOD_NS)
-    command = runtime.control_step(clock.now_ns())
+    command = runtime.control.step(clock.now_ns())
     assert command.v_mps == 0.0 and command.state is NavState.NOT_LOCALIZED
     assert runtime.status().valid == ()
 
@@ -102,10 +103,10 @@ def test_silent_camera_stops_once_the_pose_is_too_old(following, clock) -> None:
 def test_camera_stream_end_stops_at_once_and_ends_the_run(following, clock) -> None:  # type: ignore[no-untyped-def]
     runtime, source = following
     source.ended = True
-    assert runtime.camera_step() is None
-    assert runtime.camera_state is CameraState.ENDED
+    assert runtime.localization.step() is None
+    assert runtime.localization.camera.state is CameraState.ENDED
     clock.advance(PERIOD_NS)
-    command = runtime.control_step(clock.now_ns())
+    command = runtime.control.step(clock.now_ns())
     assert command.v_mps == 0.0 and command.reason == "camera stream ended"
     assert runtime.stop_reason == "camera stream ended"
     _ramp_to_disabled(runtime, clock)
@@ -114,9 +115,9 @@ def test_camera_stream_end_stops_at_once_and_ends_the_run(following, clock) -> N
 def test_camera_failure_stops_with_the_error(following, clock) -> None:  # type: ignore[no-untyped-def]
     runtime, source = following
     source.fail = OSError("device unplugged")
-    assert runtime.camera_step() is None
+    assert runtime.localization.step() is None
     clock.advance(PERIOD_NS)
-    command = runtime.control_step(clock.now_ns())
+    command = runtime.control.step(clock.now_ns())
     assert command.v_mps == 0.0 and "device unplugged" in command.reason
     assert "device unplugged" in runtime.status().camera
 
@@ -128,16 +129,16 @@ def test_drive_fault_stops_and_latches(following, clock) -> None:  # type: ignor
     speeds = []
     for _ in range(60):
         clock.advance(PERIOD_NS)
-        runtime.control_step(clock.now_ns())
-        speeds.append(runtime.last_tick.v_m_s)
+        runtime.control.step(clock.now_ns())
+        speeds.append(runtime.control.last_tick.v_m_s)
         if _ % 5 == 0:
-            runtime.camera_step()
+            runtime.localization.step()
     status = runtime.status()
     assert status.state == "fault" and status.fault is not None and "fault" in status.fault
     assert speeds[-1] == 0.0
     simulator.clear_faults()  # the unit recovers, but the latch holds until an explicit reset
     run(runtime, clock, 30)
-    assert runtime.status().state == "fault" and runtime.last_tick.v_m_s == 0.0
+    assert runtime.status().state == "fault" and runtime.control.last_tick.v_m_s == 0.0
 
 
 def test_explicit_reset_resumes_only_once_the_drive_is_healthy(following, clock) -> None:  # type: ignore[no-untyped-def]
@@ -152,7 +153,7 @@ def test_explicit_reset_resumes_only_once_the_drive_is_healthy(following, clock)
     runtime.request_reset()  # the unit still reports the fault: it latches again
     run(runtime, clock, 30)
     assert runtime.status().reset.startswith("cleared: ")
-    assert runtime.status().state == "fault" and runtime.last_tick.v_m_s == 0.0
+    assert runtime.status().state == "fault" and runtime.control.last_tick.v_m_s == 0.0
     simulator.clear_faults()
     simulator.inject(silent=True)
     run(runtime, clock, 30)
@@ -166,7 +167,7 @@ def test_explicit_reset_resumes_only_once_the_drive_is_healthy(following, clock)
     assert runtime.status().reset.startswith("cleared: ")
     assert runtime.drive.driver.fault is None
     assert commands[-1].state is NavState.FOLLOWING
-    assert runtime.last_tick.v_m_s > 0.1  # moving again, through the smoother's ramp
+    assert runtime.control.last_tick.v_m_s > 0.1  # moving again, through the smoother's ramp
 
 
 def test_drive_silence_trips_the_watchdog(following, clock) -> None:  # type: ignore[no-untyped-def]
@@ -180,7 +181,7 @@ def test_drive_silence_trips_the_watchdog(following, clock) -> None:  # type: ig
 def _ramp_to_disabled(runtime: NavigationRuntime, clock: ManualClock) -> int:
     for cycle in range(200):
         clock.advance(PERIOD_NS)
-        runtime.control_step(clock.now_ns())
+        runtime.control.step(clock.now_ns())
         if runtime.drive.driver.disabled:
             return cycle
     raise AssertionError("the drive was never disabled")
@@ -188,24 +189,26 @@ def _ramp_to_disabled(runtime: NavigationRuntime, clock: ManualClock) -> int:
 
 def test_stop_request_ramps_down_disables_and_closes(following, clock) -> None:  # type: ignore[no-untyped-def]
     runtime, _ = following
-    v_before = runtime.last_tick.v_m_s
+    v_before = runtime.control.last_tick.v_m_s
     runtime.request_stop("signal SIGTERM")
     cycles = _ramp_to_disabled(runtime, clock)
     # hard stop profile: 1.5 m/s² from ~0.5 m/s takes well under a second
     assert cycles * PERIOD_NS < 1.0e9, (v_before, cycles)
-    assert runtime.last_tick.enable is False and runtime.status().state == "shutdown"
+    assert runtime.control.last_tick.enable is False and runtime.status().state == "shutdown"
     summary = runtime.close()
     assert summary.reason == "signal SIGTERM"
-    assert runtime.source.closed
+    assert runtime.localization.source.closed
 
 
 def test_a_repeated_frame_stamp_is_skipped(following, clock) -> None:  # type: ignore[no-untyped-def]
     runtime, _ = following
     clock.advance(PERIOD_NS)
-    runtime.control_step(clock.now_ns())
-    assert runtime.camera_step() is not None
-    assert runtime.camera_step() is None  # same clock, same stamp: the selector needs a new one
-    assert runtime.frames_skipped == 1 and runtime.camera_state is CameraState.RUNNING
+    runtime.control.step(clock.now_ns())
+    assert runtime.localization.step() is not None
+    # same clock, same stamp: the selector needs a new one
+    assert runtime.localization.step() is None
+    localization = runtime.localization
+    assert localization.frames_skipped == 1 and localization.camera.state is CameraState.RUNNING
 
 
 def test_a_failing_selection_step_stops_the_chair(following, clock, monkeypatch) -> None:  # type: ignore[no-untyped-def]
@@ -216,10 +219,10 @@ def test_a_failing_selection_step_stops_the_chair(following, clock, monkeypatch)
 
     monkeypatch.setattr(runtime.navigator.selector, "step", broken)
     clock.advance(PERIOD_NS)
-    runtime.control_step(clock.now_ns())
-    assert runtime.camera_step() is not None  # localized; its selector step is the control's
+    runtime.control.step(clock.now_ns())
+    assert runtime.localization.step() is not None  # localized; its selector step is the control's
     clock.advance(PERIOD_NS)
-    command = runtime.control_step(clock.now_ns())
+    command = runtime.control.step(clock.now_ns())
     assert command.v_mps == 0.0 and "selector bug" in command.reason
     assert runtime.summary().failed
 
@@ -263,16 +266,18 @@ def test_control_loop_runs_on_while_localization_blocks(tmp_path: Path) -> None:
 
     runtime, _ = build(load(tmp_path), MonotonicClock())
     blocking = _BlockingLocalizer()
-    runtime.localizer = blocking
+    runtime.localization.localizer = blocking
     runtime.start()
     try:
         assert blocking.entered.wait(10.0)
-        before = runtime.cycles
+        before = runtime.control.cycles
         assert not runtime.wait(1.0)  # one second with the camera thread stuck in localization
-        during = runtime.cycles - before
+        during = runtime.control.cycles - before
         assert during >= 10, during  # nominally 50: generous for a loaded machine
-        assert runtime.last_command is not None and runtime.last_command.v_mps == 0.0
-        assert runtime.drive.driver.counters.sent >= runtime.cycles
+        assert (
+            runtime.control.last_command is not None and runtime.control.last_command.v_mps == 0.0
+        )
+        assert runtime.drive.driver.counters.sent >= runtime.control.cycles
     finally:
         blocking.go.set()
         runtime.close()

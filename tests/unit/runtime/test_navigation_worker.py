@@ -26,7 +26,7 @@ from robotstack.drivers.zed2.frames import StereoFrame
 from robotstack.estimate import Status
 from robotstack.localizers.contract import LocalizerKind
 from robotstack.runtime import assembly
-from robotstack.runtime.navigation import CameraState
+from robotstack.runtime.localization_loop import CameraState
 from robotstack.runtime.navigator import NavState
 from robotstack.runtime.robot_config import RobotConfig, load_robot_config
 from robotstack.runtime.worker import LocalizationWorkerError, ProcessLocalizer
@@ -78,18 +78,20 @@ def test_a_dead_worker_stops_the_chair(tmp_path: Path) -> None:
     clock = ManualClock(1_000_000_000)
     cfg = load(tmp_path)
     runtime, _ = build(cfg, clock)
-    runtime.localizer = ProcessLocalizer(cfg, plugin_modules=PLUGIN_MODULES, reply_timeout_s=10)
+    runtime.localization.localizer = ProcessLocalizer(
+        cfg, plugin_modules=PLUGIN_MODULES, reply_timeout_s=10
+    )
     try:
         run(runtime, clock, 50)
-        assert runtime.camera_state is CameraState.RUNNING
+        assert runtime.localization.camera.state is CameraState.RUNNING
         assert runtime.navigator.stats.frames == 10
-        pid = runtime.localizer.pid  # type: ignore[attr-defined]
+        pid = runtime.localization.localizer.pid  # type: ignore[attr-defined]
         assert pid is not None
         os.kill(pid, signal.SIGKILL)
-        assert runtime.camera_step() is None
-        assert runtime.camera_state is CameraState.FAILED
+        assert runtime.localization.step() is None
+        assert runtime.localization.camera.state is CameraState.FAILED
         clock.advance(PERIOD_NS)
-        command = runtime.control_step(clock.now_ns())
+        command = runtime.control.step(clock.now_ns())
         assert command.v_mps == 0.0 and "localization worker ended" in command.reason
         assert runtime.stop_reason is not None
     finally:
@@ -106,7 +108,7 @@ def test_the_maps_run_only_in_the_worker(tmp_path: Path) -> None:
     assert maps == ["map1", "map2"]
     pipeline = assembly.build_pipeline(cfg, clock, manager, kinds={LocalizerKind.INTEROCEPTIVE})
     assert list(pipeline.localizers) == ["wheel-odometry"]
-    runtime.navigator = assembly.build_navigator(
+    runtime.navigator = runtime.control.navigator = assembly.build_navigator(
         cfg,
         pipeline=pipeline,
         selector=assembly.build_selector(cfg, pipeline, map_names=maps),
@@ -114,7 +116,9 @@ def test_the_maps_run_only_in_the_worker(tmp_path: Path) -> None:
         limits=runtime.drive.limits,
         map_names=maps,
     )
-    runtime.localizer = ProcessLocalizer(cfg, plugin_modules=PLUGIN_MODULES, names=maps)
+    runtime.localization.localizer = ProcessLocalizer(
+        cfg, plugin_modules=PLUGIN_MODULES, names=maps
+    )
     try:
         commands = run(runtime, clock, 40)
         assert commands[-1].state is NavState.FOLLOWING, commands[-1].reason

@@ -52,7 +52,7 @@ def test_runtime_publishes_under_the_robot_keys(tmp_path: Path) -> None:
     zenoh_out.status(runtime.status())
     runtime.request_stop("signal SIGINT")
     clock.advance(20_000_000)
-    runtime.control_step(clock.now_ns())
+    runtime.control.step(clock.now_ns())
     runtime.close()
     root = f"{KEY_ROOT}/test"
     assert {f"{root}/localizer/map1/pose", f"{root}/odometry", f"{root}/selection"} <= set(
