@@ -64,6 +64,12 @@ mapper_option = click.option(
 @mapper_option
 @click.option("--camera-hz", type=float, default=None, help="Localization steps per second.")
 @click.option("--window", type=int, default=None, help="Selector window w (steps).")
+@click.option(
+    "--realtime",
+    is_flag=True,
+    help="Drive through the runtime's threads on the real clock, frames at the camera rate "
+    "(one drive after the other); default: stepped on a manual clock, deterministic.",
+)
 def demo(
     *,
     quick: bool,
@@ -77,6 +83,7 @@ def demo(
     mapper: str,
     camera_hz: float | None,
     window: int | None,
+    realtime: bool,
 ) -> None:
     """Build (or reuse) maps 1-4 under conditions 1-4, then drive the route closed-loop under
     each condition with all four maps, wheel odometry and the map selector (paper 000, Section
@@ -114,6 +121,7 @@ def demo(
         workers=workers,
         record=record,
         console=console,
+        realtime=realtime,
     )
     timing = report["timing"]
     console.print(

@@ -337,9 +337,13 @@ def build_runtime(
     localization: str = "thread",
     realtime_priority: int | None = None,
     source: StereoSource | None = None,
+    sim_start: Pose2D | None = None,
+    sim_noise: SimNoise | None = None,
+    sim_seed: int = 0,
 ) -> NavigationRuntime:
     """Everything a run needs from a robot description: reference line, drive (the simulator
-    peer starting at the route's start), pipeline, selector, follower, navigator, camera
+    peer starting at ``sim_start``, by default the route's start, with ``sim_noise`` and
+    ``sim_seed``: :func:`build_drive`), pipeline, selector, follower, navigator, camera
     (``source`` instead of ``camera.source`` when given).
     ``localization``: ``thread`` (this process) or ``process`` (the map localizers in a worker
     process, frames through shared memory: :mod:`robotstack.runtime.worker`; this process keeps
@@ -352,7 +356,13 @@ def build_runtime(
         known = ", ".join(LOCALIZATION_MODES)
         raise ConfigError(f"unknown mode {localization!r} (known: {known})", field="localization")
     line = load_reference_line(cfg)
-    drive = build_drive(cfg, clock, sim_start=start_pose(cfg, line))
+    drive = build_drive(
+        cfg,
+        clock,
+        sim_start=sim_start if sim_start is not None else start_pose(cfg, line),
+        sim_noise=sim_noise,
+        sim_seed=sim_seed,
+    )
     opened: list[Callable[[], None]] = [drive.close]
     try:
         localizer: FrameLocalizer | None = None

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import collections
 import threading
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 from robotstack.clock import NS_PER_S, Clock
 from robotstack.drivers.joyunit.driver import TickResult
@@ -29,6 +29,19 @@ from robotstack.runtime.recorder import Recorder
 
 if TYPE_CHECKING:
     from robotstack.runtime.assembly import Drive
+
+
+class LoopObserver(Protocol):
+    """Sees the control loop's results in its thread (the demo's drive record); each call
+    must be quick."""
+
+    def on_step(self, now_ns: int, step: LocalizationStep, frame: StereoFrame) -> None:
+        """The selector step of ``frame``, run in the cycle at ``now_ns``."""
+        ...
+
+    def on_cycle(self, now_ns: int, command: NavCommand) -> None:
+        """The end of the cycle at ``now_ns``: the navigator's command."""
+        ...
 
 #: How long (ns) the shutdown ramp may take before the loop is stopped regardless.
 SHUTDOWN_WAIT_NS = 3 * NS_PER_S
@@ -90,6 +103,7 @@ class ControlLoop:
         self.last_reset: str | None = None
         self.localization_error: str | None = None  # a failed selection step
         self.reset_requested = threading.Event()
+        self.observers: list[LoopObserver] = []
         self._last_state: str | None = None
 
     @property
@@ -127,7 +141,7 @@ class ControlLoop:
         """The selector steps of the frames handed over, the command, setpoint and driver tick
         at ``now_ns``. Returns the navigator's command (zero when localization stopped)."""
         driver = self.drive.driver
-        self._select_handed_over()
+        self._select_handed_over(now_ns)
         command = self.navigator.command(now_ns)
         if self.reset_requested.is_set():
             self.reset_requested.clear()
@@ -144,6 +158,8 @@ class ControlLoop:
         elif stopped is not None:
             self.stop.request(command.reason)
         self._record_cycle(now_ns, command, tick)
+        for observer in self.observers:
+            observer.on_cycle(now_ns, command)
         return command
 
     def state_text(self, command: NavCommand) -> str:
@@ -161,7 +177,7 @@ class ControlLoop:
             command, stop_reason=self.stop.reason, fault=self.drive.driver.fault
         )
 
-    def _select_handed_over(self) -> None:
+    def _select_handed_over(self, now_ns: int) -> None:
         while self.localization_error is None and (localized := self.handoff.take()):
             try:
                 step = self.navigator.on_estimates(localized.stamp_ns, localized.estimates)
@@ -169,6 +185,8 @@ class ControlLoop:
                 self.localization_error = f"localization step failed: {type(exc).__name__}: {exc}"
                 return
             self._record_step(step, localized.frame)
+            for observer in self.observers:
+                observer.on_step(now_ns, step, localized.frame)
 
     def _reset_fault(self, now_ns: int) -> None:
         fault = self.drive.driver.fault

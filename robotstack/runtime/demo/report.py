@@ -130,6 +130,10 @@ def condition_summary(result: RunResult) -> dict[str, Any]:
         },
         "nav_states": dict(result.states),
         "faults": list(result.faults),
+        "localization_latency_ms": {
+            k: v for k, v in result.localization_latency_ms.items() if k in ("p50", "p99")
+        },
+        "frames_dropped": result.frames_dropped,
     }
 
 
@@ -229,6 +233,8 @@ def validate_report(report: Mapping[str, Any]) -> None:
         path = _need(entry, "path_error", (dict,), where)
         for stat in ("rmse_m", "max_m"):
             _need(path, stat, _NUM, f"{where}.path_error")
+        _need(entry, "localization_latency_ms", (dict,), where)
+        _need(entry, "frames_dropped", (int,), where)
 
 
 def _cell(value: float | None) -> str:

@@ -10,6 +10,7 @@ Output folder layout (docs/demo.md): ``report.json``, ``demo.log``, and per cond
 from __future__ import annotations
 
 import dataclasses
+import functools
 import multiprocessing
 import os
 import queue
@@ -75,8 +76,11 @@ def drive_task(
     map_paths: dict[str, str],
     out_dir: str,
     record: str | None,
+    *,
+    realtime: bool = False,
 ) -> dict[str, Any]:
-    """Worker: drive one condition, write its files and figures; its report entry back."""
+    """Worker: drive one condition (``realtime``: through the runtime's threads), write its
+    files and figures; its report entry back."""
     clock = MonotonicClock()
     start = clock.now_ns()
     result = run_condition(
@@ -86,6 +90,7 @@ def drive_task(
         reference_map=next(iter(map_paths)),
         record_path=Path(record) if record else None,
         progress=_report(f"run{condition_id}"),
+        realtime=realtime,
     )
     folder = Path(out_dir) / f"cond{condition_id}"
     errors = write_condition_files(result, folder)
@@ -117,8 +122,12 @@ def run_demo(
     workers: int = 2,
     record: Path | None = None,
     console: Console | None = None,
+    realtime: bool = False,
 ) -> dict[str, Any]:
-    """Run the whole demo (see the module docstring); returns the report written."""
+    """Run the whole demo (see the module docstring); returns the report written.
+    ``realtime``: each drive runs through the runtime's threads on the real clock, one after
+    the other in this process (its localization worker is a child process, and a real-time
+    drive needs the machine to itself)."""
     console = console or Console()
     clock = MonotonicClock()
     start = clock.now_ns()
@@ -144,10 +153,11 @@ def run_demo(
         align_s = (clock.now_ns() - align_start) / 1e9
         map_paths = {name: str(path) for name, (path, _) in aligned.items()}
         runs_start = clock.now_ns()
-        summaries = executor.run(
+        drives = _Executor(1) if realtime else executor
+        summaries = drives.run(
             [
                 (
-                    drive_task,
+                    functools.partial(drive_task, realtime=realtime),
                     (
                         settings,
                         c,
@@ -164,6 +174,7 @@ def run_demo(
         runs_s = (clock.now_ns() - runs_start) / 1e9
     report: dict[str, Any] = {
         "schema": SCHEMA,
+        "mode": "realtime" if realtime else "stepped",
         "settings": dataclasses.asdict(settings),
         "maps": {
             name: {

@@ -1,27 +1,33 @@
 """One closed-loop drive of the demo: the route under one condition, all maps, the selector.
 
-Deterministic, on a :class:`ManualClock`. Each control cycle (``1 / control_hz``):
+The drive runs the navigation runtime that drives the chair
+(:func:`robotstack.runtime.assembly.build_runtime` from the :class:`RobotConfig` of
+:func:`demo_config`: the Joy Unit simulator peer on a python-can virtual bus, with drive noise,
+and a :class:`~robotstack.runtime.chair_camera.ChairCamera` rendering where the simulated chair
+is), in one of two ways:
 
-1. ``JoyUnitSimulator.step(now)``: the true chair kinematics (motor lag, acceleration limits,
-   seeded wheel-radius error, slip and encoder noise) up to now; feedback frames go out on the
-   python-can virtual bus;
-2. the driver reads them (``poll``), the navigator integrates them into wheel odometry;
-3. every ``frame_every`` cycles a stereo pair is rendered at the simulator's TRUE pose under the
-   running condition and the navigator runs one localization step (front end once, every map,
-   one selector step, the map→odom correction);
-4. ``navigator.command(now)`` → ``driver.set_velocity`` → ``driver.tick(now)`` sends the command
-   frame through the velocity smoother and the safety supervisor; the simulator reacts next cycle.
+- **stepped** (default): deterministic and faster than real time, on a :class:`ManualClock`.
+  Each control cycle (``1 / control_hz``) the demo calls the runtime's own loop objects:
+  ``ControlLoop.sense(now)`` (the simulator's true kinematics up to now — motor lag,
+  acceleration limits, seeded wheel-radius error, slip and encoder noise — then the feedback
+  into wheel odometry); every ``frame_every`` cycles ``LocalizationLoop.step()`` (a stereo pair
+  rendered at the simulator's TRUE pose under the running condition, the front end once, every
+  map); then ``ControlLoop.act(now)`` (the frame's selector step and map→odom correction, the
+  command through the velocity smoother and the safety supervisor onto the bus). Localization
+  is instantaneous in simulated time (latency 0, no frame dropped).
+- **realtime** (``realtime=True``): the same drive through the runtime's threads on the
+  monotonic clock (control loop, camera thread at the camera rate, recording thread, the maps in
+  a localization worker process), so localization latency (frame stamp to estimates, rendering
+  included) and dropped frames are those of the chair on this machine.
 
-Localization is taken as instantaneous in simulated time (the frame is processed at its own
-stamp); on the chair the runtime's odometry propagation carries the pose over the latency.
 Ground truth is the simulator's pose; every map lies in the world frame (see :mod:`.maps`), so
-errors are plain distances in one frame. The wiring is :mod:`robotstack.runtime.assembly`'s,
-from a :class:`RobotConfig` built by :func:`demo_config`; only the simulator peer is made here,
-with drive noise.
+errors are plain distances in one frame. What the runtime records (``record_path``) is what
+``robotstack navigate --record`` records, plus the true pose as ``/localizer/ground_truth``.
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -29,33 +35,22 @@ from pathlib import Path
 
 import numpy as np
 
-from robotstack.clock import NS_PER_S, ManualClock
+from robotstack.clock import NS_PER_S, Clock, ManualClock, MonotonicClock
 from robotstack.config import ConfigView
 from robotstack.drivers.joyunit import SimNoise
+from robotstack.drivers.joyunit.simulator import JoyUnitSimulator
 from robotstack.drivers.joyunit.virtual import unique_channel
+from robotstack.drivers.zed2.frames import StereoFrame
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
 from robotstack.plugins import PluginManager
-from robotstack.runtime.assembly import (
-    build_drive,
-    build_follower,
-    build_navigator,
-    build_pipeline,
-    build_selector,
-    control_period_ns,
-    load_reference_line,
-)
+from robotstack.runtime.assembly import build_runtime
 from robotstack.runtime.demo.settings import DemoSettings
-from robotstack.runtime.navigator import NavState
-from robotstack.runtime.recorder import (
-    McapRecorder,
-    NullRecorder,
-    Recorder,
-    can_frame_listener,
-)
+from robotstack.runtime.navigation import NavigationRuntime
+from robotstack.runtime.navigator import LocalizationStep, NavCommand, NavState
+from robotstack.runtime.recorder import McapRecorder, Recorder
 from robotstack.runtime.robot_config import RobotConfig, parse_robot_config
 from robotstack.selection.trace import StepTrace
-from robotstack.sim.renderer import StereoRenderer
 from robotstack.sim.world import load_world
 
 ODOMETRY_NAME = "wheel-odometry"
@@ -66,6 +61,8 @@ STALL_PROGRESS_M = 0.05
 STALL_S = 20.0
 #: Drive profile of the simulated Joy Unit.
 PROFILE = "joyunit-x"
+#: How often (s) a realtime drive's end conditions are checked.
+REALTIME_CHECK_S = 0.1
 
 #: Progress callback: (cycles done, cycles expected).
 Progress = Callable[[int, int], None]
@@ -102,6 +99,9 @@ class RunResult:
     log: list[str] = field(default_factory=list)
     reference_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     start_pose: Pose2D = field(default_factory=Pose2D.identity)
+    realtime: bool = False
+    localization_latency_ms: dict[str, float] = field(default_factory=dict)
+    frames_dropped: int = 0
 
 
 def demo_config(
@@ -113,9 +113,11 @@ def demo_config(
     channel: str,
 ) -> RobotConfig:
     """The robot description of one drive (as a ``robot.toml`` would give it, checked by the
-    same parser): Joy Unit on a ``virtual`` channel, the simulated ZED2 and its mount, wheel
-    odometry and one visual-sparse-map localizer per map (all in :data:`MAP_FRAME`), the
+    same parser): Joy Unit on a ``virtual`` channel with the simulator peer, the simulated ZED2
+    (one frame every ``frame_every`` control cycles, the run's sensor-noise seed) and its mount,
+    wheel odometry and one visual-sparse-map localizer per map (all in :data:`MAP_FRAME`), the
     selector, the route from ``reference_map``'s keyframes, the follower and the control loop."""
+    fps = settings.control_hz / settings.frame_every
     localizers: list[dict[str, object]] = [{"plugin": "wheel-odometry", "name": ODOMETRY_NAME}]
     localizers += [
         {"plugin": "visual-sparse-map", "name": name, "frame": MAP_FRAME, "map": str(path)}
@@ -125,7 +127,8 @@ def demo_config(
         "robot": {"name": "demo"},
         "can": {"profile": PROFILE, "interface": "virtual", "channel": channel, "simulator": True},
         "camera": {
-            "source": f"sim:{settings.world}?condition={condition_id}",
+            "source": f"sim:{settings.world}?condition={condition_id}&fps={fps!r}"
+            f"&resolution={settings.resolution}&seed={settings.run_seed + condition_id}",
             "mount": {
                 "x_m": settings.mount_forward_m,
                 "y_m": settings.mount_left_m,
@@ -166,140 +169,221 @@ def run_condition(
     reference_map: str,
     record_path: Path | None = None,
     progress: Progress | None = None,
+    realtime: bool = False,
 ) -> RunResult:
     """Drive the route under ``condition_id`` with every map of ``map_paths`` (see the module
-    docstring); the reference line is the keyframe line of ``reference_map``."""
+    docstring: stepped, or ``realtime``); the reference line is the keyframe line of
+    ``reference_map``."""
     world = load_world(settings.world)
     route = settings.route(world)
-    condition = world.condition(condition_id)
-    channel = unique_channel("demo")
     cfg = demo_config(
-        settings, condition_id, map_paths, reference_map=reference_map, channel=channel
+        settings,
+        condition_id,
+        map_paths,
+        reference_map=reference_map,
+        channel=unique_channel("demo"),
     )
-    assert cfg.camera.mount is not None
-    renderer = StereoRenderer(
-        world,
-        resolution=settings.resolution,
-        mount=cfg.camera.mount.T_base_cam(),
-        seed=settings.run_seed + condition_id,
-    )
-    period_ns = control_period_ns(cfg)
-    clock = ManualClock(0)
+    clock: Clock = MonotonicClock() if realtime else ManualClock(0)
     start = route.pose_at(0.0)
-    # the simulator peer with realistic drive imperfections, stepped explicitly each cycle
-    drive = build_drive(
-        cfg,
-        clock,
-        sim_start=start,
-        sim_noise=SimNoise.realistic() if settings.odometry_noise else None,
-        sim_seed=settings.run_seed + condition_id,
-    )
-    simulator = drive.simulator
-    assert simulator is not None
-    limits = drive.limits
-    driver = drive.driver
-    pipeline = build_pipeline(cfg, clock, PluginManager(autoload=False, environ={}))
-    line = load_reference_line(cfg)
-    follower = build_follower(cfg, line)
-    navigator = build_navigator(
-        cfg,
-        pipeline=pipeline,
-        selector=build_selector(cfg, pipeline),
-        follower=follower,
-        limits=limits,
-    )
-    map_names = tuple(map_paths)
-    recorder: Recorder = McapRecorder(record_path) if record_path is not None else NullRecorder()
-    if record_path is not None:
-        driver.add_frame_listener(can_frame_listener(recorder))  # raw CAN, both directions
-    result = RunResult(condition_id, map_names, reference_xy=np.asarray(line.points_m))
-    result.start_pose = start
-    warmup_s = (settings.window + 1) / settings.camera_hz
-    limit_s = warmup_s + settings.timeout_factor * route.length_m / settings.speed_mps + 10.0
-    expected_cycles = math.ceil(
-        (warmup_s + route.length_m / settings.speed_mps) * settings.control_hz
-    )
-    stall_cycles = round(STALL_S * settings.control_hz)
-    best_progress, best_cycle = 0.0, 0
-    last_state: str | None = None
+    recorder = McapRecorder(record_path) if record_path is not None else None
     try:
+        runtime = build_runtime(
+            cfg,
+            clock,
+            recorder=recorder,
+            manager=PluginManager(autoload=False, environ={}),
+            localization="process" if realtime else "thread",
+            sim_start=start,
+            sim_noise=SimNoise.realistic() if settings.odometry_noise else None,
+            sim_seed=settings.run_seed + condition_id,
+        )
+    except BaseException:
+        if recorder is not None:
+            recorder.close()
+        raise
+    simulator = runtime.drive.simulator
+    assert simulator is not None
+    line = runtime.navigator.follower.line
+    result = RunResult(
+        condition_id,
+        tuple(map_paths),
+        reference_xy=np.asarray(line.points_m),
+        start_pose=start,
+        realtime=realtime,
+    )
+    drive = _Drive(
+        settings,
+        length_m=route.length_m,
+        result=result,
+        runtime=runtime,
+        simulator=simulator,
+        progress=progress,
+    )
+    runtime.control.observers.append(drive)
+    try:
+        if realtime:
+            drive.run_realtime()
+        else:
+            assert isinstance(clock, ManualClock)
+            drive.run_stepped(clock)
+    finally:
+        summary = runtime.close()
+    result.localization_latency_ms = summary.localization_latency_ms
+    result.frames_dropped = summary.frames_skipped
+    result.sim_time_s = result.cycles * runtime.control.period_ns / NS_PER_S
+    result.log.append(f"{result.sim_time_s:8.2f} s  end: {result.end_reason}")
+    if progress is not None:
+        progress(drive.expected_cycles, drive.expected_cycles)
+    return result
+
+
+class _Drive:
+    """One drive's record (a :class:`~robotstack.runtime.control_loop.LoopObserver`: called in
+    the control loop's thread) and its end conditions: goal reached with the wheels stopped,
+    the time limit, or no progress for :data:`STALL_S`."""
+
+    def __init__(
+        self,
+        settings: DemoSettings,
+        *,
+        length_m: float,
+        result: RunResult,
+        runtime: NavigationRuntime,
+        simulator: JoyUnitSimulator,
+        progress: Progress | None,
+    ) -> None:
+        self.settings = settings
+        self.result = result
+        self.runtime = runtime
+        self.simulator = simulator
+        self.progress = progress
+        self.recording: Recorder | None = runtime.recording
+        self.warmup_s = (settings.window + 1) / settings.camera_hz
+        self.limit_s = (
+            self.warmup_s + settings.timeout_factor * length_m / settings.speed_mps + 10.0
+        )
+        self.expected_cycles = math.ceil(
+            (self.warmup_s + length_m / settings.speed_mps) * settings.control_hz
+        )
+        self.stall_cycles = round(STALL_S * settings.control_hz)
+        self.best_progress = 0.0
+        self.best_cycle = 0
+        self.last_state: str | None = None
+        self.last_command: NavCommand | None = None
+        self.origin_ns = 0  # the drive's start on the clock (log times are from it)
+        self._path_yaw: list[float] = []
+
+    # -- observer (control thread) ---------------------------------------------------------
+
+    def _truth_at(self, now_ns: int, stamp_ns: int) -> Pose2D:
+        """The simulator's pose the renderer saw for a frame stamped ``stamp_ns``: its state
+        at the last control cycle at or before the stamp (now: the current one)."""
+        stamps = self.result.path_stamps_ns
+        if stamp_ns >= now_ns or not stamps:
+            return self.simulator.ground_truth
+        i = bisect.bisect_right(stamps, stamp_ns) - 1
+        x, y = self.result.path_xy[max(i, 0)]
+        return Pose2D(x, y, self._path_yaw[max(i, 0)])
+
+    def on_step(self, now_ns: int, step: LocalizationStep, frame: StereoFrame) -> None:
+        truth = self._truth_at(now_ns, step.stamp_ns)
+        odometry = step.odometry.pose if step.odometry is not None else None
+        record = FrameRecord(
+            stamp_ns=step.stamp_ns,
+            truth=truth,
+            estimates={n: e for n, e in step.estimates.items() if n in self.result.map_names},
+            trace=step.selection.trace,
+            selected_pose=step.selection.pose,
+            odometry=odometry,
+            nav_state=self.last_state or "",
+        )
+        self.result.frames.append(record)
+        _log_events(self.result, record)
+        if self.recording is not None:
+            self.recording.estimate(
+                PoseEstimate(step.stamp_ns, "ground_truth", MAP_FRAME, Status.OK, truth)
+            )
+
+    def on_cycle(self, now_ns: int, command: NavCommand) -> None:
+        result = self.result
+        truth = self.simulator.ground_truth
+        result.path_stamps_ns.append(now_ns)
+        result.path_xy.append((truth.x, truth.y))
+        self._path_yaw.append(truth.yaw)
+        state = command.state.value
+        result.states[state] = result.states.get(state, 0) + 1
+        if state != self.last_state:
+            t_s = (now_ns - self.origin_ns) / NS_PER_S
+            result.log.append(f"{t_s:8.2f} s  navigator: {state} ({command.reason})")
+            self.last_state = state
+        fault = self.runtime.drive.driver.fault
+        if fault is not None and fault not in result.faults:
+            result.faults.append(fault)
+            result.log.append(f"{(now_ns - self.origin_ns) / NS_PER_S:8.2f} s  FAULT {fault}")
+        follower = self.runtime.navigator.follower
+        if follower.progress_m > self.best_progress + STALL_PROGRESS_M:
+            self.best_progress, self.best_cycle = follower.progress_m, result.cycles
+        result.cycles += 1
+        self.last_command = command
+
+    # -- end conditions --------------------------------------------------------------------
+
+    def ended(self, now_ns: int) -> bool:
+        """Whether the drive is over at ``now_ns`` (``result.end_reason`` says why)."""
+        now_ns -= self.origin_ns
+        result, command = self.result, self.last_command
+        if command is None:
+            return False
+        stopped = max(abs(w) for w in self.simulator.wheel_speeds_m_s) < 0.01
+        if command.state is NavState.GOAL_REACHED and stopped:
+            result.completed, result.end_reason = True, "goal reached"
+            return True
+        now_s = now_ns / NS_PER_S
+        if now_s > self.limit_s:
+            result.end_reason = f"timeout after {now_s:.1f} s"
+            return True
+        if now_s > self.warmup_s + 5.0 and result.cycles - self.best_cycle > self.stall_cycles:
+            follower = self.runtime.navigator.follower
+            result.end_reason = (
+                f"no progress for {STALL_S:g} s at {follower.progress_m:.2f} m "
+                f"(last state {self.last_state}: {command.reason})"
+            )
+            return True
+        return False
+
+    def run_stepped(self, clock: ManualClock) -> None:
+        """Step the runtime's loops cycle by cycle on ``clock`` until :meth:`ended`."""
+        control, localization = self.runtime.control, self.runtime.localization
+        period_ns = control.period_ns
+        frame_every = self.settings.frame_every
         cycle = 0
         while True:
             now = cycle * period_ns
             clock.set(now)
-            simulator.step(now)
-            driver.poll()
-            for sample in driver.take_feedback():
-                navigator.on_wheel_feedback(sample.stamp_ns, sample)
-            if cycle % settings.frame_every == 0:
-                truth = simulator.ground_truth
-                frame = renderer.render(truth, condition, stamp_ns=now, sequence=len(result.frames))
-                step = navigator.on_frame(now, frame)
-                odometry = step.odometry.pose if step.odometry is not None else None
-                record = FrameRecord(
-                    stamp_ns=now,
-                    truth=truth,
-                    estimates={n: e for n, e in step.estimates.items() if n in map_names},
-                    trace=step.selection.trace,
-                    selected_pose=step.selection.pose,
-                    odometry=odometry,
-                    nav_state=last_state or "",
-                )
-                result.frames.append(record)
-                _log_events(result, record)
-                recorder.image(frame)
-                for estimate in step.estimates.values():
-                    recorder.estimate(estimate)
-                recorder.estimate(PoseEstimate(now, "ground_truth", MAP_FRAME, Status.OK, truth))
-                recorder.selection(now, _selection_record(record))
-                if odometry is not None:
-                    recorder.transforms(now, MAP_FRAME, navigator.map_to_odom, odometry)
-            command = navigator.command(now)
-            driver.set_velocity(command.v_mps, command.omega_radps)
-            tick = driver.tick(now)
-            recorder.command(
-                now, (command.v_mps, command.omega_radps), (tick.v_m_s, tick.omega_rad_s)
-            )
-            truth = simulator.ground_truth
-            result.path_stamps_ns.append(now)
-            result.path_xy.append((truth.x, truth.y))
-            state = command.state.value
-            result.states[state] = result.states.get(state, 0) + 1
-            if state != last_state:
-                result.log.append(f"{now / NS_PER_S:8.2f} s  navigator: {state} ({command.reason})")
-                recorder.diagnostic(now, f"navigator: {state} ({command.reason})", fault=False)
-                last_state = state
-            if driver.fault is not None and driver.fault not in result.faults:
-                result.faults.append(driver.fault)
-                result.log.append(f"{now / NS_PER_S:8.2f} s  FAULT {driver.fault}")
-                recorder.diagnostic(now, driver.fault, fault=True)
-            if follower.progress_m > best_progress + STALL_PROGRESS_M:
-                best_progress, best_cycle = follower.progress_m, cycle
+            control.sense(now)
+            if cycle % frame_every == 0:
+                localization.step()
+            control.act(now)
             cycle += 1
-            if progress is not None and cycle % settings.frame_every == 0:
-                progress(min(cycle, expected_cycles - 1), expected_cycles)
-            stopped = max(abs(w) for w in simulator.wheel_speeds_m_s) < 0.01
-            if command.state is NavState.GOAL_REACHED and stopped:
-                result.completed, result.end_reason = True, "goal reached"
-                break
-            if now / NS_PER_S > limit_s:
-                result.end_reason = f"timeout after {now / NS_PER_S:.1f} s"
-                break
-            if now / NS_PER_S > warmup_s + 5.0 and cycle - best_cycle > stall_cycles:
-                result.end_reason = (
-                    f"no progress for {STALL_S:g} s at {follower.progress_m:.2f} m "
-                    f"(last state {state}: {command.reason})"
-                )
-                break
-        result.cycles = cycle
-        result.sim_time_s = cycle * period_ns / NS_PER_S
-        result.log.append(f"{result.sim_time_s:8.2f} s  end: {result.end_reason}")
-        if progress is not None:
-            progress(expected_cycles, expected_cycles)
-    finally:
-        recorder.close()
-        drive.close()
-    return result
+            if self.progress is not None and cycle % frame_every == 0:
+                self.progress(min(cycle, self.expected_cycles - 1), self.expected_cycles)
+            if self.ended(now):
+                return
+
+    def run_realtime(self) -> None:
+        """Run the runtime's threads until :meth:`ended` (or the runtime stops by itself)."""
+        runtime = self.runtime
+        self.origin_ns = runtime.clock.now_ns()
+        runtime.start()
+        while not runtime.wait(REALTIME_CHECK_S):
+            cycles = self.result.cycles
+            if self.progress is not None:
+                self.progress(min(cycles, self.expected_cycles - 1), self.expected_cycles)
+            if self.ended(runtime.clock.now_ns()):
+                runtime.request_stop(self.result.end_reason)
+                return
+        if not self.ended(runtime.clock.now_ns()):
+            self.result.end_reason = f"runtime stopped: {runtime.stop_reason}"
 
 
 def _log_events(result: RunResult, record: FrameRecord) -> None:
@@ -308,13 +392,3 @@ def _log_events(result: RunResult, record: FrameRecord) -> None:
         if m.event:
             stamp_s = record.stamp_ns / NS_PER_S
             result.log.append(f"{stamp_s:8.2f} s  {name}: {m.event}")
-
-
-def _selection_record(record: FrameRecord) -> dict[str, object]:
-    trace = record.trace
-    return {
-        "status": trace.status.value,
-        "selected": trace.selected,
-        "valid": list(trace.valid),
-        "v": {name: m.v for name, m in trace.maps.items()},
-    }
