@@ -24,7 +24,7 @@ from rich.live import Live
 from rich.table import Table
 
 from robotstack.cli.recording_options import open_recorder, recording_options
-from robotstack.clock import NS_PER_S, Clock, MonotonicClock
+from robotstack.clock import NS_PER_S, MonotonicClock
 from robotstack.drivers.joyunit.bus import DEFAULT_CHANNEL, DEFAULT_INTERFACE, open_bus
 from robotstack.drivers.joyunit.codec import MalformedFrameError, ProfileCodec, frame_stamp_ns
 from robotstack.drivers.joyunit.driver import JoyUnitDriver
@@ -36,6 +36,7 @@ from robotstack.drivers.joyunit.realtime import fifo_priority
 from robotstack.drivers.joyunit.simulator import JoyUnitSimulator, SimNoise, run_simulator
 from robotstack.errors import ConfigError
 from robotstack.estimate import PoseEstimate
+from robotstack.runtime.assembly import build_driver
 
 if TYPE_CHECKING:
     from robotstack.runtime.recorder import McapRecorder
@@ -43,23 +44,6 @@ if TYPE_CHECKING:
 F = TypeVar("F", bound=Callable[..., Any])
 #: Assumed bitrate for the bus-load figure when --bitrate is not given (bit/s).
 NOMINAL_BITRATE = 500_000
-
-
-def build_driver(
-    *, bus: can.BusABC, profile: Profile, clock: Clock, rate_hz: float = 50.0
-) -> JoyUnitDriver:
-    """A driver wired to a safety supervisor and a ruckig smoother from the profile's limits
-    (the runtime's builders, so the CLI drives exactly as the stack does)."""
-    from robotstack.runtime.assembly import build_smoother, build_supervisor
-
-    return JoyUnitDriver(
-        bus=bus,
-        profile=profile,
-        clock=clock,
-        supervisor=build_supervisor(profile.limits, clock),
-        smoother=build_smoother(profile, profile.limits),
-        rate_hz=rate_hz,
-    )
 
 
 @contextlib.contextmanager

@@ -158,12 +158,12 @@ def build_drive(
     )
     supervisor = build_supervisor(limits, clock)
     try:
-        driver = JoyUnitDriver(
+        driver = build_driver(
             bus=open_host_bus(cfg),
             profile=profile,
             clock=clock,
+            limits=limits,
             supervisor=supervisor,
-            smoother=build_smoother(profile, limits),
             rate_hz=cfg.control.rate_hz,
         )
     except BaseException:
@@ -171,6 +171,29 @@ def build_drive(
             simulator.bus.shutdown()
         raise
     return Drive(driver, supervisor, simulator, profile, limits)
+
+
+def build_driver(
+    *,
+    bus: can.BusABC,
+    profile: Profile,
+    clock: Clock,
+    limits: Limits | None = None,
+    supervisor: SafetySupervisor | None = None,
+    rate_hz: float = 50.0,
+) -> JoyUnitDriver:
+    """A Joy Unit driver on ``bus`` wired to ``supervisor`` (default: :func:`build_supervisor`)
+    and a ruckig smoother from ``limits`` (the profile's own by default), ticking at
+    ``rate_hz``; the Joy Unit CLI drives with it exactly as the runtime does."""
+    limits = limits if limits is not None else profile.limits
+    return JoyUnitDriver(
+        bus=bus,
+        profile=profile,
+        clock=clock,
+        supervisor=supervisor if supervisor is not None else build_supervisor(limits, clock),
+        smoother=build_smoother(profile, limits),
+        rate_hz=rate_hz,
+    )
 
 
 def build_context(cfg: RobotConfig, clock: Clock) -> LocalizerContext:
