@@ -183,7 +183,7 @@ def worker_main(conn: Connection, payload: dict[str, Any]) -> None:
 
 
 class ProcessLocalizer:
-    """A :class:`~robotstack.runtime.navigation.FrameLocalizer` backed by one spawned worker
+    """A :class:`~robotstack.runtime.localization_loop.FrameLocalizer` backed by one spawned worker
     process (see the module docstring). Blocks until the worker has loaded its maps.
     ``plugin_modules`` replace the worker's built-in plugin modules (name → module; entry
     points load as usual); ``names`` selects the ``[[localizer]]`` entries it runs (all when

@@ -382,7 +382,12 @@ class _Drive:
             if self.ended(runtime.clock.now_ns()):
                 runtime.request_stop(self.result.end_reason)
                 return
-        if not self.ended(runtime.clock.now_ns()):
+        command = self.last_command
+        if runtime.stop_reason == "goal reached" and command is not None:
+            # the runtime's own stop at the goal: the ramp ran to the disable frames
+            self.result.completed = command.state is NavState.GOAL_REACHED
+            self.result.end_reason = "goal reached"
+        elif not self.ended(runtime.clock.now_ns()):
             self.result.end_reason = f"runtime stopped: {runtime.stop_reason}"
 
 
