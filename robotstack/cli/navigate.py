@@ -71,6 +71,13 @@ def summary_table(summary: RunSummary) -> Table:
             "loop lateness",
             f"p50 {late['p50']:.2f} ms  p99 {late['p99']:.2f} ms  max {late['max']:.2f} ms",
         )
+    latency = summary.localization_latency_ms
+    if latency:
+        table.add_row(
+            "localization latency",
+            f"p50 {latency['p50']:.0f} ms  p99 {latency['p99']:.0f} ms  "
+            f"({summary.frames_skipped} frames skipped)",
+        )
     if summary.recording_drops or summary.recording_error:
         drops = ", ".join(f"{k} {v}" for k, v in sorted(summary.recording_drops.items()))
         parts = [f"dropped {drops}" if drops else "", summary.recording_error or ""]

@@ -90,6 +90,29 @@ def test_summary_lists_faults() -> None:
     assert "signal SIGINT" in cells and "CAN bus-off" in cells
 
 
+def test_summary_and_status_show_recording_drops_and_localization_latency() -> None:
+    summary = RunSummary(
+        "closed",
+        10,
+        2,
+        1,
+        9,
+        {"following": 1},
+        [],
+        "running",
+        localization_latency_ms={"p50": 231.2, "p99": 917.5, "max": 990.0},
+        frames_skipped=3,
+        recording_drops={"image": 5, "can_frame": 2},
+        recording_error="recorder failed on image: OSError: disk full",
+    )
+    table = summary_table(summary)
+    cells = [str(cell) for column in table.columns for cell in column._cells]
+    assert "p50 231 ms  p99 918 ms  (3 frames skipped)" in cells
+    assert "dropped can_frame 2, image 5; recorder failed on image: OSError: disk full" in cells
+    assert "rec dropped 7" in status_text(_status(recording_dropped=7)).plain
+    assert "rec dropped" not in status_text(_status()).plain
+
+
 def test_status_line_tells_how_to_reset_and_what_the_last_reset_did() -> None:
     text = status_text(_status(state="fault", fault="drive reports fault 0x4")).plain
     assert f"kill -USR1 {os.getpid()}" in text
