@@ -43,6 +43,7 @@ class LoopObserver(Protocol):
         """The end of the cycle at ``now_ns``: the navigator's command."""
         ...
 
+
 #: How long (ns) the shutdown ramp may take before the loop is stopped regardless.
 SHUTDOWN_WAIT_NS = 3 * NS_PER_S
 #: Control cycles whose lateness is kept for the summary (2 h at 50 Hz).
