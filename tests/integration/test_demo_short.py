@@ -119,10 +119,16 @@ def test_report_schema_names_the_bad_key() -> None:
                 "selected": {"max_m": 0.1, "mean_m": 0.02, "sd_m": 0.01},
                 "maps": {"map1": {"max_m": 0.1, "mean_m": 0.02, "sd_m": 0.01, "failure_ratio": 0}},
                 "path_error": {"rmse_m": 0.05, "max_m": 0.1},
+                "localization_latency_ms": {"p50": 0.0, "p99": 0.0},
+                "frames_dropped": 0,
             }
         },
     }
     validate_report(good)
+    bad = json.loads(json.dumps(good))
+    bad["conditions"]["1"]["frames_dropped"] = None
+    with pytest.raises(InputError, match=re.escape("conditions.1.frames_dropped")):
+        validate_report(bad)
     bad = json.loads(json.dumps(good))
     del bad["conditions"]["1"]["maps"]["map1"]["failure_ratio"]
     with pytest.raises(InputError, match=re.escape("conditions.1.maps.map1.failure_ratio")):
