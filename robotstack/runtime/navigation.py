@@ -183,6 +183,10 @@ class NavigationRuntime:
         if self._threads:
             return
         gc.freeze()  # the maps and models built so far never become garbage: skip them in GC
+        if self.recording is not None:
+            # before the control thread records anything (until then records are written by
+            # their caller); it inherits this thread's policy (in run(): two below control)
+            self.recording.start()
         control = threading.Thread(target=self._control_main, name="nav-control", daemon=True)
         camera = threading.Thread(target=self._camera_main, name="nav-camera", daemon=True)
         self._threads = [control, camera]
@@ -190,9 +194,6 @@ class NavigationRuntime:
         self._started.wait()
         if self._start_error is not None:
             raise self._start_error
-        if self.recording is not None:
-            # started from this thread: it inherits this thread's policy (two below control)
-            self.recording.start()
         camera.start()
 
     def _control_main(self) -> None:
