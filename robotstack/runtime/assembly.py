@@ -28,6 +28,7 @@ from robotstack.drivers.joyunit.bus import open_bus
 from robotstack.drivers.joyunit.driver import JoyUnitDriver
 from robotstack.drivers.joyunit.profile import Limits, Profile, load_profile
 from robotstack.drivers.joyunit.simulator import JoyUnitSimulator, SimNoise
+from robotstack.drivers.joyunit.virtual import open_virtual_bus
 from robotstack.drivers.zed2.frames import StereoSource
 from robotstack.errors import ConfigError, InputError
 from robotstack.geometry import Pose2D
@@ -93,12 +94,7 @@ def open_host_bus(cfg: RobotConfig) -> can.BusABC:
     """The host's bus from ``[can]``; ``virtual`` buses ignore python-can's user config files
     and never hear their own frames."""
     if cfg.can.interface == "virtual":
-        return open_bus(
-            interface="virtual",
-            channel=cfg.can.channel,
-            ignore_config=True,
-            receive_own_messages=False,
-        )
+        return open_virtual_bus(cfg.can.channel, preserve_timestamps=False)
     return open_bus(interface=cfg.can.interface, channel=cfg.can.channel, bitrate=cfg.can.bitrate)
 
 
@@ -115,13 +111,7 @@ def open_simulator(
     starting at ``start_pose`` (world frame), with drive imperfections ``noise`` (none by
     default) drawn from ``seed``; it stamps frames with its (the stack) clock, and is stepped by
     the runtime's control loop."""
-    bus = open_bus(
-        interface="virtual",
-        channel=channel,
-        ignore_config=True,
-        receive_own_messages=False,
-        preserve_timestamps=True,
-    )
+    bus = open_virtual_bus(channel)
     return JoyUnitSimulator(
         bus=bus, profile=profile, clock=clock, initial_pose=start_pose, noise=noise, seed=seed
     )

@@ -11,8 +11,6 @@ recorder's candump logger).
 
 from __future__ import annotations
 
-import itertools
-import os
 from collections.abc import Callable
 
 import can
@@ -26,12 +24,10 @@ from robotstack.drivers.joyunit import (
     SimNoise,
     WheelFeedback,
     WheelOdometry,
-    open_bus,
 )
+from robotstack.drivers.joyunit.virtual import open_virtual_bus, unique_channel
 from robotstack.geometry import Pose2D
 from robotstack.sim.routes import Route
-
-_channels = itertools.count()
 
 
 class PurePursuit:
@@ -93,11 +89,6 @@ class PurePursuit:
         return speed, omega
 
 
-def unique_channel() -> str:
-    """A virtual CAN channel name no other bus in this process uses."""
-    return f"robotstack-sim-{os.getpid()}-{next(_channels)}"
-
-
 class CanChair:
     """Host side of a virtual CAN link to a Joy Unit simulator peer (see the module docstring).
 
@@ -116,19 +107,10 @@ class CanChair:
         channel: str | None = None,
         start_ns: int = 0,
     ) -> None:
-        name = channel or unique_channel()
+        name = channel or unique_channel("robotstack-sim")
         self.profile = profile
         self.codec = ProfileCodec(profile)
-        self._host, self._unit, self._tap = (
-            open_bus(
-                interface="virtual",
-                channel=name,
-                ignore_config=True,
-                receive_own_messages=False,
-                preserve_timestamps=True,
-            )
-            for _ in range(3)
-        )
+        self._host, self._unit, self._tap = (open_virtual_bus(name) for _ in range(3))
         self._host.set_filters(profile.can_filters(profile.host_rx_ids))
         self.simulator = JoyUnitSimulator(
             bus=self._unit,

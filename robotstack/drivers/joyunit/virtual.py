@@ -17,18 +17,22 @@ def unique_channel(prefix: str = "joyunit") -> str:
     return f"{prefix}-{os.getpid()}-{next(_channels)}"
 
 
+def open_virtual_bus(channel: str, *, preserve_timestamps: bool = True) -> can.BusABC:
+    """A python-can ``virtual`` bus on ``channel`` that ignores python-can's user config files
+    and never hears its own frames. ``preserve_timestamps``: a received frame keeps the
+    sender's stamp (a simulator stepped by a manual clock stamps in that clock); else it is
+    stamped with the wall clock on receipt, as SocketCAN's kernel does."""
+    return open_bus(
+        interface="virtual",
+        channel=channel,
+        ignore_config=True,
+        receive_own_messages=False,
+        preserve_timestamps=preserve_timestamps,
+    )
+
+
 def virtual_bus_pair(channel: str | None = None) -> tuple[can.BusABC, can.BusABC]:
     """Two connected ``virtual`` buses (host side, unit side) on a fresh channel. They keep the
     sender's stamps, so a simulator stepped by a manual clock stamps frames in that clock."""
     name = channel or unique_channel()
-    host, unit = (
-        open_bus(
-            interface="virtual",
-            channel=name,
-            ignore_config=True,
-            receive_own_messages=False,
-            preserve_timestamps=True,
-        )
-        for _ in range(2)
-    )
-    return host, unit
+    return open_virtual_bus(name), open_virtual_bus(name)
