@@ -70,6 +70,12 @@ mapper_option = click.option(
     help="Drive through the runtime's threads on the real clock, frames at the camera rate "
     "(one drive after the other); default: stepped on a manual clock, deterministic.",
 )
+@click.option(
+    "--realtime-priority",
+    type=click.IntRange(1, 99),
+    default=None,
+    help="With --realtime: SCHED_FIFO priority of the control thread (root/CAP_SYS_NICE).",
+)
 def demo(
     *,
     quick: bool,
@@ -84,6 +90,7 @@ def demo(
     camera_hz: float | None,
     window: int | None,
     realtime: bool,
+    realtime_priority: int | None,
 ) -> None:
     """Build (or reuse) maps 1-4 under conditions 1-4, then drive the route closed-loop under
     each condition with all four maps, wheel odometry and the map selector (paper 000, Section
@@ -94,6 +101,8 @@ def demo(
 
     if workers < 1:
         raise InputError(f"must be >= 1, got {workers}", field="--workers")
+    if realtime_priority is not None and not realtime:
+        raise InputError("needs --realtime", field="--realtime-priority")
     try:
         ids = tuple(int(c) for c in conditions.split(",") if c.strip())
     except ValueError:
@@ -122,6 +131,7 @@ def demo(
         record=record,
         console=console,
         realtime=realtime,
+        realtime_priority=realtime_priority,
     )
     timing = report["timing"]
     console.print(

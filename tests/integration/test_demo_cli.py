@@ -25,6 +25,7 @@ def test_help_lists_the_documented_options() -> None:
         (["--workers", "0"], "--workers"),
         (["--conditions", "one,two"], "--conditions"),
         (["--conditions", "5"], "drives"),
+        (["--realtime-priority", "10"], "--realtime-priority"),
     ],
 )
 def test_bad_arguments_name_the_option(tmp_path: Path, args: list[str], field: str) -> None:

@@ -78,9 +78,10 @@ def drive_task(
     record: str | None,
     *,
     realtime: bool = False,
+    realtime_priority: int | None = None,
 ) -> dict[str, Any]:
-    """Worker: drive one condition (``realtime``: through the runtime's threads), write its
-    files and figures; its report entry back."""
+    """Worker: drive one condition (``realtime``: through the runtime's threads, SCHED_FIFO
+    ``realtime_priority`` when given), write its files and figures; its report entry back."""
     clock = MonotonicClock()
     start = clock.now_ns()
     result = run_condition(
@@ -91,6 +92,7 @@ def drive_task(
         record_path=Path(record) if record else None,
         progress=_report(f"run{condition_id}"),
         realtime=realtime,
+        realtime_priority=realtime_priority,
     )
     folder = Path(out_dir) / f"cond{condition_id}"
     errors = write_condition_files(result, folder)
@@ -123,6 +125,7 @@ def run_demo(
     record: Path | None = None,
     console: Console | None = None,
     realtime: bool = False,
+    realtime_priority: int | None = None,
 ) -> dict[str, Any]:
     """Run the whole demo (see the module docstring); returns the report written.
     ``realtime``: each drive runs through the runtime's threads on the real clock, one after
@@ -157,7 +160,9 @@ def run_demo(
         summaries = drives.run(
             [
                 (
-                    functools.partial(drive_task, realtime=realtime),
+                    functools.partial(
+                        drive_task, realtime=realtime, realtime_priority=realtime_priority
+                    ),
                     (
                         settings,
                         c,
@@ -175,6 +180,7 @@ def run_demo(
     report: dict[str, Any] = {
         "schema": SCHEMA,
         "mode": "realtime" if realtime else "stepped",
+        "realtime_priority": realtime_priority,
         "settings": dataclasses.asdict(settings),
         "maps": {
             name: {

@@ -50,6 +50,7 @@ from robotstack.runtime.navigation import NavigationRuntime
 from robotstack.runtime.navigator import LocalizationStep, NavCommand, NavState
 from robotstack.runtime.recorder import McapRecorder, Recorder
 from robotstack.runtime.robot_config import RobotConfig, parse_robot_config
+from robotstack.runtime.run_status import StatusSnapshot
 from robotstack.selection.trace import StepTrace
 from robotstack.sim.world import load_world
 
@@ -170,9 +171,11 @@ def run_condition(
     record_path: Path | None = None,
     progress: Progress | None = None,
     realtime: bool = False,
+    realtime_priority: int | None = None,
 ) -> RunResult:
     """Drive the route under ``condition_id`` with every map of ``map_paths`` (see the module
-    docstring: stepped, or ``realtime``); the reference line is the keyframe line of
+    docstring: stepped, or ``realtime``, then with the runtime's SCHED_FIFO
+    ``realtime_priority`` when given); the reference line is the keyframe line of
     ``reference_map``."""
     world = load_world(settings.world)
     route = settings.route(world)
@@ -193,6 +196,7 @@ def run_condition(
             recorder=recorder,
             manager=PluginManager(autoload=False, environ={}),
             localization="process" if realtime else "thread",
+            realtime_priority=realtime_priority if realtime else None,
             sim_start=start,
             sim_noise=SimNoise.realistic() if settings.odometry_noise else None,
             sim_seed=settings.run_seed + condition_id,
@@ -371,17 +375,13 @@ class _Drive:
                 return
 
     def run_realtime(self) -> None:
-        """Run the runtime's threads until :meth:`ended` (or the runtime stops by itself)."""
+        """Run the runtime's threads (``NavigationRuntime.run``, with its real-time priorities
+        when the runtime has one) until :meth:`ended` or the runtime stops by itself."""
         runtime = self.runtime
         self.origin_ns = runtime.clock.now_ns()
-        runtime.start()
-        while not runtime.wait(REALTIME_CHECK_S):
-            cycles = self.result.cycles
-            if self.progress is not None:
-                self.progress(min(cycles, self.expected_cycles - 1), self.expected_cycles)
-            if self.ended(runtime.clock.now_ns()):
-                runtime.request_stop(self.result.end_reason)
-                return
+        runtime.run(status_period_s=REALTIME_CHECK_S, on_status=self._check)
+        if self.result.end_reason:
+            return
         command = self.last_command
         if runtime.stop_reason == "goal reached" and command is not None:
             # the runtime's own stop at the goal: the ramp ran to the disable frames
@@ -389,6 +389,13 @@ class _Drive:
             self.result.end_reason = "goal reached"
         elif not self.ended(runtime.clock.now_ns()):
             self.result.end_reason = f"runtime stopped: {runtime.stop_reason}"
+
+    def _check(self, status: StatusSnapshot) -> None:
+        """The run loop's status callback: progress, and the end conditions."""
+        if self.progress is not None:
+            self.progress(min(status.cycles, self.expected_cycles - 1), self.expected_cycles)
+        if not self.result.end_reason and self.ended(status.stamp_ns):
+            self.runtime.request_stop(self.result.end_reason)
 
 
 def _log_events(result: RunResult, record: FrameRecord) -> None:
