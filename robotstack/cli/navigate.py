@@ -17,16 +17,12 @@ from rich.text import Text
 
 from robotstack.cli.recording_options import open_recorder, recording_options
 from robotstack.clock import MonotonicClock
-from robotstack.runtime.navigation import (
-    LOCALIZATION_MODES,
-    NavigationRuntime,
-    RunSummary,
-    StatusSnapshot,
-    build_runtime,
-)
+from robotstack.runtime.assembly import LOCALIZATION_MODES, build_runtime
+from robotstack.runtime.navigation import NavigationRuntime
 from robotstack.runtime.recorder import Recorder
 from robotstack.runtime.recorders import FanOutRecorder, TumRecorder, ZenohRecorder
 from robotstack.runtime.robot_config import flag_overrides, load_robot_config
+from robotstack.runtime.run_status import RunSummary, StatusSnapshot
 from robotstack.runtime.zenoh_bridge import ZenohBridge
 from robotstack.zenoh_session import open_session
 
@@ -50,6 +46,8 @@ def status_text(status: StatusSnapshot) -> Text:
     text.append(f"loc {status.localization_hz:4.1f} Hz  cam {status.camera}  ")
     text.append(f"{status.progress_m:5.1f}/{status.progress_m + status.remaining_m:.1f} m ")
     text.append(f"late<= {status.late_max_ms:.1f} ms")
+    if status.recording_dropped:
+        text.append(f"  rec dropped {status.recording_dropped}", style="yellow")
     if status.fault is not None:
         text.append(f"  FAULT {status.fault} (reset: kill -USR1 {os.getpid()})", style="bold red")
     if status.reset is not None:
@@ -73,6 +71,17 @@ def summary_table(summary: RunSummary) -> Table:
             "loop lateness",
             f"p50 {late['p50']:.2f} ms  p99 {late['p99']:.2f} ms  max {late['max']:.2f} ms",
         )
+    latency = summary.localization_latency_ms
+    if latency:
+        table.add_row(
+            "localization latency",
+            f"p50 {latency['p50']:.0f} ms  p99 {latency['p99']:.0f} ms  "
+            f"({summary.frames_skipped} frames skipped)",
+        )
+    if summary.recording_drops or summary.recording_error:
+        drops = ", ".join(f"{k} {v}" for k, v in sorted(summary.recording_drops.items()))
+        parts = [f"dropped {drops}" if drops else "", summary.recording_error or ""]
+        table.add_row("recording", "; ".join(part for part in parts if part))
     table.add_row("faults", "; ".join(summary.faults) or "none")
     return table
 

@@ -1,17 +1,19 @@
 """Builders of a run's components from a :class:`RobotConfig`: drive (bus, driver, optional
-simulator peer), localization pipeline, map selector, reference line, follower and navigator.
+simulator peer), localization pipeline, map selector, reference line, follower and navigator,
+and :func:`build_runtime`, the whole navigation runtime from them.
 
 Each builder does one thing and takes what it needs, so the navigation runtime
 (:mod:`robotstack.runtime.navigation`) and the simulated demo share one wiring. Nothing here
 starts a thread or reads the wall clock; time comes from the injected ``clock``. The camera and
-simulator modules are imported only by :func:`open_camera`, so the drive builders stay cheap
+simulator modules are imported only by :func:`open_camera`, the runtime (and with it the
+recorder's OpenCV and Foxglove) only by :func:`build_runtime`, so the drive builders stay cheap
 to import (the Joy Unit CLI uses them).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -26,6 +28,7 @@ from robotstack.drivers.joyunit.bus import open_bus
 from robotstack.drivers.joyunit.driver import JoyUnitDriver
 from robotstack.drivers.joyunit.profile import Limits, Profile, load_profile
 from robotstack.drivers.joyunit.simulator import JoyUnitSimulator, SimNoise
+from robotstack.drivers.joyunit.virtual import open_virtual_bus
 from robotstack.errors import ConfigError, InputError
 from robotstack.geometry import Pose2D
 from robotstack.localizer_contract import LocalizerContext, LocalizerKind
@@ -37,6 +40,9 @@ from robotstack.selection.selector import MapSelector
 from robotstack.stereo import StereoSource
 
 if TYPE_CHECKING:  # the robot file's types only: the Joy Unit CLI imports this module lazily
+    from robotstack.runtime.localization_loop import FrameLocalizer
+    from robotstack.runtime.navigation import NavigationRuntime
+    from robotstack.runtime.recorder import Recorder
     from robotstack.runtime.robot_config import RobotConfig
 
 #: SmootherLimits fields taken from the drive's Limits under the same name.
@@ -88,12 +94,7 @@ def open_host_bus(cfg: RobotConfig) -> can.BusABC:
     """The host's bus from ``[can]``; ``virtual`` buses ignore python-can's user config files
     and never hear their own frames."""
     if cfg.can.interface == "virtual":
-        return open_bus(
-            interface="virtual",
-            channel=cfg.can.channel,
-            ignore_config=True,
-            receive_own_messages=False,
-        )
+        return open_virtual_bus(cfg.can.channel, preserve_timestamps=False)
     return open_bus(interface=cfg.can.interface, channel=cfg.can.channel, bitrate=cfg.can.bitrate)
 
 
@@ -110,13 +111,7 @@ def open_simulator(
     starting at ``start_pose`` (world frame), with drive imperfections ``noise`` (none by
     default) drawn from ``seed``; it stamps frames with its (the stack) clock, and is stepped by
     the runtime's control loop."""
-    bus = open_bus(
-        interface="virtual",
-        channel=channel,
-        ignore_config=True,
-        receive_own_messages=False,
-        preserve_timestamps=True,
-    )
+    bus = open_virtual_bus(channel)
     return JoyUnitSimulator(
         bus=bus, profile=profile, clock=clock, initial_pose=start_pose, noise=noise, seed=seed
     )
@@ -153,12 +148,12 @@ def build_drive(
     )
     supervisor = build_supervisor(limits, clock)
     try:
-        driver = JoyUnitDriver(
+        driver = build_driver(
             bus=open_host_bus(cfg),
             profile=profile,
             clock=clock,
+            limits=limits,
             supervisor=supervisor,
-            smoother=build_smoother(profile, limits),
             rate_hz=cfg.control.rate_hz,
         )
     except BaseException:
@@ -166,6 +161,29 @@ def build_drive(
             simulator.bus.shutdown()
         raise
     return Drive(driver, supervisor, simulator, profile, limits)
+
+
+def build_driver(
+    *,
+    bus: can.BusABC,
+    profile: Profile,
+    clock: Clock,
+    limits: Limits | None = None,
+    supervisor: SafetySupervisor | None = None,
+    rate_hz: float = 50.0,
+) -> JoyUnitDriver:
+    """A Joy Unit driver on ``bus`` wired to ``supervisor`` (default: :func:`build_supervisor`)
+    and a ruckig smoother from ``limits`` (the profile's own by default), ticking at
+    ``rate_hz``; the Joy Unit CLI drives with it exactly as the runtime does."""
+    limits = limits if limits is not None else profile.limits
+    return JoyUnitDriver(
+        bus=bus,
+        profile=profile,
+        clock=clock,
+        supervisor=supervisor if supervisor is not None else build_supervisor(limits, clock),
+        smoother=build_smoother(profile, limits),
+        rate_hz=rate_hz,
+    )
 
 
 def build_context(cfg: RobotConfig, clock: Clock) -> LocalizerContext:
@@ -317,3 +335,85 @@ def build_navigator(
 def control_period_ns(cfg: RobotConfig) -> int:
     """The control loop's period (ns)."""
     return round(NS_PER_S / cfg.control.rate_hz)
+
+
+#: Where localization runs: in the camera thread, or in a worker process.
+LOCALIZATION_MODES = ("thread", "process")
+
+
+def build_runtime(
+    cfg: RobotConfig,
+    clock: Clock,
+    *,
+    recorder: Recorder | None = None,
+    manager: PluginManager | None = None,
+    localization: str = "thread",
+    realtime_priority: int | None = None,
+    source: StereoSource | None = None,
+    sim_start: Pose2D | None = None,
+    sim_noise: SimNoise | None = None,
+    sim_seed: int = 0,
+) -> NavigationRuntime:
+    """Everything a run needs from a robot description: reference line, drive (the simulator
+    peer starting at ``sim_start``, by default the route's start, with ``sim_noise`` and
+    ``sim_seed``: :func:`build_drive`), pipeline, selector, follower, navigator, camera
+    (``source`` instead of ``camera.source`` when given).
+    ``localization``: ``thread`` (this process) or ``process`` (the map localizers in a worker
+    process, frames through shared memory: :mod:`robotstack.runtime.worker`; this process keeps
+    only the wheel odometry, so each map is loaded once). Whatever was opened is closed again when a
+    later part fails."""
+    from robotstack.runtime.navigation import NavigationRuntime
+    from robotstack.runtime.robot_config import FILE_SOURCE_SCHEMES
+
+    if localization not in LOCALIZATION_MODES:
+        known = ", ".join(LOCALIZATION_MODES)
+        raise ConfigError(f"unknown mode {localization!r} (known: {known})", field="localization")
+    line = load_reference_line(cfg)
+    drive = build_drive(
+        cfg,
+        clock,
+        sim_start=sim_start if sim_start is not None else start_pose(cfg, line),
+        sim_noise=sim_noise,
+        sim_seed=sim_seed,
+    )
+    opened: list[Callable[[], None]] = [drive.close]
+    try:
+        localizer: FrameLocalizer | None = None
+        map_names: list[str] | None = None
+        kinds = None
+        if localization == "process":
+            from robotstack.runtime.worker import ProcessLocalizer
+
+            # The maps are loaded in the worker only; this process keeps the wheel odometry.
+            manager = manager if manager is not None else PluginManager()
+            of_kind = localizer_kinds(cfg, manager)
+            map_names = [name for name, kind in of_kind.items() if kind is LocalizerKind.MAP]
+            kinds = {LocalizerKind.INTEROCEPTIVE}
+            worker_priority = None if realtime_priority is None else max(1, realtime_priority - 3)
+            localizer = ProcessLocalizer(cfg, names=map_names, realtime_priority=worker_priority)
+            opened.append(localizer.close)
+        pipeline = build_pipeline(cfg, clock, manager, kinds=kinds)
+        navigator = build_navigator(
+            cfg,
+            pipeline=pipeline,
+            selector=build_selector(cfg, pipeline, map_names=map_names),
+            follower=build_follower(cfg, line),
+            limits=drive.limits,
+            map_names=map_names,
+        )
+        camera = source if source is not None else open_camera(cfg, clock, drive)
+        return NavigationRuntime(
+            navigator=navigator,
+            drive=drive,
+            source=camera,
+            clock=clock,
+            period_ns=control_period_ns(cfg),
+            recorder=recorder,
+            localizer=localizer,
+            realtime_priority=realtime_priority,
+            replay=source is None and cfg.camera.spec.scheme in FILE_SOURCE_SCHEMES,
+        )
+    except BaseException:
+        for close in reversed(opened):
+            close()
+        raise

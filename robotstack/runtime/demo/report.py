@@ -152,6 +152,10 @@ def condition_summary(result: RunResult) -> dict[str, Any]:
         "paper_protocol": _paper_protocol(result, own),
         "nav_states": dict(result.states),
         "faults": list(result.faults),
+        "localization_latency_ms": {
+            k: v for k, v in result.localization_latency_ms.items() if k in ("p50", "p99")
+        },
+        "frames_dropped": result.frames_dropped,
     }
 
 
@@ -268,6 +272,8 @@ def validate_report(report: Mapping[str, Any]) -> None:
         path = _need(entry, "path_error", (dict,), where)
         for stat in ("rmse_m", "max_m"):
             _need(path, stat, _NUM, f"{where}.path_error")
+        _need(entry, "localization_latency_ms", (dict,), where)
+        _need(entry, "frames_dropped", (int,), where)
 
 
 def _cell(value: float | None) -> str:
