@@ -5,9 +5,11 @@ estimate per source under a :class:`StepPolicy`:
 
 - ``LATEST``: the newest estimate stamped <= t, whatever its status. The selector then rejects it
   as stale when it is older than ``max_age_s``.
-- ``INTERPOLATE``: when OK estimates bracket t (a <= t <= b) with t - a <= max age and
-  b - t <= max age, the pose linearly interpolated at t (yaw along the shorter arc), stamped t;
-  otherwise the same as ``LATEST``. Offline replay has the bracketing pose; online it arrives one
+- ``INTERPOLATE``: when OK estimates bracket t (a <= t <= b) no further apart than the max age
+  (b - a <= max age), the pose linearly interpolated at t (yaw along the shorter arc), stamped t;
+  otherwise the same as ``LATEST``. A wider bracket is a gap: interpolating across it would
+  invent poses the localizer never gave, and the stamps a source yields would run back when a
+  step inside the gap interpolates and a later one falls back to the older pose. Offline replay has the bracketing pose; online it arrives one
   frame later, so the runtime uses ``LATEST``.
 """
 
@@ -92,8 +94,7 @@ class EstimateBuffer:
             before.pose is None
             or after.pose is None
             or not (before.ok and after.ok)
-            or stamp_ns - before.stamp_ns > max_age_ns
-            or after.stamp_ns - stamp_ns > max_age_ns
+            or after.stamp_ns - before.stamp_ns > max_age_ns
         ):
             return before
         fraction = (stamp_ns - before.stamp_ns) / (after.stamp_ns - before.stamp_ns)
