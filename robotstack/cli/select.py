@@ -39,16 +39,32 @@ def parse_map_option(values: tuple[str, ...]) -> dict[str, Path]:
     return maps
 
 
-def step_stamps(trajectories: Mapping[str, Trajectory], step_hz: float | None) -> list[int]:
-    """Step stamps: the first map's stamps, or a fixed rate over the span all maps cover."""
-    first = next(iter(trajectories.values()))
+#: Most steps one ``select`` run forms (about 2.8 h of odometry at 20 Hz); every step's inputs
+#: and trace stay in memory for the report.
+MAX_STEPS = 200_000
+
+
+def step_stamps(odometry: Trajectory, step_hz: float | None, *, source: str) -> list[int]:
+    """Step stamps (ns) over the odometry's whole span: one per odometry pose, or a fixed rate
+    of ``step_hz``. The step is the robot's localization step, so no map's span limits it.
+    ``source`` names the odometry file in errors."""
+    if len(odometry) == 0:
+        raise InputError("the odometry has no poses: there is nothing to localize", source=source)
+    start, end = int(odometry.stamps_ns[0]), int(odometry.stamps_ns[-1])
     if step_hz is None:
-        return [int(s) for s in first.stamps_ns]
-    spans = [(int(t.stamps_ns[0]), int(t.stamps_ns[-1])) for t in trajectories.values() if len(t)]
-    if not spans:
-        return []
-    start, end = max(s for s, _ in spans), min(e for _, e in spans)
-    period_ns = round(1e9 / step_hz)
+        count = len(odometry)
+    else:
+        period_ns = max(round(1e9 / step_hz), 1)
+        count = (end - start) // period_ns + 1
+    if count > MAX_STEPS:
+        raise InputError(
+            f"{count} steps over {ns_to_seconds(end - start):.1f} s of odometry exceed the limit "
+            f"of {MAX_STEPS}; lower --step-hz",
+            source=source,
+            field="--step-hz",
+        )
+    if step_hz is None:
+        return [int(s) for s in odometry.stamps_ns]
     return list(range(start, end + 1, period_ns))
 
 
@@ -189,7 +205,7 @@ def select_trajectories(
 @click.option(
     "--step-hz",
     type=click.FloatRange(min=0.0, min_open=True),
-    help="Fixed step rate (Hz); default: one step per pose of the first map.",
+    help="Fixed step rate (Hz) over the odometry's span; default: one step per odometry pose.",
 )
 @click.option("--plot", is_flag=True, help="Also write fig4.png (v, error, M_pos over steps).")
 def select(
@@ -224,14 +240,10 @@ def select(
     )
     params = SelectorParams.from_config(view.table("selector"))
     trajectories = {name: read_tum(path) for name, path in map_paths.items()}
-    stamps = step_stamps(trajectories, step_hz)
-    if not stamps:
-        raise InputError(
-            "no steps: the map trajectories are empty or do not overlap",
-            source=str(next(iter(map_paths.values()))),
-        )
+    odometry = read_tum(odom_path)
+    stamps = step_stamps(odometry, step_hz, source=str(odom_path))
     run = select_trajectories(
-        trajectories, read_tum(odom_path), params, stamps=stamps, policy=StepPolicy(policy)
+        trajectories, odometry, params, stamps=stamps, policy=StepPolicy(policy)
     )
     errors = None
     if gt_path is not None:
