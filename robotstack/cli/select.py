@@ -17,7 +17,7 @@ from robotstack.clock import ns_to_seconds
 from robotstack.config import load_layered
 from robotstack.errors import InputError
 from robotstack.estimate import ODOM_FRAME
-from robotstack.selection import MapSelector, SelectorParams, write_trace_csv
+from robotstack.selection import EmptySetPolicy, MapSelector, SelectorParams, write_trace_csv
 from robotstack.selection.offline import OfflineRun, run_offline
 from robotstack.selection.plot import plot_fig4
 from robotstack.selection.report import format_stats, step_errors, table_ii
@@ -72,7 +72,9 @@ def summary_tables(run: OfflineRun, params: SelectorParams) -> list[Table]:
     """Rich tables: outcome counts and, per map, steps selected and exclusions."""
     outcome = Table(
         title=f"selector (w={params.window}, alpha={params.alpha:g}, "
-        f"e_th={params.e_th_m:g} m, max age {params.max_age_s:g} s)"
+        f"e_th={params.e_th_m:g} m, max age {params.max_age_s:g} s, "
+        f"on empty {params.on_empty.value}, removal x{params.removal_factor:g} "
+        f"+{params.removal_margin:g})"
     )
     outcome.add_column("steps")
     for status in run.status_counts():
@@ -196,6 +198,21 @@ def select_trajectories(
     help="Pose age (s) beyond which a source counts as missing. Default 0.2.",
 )
 @click.option(
+    "--on-empty",
+    type=click.Choice([p.value for p in EmptySetPolicy]),
+    help="When every compared valid map went missing: reinit (default), restart or hold.",
+)
+@click.option(
+    "--removal-factor",
+    type=click.FloatRange(min=1.0),
+    help="Algorithm 1 removes a map only if its v exceeds the other's by this factor. Default 1.",
+)
+@click.option(
+    "--removal-margin",
+    type=click.FloatRange(min=0.0),
+    help="... and by this absolute margin (v's unit). Default 0.",
+)
+@click.option(
     "--policy",
     type=click.Choice([p.value for p in StepPolicy]),
     default=StepPolicy.INTERPOLATE.value,
@@ -219,6 +236,9 @@ def select(
     alpha: float | None,
     e_th_m: float | None,
     max_age_s: float | None,
+    on_empty: str | None,
+    removal_factor: float | None,
+    removal_margin: float | None,
     policy: str,
     step_hz: float | None,
     plot: bool,
@@ -232,6 +252,9 @@ def select(
             ("alpha", alpha),
             ("e_th_m", e_th_m),
             ("max_age_s", max_age_s),
+            ("on_empty", on_empty),
+            ("removal_factor", removal_factor),
+            ("removal_margin", removal_margin),
         )
         if value is not None
     }
@@ -257,5 +280,7 @@ def select(
         console.print(table_ii_table(errors, "localization error vs ground truth (Table II)"))
     span = ns_to_seconds(stamps[-1] - stamps[0])
     console.print(
-        f"{len(stamps)} steps over {span:.1f} s; wrote {out / 'selected.tum'}, {out / 'trace.csv'}"
+        f"{len(stamps)} steps over {span:.1f} s of odometry; a selected pose over "
+        f"{run.selected_share():.1%} of that span"
     )
+    console.print(f"wrote {out / 'selected.tum'}, {out / 'trace.csv'}")

@@ -4,7 +4,7 @@ whose motion agrees with the interoceptive sensor, excluding maps whose absolute
 Imports core modules only (geometry, estimate, clock, tum, config, errors).
 """
 
-from robotstack.selection.params import SelectorParams
+from robotstack.selection.params import EmptySetPolicy, SelectorParams
 from robotstack.selection.selector import MapSelector, SelectionResult
 from robotstack.selection.trace import (
     InputState,
@@ -15,6 +15,7 @@ from robotstack.selection.trace import (
 )
 
 __all__ = [
+    "EmptySetPolicy",
     "InputState",
     "MapSelector",
     "MapTrace",

@@ -7,6 +7,7 @@ from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
+from robotstack.geometry import Pose2D
 from robotstack.selection.selector import MapSelector, SelectionResult
 from robotstack.selection.steps import Step
 from robotstack.selection.trace import SelectionStatus, StepTrace
@@ -27,11 +28,32 @@ class OfflineRun:
         return [r.trace for r in self.results]
 
     def selected_trajectory(self) -> Trajectory:
-        """The selected pose at every SELECTED step (frame: the maps' common frame)."""
-        chosen = [r for r in self.results if r.pose is not None]
-        return Trajectory.from_poses2d(
-            [r.stamp_ns for r in chosen], [r.pose for r in chosen if r.pose is not None]
+        """The selected estimates with their own stamps and poses (frame: the maps' common
+        frame), each once: a step whose selected estimate is not newer than the last one
+        written adds nothing (the step stamps are in the trace)."""
+        stamps: list[int] = []
+        poses: list[Pose2D] = []
+        for result in self.results:
+            estimate = result.estimate
+            if estimate is None or estimate.pose is None:
+                continue
+            if not stamps or estimate.stamp_ns > stamps[-1]:
+                stamps.append(estimate.stamp_ns)
+                poses.append(estimate.pose)
+        return Trajectory.from_poses2d(stamps, poses)
+
+    def selected_share(self) -> float:
+        """Share (0 to 1) of the steps' time span that has a selected pose: each step holds
+        until the next one; 0 for fewer than two steps."""
+        if len(self.results) < 2:
+            return 0.0
+        stamps = [r.stamp_ns for r in self.results]
+        covered = sum(
+            b - a
+            for (a, b), r in zip(itertools.pairwise(stamps), self.results, strict=False)
+            if r.ok
         )
+        return covered / (stamps[-1] - stamps[0])
 
     def status_counts(self) -> dict[SelectionStatus, int]:
         """Number of steps per outcome (every status listed)."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 from robotstack.clock import seconds_to_ns
@@ -9,47 +10,80 @@ from robotstack.config import ConfigView
 from robotstack.errors import ConfigError
 
 #: Keys of the ``[selector]`` configuration table.
-CONFIG_KEYS = frozenset({"window", "alpha", "e_th_m", "max_age_s"})
+CONFIG_KEYS = frozenset(
+    {"window", "alpha", "e_th_m", "max_age_s", "on_empty", "removal_factor", "removal_margin"}
+)
 
 
-def _range_problems(
-    window: int, alpha: float, e_th_m: float, max_age_s: float
-) -> list[tuple[str, str]]:
-    """``(key, message)`` for every parameter outside its range."""
+class EmptySetPolicy(enum.Enum):
+    """What the selector does when the last compared valid map goes missing."""
+
+    #: Every map that Algorithm 1 has not removed is valid again, as at the start, and is
+    #: compared as soon as its window is full; maps Algorithm 1 removed stay out.
+    REINIT = "reinit"
+    #: Every map valid again and every window emptied, odometry's too: a full restart.
+    RESTART = "restart"
+    #: No valid map until :meth:`MapSelector.reset`.
+    HOLD = "hold"
+
+
+_SOURCE = "selector parameters"
+
+
+def _range_problems(params: SelectorParams) -> list[tuple[str, str]]:
+    """``(key, message)`` for every parameter of ``params`` outside its range."""
     problems: list[tuple[str, str]] = []
+    window = params.window
     if isinstance(window, bool) or not isinstance(window, int) or window < 1:
         problems.append(("window", f"must be an integer >= 1, got {window!r}"))
-    if not 0.0 <= alpha <= 1.0:  # also rejects NaN
-        problems.append(("alpha", f"must be within [0, 1], got {alpha!r}"))
-    if not 0.0 < e_th_m < float("inf"):
-        problems.append(("e_th_m", f"must be a finite number > 0 (m), got {e_th_m!r}"))
-    if not 0.0 < max_age_s < float("inf"):
-        problems.append(("max_age_s", f"must be a finite number > 0 (s), got {max_age_s!r}"))
+    if not 0.0 <= params.alpha <= 1.0:  # also rejects NaN
+        problems.append(("alpha", f"must be within [0, 1], got {params.alpha!r}"))
+    for key, value, unit in (("e_th_m", params.e_th_m, "m"), ("max_age_s", params.max_age_s, "s")):
+        if not 0.0 < value < float("inf"):
+            problems.append((key, f"must be a finite number > 0 ({unit}), got {value!r}"))
+    if not 1.0 <= params.removal_factor < float("inf"):
+        problems.append(
+            ("removal_factor", f"must be a finite number >= 1, got {params.removal_factor!r}")
+        )
+    if not 0.0 <= params.removal_margin < float("inf"):
+        problems.append(
+            ("removal_margin", f"must be a finite number >= 0, got {params.removal_margin!r}")
+        )
+    if not isinstance(params.on_empty, EmptySetPolicy):
+        problems.append(("on_empty", f"must be an EmptySetPolicy, got {params.on_empty!r}"))
     return problems
 
 
 @dataclass(frozen=True, slots=True)
 class SelectorParams:
-    """Selector parameters; the defaults are the paper's (Section III).
+    """Selector parameters; the first three defaults are the paper's (Section III).
 
     - ``window``: w, the number of per-step pose differences in the mean filter of eq. (1);
-      set updates (Algorithms 1 and 2) start once w differences are in the window.
+      a map is compared (Algorithms 1 and 2, eq. 6) once w differences are in its window and
+      in the interoceptive one.
     - ``alpha``: weight of the translation term v_d against the rotation term v_theta, eq. (4).
     - ``e_th_m``: e_th (m), the planar distance between two maps' absolute poses at which one of
       them is taken to be wrong (Algorithms 1 and 2).
     - ``max_age_s``: a pose older than this (s) at a step counts as missing (stale) at that step.
+    - ``on_empty``: what happens when every compared valid map has gone missing.
+    - ``removal_factor``, ``removal_margin``: Algorithm 1 removes a map only when its v exceeds
+      the other map's v by this factor and by this margin (v's unit); 1 and 0 are the paper's
+      rule (any larger v).
     """
 
     window: int = 100
     alpha: float = 0.2
     e_th_m: float = 0.2
     max_age_s: float = 0.2
+    on_empty: EmptySetPolicy = EmptySetPolicy.REINIT
+    removal_factor: float = 1.0
+    removal_margin: float = 0.0
 
     def __post_init__(self) -> None:
-        problems = _range_problems(self.window, self.alpha, self.e_th_m, self.max_age_s)
+        problems = _range_problems(self)
         if problems:
             key, message = problems[0]
-            raise ConfigError(message, source="selector parameters", field=key)
+            raise ConfigError(message, source=_SOURCE, field=key)
 
     @property
     def max_age_ns(self) -> int:
@@ -62,12 +96,24 @@ class SelectorParams:
         and out-of-range values are errors naming the file and key."""
         view.check_known(CONFIG_KEYS)
         defaults = SelectorParams()
-        window = view.get_int("window", defaults.window)
-        alpha = view.get_float("alpha", defaults.alpha)
-        e_th_m = view.get_float("e_th_m", defaults.e_th_m)
-        max_age_s = view.get_float("max_age_s", defaults.max_age_s)
-        problems = _range_problems(window, alpha, e_th_m, max_age_s)
-        if problems:
-            key, message = problems[0]
-            raise view.error(key, message)
-        return SelectorParams(window=window, alpha=alpha, e_th_m=e_th_m, max_age_s=max_age_s)
+        on_empty_text = view.get_str("on_empty", defaults.on_empty.value)
+        choices = [p.value for p in EmptySetPolicy]
+        if on_empty_text not in choices:
+            raise view.error(
+                "on_empty", f"must be one of {', '.join(choices)}, got {on_empty_text!r}"
+            )
+        try:
+            return SelectorParams(
+                window=view.get_int("window", defaults.window),
+                alpha=view.get_float("alpha", defaults.alpha),
+                e_th_m=view.get_float("e_th_m", defaults.e_th_m),
+                max_age_s=view.get_float("max_age_s", defaults.max_age_s),
+                on_empty=EmptySetPolicy(on_empty_text),
+                removal_factor=view.get_float("removal_factor", defaults.removal_factor),
+                removal_margin=view.get_float("removal_margin", defaults.removal_margin),
+            )
+        except ConfigError as error:
+            if error.source != _SOURCE or error.field is None:
+                raise
+            message = str(error).removeprefix(f"{_SOURCE}: {error.field}: ")
+            raise view.error(error.field, message) from None

@@ -11,7 +11,6 @@ from numpy.typing import NDArray
 from robotstack.errors import InputError
 from robotstack.selection.offline import OfflineRun
 from robotstack.selection.steps import EstimateBuffer, StepPolicy
-from robotstack.selection.trace import InputState
 
 #: Row label of the selector's output.
 SELECTED = "selected"
@@ -49,8 +48,8 @@ def step_errors(
     run: OfflineRun, ground_truth: EstimateBuffer, *, max_age_ns: int
 ) -> dict[str, NDArray[np.float64]]:
     """Per-step planar error (m) of the selected pose (key :data:`SELECTED`) and of each map's
-    pose as the selector saw it; NaN where there was no usable pose or no ground truth (ground
-    truth is interpolated at the step within ``max_age_ns``)."""
+    pose as the selector compared it (brought to the odometry's stamp); NaN where there was no
+    usable pose or no ground truth (interpolated at the step within ``max_age_ns``)."""
     if SELECTED in run.map_names:
         raise InputError(f"a map may not be named {SELECTED!r} in an error report", field=SELECTED)
     n = len(run.results)
@@ -64,9 +63,8 @@ def step_errors(
         if result.pose is not None:
             errors[SELECTED][index] = result.pose.distance_to(truth.pose)
         for name, m in result.trace.maps.items():
-            pose = step.maps[name].pose if m.input is InputState.OK else None
-            if pose is not None:
-                errors[name][index] = pose.distance_to(truth.pose)
+            if m.pose is not None:
+                errors[name][index] = m.pose.distance_to(truth.pose)
     return errors
 
 

@@ -10,6 +10,7 @@ open.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -20,7 +21,7 @@ from numpy.typing import NDArray
 from robotstack.errors import InputError
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D, wrap_angles
-from robotstack.selection.params import SelectorParams
+from robotstack.selection.params import EmptySetPolicy, SelectorParams
 from robotstack.selection.trace import InputState, MapTrace, SelectionStatus, StepTrace
 
 _STATE_OF_STATUS = {Status.LOST: InputState.LOST, Status.INITIALIZING: InputState.INITIALIZING}
@@ -28,24 +29,22 @@ _STATE_OF_STATUS = {Status.LOST: InputState.LOST, Status.INITIALIZING: InputStat
 
 @dataclass(frozen=True, slots=True)
 class SelectionResult:
-    """Outcome of one step. ``estimate`` is the selected map's estimate (its pose is the final
-    localization, frame: the map) when ``status`` is SELECTED, else ``None``: the robot stops."""
+    """Outcome of one step. When ``status`` is SELECTED, ``estimate`` is the selected map's
+    estimate as it came in (its own stamp and pose, frame: the map) and ``pose`` that pose
+    brought to the odometry's stamp at this step (map→base_link, m and rad), which is what the
+    maps were compared at; otherwise both are ``None``: the robot stops."""
 
     stamp_ns: int
     status: SelectionStatus
     selected: str | None
     estimate: PoseEstimate | None
     trace: StepTrace
+    pose: Pose2D | None = None
 
     @property
     def ok(self) -> bool:
         """True when a map was selected and its pose may be used."""
         return self.status is SelectionStatus.SELECTED
-
-    @property
-    def pose(self) -> Pose2D | None:
-        """The selected pose (map→base_link, m and rad), or ``None``."""
-        return self.estimate.pose if self.estimate is not None else None
 
 
 class _Window:
@@ -77,6 +76,43 @@ class _Window:
         meaningful where ``fill == window``."""
         return self.dist.mean(axis=1), self.turn.mean(axis=1)
 
+    @property
+    def full(self) -> NDArray[np.bool_]:
+        """Sources whose window holds w differences."""
+        return self.fill >= self.window
+
+
+class _OdometryHistory:
+    """The interoceptive poses of the recent steps (stamp ns, pose in ``odom``), enough to
+    bring a map pose up to ``max_age`` old to the odometry's stamp."""
+
+    def __init__(self, max_age_ns: int) -> None:
+        self.max_age_ns = max_age_ns
+        self.stamps: list[int] = []
+        self.poses: list[Pose2D] = []
+
+    def add(self, stamp_ns: int, pose: Pose2D) -> None:
+        """Record the odometry of a step (stamps that do not increase are already known)."""
+        if self.stamps and stamp_ns <= self.stamps[-1]:
+            return
+        self.stamps.append(stamp_ns)
+        self.poses.append(pose)
+        keep_from = max(bisect.bisect_left(self.stamps, stamp_ns - self.max_age_ns) - 1, 0)
+        del self.stamps[:keep_from]
+        del self.poses[:keep_from]
+
+    def at(self, stamp_ns: int) -> Pose2D | None:
+        """The odometry at ``stamp_ns``, interpolated between recorded steps; ``None`` outside."""
+        index = bisect.bisect_left(self.stamps, stamp_ns)
+        if index == len(self.stamps):
+            return None
+        if self.stamps[index] == stamp_ns:
+            return self.poses[index]
+        if index == 0:
+            return None
+        a, b = self.stamps[index - 1], self.stamps[index]
+        return self.poses[index - 1].interpolate(self.poses[index], (stamp_ns - a) / (b - a))
+
 
 class MapSelector:
     """The selector over a fixed list of maps (their order is the configuration order, which
@@ -94,23 +130,35 @@ class MapSelector:
             raise InputError(f"map {duplicate!r} is listed twice", field="map_names")
         self.map_names = names
         self.params = params if params is not None else SelectorParams()
+        self._last_seen: list[int | None] = [None] * len(names)
+        self._odom_last_seen: int | None = None
+        self._last_stamp_ns: int | None = None
+        self._step = 0
         self.reset()
 
     def reset(self) -> None:
-        """Back to the start state: every map valid, every window empty, step 0."""
+        """Back to the start state: every map valid (not compared yet), every window empty,
+        step 0."""
+        self._restart()
+        self._last_seen = [None] * len(self.map_names)
+        self._odom_last_seen = None
+        self._last_stamp_ns = None
+        self._step = 0
+
+    def _restart(self) -> None:
+        """Every map valid and pending, every window and the odometry history empty."""
         n, w = len(self.map_names), self.params.window
         self._maps = _Window(n, w)
         self._odom = _Window(1, w)
+        self._history = _OdometryHistory(self.params.max_age_ns)
         self._valid = np.ones(n, dtype=bool)
-        self._last_seen: list[int | None] = [None] * n
-        self._odom_last_seen: int | None = None
-        self._last_stamp_ns: int | None = None
+        self._pending = np.ones(n, dtype=bool)
+        self._removed = np.zeros(n, dtype=bool)
         self._selected: str | None = None
-        self._step = 0
 
     @property
     def valid(self) -> tuple[str, ...]:
-        """The current valid set M_pos, in configuration order."""
+        """The current valid set M_pos, in configuration order (compared or pending)."""
         return tuple(n for n, ok in zip(self.map_names, self._valid, strict=True) if ok)
 
     def step(
@@ -122,9 +170,11 @@ class MapSelector:
         """One synchronous step at ``stamp_ns`` (ns, strictly increasing).
 
         A map whose estimate is absent, LOST, INITIALIZING or older than ``max_age_s`` is
-        missing: it leaves (or stays out of) the valid set, takes part in no comparison, and
-        its window restarts. Raises :class:`InputError` for unknown map names, an estimate
-        whose source differs from its key, stamps after the step, or stamps that run back.
+        missing: it takes part in no comparison and its window restarts; a compared valid map
+        leaves the valid set, a pending one stays. Every present map pose is brought to the
+        odometry's stamp with the odometry motion in between, so maps are compared at one time.
+        Raises :class:`InputError` for unknown map names, an estimate whose source differs from
+        its key, stamps after the step, or stamps that run back.
         """
         self._check_stamp(stamp_ns, map_estimates)
         # Classify every input before any state changes, so a rejected step changes nothing.
@@ -139,63 +189,118 @@ class MapSelector:
 
         n = len(self.map_names)
         slot = self._step % self.params.window
+        compared_before = bool((self._valid & ~self._pending).any())
+        odom_pose: Pose2D | None = None
+        if odom_state is InputState.OK:
+            assert odom_estimate is not None and odom_estimate.pose is not None
+            odom_pose = odom_estimate.pose
+            self._history.add(odom_estimate.stamp_ns, odom_pose)
+        if odom_estimate is not None:
+            self._odom_last_seen = odom_estimate.stamp_ns
+        odom_row = np.zeros((1, 3)) if odom_pose is None else odom_pose.as_array()[None, :]
+        self._odom.push(slot, np.array([odom_pose is not None]), odom_row)
+
         states = [state for state, _ in classified]
         events: list[list[str]] = [[] for _ in range(n)]
+        compared_poses: list[Pose2D | None] = [None] * n
         poses = np.zeros((n, 3))
         for i, (estimate, (state, detail)) in enumerate(zip(estimates, classified, strict=True)):
             if estimate is not None:
                 self._last_seen[i] = estimate.stamp_ns
             if state is InputState.OK:
                 assert estimate is not None and estimate.pose is not None
-                poses[i] = (estimate.pose.x, estimate.pose.y, estimate.pose.yaw)
-            elif self._valid[i]:
+                pose = self._at_odometry_stamp(estimate, odom_estimate, odom_pose)
+                compared_poses[i] = pose
+                poses[i] = pose.as_array()
+            elif self._valid[i] and not self._pending[i]:
                 self._valid[i] = False
                 events[i].append(detail)
         present = np.array([s is InputState.OK for s in states], dtype=bool)
         self._maps.push(slot, present, poses)
 
-        if odom_estimate is not None:
-            self._odom_last_seen = odom_estimate.stamp_ns
-        odom_pose = np.zeros((1, 3))
-        if odom_state is InputState.OK:
-            assert odom_estimate is not None and odom_estimate.pose is not None
-            p = odom_estimate.pose
-            odom_pose[0] = (p.x, p.y, p.yaw)
-        self._odom.push(slot, np.array([odom_state is InputState.OK]), odom_pose)
-
-        v = vd = vt = None
+        v, vd, vt = self._indicators()
         if odom_state is not InputState.OK:
             status = SelectionStatus.NO_ODOMETRY
-        elif not self._valid.any():
-            status = SelectionStatus.NO_VALID_MAP
-        elif self._odom.fill[0] < self.params.window:
+        elif not self._odom.full[0]:
             status = SelectionStatus.WARMING_UP
         else:
-            v, vd, vt = self._indicators()
             self._update_sets(v, poses, present, events)
-            status = SelectionStatus.SELECTED if self._valid.any() else SelectionStatus.NO_VALID_MAP
+            status = SelectionStatus.WARMING_UP
+        compared = self._valid & ~self._pending
+        if compared.any():
+            if status is SelectionStatus.WARMING_UP and self._odom.full[0]:
+                status = SelectionStatus.SELECTED
+        elif compared_before:
+            self._on_empty(events)
+            if status is not SelectionStatus.NO_ODOMETRY:
+                status = SelectionStatus.NO_VALID_MAP
+        if status is not SelectionStatus.NO_ODOMETRY and not self._valid.any():
+            status = SelectionStatus.NO_VALID_MAP
 
         selected: str | None = None
         estimate_out: PoseEstimate | None = None
+        pose_out: Pose2D | None = None
         if status is SelectionStatus.SELECTED:
-            assert v is not None
             selected = self._select(v)
+            index = self.map_names.index(selected)
             self._selected = selected
             estimate_out = map_estimates[selected]
+            pose_out = compared_poses[index]
         trace = self._trace(
             stamp_ns=stamp_ns,
             status=status,
-            selected=selected,
+            selected=estimate_out,
             odom_state=odom_state,
+            odom_estimate=odom_estimate,
             states=states,
+            estimates=estimates,
+            poses=compared_poses,
             events=events,
-            v=v,
-            vd=vd,
-            vt=vt,
+            indicators=(v, vd, vt),
         )
         self._last_stamp_ns = stamp_ns
         self._step += 1
-        return SelectionResult(stamp_ns, status, selected, estimate_out, trace)
+        return SelectionResult(stamp_ns, status, selected, estimate_out, trace, pose_out)
+
+    def _at_odometry_stamp(
+        self, estimate: PoseEstimate, odom_estimate: PoseEstimate | None, odom_pose: Pose2D | None
+    ) -> Pose2D:
+        """The map pose moved by the odometry's motion from the estimate's stamp to the
+        odometry's (as is where the odometry of the recent steps does not reach its stamp)."""
+        assert estimate.pose is not None
+        if odom_pose is None or odom_estimate is None:
+            return estimate.pose
+        if estimate.stamp_ns >= odom_estimate.stamp_ns:
+            return estimate.pose
+        then = self._history.at(estimate.stamp_ns)
+        if then is None:
+            return estimate.pose
+        return estimate.pose @ odom_pose.relative_to(then)
+
+    def _on_empty(self, events: list[list[str]]) -> None:
+        """The last compared valid map went missing: apply ``params.on_empty``."""
+        policy = self.params.on_empty
+        if policy is EmptySetPolicy.HOLD:
+            for i in np.flatnonzero(self._valid).tolist():
+                events[i].append("hold: every compared map went missing; valid again after reset")
+            self._valid[:] = False
+            self._pending[:] = False
+            return
+        if policy is EmptySetPolicy.RESTART:
+            self._restart()
+            for i in range(len(self.map_names)):
+                events[i].append(
+                    "restart: every compared map went missing; all maps valid, windows empty"
+                )
+            return
+        back = ~self._removed & ~self._valid
+        for i in np.flatnonzero(back).tolist():
+            events[i].append(
+                "reinit: every compared map went missing; "
+                "valid again, compared once its window is full"
+            )
+        self._valid |= back
+        self._pending |= back
 
     def _check_stamp(self, stamp_ns: int, map_estimates: Mapping[str, PoseEstimate]) -> None:
         if self._last_stamp_ns is not None and stamp_ns <= self._last_stamp_ns:
@@ -260,7 +365,7 @@ class MapSelector:
         vd = np.abs(map_dist - odom_dist[0])
         vt = np.abs(map_turn - odom_turn[0])
         v = self.params.alpha * vd + (1.0 - self.params.alpha) * vt
-        short = self._maps.fill < self.params.window
+        short = ~self._maps.full | ~self._odom.full[0]
         return (
             np.where(short, np.nan, v),
             np.where(short, np.nan, vd),
@@ -274,34 +379,45 @@ class MapSelector:
         present: NDArray[np.bool_],
         events: list[list[str]],
     ) -> None:
-        """Algorithm 1, then Algorithm 2, on the current poses (eq. 5 distances)."""
-        e_th = self.params.e_th_m
-        # Every valid map has a full window here: it has been present since the start (or since
-        # it was readmitted with a full window), so its fill is at least the odometry's, which is w.
-        pos = np.flatnonzero(self._valid)
+        """Pending maps with a full window join the comparison, then Algorithm 1, then
+        Algorithm 2, on the current poses (eq. 5 distances)."""
+        p = self.params
+        for i in np.flatnonzero(self._pending & present & self._maps.full).tolist():
+            self._pending[i] = False
+            events[i].append("compared: window full")
+        # Every compared valid map has a full window here: it has been present since it was
+        # compared first (or readmitted with a full window), else it would have left.
+        pos = np.flatnonzero(self._valid & ~self._pending)
         e = _distances(poses[pos], poses[pos])
-        beats = (e >= e_th) & (v[pos][:, None] > v[pos][None, :])
+        vp = v[pos]
+        beats = (e >= p.e_th_m) & (
+            vp[:, None] > np.maximum(p.removal_factor * vp[None, :], vp[None, :] + p.removal_margin)
+        )
         for row in np.flatnonzero(beats.any(axis=1)):
             col = int(np.argmax(beats[row]))
             i, j = int(pos[row]), int(pos[col])
             self._valid[i] = False
+            self._removed[i] = True
             events[i].append(
                 f"alg1: e={e[row, col]:.3f} m >= e_th to {self.map_names[j]} "
                 f"and v={v[i]:.4g} > {v[j]:.4g}"
             )
-        pos = np.flatnonzero(self._valid)
+        pos = np.flatnonzero(self._valid & ~self._pending)
         neg = np.flatnonzero(~self._valid & present & ~np.isnan(v))
         if len(pos) == 0 or len(neg) == 0:
-            return  # an empty M_pos readmits nobody: "every valid map" is not read vacuously
+            return  # no compared valid map readmits nobody: "every valid map" is not vacuous
         e = _distances(poses[neg], poses[pos])
-        for row in np.flatnonzero((e < e_th).all(axis=1)):
+        for row in np.flatnonzero((e < p.e_th_m).all(axis=1)):
             i = int(neg[row])
             self._valid[i] = True
+            self._pending[i] = False
+            self._removed[i] = False
             events[i].append(f"alg2: within e_th of every valid map (max e={e[row].max():.3f} m)")
 
     def _select(self, v: NDArray[np.float64]) -> str:
-        """Eq. (6): argmin v over M_pos; a tie keeps the current map, else configuration order."""
-        pos = np.flatnonzero(self._valid)
+        """Eq. (6): argmin v over the compared maps of M_pos; a tie keeps the current map, else
+        configuration order."""
+        pos = np.flatnonzero(self._valid & ~self._pending)
         best = v[pos].min()
         tied = [self.map_names[i] for i in pos if v[i] == best]
         return self._selected if self._selected in tied else tied[0]
@@ -311,17 +427,19 @@ class MapSelector:
         *,
         stamp_ns: int,
         status: SelectionStatus,
-        selected: str | None,
+        selected: PoseEstimate | None,
         odom_state: InputState,
+        odom_estimate: PoseEstimate | None,
         states: list[InputState],
+        estimates: list[PoseEstimate | None],
+        poses: list[Pose2D | None],
         events: list[list[str]],
-        v: NDArray[np.float64] | None,
-        vd: NDArray[np.float64] | None,
-        vt: NDArray[np.float64] | None,
+        indicators: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]],
     ) -> StepTrace:
-        v_list, vd_list, vt_list = (_as_optional_floats(a, len(states)) for a in (v, vd, vt))
+        v_list, vd_list, vt_list = (_as_optional_floats(a) for a in indicators)
         fills = self._maps.fill.tolist()
         valid = self._valid.tolist()
+        pending = self._pending.tolist()
         maps = {
             name: MapTrace(
                 input=states[i],
@@ -331,10 +449,28 @@ class MapSelector:
                 v_theta=vt_list[i],
                 valid=valid[i],
                 event="; ".join(events[i]) or None,
+                pending=pending[i] and valid[i],
+                age_s=_age_s(stamp_ns, estimates[i]),
+                pose=poses[i],
             )
             for i, name in enumerate(self.map_names)
         }
-        return StepTrace(self._step, stamp_ns, status, selected, odom_state, maps)
+        return StepTrace(
+            self._step,
+            stamp_ns,
+            status,
+            selected.source if selected is not None else None,
+            odom_state,
+            maps,
+            selected_stamp_ns=selected.stamp_ns if selected is not None else None,
+            odom_pose=odom_estimate.pose if odom_state is InputState.OK and odom_estimate else None,
+            odom_age_s=_age_s(stamp_ns, odom_estimate),
+        )
+
+
+def _age_s(stamp_ns: int, estimate: PoseEstimate | None) -> float | None:
+    """How old (s) ``estimate`` is at ``stamp_ns``; ``None`` when absent."""
+    return None if estimate is None else (stamp_ns - estimate.stamp_ns) / 1e9
 
 
 def _distances(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -342,8 +478,6 @@ def _distances(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.flo
     return np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
 
 
-def _as_optional_floats(values: NDArray[np.float64] | None, n: int) -> list[float | None]:
-    """Python floats, ``None`` for NaN (or everywhere when ``values`` is ``None``)."""
-    if values is None:
-        return [None] * n
+def _as_optional_floats(values: NDArray[np.float64]) -> list[float | None]:
+    """Python floats, ``None`` for NaN."""
     return [None if math.isnan(x) else x for x in values.tolist()]

@@ -9,8 +9,8 @@ estimate per source under a :class:`StepPolicy`:
   (b - a <= max age), the pose linearly interpolated at t (yaw along the shorter arc), stamped t;
   otherwise the same as ``LATEST``. A wider bracket is a gap: interpolating across it would
   invent poses the localizer never gave, and the stamps a source yields would run back when a
-  step inside the gap interpolates and a later one falls back to the older pose. Offline replay has the bracketing pose; online it arrives one
-  frame later, so the runtime uses ``LATEST``.
+  step inside the gap interpolates and a later one falls back to the older pose. Offline replay
+  has the bracketing pose; online it arrives one frame later, so the runtime uses ``LATEST``.
 """
 
 from __future__ import annotations

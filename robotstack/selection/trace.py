@@ -10,6 +10,7 @@ from pathlib import Path
 
 from robotstack.clock import ns_to_seconds
 from robotstack.errors import InputError
+from robotstack.geometry import Pose2D
 
 
 class SelectionStatus(enum.Enum):
@@ -17,7 +18,8 @@ class SelectionStatus(enum.Enum):
     the localization is invalid at this step and the robot must stop."""
 
     SELECTED = "selected"
-    #: Fewer than w pose differences from the interoceptive sensor: v is not defined yet.
+    #: Fewer than w pose differences from the interoceptive sensor, or every valid map is still
+    #: filling its window (at the start or after a re-initialization): nothing is compared yet.
     WARMING_UP = "warming_up"
     #: The interoceptive estimate is missing, LOST or stale at this step.
     NO_ODOMETRY = "no_odometry"
@@ -44,8 +46,11 @@ class MapTrace:
     ``v``, ``v_d`` (m) and ``v_theta`` (rad) are eqs. (4), (2), (3); ``None`` while the map's or
     the interoceptive window holds fewer than w differences. ``window_fill`` counts the map's
     consecutive per-step differences (capped at w). ``valid`` is membership of M_pos after this
-    step; ``event`` says why the map changed set at this step (``None`` when it did not; when
-    Algorithm 1 removes it and Algorithm 2 readmits it in the same step, both, joined by ``; ``).
+    step; ``pending`` marks a valid map not compared yet (valid since the start or a
+    re-initialization, its window still filling). ``event`` says why the map changed state at
+    this step (``None`` when it did not; several events are joined by ``; ``). ``age_s`` is the
+    step stamp minus the estimate's stamp (``None`` when absent); ``pose`` the pose compared at
+    this step (map frame, brought to the odometry's stamp; ``None`` when missing).
     """
 
     input: InputState
@@ -55,12 +60,17 @@ class MapTrace:
     v_theta: float | None
     valid: bool
     event: str | None
+    pending: bool = False
+    age_s: float | None = None
+    pose: Pose2D | None = None
 
 
 @dataclass(frozen=True, slots=True)
 class StepTrace:
     """One selector step: index since start (or reset), stamp (ns), outcome, selected map,
-    the interoceptive input state and one :class:`MapTrace` per map in configuration order."""
+    the interoceptive input state and one :class:`MapTrace` per map in configuration order.
+    ``selected_stamp_ns`` is the selected estimate's own stamp; ``odom_pose`` and ``odom_age_s``
+    the interoceptive pose (frame ``odom``) and its age at the step."""
 
     step: int
     stamp_ns: int
@@ -68,6 +78,9 @@ class StepTrace:
     selected: str | None
     odom_input: InputState
     maps: Mapping[str, MapTrace]
+    selected_stamp_ns: int | None = None
+    odom_pose: Pose2D | None = None
+    odom_age_s: float | None = None
 
     @property
     def valid(self) -> tuple[str, ...]:
@@ -76,13 +89,43 @@ class StepTrace:
 
 
 #: Per-map columns of the trace CSV, each written as ``<map>.<column>``.
-MAP_COLUMNS = ("input", "window_fill", "v", "v_d", "v_theta", "valid", "event")
+MAP_COLUMNS = (
+    "input",
+    "age_s",
+    "x",
+    "y",
+    "yaw",
+    "window_fill",
+    "v",
+    "v_d",
+    "v_theta",
+    "valid",
+    "pending",
+    "event",
+)
 #: Leading columns of the trace CSV.
-STEP_COLUMNS = ("step", "stamp_ns", "stamp_s", "status", "selected", "valid_set", "odom_input")
+STEP_COLUMNS = (
+    "step",
+    "stamp_ns",
+    "stamp_s",
+    "status",
+    "selected",
+    "selected_stamp_s",
+    "valid_set",
+    "odom_input",
+    "odom_age_s",
+    "odom_x",
+    "odom_y",
+    "odom_yaw",
+)
 
 
 def _number(value: float | None) -> str:
     return "" if value is None else f"{value:.9g}"
+
+
+def _pose(pose: Pose2D | None) -> list[str]:
+    return ["", "", ""] if pose is None else [_number(pose.x), _number(pose.y), _number(pose.yaw)]
 
 
 def write_trace_csv(
@@ -119,18 +162,26 @@ def _row(record: StepTrace, names: Sequence[str], extra: Iterable[float | None])
         f"{ns_to_seconds(record.stamp_ns):.9f}",
         record.status.value,
         record.selected or "",
+        ""
+        if record.selected_stamp_ns is None
+        else f"{ns_to_seconds(record.selected_stamp_ns):.9f}",
         ";".join(record.valid),
         record.odom_input.value,
+        _number(record.odom_age_s),
+        *_pose(record.odom_pose),
     ]
     for name in names:
         m = record.maps[name]
         row += [
             m.input.value,
+            _number(m.age_s),
+            *_pose(m.pose),
             str(m.window_fill),
             _number(m.v),
             _number(m.v_d),
             _number(m.v_theta),
             "1" if m.valid else "0",
+            "1" if m.pending else "0",
             m.event or "",
         ]
     row += [_number(value) for value in extra]

@@ -47,10 +47,14 @@ def test_select_reproduces_the_run_from_files(scenario_dir: Path, tmp_path: Path
     )
     assert result.exit_code == 0, result.output
     assert "Table II" in result.output
+    # One step per odometry pose (50 Hz), each selected pose interpolated at its step.
     selected = read_tum(tmp_path / "selected.tum")
-    scenario_selected = read_tum(scenario_dir / "selected.tum")
-    assert len(selected) == len(scenario_selected)
-    assert (tmp_path / "trace.csv").exists()
+    assert len(selected) > 4 * len(read_tum(scenario_dir / "selected.tum"))
+    with (tmp_path / "trace.csv").open(encoding="utf-8") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == len(read_tum(scenario_dir / "odom.tum"))
+    share = float(result.output.split("a selected pose over ")[1].split("%")[0]) / 100
+    assert share > 0.9
 
 
 def test_select_flags_and_config_layers(scenario_dir: Path, tmp_path: Path) -> None:

@@ -125,11 +125,14 @@ def test_any_pattern_of_missing_maps_never_selects_a_missing_or_excluded_map(
         trace = result.trace
         for m in trace.maps.values():
             if m.input is not InputState.OK:
-                assert not m.valid
+                assert not m.valid or m.pending  # only a map not compared yet stays valid
         if result.ok:
             assert result.selected in trace.valid
             assert trace.maps[result.selected].input is InputState.OK
-            assert all(trace.maps[n].v is not None for n in trace.valid)
+            assert not trace.maps[result.selected].pending
+            assert all(
+                trace.maps[n].v is not None for n in trace.valid if not trace.maps[n].pending
+            )
         else:
             assert result.pose is None
         if not trace.valid:

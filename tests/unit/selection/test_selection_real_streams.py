@@ -13,7 +13,7 @@ from click.testing import CliRunner
 from robotstack.cli.main import cli
 from robotstack.geometry import Pose2D
 from robotstack.selection.steps import EstimateBuffer, StepPolicy
-from robotstack.tum import Trajectory, write_tum
+from robotstack.tum import Trajectory, read_tum, write_tum
 
 MS = 1_000_000
 
@@ -102,8 +102,59 @@ def test_finding2_empty_odometry_and_a_runaway_step_rate_are_errors(tmp_path: Pa
     ):
         done = subprocess.run(
             [sys.executable, "-m", "robotstack", *args, "--odom", str(odom), *extra],
-            capture_output=True, text=True, timeout=60, check=False,
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
         )
         assert done.returncode == 2, done.stderr
         assert done.stderr.startswith("error: ") and message in done.stderr, done.stderr
         assert not (tmp_path / "out").exists()
+
+
+def test_finding3_one_late_frame_does_not_empty_the_valid_set_for_good(tmp_path: Path) -> None:
+    # The only map misses one frame (0.3 s old at 100.5 s, against 0.2 s): it is missing at
+    # that step, and the selector re-initializes instead of holding until a reset.
+    stamps = [
+        s for s in rate(100.0, 110.0, 10.0) if abs(s - 100.3) > 1e-6 and abs(s - 100.4) > 1e-6
+    ]
+    stamps = [s for s in stamps if not 104.95 < s < 105.25]
+    paths = write(tmp_path, odom=straight(rate(100.0, 110.0, 20.0)), a=straight(stamps))
+    code, output = run_select(dict(paths), tmp_path / "reinit", "--window", "10")
+    assert code == 0, output
+    rows = trace_rows(tmp_path / "reinit")
+    assert rows[-1]["status"] == "selected"
+    events = [r["a.event"] for r in rows if r["a.event"]]
+    assert any(e.startswith("stale: pose") for e in events)
+    assert any("; reinit:" in e for e in events)
+    code, output = run_select(
+        dict(paths), tmp_path / "hold", "--window", "10", "--on-empty", "hold"
+    )
+    assert code == 0, output
+    assert trace_rows(tmp_path / "hold")[-1]["status"] == "no_valid_map"
+
+
+def test_finding5_latest_writes_own_stamps_and_compares_maps_at_one_time(tmp_path: Path) -> None:
+    # Two right maps, at 10 Hz but 50 ms apart, on a robot at 1 m/s: their poses at their own
+    # stamps differ by 0.05 m per 50 ms, and at one time by nothing.
+    a_stamps = rate(100.0, 120.0, 10.0)
+    b_stamps = [s + 0.05 for s in a_stamps[:-1]]
+    paths = write(
+        tmp_path,
+        odom=straight(rate(100.0, 120.0, 20.0)),
+        a=straight(a_stamps),
+        b=straight(b_stamps),
+    )
+    code, output = run_select(dict(paths), tmp_path / "out", "--window", "10", "--policy", "latest")
+    assert code == 0, output
+    rows = trace_rows(tmp_path / "out")
+    steady = [r for r in rows if r["status"] == "selected"]
+    assert len(steady) > 0.9 * len(rows)
+    for row in steady:
+        x_a, x_b = float(row["a.x"]), float(row["b.x"])
+        assert abs(x_a - x_b) < 1e-6  # compared at the odometry's stamp
+        assert abs(x_a - (int(row["stamp_ns"]) / 1e9 - 100.0)) < 1e-6
+    selected = read_tum(tmp_path / "out" / "selected.tum")
+    own = {round(s * 1e9) for s in a_stamps} | {round(s * 1e9) for s in b_stamps}
+    assert set(selected.stamps_ns.tolist()) <= own  # each selected estimate with its own stamp
+    assert any(float(r["a.age_s"]) > 0.04 for r in steady)

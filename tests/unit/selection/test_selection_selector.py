@@ -10,7 +10,13 @@ from selection_helpers import Driver, map_estimate, odom_estimate, path_pose, st
 from robotstack.errors import InputError
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
-from robotstack.selection import InputState, MapSelector, SelectionStatus, SelectorParams
+from robotstack.selection import (
+    EmptySetPolicy,
+    InputState,
+    MapSelector,
+    SelectionStatus,
+    SelectorParams,
+)
 
 W = 10
 PARAMS = SelectorParams(window=W, alpha=0.2, e_th_m=0.2, max_age_s=0.15)
@@ -158,10 +164,39 @@ def test_stale_and_absent_maps_count_as_missing() -> None:
 
 def test_initializing_map_counts_as_missing() -> None:
     driver = Driver(NAMES, PARAMS)
-    k = driver.k
-    result = driver.step({"a": map_estimate("a", k, None, Status.INITIALIZING)})
+    driver.run(2 * W)
+    result = driver.step({"a": map_estimate("a", driver.k, None, Status.INITIALIZING)})
     assert result.trace.maps["a"].input is InputState.INITIALIZING
     assert result.trace.valid == ("b", "c")
+    assert (result.trace.maps["a"].event or "").startswith("initializing")
+
+
+def test_a_late_starter_stays_valid_and_is_compared_once_its_window_is_full() -> None:
+    driver = Driver(NAMES, PARAMS)
+    late = [driver.step({"a": None}) for _ in range(W + 3)]
+    assert all(r.trace.valid == NAMES for r in late)
+    assert all(r.trace.maps["a"].pending for r in late)
+    assert all(r.selected in ("b", "c") for r in late[W:])
+    results = driver.run(W + 1)
+    assert results[W - 1].trace.maps["a"].pending
+    assert not results[W].trace.maps["a"].pending
+    assert results[W].trace.maps["a"].event == "compared: window full"
+
+
+def test_a_late_starter_off_from_its_first_pose_is_removed_by_algorithm_1() -> None:
+    # The wrong map reports first; the right ones, late by two steps, are not shut out by it.
+    wrong = Pose2D(15.0, 0.0, 0.0)
+    driver = Driver(NAMES, PARAMS)
+    for _ in range(2):
+        driver.step({"b": None, "c": None, "a": offset(driver.k, wrong)})
+    shaky = Pose2D(0.0, 0.05, 0.0)
+    results = [
+        driver.step({"a": offset(driver.k, wrong) @ (shaky if driver.k % 2 else Pose2D.identity())})
+        for _ in range(W + 3)
+    ]
+    assert results[-1].trace.valid == ("b", "c")
+    assert results[-1].trace.maps["a"].event is None
+    assert any((r.trace.maps["a"].event or "").startswith("alg1:") for r in results)
 
 
 def test_selected_map_lost_hands_over_at_the_same_step() -> None:
@@ -173,8 +208,8 @@ def test_selected_map_lost_hands_over_at_the_same_step() -> None:
     assert result.ok and result.selected not in (None, selected)
 
 
-def test_empty_valid_set_is_no_valid_map_until_reset() -> None:
-    driver = Driver(NAMES, PARAMS)
+def test_hold_keeps_an_empty_valid_set_until_reset() -> None:
+    driver = Driver(NAMES, SelectorParams(window=W, max_age_s=0.15, on_empty=EmptySetPolicy.HOLD))
     driver.run(2 * W)
     result = driver.step(dict.fromkeys(NAMES))
     assert result.status is SelectionStatus.NO_VALID_MAP
@@ -185,6 +220,32 @@ def test_empty_valid_set_is_no_valid_map_until_reset() -> None:
         assert result.trace.valid == ()
     driver.selector.reset()
     assert driver.selector.valid == NAMES
+    results = driver.run(W + 1)
+    assert [r.status for r in results[:W]] == [SelectionStatus.WARMING_UP] * W
+    assert results[W].status is SelectionStatus.SELECTED
+
+
+def test_reinit_after_every_map_went_missing_keeps_the_removed_map_out() -> None:
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    assert driver.step({"c": offset(driver.k, JUMP)}).trace.valid == ("a", "b")
+    result = driver.step({"a": None, "b": None, "c": offset(driver.k, JUMP)})
+    assert result.status is SelectionStatus.NO_VALID_MAP and result.trace.valid == ("a", "b")
+    assert (result.trace.maps["a"].event or "").endswith("compared once its window is full")
+    # c has a full window and could be selected alone: it stays out (Algorithm 1 removed it).
+    results = [driver.step({"c": offset(driver.k, JUMP)}) for _ in range(W + 1)]
+    assert [r.status for r in results[: W - 1]] == [SelectionStatus.WARMING_UP] * (W - 1)
+    assert results[W].status is SelectionStatus.SELECTED and results[W].selected in ("a", "b")
+    assert all(r.trace.valid == ("a", "b") for r in results)
+
+
+def test_restart_after_every_map_went_missing_is_a_full_new_warm_up() -> None:
+    params = SelectorParams(window=W, max_age_s=0.15, on_empty=EmptySetPolicy.RESTART)
+    driver = Driver(NAMES, params)
+    driver.run(2 * W)
+    driver.step({"c": offset(driver.k, JUMP)})
+    result = driver.step({"a": None, "b": None, "c": offset(driver.k, JUMP)})
+    assert result.status is SelectionStatus.NO_VALID_MAP and result.trace.valid == NAMES
     results = driver.run(W + 1)
     assert [r.status for r in results[:W]] == [SelectionStatus.WARMING_UP] * W
     assert results[W].status is SelectionStatus.SELECTED
