@@ -235,6 +235,7 @@ def test_reinit_after_every_map_went_missing_keeps_the_removed_map_out() -> None
     # c has a full window and could be selected alone: it stays out (Algorithm 1 removed it).
     results = [driver.step({"c": offset(driver.k, JUMP)}) for _ in range(W + 1)]
     assert [r.status for r in results[: W - 1]] == [SelectionStatus.WARMING_UP] * (W - 1)
+    assert all(r.trace.maps["c"].v is not None for r in results)  # v where defined, unselected
     assert results[W].status is SelectionStatus.SELECTED and results[W].selected in ("a", "b")
     assert all(r.trace.valid == ("a", "b") for r in results)
 
@@ -330,4 +331,30 @@ def test_disagreeing_maps_with_equal_v_both_stay_valid() -> None:
     last = result.trace.maps
     assert last["a"].v is not None and last["a"].v == last["b"].v
     assert result.trace.valid == ("a", "b")
+    assert result.selected == "a"
+
+
+@pytest.mark.parametrize(
+    ("factor", "margin", "removed"),
+    [(1.0, 0.0, True), (2.0, 0.0, False), (1.0, 0.01, False), (1.2, 0.0, True)],
+)
+def test_removal_margin_keeps_maps_whose_v_differs_by_less(
+    factor: float, margin: float, removed: bool
+) -> None:
+    # Map b is offset from the start and a little shakier than a: v_b is about 1.5 v_a.
+    params = SelectorParams(window=W, max_age_s=0.15, removal_factor=factor, removal_margin=margin)
+    selector = MapSelector(("a", "b"), params)
+    result = None
+    for k in range(W + 2):
+        pose = Pose2D(0.1 * k, 0.0, 0.0)
+        a = Pose2D(pose.x, 0.01 if k % 2 else 0.0, 0.0)
+        b = Pose2D(pose.x + 1.0, 0.5 + (0.0123 if k % 2 else 0.0), 0.0)
+        maps = {"a": map_estimate("a", k, a), "b": map_estimate("b", k, b)}
+        result = selector.step(stamp(k), maps, odom_estimate(k, pose))
+        if result.ok:
+            break
+    assert result is not None and result.ok
+    v_a, v_b = result.trace.maps["a"].v, result.trace.maps["b"].v
+    assert v_a is not None and v_b is not None and 1.3 * v_a < v_b < 1.7 * v_a
+    assert ("b" not in result.trace.valid) is removed
     assert result.selected == "a"

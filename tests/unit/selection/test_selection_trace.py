@@ -7,9 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from selection_helpers import Driver, path_pose
+from selection_helpers import Driver, path_pose, stamp
 
 from robotstack.errors import InputError
+from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
 from robotstack.selection import SelectorParams, write_trace_csv
 from robotstack.selection.trace import MAP_COLUMNS, STEP_COLUMNS
@@ -56,3 +57,19 @@ def test_fig4_plot_is_written(tmp_path: Path) -> None:
     traces = [r.trace for r in driver.results]
     plot_fig4(path, traces, {"a": np.zeros(6), "b": np.ones(6)})
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_trace_rebuilds_what_the_selector_saw(tmp_path: Path) -> None:
+    driver = Driver(("a", "b"), SelectorParams(window=3, max_age_s=0.15))
+    driver.run(2)
+    late = PoseEstimate(stamp(driver.k) - 50_000_000, "b", "b", Status.OK, path_pose(driver.k))
+    records = [driver.step({"b": late}).trace, *(r.trace for r in driver.run(3))]
+    write_trace_csv(tmp_path / "t.csv", records)
+    with (tmp_path / "t.csv").open(encoding="utf-8") as handle:
+        rows = list(csv.DictReader(handle))
+    assert rows[0]["b.age_s"] == "0.05" and rows[0]["a.age_s"] == "0"
+    assert rows[0]["status"] == "warming_up" and rows[0]["a.pending"] == "1"
+    assert float(rows[0]["a.x"]) == pytest.approx(path_pose(2).x)
+    assert rows[0]["odom_x"] != "" and rows[0]["odom_age_s"] == "0"
+    assert rows[-1]["status"] == "selected"
+    assert rows[-1]["selected_stamp_s"] == f"{stamp(driver.k - 1) / 1e9:.9f}"
