@@ -1,7 +1,9 @@
 """TUM trajectory files: one pose per line, ``timestamp tx ty tz qx qy qz qw``.
 
-Timestamps are seconds; positions metres; the quaternion is Hamilton (x, y, z, w). Lines starting
-with ``#`` and blank lines are comments. Readers check every value and name the file and line.
+Timestamps are seconds (any number of decimals); positions metres; the quaternion is Hamilton
+(x, y, z, w). Lines starting with ``#`` and blank lines are comments; a first line of column names
+(no number in it) is a header. A line of 9 columns is read as an integer index followed by the
+8 TUM columns. Readers check every value and name the file and line.
 """
 
 from __future__ import annotations
@@ -65,11 +67,32 @@ class Trajectory:
         return self.rows[:, :3].copy()
 
 
+def _is_header(text: str) -> bool:
+    """True for a line of column names: no field of it is a number."""
+    for part in text.split():
+        try:
+            float(part)
+        except ValueError:
+            continue
+        return False
+    return True
+
+
 def _parse_line(text: str, where: str) -> tuple[int, list[float]]:
     parts = text.split()
+    if len(parts) == 9:
+        if not parts[0].isdigit():
+            raise InputError(
+                f"a 9-column line starts with an integer index, got {parts[0]!r}",
+                source=where,
+                field="index",
+            )
+        parts = parts[1:]
     if len(parts) != 8:
         raise InputError(
-            f"expected 8 columns ({' '.join(TUM_COLUMNS)}), got {len(parts)}", source=where
+            f"expected 8 columns ({' '.join(TUM_COLUMNS)}), or 9 with a leading index, "
+            f"got {len(parts)}",
+            source=where,
         )
     values: list[float] = []
     for name, part in zip(TUM_COLUMNS, parts, strict=True):
@@ -99,10 +122,15 @@ def read_tum(path: str | Path) -> Trajectory:
     text = read_text(path, "trajectory")
     stamps: list[int] = []
     rows: list[list[float]] = []
+    first = True
     for number, line in enumerate(text.splitlines(), start=1):
         stripped = line.strip()
         if not stripped or stripped.startswith("#"):
             continue
+        if first and _is_header(stripped):
+            first = False
+            continue
+        first = False
         where = f"{path}:{number}"
         stamp, row = _parse_line(stripped, where)
         if stamps and stamp <= stamps[-1]:

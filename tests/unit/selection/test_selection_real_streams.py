@@ -8,9 +8,12 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+import pytest
 from click.testing import CliRunner
 
 from robotstack.cli.main import cli
+from robotstack.errors import InputError
 from robotstack.geometry import Pose2D
 from robotstack.selection.steps import EstimateBuffer, StepPolicy
 from robotstack.tum import Trajectory, read_tum, write_tum
@@ -158,3 +161,36 @@ def test_finding5_latest_writes_own_stamps_and_compares_maps_at_one_time(tmp_pat
     own = {round(s * 1e9) for s in a_stamps} | {round(s * 1e9) for s in b_stamps}
     assert set(selected.stamps_ns.tolist()) <= own  # each selected estimate with its own stamp
     assert any(float(r["a.age_s"]) > 0.04 for r in steady)
+
+
+def test_finding8_select_reads_headers_index_columns_and_any_decimals(tmp_path: Path) -> None:
+    odom = straight(rate(100.0, 110.0, 20.0))
+    write_tum(tmp_path / "plain.tum", odom)
+    lines = (tmp_path / "plain.tum").read_text(encoding="utf-8").splitlines()
+    header = "timestamp tx ty tz qx qy qz qw\n"
+    (tmp_path / "header.tum").write_text(header + "\n".join(lines) + "\n", encoding="utf-8")
+    indexed = [f"{k} {line}" for k, line in enumerate(lines)]
+    (tmp_path / "index.tum").write_text("\n".join(indexed) + "\n", encoding="utf-8")
+    # Stamps written with 2, 3 and 12 decimals.
+    varied = []
+    for k, line in enumerate(lines):
+        stamp_text, rest = line.split(" ", 1)
+        decimals = (2, 3, 12)[k % 3]
+        varied.append(f"{float(stamp_text):.{decimals}f} {rest}")
+    (tmp_path / "varied.tum").write_text("\n".join(varied) + "\n", encoding="utf-8")
+    for name in ("header", "index", "varied"):
+        trajectory = read_tum(tmp_path / f"{name}.tum")
+        assert trajectory.stamps_ns.tolist() == odom.stamps_ns.tolist()
+        assert np.allclose(trajectory.rows, odom.rows, atol=1e-8)
+    paths = {"odom": tmp_path / "index.tum", "a": tmp_path / "header.tum"}
+    code, output = run_select(paths, tmp_path / "out", "--window", "10")
+    assert code == 0, output
+    # A bad line is still named by file and line; a header is only the first line.
+    for text, message in (
+        (header + lines[0] + "\nx 1 2 3 0 0 0 0 1\n", "bad.tum:3: index: a 9-column line"),
+        (header + lines[0] + "\n" + header, "bad.tum:3: timestamp: not a number"),
+    ):
+        (tmp_path / "bad.tum").write_text(text, encoding="utf-8")
+        with pytest.raises(InputError) as caught:
+            read_tum(tmp_path / "bad.tum")
+        assert message in str(caught.value)
