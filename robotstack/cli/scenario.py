@@ -9,7 +9,13 @@ import click
 from rich.console import Console
 from rich.table import Table
 
-from robotstack.cli.select import summary_tables, table_ii_table, write_outputs
+from robotstack.cli.select import (
+    check_outputs,
+    output_paths,
+    summary_tables,
+    table_ii_table,
+    write_outputs,
+)
 from robotstack.estimate import PoseEstimate
 from robotstack.selection import MapSelector, SelectorParams
 from robotstack.selection.offline import run_offline
@@ -55,9 +61,13 @@ def write_inputs(out: Path, scenario: Scenario) -> None:
     help="Write the inputs (gt, odom, map TUM files), selected.tum and trace.csv.",
 )
 @click.option("--plot", is_flag=True, help="With --out, also write fig4.png.")
-def scenario(seed: int, laps: float, out: Path | None, plot: bool) -> None:
+@click.option("--force", is_flag=True, help="Replace files that exist in OUT.")
+def scenario(seed: int, laps: float, out: Path | None, plot: bool, force: bool) -> None:
     """Synthetic multi-map scenario: 4 maps with error bursts, odometry with drift."""
     generated = generate(seed, laps=laps)
+    if out is not None:
+        inputs = [out / f"{name}.tum" for name in ("gt", "odom", *generated.maps)]
+        check_outputs([*inputs, *output_paths(out, plot=plot)], force=force)
     params = SelectorParams()
     odom, maps, truth = generated.buffers()
     steps = form_steps(

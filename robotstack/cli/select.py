@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import click
@@ -116,6 +116,29 @@ def error_columns(errors: Mapping[str, NDArray[np.float64]]) -> dict[str, list[f
     }
 
 
+def output_paths(out: Path, *, plot: bool = False) -> list[Path]:
+    """What :func:`write_outputs` writes into ``out``."""
+    names = ["selected.tum", "trace.csv", *(["fig4.png"] if plot else [])]
+    return [out / name for name in names]
+
+
+def check_outputs(paths: Sequence[Path], *, force: bool) -> None:
+    """Refuse outputs that are directories, and existing ones unless ``force``; called after
+    the inputs are read and before anything is written."""
+    for path in paths:
+        if path.is_dir():
+            raise InputError("is a directory, not an output file", source=str(path))
+        if path.exists() and not force:
+            raise InputError("exists; pass --force to replace it", source=str(path))
+        if path.parent.exists() and not path.parent.is_dir():
+            raise InputError("is not a directory", source=str(path.parent))
+
+
+def _staged(path: Path) -> Path:
+    """The temporary name of an output next to it, with its suffix (matplotlib reads it)."""
+    return path.with_name(f".{path.stem}.partial{path.suffix}")
+
+
 def write_outputs(
     out: Path,
     run: OfflineRun,
@@ -124,13 +147,26 @@ def write_outputs(
     plot: bool = False,
 ) -> None:
     """``selected.tum`` and ``trace.csv`` (with error columns when ground truth was given),
-    and ``fig4.png`` when ``plot``."""
-    out.mkdir(parents=True, exist_ok=True)
-    write_tum(out / "selected.tum", run.selected_trajectory())
-    extra = error_columns(errors) if errors is not None else None
-    write_trace_csv(out / "trace.csv", run.traces, extra_columns=extra)
-    if plot:
-        plot_fig4(out / "fig4.png", run.traces, errors)
+    and ``fig4.png`` when ``plot``: all written under temporary names in ``out`` and renamed
+    into place once every one is complete, so a failure leaves none of them new."""
+    targets = output_paths(out, plot=plot)
+    check_outputs(targets, force=True)
+    staged = [_staged(path) for path in targets]
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        write_tum(staged[0], run.selected_trajectory())
+        extra = error_columns(errors) if errors is not None else None
+        write_trace_csv(staged[1], run.traces, extra_columns=extra)
+        if plot:
+            plot_fig4(staged[2], run.traces, errors)
+        for temporary, path in zip(staged, targets, strict=True):
+            temporary.replace(path)
+    except OSError as error:
+        raise InputError(f"cannot write: {error.strerror or error}", source=str(out)) from None
+    finally:
+        for temporary in staged:
+            temporary.unlink(missing_ok=True)
+            temporary.with_name(temporary.name + ".tmp").unlink(missing_ok=True)
 
 
 def select_trajectories(
@@ -225,6 +261,7 @@ def select_trajectories(
     help="Fixed step rate (Hz) over the odometry's span; default: one step per odometry pose.",
 )
 @click.option("--plot", is_flag=True, help="Also write fig4.png (v, error, M_pos over steps).")
+@click.option("--force", is_flag=True, help="Replace outputs that exist in OUT.")
 def select(
     *,
     odom_path: Path,
@@ -242,6 +279,7 @@ def select(
     policy: str,
     step_hz: float | None,
     plot: bool,
+    force: bool,
 ) -> None:
     """Run the multi-map selector offline: writes selected.tum and trace.csv to OUT."""
     map_paths = parse_map_option(map_specs)
@@ -265,12 +303,15 @@ def select(
     trajectories = {name: read_tum(path) for name, path in map_paths.items()}
     odometry = read_tum(odom_path)
     stamps = step_stamps(odometry, step_hz, source=str(odom_path))
+    truth = None
+    if gt_path is not None:
+        truth = EstimateBuffer.from_trajectory(read_tum(gt_path), source="truth", frame="map")
+    check_outputs(output_paths(out, plot=plot), force=force)
     run = select_trajectories(
         trajectories, odometry, params, stamps=stamps, policy=StepPolicy(policy)
     )
     errors = None
-    if gt_path is not None:
-        truth = EstimateBuffer.from_trajectory(read_tum(gt_path), source="truth", frame="map")
+    if truth is not None:
         errors = step_errors(run, truth, max_age_ns=params.max_age_ns)
     write_outputs(out, run, errors, plot=plot)
     console = Console()

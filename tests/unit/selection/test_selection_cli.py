@@ -76,6 +76,7 @@ def test_select_flags_and_config_layers(scenario_dir: Path, tmp_path: Path) -> N
             "latest",
             "--step-hz",
             "5",
+            "--force",
         ),
     )
     assert result.exit_code == 0, result.output
@@ -123,3 +124,43 @@ def test_errors_become_one_line_and_exit_status_2(tmp_path: Path) -> None:
     done = subprocess.run(command, capture_output=True, text=True, timeout=60, check=False)
     assert done.returncode == 2
     assert done.stderr.startswith("error: ") and "none.tum" in done.stderr
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    command = [sys.executable, "-m", "robotstack", *args]
+    return subprocess.run(command, capture_output=True, text=True, timeout=120, check=False)
+
+
+def test_outputs_are_refused_unless_forced_and_never_half_written(
+    scenario_dir: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "out"
+    done = run_cli(*select_args(scenario_dir, out)[:], "--window", "20")
+    assert done.returncode == 0, done.stderr
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    done = run_cli(*select_args(scenario_dir, out), "--window", "20")
+    assert done.returncode == 2 and done.stderr.startswith("error: ")
+    assert "selected.tum: exists; pass --force" in done.stderr
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    # trace.csv is a directory: one error line, selected.tum untouched, nothing left behind.
+    (out / "trace.csv").unlink()
+    (out / "trace.csv").mkdir()
+    done = run_cli(*select_args(scenario_dir, out), "--window", "20", "--force")
+    assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+    assert "trace.csv: is a directory" in done.stderr and "Traceback" not in done.stderr
+    assert (out / "selected.tum").read_bytes() == before["selected.tum"]
+    assert sorted(p.name for p in out.iterdir()) == ["selected.tum", "trace.csv"]
+    (out / "trace.csv").rmdir()
+    done = run_cli(*select_args(scenario_dir, out), "--window", "30", "--force")
+    assert done.returncode == 0, done.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["selected.tum", "trace.csv"]
+    assert (out / "selected.tum").read_bytes() != before["selected.tum"]
+
+
+def test_bad_input_writes_nothing(scenario_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    bad = tmp_path / "bad.tum"
+    bad.write_text("1.0 0 0 0 0 0 0 1\n0.5 0 0 0 0 0 0 1\n", encoding="utf-8")
+    done = run_cli(*select_args(scenario_dir, out), "--gt", str(bad))
+    assert done.returncode == 2 and "bad.tum:2" in done.stderr
+    assert not out.exists()
