@@ -11,6 +11,7 @@ from numpy.typing import NDArray
 from robotstack.errors import InputError
 from robotstack.selection.offline import OfflineRun
 from robotstack.selection.steps import EstimateBuffer, StepPolicy
+from robotstack.selection.trace import InputState
 
 #: Row label of the selector's output.
 SELECTED = "selected"
@@ -89,3 +90,11 @@ def argmin_v_errors(run: OfflineRun, errors: dict[str, NDArray[np.float64]]) -> 
         if candidates:
             out[index] = errors[min(candidates)[1]][index]
     return out
+
+
+def fresh_coverage(run: OfflineRun) -> float:
+    """Share (0 to 1) of the steps at which at least one map had a fresh pose that have a
+    selected pose; 1 when no step had one."""
+    fresh = [any(m.input is InputState.OK for m in r.trace.maps.values()) for r in run.results]
+    selected = [r.ok for r, f in zip(run.results, fresh, strict=True) if f]
+    return sum(selected) / len(selected) if selected else 1.0

@@ -379,12 +379,10 @@ class MapSelector:
         present: NDArray[np.bool_],
         events: list[list[str]],
     ) -> None:
-        """Pending maps with a full window join the comparison, then Algorithm 1, then
-        Algorithm 2, on the current poses (eq. 5 distances)."""
+        """Pending maps with a full window join the comparison (:meth:`_admit_pending`), then
+        Algorithm 1, then Algorithm 2, on the current poses (eq. 5 distances)."""
         p = self.params
-        for i in np.flatnonzero(self._pending & present & self._maps.full).tolist():
-            self._pending[i] = False
-            events[i].append("compared: window full")
+        newcomers = self._admit_pending(present, events)
         # Every compared valid map has a full window here: it has been present since it was
         # compared first (or readmitted with a full window), else it would have left.
         pos = np.flatnonzero(self._valid & ~self._pending)
@@ -407,12 +405,51 @@ class MapSelector:
         if len(pos) == 0 or len(neg) == 0:
             return  # no compared valid map readmits nobody: "every valid map" is not vacuous
         e = _distances(poses[neg], poses[pos])
-        for row in np.flatnonzero((e < p.e_th_m).all(axis=1)):
-            i = int(neg[row])
-            self._valid[i] = True
-            self._pending[i] = False
-            self._removed[i] = False
-            events[i].append(f"alg2: within e_th of every valid map (max e={e[row].max():.3f} m)")
+        agree = (e < p.e_th_m).all(axis=1)
+        for row, i in enumerate(neg.tolist()):
+            if agree[row]:
+                self._valid[i] = True
+                self._removed[i] = False
+                events[i].append(
+                    f"alg2: within e_th of every valid map (max e={e[row].max():.3f} m)"
+                )
+            elif newcomers[i]:
+                self._removed[i] = True
+                col = int(np.argmax(e[row]))
+                events[i].append(
+                    f"out: e={e[row, col]:.3f} m >= e_th to {self.map_names[int(pos[col])]}, "
+                    "which was compared before"
+                )
+
+    def _admit_pending(
+        self, present: NDArray[np.bool_], events: list[list[str]]
+    ) -> NDArray[np.bool_]:
+        """Pending maps whose window is full are compared from this step.
+
+        At the start (or after a re-initialization: no compared map yet) they all enter
+        Algorithm 1 together, as the paper's maps do after step w; the start waits while a
+        present pending map's window is at least three quarters full, so a map that began a few
+        frames late is not shut out by one that happened to begin first. Later, a pending map
+        joins like a returning one, through Algorithm 2: it must agree with the maps already
+        compared. Returns the maps that joined that way (not yet valid).
+        """
+        ready = self._pending & present & self._maps.full
+        newcomers = np.zeros_like(ready)
+        if not ready.any():
+            return newcomers
+        if not (self._valid & ~self._pending).any():
+            filling = self._pending & present & ~self._maps.full
+            if (filling & (4 * self._maps.fill >= 3 * self.params.window)).any():
+                return newcomers
+            for i in np.flatnonzero(ready).tolist():
+                events[i].append("compared: window full")
+            self._pending &= ~ready
+            return newcomers
+        for i in np.flatnonzero(ready).tolist():
+            events[i].append("compared: window full, joins through Algorithm 2")
+        self._pending &= ~ready
+        self._valid &= ~ready
+        return ready
 
     def _select(self, v: NDArray[np.float64]) -> str:
         """Eq. (6): argmin v over the compared maps of M_pos; a tie keeps the current map, else

@@ -180,7 +180,23 @@ def test_a_late_starter_stays_valid_and_is_compared_once_its_window_is_full() ->
     results = driver.run(W + 1)
     assert results[W - 1].trace.maps["a"].pending
     assert not results[W].trace.maps["a"].pending
-    assert results[W].trace.maps["a"].event == "compared: window full"
+    assert results[W].trace.maps["a"].event == (
+        "compared: window full, joins through Algorithm 2; "
+        "alg2: within e_th of every valid map (max e=0.000 m)"
+    )
+    assert results[W].trace.valid == NAMES
+
+
+def test_a_wrong_late_starter_after_the_start_stays_out() -> None:
+    driver = Driver(NAMES, PARAMS)
+    wrong = Pose2D(15.0, 0.0, 0.0)
+    before = [driver.step({"a": None}) for _ in range(2 * W)]
+    assert all(r.trace.maps["a"].pending for r in before)
+    results = [driver.step({"a": offset(driver.k, wrong)}) for _ in range(W + 2)]
+    assert all(r.trace.valid == ("b", "c") for r in results[W:])
+    assert all(r.selected in ("b", "c") for r in results)
+    event = results[W].trace.maps["a"].event or ""
+    assert event.startswith("compared: window full, joins through Algorithm 2; out: e=15.000 m")
 
 
 def test_a_late_starter_off_from_its_first_pose_is_removed_by_algorithm_1() -> None:
@@ -196,7 +212,9 @@ def test_a_late_starter_off_from_its_first_pose_is_removed_by_algorithm_1() -> N
     ]
     assert results[-1].trace.valid == ("b", "c")
     assert results[-1].trace.maps["a"].event is None
-    assert any((r.trace.maps["a"].event or "").startswith("alg1:") for r in results)
+    # The start waited two steps for b and c (their windows were 8/10 full), then compared all.
+    assert all(r.status is SelectionStatus.WARMING_UP for r in results[:W])
+    assert "alg1: e=15.000 m" in (results[W].trace.maps["a"].event or "")
 
 
 def test_selected_map_lost_hands_over_at_the_same_step() -> None:

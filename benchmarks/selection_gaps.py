@@ -1,0 +1,102 @@
+"""Experiment: the selector on realistic pose streams (gaps, late frames, late starters).
+
+Run: .venv/bin/python benchmarks/selection_gaps.py [--drives 15] [--first-seed 0]
+
+Draws drives with :func:`robotstack.selection.streams.generate_drive` (60-300 s, 3-6 maps, one
+map wrong throughout, LOST stretches, relocalization jumps, late starts, dropped frames, clock
+offsets), runs ``select``'s offline path (one step per odometry pose) under each configuration
+and prints, per configuration over all drives:
+
+- coverage: share of the steps with at least one fresh map pose that have a selected pose
+  (goal >= 90 %), as the minimum and median over drives, and how many drives reach the goal;
+- mean error of the selected output against ground truth, and how many drives have it at or
+  below the best single map's mean error (each map over its own fresh steps);
+- the largest selected error over all drives.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from robotstack.cli.select import select_trajectories, step_stamps
+from robotstack.selection import EmptySetPolicy, SelectorParams
+from robotstack.selection.report import SELECTED, error_stats, fresh_coverage, step_errors
+from robotstack.selection.steps import EstimateBuffer, StepPolicy
+from robotstack.selection.streams import generate_drive
+
+DEFAULT = SelectorParams()
+CONFIGS: dict[str, tuple[SelectorParams, StepPolicy]] = {
+    "default (interpolate, reinit)": (DEFAULT, StepPolicy.INTERPOLATE),
+    "latest": (DEFAULT, StepPolicy.LATEST),
+    "on_empty=hold": (replace(DEFAULT, on_empty=EmptySetPolicy.HOLD), StepPolicy.INTERPOLATE),
+    "on_empty=restart": (
+        replace(DEFAULT, on_empty=EmptySetPolicy.RESTART),
+        StepPolicy.INTERPOLATE,
+    ),
+    "removal_factor=2": (replace(DEFAULT, removal_factor=2.0), StepPolicy.INTERPOLATE),
+    "removal_margin=0.005": (replace(DEFAULT, removal_margin=0.005), StepPolicy.INTERPOLATE),
+}
+
+
+@dataclass(frozen=True)
+class DriveResult:
+    """One drive under one configuration."""
+
+    coverage: float
+    mean_m: float
+    max_m: float
+    best_single_mean_m: float
+
+
+def run_drive(seed: int, params: SelectorParams, policy: StepPolicy) -> DriveResult:
+    """Coverage and errors of one drive."""
+    drive = generate_drive(seed)
+    stamps = step_stamps(drive.odometry, None, source=f"drive {seed}")
+    run = select_trajectories(
+        drive.map_trajectories(), drive.odometry, params, stamps=stamps, policy=policy
+    )
+    truth = EstimateBuffer.from_trajectory(drive.truth, source="truth", frame="map")
+    errors = step_errors(run, truth, max_age_ns=params.max_age_ns)
+    selected = error_stats(errors[SELECTED])
+    singles = [s.mean_m for name, e in errors.items() if name != SELECTED if (s := error_stats(e))]
+    return DriveResult(
+        fresh_coverage(run),
+        selected.mean_m if selected else float("nan"),
+        selected.max_m if selected else float("nan"),
+        min(singles),
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--drives", type=int, default=15)
+    parser.add_argument("--first-seed", type=int, default=0)
+    args = parser.parse_args()
+    seeds = range(args.first_seed, args.first_seed + args.drives)
+    print(f"{args.drives} drives, seeds {seeds.start}-{seeds.stop - 1}")
+    header = (
+        f"{'configuration':32} {'coverage min/median':>20} {'>=90%':>6} "
+        f"{'mean err median [m]':>20} {'<=best':>7} {'max err [m]':>12}"
+    )
+    print(header)
+    for label, (params, policy) in CONFIGS.items():
+        results = [run_drive(seed, params, policy) for seed in seeds]
+        coverage = [r.coverage for r in results]
+        means = [r.mean_m for r in results]
+        reached = sum(c >= 0.9 for c in coverage)
+        better = sum(r.mean_m <= r.best_single_mean_m for r in results)
+        print(
+            f"{label:32} {min(coverage):>9.1%} / {statistics.median(coverage):>7.1%} "
+            f"{reached:>3}/{len(results):<2} {statistics.median(means):>20.3f} "
+            f"{better:>4}/{len(results):<2} {np.nanmax([r.max_m for r in results]):>12.2f}"
+        )
+    best = [run_drive(seed, DEFAULT, StepPolicy.INTERPOLATE).best_single_mean_m for seed in seeds]
+    print(f"best single map's mean error, median over drives: {statistics.median(best):.3f} m")
+
+
+if __name__ == "__main__":
+    main()
