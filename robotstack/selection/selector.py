@@ -405,19 +405,17 @@ class MapSelector:
         if len(pos) == 0 or len(neg) == 0:
             return  # no compared valid map readmits nobody: "every valid map" is not vacuous
         e = _distances(poses[neg], poses[pos])
-        agree = (e < p.e_th_m).all(axis=1)
-        for row, i in enumerate(neg.tolist()):
-            if agree[row]:
-                self._valid[i] = True
-                self._removed[i] = False
-                events[i].append(
-                    f"alg2: within e_th of every valid map (max e={e[row].max():.3f} m)"
-                )
-            elif newcomers[i]:
-                self._removed[i] = True
-                col = int(np.argmax(e[row]))
-                events[i].append(
-                    f"out: e={e[row, col]:.3f} m >= e_th to {self.map_names[int(pos[col])]}, "
+        agree: NDArray[np.bool_] = np.all(e < p.e_th_m, axis=1)
+        for k, m in enumerate(neg.tolist()):
+            if agree[k]:
+                self._valid[m] = True
+                self._removed[m] = False
+                events[m].append(f"alg2: within e_th of every valid map (max e={e[k].max():.3f} m)")
+            elif newcomers[m]:
+                self._removed[m] = True
+                far = int(np.argmax(e[k]))
+                events[m].append(
+                    f"out: e={e[k, far]:.3f} m >= e_th to {self.map_names[int(pos[far])]}, "
                     "which was compared before"
                 )
 
