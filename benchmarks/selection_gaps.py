@@ -39,6 +39,7 @@ CONFIGS: dict[str, tuple[SelectorParams, StepPolicy]] = {
     ),
     "removal_factor=2": (replace(DEFAULT, removal_factor=2.0), StepPolicy.INTERPOLATE),
     "removal_margin=0.005": (replace(DEFAULT, removal_margin=0.005), StepPolicy.INTERPOLATE),
+    "window=50": (replace(DEFAULT, window=50), StepPolicy.INTERPOLATE),
 }
 
 

@@ -18,8 +18,8 @@ CONFIG_KEYS = frozenset(
 class EmptySetPolicy(enum.Enum):
     """What the selector does when the last compared valid map goes missing."""
 
-    #: Every map that Algorithm 1 has not removed is valid again, as at the start, and is
-    #: compared as soon as its window is full; maps Algorithm 1 removed stay out.
+    #: Every map not known to disagree with a compared map is valid again, as at the start, and
+    #: is compared as soon as its window is full; maps known to disagree stay out.
     REINIT = "reinit"
     #: Every map valid again and every window emptied, odometry's too: a full restart.
     RESTART = "restart"

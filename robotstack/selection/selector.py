@@ -153,6 +153,8 @@ class MapSelector:
         self._history = _OdometryHistory(self.params.max_age_ns)
         self._valid = np.ones(n, dtype=bool)
         self._pending = np.ones(n, dtype=bool)
+        #: Maps known to disagree with a compared map (removed by Algorithm 1, or failing
+        #: Algorithm 2 with a full window) since they last agreed.
         self._removed = np.zeros(n, dtype=bool)
         self._selected: str | None = None
 
@@ -411,8 +413,10 @@ class MapSelector:
                 self._valid[m] = True
                 self._removed[m] = False
                 events[m].append(f"alg2: within e_th of every valid map (max e={e[k].max():.3f} m)")
-            elif newcomers[m]:
-                self._removed[m] = True
+                continue
+            # Known to disagree with a compared map: a re-initialization leaves it out.
+            self._removed[m] = True
+            if newcomers[m]:
                 far = int(np.argmax(e[k]))
                 events[m].append(
                     f"out: e={e[k, far]:.3f} m >= e_th to {self.map_names[int(pos[far])]}, "
