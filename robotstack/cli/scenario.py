@@ -3,9 +3,12 @@ scenario, runs the selector on it and prints the paper's Table II layout."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import click
+import numpy as np
+from numpy.typing import NDArray
 from rich.console import Console
 from rich.table import Table
 
@@ -18,7 +21,7 @@ from robotstack.cli.select import (
 )
 from robotstack.estimate import PoseEstimate
 from robotstack.selection import MapSelector, SelectorParams
-from robotstack.selection.offline import run_offline
+from robotstack.selection.offline import OfflineRun, run_offline
 from robotstack.selection.report import (
     SELECTED,
     argmin_v_errors,
@@ -46,6 +49,22 @@ def write_inputs(out: Path, scenario: Scenario) -> None:
         write_tum(out / f"{name}.tum", _ok_trajectory(estimates))
 
 
+def _run(
+    generated: Scenario, params: SelectorParams
+) -> tuple[OfflineRun, dict[str, NDArray[np.float64]]]:
+    """The selector over the scenario's steps and its per-step errors against ground truth."""
+    odom, maps, truth = generated.buffers()
+    steps = form_steps(
+        generated.stamps_ns,
+        odom=odom,
+        maps=maps,
+        policy=StepPolicy.INTERPOLATE,
+        max_age_ns=params.max_age_ns,
+    )
+    run = run_offline(steps, MapSelector(list(maps), params))
+    return run, step_errors(run, truth, max_age_ns=params.max_age_ns)
+
+
 @click.command()
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
 @click.option(
@@ -69,16 +88,7 @@ def scenario(seed: int, laps: float, out: Path | None, plot: bool, force: bool) 
         inputs = [out / f"{name}.tum" for name in ("gt", "odom", *generated.maps)]
         check_outputs([*inputs, *output_paths(out, plot=plot)], force=force)
     params = SelectorParams()
-    odom, maps, truth = generated.buffers()
-    steps = form_steps(
-        generated.stamps_ns,
-        odom=odom,
-        maps=maps,
-        policy=StepPolicy.INTERPOLATE,
-        max_age_ns=params.max_age_ns,
-    )
-    run = run_offline(steps, MapSelector(list(maps), params))
-    errors = step_errors(run, truth, max_age_ns=params.max_age_ns)
+    run, errors = _run(generated, params)
     console = Console()
     bursts = Table(title=f"scenario (seed {seed}): error bursts (steps)")
     for column in ("map", "kind", "steps", "detail"):
@@ -96,6 +106,17 @@ def scenario(seed: int, laps: float, out: Path | None, plot: bool, force: bool) 
             f"ablation, argmin v over all maps without the valid set: max {maximum} m, "
             f"mean ± SD {mean_sd} m"
         )
+    for label, ablation in (
+        ("removal factor 2", replace(params, removal_factor=2.0)),
+        ("removal margin 0.005", replace(params, removal_margin=0.005)),
+    ):
+        _, ablation_errors = _run(generated, ablation)
+        stats = error_stats(ablation_errors[SELECTED])
+        if stats is not None:
+            maximum, mean_sd = format_stats(stats)
+            console.print(
+                f"ablation, Algorithm 1 with {label}: max {maximum} m, mean ± SD {mean_sd} m"
+            )
     selected = error_stats(errors[SELECTED])
     worst = [s.max_m for name, v in errors.items() if name != SELECTED if (s := error_stats(v))]
     if selected is not None and worst:
