@@ -164,3 +164,12 @@ def test_bad_input_writes_nothing(scenario_dir: Path, tmp_path: Path) -> None:
     done = run_cli(*select_args(scenario_dir, out), "--gt", str(bad))
     assert done.returncode == 2 and "bad.tum:2" in done.stderr
     assert not out.exists()
+
+
+def test_an_out_that_is_a_file_is_a_usage_error(scenario_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.write_text("keep me\n", encoding="utf-8")
+    done = run_cli(*select_args(scenario_dir, out))
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert "Invalid value for '--out'" in done.stderr and "is a file" in done.stderr
+    assert out.read_text(encoding="utf-8") == "keep me\n"
