@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import click
@@ -17,7 +17,7 @@ from robotstack.clock import ns_to_seconds
 from robotstack.config import load_layered
 from robotstack.errors import InputError
 from robotstack.estimate import ODOM_FRAME
-from robotstack.selection import MapSelector, SelectorParams, write_trace_csv
+from robotstack.selection import EmptySetPolicy, MapSelector, SelectorParams, write_trace_csv
 from robotstack.selection.offline import OfflineRun, run_offline
 from robotstack.selection.plot import plot_fig4
 from robotstack.selection.report import format_stats, step_errors, table_ii
@@ -39,16 +39,32 @@ def parse_map_option(values: tuple[str, ...]) -> dict[str, Path]:
     return maps
 
 
-def step_stamps(trajectories: Mapping[str, Trajectory], step_hz: float | None) -> list[int]:
-    """Step stamps: the first map's stamps, or a fixed rate over the span all maps cover."""
-    first = next(iter(trajectories.values()))
+#: Most steps one ``select`` run forms (about 2.8 h of odometry at 20 Hz); every step's inputs
+#: and trace stay in memory for the report.
+MAX_STEPS = 200_000
+
+
+def step_stamps(odometry: Trajectory, step_hz: float | None, *, source: str) -> list[int]:
+    """Step stamps (ns) over the odometry's whole span: one per odometry pose, or a fixed rate
+    of ``step_hz``. The step is the robot's localization step, so no map's span limits it.
+    ``source`` names the odometry file in errors."""
+    if len(odometry) == 0:
+        raise InputError("the odometry has no poses: there is nothing to localize", source=source)
+    start, end = int(odometry.stamps_ns[0]), int(odometry.stamps_ns[-1])
     if step_hz is None:
-        return [int(s) for s in first.stamps_ns]
-    spans = [(int(t.stamps_ns[0]), int(t.stamps_ns[-1])) for t in trajectories.values() if len(t)]
-    if not spans:
-        return []
-    start, end = max(s for s, _ in spans), min(e for _, e in spans)
-    period_ns = round(1e9 / step_hz)
+        count = len(odometry)
+    else:
+        period_ns = max(round(1e9 / step_hz), 1)
+        count = (end - start) // period_ns + 1
+    if count > MAX_STEPS:
+        raise InputError(
+            f"{count} steps over {ns_to_seconds(end - start):.1f} s of odometry exceed the limit "
+            f"of {MAX_STEPS}; lower --step-hz",
+            source=source,
+            field="--step-hz",
+        )
+    if step_hz is None:
+        return [int(s) for s in odometry.stamps_ns]
     return list(range(start, end + 1, period_ns))
 
 
@@ -56,7 +72,9 @@ def summary_tables(run: OfflineRun, params: SelectorParams) -> list[Table]:
     """Rich tables: outcome counts and, per map, steps selected and exclusions."""
     outcome = Table(
         title=f"selector (w={params.window}, alpha={params.alpha:g}, "
-        f"e_th={params.e_th_m:g} m, max age {params.max_age_s:g} s)"
+        f"e_th={params.e_th_m:g} m, max age {params.max_age_s:g} s, "
+        f"on empty {params.on_empty.value}, removal x{params.removal_factor:g} "
+        f"+{params.removal_margin:g})"
     )
     outcome.add_column("steps")
     for status in run.status_counts():
@@ -98,6 +116,29 @@ def error_columns(errors: Mapping[str, NDArray[np.float64]]) -> dict[str, list[f
     }
 
 
+def output_paths(out: Path, *, plot: bool = False) -> list[Path]:
+    """What :func:`write_outputs` writes into ``out``."""
+    names = ["selected.tum", "trace.csv", *(["fig4.png"] if plot else [])]
+    return [out / name for name in names]
+
+
+def check_outputs(paths: Sequence[Path], *, force: bool) -> None:
+    """Refuse outputs that are directories, and existing ones unless ``force``; called after
+    the inputs are read and before anything is written."""
+    for path in paths:
+        if path.is_dir():
+            raise InputError("is a directory, not an output file", source=str(path))
+        if path.exists() and not force:
+            raise InputError("exists; pass --force to replace it", source=str(path))
+        if path.parent.exists() and not path.parent.is_dir():
+            raise InputError("is not a directory", source=str(path.parent))
+
+
+def _staged(path: Path) -> Path:
+    """The temporary name of an output next to it, with its suffix (matplotlib reads it)."""
+    return path.with_name(f".{path.stem}.partial{path.suffix}")
+
+
 def write_outputs(
     out: Path,
     run: OfflineRun,
@@ -106,13 +147,26 @@ def write_outputs(
     plot: bool = False,
 ) -> None:
     """``selected.tum`` and ``trace.csv`` (with error columns when ground truth was given),
-    and ``fig4.png`` when ``plot``."""
-    out.mkdir(parents=True, exist_ok=True)
-    write_tum(out / "selected.tum", run.selected_trajectory())
-    extra = error_columns(errors) if errors is not None else None
-    write_trace_csv(out / "trace.csv", run.traces, extra_columns=extra)
-    if plot:
-        plot_fig4(out / "fig4.png", run.traces, errors)
+    and ``fig4.png`` when ``plot``: all written under temporary names in ``out`` and renamed
+    into place once every one is complete, so a failure leaves none of them new."""
+    targets = output_paths(out, plot=plot)
+    check_outputs(targets, force=True)
+    staged = [_staged(path) for path in targets]
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        write_tum(staged[0], run.selected_trajectory())
+        extra = error_columns(errors) if errors is not None else None
+        write_trace_csv(staged[1], run.traces, extra_columns=extra)
+        if plot:
+            plot_fig4(staged[2], run.traces, errors)
+        for temporary, path in zip(staged, targets, strict=True):
+            temporary.replace(path)
+    except OSError as error:
+        raise InputError(f"cannot write: {error.strerror or error}", source=str(out)) from None
+    finally:
+        for temporary in staged:
+            temporary.unlink(missing_ok=True)
+            temporary.with_name(temporary.name + ".tmp").unlink(missing_ok=True)
 
 
 def select_trajectories(
@@ -180,6 +234,21 @@ def select_trajectories(
     help="Pose age (s) beyond which a source counts as missing. Default 0.2.",
 )
 @click.option(
+    "--on-empty",
+    type=click.Choice([p.value for p in EmptySetPolicy]),
+    help="When every compared valid map went missing: reinit (default), restart or hold.",
+)
+@click.option(
+    "--removal-factor",
+    type=click.FloatRange(min=1.0),
+    help="Algorithm 1 removes a map only if its v exceeds the other's by this factor. Default 1.",
+)
+@click.option(
+    "--removal-margin",
+    type=click.FloatRange(min=0.0),
+    help="... and by this absolute margin (v's unit). Default 0.",
+)
+@click.option(
     "--policy",
     type=click.Choice([p.value for p in StepPolicy]),
     default=StepPolicy.INTERPOLATE.value,
@@ -189,9 +258,10 @@ def select_trajectories(
 @click.option(
     "--step-hz",
     type=click.FloatRange(min=0.0, min_open=True),
-    help="Fixed step rate (Hz); default: one step per pose of the first map.",
+    help="Fixed step rate (Hz) over the odometry's span; default: one step per odometry pose.",
 )
 @click.option("--plot", is_flag=True, help="Also write fig4.png (v, error, M_pos over steps).")
+@click.option("--force", is_flag=True, help="Replace outputs that exist in OUT.")
 def select(
     *,
     odom_path: Path,
@@ -203,9 +273,13 @@ def select(
     alpha: float | None,
     e_th_m: float | None,
     max_age_s: float | None,
+    on_empty: str | None,
+    removal_factor: float | None,
+    removal_margin: float | None,
     policy: str,
     step_hz: float | None,
     plot: bool,
+    force: bool,
 ) -> None:
     """Run the multi-map selector offline: writes selected.tum and trace.csv to OUT."""
     map_paths = parse_map_option(map_specs)
@@ -216,6 +290,9 @@ def select(
             ("alpha", alpha),
             ("e_th_m", e_th_m),
             ("max_age_s", max_age_s),
+            ("on_empty", on_empty),
+            ("removal_factor", removal_factor),
+            ("removal_margin", removal_margin),
         )
         if value is not None
     }
@@ -224,18 +301,17 @@ def select(
     )
     params = SelectorParams.from_config(view.table("selector"))
     trajectories = {name: read_tum(path) for name, path in map_paths.items()}
-    stamps = step_stamps(trajectories, step_hz)
-    if not stamps:
-        raise InputError(
-            "no steps: the map trajectories are empty or do not overlap",
-            source=str(next(iter(map_paths.values()))),
-        )
-    run = select_trajectories(
-        trajectories, read_tum(odom_path), params, stamps=stamps, policy=StepPolicy(policy)
-    )
-    errors = None
+    odometry = read_tum(odom_path)
+    stamps = step_stamps(odometry, step_hz, source=str(odom_path))
+    truth = None
     if gt_path is not None:
         truth = EstimateBuffer.from_trajectory(read_tum(gt_path), source="truth", frame="map")
+    check_outputs(output_paths(out, plot=plot), force=force)
+    run = select_trajectories(
+        trajectories, odometry, params, stamps=stamps, policy=StepPolicy(policy)
+    )
+    errors = None
+    if truth is not None:
         errors = step_errors(run, truth, max_age_ns=params.max_age_ns)
     write_outputs(out, run, errors, plot=plot)
     console = Console()
@@ -245,5 +321,7 @@ def select(
         console.print(table_ii_table(errors, "localization error vs ground truth (Table II)"))
     span = ns_to_seconds(stamps[-1] - stamps[0])
     console.print(
-        f"{len(stamps)} steps over {span:.1f} s; wrote {out / 'selected.tum'}, {out / 'trace.csv'}"
+        f"{len(stamps)} steps over {span:.1f} s of odometry; a selected pose over "
+        f"{run.selected_share():.1%} of that span"
     )
+    console.print(f"wrote {out / 'selected.tum'}, {out / 'trace.csv'}")

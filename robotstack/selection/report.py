@@ -49,8 +49,8 @@ def step_errors(
     run: OfflineRun, ground_truth: EstimateBuffer, *, max_age_ns: int
 ) -> dict[str, NDArray[np.float64]]:
     """Per-step planar error (m) of the selected pose (key :data:`SELECTED`) and of each map's
-    pose as the selector saw it; NaN where there was no usable pose or no ground truth (ground
-    truth is interpolated at the step within ``max_age_ns``)."""
+    pose as the selector compared it (brought to the odometry's stamp); NaN where there was no
+    usable pose or no ground truth (interpolated at the step within ``max_age_ns``)."""
     if SELECTED in run.map_names:
         raise InputError(f"a map may not be named {SELECTED!r} in an error report", field=SELECTED)
     n = len(run.results)
@@ -64,9 +64,8 @@ def step_errors(
         if result.pose is not None:
             errors[SELECTED][index] = result.pose.distance_to(truth.pose)
         for name, m in result.trace.maps.items():
-            pose = step.maps[name].pose if m.input is InputState.OK else None
-            if pose is not None:
-                errors[name][index] = pose.distance_to(truth.pose)
+            if m.pose is not None:
+                errors[name][index] = m.pose.distance_to(truth.pose)
     return errors
 
 
@@ -91,3 +90,11 @@ def argmin_v_errors(run: OfflineRun, errors: dict[str, NDArray[np.float64]]) -> 
         if candidates:
             out[index] = errors[min(candidates)[1]][index]
     return out
+
+
+def fresh_coverage(run: OfflineRun) -> float:
+    """Share (0 to 1) of the steps at which at least one map had a fresh pose that have a
+    selected pose; 1 when no step had one."""
+    fresh = [any(m.input is InputState.OK for m in r.trace.maps.values()) for r in run.results]
+    selected = [r.ok for r, f in zip(run.results, fresh, strict=True) if f]
+    return sum(selected) / len(selected) if selected else 1.0

@@ -47,10 +47,14 @@ def test_select_reproduces_the_run_from_files(scenario_dir: Path, tmp_path: Path
     )
     assert result.exit_code == 0, result.output
     assert "Table II" in result.output
+    # One step per odometry pose (50 Hz), each selected pose interpolated at its step.
     selected = read_tum(tmp_path / "selected.tum")
-    scenario_selected = read_tum(scenario_dir / "selected.tum")
-    assert len(selected) == len(scenario_selected)
-    assert (tmp_path / "trace.csv").exists()
+    assert len(selected) > 4 * len(read_tum(scenario_dir / "selected.tum"))
+    with (tmp_path / "trace.csv").open(encoding="utf-8") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == len(read_tum(scenario_dir / "odom.tum"))
+    share = float(result.output.split("a selected pose over ")[1].split("%")[0]) / 100
+    assert share > 0.9
 
 
 def test_select_flags_and_config_layers(scenario_dir: Path, tmp_path: Path) -> None:
@@ -72,6 +76,7 @@ def test_select_flags_and_config_layers(scenario_dir: Path, tmp_path: Path) -> N
             "latest",
             "--step-hz",
             "5",
+            "--force",
         ),
     )
     assert result.exit_code == 0, result.output
@@ -119,3 +124,52 @@ def test_errors_become_one_line_and_exit_status_2(tmp_path: Path) -> None:
     done = subprocess.run(command, capture_output=True, text=True, timeout=60, check=False)
     assert done.returncode == 2
     assert done.stderr.startswith("error: ") and "none.tum" in done.stderr
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    command = [sys.executable, "-m", "robotstack", *args]
+    return subprocess.run(command, capture_output=True, text=True, timeout=120, check=False)
+
+
+def test_outputs_are_refused_unless_forced_and_never_half_written(
+    scenario_dir: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "out"
+    done = run_cli(*select_args(scenario_dir, out)[:], "--window", "20")
+    assert done.returncode == 0, done.stderr
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    done = run_cli(*select_args(scenario_dir, out), "--window", "20")
+    assert done.returncode == 2 and done.stderr.startswith("error: ")
+    assert "selected.tum: exists; pass --force" in done.stderr
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    # trace.csv is a directory: one error line, selected.tum untouched, nothing left behind.
+    (out / "trace.csv").unlink()
+    (out / "trace.csv").mkdir()
+    done = run_cli(*select_args(scenario_dir, out), "--window", "20", "--force")
+    assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+    assert "trace.csv: is a directory" in done.stderr and "Traceback" not in done.stderr
+    assert (out / "selected.tum").read_bytes() == before["selected.tum"]
+    assert sorted(p.name for p in out.iterdir()) == ["selected.tum", "trace.csv"]
+    (out / "trace.csv").rmdir()
+    done = run_cli(*select_args(scenario_dir, out), "--window", "30", "--force")
+    assert done.returncode == 0, done.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["selected.tum", "trace.csv"]
+    assert (out / "selected.tum").read_bytes() != before["selected.tum"]
+
+
+def test_bad_input_writes_nothing(scenario_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    bad = tmp_path / "bad.tum"
+    bad.write_text("1.0 0 0 0 0 0 0 1\n0.5 0 0 0 0 0 0 1\n", encoding="utf-8")
+    done = run_cli(*select_args(scenario_dir, out), "--gt", str(bad))
+    assert done.returncode == 2 and "bad.tum:2" in done.stderr
+    assert not out.exists()
+
+
+def test_an_out_that_is_a_file_is_a_usage_error(scenario_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.write_text("keep me\n", encoding="utf-8")
+    done = run_cli(*select_args(scenario_dir, out))
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert "Invalid value for '--out'" in done.stderr and "is a file" in done.stderr
+    assert out.read_text(encoding="utf-8") == "keep me\n"

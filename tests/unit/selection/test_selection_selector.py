@@ -10,7 +10,13 @@ from selection_helpers import Driver, map_estimate, odom_estimate, path_pose, st
 from robotstack.errors import InputError
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
-from robotstack.selection import InputState, MapSelector, SelectionStatus, SelectorParams
+from robotstack.selection import (
+    EmptySetPolicy,
+    InputState,
+    MapSelector,
+    SelectionStatus,
+    SelectorParams,
+)
 
 W = 10
 PARAMS = SelectorParams(window=W, alpha=0.2, e_th_m=0.2, max_age_s=0.15)
@@ -158,10 +164,57 @@ def test_stale_and_absent_maps_count_as_missing() -> None:
 
 def test_initializing_map_counts_as_missing() -> None:
     driver = Driver(NAMES, PARAMS)
-    k = driver.k
-    result = driver.step({"a": map_estimate("a", k, None, Status.INITIALIZING)})
+    driver.run(2 * W)
+    result = driver.step({"a": map_estimate("a", driver.k, None, Status.INITIALIZING)})
     assert result.trace.maps["a"].input is InputState.INITIALIZING
     assert result.trace.valid == ("b", "c")
+    assert (result.trace.maps["a"].event or "").startswith("initializing")
+
+
+def test_a_late_starter_stays_valid_and_is_compared_once_its_window_is_full() -> None:
+    driver = Driver(NAMES, PARAMS)
+    late = [driver.step({"a": None}) for _ in range(W + 3)]
+    assert all(r.trace.valid == NAMES for r in late)
+    assert all(r.trace.maps["a"].pending for r in late)
+    assert all(r.selected in ("b", "c") for r in late[W:])
+    results = driver.run(W + 1)
+    assert results[W - 1].trace.maps["a"].pending
+    assert not results[W].trace.maps["a"].pending
+    assert results[W].trace.maps["a"].event == (
+        "compared: window full, joins through Algorithm 2; "
+        "alg2: within e_th of every valid map (max e=0.000 m)"
+    )
+    assert results[W].trace.valid == NAMES
+
+
+def test_a_wrong_late_starter_after_the_start_stays_out() -> None:
+    driver = Driver(NAMES, PARAMS)
+    wrong = Pose2D(15.0, 0.0, 0.0)
+    before = [driver.step({"a": None}) for _ in range(2 * W)]
+    assert all(r.trace.maps["a"].pending for r in before)
+    results = [driver.step({"a": offset(driver.k, wrong)}) for _ in range(W + 2)]
+    assert all(r.trace.valid == ("b", "c") for r in results[W:])
+    assert all(r.selected in ("b", "c") for r in results)
+    event = results[W].trace.maps["a"].event or ""
+    assert event.startswith("compared: window full, joins through Algorithm 2; out: e=15.000 m")
+
+
+def test_a_late_starter_off_from_its_first_pose_is_removed_by_algorithm_1() -> None:
+    # The wrong map reports first; the right ones, late by two steps, are not shut out by it.
+    wrong = Pose2D(15.0, 0.0, 0.0)
+    driver = Driver(NAMES, PARAMS)
+    for _ in range(2):
+        driver.step({"b": None, "c": None, "a": offset(driver.k, wrong)})
+    shaky = Pose2D(0.0, 0.05, 0.0)
+    results = [
+        driver.step({"a": offset(driver.k, wrong) @ (shaky if driver.k % 2 else Pose2D.identity())})
+        for _ in range(W + 3)
+    ]
+    assert results[-1].trace.valid == ("b", "c")
+    assert results[-1].trace.maps["a"].event is None
+    # The start waited two steps for b and c (their windows were 8/10 full), then compared all.
+    assert all(r.status is SelectionStatus.WARMING_UP for r in results[:W])
+    assert "alg1: e=15.000 m" in (results[W].trace.maps["a"].event or "")
 
 
 def test_selected_map_lost_hands_over_at_the_same_step() -> None:
@@ -173,8 +226,8 @@ def test_selected_map_lost_hands_over_at_the_same_step() -> None:
     assert result.ok and result.selected not in (None, selected)
 
 
-def test_empty_valid_set_is_no_valid_map_until_reset() -> None:
-    driver = Driver(NAMES, PARAMS)
+def test_hold_keeps_an_empty_valid_set_until_reset() -> None:
+    driver = Driver(NAMES, SelectorParams(window=W, max_age_s=0.15, on_empty=EmptySetPolicy.HOLD))
     driver.run(2 * W)
     result = driver.step(dict.fromkeys(NAMES))
     assert result.status is SelectionStatus.NO_VALID_MAP
@@ -185,6 +238,33 @@ def test_empty_valid_set_is_no_valid_map_until_reset() -> None:
         assert result.trace.valid == ()
     driver.selector.reset()
     assert driver.selector.valid == NAMES
+    results = driver.run(W + 1)
+    assert [r.status for r in results[:W]] == [SelectionStatus.WARMING_UP] * W
+    assert results[W].status is SelectionStatus.SELECTED
+
+
+def test_reinit_after_every_map_went_missing_keeps_the_removed_map_out() -> None:
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    assert driver.step({"c": offset(driver.k, JUMP)}).trace.valid == ("a", "b")
+    result = driver.step({"a": None, "b": None, "c": offset(driver.k, JUMP)})
+    assert result.status is SelectionStatus.NO_VALID_MAP and result.trace.valid == ("a", "b")
+    assert (result.trace.maps["a"].event or "").endswith("compared once its window is full")
+    # c has a full window and could be selected alone: it stays out (Algorithm 1 removed it).
+    results = [driver.step({"c": offset(driver.k, JUMP)}) for _ in range(W + 1)]
+    assert [r.status for r in results[: W - 1]] == [SelectionStatus.WARMING_UP] * (W - 1)
+    assert all(r.trace.maps["c"].v is not None for r in results)  # v where defined, unselected
+    assert results[W].status is SelectionStatus.SELECTED and results[W].selected in ("a", "b")
+    assert all(r.trace.valid == ("a", "b") for r in results)
+
+
+def test_restart_after_every_map_went_missing_is_a_full_new_warm_up() -> None:
+    params = SelectorParams(window=W, max_age_s=0.15, on_empty=EmptySetPolicy.RESTART)
+    driver = Driver(NAMES, params)
+    driver.run(2 * W)
+    driver.step({"c": offset(driver.k, JUMP)})
+    result = driver.step({"a": None, "b": None, "c": offset(driver.k, JUMP)})
+    assert result.status is SelectionStatus.NO_VALID_MAP and result.trace.valid == NAMES
     results = driver.run(W + 1)
     assert [r.status for r in results[:W]] == [SelectionStatus.WARMING_UP] * W
     assert results[W].status is SelectionStatus.SELECTED
@@ -269,4 +349,30 @@ def test_disagreeing_maps_with_equal_v_both_stay_valid() -> None:
     last = result.trace.maps
     assert last["a"].v is not None and last["a"].v == last["b"].v
     assert result.trace.valid == ("a", "b")
+    assert result.selected == "a"
+
+
+@pytest.mark.parametrize(
+    ("factor", "margin", "removed"),
+    [(1.0, 0.0, True), (2.0, 0.0, False), (1.0, 0.01, False), (1.2, 0.0, True)],
+)
+def test_removal_margin_keeps_maps_whose_v_differs_by_less(
+    factor: float, margin: float, removed: bool
+) -> None:
+    # Map b is offset from the start and a little shakier than a: v_b is about 1.5 v_a.
+    params = SelectorParams(window=W, max_age_s=0.15, removal_factor=factor, removal_margin=margin)
+    selector = MapSelector(("a", "b"), params)
+    result = None
+    for k in range(W + 2):
+        pose = Pose2D(0.1 * k, 0.0, 0.0)
+        a = Pose2D(pose.x, 0.01 if k % 2 else 0.0, 0.0)
+        b = Pose2D(pose.x + 1.0, 0.5 + (0.0123 if k % 2 else 0.0), 0.0)
+        maps = {"a": map_estimate("a", k, a), "b": map_estimate("b", k, b)}
+        result = selector.step(stamp(k), maps, odom_estimate(k, pose))
+        if result.ok:
+            break
+    assert result is not None and result.ok
+    v_a, v_b = result.trace.maps["a"].v, result.trace.maps["b"].v
+    assert v_a is not None and v_b is not None and 1.3 * v_a < v_b < 1.7 * v_a
+    assert ("b" not in result.trace.valid) is removed
     assert result.selected == "a"
