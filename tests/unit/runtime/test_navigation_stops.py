@@ -69,14 +69,16 @@ def test_losing_one_map_keeps_following_on_the_other(following, clock) -> None: 
 def test_all_maps_invalid_stops(following, clock) -> None:  # type: ignore[no-untyped-def]
     runtime, _ = following
     WORLD.lost = {"map1"}
-    WORLD.initializing = {"map2"}  # neither map is in the valid set any more
+    WORLD.initializing = {"map2"}  # neither map has a pose any more
     clock.advance(PERIOD_NS)
     runtime.control.step(clock.now_ns())
     runtime.localization.step()
     clock.advance(PERIOD_NS)
     command = runtime.control.step(clock.now_ns())
     assert command.v_mps == 0.0 and command.state is NavState.NOT_LOCALIZED
-    assert runtime.status().valid == ()
+    # the selector re-initializes (SelectorParams.on_empty "reinit"): the maps that went missing
+    # are valid again but not yet compared, so nothing is selected until they have full windows
+    assert runtime.status().selected is None
 
 
 def test_a_map_that_disagrees_with_odometry_is_dropped(following, clock) -> None:  # type: ignore[no-untyped-def]
