@@ -201,6 +201,8 @@ class LocalMapper:
         return touched
 
     def _cull_points(self) -> None:
+        """Erase the recent points (created up to 3 keyframes ago) that :mod:`.culling` finds
+        bad."""
         pts = self._store.points
         current = len(self._store.keyframes) - 1
         since = current - pts.created_rank
@@ -221,6 +223,9 @@ class LocalMapper:
         self.n_culled_points += int(np.count_nonzero(cull))
 
     def _local_bundle_adjustment(self, kf_id: int) -> None:
+        """Bundle adjustment of ``kf_id`` and its best covisible keyframes and the points they
+        see twice or more; the keyframes outside that also see them (the most sharing), the
+        previous keyframe and the first are held fixed."""
         c = self.config
         window = [kf_id] + [k for k, _ in self._store.covisible(kf_id, c.ba_window_keyframes - 1)]
         ids = np.concatenate([self._store.keyframes[k].point_ids for k in window])

@@ -359,6 +359,8 @@ class Mapper:
         )
 
     def _initialize(self, features: StereoFeatures, T_odom_base: Matrix4 | None) -> TrackResult:
+        """The first frame with ``min_init_points`` stereo points becomes the first keyframe,
+        with a point for every stereo match; frames before are skipped."""
         n_depth = int(np.count_nonzero(np.isfinite(features.depth_m)))
         if n_depth < self.config.min_init_points:
             self.frames_skipped_before_init += 1

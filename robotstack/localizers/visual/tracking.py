@@ -125,6 +125,8 @@ class Tracker:
         return self._last_T
 
     def _predict(self, T_odom_base: Matrix4 | None) -> Matrix4:
+        """Predicted ``T_map_cam``: the odometry's base_link motion since the last frame when
+        both stamps have an odometry pose, else the constant-velocity model."""
         assert self._last_T is not None
         if T_odom_base is not None and self._last_odom is not None:
             base_motion = invert_pose(self._last_odom) @ T_odom_base
@@ -182,6 +184,9 @@ class Tracker:
         *,
         count_visible: bool = False,
     ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """Project the ``local`` points with ``T_map_cam`` and match them within
+        ``radius_px``: the matched keypoints and point ids (``count_visible``: count the frame
+        as one that should see the points in view)."""
         pts = self._store.points
         vis, matches = search_by_projection(
             features,
@@ -361,6 +366,9 @@ class Tracker:
         local: NDArray[np.int64],
         T_map_cam: Matrix4,
     ) -> Placement | None:
+        """Search the ``local`` points around ``T_map_cam`` and refine the pose on the matches:
+        the pose, inlier keypoints and points (their found counts raised), or ``None`` below
+        ``min_inliers``."""
         kp, pt = self._search_local(
             features, local, T_map_cam, self.config.local_radius_px, count_visible=True
         )
@@ -392,6 +400,12 @@ class Tracker:
         matched_kp: NDArray[np.int64],
         matched_pt: NDArray[np.int64],
     ) -> bool:
+        """Whether the frame tracked at ``T_map_cam`` (inliers ``matched_kp`` → ``matched_pt``)
+        becomes a keyframe (ORB-SLAM2's stereo policy, see :class:`~.mapping.MapperConfig`):
+        tracking is weak (below ``keyframe_tracked_ratio`` of the reference keyframe's tracked
+        points or ``keyframe_min_tracked``, or few close stereo points tracked while many could
+        be created) or ``max_frames_between_keyframes`` passed, and the camera moved enough
+        since the last keyframe (unless tracking is starving)."""
         c = self.config
         if self._frames_since_keyframe < c.min_frames_between_keyframes:
             return False

@@ -47,7 +47,7 @@ def frames() -> list[StereoFeatures]:
     return sequence(make_scene(rng), arc_trajectory(4, 0.1, 0.1), rng)[0]
 
 
-def test_counts_follow_added_erased_and_replaced_observations(frames) -> None:
+def test_counts_follow_added_erased_and_replaced_observations(frames: list[StereoFeatures]) -> None:
     store = MapStore(n_levels=8)
     kfs = [store.add_keyframe(f, np.eye(4), None) for f in frames]
     # points 0..3 seen by keyframe 0 at keypoints 0..3
