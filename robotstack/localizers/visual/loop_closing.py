@@ -1,15 +1,15 @@
 """Loop closing for the stereo mapper: a planar pose graph over the keyframes.
 
-When the route comes back to a place mapped much earlier, the mapper (:mod:`.mapping`) places
-a keyframe against the old keyframes' map points (PnP and refinement): that pose, expressed
-relative to the old keyframe, is a *loop edge*. The drift accumulated in between shows as the
-disagreement between the loop edge and the chain of keyframe poses. :func:`optimize_pose_graph`
-spreads it over the chain: nodes are the keyframes' planar base_link poses (x, y, yaw; the map
-is on one floor), edges are the relative planar motions between consecutive keyframes as the
-map has them (standard deviation growing with the distance, so the correction is distributed by
-distance travelled) and the loop edges (tight). The first keyframe is fixed (it carries the map
-frame). Solved by ``scipy.optimize.least_squares`` with the analytic sparse Jacobian
-(:func:`relative_jacobians`).
+When the route comes back to a place mapped much earlier, the mapper's loop closer
+(:mod:`.loop_closer`) places a keyframe against the old keyframes' map points (PnP and
+refinement): that pose, expressed relative to the old keyframe, is a *loop edge*. The drift
+accumulated in between shows as the disagreement between the loop edge and the chain of
+keyframe poses. :func:`optimize_pose_graph` spreads it over the chain: nodes are the
+keyframes' planar base_link poses (x, y, yaw; the map is on one floor), edges are the relative
+planar motions between consecutive keyframes as the map has them (standard deviation growing
+with the distance, so the correction is distributed by distance travelled) and the loop edges
+(tight). The first keyframe is fixed (it carries the map frame). Solved by
+``scipy.optimize.least_squares`` with the analytic sparse Jacobian (:func:`relative_jacobians`).
 
 Units: metres, radians. Poses are ``(x, y, yaw)`` of base_link in the map frame.
 """
@@ -29,7 +29,7 @@ from robotstack.geometry import wrap_angles
 
 @dataclass(frozen=True)
 class LoopConfig:
-    """Settings of loop detection (in :class:`~.mapping.Mapper`) and of the pose graph.
+    """Settings of loop detection (in :class:`~.loop_closer.LoopCloser`) and of the pose graph.
 
     - ``min_rank_gap``: a loop candidate is at least this many keyframes older than the
       keyframe closing the loop (the recent ones are its local map already).
