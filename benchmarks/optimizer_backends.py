@@ -3,8 +3,8 @@
 Runs the mapper on the KITTI excerpt (all frames, default ``MapperConfig``) and on the demo's
 ``slam`` map drive of the 49 m sim loop (condition 1: wheel odometry, floor prior, loop
 closing), capturing every local bundle adjustment the mapper asks for (its inputs, by wrapping
-``mapping.bundle_adjust``), the loop closer's pose graph (wrapping
-``mapping.optimize_pose_graph``) and, from each finished map, a full bundle adjustment (every
+``local_mapping.bundle_adjust``), the loop closer's pose graph (wrapping
+``loop_closer.optimize_pose_graph``) and, from each finished map, a full bundle adjustment (every
 keyframe, every point seen by two or more keyframes; on the sim map with the floor prior).
 Each problem is then solved by
 
@@ -45,7 +45,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robotstack.datasets.kitti import KittiSource
-from robotstack.localizers.visual import mapping
+from robotstack.localizers.visual import local_mapping, loop_closer, mapping
 from robotstack.localizers.visual.bundle import (
     BundleResult,
     Observations,
@@ -142,8 +142,8 @@ def capturing(captured: Captured) -> Iterator[None]:
         return optimize_pose_graph(poses, loops, config)
 
     with (
-        mock.patch.object(mapping, "bundle_adjust", local),
-        mock.patch.object(mapping, "optimize_pose_graph", graph),
+        mock.patch.object(local_mapping, "bundle_adjust", local),
+        mock.patch.object(loop_closer, "optimize_pose_graph", graph),
     ):
         yield
 
