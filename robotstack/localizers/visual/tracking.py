@@ -106,7 +106,7 @@ class Tracker:
             return None
         T_map_cam, matched_kp, matched_pt, method = placed
         if self.config.floor:
-            T_map_cam = self.on_floor(T_map_cam)
+            T_map_cam = self._on_floor(T_map_cam)
         self._last_odom = T_odom_base
         self._velocity = invert_pose(self._last_T) @ T_map_cam if self._last_T is not None else None
         self._last_T = T_map_cam
@@ -428,7 +428,7 @@ class Tracker:
         )
         return (weak or timed_out) and (far_enough or starving) and tracked > 15
 
-    def on_floor(self, T_map_cam: Matrix4) -> Matrix4:
+    def _on_floor(self, T_map_cam: Matrix4) -> Matrix4:
         """``T_map_cam`` with its base_link moved onto the floor plane (x, y, yaw kept)."""
         R, p = base_poses(
             self.T_base_cam,
