@@ -1,4 +1,4 @@
-"""Visual map files: save and load a :class:`VisualMap` (format ``robotstack-visual-map``, v1).
+"""Visual map files: save and load a :class:`VisualMap` (format ``robotstack-visual-map``, v2).
 
 A map file is a zip of ``.npy`` arrays (``numpy.savez_compressed``), read with
 ``allow_pickle=False``: nothing in it is ever executed. Every array has a fixed name, dtype and
@@ -7,6 +7,9 @@ ranges that tie them together (keyframe offsets, keypoint→point indices, covis
 finiteness of poses and positions, and names the file and the field of any problem. A truncated
 or corrupted file, a file of another format or of an unknown version is refused with a clear
 error.
+
+Version 2 adds the build's event log (``ev_*`` arrays, :class:`BuildEvent`); version 1 files
+(no log) still load, with an empty log. Files are always written as version 2.
 
 Compact saving (the default) drops keyframe keypoints that observe no map point: localization
 never uses them, and the file stays small (the papers' argument for sparse maps).
@@ -24,11 +27,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robotstack.errors import InputError, RobotstackError
-from robotstack.localizers.visual.model import VisualMap
+from robotstack.localizers.visual.model import EVENT_KINDS, BuildEvent, VisualMap
 from robotstack.stereo import StereoCalibration
 
 FORMAT_NAME = "robotstack-visual-map"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Versions :func:`load_map` reads (1: without the build's event log).
+READABLE_VERSIONS = (1, 2)
 
 #: Array name → (dtype, shape); shape letters: K keyframes, M keypoints, P points, E edges.
 ARRAYS: dict[str, tuple[type[np.generic], tuple[int | str, ...]]] = {
@@ -50,6 +55,15 @@ ARRAYS: dict[str, tuple[type[np.generic], tuple[int | str, ...]]] = {
     "reference_line": (np.float64, ("K", 3)),
     "T_base_cam": (np.float64, (4, 4)),
     "T_align": (np.float64, (4, 4)),
+}
+#: Event log arrays (version 2), one row per :class:`BuildEvent`: name → (dtype kind, dtype).
+EVENT_ARRAYS: dict[str, tuple[str, type[np.generic]]] = {
+    "ev_kind": ("kind", np.str_),
+    "ev_sequence": ("sequence", np.int64),
+    "ev_stamp_ns": ("stamp_ns", np.int64),
+    "ev_submap": ("submap", np.int32),
+    "ev_other": ("other", np.int32),
+    "ev_detail": ("detail", np.str_),
 }
 #: Calibration vector layout (float64).
 CALIBRATION_FIELDS = ("width", "height", "fx", "fy", "cx", "cy", "baseline_m")
@@ -83,7 +97,15 @@ def compact(visual_map: VisualMap) -> VisualMap:
         condition=visual_map.condition,
         T_align=visual_map.T_align,
         aligned_to=visual_map.aligned_to,
+        build_events=visual_map.build_events,
     )
+
+
+def _event_arrays(events: tuple[BuildEvent, ...]) -> dict[str, NDArray[Any]]:
+    return {
+        name: np.array([getattr(e, attr) for e in events], dtype=dtype)
+        for name, (attr, dtype) in EVENT_ARRAYS.items()
+    }
 
 
 def _calibration_vector(calibration: StereoCalibration) -> NDArray[np.float64]:
@@ -110,6 +132,7 @@ def save_map(visual_map: VisualMap, path: str | Path, *, compact_keypoints: bool
     arrays["scale_factor"] = np.array(visual_map.scale_factor, dtype=np.float64)
     arrays["condition"] = np.array(visual_map.condition)
     arrays["aligned_to"] = np.array(visual_map.aligned_to)
+    arrays.update(_event_arrays(visual_map.build_events))
     tmp = path.with_name(path.name + ".tmp")
     try:
         with tmp.open("wb") as handle:
@@ -153,6 +176,29 @@ class _Reader:
             raise self.error(f"expected a numeric scalar, got {value.dtype} {value.shape}", name)
         return float(value[()])
 
+    def events(self) -> tuple[BuildEvent, ...]:
+        columns: dict[str, list[Any]] = {}
+        for name, (attr, dtype) in EVENT_ARRAYS.items():
+            value = self.get(name)
+            kind = np.dtype(dtype).kind
+            if (
+                value.ndim != 1
+                or value.dtype.kind != kind
+                or (kind != "U" and value.dtype != np.dtype(dtype))
+            ):
+                expected = "text" if kind == "U" else str(np.dtype(dtype))
+                raise self.error(
+                    f"expected a 1-D {expected} array, got {value.dtype} {value.shape}", name
+                )
+            columns[attr] = value.tolist()
+        lengths = {len(c) for c in columns.values()}
+        if len(lengths) != 1:
+            raise self.error("event arrays differ in length", "ev_kind")
+        return tuple(
+            BuildEvent(**dict(zip(columns, row, strict=True)))
+            for row in zip(*columns.values(), strict=True)
+        )
+
 
 def load_map(path: str | Path) -> VisualMap:
     """Read and check a map file; raise :class:`InputError` naming the file and field."""
@@ -176,10 +222,10 @@ def load_map(path: str | Path) -> VisualMap:
         if fmt != FORMAT_NAME:
             raise reader.error(f"not a visual map file (format {fmt!r})", "format")
         version = reader.scalar("version", "iu")
-        if version != FORMAT_VERSION:
+        if version not in READABLE_VERSIONS:
             raise reader.error(
                 f"unsupported map format version {version:g} (this robotstack reads "
-                f"version {FORMAT_VERSION})",
+                f"versions {', '.join(map(str, READABLE_VERSIONS))})",
                 "version",
             )
         arrays = {name: reader.get(name) for name in ARRAYS}
@@ -206,12 +252,14 @@ def load_map(path: str | Path) -> VisualMap:
         scale_factor = reader.scalar("scale_factor", "f")
         condition = reader.text("condition")
         aligned_to = reader.text("aligned_to")
+        events = reader.events() if version >= 2 else ()
     visual_map = VisualMap(
         **arrays,
         calibration=calibration,
         scale_factor=scale_factor,
         condition=condition,
         aligned_to=aligned_to,
+        build_events=events,
     )
     validate_map(visual_map, source=source)
     return visual_map
@@ -263,6 +311,11 @@ def validate_map(visual_map: VisualMap, *, source: str) -> None:
         raise fail("rotations are not orthonormal", "kf_T_map_cam")
     if not (1.0 < visual_map.scale_factor <= 2.0):
         raise fail(f"must lie in (1, 2], got {visual_map.scale_factor}", "scale_factor")
+    for i, event in enumerate(visual_map.build_events):
+        if event.kind not in EVENT_KINDS:
+            raise fail(f"event {i}: unknown kind {event.kind!r}", "ev_kind")
+        if event.submap < 0 or event.other < -1:
+            raise fail(f"event {i}: submap ids must be >= 0 (other: >= -1)", "ev_submap")
 
 
 def map_summary(visual_map: VisualMap) -> dict[str, object]:

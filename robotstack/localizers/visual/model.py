@@ -66,6 +66,33 @@ class StereoFeatures:
         )
 
 
+#: Kinds of :class:`BuildEvent` (see :mod:`robotstack.localizers.visual.atlas`).
+EVENT_KINDS = ("lost", "relocalized", "submap", "placed", "merge", "dropped", "separate")
+
+
+@dataclass(frozen=True)
+class BuildEvent:
+    """One entry of a map build's log of submaps (:mod:`robotstack.localizers.visual.atlas`).
+
+    ``kind``: one of :data:`EVENT_KINDS`; ``sequence``/``stamp_ns``: the frame it concerns (-1
+    when none, e.g. a merge decided at the end); ``submap``: the submap it concerns; ``other``:
+    the second submap (the one a frame was placed in, merged into), -1 when none; ``detail``: a
+    one-line account with the evidence (inliers, residuals, keyframe counts).
+    """
+
+    kind: str
+    sequence: int
+    stamp_ns: int
+    submap: int
+    other: int
+    detail: str
+
+    def line(self) -> str:
+        """The event as one log line."""
+        frame = f"frame {self.sequence}: " if self.sequence >= 0 else ""
+        return f"[{self.kind}] {frame}{self.detail}"
+
+
 @dataclass
 class VisualMap:
     """A visual sparse map: keyframes and map points (ORB-SLAM2 style).
@@ -94,6 +121,8 @@ class VisualMap:
       mount; ``scale_factor`` ORB pyramid factor; ``condition`` label (free text, e.g. ``"1"``).
     - ``T_align`` (4, 4): the transform already applied to bring this map into the reference map's
       frame (identity for the reference itself); ``aligned_to``: the reference map's label or "".
+    - ``build_events``: the build's log of lost frames, submaps and merges (empty for a build
+      that never lost track).
     """
 
     kf_stamps_ns: NDArray[np.int64]
@@ -118,6 +147,7 @@ class VisualMap:
     condition: str
     T_align: NDArray[np.float64]
     aligned_to: str = ""
+    build_events: tuple[BuildEvent, ...] = ()
 
     @property
     def n_keyframes(self) -> int:

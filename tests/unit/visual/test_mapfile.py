@@ -19,7 +19,7 @@ from robotstack.localizers.visual.mapfile import (
     map_summary,
     save_map,
 )
-from robotstack.localizers.visual.model import VisualMap
+from robotstack.localizers.visual.model import BuildEvent, VisualMap
 
 
 @pytest.fixture(scope="module")
@@ -114,7 +114,7 @@ def test_wrong_version(visual_map: VisualMap, tmp_path: Path) -> None:
     path = tmp_path / "v.map"
     save_map(visual_map, path)
     rewrite(path, version=np.array(FORMAT_VERSION + 1, dtype=np.int32))
-    with pytest.raises(InputError, match=r"v\.map: version: unsupported map format version 2"):
+    with pytest.raises(InputError, match=rf"v\.map: version: unsupported map format version {FORMAT_VERSION + 1}"):
         load_map(path)
 
 
@@ -172,3 +172,44 @@ def test_inconsistent_indices(visual_map: VisualMap, tmp_path: Path) -> None:
     with pytest.raises(InputError, match="covisibility"):
         save_map(replace(visual_map, covisibility=bad_cov), tmp_path / "e.map")
     assert not list(tmp_path.iterdir())  # nothing written for a bad map
+
+
+EVENTS = (
+    BuildEvent("lost", 12, 1_200_000_000, 0, -1, "vision could not place it"),
+    BuildEvent("merge", -1, -1, 1, 0, "2 placements, RMS 0.01 m"),
+)
+
+
+def test_build_events_round_trip(visual_map: VisualMap, tmp_path: Path) -> None:
+    path = tmp_path / "e.map"
+    save_map(replace(visual_map, build_events=EVENTS), path)
+    assert load_map(path).build_events == EVENTS
+    with np.load(path, allow_pickle=False) as npz:
+        assert int(npz["version"]) == FORMAT_VERSION == 2
+
+
+def test_version_1_file_still_loads(visual_map: VisualMap, tmp_path: Path) -> None:
+    path = tmp_path / "v1.map"
+    save_map(replace(visual_map, build_events=EVENTS), path)
+    drop = {name: None for name in ("ev_kind", "ev_sequence", "ev_stamp_ns", "ev_submap")}
+    rewrite(path, version=np.array(1, dtype=np.int32), ev_other=None, ev_detail=None, **drop)
+    back = load_map(path)
+    assert back.build_events == ()
+    np.testing.assert_array_equal(back.kf_T_map_cam, visual_map.kf_T_map_cam)
+
+
+def test_bad_event_log_names_the_field(visual_map: VisualMap, tmp_path: Path) -> None:
+    path = tmp_path / "bad.map"
+    save_map(replace(visual_map, build_events=EVENTS), path)
+    rewrite(path, ev_submap=np.array([0], dtype=np.int32))
+    with pytest.raises(InputError, match=r"bad\.map: ev_kind: event arrays differ in length"):
+        load_map(path)
+    rewrite(path, ev_submap=np.array([0.0, 1.0]))
+    with pytest.raises(InputError, match=r"bad\.map: ev_submap: expected a 1-D int32 array"):
+        load_map(path)
+    rewrite(path, ev_submap=np.array([0, 1], dtype=np.int32), ev_kind=np.array(["lost", "jump"]))
+    with pytest.raises(InputError, match=r"bad\.map: ev_kind: event 1: unknown kind 'jump'"):
+        load_map(path)
+    rewrite(path, ev_kind=None)
+    with pytest.raises(InputError, match=r"bad\.map: ev_kind: missing from the map file"):
+        load_map(path)
