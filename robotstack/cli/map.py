@@ -4,11 +4,14 @@
   source (``kitti:DIR``, ``sim:office?condition=1&route=loop``, ``video:...``, ``zed2:...``) and
   save the map (:mod:`robotstack.localizers.visual.mapfile` format); optionally the keyframe
   and every-frame trajectories as TUM files. Every frame vision could not place (a wheel
-  odometry bridge) is logged, and the tracking methods are summed up at the end.
+  odometry bridge) is logged, and the tracking methods are summed up at the end. With
+  ``--submaps`` a frame no bridge can place starts a new submap, merged where a place is
+  recognised (:mod:`robotstack.localizers.visual.atlas`); every event is logged and stored in
+  the map; submaps that never linked are written beside the map and the command exits 1.
 - ``map align --reference A.map B.map ...``: register each map to the reference
   (:mod:`robotstack.localizers.visual.align`), print the residuals, write the aligned maps.
-- ``map info FILE``: keyframes, points, reference line length, file size, condition, alignment;
-  ``--keyframes-tum OUT`` writes the keyframe trajectory.
+- ``map info FILE``: keyframes, points, reference line length, file size, condition, alignment,
+  the build's events; ``--keyframes-tum OUT`` writes the keyframe trajectory.
 
 Outputs are checked before the work starts and never overwritten without ``--force``
 (:mod:`robotstack.cli.outputs`).
@@ -20,8 +23,9 @@ import json
 import math
 from collections import Counter
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import click
 import numpy as np
@@ -35,11 +39,12 @@ from robotstack.clock import MonotonicClock, ns_to_seconds
 from robotstack.errors import InputError, RobotstackError
 from robotstack.geometry import Pose2D
 from robotstack.localizers.visual.align import AlignmentConfig, align_map, apply_alignment
+from robotstack.localizers.visual.atlas import AtlasMap, build_atlas
 from robotstack.localizers.visual.frontend import FrontEnd, FrontEndConfig
 from robotstack.localizers.visual.geometry3d import invert_pose, rotation_angle
 from robotstack.localizers.visual.mapfile import load_map, map_summary, save_map
 from robotstack.localizers.visual.mapping import MapperConfig, TrackResult, build_map
-from robotstack.localizers.visual.model import StereoFeatures, VisualMap
+from robotstack.localizers.visual.model import BuildEvent, StereoFeatures, VisualMap
 from robotstack.runtime.robot_config import CameraMount
 from robotstack.sources import open_source, parse_source_spec
 from robotstack.tum import Trajectory, read_tum, trajectory_from_matrices, write_tum
@@ -104,16 +109,18 @@ METHOD_NAMES = {"odometry": "odometry (bridges)", "keyframe": "last-keyframe fal
 class BuildLog:
     """Counts of a build's frames by tracking method (:class:`TrackResult.method`; frames
     skipped before the map could start count as ``"waiting"``), the tracked frames' poses and
-    the keyframes culled."""
+    the keyframes culled; ``submaps``: the submap each tracked frame's pose is in (all 0 for a
+    build without submaps)."""
 
     methods: Counter[str] = field(default_factory=Counter)
     stamps_ns: list[int] = field(default_factory=list)
     T_map_cam: list[NDArray[np.float64]] = field(default_factory=list)
+    submaps: list[int] = field(default_factory=list)
     keyframes_inserted: int = 0
     keyframes_culled: int = 0
 
-    def add(self, result: TrackResult) -> None:
-        """Count one frame (``"waiting"``: a frame before the map could start)."""
+    def add(self, result: TrackResult, submap: int = 0) -> None:
+        """Count one frame (``"waiting"``: a frame before the map could start) of ``submap``."""
         waiting = result.method == "init" and not result.keyframe
         method = "waiting" if waiting else result.method
         self.methods[method] += 1
@@ -122,6 +129,17 @@ class BuildLog:
         if not waiting:
             self.stamps_ns.append(result.stamp_ns)
             self.T_map_cam.append(result.T_map_cam)
+            self.submaps.append(submap)
+
+    def frames_in(self, atlas_map: AtlasMap) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """Stamps (ns) and ``T_map_cam`` (in the merged map's frame) of the tracked frames of
+        the submaps merged into ``atlas_map`` (frames of other submaps left out)."""
+        rows = [i for i, s in enumerate(self.submaps) if s in atlas_map.T_map_submap]
+        poses = [atlas_map.T_map_submap[self.submaps[i]] @ self.T_map_cam[i] for i in rows]
+        return (
+            np.array([self.stamps_ns[i] for i in rows], dtype=np.int64),
+            np.array(poses, dtype=np.float64).reshape(-1, 4, 4),
+        )
 
     @property
     def frames(self) -> int:
@@ -152,6 +170,19 @@ def placement_line(result: TrackResult) -> str | None:
             f"odometry{', new keyframe' if result.keyframe else ''}"
         )
     return f"{where}: not tracked by vision: placed by {result.method!r}"
+
+
+def submap_path(out_path: Path, submap: int) -> Path:
+    """Where a separate submap of a build to ``out_path`` goes: ``STEM.submapN.map`` beside it
+    (``N``: the id of its first submap)."""
+    return out_path.with_name(f"{out_path.stem}.submap{submap}{out_path.suffix or '.map'}")
+
+
+def existing_submap_files(out_path: Path) -> list[Path]:
+    """Separate submap files of an earlier build to ``out_path`` (see :func:`submap_path`)."""
+    if not out_path.parent.is_dir():
+        return []
+    return sorted(out_path.parent.glob(f"{out_path.stem}.submap*{out_path.suffix or '.map'}"))
 
 
 def keyframe_trajectory(visual_map: VisualMap, frame: str) -> Trajectory:
@@ -223,9 +254,19 @@ def map_group() -> None:
     help="Write every placed frame's pose as tracked (TUM; frames before the map started are "
     "left out).",
 )
+@click.option(
+    "--submaps",
+    is_flag=True,
+    help="When tracking is lost (and no odometry bridges it), close the map as a submap, "
+    "relocalize, start a new submap and merge it where a place is recognised, instead of "
+    "stopping. Submaps that never link are written as OUT-stem.submapN.map and the command "
+    "exits 1.",
+)
 @TRAJECTORY_FRAME_OPTION
 @FORCE_OPTION
+@click.pass_context
 def build(
+    ctx: click.Context,
     *,
     source_spec: str,
     out_path: Path,
@@ -240,16 +281,24 @@ def build(
     kf_tum: Path | None,
     frames_tum: Path | None,
     trajectory_frame: str,
+    submaps: bool,
     force: bool,
 ) -> None:
     """Build a map from a stereo source and save it.
 
     Logs every frame vision did not track (a wheel odometry bridge) and ends with the count of
     frames per tracking method. Without odometry a frame vision cannot place
-    stops the build (exit status 2, nothing written).
+    stops the build (exit status 2, nothing written), unless ``--submaps`` is given: then
+    every lost frame, relocalization, submap and merge is logged and stored in the map, and
+    submaps that never linked to the main map are written beside it (exit status 1).
     """
     outputs = {"--out": out_path, "--trajectory": kf_tum, "--frames-trajectory": frames_tum}
     check_outputs(outputs, force=force)
+    if submaps and not force and (earlier := existing_submap_files(out_path)):
+        raise click.BadParameter(
+            f"{earlier[0]} exists (a submap of an earlier build; pass --force to overwrite)",
+            param_hint="--out",
+        )
     on_floor = default_floor(source_spec) if floor is None else floor
     if loop_closing and not on_floor:
         raise click.UsageError(
@@ -278,8 +327,8 @@ def build(
             if wanted(index, frames):
                 yield front_end.extract(frame)
 
-    def progress(result: TrackResult) -> None:
-        log.add(result)
+    def progress(result: TrackResult, submap: int = 0) -> None:
+        log.add(result, submap)
         if (line := placement_line(result)) is not None:
             console.print(line)
         if log.frames % 25 == 0:
@@ -288,40 +337,63 @@ def build(
                 f"{result.n_inliers} inliers"
             )
 
+    def event(item: BuildEvent) -> None:
+        console.print(item.line(), markup=False, highlight=False)
+
+    arguments: dict[str, Any] = {
+        "calibration": source.calibration,
+        "T_base_cam": T_base_cam,
+        "condition": condition,
+        "start_pose": start,
+        "odometry": trajectory,
+        "config": config,
+    }
     try:
-        visual_map = build_map(
-            stream(),
-            calibration=source.calibration,
-            T_base_cam=T_base_cam,
-            condition=condition,
-            start_pose=start,
-            odometry=trajectory,
-            config=config,
-            on_frame=progress,
-        )
+        if submaps:
+            maps = build_atlas(stream(), **arguments, on_frame=progress, on_event=event)
+        else:
+            whole = build_map(stream(), **arguments, on_frame=progress)
+            maps = [AtlasMap(whole, (0,), {0: np.eye(4)})]
     finally:
         source.close()
         console.print(log.summary())
-    check_outputs(outputs, force=force)  # nothing appeared there during the build
-    for path in outputs.values():
+    separate = {submap_path(out_path, m.submaps[0]): m for m in maps[1:]}
+    submap_outputs = {f"submap {m.submaps[0]}": p for p, m in separate.items()}
+    check_outputs(outputs | submap_outputs, force=force)  # nothing appeared there meanwhile
+    for path in [*outputs.values(), *separate]:
         if path is not None:
             prepare_directory(path)
-    save_map(visual_map, out_path)
+    main = maps[0]
+    save_map(main.visual_map, out_path)
     if kf_tum is not None:
-        write_tum(kf_tum, keyframe_trajectory(visual_map, trajectory_frame))
+        write_tum(kf_tum, keyframe_trajectory(main.visual_map, trajectory_frame))
     if frames_tum is not None:
-        frames_trajectory = pose_trajectory(
-            np.array(log.stamps_ns, dtype=np.int64),
-            np.array(log.T_map_cam, dtype=np.float64),
-            T_base_cam,
-            trajectory_frame,
+        stamps_ns, T_map_cam = log.frames_in(main)
+        write_tum(frames_tum, pose_trajectory(stamps_ns, T_map_cam, T_base_cam, trajectory_frame))
+    click.echo(f"{out_path}: {log.frames} frames, {_map_line(main, out_path)}")
+    for path, other in separate.items():
+        save_map(other.visual_map, path)
+        click.echo(f"{path}: separate map, {_map_line(other, path)}")
+    for stale in sorted(set(existing_submap_files(out_path)) - set(separate)):
+        console.print(f"{stale}: a submap of an earlier build (left as it was)", markup=False)
+    if separate:
+        console.print(
+            f"{len(separate)} submap(s) share no recognised place with the main map and were "
+            "written beside it, in their own frames (see the [separate] lines; `map align` can "
+            "register them once they overlap a map)",
+            markup=False,
         )
-        write_tum(frames_tum, frames_trajectory)
-    summary = map_summary(visual_map)
-    click.echo(
-        f"{out_path}: {log.frames} frames, {summary['keyframes']} keyframes, "
-        f"{summary['map_points']} points, route {float(summary['route_length_m']):.1f} m, "  # type: ignore[arg-type]
-        f"{out_path.stat().st_size / 1e6:.2f} MB"
+        ctx.exit(1)
+
+
+def _map_line(atlas_map: AtlasMap, path: Path) -> str:
+    summary = map_summary(atlas_map.visual_map)
+    ids = ", ".join(str(s) for s in atlas_map.submaps)
+    return (
+        f"{summary['keyframes']} keyframes, {summary['map_points']} points, route "
+        f"{float(summary['route_length_m']):.1f} m, "  # type: ignore[arg-type]
+        f"{path.stat().st_size / 1e6:.2f} MB"
+        + (f", submaps {ids}" if len(atlas_map.submaps) > 1 or atlas_map.submaps[0] else "")
     )
 
 
@@ -435,13 +507,19 @@ def info(
     summary["mb_per_100_m"] = size / 1e6 / length * 100.0 if length > 0 else None
     summary["T_align_translation_m"] = float(np.linalg.norm(visual_map.T_align[:3, 3]))
     summary["T_align_rotation_deg"] = math.degrees(rotation_angle(visual_map.T_align[:3, :3]))
+    events = visual_map.build_events
     if as_json:
+        summary["build_events"] = [asdict(e) for e in events]
         click.echo(json.dumps(summary, indent=2))
         return
+    summary["build_events"] = len(events)
     table = Table(title=str(path), show_header=False)
     table.add_column("field")
     table.add_column("value")
     for key, value in summary.items():
         text = f"{value:.3f}" if isinstance(value, float) else str(value)
         table.add_row(key, text)
-    Console().print(table)
+    console = Console(soft_wrap=True)
+    console.print(table)
+    for item in events:
+        console.print(item.line(), markup=False, highlight=False)

@@ -342,7 +342,8 @@ class Atlas:
             features.sequence,
             features.stamp_ns,
             (submap.id, -1),
-            f"submap {submap.id} lost track ({exc}); closed with "
+            f"submap {submap.id} lost track ({str(exc).removeprefix(f'{exc.source}: ')}); "
+            f"closed with "
             f"{_keyframes(submap)} keyframes (frames {submap.first_sequence}-"
             f"{submap.last_sequence})",
         )

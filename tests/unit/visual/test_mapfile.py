@@ -114,7 +114,9 @@ def test_wrong_version(visual_map: VisualMap, tmp_path: Path) -> None:
     path = tmp_path / "v.map"
     save_map(visual_map, path)
     rewrite(path, version=np.array(FORMAT_VERSION + 1, dtype=np.int32))
-    with pytest.raises(InputError, match=rf"v\.map: version: unsupported map format version {FORMAT_VERSION + 1}"):
+    with pytest.raises(
+        InputError, match=rf"v\.map: version: unsupported map format version {FORMAT_VERSION + 1}"
+    ):
         load_map(path)
 
 

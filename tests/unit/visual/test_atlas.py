@@ -1,0 +1,215 @@
+"""Mapping through lost tracking (submaps, relocalization, merges) on synthetic stereo drives,
+and ``map build --submaps`` / ``map info`` through the CLI."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from visual_synthetic import CALIB, arc_trajectory, make_scene, observe, sequence
+
+from robotstack.errors import ConfigError
+from robotstack.localizers.visual.atlas import (
+    AtlasConfig,
+    AtlasMap,
+    build_atlas,
+)
+from robotstack.localizers.visual.mapfile import load_map, save_map
+from robotstack.localizers.visual.mapping import build_map
+from robotstack.localizers.visual.model import BuildEvent, StereoFeatures
+
+Drive = tuple[list[StereoFeatures], np.ndarray, list[np.ndarray]]
+
+
+def _drive(other_place: range, n_frames: int = 60) -> Drive:
+    """An arc through the hall, 0.1 m a frame; the frames in ``other_place`` see another hall
+    (other points, other descriptors) from the same poses."""
+    rng = np.random.default_rng(11)
+    scene = make_scene(rng)
+    elsewhere = make_scene(np.random.default_rng(99))
+    poses = arc_trajectory(n_frames, 0.1, 0.1)
+    frames, mount = sequence(scene, poses, rng)
+    for i in other_place:
+        frames[i] = observe(
+            elsewhere, poses[i] @ mount, rng, stamp_ns=frames[i].stamp_ns, sequence=i
+        )
+    return frames, mount, poses
+
+
+def _build(frames: list[StereoFeatures], mount: np.ndarray, **kwargs: Any) -> list[AtlasMap]:
+    cv2.setRNGSeed(0)
+    return build_atlas(frames, calibration=CALIB, T_base_cam=mount, condition="c", **kwargs)
+
+
+@pytest.fixture(scope="module")
+def glimpse() -> tuple[Drive, list[AtlasMap], list[BuildEvent]]:
+    """Frames 25-28 see another place; the drive then comes back to the mapped hall."""
+    drive = _drive(range(25, 29))
+    events: list[BuildEvent] = []
+    return drive, _build(drive[0], drive[1], on_event=events.append), events
+
+
+def test_a_glimpse_elsewhere_gives_one_merged_map(glimpse) -> None:
+    (frames, _, poses), maps, events = glimpse
+    assert len(maps) == 1
+    merged = maps[0]
+    assert merged.submaps == (0, 2)  # submap 1 saw the other hall
+    kinds = [(e.kind, e.sequence, e.submap, e.other) for e in events]
+    assert kinds[:4] == [
+        ("lost", 25, 0, -1),
+        ("submap", 25, 1, -1),
+        ("lost", 29, 1, -1),
+        ("relocalized", 29, 2, 0),
+    ]
+    assert ("submap", 29, 2, -1) in kinds
+    merges = [e for e in events if e.kind == "merge"]
+    assert [(e.submap, e.other) for e in merges] == [(2, 0)]
+    assert "placed consistently" in merges[0].detail and "RMS" in merges[0].detail
+    dropped = [e for e in events if e.kind == "dropped"]
+    assert [e.submap for e in dropped] == [1]
+    assert merged.visual_map.build_events == tuple(events)
+    # keyframes of both submaps in driving order, in the first submap's (= the world's) frame
+    vm = merged.visual_map
+    stamps = [f.stamp_ns for f in frames]
+    assert np.all(np.diff(vm.kf_stamps_ns) > 0)
+    assert any(stamps.index(int(s)) >= 29 for s in vm.kf_stamps_ns)
+    truth = np.array([poses[stamps.index(int(s))][:3, 3] for s in vm.kf_stamps_ns])
+    assert np.max(np.linalg.norm(vm.reference_line - truth, axis=1)) < 0.1
+    np.testing.assert_allclose(merged.T_map_submap[0], np.eye(4))
+
+
+def test_the_merged_map_is_a_valid_map_file(glimpse, tmp_path: Path) -> None:
+    _, maps, events = glimpse
+    vm = maps[0].visual_map
+    observed = vm.kp_point[vm.kp_point >= 0]
+    np.testing.assert_array_equal(np.bincount(observed, minlength=vm.n_points), vm.pt_n_obs)
+    assert len(vm.covisibility) >= vm.n_keyframes - 2  # no edge across submaps: none shared
+    save_map(vm, tmp_path / "m.map")
+    back = load_map(tmp_path / "m.map")
+    assert back.build_events == tuple(events)
+    assert back.n_keyframes == vm.n_keyframes
+
+
+def test_a_drive_that_never_comes_back_gives_two_maps() -> None:
+    frames, mount, _ = _drive(range(25, 60))
+    events: list[BuildEvent] = []
+    maps = _build(frames, mount, on_event=events.append)
+    assert [m.submaps for m in maps] == [(1,), (0,)]  # largest first
+    assert not [e for e in events if e.kind == "merge"]
+    separate = [e for e in events if e.kind == "separate"]
+    assert [(e.submap, e.other) for e in separate] == [(0, 1)]
+    assert sum(m.visual_map.n_keyframes for m in maps) >= 5
+
+
+def test_a_build_that_never_loses_track_is_build_maps() -> None:
+    frames, mount, _ = _drive(range(0), n_frames=30)
+    events: list[BuildEvent] = []
+    maps = _build(frames, mount, on_event=events.append)
+    cv2.setRNGSeed(0)
+    plain = build_map(frames, calibration=CALIB, T_base_cam=mount, condition="c")
+    assert events == [] and len(maps) == 1 and maps[0].submaps == (0,)
+    merged = maps[0].visual_map
+    for name in plain.__dataclass_fields__:
+        a, b = getattr(plain, name), getattr(merged, name)
+        if isinstance(a, np.ndarray):
+            assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), name
+        else:
+            assert a == b, name
+
+
+def test_links_need_agreeing_placements() -> None:
+    frames, mount, _ = _drive(range(25, 29))
+    events: list[BuildEvent] = []
+    maps = _build(
+        frames, mount, atlas_config=AtlasConfig(link_placements=50), on_event=events.append
+    )
+    assert sorted(m.submaps for m in maps) == [(0,), (2,)]  # placed, never enough to merge
+    assert [e for e in events if e.kind == "placed"]
+    assert not [e for e in events if e.kind == "merge"]
+
+
+def test_config_is_checked() -> None:
+    with pytest.raises(ConfigError, match="link_placements"):
+        AtlasConfig(link_placements=0)
+    with pytest.raises(ConfigError, match="link_tolerance_m"):
+        AtlasConfig(link_tolerance_m=0.0)
+
+
+# ---------------------------------------------------------------- CLI
+
+
+@pytest.fixture
+def kitti_dir(tmp_path: Path) -> Path:
+    """A KITTI-layout folder of two random stereo pairs (enough to open a source)."""
+    root = tmp_path / "seq"
+    rng = np.random.default_rng(0)
+    for eye in ("image_l", "image_r"):
+        (root / eye).mkdir(parents=True)
+        for i in range(2):
+            cv2.imwrite(str(root / eye / f"{i:06d}.png"), rng.integers(0, 256, (48, 64), np.uint8))
+    p0, p1 = "50 0 32 0 0 50 24 0 0 0 1 0", "50 0 32 -6 0 50 24 0 0 0 1 0"
+    (root / "calib.txt").write_text(f"P0: {p0}\nP1: {p1}\n")
+    return root
+
+
+def _cli_build(monkeypatch: pytest.MonkeyPatch, drive: Drive, args: list[str]) -> tuple[int, str]:
+    """``map build --submaps`` with the synthetic drive in place of the source's frames."""
+    from robotstack.cli import map as map_cli
+
+    frames, mount, _ = drive
+
+    def synthetic(stream: Any, **kwargs: Any) -> list[AtlasMap]:
+        list(stream)
+        kwargs.update(calibration=CALIB, T_base_cam=mount)
+        cv2.setRNGSeed(0)
+        return build_atlas(frames, **kwargs)
+
+    monkeypatch.setattr(map_cli, "build_atlas", synthetic)
+    result = CliRunner().invoke(map_cli.map_group, ["build", "--submaps", *args])
+    return result.exit_code, result.output
+
+
+def test_cli_writes_every_map_and_exits_1_when_submaps_remain(
+    kitti_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "maps" / "hall.map"
+    args = ["--source", f"kitti:{kitti_dir}", "--out", str(out)]
+    code, output = _cli_build(monkeypatch, _drive(range(25, 60)), args)
+    assert code == 1, output
+    assert "[lost] frame 25" in output and "[separate]" in output
+    other = tmp_path / "maps" / "hall.submap0.map"
+    assert out.is_file() and other.is_file()
+    assert "hall.submap0.map: separate map" in output
+    assert load_map(out).n_keyframes >= 1 and load_map(other).n_keyframes >= 3
+    # a second build refuses to overwrite the submap file without --force
+    out.unlink()
+    code, output = _cli_build(monkeypatch, _drive(range(25, 60)), args)
+    assert code == 2 and "hall.submap0.map exists" in output
+
+
+def test_cli_merged_build_exits_0_and_map_info_shows_the_events(
+    kitti_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from robotstack.cli import map as map_cli
+
+    out = tmp_path / "hall.map"
+    frames_tum = tmp_path / "frames.tum"
+    args = ["--source", f"kitti:{kitti_dir}", "--out", str(out)]
+    code, output = _cli_build(
+        monkeypatch, _drive(range(25, 29)), [*args, "--frames-trajectory", str(frames_tum)]
+    )
+    assert code == 0, output
+    assert "[merge] frame" in output and "submaps 0, 2" in output
+    assert not list(tmp_path.glob("hall.submap*"))
+    # every frame of the merged submaps, in the map frame: the drive's arc, frames 25-28 left out
+    rows = np.loadtxt(frames_tum)
+    assert len(rows) == 60 - 4
+    info = CliRunner().invoke(map_cli.map_group, ["info", str(out)])
+    assert info.exit_code == 0
+    assert "[merge]" in info.output and "[dropped]" in info.output
+    as_json = CliRunner().invoke(map_cli.map_group, ["info", "--json", str(out)])
+    assert '"kind": "merge"' in as_json.output
