@@ -255,6 +255,15 @@ class Atlas:
         last = self._submaps[-1]
         if last.mapper.n_keyframes:
             self._close(last)
+        elif last.id > 0:
+            self._emit(
+                "dropped",
+                last.first_sequence,
+                -1,
+                (last.id, -1),
+                f"submap {last.id} (frames {last.first_sequence}-{last.last_sequence}): no "
+                "frame had enough stereo depth to start it",
+            )
         closed = [s for s in self._submaps if s.visual_map is not None]
         if not closed:
             raise InputError("no frame had enough stereo depth to start a map", source="mapper")

@@ -3,6 +3,7 @@ and ``map build --submaps`` / ``map info`` through the CLI."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -213,3 +214,25 @@ def test_cli_merged_build_exits_0_and_map_info_shows_the_events(
     assert "[merge]" in info.output and "[dropped]" in info.output
     as_json = CliRunner().invoke(map_cli.map_group, ["info", "--json", str(out)])
     assert '"kind": "merge"' in as_json.output
+
+
+def _blank(frame: StereoFeatures, keep: int = 20) -> StereoFeatures:
+    """The frame with only its first ``keep`` features (a covered lens, a bare wall)."""
+    return replace(
+        frame,
+        keypoints_px=frame.keypoints_px[:keep],
+        octaves=frame.octaves[:keep],
+        descriptors=frame.descriptors[:keep],
+        right_x_px=frame.right_x_px[:keep],
+        depth_m=frame.depth_m[:keep],
+    )
+
+
+def test_a_submap_that_never_starts_is_logged() -> None:
+    frames, mount, _ = _drive(range(0), n_frames=40)
+    frames[25:] = [_blank(f) for f in frames[25:]]
+    events: list[BuildEvent] = []
+    maps = _build(frames, mount, on_event=events.append)
+    assert [m.submaps for m in maps] == [(0,)]
+    assert [(e.kind, e.submap) for e in events] == [("lost", 0), ("submap", 1), ("dropped", 1)]
+    assert "no frame had enough stereo depth" in events[-1].detail
