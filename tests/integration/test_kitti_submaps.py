@@ -39,8 +39,10 @@ def test_every_third_frame_gives_logged_submaps(tmp_path: Path) -> None:
         assert {e.kind for e in m.build_events} >= {"lost", "submap", "separate"}
     truth = read_kitti_ground_truth(KITTI_DIR)
     assert truth is not None
-    match = associate(truth.stamps_ns, maps[0].kf_stamps_ns, max_dt_ns=1_000_000)
-    ok = match >= 0
-    ate = accuracy(to_matrices(truth)[ok], maps[0].kf_T_map_cam[match[ok]], "se3")
-    print(f"main map: {maps[0].n_keyframes} keyframes, ATE {ate.position_3d_m.rmse:.3f} m")
-    assert ate.position_3d_m.rmse < 0.6  # measured 0.354 m: a margin, not a goal
+    ates = []
+    for path, m in zip([out, *separate], maps, strict=True):
+        match = associate(truth.stamps_ns, m.kf_stamps_ns, max_dt_ns=1_000_000)
+        ok = match >= 0
+        ates.append(accuracy(to_matrices(truth)[ok], m.kf_T_map_cam[match[ok]], "se3"))
+        print(f"{path.name}: {m.n_keyframes} keyframes, ATE {ates[-1].position_3d_m.rmse:.3f} m")
+    assert ates[0].position_3d_m.rmse < 0.6  # measured 0.354 m: a margin, not a goal
