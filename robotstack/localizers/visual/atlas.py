@@ -79,7 +79,7 @@ class AtlasConfig:
       :class:`LocalizerConfig`).
     """
 
-    link_placements: int = 2
+    link_placements: int = 3
     link_tolerance_m: float = 0.3
     link_tolerance_rad: float = 0.1
     min_submap_keyframes: int = 3
