@@ -238,8 +238,8 @@ class Atlas:
             if result.keyframe:
                 self._record(current, features, result, found)
         else:
-            placed = result.method != "init"  # an init result without keyframe is not placed
-            if len(self._submaps) > 1 and placed and (result.keyframe or current.streak):
+            tracked = result.method != "init"  # an init result without keyframe is not placed
+            if len(self._submaps) > 1 and (result.keyframe or (current.streak and tracked)):
                 self._record(current, features, result, self._relocalize(current, features))
         current.last_sequence = features.sequence
         return result

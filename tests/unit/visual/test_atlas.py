@@ -236,3 +236,18 @@ def test_a_submap_that_never_starts_is_logged() -> None:
     assert [m.submaps for m in maps] == [(0,)]
     assert [(e.kind, e.submap) for e in events] == [("lost", 0), ("submap", 1), ("dropped", 1)]
     assert "no frame had enough stereo depth" in events[-1].detail
+
+
+def test_a_submap_that_starts_late_is_placed_from_its_first_keyframe() -> None:
+    frames, mount, poses = _drive(range(0))
+    frames[25:29] = [_blank(f) for f in frames[25:29]]  # too little depth to start a map
+    events: list[BuildEvent] = []
+    maps = _build(frames, mount, on_event=events.append)
+    assert [m.submaps for m in maps] == [(0, 1)]
+    kinds = [(e.kind, e.sequence) for e in events]
+    assert kinds[:2] == [("lost", 25), ("submap", 25)]
+    assert ("placed", 29) in kinds and ("merge", 31) in kinds
+    vm = maps[0].visual_map
+    stamps = [f.stamp_ns for f in frames]
+    truth = np.array([poses[stamps.index(int(s))][:3, 3] for s in vm.kf_stamps_ns])
+    assert np.max(np.linalg.norm(vm.reference_line - truth, axis=1)) < 0.1
