@@ -58,7 +58,7 @@ from robotstack.localizers.visual.mapping import (
     MapperConfig,
     TrackingLostError,
     TrackResult,
-    odometry_pose_at,
+    with_odometry,
 )
 from robotstack.localizers.visual.model import BuildEvent, StereoFeatures, VisualMap
 from robotstack.localizers.visual.posed_map import covisibility_edges
@@ -570,10 +570,8 @@ def build_atlas(
         atlas_config=atlas_config,
         on_event=on_event,
     )
-    odom_stamps = odometry.stamps_ns if odometry is not None else np.zeros(0, np.int64)
-    odom_poses = odometry.poses2d() if odometry is not None else []
-    for f in features:
-        result = atlas.add(f, odometry_pose_at(odom_stamps, odom_poses, f.stamp_ns))
+    for f, T_odom_base in with_odometry(features, odometry):
+        result = atlas.add(f, T_odom_base)
         if on_frame is not None:
             on_frame(result, atlas.current_submap)
     return atlas.finish()

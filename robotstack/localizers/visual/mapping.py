@@ -21,7 +21,7 @@ Frames (see :mod:`.model`): poses ``T_map_cam`` map the camera optical frame int
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -415,10 +415,19 @@ def build_map(
         start_pose=start_pose,
         config=config,
     )
-    odom_stamps = odometry.stamps_ns if odometry is not None else np.zeros(0, np.int64)
-    odom_poses = odometry.poses2d() if odometry is not None else []
-    for f in features:
-        result = mapper.add(f, odometry_pose_at(odom_stamps, odom_poses, f.stamp_ns))
+    for f, T_odom_base in with_odometry(features, odometry):
+        result = mapper.add(f, T_odom_base)
         if on_frame is not None:
             on_frame(result)
     return mapper.finish()
+
+
+def with_odometry(
+    features: Iterable[StereoFeatures], odometry: Trajectory | None
+) -> Iterator[tuple[StereoFeatures, Matrix4 | None]]:
+    """Each frame with the wheel odometry pose at its stamp (:func:`odometry_pose_at`; ``None``
+    outside the odometry's span or without odometry)."""
+    odom_stamps = odometry.stamps_ns if odometry is not None else np.zeros(0, np.int64)
+    odom_poses = odometry.poses2d() if odometry is not None else []
+    for f in features:
+        yield f, odometry_pose_at(odom_stamps, odom_poses, f.stamp_ns)
