@@ -52,6 +52,20 @@ def test_bad_toml_names_file(tmp_path: Path) -> None:
         load_toml(path)
 
 
+def test_toml_that_is_not_utf8_names_file_and_offset(tmp_path: Path) -> None:
+    path = tmp_path / "latin1.toml"
+    path.write_bytes('[robot]\nname = "Rollstuhl Gr\u00fcn"\n'.encode("latin-1"))
+    message = r"latin1\.toml: not UTF-8 text \(byte 0xfc at offset 28\)"
+    with pytest.raises(ConfigError, match=message):
+        load_toml(path)
+
+
+def test_toml_with_a_utf8_byte_order_mark_loads(tmp_path: Path) -> None:
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + '[robot]\nname = "Gr\u00fcn"\n'.encode())
+    assert load_toml(path) == {"robot": {"name": "Gr\u00fcn"}}
+
+
 def test_merge_is_deep_and_does_not_alias() -> None:
     base = {"a": {"b": 1, "c": [1]}}
     out = merge(base, {"a": {"b": 2}})
