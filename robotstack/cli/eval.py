@@ -23,6 +23,7 @@ from robotstack.evaluation import (
     evaluate,
     read_trajectory,
 )
+from robotstack.jsondata import json_safe
 from robotstack.kitti import read_kitti_poses
 from robotstack.localizers.visual.model import default_camera_mount
 from robotstack.tum import Trajectory
@@ -97,7 +98,11 @@ def result_json(result: EvaluationResult) -> dict[str, object]:
 @click.command("eval")
 @click.option("--gt", "gt_path", required=True, type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--est", "est_path", required=True, type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--align", is_flag=True, help="Also report errors after SE(3) and SE(2) alignment.")
+@click.option(
+    "--align",
+    is_flag=True,
+    help="Also report errors after SE(3), SE(2) and Sim(3) (with scale) alignment.",
+)
 @click.option("--kitti", is_flag=True, help="The ground truth is a KITTI pose file.")
 @click.option(
     "--times",
@@ -142,10 +147,10 @@ def eval_command(
     if frames_text is not None:
         keep = parse_frames(frames_text)
         gt = Trajectory(gt.stamps_ns[keep], gt.rows[keep])
-    alignments = ("none", "se3", "se2") if align else ("none",)
+    alignments = ("none", "se3", "se2", "sim3") if align else ("none",)
     result = evaluate(gt, est, max_dt_ns=round(max_dt_s * 1e9), alignments=alignments)
     if as_json:
-        click.echo(json.dumps(result_json(result), indent=2))
+        click.echo(json.dumps(json_safe(result_json(result)), indent=2, allow_nan=False))
         return
     console = Console()
     for table in result_tables(result):

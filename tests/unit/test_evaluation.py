@@ -201,8 +201,12 @@ def test_eval_cli_tables_and_json(tmp_path: Path) -> None:
     assert metrics["accuracy"]["none"]["position_3d_m"]["rmse"] == pytest.approx(0.05, abs=1e-6)
     assert metrics["accuracy"]["se3"]["position_3d_m"]["rmse"] < 1e-6
     assert metrics["failure_time_s"]["max"] == pytest.approx(0.3)
+    assert metrics["accuracy"]["sim3"]["position_3d_m"]["rmse"] < 1e-6
     result = runner.invoke(eval_command, [*args, "--json", "--frames", "0:10"])
-    assert json.loads(result.output)["failure_ratio"] == 0.0
+    no_failures = json.loads(result.output)
+    assert no_failures["failure_ratio"] == 0.0
+    # no failure episode: the failure-time figures have no value, written as JSON null, not NaN
+    assert "NaN" not in result.output and no_failures["failure_time_s"]["max"] is None
 
 
 def test_frame_slices() -> None:

@@ -31,6 +31,7 @@ from robotstack.control.reference_line import ReferenceLine
 from robotstack.errors import InputError
 from robotstack.evaluation import ErrorStats as PathStats
 from robotstack.geometry import Pose2D
+from robotstack.jsondata import json_safe
 from robotstack.runtime.demo.session import FrameRecord, RunResult
 from robotstack.runtime.demo.settings import CHANGED_REGION_MIN_Y_M
 from robotstack.selection.report import SELECTED, ErrorStats, error_stats, format_stats
@@ -218,18 +219,9 @@ def write_report(path: Path, report: Mapping[str, Any]) -> None:
     """Write report.json atomically (NaN written as null)."""
     validate_report(report)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(_finite(report), indent=2, sort_keys=False) + "\n", encoding="utf-8")
+    text = json.dumps(json_safe(report), indent=2, sort_keys=False)
+    tmp.write_text(text + "\n", encoding="utf-8")
     tmp.replace(path)
-
-
-def _finite(value: Any) -> Any:
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, Mapping):
-        return {str(k): _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    return value
 
 
 def _need(data: Mapping[str, Any], key: str, kinds: tuple[type, ...], where: str) -> Any:
