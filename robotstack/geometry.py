@@ -151,3 +151,12 @@ def matrices_to_quaternions(r: NDArray[np.float64]) -> NDArray[np.float64]:
     out *= np.where(out[:, 3:4] < 0, -1.0, 1.0)
     out /= np.linalg.norm(out, axis=1, keepdims=True)
     return out
+
+
+def is_finite_pose(pose: object) -> bool:
+    """``pose`` is a :class:`Pose2D` with finite x, y and yaw. :class:`Pose2D` checks this when
+    it is built, but a plugin can get past that (``object.__setattr__``, ``__new__``): the pose
+    layer's boundaries (localizer isolation, the selector) check again."""
+    return isinstance(pose, Pose2D) and all(
+        math.isfinite(value) for value in (pose.x, pose.y, pose.yaw)
+    )

@@ -7,7 +7,7 @@ from collections.abc import Mapping
 
 from robotstack.errors import RobotstackError
 from robotstack.estimate import PoseEstimate, Status
-from robotstack.geometry import Pose2D
+from robotstack.geometry import Pose2D, is_finite_pose
 from robotstack.localizer_contract import Localizer, LocalizerKind
 
 
@@ -73,3 +73,5 @@ class IsolatedLocalizer:
             )
         if estimate.stamp_ns > stamp_ns:
             raise RobotstackError(f"estimate stamped {estimate.stamp_ns} ns lies in the future")
+        if estimate.status is Status.OK and not is_finite_pose(estimate.pose):
+            raise RobotstackError(f"OK estimate with a pose that is not finite: {estimate.pose!r}")

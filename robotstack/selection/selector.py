@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from robotstack.errors import InputError
 from robotstack.estimate import PoseEstimate, Status
-from robotstack.geometry import Pose2D, wrap_angles
+from robotstack.geometry import Pose2D, is_finite_pose, wrap_angles
 from robotstack.selection.params import EmptySetPolicy, SelectorParams
 from robotstack.selection.trace import InputState, MapTrace, SelectionStatus, StepTrace
 
@@ -351,6 +351,9 @@ class MapSelector:
         if estimate.status in _STATE_OF_STATUS:
             state = _STATE_OF_STATUS[estimate.status]
             return state, state.value + (f": {estimate.error}" if estimate.error else "")
+        if not is_finite_pose(estimate.pose):
+            # a plugin can build a pose past Pose2D's checks; NaN must not enter eqs. (1)-(6)
+            return InputState.LOST, f"lost: pose is not finite ({estimate.pose!r})"
         age_ns = stamp_ns - estimate.stamp_ns
         if age_ns > self.params.max_age_ns:
             return InputState.STALE, (

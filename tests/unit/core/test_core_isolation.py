@@ -44,3 +44,20 @@ def test_raising_localizer_becomes_lost_with_error_and_count() -> None:
     assert loc.errors == 2
     loc.reset()
     assert loc.errors == 3 and loc.last_error is not None and "cannot reset" in loc.last_error
+
+
+def test_an_ok_estimate_with_a_pose_that_is_not_finite_becomes_lost() -> None:
+    """Pose2D refuses NaN when built; a plugin that gets past that is isolated like a raising
+    one (the NaN never reaches the selector)."""
+
+    class Sneaky(Flaky):
+        def update(self, stamp_ns: int, inputs: Mapping[str, object]) -> PoseEstimate:
+            pose = Pose2D(1.0, 0.0, 0.0)
+            object.__setattr__(pose, "yaw", float("inf"))
+            return PoseEstimate(stamp_ns, self.name, self.frame, Status.OK, pose)
+
+    loc = IsolatedLocalizer(Sneaky(), kind=LocalizerKind.MAP, inputs=("a",))
+    estimate = loc.update(1, {"a": 1})
+    assert estimate.status is Status.LOST and estimate.pose is None
+    assert estimate.error is not None and "not finite" in estimate.error
+    assert loc.errors == 1

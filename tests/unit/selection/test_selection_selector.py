@@ -9,7 +9,7 @@ from selection_helpers import Driver, map_estimate, odom_estimate, path_pose, st
 
 from robotstack.errors import InputError
 from robotstack.estimate import PoseEstimate, Status
-from robotstack.geometry import Pose2D
+from robotstack.geometry import Pose2D, is_finite_pose
 from robotstack.selection import (
     EmptySetPolicy,
     InputState,
@@ -376,3 +376,18 @@ def test_removal_margin_keeps_maps_whose_v_differs_by_less(
     assert v_a is not None and v_b is not None and 1.3 * v_a < v_b < 1.7 * v_a
     assert ("b" not in result.trace.valid) is removed
     assert result.selected == "a"
+
+
+def test_a_pose_that_is_not_finite_counts_as_lost_and_never_enters_the_selection() -> None:
+    """A plugin can put NaN into a Pose2D past its checks; the selector treats that map as LOST
+    (it leaves the valid set, the step does not fail) and selects among the others."""
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    bad = path_pose(driver.k)
+    object.__setattr__(bad, "x", float("nan"))
+    result = driver.step({NAMES[0]: map_estimate(NAMES[0], driver.k, bad)})
+    trace = result.trace.maps[NAMES[0]]
+    assert trace.input is InputState.LOST
+    assert NAMES[0] not in result.trace.valid
+    assert result.ok and result.selected != NAMES[0]
+    assert result.pose is not None and is_finite_pose(result.pose)
