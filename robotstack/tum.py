@@ -25,6 +25,7 @@ from robotstack.geometry import (
     quaternion_to_yaw,
     yaw_to_quaternion,
 )
+from robotstack.outputs import atomic_output
 from robotstack.textfile import read_text
 
 TUM_COLUMNS = ("timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
@@ -155,15 +156,15 @@ def format_tum_line(stamp_ns: int, row: Iterable[float]) -> str:
 
 
 def write_tum(path: str | Path, trajectory: Trajectory) -> None:
-    """Write a TUM file (atomically: a temporary file renamed into place)."""
+    """Write a TUM file (atomically, :func:`robotstack.outputs.atomic_output`; an existing file
+    is replaced: the caller checked it)."""
     path = Path(path)
     lines = [
         format_tum_line(int(s), r)
         for s, r in zip(trajectory.stamps_ns, trajectory.rows, strict=True)
     ]
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("".join(line + "\n" for line in lines), encoding="utf-8")
-    tmp.replace(path)
+    with atomic_output(path, force=True) as temporary:
+        temporary.write_text("".join(line + "\n" for line in lines), encoding="utf-8")
 
 
 def trajectory_from_matrices(

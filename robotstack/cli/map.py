@@ -33,8 +33,8 @@ from numpy.typing import NDArray
 from rich.console import Console
 from rich.table import Table
 
-from robotstack.cli.localize import parse_frames, wanted
-from robotstack.cli.outputs import check_outputs, prepare_directory
+from robotstack.cli.localize import parse_frames
+from robotstack.cli.outputs import atomic_outputs, check_outputs
 from robotstack.clock import MonotonicClock, ns_to_seconds
 from robotstack.errors import InputError, RobotstackError
 from robotstack.geometry import Pose2D
@@ -46,6 +46,7 @@ from robotstack.localizers.visual.mapfile import load_map, map_summary, save_map
 from robotstack.localizers.visual.mapping import MapperConfig, TrackResult, build_map
 from robotstack.localizers.visual.model import BuildEvent, StereoFeatures, VisualMap
 from robotstack.runtime.robot_config import CameraMount
+from robotstack.runtime.stream_localization import wanted
 from robotstack.sources import open_source, parse_source_spec
 from robotstack.tum import Trajectory, read_tum, trajectory_from_matrices, write_tum
 
@@ -359,20 +360,21 @@ def build(
         console.print(log.summary())
     separate = {submap_path(out_path, m.submaps[0]): m for m in maps[1:]}
     submap_outputs = {f"submap {m.submaps[0]}": p for p, m in separate.items()}
-    check_outputs(outputs | submap_outputs, force=force)  # nothing appeared there meanwhile
-    for path in [*outputs.values(), *separate]:
-        if path is not None:
-            prepare_directory(path)
     main = maps[0]
-    save_map(main.visual_map, out_path)
-    if kf_tum is not None:
-        write_tum(kf_tum, keyframe_trajectory(main.visual_map, trajectory_frame))
-    if frames_tum is not None:
-        stamps_ns, T_map_cam = log.frames_in(main)
-        write_tum(frames_tum, pose_trajectory(stamps_ns, T_map_cam, T_base_cam, trajectory_frame))
+    # checked again: nothing may have appeared there meanwhile
+    with atomic_outputs(outputs | submap_outputs, force=force) as staged:
+        save_map(main.visual_map, staged["--out"])
+        if kf_tum is not None:
+            keyframes = keyframe_trajectory(main.visual_map, trajectory_frame)
+            write_tum(staged["--trajectory"], keyframes)
+        if frames_tum is not None:
+            stamps_ns, T_map_cam = log.frames_in(main)
+            poses = pose_trajectory(stamps_ns, T_map_cam, T_base_cam, trajectory_frame)
+            write_tum(staged["--frames-trajectory"], poses)
+        for option, other in zip(submap_outputs, separate.values(), strict=True):
+            save_map(other.visual_map, staged[option])
     click.echo(f"{out_path}: {log.frames} frames, {_map_line(main, out_path)}")
     for path, other in separate.items():
-        save_map(other.visual_map, path)
         click.echo(f"{path}: separate map, {_map_line(other, path)}")
     for stale in sorted(set(existing_submap_files(out_path)) - set(separate)):
         console.print(f"{stale}: a submap of an earlier build (left as it was)", markup=False)
@@ -414,10 +416,23 @@ def _map_line(atlas_map: AtlasMap, path: Path) -> str:
 )
 @click.option("--model", type=click.Choice(["se3", "planar"]), default="se3", show_default=True)
 @click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON.")
+@FORCE_OPTION
 def align(
-    reference_path: Path, maps: tuple[Path, ...], out_dir: Path | None, model: str, as_json: bool
+    *,
+    reference_path: Path,
+    maps: tuple[Path, ...],
+    out_dir: Path | None,
+    model: str,
+    as_json: bool,
+    force: bool,
 ) -> None:
     """Align maps to a reference map (relocalized keyframes + robust rigid fit)."""
+    targets = {
+        path: (out_dir / path.name) if out_dir else path.with_suffix(".aligned.map")
+        for path in maps
+    }
+    # an output is named after its input map (the argument that gave it)
+    check_outputs({str(path): target for path, target in targets.items()}, force=force)
     reference = load_map(reference_path)
     label = reference.condition or reference_path.stem
     config = AlignmentConfig(model=model)
@@ -433,9 +448,9 @@ def align(
             failures.append(str(exc))
             rows.append({"map": str(path), "error": str(exc)})
             continue
-        target = (out_dir / path.name) if out_dir else path.with_suffix(".aligned.map")
-        target.parent.mkdir(parents=True, exist_ok=True)
-        save_map(apply_alignment(visual_map, result.T_align, label), target)
+        target = targets[path]
+        with atomic_outputs({str(path): target}, force=force) as staged:
+            save_map(apply_alignment(visual_map, result.T_align, label), staged[str(path)])
         rows.append(
             {
                 "map": str(path),
@@ -498,8 +513,8 @@ def info(
         raise click.BadParameter("is the map itself", param_hint="--keyframes-tum")
     visual_map = load_map(path)
     if kf_tum is not None:
-        prepare_directory(kf_tum)
-        write_tum(kf_tum, keyframe_trajectory(visual_map, trajectory_frame))
+        with atomic_outputs({"--keyframes-tum": kf_tum}, force=force) as staged:
+            write_tum(staged["--keyframes-tum"], keyframe_trajectory(visual_map, trajectory_frame))
     summary = map_summary(visual_map)
     size = path.stat().st_size
     length = float(summary["route_length_m"])  # type: ignore[arg-type]

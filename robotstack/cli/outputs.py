@@ -1,50 +1,49 @@
-"""Output files of a command: checked before the work starts, never overwritten by accident.
-
-The rule: a command refuses an output file that already exists unless ``--force`` is given, and
-it checks every output's directory (existing, or creatable under a writable ancestor) before
-a long computation. Writers write to a temporary name in the same directory and rename it into
-place (:func:`robotstack.tum.write_tum`, :func:`robotstack.localizers.visual.mapfile.save_map`),
-so an interrupted command leaves the old file or none, never half a file.
+"""Output options of a command: the rule of :mod:`robotstack.outputs` (refused when they exist
+unless ``--force``, checked before the work starts, written under temporary names and renamed
+into place when the run succeeded), with its errors turned into usage errors naming the option
+(``click.BadParameter``: exit status 2). Folders an output needs are created when writing
+starts, so a refused or failed command leaves no empty folders behind.
 """
 
 from __future__ import annotations
 
-import os
-from collections.abc import Mapping
+import contextlib
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 import click
 
+from robotstack import outputs as core
+
+
+@contextlib.contextmanager
+def _named(given: list[tuple[str, Path]]) -> Iterator[None]:
+    try:
+        yield
+    except core.OutputError as error:
+        option = next(name for name, path in given if path is error.path)
+        raise click.BadParameter(f"{error.path} {error.reason}", param_hint=option) from None
+
+
+def _given(outputs: Mapping[str, Path | None]) -> list[tuple[str, Path]]:
+    return [(option, path) for option, path in outputs.items() if path is not None]
+
 
 def check_outputs(outputs: Mapping[str, Path | None], *, force: bool) -> None:
-    """Refuse (``click.BadParameter`` naming the option: exit status 2) an output that exists
-    (unless ``force``), is a directory, names the same file as another output, or lies in a
-    directory that cannot be created or written. ``outputs``: option name → path (``None``:
-    option not given)."""
-    seen: dict[Path, str] = {}
-    for option, path in outputs.items():
-        if path is None:
-            continue
-        resolved = path.resolve()
-        if resolved in seen:
-            raise click.BadParameter(f"{path} is also {seen[resolved]}", param_hint=option)
-        seen[resolved] = option
-        if path.is_dir():
-            raise click.BadParameter(f"{path} is a directory", param_hint=option)
-        if path.exists() and not force:
-            raise click.BadParameter(
-                f"{path} exists (pass --force to overwrite it)", param_hint=option
-            )
-        ancestor = resolved.parent
-        while not ancestor.exists():
-            ancestor = ancestor.parent
-        if not ancestor.is_dir():
-            raise click.BadParameter(f"{ancestor} is not a directory", param_hint=option)
-        if not os.access(ancestor, os.W_OK | os.X_OK):
-            raise click.BadParameter(f"cannot write in {ancestor}", param_hint=option)
+    """Refuse an output that exists (unless ``force``), is a folder, names the same file as
+    another output, or lies in a folder that cannot be created or written. ``outputs``: option
+    name → path (``None``: option not given)."""
+    given = _given(outputs)
+    with _named(given):
+        core.check_outputs([path for _, path in given], force=force, create_parents=True)
 
 
-def prepare_directory(path: Path) -> None:
-    """Create the directory an output goes to (after the work, so a failed command leaves no
-    empty directories behind)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+@contextlib.contextmanager
+def atomic_outputs(outputs: Mapping[str, Path | None], *, force: bool) -> Iterator[dict[str, Path]]:
+    """:func:`robotstack.outputs.atomic_outputs` for the given options: yields option name →
+    the temporary path to write (options that were not given are left out)."""
+    check_outputs(outputs, force=force)  # the same check as below, naming the option
+    given = _given(outputs)
+    paths = [path for _, path in given]
+    with core.atomic_outputs(paths, force=force, create_parents=True) as temporaries:
+        yield {option: temp for (option, _), temp in zip(given, temporaries, strict=True)}

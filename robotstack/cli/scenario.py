@@ -3,6 +3,7 @@ scenario, runs the selector on it and prints the paper's Table II layout."""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import replace
 from pathlib import Path
 
@@ -12,14 +13,9 @@ from numpy.typing import NDArray
 from rich.console import Console
 from rich.table import Table
 
-from robotstack.cli.select import (
-    check_outputs,
-    output_paths,
-    summary_tables,
-    table_ii_table,
-    write_outputs,
-)
+from robotstack.cli.select import output_paths, output_writers, summary_tables, table_ii_table
 from robotstack.estimate import PoseEstimate
+from robotstack.outputs import Writer, check_outputs, write_outputs
 from robotstack.selection import MapSelector, SelectorParams
 from robotstack.selection.offline import OfflineRun, run_offline
 from robotstack.selection.report import (
@@ -40,13 +36,17 @@ def _ok_trajectory(estimates: list[PoseEstimate]) -> Trajectory:
     return Trajectory.from_poses2d([e.stamp_ns for e in kept], [e.pose for e in kept if e.pose])
 
 
-def write_inputs(out: Path, scenario: Scenario) -> None:
+def input_writers(out: Path, scenario: Scenario) -> dict[Path, Writer]:
     """``gt.tum``, ``odom.tum`` and ``<map>.tum``: the inputs ``robotstack select`` takes."""
-    out.mkdir(parents=True, exist_ok=True)
-    write_tum(out / "gt.tum", scenario.truth_trajectory())
-    write_tum(out / "odom.tum", _ok_trajectory(scenario.odom))
-    for name, estimates in scenario.maps.items():
-        write_tum(out / f"{name}.tum", _ok_trajectory(estimates))
+    trajectories = {
+        "gt": scenario.truth_trajectory(),
+        "odom": _ok_trajectory(scenario.odom),
+        **{name: _ok_trajectory(estimates) for name, estimates in scenario.maps.items()},
+    }
+    return {
+        out / f"{name}.tum": functools.partial(write_tum, trajectory=trajectory)
+        for name, trajectory in trajectories.items()
+    }
 
 
 def _run(
@@ -86,7 +86,7 @@ def scenario(seed: int, laps: float, out: Path | None, plot: bool, force: bool) 
     generated = generate(seed, laps=laps)
     if out is not None:
         inputs = [out / f"{name}.tum" for name in ("gt", "odom", *generated.maps)]
-        check_outputs([*inputs, *output_paths(out, plot=plot)], force=force)
+        check_outputs([*inputs, *output_paths(out, plot=plot)], force=force, create_parents=True)
     params = SelectorParams()
     run, errors = _run(generated, params)
     console = Console()
@@ -125,8 +125,8 @@ def scenario(seed: int, laps: float, out: Path | None, plot: bool, force: bool) 
             f"single maps: max {min(worst):.2f}-{max(worst):.2f} m"
         )
     if out is not None:
-        write_inputs(out, generated)
-        write_outputs(out, run, errors, plot=plot)
+        writers = input_writers(out, generated) | output_writers(out, run, errors, plot=plot)
+        write_outputs(writers, force=force, create_parents=True)
         console.print(
             f"wrote {out}/: gt.tum odom.tum map*.tum selected.tum trace.csv"
             + (" fig4.png" if plot else "")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
 
 import click
@@ -17,6 +17,7 @@ from robotstack.clock import ns_to_seconds
 from robotstack.config import load_layered
 from robotstack.errors import InputError
 from robotstack.estimate import ODOM_FRAME
+from robotstack.outputs import Writer, check_outputs, write_outputs
 from robotstack.selection import EmptySetPolicy, MapSelector, SelectorParams, write_trace_csv
 from robotstack.selection.offline import OfflineRun, run_offline
 from robotstack.selection.plot import plot_fig4
@@ -122,51 +123,25 @@ def output_paths(out: Path, *, plot: bool = False) -> list[Path]:
     return [out / name for name in names]
 
 
-def check_outputs(paths: Sequence[Path], *, force: bool) -> None:
-    """Refuse outputs that are directories, and existing ones unless ``force``; called after
-    the inputs are read and before anything is written."""
-    for path in paths:
-        if path.is_dir():
-            raise InputError("is a directory, not an output file", source=str(path))
-        if path.exists() and not force:
-            raise InputError("exists; pass --force to replace it", source=str(path))
-        if path.parent.exists() and not path.parent.is_dir():
-            raise InputError("is not a directory", source=str(path.parent))
-
-
-def _staged(path: Path) -> Path:
-    """The temporary name of an output next to it, with its suffix (matplotlib reads it)."""
-    return path.with_name(f".{path.stem}.partial{path.suffix}")
-
-
-def write_outputs(
+def output_writers(
     out: Path,
     run: OfflineRun,
     errors: Mapping[str, NDArray[np.float64]] | None,
     *,
     plot: bool = False,
-) -> None:
-    """``selected.tum`` and ``trace.csv`` (with error columns when ground truth was given),
-    and ``fig4.png`` when ``plot``: all written under temporary names in ``out`` and renamed
-    into place once every one is complete, so a failure leaves none of them new."""
-    targets = output_paths(out, plot=plot)
-    check_outputs(targets, force=True)
-    staged = [_staged(path) for path in targets]
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        write_tum(staged[0], run.selected_trajectory())
-        extra = error_columns(errors) if errors is not None else None
-        write_trace_csv(staged[1], run.traces, extra_columns=extra)
-        if plot:
-            plot_fig4(staged[2], run.traces, errors)
-        for temporary, path in zip(staged, targets, strict=True):
-            temporary.replace(path)
-    except OSError as error:
-        raise InputError(f"cannot write: {error.strerror or error}", source=str(out)) from None
-    finally:
-        for temporary in staged:
-            temporary.unlink(missing_ok=True)
-            temporary.with_name(temporary.name + ".tmp").unlink(missing_ok=True)
+) -> dict[Path, Writer]:
+    """``selected.tum`` and ``trace.csv`` (with error columns when ground truth was given), and
+    ``fig4.png`` when ``plot``, for :func:`robotstack.outputs.write_outputs` (one run's files
+    appear together or not at all)."""
+    selected, trace, *figure = output_paths(out, plot=plot)
+    extra = error_columns(errors) if errors is not None else None
+    writers: dict[Path, Writer] = {
+        selected: lambda path: write_tum(path, run.selected_trajectory()),
+        trace: lambda path: write_trace_csv(path, run.traces, extra_columns=extra),
+    }
+    for path in figure:
+        writers[path] = lambda temporary: plot_fig4(temporary, run.traces, errors)
+    return writers
 
 
 def select_trajectories(
@@ -306,14 +281,14 @@ def select(
     truth = None
     if gt_path is not None:
         truth = EstimateBuffer.from_trajectory(read_tum(gt_path), source="truth", frame="map")
-    check_outputs(output_paths(out, plot=plot), force=force)
+    check_outputs(output_paths(out, plot=plot), force=force, create_parents=True)
     run = select_trajectories(
         trajectories, odometry, params, stamps=stamps, policy=StepPolicy(policy)
     )
     errors = None
     if truth is not None:
         errors = step_errors(run, truth, max_age_ns=params.max_age_ns)
-    write_outputs(out, run, errors, plot=plot)
+    write_outputs(output_writers(out, run, errors, plot=plot), force=force, create_parents=True)
     console = Console()
     for table in summary_tables(run, params):
         console.print(table)

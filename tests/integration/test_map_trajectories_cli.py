@@ -61,7 +61,7 @@ def test_keyframe_and_frame_trajectories(tmp_path: Path) -> None:
     assert np.max(np.abs(frames.positions()[kf_rows] - keyframes.positions())) < 0.5
 
     again = CliRunner().invoke(map_group, build)
-    assert again.exit_code == 2 and "exists (pass --force" in again.output
+    assert again.exit_code == 2 and "exists; pass --force" in again.output
     _invoke([*build, "--force"])  # rebuilt over the old files
 
     from_info = tmp_path / "info.tum"

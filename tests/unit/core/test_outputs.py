@@ -39,5 +39,5 @@ def test_unwritable_places_are_named(tmp_path: Path) -> None:
         check_output(regular / "out.tum", force=False)
     with pytest.raises(ConfigError, match="does not exist"):
         check_output(tmp_path / "missing" / "out.tum", force=False)
-    with pytest.raises(ConfigError, match="is a folder"):
+    with pytest.raises(ConfigError, match="is a directory"):
         check_output(tmp_path, force=True)
