@@ -4,15 +4,21 @@ Foxglove view (``--foxglove``, ``--foxglove-host`` (127.0.0.1 unless told otherw
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import os
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
 from rich.console import Console
 
+from robotstack.cli.outputs import check_outputs
+from robotstack.outputs import atomic_output
+
 if TYPE_CHECKING:  # the recorder imports the Foxglove SDK and OpenCV: only when recording
-    from robotstack.runtime.recorder import McapRecorder
+    from robotstack.runtime.recorder import McapRecorder, Recorder
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -55,3 +61,66 @@ def open_recorder(
     if foxglove and console is not None:
         console.print(f"Foxglove live view on ws://{host}:{port}")
     return recorder
+
+
+@dataclass
+class StagedRecording:
+    """The recorder of one run, opened by :meth:`start` once the run is ready (see
+    :func:`staged_recording`)."""
+
+    record: Path | None
+    temporary: Path | None
+    foxglove: bool
+    host: str
+    port: int
+    recorder: McapRecorder | None = None
+
+    def start(self, console: Console | None = None) -> Recorder:
+        """Open the MCAP file (under its temporary name) and/or the live view; a recorder that
+        drops everything when neither was asked for."""
+        from robotstack.runtime.recorder import NullRecorder
+
+        self.recorder = open_recorder(
+            self.temporary, foxglove=self.foxglove, host=self.host, port=self.port, console=console
+        )
+        return self.recorder if self.recorder is not None else NullRecorder()
+
+
+def incomplete_path(record: Path) -> Path:
+    """Where the recording of a run that failed after it started goes: ``NAME.incomplete.mcap``
+    beside ``--record``, so the user's file is never replaced by a partial one."""
+    return record.with_name(f"{record.stem}.incomplete{record.suffix}")
+
+
+@contextlib.contextmanager
+def staged_recording(
+    record: Path | None, *, foxglove: bool, host: str, port: int, force: bool
+) -> Iterator[StagedRecording]:
+    """``--record`` under the output rule: refused when it exists unless ``force`` (a usage
+    error naming ``--record``), written under a temporary name beside it and renamed onto it
+    when the block ends without an exception. A run that fails before
+    :meth:`StagedRecording.start` leaves nothing; one that fails after it keeps what was
+    recorded as :func:`incomplete_path` (unless that name is taken)."""
+    check_outputs({"--record": record}, force=force)
+    if record is None:
+        staged = StagedRecording(None, None, foxglove, host, port)
+        try:
+            yield staged
+        finally:
+            if staged.recorder is not None:
+                staged.recorder.close()
+        return
+    record.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_output(record, force=force) as temporary:
+        staged = StagedRecording(record, temporary, foxglove, host, port)
+        try:
+            yield staged
+        except BaseException:
+            if staged.recorder is not None:
+                staged.recorder.close()
+                incomplete = incomplete_path(record)
+                if not incomplete.exists():
+                    os.replace(temporary, incomplete)
+            raise
+        if staged.recorder is not None:
+            staged.recorder.close()

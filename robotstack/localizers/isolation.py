@@ -5,6 +5,9 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+import numpy as np
+from numpy.typing import NDArray
+
 from robotstack.errors import RobotstackError
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D, is_finite_pose
@@ -54,6 +57,22 @@ class IsolatedLocalizer:
             )
         self.last_estimate = estimate
         return estimate
+
+    def lost(self, stamp_ns: int, error: str) -> PoseEstimate:
+        """A LOST estimate at ``stamp_ns`` without calling the localizer (an input it needs
+        failed: ``error`` says why); kept as :attr:`last_estimate`, not counted as its error."""
+        self.last_estimate = PoseEstimate(stamp_ns, self.name, self.frame, Status.LOST, error=error)
+        return self.last_estimate
+
+    @property
+    def T_map_base(self) -> NDArray[np.float64] | None:
+        """The full 3D pose (4×4 map→base_link, m) of the last estimate when it was OK and the
+        localizer keeps one (a ``T_map_base`` attribute, as the visual localizer has); else
+        ``None``."""
+        if self.last_estimate is None or not self.last_estimate.ok:
+            return None
+        pose = getattr(self.inner, "T_map_base", None)
+        return pose if isinstance(pose, np.ndarray) and pose.shape == (4, 4) else None
 
     def reset(self, initial_pose: Pose2D | None = None) -> None:
         """Reset the wrapped localizer; a failing reset is recorded like a failing update."""

@@ -60,6 +60,7 @@ class LocalizationPipeline:
                 instance, kind=plugin.kind, inputs=plugin.inputs
             )
         self._derivers: dict[str, DeriverState] = {}
+        self._failed: dict[str, str] = {}
         for name in self._derivation_order(input_types):
             input_type = input_types[name]
             assert input_type.factory is not None
@@ -92,15 +93,25 @@ class LocalizationPipeline:
         """Derived inputs in the order they are computed."""
         return self._derivers
 
+    @property
+    def failed_inputs(self) -> Mapping[str, str]:
+        """The derived inputs that failed in the last :meth:`process` call → the error."""
+        return self._failed
+
     def process(self, stamp_ns: int, raw: Mapping[str, object]) -> dict[str, PoseEstimate]:
         """Derive what the raw inputs allow, then update every localizer that has new data.
 
         Returns the estimates of the localizers that were updated, by instance name. A deriver
-        that raises leaves its input absent for this step (its consumers are not updated and go
-        stale) and is counted.
+        that raises is counted, and every localizer that needs its input (directly or through
+        another derived input) is LOST at this step with the deriver's error.
         """
         available: dict[str, object] = dict(raw)
+        self._failed = {}
         for name, state in self._derivers.items():
+            failed = [req for req in state.input_type.requires if req in self._failed]
+            if failed:
+                self._failed[name] = self._failed[failed[0]]
+                continue
             if not all(req in available for req in state.input_type.requires):
                 continue
             try:
@@ -110,8 +121,12 @@ class LocalizationPipeline:
             except Exception as exc:  # isolation: a failing deriver must not stop the others
                 state.errors += 1
                 state.last_error = f"{type(exc).__name__}: {exc}"
+                self._failed[name] = f"{name}: {state.last_error}"
         estimates: dict[str, PoseEstimate] = {}
         for name, localizer in self.localizers.items():
-            if any(key in available for key in localizer.inputs):
+            failed = [key for key in localizer.inputs if key in self._failed]
+            if failed:
+                estimates[name] = localizer.lost(stamp_ns, self._failed[failed[0]])
+            elif any(key in available for key in localizer.inputs):
                 estimates[name] = localizer.update(stamp_ns, available)
         return estimates

@@ -212,7 +212,8 @@ def test_eval_cli_tables_and_json(tmp_path: Path) -> None:
 def test_frame_slices() -> None:
     import click
 
-    from robotstack.cli.localize import parse_frames, wanted
+    from robotstack.cli.localize import parse_frames
+    from robotstack.runtime.stream_localization import wanted
 
     odd = parse_frames("1::2")
     assert [i for i in range(8) if wanted(i, odd)] == [1, 3, 5, 7]

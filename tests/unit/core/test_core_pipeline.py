@@ -85,12 +85,23 @@ def test_derived_input_computed_once_for_many_localizers() -> None:
     assert pipe.names(LocalizerKind.MAP) == ["m1", "m2", "m3"]
 
 
-def test_failing_deriver_is_counted_and_consumers_skip() -> None:
+def test_failing_deriver_is_counted_and_its_consumers_are_lost_with_its_error() -> None:
     plugin = Counting()
-    pipe = _pipeline(plugin, [("m1", "vis")])
-    assert pipe.process(10, {STEREO_FRAME: "bad"}) == {}
+    pipe = _pipeline(plugin, [("m1", "vis"), ("m2", "vis"), ("odom", "odo")])
+    out = pipe.process(10, {STEREO_FRAME: "bad", WHEEL_ODOMETRY: "ticks"})
     state = pipe.derivers["features"]
     assert state.errors == 1 and state.last_error is not None
+    assert sorted(out) == ["m1", "m2", "odom"]
+    for name in ("m1", "m2"):
+        assert out[name].status is Status.LOST and out[name].source == name
+        assert out[name].error is not None and state.last_error in out[name].error
+        assert pipe.localizers[name].last_estimate is out[name]
+        assert pipe.localizers[name].errors == 0  # the localizer itself did not fail
+        assert pipe.localizers[name].inner.got == []  # type: ignore[attr-defined]
+    assert out["odom"].ok  # a localizer that does not need the failed input goes on
+    assert set(pipe.failed_inputs) == {"features"}
+    assert sorted(pipe.process(20, {STEREO_FRAME: "frame"})) == ["m1", "m2"]
+    assert pipe.failed_inputs == {}
 
 
 def test_unused_derived_input_not_built() -> None:
