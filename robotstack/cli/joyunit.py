@@ -33,7 +33,7 @@ from robotstack.cli.odometry import (
     calibration_options,
     load_profile_reporting,
 )
-from robotstack.cli.recording_options import open_recorder, recording_options
+from robotstack.cli.recording_options import recording_options, staged_recording
 from robotstack.clock import NS_PER_S, MonotonicClock
 from robotstack.drivers.joyunit.bus import DEFAULT_CHANNEL, DEFAULT_INTERFACE, open_bus
 from robotstack.drivers.joyunit.codec import MalformedFrameError, ProfileCodec, frame_stamp_ns
@@ -50,7 +50,7 @@ from robotstack.outputs import atomic_output
 from robotstack.runtime.assembly import build_driver
 
 if TYPE_CHECKING:
-    from robotstack.runtime.recorder import McapRecorder
+    from robotstack.runtime.recorder import Recorder
 
 F = TypeVar("F", bound=Callable[..., Any])
 #: Assumed bitrate for the bus-load figure when --bitrate is not given (bit/s).
@@ -238,6 +238,7 @@ def _count_speeds(
     help="Run the control and receive threads SCHED_FIFO at this priority (root/CAP_SYS_NICE).",
 )
 @recording_options("raw CAN frames, wheel odometry (/tf, pose), commands, diagnostics")
+@click.option("--force", is_flag=True, help="Replace an existing --record file.")
 @calibration_options
 def drive(
     *,
@@ -258,6 +259,7 @@ def drive(
     left_radius_multiplier: float | None,
     right_radius_multiplier: float | None,
     track_multiplier: float | None,
+    force: bool,
 ) -> None:
     """Drive at (--v, --omega) for --duration s, smoothed and supervised, then stop (exit 1 when a
     fault stopped it)."""
@@ -270,39 +272,41 @@ def drive(
     )
     prof.require_control("joyunit drive")
     clock = MonotonicClock()
-    bus = _open(prof, interface, channel, bitrate)
-    driver = build_driver(bus=bus, profile=prof, clock=clock, rate_hz=rate_hz)
-    stop = threading.Event()
     console = Console(stderr=True)
-    recorder = open_recorder(
-        record, foxglove=foxglove, host=foxglove_host, port=foxglove_port, console=console
-    )
-    recording = DriveRecording(recorder, driver) if recorder is not None else None
-    if not prof.verified:
-        console.print(
-            f"[yellow]profile {prof.name!r} is not verified against a real unit "
-            "(see its README before driving a real chair)[/yellow]"
-        )
-    reason = "duration elapsed"
-    with stop_on_signals(stop) as received:
-        try:
-            driver.start(realtime_priority=realtime_priority)
-            deadline = clock.now_ns() + round(duration * NS_PER_S)
-            # Setpoints refresh well inside the command timeout; motion stops if this loop stops.
-            while clock.now_ns() < deadline and not stop.wait(0.1):
-                driver.set_velocity(v_m_s, omega_rad_s)
+    with staged_recording(
+        record, foxglove=foxglove, host=foxglove_host, port=foxglove_port, force=force
+    ) as staged:
+        bus = _open(prof, interface, channel, bitrate)
+        driver = build_driver(bus=bus, profile=prof, clock=clock, rate_hz=rate_hz)
+        # opened once the bus and the driver are up: a drive that cannot start records nothing
+        recording = DriveRecording(staged.start(console), driver) if staged.wanted else None
+        if not prof.verified:
+            console.print(
+                f"[yellow]profile {prof.name!r} is not verified against a real unit "
+                "(see its README before driving a real chair)[/yellow]"
+            )
+        stop = threading.Event()
+        reason = "duration elapsed"
+        with stop_on_signals(stop) as received:
+            try:
+                driver.start(realtime_priority=realtime_priority)
+                deadline = clock.now_ns() + round(duration * NS_PER_S)
+                # Setpoints refresh well inside the command timeout; motion stops if this loop
+                # stops.
+                while clock.now_ns() < deadline and not stop.wait(0.1):
+                    driver.set_velocity(v_m_s, omega_rad_s)
+                    if recording is not None:
+                        recording.command(clock.now_ns(), (v_m_s, omega_rad_s))
+                    latched = driver.fault
+                    if latched is not None:
+                        reason = f"fault: {latched}"
+                        break
+                if received:
+                    reason = f"signal {received[0]}"
+            finally:
+                driver.shutdown(reason)
                 if recording is not None:
-                    recording.command(clock.now_ns(), (v_m_s, omega_rad_s))
-                latched = driver.fault
-                if latched is not None:
-                    reason = f"fault: {latched}"
-                    break
-            if received:
-                reason = f"signal {received[0]}"
-        finally:
-            driver.shutdown(reason)
-            if recording is not None:
-                recording.close(clock.now_ns(), reason)
+                    recording.close(clock.now_ns(), reason)
     pose = driver.odometry.pose
     click.echo(
         f"stopped ({reason}); odometry x {pose.x:+.3f} m y {pose.y:+.3f} m yaw {pose.yaw:+.3f} rad;"
@@ -322,7 +326,7 @@ class DriveRecording:
     at the setpoint rate) and the stop or fault (``/diagnostics``). The driver's threads and
     this one share the recorder under a lock."""
 
-    def __init__(self, recorder: McapRecorder, driver: JoyUnitDriver) -> None:
+    def __init__(self, recorder: Recorder, driver: JoyUnitDriver) -> None:
         from robotstack.runtime.recorder import can_frame_listener
 
         self.recorder = recorder

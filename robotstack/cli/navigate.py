@@ -15,13 +15,13 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
-from robotstack.cli.recording_options import open_recorder, recording_options
+from robotstack.cli.recording_options import recording_options, staged_recording
 from robotstack.clock import MonotonicClock
 from robotstack.runtime.assembly import LOCALIZATION_MODES, build_runtime
 from robotstack.runtime.navigation import NavigationRuntime
 from robotstack.runtime.recorder import Recorder
 from robotstack.runtime.recorders import FanOutRecorder, TumRecorder, ZenohRecorder
-from robotstack.runtime.robot_config import flag_overrides, load_robot_config
+from robotstack.runtime.robot_config import RobotConfig, flag_overrides, load_robot_config
 from robotstack.runtime.run_status import RunSummary, StatusSnapshot
 from robotstack.runtime.zenoh_bridge import ZenohBridge
 from robotstack.zenoh_session import open_session
@@ -125,6 +125,7 @@ def stop_runtime_on_signals(runtime: NavigationRuntime) -> Iterator[None]:
     "--set", "assignments", multiple=True, metavar="KEY=VALUE", help="Override a config key."
 )
 @recording_options("every channel of docs/recording.md")
+@click.option("--force", is_flag=True, help="Replace an existing --record file.")
 @click.option(
     "--tum",
     "tum_dir",
@@ -163,6 +164,7 @@ def navigate(
     duration: float | None,
     localization: str,
     realtime_priority: int | None,
+    force: bool,
 ) -> None:
     """Localize in every map, select one, follow the reference line; SIGINT/SIGTERM stop."""
     cfg = load_robot_config(config_path, environ=os.environ, flags=flag_overrides(assignments))
@@ -171,32 +173,61 @@ def navigate(
     recorders: list[Recorder] = []
     zenoh_out: ZenohRecorder | None = None
     session = None
-    try:
-        mcap = open_recorder(
-            record, foxglove=foxglove, host=foxglove_host, port=foxglove_port, console=console
-        )
-        if mcap is not None:
-            recorders.append(mcap)
-        if tum_dir is not None:
-            recorders.append(TumRecorder(tum_dir))
-        if zenoh:
-            session = open_session(listen=zenoh_listen, connect=zenoh_connect)
-            zenoh_out = ZenohRecorder(ZenohBridge(session, robot=cfg.name, clock=clock))
-            recorders.append(zenoh_out)
-        recorder = FanOutRecorder(recorders) if recorders else None
-        runtime = build_runtime(
+    with staged_recording(
+        record, foxglove=foxglove, host=foxglove_host, port=foxglove_port, force=force
+    ) as recording:
+        try:
+            if tum_dir is not None:
+                recorders.append(TumRecorder(tum_dir))
+            if zenoh:
+                session = open_session(listen=zenoh_listen, connect=zenoh_connect)
+                zenoh_out = ZenohRecorder(ZenohBridge(session, robot=cfg.name, clock=clock))
+                recorders.append(zenoh_out)
+            fan_out = FanOutRecorder(recorders)
+            runtime = build_runtime(
+                cfg,
+                clock,
+                recorder=fan_out if recorders or recording.wanted else None,
+                localization=localization,
+                realtime_priority=realtime_priority,
+            )
+        except BaseException:
+            for opened in recorders:
+                opened.close()
+            if session is not None:
+                session.close()
+            raise
+        if recording.wanted:  # opened once the runtime is built: a failed start records nothing
+            try:
+                fan_out.attach(recording.start(console))
+            except BaseException:
+                runtime.close()
+                raise
+        summary = _run(
+            runtime,
             cfg,
-            clock,
-            recorder=recorder,
+            console=console,
+            zenoh_out=zenoh_out,
             localization=localization,
-            realtime_priority=realtime_priority,
+            duration=duration,
         )
-    except BaseException:
-        for opened in recorders:
-            opened.close()
-        if session is not None:
-            session.close()
-        raise
+    if session is not None:
+        session.close()
+    console.print(summary_table(summary))
+    if summary.failed:
+        raise click.exceptions.Exit(1)
+
+
+def _run(
+    runtime: NavigationRuntime,
+    cfg: RobotConfig,
+    *,
+    console: Console,
+    zenoh_out: ZenohRecorder | None,
+    localization: str,
+    duration: float | None,
+) -> RunSummary:
+    """Run until the duration, a stop signal or a fault; the live status line on ``console``."""
     console.print(
         f"navigating {cfg.name!r} ({cfg.source}): {len(runtime.navigator.map_names)} maps, "
         f"control {cfg.control.rate_hz:g} Hz, localization in a {localization}"
@@ -207,13 +238,8 @@ def navigate(
         # refreshed from the run loop, not from a thread of rich's own (one GIL holder less)
         Live(Text("starting"), console=console, auto_refresh=False) as live,
     ):
-        summary = runtime.run(
+        return runtime.run(
             duration_s=duration,
             status_period_s=period_s,
             on_status=lambda status: show(live, zenoh_out, status),
         )
-    if session is not None:
-        session.close()
-    console.print(summary_table(summary))
-    if summary.failed:
-        raise click.exceptions.Exit(1)

@@ -75,6 +75,11 @@ class StagedRecording:
     port: int
     recorder: McapRecorder | None = None
 
+    @property
+    def wanted(self) -> bool:
+        """Whether the flags ask for a recording (a file, a live view or both)."""
+        return self.record is not None or self.foxglove
+
     def start(self, console: Console | None = None) -> Recorder:
         """Open the MCAP file (under its temporary name) and/or the live view; a recorder that
         drops everything when neither was asked for."""

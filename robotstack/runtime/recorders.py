@@ -32,6 +32,11 @@ class FanOutRecorder:
     def __init__(self, recorders: Sequence[Recorder]) -> None:
         self.recorders = tuple(recorders)
 
+    def attach(self, recorder: Recorder) -> None:
+        """Forward to ``recorder`` too, from now on: for a recorder opened only once the run
+        that records into this one was built, before it starts."""
+        self.recorders = (*self.recorders, recorder)
+
     def estimate(self, estimate: PoseEstimate) -> None:
         for recorder in self.recorders:
             recorder.estimate(estimate)
