@@ -94,7 +94,7 @@ def test_failing_deriver_is_counted_and_its_consumers_are_lost_with_its_error() 
     assert sorted(out) == ["m1", "m2", "odom"]
     for name in ("m1", "m2"):
         assert out[name].status is Status.LOST and out[name].source == name
-        assert out[name].error is not None and state.last_error in out[name].error
+        assert state.last_error in (out[name].error or "")
         assert pipe.localizers[name].last_estimate is out[name]
         assert pipe.localizers[name].errors == 0  # the localizer itself did not fail
         assert pipe.localizers[name].inner.got == []  # type: ignore[attr-defined]

@@ -58,14 +58,15 @@ def test_a_run_of_several_outputs_appears_together_or_not_at_all(tmp_path: Path)
     new = tmp_path / "sub" / "deeper" / "b.csv"
     paths = [old, new]
 
+    def write(path: Path) -> None:
+        path.write_text("new")
+
     def fail(path: Path) -> None:
         path.write_text("half")
         raise OSError(28, "No space left on device")
 
     with pytest.raises(OutputError, match=r"b\.csv: cannot write: No space left"):
-        write_outputs(
-            {old: lambda p: p.write_text("new"), new: fail}, force=True, create_parents=True
-        )
+        write_outputs({old: write, new: fail}, force=True, create_parents=True)
     assert old.read_text() == "keep me"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.tum"]  # created folders removed
 
