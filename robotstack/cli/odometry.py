@@ -37,7 +37,7 @@ from robotstack.drivers.joyunit.logs import (
 from robotstack.drivers.joyunit.profile import DEFAULT_PROFILE, Profile, load_profile
 from robotstack.errors import InputError
 from robotstack.geometry import yaw_to_quaternion
-from robotstack.outputs import atomic_output, check_output
+from robotstack.outputs import atomic_output, atomic_outputs, check_output, check_outputs
 from robotstack.tum import format_tum_line, read_tum
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -163,21 +163,16 @@ def odometry(
     )
     check_log_path(log_file)
     outputs = [out] if wheels is None else [out, wheels]
-    resolved = [path.resolve() for path in outputs]
-    if len(set(resolved)) != len(resolved) or log_file.resolve() in resolved:
+    if log_file.resolve() in {path.resolve() for path in outputs}:
         raise InputError("--log, --out and --wheels must name different files", source=str(out))
-    for path in outputs:
-        check_output(path, force=force)
+    check_outputs(outputs, force=force)
     stats = LogStats()
     with contextlib.ExitStack() as stack:
-        tum = stack.enter_context(atomic_output(out, force=force)).open("w", encoding="utf-8")
-        stack.enter_context(tum)
+        staged = stack.enter_context(atomic_outputs(outputs, force=force))
+        tum = stack.enter_context(staged[0].open("w", encoding="utf-8"))
         csv = None
         if wheels is not None:
-            csv = stack.enter_context(atomic_output(wheels, force=force)).open(
-                "w", encoding="utf-8"
-            )
-            stack.enter_context(csv)
+            csv = stack.enter_context(staged[1].open("w", encoding="utf-8"))
             csv.write(WHEELS_HEADER)
         poses = 0
         last = None
