@@ -15,6 +15,7 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
+from robotstack.cli.outputs import check_outputs
 from robotstack.cli.recording_options import recording_options, staged_recording
 from robotstack.clock import MonotonicClock
 from robotstack.runtime.assembly import LOCALIZATION_MODES, build_runtime
@@ -125,7 +126,7 @@ def stop_runtime_on_signals(runtime: NavigationRuntime) -> Iterator[None]:
     "--set", "assignments", multiple=True, metavar="KEY=VALUE", help="Override a config key."
 )
 @recording_options("every channel of docs/recording.md")
-@click.option("--force", is_flag=True, help="Replace an existing --record file.")
+@click.option("--force", is_flag=True, help="Replace an existing --record file and --tum files.")
 @click.option(
     "--tum",
     "tum_dir",
@@ -168,6 +169,9 @@ def navigate(
 ) -> None:
     """Localize in every map, select one, follow the reference line; SIGINT/SIGTERM stop."""
     cfg = load_robot_config(config_path, environ=os.environ, flags=flag_overrides(assignments))
+    if tum_dir is not None:
+        names = TumRecorder.file_names([spec.name for spec in cfg.localizers])
+        check_outputs({f"--tum ({name})": tum_dir / name for name in names}, force=force)
     clock = MonotonicClock()
     console = Console(stderr=True)
     recorders: list[Recorder] = []

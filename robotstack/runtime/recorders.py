@@ -92,6 +92,12 @@ class FanOutRecorder:
             recorder.close()
 
 
+def _tum_stem(localizer: str) -> str:
+    """The file stem of a localizer's trajectory (a localizer named ``selected`` gets
+    ``selected-localizer``: ``selected`` is the selected map's)."""
+    return f"{SELECTED}-localizer" if localizer == SELECTED else localizer
+
+
 class TumRecorder(NullRecorder):
     """A :class:`Recorder` that writes TUM trajectories into ``directory`` when closed:
     ``<source>.tum`` with every OK estimate of each localizer (map localizers in their map
@@ -105,6 +111,11 @@ class TumRecorder(NullRecorder):
         self._tracks: dict[str, tuple[list[int], list[Pose2D]]] = {}
         self._latest: dict[str, PoseEstimate] = {}
 
+    @staticmethod
+    def file_names(localizers: Sequence[str]) -> list[str]:
+        """The files a run with these localizer names may write (checked before the run)."""
+        return [f"{_tum_stem(name)}.tum" for name in localizers] + [f"{SELECTED}.tum"]
+
     def _add(self, name: str, stamp_ns: int, pose: Pose2D) -> None:
         stamps, poses = self._tracks.setdefault(name, ([], []))
         if stamps and stamp_ns <= stamps[-1]:
@@ -115,8 +126,7 @@ class TumRecorder(NullRecorder):
     def estimate(self, estimate: PoseEstimate) -> None:
         self._latest[estimate.source] = estimate
         if estimate.ok and estimate.pose is not None:
-            name = f"{SELECTED}-localizer" if estimate.source == SELECTED else estimate.source
-            self._add(name, estimate.stamp_ns, estimate.pose)
+            self._add(_tum_stem(estimate.source), estimate.stamp_ns, estimate.pose)
 
     def selection(self, stamp_ns: int, record: Mapping[str, Any]) -> None:
         selected = record.get("selected")

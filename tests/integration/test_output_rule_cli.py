@@ -105,6 +105,15 @@ def test_navigate_record_is_refused_and_kept_when_the_runtime_cannot_start(
     assert refused.exit_code == 2 and "--record" in refused.output, refused.output
     assert record.read_bytes() == OLD
 
+    tum_dir = tmp_path / "tum"
+    tum_dir.mkdir()
+    (tum_dir / "map1.tum").write_bytes(OLD)
+    refused = CliRunner().invoke(navigate, ["--config", str(config), "--tum", str(tum_dir)])
+    assert refused.exit_code == 2 and "--tum (map1.tum)" in refused.output, refused.output
+    assert listing(tum_dir) == {"map1.tum": OLD}
+    (tum_dir / "map1.tum").unlink()
+    tum_dir.rmdir()
+
     broken = tmp_path / "broken.toml"  # its map1.map, relative to it, does not exist
     broken.write_text(config.read_text())
     failed = CliRunner().invoke(
