@@ -115,8 +115,7 @@ def staged_recording(
             if staged.recorder is not None:
                 staged.recorder.close()
         return
-    record.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_output(record, force=force) as temporary:
+    with atomic_output(record, force=force, create_parents=True) as temporary:
         staged = StagedRecording(record, temporary, foxglove, host, port)
         try:
             yield staged
