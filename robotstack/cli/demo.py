@@ -65,6 +65,33 @@ mapper_option = click.option(
 @click.option("--camera-hz", type=float, default=None, help="Localization steps per second.")
 @click.option("--window", type=int, default=None, help="Selector window w (steps).")
 @click.option(
+    "--inject-gaps",
+    is_flag=True,
+    help="Seeded LOST stretches (0.5-2 s, per map and of every map at once) and late frames "
+    "in the map localizers' output, between the localizers and the selector.",
+)
+@click.option(
+    "--selector-on-empty",
+    type=click.Choice(["reinit", "restart", "hold"]),
+    default="reinit",
+    show_default=True,
+    help="What the selector does when every compared valid map goes missing (docs/selection.md).",
+)
+@click.option(
+    "--removal-factor",
+    type=float,
+    default=1.0,
+    show_default=True,
+    help="Algorithm 1 removes a map only if its v exceeds the other's v times this (>= 1).",
+)
+@click.option(
+    "--removal-margin",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="... and the other's v plus this margin (>= 0, v's unit).",
+)
+@click.option(
     "--realtime",
     is_flag=True,
     help="Drive through the runtime's threads on the real clock, frames at the camera rate "
@@ -89,6 +116,10 @@ def demo(
     mapper: str,
     camera_hz: float | None,
     window: int | None,
+    inject_gaps: bool,
+    selector_on_empty: str,
+    removal_factor: float,
+    removal_margin: float,
     realtime: bool,
     realtime_priority: int | None,
 ) -> None:
@@ -114,6 +145,10 @@ def demo(
         "drives": ids,
         "resolution": resolution.upper(),
         "mapper": mapper,
+        "inject_gaps": inject_gaps,
+        "selector_on_empty": selector_on_empty,
+        "removal_factor": removal_factor,
+        "removal_margin": removal_margin,
     }
     if route is not None:
         changes["route_name"] = route

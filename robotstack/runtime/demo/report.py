@@ -61,7 +61,8 @@ def frame_errors(
         for name in result.map_names:
             pose = _map_pose(record, name)
             if pose is not None:
-                errors[name][i] = pose.distance_to(truth)
+                at = record.map_truths.get(name, truth) if reference is None else truth
+                errors[name][i] = pose.distance_to(at)
     return errors
 
 
@@ -157,6 +158,7 @@ def condition_summary(result: RunResult) -> dict[str, Any]:
             k: v for k, v in result.localization_latency_ms.items() if k in ("p50", "p99")
         },
         "frames_dropped": result.frames_dropped,
+        "injected": result.injected,
     }
 
 
@@ -192,11 +194,14 @@ def write_condition_files(result: RunResult, folder: Path) -> dict[str, NDArray[
     odo = [(r.stamp_ns, result.start_pose @ r.odometry) for r in frames if r.odometry is not None]
     write_tum(folder / "odometry.tum", Trajectory.from_poses2d(*_unzip(odo)))
     for name in result.map_names:
-        rows = [
-            (r.stamp_ns, r.estimates[name].pose)
-            for r in frames
-            if name in r.estimates and r.estimates[name].ok and r.estimates[name].pose is not None
-        ]
+        rows: list[tuple[int, Pose2D]] = []
+        for r in frames:
+            estimate = r.estimates.get(name)
+            # at the estimate's own stamp; a late estimate handed over again is written once
+            if estimate is None or not estimate.ok or estimate.pose is None:
+                continue
+            if not rows or estimate.stamp_ns > rows[-1][0]:
+                rows.append((estimate.stamp_ns, estimate.pose))
         write_tum(folder / f"{name}.tum", Trajectory.from_poses2d(*_unzip(rows)))
     extra: dict[str, Sequence[float | None]] = {
         "true_x_m": [r.truth.x for r in frames],

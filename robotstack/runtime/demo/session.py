@@ -32,6 +32,7 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -44,6 +45,7 @@ from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
 from robotstack.plugins import PluginManager
 from robotstack.runtime.assembly import build_runtime
+from robotstack.runtime.demo.gaps import GapInjector
 from robotstack.runtime.demo.settings import DemoSettings
 from robotstack.runtime.navigation import NavigationRuntime
 from robotstack.runtime.navigator import LocalizationStep, NavCommand, NavState
@@ -80,6 +82,8 @@ class FrameRecord:
     selected_pose: Pose2D | None
     odometry: Pose2D | None
     nav_state: str
+    #: The true pose at a map estimate's own stamp, for the estimates older than the step.
+    map_truths: dict[str, Pose2D] = field(default_factory=dict)
 
 
 @dataclass
@@ -103,6 +107,8 @@ class RunResult:
     realtime: bool = False
     localization_latency_ms: dict[str, float] = field(default_factory=dict)
     frames_dropped: int = 0
+    #: What ``--inject-gaps`` injected (:mod:`.gaps`), or ``None``.
+    injected: dict[str, Any] | None = None
 
 
 def demo_config(
@@ -137,13 +143,7 @@ def demo_config(
             },
         },
         "localizer": localizers,
-        "selector": {
-            "window": settings.window,
-            "alpha": settings.alpha,
-            "e_th_m": settings.e_th_m,
-            # a map estimate is stamped at its frame, the step's stamp: it is never older
-            "max_age_s": max(0.2, 1.5 / settings.camera_hz),
-        },
+        "selector": settings.selector_table(),
         "route": {"map": reference_map},
         "follower": {
             "max_speed_mps": settings.speed_mps,
@@ -207,6 +207,7 @@ def run_condition(
         raise
     simulator = runtime.drive.simulator
     assert simulator is not None
+    injector = _inject_gaps(settings, condition_id, runtime, tuple(map_paths), route.length_m)
     line = runtime.navigator.follower.line
     result = RunResult(
         condition_id,
@@ -234,11 +235,52 @@ def run_condition(
         summary = runtime.close()
     result.localization_latency_ms = summary.localization_latency_ms
     result.frames_dropped = summary.frames_skipped
+    if injector is not None:
+        result.injected = {
+            "common_stretches_s": [[round(a, 3), round(b, 3)] for a, b in injector.common],
+            "common_steps": injector.common_steps,
+            "maps": injector.counts,
+        }
     result.sim_time_s = result.cycles * runtime.control.period_ns / NS_PER_S
     result.log.append(f"{result.sim_time_s:8.2f} s  end: {result.end_reason}")
     if progress is not None:
         progress(drive.expected_cycles, drive.expected_cycles)
     return result
+
+
+def _inject_gaps(
+    settings: DemoSettings,
+    condition_id: int,
+    runtime: NavigationRuntime,
+    map_names: tuple[str, ...],
+    length_m: float,
+) -> GapInjector | None:
+    """With ``settings.inject_gaps``: wrap the runtime's map localizers in a
+    :class:`GapInjector` (seeded by the drive's seed) and return it."""
+    if not settings.inject_gaps:
+        return None
+    loop = runtime.localization
+    injector = GapInjector(
+        loop.localizer,
+        map_names,
+        seed=settings.run_seed + condition_id,
+        frame_period_s=settings.frame_period_s,
+        max_age_s=settings.selector_max_age_s,
+        warmup_s=warmup_s(settings),
+        horizon_s=time_limit_s(settings, length_m),
+    )
+    loop.localizer = injector
+    return injector
+
+
+def warmup_s(settings: DemoSettings) -> float:
+    """The selector's warm-up (s): w + 1 frames before it has a valid output."""
+    return (settings.window + 1) / settings.camera_hz
+
+
+def time_limit_s(settings: DemoSettings, length_m: float) -> float:
+    """A drive not at the goal after this long (s) is stopped as not completed."""
+    return warmup_s(settings) + settings.timeout_factor * length_m / settings.speed_mps + 10.0
 
 
 class _Drive:
@@ -262,10 +304,8 @@ class _Drive:
         self.simulator = simulator
         self.progress = progress
         self.recording: Recorder | None = runtime.recording
-        self.warmup_s = (settings.window + 1) / settings.camera_hz
-        self.limit_s = (
-            self.warmup_s + settings.timeout_factor * length_m / settings.speed_mps + 10.0
-        )
+        self.warmup_s = warmup_s(settings)
+        self.limit_s = time_limit_s(settings, length_m)
         self.expected_cycles = math.ceil(
             (self.warmup_s + length_m / settings.speed_mps) * settings.control_hz
         )
@@ -292,14 +332,20 @@ class _Drive:
     def on_step(self, now_ns: int, step: LocalizationStep, frame: StereoFrame) -> None:
         truth = self._truth_at(now_ns, step.stamp_ns)
         odometry = step.odometry.pose if step.odometry is not None else None
+        estimates = {n: e for n, e in step.estimates.items() if n in self.result.map_names}
         record = FrameRecord(
             stamp_ns=step.stamp_ns,
             truth=truth,
-            estimates={n: e for n, e in step.estimates.items() if n in self.result.map_names},
+            estimates=estimates,
             trace=step.selection.trace,
             selected_pose=step.selection.pose,
             odometry=odometry,
             nav_state=self.last_state or "",
+            map_truths={
+                n: self._truth_at(now_ns, e.stamp_ns)
+                for n, e in estimates.items()
+                if e.stamp_ns < step.stamp_ns
+            },
         )
         self.result.frames.append(record)
         _log_events(self.result, record)

@@ -17,7 +17,9 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from robotstack.config import ConfigView
 from robotstack.errors import InputError
+from robotstack.selection.params import SelectorParams
 from robotstack.sim.routes import Route
 from robotstack.sim.world import World
 
@@ -48,8 +50,15 @@ class DemoSettings:
       ``map_seed``: sensor-noise seed of those drives (the evaluation drives use
       ``run_seed``, so maps and runs see different noise, as in the paper's two recordings);
     - ``camera_hz``: localization steps per second; ``control_hz``: the control cycle;
-    - selector: ``window`` (w), ``alpha``, ``e_th_m``; ``max_pose_age_s``: the navigator's
-      limit on the age of the last valid selection;
+    - selector: ``window`` (w), ``alpha``, ``e_th_m``; ``selector_on_empty`` (``reinit``,
+      ``restart`` or ``hold``: when every compared valid map goes missing),
+      ``removal_factor``/``removal_margin`` (Algorithm 1 removes a map only when its v exceeds
+      the other's by this factor and this margin; 1 and 0 are the paper's rule; see
+      docs/selection.md); ``max_pose_age_s``: the navigator's limit on the age of the last
+      valid selection;
+    - ``inject_gaps``: seeded LOST stretches and late frames in the map localizers' output,
+      between the localizers and the selector (:mod:`robotstack.runtime.demo.gaps`); it
+      changes the drives, not the maps, so it is not part of the map cache key;
     - follower: ``speed_mps`` (V_m), ``lookahead_m``, ``alpha_s``, ``heading_threshold_rad``,
       ``max_yaw_rate_radps``, ``goal_tolerance_m``;
     - ``odometry_noise``: realistic wheel slip and encoder noise in the Joy Unit simulator;
@@ -76,6 +85,10 @@ class DemoSettings:
     window: int = 15
     alpha: float = 0.2
     e_th_m: float = 0.2
+    selector_on_empty: str = "reinit"
+    removal_factor: float = 1.0
+    removal_margin: float = 0.0
+    inject_gaps: bool = False
     max_pose_age_s: float = 1.0
     speed_mps: float = 0.5
     lookahead_m: float = 1.0
@@ -108,6 +121,7 @@ class DemoSettings:
             raise InputError(f"must be more than 1 m, got {self.limit_m!r}", field="limit_m")
         if not (math.isfinite(self.start_m) and self.start_m >= 0.0):
             raise InputError(f"must be >= 0, got {self.start_m!r}", field="start_m")
+        self.selector_params()  # the selector's own checks, naming the key
         unknown = sorted(set(self.drives or ()) - set(self.conditions))
         if unknown:
             raise InputError(
@@ -124,6 +138,33 @@ class DemoSettings:
     def frame_every(self) -> int:
         """Control cycles per camera frame."""
         return max(1, round(self.control_hz / self.camera_hz))
+
+    @property
+    def frame_period_s(self) -> float:
+        """Time between two localization steps (s): ``frame_every`` control cycles."""
+        return self.frame_every / self.control_hz
+
+    @property
+    def selector_max_age_s(self) -> float:
+        """The selector's ``max_age_s``: one and a half frame periods (at least 0.2 s), so a
+        map estimate one frame late is still used and one two frames late is stale."""
+        return max(0.2, 1.5 / self.camera_hz)
+
+    def selector_table(self) -> dict[str, object]:
+        """The ``[selector]`` table of the drives' robot description."""
+        return {
+            "window": self.window,
+            "alpha": self.alpha,
+            "e_th_m": self.e_th_m,
+            "max_age_s": self.selector_max_age_s,
+            "on_empty": self.selector_on_empty,
+            "removal_factor": self.removal_factor,
+            "removal_margin": self.removal_margin,
+        }
+
+    def selector_params(self) -> SelectorParams:
+        """The selector parameters of the drives, checked by the selector's own parser."""
+        return SelectorParams.from_config(ConfigView(self.selector_table(), source="demo settings"))
 
     def route(self, world: World) -> Route:
         """The route driven (and mapped), world frame; cut to ``limit_m`` when set."""
