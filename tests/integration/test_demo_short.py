@@ -10,10 +10,12 @@ the documented schema and agrees with trace.csv. Everything is cached under tmp_
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 import re
 from pathlib import Path
+from typing import Any
 
 import pytest
 from mcap.reader import make_reader
@@ -27,8 +29,14 @@ RUNNING = 3
 
 
 @pytest.fixture(scope="module")
-def short_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, object]]:
-    root = tmp_path_factory.mktemp("demo")
+def demo_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The module's folder: every run shares its map cache ``cache``."""
+    return tmp_path_factory.mktemp("demo")
+
+
+@pytest.fixture(scope="module")
+def short_run(demo_root: Path) -> tuple[Path, dict[str, object]]:
+    root = demo_root
     # 4.5 m along the quick route is y = 8 m, inside the changed region; 5 m from there round
     # the corner onto the window leg.
     settings = quick().replace(start_m=4.5, limit_m=5.0, drives=(RUNNING,))
@@ -137,3 +145,84 @@ def test_report_schema_names_the_bad_key() -> None:
     bad["conditions"]["1"]["completed"] = "yes"
     with pytest.raises(InputError, match=re.escape("conditions.1.completed")):
         validate_report(bad)
+
+
+def _gap_run(root: Path, on_empty: str) -> tuple[dict[str, Any], list[dict[str, str]]]:
+    """The short drive with injected gaps and ``on_empty``: its report entry and trace rows."""
+    settings = quick().replace(
+        start_m=4.5,
+        limit_m=5.0,
+        drives=(RUNNING,),
+        inject_gaps=True,
+        selector_on_empty=on_empty,
+    )
+    out = root / f"gaps-{on_empty}"
+    report = run_demo(settings, out_dir=out, cache_dir=root / "cache", workers=1)
+    with (out / f"cond{RUNNING}" / "trace.csv").open(encoding="utf-8") as handle:
+        rows = list(csv.DictReader(handle))
+    entry: dict[str, Any] = report["conditions"][str(RUNNING)]
+    return entry, rows
+
+
+def _first_empty_after_selection(rows: list[dict[str, str]]) -> int:
+    """Index of the first ``no_valid_map`` step after a step that selected a map."""
+    seen = False
+    for i, row in enumerate(rows):
+        seen = seen or row["status"] == "selected"
+        if seen and row["status"] == "no_valid_map":
+            return i
+    raise AssertionError("the valid set never ran empty after a selection")
+
+
+def _moved_m(rows: list[dict[str, str]], i: int) -> float:
+    """True distance driven between steps ``i - 1`` and ``i``."""
+    a, b = rows[i - 1], rows[i]
+    return math.hypot(
+        float(b["true_x_m"]) - float(a["true_x_m"]), float(b["true_y_m"]) - float(a["true_y_m"])
+    )
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_injected_gaps_stop_the_chair_and_it_resumes(demo_root: Path) -> None:
+    entry, rows = _gap_run(demo_root, "reinit")
+    assert entry["completed"] is True, entry["end_reason"]
+    injected = entry["injected"]
+    assert injected["common_steps"] >= 2
+    maps = [f"map{m}" for m in (1, 2, 3, 4)]
+    # the injected estimates reach the selector and its trace names them
+    lost_events = [r for r in rows for m in maps if "injected LOST stretch" in r[f"{m}.event"]]
+    assert lost_events
+    stale = sum(r[f"{m}.input"] == "stale" for r in rows for m in maps)
+    late_beyond = sum(c["late_beyond_steps"] for c in injected["maps"].values())
+    assert 0 < stale <= late_beyond
+    late_within = [
+        r for r in rows for m in maps if r[f"{m}.input"] == "ok" and float(r[f"{m}.age_s"]) > 0.1
+    ]
+    assert late_within  # a frame late, within max_age_s: used, brought to the step's stamp
+    # the valid set runs empty: the chair comes to rest, then the selector selects again and
+    # it drives on
+    empty = _first_empty_after_selection(rows)
+    back = next(i for i in range(empty, len(rows)) if rows[i]["status"] == "selected")
+    assert min(_moved_m(rows, i) for i in range(empty + 1, back)) < 0.001
+    assert max(_moved_m(rows, i) for i in range(back + 1, len(rows))) > 0.05
+    # every change of a map's state in the selector has its reason in the trace
+    for m in maps:
+        for prev, row in itertools.pairwise(rows):
+            changed = (prev[f"{m}.valid"], prev[f"{m}.pending"]) != (
+                row[f"{m}.valid"],
+                row[f"{m}.pending"],
+            )
+            if changed:
+                assert row[f"{m}.event"], (row["step"], m)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_injected_gaps_with_hold_stop_the_chair_for_good(demo_root: Path) -> None:
+    entry, rows = _gap_run(demo_root, "hold")
+    assert entry["completed"] is False
+    assert "no progress" in entry["end_reason"]
+    empty = _first_empty_after_selection(rows)
+    assert all(r["status"] != "selected" for r in rows[empty:])
+    assert any("hold" in r[f"map{m}.event"] for r in rows[empty:] for m in (1, 2, 3, 4))

@@ -11,11 +11,14 @@ and what the selector receives is changed, seeded and deterministic:
 - **LOST stretches of every map at once** (a covered camera, a crowd in front of it), 0.5-2 s,
   the first :data:`FIRST_COMMON_AFTER_S` after the selector's warm-up, then every
   :data:`COMMON_GAP_EVERY_S` (uniform): the selector's valid set runs empty there;
-- **late frames**: with probability :data:`LATE_WITHIN_P` a map hands over the estimate of an
-  earlier frame still within the selector's ``max_age_s`` (the selector brings it to the step's
-  stamp with odometry), with :data:`LATE_BEYOND_P` one older than ``max_age_s`` (stale, so
-  missing at that step). The estimate keeps its own stamp and pose, as a slow localizer's would.
-
+- **late frames**: a map starts a late stretch with probability :data:`LATE_WITHIN_P` per
+  frame (lag: the most frames that stay within the selector's ``max_age_s``; 1-3 frames long)
+  or :data:`LATE_BEYOND_P` (lag: the fewest frames beyond ``max_age_s``; 2-4 frames long).
+  During it the map hands over its estimate of the frame ``lag`` frames back, as a pipelined
+  localizer that fell behind: never older than what it handed over last (stamps do not run
+  back), so the stretch starts by repeating the last estimate. The estimate keeps its own stamp
+  and pose; the selector brings one within ``max_age_s`` to the step's stamp with odometry and
+  counts an older one as missing (stale).
 Times are from the first frame the injector sees. The counts of what was injected are in
 :attr:`GapInjector.counts` (report.json ``conditions.<c>.injected``).
 """
@@ -41,10 +44,13 @@ MAP_GAP_EVERY_S = 10.0
 FIRST_COMMON_AFTER_S = 2.0
 #: ... and the next ones this long (s, uniform range) after the previous one's start.
 COMMON_GAP_EVERY_S = (15.0, 25.0)
-#: Per map and frame: probability of a late estimate within ``max_age_s`` ...
-LATE_WITHIN_P = 0.08
-#: ... and of one older than ``max_age_s``.
-LATE_BEYOND_P = 0.04
+#: Per map and frame: probability that a late stretch within ``max_age_s`` starts ...
+LATE_WITHIN_P = 0.05
+#: ... and one beyond ``max_age_s``.
+LATE_BEYOND_P = 0.03
+#: Length range (frames, inclusive) of a late stretch within / beyond ``max_age_s``.
+LATE_WITHIN_FRAMES = (1, 3)
+LATE_BEYOND_FRAMES = (2, 4)
 
 #: Error text of an injected LOST estimate (the selector's trace shows it).
 LOST_ERROR = "injected LOST stretch"
@@ -113,7 +119,14 @@ class GapInjector:
             name: _stretches(np.random.default_rng([seed, 1 + i]), 0.0, MAP_GAP_EVERY_S, horizon_s)
             for i, name in enumerate(self.map_names)
         }
-        self._history = {name: deque[PoseEstimate](maxlen=self.beyond_lag) for name in map_names}
+        self.max_age_ns = round(max_age_s * NS_PER_S)
+        #: Each map's real estimates of the last frames (the newest last).
+        self._history = {
+            name: deque[PoseEstimate](maxlen=self.beyond_lag + 1) for name in map_names
+        }
+        #: What each map handed over last, and its late stretch: (lag, frames left).
+        self._handed: dict[str, PoseEstimate] = {}
+        self._late = dict.fromkeys(self.map_names, (0, 0))
         self._origin_ns: int | None = None
         self._frame = 0
         self.counts: dict[str, dict[str, int]] = {
@@ -132,23 +145,45 @@ class GapInjector:
             real = estimates.get(name)
             if real is None:
                 continue
-            history = self._history[name]
-            counts = self.counts[name]
-            draw = float(np.random.default_rng([self.seed, 1000 + i, self._frame]).random())
+            self._history[name].append(real)
+            rng = np.random.default_rng([self.seed, 1000 + i, self._frame])
             if common or _inside(self.own[name], t_s):
-                estimates[name] = PoseEstimate(
-                    stamp_ns, name, real.frame, Status.LOST, error=LOST_ERROR
-                )
-                counts["lost_steps"] += 1
-            elif draw < LATE_BEYOND_P and len(history) >= self.beyond_lag:
-                estimates[name] = history[-self.beyond_lag]
-                counts["late_beyond_steps"] += 1
-            elif draw < LATE_BEYOND_P + LATE_WITHIN_P and 0 < self.within_lag <= len(history):
-                estimates[name] = history[-self.within_lag]
-                counts["late_within_steps"] += 1
-            history.append(real)
+                out = PoseEstimate(stamp_ns, name, real.frame, Status.LOST, error=LOST_ERROR)
+                self.counts[name]["lost_steps"] += 1
+                self._late[name] = (0, 0)
+            else:
+                out = self._late_estimate(name, real, rng)
+            self._handed[name] = out
+            estimates[name] = out
         self._frame += 1
         return estimates
+
+    def _late_estimate(
+        self, name: str, real: PoseEstimate, rng: np.random.Generator
+    ) -> PoseEstimate:
+        """``real``, or in a late stretch (started here with the module's probabilities) the
+        estimate ``lag`` frames back, never older than the last one handed over."""
+        lag, left = self._late[name]
+        if left == 0:
+            draw = float(rng.random())
+            if draw < LATE_BEYOND_P:
+                lag, left = self.beyond_lag, int(rng.integers(*LATE_BEYOND_FRAMES, endpoint=True))
+            elif draw < LATE_BEYOND_P + LATE_WITHIN_P and self.within_lag > 0:
+                lag, left = self.within_lag, int(rng.integers(*LATE_WITHIN_FRAMES, endpoint=True))
+            else:
+                return real
+        self._late[name] = (lag, left - 1)
+        history, last = self._history[name], self._handed.get(name)
+        if last is None or len(history) <= lag:
+            return real
+        candidate = history[-1 - lag]
+        out = candidate if candidate.stamp_ns >= last.stamp_ns else last
+        if out.ok:
+            beyond = real.stamp_ns - out.stamp_ns > self.max_age_ns
+            self.counts[name]["late_beyond_steps" if beyond else "late_within_steps"] += 1
+        elif out.error == LOST_ERROR:  # the injected LOST estimate handed over once more
+            self.counts[name]["lost_steps"] += 1
+        return out
 
     def close(self) -> None:
         self.inner.close()
