@@ -38,16 +38,17 @@ from robotstack.stereo import StereoFrame
 
 #: Duration range (s) of one LOST stretch.
 STRETCH_S = (0.5, 2.0)
-#: Mean time (s) between the starts of one map's own LOST stretches.
-MAP_GAP_EVERY_S = 10.0
+#: Mean time (s) between the starts of one map's own LOST stretches: 3 a minute, as the
+#: realistic streams of :mod:`robotstack.selection.streams`.
+MAP_GAP_EVERY_S = 20.0
 #: The first stretch of every map at once starts this long (s) after the warm-up ...
 FIRST_COMMON_AFTER_S = 2.0
 #: ... and the next ones this long (s, uniform range) after the previous one's start.
-COMMON_GAP_EVERY_S = (15.0, 25.0)
+COMMON_GAP_EVERY_S = (30.0, 45.0)
 #: Per map and frame: probability that a late stretch within ``max_age_s`` starts ...
-LATE_WITHIN_P = 0.05
+LATE_WITHIN_P = 0.03
 #: ... and one beyond ``max_age_s``.
-LATE_BEYOND_P = 0.03
+LATE_BEYOND_P = 0.015
 #: Length range (frames, inclusive) of a late stretch within / beyond ``max_age_s``.
 LATE_WITHIN_FRAMES = (1, 3)
 LATE_BEYOND_FRAMES = (2, 4)
