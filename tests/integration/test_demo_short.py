@@ -193,13 +193,14 @@ def test_injected_gaps_stop_the_chair_and_it_resumes(demo_root: Path) -> None:
     # the injected estimates reach the selector and its trace names them
     lost_events = [r for r in rows for m in maps if "injected LOST stretch" in r[f"{m}.event"]]
     assert lost_events
-    stale = sum(r[f"{m}.input"] == "stale" for r in rows for m in maps)
-    late_beyond = sum(c["late_beyond_steps"] for c in injected["maps"].values())
-    assert 0 < stale <= late_beyond
-    late_within = [
-        r for r in rows for m in maps if r[f"{m}.input"] == "ok" and float(r[f"{m}.age_s"]) > 0.1
-    ]
-    assert late_within  # a frame late, within max_age_s: used, brought to the step's stamp
+    # a late estimate beyond max_age_s is stale at its step, one within it is used (brought to
+    # the step's stamp) and shows its age
+    counts = injected["maps"]
+    for m in maps:
+        stale = sum(r[f"{m}.input"] == "stale" for r in rows)
+        aged = sum(r[f"{m}.input"] == "ok" and float(r[f"{m}.age_s"]) > 0 for r in rows)
+        assert (stale, aged) == (counts[m]["late_beyond_steps"], counts[m]["late_within_steps"])
+    assert sum(c["late_beyond_steps"] + c["late_within_steps"] for c in counts.values()) > 0
     # the valid set runs empty: the chair comes to rest, then the selector selects again and
     # it drives on
     empty = _first_empty_after_selection(rows)
