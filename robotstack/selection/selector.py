@@ -156,6 +156,9 @@ class MapSelector:
         #: Maps known to disagree with a compared map (removed by Algorithm 1, or failing
         #: Algorithm 2 with a full window) since they last agreed.
         self._removed = np.zeros(n, dtype=bool)
+        #: After a re-initialization, the maps that may start the new comparison (``None``: at
+        #: the start, every map may).
+        self._anchors: NDArray[np.bool_] | None = None
         self._selected: str | None = None
 
     @property
@@ -191,7 +194,8 @@ class MapSelector:
 
         n = len(self.map_names)
         slot = self._step % self.params.window
-        compared_before = bool((self._valid & ~self._pending).any())
+        compared_mask = self._valid & ~self._pending
+        compared_before = bool(compared_mask.any())
         odom_pose: Pose2D | None = None
         if odom_state is InputState.OK:
             assert odom_estimate is not None and odom_estimate.pose is not None
@@ -233,7 +237,7 @@ class MapSelector:
             if status is SelectionStatus.WARMING_UP and self._odom.full[0]:
                 status = SelectionStatus.SELECTED
         elif compared_before:
-            self._on_empty(events)
+            self._on_empty(events, compared_mask)
             if status is not SelectionStatus.NO_ODOMETRY:
                 status = SelectionStatus.NO_VALID_MAP
         if status is not SelectionStatus.NO_ODOMETRY and not self._valid.any():
@@ -279,8 +283,9 @@ class MapSelector:
             return estimate.pose
         return estimate.pose @ odom_pose.relative_to(then)
 
-    def _on_empty(self, events: list[list[str]]) -> None:
-        """The last compared valid map went missing: apply ``params.on_empty``."""
+    def _on_empty(self, events: list[list[str]], compared: NDArray[np.bool_]) -> None:
+        """The last compared valid map went missing: apply ``params.on_empty``. ``compared``:
+        the maps compared and valid before this step (the ones that just went missing)."""
         policy = self.params.on_empty
         if policy is EmptySetPolicy.HOLD:
             for i in np.flatnonzero(self._valid).tolist():
@@ -295,6 +300,12 @@ class MapSelector:
                     "restart: every compared map went missing; all maps valid, windows empty"
                 )
             return
+        # Only the maps compared until now may start the new comparison: a map that came back
+        # while its window was filling was never checked against them, and a wrong one among
+        # those would otherwise win the start (a relocalization 2.2 m off, demo with injected
+        # gaps). The others join through Algorithm 2 once an anchor is compared again; until
+        # then nothing is selected and the robot stays stopped.
+        self._anchors = compared.copy()
         back = ~self._removed & ~self._valid
         for i in np.flatnonzero(back).tolist():
             events[i].append(
@@ -431,8 +442,9 @@ class MapSelector:
     ) -> NDArray[np.bool_]:
         """Pending maps whose window is full are compared from this step.
 
-        At the start (or after a re-initialization: no compared map yet) they all enter
-        Algorithm 1 together, as the paper's maps do after step w; the start waits while a
+        At the start they all enter Algorithm 1 together, as the paper's maps do after step w;
+        after a re-initialization only the maps compared before it (the anchors) may start the
+        new comparison, the others wait and join through Algorithm 2; the start waits while a
         present pending map's window is at least three quarters full, so a map that began a few
         frames late is not shut out by one that happened to begin first. Later, a pending map
         joins like a returning one, through Algorithm 2: it must agree with the maps already
@@ -443,12 +455,15 @@ class MapSelector:
         if not ready.any():
             return newcomers
         if not (self._valid & ~self._pending).any():
-            filling = self._pending & present & ~self._maps.full
-            if (filling & (4 * self._maps.fill >= 3 * self.params.window)).any():
+            starters = self._anchors if self._anchors is not None else np.ones_like(ready)
+            ready &= starters
+            filling = self._pending & present & ~self._maps.full & starters
+            if not ready.any() or (filling & (4 * self._maps.fill >= 3 * self.params.window)).any():
                 return newcomers
             for i in np.flatnonzero(ready).tolist():
                 events[i].append("compared: window full")
             self._pending &= ~ready
+            self._anchors = None
             return newcomers
         for i in np.flatnonzero(ready).tolist():
             events[i].append("compared: window full, joins through Algorithm 2")

@@ -391,3 +391,32 @@ def test_a_pose_that_is_not_finite_counts_as_lost_and_never_enters_the_selection
     assert NAMES[0] not in result.trace.valid
     assert result.ok and result.selected != NAMES[0]
     assert result.pose is not None and is_finite_pose(result.pose)
+
+
+def test_a_map_wrong_while_its_window_refills_cannot_win_the_start_after_a_reinit() -> None:
+    """Maps a and b come back 2.2 m off (a wrong relocalization that moves with odometry) while
+    their windows refill; then the compared maps c and d go missing and the set re-initializes.
+    a and b fill their windows first, but only c and d (compared until then) may start the new
+    comparison: nothing is selected (the robot stays stopped) until they are back, and then a
+    and b must agree with them (Algorithm 2) and do not."""
+    names = ("a", "b", "c", "d")
+    driver = Driver(names, SelectorParams(window=W, max_age_s=0.15))
+    driver.run(2 * W)
+    wrong = Pose2D(2.2, 0.0, 0.0)
+
+    def off(k: int) -> Pose2D:
+        return wrong @ path_pose(k)
+
+    for _ in range(3):  # a and b LOST
+        driver.step({"a": None, "b": None})
+    for _ in range(3):  # back, 2.2 m off; c and d still compared and selected
+        result = driver.step({"a": off(driver.k), "b": off(driver.k)})
+        assert result.selected in ("c", "d")
+    for _ in range(2 * W):  # c and d missing: the set empties and re-initializes
+        result = driver.step({"a": off(driver.k), "b": off(driver.k), "c": None, "d": None})
+        assert result.selected is None and result.pose is None
+    for _ in range(2 * W):  # c and d back on the true path
+        result = driver.step({"a": off(driver.k), "b": off(driver.k)})
+        assert result.selected in (None, "c", "d")
+    assert result.selected in ("c", "d")
+    assert set(result.trace.valid) == {"c", "d"}
