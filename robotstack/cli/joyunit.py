@@ -270,13 +270,19 @@ def drive(
     )
     prof.require_control("joyunit drive")
     clock = MonotonicClock()
-    bus = _open(prof, interface, channel, bitrate)
-    driver = build_driver(bus=bus, profile=prof, clock=clock, rate_hz=rate_hz)
-    stop = threading.Event()
     console = Console(stderr=True)
+    # The recorder before the bus: a Foxglove port that is taken fails before anything is open.
     recorder = open_recorder(
         record, foxglove=foxglove, host=foxglove_host, port=foxglove_port, console=console
     )
+    try:
+        bus = _open(prof, interface, channel, bitrate)
+        driver = build_driver(bus=bus, profile=prof, clock=clock, rate_hz=rate_hz)
+    except BaseException:
+        if recorder is not None:
+            recorder.close()
+        raise
+    stop = threading.Event()
     recording = DriveRecording(recorder, driver) if recorder is not None else None
     if not prof.verified:
         console.print(

@@ -39,6 +39,7 @@ from foxglove.channels import (
     PoseInFrameChannel,
 )
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+from foxglove.websocket import WebSocketServer
 from foxglove.messages import (
     CameraCalibration,
     CompressedImage,
@@ -53,6 +54,7 @@ from foxglove.messages import (
     Vector3,
 )
 
+from robotstack.errors import ConfigError
 from robotstack.estimate import PoseEstimate
 from robotstack.geometry import Pose2D, yaw_to_quaternion
 from robotstack.stereo import StereoFrame
@@ -145,6 +147,19 @@ def _json_value(value: object) -> object:
     return value
 
 
+def _start_server(host: str, port: int, context: foxglove.Context) -> WebSocketServer:
+    """The live view's WebSocket server on ``host:port``; a port that is taken or a host that
+    cannot be bound is a :class:`ConfigError` naming ``--foxglove-host``/``--foxglove-port``."""
+    try:
+        return foxglove.start_server(name="robotstack", host=host, port=port, context=context)
+    except RuntimeError as exc:  # the SDK reports every bind failure as a RuntimeError
+        raise ConfigError(
+            f"cannot serve the Foxglove live view on {host}:{port} ({exc}); "
+            "choose a free port with --foxglove-port",
+            source="--foxglove-port",
+        ) from exc
+
+
 class McapRecorder:
     """Writes an MCAP file (``path``) and/or serves the live Foxglove WebSocket (``live``),
     bound to ``host`` (127.0.0.1 unless told otherwise). Images are JPEG, one in
@@ -161,6 +176,8 @@ class McapRecorder:
         jpeg_quality: int = 80,
     ) -> None:
         self._context = foxglove.Context()
+        # The server first: a port that cannot be bound leaves no half-written file behind.
+        self._server = _start_server(host, port, self._context) if live else None
         self._writer = (
             foxglove.open_mcap(
                 Path(path),
@@ -169,11 +186,6 @@ class McapRecorder:
                 writer_options=MCAPWriteOptions(compression=MCAPCompression.Lz4),
             )
             if path is not None
-            else None
-        )
-        self._server = (
-            foxglove.start_server(name="robotstack", host=host, port=port, context=self._context)
-            if live
             else None
         )
         self._image_every = max(1, image_every)

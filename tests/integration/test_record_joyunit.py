@@ -4,6 +4,9 @@ wheel odometry, commands and the stop."""
 from __future__ import annotations
 
 import json
+import socket
+import subprocess
+import sys
 import threading
 from collections import Counter
 from pathlib import Path
@@ -79,3 +82,21 @@ def test_drive_live_view_starts_and_stops() -> None:
     assert result.exit_code == 1, result.output
     assert "Foxglove live view on ws://127.0.0.1:0" in result.output
     assert "stopped" in result.output
+
+
+def test_a_busy_foxglove_port_is_one_error_line_before_the_bus_opens(tmp_path: Path) -> None:
+    path = tmp_path / "drive.mcap"
+    with socket.socket() as occupied:
+        occupied.bind(("127.0.0.1", 0))
+        occupied.listen()
+        port = occupied.getsockname()[1]
+        command = [sys.executable, "-m", "robotstack", "joyunit", "drive"]
+        command += ["--interface", "virtual", "--channel", unique_channel("busy")]
+        command += ["--duration", "0.3", "--record", str(path)]
+        command += ["--foxglove", "--foxglove-port", str(port)]
+        done = subprocess.run(command, capture_output=True, text=True, timeout=60, check=False)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.startswith("error: --foxglove-port: cannot serve"), done.stderr
+    assert f"127.0.0.1:{port}" in done.stderr and "Traceback" not in done.stderr
+    assert "not properly shut down" not in done.stderr
+    assert not path.exists()
