@@ -39,7 +39,6 @@ from foxglove.channels import (
     PoseInFrameChannel,
 )
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
-from foxglove.websocket import WebSocketServer
 from foxglove.messages import (
     CameraCalibration,
     CompressedImage,
@@ -53,6 +52,7 @@ from foxglove.messages import (
     Timestamp,
     Vector3,
 )
+from foxglove.websocket import WebSocketServer
 
 from robotstack.errors import ConfigError
 from robotstack.estimate import PoseEstimate
