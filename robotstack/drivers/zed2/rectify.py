@@ -93,6 +93,49 @@ def _remap_tables(
     return np.asarray(map1, dtype=first), np.asarray(map2, dtype=second)
 
 
+#: A rectified image must take at least this share of its pixels from inside the raw image ...
+MIN_INSIDE_FRACTION = 0.95
+#: ... and span at least this share of the raw image's width and of its height.
+MIN_SPAN_FRACTION = 0.5
+
+
+def check_remap_tables(
+    tables: RemapTables, eye_size: tuple[int, int], *, source: str, eye: str
+) -> None:
+    """Refuse remap tables that no sane calibration gives: non-finite, folded (raw x not strictly
+    increasing along each rectified row, raw y down each column), mostly outside the raw image
+    (:data:`MIN_INSIDE_FRACTION`), or shrunk onto a small patch of it (:data:`MIN_SPAN_FRACTION`),
+    as absurd distortion (``k1=1e6``) or a principal point outside the image give."""
+    floats = (
+        cv2.convertMaps(tables[0], tables[1], cv2.CV_32FC1)  # fixed point: back to x and y
+        if tables[0].ndim == 3
+        else tables
+    )
+    raw_x, raw_y = (np.asarray(m, dtype=np.float64) for m in floats)
+    width, height = eye_size
+    problem = None
+    if not (np.isfinite(raw_x).all() and np.isfinite(raw_y).all()):
+        problem = "has non-finite entries"
+    elif not ((np.diff(raw_x, axis=1) > 0).all() and (np.diff(raw_y, axis=0) > 0).all()):
+        problem = "folds over itself (raw coordinates not increasing across the image)"
+    else:
+        inside = (raw_x > -1) & (raw_x < width) & (raw_y > -1) & (raw_y < height)
+        span_x = (np.ptp(raw_x, axis=1).min()) / width
+        span_y = (np.ptp(raw_y, axis=0).min()) / height
+        if inside.mean() < MIN_INSIDE_FRACTION:
+            problem = f"takes only {inside.mean():.0%} of its pixels from inside the raw image"
+        elif min(span_x, span_y) < MIN_SPAN_FRACTION:
+            problem = (
+                f"covers only {span_x:.0%} of the raw image's width and {span_y:.0%} of its height"
+            )
+    if problem is not None:
+        raise InputError(
+            f"the {eye} eye's rectification map {problem}: check its intrinsics and distortion "
+            "(fx fy cx cy k1 k2 p1 p2 k3)",
+            source=source,
+        )
+
+
 class Rectifier:
     """Rectifies stereo pairs of one eye size with maps computed once.
 
@@ -122,14 +165,15 @@ class Rectifier:
     ) -> Rectifier:
         """Maps for both eyes from their rectifying rotations and projections."""
         calibration = rectified_calibration(projections.P1, projections.P2, eye_size, source=source)
-        maps = tuple(
-            _remap_tables(K, D, R, P, eye_size=eye_size, map_type=map_type)
-            for K, D, R, P in (
-                (projections.K_left, projections.D_left, projections.R1, projections.P1),
-                (projections.K_right, projections.D_right, projections.R2, projections.P2),
-            )
-        )
-        return Rectifier(calibration, maps)
+        maps = []
+        for eye, K, D, R, P in (
+            ("left", projections.K_left, projections.D_left, projections.R1, projections.P1),
+            ("right", projections.K_right, projections.D_right, projections.R2, projections.P2),
+        ):
+            tables = _remap_tables(K, D, R, P, eye_size=eye_size, map_type=map_type)
+            check_remap_tables(tables, eye_size, source=source, eye=eye)
+            maps.append(tables)
+        return Rectifier(calibration, tuple(maps))
 
     @staticmethod
     def from_rig(rig: StereoRig, *, map_type: int = DEFAULT_MAP_TYPE) -> Rectifier:

@@ -77,13 +77,18 @@ class ZedFactoryCalibration:
             field=keys[0],
         )
 
-    def _eye(self, side: str, res: str) -> tuple[Matrix, Matrix]:
-        section = f"{side}_CAM_{res}"
+    def _eye(self, side: str, mode: Mode) -> tuple[Matrix, Matrix]:
+        section = f"{side}_CAM_{mode.calib_key}"
+        where = f"{self.path} [{section}]"
         fx, fy, cx, cy, k1, k2, p1, p2, k3 = (self._value(section, (k,)) for k in INTRINSIC_KEYS)
         for name, value in (("fx", fx), ("fy", fy)):
             if value <= 0:
+                raise InputError(f"must be positive, got {value}", source=where, field=name)
+        width, height = mode.eye_size
+        for name, value, size in (("cx", cx, width), ("cy", cy, height)):
+            if not 0 <= value <= size:
                 raise InputError(
-                    f"must be positive, got {value}", source=f"{self.path} [{section}]", field=name
+                    f"{value} px is outside the {width}x{height} image", source=where, field=name
                 )
         K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
         return K, np.array([k1, k2, p1, p2, k3])
@@ -91,8 +96,8 @@ class ZedFactoryCalibration:
     def rig(self, mode: Mode) -> StereoRig:
         """The raw stereo rig of ``mode``'s resolution."""
         res = mode.calib_key
-        K_left, D_left = self._eye("LEFT", res)
-        K_right, D_right = self._eye("RIGHT", res)
+        K_left, D_left = self._eye("LEFT", mode)
+        K_right, D_right = self._eye("RIGHT", mode)
         baseline_mm = self._value("STEREO", ("Baseline",))
         if baseline_mm <= 0:
             raise InputError(

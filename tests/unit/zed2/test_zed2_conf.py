@@ -91,3 +91,47 @@ def test_unreadable_files(tmp_path: Path) -> None:
     dup = _write(tmp_path, "[STEREO]\nBaseline=1\nBaseline=2\n", "SN2.conf")
     with pytest.raises(InputError, match="not a valid INI file"):
         ZedFactoryCalibration(dup)
+
+
+def _edit_vga(text: str, key: str, value: str) -> str:
+    """``text`` with ``key`` of ``[LEFT_CAM_VGA]`` set to ``value``."""
+    head, section = text.split("[LEFT_CAM_VGA]\n", 1)
+    body, rest = section.split("\n\n", 1)
+    lines = [f"{key}={value}" if line.startswith(f"{key}=") else line for line in body.split("\n")]
+    assert lines != body.split("\n")
+    return head + "[LEFT_CAM_VGA]\n" + "\n".join(lines) + "\n\n" + rest
+
+
+@pytest.mark.parametrize(("key", "value"), [("cx", "-500"), ("cx", "5000"), ("cy", "-50")])
+def test_a_principal_point_outside_the_image_names_the_key(
+    tmp_path: Path, key: str, value: str
+) -> None:
+    path = _write(tmp_path, _edit_vga(sample_conf_text(ty_suffix=False), key, value))
+    calib = ZedFactoryCalibration(path)
+    with pytest.raises(InputError) as info:
+        calib.rectifier(MODES["VGA"].eye_size)
+    assert f"{path} [LEFT_CAM_VGA]: {key}: {float(value)} px is outside the 672x376 image" in str(
+        info.value
+    )
+    calib.rectifier(MODES["HD720"].eye_size)  # the other resolutions are still usable
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "problem"),
+    [
+        ("k1", "1000000", "covers only"),  # zooms onto a few raw pixels
+        ("k1", "5", "covers only"),
+        ("k3", "1000", "covers only"),
+        ("k1", "-1000000", "folds over itself"),
+        ("k1", "-0.5", "folds over itself"),
+    ],
+)
+def test_absurd_distortion_is_refused_when_the_maps_are_built(
+    tmp_path: Path, key: str, value: str, problem: str
+) -> None:
+    path = _write(tmp_path, _edit_vga(sample_conf_text(ty_suffix=False), key, value))
+    with pytest.raises(InputError) as info:
+        ZedFactoryCalibration(path).rectifier(MODES["VGA"].eye_size)
+    message = str(info.value)
+    assert message.startswith(f"{path} (VGA): the left eye's rectification map {problem}")
+    assert "check its intrinsics and distortion" in message

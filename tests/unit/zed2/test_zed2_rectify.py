@@ -98,3 +98,14 @@ def test_float_maps_rectify_like_fixed_point_maps(conf_path: Path, vga_pair: Pai
         assert difference.max() <= 8
     with pytest.raises(ValueError, match="map_type"):
         Rectifier.from_rig(rig, map_type=cv2.CV_32FC2)
+
+
+@pytest.mark.parametrize("map_type", [cv2.CV_32FC1, cv2.CV_16SC2])
+def test_a_principal_point_far_outside_breaks_the_maps(conf_path: Path, map_type: int) -> None:
+    rig = ZedFactoryCalibration(conf_path).rig(MODES["VGA"])
+    K_right = rig.K_right.copy()
+    K_right[0, 2] = -500.0  # a principal point left of the image, as a YAML file may hold
+    # The shared rectified camera zooms until the left eye's map covers a small patch of its image.
+    with pytest.raises(InputError, match=r"\(VGA\): the left eye's rectification map covers only"):
+        Rectifier.from_rig(replace(rig, K_right=K_right), map_type=map_type)
+    Rectifier.from_rig(rig, map_type=map_type)  # the sane rig passes either map type
