@@ -184,10 +184,16 @@ class VideoFileSource:
     calibration section) follows from the frame size. Stamps come from the sidecar when present
     (``stamp_ns`` as recorded on the stack clock of the recording); without one from the
     container's frame times (``CAP_PROP_POS_MSEC``), with ``original_stamp_ns`` ``None``.
+    A file that ends before the sidecar's last line (or, without a sidecar, before the frame
+    count in its header) is an error, not a short run, unless ``accept_short`` (a recording
+    that was cut short, read as far as it goes).
     """
 
-    def __init__(self, path: Path | str, decoder_for: DecoderFor) -> None:
+    def __init__(
+        self, path: Path | str, decoder_for: DecoderFor, *, accept_short: bool = False
+    ) -> None:
         self.path = Path(path)
+        self._accept_short = accept_short
         if not self.path.is_file():
             raise InputError("video file not found", source=str(self.path))
         self._capture = cv2.VideoCapture(str(self.path))
@@ -201,6 +207,12 @@ class VideoFileSource:
         sidecar = sidecar_path(self.path)
         self._stamps = read_sidecar(sidecar) if sidecar.is_file() else None
         self._sidecar = sidecar
+        reported = int(self._capture.get(cv2.CAP_PROP_FRAME_COUNT))
+        #: Frames the file should hold: the sidecar's lines, else the container's count
+        #: (``None`` when it gives none).
+        self.expected_frames: int | None = (
+            len(self._stamps) if self._stamps is not None else reported if reported > 0 else None
+        )
         self._index = 0
         self._closed = False
 
@@ -210,10 +222,21 @@ class VideoFileSource:
         return self._decoder.calibration
 
     def read(self) -> StereoFrame | None:
-        """The next frame, or ``None`` at the end of the file."""
+        """The next frame, or ``None`` at the end of the file; :class:`InputError` when the file
+        ends before :attr:`expected_frames` (truncated or corrupt: the decoder stops early)."""
         if self._closed:
             return None
         if not self._capture.grab():
+            expected = self.expected_frames
+            if expected is not None and self._index < expected and not self._accept_short:
+                counted = "stamp lines" if self._stamps is not None else "frames in its header"
+                raise InputError(
+                    f"the video ends after {self._index} of its {expected} {counted}: it is "
+                    "truncated or corrupt (the decoder's own message, if any, is printed above); "
+                    "a recording that was cut short can be read as far as it goes with "
+                    "video:FILE?partial=1",
+                    source=str(self.path),
+                )
             return None
         pos_msec = self._capture.get(cv2.CAP_PROP_POS_MSEC)
         ok, buffer = self._capture.retrieve()

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -155,3 +157,63 @@ def test_mjpg_recording_is_readable(tmp_path: Path, conf_path: Path, vga_pair: P
     source.close()
     with pytest.raises(InputError, match="codec must be one of FFV1, MJPG"):
         Recorder(tmp_path / "x.mkv", (VGA.width, VGA.height), 30, codec="H264")
+
+
+def _damaged_recording(tmp_path: Path, conf_path: Path, how: str, *, sidecar: bool) -> Path:
+    """A 20-frame FFV1 recording of noise (so frames are large), truncated at half its bytes or
+    with a sixth of its bytes garbled from a third in; the calibration beside it."""
+    rng = np.random.default_rng(3)
+    out = tmp_path / "run.mkv"
+    recorder = Recorder(out, (VGA.width, VGA.height), 30)
+    for index in range(20):
+        frame = rng.integers(0, 255, (VGA.height, VGA.width), dtype=np.uint8)
+        recorder.write(frame, sequence=index, stamp_ns=index + 1, original_stamp_ns=None)
+    recorder.close()
+    if not sidecar:
+        (tmp_path / "run.stamps.csv").unlink()
+    data = bytearray(out.read_bytes())
+    if how == "truncated":
+        del data[len(data) // 2 :]
+    else:
+        start, length = len(data) // 3, len(data) // 6
+        data[start : start + length] = rng.integers(0, 255, length, dtype=np.uint8).tobytes()
+    out.write_bytes(bytes(data))
+    shutil.copyfile(conf_path, tmp_path / "run.calib.conf")
+    return out
+
+
+def _read_all(spec: str) -> int:
+    source = open_source(spec, clock=ManualClock())
+    frames = 0
+    try:
+        while source.read() is not None:
+            frames += 1
+    finally:
+        source.close()
+    return frames
+
+
+@pytest.mark.parametrize("how", ["truncated", "garbled"])
+@pytest.mark.parametrize("sidecar", [True, False])
+def test_a_video_corrupt_in_the_middle_is_an_error_not_a_short_run(
+    tmp_path: Path, conf_path: Path, how: str, sidecar: bool
+) -> None:
+    video = _damaged_recording(tmp_path, conf_path, how, sidecar=sidecar)
+    counted = "stamp lines" if sidecar else "frames in its header"
+    with pytest.raises(InputError, match=rf"ends after \d+ of its 20 {counted}: it is truncated"):
+        _read_all(f"video:{video}")
+    # Cut short on purpose (or by a crash): read as far as it goes when asked to.
+    assert 0 < _read_all(f"video:{video}?partial=1") < 20
+
+
+def test_a_corrupt_video_fails_the_command_with_one_error_line(
+    tmp_path: Path, conf_path: Path
+) -> None:
+    video = _damaged_recording(tmp_path, conf_path, "truncated", sidecar=True)
+    command = [sys.executable, "-m", "robotstack", "zed2", "rectify-check", f"video:{video}"]
+    command += ["--frames", "100", "--image", str(tmp_path / "check.png")]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 2, done.stderr
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"error: {video}: the video ends after "), done.stderr
+    assert "Traceback" not in done.stderr
