@@ -34,6 +34,13 @@ FORMAT_NAME = "robotstack-visual-map"
 FORMAT_VERSION = 2
 #: Versions :func:`load_map` reads (1: without the build's event log).
 READABLE_VERSIONS = (1, 2)
+#: A map file is a zip archive (NumPy ``.npz``); a bare ``.npy`` array starts with NPY_MAGIC.
+ZIP_MAGICS = (b"PK\x03\x04", b"PK\x05\x06")
+NPY_MAGIC = b"\x93NUMPY"
+_EXPECTED = (
+    f"expected a NumPy .npz archive of format {FORMAT_NAME!r}, "
+    f"version {' or '.join(map(str, READABLE_VERSIONS))}, as `robotstack map build` writes"
+)
 
 #: Array name → (dtype, shape); shape letters: K keyframes, M keypoints, P points, E edges.
 ARRAYS: dict[str, tuple[type[np.generic], tuple[int | str, ...]]] = {
@@ -160,8 +167,14 @@ class _Reader:
             value: NDArray[Any] = self.npz[name]
         except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as exc:
             raise self.error(f"corrupted data ({exc})", name) from exc
-        except ValueError as exc:  # object arrays (pickles) are refused here
-            raise self.error(f"unreadable array ({exc})", name) from exc
+        except ValueError as exc:  # object arrays (pickles) are refused here, never loaded
+            raise self.error(
+                "holds Python objects, which a robotstack map never does "
+                f"(or is not a NumPy array: {type(exc).__name__})",
+                name,
+            ) from exc
+        if not isinstance(value, np.ndarray):  # a member without the .npy header comes as bytes
+            raise self.error("not a NumPy array", name)
         return value
 
     def text(self, name: str) -> str:
@@ -208,14 +221,16 @@ def load_map(path: str | Path) -> VisualMap:
         data = path.read_bytes()
     except OSError as exc:
         raise InputError(f"cannot read map: {exc.strerror}", source=source) from exc
+    if data.startswith(NPY_MAGIC):
+        raise InputError(f"not a robotstack map: a bare NumPy array ({_EXPECTED})", source=source)
+    if not data.startswith(ZIP_MAGICS):
+        raise InputError(f"not a robotstack map ({_EXPECTED})", source=source)
     try:
         npz = np.load(io.BytesIO(data), allow_pickle=False)
     except (zipfile.BadZipFile, ValueError, EOFError, OSError) as exc:
         raise InputError(
-            f"not a readable map file (truncated, corrupted or not a map): {exc}", source=source
+            f"not a readable map file (truncated or corrupted archive: {exc})", source=source
         ) from exc
-    if not isinstance(npz, np.lib.npyio.NpzFile):
-        raise InputError("not a map file (a bare array, not an archive)", source=source)
     with npz:
         reader = _Reader(npz, source)
         fmt = reader.text("format")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import pickle
 import zipfile
 from dataclasses import replace
 from pathlib import Path
@@ -99,12 +100,25 @@ def test_corrupted_array(visual_map: VisualMap, tmp_path: Path) -> None:
 def test_not_a_map_and_missing_file(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="cannot read map"):
         load_map(tmp_path / "absent.map")
+    expected = "expected a NumPy .npz archive of format 'robotstack-visual-map', version 1 or 2"
     (tmp_path / "text.map").write_text("hello")
-    with pytest.raises(InputError, match=r"text\.map: not a readable map file"):
-        load_map(tmp_path / "text.map")
+    (tmp_path / "dump.map").write_bytes(pickle.dumps({"a": 1}))
+    (tmp_path / "empty.map").write_bytes(b"")
+    for name in ("text.map", "dump.map", "empty.map"):
+        with pytest.raises(InputError) as info:
+            load_map(tmp_path / name)
+        assert str(info.value).startswith(f"{tmp_path / name}: not a robotstack map ({expected}")
+        assert "pickle" not in str(info.value).lower()  # never numpy's advice to unpickle
     np.save(tmp_path / "bare.npy", np.zeros(3))
-    with pytest.raises(InputError, match="bare array"):
+    with pytest.raises(InputError, match=r"not a robotstack map: a bare NumPy array \(expected"):
         load_map(tmp_path / "bare.npy")
+    with zipfile.ZipFile(tmp_path / "zip.map", "w") as archive:
+        archive.writestr("format.npy", b"hello")
+    with pytest.raises(InputError, match=r"zip\.map: format: not a NumPy array"):
+        load_map(tmp_path / "zip.map")
+    (tmp_path / "cut.map").write_bytes(b"PK\x03\x04" + b"\x00" * 40)
+    with pytest.raises(InputError, match=r"cut\.map: not a readable map file \(truncated"):
+        load_map(tmp_path / "cut.map")
     np.savez(tmp_path / "other.npz", format=np.array("something-else"))
     with pytest.raises(InputError, match=r"other\.npz: format: not a visual map"):
         load_map(tmp_path / "other.npz")
@@ -148,8 +162,9 @@ def test_object_arrays_are_refused(visual_map: VisualMap, tmp_path: Path) -> Non
     arrays["condition"] = np.array([{"evil": 1}], dtype=object)
     with path.open("wb") as handle:
         np.savez(handle, allow_pickle=True, **arrays)
-    with pytest.raises(InputError, match=r"p\.map: condition: unreadable array"):
+    with pytest.raises(InputError, match=r"p\.map: condition: holds Python objects") as info:
         load_map(path)
+    assert "allow_pickle" not in str(info.value)
 
 
 def test_inconsistent_indices(visual_map: VisualMap, tmp_path: Path) -> None:
