@@ -3,15 +3,17 @@
 Files are parsed with :mod:`tomllib`, never executed. Environment overrides name a dotted key with
 double underscores: ``ROBOTSTACK_CAN__CHANNEL=vcan0`` sets ``can.channel``; values are parsed as
 TOML literals where they can be (``0.5``, ``true``, ``"x"``) and taken as strings otherwise.
-Errors name the source and the key. The layers are merged before they are checked, so a bad
-value from the environment or a flag is reported under the file's name (``<defaults>`` without a
-file) and its dotted key; only a variable that conflicts with another is named itself.
+Errors name the source and the key: the layers are merged before they are checked, but the
+merged view remembers which variable or flag set each key, so a bad value from the environment
+is reported under the variable's name (``ROBOTSTACK_CAN__BITRATE: can.bitrate: ...``), one from
+a flag under ``--set``, and every other under the file's name (``<defaults>`` without a file).
 """
 
 from __future__ import annotations
 
 import copy
 import math
+import re
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -69,42 +71,88 @@ def _parse_env_value(text: str) -> Any:
         return text
 
 
-def env_overrides(environ: Mapping[str, str]) -> dict[str, Any]:
-    """The configuration layer given by ``ROBOTSTACK_*`` variables."""
-    layer: dict[str, Any] = {}
-    for name, text in environ.items():
+def _env_keys(environ: Mapping[str, str]) -> dict[str, list[str]]:
+    """Each ``ROBOTSTACK_*`` configuration variable's key path (lower case)."""
+    paths: dict[str, list[str]] = {}
+    for name in environ:
         if not name.startswith(ENV_PREFIX) or name in ENV_RESERVED:
             continue
         keys = [k.lower() for k in name[len(ENV_PREFIX) :].split("__") if k]
-        if not keys:
-            continue
+        if keys:
+            paths[name] = keys
+    return paths
+
+
+def env_overrides(environ: Mapping[str, str]) -> dict[str, Any]:
+    """The configuration layer given by ``ROBOTSTACK_*`` variables."""
+    layer: dict[str, Any] = {}
+    for name, keys in _env_keys(environ).items():
         table = layer
         for key in keys[:-1]:
             table = table.setdefault(key, {})
             if not isinstance(table, dict):
                 raise ConfigError("conflicts with another variable", source=name)
-        table[keys[-1]] = _parse_env_value(text)
+        table[keys[-1]] = _parse_env_value(environ[name])
     return layer
+
+
+def _leaf_keys(layer: Mapping[str, Any], prefix: str = "") -> list[str]:
+    """The dotted keys of the values (not tables) in ``layer``."""
+    keys: list[str] = []
+    for key, value in layer.items():
+        dotted = f"{prefix}.{key}" if prefix else key
+        keys += _leaf_keys(value, dotted) if isinstance(value, Mapping) else [dotted]
+    return keys
+
+
+def _set_origin(origins: dict[str, str], dotted: str, origin: str) -> None:
+    """Record that ``origin`` set ``dotted``, replacing whatever set the keys under it."""
+    for key in [k for k in origins if k.startswith(dotted + ".")]:
+        del origins[key]
+    origins[dotted] = origin
 
 
 class ConfigView:
     """Typed, checked access to one table of a configuration.
 
     ``source`` names where the data came from (a file path); ``prefix`` is the dotted path of this
-    table, so errors read ``robot.toml: can.bitrate: must be an integer``.
+    table, so errors read ``robot.toml: can.bitrate: must be an integer``. ``origins`` maps the
+    dotted keys that another layer set (an environment variable, a flag) to its name; errors about
+    those keys, or keys under them, name it instead of ``source``.
     """
 
-    def __init__(self, data: Mapping[str, Any], *, source: str, prefix: str = "") -> None:
+    def __init__(
+        self,
+        data: Mapping[str, Any],
+        *,
+        source: str,
+        prefix: str = "",
+        origins: Mapping[str, str] | None = None,
+    ) -> None:
         self.data = data
         self.source = source
         self.prefix = prefix
+        self.origins: Mapping[str, str] = origins or {}
 
     def _key(self, key: str) -> str:
         return f"{self.prefix}.{key}" if self.prefix else key
 
+    def origin(self, key: str | None = None) -> str:
+        """What set ``key`` of this table (this table itself when ``None``): the variable or
+        flag that set it or a table above it, else :attr:`source`."""
+        parts = re.sub(r"\[\d+\]", "", self._key(key) if key else self.prefix).split(".")
+        for end in range(len(parts), 0, -1):
+            found = self.origins.get(".".join(parts[:end]))
+            if found is not None:
+                return found
+        return self.source
+
     def error(self, key: str, message: str) -> ConfigError:
-        """A :class:`ConfigError` naming this view's source and ``key``."""
-        return ConfigError(message, source=self.source, field=self._key(key))
+        """A :class:`ConfigError` naming what set ``key`` (see :meth:`origin`) and the key."""
+        return ConfigError(message, source=self.origin(key), field=self._key(key))
+
+    def _view(self, data: Mapping[str, Any], prefix: str) -> ConfigView:
+        return ConfigView(data, source=self.source, prefix=prefix, origins=self.origins)
 
     def table(self, key: str, *, required: bool = False) -> ConfigView:
         """A sub-table (empty when absent and not required)."""
@@ -115,17 +163,14 @@ class ConfigView:
             value = {}
         if not isinstance(value, Mapping):
             raise self.error(key, f"must be a table, got {type(value).__name__}")
-        return ConfigView(value, source=self.source, prefix=self._key(key))
+        return self._view(value, self._key(key))
 
     def tables(self, key: str) -> list[ConfigView]:
         """An array of tables (``[[key]]``), empty when absent."""
         value = self.data.get(key, [])
         if not isinstance(value, list) or not all(isinstance(v, Mapping) for v in value):
             raise self.error(key, "must be an array of tables")
-        return [
-            ConfigView(v, source=self.source, prefix=f"{self._key(key)}[{i}]")
-            for i, v in enumerate(value)
-        ]
+        return [self._view(v, f"{self._key(key)}[{i}]") for i, v in enumerate(value)]
 
     def get_str(self, key: str, default: str | None = None) -> str:
         """A string value; ``default`` when absent (missing and no default is an error)."""
@@ -204,14 +249,22 @@ def load_layered(
     path: str | Path | None,
     environ: Mapping[str, str],
     flags: Mapping[str, Any] | None = None,
+    flag_names: Mapping[str, str] | None = None,
 ) -> ConfigView:
-    """Merge the four layers and return a view of the result, sourced to the file when given."""
+    """Merge the four layers and return a view of the result, sourced to the file when given
+    and to the variable or flag for the keys they set: ``flag_names`` maps a dotted key to the
+    command's own flag for it, ``--set`` otherwise."""
     data = dict(defaults)
     source = "<defaults>"
     if path is not None:
         data = merge(data, load_toml(path))
         source = str(path)
     data = merge(data, env_overrides(environ))
+    origins: dict[str, str] = {}
+    for name, keys in _env_keys(environ).items():
+        _set_origin(origins, ".".join(keys), name)
     if flags:
         data = merge(data, flags)
-    return ConfigView(data, source=source)
+        for dotted in _leaf_keys(flags):
+            _set_origin(origins, dotted, (flag_names or {}).get(dotted, "--set"))
+    return ConfigView(data, source=source, origins=origins)

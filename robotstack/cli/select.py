@@ -283,21 +283,25 @@ def select(
 ) -> None:
     """Run the multi-map selector offline: writes selected.tum and trace.csv to OUT."""
     map_paths = parse_map_option(map_specs)
-    flags = {
-        key: value
-        for key, value in (
-            ("window", window),
-            ("alpha", alpha),
-            ("e_th_m", e_th_m),
-            ("max_age_s", max_age_s),
-            ("on_empty", on_empty),
-            ("removal_factor", removal_factor),
-            ("removal_margin", removal_margin),
+    given = {
+        (key, flag): value
+        for key, flag, value in (
+            ("window", "--window", window),
+            ("alpha", "--alpha", alpha),
+            ("e_th_m", "--e-th", e_th_m),
+            ("max_age_s", "--max-age", max_age_s),
+            ("on_empty", "--on-empty", on_empty),
+            ("removal_factor", "--removal-factor", removal_factor),
+            ("removal_margin", "--removal-margin", removal_margin),
         )
         if value is not None
     }
     view = load_layered(
-        defaults={}, path=config_path, environ=os.environ, flags={"selector": flags}
+        defaults={},
+        path=config_path,
+        environ=os.environ,
+        flags={"selector": {key: value for (key, _), value in given.items()}},
+        flag_names={f"selector.{key}": flag for key, flag in given},
     )
     params = SelectorParams.from_config(view.table("selector"))
     trajectories = {name: read_tum(path) for name, path in map_paths.items()}

@@ -138,7 +138,7 @@ def build_drive(
         raise ConfigError(
             f"period {cfg.control.period_s:.3f} s is not below the command timeout "
             f"{limits.command_timeout_s:.3f} s",
-            source=cfg.source,
+            source=cfg.source_of("control.rate_hz"),
             field="control.rate_hz",
         )
     simulator = (
@@ -236,7 +236,9 @@ def build_selector(
     maps = list(map_names) if map_names is not None else pipeline.names(LocalizerKind.MAP)
     if not maps:
         raise ConfigError(
-            "no map localizer among [[localizer]]", source=cfg.source, field="localizer"
+            "no map localizer among [[localizer]]",
+            source=cfg.source_of("localizer"),
+            field="localizer",
         )
     return MapSelector(maps, cfg.selector)
 
@@ -254,7 +256,7 @@ def load_reference_line(cfg: RobotConfig) -> ReferenceLine:
         return ReferenceLine.from_points(poses[:, :2], poses[:, 2], source=str(path))
     except InputError as exc:
         raise ConfigError(
-            f"no usable reference line: {exc}", source=cfg.source, field="route.map"
+            f"no usable reference line: {exc}", source=cfg.source_of("route.map"), field="route.map"
         ) from exc
 
 
@@ -303,7 +305,7 @@ def build_follower(cfg: RobotConfig, line: ReferenceLine) -> WaypointFollower:
     if start >= len(line):
         raise ConfigError(
             f"{start} is outside the reference line's keyframes 0..{len(line) - 1}",
-            source=cfg.source,
+            source=cfg.source_of("route.start_index"),
             field="route.start_index",
         )
     follower = WaypointFollower(line, cfg.follower)

@@ -3,8 +3,9 @@ localizers, map selector, reference route, waypoint follower, control loop and l
 
 Layers, later wins: built-in defaults < the file < ``ROBOTSTACK_*`` environment variables
 (``ROBOTSTACK_CAN__CHANNEL=vcan0``) < CLI flags (``--set can.channel=vcan0``, see
-:func:`flag_overrides`). Every table rejects unknown keys, and every error names the file and the
-dotted key (``robot.toml: follower.lookahead_m: must be > 0, got -1``). Relative paths (route
+:func:`flag_overrides`). Every table rejects unknown keys, and every error names the file (or the
+variable or ``--set`` flag that set the key) and the dotted key
+(``robot.toml: follower.lookahead_m: must be > 0, got -1``). Relative paths (route
 file, map files, the profile when it is a path, the camera source's file target) are resolved
 against the folder of the file. The full key reference is in ``docs/navigation.md``.
 """
@@ -174,7 +175,8 @@ class RobotConfig:
     """A loaded robot description. ``source`` is the file (or ``<defaults>``), ``base_dir`` its
     folder. ``frontend`` is the ORB front end of the ``visual-sparse-map`` plugin (the run's
     ``"visual_frontend"`` resource). ``limits`` holds the ``[limits]`` overrides only;
-    :meth:`limits_for` applies them to a drive profile's limits."""
+    :meth:`limits_for` applies them to a drive profile's limits. Errors about a key name what
+    set it (:meth:`source_of`)."""
 
     name: str
     source: str
@@ -188,6 +190,12 @@ class RobotConfig:
     follower: FollowerParams
     control: ControlConfig
     limits: Mapping[str, float] = field(default_factory=dict)
+    #: Dotted keys set by an environment variable or a flag, to its name (see ConfigView).
+    origins: Mapping[str, str] = field(default_factory=dict)
+
+    def source_of(self, key: str) -> str:
+        """What set the dotted ``key``: the variable or ``--set`` flag, else :attr:`source`."""
+        return ConfigView({}, source=self.source, origins=self.origins).origin(key)
 
     def limits_for(self, profile: Profile) -> Limits:
         """The profile's limits tightened by ``[limits]``; the follower must fit inside them.
@@ -201,7 +209,7 @@ class RobotConfig:
             if value > allowed:
                 raise ConfigError(
                     f"may only tighten the drive profile {profile.name!r} ({allowed}), got {value}",
-                    source=self.source,
+                    source=self.source_of(f"limits.{key}"),
                     field=f"limits.{key}",
                 )
         limits = dataclasses.replace(base, **self.limits)
@@ -209,14 +217,14 @@ class RobotConfig:
             raise ConfigError(
                 f"{self.follower.max_speed_mps} m/s exceeds limits.max_forward_m_s "
                 f"({limits.max_forward_m_s})",
-                source=self.source,
+                source=self.source_of("follower.max_speed_mps"),
                 field="follower.max_speed_mps",
             )
         if self.follower.max_yaw_rate_radps > limits.max_yaw_rate_rad_s:
             raise ConfigError(
                 f"{self.follower.max_yaw_rate_radps} rad/s exceeds limits.max_yaw_rate_rad_s "
                 f"({limits.max_yaw_rate_rad_s})",
-                source=self.source,
+                source=self.source_of("follower.max_yaw_rate_radps"),
                 field="follower.max_yaw_rate_radps",
             )
         return limits
@@ -274,6 +282,7 @@ def parse_robot_config(root: ConfigView, *, base_dir: Path) -> RobotConfig:
         follower=_build(root.table("follower"), FollowerParams),
         control=_parse_control(root.table("control")),
         limits=_parse_limits(root.table("limits")),
+        origins=root.origins,
     )
 
 
@@ -359,15 +368,17 @@ def _typed_values(view: ConfigView, cls: type[Any]) -> dict[str, Any]:
 
 
 def _build(view: ConfigView, cls: type[Any]) -> Any:
-    """``cls(**values)``, its own range errors re-homed on this file and key."""
+    """``cls(**values)``, its own range errors re-homed on this table's key and what set it (the
+    errors of reading the values already name theirs)."""
+    values = _typed_values(view, cls)
     try:
-        return cls(**_typed_values(view, cls))
+        return cls(**values)
     except InputError as exc:
         where = ": ".join(part for part in (exc.source, exc.field) if part)
         message = str(exc).removeprefix(f"{where}: ") if where else str(exc)
         if exc.field:
             raise view.error(exc.field, message) from exc
-        raise ConfigError(message, source=view.source, field=view.prefix or None) from exc
+        raise ConfigError(message, source=view.origin(), field=view.prefix or None) from exc
 
 
 def _parse_localizers(
@@ -402,7 +413,7 @@ def _parse_localizers(
                 plugin=plugin,
                 options=options,
                 base_dir=base_dir,
-                source=f"{root.source}: {view.prefix}",
+                source=f"{view.origin()}: {view.prefix}",
             )
         )
     return tuple(specs)

@@ -87,3 +87,29 @@ def test_bool_is_not_a_number() -> None:
         view.get_int("w")
     with pytest.raises(ConfigError):
         view.get_float("w")
+
+
+def test_errors_name_the_variable_or_flag_that_set_the_key(tmp_path: Path) -> None:
+    path = tmp_path / "robot.toml"
+    path.write_text("[can]\nbitrate = 500000\nchannel = 'can0'\n[can.filter]\nid = 1\n")
+    environ = {"ROBOTSTACK_CAN__BITRATE": "fast", "ROBOTSTACK_CAN__FILTER": "{ id = 'x' }"}
+    flags = {"can": {"channel": 3}, "selector": {"window": 0}}
+    view = load_layered(
+        defaults={"can": {"interface": 7}},
+        path=path,
+        environ=environ,
+        flags=flags,
+        flag_names={"selector.window": "--window"},
+    )
+    can = view.table("can")
+    cases = {
+        "ROBOTSTACK_CAN__BITRATE: can.bitrate": lambda: can.get_int("bitrate"),
+        "ROBOTSTACK_CAN__FILTER: can.filter.id": lambda: can.table("filter").get_int("id"),
+        "--set: can.channel": lambda: can.get_str("channel"),
+        "--window: selector.window": lambda: view.table("selector").get_int("window", min=1),
+        f"{path}: can.interface": lambda: can.get_str("interface"),  # defaults: under the file
+    }
+    for where, read in cases.items():
+        with pytest.raises(ConfigError) as info:
+            read()
+        assert str(info.value).startswith(f"{where}: "), str(info.value)

@@ -292,6 +292,50 @@ def test_bad_environment_value_is_reported_with_the_key(tmp_path: Path) -> None:
         load_robot_config(path, environ={"ROBOTSTACK_CONTROL__RATE_HZ": "fast"})
 
 
+@pytest.mark.parametrize("with_file", [True, False])
+@pytest.mark.parametrize(
+    ("environ", "assignments", "expected"),
+    [
+        ({}, ["follower.x=1"], "--set: follower.x: unknown key"),
+        ({}, ["follower.lookahead_m=-1"], "--set: follower.lookahead_m: must be a finite"),
+        (
+            {"ROBOTSTACK_FOLLOWER__LOOKAHEAD_M": "-1"},
+            [],
+            "ROBOTSTACK_FOLLOWER__LOOKAHEAD_M: follower.lookahead_m: must be a finite",
+        ),
+        ({"ROBOTSTACK_FRONTEND__N_FEATURE": "9"}, [], "ROBOTSTACK_FRONTEND__N_FEATURE: frontend."),
+        ({}, ["can=1"], "--set: can: must be a table"),
+        ({"ROBOTSTACK_CONTROL": "{ rate_hz = 0 }"}, [], "ROBOTSTACK_CONTROL: control.rate_hz:"),
+        # the flag wins over the variable, and is named
+        ({"ROBOTSTACK_CAN__INTERFACE": "pcan"}, ["can.interface=x"], "--set: can.interface:"),
+        ({}, ["limits.max_forward_m_s=9"], "--set: limits.max_forward_m_s: may only tighten"),
+        (
+            {"ROBOTSTACK_FOLLOWER__MAX_SPEED_MPS": "5"},
+            [],
+            "ROBOTSTACK_FOLLOWER__MAX_SPEED_MPS: follower.max_speed_mps: 5.0 m/s exceeds",
+        ),
+    ],
+)
+def test_errors_from_variables_and_flags_name_them_not_the_file(
+    tmp_path: Path, with_file: bool, environ: dict[str, str], assignments: list[str], expected: str
+) -> None:
+    path = write(tmp_path, MINIMAL) if with_file else None
+    base = {
+        "ROBOTSTACK_CAMERA__SOURCE": '"kitti:x"',
+        "ROBOTSTACK_LOCALIZER": '[{ plugin = "wheel-odometry", name = "odo" }]',
+        "ROBOTSTACK_ROUTE__FILE": '"r.csv"',
+    }
+    if with_file:
+        base = {}
+    with pytest.raises(ConfigError) as info:
+        config = load_robot_config(
+            path, environ={**base, **environ}, flags=flag_overrides(assignments)
+        )
+        config.limits_for(load_profile("joyunit-x"))
+    assert str(info.value).startswith(expected), str(info.value)
+    assert "robot.toml" not in str(info.value) and "<defaults>" not in str(info.value)
+
+
 def test_unreadable_and_invalid_toml(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"missing\.toml: cannot read"):
         load_robot_config(tmp_path / "missing.toml", environ={})
