@@ -203,7 +203,14 @@ class VideoFileSource:
         height = int(self._capture.get(cv2.CAP_PROP_FRAME_HEIGHT))
         if width <= 0 or height <= 0 or width % 2:
             raise InputError(f"frame size {width}x{height} is not side-by-side", source=str(path))
-        self._decoder = decoder_for(width, height)
+        try:
+            self._decoder = decoder_for(width, height)
+        except InputError as exc:  # the frame size is the video's: name it first
+            raise InputError(
+                f"its {width}x{height} frames ({width // 2}x{height} per eye) cannot be decoded: "
+                f"{exc}",
+                source=str(self.path),
+            ) from exc
         sidecar = sidecar_path(self.path)
         self._stamps = read_sidecar(sidecar) if sidecar.is_file() else None
         self._sidecar = sidecar

@@ -217,3 +217,17 @@ def test_a_corrupt_video_fails_the_command_with_one_error_line(
     last = done.stderr.strip().splitlines()[-1]
     assert last.startswith(f"error: {video}: the video ends after "), done.stderr
     assert "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize(("width", "fourcc"), [(1343, "MJPG"), (1343, "FFV1"), (1000, "FFV1")])
+def test_a_frame_size_no_mode_has_names_the_video_first(
+    tmp_path: Path, conf_path: Path, width: int, fourcc: str
+) -> None:
+    video = tmp_path / ("odd.avi" if fourcc == "MJPG" else "odd.mkv")
+    _write_video(video, [np.zeros((VGA.height, width), np.uint8)] * 2, fourcc, color=False)
+    with pytest.raises(InputError) as info:
+        open_source(f"video:{video}?calib={conf_path}", clock=ManualClock())
+    message = str(info.value)
+    assert message.startswith(f"{video}: "), message
+    # an odd width is not side-by-side; an even one that no mode has is named with the eye size
+    assert "is not side-by-side" in message or f"no ZED mode has a {width // 2}x" in message
