@@ -32,7 +32,7 @@ from robotstack.drivers.joyunit.virtual import open_virtual_bus
 from robotstack.errors import ConfigError, InputError
 from robotstack.geometry import Pose2D
 from robotstack.localizer_contract import LocalizerContext, LocalizerKind
-from robotstack.localizers.visual.mapfile import load_map
+from robotstack.localizers.visual.mapfile import load_map, spec_map_path
 from robotstack.plugins import PluginManager
 from robotstack.runtime.navigator import Navigator
 from robotstack.runtime.pipeline import LocalizationPipeline
@@ -250,7 +250,7 @@ def load_reference_line(cfg: RobotConfig) -> ReferenceLine:
     if route.file is not None:
         return read_route(route.file)
     spec = next(s for s in cfg.localizers if s.name == route.map)
-    path = spec.path_option("map")
+    path = spec_map_path(spec)
     poses = load_map(path).reference_poses()
     try:
         return ReferenceLine.from_points(poses[:, :2], poses[:, 2], source=str(path))

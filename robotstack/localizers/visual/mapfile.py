@@ -26,7 +26,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.errors import InputError, RobotstackError
+from robotstack.errors import ConfigError, InputError, RobotstackError
+from robotstack.localizer_contract import LocalizerSpec
 from robotstack.localizers.visual.model import EVENT_KINDS, BuildEvent, VisualMap
 from robotstack.stereo import StereoCalibration
 
@@ -211,6 +212,20 @@ class _Reader:
             BuildEvent(**dict(zip(columns, row, strict=True)))
             for row in zip(*columns.values(), strict=True)
         )
+
+
+def spec_map_path(spec: LocalizerSpec) -> Path:
+    """The ``map`` option of a ``[[localizer]]`` entry, resolved; a :class:`ConfigError` naming
+    the entry's key and the path, and the command that makes maps, when there is no such file."""
+    path = spec.path_option("map")
+    if not path.exists():
+        raise ConfigError(
+            f"no map file {path} (maps are made by `robotstack map build`; the simulated "
+            "world's, which configs/sim.toml reads, by `robotstack sim maps`)",
+            source=spec.source,
+            field="map",
+        )
+    return path
 
 
 def load_map(path: str | Path) -> VisualMap:

@@ -42,7 +42,7 @@ from robotstack.localizers.visual.localizer import (
     LocalizerConfig,
     VisualLocalizer,
 )
-from robotstack.localizers.visual.mapfile import load_map
+from robotstack.localizers.visual.mapfile import load_map, spec_map_path
 from robotstack.localizers.visual.model import StereoFeatures
 from robotstack.stereo import StereoFrame
 
@@ -89,7 +89,7 @@ def make_feature_deriver(context: LocalizerContext) -> InputDeriver:
 
 def create_visual_localizer(spec: LocalizerSpec, context: LocalizerContext) -> Localizer:
     """Factory of the ``visual-sparse-map`` localizer: loads the map named by option ``map``."""
-    path = spec.path_option("map")
+    path = spec_map_path(spec)
     frame = spec.options.get("frame", spec.name)
     if not isinstance(frame, str) or not frame:
         raise ConfigError("must be a non-empty frame name", source=spec.source, field="frame")

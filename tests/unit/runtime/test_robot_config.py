@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -79,8 +82,25 @@ def test_shipped_localizer_entries_are_accepted_by_their_plugins(name: str) -> N
     if visual.path_option("map").is_file():
         assert getattr(manager.create_localizer(visual, context), "frame", None) == "map"
     else:
-        with pytest.raises(InputError, match=r"\.map: cannot read map"):
+        with pytest.raises(InputError, match=r"localizer\[1\]: map: no map file .*\.map"):
             manager.create_localizer(visual, context)
+
+
+def test_navigate_before_the_maps_exist_names_the_key_the_path_and_the_command(
+    tmp_path: Path,
+) -> None:
+    config = tmp_path / "configs" / "sim.toml"
+    config.parent.mkdir()
+    shutil.copyfile(CONFIGS / "sim.toml", config)  # ../.cache/maps does not exist beside it
+    command = [sys.executable, "-m", "robotstack", "navigate", "--config", str(config)]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 2, done.stderr
+    expected = tmp_path / "configs" / ".." / ".cache" / "maps" / "sim-office-cond1.map"
+    assert done.stderr == (
+        f"error: {config}: localizer[1]: map: no map file {expected} (maps are made by "
+        "`robotstack map build`; the simulated world's, which configs/sim.toml reads, by "
+        "`robotstack sim maps`)\n"
+    )
 
 
 def test_wheelchair_is_the_real_chair_and_sim_is_simulated() -> None:
