@@ -27,6 +27,7 @@ from robotstack.geometry import (
 )
 from robotstack.textfile import read_text
 
+_INT64 = np.iinfo(np.int64)
 TUM_COLUMNS = ("timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
 
 
@@ -108,7 +109,14 @@ def _parse_line(text: str, where: str) -> tuple[int, list[float]]:
         raise InputError(
             f"quaternion norm is {quat_norm:.6f}, expected 1", source=where, field="qx qy qz qw"
         )
-    return _stamp_ns(parts[0]), values[1:]
+    stamp_ns = _stamp_ns(parts[0])
+    if not _INT64.min <= stamp_ns <= _INT64.max:
+        raise InputError(
+            f"{parts[0]} s does not fit int64 nanoseconds (within about 292 years of 0)",
+            source=where,
+            field="timestamp",
+        )
+    return stamp_ns, values[1:]
 
 
 def _stamp_ns(text: str) -> int:

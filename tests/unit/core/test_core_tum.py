@@ -43,6 +43,8 @@ def test_roundtrip_planar(
         ("0 nan 0 0 0 0 0 1\n", "tx"),
         ("0 0 0 0 0 0 0 2\n", "quaternion norm"),
         ("1 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 1\n", "does not increase"),
+        ("17200000000 0 0 0 0 0 0 1\n", r":2: timestamp: 17200000000 s does not fit int64"),
+        ("-1e300 0 0 0 0 0 0 1\n", "timestamp: -1e300 s does not fit int64"),
     ],
 )
 def test_bad_lines_name_file_and_line(tmp_path: Path, text: str, match: str) -> None:
