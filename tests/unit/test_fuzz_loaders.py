@@ -9,7 +9,9 @@ runs are derandomized with bounded example counts, so the suite is reproducible 
 
 from __future__ import annotations
 
+import contextlib
 import io
+import math
 import os
 import tracemalloc
 import zipfile
@@ -17,6 +19,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -51,11 +54,13 @@ HOSTILE = [
 
 @st.composite
 def mutated(draw: st.DrawFn, seed: bytes) -> bytes:
-    """``seed`` with a few random edits."""
+    """``seed`` with a few random edits, anywhere in it (uniformly: Hypothesis' own integers
+    favour small values, which would edit mostly the first bytes)."""
     data = bytearray(seed)
+    where = draw(st.randoms(use_true_random=False))
     for _ in range(draw(st.integers(1, 4))):
         kind = draw(st.sampled_from(["flip", "delete", "insert", "token", "repeat", "truncate"]))
-        at = draw(st.integers(0, max(len(data) - 1, 0)))
+        at = where.randrange(max(len(data), 1))
         if kind == "flip" and data:
             data[at] ^= 1 << draw(st.integers(0, 7))
         elif kind == "delete":
@@ -193,10 +198,49 @@ def _map_seeds() -> tuple[bytes, bytes]:
 
 
 MAP_COMPRESSED, MAP_STORED = _map_seeds()
+with np.load(io.BytesIO(MAP_STORED), allow_pickle=False) as _npz:
+    MAP_ARRAYS = {name: _npz[name] for name in _npz.files}
+
+#: Values that break index arithmetic, ranges and finiteness checks.
+HOSTILE_VALUES = [math.nan, math.inf, -1, 0, 2**31 - 1, -(2**31), 2**62, 1e300, -1e-300]
+
+
+@st.composite
+def edited_map(draw: st.DrawFn) -> bytes:
+    """The seed map's arrays with a few edited (a value, rows, dtype, shape, or dropped) and
+    saved again: a well-formed archive, so the edits reach the map's own checks."""
+    arrays = dict(MAP_ARRAYS)
+    where = draw(st.randoms(use_true_random=False))
+    for _ in range(draw(st.integers(1, 3))):
+        name = draw(st.sampled_from(sorted(arrays)))
+        array = arrays[name]
+        kind = draw(st.sampled_from(["value", "rows", "dtype", "shape", "scalar", "drop"]))
+        if kind == "value" and array.size and array.dtype.kind in "fiub":
+            edited = array.copy()
+            with np.errstate(all="ignore"):
+                value = np.array(draw(st.sampled_from(HOSTILE_VALUES))).astype(array.dtype)
+            edited.flat[where.randrange(array.size)] = value
+            arrays[name] = edited
+        elif kind == "rows" and array.ndim:
+            cut = where.randrange(len(array) + 1)
+            arrays[name] = array[:cut] if draw(st.booleans()) else np.concatenate([array] * 2)
+        elif kind == "dtype":
+            dtype = draw(st.sampled_from(["float32", "int64", "int8", "uint8", "bool", "U3"]))
+            with np.errstate(all="ignore"), contextlib.suppress(ValueError):  # text to number
+                arrays[name] = array.astype(dtype)
+        elif kind == "shape":
+            arrays[name] = array.reshape(-1) if array.ndim != 1 else array[:, None]
+        elif kind == "scalar":
+            arrays[name] = np.array(draw(st.sampled_from([*HOSTILE_VALUES, "x", ""])))
+        elif kind == "drop":
+            del arrays[name]
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    return buffer.getvalue()
 
 
 @FUZZ
-@given(data=st.one_of(inputs(MAP_STORED), mutated(MAP_COMPRESSED)))
+@given(data=st.one_of(edited_map(), edited_map(), inputs(MAP_STORED), mutated(MAP_COMPRESSED)))
 def test_map_file(tmp_path_factory: pytest.TempPathFactory, data: bytes) -> None:
     check_loader(load_map, tmp_path_factory.mktemp("map") / "x.map", data)
 

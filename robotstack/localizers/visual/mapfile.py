@@ -18,6 +18,7 @@ never uses them, and the file stays small (the papers' argument for sparse maps)
 from __future__ import annotations
 
 import io
+import math
 import zipfile
 import zlib
 from pathlib import Path
@@ -168,12 +169,13 @@ class _Reader:
             value: NDArray[Any] = self.npz[name]
         except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as exc:
             raise self.error(f"corrupted data ({exc})", name) from exc
-        except ValueError as exc:  # object arrays (pickles) are refused here, never loaded
-            raise self.error(
-                "holds Python objects, which a robotstack map never does "
-                f"(or is not a NumPy array: {type(exc).__name__})",
-                name,
-            ) from exc
+        except ValueError as exc:
+            if "allow_pickle" in str(exc):  # object arrays (pickles) are refused, never loaded
+                raise self.error(
+                    "holds Python objects, which a robotstack map never does", name
+                ) from exc
+            detail = str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__
+            raise self.error(f"not a valid NumPy array ({detail})", name) from exc
         if not isinstance(value, np.ndarray):  # a member without the .npy header comes as bytes
             raise self.error("not a NumPy array", name)
         return value
@@ -267,6 +269,11 @@ def load_map(path: str | Path) -> VisualMap:
                 "calibration",
             )
         values = dict(zip(CALIBRATION_FIELDS, calib_vec.tolist(), strict=True))
+        bad = [k for k, v in values.items() if not math.isfinite(v)]
+        bad += [k for k in ("width", "height") if k not in bad and not values[k].is_integer()]
+        if bad:
+            message = f"{bad[0]} must be a finite (whole) number, got {values[bad[0]]}"
+            raise reader.error(message, "calibration")
         try:
             calibration = StereoCalibration(
                 width=int(values["width"]),
@@ -297,14 +304,6 @@ def load_map(path: str | Path) -> VisualMap:
 
 def validate_map(visual_map: VisualMap, *, source: str) -> None:
     """Check dtypes, shapes, index ranges and finiteness of a map; raise :class:`InputError`."""
-    n_kf = len(visual_map.kf_stamps_ns)
-    sizes = {
-        "K": n_kf,
-        "K+1": n_kf + 1,
-        "M": len(visual_map.kp_px),
-        "P": len(visual_map.pt_xyz),
-        "E": len(visual_map.covisibility),
-    }
 
     def fail(message: str, field: str) -> InputError:
         return InputError(message, source=source, field=field)
@@ -314,6 +313,18 @@ def validate_map(visual_map: VisualMap, *, source: str) -> None:
         if not isinstance(value, np.ndarray) or value.dtype != np.dtype(dtype):
             got = value.dtype if isinstance(value, np.ndarray) else type(value).__name__
             raise fail(f"expected dtype {np.dtype(dtype)}, got {got}", name)
+        if value.ndim != len(shape):
+            raise fail(f"expected {len(shape)} dimension(s), got shape {value.shape}", name)
+    n_kf = len(visual_map.kf_stamps_ns)
+    sizes = {
+        "K": n_kf,
+        "K+1": n_kf + 1,
+        "M": len(visual_map.kp_px),
+        "P": len(visual_map.pt_xyz),
+        "E": len(visual_map.covisibility),
+    }
+    for name, (_, shape) in ARRAYS.items():
+        value = getattr(visual_map, name)
         expected = tuple(sizes[d] if isinstance(d, str) else d for d in shape)
         if value.shape != expected:
             raise fail(f"expected shape {expected}, got {value.shape}", name)

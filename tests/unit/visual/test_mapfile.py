@@ -141,6 +141,9 @@ def test_wrong_version(visual_map: VisualMap, tmp_path: Path) -> None:
         ("pt_xyz", np.zeros((5, 3), np.float32), "expected dtype float64"),
         ("kp_desc", np.zeros((3, 32), np.uint8), "expected shape"),
         ("calibration", np.zeros(3), "expected float64"),
+        ("calibration", np.array([np.nan, 376, 1, 1, 1, 1, 0.1]), "width must be a finite"),
+        ("calibration", np.array([672.5, 376, 1, 1, 1, 1, 0.1]), r"width must be .* \(whole\)"),
+        ("pt_xyz", np.array(1.0), r"expected 2 dimension\(s\), got shape \(\)"),
         ("condition", np.array([1, 2]), "expected a text scalar"),
     ],
 )
