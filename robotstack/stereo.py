@@ -89,15 +89,18 @@ def rectified_calibration(
             "the baseline sign is wrong",
             source=source,
         )
-    return StereoCalibration(
-        width=int(eye_size[0]),
-        height=int(eye_size[1]),
-        fx=float(fx),
-        fy=float(fy),
-        cx=float(cx),
-        cy=float(cy),
-        baseline_m=float(-tx / fx),
-    )
+    try:
+        return StereoCalibration(
+            width=int(eye_size[0]),
+            height=int(eye_size[1]),
+            fx=float(fx),
+            fy=float(fy),
+            cx=float(cx),
+            cy=float(cy),
+            baseline_m=float(-tx / fx),
+        )
+    except InputError as exc:  # e.g. intrinsics so large that the rectified fx overflows
+        raise InputError(f"rectified {exc}", source=source) from exc
 
 
 @dataclass(frozen=True, slots=True)

@@ -13,6 +13,7 @@ import contextlib
 import io
 import math
 import os
+import re
 import tracemalloc
 import zipfile
 from collections.abc import Callable
@@ -76,9 +77,36 @@ def mutated(draw: st.DrawFn, seed: bytes) -> bytes:
     return bytes(data)
 
 
+#: Right-hand sides that are valid TOML (and INI) but hostile values: wrong types, non-finite,
+#: huge, negative, empty.
+HOSTILE_LITERALS = [
+    "nan", "inf", "-inf", "-1", "0", "1e400", "1e308", "99999999999999999999", "-0.0", "true",
+    '""', '"x"', "[]", "[1, 2]", "{}", '{ x = 1 }', '"../../../etc/passwd"', '"nan"', "1979-05-27",
+]  # fmt: skip
+_ASSIGNMENT = re.compile(rb"^([ \t]*[\w.\-\"]+[ \t]*=[ \t]*)(.*)$", re.MULTILINE)
+
+
+@st.composite
+def edited_values(draw: st.DrawFn, seed: bytes) -> bytes:
+    """``seed`` (TOML or INI) with the values of a few ``key = value`` lines replaced by
+    :data:`HOSTILE_LITERALS`: the file still parses, so the edits reach the loader's checks."""
+    matches = list(_ASSIGNMENT.finditer(seed))
+    where = draw(st.randoms(use_true_random=False))
+    chosen = sorted(where.sample(matches, min(len(matches), draw(st.integers(1, 3)))),
+                    key=lambda m: m.start(), reverse=True)  # fmt: skip
+    data = seed
+    for match in chosen:
+        literal = draw(st.sampled_from(HOSTILE_LITERALS)).encode()
+        data = data[: match.start(2)] + literal + data[match.end(2) :]
+    return data
+
+
 def inputs(seed: bytes) -> st.SearchStrategy[bytes]:
-    """Edited seeds, mostly, and random bytes."""
-    return st.one_of(mutated(seed), mutated(seed), mutated(seed), st.binary(max_size=4096))
+    """Edited seeds (bytes, or values of ``key = value`` lines), mostly, and random bytes."""
+    return st.one_of(
+        mutated(seed), mutated(seed), edited_values(seed), edited_values(seed),
+        st.binary(max_size=4096),
+    )  # fmt: skip
 
 
 def check_loader(load: Callable[[Path], Any], path: Path, data: bytes) -> None:

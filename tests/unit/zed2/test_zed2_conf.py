@@ -135,3 +135,11 @@ def test_absurd_distortion_is_refused_when_the_maps_are_built(
     message = str(info.value)
     assert message.startswith(f"{path} (VGA): the left eye's rectification map {problem}")
     assert "check its intrinsics and distortion" in message
+
+
+def test_values_that_overflow_rectification_name_the_file(tmp_path: Path) -> None:
+    text = _edit_vga(sample_conf_text(ty_suffix=False), "fx", "1e308")
+    path = _write(tmp_path, text.replace("Baseline=119.9", "Baseline=1e308"))
+    with pytest.raises(InputError) as info:
+        ZedFactoryCalibration(path).rectifier(MODES["VGA"].eye_size)
+    assert str(info.value).startswith(f"{path} (VGA): rectified baseline_m: must be finite")
