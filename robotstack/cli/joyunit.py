@@ -278,8 +278,13 @@ def drive(
     ) as staged:
         bus = _open(prof, interface, channel, bitrate)
         driver = build_driver(bus=bus, profile=prof, clock=clock, rate_hz=rate_hz)
-        # opened once the bus and the driver are up: a drive that cannot start records nothing
-        recording = DriveRecording(staged.start(console), driver) if staged.wanted else None
+        # opened once the bus and the driver are up: a drive that cannot start records nothing;
+        # a recorder that cannot start (a Foxglove port taken) closes the bus it leaves behind
+        try:
+            recording = DriveRecording(staged.start(console), driver) if staged.wanted else None
+        except BaseException:
+            bus.shutdown()
+            raise
         if not prof.verified:
             console.print(
                 f"[yellow]profile {prof.name!r} is not verified against a real unit "

@@ -18,6 +18,7 @@ never uses them, and the file stays small (the papers' argument for sparse maps)
 from __future__ import annotations
 
 import io
+import math
 import zipfile
 import zlib
 from pathlib import Path
@@ -26,7 +27,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.errors import InputError, RobotstackError
+from robotstack.errors import ConfigError, InputError, RobotstackError
+from robotstack.localizer_contract import LocalizerSpec
 from robotstack.localizers.visual.model import EVENT_KINDS, BuildEvent, VisualMap
 from robotstack.stereo import StereoCalibration
 
@@ -34,6 +36,13 @@ FORMAT_NAME = "robotstack-visual-map"
 FORMAT_VERSION = 2
 #: Versions :func:`load_map` reads (1: without the build's event log).
 READABLE_VERSIONS = (1, 2)
+#: A map file is a zip archive (NumPy ``.npz``); a bare ``.npy`` array starts with NPY_MAGIC.
+ZIP_MAGICS = (b"PK\x03\x04", b"PK\x05\x06")
+NPY_MAGIC = b"\x93NUMPY"
+_EXPECTED = (
+    f"expected a NumPy .npz archive of format {FORMAT_NAME!r}, "
+    f"version {' or '.join(map(str, READABLE_VERSIONS))}, as `robotstack map build` writes"
+)
 
 #: Array name → (dtype, shape); shape letters: K keyframes, M keypoints, P points, E edges.
 ARRAYS: dict[str, tuple[type[np.generic], tuple[int | str, ...]]] = {
@@ -160,8 +169,15 @@ class _Reader:
             value: NDArray[Any] = self.npz[name]
         except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as exc:
             raise self.error(f"corrupted data ({exc})", name) from exc
-        except ValueError as exc:  # object arrays (pickles) are refused here
-            raise self.error(f"unreadable array ({exc})", name) from exc
+        except ValueError as exc:
+            if "allow_pickle" in str(exc):  # object arrays (pickles) are refused, never loaded
+                raise self.error(
+                    "holds Python objects, which a robotstack map never does", name
+                ) from exc
+            detail = str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__
+            raise self.error(f"not a valid NumPy array ({detail})", name) from exc
+        if not isinstance(value, np.ndarray):  # a member without the .npy header comes as bytes
+            raise self.error("not a NumPy array", name)
         return value
 
     def text(self, name: str) -> str:
@@ -200,6 +216,20 @@ class _Reader:
         )
 
 
+def spec_map_path(spec: LocalizerSpec) -> Path:
+    """The ``map`` option of a ``[[localizer]]`` entry, resolved; a :class:`ConfigError` naming
+    the entry's key and the path, and the command that makes maps, when there is no such file."""
+    path = spec.path_option("map")
+    if not path.exists():
+        raise ConfigError(
+            f"no map file {path} (maps are made by `robotstack map build`; the simulated "
+            "world's, which configs/sim.toml reads, by `robotstack sim maps`)",
+            source=spec.source,
+            field="map",
+        )
+    return path
+
+
 def load_map(path: str | Path) -> VisualMap:
     """Read and check a map file; raise :class:`InputError` naming the file and field."""
     path = Path(path)
@@ -208,14 +238,16 @@ def load_map(path: str | Path) -> VisualMap:
         data = path.read_bytes()
     except OSError as exc:
         raise InputError(f"cannot read map: {exc.strerror}", source=source) from exc
+    if data.startswith(NPY_MAGIC):
+        raise InputError(f"not a robotstack map: a bare NumPy array ({_EXPECTED})", source=source)
+    if not data.startswith(ZIP_MAGICS):
+        raise InputError(f"not a robotstack map ({_EXPECTED})", source=source)
     try:
         npz = np.load(io.BytesIO(data), allow_pickle=False)
     except (zipfile.BadZipFile, ValueError, EOFError, OSError) as exc:
         raise InputError(
-            f"not a readable map file (truncated, corrupted or not a map): {exc}", source=source
+            f"not a readable map file (truncated or corrupted archive: {exc})", source=source
         ) from exc
-    if not isinstance(npz, np.lib.npyio.NpzFile):
-        raise InputError("not a map file (a bare array, not an archive)", source=source)
     with npz:
         reader = _Reader(npz, source)
         fmt = reader.text("format")
@@ -237,6 +269,11 @@ def load_map(path: str | Path) -> VisualMap:
                 "calibration",
             )
         values = dict(zip(CALIBRATION_FIELDS, calib_vec.tolist(), strict=True))
+        bad = [k for k, v in values.items() if not math.isfinite(v)]
+        bad += [k for k in ("width", "height") if k not in bad and not values[k].is_integer()]
+        if bad:
+            message = f"{bad[0]} must be a finite (whole) number, got {values[bad[0]]}"
+            raise reader.error(message, "calibration")
         try:
             calibration = StereoCalibration(
                 width=int(values["width"]),
@@ -267,14 +304,6 @@ def load_map(path: str | Path) -> VisualMap:
 
 def validate_map(visual_map: VisualMap, *, source: str) -> None:
     """Check dtypes, shapes, index ranges and finiteness of a map; raise :class:`InputError`."""
-    n_kf = len(visual_map.kf_stamps_ns)
-    sizes = {
-        "K": n_kf,
-        "K+1": n_kf + 1,
-        "M": len(visual_map.kp_px),
-        "P": len(visual_map.pt_xyz),
-        "E": len(visual_map.covisibility),
-    }
 
     def fail(message: str, field: str) -> InputError:
         return InputError(message, source=source, field=field)
@@ -284,6 +313,18 @@ def validate_map(visual_map: VisualMap, *, source: str) -> None:
         if not isinstance(value, np.ndarray) or value.dtype != np.dtype(dtype):
             got = value.dtype if isinstance(value, np.ndarray) else type(value).__name__
             raise fail(f"expected dtype {np.dtype(dtype)}, got {got}", name)
+        if value.ndim != len(shape):
+            raise fail(f"expected {len(shape)} dimension(s), got shape {value.shape}", name)
+    n_kf = len(visual_map.kf_stamps_ns)
+    sizes = {
+        "K": n_kf,
+        "K+1": n_kf + 1,
+        "M": len(visual_map.kp_px),
+        "P": len(visual_map.pt_xyz),
+        "E": len(visual_map.covisibility),
+    }
+    for name, (_, shape) in ARRAYS.items():
+        value = getattr(visual_map, name)
         expected = tuple(sizes[d] if isinstance(d, str) else d for d in shape)
         if value.shape != expected:
             raise fail(f"expected shape {expected}, got {value.shape}", name)
