@@ -23,6 +23,7 @@ from robotstack.selection.offline import OfflineRun, run_offline
 from robotstack.selection.plot import plot_fig4
 from robotstack.selection.report import format_stats, step_errors, table_ii
 from robotstack.selection.steps import EstimateBuffer, StepPolicy, form_steps
+from robotstack.selection.trace import error_columns
 from robotstack.tum import Trajectory, read_tum, write_tum
 
 
@@ -107,14 +108,6 @@ def table_ii_table(errors: Mapping[str, NDArray[np.float64]], title: str) -> Tab
         label = "selected map" if row.label == "selected" else row.label
         table.add_row(label, maximum, mean_sd, f"{counted}/{row.steps}")
     return table
-
-
-def error_columns(errors: Mapping[str, NDArray[np.float64]]) -> dict[str, list[float | None]]:
-    """Per-step errors as extra trace CSV columns ``<label>.error_m``."""
-    return {
-        f"{label}.error_m": [float(x) if np.isfinite(x) else None for x in values]
-        for label, values in errors.items()
-    }
 
 
 def output_paths(out: Path, *, plot: bool = False) -> list[Path]:

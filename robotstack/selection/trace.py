@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import enum
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -186,3 +187,12 @@ def _row(record: StepTrace, names: Sequence[str], extra: Iterable[float | None])
         ]
     row += [_number(value) for value in extra]
     return row
+
+
+def error_columns(errors: Mapping[str, Iterable[float]]) -> dict[str, list[float | None]]:
+    """Per-step errors (m, NaN where there is none) as extra trace CSV columns
+    ``<label>.error_m`` (an empty cell where there is none)."""
+    return {
+        f"{label}.error_m": [float(x) if math.isfinite(x) else None for x in values]
+        for label, values in errors.items()
+    }

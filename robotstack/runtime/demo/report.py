@@ -35,7 +35,7 @@ from robotstack.jsondata import json_safe
 from robotstack.runtime.demo.session import FrameRecord, RunResult
 from robotstack.runtime.demo.settings import CHANGED_REGION_MIN_Y_M
 from robotstack.selection.report import SELECTED, ErrorStats, error_stats, format_stats
-from robotstack.selection.trace import write_trace_csv
+from robotstack.selection.trace import error_columns, write_trace_csv
 from robotstack.tum import Trajectory, write_tum
 
 SCHEMA = "robotstack-demo-report/1"
@@ -209,8 +209,7 @@ def write_condition_files(result: RunResult, folder: Path) -> dict[str, NDArray[
         "true_yaw_rad": [r.truth.yaw for r in frames],
         "changed_region": [float(c) for c in changed_mask(result)],
     }
-    for label, values in errors.items():
-        extra[f"{label}.error_m"] = [None if math.isnan(v) else float(v) for v in values]
+    extra.update(error_columns(errors))
     write_trace_csv(folder / "trace.csv", [r.trace for r in frames], extra_columns=extra)
     (folder / "run.log").write_text("\n".join(result.log) + "\n", encoding="utf-8")
     return errors
