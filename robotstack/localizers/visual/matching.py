@@ -182,20 +182,14 @@ def best_unique(
     return Matches(q[first_of_keypoint], k[first_of_keypoint], d[first_of_keypoint])
 
 
-def match_descriptors(
-    query: NDArray[np.uint8],
-    train: NDArray[np.uint8],
-    *,
-    max_hamming: int,
-    ratio: float,
-) -> Matches:
-    """Brute-force descriptor matching (no geometry): each query row's two nearest ``train``
-    rows by Hamming distance, then :func:`best_unique` (nearest ≤ ``max_hamming`` and below
-    ``ratio`` × the second nearest; each train row to its closest query). ``Matches.rows``
-    index ``query``, ``Matches.keypoints`` index ``train``."""
-    empty = np.zeros(0, np.intp)
+def nearest_two(
+    query: NDArray[np.uint8], train: NDArray[np.uint8]
+) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.int32]]:
+    """Brute-force candidate pairs for :func:`best_unique`: each query row's two nearest
+    ``train`` rows by Hamming distance, as (query rows, train rows, distances); no pairs when
+    ``train`` has fewer than two rows or ``query`` none."""
     if len(train) < 2 or len(query) == 0:
-        return Matches(empty, empty, np.zeros(0, np.int32))
+        return np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0, np.int32)
     distance, nearest = cv2.batchDistance(
         np.ascontiguousarray(query),
         np.ascontiguousarray(train),
@@ -203,13 +197,25 @@ def match_descriptors(
         normType=cv2.NORM_HAMMING,
         K=2,
     )
-    return best_unique(
+    return (
         np.repeat(np.arange(len(query), dtype=np.intp), 2),
         nearest.ravel().astype(np.intp),
         distance.ravel().astype(np.int32),
-        max_hamming=max_hamming,
-        ratio=ratio,
     )
+
+
+def match_descriptors(
+    query: NDArray[np.uint8],
+    train: NDArray[np.uint8],
+    *,
+    max_hamming: int,
+    ratio: float,
+) -> Matches:
+    """Brute-force descriptor matching (no geometry): :func:`nearest_two`, then
+    :func:`best_unique` (nearest ≤ ``max_hamming`` and below ``ratio`` × the second nearest;
+    each train row to its closest query). ``Matches.rows`` index ``query``,
+    ``Matches.keypoints`` index ``train``."""
+    return best_unique(*nearest_two(query, train), max_hamming=max_hamming, ratio=ratio)
 
 
 def match_by_projection(

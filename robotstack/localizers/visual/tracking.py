@@ -44,7 +44,8 @@ from robotstack.localizers.visual.geometry3d import (
 from robotstack.localizers.visual.map_store import Keyframe, MapStore, close_right_x
 from robotstack.localizers.visual.matching import (
     HAMMING_LOW,
-    match_descriptors,
+    best_unique,
+    nearest_two,
     search_by_projection,
 )
 from robotstack.localizers.visual.model import StereoFeatures
@@ -239,10 +240,9 @@ class Tracker:
         c = self.config
         pts = self._store.points
         hypotheses = [prediction]
+        candidates = nearest_two(features.descriptors, pts.desc[local])  # once for every ratio
         for ratio in c.reference_ratios:
-            m = match_descriptors(
-                features.descriptors, pts.desc[local], max_hamming=HAMMING_LOW, ratio=ratio
-            )
+            m = best_unique(*candidates, max_hamming=HAMMING_LOW, ratio=ratio)
             if len(m) < c.min_matches:
                 continue
             kp, pt = m.rows.astype(np.int64), local[m.keypoints]
