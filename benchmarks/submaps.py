@@ -1,7 +1,7 @@
 """Benchmark: mapping through lost tracking (``build_atlas``) on sequences where ``build_map``
 loses track, with every map's keyframe ATE against the ground truth.
 
-Sequences: the KITTI excerpt every 3rd frame (``../shared/data/kitti-stereo-seq2``, floor off,
+Sequences: the KITTI excerpt every 4th frame (``../shared/data/kitti-stereo-seq2``, floor off,
 ATE of the left camera) and the simulator's quick office route, condition 1, every 9th frame
 (about 0.3 m apart; floor off, the mapper's defaults; ATE of base_link). Per sequence: the
 build's events as they happen, then per map its submaps, keyframes and ATE = position RMSE
@@ -91,10 +91,10 @@ def main() -> None:
         if truth is None:
             raise SystemExit(f"{KITTI}: no poses.txt (ground truth)")
         kitti = KittiSource(KITTI)
-        features = features_of(kitti, 3, front_end)
+        features = features_of(kitti, 4, front_end)
         kitti.close()
         report(
-            "KITTI every 3",
+            "KITTI every 4",
             features,
             mount=default_camera_mount(0.0),
             truth_stamps_ns=truth.stamps_ns,

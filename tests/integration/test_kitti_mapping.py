@@ -122,3 +122,24 @@ def test_odd_frames_localize_in_a_map_of_the_even_frames(kitti) -> None:
     )
     assert lost == []
     assert aligned.position_3d_m.rmse < 1.0  # measured 0.63 m (scale-dominated, see above)
+
+
+def test_every_third_frame_builds_one_map(kitti) -> None:
+    """About 3 m and 8 degrees between frames, most stereo matches beyond 40 baselines: the
+    wide-baseline fallback's keyframe-stereo hypothesis places the second frame, and the
+    distance-scaled point budget keeps the map dense enough to track on."""
+    features, T_map_base = kitti
+    results: list[TrackResult] = []
+    visual_map = _map(features[0::3], results)
+    assert len(results) == len(features[0::3])  # every frame tracked (the mapper raises otherwise)
+    truth = _keyframe_truth(visual_map, features, T_map_base)
+    est = visual_map.kf_T_map_cam @ invert_pose(MOUNT)
+    aligned = accuracy(truth, est, "se3")
+    similar = accuracy(truth, est, "sim3")
+    print(
+        f"\nKITTI every 3rd frame: {visual_map.n_keyframes} keyframes, keyframe ATE after SE(3) "
+        f"{aligned.position_3d_m.rmse:.3f} m, after Sim(3) {similar.position_3d_m.rmse:.3f} m"
+    )
+    # just under twice the measured figures (0.861 m, 0.093 m)
+    assert aligned.position_3d_m.rmse < 1.7
+    assert similar.position_3d_m.rmse < 0.18

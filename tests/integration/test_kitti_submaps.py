@@ -1,7 +1,8 @@
-"""Real images: ``map build --submaps`` on the KITTI excerpt every 3rd frame (about 3 m apart),
-where ``build_map`` loses track at its second frame. The car never comes back, so no place is
-recognised: the build keeps every submap big enough to localize in as its own map, logs and
-stores why, and exits 1 (see docs/visual-mapping.md, "Lost while mapping: submaps")."""
+"""Real images: ``map build --submaps`` on the KITTI excerpt every 4th frame (about 4 m and 10
+degrees apart), where ``build_map`` loses track at its second frame. The car never comes back,
+so no place is recognised: the build keeps every submap big enough to localize in as its own
+map, logs and stores why, and exits 1 (see docs/visual-mapping.md, "Lost while mapping:
+submaps")."""
 
 from __future__ import annotations
 
@@ -23,12 +24,12 @@ KITTI_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "ki
 def test_every_third_frame_gives_logged_submaps(tmp_path: Path) -> None:
     if not (KITTI_DIR / "calib.txt").is_file():
         pytest.skip(f"real KITTI data not found at {KITTI_DIR} (only present on project machines)")
-    out = tmp_path / "kitti3.map"
-    args = ["build", "--source", f"kitti:{KITTI_DIR}", "--frames", "::3", "--submaps"]
+    out = tmp_path / "kitti4.map"
+    args = ["build", "--source", f"kitti:{KITTI_DIR}", "--frames", "::4", "--submaps"]
     result = CliRunner().invoke(map_group, [*args, "--out", str(out)])
     assert result.exit_code == 1, result.output
-    assert "[lost] frame 3: submap 0 lost track" in result.output
-    separate = sorted(tmp_path.glob("kitti3.submap*.map"))
+    assert "[lost] frame 4: submap 0 lost track" in result.output
+    separate = sorted(tmp_path.glob("kitti4.submap*.map"))
     assert separate and "[separate]" in result.output
     maps = [load_map(p) for p in [out, *separate]]
     assert maps[0].n_keyframes >= max(m.n_keyframes for m in maps)  # the largest at --out

@@ -118,13 +118,15 @@ class LocalMapper:
         )
         far = np.flatnonzero(far_ok)
         if not every_stereo_match:
-            far = far[np.argsort(far_depth[far])][: max(self.config.min_new_points - len(close), 0)]
+            budget = self._budget_scale(kf)
+            min_new = round(budget * self.config.min_new_points)
+            far = far[np.argsort(far_depth[far])][: max(min_new - len(close), 0)]
         cand = np.concatenate([close, far])
         if not every_stereo_match:
             depth_order = np.argsort(
                 np.where(np.isfinite(f.depth_m[cand]), f.depth_m[cand], far_depth[cand])
             )
-            cand = cand[depth_order[: self.config.max_new_points]]
+            cand = cand[depth_order[: round(budget * self.config.max_new_points)]]
         if len(cand) == 0:
             return
         z = np.where(np.isfinite(f.depth_m[cand]), f.depth_m[cand], far_depth[cand]).astype(
@@ -136,6 +138,18 @@ class LocalMapper:
         )
         ids = self._store.add_points(kf, cand, transform_points(kf.T_map_cam, xyz_cam))
         self._store.update_points(ids)
+
+    def _budget_scale(self, kf: Keyframe) -> float:
+        """Factor on the new-point budgets (``min_new_points``, ``max_new_points``): the
+        distance from the previous keyframe in units of ``min_keyframe_distance_m``, at least 1.
+        The budgets are for a keyframe after the shortest keyframe step; a keyframe after a
+        longer one sees more new ground (KITTI every 3rd frame: 3 m), so the map keeps its
+        density per metre driven whatever the frame rate."""
+        prev = self._store.previous_keyframe_id(kf.rank)
+        if prev is None or self.config.min_keyframe_distance_m <= 0:
+            return 1.0
+        step = invert_pose(self._store.keyframes[prev].T_map_cam) @ kf.T_map_cam
+        return max(1.0, float(np.linalg.norm(step[:3, 3])) / self.config.min_keyframe_distance_m)
 
     def fuse(self, kf_id: int, neighbours: list[int] | None = None) -> None:
         """ORB-SLAM2's SearchInNeighbors: the new keyframe's points are projected into its

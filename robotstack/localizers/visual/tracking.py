@@ -254,6 +254,9 @@ class Tracker:
             )
             if guess is not None:
                 hypotheses.append(guess)
+        guess = self._keyframe_stereo_hypothesis(features, prediction)
+        if guess is not None:
+            hypotheses.append(guess)
         best: tuple[Matrix4, int] | None = None
         for T_map_cam in hypotheses:
             converged = self._converge(features, local, T_map_cam)
@@ -262,6 +265,44 @@ class Tracker:
         if best is None or best[1] < c.min_inliers:
             return None
         return self.refine_with_local_map(features, local, best[0])
+
+    def _keyframe_stereo_hypothesis(
+        self, features: StereoFeatures, prediction: Matrix4
+    ) -> Matrix4 | None:
+        """``T_map_cam`` from PnP RANSAC on the frame's descriptor matches to the last
+        keyframe's stereo keypoints at any depth (their positions from the keyframe's pose and
+        disparity), or ``None``.
+
+        The map holds only the points within ``max_point_depth_baselines``; outdoors most
+        stereo matches lie beyond (KITTI's first frame: 172 of 962 within 40 baselines), and
+        after a large motion the few near ones are too few for a hypothesis. Far points fix
+        the rotation and, with the near ones, the translation well enough for the guided
+        searches against the map to converge."""
+        kf = self._store.keyframes[self._store.last_keyframe_id()].features
+        disparity = kf.keypoints_px[:, 0] - kf.right_x_px
+        stereo = np.flatnonzero(disparity > 0.0)
+        m = best_unique(
+            *nearest_two(features.descriptors, kf.descriptors[stereo]),
+            max_hamming=HAMMING_LOW,
+            ratio=self.config.reference_ratios[-1],
+        )
+        if len(m) < self.config.min_matches:
+            return None
+        c = self.calibration
+        j = stereo[m.keypoints]
+        z = c.fx * c.baseline_m / disparity[j].astype(np.float64)
+        uv = kf.keypoints_px[j].astype(np.float64)
+        xyz_cam = np.column_stack(
+            [(uv[:, 0] - c.cx) * z / c.fx, (uv[:, 1] - c.cy) * z / c.fy, z]
+        )
+        T_map_kf = self._store.keyframes[self._store.last_keyframe_id()].T_map_cam
+        xyz_map = xyz_cam @ T_map_kf[:3, :3].T + T_map_kf[:3, 3]
+        return self._pnp_hypothesis(
+            features.keypoints_px[m.rows],
+            xyz_map,
+            iterations=self.config.reference_pnp_iterations,
+            guess=prediction,
+        )
 
     def _converge(
         self, features: StereoFeatures, local: NDArray[np.int64], T_map_cam: Matrix4
