@@ -45,7 +45,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from robotstack.clock import Clock, MonotonicClock
+from robotstack.clock import Clock, MonotonicClock, WallClock
 from robotstack.datasets.kitti import KittiSource, read_kitti_ground_truth
 from robotstack.drivers.joyunit.realtime import set_fifo_priority
 from robotstack.drivers.joyunit.virtual import unique_channel
@@ -258,7 +258,9 @@ def run_mode(
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="robotstack-bench-") as tmp:
         recorder = (
-            McapRecorder(Path(tmp) / "run.mcap", image_every=1) if recorded is not None else None
+            McapRecorder(Path(tmp) / "run.mcap", clock=clock, wall_clock=WallClock(), image_every=1)
+            if recorded is not None
+            else None
         )
         runtime = build_runtime(
             cfg,

@@ -38,6 +38,15 @@ class MonotonicClock:
         return time.monotonic_ns()
 
 
+class WallClock:
+    """The real wall clock: ``time.time_ns`` (ns since the Unix epoch; it may step). Read only
+    where a stamp must be dated, injected like any clock: a recording reads it once, at its
+    start, to put its monotonic log times on the calendar."""
+
+    def now_ns(self) -> int:
+        return time.time_ns()
+
+
 class ManualClock:
     """A clock that moves only when told to: for tests and offline replay.
 

@@ -34,7 +34,7 @@ from robotstack.cli.odometry import (
     load_profile_reporting,
 )
 from robotstack.cli.recording_options import recording_options, staged_recording
-from robotstack.clock import NS_PER_S, MonotonicClock
+from robotstack.clock import NS_PER_S, Clock, MonotonicClock
 from robotstack.drivers.joyunit.bus import DEFAULT_CHANNEL, DEFAULT_INTERFACE, open_bus
 from robotstack.drivers.joyunit.codec import MalformedFrameError, ProfileCodec, frame_stamp_ns
 from robotstack.drivers.joyunit.driver import JoyUnitDriver
@@ -48,6 +48,12 @@ from robotstack.errors import ConfigError
 from robotstack.estimate import PoseEstimate
 from robotstack.outputs import atomic_output
 from robotstack.runtime.assembly import build_driver
+from robotstack.runtime.records import (
+    CommandRecord,
+    DiagnosticRecord,
+    EstimateRecord,
+    TransformsRecord,
+)
 
 if TYPE_CHECKING:
     from robotstack.runtime.recorder import Recorder
@@ -281,7 +287,11 @@ def drive(
         # opened once the bus and the driver are up: a drive that cannot start records nothing;
         # a recorder that cannot start (a Foxglove port taken) closes the bus it leaves behind
         try:
-            recording = DriveRecording(staged.start(console), driver) if staged.wanted else None
+            recording = (
+                DriveRecording(staged.start(clock, console), driver, clock)
+                if staged.wanted
+                else None
+            )
         except BaseException:
             bus.shutdown()
             raise
@@ -331,33 +341,39 @@ class DriveRecording:
     at the setpoint rate) and the stop or fault (``/diagnostics``). The driver's threads and
     this one share the recorder under a lock."""
 
-    def __init__(self, recorder: Recorder, driver: JoyUnitDriver) -> None:
+    def __init__(self, recorder: Recorder, driver: JoyUnitDriver, clock: Clock) -> None:
         from robotstack.runtime.recorder import can_frame_listener
 
         self.recorder = recorder
         self.driver = driver
+        self.clock = clock
         self.lock = threading.Lock()
-        driver.add_frame_listener(can_frame_listener(self.recorder, self.lock))
+        driver.add_frame_listener(can_frame_listener(self.recorder, clock, self.lock))
         driver.callbacks.append(self._odometry)
 
     def _odometry(self, sample: WheelFeedback, estimate: PoseEstimate) -> None:
         with self.lock:
-            self.recorder.estimate(estimate)
+            now_ns = self.clock.now_ns()
+            self.recorder.record(EstimateRecord(now_ns, estimate))
             if estimate.pose is not None:
-                self.recorder.transforms(estimate.stamp_ns, "map", None, estimate.pose)
+                self.recorder.record(
+                    TransformsRecord(now_ns, estimate.stamp_ns, "map", None, estimate.pose)
+                )
 
     def command(self, stamp_ns: int, setpoint: tuple[float, float]) -> None:
         """The setpoint given now and the last command the driver sent (m/s, rad/s)."""
         tick = self.driver.last_tick
         sent = (0.0, 0.0) if tick is None else (tick.v_m_s, tick.omega_rad_s)
         with self.lock:
-            self.recorder.command(stamp_ns, setpoint, sent)
+            self.recorder.record(CommandRecord(stamp_ns, setpoint, sent))
 
     def close(self, stamp_ns: int, reason: str) -> None:
         """Record why the drive stopped (a fault when one is latched) and finish the file."""
         fault = self.driver.fault
         with self.lock:
-            self.recorder.diagnostic(stamp_ns, f"stopped: {reason}", fault=fault is not None)
+            self.recorder.record(
+                DiagnosticRecord(stamp_ns, f"stopped: {reason}", fault is not None)
+            )
             self.recorder.close()
 
 

@@ -122,7 +122,7 @@ def localize(
             frames=frames,
             resources=resources,
             status_csv=staged[0],
-            start_recording=lambda: recording.start(Console()),
+            start_recording=lambda clock: recording.start(clock, Console()),
         )
         table = Table(title=f"localization of {source_spec}")
         for column in ("map", "frames", "localized", "failure ratio", "mean inliers", "file"):

@@ -18,6 +18,7 @@ from rich.text import Text
 from robotstack.cli.outputs import check_outputs
 from robotstack.cli.recording_options import recording_options, staged_recording
 from robotstack.clock import MonotonicClock
+from robotstack.runtime import run_description
 from robotstack.runtime.assembly import LOCALIZATION_MODES, build_runtime
 from robotstack.runtime.navigation import NavigationRuntime
 from robotstack.runtime.recorder import Recorder
@@ -203,7 +204,10 @@ def navigate(
             raise
         if recording.wanted:  # opened once the runtime is built: a failed start records nothing
             try:
-                fan_out.attach(recording.start(console))
+                fan_out.attach(recording.start(clock, console))
+                line = runtime.navigator.follower.line.points_m
+                for described in run_description.describe(cfg, line, clock.now_ns()):
+                    fan_out.record(described)
             except BaseException:
                 runtime.close()
                 raise

@@ -15,6 +15,7 @@ import click
 from rich.console import Console
 
 from robotstack.cli.outputs import check_outputs
+from robotstack.clock import Clock, WallClock
 from robotstack.outputs import atomic_output
 
 if TYPE_CHECKING:  # the recorder imports the Foxglove SDK and OpenCV: only when recording
@@ -49,15 +50,24 @@ def recording_options(what: str) -> Callable[[F], F]:
 
 
 def open_recorder(
-    record: Path | None, *, foxglove: bool, host: str, port: int, console: Console | None = None
+    record: Path | None,
+    *,
+    clock: Clock,
+    foxglove: bool,
+    host: str,
+    port: int,
+    console: Console | None = None,
 ) -> McapRecorder | None:
-    """The MCAP file and/or live server the flags ask for (``None`` when neither); says where
-    the live view is on ``console``."""
+    """The MCAP file and/or live server the flags ask for (``None`` when neither), its records
+    stamped on ``clock`` and dated by the system's wall clock now; says where the live view is
+    on ``console``."""
     if record is None and not foxglove:
         return None
     from robotstack.runtime.recorder import McapRecorder
 
-    recorder = McapRecorder(record, live=foxglove, host=host, port=port)
+    recorder = McapRecorder(
+        record, clock=clock, wall_clock=WallClock(), live=foxglove, host=host, port=port
+    )
     if foxglove and console is not None:
         console.print(f"Foxglove live view on ws://{host}:{port}")
     return recorder
@@ -80,13 +90,18 @@ class StagedRecording:
         """Whether the flags ask for a recording (a file, a live view or both)."""
         return self.record is not None or self.foxglove
 
-    def start(self, console: Console | None = None) -> Recorder:
-        """Open the MCAP file (under its temporary name) and/or the live view; a recorder that
-        drops everything when neither was asked for."""
+    def start(self, clock: Clock, console: Console | None = None) -> Recorder:
+        """Open the MCAP file (under its temporary name) and/or the live view, for records
+        stamped on ``clock``; a recorder that drops everything when neither was asked for."""
         from robotstack.runtime.recorder import NullRecorder
 
         self.recorder = open_recorder(
-            self.temporary, foxglove=self.foxglove, host=self.host, port=self.port, console=console
+            self.temporary,
+            clock=clock,
+            foxglove=self.foxglove,
+            host=self.host,
+            port=self.port,
+            console=console,
         )
         return self.recorder if self.recorder is not None else NullRecorder()
 

@@ -25,6 +25,13 @@ from robotstack.runtime import run_status
 from robotstack.runtime.localization_loop import FrameHandoff
 from robotstack.runtime.navigator import LocalizationStep, NavCommand, Navigator, NavState
 from robotstack.runtime.recorder import Recorder
+from robotstack.runtime.records import (
+    CommandRecord,
+    DiagnosticRecord,
+    EstimateRecord,
+    SelectionRecord,
+    TransformsRecord,
+)
 from robotstack.stereo import StereoFrame
 
 if TYPE_CHECKING:
@@ -185,7 +192,7 @@ class ControlLoop:
             except Exception as exc:  # isolation: a failing selection step stops the chair
                 self.localization_error = f"localization step failed: {type(exc).__name__}: {exc}"
                 return
-            self._record_step(step, localized.frame)
+            self._record_step(now_ns, step, localized.frame)
             for observer in self.observers:
                 observer.on_step(now_ns, step, localized.frame)
 
@@ -199,7 +206,7 @@ class ControlLoop:
                 f"cleared: {fault}" if refused is None else f"refused: {refused} (latched: {fault})"
             )
         if self.recording is not None:
-            self.recording.diagnostic(now_ns, f"reset {self.last_reset}", fault=False)
+            self.recording.record(DiagnosticRecord(now_ns, f"reset {self.last_reset}", False))
 
     def _record_cycle(self, now_ns: int, command: NavCommand, tick: TickResult) -> None:
         state = self.state_text(command)
@@ -209,28 +216,35 @@ class ControlLoop:
         if recording is None:
             return
         odometry = self.navigator.last_odometry
-        recording.command(
-            now_ns, (command.v_mps, command.omega_radps), (tick.v_m_s, tick.omega_rad_s)
+        recording.record(
+            CommandRecord(
+                now_ns, (command.v_mps, command.omega_radps), (tick.v_m_s, tick.omega_rad_s)
+            )
         )
         if odometry is not None and odometry.pose is not None:
-            recording.transforms(
-                now_ns, self.navigator.map_frame or "map", self.navigator.map_to_odom, odometry.pose
+            map_frame = self.navigator.map_frame or "map"
+            recording.record(
+                TransformsRecord(
+                    now_ns, odometry.stamp_ns, map_frame, self.navigator.map_to_odom, odometry.pose
+                )
             )
         if changed:
             fault = state in ("fault", "camera_stopped")
-            recording.diagnostic(now_ns, f"{state}: {self.reason(command)}", fault=fault)
+            recording.record(DiagnosticRecord(now_ns, f"{state}: {self.reason(command)}", fault))
 
-    def _record_step(self, step: LocalizationStep, frame: StereoFrame) -> None:
+    def _record_step(self, now_ns: int, step: LocalizationStep, frame: StereoFrame) -> None:
         recording = self.recording
         if recording is None:
             return
         for estimate in step.estimates.values():
-            recording.estimate(estimate)
+            recording.record(EstimateRecord(now_ns, estimate))
         if step.odometry is not None:
-            recording.estimate(step.odometry)
-        recording.selection(
-            step.stamp_ns,
-            run_status.selection_record(step, frame, self.drive.driver.last_feedback),
+            recording.record(EstimateRecord(now_ns, step.odometry))
+        feedback = self.drive.driver.last_feedback
+        recording.record(
+            SelectionRecord(
+                now_ns, step.stamp_ns, run_status.selection_record(step, frame, feedback)
+            )
         )
 
     # -- the timed loop --------------------------------------------------------------------

@@ -25,6 +25,7 @@ from robotstack.clock import NS_PER_S, Clock
 from robotstack.estimate import PoseEstimate
 from robotstack.runtime.navigator import Navigator
 from robotstack.runtime.recorder import Recorder
+from robotstack.runtime.records import ImageRecord
 from robotstack.stereo import StereoFrame, StereoSource
 
 #: A replayed frame this far (ns) behind its time when read is dropped: localization slower
@@ -223,7 +224,7 @@ class LocalizationLoop:
         while self._done_stamps and self._done_stamps[0] < done_ns - RATE_WINDOW_NS:
             self._done_stamps.popleft()
         if self.recording is not None:
-            self.recording.image(frame)
+            self.recording.record(ImageRecord(done_ns, frame))
         return localized
 
     def _failed(self, what: str, exc: Exception) -> None:

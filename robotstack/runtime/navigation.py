@@ -95,7 +95,7 @@ class NavigationRuntime:
         self.realtime_priority = realtime_priority
         self.recording = RecordingQueue(recorder) if recorder is not None else None
         if self.recording is not None:  # raw CAN frames, both directions: enqueued only
-            drive.driver.add_frame_listener(can_frame_listener(self.recording))
+            drive.driver.add_frame_listener(can_frame_listener(self.recording, clock))
         handoff = FrameHandoff()
         self.stop = StopRequest(drive, clock)
         self.control = ControlLoop(

@@ -1,17 +1,33 @@
 """Recording and live view of a run with the Foxglove SDK: MCAP files and the WebSocket server.
 
-Topics (all log times are stack-clock ns; the SDK's own clock is never used):
+Every recorder takes :mod:`~robotstack.runtime.records` (one ``record(...)`` call per datum)
+and is closed once. Topics:
 
-- ``/tf`` (foxglove.FrameTransforms): map→odom (the selector's correction) and odom→base_link.
-- ``/localizer/<name>/pose`` (foxglove.PoseInFrame) and ``/localizer/<name>/status`` (JSON:
-  status, quality, error) for every localizer.
-- ``/selection`` (JSON): step status, selected map, valid set, v per map.
+- ``/tf`` (foxglove.FrameTransforms): map→odom (the selector's correction; identity until the
+  first one, so the ``map`` frame exists from the start) and odom→base_link.
+- ``/tf_static`` (foxglove.FrameTransforms, latched): base_link→camera_left_optical.
+- ``/localizer/<name>/pose`` (foxglove.PoseInFrame) and ``/localizer/<name>/status`` (JSON).
+- ``/selection`` (JSON): step status, selected map, valid set, v per map, stamps.
 - ``/camera/left/compressed`` (foxglove.CompressedImage, JPEG, decimated) and
-  ``/camera/left/calibration`` (foxglove.CameraCalibration).
+  ``/camera/left/calibration`` (foxglove.CameraCalibration, latched).
 - ``/cmd/commanded`` and ``/cmd/smoothed`` (JSON: v_mps, omega_radps).
-- ``/can/frames`` (JSON: id, dlc, data hex, extended, error frame, original stamp in the
-  interface's clock domain, direction rx/tx), ``/diagnostics`` (foxglove.Log: faults and state
-  changes).
+- ``/can/frames`` (JSON), ``/diagnostics`` (foxglove.Log: faults and state changes).
+- ``/scene`` (foxglove.SceneUpdate: the reference line), ``/map/<name>/keyframes``
+  (foxglove.PosesInFrame) and ``/map/<name>/points`` (foxglove.PointCloud), all latched.
+
+Each JSON channel has its JSON Schema (:mod:`~robotstack.runtime.json_channels`).
+
+Time: log times are ns since the Unix epoch: the stack clock's reading plus the offset between
+the injected wall clock and the stack clock, both read once when the recorder opens (written
+as the ``time`` metadata record). A record's log time is when the stack had it
+(:attr:`records.EstimateRecord.log_ns` and the like), never earlier than the record written
+before it (producer threads race by microseconds), so log times never decrease in a file. The
+data's own stamp, in the same time base, is the message's ``timestamp`` (and ``stamp_ns``,
+stack clock, in JSON payloads). The SDK writes each message's publish time equal to its log
+time: it has no way to set it.
+
+Latched channels: a live client that subscribes late gets the newest message of each at once
+(re-sent on subscription; the MCAP file then holds that message again).
 
 Each :class:`McapRecorder` has a Foxglove context of its own, so two recorders in one process
 (tests) never mix channels. MCAP chunks are LZ4-compressed: the SDK compresses a chunk while
@@ -22,9 +38,11 @@ long enough to stall the control loop in another thread (``benchmarks/runtime_ji
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -36,78 +54,62 @@ from foxglove.channels import (
     CompressedImageChannel,
     FrameTransformsChannel,
     LogChannel,
+    PointCloudChannel,
     PoseInFrameChannel,
+    PosesInFrameChannel,
+    SceneUpdateChannel,
 )
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from foxglove.messages import (
     CameraCalibration,
     CompressedImage,
-    FrameTransform,
     FrameTransforms,
     Log,
     LogLevel,
-    Pose,
     PoseInFrame,
-    Quaternion,
-    Timestamp,
-    Vector3,
 )
-from foxglove.websocket import WebSocketServer
+from foxglove.websocket import ChannelView, Client, ServerListener, WebSocketServer
 
+from robotstack.clock import Clock
 from robotstack.errors import ConfigError
-from robotstack.estimate import PoseEstimate
-from robotstack.geometry import Pose2D, yaw_to_quaternion
-from robotstack.stereo import StereoFrame
+from robotstack.geometry import Pose2D
+from robotstack.runtime import json_channels
+from robotstack.runtime.foxglove_messages import (
+    BASE_FRAME,
+    CAMERA_FRAME,
+    ODOM_FRAME,
+    keyframe_poses,
+    point_cloud,
+    pose2d,
+    route_scene,
+    timestamp,
+    transform2d,
+    transform_matrix,
+)
+from robotstack.runtime.records import (
+    CanFrameRecord,
+    CommandRecord,
+    DiagnosticRecord,
+    EstimateRecord,
+    ImageRecord,
+    Record,
+    RunInfoRecord,
+    SceneRecord,
+    SelectionRecord,
+    TransformsRecord,
+)
 
-BASE_FRAME = "base_link"
-CAMERA_FRAME = "camera_left_optical"
+#: The WebSocket subprotocol the SDK's live server accepts (a client offering only the older
+#: ``foxglove.websocket.v1`` is refused with HTTP 400).
+LIVE_SUBPROTOCOL = "foxglove.sdk.v1"
 
 
 class Recorder(Protocol):
-    """What the runtime records; every method takes the stack-clock stamp of the data."""
+    """What the runtime records into: one :data:`~robotstack.runtime.records.Record` at a
+    time, in the order the recorder is to write them; closed once."""
 
-    def estimate(self, estimate: PoseEstimate) -> None:
-        """A localizer's estimate (any status)."""
-        ...
-
-    def transforms(
-        self, stamp_ns: int, map_frame: str, map_to_odom: Pose2D | None, odom_to_base: Pose2D
-    ) -> None:
-        """The REP-105 chain map→odom→base_link."""
-        ...
-
-    def selection(self, stamp_ns: int, record: Mapping[str, Any]) -> None:
-        """One selector step (status, selected, valid set, v per map)."""
-        ...
-
-    def image(self, frame: StereoFrame) -> None:
-        """A camera frame (the recorder decimates)."""
-        ...
-
-    def command(
-        self, stamp_ns: int, commanded: tuple[float, float], smoothed: tuple[float, float]
-    ) -> None:
-        """Follower output and the smoothed command sent to the drive (v m/s, omega rad/s)."""
-        ...
-
-    def can_frame(
-        self,
-        stamp_ns: int,
-        arbitration_id: int,
-        data: bytes,
-        *,
-        is_extended: bool,
-        is_error: bool,
-        original_stamp_ns: int | None = None,
-        received: bool = True,
-    ) -> None:
-        """A raw CAN frame seen on the bus, stamped on the stack clock; ``original_stamp_ns`` is
-        its stamp in the interface's own clock domain (SocketCAN: the kernel's wall clock;
-        ``None`` when it has none, e.g. a sent frame), ``received`` False for a sent frame."""
-        ...
-
-    def diagnostic(self, stamp_ns: int, text: str, *, fault: bool) -> None:
-        """A state change, warning or fault."""
+    def record(self, record: Record) -> None:
+        """Take one record (any kind; a recorder ignores the kinds it does not keep)."""
         ...
 
     def close(self) -> None:
@@ -115,26 +117,40 @@ class Recorder(Protocol):
         ...
 
 
-def _timestamp(stamp_ns: int) -> Timestamp:
-    return Timestamp(sec=stamp_ns // 1_000_000_000, nsec=stamp_ns % 1_000_000_000)
+class NullRecorder:
+    """Records nothing (the default), and the base of recorders that keep only some kinds."""
+
+    def record(self, record: Record) -> None:
+        """Discard."""
+
+    def close(self) -> None:
+        """Nothing to close."""
 
 
-def _pose(p: Pose2D) -> Pose:
-    qx, qy, qz, qw = yaw_to_quaternion(p.yaw)
-    return Pose(
-        position=Vector3(x=p.x, y=p.y, z=0.0), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw)
-    )
+def can_frame_listener(
+    recorder: Recorder, clock: Clock, lock: threading.Lock | None = None
+) -> Callable[[can.Message, int, int | None], None]:
+    """A Joy Unit driver frame listener (``JoyUnitDriver.add_frame_listener``) that records every
+    frame with ``recorder``, logged when the listener saw it on ``clock`` (under ``lock`` when
+    the recorder is shared between threads)."""
+
+    def listen(msg: can.Message, stamp_ns: int, original_stamp_ns: int | None) -> None:
+        record = CanFrameRecord(clock.now_ns(), msg, stamp_ns, original_stamp_ns)
+        if lock is None:
+            recorder.record(record)
+            return
+        with lock:
+            recorder.record(record)
+
+    return listen
 
 
-def _transform(stamp_ns: int, parent: str, child: str, p: Pose2D) -> FrameTransform:
-    qx, qy, qz, qw = yaw_to_quaternion(p.yaw)
-    return FrameTransform(
-        timestamp=_timestamp(stamp_ns),
-        parent_frame_id=parent,
-        child_frame_id=child,
-        translation=Vector3(x=p.x, y=p.y, z=0.0),
-        rotation=Quaternion(x=qx, y=qy, z=qz, w=qw),
-    )
+_IDENTITY = Pose2D(0.0, 0.0, 0.0)
+
+
+def _schema_text(schema: Mapping[str, Any]) -> str:
+    """A JSON Schema as the text the SDK stores (compact, keys in order)."""
+    return json.dumps(schema, separators=(",", ":"))
 
 
 def _json_value(value: object) -> object:
@@ -147,11 +163,26 @@ def _json_value(value: object) -> object:
     return value
 
 
-def _start_server(host: str, port: int, context: foxglove.Context) -> WebSocketServer:
+class _Latch(ServerListener):
+    """The live server's listener: re-sends a latched channel's newest message to a client that
+    subscribes to it (:meth:`McapRecorder.resend`)."""
+
+    def __init__(self, resend: Callable[[str], None]) -> None:
+        self._resend = resend
+
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+        self._resend(channel.topic)
+
+
+def _start_server(
+    host: str, port: int, context: foxglove.Context, listener: _Latch
+) -> WebSocketServer:
     """The live view's WebSocket server on ``host:port``; a port that is taken or a host that
     cannot be bound is a :class:`ConfigError` naming ``--foxglove-host``/``--foxglove-port``."""
     try:
-        return foxglove.start_server(name="robotstack", host=host, port=port, context=context)
+        return foxglove.start_server(
+            name="robotstack", host=host, port=port, context=context, server_listener=listener
+        )
     except RuntimeError as exc:  # the SDK reports every bind failure as a RuntimeError
         raise ConfigError(
             f"cannot serve the Foxglove live view on {host}:{port} ({exc}); "
@@ -162,22 +193,34 @@ def _start_server(host: str, port: int, context: foxglove.Context) -> WebSocketS
 
 class McapRecorder:
     """Writes an MCAP file (``path``) and/or serves the live Foxglove WebSocket (``live``),
-    bound to ``host`` (127.0.0.1 unless told otherwise). Images are JPEG, one in
-    ``image_every`` frames."""
+    bound to ``host`` (127.0.0.1 unless told otherwise). ``clock`` is the stack clock the
+    records are stamped on; ``wall_clock`` (ns since the epoch) is read once, now, to date the
+    recording (see the module docstring). Images are JPEG, one in ``image_every`` frames."""
 
     def __init__(
         self,
         path: str | Path | None,
         *,
+        clock: Clock,
+        wall_clock: Clock,
         live: bool = False,
         host: str = "127.0.0.1",
         port: int = 8765,
         image_every: int = 5,
         jpeg_quality: int = 80,
     ) -> None:
+        stack_start_ns = clock.now_ns()
+        wall_start_ns = wall_clock.now_ns()
+        #: Added to a stack-clock stamp to give the recording's time (ns since the epoch).
+        self.offset_ns = wall_start_ns - stack_start_ns
+        self._lock = threading.Lock()  # the writer thread and the live server's callbacks
+        self._last_log_ns = wall_start_ns
+        self._latched: dict[str, Callable[[int], None]] = {}
         self._context = foxglove.Context()
         # The server first: a port that cannot be bound leaves no half-written file behind.
-        self._server = _start_server(host, port, self._context) if live else None
+        self._server = (
+            _start_server(host, port, self._context, _Latch(self.resend)) if live else None
+        )
         self._writer = (
             foxglove.open_mcap(
                 Path(path),
@@ -188,35 +231,119 @@ class McapRecorder:
             if path is not None
             else None
         )
+        if self._writer is not None:
+            self._writer.write_metadata(
+                "time",
+                {
+                    "start_utc": datetime.fromtimestamp(wall_start_ns / 1e9, UTC).isoformat(),
+                    "wall_start_ns": str(wall_start_ns),
+                    "stack_start_ns": str(stack_start_ns),
+                    "offset_ns": str(self.offset_ns),
+                    "note": "log time = stack-clock ns + offset_ns",
+                },
+            )
         self._image_every = max(1, image_every)
         self._jpeg_quality = jpeg_quality
         self._images_seen = 0
-        self._calibration_sent = False
         ctx = self._context
         self._tf = FrameTransformsChannel("/tf", context=ctx)
+        self._tf_static = FrameTransformsChannel("/tf_static", context=ctx)
         self._image = CompressedImageChannel("/camera/left/compressed", context=ctx)
         self._calibration = CameraCalibrationChannel("/camera/left/calibration", context=ctx)
         self._diagnostics = LogChannel("/diagnostics", context=ctx)
+        self._scene = SceneUpdateChannel("/scene", context=ctx)
         self._json: dict[str, foxglove.Channel] = {}
         self._poses: dict[str, PoseInFrameChannel] = {}
         self.counts: dict[str, int] = {}
 
+    # -- time ---------------------------------------------------------------------------------
+
+    def _stamp(self, stack_ns: int) -> int:
+        """A stack-clock stamp in the recording's time base."""
+        return stack_ns + self.offset_ns
+
+    def _log_time(self, log_ns: int) -> int:
+        log_time = max(self._stamp(log_ns), self._last_log_ns)
+        self._last_log_ns = log_time
+        return log_time
+
+    # -- channels -----------------------------------------------------------------------------
+
     def _count(self, topic: str) -> None:
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
-    def _json_channel(self, topic: str) -> foxglove.Channel:
+    def _log_json(
+        self,
+        topic: str,
+        schema: dict[str, Any],
+        log_time: int,
+        stamp_ns: int,
+        payload: Mapping[str, object],
+    ) -> None:
         channel = self._json.get(topic)
         if channel is None:
-            channel = foxglove.Channel(topic, message_encoding="json", context=self._context)
+            channel = foxglove.Channel(
+                topic,
+                message_encoding="json",
+                schema=foxglove.Schema(
+                    name=str(schema["title"]),
+                    encoding="jsonschema",
+                    data=_schema_text(schema).encode(),
+                ),
+                context=self._context,
+            )
             self._json[topic] = channel
-        return channel
-
-    def _log_json(self, topic: str, stamp_ns: int, payload: Mapping[str, object]) -> None:
         body = {"stamp_ns": stamp_ns, **{k: _json_value(v) for k, v in payload.items()}}
-        self._json_channel(topic).log(body, log_time=stamp_ns)
+        channel.log(body, log_time=log_time)
         self._count(topic)
 
-    def estimate(self, estimate: PoseEstimate) -> None:
+    def _latch(self, topic: str, log: Callable[[int], None], log_time: int) -> None:
+        """Log a latched message now and keep it for clients that subscribe later."""
+        self._latched[topic] = log
+        log(log_time)
+        self._count(topic)
+
+    def resend(self, topic: str) -> None:
+        """Log ``topic``'s latched message again (a live client subscribed to it); nothing when
+        the topic is not latched or has no message yet."""
+        with self._lock:
+            log = self._latched.get(topic)
+            if log is not None:
+                log(self._last_log_ns)
+
+    # -- records ------------------------------------------------------------------------------
+
+    def record(self, record: Record) -> None:
+        with self._lock:
+            log_time = self._log_time(record.log_ns)
+            match record:
+                case EstimateRecord():
+                    self._estimate(record, log_time)
+                case TransformsRecord():
+                    self._transforms(record, log_time)
+                case SelectionRecord():
+                    self._log_json(
+                        "/selection",
+                        json_channels.SELECTION,
+                        log_time,
+                        record.stamp_ns,
+                        record.fields,
+                    )
+                case ImageRecord():
+                    self._image_record(record, log_time)
+                case CommandRecord():
+                    self._command(record, log_time)
+                case CanFrameRecord():
+                    self._can_frame(record, log_time)
+                case DiagnosticRecord():
+                    self._diagnostic(record.log_ns, record.text, record.fault, log_time)
+                case SceneRecord():
+                    self._scene_record(record, log_time)
+                case RunInfoRecord():
+                    self._run_info(record, log_time)
+
+    def _estimate(self, record: EstimateRecord, log_time: int) -> None:
+        estimate = record.estimate
         topic = f"/localizer/{estimate.source}/pose"
         if estimate.pose is not None:
             channel = self._poses.get(topic)
@@ -225,15 +352,17 @@ class McapRecorder:
                 self._poses[topic] = channel
             channel.log(
                 PoseInFrame(
-                    timestamp=_timestamp(estimate.stamp_ns),
+                    timestamp=timestamp(self._stamp(estimate.stamp_ns)),
                     frame_id=estimate.frame,
-                    pose=_pose(estimate.pose),
+                    pose=pose2d(estimate.pose),
                 ),
-                log_time=estimate.stamp_ns,
+                log_time=log_time,
             )
             self._count(topic)
         self._log_json(
             f"/localizer/{estimate.source}/status",
+            json_channels.LOCALIZER_STATUS,
+            log_time,
             estimate.stamp_ns,
             {
                 "status": estimate.status.value,
@@ -243,184 +372,150 @@ class McapRecorder:
             },
         )
 
-    def transforms(
-        self, stamp_ns: int, map_frame: str, map_to_odom: Pose2D | None, odom_to_base: Pose2D
-    ) -> None:
-        items = [_transform(stamp_ns, "odom", BASE_FRAME, odom_to_base)]
-        if map_to_odom is not None:
-            items.insert(0, _transform(stamp_ns, map_frame, "odom", map_to_odom))
-        self._tf.log(FrameTransforms(transforms=items), log_time=stamp_ns)
+    def _transforms(self, record: TransformsRecord, log_time: int) -> None:
+        stamp = self._stamp(record.stamp_ns)
+        map_to_odom = record.map_to_odom if record.map_to_odom is not None else _IDENTITY
+        items = [
+            transform2d(stamp, record.map_frame, ODOM_FRAME, map_to_odom),
+            transform2d(stamp, ODOM_FRAME, BASE_FRAME, record.odom_to_base),
+        ]
+        self._tf.log(FrameTransforms(transforms=items), log_time=log_time)
         self._count("/tf")
 
-    def selection(self, stamp_ns: int, record: Mapping[str, Any]) -> None:
-        self._log_json("/selection", stamp_ns, record)
-
-    def image(self, frame: StereoFrame) -> None:
+    def _image_record(self, record: ImageRecord, log_time: int) -> None:
+        frame = record.frame
+        stamp = self._stamp(frame.stamp_ns)
         self._images_seen += 1
-        if not self._calibration_sent:
+        if self._images_seen == 1:
             c = frame.calibration
-            self._calibration.log(
-                CameraCalibration(
-                    timestamp=_timestamp(frame.stamp_ns),
-                    frame_id=CAMERA_FRAME,
-                    width=c.width,
-                    height=c.height,
-                    distortion_model="plumb_bob",
-                    D=[0.0] * 5,
-                    K=[float(v) for v in c.K.ravel()],
-                    R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-                    P=[float(v) for v in c.P_left.ravel()],
-                ),
-                log_time=frame.stamp_ns,
+            calibration = CameraCalibration(
+                timestamp=timestamp(stamp),
+                frame_id=CAMERA_FRAME,
+                width=c.width,
+                height=c.height,
+                distortion_model="plumb_bob",
+                D=[0.0] * 5,
+                K=[float(v) for v in c.K.ravel()],
+                R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                P=[float(v) for v in c.P_left.ravel()],
             )
-            self._count("/camera/left/calibration")
-            self._calibration_sent = True
+            self._latch(
+                "/camera/left/calibration",
+                lambda t: self._calibration.log(calibration, log_time=t),
+                log_time,
+            )
         if (self._images_seen - 1) % self._image_every:
             return
         ok, encoded = cv2.imencode(
             ".jpg", frame.left, [cv2.IMWRITE_JPEG_QUALITY, self._jpeg_quality]
         )
         if not ok:
-            self.diagnostic(
-                frame.stamp_ns, f"JPEG encoding failed for frame {frame.sequence}", fault=False
+            self._diagnostic(
+                record.log_ns, f"JPEG encoding failed for frame {frame.sequence}", False, log_time
             )
             return
         self._image.log(
             CompressedImage(
-                timestamp=_timestamp(frame.stamp_ns),
+                timestamp=timestamp(stamp),
                 frame_id=CAMERA_FRAME,
                 data=encoded.tobytes(),
                 format="jpeg",
             ),
-            log_time=frame.stamp_ns,
+            log_time=log_time,
         )
         self._count("/camera/left/compressed")
 
-    def command(
-        self, stamp_ns: int, commanded: tuple[float, float], smoothed: tuple[float, float]
-    ) -> None:
-        self._log_json(
-            "/cmd/commanded", stamp_ns, {"v_mps": commanded[0], "omega_radps": commanded[1]}
-        )
-        self._log_json(
-            "/cmd/smoothed", stamp_ns, {"v_mps": smoothed[0], "omega_radps": smoothed[1]}
-        )
+    def _command(self, record: CommandRecord, log_time: int) -> None:
+        for topic, (v, omega) in (
+            ("/cmd/commanded", record.commanded),
+            ("/cmd/smoothed", record.smoothed),
+        ):
+            self._log_json(
+                topic,
+                json_channels.COMMAND,
+                log_time,
+                record.log_ns,
+                {"v_mps": v, "omega_radps": omega},
+            )
 
-    def can_frame(
-        self,
-        stamp_ns: int,
-        arbitration_id: int,
-        data: bytes,
-        *,
-        is_extended: bool,
-        is_error: bool,
-        original_stamp_ns: int | None = None,
-        received: bool = True,
-    ) -> None:
+    def _can_frame(self, record: CanFrameRecord, log_time: int) -> None:
+        msg = record.message
+        data = bytes(msg.data)
         self._log_json(
             "/can/frames",
-            stamp_ns,
+            json_channels.CAN_FRAME,
+            log_time,
+            record.stamp_ns,
             {
-                "id": arbitration_id,
+                "id": msg.arbitration_id,
                 "dlc": len(data),
                 "data": data.hex(),
-                "extended": is_extended,
-                "error_frame": is_error,
-                "original_stamp_ns": original_stamp_ns,
-                "direction": "rx" if received else "tx",
+                "extended": msg.is_extended_id,
+                "error_frame": msg.is_error_frame,
+                "original_stamp_ns": record.original_stamp_ns,
+                "direction": "rx" if msg.is_rx else "tx",
             },
         )
 
-    def diagnostic(self, stamp_ns: int, text: str, *, fault: bool) -> None:
+    def _diagnostic(self, stamp_ns: int, text: str, fault: bool, log_time: int) -> None:
         self._diagnostics.log(
             Log(
-                timestamp=_timestamp(stamp_ns),
+                timestamp=timestamp(self._stamp(stamp_ns)),
                 level=LogLevel.Error if fault else LogLevel.Info,
                 message=text,
                 name="robotstack",
                 file="",
                 line=0,
             ),
-            log_time=stamp_ns,
+            log_time=log_time,
         )
         self._count("/diagnostics")
 
-    def close(self) -> None:
-        if self._writer is not None:
-            self._writer.close()
-            self._writer = None
-        if self._server is not None:
-            self._server.stop()
-            self._server = None
+    def _scene_record(self, record: SceneRecord, log_time: int) -> None:
+        stamp = self._stamp(record.log_ns)
+        frame = record.map_frame
+        if record.T_base_cam is not None:
+            static = FrameTransforms(
+                transforms=[transform_matrix(stamp, BASE_FRAME, CAMERA_FRAME, record.T_base_cam)]
+            )
+            self._latch("/tf_static", lambda t: self._tf_static.log(static, log_time=t), log_time)
+        route = route_scene(stamp, frame, record.reference_line)
+        self._latch("/scene", lambda t: self._scene.log(route, log_time=t), log_time)
+        for name, scene in record.maps.items():
+            poses = keyframe_poses(stamp, frame, scene.keyframes)
+            cloud = point_cloud(stamp, frame, scene.points)
+            kf_channel = PosesInFrameChannel(f"/map/{name}/keyframes", context=self._context)
+            pt_channel = PointCloudChannel(f"/map/{name}/points", context=self._context)
+            self._latch(
+                kf_channel.topic(),
+                lambda t, c=kf_channel, m=poses: c.log(m, log_time=t),  # type: ignore[misc]
+                log_time,
+            )
+            self._latch(
+                pt_channel.topic(),
+                lambda t, c=pt_channel, m=cloud: c.log(m, log_time=t),  # type: ignore[misc]
+                log_time,
+            )
 
-
-def can_frame_listener(
-    recorder: Recorder, lock: threading.Lock | None = None
-) -> Callable[[can.Message, int, int | None], None]:
-    """A Joy Unit driver frame listener (``JoyUnitDriver.add_frame_listener``) that records every
-    frame with ``recorder`` (under ``lock`` when the recorder is shared between threads)."""
-
-    def record(msg: can.Message, stamp_ns: int, original_stamp_ns: int | None) -> None:
-        if lock is None:
-            _record_frame(recorder, msg, stamp_ns, original_stamp_ns)
+    def _run_info(self, record: RunInfoRecord, log_time: int) -> None:
+        if self._writer is None:
             return
-        with lock:
-            _record_frame(recorder, msg, stamp_ns, original_stamp_ns)
-
-    return record
-
-
-def _record_frame(
-    recorder: Recorder, msg: can.Message, stamp_ns: int, original_stamp_ns: int | None
-) -> None:
-    recorder.can_frame(
-        stamp_ns,
-        msg.arbitration_id,
-        bytes(msg.data),
-        is_extended=msg.is_extended_id,
-        is_error=msg.is_error_frame,
-        original_stamp_ns=original_stamp_ns,
-        received=msg.is_rx,
-    )
-
-
-class NullRecorder:
-    """Records nothing (the default), and the base of recorders that keep only some channels."""
-
-    def estimate(self, estimate: PoseEstimate) -> None:
-        """Discard."""
-
-    def transforms(
-        self, stamp_ns: int, map_frame: str, map_to_odom: Pose2D | None, odom_to_base: Pose2D
-    ) -> None:
-        """Discard."""
-
-    def selection(self, stamp_ns: int, record: Mapping[str, Any]) -> None:
-        """Discard."""
-
-    def image(self, frame: StereoFrame) -> None:
-        """Discard."""
-
-    def command(
-        self, stamp_ns: int, commanded: tuple[float, float], smoothed: tuple[float, float]
-    ) -> None:
-        """Discard."""
-
-    def can_frame(
-        self,
-        stamp_ns: int,
-        arbitration_id: int,
-        data: bytes,
-        *,
-        is_extended: bool,
-        is_error: bool,
-        original_stamp_ns: int | None = None,
-        received: bool = True,
-    ) -> None:
-        """Discard."""
-
-    def diagnostic(self, stamp_ns: int, text: str, *, fault: bool) -> None:
-        """Discard."""
+        for name, values in record.metadata.items():
+            self._writer.write_metadata(name, dict(values))
+        for name, (media_type, data) in record.attachments.items():
+            self._writer.attach(
+                log_time=log_time,
+                create_time=log_time,
+                name=name,
+                media_type=media_type,
+                data=data,
+            )
 
     def close(self) -> None:
-        """Nothing to close."""
+        with self._lock:
+            if self._writer is not None:
+                self._writer.close()
+                self._writer = None
+            server, self._server = self._server, None
+        if server is not None:
+            server.stop()

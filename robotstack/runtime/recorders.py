@@ -10,16 +10,15 @@ diagnostics; the runtime's status snapshots go out with :meth:`ZenohRecorder.sta
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 from robotstack.estimate import ODOM_FRAME, PoseEstimate
 from robotstack.geometry import Pose2D
 from robotstack.runtime.recorder import NullRecorder, Recorder
+from robotstack.runtime.records import DiagnosticRecord, EstimateRecord, Record, SelectionRecord
 from robotstack.runtime.run_status import StatusSnapshot
 from robotstack.runtime.zenoh_bridge import ZenohBridge
-from robotstack.stereo import StereoFrame
 from robotstack.tum import Trajectory, write_tum
 
 #: File stem of the selected trajectory written by :class:`TumRecorder`.
@@ -27,7 +26,7 @@ SELECTED = "selected"
 
 
 class FanOutRecorder:
-    """A :class:`Recorder` that forwards every call to each of ``recorders``, in order."""
+    """A :class:`Recorder` that hands every record to each of ``recorders``, in order."""
 
     def __init__(self, recorders: Sequence[Recorder]) -> None:
         self.recorders = tuple(recorders)
@@ -37,55 +36,9 @@ class FanOutRecorder:
         that records into this one was built, before it starts."""
         self.recorders = (*self.recorders, recorder)
 
-    def estimate(self, estimate: PoseEstimate) -> None:
+    def record(self, record: Record) -> None:
         for recorder in self.recorders:
-            recorder.estimate(estimate)
-
-    def transforms(
-        self, stamp_ns: int, map_frame: str, map_to_odom: Pose2D | None, odom_to_base: Pose2D
-    ) -> None:
-        for recorder in self.recorders:
-            recorder.transforms(stamp_ns, map_frame, map_to_odom, odom_to_base)
-
-    def selection(self, stamp_ns: int, record: Mapping[str, Any]) -> None:
-        for recorder in self.recorders:
-            recorder.selection(stamp_ns, record)
-
-    def image(self, frame: StereoFrame) -> None:
-        for recorder in self.recorders:
-            recorder.image(frame)
-
-    def command(
-        self, stamp_ns: int, commanded: tuple[float, float], smoothed: tuple[float, float]
-    ) -> None:
-        for recorder in self.recorders:
-            recorder.command(stamp_ns, commanded, smoothed)
-
-    def can_frame(
-        self,
-        stamp_ns: int,
-        arbitration_id: int,
-        data: bytes,
-        *,
-        is_extended: bool,
-        is_error: bool,
-        original_stamp_ns: int | None = None,
-        received: bool = True,
-    ) -> None:
-        for recorder in self.recorders:
-            recorder.can_frame(
-                stamp_ns,
-                arbitration_id,
-                data,
-                is_extended=is_extended,
-                is_error=is_error,
-                original_stamp_ns=original_stamp_ns,
-                received=received,
-            )
-
-    def diagnostic(self, stamp_ns: int, text: str, *, fault: bool) -> None:
-        for recorder in self.recorders:
-            recorder.diagnostic(stamp_ns, text, fault=fault)
+            recorder.record(record)
 
     def close(self) -> None:
         for recorder in self.recorders:
@@ -123,16 +76,17 @@ class TumRecorder(NullRecorder):
         stamps.append(stamp_ns)
         poses.append(pose)
 
-    def estimate(self, estimate: PoseEstimate) -> None:
-        self._latest[estimate.source] = estimate
-        if estimate.ok and estimate.pose is not None:
-            self._add(_tum_stem(estimate.source), estimate.stamp_ns, estimate.pose)
-
-    def selection(self, stamp_ns: int, record: Mapping[str, Any]) -> None:
-        selected = record.get("selected")
-        estimate = self._latest.get(selected) if isinstance(selected, str) else None
-        if estimate is not None and estimate.ok and estimate.pose is not None:
-            self._add(SELECTED, estimate.stamp_ns, estimate.pose)
+    def record(self, record: Record) -> None:
+        if isinstance(record, EstimateRecord):
+            estimate = record.estimate
+            self._latest[estimate.source] = estimate
+            if estimate.ok and estimate.pose is not None:
+                self._add(_tum_stem(estimate.source), estimate.stamp_ns, estimate.pose)
+        elif isinstance(record, SelectionRecord):
+            selected = record.fields.get("selected")
+            latest = self._latest.get(selected) if isinstance(selected, str) else None
+            if latest is not None and latest.ok and latest.pose is not None:
+                self._add(SELECTED, latest.stamp_ns, latest.pose)
 
     def close(self) -> None:
         """Write the files (atomically, each replacing an older one of the same name)."""
@@ -151,17 +105,16 @@ class ZenohRecorder(NullRecorder):
     def __init__(self, bridge: ZenohBridge) -> None:
         self.bridge = bridge
 
-    def estimate(self, estimate: PoseEstimate) -> None:
-        if estimate.frame == ODOM_FRAME:
-            self.bridge.publish_odometry(estimate)
-        else:
-            self.bridge.publish_estimate(estimate)
-
-    def selection(self, stamp_ns: int, record: Mapping[str, Any]) -> None:
-        self.bridge.publish_selection(stamp_ns, record)
-
-    def diagnostic(self, stamp_ns: int, text: str, *, fault: bool) -> None:
-        self.bridge.publish_diagnostic(stamp_ns, text, fault=fault)
+    def record(self, record: Record) -> None:
+        match record:
+            case EstimateRecord(estimate=estimate) if estimate.frame == ODOM_FRAME:
+                self.bridge.publish_odometry(estimate)
+            case EstimateRecord(estimate=estimate):
+                self.bridge.publish_estimate(estimate)
+            case SelectionRecord():
+                self.bridge.publish_selection(record.stamp_ns, record.fields)
+            case DiagnosticRecord():
+                self.bridge.publish_diagnostic(record.log_ns, record.text, fault=record.fault)
 
     def status(self, snapshot: StatusSnapshot) -> None:
         """Publish a runtime status snapshot under ``status``."""

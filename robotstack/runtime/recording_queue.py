@@ -1,12 +1,12 @@
 """The recording queue: producers hand records over, one drain thread owns the recorder.
 
 The control and camera threads never call the recorder (JPEG encoding, MCAP and WebSocket
-writes): each :class:`RecordingQueue` method puts one record on a :class:`queue.SimpleQueue`
+writes): each :meth:`RecordingQueue.record` puts one record on a :class:`queue.SimpleQueue`
 (its ``put`` never blocks and takes no lock another thread holds while working), and the drain
-thread (:meth:`RecordingQueue.start`) calls the recorder. Before :meth:`~RecordingQueue.start`
-(one thread stepping the loops on a manual clock: tests, the demo) each record is written at
-once by its caller. Each channel (the
-:class:`~robotstack.runtime.recorder.Recorder` method a record is for) has a bound on the
+thread (:meth:`RecordingQueue.start`) hands them to the recorder in the order they were put.
+Before :meth:`~RecordingQueue.start` (one thread stepping the loops on a manual clock: tests,
+the demo) each record is written at once by its caller. Each channel (the record's kind,
+:attr:`~robotstack.runtime.records.EstimateRecord.channel` and the like) has a bound on the
 records waiting; a record beyond it is dropped and counted (:meth:`RecordingQueue.drops`), so a
 slow or hung recorder costs records, never a control cycle.
 
@@ -19,13 +19,10 @@ from __future__ import annotations
 
 import queue
 import threading
-from collections.abc import Callable, Mapping
-from typing import Any
+from collections.abc import Mapping
 
-from robotstack.estimate import PoseEstimate
-from robotstack.geometry import Pose2D
 from robotstack.runtime.recorder import Recorder
-from robotstack.stereo import StereoFrame
+from robotstack.runtime.records import Record
 
 #: Records that may wait per channel (an image holds its frame: a few; the rest are small).
 DEFAULT_CAPACITY = {"image": 4}
@@ -33,7 +30,8 @@ DEFAULT_CHANNEL_CAPACITY = 512
 #: How long (s) :meth:`RecordingQueue.close` waits for the drain thread to write what is queued.
 CLOSE_WAIT_S = 10.0
 
-_Record = tuple[str, Callable[[], None]]
+#: Queued after the last record: close the recorder (then ``None`` ends the drain thread).
+_CLOSE = "close"
 
 
 class RecordingQueue:
@@ -46,7 +44,7 @@ class RecordingQueue:
     def __init__(self, recorder: Recorder, *, capacity: Mapping[str, int] | None = None) -> None:
         self.recorder = recorder
         self._capacity = dict(DEFAULT_CAPACITY if capacity is None else capacity)
-        self._queue: queue.SimpleQueue[_Record | None] = queue.SimpleQueue()
+        self._queue: queue.SimpleQueue[Record | str | None] = queue.SimpleQueue()
         self._put: dict[tuple[str, int], int] = {}  # (channel, producer thread id) -> records
         self._dropped: dict[tuple[str, int], int] = {}
         self._done: dict[str, int] = {}  # drain thread only
@@ -58,9 +56,11 @@ class RecordingQueue:
 
     # -- producers (any thread; never block) -------------------------------------------------
 
-    def _offer(self, channel: str, write: Callable[[], None]) -> None:
+    def record(self, record: Record) -> None:
+        """Queue ``record`` (its kind's :attr:`channel` bounds it); never blocks."""
+        channel = record.channel
         if self._thread is None and not self._closed:
-            self._write((channel, write))
+            self._write(channel, record)
             return
         key = (channel, threading.get_ident())
         if self._closed or self._waiting(channel) >= self._capacity.get(
@@ -69,60 +69,11 @@ class RecordingQueue:
             self._dropped[key] = self._dropped.get(key, 0) + 1
             return
         self._put[key] = self._put.get(key, 0) + 1
-        self._queue.put((channel, write))
+        self._queue.put(record)
 
     def _waiting(self, channel: str) -> int:
         put = sum(n for (ch, _), n in list(self._put.items()) if ch == channel)
         return put - self._done.get(channel, 0)
-
-    def estimate(self, estimate: PoseEstimate) -> None:
-        self._offer("estimate", lambda: self.recorder.estimate(estimate))
-
-    def transforms(
-        self, stamp_ns: int, map_frame: str, map_to_odom: Pose2D | None, odom_to_base: Pose2D
-    ) -> None:
-        self._offer(
-            "transforms",
-            lambda: self.recorder.transforms(stamp_ns, map_frame, map_to_odom, odom_to_base),
-        )
-
-    def selection(self, stamp_ns: int, record: Mapping[str, Any]) -> None:
-        self._offer("selection", lambda: self.recorder.selection(stamp_ns, record))
-
-    def image(self, frame: StereoFrame) -> None:
-        self._offer("image", lambda: self.recorder.image(frame))
-
-    def command(
-        self, stamp_ns: int, commanded: tuple[float, float], smoothed: tuple[float, float]
-    ) -> None:
-        self._offer("command", lambda: self.recorder.command(stamp_ns, commanded, smoothed))
-
-    def can_frame(
-        self,
-        stamp_ns: int,
-        arbitration_id: int,
-        data: bytes,
-        *,
-        is_extended: bool,
-        is_error: bool,
-        original_stamp_ns: int | None = None,
-        received: bool = True,
-    ) -> None:
-        self._offer(
-            "can_frame",
-            lambda: self.recorder.can_frame(
-                stamp_ns,
-                arbitration_id,
-                data,
-                is_extended=is_extended,
-                is_error=is_error,
-                original_stamp_ns=original_stamp_ns,
-                received=received,
-            ),
-        )
-
-    def diagnostic(self, stamp_ns: int, text: str, *, fault: bool) -> None:
-        self._offer("diagnostic", lambda: self.recorder.diagnostic(stamp_ns, text, fault=fault))
 
     # -- figures -------------------------------------------------------------------------------
 
@@ -147,12 +98,18 @@ class RecordingQueue:
 
     def _main(self) -> None:
         while (item := self._queue.get()) is not None:
-            self._write(item)
+            if isinstance(item, str):
+                self._write("close", None)
+            else:
+                self._write(item.channel, item)
 
-    def _write(self, item: _Record) -> None:
-        channel, write = item
+    def _write(self, channel: str, record: Record | None) -> None:
+        """Hand ``record`` to the recorder (``None``: close it)."""
         try:
-            write()
+            if record is None:
+                self.recorder.close()
+            else:
+                self.recorder.record(record)
         except Exception as exc:  # a failing recorder costs records, never the run
             self.failures += 1
             if self.error is None:
@@ -167,9 +124,9 @@ class RecordingQueue:
             return
         self._closed = True
         if self._thread is None:
-            self._write(("close", self.recorder.close))
+            self._write("close", None)
             return
-        self._queue.put(("close", self.recorder.close))
+        self._queue.put(_CLOSE)
         self._queue.put(None)
         self._thread.join(CLOSE_WAIT_S)
         self.hung = self._thread.is_alive()

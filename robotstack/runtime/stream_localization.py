@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.clock import MonotonicClock, ns_to_seconds
+from robotstack.clock import Clock, MonotonicClock, ns_to_seconds
 from robotstack.estimate import PoseEstimate
 from robotstack.geometry import matrices_to_quaternions, yaw_to_quaternion
 from robotstack.localizer_contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
@@ -21,6 +21,7 @@ from robotstack.localizers.visual.plugin import PLUGIN_NAME
 from robotstack.plugins import PluginManager
 from robotstack.runtime.pipeline import LocalizationPipeline
 from robotstack.runtime.recorder import NullRecorder, Recorder
+from robotstack.runtime.records import DiagnosticRecord, EstimateRecord, ImageRecord
 from robotstack.sources import open_source
 from robotstack.tum import Trajectory
 
@@ -73,13 +74,13 @@ def localize_stream(
     frames: slice = slice(None),
     resources: Mapping[str, object] | None = None,
     status_csv: Path | None = None,
-    start_recording: Callable[[], Recorder] | None = None,
+    start_recording: Callable[[Clock], Recorder] | None = None,
 ) -> dict[str, MapTrack]:
     """Run every map's localizer over the source's frames; returns each map's track.
-    ``start_recording`` is called once the maps and the source are open (so a run that cannot
-    start records nothing); its recorder gets every localized frame's image and calibration,
-    every map's estimate
-    (pose and status) and a diagnostic for each front-end failure."""
+    ``start_recording`` is called with the run's clock once the maps and the source are open (so
+    a run that cannot start records nothing); its recorder gets every localized frame's image
+    and calibration, every map's estimate (pose and status) and a diagnostic for each front-end
+    failure."""
     clock = MonotonicClock()
     context = LocalizerContext(clock=clock, resources=dict(resources or {}))
     specs = [
@@ -92,7 +93,7 @@ def localize_stream(
     writer = None
     handle = None
     try:
-        recorder = start_recording() if start_recording is not None else NullRecorder()
+        recorder = start_recording(clock) if start_recording is not None else NullRecorder()
         handle = status_csv.open("w", newline="", encoding="utf-8") if status_csv else None
         if handle is not None:
             writer = csv.writer(handle)
@@ -104,12 +105,15 @@ def localize_stream(
                 continue
             # with wheel odometry in the raw inputs, the selector would consume these estimates
             estimates = pipeline.process(frame.stamp_ns, {STEREO_FRAME: frame})
+            now_ns = clock.now_ns()
             if pipeline.failed_inputs:
                 failed = "; ".join(pipeline.failed_inputs.values())
-                recorder.diagnostic(frame.stamp_ns, f"front end failed: {failed}", fault=False)
-            recorder.image(frame)
+                recorder.record(
+                    DiagnosticRecord(now_ns, f"front end failed: {failed}", fault=False)
+                )
+            recorder.record(ImageRecord(now_ns, frame))
             for name, estimate in estimates.items():
-                recorder.estimate(estimate)
+                recorder.record(EstimateRecord(now_ns, estimate))
                 tracks[name].add(estimate, pipeline.localizers[name].T_map_base)
                 if writer is not None:
                     writer.writerow(

@@ -23,6 +23,7 @@ from sim_maps import posed_route_map, write_sim_config
 
 from robotstack.cli.localize import localize
 from robotstack.clock import ManualClock
+from robotstack.runtime import run_description
 from robotstack.runtime.assembly import build_runtime
 from robotstack.runtime.recorder import McapRecorder
 from robotstack.runtime.recorders import FanOutRecorder, TumRecorder
@@ -35,6 +36,7 @@ CYCLES = 200  # 4 s of simulated time
 IMAGE_EVERY = 5
 ROUTE = "quick"
 MAP_LENGTH_M = 3.2
+WALL_START_NS = 1_765_000_000_000_000_000
 
 
 @pytest.fixture(scope="module")
@@ -62,9 +64,15 @@ def test_navigation_run_records_every_channel(map_dir: Path, tmp_path: Path) -> 
     clock = ManualClock(10**9)
     cfg = load_robot_config(write_sim_config(map_dir, route=ROUTE, name="record-test"), environ={})
     path = tmp_path / "run.mcap"
-    recorder = McapRecorder(path, image_every=IMAGE_EVERY)
+    recorder = McapRecorder(
+        path, clock=clock, wall_clock=ManualClock(WALL_START_NS), image_every=IMAGE_EVERY
+    )
     tum_dir = tmp_path / "tum"
     runtime = build_runtime(cfg, clock, recorder=FanOutRecorder([recorder, TumRecorder(tum_dir)]))
+    assert runtime.recording is not None
+    line = runtime.navigator.follower.line.points_m
+    for described in run_description.describe(cfg, line, clock.now_ns()):
+        runtime.recording.record(described)
     driver = runtime.drive.driver
     steps = 0
     try:
@@ -100,6 +108,25 @@ def test_navigation_run_records_every_channel(map_dir: Path, tmp_path: Path) -> 
     selected = [p for p in payloads["/selection"] if p["selected"] == "map1"]
     assert len(selected) >= steps // 2 and selected[-1]["valid"] == ["map1"]
     assert counts["/diagnostics"] >= 2  # the navigator's state changes and the shutdown
+    for topic in ("/tf_static", "/scene", "/map/map1/keyframes", "/map/map1/points"):
+        assert counts[topic] == 1, topic
+
+    # time and order: wall-clock dated, log times never decrease in the file (CAN frames too)
+    with path.open("rb") as handle:
+        reader = make_reader(handle)
+        log_times = [m.log_time for _, _, m in reader.iter_messages(log_time_order=False)]
+        can_times = [
+            m.log_time
+            for _, _, m in reader.iter_messages(topics=["/can/frames"], log_time_order=False)
+        ]
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+        attachments = {a.name for a in reader.iter_attachments()}
+    assert log_times == sorted(log_times) and can_times == sorted(can_times)
+    assert log_times[0] >= WALL_START_NS
+    assert metadata["maps"]["map1"] == str(map_dir / "map1.map")
+    assert len(metadata["maps"]["map1.sha256"]) == 64
+    assert metadata["robotstack"]["robot"] == "record-test"
+    assert "robot-config.json" in attachments
 
     # the same run as TUM files (navigate --tum): one pose per OK step, selected at each selection
     assert len((tum_dir / "map1.tum").read_text().splitlines()) == map_ok

@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from robotstack.clock import NS_PER_S, Clock, ManualClock, MonotonicClock
+from robotstack.clock import NS_PER_S, Clock, ManualClock, MonotonicClock, WallClock
 from robotstack.config import ConfigView
 from robotstack.drivers.joyunit import SimNoise
 from robotstack.drivers.joyunit.simulator import JoyUnitSimulator
@@ -44,12 +44,14 @@ from robotstack.drivers.joyunit.virtual import unique_channel
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
 from robotstack.plugins import PluginManager
+from robotstack.runtime import run_description
 from robotstack.runtime.assembly import build_runtime
 from robotstack.runtime.demo.gaps import GapInjector
 from robotstack.runtime.demo.settings import DemoSettings
 from robotstack.runtime.navigation import NavigationRuntime
 from robotstack.runtime.navigator import LocalizationStep, NavCommand, NavState
 from robotstack.runtime.recorder import McapRecorder, Recorder
+from robotstack.runtime.records import EstimateRecord
 from robotstack.runtime.robot_config import RobotConfig, parse_robot_config
 from robotstack.runtime.run_status import StatusSnapshot
 from robotstack.selection.trace import StepTrace
@@ -188,7 +190,11 @@ def run_condition(
     )
     clock: Clock = MonotonicClock() if realtime else ManualClock(0)
     start = route.pose_at(0.0)
-    recorder = McapRecorder(record_path) if record_path is not None else None
+    recorder = (
+        McapRecorder(record_path, clock=clock, wall_clock=WallClock())
+        if record_path is not None
+        else None
+    )
     try:
         runtime = build_runtime(
             cfg,
@@ -201,6 +207,10 @@ def run_condition(
             sim_noise=SimNoise.realistic() if settings.odometry_noise else None,
             sim_seed=settings.run_seed + condition_id,
         )
+        if recorder is not None:
+            route_line = runtime.navigator.follower.line.points_m
+            for described in run_description.describe(cfg, route_line, clock.now_ns()):
+                recorder.record(described)
     except BaseException:
         if recorder is not None:
             recorder.close()
@@ -350,9 +360,10 @@ class _Drive:
         self.result.frames.append(record)
         _log_events(self.result, record)
         if self.recording is not None:
-            self.recording.estimate(
-                PoseEstimate(step.stamp_ns, "ground_truth", MAP_FRAME, Status.OK, truth)
+            truth_estimate = PoseEstimate(
+                step.stamp_ns, "ground_truth", MAP_FRAME, Status.OK, truth
             )
+            self.recording.record(EstimateRecord(now_ns, truth_estimate))
 
     def on_cycle(self, now_ns: int, command: NavCommand) -> None:
         result = self.result

@@ -91,14 +91,22 @@ def test_a_failing_listener_is_counted_and_does_not_stop_the_drive() -> None:
 
 def test_mcap_can_frames_keep_original_stamp_and_direction(tmp_path: Path) -> None:
     path = tmp_path / "can.mcap"
-    mcap = McapRecorder(path)
+    clock = ManualClock(10_000)
+    mcap = McapRecorder(path, clock=clock, wall_clock=ManualClock(10_000))
     recorder = FanOutRecorder([mcap, NullRecorder()])
-    record = can_frame_listener(recorder)
+    record = can_frame_listener(recorder, clock)
     rx = can.Message(arbitration_id=0x181, data=b"\x01\x02", is_extended_id=False, is_rx=True)
     tx = can.Message(arbitration_id=0x201, data=b"\xff" * 8, is_extended_id=False, is_rx=False)
-    record(rx, 1_000, 1_700_000_000_000_000_123)
+    clock.advance(5_000)
+    record(rx, 1_000, 1_700_000_000_000_000_123)  # stamped by the kernel before it was seen
+    clock.advance(1_000)
     record(tx, 2_000, None)
     recorder.close()
+    with path.open("rb") as handle:
+        log_times = [
+            m.log_time for _, _, m in make_reader(handle).iter_messages(topics=["/can/frames"])
+        ]
+    assert log_times == [15_000, 16_000]  # when the listener saw each frame
     frames = _frames(path)
     assert frames == [
         {

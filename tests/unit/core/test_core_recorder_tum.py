@@ -9,6 +9,7 @@ import numpy as np
 from robotstack.estimate import ODOM_FRAME, PoseEstimate, Status
 from robotstack.geometry import Pose2D
 from robotstack.runtime.recorders import TumRecorder
+from robotstack.runtime.records import EstimateRecord, SelectionRecord
 from robotstack.tum import read_tum
 
 
@@ -30,9 +31,11 @@ def test_tum_recorder_writes_ok_poses_and_the_selection(tmp_path: Path) -> None:
             Pose2D(0.1 * (i - i % 2), 0.0, 0.0),
         )
         for estimate in (a, b, odom):
-            rec.estimate(estimate)
-        rec.selection(stamp, {"status": "selected", "selected": "map2" if i == 3 else "map1"})
-    rec.selection(2_000_000_000, {"status": "no_valid_map", "selected": None})
+            rec.record(EstimateRecord(stamp, estimate))
+        selected = "map2" if i == 3 else "map1"
+        rec.record(SelectionRecord(stamp, stamp, {"status": "selected", "selected": selected}))
+    end = 2_000_000_000
+    rec.record(SelectionRecord(end, end, {"status": "no_valid_map", "selected": None}))
     rec.close()
     out = tmp_path / "out"
     assert sorted(p.name for p in out.iterdir()) == [

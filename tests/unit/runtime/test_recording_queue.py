@@ -14,7 +14,7 @@ from navigation_scripted import build, load, run
 from robotstack.clock import ManualClock
 from robotstack.runtime.recorder import NullRecorder
 from robotstack.runtime.recording_queue import RecordingQueue
-from robotstack.stereo import StereoFrame
+from robotstack.runtime.records import CommandRecord, DiagnosticRecord, ImageRecord, Record
 
 
 class BlockedRecorder(NullRecorder):
@@ -34,16 +34,8 @@ class BlockedRecorder(NullRecorder):
         self.calls.append((name, value))
         self.threads.add(threading.get_ident())
 
-    def diagnostic(self, stamp_ns: int, text: str, *, fault: bool) -> None:
-        self._call("diagnostic", stamp_ns)
-
-    def image(self, frame: StereoFrame) -> None:
-        self._call("image", frame)
-
-    def command(
-        self, stamp_ns: int, commanded: tuple[float, float], smoothed: tuple[float, float]
-    ) -> None:
-        self._call("command", stamp_ns)
+    def record(self, record: Record) -> None:
+        self._call(record.channel, record.log_ns)
 
     def close(self) -> None:
         self.closed = True
@@ -54,11 +46,11 @@ def test_a_producer_never_waits_for_a_blocked_recorder() -> None:
     recording = RecordingQueue(recorder, capacity={"diagnostic": 10})
     recording.start()
     try:
-        recording.diagnostic(0, "first", fault=False)
+        recording.record(DiagnosticRecord(0, "first", False))
         assert recorder.entered.wait(5.0)  # the drain thread is now stuck in the recorder
         started = time.perf_counter()
         for i in range(1, 1001):
-            recording.diagnostic(i, "more", fault=False)
+            recording.record(DiagnosticRecord(i, "more", False))
         elapsed = time.perf_counter() - started
         assert elapsed < 0.5, elapsed  # 1000 records in well under the recorder's 10 s wait
         # 10 are not written yet (the one in the recorder among them), the rest were dropped
@@ -77,13 +69,13 @@ def test_channels_have_their_own_bounds() -> None:
     recording = RecordingQueue(recorder, capacity={"image": 1, "command": 100})
     recording.start()
     try:
-        recording.command(0, (0.0, 0.0), (0.0, 0.0))
+        recording.record(CommandRecord(0, (0.0, 0.0), (0.0, 0.0)))
         assert recorder.entered.wait(5.0)
         frame = object()
         for _ in range(5):
-            recording.image(frame)  # type: ignore[arg-type]
+            recording.record(ImageRecord(0, frame))  # type: ignore[arg-type]
         for i in range(1, 6):
-            recording.command(i, (0.0, 0.0), (0.0, 0.0))
+            recording.record(CommandRecord(i, (0.0, 0.0), (0.0, 0.0)))
         assert recording.drops() == {"image": 4}  # commands kept despite the full image channel
     finally:
         recorder.go.set()
@@ -95,7 +87,7 @@ def test_before_start_records_are_written_by_the_caller() -> None:
     recorder = BlockedRecorder()
     recorder.go.set()
     recording = RecordingQueue(recorder)
-    recording.diagnostic(7, "now", fault=False)
+    recording.record(DiagnosticRecord(7, "now", False))
     assert recorder.calls == [("diagnostic", 7)] and recorder.threads == {threading.get_ident()}
     recording.close()
     assert recorder.closed
@@ -103,13 +95,13 @@ def test_before_start_records_are_written_by_the_caller() -> None:
 
 def test_a_failing_recorder_costs_records_not_the_run() -> None:
     class Broken(NullRecorder):
-        def diagnostic(self, stamp_ns: int, text: str, *, fault: bool) -> None:
+        def record(self, record: Record) -> None:
             raise OSError("disk full")
 
     recording = RecordingQueue(Broken())
     recording.start()
-    recording.diagnostic(0, "a", fault=False)
-    recording.diagnostic(1, "b", fault=False)
+    recording.record(DiagnosticRecord(0, "a", False))
+    recording.record(DiagnosticRecord(1, "b", False))
     recording.close()
     assert recording.failures == 2
     assert recording.error == "recorder failed on diagnostic: OSError: disk full"

@@ -11,7 +11,9 @@ import click
 import pytest
 
 from robotstack.cli.recording_options import StagedRecording, incomplete_path, staged_recording
+from robotstack.clock import ManualClock
 from robotstack.estimate import PoseEstimate
+from robotstack.runtime.records import EstimateRecord
 
 OLD = b"the user's recording\n"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -32,8 +34,8 @@ def test_existing_file_refused_unless_forced(tmp_path: Path) -> None:
 def test_file_appears_when_the_run_ends(tmp_path: Path) -> None:
     record = tmp_path / "sub" / "run.mcap"
     with _stage(record, force=False) as staged:
-        recorder = staged.start()
-        recorder.estimate(PoseEstimate.lost(10, "map1", "map", "no features"))
+        recorder = staged.start(ManualClock(0))
+        recorder.record(EstimateRecord(10, PoseEstimate.lost(10, "map1", "map", "no features")))
         assert not record.exists()  # still under its temporary name
     assert record.read_bytes().startswith(MCAP_MAGIC)
     assert [p.name for p in record.parent.iterdir()] == ["run.mcap"]
@@ -49,7 +51,8 @@ def test_failed_start_leaves_nothing_and_later_failure_keeps_an_incomplete_file(
     assert [p.name for p in tmp_path.iterdir()] == ["run.mcap"] and record.read_bytes() == OLD
 
     with pytest.raises(RuntimeError), _stage(record, force=True) as staged:
-        staged.start().estimate(PoseEstimate.lost(10, "map1", "map", "no features"))
+        lost = PoseEstimate.lost(10, "map1", "map", "no features")
+        staged.start(ManualClock(0)).record(EstimateRecord(10, lost))
         raise RuntimeError("crashed mid-run")
     assert record.read_bytes() == OLD
     assert incomplete_path(record).read_bytes().startswith(MCAP_MAGIC)

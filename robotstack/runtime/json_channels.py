@@ -1,0 +1,95 @@
+"""JSON Schemas (draft 2020-12) of the recorder's JSON channels, one per channel, so a viewer
+(Foxglove's plots and raw message panels) and any MCAP reader know each field's type and unit.
+
+Every payload starts with ``stamp_ns``: the data's own stamp on the stack clock (ns; the
+recording's metadata ``time`` record gives the offset to the file's log times). A value that is
+not finite (a ``v`` of NaN) is written as ``null``, so numbers are ``["number", "null"]``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+_NUMBER = {"type": ["number", "null"]}
+_STAMP = {"type": "integer", "description": "the data's stamp on the stack clock (ns)"}
+
+
+def _object(title: str, properties: dict[str, Any], required: list[str]) -> dict[str, Any]:
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "type": "object",
+        "properties": {"stamp_ns": _STAMP, **properties},
+        "required": ["stamp_ns", *required],
+    }
+
+
+#: ``/localizer/<name>/status``: one localizer estimate of any status.
+LOCALIZER_STATUS = _object(
+    "robotstack.LocalizerStatus",
+    {
+        "status": {"type": "string", "enum": ["ok", "lost", "initializing"]},
+        "frame": {"type": "string", "description": "the estimate's frame (map, odom, ...)"},
+        "quality": {**_NUMBER, "description": "the localizer's quality figure (unitless)"},
+        "error": {"type": ["string", "null"], "description": "why it is not OK"},
+    },
+    ["status", "frame"],
+)
+
+#: ``/selection``: one step of the map selector.
+SELECTION = _object(
+    "robotstack.Selection",
+    {
+        "status": {"type": "string", "description": "the step's status (selected, ...)"},
+        "selected": {"type": ["string", "null"], "description": "the selected map"},
+        "valid": {"type": "array", "items": {"type": "string"}, "description": "valid set"},
+        "v": {
+            "type": "object",
+            "additionalProperties": _NUMBER,
+            "description": "relative pose difference v per map (m)",
+        },
+        "frame_sequence": {"type": "integer"},
+        "frame_stamp_ns": {"type": "integer", "description": "the frame, stack clock (ns)"},
+        "frame_original_stamp_ns": {
+            "type": "integer",
+            "description": "the frame in the source's own clock domain (ns)",
+        },
+        "feedback_stamp_ns": {
+            "type": "integer",
+            "description": "the newest wheel feedback, stack clock (ns)",
+        },
+        "feedback_original_stamp_ns": {
+            "type": ["integer", "null"],
+            "description": "the newest wheel feedback in the interface's clock domain (ns)",
+        },
+    },
+    ["status", "selected"],
+)
+
+#: ``/cmd/commanded`` and ``/cmd/smoothed``: a velocity command.
+COMMAND = _object(
+    "robotstack.VelocityCommand",
+    {
+        "v_mps": {**_NUMBER, "description": "forward speed (m/s)"},
+        "omega_radps": {**_NUMBER, "description": "yaw rate, counter-clockwise (rad/s)"},
+    },
+    ["v_mps", "omega_radps"],
+)
+
+#: ``/can/frames``: one raw CAN frame, received or sent.
+CAN_FRAME = _object(
+    "robotstack.CanFrame",
+    {
+        "id": {"type": "integer", "description": "arbitration id"},
+        "dlc": {"type": "integer", "minimum": 0, "maximum": 64},
+        "data": {"type": "string", "description": "payload bytes, hex"},
+        "extended": {"type": "boolean"},
+        "error_frame": {"type": "boolean"},
+        "direction": {"type": "string", "enum": ["rx", "tx"]},
+        "original_stamp_ns": {
+            "type": ["integer", "null"],
+            "description": "the interface's own stamp (SocketCAN: kernel wall clock, ns)",
+        },
+    },
+    ["id", "dlc", "data", "extended", "error_frame", "direction"],
+)
