@@ -5,6 +5,7 @@ Foxglove view (``--foxglove``, ``--foxglove-host`` (127.0.0.1 unless told otherw
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -63,8 +64,10 @@ def open_recorder(
     on ``console``."""
     if record is None and not foxglove:
         return None
-    from robotstack.runtime.recorder import McapRecorder
+    from robotstack.runtime.recorder import McapRecorder, forward_sdk_log
 
+    if foxglove:
+        forward_sdk_log(logging.WARNING)
     recorder = McapRecorder(
         record, clock=clock, wall_clock=WallClock(), live=foxglove, host=host, port=port
     )

@@ -39,6 +39,7 @@ long enough to stall the control loop in another thread (``benchmarks/runtime_ji
 from __future__ import annotations
 
 import json
+import logging
 import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
@@ -102,6 +103,33 @@ from robotstack.runtime.records import (
 #: The WebSocket subprotocol the SDK's live server accepts (a client offering only the older
 #: ``foxglove.websocket.v1`` is refused with HTTP 400).
 LIVE_SUBPROTOCOL = "foxglove.sdk.v1"
+#: The Python logger the SDK's WebSocket server logs to (once :func:`forward_sdk_log` ran).
+SDK_SERVER_LOGGER = "foxglove.websocket.server"
+HANDSHAKE_HINT = (
+    f"the server speaks only the {LIVE_SUBPROTOCOL} subprotocol; a viewer that offers only "
+    "foxglove.websocket.v1 (older Foxglove Studio, Lichtblick 1.21 and older, "
+    "@foxglove/ws-protocol clients) is refused with HTTP 400 (docs/recording.md, Live view)"
+)
+
+
+class _HandshakeHint(logging.Filter):
+    """Adds the likely reason to the SDK's bare "handshake failed" (it gives none)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        if "handshake failed" in message and HANDSHAKE_HINT not in message:
+            record.msg, record.args = f"{message} ({HANDSHAKE_HINT})", None
+        return True
+
+
+def forward_sdk_log(level: int = logging.INFO) -> None:
+    """Forward the Foxglove SDK's own log (clients connecting, refused handshakes with
+    :data:`HANDSHAKE_HINT`) to Python's ``logging`` at ``level``; call it before the first
+    recorder opens (the SDK takes only its first call, before any sink starts)."""
+    logger = logging.getLogger(SDK_SERVER_LOGGER)
+    if not any(isinstance(f, _HandshakeHint) for f in logger.filters):
+        logger.addFilter(_HandshakeHint())
+    foxglove.set_log_level(level)
 
 
 class Recorder(Protocol):

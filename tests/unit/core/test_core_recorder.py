@@ -199,7 +199,7 @@ def test_scene_is_written_and_run_info_goes_into_metadata(tmp_path: Path) -> Non
     assert attachments == {"robot-config.json": b"{}"}
 
 
-def test_a_late_live_subscriber_gets_the_latched_calibration(tmp_path: Path) -> None:
+def test_resend_logs_a_latched_message_again(tmp_path: Path) -> None:
     clock = ManualClock(0)
     rec = McapRecorder(tmp_path / "latched.mcap", clock=clock, wall_clock=ManualClock(0))
     image = np.zeros((48, 64), dtype=np.uint8)
