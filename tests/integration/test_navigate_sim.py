@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from mcap.reader import make_reader
 from sim_maps import posed_route_map, write_sim_config
 
 from robotstack.cli.navigate import navigate
@@ -83,6 +84,21 @@ def test_cli_runs_records_and_reports(map_dir: Path, tmp_path: Path) -> None:
     assert "duration 4 s reached" in result.output
     assert "control cycles" in result.output and "faults" in result.output
     assert record.stat().st_size > 1000
+    # the runtime's threads (control, camera, CAN receive) all record, and still no log time is
+    # written below the one before it; the file is dated and describes its run
+    with record.open("rb") as handle:
+        reader = make_reader(handle)
+        rows = [(c.topic, m.log_time) for _, c, m in reader.iter_messages(log_time_order=False)]
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+        attachments = {a.name for a in reader.iter_attachments()}
+    log_times = [t for _, t in rows]
+    can_times = [t for topic, t in rows if topic == "/can/frames"]
+    assert log_times == sorted(log_times) and len(can_times) > 100
+    assert can_times == sorted(can_times)
+    assert log_times[0] >= int(metadata["time"]["wall_start_ns"]) > 1_600_000_000 * 10**9
+    assert {"robot-config.json", config.name} <= attachments
+    assert len(metadata["maps"]["map1.sha256"]) == 64
+    assert {"/tf_static", "/scene", "/map/map1/points"} <= {topic for topic, _ in rows}
 
 
 def test_sigterm_ramps_down_and_exits(map_dir: Path) -> None:
