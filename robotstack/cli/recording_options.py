@@ -64,7 +64,8 @@ def open_recorder(
     on ``console``."""
     if record is None and not foxglove:
         return None
-    from robotstack.runtime.recorder import McapRecorder, forward_sdk_log
+    from robotstack.runtime.live_view import forward_sdk_log
+    from robotstack.runtime.recorder import McapRecorder
 
     if foxglove:
         forward_sdk_log(logging.WARNING)

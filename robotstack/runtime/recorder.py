@@ -39,7 +39,6 @@ long enough to stall the control loop in another thread (``benchmarks/runtime_ji
 from __future__ import annotations
 
 import json
-import logging
 import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
@@ -69,10 +68,8 @@ from foxglove.messages import (
     LogLevel,
     PoseInFrame,
 )
-from foxglove.websocket import ChannelView, Client, ServerListener, WebSocketServer
 
 from robotstack.clock import Clock
-from robotstack.errors import ConfigError
 from robotstack.geometry import Pose2D
 from robotstack.runtime import json_channels
 from robotstack.runtime.foxglove_messages import (
@@ -87,6 +84,7 @@ from robotstack.runtime.foxglove_messages import (
     transform2d,
     transform_matrix,
 )
+from robotstack.runtime.live_view import Latch, start_server
 from robotstack.runtime.records import (
     CanFrameRecord,
     CommandRecord,
@@ -99,37 +97,6 @@ from robotstack.runtime.records import (
     SelectionRecord,
     TransformsRecord,
 )
-
-#: The WebSocket subprotocol the SDK's live server accepts (a client offering only the older
-#: ``foxglove.websocket.v1`` is refused with HTTP 400).
-LIVE_SUBPROTOCOL = "foxglove.sdk.v1"
-#: The Python logger the SDK's WebSocket server logs to (once :func:`forward_sdk_log` ran).
-SDK_SERVER_LOGGER = "foxglove.websocket.server"
-HANDSHAKE_HINT = (
-    f"the server speaks only the {LIVE_SUBPROTOCOL} subprotocol; a viewer that offers only "
-    "foxglove.websocket.v1 (older Foxglove Studio, Lichtblick 1.21 and older, "
-    "@foxglove/ws-protocol clients) is refused with HTTP 400 (docs/recording.md, Live view)"
-)
-
-
-class _HandshakeHint(logging.Filter):
-    """Adds the likely reason to the SDK's bare "handshake failed" (it gives none)."""
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        message = record.getMessage()
-        if "handshake failed" in message and HANDSHAKE_HINT not in message:
-            record.msg, record.args = f"{message} ({HANDSHAKE_HINT})", None
-        return True
-
-
-def forward_sdk_log(level: int = logging.INFO) -> None:
-    """Forward the Foxglove SDK's own log (clients connecting, refused handshakes with
-    :data:`HANDSHAKE_HINT`) to Python's ``logging`` at ``level``; call it before the first
-    recorder opens (the SDK takes only its first call, before any sink starts)."""
-    logger = logging.getLogger(SDK_SERVER_LOGGER)
-    if not any(isinstance(f, _HandshakeHint) for f in logger.filters):
-        logger.addFilter(_HandshakeHint())
-    foxglove.set_log_level(level)
 
 
 class Recorder(Protocol):
@@ -191,34 +158,6 @@ def _json_value(value: object) -> object:
     return value
 
 
-class _Latch(ServerListener):
-    """The live server's listener: re-sends a latched channel's newest message to a client that
-    subscribes to it (:meth:`McapRecorder.resend`)."""
-
-    def __init__(self, resend: Callable[[str], None]) -> None:
-        self._resend = resend
-
-    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
-        self._resend(channel.topic)
-
-
-def _start_server(
-    host: str, port: int, context: foxglove.Context, listener: _Latch
-) -> WebSocketServer:
-    """The live view's WebSocket server on ``host:port``; a port that is taken or a host that
-    cannot be bound is a :class:`ConfigError` naming ``--foxglove-host``/``--foxglove-port``."""
-    try:
-        return foxglove.start_server(
-            name="robotstack", host=host, port=port, context=context, server_listener=listener
-        )
-    except RuntimeError as exc:  # the SDK reports every bind failure as a RuntimeError
-        raise ConfigError(
-            f"cannot serve the Foxglove live view on {host}:{port} ({exc}); "
-            "choose a free port with --foxglove-port",
-            source="--foxglove-port",
-        ) from exc
-
-
 class McapRecorder:
     """Writes an MCAP file (``path``) and/or serves the live Foxglove WebSocket (``live``),
     bound to ``host`` (127.0.0.1 unless told otherwise). ``clock`` is the stack clock the
@@ -246,9 +185,7 @@ class McapRecorder:
         self._latched: dict[str, Callable[[int], None]] = {}
         self._context = foxglove.Context()
         # The server first: a port that cannot be bound leaves no half-written file behind.
-        self._server = (
-            _start_server(host, port, self._context, _Latch(self.resend)) if live else None
-        )
+        self._server = start_server(host, port, self._context, Latch(self.resend)) if live else None
         self._writer = (
             foxglove.open_mcap(
                 Path(path),

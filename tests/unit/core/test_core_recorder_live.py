@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 
 from robotstack.clock import ManualClock
-from robotstack.runtime.recorder import (
+from robotstack.runtime.live_view import (
     HANDSHAKE_HINT,
     LIVE_SUBPROTOCOL,
     SDK_SERVER_LOGGER,
-    McapRecorder,
     forward_sdk_log,
 )
+from robotstack.runtime.recorder import McapRecorder
 from robotstack.runtime.records import ImageRecord
 from robotstack.stereo import StereoCalibration, StereoFrame
 
