@@ -158,6 +158,23 @@ def _json_value(value: object) -> object:
     return value
 
 
+class _Loggable(Protocol):
+    """A Foxglove SDK channel of one message type."""
+
+    def log(self, message: Any, *, log_time: int | None = None, sink_id: int | None = None) -> None:
+        """Log ``message`` at ``log_time`` (ns since the epoch)."""
+        ...
+
+
+def _logger(channel: _Loggable, message: object) -> Callable[[int], None]:
+    """Logs ``message`` on ``channel`` at the log time it is called with (a latched message)."""
+
+    def log(log_time: int) -> None:
+        channel.log(message, log_time=log_time)
+
+    return log
+
+
 class McapRecorder:
     """Writes an MCAP file (``path``) and/or serves the live Foxglove WebSocket (``live``),
     bound to ``host`` (127.0.0.1 unless told otherwise). ``clock`` is the stack clock the
@@ -219,6 +236,7 @@ class McapRecorder:
         self._scene = SceneUpdateChannel("/scene", context=ctx)
         self._json: dict[str, foxglove.Channel] = {}
         self._poses: dict[str, PoseInFrameChannel] = {}
+        self._map_channels: dict[str, _Loggable] = {}
         self.counts: dict[str, int] = {}
 
     # -- time ---------------------------------------------------------------------------------
@@ -365,9 +383,7 @@ class McapRecorder:
                 P=[float(v) for v in c.P_left.ravel()],
             )
             self._latch(
-                "/camera/left/calibration",
-                lambda t: self._calibration.log(calibration, log_time=t),
-                log_time,
+                "/camera/left/calibration", _logger(self._calibration, calibration), log_time
             )
         if (self._images_seen - 1) % self._image_every:
             return
@@ -443,24 +459,21 @@ class McapRecorder:
             static = FrameTransforms(
                 transforms=[transform_matrix(stamp, BASE_FRAME, CAMERA_FRAME, record.T_base_cam)]
             )
-            self._latch("/tf_static", lambda t: self._tf_static.log(static, log_time=t), log_time)
+            self._latch("/tf_static", _logger(self._tf_static, static), log_time)
         route = route_scene(stamp, frame, record.reference_line)
-        self._latch("/scene", lambda t: self._scene.log(route, log_time=t), log_time)
+        self._latch("/scene", _logger(self._scene, route), log_time)
         for name, scene in record.maps.items():
+            keyframes = f"/map/{name}/keyframes"
+            points = f"/map/{name}/points"
+            if keyframes not in self._map_channels:
+                self._map_channels[keyframes] = PosesInFrameChannel(
+                    keyframes, context=self._context
+                )
+                self._map_channels[points] = PointCloudChannel(points, context=self._context)
             poses = keyframe_poses(stamp, frame, scene.keyframes)
             cloud = point_cloud(stamp, frame, scene.points)
-            kf_channel = PosesInFrameChannel(f"/map/{name}/keyframes", context=self._context)
-            pt_channel = PointCloudChannel(f"/map/{name}/points", context=self._context)
-            self._latch(
-                kf_channel.topic(),
-                lambda t, c=kf_channel, m=poses: c.log(m, log_time=t),  # type: ignore[misc]
-                log_time,
-            )
-            self._latch(
-                pt_channel.topic(),
-                lambda t, c=pt_channel, m=cloud: c.log(m, log_time=t),  # type: ignore[misc]
-                log_time,
-            )
+            self._latch(keyframes, _logger(self._map_channels[keyframes], poses), log_time)
+            self._latch(points, _logger(self._map_channels[points], cloud), log_time)
 
     def _run_info(self, record: RunInfoRecord, log_time: int) -> None:
         if self._writer is None:
