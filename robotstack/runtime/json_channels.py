@@ -10,6 +10,9 @@ from __future__ import annotations
 
 from typing import Any
 
+from robotstack.estimate import Status
+from robotstack.selection.trace import SelectionStatus
+
 _NUMBER = {"type": ["number", "null"]}
 _STAMP = {"type": "integer", "description": "the data's stamp on the stack clock (ns)"}
 
@@ -28,7 +31,7 @@ def _object(title: str, properties: dict[str, Any], required: list[str]) -> dict
 LOCALIZER_STATUS = _object(
     "robotstack.LocalizerStatus",
     {
-        "status": {"type": "string", "enum": ["ok", "lost", "initializing"]},
+        "status": {"type": "string", "enum": [s.value for s in Status]},
         "frame": {"type": "string", "description": "the estimate's frame (map, odom, ...)"},
         "quality": {**_NUMBER, "description": "the localizer's quality figure (unitless)"},
         "error": {"type": ["string", "null"], "description": "why it is not OK"},
@@ -40,7 +43,7 @@ LOCALIZER_STATUS = _object(
 SELECTION = _object(
     "robotstack.Selection",
     {
-        "status": {"type": "string", "description": "the step's status (selected, ...)"},
+        "status": {"type": "string", "enum": [s.value for s in SelectionStatus]},
         "selected": {"type": ["string", "null"], "description": "the selected map"},
         "valid": {"type": "array", "items": {"type": "string"}, "description": "valid set"},
         "v": {

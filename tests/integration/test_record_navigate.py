@@ -16,6 +16,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+import jsonschema
 import pytest
 from click.testing import CliRunner
 from mcap.reader import make_reader
@@ -122,6 +123,15 @@ def test_navigation_run_records_every_channel(map_dir: Path, tmp_path: Path) -> 
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
         attachments = {a.name for a in reader.iter_attachments()}
     assert log_times == sorted(log_times) and can_times == sorted(can_times)
+    with path.open("rb") as handle:
+        summary = make_reader(handle).get_summary()
+    assert summary is not None
+    schemas_by_topic = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
+    for topic, messages in payloads.items():  # every JSON payload valid against its schema
+        schema = schemas_by_topic[topic]
+        assert schema.encoding == "jsonschema", topic
+        for payload in messages:
+            jsonschema.validate(payload, json.loads(schema.data))
     assert log_times[0] >= WALL_START_NS
     assert metadata["maps"]["map1"] == str(map_dir / "map1.map")
     assert len(metadata["maps"]["map1.sha256"]) == 64

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import can
+import jsonschema
 import numpy as np
 from mcap.reader import make_reader
 
@@ -128,6 +129,10 @@ def test_mcap_channels_counts_and_schemas(tmp_path: Path) -> None:
         schema = by_topic[topic]
         assert (schema.name, schema.encoding) == (name, "jsonschema")
         assert field in json.loads(schema.data)["properties"]
+    # every JSON payload is valid against its channel's schema
+    for topic, _, encoding, _, data in rows:
+        if encoding == "jsonschema":
+            jsonschema.validate(json.loads(data), json.loads(by_topic[topic].data))
     selection = [json.loads(d) for t, _, _, _, d in rows if t == "/selection"]
     assert selection[0]["v"] == {"map1": 0.01, "map2": None}
     assert selection[0]["stamp_ns"] == STACK_START_NS  # the frame's own stamp, stack clock
