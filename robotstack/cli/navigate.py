@@ -18,6 +18,7 @@ from rich.text import Text
 from robotstack.cli.outputs import check_outputs
 from robotstack.cli.recording_options import recording_options, staged_recording
 from robotstack.clock import MonotonicClock
+from robotstack.config import merge
 from robotstack.runtime.assembly import LOCALIZATION_MODES, build_runtime
 from robotstack.runtime.navigation import NavigationRuntime
 from robotstack.runtime.recorder import Recorder
@@ -134,8 +135,15 @@ def stop_runtime_on_signals(runtime: NavigationRuntime) -> Iterator[None]:
     help="Write each localizer's trajectory and selected.tum (TUM) into this folder at the end.",
 )
 @click.option("--zenoh", is_flag=True, help="Publish estimates, selection, status over Zenoh.")
-@click.option("--zenoh-listen", multiple=True, metavar="ENDPOINT", help="e.g. tcp/0.0.0.0:7447")
+@click.option("--zenoh-listen", multiple=True, metavar="ENDPOINT", help="e.g. tls/0.0.0.0:7447")
 @click.option("--zenoh-connect", multiple=True, metavar="ENDPOINT", help="e.g. tcp/10.0.0.2:7447")
+@click.option(
+    "--zenoh-config",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Zenoh configuration file (JSON5: TLS, user/password, access control) for every "
+    "session of the run, over the safe defaults; replaces the robot file's zenoh.config.",
+)
 @click.option("--duration", type=float, default=None, help="Stop after this many seconds.")
 @click.option(
     "--localization",
@@ -162,13 +170,22 @@ def navigate(
     zenoh: bool,
     zenoh_listen: tuple[str, ...],
     zenoh_connect: tuple[str, ...],
+    zenoh_config: Path | None,
     duration: float | None,
     localization: str,
     realtime_priority: int | None,
     force: bool,
 ) -> None:
     """Localize in every map, select one, follow the reference line; SIGINT/SIGTERM stop."""
-    cfg = load_robot_config(config_path, environ=os.environ, flags=flag_overrides(assignments))
+    flags = flag_overrides(assignments)
+    if zenoh_config is not None:
+        flags = merge(flags, {"zenoh": {"config": str(zenoh_config.resolve())}})
+    cfg = load_robot_config(
+        config_path,
+        environ=os.environ,
+        flags=flags,
+        flag_names={"zenoh.config": "--zenoh-config"},
+    )
     if tum_dir is not None:
         names = TumRecorder.file_names([spec.name for spec in cfg.localizers])
         check_outputs({f"--tum ({name})": tum_dir / name for name in names}, force=force)
@@ -184,7 +201,9 @@ def navigate(
             if tum_dir is not None:
                 recorders.append(TumRecorder(tum_dir))
             if zenoh:
-                session = open_session(listen=zenoh_listen, connect=zenoh_connect)
+                session = open_session(
+                    listen=zenoh_listen, connect=zenoh_connect, config_file=cfg.zenoh_config
+                )
                 zenoh_out = ZenohRecorder(ZenohBridge(session, robot=cfg.name, clock=clock))
                 recorders.append(zenoh_out)
             fan_out = FanOutRecorder(recorders)

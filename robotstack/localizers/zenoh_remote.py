@@ -7,8 +7,13 @@ Configuration::
     plugin = "zenoh-remote"
     name = "lidar"               # the remote localizer's name in the key space
     robot = "chair1"
-    connect = ["tcp/192.0.2.10:7447"]   # and/or listen = [...]
+    connect = ["tls/192.0.2.10:7447"]   # and/or listen = [...]
     max_age_s = 0.3
+    zenoh_config = "zenoh-chair.json5"  # optional, defaults to the robot file's [zenoh] config
+
+``zenoh_config`` is a Zenoh configuration file (JSON5: TLS, user/password, access control),
+resolved against the robot file's folder and merged over the stack's safe defaults
+(:func:`robotstack.zenoh_session.open_session`); ``listen``/``connect`` override its endpoints.
 
 It is updated at each localization step (it declares the ``stereo_frame`` input for its timing
 and ignores the frame). Remote stamps are mapped into the stack clock at receipt (never trusted
@@ -66,8 +71,13 @@ class ZenohRemoteLocalizer:
         self._latest: PoseEstimate | None = None
         self.rejected = 0
         self._frame: str | None = None
+        config_file = (
+            spec.path_option("zenoh_config") if "zenoh_config" in spec.options else None
+        )
         self._session = session or open_session(
-            listen=_endpoints(spec, "listen"), connect=_endpoints(spec, "connect")
+            listen=_endpoints(spec, "listen"),
+            connect=_endpoints(spec, "connect"),
+            config_file=config_file,
         )
         self._owns_session = session is None
         self._subscriber = self._session.declare_subscriber(

@@ -1,5 +1,6 @@
 """One TOML file that describes a robot: drive and CAN bus, camera and mount, visual front end,
-localizers, map selector, reference route, waypoint follower, control loop and limits.
+localizers, map selector, reference route, waypoint follower, control loop, limits and the Zenoh
+configuration file.
 
 Layers, later wins: built-in defaults < the file < ``ROBOTSTACK_*`` environment variables
 (``ROBOTSTACK_CAN__CHANNEL=vcan0``) < CLI flags (``--set can.channel=vcan0``, see
@@ -40,6 +41,8 @@ FILE_SOURCE_SCHEMES = frozenset(
 CAN_INTERFACES = frozenset({"socketcan", "virtual"})
 #: The interoceptive localizer whose drive profile must be ``can.profile``.
 ODOMETRY_PLUGIN = "wheel-odometry"
+#: The localizer whose ``zenoh_config`` defaults to ``zenoh.config``.
+ZENOH_REMOTE_PLUGIN = "zenoh-remote"
 #: Limits a robot file may tighten (never loosen) relative to the drive profile.
 TIGHTENABLE_LIMITS = frozenset(
     {
@@ -67,6 +70,7 @@ _TOP_KEYS = frozenset(
         "follower",
         "control",
         "limits",
+        "zenoh",
     }
 )
 
@@ -190,6 +194,9 @@ class RobotConfig:
     follower: FollowerParams
     control: ControlConfig
     limits: Mapping[str, float] = field(default_factory=dict)
+    #: ``[zenoh] config``: the Zenoh configuration file (JSON5) of every session the run opens
+    #: (``navigate --zenoh``, ``zenoh-remote`` localizers), resolved; None for the safe defaults.
+    zenoh_config: Path | None = None
     #: Dotted keys set by an environment variable or a flag, to its name (see ConfigView).
     origins: Mapping[str, str] = field(default_factory=dict)
 
@@ -251,13 +258,17 @@ def load_robot_config(
     *,
     environ: Mapping[str, str],
     flags: Mapping[str, Any] | None = None,
+    flag_names: Mapping[str, str] | None = None,
 ) -> RobotConfig:
     """Load a robot description: defaults < ``path`` < ``environ`` (``ROBOTSTACK_*``) < ``flags``.
 
     ``path`` None uses the defaults alone (then ``camera.source`` and a route must come from the
-    environment or flags).
+    environment or flags). ``flag_names`` maps a dotted key to the command's own flag that set it
+    (``{"zenoh.config": "--zenoh-config"}``), named in errors; ``--set`` otherwise.
     """
-    root = load_layered(defaults=DEFAULTS, path=path, environ=environ, flags=flags)
+    root = load_layered(
+        defaults=DEFAULTS, path=path, environ=environ, flags=flags, flag_names=flag_names
+    )
     base_dir = Path(path).resolve().parent if path is not None else Path.cwd()
     return parse_robot_config(root, base_dir=base_dir)
 
@@ -268,7 +279,8 @@ def parse_robot_config(root: ConfigView, *, base_dir: Path) -> RobotConfig:
     robot = root.table("robot")
     robot.check_known({"name"})
     can = _parse_can(root.table("can"), base_dir)
-    localizers = _parse_localizers(root, base_dir, can.profile)
+    zenoh_config = _parse_zenoh(root.table("zenoh"), base_dir)
+    localizers = _parse_localizers(root, base_dir, can.profile, zenoh_config)
     return RobotConfig(
         name=robot.get_str("name"),
         source=root.source,
@@ -282,6 +294,7 @@ def parse_robot_config(root: ConfigView, *, base_dir: Path) -> RobotConfig:
         follower=_build(root.table("follower"), FollowerParams),
         control=_parse_control(root.table("control")),
         limits=_parse_limits(root.table("limits")),
+        zenoh_config=zenoh_config,
         origins=root.origins,
     )
 
@@ -381,11 +394,23 @@ def _build(view: ConfigView, cls: type[Any]) -> Any:
         raise ConfigError(message, source=view.origin(), field=view.prefix or None) from exc
 
 
+def _parse_zenoh(view: ConfigView, base_dir: Path) -> Path | None:
+    view.check_known({"config"})
+    if "config" not in view.data:
+        return None
+    text = view.get_str("config")
+    if not text:
+        raise view.error("config", "must name a Zenoh configuration file (JSON5)")
+    return _resolve(base_dir, text)
+
+
 def _parse_localizers(
-    root: ConfigView, base_dir: Path, can_profile: str
+    root: ConfigView, base_dir: Path, can_profile: str, zenoh_config: Path | None
 ) -> tuple[LocalizerSpec, ...]:
     """The ``[[localizer]]`` specs. A ``wheel-odometry`` entry takes ``can.profile`` as its
-    ``profile`` unless it names the same one itself: the drive has one geometry."""
+    ``profile`` unless it names the same one itself: the drive has one geometry. A
+    ``zenoh-remote`` entry takes ``zenoh.config`` as its ``zenoh_config`` unless it names its
+    own."""
     views = root.tables("localizer")
     if not views:
         raise root.error("localizer", "at least one [[localizer]] entry is needed")
@@ -407,6 +432,8 @@ def _parse_localizers(
             if not isinstance(given, str) or _profile_ref(base_dir, given) != can_profile:
                 raise view.error("profile", f"{given!r} differs from can.profile {can_profile!r}")
             options["profile"] = can_profile
+        if plugin == ZENOH_REMOTE_PLUGIN and zenoh_config is not None:
+            options.setdefault("zenoh_config", str(zenoh_config))
         specs.append(
             LocalizerSpec(
                 name=name,

@@ -40,6 +40,16 @@ def test_a_control_period_beyond_the_command_timeout_is_refused(tmp_path: Path) 
     assert isinstance(error, ConfigError) and "control.rate_hz" in str(error)
 
 
+def test_a_zenoh_config_that_scouts_multicast_is_refused_naming_the_file(tmp_path: Path) -> None:
+    pytest.importorskip("zenoh")
+    config = write_config(tmp_path)
+    zenoh_config = tmp_path / "lab.json5"
+    zenoh_config.write_text("{ scouting: { multicast: { enabled: true } } }")
+    error = _invoke("--config", str(config), "--zenoh", "--zenoh-config", str(zenoh_config))
+    assert isinstance(error, ConfigError)
+    assert "lab.json5: scouting.multicast.enabled" in str(error)
+
+
 def _status(**changes: object) -> StatusSnapshot:
     values: dict[str, object] = {
         "stamp_ns": 0,

@@ -361,3 +361,32 @@ def test_unreadable_and_invalid_toml(tmp_path: Path) -> None:
         load_robot_config(tmp_path / "missing.toml", environ={})
     with pytest.raises(ConfigError, match=r"broken\.toml: not valid TOML"):
         load_robot_config(write(tmp_path, "[can\n", "broken.toml"), environ={})
+
+
+def test_zenoh_config_file_reaches_every_session_of_the_run(tmp_path: Path) -> None:
+    """``[zenoh] config`` resolves against the file, becomes each ``zenoh-remote`` localizer's
+    ``zenoh_config`` unless it names its own, and a command's flag replaces it, named in errors."""
+    text = (
+        MINIMAL
+        + '\n[zenoh]\nconfig = "zenoh/chair.json5"\n'
+        + '\n[[localizer]]\nplugin = "zenoh-remote"\nname = "lidar"\nrobot = "chair1"\n'
+        + '\n[[localizer]]\nplugin = "zenoh-remote"\nname = "own"\nrobot = "chair1"\n'
+        + 'zenoh_config = "other.json5"\n'
+    )
+    config = load_robot_config(write(tmp_path, text), environ={})
+    assert config.zenoh_config == tmp_path / "zenoh/chair.json5"
+    lidar, own = config.localizers[2:]
+    assert lidar.path_option("zenoh_config") == tmp_path / "zenoh/chair.json5"
+    assert own.path_option("zenoh_config") == tmp_path / "other.json5"
+    flagged = load_robot_config(
+        write(tmp_path, text),
+        environ={},
+        flags={"zenoh": {"config": "/etc/robotstack/zenoh.json5"}},
+        flag_names={"zenoh.config": "--zenoh-config"},
+    )
+    assert flagged.zenoh_config == Path("/etc/robotstack/zenoh.json5")
+    assert flagged.localizers[2].options["zenoh_config"] == "/etc/robotstack/zenoh.json5"
+    assert flagged.source_of("zenoh.config") == "--zenoh-config"
+    assert load_robot_config(write(tmp_path, MINIMAL), environ={}).zenoh_config is None
+    with pytest.raises(ConfigError, match=r"robot\.toml: zenoh\.listen"):
+        load_robot_config(write(tmp_path, MINIMAL + '\n[zenoh]\nlisten = ["x"]\n'), environ={})
