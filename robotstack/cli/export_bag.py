@@ -8,6 +8,9 @@ import click
 from rich.console import Console
 
 from robotstack.cli.select import parse_map_option
+from robotstack.estimate import ODOM_FRAME
+from robotstack.runtime.rosbag_export import STORAGES
+from robotstack.runtime.rosbag_export import export_bag as write_bag
 from robotstack.tum import read_tum
 
 TUM_FILE = click.Path(exists=True, dir_okay=False, path_type=Path)
@@ -29,7 +32,20 @@ TUM_FILE = click.Path(exists=True, dir_okay=False, path_type=Path)
     default=None,
     help="The selected trajectory (selected.tum): also map->odom on /tf (needs --odometry).",
 )
-@click.option("--map-frame", default="map", show_default=True)
+@click.option("--map-frame", default="map", show_default=True, help="Frame of the pose files.")
+@click.option(
+    "--odom-frame",
+    default=ODOM_FRAME,
+    show_default=True,
+    help="Frame of the odometry (the stack's, as on a recording's /tf).",
+)
+@click.option(
+    "--storage",
+    type=click.Choice(STORAGES),
+    default="sqlite3",
+    show_default=True,
+    help="Bag storage: rosbag2's SQLite 3 database or one MCAP file.",
+)
 def export_bag(
     *,
     out: Path,
@@ -37,10 +53,17 @@ def export_bag(
     pose_options: tuple[str, ...],
     selected: Path | None,
     map_frame: str,
+    odom_frame: str,
+    storage: str,
 ) -> None:
-    """Write OUT (a new ROS 2 bag folder): /odom, /tf, /localizer/NAME/pose (docs/recording.md)."""
-    from robotstack.runtime.rosbag_export import export_bag as write_bag
+    """Write OUT (a new ROS 2 bag folder): /odom, /tf, /localizer/NAME/pose (docs/recording.md).
 
+    \b
+    Example:
+      robotstack export-bag cond1-bag --storage mcap \\
+        --odometry demo-out/cond1/odometry.tum \\
+        --selected demo-out/cond1/selected.tum --pose map1=demo-out/cond1/map1.tum
+    """
     poses = {name: read_tum(path) for name, path in parse_map_option(pose_options).items()}
     counts = write_bag(
         out,
@@ -48,6 +71,8 @@ def export_bag(
         poses=poses,
         selected=read_tum(selected) if selected is not None else None,
         map_frame=map_frame,
+        odom_frame=odom_frame,
+        storage=storage,
     )
     summary = ", ".join(f"{topic} {count}" for topic, count in counts.items())
     Console().print(f"wrote {out}: {summary}")

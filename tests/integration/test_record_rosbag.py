@@ -17,6 +17,7 @@ from rosbags.typesys import Stores, get_typestore
 from robotstack.cli.export_bag import export_bag
 from robotstack.cli.scenario import scenario
 from robotstack.errors import InputError
+from robotstack.estimate import ODOM_FRAME
 from robotstack.geometry import Pose2D, quaternion_to_yaw
 from robotstack.runtime.rosbag_export import export_bag as write_bag
 from robotstack.tum import read_tum
@@ -35,12 +36,14 @@ def _pose(msg: object) -> Pose2D:
     return Pose2D(p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w))
 
 
-def test_export_bag_round_trip(run: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_export_bag_round_trip(run: Path, tmp_path: Path, storage: str) -> None:
     bag = tmp_path / "bag"
     result = CliRunner().invoke(
         export_bag,
         [
             str(bag),
+            *("--storage", storage),
             *("--odometry", str(run / "odom.tum"), "--selected", str(run / "selected.tum")),
             *("--pose", f"map1={run / 'map1.tum'}", "--pose", f"gt={run / 'gt.tum'}"),
         ],
@@ -57,6 +60,8 @@ def test_export_bag_round_trip(run: Path, tmp_path: Path) -> None:
             counts[connection.topic] += 1
             if connection.topic == "/odom":
                 assert msg.header.frame_id == "odom" and msg.child_frame_id == "base_link"
+                # TUM carries no covariance: all zeros, ROS's "covariance unknown"
+                assert not msg.pose.covariance.any() and not msg.twist.covariance.any()
                 odom_msgs.append((stamp, msg))
             elif connection.topic == "/tf":
                 (tf,) = msg.transforms
@@ -66,6 +71,8 @@ def test_export_bag_round_trip(run: Path, tmp_path: Path) -> None:
                     map_to_odom[stamp] = Pose2D(t.x, t.y, quaternion_to_yaw(r.x, r.y, r.z, r.w))
             elif connection.topic == "/localizer/selected/pose":
                 selected_msgs[stamp] = _pose(msg.pose)
+    suffix = {"sqlite3": ".db3", "mcap": ".mcap"}[storage]
+    assert [p.suffix for p in bag.iterdir() if p.name != "metadata.yaml"] == [suffix]
     assert counts["/odom"] == len(odom)
     assert counts["/localizer/map1/pose"] == len(map1)
     assert counts["/localizer/selected/pose"] == len(selected)
@@ -93,6 +100,28 @@ def test_export_bag_round_trip(run: Path, tmp_path: Path) -> None:
         composed = correction @ at
         assert composed.distance_to(selected_msgs[stamp]) < 1e-6
         assert abs(math.remainder(composed.yaw - selected_msgs[stamp].yaw, math.tau)) < 1e-6
+
+
+def test_export_bag_odom_frame_is_the_stacks_and_can_be_named(run: Path, tmp_path: Path) -> None:
+    """The bag's odometry frame is the stack's wheel-odometry frame (ODOM_FRAME, which the
+    recording's /tf names too), or the one given, on /odom and on both /tf transforms."""
+    odom, selected = read_tum(run / "odom.tum"), read_tum(run / "selected.tum")
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    for name, frame in (("default", ODOM_FRAME), ("named", "chair1/odom")):
+        kwargs = {} if name == "default" else {"odom_frame": frame}
+        write_bag(tmp_path / name, odometry=odom, selected=selected, **kwargs)
+        parents: set[tuple[str, str]] = set()
+        with Reader(tmp_path / name) as reader:
+            for connection, _, raw in reader.messages():
+                msg = store.deserialize_cdr(raw, connection.msgtype)
+                if connection.topic == "/odom":
+                    parents.add((msg.header.frame_id, msg.child_frame_id))
+                elif connection.topic == "/tf":
+                    (tf,) = msg.transforms
+                    parents.add((tf.header.frame_id, tf.child_frame_id))
+        assert parents == {(frame, "base_link"), ("map", frame)}
+    with pytest.raises(InputError, match="unknown storage"):
+        write_bag(tmp_path / "x", odometry=odom, storage="db3")
 
 
 def test_export_bag_refuses_an_existing_folder_and_nothing_to_write(
