@@ -15,10 +15,18 @@ key                                        payload (UTF-8 JSON object)
 =========================================  =====================================================
 
 An estimate is ``{"v": 1, "stamp_ns": int, "source": str, "frame": str, "status": "ok"|"lost"|
-"initializing", "x": m, "y": m, "yaw": rad, "quality": float|null, "error": str|null}`` with the
-pose fields ``null`` when absent. ``stamp_ns`` is in the SENDER's clock domain: a receiver maps it
-into its own stack clock at its boundary (:class:`robotstack.clock.StampMapper`). Payloads are
-parsed, never executed; bad ones raise :class:`InputError` naming the key and field.
+"initializing", "x": m, "y": m, "yaw": rad, "covariance": [9 numbers]|null, "quality": float|null,
+"error": str|null}`` with the pose fields ``null`` when absent; ``covariance`` is the 3x3
+covariance of (x, y, yaw) row-major (m², m·rad, rad²), ``null`` or absent when unknown (an
+addition to version 1: older payloads without it still parse). ``stamp_ns`` is in the SENDER's
+clock domain: a receiver maps it into its own stack clock at its boundary
+(:class:`robotstack.clock.StampMapper`). Payloads are parsed, never executed; bad ones raise
+:class:`InputError` naming the key and field. Every payload is published with the Zenoh encoding
+:data:`ENCODING` (``application/json``).
+
+The codec is written out by hand (``_field``) rather than with a schema library: this module is
+core, which imports only the standard library, numpy, scipy and pluggy (design notes, "Rooms"),
+and neither msgspec nor pydantic is a dependency of the project.
 """
 
 from __future__ import annotations
@@ -29,12 +37,17 @@ import re
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from robotstack.errors import InputError
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
 
 PAYLOAD_VERSION = 1
 KEY_ROOT = "robotstack/@v1"
+#: The Zenoh encoding (a MIME type) of every payload in this key space.
+ENCODING = "application/json"
 _SEGMENT = re.compile(r"^[A-Za-z0-9_.-]+$")
 
 
@@ -85,6 +98,9 @@ def encode_estimate(estimate: PoseEstimate) -> bytes:
             "x": pose.x if pose else None,
             "y": pose.y if pose else None,
             "yaw": pose.yaw if pose else None,
+            "covariance": (
+                None if estimate.covariance is None else estimate.covariance.reshape(9).tolist()
+            ),
             "quality": estimate.quality,
             "error": estimate.error,
         }
@@ -134,9 +150,29 @@ def decode_estimate(data: bytes, *, where: str) -> PoseEstimate:
         frame=_field(payload, "frame", str, where),
         status=status,
         pose=pose,
+        covariance=_covariance(payload, where),
         quality=None if quality is None else float(quality),
         error=_field(payload, "error", str, where, optional=True),
     )
+
+
+def _covariance(payload: Mapping[str, Any], where: str) -> NDArray[np.float64] | None:
+    """The 3x3 covariance of a payload's ``covariance`` (9 finite numbers, row-major, symmetric
+    within rounding) or None."""
+    values = _field(payload, "covariance", list, where, optional=True)
+    if values is None:
+        return None
+    if len(values) != 9 or not all(
+        isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+        for v in values
+    ):
+        raise InputError(
+            "must be 9 finite numbers (3x3, row-major)", source=where, field="covariance"
+        )
+    matrix = np.array(values, dtype=np.float64).reshape(3, 3)
+    if not np.allclose(matrix, matrix.T, rtol=1e-9, atol=1e-12):
+        raise InputError("must be symmetric", source=where, field="covariance")
+    return matrix
 
 
 def decode_setpoint(data: bytes, *, where: str) -> tuple[int, float, float]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from types import FrameType
@@ -24,6 +25,7 @@ from robotstack.runtime.navigation import NavigationRuntime
 from robotstack.runtime.recorder import Recorder
 from robotstack.runtime.recorders import FanOutRecorder, TumRecorder, ZenohRecorder
 from robotstack.runtime.robot_config import RobotConfig, flag_overrides, load_robot_config
+from robotstack.runtime.ros2_zenoh import Ros2Layout, Ros2Publisher
 from robotstack.runtime.run_status import RunSummary, StatusSnapshot
 from robotstack.runtime.zenoh_bridge import ZenohBridge
 from robotstack.zenoh_session import open_session
@@ -144,6 +146,17 @@ def stop_runtime_on_signals(runtime: NavigationRuntime) -> Iterator[None]:
     help="Zenoh configuration file (JSON5: TLS, user/password, access control) for every "
     "session of the run, over the safe defaults; replaces the robot file's zenoh.config.",
 )
+@click.option(
+    "--zenoh-ros2",
+    type=click.Choice([layout.value for layout in Ros2Layout]),
+    default=None,
+    help="Also publish odom, tf and localizer poses as CDR ROS 2 messages under the robot's "
+    "namespace, on zenoh-bridge-ros2dds keys or rmw_zenoh's (docs/distributed.md).",
+)
+@click.option(
+    "--ros-domain-id", type=click.IntRange(0, 232), default=0, show_default=True,
+    help="ROS_DOMAIN_ID of the rmw_zenoh keys.",
+)  # fmt: skip
 @click.option("--duration", type=float, default=None, help="Stop after this many seconds.")
 @click.option(
     "--localization",
@@ -171,6 +184,8 @@ def navigate(
     zenoh_listen: tuple[str, ...],
     zenoh_connect: tuple[str, ...],
     zenoh_config: Path | None,
+    zenoh_ros2: str | None,
+    ros_domain_id: int,
     duration: float | None,
     localization: str,
     realtime_priority: int | None,
@@ -204,7 +219,18 @@ def navigate(
                 session = open_session(
                     listen=zenoh_listen, connect=zenoh_connect, config_file=cfg.zenoh_config
                 )
-                zenoh_out = ZenohRecorder(ZenohBridge(session, robot=cfg.name, clock=clock))
+                ros2 = None
+                if zenoh_ros2 is not None:
+                    ros2 = Ros2Publisher(
+                        session,
+                        layout=Ros2Layout(zenoh_ros2),
+                        namespace=cfg.name,
+                        domain_id=ros_domain_id,
+                        # ROS stamps are ns since the Unix epoch; the stack clock is monotonic
+                        stamp_offset_ns=time.time_ns() - clock.now_ns(),
+                    )
+                bridge = ZenohBridge(session, robot=cfg.name, clock=clock, ros2=ros2)
+                zenoh_out = ZenohRecorder(bridge)
                 recorders.append(zenoh_out)
             fan_out = FanOutRecorder(recorders)
             runtime = build_runtime(

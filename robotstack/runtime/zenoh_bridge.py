@@ -4,7 +4,10 @@
 and accepts velocity setpoints; :class:`RemoteLocalizerPublisher` runs on another machine and
 feeds a localizer's estimates to the robot, where the ``zenoh-remote`` localizer hands them to the
 selector. Sessions are configured explicitly (peer mode, multicast scouting off, listen/connect
-endpoints), so nothing leaves the hosts the user names.
+endpoints, an optional Zenoh configuration file), so nothing leaves the hosts the user names.
+Every payload is tagged with its encoding (``application/json``). With a
+:class:`~robotstack.runtime.ros2_zenoh.Ros2Publisher`, the bridge also publishes the estimates as
+CDR-encoded ROS 2 messages.
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ from typing import Any
 from robotstack.clock import Clock, StampMapper
 from robotstack.errors import InputError
 from robotstack.estimate import PoseEstimate
-from robotstack.keyspace import decode_setpoint, encode_estimate, encode_json, key
+from robotstack.keyspace import ENCODING, decode_setpoint, encode_estimate, encode_json, key
+from robotstack.runtime.ros2_zenoh import Ros2Publisher
 from robotstack.zenoh_session import open_session
 
 __all__ = ["RemoteLocalizerPublisher", "ZenohBridge", "open_session"]
@@ -25,10 +29,14 @@ __all__ = ["RemoteLocalizerPublisher", "ZenohBridge", "open_session"]
 class ZenohBridge:
     """Publishes poses, selection, odometry, status and diagnostics of robot ``robot``, and keeps
     the newest velocity setpoint received on ``cmd/setpoint`` (stamp mapped into the stack
-    clock at receipt)."""
+    clock at receipt). ``ros2``, when given, publishes the estimates and odometry as ROS 2
+    messages too (closed with the bridge)."""
 
-    def __init__(self, session: Any, *, robot: str, clock: Clock) -> None:
+    def __init__(
+        self, session: Any, *, robot: str, clock: Clock, ros2: Ros2Publisher | None = None
+    ) -> None:
         self._session = session
+        self._ros2 = ros2
         self._robot = robot
         self._clock = clock
         self._publishers: dict[str, Any] = {}
@@ -43,17 +51,21 @@ class ZenohBridge:
     def _put(self, key_expr: str, payload: bytes) -> None:
         publisher = self._publishers.get(key_expr)
         if publisher is None:
-            publisher = self._session.declare_publisher(key_expr)
+            publisher = self._session.declare_publisher(key_expr, encoding=ENCODING)
             self._publishers[key_expr] = publisher
         publisher.put(payload)
 
     def publish_estimate(self, estimate: PoseEstimate) -> None:
         """A localizer's estimate under ``localizer/<source>/pose``."""
         self._put(key(self._robot, "localizer", estimate.source, "pose"), encode_estimate(estimate))
+        if self._ros2 is not None:
+            self._ros2.publish_pose(estimate)
 
     def publish_odometry(self, estimate: PoseEstimate) -> None:
         """The wheel-odometry estimate under ``odometry``."""
         self._put(key(self._robot, "odometry"), encode_estimate(estimate))
+        if self._ros2 is not None:
+            self._ros2.publish_odometry(estimate)
 
     def publish_selection(self, stamp_ns: int, record: Mapping[str, Any]) -> None:
         """One selector step under ``selection``."""
@@ -96,6 +108,8 @@ class ZenohBridge:
         for publisher in self._publishers.values():
             publisher.undeclare()
         self._publishers.clear()
+        if self._ros2 is not None:
+            self._ros2.close()
 
 
 class RemoteLocalizerPublisher:
@@ -103,7 +117,9 @@ class RemoteLocalizerPublisher:
     ``remote/<name>/pose``. Stamps stay in the remote clock's domain; the robot maps them."""
 
     def __init__(self, session: Any, *, robot: str, name: str) -> None:
-        self._publisher = session.declare_publisher(key(robot, "remote", name, "pose"))
+        self._publisher = session.declare_publisher(
+            key(robot, "remote", name, "pose"), encoding=ENCODING
+        )
 
     def publish(self, estimate: PoseEstimate) -> None:
         """Send one estimate."""

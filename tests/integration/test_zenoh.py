@@ -9,6 +9,7 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import pytest
 
 from robotstack.clock import ManualClock
@@ -62,6 +63,25 @@ def test_keyspace_rejects_wildcards_and_bad_payloads() -> None:
         decode_estimate(b"\xff", where="k")
     est = PoseEstimate(5, "a", "map", Status.OK, Pose2D(1, 2, 0.5), quality=3.0)
     assert decode_estimate(encode_estimate(est), where="k") == est
+    assert decode_estimate(encode_estimate(est), where="k").covariance is None
+
+
+def test_estimate_payload_carries_the_covariance() -> None:
+    cov = np.array([[0.04, 0.01, 0.0], [0.01, 0.09, 0.0], [0.0, 0.0, 0.01]])
+    est = PoseEstimate(5, "a", "map", Status.OK, Pose2D(1, 2, 0.5), covariance=cov)
+    payload = json.loads(encode_estimate(est))
+    assert payload["covariance"] == cov.reshape(9).tolist()
+    np.testing.assert_array_equal(decode_estimate(encode_estimate(est), where="k").covariance, cov)
+    for bad, message in (
+        ([1.0] * 8, "9 finite numbers"),
+        ([1.0, None, *[0.0] * 7], "9 finite numbers"),
+        ([1.0, 2.0, *[0.0] * 7], "symmetric"),
+        ("0.1", "must be"),
+    ):
+        payload["covariance"] = bad
+        with pytest.raises(InputError, match=message) as raised:
+            decode_estimate(json.dumps(payload).encode(), where="robotstack/@v1/c/remote/a/pose")
+        assert raised.value.field == "covariance"
 
 
 def test_bridge_publishes_and_accepts_setpoints(sessions: Any) -> None:

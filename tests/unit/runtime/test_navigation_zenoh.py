@@ -19,10 +19,12 @@ from robotstack.runtime.zenoh_bridge import ZenohBridge
 class FakeSession:
     def __init__(self) -> None:
         self.puts: dict[str, list[bytes]] = defaultdict(list)
+        self.encodings: dict[str, str | None] = {}
         self.undeclared = 0
 
-    def declare_publisher(self, key: str) -> Any:
+    def declare_publisher(self, key: str, encoding: str | None = None) -> Any:
         session = self
+        self.encodings[key] = encoding
 
         class Publisher:
             def put(self, payload: bytes) -> None:
@@ -69,3 +71,4 @@ def test_runtime_publishes_under_the_robot_keys(tmp_path: Path) -> None:
     status = json.loads(session.puts[f"{root}/status"][-1])
     assert status["state"] == "following" and status["selected"] in ("map1", "map2")
     assert session.undeclared >= 4  # publishers and the setpoint subscriber
+    assert set(session.encodings.values()) == {"application/json"}
