@@ -1,0 +1,1 @@
+"""The minimal robotstack localizer plugin of docs/plugins.md."""
