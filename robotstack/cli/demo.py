@@ -125,7 +125,13 @@ def demo(
 ) -> None:
     """Build (or reuse) maps 1-4 under conditions 1-4, then drive the route closed-loop under
     each condition with all four maps, wheel odometry and the map selector (paper 000, Section
-    III), on the Joy Unit simulator over virtual CAN. Prints Table II; writes report.json."""
+    III), on the Joy Unit simulator over virtual CAN. Prints Table II; writes report.json.
+
+    \b
+    Examples:
+      robotstack demo --quick
+      robotstack demo --quick --out run1 --record run1/run.mcap
+    """
     from robotstack.runtime.demo.runner import run_demo
     from robotstack.runtime.demo.settings import full
     from robotstack.runtime.demo.settings import quick as quick_settings

@@ -137,7 +137,13 @@ def eval_command(
     frames_text: str | None,
     as_json: bool,
 ) -> None:
-    """Errors (max, mean ± SD, RMSE), failure ratio and failure time of EST against GT."""
+    """Errors (max, mean ± SD, RMSE), failure ratio and failure time of EST against GT.
+
+    \b
+    Examples:
+      robotstack eval --gt gt.tum --est out/map1.tum --align
+      robotstack eval --gt DIR/poses.txt --est out/kitti.tum --kitti --json
+    """
     mount = default_camera_mount(0.0)
     if kitti or times_path is not None:
         gt = read_kitti_poses(gt_path, times_path=times_path, camera_mount=mount)

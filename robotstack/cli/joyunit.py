@@ -106,7 +106,12 @@ def _wait(stop: threading.Event, duration_s: float | None) -> None:
 
 @click.group()
 def joyunit() -> None:
-    """Joy Unit X drive over CAN (profiles, driver, simulator, logs)."""
+    """Joy Unit X drive over CAN (profiles, driver, simulator, logs).
+
+    \b
+    Example:
+      robotstack joyunit monitor --channel vcan0
+    """
 
 
 @joyunit.command()
@@ -115,7 +120,12 @@ def joyunit() -> None:
 def monitor(
     *, profile: str, interface: str, channel: str, bitrate: int | None, duration: float | None
 ) -> None:
-    """Live decoded view (listen only: sends nothing)."""
+    """Live decoded view (listen only: sends nothing).
+
+    \b
+    Example:
+      robotstack joyunit monitor --interface socketcan --channel can0
+    """
     prof = load_profile_reporting(profile)
     codec = ProfileCodec(prof)
     clock = MonotonicClock()
@@ -262,7 +272,12 @@ def drive(
     force: bool,
 ) -> None:
     """Drive at (--v, --omega) for --duration s, smoothed and supervised, then stop (exit 1 when a
-    fault stopped it)."""
+    fault stopped it).
+
+    \b
+    Example:
+      robotstack joyunit drive --channel vcan0 --v 0.3 --duration 3 --record drive.mcap
+    """
     prof = calibrated_profile(
         load_profile_reporting(profile),
         calibration,
@@ -385,7 +400,12 @@ def sim(
     initial_counts: int,
     realtime_priority: int | None,
 ) -> None:
-    """Run the Joy Unit simulator peer on the bus until SIGINT/SIGTERM (or --duration)."""
+    """Run the Joy Unit simulator peer on the bus until SIGINT/SIGTERM (or --duration).
+
+    \b
+    Example:
+      robotstack joyunit sim --interface socketcan --channel vcan0 --noise
+    """
     prof = load_profile_reporting(profile)
     prof.require_control("joyunit sim")
     clock = MonotonicClock()
@@ -438,7 +458,12 @@ def record(
     force: bool,
 ) -> None:
     """Record every frame to FILE (.log candump, .asc, .blf, .trc, .csv, .mf4) until
-    SIGINT/SIGTERM. FILE appears only when recording ended without a receive failure."""
+    SIGINT/SIGTERM. FILE appears only when recording ended without a receive failure.
+
+    \b
+    Example:
+      robotstack joyunit record drive.log --channel can0 --duration 60
+    """
     prof = load_profile_reporting(profile)
     if file.suffix.lower() not in LOG_SUFFIXES:
         raise ConfigError(f"use a {', '.join(LOG_SUFFIXES)} file", source=str(file))
@@ -475,7 +500,12 @@ def replay(
     log_channel: str | None,
     only_profile: bool,
 ) -> None:
-    """Replay FILE onto the bus at its recorded pace (until done or SIGINT/SIGTERM)."""
+    """Replay FILE onto the bus at its recorded pace (until done or SIGINT/SIGTERM).
+
+    \b
+    Example:
+      robotstack joyunit replay drive.log --channel vcan0 --log-channel can0
+    """
     prof = load_profile_reporting(profile)
     check_log_path(file)
     bus = _open(prof, interface, channel, bitrate)

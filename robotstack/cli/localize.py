@@ -96,7 +96,13 @@ def localize(
     """Localize a stereo stream in every --map; write NAME.tum per map.
 
     The outputs in --out (existing ones only with --force) appear together when the run
-    succeeded; a failed run leaves the folder as it was."""
+    succeeded; a failed run leaves the folder as it was.
+
+    \b
+    Examples:
+      robotstack localize --map A=a.map --map B=b.map --source kitti:DIR --out OUT
+      robotstack localize --map A=a.map --source kitti:DIR --out OUT --odom odom.tum
+    """
     maps = parse_map_option(map_options)
     frames = parse_frames(frames_text)
     odometry = read_tum(odom_path) if odom_path is not None else None

@@ -9,12 +9,14 @@ import sys
 
 import click
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from robotstack import __version__
 from robotstack.errors import RobotstackError
 from robotstack.runtime.blas import single_threaded_blas
 
+HOOK_PREFIX = "robotstack_"
 #: Command name -> "module:attribute" of a click command, imported on first use.
 LAZY_COMMANDS: dict[str, str] = {
     "select": "robotstack.cli.select:select",
@@ -57,13 +59,27 @@ def _module_exists(target: str) -> bool:
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="robotstack")
 def cli() -> None:
-    """robotstack: control stack for a research powered wheelchair."""
+    """robotstack: control stack for a research powered wheelchair.
+
+    \b
+    Examples:
+      robotstack demo --quick
+      robotstack navigate --config configs/sim.toml --duration 60
+      robotstack COMMAND --help
+    """
 
 
 @cli.command()
 @click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON.")
 def plugins(as_json: bool) -> None:
-    """List loaded plugins, the hooks they implement, and load errors."""
+    """List loaded plugins, the hooks they implement (less their robotstack_ prefix), the
+    localizers they register, and load errors.
+
+    \b
+    Examples:
+      robotstack plugins
+      ROBOTSTACK_LOAD_PLUGINS=aruco robotstack plugins --json
+    """
     from robotstack.plugins import PluginManager
 
     manager = PluginManager()
@@ -103,25 +119,30 @@ def plugins(as_json: bool) -> None:
         return
     console = Console()
     table = Table(title="plugins")
-    for column in ("name", "version", "distribution", "hooks", "error"):
-        table.add_column(column)
+    for column in ("name", "version", "distribution", "hooks"):
+        table.add_column(column, overflow="fold")
     for i in infos:
         table.add_row(
-            i.name,
+            escape(i.name) + (" [red](failed)[/red]" if i.error else ""),
             i.version or "-",
             i.distribution or "-",
-            ", ".join(i.hooks) or "-",
-            i.error or "",
+            "\n".join(hook.removeprefix(HOOK_PREFIX) for hook in i.hooks) or "-",
         )
     console.print(table)
     loc_table = Table(title="localizers")
     for column in ("name", "kind", "inputs", "distribution"):
-        loc_table.add_column(column)
+        loc_table.add_column(column, overflow="fold")
     for loc in localizers.values():
-        loc_table.add_row(loc.name, loc.kind.value, ", ".join(loc.inputs), loc.distribution or "-")
+        loc_table.add_row(
+            escape(loc.name), loc.kind.value, "\n".join(loc.inputs), loc.distribution or "-"
+        )
     console.print(loc_table)
+    # errors below the tables, wrapped to the terminal: a column would cut them
+    for i in infos:
+        if i.error:
+            console.print(f"[red]plugin {escape(i.name)} failed:[/red] {escape(i.error)}")
     for message in manager.registration_errors:
-        console.print(f"[red]registration error:[/red] {message}")
+        console.print(f"[red]registration error:[/red] {escape(message)}")
 
 
 def main() -> None:

@@ -207,7 +207,12 @@ FORCE_OPTION = click.option("--force", is_flag=True, help="Overwrite existing ou
 
 @click.group(name="map")
 def map_group() -> None:
-    """Build, align and inspect visual sparse maps."""
+    """Build, align and inspect visual sparse maps.
+
+    \b
+    Example:
+      robotstack map info c2.map
+    """
 
 
 @map_group.command()
@@ -292,6 +297,12 @@ def build(
     stops the build (exit status 2, nothing written), unless ``--submaps`` is given: then
     every lost frame, relocalization, submap and merge is logged and stored in the map, and
     submaps that never linked to the main map are written beside it (exit status 1).
+
+    \b
+    Examples:
+      robotstack map build --source "sim:office?condition=2&route=loop" \\
+        --out c2.map --condition 2
+      robotstack map build --source kitti:DIR --out kitti.map --frames ::2
     """
     outputs = {"--out": out_path, "--trajectory": kf_tum, "--frames-trajectory": frames_tum}
     check_outputs(outputs, force=force)
@@ -426,7 +437,12 @@ def align(
     as_json: bool,
     force: bool,
 ) -> None:
-    """Align maps to a reference map (relocalized keyframes + robust rigid fit)."""
+    """Align maps to a reference map (relocalized keyframes + robust rigid fit).
+
+    \b
+    Example:
+      robotstack map align --reference c1.map c2.map c3.map --out-dir aligned/
+    """
     targets = {
         path: (out_dir / path.name) if out_dir else path.with_suffix(".aligned.map")
         for path in maps
@@ -507,7 +523,12 @@ def align(
 def info(
     path: Path, as_json: bool, kf_tum: Path | None, trajectory_frame: str, force: bool
 ) -> None:
-    """Summarise a map file (and write its keyframe trajectory)."""
+    """Summarise a map file (and write its keyframe trajectory).
+
+    \b
+    Example:
+      robotstack map info c2.map --keyframes-tum kf.tum
+    """
     check_outputs({"--keyframes-tum": kf_tum}, force=force)
     if kf_tum is not None and kf_tum.resolve() == path.resolve():
         raise click.BadParameter("is the map itself", param_hint="--keyframes-tum")

@@ -191,7 +191,14 @@ def navigate(
     realtime_priority: int | None,
     force: bool,
 ) -> None:
-    """Localize in every map, select one, follow the reference line; SIGINT/SIGTERM stop."""
+    """Localize in every map, select one, follow the reference line; SIGINT/SIGTERM stop.
+
+    \b
+    Examples:
+      robotstack navigate --config configs/sim.toml --duration 60 --record run.mcap
+      robotstack navigate --config configs/wheelchair.toml --realtime-priority 20 \\
+        --zenoh --zenoh-config configs/zenoh/chair.json5
+    """
     flags = flag_overrides(assignments)
     if zenoh_config is not None:
         flags = merge(flags, {"zenoh": {"config": str(zenoh_config.resolve())}})

@@ -148,7 +148,12 @@ def odometry(
     right_radius_multiplier: float | None,
     track_multiplier: float | None,
 ) -> None:
-    """Integrate the wheel feedback of a CAN log into a TUM trajectory (frame odom)."""
+    """Integrate the wheel feedback of a CAN log into a TUM trajectory (frame odom).
+
+    \b
+    Example:
+      robotstack odometry --profile joyunit-x --log drive.log --out traj.tum
+    """
     del interface, channel, bitrate  # offline: the bus options do not apply
     if ctx.invoked_subcommand is not None:
         return
@@ -308,7 +313,12 @@ def calibrate(
     ccw: tuple[str, ...],
     out: Path,
 ) -> None:
-    """Fit the left/right radius and track multipliers and write a calibration TOML."""
+    """Fit the left/right radius and track multipliers and write a calibration TOML.
+
+    \b
+    Example:
+      robotstack odometry calibrate --log drive.log --reference ref.tum --out cal.toml
+    """
     prof = load_profile_reporting(profile)
     geometry = prof.geometry
     current = (

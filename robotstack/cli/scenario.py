@@ -82,7 +82,12 @@ def _run(
 @click.option("--plot", is_flag=True, help="With --out, also write fig4.png.")
 @click.option("--force", is_flag=True, help="Replace files that exist in OUT.")
 def scenario(seed: int, laps: float, out: Path | None, plot: bool, force: bool) -> None:
-    """Synthetic multi-map scenario: 4 maps with error bursts, odometry with drift."""
+    """Synthetic multi-map scenario: 4 maps with error bursts, odometry with drift.
+
+    \b
+    Example:
+      robotstack scenario --laps 1 --out scenario-out --plot
+    """
     generated = generate(seed, laps=laps)
     if out is not None:
         inputs = [out / f"{name}.tum" for name in ("gt", "odom", *generated.maps)]

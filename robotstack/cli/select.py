@@ -249,7 +249,13 @@ def select(
     plot: bool,
     force: bool,
 ) -> None:
-    """Run the multi-map selector offline: writes selected.tum and trace.csv to OUT."""
+    """Run the multi-map selector offline: writes selected.tum and trace.csv to OUT.
+
+    \b
+    Example:
+      robotstack select --odom odom.tum --map map1=m1.tum --map map2=m2.tum \\
+        --out sel --gt gt.tum
+    """
     map_paths = parse_map_option(map_specs)
     given = {
         (key, flag): value

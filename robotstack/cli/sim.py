@@ -19,13 +19,23 @@ from robotstack.geometry import Pose2D
 
 @click.group()
 def sim() -> None:
-    """Simulated office world with four environmental conditions (paper 000, Section III)."""
+    """Simulated office world with four environmental conditions (paper 000, Section III).
+
+    \b
+    Example:
+      robotstack sim info
+    """
 
 
 @sim.command()
 @click.option("--world", default="office", show_default=True, help="Built-in name or .toml path.")
 def info(world: str) -> None:
-    """List the world's conditions and routes."""
+    """List the world's conditions and routes.
+
+    \b
+    Example:
+      robotstack sim info --world office
+    """
     from robotstack.sim.world import load_world
 
     loaded = load_world(world)
@@ -71,7 +81,12 @@ def render(
     all_conditions: bool,
     out: Path,
 ) -> None:
-    """Write a preview PNG (left | right) at a pose (default: the route start)."""
+    """Write a preview PNG (left | right) at a pose (default: the route start).
+
+    \b
+    Example:
+      robotstack sim render --at 30 --all-conditions preview.png
+    """
     from robotstack.sim.renderer import StereoRenderer
     from robotstack.sim.world import load_world
 
@@ -116,7 +131,12 @@ def record(
     max_frames: int | None,
     out: Path,
 ) -> None:
-    """Drive the simulated chair round ROUTE over (virtual) CAN and record a dataset to OUT."""
+    """Drive the simulated chair round ROUTE over (virtual) CAN and record a dataset to OUT.
+
+    \b
+    Example:
+      robotstack sim record --condition 2 --route loop office-cond2
+    """
     from robotstack.sim.record import RecordSettings
     from robotstack.sim.record import record as run_record
 
@@ -165,7 +185,12 @@ def maps(
     *, out_dir: Path, route: str, resolution: str, mapper: str, cache_dir: Path | None
 ) -> None:
     """Build (or reuse the demo's cached) maps 1-4 of ROUTE under conditions 1-4, aligned to
-    map 1, and write them where a robot TOML can name them (configs/sim.toml)."""
+    map 1, and write them where a robot TOML can name them (configs/sim.toml).
+
+    \b
+    Example:
+      robotstack sim maps --route loop --out .cache/maps
+    """
     from robotstack.runtime.demo.maps import align_maps, build_or_load
     from robotstack.runtime.demo.settings import full
 

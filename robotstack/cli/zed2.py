@@ -24,14 +24,24 @@ console = Console()
 
 @click.group()
 def zed2() -> None:
-    """Stereolabs ZED2 over UVC: discovery, probing, recording, rectification check."""
+    """Stereolabs ZED2 over UVC: discovery, probing, recording, rectification check.
+
+    \b
+    Example:
+      robotstack zed2 list
+    """
 
 
 @zed2.command("list")
 @click.option("--sysfs", default="/sys", show_default=True, help="sysfs root (for tests).")
 @click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON.")
 def list_devices(sysfs: str, as_json: bool) -> None:
-    """List ZED capture nodes and the V4L2 nodes skipped, with the reason."""
+    """List ZED capture nodes and the V4L2 nodes skipped, with the reason.
+
+    \b
+    Example:
+      robotstack zed2 list --json
+    """
     from robotstack.drivers.zed2.discovery import scan
 
     result = scan(sysfs)
@@ -135,7 +145,12 @@ def probe_loop(loop: CaptureLoop, mode: Mode, *, seconds: float, clock: Clock) -
 @click.option("--mode", "modes", multiple=True, help="Mode(s) to try (default: all).")
 @click.option("--seconds", default=2.0, show_default=True, help="Capture time per mode and rate.")
 def probe(device: str | None, modes: tuple[str, ...], seconds: float) -> None:
-    """Try each mode and frame rate: what the device accepts, measured fps, drops."""
+    """Try each mode and frame rate: what the device accepts, measured fps, drops.
+
+    \b
+    Example:
+      robotstack zed2 probe --device /dev/video0 --mode HD720
+    """
     from robotstack.drivers.zed2.capture import CaptureLoop, CaptureSettings, v4l2_factory
     from robotstack.drivers.zed2.modes import MODES, get_mode
 
@@ -188,7 +203,12 @@ def record(
 ) -> None:
     """Record raw side-by-side frames to OUT (.mkv) with an OUT-stem .stamps.csv beside it.
 
-    Frames the encoder cannot keep up with are dropped (counted), never duplicated."""
+    Frames the encoder cannot keep up with are dropped (counted), never duplicated.
+
+    \b
+    Example:
+      robotstack zed2 record run.mkv --mode HD720 --fps 15 --seconds 60
+    """
     from robotstack.datasets.video import Recorder
     from robotstack.drivers.zed2.capture import (
         CaptureLoop,
@@ -239,7 +259,12 @@ def record(
 def rectify_check(
     source: str, max_frames: int, image_path: Path, max_p95_px: float | None, as_json: bool
 ) -> None:
-    """Row error |dy| of matched features in SOURCE's rectified pairs (a number and a PNG)."""
+    """Row error |dy| of matched features in SOURCE's rectified pairs (a number and a PNG).
+
+    \b
+    Example:
+      robotstack zed2 rectify-check zed2:auto?mode=HD720 --frames 5
+    """
     import cv2
 
     from robotstack.drivers.zed2.rowcheck import RowCheck, draw_row_check, match_rows
