@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
 
 from robotstack.errors import InputError
 
@@ -29,7 +30,8 @@ def wrap_angles(angles_rad: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def yaw_to_quaternion(yaw_rad: float) -> tuple[float, float, float, float]:
-    """Quaternion (qx, qy, qz, qw) of a rotation by ``yaw_rad`` about +z."""
+    """Quaternion (qx, qy, qz, qw) of a rotation by ``yaw_rad`` about +z (closed form: one
+    angle needs no rotation object; the array conversions below use scipy's)."""
     half = 0.5 * yaw_rad
     return (0.0, 0.0, math.sin(half), math.cos(half))
 
@@ -117,40 +119,22 @@ class Pose2D:
 
 
 def quaternions_to_matrices(q: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(N, 3, 3) rotations of (N, 4) Hamilton quaternions ``(qx, qy, qz, qw)``."""
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], 1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], 1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], 1),
-        ],
-        axis=1,
-    )
+    """(N, 3, 3) rotations of (N, 4) Hamilton quaternions ``(qx, qy, qz, qw)`` (normalized
+    first; scipy's :class:`~scipy.spatial.transform.Rotation`). A zero quaternion is an
+    :class:`InputError`."""
+    try:
+        rotations = Rotation.from_quat(np.asarray(q, dtype=np.float64).reshape(-1, 4))
+    except ValueError as exc:
+        raise InputError(f"not a rotation quaternion: {exc}") from exc
+    return np.asarray(rotations.as_matrix(), dtype=np.float64)
 
 
 def matrices_to_quaternions(r: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(N, 4) unit quaternions ``(qx, qy, qz, qw)`` (qw ≥ 0) of (N, 3, 3) rotations."""
-    out = np.empty((len(r), 4))
-    for i, m in enumerate(r):
-        tr = m[0, 0] + m[1, 1] + m[2, 2]
-        if tr > 0:
-            s = 2.0 * math.sqrt(tr + 1.0)
-            q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4]
-        elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-            s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-            q = [s / 4, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-        elif m[1, 1] > m[2, 2]:
-            s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-            q = [(m[0, 1] + m[1, 0]) / s, s / 4, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
-        else:
-            s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-            q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4, (m[1, 0] - m[0, 1]) / s]
-        out[i] = q
-    out *= np.where(out[:, 3:4] < 0, -1.0, 1.0)
-    out /= np.linalg.norm(out, axis=1, keepdims=True)
-    return out
+    """(N, 4) unit quaternions ``(qx, qy, qz, qw)`` with qw ≥ 0 (scipy's canonical sign) of
+    (N, 3, 3) rotation matrices (scipy's :class:`~scipy.spatial.transform.Rotation`, which takes
+    the nearest rotation of a matrix that is not exactly orthonormal)."""
+    rotations = Rotation.from_matrix(np.asarray(r, dtype=np.float64).reshape(-1, 3, 3))
+    return np.asarray(rotations.as_quat(canonical=True), dtype=np.float64)
 
 
 def is_finite_pose(pose: object) -> bool:

@@ -10,7 +10,9 @@ from hypothesis import strategies as st
 from robotstack.errors import InputError
 from robotstack.geometry import (
     Pose2D,
+    matrices_to_quaternions,
     quaternion_to_yaw,
+    quaternions_to_matrices,
     wrap_angle,
     wrap_angles,
     yaw_to_quaternion,
@@ -86,3 +88,17 @@ def test_quaternion_roundtrip(yaw: float) -> None:
         quaternion_to_yaw(*yaw_to_quaternion(yaw)) == pytest.approx(wrap_angle(yaw), abs=1e-9)
         or abs(abs(wrap_angle(yaw)) - math.pi) < 1e-9
     )
+
+
+def test_array_conversions_agree_with_the_planar_closed_form() -> None:
+    yaws = np.array([0.0, 0.3, -2.0, math.pi])
+    quats = np.array([yaw_to_quaternion(float(y)) for y in yaws])
+    matrices = quaternions_to_matrices(2.0 * quats)  # normalized first
+    for yaw, matrix in zip(yaws, matrices, strict=True):
+        np.testing.assert_allclose(matrix[:2, :2], Pose2D(0, 0, float(yaw)).as_matrix()[:2, :2])
+    back = matrices_to_quaternions(matrices)
+    assert np.all(back[:, 3] >= 0)
+    np.testing.assert_allclose(back[:3], quats[:3], atol=1e-12)
+    np.testing.assert_allclose(np.abs(back[3]), [0, 0, 1, 0], atol=1e-12)
+    with pytest.raises(InputError, match="not a rotation quaternion"):
+        quaternions_to_matrices(np.zeros((1, 4)))
