@@ -4,13 +4,11 @@ estimates (stamped in another clock domain) enter the selector beside a local ma
 from __future__ import annotations
 
 import json
-import socket
-import threading
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import pytest
+from zenoh_loopback import free_port, wait_until
 
 from robotstack.clock import ManualClock
 from robotstack.errors import InputError
@@ -26,15 +24,11 @@ from robotstack.selection.selector import MapSelector
 pytest.importorskip("zenoh")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @pytest.fixture
 def sessions() -> Any:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     robot_side = open_session(listen=[endpoint])
     remote_side = open_session(connect=[endpoint])
     yield robot_side, remote_side
@@ -42,15 +36,6 @@ def sessions() -> Any:
     robot_side.close()
 
 
-def _wait_until(condition: Callable[[], bool], action: Callable[[], None]) -> bool:
-    """Repeat ``action`` until ``condition`` holds (the link needs a moment to come up)."""
-    event = threading.Event()
-    for _ in range(100):
-        action()
-        if condition():
-            return True
-        event.wait(0.05)
-    return False
 
 
 def test_keyspace_rejects_wildcards_and_bad_payloads() -> None:
@@ -94,18 +79,18 @@ def test_bridge_publishes_and_accepts_setpoints(sessions: Any) -> None:
         lambda s: received.append((str(s.key_expr), s.payload.to_bytes())),
     )
     est = PoseEstimate(clock.now_ns(), "map1", "map", Status.OK, Pose2D(1.0, 2.0, 0.1))
-    assert _wait_until(
+    assert wait_until(
         lambda: any(k.endswith("map1/pose") for k, _ in received),
         lambda: bridge.publish_estimate(est),
     )
     bridge.publish_selection(clock.now_ns(), {"selected": "map1", "valid": ["map1"]})
-    assert _wait_until(lambda: any(k.endswith("selection") for k, _ in received), lambda: None)
+    assert wait_until(lambda: any(k.endswith("selection") for k, _ in received), lambda: None)
     payload = next(p for k, p in received if k.endswith("map1/pose"))
     assert decode_estimate(payload, where="test").pose == Pose2D(1.0, 2.0, 0.1)
 
     setpoints = remote_side.declare_publisher(key("chair1", "cmd", "setpoint"))
     message = json.dumps({"stamp_ns": 123, "v_mps": 0.4, "omega_radps": -0.1}).encode()
-    assert _wait_until(
+    assert wait_until(
         lambda: bridge.latest_setpoint(clock.now_ns(), 10**8) is not None,
         lambda: setpoints.put(message),
     )
@@ -113,7 +98,7 @@ def test_bridge_publishes_and_accepts_setpoints(sessions: Any) -> None:
     clock.advance_s(0.5)
     assert bridge.latest_setpoint(clock.now_ns(), 10**8) is None  # stale: not used
     setpoints.put(b'{"stamp_ns": 1, "v_mps": "fast", "omega_radps": 0}')
-    assert _wait_until(lambda: bridge.rejected_setpoints == 1, lambda: None)
+    assert wait_until(lambda: bridge.rejected_setpoints == 1, lambda: None)
     sub.undeclare()
     setpoints.undeclare()
     bridge.close()
@@ -139,7 +124,7 @@ def test_remote_localizer_feeds_selector(sessions: Any) -> None:
         remote_est = PoseEstimate(
             now + remote_clock_offset, "lidar-node", "map", Status.OK, Pose2D(x, 0.0, 0.0)
         )
-        assert _wait_until(
+        assert wait_until(
             lambda now=now, x=x: (
                 remote.update(now, {STEREO_FRAME: None}).ok
                 and remote.update(now, {}).pose == Pose2D(x, 0.0, 0.0)

@@ -4,14 +4,12 @@ JSON payloads tagged application/json with the covariance."""
 
 from __future__ import annotations
 
-import socket
 import struct
-import threading
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import pytest
+from zenoh_loopback import free_port, wait_until
 
 from robotstack.clock import ManualClock
 from robotstack.estimate import ODOM_FRAME, PoseEstimate, Status
@@ -29,25 +27,13 @@ OFFSET_NS = 1_766_000_000 * 10**9  # stack clock -> ROS time (ns since the Unix 
 COVARIANCE = np.array([[0.04, 0.01, 0.002], [0.01, 0.09, 0.003], [0.002, 0.003, 0.01]])
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
-def _wait_until(condition: Callable[[], bool], action: Callable[[], None]) -> bool:
-    event = threading.Event()
-    for _ in range(100):
-        action()
-        if condition():
-            return True
-        event.wait(0.05)
-    return False
 
 
 @pytest.fixture
 def sessions() -> Any:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     robot_side = open_session(listen=[endpoint])
     ros_side = open_session(connect=[endpoint])
     yield robot_side, ros_side
@@ -99,7 +85,7 @@ def test_ros2_messages_decode_with_rosbags(sessions: Any, layout: Ros2Layout) ->
         bridge.publish_estimate(pose)
 
     try:
-        assert _wait_until(
+        assert wait_until(
             lambda: all(len(samples.get(k, [])) >= n for k, n in ((odom_key, 2), (pose_key, 1))),
             publish,
         )

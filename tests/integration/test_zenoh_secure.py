@@ -4,14 +4,12 @@ loopback, with a certificate authority and a chair certificate this test makes w
 from __future__ import annotations
 
 import shutil
-import socket
 import subprocess
-import threading
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
+from zenoh_loopback import free_port, wait_until
 
 from robotstack.clock import ManualClock
 from robotstack.errors import ConfigError
@@ -29,10 +27,6 @@ CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "zenoh"
 PASSWORDS = {"lidar": "lidar-pw", "monitor": "monitor-pw"}
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _openssl(*args: str, cwd: Path) -> None:
@@ -77,14 +71,6 @@ def lab(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     return tmp_path
 
 
-def _wait_until(condition: Callable[[], bool], action: Callable[[], None], *, s: float) -> bool:
-    event = threading.Event()
-    for _ in range(int(s / 0.05)):
-        action()
-        if condition():
-            return True
-        event.wait(0.05)
-    return condition()
 
 
 def _remote(lab: Path, name: str, ports: tuple[int, int], scheme: str = "tls") -> Any:
@@ -97,7 +83,7 @@ def _remote(lab: Path, name: str, ports: tuple[int, int], scheme: str = "tls") -
 def test_tls_password_and_acl_let_only_the_named_users_in(lab: Path) -> None:
     """The chair runs a ``zenoh-remote`` localizer (its own session, from its ``zenoh_config``
     option) and a bridge (a session from ``open_session``), both on chair.json5."""
-    ports = (_free_port(), _free_port())
+    ports = (free_port(), free_port())
     clock = ManualClock(10_000_000_000)
     spec = LocalizerSpec(
         name="lidar",
@@ -135,11 +121,11 @@ def test_tls_password_and_acl_let_only_the_named_users_in(lab: Path) -> None:
             bridge.publish_estimate(estimate)
 
         # the lidar user's pose reaches the localizer; the monitor sees the chair's telemetry
-        assert _wait_until(
+        assert wait_until(
             lambda: localizer.update(clock.now_ns(), {}).status is Status.OK
             and any(k.endswith("localizer/lidar/pose") for k in seen["monitor"]),
             lidar_sends,
-            s=10.0,
+            timeout_s=10.0,
         )
         forged = PoseEstimate(clock.now_ns(), "lidar", "map", Status.OK, Pose2D(9.0, 9.0, 0.0))
         setpoint = encode_json({"stamp_ns": 1, "v_mps": 0.5, "omega_radps": 0.0})
@@ -153,7 +139,7 @@ def test_tls_password_and_acl_let_only_the_named_users_in(lab: Path) -> None:
 
         # nobody may command the chair; no one but "lidar" may feed it a pose; only "monitor"
         # may read; a wrong password or a plain TCP link gets no session at all
-        assert not _wait_until(
+        assert not wait_until(
             lambda: localizer.update(clock.now_ns(), {}).pose == forged.pose
             or bridge.latest_setpoint(clock.now_ns(), 10**12) is not None
             or any(
@@ -162,7 +148,7 @@ def test_tls_password_and_acl_let_only_the_named_users_in(lab: Path) -> None:
                 for k in seen[n]
             ),
             others_send,
-            s=2.0,
+            timeout_s=2.0,
         )
         assert bridge.rejected_setpoints == 0  # denied by the ACL, never delivered
         for subscriber in subscribers:
