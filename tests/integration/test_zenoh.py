@@ -4,11 +4,12 @@ estimates (stamped in another clock domain) enter the selector beside a local ma
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 import pytest
-from zenoh_loopback import free_port, wait_until
+from zenoh_loopback import loopback_sessions, wait_until
 
 from robotstack.clock import ManualClock
 from robotstack.errors import InputError
@@ -17,25 +18,17 @@ from robotstack.geometry import Pose2D
 from robotstack.keyspace import decode_estimate, encode_estimate, key
 from robotstack.localizer_contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
 from robotstack.localizers.zenoh_remote import ZenohRemoteLocalizer
-from robotstack.runtime.zenoh_bridge import RemoteLocalizerPublisher, ZenohBridge, open_session
+from robotstack.runtime.zenoh_bridge import RemoteLocalizerPublisher, ZenohBridge
 from robotstack.selection.params import SelectorParams
 from robotstack.selection.selector import MapSelector
 
 pytest.importorskip("zenoh")
 
 
-
-
 @pytest.fixture
-def sessions() -> Any:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    robot_side = open_session(listen=[endpoint])
-    remote_side = open_session(connect=[endpoint])
-    yield robot_side, remote_side
-    remote_side.close()
-    robot_side.close()
-
-
+def sessions() -> Iterator[tuple[Any, Any]]:
+    with loopback_sessions() as pair:
+        yield pair
 
 
 def test_keyspace_rejects_wildcards_and_bad_payloads() -> None:

@@ -5,11 +5,12 @@ JSON payloads tagged application/json with the covariance."""
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 import pytest
-from zenoh_loopback import free_port, wait_until
+from zenoh_loopback import loopback_sessions, wait_until
 
 from robotstack.clock import ManualClock
 from robotstack.estimate import ODOM_FRAME, PoseEstimate, Status
@@ -18,7 +19,6 @@ from robotstack.keyspace import decode_estimate, key
 from robotstack.runtime.ros2_messages import UNESTIMATED_VARIANCE
 from robotstack.runtime.ros2_zenoh import Ros2Layout, Ros2Publisher, dds_type_name, ros_topic
 from robotstack.runtime.zenoh_bridge import ZenohBridge
-from robotstack.zenoh_session import open_session
 
 pytest.importorskip("zenoh")
 rosbags_typesys = pytest.importorskip("rosbags.typesys")
@@ -27,18 +27,10 @@ OFFSET_NS = 1_766_000_000 * 10**9  # stack clock -> ROS time (ns since the Unix 
 COVARIANCE = np.array([[0.04, 0.01, 0.002], [0.01, 0.09, 0.003], [0.002, 0.003, 0.01]])
 
 
-
-
-
-
 @pytest.fixture
-def sessions() -> Any:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    robot_side = open_session(listen=[endpoint])
-    ros_side = open_session(connect=[endpoint])
-    yield robot_side, ros_side
-    ros_side.close()
-    robot_side.close()
+def sessions() -> Iterator[tuple[Any, Any]]:
+    with loopback_sessions() as pair:
+        yield pair
 
 
 def test_ros_names_and_the_documented_type_hash() -> None:

@@ -27,8 +27,6 @@ CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "zenoh"
 PASSWORDS = {"lidar": "lidar-pw", "monitor": "monitor-pw"}
 
 
-
-
 def _openssl(*args: str, cwd: Path) -> None:
     subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True)
 
@@ -69,8 +67,6 @@ def lab(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     (tmp_path / "wrong-password.json5").write_text(wrong)
     monkeypatch.chdir(tmp_path)
     return tmp_path
-
-
 
 
 def _remote(lab: Path, name: str, ports: tuple[int, int], scheme: str = "tls") -> Any:

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from typing import Any
+
+from robotstack.zenoh_session import open_session
 
 
 def free_port() -> int:
@@ -26,3 +30,18 @@ def wait_until(
             return True
         event.wait(0.05)
     return condition()
+
+
+@contextlib.contextmanager
+def loopback_sessions() -> Iterator[tuple[Any, Any]]:
+    """Two Zenoh sessions linked on loopback TCP: ``(listening, connecting)``; closed after."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    listening = open_session(listen=[endpoint])
+    try:
+        connecting = open_session(connect=[endpoint])
+        try:
+            yield listening, connecting
+        finally:
+            connecting.close()
+    finally:
+        listening.close()
