@@ -9,10 +9,12 @@ from pathlib import Path
 from typing import Any
 
 from navigation_scripted import build, load, run
+from rosbags.typesys import Stores, get_typestore
 
 from robotstack.clock import ManualClock
 from robotstack.keyspace import KEY_ROOT
 from robotstack.runtime.recorders import FanOutRecorder, ZenohRecorder
+from robotstack.runtime.ros2_zenoh import Ros2Publisher
 from robotstack.runtime.zenoh_bridge import ZenohBridge
 
 
@@ -48,7 +50,8 @@ class FakeSession:
 def test_runtime_publishes_under_the_robot_keys(tmp_path: Path) -> None:
     clock = ManualClock(10**9)
     session = FakeSession()
-    zenoh_out = ZenohRecorder(ZenohBridge(session, robot="test", clock=clock))
+    ros2 = Ros2Publisher(session, namespace="test", stamp_offset_ns=1_766_000_000 * 10**9)
+    zenoh_out = ZenohRecorder(ZenohBridge(session, robot="test", clock=clock, ros2=ros2))
     runtime, _ = build(load(tmp_path), clock, recorder=FanOutRecorder([zenoh_out]))
     run(runtime, clock, 60)
     zenoh_out.status(runtime.status())
@@ -71,4 +74,18 @@ def test_runtime_publishes_under_the_robot_keys(tmp_path: Path) -> None:
     status = json.loads(session.puts[f"{root}/status"][-1])
     assert status["state"] == "following" and status["selected"] in ("map1", "map2")
     assert session.undeclared >= 4  # publishers and the setpoint subscriber
-    assert set(session.encodings.values()) == {"application/json"}
+    assert {session.encodings[k] for k in session.puts if k.startswith(KEY_ROOT)} == {
+        "application/json"
+    }
+    # the same estimates as ROS 2 messages (--zenoh-ros2 bridge)
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    odom = store.deserialize_cdr(session.puts["test/odom"][-1], "nav_msgs/msg/Odometry")
+    last_odometry = json.loads(session.puts[f"{root}/odometry"][-1])
+    assert odom.pose.pose.position.x == last_odometry["x"]
+    assert odom.header.stamp.sec == (last_odometry["stamp_ns"] + 1_766_000_000 * 10**9) // 10**9
+    pose_type = "geometry_msgs/msg/PoseWithCovarianceStamped"
+    pose = store.deserialize_cdr(session.puts["test/localizer/map1/pose"][-1], pose_type)
+    assert pose.header.frame_id == json.loads(session.puts[f"{root}/localizer/map1/pose"][-1])[
+        "frame"
+    ]
+    assert session.encodings["test/tf"] == "application/cdr"
