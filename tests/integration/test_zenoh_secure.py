@@ -18,10 +18,12 @@ from robotstack.geometry import Pose2D
 from robotstack.keyspace import encode_json, key
 from robotstack.localizer_contract import LocalizerContext, LocalizerSpec
 from robotstack.localizers.zenoh_remote import ZenohRemoteLocalizer
+from robotstack.runtime.ros2_zenoh import Ros2Publisher
 from robotstack.runtime.zenoh_bridge import RemoteLocalizerPublisher, ZenohBridge
 from robotstack.zenoh_session import open_session, session_config
 
 pytest.importorskip("zenoh")
+pytest.importorskip("rosbags")
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "zenoh"
 PASSWORDS = {"lidar": "lidar-pw", "monitor": "monitor-pw"}
@@ -93,18 +95,17 @@ def test_tls_password_and_acl_let_only_the_named_users_in(lab: Path) -> None:
     )
     localizer = ZenohRemoteLocalizer(spec, LocalizerContext(clock=clock))
     chair = open_session(listen=[f"tls/127.0.0.1:{ports[1]}"], config_file=lab / "chair.json5")
-    bridge = ZenohBridge(chair, robot="chair1", clock=clock)
+    ros2 = Ros2Publisher(chair, namespace="chair1")  # --zenoh-ros2 bridge
+    bridge = ZenohBridge(chair, robot="chair1", clock=clock, ros2=ros2)
     sessions = {name: _remote(lab, name, ports) for name in ("lidar", "monitor", "intruder")}
     sessions["wrong-password"] = _remote(lab, "wrong-password", ports)
     sessions["plain-tcp"] = _remote(lab, "lidar", ports, scheme="tcp")
     try:
         seen: dict[str, list[str]] = {name: [] for name in sessions}
         subscribers = [
-            s.declare_subscriber(
-                "robotstack/@v1/chair1/**",
-                lambda sample, n=name: seen[n].append(str(sample.key_expr)),
-            )
+            s.declare_subscriber(expr, lambda sample, n=name: seen[n].append(str(sample.key_expr)))
             for name, s in sessions.items()
+            for expr in ("robotstack/@v1/chair1/**", "chair1/**")
         ]
         publishers = {
             name: RemoteLocalizerPublisher(s, robot="chair1", name="lidar")
@@ -119,7 +120,8 @@ def test_tls_password_and_acl_let_only_the_named_users_in(lab: Path) -> None:
         # the lidar user's pose reaches the localizer; the monitor sees the chair's telemetry
         assert wait_until(
             lambda: localizer.update(clock.now_ns(), {}).status is Status.OK
-            and any(k.endswith("localizer/lidar/pose") for k in seen["monitor"]),
+            and {"robotstack/@v1/chair1/localizer/lidar/pose", "chair1/localizer/lidar/pose"}
+            <= set(seen["monitor"]),
             lidar_sends,
             timeout_s=10.0,
         )
@@ -139,7 +141,7 @@ def test_tls_password_and_acl_let_only_the_named_users_in(lab: Path) -> None:
             lambda: localizer.update(clock.now_ns(), {}).pose == forged.pose
             or bridge.latest_setpoint(clock.now_ns(), 10**12) is not None
             or any(
-                k.endswith("localizer/lidar/pose")  # published by the chair (not by the session)
+                k.endswith("localizer/lidar/pose")  # published by the chair, not by the session
                 for n in ("lidar", "intruder", "wrong-password", "plain-tcp")
                 for k in seen[n]
             ),
