@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from types import FrameType
@@ -18,12 +19,14 @@ from rich.text import Text
 from robotstack.cli.outputs import check_outputs
 from robotstack.cli.recording_options import recording_options, staged_recording
 from robotstack.clock import MonotonicClock
+from robotstack.config import merge
 from robotstack.runtime import run_description
 from robotstack.runtime.assembly import LOCALIZATION_MODES, build_runtime
 from robotstack.runtime.navigation import NavigationRuntime
 from robotstack.runtime.recorder import Recorder
 from robotstack.runtime.recorders import FanOutRecorder, TumRecorder, ZenohRecorder
 from robotstack.runtime.robot_config import RobotConfig, flag_overrides, load_robot_config
+from robotstack.runtime.ros2_zenoh import Ros2Layout, Ros2Publisher
 from robotstack.runtime.run_status import RunSummary, StatusSnapshot
 from robotstack.runtime.zenoh_bridge import ZenohBridge
 from robotstack.zenoh_session import open_session
@@ -135,8 +138,26 @@ def stop_runtime_on_signals(runtime: NavigationRuntime) -> Iterator[None]:
     help="Write each localizer's trajectory and selected.tum (TUM) into this folder at the end.",
 )
 @click.option("--zenoh", is_flag=True, help="Publish estimates, selection, status over Zenoh.")
-@click.option("--zenoh-listen", multiple=True, metavar="ENDPOINT", help="e.g. tcp/0.0.0.0:7447")
+@click.option("--zenoh-listen", multiple=True, metavar="ENDPOINT", help="e.g. tls/0.0.0.0:7447")
 @click.option("--zenoh-connect", multiple=True, metavar="ENDPOINT", help="e.g. tcp/10.0.0.2:7447")
+@click.option(
+    "--zenoh-config",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="Zenoh configuration file (JSON5: TLS, user/password, access control) for every "
+    "session of the run, over the safe defaults; replaces the robot file's zenoh.config.",
+)
+@click.option(
+    "--zenoh-ros2",
+    type=click.Choice([layout.value for layout in Ros2Layout]),
+    default=None,
+    help="Also publish odom, tf and localizer poses as CDR ROS 2 messages under the robot's "
+    "namespace, on zenoh-bridge-ros2dds keys or rmw_zenoh's (docs/distributed.md).",
+)
+@click.option(
+    "--ros-domain-id", type=click.IntRange(0, 232), default=0, show_default=True,
+    help="ROS_DOMAIN_ID of the rmw_zenoh keys.",
+)  # fmt: skip
 @click.option("--duration", type=float, default=None, help="Stop after this many seconds.")
 @click.option(
     "--localization",
@@ -163,13 +184,31 @@ def navigate(
     zenoh: bool,
     zenoh_listen: tuple[str, ...],
     zenoh_connect: tuple[str, ...],
+    zenoh_config: Path | None,
+    zenoh_ros2: str | None,
+    ros_domain_id: int,
     duration: float | None,
     localization: str,
     realtime_priority: int | None,
     force: bool,
 ) -> None:
-    """Localize in every map, select one, follow the reference line; SIGINT/SIGTERM stop."""
-    cfg = load_robot_config(config_path, environ=os.environ, flags=flag_overrides(assignments))
+    """Localize in every map, select one, follow the reference line; SIGINT/SIGTERM stop.
+
+    \b
+    Examples:
+      robotstack navigate --config configs/sim.toml --duration 60 --record run.mcap
+      robotstack navigate --config configs/wheelchair.toml --realtime-priority 20 \\
+        --zenoh --zenoh-config configs/zenoh/chair.json5
+    """
+    flags = flag_overrides(assignments)
+    if zenoh_config is not None:
+        flags = merge(flags, {"zenoh": {"config": str(zenoh_config.resolve())}})
+    cfg = load_robot_config(
+        config_path,
+        environ=os.environ,
+        flags=flags,
+        flag_names={"zenoh.config": "--zenoh-config"},
+    )
     if tum_dir is not None:
         names = TumRecorder.file_names([spec.name for spec in cfg.localizers])
         check_outputs({f"--tum ({name})": tum_dir / name for name in names}, force=force)
@@ -185,8 +224,21 @@ def navigate(
             if tum_dir is not None:
                 recorders.append(TumRecorder(tum_dir))
             if zenoh:
-                session = open_session(listen=zenoh_listen, connect=zenoh_connect)
-                zenoh_out = ZenohRecorder(ZenohBridge(session, robot=cfg.name, clock=clock))
+                session = open_session(
+                    listen=zenoh_listen, connect=zenoh_connect, config_file=cfg.zenoh_config
+                )
+                ros2 = None
+                if zenoh_ros2 is not None:
+                    ros2 = Ros2Publisher(
+                        session,
+                        layout=Ros2Layout(zenoh_ros2),
+                        namespace=cfg.name,
+                        domain_id=ros_domain_id,
+                        # ROS stamps are ns since the Unix epoch; the stack clock is monotonic
+                        stamp_offset_ns=time.time_ns() - clock.now_ns(),
+                    )
+                bridge = ZenohBridge(session, robot=cfg.name, clock=clock, ros2=ros2)
+                zenoh_out = ZenohRecorder(bridge)
                 recorders.append(zenoh_out)
             fan_out = FanOutRecorder(recorders)
             runtime = build_runtime(

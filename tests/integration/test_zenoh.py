@@ -4,12 +4,12 @@ estimates (stamped in another clock domain) enter the selector beside a local ma
 from __future__ import annotations
 
 import json
-import socket
-import threading
-from collections.abc import Callable
+from collections.abc import Iterator
 from typing import Any
 
+import numpy as np
 import pytest
+from zenoh_loopback import loopback_sessions, wait_until
 
 from robotstack.clock import ManualClock
 from robotstack.errors import InputError
@@ -18,38 +18,17 @@ from robotstack.geometry import Pose2D
 from robotstack.keyspace import decode_estimate, encode_estimate, key
 from robotstack.localizer_contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
 from robotstack.localizers.zenoh_remote import ZenohRemoteLocalizer
-from robotstack.runtime.zenoh_bridge import RemoteLocalizerPublisher, ZenohBridge, open_session
+from robotstack.runtime.zenoh_bridge import RemoteLocalizerPublisher, ZenohBridge
 from robotstack.selection.params import SelectorParams
 from robotstack.selection.selector import MapSelector
 
 pytest.importorskip("zenoh")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.fixture
-def sessions() -> Any:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    robot_side = open_session(listen=[endpoint])
-    remote_side = open_session(connect=[endpoint])
-    yield robot_side, remote_side
-    remote_side.close()
-    robot_side.close()
-
-
-def _wait_until(condition: Callable[[], bool], action: Callable[[], None]) -> bool:
-    """Repeat ``action`` until ``condition`` holds (the link needs a moment to come up)."""
-    event = threading.Event()
-    for _ in range(100):
-        action()
-        if condition():
-            return True
-        event.wait(0.05)
-    return False
+def sessions() -> Iterator[tuple[Any, Any]]:
+    with loopback_sessions() as pair:
+        yield pair
 
 
 def test_keyspace_rejects_wildcards_and_bad_payloads() -> None:
@@ -62,6 +41,25 @@ def test_keyspace_rejects_wildcards_and_bad_payloads() -> None:
         decode_estimate(b"\xff", where="k")
     est = PoseEstimate(5, "a", "map", Status.OK, Pose2D(1, 2, 0.5), quality=3.0)
     assert decode_estimate(encode_estimate(est), where="k") == est
+    assert decode_estimate(encode_estimate(est), where="k").covariance is None
+
+
+def test_estimate_payload_carries_the_covariance() -> None:
+    cov = np.array([[0.04, 0.01, 0.0], [0.01, 0.09, 0.0], [0.0, 0.0, 0.01]])
+    est = PoseEstimate(5, "a", "map", Status.OK, Pose2D(1, 2, 0.5), covariance=cov)
+    payload = json.loads(encode_estimate(est))
+    assert payload["covariance"] == cov.reshape(9).tolist()
+    np.testing.assert_array_equal(decode_estimate(encode_estimate(est), where="k").covariance, cov)
+    for bad, message in (
+        ([1.0] * 8, "9 finite numbers"),
+        ([1.0, None, *[0.0] * 7], "9 finite numbers"),
+        ([1.0, 2.0, *[0.0] * 7], "symmetric"),
+        ("0.1", "must be"),
+    ):
+        payload["covariance"] = bad
+        with pytest.raises(InputError, match=message) as raised:
+            decode_estimate(json.dumps(payload).encode(), where="robotstack/@v1/c/remote/a/pose")
+        assert raised.value.field == "covariance"
 
 
 def test_bridge_publishes_and_accepts_setpoints(sessions: Any) -> None:
@@ -74,18 +72,18 @@ def test_bridge_publishes_and_accepts_setpoints(sessions: Any) -> None:
         lambda s: received.append((str(s.key_expr), s.payload.to_bytes())),
     )
     est = PoseEstimate(clock.now_ns(), "map1", "map", Status.OK, Pose2D(1.0, 2.0, 0.1))
-    assert _wait_until(
+    assert wait_until(
         lambda: any(k.endswith("map1/pose") for k, _ in received),
         lambda: bridge.publish_estimate(est),
     )
     bridge.publish_selection(clock.now_ns(), {"selected": "map1", "valid": ["map1"]})
-    assert _wait_until(lambda: any(k.endswith("selection") for k, _ in received), lambda: None)
+    assert wait_until(lambda: any(k.endswith("selection") for k, _ in received), lambda: None)
     payload = next(p for k, p in received if k.endswith("map1/pose"))
     assert decode_estimate(payload, where="test").pose == Pose2D(1.0, 2.0, 0.1)
 
     setpoints = remote_side.declare_publisher(key("chair1", "cmd", "setpoint"))
     message = json.dumps({"stamp_ns": 123, "v_mps": 0.4, "omega_radps": -0.1}).encode()
-    assert _wait_until(
+    assert wait_until(
         lambda: bridge.latest_setpoint(clock.now_ns(), 10**8) is not None,
         lambda: setpoints.put(message),
     )
@@ -93,7 +91,7 @@ def test_bridge_publishes_and_accepts_setpoints(sessions: Any) -> None:
     clock.advance_s(0.5)
     assert bridge.latest_setpoint(clock.now_ns(), 10**8) is None  # stale: not used
     setpoints.put(b'{"stamp_ns": 1, "v_mps": "fast", "omega_radps": 0}')
-    assert _wait_until(lambda: bridge.rejected_setpoints == 1, lambda: None)
+    assert wait_until(lambda: bridge.rejected_setpoints == 1, lambda: None)
     sub.undeclare()
     setpoints.undeclare()
     bridge.close()
@@ -119,7 +117,7 @@ def test_remote_localizer_feeds_selector(sessions: Any) -> None:
         remote_est = PoseEstimate(
             now + remote_clock_offset, "lidar-node", "map", Status.OK, Pose2D(x, 0.0, 0.0)
         )
-        assert _wait_until(
+        assert wait_until(
             lambda now=now, x=x: (
                 remote.update(now, {STEREO_FRAME: None}).ok
                 and remote.update(now, {}).pose == Pose2D(x, 0.0, 0.0)
