@@ -71,9 +71,7 @@ class ZenohRemoteLocalizer:
         self._latest: PoseEstimate | None = None
         self.rejected = 0
         self._frame: str | None = None
-        config_file = (
-            spec.path_option("zenoh_config") if "zenoh_config" in spec.options else None
-        )
+        config_file = spec.path_option("zenoh_config") if "zenoh_config" in spec.options else None
         self._session = session or open_session(
             listen=_endpoints(spec, "listen"),
             connect=_endpoints(spec, "connect"),

@@ -39,9 +39,9 @@ from robotstack.localizers.visual.bundle import (
 from robotstack.localizers.visual.culling import recent_points_to_cull, redundant_keyframes
 from robotstack.localizers.visual.full_bundle import full_bundle_adjust
 from robotstack.localizers.visual.geometry3d import Matrix4, invert_pose, transform_points
-from robotstack.localizers.visual.map_store import Keyframe, MapStore, close_right_x
+from robotstack.localizers.visual.map_store import Keyframe, MapStore
 from robotstack.localizers.visual.matching import HAMMING_LOW, search_by_projection
-from robotstack.localizers.visual.model import StereoFeatures
+from robotstack.localizers.visual.model import StereoFeatures, close_right_x
 from robotstack.stereo import StereoCalibration
 
 if TYPE_CHECKING:  # the settings' type only: mapping imports this module

@@ -43,7 +43,7 @@ from robotstack.localizers.visual.geometry3d import (
     yaw_pose,
 )
 from robotstack.localizers.visual.matching import search_by_projection
-from robotstack.localizers.visual.model import StereoFeatures, VisualMap
+from robotstack.localizers.visual.model import StereoFeatures, VisualMap, close_right_x
 from robotstack.localizers.visual.place import PlaceIndex, point_keyframe_matrix
 from robotstack.localizers.visual.pose_solver import PoseFit, refine_pose
 from robotstack.localizers.visual.runs import expand_runs
@@ -436,7 +436,7 @@ class VisualLocalizer:
             pose,
             self.map.pt_xyz[points],
             features.keypoints_px[keypoints].astype(np.float64),
-            features.right_x_px[keypoints].astype(np.float64),
+            close_right_x(features)[keypoints],
             features.octaves[keypoints],
             calibration=features.calibration,
             scale_factor=self.map.scale_factor,

@@ -83,15 +83,6 @@ class PointStore:
         return np.arange(start, start + n, dtype=np.int64)
 
 
-def close_right_x(features: StereoFeatures) -> NDArray[np.float64]:
-    """Right-image x of the keypoints whose stereo depth the front end trusts (NaN for the far
-    ones): the one residual model of tracking and bundle adjustment, stereo where this is
-    finite and monocular elsewhere. Far stereo matches seed point depths but are optimised as
-    monocular observations, since their disparity is too small to be unbiased (it inflated
-    KITTI's scale by 5 %)."""
-    return np.where(np.isfinite(features.depth_m), features.right_x_px, np.nan).astype(np.float64)
-
-
 class MapStore:
     """Keyframes (``keyframes[id]``), map points (:class:`PointStore`), their observations and
     the covisibility graph. ``n_levels``: ORB pyramid levels; ``scale_factor``: the pyramid's

@@ -171,3 +171,13 @@ class VisualMap:
         T_map_base = self.kf_T_map_cam[order] @ np.linalg.inv(self.T_base_cam)
         yaw = wrap_angles(np.arctan2(T_map_base[:, 1, 0], T_map_base[:, 0, 0]))
         return np.column_stack((T_map_base[:, 0, 3], T_map_base[:, 1, 3], yaw))
+
+
+def close_right_x(features: StereoFeatures) -> NDArray[np.float64]:
+    """Right-image x of the keypoints whose stereo depth the front end trusts (NaN for the far
+    ones): the one residual model of tracking and bundle adjustment, stereo where this is
+    finite and monocular elsewhere. Far stereo matches seed point depths but are optimised as
+    monocular observations, since their disparity is too small to be unbiased (it inflated
+    KITTI's scale by 5 %; in the localizer, taking them as stereo cost KITTI's odd frames 0.036 →
+    0.040 m)."""
+    return np.where(np.isfinite(features.depth_m), features.right_x_px, np.nan).astype(np.float64)

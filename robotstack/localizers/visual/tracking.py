@@ -7,10 +7,12 @@ being built (:mod:`.map_store`) and decides whether it becomes a keyframe.
    of the last two keyframes' best covisible neighbours) are projected and matched on a grid
    (:mod:`.matching`); the pose is solved by PnP with RANSAC (``cv2.solvePnPRansac``) and
    refined by motion-only bundle adjustment (:mod:`.pose_solver`: stereo residuals where the
-   front end trusts the depth, monocular elsewhere, :func:`.map_store.close_right_x`), then
+   front end trusts the depth, monocular elsewhere, :func:`.model.close_right_x`), then
    the local map is searched again with the refined pose and the pose refined once more.
-3. If that fails, the wide-baseline fallback (:meth:`Tracker._track_reference`) matches the
-   frame by descriptor against the local map and lets several PnP hypotheses compete; with
+3. If that fails, or keeps fewer than half of the last frame's inliers (a missed turn: for
+   far points a sideways shift looks like one), the wide-baseline fallback
+   (:meth:`Tracker._track_reference`) matches the frame by descriptor against the local map and
+   lets several PnP hypotheses compete (the motion model's pose wins if it keeps more); with
    odometry, a frame vision cannot place keeps the odometry prediction.
 4. Keyframe policy (ORB-SLAM2, stereo; :meth:`Tracker.need_keyframe`).
 
@@ -41,14 +43,14 @@ from robotstack.localizers.visual.geometry3d import (
     rotvec_to_matrix,
     yaw_pose,
 )
-from robotstack.localizers.visual.map_store import Keyframe, MapStore, close_right_x
+from robotstack.localizers.visual.map_store import Keyframe, MapStore
 from robotstack.localizers.visual.matching import (
     HAMMING_LOW,
     best_unique,
     nearest_two,
     search_by_projection,
 )
-from robotstack.localizers.visual.model import StereoFeatures
+from robotstack.localizers.visual.model import StereoFeatures, close_right_x
 from robotstack.localizers.visual.pose_solver import refine_pose
 from robotstack.stereo import StereoCalibration
 
@@ -82,6 +84,7 @@ class Tracker:
         self._last_T: Matrix4 | None = None
         self._velocity: Matrix4 | None = None
         self._last_points: NDArray[np.int64] = np.zeros(0, np.int64)
+        self._last_inliers = 0
         self._last_odom: Matrix4 | None = None
         self._frames_since_keyframe = 0
         self._ref_kf = 0
@@ -112,6 +115,7 @@ class Tracker:
         self._velocity = invert_pose(self._last_T) @ T_map_cam if self._last_T is not None else None
         self._last_T = T_map_cam
         self._last_points = matched_pt
+        self._last_inliers = len(matched_pt)
         self._frames_since_keyframe += 1
         return T_map_cam, matched_kp, matched_pt, method
 
@@ -144,9 +148,12 @@ class Tracker:
         points found around it; ``None`` when it cannot be placed."""
         local = self._local_points()
         result = self._track_by_projection(features, local, prediction)
-        if result is not None:
+        if result is not None and len(result[1]) >= 0.5 * self._last_inliers:
             return (*result, "motion")
-        result = self._track_reference(features, local, prediction)
+        reference = self._track_reference(features, local, prediction)
+        if result is not None and (reference is None or len(reference[1]) <= len(result[1])):
+            return (*result, "motion")
+        result = reference
         if result is not None:
             return (*result, "keyframe")
         if odometry:
@@ -292,9 +299,7 @@ class Tracker:
         j = stereo[m.keypoints]
         z = c.fx * c.baseline_m / disparity[j].astype(np.float64)
         uv = kf.keypoints_px[j].astype(np.float64)
-        xyz_cam = np.column_stack(
-            [(uv[:, 0] - c.cx) * z / c.fx, (uv[:, 1] - c.cy) * z / c.fy, z]
-        )
+        xyz_cam = np.column_stack([(uv[:, 0] - c.cx) * z / c.fx, (uv[:, 1] - c.cy) * z / c.fy, z])
         T_map_kf = self._store.keyframes[self._store.last_keyframe_id()].T_map_cam
         xyz_map = xyz_cam @ T_map_kf[:3, :3].T + T_map_kf[:3, 3]
         return self._pnp_hypothesis(
