@@ -117,8 +117,8 @@ def record(
     out: Path,
 ) -> None:
     """Drive the simulated chair round ROUTE over (virtual) CAN and record a dataset to OUT."""
-    from robotstack.sim.record import RecordSettings
-    from robotstack.sim.record import record as run_record
+    from robotstack.runtime.sim_record import RecordSettings
+    from robotstack.runtime.sim_record import record as run_record
 
     settings = RecordSettings(
         world=world,

@@ -25,7 +25,8 @@ from robotstack.control.reference_line import ReferenceLine, read_route
 from robotstack.control.safety import SafetySupervisor
 from robotstack.control.smoother import SmootherLimits, VelocitySmoother
 from robotstack.drivers.joyunit.bus import open_bus
-from robotstack.drivers.joyunit.driver import JoyUnitDriver
+from robotstack.drivers.joyunit.driver import JoyUnitDriver, TickResult
+from robotstack.drivers.joyunit.feedback import WheelFeedback
 from robotstack.drivers.joyunit.profile import Limits, Profile, load_profile
 from robotstack.drivers.joyunit.simulator import JoyUnitSimulator, SimNoise
 from robotstack.drivers.joyunit.virtual import open_virtual_bus
@@ -62,6 +63,22 @@ class Drive:
     simulator: JoyUnitSimulator | None
     profile: Profile = field(repr=False)
     limits: Limits = field(repr=False)
+
+    def sense(self, now_ns: int) -> list[WheelFeedback]:
+        """The receive half of a control cycle at ``now_ns``: the simulator peer (when there is
+        one) stepped up to ``now_ns``, every frame waiting on the bus handled by the driver
+        (supervisor, odometry, frame listeners); returns the wheel feedback received since the
+        last call (oldest first)."""
+        if self.simulator is not None:
+            self.simulator.step(now_ns)
+        self.driver.poll()
+        return self.driver.take_feedback()
+
+    def actuate(self, now_ns: int, v_m_s: float, omega_rad_s: float) -> TickResult:
+        """The send half at ``now_ns``: the setpoint (m/s, rad/s, base_link), then the driver's
+        tick (supervisor, smoother, command frame)."""
+        self.driver.set_velocity(v_m_s, omega_rad_s)
+        return self.driver.tick(now_ns)
 
     def close(self) -> None:
         """Close the driver (disable frames, bus shutdown), then the simulator's bus."""
@@ -141,24 +158,61 @@ def build_drive(
             source=cfg.source_of("control.rate_hz"),
             field="control.rate_hz",
         )
-    simulator = (
-        open_simulator(profile, cfg.can.channel, clock, sim_start, noise=sim_noise, seed=sim_seed)
-        if cfg.can.simulator
-        else None
+    if cfg.can.simulator:  # the parser allows it on the virtual interface only
+        return open_sim_drive(
+            profile,
+            clock,
+            channel=cfg.can.channel,
+            rate_hz=cfg.control.rate_hz,
+            limits=limits,
+            start_pose=sim_start,
+            noise=sim_noise,
+            seed=sim_seed,
+        )
+    supervisor = build_supervisor(limits, clock)
+    driver = build_driver(
+        bus=open_host_bus(cfg),
+        profile=profile,
+        clock=clock,
+        limits=limits,
+        supervisor=supervisor,
+        rate_hz=cfg.control.rate_hz,
     )
+    return Drive(driver, supervisor, None, profile, limits)
+
+
+def open_sim_drive(
+    profile: Profile,
+    clock: Clock,
+    *,
+    channel: str,
+    rate_hz: float,
+    limits: Limits | None = None,
+    start_pose: Pose2D | None = None,
+    noise: SimNoise | None = None,
+    seed: int = 0,
+    sender_stamps: bool = False,
+) -> Drive:
+    """The simulated chair: the Joy Unit simulator peer (:func:`open_simulator`, opened first
+    so it hears the first command) and the host driver (:func:`build_driver`, ``limits``: the
+    profile's own by default) on the ``virtual`` ``channel``. The host bus stamps a received
+    frame with the wall clock on receipt, as SocketCAN's kernel does, or with
+    ``sender_stamps`` keeps the simulator's stamp (its clock's time: deterministic on a manual
+    clock)."""
+    limits = limits if limits is not None else profile.limits
+    simulator = open_simulator(profile, channel, clock, start_pose, noise=noise, seed=seed)
     supervisor = build_supervisor(limits, clock)
     try:
         driver = build_driver(
-            bus=open_host_bus(cfg),
+            bus=open_virtual_bus(channel, preserve_timestamps=sender_stamps),
             profile=profile,
             clock=clock,
             limits=limits,
             supervisor=supervisor,
-            rate_hz=cfg.control.rate_hz,
+            rate_hz=rate_hz,
         )
     except BaseException:
-        if simulator is not None:
-            simulator.bus.shutdown()
+        simulator.bus.shutdown()
         raise
     return Drive(driver, supervisor, simulator, profile, limits)
 

@@ -130,18 +130,14 @@ class ControlLoop:
         return self.act(now_ns)
 
     def sense(self, now_ns: int) -> None:
-        """The simulator peer up to ``now_ns``, the drive's feedback into wheel odometry."""
-        driver = self.drive.driver
-        if self.drive.simulator is not None:
-            self.drive.simulator.step(now_ns)
-        driver.poll()
-        for sample in driver.take_feedback():
+        """The drive's receive half (:meth:`Drive.sense`: the simulator peer up to ``now_ns``,
+        the frames on the bus), its feedback into wheel odometry."""
+        for sample in self.drive.sense(now_ns):
             self.navigator.on_wheel_feedback(sample.stamp_ns, sample)
 
     def act(self, now_ns: int) -> NavCommand:
         """The selector steps of the frames handed over, the command, setpoint and driver tick
         at ``now_ns``. Returns the navigator's command (zero when localization stopped)."""
-        driver = self.drive.driver
         self._select_handed_over(now_ns)
         command = self.navigator.command(now_ns)
         if self.reset_requested.is_set():
@@ -150,8 +146,7 @@ class ControlLoop:
         stopped = self.localization_stopped()
         if stopped is not None:
             command = NavCommand(now_ns, 0.0, 0.0, command.state, stopped, command.pose)
-        driver.set_velocity(command.v_mps, command.omega_radps)
-        tick = driver.tick(now_ns)
+        tick = self.drive.actuate(now_ns, command.v_mps, command.omega_radps)
         self.last_cycle = (command, tick)
         self.cycles += 1
         if command.state is NavState.GOAL_REACHED:

@@ -1,4 +1,4 @@
-"""Simulated world with environmental conditions: stereo rendering, wheelchair, recordings.
+"""Simulated world with environmental conditions: stereo rendering, the dataset format.
 
 Reproduces the experiment of paper 000 (Section III): one indoor route driven under four
 conditions (mid-day / night x blinds open / closed), with the changes on the window side.

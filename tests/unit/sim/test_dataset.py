@@ -16,9 +16,9 @@ from robotstack.clock import ManualClock
 from robotstack.drivers.joyunit import load_profile
 from robotstack.drivers.joyunit.logs import odometry_from_log
 from robotstack.errors import InputError
+from robotstack.runtime.sim_record import RecordSettings, record
 from robotstack.sim.camera import camera_mount
 from robotstack.sim.dataset import Dataset, DatasetSource, DatasetWriter
-from robotstack.sim.record import RecordSettings, record
 from robotstack.sim.renderer import StereoRenderer
 from robotstack.sim.world import load_world
 from robotstack.sources import open_source

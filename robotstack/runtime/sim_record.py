@@ -1,14 +1,17 @@
 """Record a dataset: drive the simulated chair round a route over CAN and film it.
 
-The chair (Joy Unit simulator peer, see :mod:`robotstack.sim.drive`) is commanded at the
-profile's command cycle by a pure-pursuit driver that sees the true pose; at every frame period
-the stereo pair is rendered at the chair's true pose. Everything runs on one simulated time base
-starting at 0, so the recording is deterministic for a given seed and takes as long as rendering
-takes, not as long as the drive.
+The chair and its driver are a :class:`~robotstack.runtime.sim_drive.RouteDrive` (the runtime's
+simulated drive, commanded at the profile's command cycle by the waypoint follower on the
+chair's true pose); at every frame period the stereo pair is rendered at the chair's true pose,
+and every CAN frame the driver receives or sends goes into a candump log. Everything runs on
+one manual clock starting at 0, so the recording is deterministic for a given seed and takes as
+long as rendering takes, not as long as the drive.
 """
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -16,13 +19,13 @@ from pathlib import Path
 
 import can
 
-from robotstack.clock import NS_PER_S
+from robotstack.clock import NS_PER_S, ManualClock
 from robotstack.drivers.joyunit import DEFAULT_PROFILE, SimNoise, load_profile
 from robotstack.errors import InputError
 from robotstack.geometry import Pose2D
+from robotstack.runtime.sim_drive import open_route_drive
 from robotstack.sim.camera import DEFAULT_CAMERA_HEIGHT_M, camera_mount
 from robotstack.sim.dataset import DatasetWriter
-from robotstack.sim.drive import CanChair, PurePursuit, control_period_ns
 from robotstack.sim.renderer import StereoRenderer
 from robotstack.sim.world import load_world
 from robotstack.tum import Trajectory
@@ -95,41 +98,47 @@ def record(
     if settings.max_frames is not None:
         expected = min(expected, settings.max_frames)
     start = route.pose_at(0.0)
-    chair = CanChair(
-        profile=profile,
-        start_pose=start,
-        noise=SimNoise.realistic() if settings.drive_noise else None,
-        seed=settings.seed,
-    )
     out = Path(out)
     writer = DatasetWriter(out, calibration=renderer.calibration)
-    logger = can.Logger(str(out / CAN_LOG))
     can_frames = 0
-
-    def log(msg: can.Message) -> None:
-        nonlocal can_frames
-        can_frames += 1
-        msg.channel = LOG_CHANNEL
-        logger.on_message_received(msg)
-
-    chair.listeners.append(log)
-    pursuit = PurePursuit(route, speed_m_s=settings.speed_m_s, distance_m=distance)
-    control_ns = control_period_ns(profile)
-    frame_ns = round(NS_PER_S / settings.fps)
-    deadline_ns = round((TIMEOUT_FACTOR * nominal_s + 30.0) * NS_PER_S)
-    next_control, next_frame = 0, 0
     stamps: list[int] = []
     poses: list[Pose2D] = []
-    try:
+    with contextlib.ExitStack() as closing:
+        logger = can.Logger(str(out / CAN_LOG))
+        closing.callback(logger.stop)
+
+        def log(msg: can.Message, stamp_ns: int, _original_ns: int | None) -> None:
+            nonlocal can_frames
+            can_frames += 1
+            logged = copy.copy(msg)  # the stack-clock stamp the driver used, a fixed channel
+            logged.timestamp = stamp_ns / NS_PER_S
+            logged.channel = LOG_CHANNEL
+            logger.on_message_received(logged)
+
+        chair = open_route_drive(
+            route,
+            profile=profile,
+            clock=ManualClock(0),
+            speed_m_s=settings.speed_m_s,
+            distance_m=distance,
+            noise=SimNoise.realistic() if settings.drive_noise else None,
+            seed=settings.seed,
+        )
+        closing.callback(chair.close)  # before the log stops: its disable frames go in
+        chair.drive.driver.add_frame_listener(log)
+        frame_ns = round(NS_PER_S / settings.fps)
+        deadline_ns = round((TIMEOUT_FACTOR * nominal_s + 30.0) * NS_PER_S)
+        next_control, next_frame = 0, 0
         while True:
             now = min(next_control, next_frame)
             if now > deadline_ns:
                 raise InputError(
                     f"the chair did not finish route {route.name!r} within "
-                    f"{deadline_ns / NS_PER_S:.0f} s (progress {pursuit.progress_m:.1f} m)",
+                    f"{deadline_ns / NS_PER_S:.0f} s "
+                    f"(progress {chair.follower.progress_m:.1f} m)",
                     field="route",
                 )
-            chair.advance(now)
+            chair.sense(now)
             if now == next_frame:
                 pose = chair.ground_truth
                 frame = renderer.render(pose, condition, stamp_ns=now, sequence=len(stamps))
@@ -141,14 +150,11 @@ def record(
                     progress(len(stamps), expected)
                 if settings.max_frames is not None and len(stamps) >= settings.max_frames:
                     break
-                if pursuit.finished and max(map(abs, chair.simulator.wheel_speeds_m_s)) < 1e-3:
+                if chair.finished:
                     break
             if now == next_control:
-                chair.send_command(*pursuit.command(chair.ground_truth))
-                next_control += control_ns
-    finally:
-        logger.stop()
-        chair.close()
+                chair.act(now)
+                next_control += chair.period_ns
     odometry = Trajectory.from_poses2d(chair.odometry_stamps_ns, chair.odometry_poses)
     true_end = chair.ground_truth.relative_to(start)
     odom_end = chair.odometry_poses[-1] if chair.odometry_poses else Pose2D.identity()
