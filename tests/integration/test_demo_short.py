@@ -14,13 +14,15 @@ import itertools
 import json
 import math
 import re
+import threading
 from pathlib import Path
 from typing import Any
 
 import pytest
 from mcap.reader import make_reader
 
-from robotstack.errors import InputError
+from robotstack.drivers.joyunit.realtime import set_fifo_priority
+from robotstack.errors import ConfigError, InputError
 from robotstack.runtime.demo.report import SCHEMA, validate_report
 from robotstack.runtime.demo.runner import run_demo
 from robotstack.runtime.demo.settings import CHANGED_REGION_MIN_Y_M, quick
@@ -227,3 +229,70 @@ def test_injected_gaps_with_hold_stop_the_chair_for_good(demo_root: Path) -> Non
     empty = _first_empty_after_selection(rows)
     assert all(r["status"] != "selected" for r in rows[empty:])
     assert any("hold" in r[f"map{m}.event"] for r in rows[empty:] for m in (1, 2, 3, 4))
+
+
+#: The realtime drives: a day and a night condition, on the short route of ``short_run``.
+REALTIME_DRIVES = (1, RUNNING)
+
+
+def _fifo_priority() -> int | None:
+    """10 where this process may run threads SCHED_FIFO (root or CAP_SYS_NICE), else ``None``
+    (the realtime drive then gets only the CPU the machine leaves it)."""
+    allowed: list[bool] = []
+
+    def probe() -> None:
+        try:
+            set_fifo_priority(1)
+        except ConfigError:
+            allowed.append(False)
+        else:
+            allowed.append(True)
+
+    thread = threading.Thread(target=probe)
+    thread.start()
+    thread.join()
+    return 10 if allowed[0] else None
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_realtime_drives_complete_and_report_latency_and_drops(
+    demo_root: Path, short_run: tuple[Path, dict[str, object]]
+) -> None:
+    """``robotstack demo --realtime`` on the short route (the maps of ``short_run``): the drives
+    run through the runtime's threads on the real clock. Checked: what does not depend on how
+    fast this machine is."""
+    settings = quick().replace(start_m=4.5, limit_m=5.0, drives=REALTIME_DRIVES)
+    out = demo_root / "realtime"
+    report = run_demo(
+        settings,
+        out_dir=out,
+        cache_dir=demo_root / "cache",
+        workers=1,
+        realtime=True,
+        realtime_priority=_fifo_priority(),
+    )
+    written = json.loads((out / "report.json").read_text(encoding="utf-8"))
+    validate_report(written)
+    assert written["mode"] == "realtime"
+    assert sorted(written["conditions"]) == [str(c) for c in REALTIME_DRIVES]
+    for condition, entry in written["conditions"].items():
+        assert entry["completed"] is True, (condition, entry["end_reason"])
+        latency = entry["localization_latency_ms"]
+        assert set(latency) == {"p50", "p99"}, condition
+        assert all(math.isfinite(v) for v in latency.values()), latency
+        # rendering and localizing a frame take time on the real clock
+        assert 0.0 < latency["p50"] <= latency["p99"], latency
+        assert isinstance(entry["frames_dropped"], int) and entry["frames_dropped"] >= 0
+        assert settings.window < entry["steps"], entry["steps"]  # a selection needs w + 1
+    # the camera renders at most one frame per period: the frames localized (selector steps)
+    # and dropped cannot exceed what the drives' wall time allows
+    frames = sum(e["steps"] + e["frames_dropped"] for e in written["conditions"].values())
+    frames_possible = math.ceil(written["timing"]["drives_s"] * settings.camera_hz)
+    assert frames <= frames_possible + len(REALTIME_DRIVES), (frames, frames_possible)
+    assert report["conditions"] == written["conditions"]
+    # the stepped drive localizes in zero simulated time and drops nothing
+    _, stepped = short_run
+    entry = stepped["conditions"][str(RUNNING)]  # type: ignore[index]
+    assert entry["localization_latency_ms"] == {"p50": 0.0, "p99": 0.0}
+    assert entry["frames_dropped"] == 0
