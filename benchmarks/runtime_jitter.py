@@ -24,7 +24,8 @@ runtime's recording path exactly as the camera thread hands over its frames (the
 KITTI frames are localized and recorded at the localization rate besides).
 
 Figures per mode: control-loop lateness (wake-up minus deadline), command lateness (the end of
-the control step, with its CAN frames sent, minus the deadline) and period jitter
+the control step, with its CAN frames sent, minus the deadline), the control step's CPU time
+(the control thread's own, so what the step costs however loaded the machine is) and period jitter
 (|tick period - 20 ms|), p50/p99/max in ms, localization frames/s, images recorded and dropped,
 and the load average before and after (the machine is shared: compare modes of one invocation
 only).
@@ -189,20 +190,24 @@ class ImageStream:
             self._stop.wait(max(0.0, next_s - time.monotonic()))
 
 
-def time_control_step(runtime: NavigationRuntime, clock: Clock) -> list[int]:
-    """Wrap the runtime's control step: the returned list gets, per cycle, the end of the step
-    minus its deadline (ns): the wake-up lateness plus the step's own time."""
+def time_control_step(runtime: NavigationRuntime, clock: Clock) -> tuple[list[int], list[int]]:
+    """Wrap the runtime's control step: the returned lists get, per cycle, the end of the step
+    minus its deadline (ns: the wake-up lateness plus the step's own time) and the CPU time the
+    control thread spent in the step (ns: what the step costs, whatever else the machine runs)."""
     done_late: list[int] = []
+    step_cpu: list[int] = []
     control = runtime.control
     step = control.step
 
     def timed(now_ns: int) -> NavCommand:
+        cpu_ns = time.thread_time_ns()
         result = step(now_ns)
+        step_cpu.append(time.thread_time_ns() - cpu_ns)
         done_late.append(clock.now_ns() - now_ns + control.lateness_ns[-1])
         return result
 
     control.step = timed  # type: ignore[method-assign]
-    return done_late
+    return done_late, step_cpu
 
 
 def write_config(cache: Path) -> Path:
@@ -268,7 +273,7 @@ def run_mode(
             realtime_priority=fifo,
             source=source,
         )
-        done_late = time_control_step(runtime, clock)
+        done_late, step_cpu = time_control_step(runtime, clock)
         stream = None
         if recorded is not None:
             camera_priority = None if fifo is None else max(1, fifo - 1)
@@ -291,6 +296,7 @@ def run_mode(
         "switch_interval_s": sys.getswitchinterval(),
         "lateness_ms": percentiles_ms(runtime.control.lateness_ns),
         "command_lateness_ms": percentiles_ms(done_late),
+        "step_cpu_ms": percentiles_ms(step_cpu),
         "period_jitter_ms": percentiles_ms(jitter_ns.tolist()),
         "images_recorded": images,
         "images_streamed": stream.handed if stream is not None else 0,
@@ -308,11 +314,14 @@ def line(result: dict[str, object]) -> str:
     late = result["lateness_ms"]
     done = result["command_lateness_ms"]
     jit = result["period_jitter_ms"]
+    cpu = result["step_cpu_ms"]
     assert isinstance(late, dict) and isinstance(done, dict) and isinstance(jit, dict)
+    assert isinstance(cpu, dict)
     return (
         f"{result['mode']:22s} lateness p50 {late['p50']:6.2f} p99 {late['p99']:6.2f} "
         f"max {late['max']:7.2f} ms | command p50 {done['p50']:6.2f} p99 {done['p99']:6.2f} "
-        f"max {done['max']:7.2f} ms | period jitter p50 {jit['p50']:6.2f} p99 {jit['p99']:6.2f} "
+        f"max {done['max']:7.2f} ms | step CPU p50 {cpu['p50']:5.2f} p99 {cpu['p99']:5.2f} "
+        f"max {cpu['max']:6.2f} ms | period jitter p50 {jit['p50']:6.2f} p99 {jit['p99']:6.2f} "
         f"max {jit['max']:7.2f} ms | loc {result['frames_per_s']:5.2f} frames/s (x4 maps) | "
         f"images {result['images_recorded']} (streamed {result['images_streamed']}, dropped "
         f"{result['recording_drops'] or 0}) | "

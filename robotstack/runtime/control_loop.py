@@ -1,13 +1,14 @@
 """The control loop: one cycle of the chair's safety loop, and the loop that times the cycles.
 
 :meth:`ControlLoop.step` at ``now``: :meth:`~ControlLoop.sense` (step the simulator peer when
-there is one, poll the drive's feedback into wheel odometry), then :meth:`~ControlLoop.act` (the
-selector step of every frame the localization loop handed over since the last cycle, the
-navigator's command — the last map→odom correction moved by the newest odometry, REP-105 — as the
-driver's setpoint, and the driver's tick: supervisor, smoother, CAN frame). The loop owns the
-navigator and takes no lock that the camera or the recording thread takes; records go on the
-recording queue. :meth:`ControlLoop.run` wakes every period on the injected clock and keeps the
-lateness (wake-up time minus deadline) of each cycle.
+there is one, poll the drive's feedback into wheel odometry, which it publishes for the selector
+steps), then :meth:`~ControlLoop.act` (the map→odom correction of every selector step the
+localization loop handed over since the last cycle, the navigator's command — the last correction
+moved by the newest odometry, REP-105 — as the driver's setpoint, and the driver's tick:
+supervisor, smoother, CAN frame). The loop owns the navigator's odometry and correction (the
+selector is the localization loop's) and takes no lock that the camera or the recording thread
+takes; records go on the recording queue. :meth:`ControlLoop.run` wakes every period on the
+injected clock and keeps the lateness (wake-up time minus deadline) of each cycle.
 
 The demo calls :meth:`~ControlLoop.sense` and :meth:`~ControlLoop.act` itself on a manual clock
 with a frame rendered between them, at the simulator's pose of that cycle.
@@ -36,7 +37,7 @@ class LoopObserver(Protocol):
     must be quick."""
 
     def on_step(self, now_ns: int, step: LocalizationStep, frame: StereoFrame) -> None:
-        """The selector step of ``frame``, run in the cycle at ``now_ns``."""
+        """The selector step of ``frame``, taken in the cycle at ``now_ns``."""
         ...
 
     def on_cycle(self, now_ns: int, command: NavCommand) -> None:
@@ -77,7 +78,7 @@ class ControlLoop:
     ``stop`` (the run's stop request), ``recording`` (optional).
 
     Read from other threads (each replaced whole): :attr:`last_cycle`, :attr:`last_reset`,
-    :attr:`localization_error`, :attr:`cycles`, :attr:`late_max_ns`."""
+    :attr:`cycles`, :attr:`late_max_ns`."""
 
     def __init__(
         self,
@@ -102,7 +103,6 @@ class ControlLoop:
         self.lateness_ns: collections.deque[int] = collections.deque(maxlen=LATENESS_KEPT)
         self.last_cycle: tuple[NavCommand, TickResult] | None = None
         self.last_reset: str | None = None
-        self.localization_error: str | None = None  # a failed selection step
         self.reset_requested = threading.Event()
         self.observers: list[LoopObserver] = []
         self._last_state: str | None = None
@@ -118,9 +118,9 @@ class ControlLoop:
         return self.last_cycle[1] if self.last_cycle is not None else None
 
     def localization_stopped(self) -> str | None:
-        """Why localization has stopped for good (a selection step failed, the camera ended or
-        failed), or ``None``."""
-        return self.localization_error or self.handoff.status.stopped
+        """Why localization has stopped for good (the camera ended, or the camera, localization
+        or a selection step failed), or ``None``."""
+        return self.handoff.status.stopped
 
     # -- one cycle -------------------------------------------------------------------------
 
@@ -136,9 +136,9 @@ class ControlLoop:
             self.navigator.on_wheel_feedback(sample.stamp_ns, sample)
 
     def act(self, now_ns: int) -> NavCommand:
-        """The selector steps of the frames handed over, the command, setpoint and driver tick
-        at ``now_ns``. Returns the navigator's command (zero when localization stopped)."""
-        self._select_handed_over(now_ns)
+        """The corrections of the selector steps handed over, the command, setpoint and driver
+        tick at ``now_ns``. Returns the navigator's command (zero when localization stopped)."""
+        self._apply_handed_over(now_ns)
         command = self.navigator.command(now_ns)
         if self.reset_requested.is_set():
             self.reset_requested.clear()
@@ -173,13 +173,9 @@ class ControlLoop:
             command, stop_reason=self.stop.reason, fault=self.drive.driver.fault
         )
 
-    def _select_handed_over(self, now_ns: int) -> None:
-        while self.localization_error is None and (localized := self.handoff.take()):
-            try:
-                step = self.navigator.on_estimates(localized.stamp_ns, localized.estimates)
-            except Exception as exc:  # isolation: a failing selection step stops the chair
-                self.localization_error = f"localization step failed: {type(exc).__name__}: {exc}"
-                return
+    def _apply_handed_over(self, now_ns: int) -> None:
+        while localized := self.handoff.take():
+            step = self.navigator.apply(localized.step)
             self._record_step(step, localized.frame)
             for observer in self.observers:
                 observer.on_step(now_ns, step, localized.frame)

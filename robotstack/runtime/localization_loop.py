@@ -3,9 +3,12 @@
 One :meth:`LocalizationLoop.step` reads a frame, puts its stamp on the stack clock
 (:class:`FramePacer`: a replayed source is paced to its recorded rate), runs the front end and
 every map localizer (:class:`FrameLocalizer`: in this process, or in a worker process,
-:mod:`robotstack.runtime.worker`), hands the estimates to the control loop through a
-:class:`FrameHandoff` (its ``put`` never blocks) and queues the image for recording. The selector
-step of a frame is the control loop's (it owns the navigator and its odometry).
+:mod:`robotstack.runtime.worker`), runs the selector step over the estimates where they arrive
+(:meth:`~robotstack.runtime.navigator.Navigator.select`, with the odometry the control loop
+publishes), hands the step to the control loop through a :class:`FrameHandoff` (its ``put``
+never blocks), which takes its map→odom correction, and queues the image for recording. A
+failing localization or selection step ends the camera side as failed: the control loop then
+commands zero and ends the run.
 
 :meth:`LocalizationLoop.run` repeats steps in the camera thread; the demo calls :meth:`step`
 itself on a manual clock.
@@ -23,7 +26,7 @@ from typing import Protocol
 
 from robotstack.clock import NS_PER_S, Clock
 from robotstack.estimate import PoseEstimate
-from robotstack.runtime.navigator import Navigator
+from robotstack.runtime.navigator import LocalizationStep, Navigator
 from robotstack.runtime.recorder import Recorder
 from robotstack.stereo import StereoFrame, StereoSource
 
@@ -66,11 +69,11 @@ class CameraStatus:
 @dataclass(frozen=True)
 class LocalizedFrame:
     """What the camera thread hands to the control loop: the frame (stamp ``stamp_ns`` on the
-    stack clock) and every map localizer's estimate for it."""
+    stack clock) and its localization step (every map localizer's estimate, the selection)."""
 
     stamp_ns: int
     frame: StereoFrame
-    estimates: Mapping[str, PoseEstimate]
+    step: LocalizationStep
 
 
 class FrameLocalizer(Protocol):
@@ -150,14 +153,17 @@ class FrameHandoff:
 
 class LocalizationLoop:
     """The camera side; see the module docstring. Keyword-only: ``source`` (stereo frames),
-    ``localizer``, ``clock`` (stack clock), ``handoff`` (to the control loop), ``recording``
-    (images, optional), ``replay`` (the source is a recording: see :class:`FramePacer`)."""
+    ``localizer``, ``select`` (the selector step over a frame's estimates:
+    :meth:`~robotstack.runtime.navigator.Navigator.select`), ``clock`` (stack clock),
+    ``handoff`` (to the control loop), ``recording`` (images, optional), ``replay`` (the source
+    is a recording: see :class:`FramePacer`)."""
 
     def __init__(
         self,
         *,
         source: StereoSource,
         localizer: FrameLocalizer,
+        select: Callable[[int, Mapping[str, PoseEstimate]], LocalizationStep],
         clock: Clock,
         handoff: FrameHandoff,
         recording: Recorder | None = None,
@@ -165,6 +171,7 @@ class LocalizationLoop:
     ) -> None:
         self.source = source
         self.localizer = localizer
+        self.select = select
         self.clock = clock
         self.handoff = handoff
         self.recording = recording
@@ -182,9 +189,10 @@ class LocalizationLoop:
         return self.handoff.status
 
     def step(self, halt: threading.Event | None = None) -> LocalizedFrame | None:
-        """Read one frame, localize it in every map and hand it to the control loop; ``None``
-        when no frame was handed over (the source ended or failed, the frame was skipped, or
-        ``halt`` was set while a replayed frame waited for its time)."""
+        """Read one frame, localize it in every map, run its selector step and hand it to the
+        control loop; ``None`` when no frame was handed over (the source ended or failed, the
+        frame was skipped, localization or selection failed, or ``halt`` was set while a
+        replayed frame waited for its time)."""
         try:
             frame = self.source.read()
         except Exception as exc:  # isolation: a failing camera must stop the chair, not hang it
@@ -214,7 +222,12 @@ class LocalizationLoop:
             self._failed("localization failed", exc)
             return None
         self._last_stamp_ns = stamp_ns
-        localized = LocalizedFrame(stamp_ns, frame, estimates)
+        try:
+            step = self.select(stamp_ns, estimates)
+        except Exception as exc:  # isolation: a failing selection step stops the chair
+            self._failed("localization step failed", exc)
+            return None
+        localized = LocalizedFrame(stamp_ns, frame, step)
         self.handoff.put(localized)
         done_ns = self.clock.now_ns()
         self.frames_localized += 1

@@ -2,13 +2,15 @@
 
 - **Control thread** (``control.rate_hz``, SCHED_FIFO when asked):
   :class:`~robotstack.runtime.control_loop.ControlLoop` — each cycle steps the simulator peer
-  when there is one, polls the drive's feedback into wheel odometry, runs the selector step of
-  every frame the camera thread has localized since the last cycle, asks the navigator for this
-  cycle's command and ticks the driver (supervisor, smoother, CAN frame). It owns the navigator
-  and never waits for the camera or the recorder.
+  when there is one, polls the drive's feedback into wheel odometry, takes the map→odom
+  correction of every selector step the camera thread has handed over since the last cycle,
+  asks the navigator for this cycle's command and ticks the driver (supervisor, smoother, CAN
+  frame). It owns the navigator's odometry and correction and never waits for the camera or
+  the recorder.
 - **Camera thread**: :class:`~robotstack.runtime.localization_loop.LocalizationLoop` — reads the
   stereo source, paces a replayed one, runs the front end and every map localizer (in this
-  process, or in a worker process: :mod:`robotstack.runtime.worker`) and hands the estimates to
+  process, or in a worker process: :mod:`robotstack.runtime.worker`), then the selector step
+  over their estimates (with the odometry the control thread publishes), and hands the step to
   the control thread through a queue whose ``put`` never blocks.
 - **Recording thread**: :class:`~robotstack.runtime.recording_queue.RecordingQueue` — every
   record (the raw CAN frames too, from the driver's frame listener) goes on a bounded queue that
@@ -110,6 +112,7 @@ class NavigationRuntime:
         self.localization = LocalizationLoop(
             source=source,
             localizer=localizer or InProcessLocalizer(navigator),
+            select=navigator.select,
             clock=clock,
             handoff=handoff,
             recording=self.recording,
@@ -167,7 +170,6 @@ class NavigationRuntime:
             control_error=self.control_error,
             camera=camera.error or camera.state.value,
             camera_failed=camera.state is CameraState.FAILED,
-            localization_error=self.control.localization_error,
             lateness_ns=self.control.lateness_ns,
             latency_ns=self.localization.latency_ns,
             frames_skipped=self.localization.frames_skipped,

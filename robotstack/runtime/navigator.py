@@ -5,9 +5,12 @@ on the chair (driven by the runtime's threads) and in the simulator (driven by a
 
 - :meth:`Navigator.on_wheel_feedback` feeds the interoceptive localizer (wheel odometry) at the
   drive's feedback rate and keeps its odom→base_link estimates.
-- :meth:`Navigator.on_frame` runs one localization step at a camera frame: every localizer (the
-  front end once), the odometry pose interpolated at the frame's stamp, one selector step; a
-  selected pose updates the REP-105 correction ``T_map_odom = T_map_base(t) · T_odom_base(t)⁻¹``.
+- :meth:`Navigator.on_frame` runs one localization step at a camera frame, in three parts a
+  runtime may run in different threads: :meth:`~Navigator.localize` (every localizer, the front
+  end once), :meth:`~Navigator.select` (the odometry pose interpolated at the frame's stamp from
+  the published :attr:`~Navigator.odometry_history`, one selector step) and
+  :meth:`~Navigator.apply` (a selected pose updates the REP-105 correction
+  ``T_map_odom = T_map_base(t) · T_odom_base(t)⁻¹``).
 - :meth:`Navigator.command` runs at the control rate (50 Hz) independently of the camera: the
   pose is the newest odometry moved by the last correction, and the follower's command is used
   only while localization is valid. No valid map, a correction older than ``max_pose_age_s``, or
@@ -16,6 +19,7 @@ on the chair (driven by the runtime's threads) and in the simulator (driven by a
 
 from __future__ import annotations
 
+import collections
 import enum
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -107,7 +111,11 @@ class Navigator:
         if map_names is not None and own_maps:
             raise ValueError(f"map_names given, but the pipeline has map localizers {own_maps}")
         self.map_names = list(map_names) if map_names is not None else own_maps
-        self._odom = EstimateBuffer(self.odom_name)
+        self._odom: collections.deque[PoseEstimate] = collections.deque()
+        #: The wheel odometry's OK estimates of the last ``odometry_history_s`` (and the newest
+        #: one before), oldest first; replaced whole at every new one, so another thread may
+        #: read it (:meth:`select`).
+        self.odometry_history: tuple[PoseEstimate, ...] = ()
         self._max_pose_age_ns = seconds_to_ns(max_pose_age_s)
         self._max_odom_age_ns = seconds_to_ns(max_odom_age_s)
         self._history_ns = seconds_to_ns(odometry_history_s)
@@ -124,8 +132,12 @@ class Navigator:
         if estimate is not None and estimate.ok:
             last = self.last_odometry
             if last is None or estimate.stamp_ns > last.stamp_ns:
-                self._odom.append(estimate)
-                self._odom.discard_before(estimate.stamp_ns - self._history_ns)
+                history = self._odom
+                history.append(estimate)
+                oldest_ns = estimate.stamp_ns - self._history_ns  # keep the newest one before
+                while len(history) > 1 and history[1].stamp_ns <= oldest_ns:
+                    history.popleft()
+                self.odometry_history = tuple(history)
                 self.last_odometry = estimate
         return estimate
 
@@ -135,29 +147,41 @@ class Navigator:
         return self.on_estimates(stamp_ns, self.localize(stamp_ns, frame))
 
     def localize(self, stamp_ns: int, frame: object) -> dict[str, PoseEstimate]:
-        """The slow half of a step: the front end and every map localizer on one frame. It
-        touches neither the odometry nor the correction, so a runtime may run it outside the lock
-        that guards :meth:`command` (or in another process, passing the estimates on)."""
+        """The slow part of a step: the front end and every map localizer on one frame. It
+        touches neither the odometry nor the correction, so a runtime may run it in another
+        thread than :meth:`command` (or in another process, passing the estimates on)."""
         return self.pipeline.process(stamp_ns, {STEREO_FRAME: frame})
 
     def on_estimates(
         self, stamp_ns: int, estimates: Mapping[str, PoseEstimate]
     ) -> LocalizationStep:
-        """The fast half: the odometry at ``stamp_ns``, one selector step over the maps'
-        ``estimates`` (by localizer name), and the map→odom correction."""
-        self.stats.frames += 1
+        """:meth:`select` then :meth:`apply` (one thread)."""
+        return self.apply(self.select(stamp_ns, estimates))
+
+    def select(self, stamp_ns: int, estimates: Mapping[str, PoseEstimate]) -> LocalizationStep:
+        """One selector step over the maps' ``estimates`` (by localizer name) at ``stamp_ns``,
+        with the odometry interpolated at that stamp from :attr:`odometry_history`. It touches
+        only the selector, so a runtime may run it where the estimates arrive (one thread at a
+        time); :meth:`apply` then takes the result in the thread of :meth:`command`."""
         maps = {name: estimates[name] for name in self.map_names if name in estimates}
-        odometry = self._odom.sample(stamp_ns, StepPolicy.INTERPOLATE, self._max_odom_age_ns)
+        history = EstimateBuffer(self.odom_name, self.odometry_history)
+        odometry = history.sample(stamp_ns, StepPolicy.INTERPOLATE, self._max_odom_age_ns)
         result = self.selector.step(stamp_ns, maps, odometry)
+        return LocalizationStep(stamp_ns, dict(estimates), odometry, result)
+
+    def apply(self, step: LocalizationStep) -> LocalizationStep:
+        """Take a :meth:`select` result: a selected pose updates the map→odom correction (and
+        its stamp, from which :meth:`command` ages it); no selection clears it."""
+        self.stats.frames += 1
+        result, odometry = step.selection, step.odometry
         if result.ok and result.estimate is not None and odometry is not None:
             assert result.pose is not None and odometry.pose is not None
             self.map_to_odom = result.pose @ odometry.pose.inverse()
             self.map_frame = result.estimate.frame
-            self._fix_ns = stamp_ns
+            self._fix_ns = step.stamp_ns
             self.stats.selections += 1
         else:
             self._fix_ns = None
-        step = LocalizationStep(stamp_ns, dict(estimates), odometry, result)
         self.last_step = step
         return step
 

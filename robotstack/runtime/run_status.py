@@ -183,7 +183,6 @@ def run_summary(
     control_error: str | None,
     camera: str,
     camera_failed: bool,
-    localization_error: str | None,
     lateness_ns: Iterable[int],
     latency_ns: Iterable[int],
     frames_skipped: int,
@@ -200,11 +199,8 @@ def run_summary(
         zero_commands=stats.zero_commands,
         states=dict(stats.states),
         faults=faults + ([control_error] if control_error else []),
-        camera=localization_error or camera,
-        failed=bool(faults)
-        or control_error is not None
-        or localization_error is not None
-        or camera_failed,
+        camera=camera,
+        failed=bool(faults) or control_error is not None or camera_failed,
         lateness_ms=percentiles_ms(lateness_ns),
         localization_latency_ms=percentiles_ms(latency_ns),
         frames_skipped=frames_skipped,

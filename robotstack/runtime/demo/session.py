@@ -12,7 +12,7 @@ is), in one of two ways:
   acceleration limits, seeded wheel-radius error, slip and encoder noise — then the feedback
   into wheel odometry); every ``frame_every`` cycles ``LocalizationLoop.step()`` (a stereo pair
   rendered at the simulator's TRUE pose under the running condition, the front end once, every
-  map); then ``ControlLoop.act(now)`` (the frame's selector step and map→odom correction, the
+  map, the selector step); then ``ControlLoop.act(now)`` (the frame's map→odom correction, the
   command through the velocity smoother and the safety supervisor onto the bus). Localization
   is instantaneous in simulated time (latency 0, no frame dropped).
 - **realtime** (``realtime=True``): the same drive through the runtime's threads on the

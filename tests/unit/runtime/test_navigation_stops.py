@@ -222,11 +222,14 @@ def test_a_failing_selection_step_stops_the_chair(following, clock, monkeypatch)
     monkeypatch.setattr(runtime.navigator.selector, "step", broken)
     clock.advance(PERIOD_NS)
     runtime.control.step(clock.now_ns())
-    assert runtime.localization.step() is not None  # localized; its selector step is the control's
+    assert runtime.localization.step() is None  # localized, but its selector step failed
+    assert runtime.localization.camera.state is CameraState.FAILED
     clock.advance(PERIOD_NS)
     command = runtime.control.step(clock.now_ns())
-    assert command.v_mps == 0.0 and "selector bug" in command.reason
-    assert runtime.summary().failed
+    assert command.v_mps == 0.0 and "localization step failed" in command.reason
+    assert "selector bug" in command.reason
+    summary = runtime.summary()
+    assert summary.failed and "selector bug" in summary.camera
 
 
 def test_a_failing_control_loop_stops_and_disables(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
