@@ -195,3 +195,35 @@ def test_wrong_map_excluded_and_others_keep_driving(setup) -> None:  # type: ign
     commands = _run(navigator, clock, 30)
     assert navigator.selector.valid == ("map1", "map3")
     assert all(c.v_mps > 0 for c in commands[5:])
+
+
+def test_odometry_history_is_published_bounded_and_never_mutated(setup) -> None:  # type: ignore[no-untyped-def]
+    navigator, clock = setup
+    _run(navigator, clock, 10, camera=False)
+    seen = navigator.odometry_history
+    assert len(seen) == 10 and seen[-1] is navigator.last_odometry
+    _run(navigator, clock, 200, camera=False)  # 4 s at 50 Hz, history 2 s
+    assert len(seen) == 10  # a reader's snapshot stays as it was
+    history = navigator.odometry_history
+    stamps = [e.stamp_ns for e in history]
+    assert stamps == sorted(stamps) and history[-1] is navigator.last_odometry
+    # the last 2 s, and the newest estimate before them
+    assert stamps[1] > stamps[-1] - 2_000_000_000 >= stamps[0]
+
+
+def test_select_leaves_the_correction_to_apply(setup) -> None:  # type: ignore[no-untyped-def]
+    navigator, clock = setup
+    _run(navigator, clock, 40)
+    assert navigator.command(clock.now_ns()).state is NavState.FOLLOWING
+    WORLD.lost = {"map1", "map2", "map3"}
+    clock.advance(PERIOD_NS)
+    now = clock.now_ns()
+    navigator.on_wheel_feedback(now, WORLD.x)
+    before = navigator.last_step
+    step = navigator.select(now, navigator.localize(now, object()))
+    assert not step.selection.ok
+    # selected, not taken: the last correction still drives the chair
+    assert navigator.last_step is before
+    assert navigator.command(now).state is NavState.FOLLOWING
+    assert navigator.apply(step) is step and navigator.last_step is step
+    assert navigator.command(now).state is NavState.NOT_LOCALIZED
