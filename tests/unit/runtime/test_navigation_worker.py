@@ -116,6 +116,7 @@ def test_the_maps_run_only_in_the_worker(tmp_path: Path) -> None:
         limits=runtime.drive.limits,
         map_names=maps,
     )
+    runtime.localization.select = runtime.navigator.select
     runtime.localization.localizer = ProcessLocalizer(
         cfg, plugin_modules=PLUGIN_MODULES, names=maps
     )
