@@ -137,8 +137,8 @@ def record(
     Example:
       robotstack sim record --condition 2 --route loop office-cond2
     """
-    from robotstack.sim.record import RecordSettings
-    from robotstack.sim.record import record as run_record
+    from robotstack.runtime.sim_record import RecordSettings
+    from robotstack.runtime.sim_record import record as run_record
 
     settings = RecordSettings(
         world=world,
