@@ -1,0 +1,53 @@
+"""Inertial samples in SI units: what an IMU driver or the simulator hands to the pose layer.
+
+Axes are the IMU's own frame (named by :attr:`ImuSample.frame`); a consumer turns them into
+base_link through the mount (:func:`yaw_rate_in_base`). Angular velocity is in rad/s,
+acceleration (specific force, gravity included: a sensor at rest reads +9.81 m/s² up) in m/s².
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from robotstack.errors import InputError
+
+#: Built-in input name of IMU samples (a sequence of :class:`ImuSample`, oldest first).
+IMU = "imu"
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    """One IMU sample.
+
+    - ``stamp_ns``: stack-clock stamp (ns), mapped from the sensor's own clock at the driver.
+    - ``original_stamp_ns``: the stamp in the sensor's clock domain (ns), None when it has none.
+    - ``angular_velocity_rad_s``: (x, y, z) rad/s in ``frame``.
+    - ``linear_acceleration_m_s2``: (x, y, z) m/s² in ``frame`` (specific force).
+    - ``temperature_c``: the IMU die temperature (°C), None when not reported.
+    """
+
+    stamp_ns: int
+    angular_velocity_rad_s: tuple[float, float, float]
+    linear_acceleration_m_s2: tuple[float, float, float]
+    original_stamp_ns: int | None = None
+    temperature_c: float | None = None
+    frame: str = "imu"
+
+    def __post_init__(self) -> None:
+        values = (*self.angular_velocity_rad_s, *self.linear_acceleration_m_s2)
+        if len(values) != 6 or not all(math.isfinite(v) for v in values):
+            raise InputError(f"IMU sample at {self.stamp_ns} ns is not 2 finite 3-vectors")
+
+
+def yaw_rate_in_base(sample: ImuSample, imu_to_base: np.ndarray) -> float:
+    """The z component (rad/s) in base_link of the sample's angular velocity.
+
+    ``imu_to_base`` is the 3x3 rotation taking IMU-frame vectors into base_link (the mount).
+    """
+    rotation = np.asarray(imu_to_base, dtype=float)
+    if rotation.shape != (3, 3):
+        raise InputError(f"imu_to_base must be 3x3, got shape {rotation.shape}")
+    return float(rotation[2] @ np.asarray(sample.angular_velocity_rad_s, dtype=float))
