@@ -14,10 +14,6 @@ import numpy as np
 
 from robotstack.errors import InputError
 
-#: Built-in input name of IMU samples (a sequence of :class:`ImuSample`, oldest first).
-IMU = "imu"
-
-
 @dataclass(frozen=True, slots=True)
 class ImuSample:
     """One IMU sample.

@@ -31,6 +31,8 @@ from robotstack.geometry import Pose2D
 STEREO_FRAME = "stereo_frame"
 #: Wheel encoder feedback from the drive, as published by the Joy Unit driver.
 WHEEL_ODOMETRY = "wheel_odometry"
+#: IMU samples: a sequence of :class:`robotstack.imu.ImuSample`, oldest first.
+IMU = "imu"
 
 NAME_PATTERN = re.compile(r"^[a-z0-9][a-z0-9_.-]{0,63}$")
 
@@ -145,6 +147,7 @@ class InputType:
 BUILTIN_INPUTS: tuple[InputType, ...] = (
     InputType(STEREO_FRAME, "rectified stereo pair (StereoFrame)"),
     InputType(WHEEL_ODOMETRY, "wheel encoder feedback from the drive (WheelFeedback)"),
+    InputType(IMU, "inertial samples, gyroscope and accelerometer (ImuSample sequence)"),
 )
 
 
