@@ -46,6 +46,7 @@ ENTRY_POINT_GROUP = "robotstack"
 #: Built-in plugins (name -> module), registered through the same hooks as third-party ones.
 BUILTIN_PLUGIN_MODULES: Mapping[str, str] = {
     "wheel-odometry": "robotstack.localizers.wheel_odometry",
+    "wheel-gyro-odometry": "robotstack.localizers.wheel_gyro_odometry",
     "visual-sparse-map": "robotstack.localizers.visual.plugin",
     "zenoh-remote": "robotstack.localizers.zenoh_remote",
 }

@@ -70,7 +70,7 @@ class WheelOdometryLocalizer:
 
     def update(self, stamp_ns: int, inputs: Mapping[str, object]) -> PoseEstimate:
         """Integrate the new feedback; the estimate is that of the newest sample."""
-        samples = _samples(inputs.get(WHEEL_ODOMETRY))
+        samples = wheel_samples(inputs.get(WHEEL_ODOMETRY))
         for sample in samples:
             self._odometry.update(sample)
         estimate = self._odometry.estimate
@@ -86,7 +86,8 @@ class WheelOdometryLocalizer:
         self._odometry.reset(initial_pose)
 
 
-def _samples(value: object) -> list[WheelFeedback]:
+def wheel_samples(value: object) -> list[WheelFeedback]:
+    """The ``wheel_odometry`` input as a list (one sample or a sequence of them)."""
     if value is None:
         return []
     if isinstance(value, WheelFeedback):
@@ -110,12 +111,16 @@ def _multiplier(spec: LocalizerSpec, key: str) -> float | None:
     return float(value)
 
 
-def create_wheel_odometry(spec: LocalizerSpec, context: LocalizerContext) -> Localizer:
-    """Factory of the ``wheel-odometry`` plugin."""
-    unknown = sorted(set(spec.options) - _OPTIONS)
+def build_wheel_odometry(
+    spec: LocalizerSpec, *, other_options: frozenset[str] = frozenset()
+) -> WheelOdometry:
+    """The integrator configured by ``spec``'s wheel options (see the module docstring);
+    ``other_options`` are the keys a localizer built on it adds."""
+    known = _OPTIONS | other_options
+    unknown = sorted(set(spec.options) - known)
     if unknown:
         raise ConfigError(
-            f"unknown option (known: {', '.join(sorted(_OPTIONS))})",
+            f"unknown option (known: {', '.join(sorted(known))})",
             source=spec.source,
             field=unknown[0],
         )
@@ -135,8 +140,12 @@ def create_wheel_odometry(spec: LocalizerSpec, context: LocalizerContext) -> Loc
         _multiplier(spec, "track_multiplier"),
     )
     profile = calibration.overridden(flags).apply(profile)
-    odometry = WheelOdometry.from_profile(profile, source=spec.name)
-    return WheelOdometryLocalizer(spec.name, odometry)
+    return WheelOdometry.from_profile(profile, source=spec.name)
+
+
+def create_wheel_odometry(spec: LocalizerSpec, context: LocalizerContext) -> Localizer:
+    """Factory of the ``wheel-odometry`` plugin."""
+    return WheelOdometryLocalizer(spec.name, build_wheel_odometry(spec))
 
 
 @hookimpl

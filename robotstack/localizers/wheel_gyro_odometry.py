@@ -1,0 +1,162 @@
+"""The built-in ``wheel-gyro-odometry`` localizer: wheel translation, gyroscope heading.
+
+Configuration: every ``wheel-odometry`` option (profile, calibration, multipliers), plus::
+
+    [[localizer]]
+    plugin = "wheel-gyro-odometry"
+    name = "wheel-gyro"
+    imu_mount_rpy_deg = [0.0, 0.0, 0.0]   # IMU frame in base_link: roll, pitch, yaw (deg, xyz)
+    stale_s = 0.1                         # IMU this far behind the wheels: wheel yaw instead
+    still_s = 0.5                         # wheels still this long: hold heading, learn bias
+    still_tolerance_m = 0.002             # ... each wheel moving less than this meanwhile
+    bias_time_constant_s = 10.0           # bias averaging / tracking time constant
+    initial_bias_rad_s = 0.0              # z bias (base_link) before the first standstill
+
+Without ``imu_mount_rpy_deg`` the runtime's ``imu_mount`` resource (a 3x3 rotation IMU →
+base_link, e.g. from the ZED calibration's IMU transform and the camera mount) is used, else
+identity. Inputs: ``wheel_odometry`` and ``imu``; see :mod:`robotstack.localizers.gyro_yaw` for
+the integration, the standstill bias estimate and the fallback to wheel yaw.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from robotstack import hookimpl
+from robotstack.errors import ConfigError, InputError
+from robotstack.estimate import ODOM_FRAME, PoseEstimate, Status
+from robotstack.geometry import Pose2D
+from robotstack.imu import ImuSample
+from robotstack.localizer_contract import (
+    IMU,
+    WHEEL_ODOMETRY,
+    Localizer,
+    LocalizerContext,
+    LocalizerKind,
+    LocalizerSpec,
+    RegisterLocalizer,
+)
+from robotstack.localizers.gyro_yaw import WheelGyroOdometry
+from robotstack.localizers.wheel_odometry import build_wheel_odometry, wheel_samples
+
+PLUGIN_NAME = "wheel-gyro-odometry"
+#: Positive numbers of the options (name -> default).
+_NUMBERS: Mapping[str, float] = {
+    "stale_s": 0.1,
+    "still_s": 0.5,
+    "still_tolerance_m": 0.002,
+    "bias_time_constant_s": 10.0,
+}
+_OPTIONS = frozenset({*_NUMBERS, "imu_mount_rpy_deg", "initial_bias_rad_s"})
+
+
+class WheelGyroOdometryLocalizer:
+    """Feeds :class:`WheelGyroOdometry` from the ``wheel_odometry`` and ``imu`` inputs."""
+
+    def __init__(self, name: str, odometry: WheelGyroOdometry) -> None:
+        self._name = name
+        self._odometry = odometry
+
+    @property
+    def name(self) -> str:
+        return self._name
+
+    @property
+    def frame(self) -> str:
+        return ODOM_FRAME
+
+    @property
+    def odometry(self) -> WheelGyroOdometry:
+        """The integrator (counters, bias estimate)."""
+        return self._odometry
+
+    def update(self, stamp_ns: int, inputs: Mapping[str, object]) -> PoseEstimate:
+        """Integrate the new samples; the estimate is that of the newest integrated interval."""
+        estimate = self._odometry.update(
+            wheel_samples(inputs.get(WHEEL_ODOMETRY)), imu_samples(inputs.get(IMU))
+        )
+        if estimate is None:
+            return PoseEstimate(
+                stamp_ns, self._name, ODOM_FRAME, Status.INITIALIZING, error="no wheel feedback yet"
+            )
+        return estimate
+
+    def reset(self, initial_pose: Pose2D | None = None) -> None:
+        self._odometry.reset(initial_pose)
+
+
+def imu_samples(value: object) -> list[ImuSample]:
+    """The ``imu`` input as a list (one sample or a sequence of them; None: none)."""
+    if value is None:
+        return []
+    if isinstance(value, ImuSample):
+        return [value]
+    if isinstance(value, Sequence) and all(isinstance(v, ImuSample) for v in value):
+        return list(value)
+    raise InputError(
+        f"expected ImuSample or a sequence of them, got {type(value).__name__}", field=IMU
+    )
+
+
+def _number(spec: LocalizerSpec, key: str, default: float, *, positive: bool) -> float:
+    value = spec.options.get(key, default)
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not math.isfinite(value)
+        or (positive and value <= 0)
+    ):
+        kind = "a positive number" if positive else "a finite number"
+        raise ConfigError(f"must be {kind}, got {value!r}", source=spec.source, field=key)
+    return float(value)
+
+
+def _mount(spec: LocalizerSpec, context: LocalizerContext) -> np.ndarray:
+    rpy = spec.options.get("imu_mount_rpy_deg")
+    if rpy is None:
+        resource = context.resources.get("imu_mount")
+        return np.eye(3) if resource is None else np.asarray(resource, dtype=float)
+    if (
+        not isinstance(rpy, list)
+        or len(rpy) != 3
+        or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in rpy)
+    ):
+        raise ConfigError(
+            f"must be [roll, pitch, yaw] in degrees, got {rpy!r}",
+            source=spec.source,
+            field="imu_mount_rpy_deg",
+        )
+    matrix: np.ndarray = Rotation.from_euler(
+        "xyz", [float(v) for v in rpy], degrees=True
+    ).as_matrix()
+    return matrix
+
+
+def create_wheel_gyro_odometry(spec: LocalizerSpec, context: LocalizerContext) -> Localizer:
+    """Factory of the ``wheel-gyro-odometry`` plugin."""
+    wheel = build_wheel_odometry(spec, other_options=_OPTIONS)
+    numbers = {k: _number(spec, k, d, positive=True) for k, d in _NUMBERS.items()}
+    odometry = WheelGyroOdometry(
+        wheel,
+        _mount(spec, context),
+        initial_bias_rad_s=_number(spec, "initial_bias_rad_s", 0.0, positive=False),
+        source=spec.name,
+        **numbers,
+    )
+    return WheelGyroOdometryLocalizer(spec.name, odometry)
+
+
+@hookimpl
+def robotstack_register_localizers(register: RegisterLocalizer) -> None:
+    """Register the built-in ``wheel-gyro-odometry`` localizer."""
+    register(
+        PLUGIN_NAME,
+        create_wheel_gyro_odometry,
+        kind=LocalizerKind.INTEROCEPTIVE,
+        inputs=(WHEEL_ODOMETRY, IMU),
+        description="wheel odometry with the heading from a gyroscope (frame odom)",
+    )
