@@ -6,6 +6,11 @@
 ``CV_<res>``, ``RX_<res>``, ``RZ_<res>`` (rad). The rig maps left-camera to right-camera
 coordinates as OpenCV expects: ``R = Rodrigues([RX, CV, RZ])``, ``T = [-Baseline, TY, TZ]``
 (converted to m).
+
+Factory files of older cameras (the original ZED, the ZED Mini) lack terms the ZED SDK takes as
+zero: ``k3``, ``p1``/``p2`` and ``TY``/``TZ``. They are taken as zero here too, with a
+:class:`CalibrationWarning` (also kept in :attr:`ZedFactoryCalibration.warnings`) naming each
+key. Keys are case-insensitive, so ``BaseLine`` (some older files) reads as ``Baseline``.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from __future__ import annotations
 import configparser
 import math
 import re
+import warnings
 from pathlib import Path
 
 import cv2
@@ -25,6 +31,14 @@ from robotstack.textfile import read_text
 
 RESOLUTIONS = tuple(mode.calib_key for mode in MODES.values())
 INTRINSIC_KEYS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+#: Intrinsic terms taken as zero when a file lacks them (as the ZED SDK does).
+OPTIONAL_INTRINSICS = frozenset({"p1", "p2", "k3"})
+
+
+class CalibrationWarning(UserWarning):
+    """A calibration file was read with terms it lacks taken as zero."""
+
+
 _SERIAL = re.compile(r"^SN(\d+)\.conf$", re.IGNORECASE)
 
 
@@ -46,6 +60,8 @@ class ZedFactoryCalibration:
             ) from None
         self._parser = parser
         self._rectifiers: dict[str, Rectifier] = {}
+        #: One message per rig built with keys taken as zero.
+        self.warnings: list[str] = []
 
     def resolutions(self) -> list[str]:
         """The resolution keys (``2K``, ``FHD``, ``HD``, ``VGA``) with both eye sections present."""
@@ -56,8 +72,9 @@ class ZedFactoryCalibration:
             and self._parser.has_section(f"RIGHT_CAM_{res}")
         ]
 
-    def _value(self, section: str, keys: tuple[str, ...]) -> float:
-        """The first of ``keys`` present in ``section``, as a finite float."""
+    def _value(self, section: str, keys: tuple[str, ...], zeroed: list[str] | None = None) -> float:
+        """The first of ``keys`` present in ``section``, as a finite float. With ``zeroed``, a
+        missing key is 0.0 and ``[section] key`` is appended to ``zeroed``."""
         where = f"{self.path} [{section}]"
         if not self._parser.has_section(section):
             raise InputError("section missing", source=where, field=keys[0])
@@ -71,16 +88,18 @@ class ZedFactoryCalibration:
                 if not math.isfinite(value):
                     raise InputError(f"not finite: {text!r}", source=where, field=key)
                 return value
-        raise InputError(
-            "key missing" + (f" (also tried {', '.join(keys[1:])})" if len(keys) > 1 else ""),
-            source=where,
-            field=keys[0],
-        )
+        if zeroed is not None:
+            zeroed.append(f"[{section}] {'/'.join(keys)}")
+            return 0.0
+        raise InputError("key missing", source=where, field=keys[0])
 
-    def _eye(self, side: str, mode: Mode) -> tuple[Matrix, Matrix]:
+    def _eye(self, side: str, mode: Mode, zeroed: list[str]) -> tuple[Matrix, Matrix]:
         section = f"{side}_CAM_{mode.calib_key}"
         where = f"{self.path} [{section}]"
-        fx, fy, cx, cy, k1, k2, p1, p2, k3 = (self._value(section, (k,)) for k in INTRINSIC_KEYS)
+        fx, fy, cx, cy, k1, k2, p1, p2, k3 = (
+            self._value(section, (k,), zeroed if k in OPTIONAL_INTRINSICS else None)
+            for k in INTRINSIC_KEYS
+        )
         for name, value in (("fx", fx), ("fy", fy)):
             if value <= 0:
                 raise InputError(f"must be positive, got {value}", source=where, field=name)
@@ -96,8 +115,9 @@ class ZedFactoryCalibration:
     def rig(self, mode: Mode) -> StereoRig:
         """The raw stereo rig of ``mode``'s resolution."""
         res = mode.calib_key
-        K_left, D_left = self._eye("LEFT", mode)
-        K_right, D_right = self._eye("RIGHT", mode)
+        zeroed: list[str] = []
+        K_left, D_left = self._eye("LEFT", mode, zeroed)
+        K_right, D_right = self._eye("RIGHT", mode, zeroed)
         baseline_mm = self._value("STEREO", ("Baseline",))
         if baseline_mm <= 0:
             raise InputError(
@@ -105,13 +125,17 @@ class ZedFactoryCalibration:
                 source=f"{self.path} [STEREO]",
                 field="Baseline",
             )
-        ty_mm = self._value("STEREO", (f"TY_{res}", "TY"))
-        tz_mm = self._value("STEREO", (f"TZ_{res}", "TZ"))
+        ty_mm = self._value("STEREO", (f"TY_{res}", "TY"), zeroed)
+        tz_mm = self._value("STEREO", (f"TZ_{res}", "TZ"), zeroed)
         rotation = np.array(
             [self._value("STEREO", (f"{axis}_{res}",)) for axis in ("RX", "CV", "RZ")]
         )
         R = np.asarray(cv2.Rodrigues(rotation)[0], dtype=np.float64)
         T_m = np.array([-baseline_mm, ty_mm, tz_mm]) / 1000.0
+        if zeroed:
+            message = f"{self.path} ({res}): taken as zero (missing): {', '.join(zeroed)}"
+            self.warnings.append(message)
+            warnings.warn(message, CalibrationWarning, stacklevel=2)
         return StereoRig(
             mode.eye_size, K_left, D_left, K_right, D_right, R, T_m, f"{self.path} ({res})"
         )

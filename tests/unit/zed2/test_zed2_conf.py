@@ -67,7 +67,7 @@ def test_missing_resolution_names_file_and_section(tmp_path: Path) -> None:
         (("Baseline=119.9", "Baseline=abc"), "[STEREO]: Baseline", "not a number: 'abc'"),
         (("Baseline=119.9", "Baseline=-119.9"), "[STEREO]: Baseline", "must be positive"),
         (("TY=0.42", "TY=nan"), "[STEREO]: TY", "not finite"),
-        (("TZ=-0.61\n", ""), "[STEREO]: TZ_HD", "also tried TZ"),
+        (("Baseline=119.9", "Base=119.9"), "[STEREO]: Baseline", "key missing"),
     ],
 )
 def test_bad_values_name_file_section_and_key(
