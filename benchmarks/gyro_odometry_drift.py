@@ -10,6 +10,7 @@ frames and the IMU samples. Yaw error = wrapped difference to the true heading c
 start, at every control step; printed: the final and the maximum |error| over the route per
 seed, and their ratio (wheel / gyro).
 Run: .venv/bin/python benchmarks/gyro_odometry_drift.py [--seeds 0 1 2 3 4] [--laps 1] [--still 3]
+[--bias-walk 0.002]
 """
 
 from __future__ import annotations
@@ -26,17 +27,19 @@ from robotstack.drivers.joyunit.profile import DEFAULT_PROFILE
 from robotstack.geometry import wrap_angle
 from robotstack.localizers.gyro_yaw import WheelGyroOdometry
 from robotstack.sim.drive import CanChair, PurePursuit, control_period_ns
-from robotstack.sim.imu import SimImu
+from robotstack.sim.imu import ImuNoise, SimImu
 from robotstack.sim.world import load_world
 
 
-def drive(seed: int, laps: float, still_s: float) -> tuple[float, float, float, float, float]:
+def drive(
+    seed: int, laps: float, still_s: float, noise: ImuNoise
+) -> tuple[float, float, float, float, float]:
     """(wheel final, wheel max, gyro final, gyro max |yaw error| in rad, route length m)."""
     route = load_world("office").route("loop")
     profile = load_profile(DEFAULT_PROFILE)
     start = route.pose_at(0.0)
     chair = CanChair(profile=profile, start_pose=start, noise=SimNoise.realistic(), seed=seed)
-    imu = SimImu(seed=seed + 1000)
+    imu = SimImu(seed=seed + 1000, noise=noise)
     gyro = WheelGyroOdometry(
         WheelOdometry(profile.geometry, max_wheel_speed_m_s=profile.limits.max_wheel_speed_m_s),
         np.eye(3),
@@ -83,10 +86,17 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--laps", type=float, default=1.0)
     parser.add_argument("--still", type=float, default=3.0, help="standstill at the start (s)")
+    parser.add_argument(
+        "--bias-walk",
+        type=float,
+        default=math.degrees(ImuNoise().gyro_bias_walk_rad_s_sqrt_s),
+        help="gyro bias random walk (deg/s/sqrt(s))",
+    )
     args = parser.parse_args()
+    noise = ImuNoise(gyro_bias_walk_rad_s_sqrt_s=math.radians(args.bias_walk))
     rows = []
     for seed in args.seeds:
-        w_end, w_max, g_end, g_max, distance = drive(seed, args.laps, args.still)
+        w_end, w_max, g_end, g_max, distance = drive(seed, args.laps, args.still, noise)
         rows.append((w_end, w_max, g_end, g_max))
         print(
             f"seed {seed}: {distance:.1f} m; |yaw error| final / max: wheel "

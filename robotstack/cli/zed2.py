@@ -12,6 +12,7 @@ import click
 from rich.console import Console
 from rich.table import Table
 
+from robotstack.cli.zed2_imu import imu, sensor_table
 from robotstack.clock import Clock, MonotonicClock, ns_to_seconds, seconds_to_ns
 from robotstack.errors import ConfigError, InputError, RobotstackError
 
@@ -24,7 +25,11 @@ console = Console()
 
 @click.group()
 def zed2() -> None:
-    """Stereolabs ZED2 over UVC: discovery, probing, recording, rectification check."""
+    """Stereolabs ZED2 over UVC: discovery, probing, recording, rectification check; its
+    sensors over HID."""
+
+
+zed2.add_command(imu)
 
 
 @zed2.command("list")
@@ -135,10 +140,13 @@ def probe_loop(loop: CaptureLoop, mode: Mode, *, seconds: float, clock: Clock) -
 @click.option("--mode", "modes", multiple=True, help="Mode(s) to try (default: all).")
 @click.option("--seconds", default=2.0, show_default=True, help="Capture time per mode and rate.")
 def probe(device: str | None, modes: tuple[str, ...], seconds: float) -> None:
-    """Try each mode and frame rate: what the device accepts, measured fps, drops."""
+    """Try each mode and frame rate: what the device accepts, measured fps, drops. Lists the
+    cameras' sensor interfaces (HID) first."""
     from robotstack.drivers.zed2.capture import CaptureLoop, CaptureSettings, v4l2_factory
+    from robotstack.drivers.zed2.hid_discovery import scan_sensors
     from robotstack.drivers.zed2.modes import MODES, get_mode
 
+    console.print(sensor_table(scan_sensors()))
     path = _device_or_first(device)
     chosen = [get_mode(m) for m in modes] if modes else list(MODES.values())
     clock = MonotonicClock()
