@@ -14,6 +14,7 @@ import numpy as np
 
 from robotstack.errors import InputError
 
+
 @dataclass(frozen=True, slots=True)
 class ImuSample:
     """One IMU sample.

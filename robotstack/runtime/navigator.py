@@ -4,7 +4,8 @@ Pure and single-threaded: the caller passes every stamp (stack clock, ns), so th
 on the chair (driven by the runtime's threads) and in the simulator (driven by a manual clock).
 
 - :meth:`Navigator.on_wheel_feedback` feeds the interoceptive localizer (wheel odometry) at the
-  drive's feedback rate and keeps its odom→base_link estimates.
+  drive's feedback rate and keeps its odom→base_link estimates; :meth:`Navigator.on_imu` feeds
+  IMU samples to it when it is the gyro-aided ``wheel-gyro-odometry``.
 - :meth:`Navigator.on_frame` runs one localization step at a camera frame: every localizer (the
   front end once), the odometry pose interpolated at the frame's stamp, one selector step; a
   selected pose updates the REP-105 correction ``T_map_odom = T_map_base(t) · T_odom_base(t)⁻¹``.
@@ -24,7 +25,7 @@ from robotstack.clock import seconds_to_ns
 from robotstack.control.follower import FollowerCommand, FollowerState, WaypointFollower
 from robotstack.estimate import PoseEstimate
 from robotstack.geometry import Pose2D
-from robotstack.localizer_contract import STEREO_FRAME, WHEEL_ODOMETRY, LocalizerKind
+from robotstack.localizer_contract import IMU, STEREO_FRAME, WHEEL_ODOMETRY, LocalizerKind
 from robotstack.runtime.pipeline import LocalizationPipeline
 from robotstack.selection.selector import MapSelector, SelectionResult
 from robotstack.selection.steps import EstimateBuffer, StepPolicy
@@ -120,7 +121,15 @@ class Navigator:
 
     def on_wheel_feedback(self, stamp_ns: int, feedback: object) -> PoseEstimate | None:
         """Feed one wheel feedback sample; returns the odometry estimate (or ``None``)."""
-        estimate = self.pipeline.process(stamp_ns, {WHEEL_ODOMETRY: feedback}).get(self.odom_name)
+        return self._odometry(stamp_ns, {WHEEL_ODOMETRY: feedback})
+
+    def on_imu(self, stamp_ns: int, samples: object) -> PoseEstimate | None:
+        """Feed IMU samples (a sequence of ``ImuSample``, oldest first) to the localizers that
+        take them (``wheel-gyro-odometry``); returns the odometry estimate (or ``None``)."""
+        return self._odometry(stamp_ns, {IMU: samples})
+
+    def _odometry(self, stamp_ns: int, inputs: Mapping[str, object]) -> PoseEstimate | None:
+        estimate = self.pipeline.process(stamp_ns, inputs).get(self.odom_name)
         if estimate is not None and estimate.ok:
             last = self.last_odometry
             if last is None or estimate.stamp_ns > last.stamp_ns:

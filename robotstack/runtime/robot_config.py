@@ -38,8 +38,8 @@ FILE_SOURCE_SCHEMES = frozenset(
     scheme for scheme, kind in SOURCES.items() if kind.replay and kind.target is SourceTarget.PATH
 )
 CAN_INTERFACES = frozenset({"socketcan", "virtual"})
-#: The interoceptive localizer whose drive profile must be ``can.profile``.
-ODOMETRY_PLUGIN = "wheel-odometry"
+#: The interoceptive localizers whose drive profile must be ``can.profile``.
+ODOMETRY_PLUGINS = frozenset({"wheel-odometry", "wheel-gyro-odometry"})
 #: Limits a robot file may tighten (never loosen) relative to the drive profile.
 TIGHTENABLE_LIMITS = frozenset(
     {
@@ -402,7 +402,7 @@ def _parse_localizers(
         seen.add(name)
         plugin = view.get_str("plugin")
         options = {k: v for k, v in view.data.items() if k not in ("name", "plugin")}
-        if plugin == ODOMETRY_PLUGIN:
+        if plugin in ODOMETRY_PLUGINS:
             given = options.setdefault("profile", can_profile)
             if not isinstance(given, str) or _profile_ref(base_dir, given) != can_profile:
                 raise view.error("profile", f"{given!r} differs from can.profile {can_profile!r}")
