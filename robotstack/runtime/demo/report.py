@@ -44,7 +44,9 @@ SCHEMA = "robotstack-demo-report/1"
 RIGHT_MAP_ERROR_M = 0.1
 
 
-def frame_errors(result: RunResult, reference: str | None = None) -> dict[str, NDArray[np.float64]]:
+def frame_errors(
+    result: RunResult, reference: str | None = None
+) -> dict[str, NDArray[np.float64]]:
     """Per-frame planar error (m) of the selected pose (key ``selected``) and of every map's
     pose against the true pose, or with ``reference`` (a map name) against that map's pose at
     the same frame (the paper's protocol); NaN where a pose or the reference is missing."""
@@ -170,7 +172,9 @@ def _paper_protocol(result: RunResult, own: str | None) -> dict[str, Any]:
         "reference": own,
         "selected": _stats_json(error_stats(errors[SELECTED])),
         "maps": {
-            name: _stats_json(error_stats(errors[name])) for name in result.map_names if name != own
+            name: _stats_json(error_stats(errors[name]))
+            for name in result.map_names
+            if name != own
         },
     }
 
