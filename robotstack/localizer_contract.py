@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import enum
 import re
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 from robotstack.clock import Clock
 from robotstack.estimate import PoseEstimate
@@ -34,7 +34,25 @@ WHEEL_ODOMETRY = "wheel_odometry"
 #: IMU samples: a sequence of :class:`robotstack.imu.ImuSample`, oldest first.
 IMU = "imu"
 
+_T = TypeVar("_T")
+
 NAME_PATTERN = re.compile(r"^[a-z0-9][a-z0-9_.-]{0,63}$")
+
+
+def input_samples(value: object, kind: type[_T], name: str) -> list[_T]:
+    """Input ``name`` as a list: None is no samples, one ``kind`` is one, a sequence of them is
+    itself (oldest first); anything else is an :class:`~robotstack.errors.InputError`."""
+    from robotstack.errors import InputError
+
+    if value is None:
+        return []
+    if isinstance(value, kind):
+        return [value]
+    if isinstance(value, Sequence) and all(isinstance(v, kind) for v in value):
+        return list(value)
+    raise InputError(
+        f"expected {kind.__name__} or a sequence of them, got {type(value).__name__}", field=name
+    )
 
 
 class LocalizerKind(enum.Enum):

@@ -21,13 +21,14 @@ the integration, the standstill bias estimate and the fallback to wheel yaw.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from robotstack import hookimpl
-from robotstack.errors import ConfigError, InputError
+from robotstack.drivers.joyunit.feedback import WheelFeedback
+from robotstack.errors import ConfigError
 from robotstack.estimate import ODOM_FRAME, PoseEstimate, Status
 from robotstack.geometry import Pose2D
 from robotstack.imu import ImuSample
@@ -39,9 +40,10 @@ from robotstack.localizer_contract import (
     LocalizerKind,
     LocalizerSpec,
     RegisterLocalizer,
+    input_samples,
 )
 from robotstack.localizers.gyro_yaw import WheelGyroOdometry
-from robotstack.localizers.wheel_odometry import build_wheel_odometry, wheel_samples
+from robotstack.localizers.wheel_odometry import build_wheel_odometry
 
 PLUGIN_NAME = "wheel-gyro-odometry"
 #: Positive numbers of the options (name -> default).
@@ -77,7 +79,8 @@ class WheelGyroOdometryLocalizer:
     def update(self, stamp_ns: int, inputs: Mapping[str, object]) -> PoseEstimate:
         """Integrate the new samples; the estimate is that of the newest integrated interval."""
         estimate = self._odometry.update(
-            wheel_samples(inputs.get(WHEEL_ODOMETRY)), imu_samples(inputs.get(IMU))
+            input_samples(inputs.get(WHEEL_ODOMETRY), WheelFeedback, WHEEL_ODOMETRY),
+            input_samples(inputs.get(IMU), ImuSample, IMU),
         )
         if estimate is None:
             return PoseEstimate(
@@ -87,19 +90,6 @@ class WheelGyroOdometryLocalizer:
 
     def reset(self, initial_pose: Pose2D | None = None) -> None:
         self._odometry.reset(initial_pose)
-
-
-def imu_samples(value: object) -> list[ImuSample]:
-    """The ``imu`` input as a list (one sample or a sequence of them; None: none)."""
-    if value is None:
-        return []
-    if isinstance(value, ImuSample):
-        return [value]
-    if isinstance(value, Sequence) and all(isinstance(v, ImuSample) for v in value):
-        return list(value)
-    raise InputError(
-        f"expected ImuSample or a sequence of them, got {type(value).__name__}", field=IMU
-    )
 
 
 def _number(spec: LocalizerSpec, key: str, default: float, *, positive: bool) -> float:

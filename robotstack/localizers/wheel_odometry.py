@@ -17,14 +17,14 @@ or a sequence of them (everything since the last update, oldest first).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 
 from robotstack import hookimpl
 from robotstack.drivers.joyunit.calibration import Calibration, load_calibration
 from robotstack.drivers.joyunit.feedback import WheelFeedback
 from robotstack.drivers.joyunit.odometry import WheelOdometry
 from robotstack.drivers.joyunit.profile import DEFAULT_PROFILE, load_profile
-from robotstack.errors import ConfigError, InputError
+from robotstack.errors import ConfigError
 from robotstack.estimate import ODOM_FRAME, PoseEstimate, Status
 from robotstack.geometry import Pose2D
 from robotstack.localizer_contract import (
@@ -34,6 +34,7 @@ from robotstack.localizer_contract import (
     LocalizerKind,
     LocalizerSpec,
     RegisterLocalizer,
+    input_samples,
 )
 
 PLUGIN_NAME = "wheel-odometry"
@@ -70,7 +71,7 @@ class WheelOdometryLocalizer:
 
     def update(self, stamp_ns: int, inputs: Mapping[str, object]) -> PoseEstimate:
         """Integrate the new feedback; the estimate is that of the newest sample."""
-        samples = wheel_samples(inputs.get(WHEEL_ODOMETRY))
+        samples = input_samples(inputs.get(WHEEL_ODOMETRY), WheelFeedback, WHEEL_ODOMETRY)
         for sample in samples:
             self._odometry.update(sample)
         estimate = self._odometry.estimate
@@ -84,20 +85,6 @@ class WheelOdometryLocalizer:
 
     def reset(self, initial_pose: Pose2D | None = None) -> None:
         self._odometry.reset(initial_pose)
-
-
-def wheel_samples(value: object) -> list[WheelFeedback]:
-    """The ``wheel_odometry`` input as a list (one sample or a sequence of them)."""
-    if value is None:
-        return []
-    if isinstance(value, WheelFeedback):
-        return [value]
-    if isinstance(value, Sequence) and all(isinstance(v, WheelFeedback) for v in value):
-        return list(value)
-    raise InputError(
-        f"expected WheelFeedback or a sequence of them, got {type(value).__name__}",
-        field=WHEEL_ODOMETRY,
-    )
 
 
 def _multiplier(spec: LocalizerSpec, key: str) -> float | None:
