@@ -8,10 +8,11 @@ runs this suite natively when the kernel has them, otherwise inside ``tools/hil-
 
 Environment:
 
-- ``ROBOTSTACK_HIL_REQUIRE``: comma list of ``can``, ``video``; those facilities must be
-  present (missing → test error, not skip).
+- ``ROBOTSTACK_HIL_REQUIRE``: comma list of ``can``, ``video``, ``hid``; those facilities must
+  be present (missing → test error, not skip).
 - ``ROBOTSTACK_HIL_CAN_CHANNEL``: the SocketCAN interface (default ``vcan0``).
 - ``ROBOTSTACK_HIL_VIDEO_DEVICE``: the vivid capture node (default: found through sysfs).
+- ``ROBOTSTACK_HIL_UHID``: the user-space HID node (default ``/dev/uhid``).
 - ``ROBOTSTACK_HIL_TIMEOUT_SCALE``: factor applied to every timeout (default 1 natively,
   20 inside ``tools/hil-vm``, where software emulation runs Python about 15x slower).
 
@@ -322,6 +323,18 @@ def vivid_device(hil_timing: HilTiming) -> VividDevice:
     if v4l2_ctl is None:
         unavailable("video", "v4l2-ctl (Debian package v4l-utils) is not installed")
     return VividDevice(path=path, v4l2_ctl=v4l2_ctl, timing=hil_timing)
+
+
+@pytest.fixture(scope="session")
+def uhid_path() -> Path:
+    """``/dev/uhid``, the kernel's user-space HID (module ``uhid``); skips when it is absent or
+    not writable (it needs root)."""
+    path = Path(os.environ.get("ROBOTSTACK_HIL_UHID", "/dev/uhid"))
+    if not path.exists():
+        unavailable("hid", f"{path} does not exist (modprobe uhid)")
+    if not os.access(path, os.R_OK | os.W_OK):
+        unavailable("hid", f"{path} is not readable and writable (needs root)")
+    return path
 
 
 # --------------------------------------------------------------------------- peers
