@@ -1,9 +1,9 @@
 """CPU cost of parsing a 400 Hz ZED2 sensor stream, as a share of one core.
 
-Generates ``--seconds`` of 400 Hz reports (64 bytes each, as hidraw returns them), then parses
-them in batches of ``--batch`` reports (the number a reader collects per poll) into
-``SensorReports``, maps their stamps into the stack clock with ``StampMapper`` and builds core
-``ImuSample``s. Prints thread CPU time per second of stream for each batch size.
+Generates ``--seconds`` of 400 Hz reports (64 bytes each, as hidraw returns them) and hands them
+to ``ImuStream.poll`` in batches of 1, 4, 40 and 400 reports (what one poll finds waiting), which
+parses them into ``SensorReports``, maps their stamps into the stack clock with ``StampMapper``
+and builds core ``ImuSample``s. Prints thread CPU time per second of stream for each batch size.
 Run: .venv/bin/python benchmarks/zed2_imu_parse.py [--seconds 60]"""
 
 from __future__ import annotations
@@ -13,8 +13,9 @@ import time
 
 import numpy as np
 
-from robotstack.clock import StampMapper
-from robotstack.drivers.zed2.sensor_report import ReportParser, encode_reports
+from robotstack.clock import ManualClock
+from robotstack.drivers.zed2.imu_stream import ImuStream
+from robotstack.drivers.zed2.sensor_report import encode_reports
 
 RATE_HZ = 400
 
@@ -29,18 +30,22 @@ def stream(seconds: float) -> list[bytes]:
 
 
 def cost(reports: list[bytes], batch: int) -> float:
-    """Thread CPU seconds to parse, stamp and convert ``reports`` in batches of ``batch``."""
-    parser = ReportParser(new_env_scales=True)
-    mapper = StampMapper()
-    received = 10**12
+    """Thread CPU seconds for ``ImuStream.poll`` to read, parse, stamp and convert ``reports``
+    handed over ``batch`` at a time (the clock advances by the batch's duration per poll)."""
+    clock = ManualClock(start_ns=10**12)
+    chunks = iter(range(0, len(reports), batch))
+
+    def read(max_reports: int) -> list[bytes]:
+        i = next(chunks, len(reports))
+        return reports[i : i + min(batch, max_reports)]
+
+    stream = ImuStream(clock, read, new_env_scales=True)
     start = time.thread_time()
-    for i in range(0, len(reports), batch):
-        parsed = parser.parse(reports[i : i + batch])
-        received += batch * 2_500_000
-        stamps = [mapper.map(t, received) for t in parsed.device_time_ns.tolist()]
-        parsed.imu_samples(stamps)
+    for _ in range(0, len(reports), batch):
+        clock.advance(batch * 2_500_000)
+        stream.poll()
     elapsed = time.thread_time() - start
-    assert parser.counters.accepted == len(reports), parser.counters
+    assert stream.parser.counters.accepted == len(reports), stream.parser.counters
     return elapsed
 
 
