@@ -17,14 +17,14 @@ or a sequence of them (everything since the last update, oldest first).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 
 from robotstack import hookimpl
 from robotstack.drivers.joyunit.calibration import Calibration, load_calibration
 from robotstack.drivers.joyunit.feedback import WheelFeedback
 from robotstack.drivers.joyunit.odometry import WheelOdometry
 from robotstack.drivers.joyunit.profile import DEFAULT_PROFILE, load_profile
-from robotstack.errors import ConfigError, InputError
+from robotstack.errors import ConfigError
 from robotstack.estimate import ODOM_FRAME, PoseEstimate, Status
 from robotstack.geometry import Pose2D
 from robotstack.localizer_contract import (
@@ -34,6 +34,7 @@ from robotstack.localizer_contract import (
     LocalizerKind,
     LocalizerSpec,
     RegisterLocalizer,
+    input_samples,
 )
 
 PLUGIN_NAME = "wheel-odometry"
@@ -70,7 +71,7 @@ class WheelOdometryLocalizer:
 
     def update(self, stamp_ns: int, inputs: Mapping[str, object]) -> PoseEstimate:
         """Integrate the new feedback; the estimate is that of the newest sample."""
-        samples = _samples(inputs.get(WHEEL_ODOMETRY))
+        samples = input_samples(inputs.get(WHEEL_ODOMETRY), WheelFeedback, WHEEL_ODOMETRY)
         for sample in samples:
             self._odometry.update(sample)
         estimate = self._odometry.estimate
@@ -86,19 +87,6 @@ class WheelOdometryLocalizer:
         self._odometry.reset(initial_pose)
 
 
-def _samples(value: object) -> list[WheelFeedback]:
-    if value is None:
-        return []
-    if isinstance(value, WheelFeedback):
-        return [value]
-    if isinstance(value, Sequence) and all(isinstance(v, WheelFeedback) for v in value):
-        return list(value)
-    raise InputError(
-        f"expected WheelFeedback or a sequence of them, got {type(value).__name__}",
-        field=WHEEL_ODOMETRY,
-    )
-
-
 def _multiplier(spec: LocalizerSpec, key: str) -> float | None:
     value = spec.options.get(key)
     if value is None:
@@ -110,12 +98,16 @@ def _multiplier(spec: LocalizerSpec, key: str) -> float | None:
     return float(value)
 
 
-def create_wheel_odometry(spec: LocalizerSpec, context: LocalizerContext) -> Localizer:
-    """Factory of the ``wheel-odometry`` plugin."""
-    unknown = sorted(set(spec.options) - _OPTIONS)
+def build_wheel_odometry(
+    spec: LocalizerSpec, *, other_options: frozenset[str] = frozenset()
+) -> WheelOdometry:
+    """The integrator configured by ``spec``'s wheel options (see the module docstring);
+    ``other_options`` are the keys a localizer built on it adds."""
+    known = _OPTIONS | other_options
+    unknown = sorted(set(spec.options) - known)
     if unknown:
         raise ConfigError(
-            f"unknown option (known: {', '.join(sorted(_OPTIONS))})",
+            f"unknown option (known: {', '.join(sorted(known))})",
             source=spec.source,
             field=unknown[0],
         )
@@ -135,8 +127,12 @@ def create_wheel_odometry(spec: LocalizerSpec, context: LocalizerContext) -> Loc
         _multiplier(spec, "track_multiplier"),
     )
     profile = calibration.overridden(flags).apply(profile)
-    odometry = WheelOdometry.from_profile(profile, source=spec.name)
-    return WheelOdometryLocalizer(spec.name, odometry)
+    return WheelOdometry.from_profile(profile, source=spec.name)
+
+
+def create_wheel_odometry(spec: LocalizerSpec, context: LocalizerContext) -> Localizer:
+    """Factory of the ``wheel-odometry`` plugin."""
+    return WheelOdometryLocalizer(spec.name, build_wheel_odometry(spec))
 
 
 @hookimpl
