@@ -139,7 +139,12 @@ def imu(
     sysfs: str,
 ) -> None:
     """Read the ZED2 sensor stream (IMU, magnetometer, barometer, temperatures): rates and values
-    once per second; fails when the stream stalls or no sample came."""
+    once per second; fails when the stream stalls or no sample came.
+
+    \b
+    Example:
+      robotstack zed2 imu --duration 10 --record imu.csv
+    """
     from robotstack.drivers.zed2.hidraw import SensorError
     from robotstack.drivers.zed2.imu_csv import ImuCsvWriter
     from robotstack.drivers.zed2.imu_stream import open_live
