@@ -75,6 +75,7 @@ def summary_tables(run: OfflineRun, params: SelectorParams) -> list[Table]:
     outcome = Table(
         title=f"selector (w={params.window}, alpha={params.alpha:g}, "
         f"e_th={params.e_th_m:g} m, max age {params.max_age_s:g} s, "
+        f"late up to {params.max_gap_s:g} s, "
         f"on empty {params.on_empty.value}, removal x{params.removal_factor:g} "
         f"+{params.removal_margin:g})"
     )
@@ -199,7 +200,14 @@ def select_trajectories(
     "--max-age",
     "max_age_s",
     type=click.FloatRange(min=0.0, min_open=True),
-    help="Pose age (s) beyond which a source counts as missing. Default 0.2.",
+    help="Pose age (s) beyond which a source is not fresh (not compared). Default 0.2.",
+)
+@click.option(
+    "--max-gap",
+    "max_gap_s",
+    type=click.FloatRange(min=0.0),
+    help="Pose age (s) up to which a source that is not fresh is late, not missing: it keeps "
+    "its window and M_pos place. Default 0.3.",
 )
 @click.option(
     "--on-empty",
@@ -241,6 +249,7 @@ def select(
     alpha: float | None,
     e_th_m: float | None,
     max_age_s: float | None,
+    max_gap_s: float | None,
     on_empty: str | None,
     removal_factor: float | None,
     removal_margin: float | None,
@@ -258,6 +267,7 @@ def select(
             ("alpha", "--alpha", alpha),
             ("e_th_m", "--e-th", e_th_m),
             ("max_age_s", "--max-age", max_age_s),
+            ("max_gap_s", "--max-gap", max_gap_s),
             ("on_empty", "--on-empty", on_empty),
             ("removal_factor", "--removal-factor", removal_factor),
             ("removal_margin", "--removal-margin", removal_margin),

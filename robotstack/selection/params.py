@@ -11,7 +11,16 @@ from robotstack.errors import ConfigError
 
 #: Keys of the ``[selector]`` configuration table.
 CONFIG_KEYS = frozenset(
-    {"window", "alpha", "e_th_m", "max_age_s", "on_empty", "removal_factor", "removal_margin"}
+    {
+        "window",
+        "alpha",
+        "e_th_m",
+        "max_age_s",
+        "max_gap_s",
+        "on_empty",
+        "removal_factor",
+        "removal_margin",
+    }
 )
 
 
@@ -41,6 +50,10 @@ def _range_problems(params: SelectorParams) -> list[tuple[str, str]]:
     for key, value, unit in (("e_th_m", params.e_th_m, "m"), ("max_age_s", params.max_age_s, "s")):
         if not 0.0 < value < float("inf"):
             problems.append((key, f"must be a finite number > 0 ({unit}), got {value!r}"))
+    if not 0.0 <= params.max_gap_s < float("inf"):
+        problems.append(
+            ("max_gap_s", f"must be a finite number >= 0 (s), got {params.max_gap_s!r}")
+        )
     if not 1.0 <= params.removal_factor < float("inf"):
         problems.append(
             ("removal_factor", f"must be a finite number >= 1, got {params.removal_factor!r}")
@@ -64,7 +77,13 @@ class SelectorParams:
     - ``alpha``: weight of the translation term v_d against the rotation term v_theta, eq. (4).
     - ``e_th_m``: e_th (m), the planar distance between two maps' absolute poses at which one of
       them is taken to be wrong (Algorithms 1 and 2).
-    - ``max_age_s``: a pose older than this (s) at a step counts as missing (stale) at that step.
+    - ``max_age_s``: a pose older than this (s) at a step is not fresh: it is not compared and
+      not selected at that step.
+    - ``max_gap_s``: a map (or the odometry) whose newest pose is older than ``max_age_s`` but
+      not older than this (s) is *late*: it keeps its window and its place in M_pos, and the
+      difference from its last pose to its next fresh one fills the window. Older, it has gone
+      missing (stale): its window restarts and it leaves M_pos. At or below ``max_age_s`` no
+      pose is ever late.
     - ``on_empty``: what happens when every compared valid map has gone missing.
     - ``removal_factor``, ``removal_margin``: Algorithm 1 removes a map only when its v exceeds
       the other map's v by this factor and by this margin (v's unit); 1 and 0 are the paper's
@@ -75,6 +94,7 @@ class SelectorParams:
     alpha: float = 0.2
     e_th_m: float = 0.2
     max_age_s: float = 0.2
+    max_gap_s: float = 0.3
     on_empty: EmptySetPolicy = EmptySetPolicy.REINIT
     removal_factor: float = 1.0
     removal_margin: float = 0.0
@@ -89,6 +109,11 @@ class SelectorParams:
     def max_age_ns(self) -> int:
         """``max_age_s`` in integer nanoseconds."""
         return seconds_to_ns(self.max_age_s)
+
+    @property
+    def max_gap_ns(self) -> int:
+        """``max_gap_s`` in integer nanoseconds."""
+        return seconds_to_ns(self.max_gap_s)
 
     @staticmethod
     def from_config(view: ConfigView) -> SelectorParams:
@@ -108,6 +133,7 @@ class SelectorParams:
                 alpha=view.get_float("alpha", defaults.alpha),
                 e_th_m=view.get_float("e_th_m", defaults.e_th_m),
                 max_age_s=view.get_float("max_age_s", defaults.max_age_s),
+                max_gap_s=view.get_float("max_gap_s", defaults.max_gap_s),
                 on_empty=EmptySetPolicy(on_empty_text),
                 removal_factor=view.get_float("removal_factor", defaults.removal_factor),
                 removal_margin=view.get_float("removal_margin", defaults.removal_margin),

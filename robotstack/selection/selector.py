@@ -60,16 +60,28 @@ class _Window:
         self.prev = np.zeros((n, 3))
         self.has_prev = np.zeros(n, dtype=bool)
 
-    def push(self, slot: int, present: NDArray[np.bool_], poses: NDArray[np.float64]) -> None:
-        """Record this step's poses ``(n, 3)`` of ``x, y, yaw`` where ``present``; a source
-        that is missing, or present without a pose at the previous step, restarts its window."""
+    def push(
+        self,
+        slot: int,
+        present: NDArray[np.bool_],
+        poses: NDArray[np.float64],
+        late: NDArray[np.bool_] | None = None,
+    ) -> None:
+        """Record this step's poses ``(n, 3)`` of ``x, y, yaw`` where ``present``. A ``late``
+        source (no fresh pose, but not missing) keeps its window: this step's slot holds no
+        motion and its next present pose is differenced with its last one, so the window's sum
+        still spans every step. Any other source without a pose, or one present without a
+        pose before, restarts its window."""
+        waiting = np.zeros_like(present) if late is None else late & self.has_prev & ~present
         moved = present & self.has_prev
         delta = poses - self.prev
         self.dist[moved, slot] = np.hypot(delta[moved, 0], delta[moved, 1])
         self.turn[moved, slot] = np.abs(wrap_angles(delta[moved, 2]))
-        self.fill = np.where(moved, np.minimum(self.fill + 1, self.window), 0)
+        self.dist[waiting, slot] = 0.0
+        self.turn[waiting, slot] = 0.0
+        self.fill = np.where(moved | waiting, np.minimum(self.fill + 1, self.window), 0)
         self.prev[present] = poses[present]
-        self.has_prev = present.copy()
+        self.has_prev = present | waiting
 
     def means(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Eq. (1) per source: (mean displacement length m, mean |yaw change| rad); only
@@ -204,7 +216,12 @@ class MapSelector:
         if odom_estimate is not None:
             self._odom_last_seen = odom_estimate.stamp_ns
         odom_row = np.zeros((1, 3)) if odom_pose is None else odom_pose.as_array()[None, :]
-        self._odom.push(slot, np.array([odom_pose is not None]), odom_row)
+        self._odom.push(
+            slot,
+            np.array([odom_pose is not None]),
+            odom_row,
+            np.array([odom_state is InputState.LATE]),
+        )
 
         states = [state for state, _ in classified]
         events: list[list[str]] = [[] for _ in range(n)]
@@ -218,13 +235,14 @@ class MapSelector:
                 pose = self._at_odometry_stamp(estimate, odom_estimate, odom_pose)
                 compared_poses[i] = pose
                 poses[i] = pose.as_array()
-            elif self._valid[i] and not self._pending[i]:
+            elif state is not InputState.LATE and self._valid[i] and not self._pending[i]:
                 self._valid[i] = False
                 events[i].append(detail)
         present = np.array([s is InputState.OK for s in states], dtype=bool)
-        self._maps.push(slot, present, poses)
+        late = np.array([s is InputState.LATE for s in states], dtype=bool)
+        self._maps.push(slot, present, poses, late)
 
-        v, vd, vt = self._indicators()
+        v, vd, vt = self._indicators(present, odom_pose is not None)
         if odom_state is not InputState.OK:
             status = SelectionStatus.NO_ODOMETRY
         elif not self._odom.full[0]:
@@ -235,7 +253,8 @@ class MapSelector:
         compared = self._valid & ~self._pending
         if compared.any():
             if status is SelectionStatus.WARMING_UP and self._odom.full[0]:
-                status = SelectionStatus.SELECTED
+                fresh = (compared & present).any()
+                status = SelectionStatus.SELECTED if fresh else SelectionStatus.NO_FRESH_MAP
         elif compared_before:
             self._on_empty(events, compared_mask)
             if status is not SelectionStatus.NO_ODOMETRY:
@@ -366,22 +385,26 @@ class MapSelector:
             # a plugin can build a pose past Pose2D's checks; NaN must not enter eqs. (1)-(6)
             return InputState.LOST, f"lost: pose is not finite ({estimate.pose!r})"
         age_ns = stamp_ns - estimate.stamp_ns
-        if age_ns > self.params.max_age_ns:
+        if age_ns > max(self.params.max_age_ns, self.params.max_gap_ns):
             return InputState.STALE, (
-                f"stale: pose {age_ns / 1e9:.3f} s old (max {self.params.max_age_s:g} s)"
+                f"stale: pose {age_ns / 1e9:.3f} s old (max {self.params.max_age_s:g} s, "
+                f"late up to {self.params.max_gap_s:g} s)"
             )
+        if age_ns > self.params.max_age_ns:
+            return InputState.LATE, f"late: pose {age_ns / 1e9:.3f} s old, window kept"
         return InputState.OK, "ok"
 
     def _indicators(
-        self,
+        self, present: NDArray[np.bool_], odom_present: bool
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """Eqs. (1)-(4) for every map: (v, v_d m, v_theta rad); NaN where a window is short."""
+        """Eqs. (1)-(4) for every map: (v, v_d m, v_theta rad); NaN where a window is short
+        or a source has no fresh pose at this step (a late window lacks this step's motion)."""
         map_dist, map_turn = self._maps.means()
         odom_dist, odom_turn = self._odom.means()
         vd = np.abs(map_dist - odom_dist[0])
         vt = np.abs(map_turn - odom_turn[0])
         v = self.params.alpha * vd + (1.0 - self.params.alpha) * vt
-        short = ~self._maps.full | ~self._odom.full[0]
+        short = ~self._maps.full | ~present | (not (self._odom.full[0] and odom_present))
         return (
             np.where(short, np.nan, v),
             np.where(short, np.nan, vd),
@@ -399,9 +422,10 @@ class MapSelector:
         Algorithm 1, then Algorithm 2, on the current poses (eq. 5 distances)."""
         p = self.params
         newcomers = self._admit_pending(present, events)
-        # Every compared valid map has a full window here: it has been present since it was
-        # compared first (or readmitted with a full window), else it would have left.
-        pos = np.flatnonzero(self._valid & ~self._pending)
+        # Every compared valid map has a full window here: it has been present (or late) since
+        # it was compared first (or readmitted with a full window), else it would have left. A
+        # late one has no pose at this step and sits the comparisons out.
+        pos = np.flatnonzero(self._valid & ~self._pending & present)
         e = _distances(poses[pos], poses[pos])
         vp = v[pos]
         beats = (e >= p.e_th_m) & (
@@ -416,7 +440,7 @@ class MapSelector:
                 f"alg1: e={e[row, col]:.3f} m >= e_th to {self.map_names[j]} "
                 f"and v={v[i]:.4g} > {v[j]:.4g}"
             )
-        pos = np.flatnonzero(self._valid & ~self._pending)
+        pos = np.flatnonzero(self._valid & ~self._pending & present)
         neg = np.flatnonzero(~self._valid & present & ~np.isnan(v))
         if len(pos) == 0 or len(neg) == 0:
             return  # no compared valid map readmits nobody: "every valid map" is not vacuous
@@ -457,7 +481,7 @@ class MapSelector:
         if not (self._valid & ~self._pending).any():
             starters = self._anchors if self._anchors is not None else np.ones_like(ready)
             ready &= starters
-            filling = self._pending & present & ~self._maps.full & starters
+            filling = self._pending & self._maps.has_prev & ~self._maps.full & starters
             if not ready.any() or (filling & (4 * self._maps.fill >= 3 * self.params.window)).any():
                 return newcomers
             for i in np.flatnonzero(ready).tolist():
@@ -472,9 +496,9 @@ class MapSelector:
         return ready
 
     def _select(self, v: NDArray[np.float64]) -> str:
-        """Eq. (6): argmin v over the compared maps of M_pos; a tie keeps the current map, else
-        configuration order."""
-        pos = np.flatnonzero(self._valid & ~self._pending)
+        """Eq. (6): argmin v over the compared maps of M_pos with a fresh pose at this step; a
+        tie keeps the current map, else configuration order."""
+        pos = np.flatnonzero(self._valid & ~self._pending & ~np.isnan(v))
         best = v[pos].min()
         tied = [self.map_names[i] for i in pos if v[i] == best]
         return self._selected if self._selected in tied else tied[0]

@@ -26,6 +26,9 @@ class SelectionStatus(enum.Enum):
     NO_ODOMETRY = "no_odometry"
     #: The valid set M_pos is empty.
     NO_VALID_MAP = "no_valid_map"
+    #: Every compared valid map is late at this step (see ``InputState.LATE``): M_pos is not
+    #: empty, but no map has a fresh pose to select.
+    NO_FRESH_MAP = "no_fresh_map"
 
 
 class InputState(enum.Enum):
@@ -34,7 +37,10 @@ class InputState(enum.Enum):
     OK = "ok"
     LOST = "lost"
     INITIALIZING = "initializing"
-    #: The newest pose is older than ``max_age_s`` at the step.
+    #: The newest pose is older than ``max_age_s`` but not than ``max_gap_s``: not compared at
+    #: this step, its window and its place in M_pos are kept.
+    LATE = "late"
+    #: The newest pose is older than ``max_gap_s`` at the step (and than ``max_age_s``).
     STALE = "stale"
     #: No estimate at all for this step.
     ABSENT = "absent"

@@ -16,6 +16,7 @@ def test_defaults_are_the_papers() -> None:
     params = SelectorParams()
     assert (params.window, params.alpha, params.e_th_m) == (100, 0.2, 0.2)
     assert params.max_age_ns == 200_000_000
+    assert params.max_gap_ns == 300_000_000  # ours: late frames up to 0.3 s keep the window
 
 
 @pytest.mark.parametrize(
@@ -32,6 +33,8 @@ def test_defaults_are_the_papers() -> None:
         ({"e_th_m": math.inf}, "e_th_m"),
         ({"e_th_m": math.nan}, "e_th_m"),
         ({"max_age_s": 0.0}, "max_age_s"),
+        ({"max_gap_s": -0.1}, "max_gap_s"),
+        ({"max_gap_s": math.inf}, "max_gap_s"),
     ],
 )
 def test_out_of_range_values_are_rejected(kwargs: dict[str, float], field: str) -> None:

@@ -151,15 +151,48 @@ def test_stale_and_absent_maps_count_as_missing() -> None:
     late = PoseEstimate(stamp(k) - 90_000_000, "a", "a", Status.OK, path_pose(k))
     frozen = map_estimate("b", k, path_pose(k))
     assert driver.step({"a": late, "b": frozen}).trace.maps["a"].valid
-    # b's localizer stops producing: the same estimate is 0.1 s old (fine), then 0.2 s (stale).
+    # b's localizer stops producing: the same estimate is 0.1 s old (fine), then 0.2 s and
+    # 0.3 s (late: beyond max_age_s 0.15 s, within max_gap_s 0.3 s), then 0.4 s (stale).
     assert driver.step({"b": frozen}).trace.maps["b"].valid
+    for _ in range(2):
+        maps = driver.step({"b": frozen}).trace.maps
+        assert maps["b"].input is InputState.LATE and maps["b"].valid and maps["b"].v is None
     result = driver.step({"b": frozen, "c": None})
     maps = result.trace.maps
     assert maps["a"].input is InputState.OK and maps["a"].valid
     assert maps["b"].input is InputState.STALE and not maps["b"].valid
-    assert maps["b"].event is not None and maps["b"].event.startswith("stale: pose 0.200 s old")
+    assert maps["b"].event is not None and maps["b"].event.startswith("stale: pose 0.400 s old")
     assert maps["c"].input is InputState.ABSENT and not maps["c"].valid
     assert result.selected == "a"
+
+
+def test_a_late_map_keeps_its_window_and_is_compared_again_at_its_next_fresh_pose() -> None:
+    # "b" misses two steps (late frames): it is not compared or selected at them, and at its
+    # next pose the difference over the gap fills its window, so its v is the others' again.
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    frozen = map_estimate("b", driver.k - 1, path_pose(driver.k - 1))
+    assert driver.step({"b": frozen, "a": None, "c": None}).selected == "b"  # 0.1 s old
+    for _ in range(2):  # 0.2 s and 0.3 s old
+        result = driver.step({"b": frozen, "a": None, "c": None})
+        assert result.status is SelectionStatus.NO_FRESH_MAP and result.pose is None
+        assert result.trace.maps["b"].valid and result.trace.maps["b"].window_fill == W
+        assert not result.trace.maps["a"].valid  # absent: gone missing
+    result = driver.step({"a": None, "c": None})
+    b = result.trace.maps["b"]
+    assert result.status is SelectionStatus.SELECTED and result.selected == "b"
+    # the chord over the three-step gap is 9 um shorter than the arc the odometry adds up
+    assert b.v is not None and b.v < 1e-5
+
+
+def test_max_gap_at_max_age_keeps_the_stale_rule() -> None:
+    params = SelectorParams(window=W, max_age_s=0.15, max_gap_s=0.15)
+    driver = Driver(NAMES, params)
+    driver.run(2 * W)
+    frozen = map_estimate("b", driver.k - 1, path_pose(driver.k - 1))
+    assert driver.step({"b": frozen}).trace.maps["b"].valid  # 0.1 s old
+    maps = driver.step({"b": frozen}).trace.maps  # 0.2 s old
+    assert maps["b"].input is InputState.STALE and not maps["b"].valid
 
 
 def test_initializing_map_counts_as_missing() -> None:
@@ -277,8 +310,9 @@ def test_missing_odometry_stops_and_restarts_the_warm_up() -> None:
     result = driver.step(odom=None)
     assert result.status is SelectionStatus.NO_ODOMETRY and result.pose is None
     assert result.trace.odom_input is InputState.ABSENT
-    stale = odom_estimate(driver.k - 2, path_pose(driver.k - 2))  # 0.2 s old, stamps still ascend
-    assert driver.step(odom=stale).trace.odom_input is InputState.STALE
+    # 0.2 s old (stamps still ascend): late, but the absent step already restarted the window
+    stale = odom_estimate(driver.k - 2, path_pose(driver.k - 2))
+    assert driver.step(odom=stale).trace.odom_input is InputState.LATE
     results = [driver.step({"c": offset(driver.k, JUMP)}) for _ in range(W + 1)]
     assert [r.status for r in results[:W]] == [SelectionStatus.WARMING_UP] * W
     assert results[W].status is SelectionStatus.SELECTED

@@ -60,8 +60,10 @@ def test_any_realistic_stream_runs_over_the_odometry_span_by_the_rules(
         trace = current.trace
         for name, m in trace.maps.items():
             before = previous.trace.maps[name]
-            if m.input is not InputState.OK:
+            if m.input not in (InputState.OK, InputState.LATE):
                 assert not m.valid or m.pending  # a missing map is never a compared valid one
+            if m.input is InputState.LATE:  # late: kept, but neither compared nor selected
+                assert m.v is None and m.age_s is not None and m.age_s <= 0.3 + 1e-9
             if (before.valid, before.pending) != (m.valid, m.pending):
                 assert m.event, f"{name} changed state at step {trace.step} without an event"
         assert current.ok == (current.pose is not None) == (current.selected is not None)
@@ -69,8 +71,12 @@ def test_any_realistic_stream_runs_over_the_odometry_span_by_the_rules(
             chosen = trace.maps[current.selected or ""]
             assert chosen.input is InputState.OK and chosen.valid and not chosen.pending
             assert chosen.v is not None and trace.odom_input is InputState.OK
-            compared = [m.v for m in trace.maps.values() if m.valid and not m.pending]
-            assert all(v is not None and chosen.v <= v for v in compared)
+            compared = [m for m in trace.maps.values() if m.valid and not m.pending]
+            fresh = [m.v for m in compared if m.input is InputState.OK]
+            assert all(v is not None and chosen.v <= v for v in fresh)
+        if current.status is SelectionStatus.NO_FRESH_MAP:
+            compared = [m for m in trace.maps.values() if m.valid and not m.pending]
+            assert compared and all(m.input is InputState.LATE for m in compared)
         if held:
             assert current.status is SelectionStatus.NO_VALID_MAP
         held = held or (on_empty is EmptySetPolicy.HOLD and not trace.valid)
