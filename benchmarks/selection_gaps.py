@@ -1,6 +1,6 @@
 """Experiment: the selector on realistic pose streams (gaps, late frames, late starters).
 
-Run: .venv/bin/python benchmarks/selection_gaps.py [--drives 15] [--first-seed 0]
+Run: .venv/bin/python benchmarks/selection_gaps.py [--drives 15] [--first-seed 0] [--quick]
 
 Draws drives with :func:`robotstack.selection.streams.generate_drive` (60-300 s, 3-6 maps, one
 map wrong throughout, LOST stretches, relocalization jumps, late starts, dropped frames, clock
@@ -12,6 +12,12 @@ and prints, per configuration over all drives:
 - mean error of the selected output against ground truth, and how many drives have it at or
   below the best single map's mean error (each map over its own fresh steps);
 - the largest selected error over all drives.
+
+Then, per drive under the default configuration (and, to compare, with ``max_gap_s`` at
+``max_age_s``, where no pose is ever late): the maps, the coverage, where the rest of the fresh
+time went (warming up at the start, warming up later, no valid map, no fresh map), the selected
+and the best single map's mean error and the largest selected error. ``--quick`` runs only
+these two configurations.
 """
 
 from __future__ import annotations
@@ -23,10 +29,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from robotstack.cli.select import select_trajectories, step_stamps
-from robotstack.selection import EmptySetPolicy, SelectorParams
+from robotstack.selection import EmptySetPolicy, SelectionResult, SelectorParams
 from robotstack.selection.report import SELECTED, error_stats, fresh_coverage, step_errors
 from robotstack.selection.steps import EstimateBuffer, StepPolicy
 from robotstack.selection.streams import generate_drive
+from robotstack.selection.trace import InputState, SelectionStatus
 
 DEFAULT = SelectorParams()
 CONFIGS: dict[str, tuple[SelectorParams, StepPolicy]] = {
@@ -40,17 +47,25 @@ CONFIGS: dict[str, tuple[SelectorParams, StepPolicy]] = {
     "removal_factor=2": (replace(DEFAULT, removal_factor=2.0), StepPolicy.INTERPOLATE),
     "removal_margin=0.005": (replace(DEFAULT, removal_margin=0.005), StepPolicy.INTERPOLATE),
     "window=50": (replace(DEFAULT, window=50), StepPolicy.INTERPOLATE),
+    "max_gap_s=0.2 (no late poses)": (replace(DEFAULT, max_gap_s=0.2), StepPolicy.INTERPOLATE),
 }
+#: The configurations of the per-drive table.
+PER_DRIVE = ("default (interpolate, reinit)", "max_gap_s=0.2 (no late poses)")
+#: Where the fresh time without a selected pose went, in the per-drive table.
+LOSSES = ("start", "warm-up", "no valid", "no fresh")
 
 
 @dataclass(frozen=True)
 class DriveResult:
     """One drive under one configuration."""
 
+    maps: int
     coverage: float
     mean_m: float
     max_m: float
     best_single_mean_m: float
+    #: Share of the fresh steps lost to each of :data:`LOSSES`.
+    losses: dict[str, float]
 
 
 def run_drive(seed: int, params: SelectorParams, policy: StepPolicy) -> DriveResult:
@@ -65,17 +80,49 @@ def run_drive(seed: int, params: SelectorParams, policy: StepPolicy) -> DriveRes
     selected = error_stats(errors[SELECTED])
     singles = [s.mean_m for name, e in errors.items() if name != SELECTED if (s := error_stats(e))]
     return DriveResult(
+        len(drive.maps),
         fresh_coverage(run),
         selected.mean_m if selected else float("nan"),
         selected.max_m if selected else float("nan"),
         min(singles),
+        _losses(run.results, params.window),
     )
+
+
+def _losses(results: list[SelectionResult], window: int) -> dict[str, float]:
+    """Share of the steps with a fresh map pose that have no selected pose, by what the
+    selector was doing: warming up over the first ``window`` steps (the odometry's first
+    window), warming up later (windows refilling after the valid set emptied), no valid map,
+    or every compared map late."""
+    fresh = [r for r in results if any(m.input is InputState.OK for m in r.trace.maps.values())]
+    counts = dict.fromkeys(LOSSES, 0)
+    for r in fresh:
+        if r.status is SelectionStatus.WARMING_UP:
+            counts["start" if r.trace.step < window else "warm-up"] += 1
+        elif r.status is SelectionStatus.NO_VALID_MAP:
+            counts["no valid"] += 1
+        elif r.status is SelectionStatus.NO_FRESH_MAP:
+            counts["no fresh"] += 1
+    return {k: c / len(fresh) if fresh else 0.0 for k, c in counts.items()}
+
+
+def _print_per_drive(label: str, seeds: range, results: list[DriveResult]) -> None:
+    print(f"\nper drive, {label}:")
+    losses = " ".join(f"{k:>9}" for k in LOSSES)
+    print(f"seed maps coverage {losses}    mean best map    max")
+    for seed, r in zip(seeds, results, strict=True):
+        lost = " ".join(f"{r.losses[k]:>9.1%}" for k in LOSSES)
+        print(
+            f"{seed:>4} {r.maps:>4} {r.coverage:>8.1%} {lost} {r.mean_m:>7.3f} "
+            f"{r.best_single_mean_m:>8.3f} {r.max_m:>6.2f}"
+        )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--drives", type=int, default=15)
     parser.add_argument("--first-seed", type=int, default=0)
+    parser.add_argument("--quick", action="store_true", help="only the per-drive configurations")
     args = parser.parse_args()
     seeds = range(args.first_seed, args.first_seed + args.drives)
     print(f"{args.drives} drives, seeds {seeds.start}-{seeds.stop - 1}")
@@ -84,8 +131,12 @@ def main() -> None:
         f"{'mean err median [m]':>20} {'<=best':>7} {'max err [m]':>12}"
     )
     print(header)
+    per_drive: dict[str, list[DriveResult]] = {}
     for label, (params, policy) in CONFIGS.items():
+        if args.quick and label not in PER_DRIVE:
+            continue
         results = [run_drive(seed, params, policy) for seed in seeds]
+        per_drive[label] = results
         coverage = [r.coverage for r in results]
         means = [r.mean_m for r in results]
         reached = sum(c >= 0.9 for c in coverage)
@@ -95,8 +146,10 @@ def main() -> None:
             f"{reached:>3}/{len(results):<2} {statistics.median(means):>20.3f} "
             f"{better:>4}/{len(results):<2} {np.nanmax([r.max_m for r in results]):>12.2f}"
         )
-    best = [run_drive(seed, DEFAULT, StepPolicy.INTERPOLATE).best_single_mean_m for seed in seeds]
+    best = [r.best_single_mean_m for r in per_drive[PER_DRIVE[0]]]
     print(f"best single map's mean error, median over drives: {statistics.median(best):.3f} m")
+    for label in PER_DRIVE:
+        _print_per_drive(label, seeds, per_drive[label])
 
 
 if __name__ == "__main__":

@@ -75,7 +75,7 @@ def summary_tables(run: OfflineRun, params: SelectorParams) -> list[Table]:
     outcome = Table(
         title=f"selector (w={params.window}, alpha={params.alpha:g}, "
         f"e_th={params.e_th_m:g} m, max age {params.max_age_s:g} s, "
-        f"late up to {params.max_gap_s:g} s, "
+        f"late up to {params.gap_s:g} s, "
         f"on empty {params.on_empty.value}, removal x{params.removal_factor:g} "
         f"+{params.removal_margin:g})"
     )
@@ -207,7 +207,7 @@ def select_trajectories(
     "max_gap_s",
     type=click.FloatRange(min=0.0),
     help="Pose age (s) up to which a source that is not fresh is late, not missing: it keeps "
-    "its window and M_pos place. Default 0.3.",
+    "its window and M_pos place. Default 1.5 times --max-age.",
 )
 @click.option(
     "--on-empty",

@@ -50,7 +50,7 @@ def _range_problems(params: SelectorParams) -> list[tuple[str, str]]:
     for key, value, unit in (("e_th_m", params.e_th_m, "m"), ("max_age_s", params.max_age_s, "s")):
         if not 0.0 < value < float("inf"):
             problems.append((key, f"must be a finite number > 0 ({unit}), got {value!r}"))
-    if not 0.0 <= params.max_gap_s < float("inf"):
+    if params.max_gap_s is not None and not 0.0 <= params.max_gap_s < float("inf"):
         problems.append(
             ("max_gap_s", f"must be a finite number >= 0 (s), got {params.max_gap_s!r}")
         )
@@ -83,7 +83,7 @@ class SelectorParams:
       not older than this (s) is *late*: it keeps its window and its place in M_pos, and the
       difference from its last pose to its next fresh one fills the window. Older, it has gone
       missing (stale): its window restarts and it leaves M_pos. At or below ``max_age_s`` no
-      pose is ever late.
+      pose is ever late. ``None`` (the default): 1.5 times ``max_age_s`` (:attr:`gap_s`).
     - ``on_empty``: what happens when every compared valid map has gone missing.
     - ``removal_factor``, ``removal_margin``: Algorithm 1 removes a map only when its v exceeds
       the other map's v by this factor and by this margin (v's unit); 1 and 0 are the paper's
@@ -94,7 +94,7 @@ class SelectorParams:
     alpha: float = 0.2
     e_th_m: float = 0.2
     max_age_s: float = 0.2
-    max_gap_s: float = 0.3
+    max_gap_s: float | None = None
     on_empty: EmptySetPolicy = EmptySetPolicy.REINIT
     removal_factor: float = 1.0
     removal_margin: float = 0.0
@@ -111,9 +111,16 @@ class SelectorParams:
         return seconds_to_ns(self.max_age_s)
 
     @property
+    def gap_s(self) -> float:
+        """Pose age (s) up to which a pose older than ``max_age_s`` is late: ``max_gap_s``, or
+        1.5 times ``max_age_s`` when unset (with ``max_age_s`` at 1.5 frame periods, one
+        dropped frame is late, two are a gap)."""
+        return self.max_gap_s if self.max_gap_s is not None else 1.5 * self.max_age_s
+
+    @property
     def max_gap_ns(self) -> int:
-        """``max_gap_s`` in integer nanoseconds."""
-        return seconds_to_ns(self.max_gap_s)
+        """:attr:`gap_s` in integer nanoseconds."""
+        return seconds_to_ns(self.gap_s)
 
     @staticmethod
     def from_config(view: ConfigView) -> SelectorParams:
@@ -133,7 +140,7 @@ class SelectorParams:
                 alpha=view.get_float("alpha", defaults.alpha),
                 e_th_m=view.get_float("e_th_m", defaults.e_th_m),
                 max_age_s=view.get_float("max_age_s", defaults.max_age_s),
-                max_gap_s=view.get_float("max_gap_s", defaults.max_gap_s),
+                max_gap_s=view.get_float("max_gap_s") if "max_gap_s" in view.data else None,
                 on_empty=EmptySetPolicy(on_empty_text),
                 removal_factor=view.get_float("removal_factor", defaults.removal_factor),
                 removal_margin=view.get_float("removal_margin", defaults.removal_margin),

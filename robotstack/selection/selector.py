@@ -388,7 +388,7 @@ class MapSelector:
         if age_ns > max(self.params.max_age_ns, self.params.max_gap_ns):
             return InputState.STALE, (
                 f"stale: pose {age_ns / 1e9:.3f} s old (max {self.params.max_age_s:g} s, "
-                f"late up to {self.params.max_gap_s:g} s)"
+                f"late up to {self.params.gap_s:g} s)"
             )
         if age_ns > self.params.max_age_ns:
             return InputState.LATE, f"late: pose {age_ns / 1e9:.3f} s old, window kept"

@@ -16,7 +16,9 @@ def test_defaults_are_the_papers() -> None:
     params = SelectorParams()
     assert (params.window, params.alpha, params.e_th_m) == (100, 0.2, 0.2)
     assert params.max_age_ns == 200_000_000
-    assert params.max_gap_ns == 300_000_000  # ours: late frames up to 0.3 s keep the window
+    assert params.max_gap_s is None and params.max_gap_ns == 300_000_000  # 1.5 x max_age_s
+    assert SelectorParams(max_age_s=0.5).gap_s == 0.75
+    assert SelectorParams(max_age_s=0.5, max_gap_s=0.1).gap_s == 0.1
 
 
 @pytest.mark.parametrize(
@@ -50,10 +52,12 @@ def test_alpha_bounds_are_inclusive(alpha: float) -> None:
 
 def test_from_config_reads_the_table_and_names_file_and_key(tmp_path: Path) -> None:
     path = tmp_path / "robot.toml"
-    path.write_text("[selector]\nwindow = 50\nalpha = 0.5\ne_th_m = 0.3\n", encoding="utf-8")
+    path.write_text(
+        "[selector]\nwindow = 50\nalpha = 0.5\ne_th_m = 0.3\nmax_gap_s = 0.4\n", encoding="utf-8"
+    )
     view = load_layered(defaults={}, path=path, environ={})
     params = SelectorParams.from_config(view.table("selector"))
-    assert params == SelectorParams(window=50, alpha=0.5, e_th_m=0.3)
+    assert params == SelectorParams(window=50, alpha=0.5, e_th_m=0.3, max_gap_s=0.4)
     path.write_text("[selector]\nwindow = 0\n", encoding="utf-8")
     bad = load_layered(defaults={}, path=path, environ={}).table("selector")
     with pytest.raises(
@@ -76,6 +80,8 @@ def test_environment_overrides_the_file(tmp_path: Path) -> None:
         ({"window": 2.5}, "must be an integer"),
         ({"alpha": "high"}, "must be a number"),
         ({"e_th_m": -1.0}, "must be a finite number > 0"),
+        ({"max_gap_s": -1.0}, "must be a finite number >= 0"),
+        ({"max_gap_s": "long"}, "must be a number"),
     ],
 )
 def test_bad_tables_are_rejected(data: dict[str, object], message: str) -> None:

@@ -19,7 +19,7 @@ from robotstack.selection import (
 )
 
 W = 10
-PARAMS = SelectorParams(window=W, alpha=0.2, e_th_m=0.2, max_age_s=0.15)
+PARAMS = SelectorParams(window=W, alpha=0.2, e_th_m=0.2, max_age_s=0.15, max_gap_s=0.3)
 NAMES = ("a", "b", "c")
 #: A pure translation: the error stays 0.94 m everywhere (a rotation would have a fixed point).
 JUMP = Pose2D(0.8, -0.5, 0.0)
