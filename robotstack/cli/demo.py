@@ -126,6 +126,7 @@ def demo(
     """Build (or reuse) maps 1-4 under conditions 1-4, then drive the route closed-loop under
     each condition with all four maps, wheel odometry and the map selector (paper 000, Section
     III), on the Joy Unit simulator over virtual CAN. Prints Table II; writes report.json."""
+    from robotstack.runtime.demo.report import goal_lines, unmet_goals
     from robotstack.runtime.demo.runner import run_demo
     from robotstack.runtime.demo.settings import full
     from robotstack.runtime.demo.settings import quick as quick_settings
@@ -173,9 +174,9 @@ def demo(
         f"maps {timing['maps_s']:.1f} s, drives {timing['drives_s']:.1f} s, "
         f"total {timing['total_s']:.1f} s; report: {out_dir / 'report.json'}"
     )
-    for name, goal in report["goals"].items():
-        if goal["met"] is None:
-            mark = "[dim]info[/dim]"
-        else:
-            mark = "[green]met[/green]" if goal["met"] else "[red]NOT met[/red]"
-        console.print(f"  goal {name}: {mark} {goal['values']}")
+    for line in goal_lines(report):
+        console.print(line)
+    unmet = unmet_goals(report)
+    if unmet:
+        console.print(f"[red]goals not met:[/red] {', '.join(unmet)}")
+        click.get_current_context().exit(1)

@@ -44,9 +44,7 @@ SCHEMA = "robotstack-demo-report/1"
 RIGHT_MAP_ERROR_M = 0.1
 
 
-def frame_errors(
-    result: RunResult, reference: str | None = None
-) -> dict[str, NDArray[np.float64]]:
+def frame_errors(result: RunResult, reference: str | None = None) -> dict[str, NDArray[np.float64]]:
     """Per-frame planar error (m) of the selected pose (key ``selected``) and of every map's
     pose against the true pose, or with ``reference`` (a map name) against that map's pose at
     the same frame (the paper's protocol); NaN where a pose or the reference is missing."""
@@ -172,9 +170,7 @@ def _paper_protocol(result: RunResult, own: str | None) -> dict[str, Any]:
         "reference": own,
         "selected": _stats_json(error_stats(errors[SELECTED])),
         "maps": {
-            name: _stats_json(error_stats(errors[name]))
-            for name in result.map_names
-            if name != own
+            name: _stats_json(error_stats(errors[name])) for name in result.map_names if name != own
         },
     }
 
@@ -385,3 +381,39 @@ def goals(report: Mapping[str, Any]) -> dict[str, Any]:
         },
         "path_error_max_le_0.5_m": {"values": path_max, "met": ok(path_max, 0.5)},
     }
+
+
+def _figure(value: Any, unit: str) -> str:
+    """One measured figure of a goal as text: a number with three decimals and ``unit``, a
+    flag as yes/no, a missing figure as ``-``."""
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, int | float) and math.isfinite(value):
+        return f"{value:.3f}{unit}"
+    return "-"
+
+
+def goal_lines(report: Mapping[str, Any]) -> list[str]:
+    """One line per goal of ``report["goals"]`` (rich markup): met / NOT met / info, then the
+    figure of each condition, e.g. ``goal selected_max_le_0.25_m: met (cond 1: 0.021 m, ...)``.
+    A goal whose name has the word ``m`` (``..._le_0.25_m``, ``..._over_1_m_...``) is in metres."""
+    keys = list(report["conditions"])
+    lines = []
+    for name, goal in report["goals"].items():
+        if goal["met"] is None:
+            mark = "[dim]info[/dim]"
+        else:
+            mark = "[green]met[/green]" if goal["met"] else "[red]NOT met[/red]"
+        values = goal["values"]
+        by_condition = (
+            values if isinstance(values, Mapping) else dict(zip(keys, values, strict=True))
+        )
+        unit = " m" if "m" in name.split("_") else ""
+        figures = ", ".join(f"cond {k}: {_figure(v, unit)}" for k, v in by_condition.items())
+        lines.append(f"  goal {name}: {mark} ({figures})")
+    return lines
+
+
+def unmet_goals(report: Mapping[str, Any]) -> list[str]:
+    """The names of the goals in ``report["goals"]`` that were not met (info lines excluded)."""
+    return [name for name, goal in report["goals"].items() if goal["met"] is False]
