@@ -168,10 +168,14 @@ class MapSelector:
         #: Maps known to disagree with a compared map (removed by Algorithm 1, or failing
         #: Algorithm 2 with a full window) since they last agreed.
         self._removed = np.zeros(n, dtype=bool)
-        #: After a re-initialization, the maps that may start the new comparison (``None``: at
-        #: the start, every map may).
-        self._anchors: NDArray[np.bool_] | None = None
+        #: After a re-initialization until a new comparison starts: only maps near the last
+        #: selection carried by odometry may start it (at the start, every map may).
+        self._reinit = False
         self._selected: str | None = None
+        #: The last selected pose (map frame, at the odometry's stamp) and the odometry then.
+        self._fix: tuple[Pose2D, Pose2D] | None = None
+        #: The odometry's pose at the current step (``None`` when it is not fresh).
+        self._odom_now: Pose2D | None = None
 
     @property
     def valid(self) -> tuple[str, ...]:
@@ -206,8 +210,8 @@ class MapSelector:
 
         n = len(self.map_names)
         slot = self._step % self.params.window
-        compared_mask = self._valid & ~self._pending
-        compared_before = bool(compared_mask.any())
+        compared_before = bool((self._valid & ~self._pending).any())
+
         odom_pose: Pose2D | None = None
         if odom_state is InputState.OK:
             assert odom_estimate is not None and odom_estimate.pose is not None
@@ -243,6 +247,7 @@ class MapSelector:
         self._maps.push(slot, present, poses, late)
 
         v, vd, vt = self._indicators(present, odom_pose is not None)
+        self._odom_now = odom_pose
         if odom_state is not InputState.OK:
             status = SelectionStatus.NO_ODOMETRY
         elif not self._odom.full[0]:
@@ -256,7 +261,7 @@ class MapSelector:
                 fresh = (compared & present).any()
                 status = SelectionStatus.SELECTED if fresh else SelectionStatus.NO_FRESH_MAP
         elif compared_before:
-            self._on_empty(events, compared_mask)
+            self._on_empty(events)
             if status is not SelectionStatus.NO_ODOMETRY:
                 status = SelectionStatus.NO_VALID_MAP
         if status is not SelectionStatus.NO_ODOMETRY and not self._valid.any():
@@ -269,6 +274,8 @@ class MapSelector:
             selected = self._select(v)
             index = self.map_names.index(selected)
             self._selected = selected
+            assert odom_pose is not None and compared_poses[index] is not None
+            self._fix = (compared_poses[index], odom_pose)
             estimate_out = map_estimates[selected]
             pose_out = compared_poses[index]
         trace = self._trace(
@@ -302,9 +309,8 @@ class MapSelector:
             return estimate.pose
         return estimate.pose @ odom_pose.relative_to(then)
 
-    def _on_empty(self, events: list[list[str]], compared: NDArray[np.bool_]) -> None:
-        """The last compared valid map went missing: apply ``params.on_empty``. ``compared``:
-        the maps compared and valid before this step (the ones that just went missing)."""
+    def _on_empty(self, events: list[list[str]]) -> None:
+        """The last compared valid map went missing: apply ``params.on_empty``."""
         policy = self.params.on_empty
         if policy is EmptySetPolicy.HOLD:
             for i in np.flatnonzero(self._valid).tolist():
@@ -319,12 +325,14 @@ class MapSelector:
                     "restart: every compared map went missing; all maps valid, windows empty"
                 )
             return
-        # Only the maps compared until now may start the new comparison: a map that came back
-        # while its window was filling was never checked against them, and a wrong one among
-        # those would otherwise win the start (a relocalization 2.2 m off, demo with injected
-        # gaps). The others join through Algorithm 2 once an anchor is compared again; until
-        # then nothing is selected and the robot stays stopped.
-        self._anchors = compared.copy()
+        # Only maps within e_th of the last selected pose, carried forward with the odometry's
+        # motion (the robot is stopped meanwhile), may start the new comparison: a map that
+        # came back from a gap was not checked against anything, and a wrong relocalization
+        # would otherwise win the start (2.2 m off, demo with injected gaps); the maps compared
+        # until the set emptied may have relocalized wrong themselves. The others join through
+        # Algorithm 2 once a map is compared again; until then nothing is selected and the
+        # robot stays stopped.
+        self._reinit = True
         back = ~self._removed & ~self._valid
         for i in np.flatnonzero(back).tolist():
             events[i].append(
@@ -421,7 +429,7 @@ class MapSelector:
         """Pending maps with a full window join the comparison (:meth:`_admit_pending`), then
         Algorithm 1, then Algorithm 2, on the current poses (eq. 5 distances)."""
         p = self.params
-        newcomers = self._admit_pending(present, events)
+        newcomers = self._admit_pending(present, poses, events)
         # Every compared valid map has a full window here: it has been present (or late) since
         # it was compared first (or readmitted with a full window), else it would have left. A
         # late one has no pose at this step and sits the comparisons out.
@@ -461,14 +469,28 @@ class MapSelector:
                     "which was compared before"
                 )
 
+    def _near_fix(
+        self, poses: NDArray[np.float64], present: NDArray[np.bool_]
+    ) -> NDArray[np.float64]:
+        """Eq. (5) distance (m) of each present map to the last selected pose carried to this
+        step with the odometry's motion since (dead reckoning); inf where not defined."""
+        far = np.full(len(self.map_names), np.inf)
+        if self._fix is None or self._odom_now is None:
+            return far
+        pose, odom_then = self._fix
+        carried = pose @ self._odom_now.relative_to(odom_then)
+        distance = np.hypot(poses[:, 0] - carried.x, poses[:, 1] - carried.y)
+        return np.where(present, distance, far)
+
     def _admit_pending(
-        self, present: NDArray[np.bool_], events: list[list[str]]
+        self, present: NDArray[np.bool_], poses: NDArray[np.float64], events: list[list[str]]
     ) -> NDArray[np.bool_]:
         """Pending maps whose window is full are compared from this step.
 
         At the start they all enter Algorithm 1 together, as the paper's maps do after step w;
-        after a re-initialization only the maps compared before it (the anchors) may start the
-        new comparison, the others wait and join through Algorithm 2; the start waits while a
+        after a re-initialization only the maps compared before it (the anchors) and the maps
+        within e_th of the last selected pose carried forward with odometry may start the new
+        comparison, the others wait and join through Algorithm 2; the start waits while a
         present pending map's window is at least three quarters full, so a map that began a few
         frames late is not shut out by one that happened to begin first. Later, a pending map
         joins like a returning one, through Algorithm 2: it must agree with the maps already
@@ -479,15 +501,26 @@ class MapSelector:
         if not ready.any():
             return newcomers
         if not (self._valid & ~self._pending).any():
-            starters = self._anchors if self._anchors is not None else np.ones_like(ready)
+            starters = np.ones_like(ready)
+            distance = self._near_fix(poses, present)
+            if self._reinit and self._fix is not None:
+                starters = distance < self.params.e_th_m
             ready &= starters
             filling = self._pending & self._maps.has_prev & ~self._maps.full & starters
             if not ready.any() or (filling & (4 * self._maps.fill >= 3 * self.params.window)).any():
                 return newcomers
             for i in np.flatnonzero(ready).tolist():
-                events[i].append("compared: window full")
+                checked = self._reinit and self._fix is not None
+                events[i].append(
+                    "compared: window full"
+                    + (
+                        f", e={distance[i]:.3f} m < e_th to the last selection carried by odometry"
+                        if checked
+                        else ""
+                    )
+                )
             self._pending &= ~ready
-            self._anchors = None
+            self._reinit = False
             return newcomers
         for i in np.flatnonzero(ready).tolist():
             events[i].append("compared: window full, joins through Algorithm 2")

@@ -430,9 +430,10 @@ def test_a_pose_that_is_not_finite_counts_as_lost_and_never_enters_the_selection
 def test_a_map_wrong_while_its_window_refills_cannot_win_the_start_after_a_reinit() -> None:
     """Maps a and b come back 2.2 m off (a wrong relocalization that moves with odometry) while
     their windows refill; then the compared maps c and d go missing and the set re-initializes.
-    a and b fill their windows first, but only c and d (compared until then) may start the new
-    comparison: nothing is selected (the robot stays stopped) until they are back, and then a
-    and b must agree with them (Algorithm 2) and do not."""
+    a and b fill their windows first, but only maps within e_th of the last selection carried
+    forward with odometry may start the new comparison: nothing is selected (the robot stays
+    stopped) until c and d are back, and then a and b must agree with them (Algorithm 2) and
+    do not."""
     names = ("a", "b", "c", "d")
     driver = Driver(names, SelectorParams(window=W, max_age_s=0.15))
     driver.run(2 * W)
@@ -454,3 +455,39 @@ def test_a_map_wrong_while_its_window_refills_cannot_win_the_start_after_a_reini
         assert result.selected in (None, "c", "d")
     assert result.selected in ("c", "d")
     assert set(result.trace.valid) == {"c", "d"}
+
+
+def test_after_a_reinit_a_map_near_the_carried_selection_starts_when_the_last_ones_stay_lost() -> (
+    None
+):
+    """c and d were compared until the set emptied, then stay LOST (maps that do not localize
+    where the robot now is). a and b had gone missing before; back on the true path, they are
+    within e_th of the last selection carried by odometry and start the new comparison."""
+    names = ("a", "b", "c", "d")
+    driver = Driver(names, SelectorParams(window=W, max_age_s=0.15))
+    driver.run(2 * W)
+    for _ in range(3):  # a and b LOST, c and d compared
+        assert driver.step({"a": None, "b": None}).selected in ("c", "d")
+    result = driver.step({"a": None, "b": None, "c": None, "d": None})
+    assert result.status is SelectionStatus.NO_VALID_MAP
+    results = [driver.step({"c": None, "d": None}) for _ in range(W + 1)]
+    assert all(r.pose is None for r in results[:W])  # the new windows fill: stopped
+    assert results[W].selected in ("a", "b")
+    event = results[W].trace.maps["a"].event or ""
+    assert "to the last selection carried by odometry" in event
+
+
+def test_after_a_reinit_a_map_back_off_the_carried_selection_cannot_start() -> None:
+    """The last compared maps come back from the dropout 2.2 m off (a wrong relocalization):
+    they are not within e_th of the last selection carried by odometry, so they do not start
+    the new comparison; the maps that come back on the true path do."""
+    names = ("a", "b", "c")
+    driver = Driver(names, SelectorParams(window=W, max_age_s=0.15))
+    driver.run(2 * W)
+    wrong = Pose2D(2.2, 0.0, 0.0)
+    driver.step({"a": None, "b": None})  # a and b go missing first, c stays compared
+    assert driver.step({"a": None, "b": None, "c": None}).status is SelectionStatus.NO_VALID_MAP
+    for _ in range(W + 3):  # all back, c 2.2 m off; their windows fill together
+        result = driver.step({"c": wrong @ path_pose(driver.k)})
+    assert result.selected in ("a", "b")
+    assert "c" not in result.trace.valid
