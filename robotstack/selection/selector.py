@@ -488,9 +488,9 @@ class MapSelector:
         """Pending maps whose window is full are compared from this step.
 
         At the start they all enter Algorithm 1 together, as the paper's maps do after step w;
-        after a re-initialization only the maps compared before it (the anchors) and the maps
-        within e_th of the last selected pose carried forward with odometry may start the new
-        comparison, the others wait and join through Algorithm 2; the start waits while a
+        after a re-initialization only the maps within e_th of the last selected pose carried
+        forward with odometry may start the new comparison, the others wait and join through
+        Algorithm 2; the start waits while a
         present pending map's window is at least three quarters full, so a map that began a few
         frames late is not shut out by one that happened to begin first. Later, a pending map
         joins like a returning one, through Algorithm 2: it must agree with the maps already
