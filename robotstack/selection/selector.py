@@ -274,10 +274,10 @@ class MapSelector:
             selected = self._select(v)
             index = self.map_names.index(selected)
             self._selected = selected
-            assert odom_pose is not None and compared_poses[index] is not None
-            self._fix = (compared_poses[index], odom_pose)
             estimate_out = map_estimates[selected]
             pose_out = compared_poses[index]
+            assert odom_pose is not None and pose_out is not None
+            self._fix = (pose_out, odom_pose)
         trace = self._trace(
             stamp_ns=stamp_ns,
             status=status,
