@@ -86,7 +86,7 @@ def test_the_goals_on_three_drives() -> None:
     # Coverage of the time any map has a fresh pose, and mean error against the best single map
     # (each over its own fresh steps). On seed 3 the selected mean is 1.18 times the best map's:
     # v does not see the maps' clock offsets (docs/selection.md). The experiment over 15 drives,
-    # where the goals hold on 10 and 9 of them: benchmarks/selection_gaps.py
+    # where the goals hold on 12 and 11 of them: benchmarks/selection_gaps.py
     for seed in (0, 2, 3):
         drive = generate_drive(seed)
         params = SelectorParams()
