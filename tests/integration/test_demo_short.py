@@ -193,13 +193,13 @@ def test_injected_gaps_stop_the_chair_and_it_resumes(demo_root: Path) -> None:
     # the injected estimates reach the selector and its trace names them
     lost_events = [r for r in rows for m in maps if "injected LOST stretch" in r[f"{m}.event"]]
     assert lost_events
-    # a late estimate beyond max_age_s is stale at its step, one within it is used (brought to
-    # the step's stamp) and shows its age
+    # a late estimate beyond max_age_s (within max_gap_s) is late at its step: not compared, its
+    # window kept; one within max_age_s is used (brought to the step's stamp) and shows its age
     counts = injected["maps"]
     for m in maps:
-        stale = sum(r[f"{m}.input"] == "stale" for r in rows)
+        late = sum(r[f"{m}.input"] == "late" for r in rows)
         aged = sum(r[f"{m}.input"] == "ok" and float(r[f"{m}.age_s"]) > 0 for r in rows)
-        assert (stale, aged) == (counts[m]["late_beyond_steps"], counts[m]["late_within_steps"])
+        assert (late, aged) == (counts[m]["late_beyond_steps"], counts[m]["late_within_steps"])
     assert sum(c["late_beyond_steps"] + c["late_within_steps"] for c in counts.values()) > 0
     # the valid set runs empty: the chair comes to rest, then the selector selects again and
     # it drives on
