@@ -60,16 +60,28 @@ class _Window:
         self.prev = np.zeros((n, 3))
         self.has_prev = np.zeros(n, dtype=bool)
 
-    def push(self, slot: int, present: NDArray[np.bool_], poses: NDArray[np.float64]) -> None:
-        """Record this step's poses ``(n, 3)`` of ``x, y, yaw`` where ``present``; a source
-        that is missing, or present without a pose at the previous step, restarts its window."""
+    def push(
+        self,
+        slot: int,
+        present: NDArray[np.bool_],
+        poses: NDArray[np.float64],
+        late: NDArray[np.bool_] | None = None,
+    ) -> None:
+        """Record this step's poses ``(n, 3)`` of ``x, y, yaw`` where ``present``. A ``late``
+        source (no fresh pose, but not missing) keeps its window: this step's slot holds no
+        motion and its next present pose is differenced with its last one, so the window's sum
+        still spans every step. Any other source without a pose, or one present without a
+        pose before, restarts its window."""
+        waiting = np.zeros_like(present) if late is None else late & self.has_prev & ~present
         moved = present & self.has_prev
         delta = poses - self.prev
         self.dist[moved, slot] = np.hypot(delta[moved, 0], delta[moved, 1])
         self.turn[moved, slot] = np.abs(wrap_angles(delta[moved, 2]))
-        self.fill = np.where(moved, np.minimum(self.fill + 1, self.window), 0)
+        self.dist[waiting, slot] = 0.0
+        self.turn[waiting, slot] = 0.0
+        self.fill = np.where(moved | waiting, np.minimum(self.fill + 1, self.window), 0)
         self.prev[present] = poses[present]
-        self.has_prev = present.copy()
+        self.has_prev = present | waiting
 
     def means(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Eq. (1) per source: (mean displacement length m, mean |yaw change| rad); only
@@ -156,10 +168,14 @@ class MapSelector:
         #: Maps known to disagree with a compared map (removed by Algorithm 1, or failing
         #: Algorithm 2 with a full window) since they last agreed.
         self._removed = np.zeros(n, dtype=bool)
-        #: After a re-initialization, the maps that may start the new comparison (``None``: at
-        #: the start, every map may).
-        self._anchors: NDArray[np.bool_] | None = None
+        #: After a re-initialization until a new comparison starts: only maps near the last
+        #: selection carried by odometry may start it (at the start, every map may).
+        self._reinit = False
         self._selected: str | None = None
+        #: The last selected pose (map frame, at the odometry's stamp) and the odometry then.
+        self._fix: tuple[Pose2D, Pose2D] | None = None
+        #: The odometry's pose at the current step (``None`` when it is not fresh).
+        self._odom_now: Pose2D | None = None
 
     @property
     def valid(self) -> tuple[str, ...]:
@@ -194,8 +210,8 @@ class MapSelector:
 
         n = len(self.map_names)
         slot = self._step % self.params.window
-        compared_mask = self._valid & ~self._pending
-        compared_before = bool(compared_mask.any())
+        compared_before = bool((self._valid & ~self._pending).any())
+
         odom_pose: Pose2D | None = None
         if odom_state is InputState.OK:
             assert odom_estimate is not None and odom_estimate.pose is not None
@@ -204,7 +220,12 @@ class MapSelector:
         if odom_estimate is not None:
             self._odom_last_seen = odom_estimate.stamp_ns
         odom_row = np.zeros((1, 3)) if odom_pose is None else odom_pose.as_array()[None, :]
-        self._odom.push(slot, np.array([odom_pose is not None]), odom_row)
+        self._odom.push(
+            slot,
+            np.array([odom_pose is not None]),
+            odom_row,
+            np.array([odom_state is InputState.LATE]),
+        )
 
         states = [state for state, _ in classified]
         events: list[list[str]] = [[] for _ in range(n)]
@@ -218,13 +239,15 @@ class MapSelector:
                 pose = self._at_odometry_stamp(estimate, odom_estimate, odom_pose)
                 compared_poses[i] = pose
                 poses[i] = pose.as_array()
-            elif self._valid[i] and not self._pending[i]:
+            elif state is not InputState.LATE and self._valid[i] and not self._pending[i]:
                 self._valid[i] = False
                 events[i].append(detail)
         present = np.array([s is InputState.OK for s in states], dtype=bool)
-        self._maps.push(slot, present, poses)
+        late = np.array([s is InputState.LATE for s in states], dtype=bool)
+        self._maps.push(slot, present, poses, late)
 
-        v, vd, vt = self._indicators()
+        v, vd, vt = self._indicators(present, odom_pose is not None)
+        self._odom_now = odom_pose
         if odom_state is not InputState.OK:
             status = SelectionStatus.NO_ODOMETRY
         elif not self._odom.full[0]:
@@ -235,9 +258,10 @@ class MapSelector:
         compared = self._valid & ~self._pending
         if compared.any():
             if status is SelectionStatus.WARMING_UP and self._odom.full[0]:
-                status = SelectionStatus.SELECTED
+                fresh = (compared & present).any()
+                status = SelectionStatus.SELECTED if fresh else SelectionStatus.NO_FRESH_MAP
         elif compared_before:
-            self._on_empty(events, compared_mask)
+            self._on_empty(events)
             if status is not SelectionStatus.NO_ODOMETRY:
                 status = SelectionStatus.NO_VALID_MAP
         if status is not SelectionStatus.NO_ODOMETRY and not self._valid.any():
@@ -252,6 +276,8 @@ class MapSelector:
             self._selected = selected
             estimate_out = map_estimates[selected]
             pose_out = compared_poses[index]
+            assert odom_pose is not None and pose_out is not None
+            self._fix = (pose_out, odom_pose)
         trace = self._trace(
             stamp_ns=stamp_ns,
             status=status,
@@ -283,9 +309,8 @@ class MapSelector:
             return estimate.pose
         return estimate.pose @ odom_pose.relative_to(then)
 
-    def _on_empty(self, events: list[list[str]], compared: NDArray[np.bool_]) -> None:
-        """The last compared valid map went missing: apply ``params.on_empty``. ``compared``:
-        the maps compared and valid before this step (the ones that just went missing)."""
+    def _on_empty(self, events: list[list[str]]) -> None:
+        """The last compared valid map went missing: apply ``params.on_empty``."""
         policy = self.params.on_empty
         if policy is EmptySetPolicy.HOLD:
             for i in np.flatnonzero(self._valid).tolist():
@@ -300,12 +325,14 @@ class MapSelector:
                     "restart: every compared map went missing; all maps valid, windows empty"
                 )
             return
-        # Only the maps compared until now may start the new comparison: a map that came back
-        # while its window was filling was never checked against them, and a wrong one among
-        # those would otherwise win the start (a relocalization 2.2 m off, demo with injected
-        # gaps). The others join through Algorithm 2 once an anchor is compared again; until
-        # then nothing is selected and the robot stays stopped.
-        self._anchors = compared.copy()
+        # Only maps within e_th of the last selected pose, carried forward with the odometry's
+        # motion (the robot is stopped meanwhile), may start the new comparison: a map that
+        # came back from a gap was not checked against anything, and a wrong relocalization
+        # would otherwise win the start (2.2 m off, demo with injected gaps); the maps compared
+        # until the set emptied may have relocalized wrong themselves. The others join through
+        # Algorithm 2 once a map is compared again; until then nothing is selected and the
+        # robot stays stopped.
+        self._reinit = True
         back = ~self._removed & ~self._valid
         for i in np.flatnonzero(back).tolist():
             events[i].append(
@@ -366,22 +393,26 @@ class MapSelector:
             # a plugin can build a pose past Pose2D's checks; NaN must not enter eqs. (1)-(6)
             return InputState.LOST, f"lost: pose is not finite ({estimate.pose!r})"
         age_ns = stamp_ns - estimate.stamp_ns
-        if age_ns > self.params.max_age_ns:
+        if age_ns > max(self.params.max_age_ns, self.params.max_gap_ns):
             return InputState.STALE, (
-                f"stale: pose {age_ns / 1e9:.3f} s old (max {self.params.max_age_s:g} s)"
+                f"stale: pose {age_ns / 1e9:.3f} s old (max {self.params.max_age_s:g} s, "
+                f"late up to {self.params.gap_s:g} s)"
             )
+        if age_ns > self.params.max_age_ns:
+            return InputState.LATE, f"late: pose {age_ns / 1e9:.3f} s old, window kept"
         return InputState.OK, "ok"
 
     def _indicators(
-        self,
+        self, present: NDArray[np.bool_], odom_present: bool
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """Eqs. (1)-(4) for every map: (v, v_d m, v_theta rad); NaN where a window is short."""
+        """Eqs. (1)-(4) for every map: (v, v_d m, v_theta rad); NaN where a window is short
+        or a source has no fresh pose at this step (a late window lacks this step's motion)."""
         map_dist, map_turn = self._maps.means()
         odom_dist, odom_turn = self._odom.means()
         vd = np.abs(map_dist - odom_dist[0])
         vt = np.abs(map_turn - odom_turn[0])
         v = self.params.alpha * vd + (1.0 - self.params.alpha) * vt
-        short = ~self._maps.full | ~self._odom.full[0]
+        short = ~self._maps.full | ~present | (not (self._odom.full[0] and odom_present))
         return (
             np.where(short, np.nan, v),
             np.where(short, np.nan, vd),
@@ -398,10 +429,11 @@ class MapSelector:
         """Pending maps with a full window join the comparison (:meth:`_admit_pending`), then
         Algorithm 1, then Algorithm 2, on the current poses (eq. 5 distances)."""
         p = self.params
-        newcomers = self._admit_pending(present, events)
-        # Every compared valid map has a full window here: it has been present since it was
-        # compared first (or readmitted with a full window), else it would have left.
-        pos = np.flatnonzero(self._valid & ~self._pending)
+        newcomers = self._admit_pending(present, poses, events)
+        # Every compared valid map has a full window here: it has been present (or late) since
+        # it was compared first (or readmitted with a full window), else it would have left. A
+        # late one has no pose at this step and sits the comparisons out.
+        pos = np.flatnonzero(self._valid & ~self._pending & present)
         e = _distances(poses[pos], poses[pos])
         vp = v[pos]
         beats = (e >= p.e_th_m) & (
@@ -416,7 +448,7 @@ class MapSelector:
                 f"alg1: e={e[row, col]:.3f} m >= e_th to {self.map_names[j]} "
                 f"and v={v[i]:.4g} > {v[j]:.4g}"
             )
-        pos = np.flatnonzero(self._valid & ~self._pending)
+        pos = np.flatnonzero(self._valid & ~self._pending & present)
         neg = np.flatnonzero(~self._valid & present & ~np.isnan(v))
         if len(pos) == 0 or len(neg) == 0:
             return  # no compared valid map readmits nobody: "every valid map" is not vacuous
@@ -437,14 +469,28 @@ class MapSelector:
                     "which was compared before"
                 )
 
+    def _near_fix(
+        self, poses: NDArray[np.float64], present: NDArray[np.bool_]
+    ) -> NDArray[np.float64]:
+        """Eq. (5) distance (m) of each present map to the last selected pose carried to this
+        step with the odometry's motion since (dead reckoning); inf where not defined."""
+        far = np.full(len(self.map_names), np.inf)
+        if self._fix is None or self._odom_now is None:
+            return far
+        pose, odom_then = self._fix
+        carried = pose @ self._odom_now.relative_to(odom_then)
+        distance = np.hypot(poses[:, 0] - carried.x, poses[:, 1] - carried.y)
+        return np.where(present, distance, far)
+
     def _admit_pending(
-        self, present: NDArray[np.bool_], events: list[list[str]]
+        self, present: NDArray[np.bool_], poses: NDArray[np.float64], events: list[list[str]]
     ) -> NDArray[np.bool_]:
         """Pending maps whose window is full are compared from this step.
 
         At the start they all enter Algorithm 1 together, as the paper's maps do after step w;
-        after a re-initialization only the maps compared before it (the anchors) may start the
-        new comparison, the others wait and join through Algorithm 2; the start waits while a
+        after a re-initialization only the maps within e_th of the last selected pose carried
+        forward with odometry may start the new comparison, the others wait and join through
+        Algorithm 2; the start waits while a
         present pending map's window is at least three quarters full, so a map that began a few
         frames late is not shut out by one that happened to begin first. Later, a pending map
         joins like a returning one, through Algorithm 2: it must agree with the maps already
@@ -455,15 +501,26 @@ class MapSelector:
         if not ready.any():
             return newcomers
         if not (self._valid & ~self._pending).any():
-            starters = self._anchors if self._anchors is not None else np.ones_like(ready)
+            starters = np.ones_like(ready)
+            distance = self._near_fix(poses, present)
+            if self._reinit and self._fix is not None:
+                starters = distance < self.params.e_th_m
             ready &= starters
-            filling = self._pending & present & ~self._maps.full & starters
+            filling = self._pending & self._maps.has_prev & ~self._maps.full & starters
             if not ready.any() or (filling & (4 * self._maps.fill >= 3 * self.params.window)).any():
                 return newcomers
             for i in np.flatnonzero(ready).tolist():
-                events[i].append("compared: window full")
+                checked = self._reinit and self._fix is not None
+                events[i].append(
+                    "compared: window full"
+                    + (
+                        f", e={distance[i]:.3f} m < e_th to the last selection carried by odometry"
+                        if checked
+                        else ""
+                    )
+                )
             self._pending &= ~ready
-            self._anchors = None
+            self._reinit = False
             return newcomers
         for i in np.flatnonzero(ready).tolist():
             events[i].append("compared: window full, joins through Algorithm 2")
@@ -472,9 +529,9 @@ class MapSelector:
         return ready
 
     def _select(self, v: NDArray[np.float64]) -> str:
-        """Eq. (6): argmin v over the compared maps of M_pos; a tie keeps the current map, else
-        configuration order."""
-        pos = np.flatnonzero(self._valid & ~self._pending)
+        """Eq. (6): argmin v over the compared maps of M_pos with a fresh pose at this step; a
+        tie keeps the current map, else configuration order."""
+        pos = np.flatnonzero(self._valid & ~self._pending & ~np.isnan(v))
         best = v[pos].min()
         tied = [self.map_names[i] for i in pos if v[i] == best]
         return self._selected if self._selected in tied else tied[0]

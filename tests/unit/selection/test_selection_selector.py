@@ -19,7 +19,7 @@ from robotstack.selection import (
 )
 
 W = 10
-PARAMS = SelectorParams(window=W, alpha=0.2, e_th_m=0.2, max_age_s=0.15)
+PARAMS = SelectorParams(window=W, alpha=0.2, e_th_m=0.2, max_age_s=0.15, max_gap_s=0.3)
 NAMES = ("a", "b", "c")
 #: A pure translation: the error stays 0.94 m everywhere (a rotation would have a fixed point).
 JUMP = Pose2D(0.8, -0.5, 0.0)
@@ -151,15 +151,48 @@ def test_stale_and_absent_maps_count_as_missing() -> None:
     late = PoseEstimate(stamp(k) - 90_000_000, "a", "a", Status.OK, path_pose(k))
     frozen = map_estimate("b", k, path_pose(k))
     assert driver.step({"a": late, "b": frozen}).trace.maps["a"].valid
-    # b's localizer stops producing: the same estimate is 0.1 s old (fine), then 0.2 s (stale).
+    # b's localizer stops producing: the same estimate is 0.1 s old (fine), then 0.2 s and
+    # 0.3 s (late: beyond max_age_s 0.15 s, within max_gap_s 0.3 s), then 0.4 s (stale).
     assert driver.step({"b": frozen}).trace.maps["b"].valid
+    for _ in range(2):
+        maps = driver.step({"b": frozen}).trace.maps
+        assert maps["b"].input is InputState.LATE and maps["b"].valid and maps["b"].v is None
     result = driver.step({"b": frozen, "c": None})
     maps = result.trace.maps
     assert maps["a"].input is InputState.OK and maps["a"].valid
     assert maps["b"].input is InputState.STALE and not maps["b"].valid
-    assert maps["b"].event is not None and maps["b"].event.startswith("stale: pose 0.200 s old")
+    assert maps["b"].event is not None and maps["b"].event.startswith("stale: pose 0.400 s old")
     assert maps["c"].input is InputState.ABSENT and not maps["c"].valid
     assert result.selected == "a"
+
+
+def test_a_late_map_keeps_its_window_and_is_compared_again_at_its_next_fresh_pose() -> None:
+    # "b" misses two steps (late frames): it is not compared or selected at them, and at its
+    # next pose the difference over the gap fills its window, so its v is the others' again.
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    frozen = map_estimate("b", driver.k - 1, path_pose(driver.k - 1))
+    assert driver.step({"b": frozen, "a": None, "c": None}).selected == "b"  # 0.1 s old
+    for _ in range(2):  # 0.2 s and 0.3 s old
+        result = driver.step({"b": frozen, "a": None, "c": None})
+        assert result.status is SelectionStatus.NO_FRESH_MAP and result.pose is None
+        assert result.trace.maps["b"].valid and result.trace.maps["b"].window_fill == W
+        assert not result.trace.maps["a"].valid  # absent: gone missing
+    result = driver.step({"a": None, "c": None})
+    b = result.trace.maps["b"]
+    assert result.status is SelectionStatus.SELECTED and result.selected == "b"
+    # the chord over the three-step gap is 9 um shorter than the arc the odometry adds up
+    assert b.v is not None and b.v < 1e-5
+
+
+def test_max_gap_at_max_age_keeps_the_stale_rule() -> None:
+    params = SelectorParams(window=W, max_age_s=0.15, max_gap_s=0.15)
+    driver = Driver(NAMES, params)
+    driver.run(2 * W)
+    frozen = map_estimate("b", driver.k - 1, path_pose(driver.k - 1))
+    assert driver.step({"b": frozen}).trace.maps["b"].valid  # 0.1 s old
+    maps = driver.step({"b": frozen}).trace.maps  # 0.2 s old
+    assert maps["b"].input is InputState.STALE and not maps["b"].valid
 
 
 def test_initializing_map_counts_as_missing() -> None:
@@ -277,8 +310,9 @@ def test_missing_odometry_stops_and_restarts_the_warm_up() -> None:
     result = driver.step(odom=None)
     assert result.status is SelectionStatus.NO_ODOMETRY and result.pose is None
     assert result.trace.odom_input is InputState.ABSENT
-    stale = odom_estimate(driver.k - 2, path_pose(driver.k - 2))  # 0.2 s old, stamps still ascend
-    assert driver.step(odom=stale).trace.odom_input is InputState.STALE
+    # 0.2 s old (stamps still ascend): late, but the absent step already restarted the window
+    stale = odom_estimate(driver.k - 2, path_pose(driver.k - 2))
+    assert driver.step(odom=stale).trace.odom_input is InputState.LATE
     results = [driver.step({"c": offset(driver.k, JUMP)}) for _ in range(W + 1)]
     assert [r.status for r in results[:W]] == [SelectionStatus.WARMING_UP] * W
     assert results[W].status is SelectionStatus.SELECTED
@@ -396,9 +430,10 @@ def test_a_pose_that_is_not_finite_counts_as_lost_and_never_enters_the_selection
 def test_a_map_wrong_while_its_window_refills_cannot_win_the_start_after_a_reinit() -> None:
     """Maps a and b come back 2.2 m off (a wrong relocalization that moves with odometry) while
     their windows refill; then the compared maps c and d go missing and the set re-initializes.
-    a and b fill their windows first, but only c and d (compared until then) may start the new
-    comparison: nothing is selected (the robot stays stopped) until they are back, and then a
-    and b must agree with them (Algorithm 2) and do not."""
+    a and b fill their windows first, but only maps within e_th of the last selection carried
+    forward with odometry may start the new comparison: nothing is selected (the robot stays
+    stopped) until c and d are back, and then a and b must agree with them (Algorithm 2) and
+    do not."""
     names = ("a", "b", "c", "d")
     driver = Driver(names, SelectorParams(window=W, max_age_s=0.15))
     driver.run(2 * W)
@@ -420,3 +455,39 @@ def test_a_map_wrong_while_its_window_refills_cannot_win_the_start_after_a_reini
         assert result.selected in (None, "c", "d")
     assert result.selected in ("c", "d")
     assert set(result.trace.valid) == {"c", "d"}
+
+
+def test_after_a_reinit_a_map_near_the_carried_selection_starts_when_the_last_ones_stay_lost() -> (
+    None
+):
+    """c and d were compared until the set emptied, then stay LOST (maps that do not localize
+    where the robot now is). a and b had gone missing before; back on the true path, they are
+    within e_th of the last selection carried by odometry and start the new comparison."""
+    names = ("a", "b", "c", "d")
+    driver = Driver(names, SelectorParams(window=W, max_age_s=0.15))
+    driver.run(2 * W)
+    for _ in range(3):  # a and b LOST, c and d compared
+        assert driver.step({"a": None, "b": None}).selected in ("c", "d")
+    result = driver.step({"a": None, "b": None, "c": None, "d": None})
+    assert result.status is SelectionStatus.NO_VALID_MAP
+    results = [driver.step({"c": None, "d": None}) for _ in range(W + 1)]
+    assert all(r.pose is None for r in results[:W])  # the new windows fill: stopped
+    assert results[W].selected in ("a", "b")
+    event = results[W].trace.maps["a"].event or ""
+    assert "to the last selection carried by odometry" in event
+
+
+def test_after_a_reinit_a_map_back_off_the_carried_selection_cannot_start() -> None:
+    """The last compared maps come back from the dropout 2.2 m off (a wrong relocalization):
+    they are not within e_th of the last selection carried by odometry, so they do not start
+    the new comparison; the maps that come back on the true path do."""
+    names = ("a", "b", "c")
+    driver = Driver(names, SelectorParams(window=W, max_age_s=0.15))
+    driver.run(2 * W)
+    wrong = Pose2D(2.2, 0.0, 0.0)
+    driver.step({"a": None, "b": None})  # a and b go missing first, c stays compared
+    assert driver.step({"a": None, "b": None, "c": None}).status is SelectionStatus.NO_VALID_MAP
+    for _ in range(W + 3):  # all back, c 2.2 m off; their windows fill together
+        result = driver.step({"c": wrong @ path_pose(driver.k)})
+    assert result.selected in ("a", "b")
+    assert "c" not in result.trace.valid
