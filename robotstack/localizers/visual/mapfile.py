@@ -1,15 +1,19 @@
-"""Visual map files: save and load a :class:`VisualMap` (format ``robotstack-visual-map``, v2).
+"""Visual map files: save and load a :class:`VisualMap` (format ``robotstack-visual-map``, v3).
 
 A map file is a zip of ``.npy`` arrays (``numpy.savez_compressed``), read with
 ``allow_pickle=False``: nothing in it is ever executed. Every array has a fixed name, dtype and
-shape (see ``docs/visual-map.md`` and :data:`ARRAYS`); the loader checks all of them, the index
-ranges that tie them together (keyframe offsets, keypoint→point indices, covisibility) and the
-finiteness of poses and positions, and names the file and the field of any problem. A truncated
-or corrupted file, a file of another format or of an unknown version is refused with a clear
-error.
+shape (see ``docs/visual-map.md``, :data:`ARRAYS` and :data:`STORED_DTYPES`); the loader checks
+all of them, the index ranges that tie them together (keyframe offsets, keypoint→point indices,
+covisibility) and the finiteness of poses and positions, and names the file and the field of
+any problem. A truncated or corrupted file, a file of another format or of an unknown version
+is refused with a clear error.
 
-Version 2 adds the build's event log (``ev_*`` arrays, :class:`BuildEvent`); version 1 files
-(no log) still load, with an empty log. Files are always written as version 2.
+Version 2 added the build's event log (``ev_*`` arrays, :class:`BuildEvent`). Version 3 stores
+no descriptor for a keypoint that observes a map point (on load it takes its point's
+representative descriptor: ``kp_desc`` holds the descriptors of the keypoints without a point
+only), and point positions and normals in narrower dtypes (:data:`STORED_DTYPES`; float32
+positions are exact to 0.1 mm within 1 km): the observations' descriptors were half of a map
+file. Version 1 files (no log) and version 2 files still load. Files are written as version 3.
 
 Compact saving (the default) drops keyframe keypoints that observe no map point: localization
 never uses them, and the file stays small (the papers' argument for sparse maps).
@@ -21,6 +25,7 @@ import io
 import math
 import zipfile
 import zlib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -33,15 +38,17 @@ from robotstack.localizers.visual.model import EVENT_KINDS, BuildEvent, VisualMa
 from robotstack.stereo import StereoCalibration
 
 FORMAT_NAME = "robotstack-visual-map"
-FORMAT_VERSION = 2
-#: Versions :func:`load_map` reads (1: without the build's event log).
-READABLE_VERSIONS = (1, 2)
+FORMAT_VERSION = 3
+#: Versions :func:`load_map` reads (1: without the build's event log; 1 and 2: every keypoint's
+#: descriptor stored, every array in its :data:`ARRAYS` dtype).
+READABLE_VERSIONS = (1, 2, 3)
 #: A map file is a zip archive (NumPy ``.npz``); a bare ``.npy`` array starts with NPY_MAGIC.
 ZIP_MAGICS = (b"PK\x03\x04", b"PK\x05\x06")
 NPY_MAGIC = b"\x93NUMPY"
 _EXPECTED = (
     f"expected a NumPy .npz archive of format {FORMAT_NAME!r}, "
-    f"version {' or '.join(map(str, READABLE_VERSIONS))}, as `robotstack map build` writes"
+    f"version {', '.join(map(str, READABLE_VERSIONS[:-1]))} or {READABLE_VERSIONS[-1]}, "
+    "as `robotstack map build` writes"
 )
 
 #: Array name → (dtype, shape); shape letters: K keyframes, M keypoints, P points, E edges.
@@ -65,6 +72,11 @@ ARRAYS: dict[str, tuple[type[np.generic], tuple[int | str, ...]]] = {
     "T_base_cam": (np.float64, (4, 4)),
     "T_align": (np.float64, (4, 4)),
 }
+#: Version 3 stores these arrays in a narrower dtype (widened to the :data:`ARRAYS` one on load).
+STORED_DTYPES: dict[str, type[np.generic]] = {
+    "pt_xyz": np.float32,
+    "pt_normal": np.float16,
+}
 #: Event log arrays (version 2), one row per :class:`BuildEvent`: name → (dtype kind, dtype).
 EVENT_ARRAYS: dict[str, tuple[str, type[np.generic]]] = {
     "ev_kind": ("kind", np.str_),
@@ -74,6 +86,8 @@ EVENT_ARRAYS: dict[str, tuple[str, type[np.generic]]] = {
     "ev_other": ("other", np.int32),
     "ev_detail": ("detail", np.str_),
 }
+#: Builds the error for a message and the field it concerns.
+_Fail = Callable[[str, str], InputError]
 #: Calibration vector layout (float64).
 CALIBRATION_FIELDS = ("width", "height", "fx", "fy", "cx", "cy", "baseline_m")
 
@@ -132,9 +146,10 @@ def save_map(visual_map: VisualMap, path: str | Path, *, compact_keypoints: bool
     if compact_keypoints:
         visual_map = compact(visual_map)
     arrays: dict[str, NDArray[Any]] = {
-        name: np.ascontiguousarray(getattr(visual_map, name), dtype=dtype)
+        name: np.ascontiguousarray(getattr(visual_map, name), dtype=STORED_DTYPES.get(name, dtype))
         for name, (dtype, _) in ARRAYS.items()
     }
+    arrays["kp_desc"] = np.ascontiguousarray(visual_map.kp_desc[visual_map.kp_point < 0])
     arrays["format"] = np.array(FORMAT_NAME)
     arrays["version"] = np.array(FORMAT_VERSION, dtype=np.int32)
     arrays["calibration"] = _calibration_vector(visual_map.calibration)
@@ -261,6 +276,8 @@ def load_map(path: str | Path) -> VisualMap:
                 "version",
             )
         arrays = {name: reader.get(name) for name in ARRAYS}
+        if version >= 3:
+            _widen_stored(arrays, reader.error)
         calib_vec = reader.get("calibration")
         if calib_vec.shape != (len(CALIBRATION_FIELDS),) or calib_vec.dtype != np.float64:
             raise reader.error(
@@ -309,12 +326,7 @@ def validate_map(visual_map: VisualMap, *, source: str) -> None:
         return InputError(message, source=source, field=field)
 
     for name, (dtype, shape) in ARRAYS.items():
-        value = getattr(visual_map, name)
-        if not isinstance(value, np.ndarray) or value.dtype != np.dtype(dtype):
-            got = value.dtype if isinstance(value, np.ndarray) else type(value).__name__
-            raise fail(f"expected dtype {np.dtype(dtype)}, got {got}", name)
-        if value.ndim != len(shape):
-            raise fail(f"expected {len(shape)} dimension(s), got shape {value.shape}", name)
+        _check_kind(name, getattr(visual_map, name), dtype, len(shape), fail)
     n_kf = len(visual_map.kf_stamps_ns)
     sizes = {
         "K": n_kf,
@@ -333,9 +345,7 @@ def validate_map(visual_map: VisualMap, *, source: str) -> None:
         raise fail(f"keyframe offsets must rise from 0 to {sizes['M']}", "kf_offsets")
     if n_kf > 1 and np.any(np.diff(visual_map.kf_stamps_ns) <= 0):
         raise fail("keyframe stamps must strictly increase", "kf_stamps_ns")
-    kp_point = visual_map.kp_point
-    if np.any((kp_point < -1) | (kp_point >= sizes["P"])):
-        raise fail(f"point indices must lie in [-1, {sizes['P']})", "kp_point")
+    _check_point_indices(visual_map.kp_point, sizes["P"], fail)
     cov = visual_map.covisibility
     if len(cov) and (
         np.any(cov[:, :2] < 0) or np.any(cov[:, :2] >= n_kf) or np.any(cov[:, 0] >= cov[:, 1])
@@ -357,6 +367,51 @@ def validate_map(visual_map: VisualMap, *, source: str) -> None:
             raise fail(f"event {i}: unknown kind {event.kind!r}", "ev_kind")
         if event.submap < 0 or event.other < -1:
             raise fail(f"event {i}: submap ids must be >= 0 (other: >= -1)", "ev_submap")
+
+
+def _check_kind(
+    name: str, value: object, dtype: type[np.generic], n_dims: int, fail: _Fail
+) -> None:
+    """``value`` must be an array of ``dtype`` with ``n_dims`` dimensions."""
+    if not isinstance(value, np.ndarray) or value.dtype != np.dtype(dtype):
+        got = value.dtype if isinstance(value, np.ndarray) else type(value).__name__
+        raise fail(f"expected dtype {np.dtype(dtype)}, got {got}", name)
+    if value.ndim != n_dims:
+        raise fail(f"expected {n_dims} dimension(s), got shape {value.shape}", name)
+
+
+def _check_point_indices(kp_point: NDArray[np.int32], n_points: int, fail: _Fail) -> None:
+    if np.any((kp_point < -1) | (kp_point >= n_points)):
+        raise fail(f"point indices must lie in [-1, {n_points})", "kp_point")
+
+
+def _widen_stored(arrays: dict[str, NDArray[Any]], fail: _Fail) -> None:
+    """A version 3 file's arrays (in place) as :class:`VisualMap` holds them: the
+    :data:`STORED_DTYPES` ones widened, and every keypoint's descriptor (``kp_desc`` in the file:
+    those of the keypoints without a point; a keypoint with a point takes the point's)."""
+    for name, stored in STORED_DTYPES.items():
+        dtype, shape = ARRAYS[name]
+        _check_kind(name, arrays[name], stored, len(shape), fail)
+        arrays[name] = arrays[name].astype(dtype)
+    for name in ("kp_point", "pt_desc", "kp_desc"):
+        dtype, shape = ARRAYS[name]
+        _check_kind(name, arrays[name], dtype, len(shape), fail)
+    kp_point, pt_desc, own = arrays["kp_point"], arrays["pt_desc"], arrays["kp_desc"]
+    if pt_desc.shape[1] != 32:
+        raise fail(f"expected shape (P, 32), got {pt_desc.shape}", "pt_desc")
+    _check_point_indices(kp_point, len(pt_desc), fail)
+    alone = kp_point < 0
+    n_alone = int(np.count_nonzero(alone))
+    if own.shape != (n_alone, 32):
+        raise fail(
+            f"expected shape ({n_alone}, 32) (the descriptors of the {n_alone} keypoints "
+            f"without a map point), got {own.shape}",
+            "kp_desc",
+        )
+    desc = np.empty((len(kp_point), 32), np.uint8)
+    desc[alone] = own
+    desc[~alone] = pt_desc[kp_point[~alone]]
+    arrays["kp_desc"] = desc
 
 
 def map_summary(visual_map: VisualMap) -> dict[str, object]:

@@ -1,4 +1,5 @@
-"""Map files: round trip, compact saving, and clear errors for every kind of bad file."""
+"""Map files: round trip, compact saving, versions 1-3, and clear errors for every kind of bad
+file."""
 
 from __future__ import annotations
 
@@ -41,17 +42,46 @@ def rewrite(path: Path, **changes: np.ndarray) -> None:
         np.savez_compressed(handle, **arrays)
 
 
+def assert_same_map(a: VisualMap, b: VisualMap) -> None:
+    for name in a.__dataclass_fields__:
+        x, y = getattr(a, name), getattr(b, name)
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), name
+        else:
+            assert x == y, name
+
+
 def test_round_trip_keeps_every_field(visual_map: VisualMap, tmp_path: Path) -> None:
+    """Exact but for what version 3 stores smaller: positions as float32, normals as float16,
+    and an observing keypoint's descriptor, which becomes its point's."""
     path = tmp_path / "m.map"
     save_map(visual_map, path, compact_keypoints=False)
     back = load_map(path)
-    for name in visual_map.__dataclass_fields__:
-        a, b = getattr(visual_map, name), getattr(back, name)
-        if isinstance(a, np.ndarray):
-            assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), name
-        else:
-            assert a == b, name
+    observed = visual_map.kp_point >= 0
+    assert 0 < observed.sum() < len(observed)
+    kp_desc = visual_map.kp_desc.copy()
+    kp_desc[observed] = visual_map.pt_desc[visual_map.kp_point[observed]]
+    np.testing.assert_array_equal(back.kp_desc, kp_desc)
+    np.testing.assert_allclose(back.pt_xyz, visual_map.pt_xyz, rtol=1e-7)
+    np.testing.assert_allclose(back.pt_normal, visual_map.pt_normal, atol=1e-3)
+    narrowed = replace(back, kp_desc=visual_map.kp_desc, pt_xyz=visual_map.pt_xyz)
+    assert_same_map(visual_map, replace(narrowed, pt_normal=visual_map.pt_normal))
     assert not list(tmp_path.glob("*.tmp"))
+    save_map(back, path, compact_keypoints=False)  # a loaded map saves to itself
+    assert_same_map(back, load_map(path))
+
+
+def test_version_3_stores_no_descriptor_of_an_observation(
+    visual_map: VisualMap, tmp_path: Path
+) -> None:
+    path = tmp_path / "d.map"
+    save_map(visual_map, path, compact_keypoints=False)
+    with np.load(path, allow_pickle=False) as npz:
+        assert npz["kp_desc"].shape == (int(np.sum(visual_map.kp_point < 0)), 32)
+        assert npz["pt_xyz"].dtype == np.float32 and npz["pt_normal"].dtype == np.float16
+    save_map(visual_map, path)
+    with np.load(path, allow_pickle=False) as npz:
+        assert npz["kp_desc"].shape == (0, 32)  # compact: every keypoint kept observes a point
 
 
 def test_compact_drops_only_unobserved_keypoints(visual_map: VisualMap, tmp_path: Path) -> None:
@@ -100,7 +130,7 @@ def test_corrupted_array(visual_map: VisualMap, tmp_path: Path) -> None:
 def test_not_a_map_and_missing_file(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="cannot read map"):
         load_map(tmp_path / "absent.map")
-    expected = "expected a NumPy .npz archive of format 'robotstack-visual-map', version 1 or 2"
+    expected = "expected a NumPy .npz archive of format 'robotstack-visual-map', version 1, 2 or 3"
     (tmp_path / "text.map").write_text("hello")
     (tmp_path / "dump.map").write_bytes(pickle.dumps({"a": 1}))
     (tmp_path / "empty.map").write_bytes(b"")
@@ -138,12 +168,16 @@ def test_wrong_version(visual_map: VisualMap, tmp_path: Path) -> None:
     ("field", "value", "message"),
     [
         ("pt_xyz", None, "missing from the map file"),
-        ("pt_xyz", np.zeros((5, 3), np.float32), "expected dtype float64"),
-        ("kp_desc", np.zeros((3, 32), np.uint8), "expected shape"),
+        ("pt_xyz", np.zeros((5, 3), np.float64), "expected dtype float32"),
+        ("pt_normal", np.zeros((5, 3), np.float32), "expected dtype float16"),
+        ("kp_desc", np.zeros((3, 32), np.uint8), r"expected shape \(0, 32\) \(the descriptors"),
+        ("kp_desc", np.zeros((3, 16), np.uint8), r"expected shape \(0, 32\)"),
+        ("kp_point", np.full(10, 10**6, np.int32), r"point indices must lie in \[-1, "),
+        ("pt_desc", np.zeros((5, 8), np.uint8), r"expected shape \(P, 32\)"),
         ("calibration", np.zeros(3), "expected float64"),
         ("calibration", np.array([np.nan, 376, 1, 1, 1, 1, 0.1]), "width must be a finite"),
         ("calibration", np.array([672.5, 376, 1, 1, 1, 1, 0.1]), r"width must be .* \(whole\)"),
-        ("pt_xyz", np.array(1.0), r"expected 2 dimension\(s\), got shape \(\)"),
+        ("pt_xyz", np.array(1.0, np.float32), r"expected 2 dimension\(s\), got shape \(\)"),
         ("condition", np.array([1, 2]), "expected a text scalar"),
     ],
 )
@@ -205,17 +239,50 @@ def test_build_events_round_trip(visual_map: VisualMap, tmp_path: Path) -> None:
     save_map(replace(visual_map, build_events=EVENTS), path)
     assert load_map(path).build_events == EVENTS
     with np.load(path, allow_pickle=False) as npz:
-        assert int(npz["version"]) == FORMAT_VERSION == 2
+        assert int(npz["version"]) == FORMAT_VERSION == 3
+
+
+def as_version_2(visual_map: VisualMap, path: Path) -> VisualMap:
+    """Rewrite a saved (compact) map file as version 2 wrote it: every keypoint's descriptor,
+    float64 positions, float32 normals; the compact map it holds."""
+    small = compact(visual_map)
+    rewrite(
+        path,
+        version=np.array(2, dtype=np.int32),
+        kp_desc=small.kp_desc,
+        pt_xyz=small.pt_xyz,
+        pt_normal=small.pt_normal,
+    )
+    return small
+
+
+def test_version_2_file_still_loads(visual_map: VisualMap, tmp_path: Path) -> None:
+    path = tmp_path / "v2.map"
+    save_map(replace(visual_map, build_events=EVENTS), path)
+    small = as_version_2(replace(visual_map, build_events=EVENTS), path)
+    assert_same_map(load_map(path), small)  # exact: observation descriptors included
 
 
 def test_version_1_file_still_loads(visual_map: VisualMap, tmp_path: Path) -> None:
     path = tmp_path / "v1.map"
     save_map(replace(visual_map, build_events=EVENTS), path)
+    small = as_version_2(visual_map, path)
     drop = {name: None for name in ("ev_kind", "ev_sequence", "ev_stamp_ns", "ev_submap")}
     rewrite(path, version=np.array(1, dtype=np.int32), ev_other=None, ev_detail=None, **drop)
     back = load_map(path)
     assert back.build_events == ()
-    np.testing.assert_array_equal(back.kf_T_map_cam, visual_map.kf_T_map_cam)
+    assert_same_map(back, small)
+
+
+def test_version_2_file_is_checked_with_its_own_dtypes(
+    visual_map: VisualMap, tmp_path: Path
+) -> None:
+    path = tmp_path / "v2.map"
+    save_map(visual_map, path)
+    as_version_2(visual_map, path)
+    rewrite(path, pt_xyz=compact(visual_map).pt_xyz.astype(np.float32))
+    with pytest.raises(InputError, match=r"v2\.map: pt_xyz: expected dtype float64"):
+        load_map(path)
 
 
 def test_bad_event_log_names_the_field(visual_map: VisualMap, tmp_path: Path) -> None:
