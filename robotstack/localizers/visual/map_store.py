@@ -4,6 +4,12 @@
 :class:`MapStore` is the only writer of observations: adding, erasing and moving one (point
 fusion, :meth:`MapStore.replace_point`) also updates the covisibility graph, so a query
 (:meth:`MapStore.covisible`) reads the shared-point counts instead of scanning observations.
+It also keeps the keyframes' spanning tree (:mod:`.spanning_tree`): a keyframe's parent is the
+older keyframe sharing most points with it (ties: the oldest; none sharing any: the keyframe
+before it in driving order), set once its local mapping is over (when the next keyframe is
+added, or when the tree is first read); erasing a keyframe re-attaches its children. The
+essential graph (:meth:`MapStore.essential_edges`) is that tree plus the strong covisibility
+edges.
 A point's normal (mean viewing direction), distance range and representative descriptor are
 recomputed on request (:meth:`MapStore.update_points`) after its observations or position
 changed. Culled keyframes and bad points stay in the lists (their ids are stable) with
@@ -21,11 +27,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from robotstack.errors import InputError
 from robotstack.localizers.visual.frontend import hamming_rows
 from robotstack.localizers.visual.geometry3d import Matrix4, invert_pose
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap
 from robotstack.localizers.visual.posed_map import covisibility_edges
 from robotstack.localizers.visual.runs import expand_runs
+from robotstack.localizers.visual.spanning_tree import SpanningTree
 from robotstack.stereo import StereoCalibration
 
 
@@ -94,8 +102,9 @@ def close_right_x(features: StereoFeatures) -> NDArray[np.float64]:
 
 class MapStore:
     """Keyframes (``keyframes[id]``), map points (:class:`PointStore`), their observations and
-    the covisibility graph. ``n_levels``: ORB pyramid levels; ``scale_factor``: the pyramid's
-    scale step (set from the frames), both for the points' distance ranges."""
+    the covisibility graph and spanning tree. ``n_levels``: ORB pyramid levels;
+    ``scale_factor``: the pyramid's scale step (set from the frames), both for the points'
+    distance ranges."""
 
     def __init__(self, *, n_levels: int) -> None:
         self.keyframes: list[Keyframe] = []
@@ -104,6 +113,8 @@ class MapStore:
         self.scale_factor = 1.2
         # _shared[a][b]: keypoint indices of keyframe a whose points keyframe b observes too
         self._shared: list[dict[int, set[int]]] = []
+        self._tree = SpanningTree()
+        self._unparented: list[int] = []  # keyframes whose parent is not chosen yet
 
     @property
     def n_keyframes(self) -> int:
@@ -118,7 +129,9 @@ class MapStore:
     def add_keyframe(
         self, features: StereoFeatures, T_map_cam: Matrix4, T_odom_base: Matrix4 | None
     ) -> Keyframe:
-        """A new keyframe at ``T_map_cam``, without observations yet."""
+        """A new keyframe at ``T_map_cam``, without observations yet (the keyframes before it
+        get their parents now)."""
+        self._settle_parents()
         kf = Keyframe(
             features=features,
             T_map_cam=T_map_cam.copy(),
@@ -128,6 +141,9 @@ class MapStore:
         )
         self.keyframes.append(kf)
         self._shared.append({})
+        self._tree.add(kf.rank)
+        if kf.rank > 0:
+            self._unparented.append(kf.rank)
         return kf
 
     def last_keyframe_id(self) -> int:
@@ -207,13 +223,19 @@ class MapStore:
 
     def erase_keyframe(self, kf_id: int) -> None:
         """Cull keyframe ``kf_id``: its observations are erased, points left without any are
-        marked bad."""
+        marked bad, its children in the spanning tree get new parents
+        (:meth:`.spanning_tree.SpanningTree.remove`). The first keyframe (it carries the map
+        frame) is refused."""
+        if kf_id == 0:
+            raise InputError("the first keyframe carries the map frame", field="kf_id")
+        self._settle_parents()
         kf = self.keyframes[kf_id]
         for pid in kf.point_ids[kf.point_ids >= 0].tolist():
             self.erase_observation(pid, kf_id)
             if not self.points.obs[pid]:
                 self.points.bad[pid] = True
         kf.bad = True
+        self._tree.remove(kf_id, self.shared_counts)
 
     # ------------------------------------------------------------------ covisibility
 
@@ -236,6 +258,45 @@ class MapStore:
 
         ranked = sorted(self._shared[kf_id].items(), key=order)
         return [(k, len(kps)) for k, kps in ranked[:n]]
+
+    # ------------------------------------------------------------------ spanning tree
+
+    def parent(self, kf_id: int) -> int:
+        """The parent of keyframe ``kf_id`` in the spanning tree (-1: the first keyframe)."""
+        self._settle_parents()
+        return self._tree.parent(kf_id)
+
+    def children(self, kf_id: int) -> frozenset[int]:
+        """The keyframes whose parent is ``kf_id``."""
+        self._settle_parents()
+        return self._tree.children(kf_id)
+
+    def essential_edges(self, min_shared: int) -> list[tuple[int, int]]:
+        """ORB-SLAM2's essential graph without the loop edges: ``(a, b)`` with ``a < b`` for
+        every spanning-tree edge and every pair of keyframes sharing at least ``min_shared``
+        points, sorted."""
+        self._settle_parents()
+        edges = {(min(a, b), max(a, b)) for a, b in self._tree.edges()}
+        for a in self.live_keyframe_ids():
+            edges.update(
+                (a, b) for b, kps in self._shared[a].items() if a < b and len(kps) >= min_shared
+            )
+        return sorted(edges)
+
+    def _settle_parents(self) -> None:
+        """Choose the parent of every keyframe that has none yet (see the module docstring)."""
+        for k in self._unparented:
+            if self.keyframes[k].bad:
+                continue
+            older = [(n, o) for o, n in self.shared_counts(k).items() if o < k]
+            if older:
+                parent = min(older, key=lambda item: (-item[0], item[1]))[1]
+            else:
+                previous = self.previous_keyframe_id(k)
+                assert previous is not None  # keyframe 0 is never erased
+                parent = previous
+            self._tree.set_parent(k, parent)
+        self._unparented.clear()
 
     # ------------------------------------------------------------------ points
 
