@@ -6,8 +6,10 @@
    covisible keyframes among the old ones (descriptor matching, PnP, refinement with a
    projection search, :class:`.tracking.Tracker`); with ``loop.min_inliers`` inliers, that pose
    relative to the candidate is a loop edge.
-3. Correction: the planar pose graph over the keyframe chain (:mod:`.loop_closing`) spreads
-   the drift the loop edges show; every point moves with the oldest keyframe observing it.
+3. Correction: the planar pose graph over the essential graph (spanning tree and strong
+   covisibility edges, :meth:`.map_store.MapStore.essential_edges`; :mod:`.loop_closing`)
+   spreads the drift the loop edges show; every point moves with the oldest keyframe observing
+   it.
 4. The two sides of each loop are fused (:meth:`.local_mapping.LocalMapper.fuse`), then a
    full bundle adjustment refines every keyframe and point.
 
@@ -65,7 +67,7 @@ class LoopCloser:
         return float(T[0, 3]), float(T[1, 3]), float(np.arctan2(T[1, 0], T[0, 0]))
 
     def close_loops(self) -> None:
-        """Detect loops, correct the keyframe chain and the points (see the module docstring)."""
+        """Detect loops, correct the keyframes and the points (see the module docstring)."""
         lc = self.config.loop
         kfs = self._store.live_keyframe_ids()
         planar = np.array([self._planar_pose(self._store.keyframes[k].T_map_cam) for k in kfs])
@@ -94,7 +96,11 @@ class LoopCloser:
         self.n_loops = len(loops)
         if not loops:
             return
-        corrected = optimize_pose_graph(planar, loops, lc)
+        node = {k: i for i, k in enumerate(kfs)}
+        essential = [
+            (node[a], node[b]) for a, b in self._store.essential_edges(lc.essential_min_shared)
+        ]
+        corrected = optimize_pose_graph(planar, np.array(essential, np.intp), loops, lc)
         delta: dict[int, Matrix4] = {}
         for (x, y, yaw), k in zip(corrected.tolist(), kfs, strict=True):
             kf = self._store.keyframes[k]

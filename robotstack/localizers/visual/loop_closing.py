@@ -3,13 +3,15 @@
 When the route comes back to a place mapped much earlier, the mapper's loop closer
 (:mod:`.loop_closer`) places a keyframe against the old keyframes' map points (PnP and
 refinement): that pose, expressed relative to the old keyframe, is a *loop edge*. The drift
-accumulated in between shows as the disagreement between the loop edge and the chain of
-keyframe poses. :func:`optimize_pose_graph` spreads it over the chain: nodes are the
+accumulated in between shows as the disagreement between the loop edge and the keyframe poses.
+:func:`optimize_pose_graph` spreads it over ORB-SLAM2's essential graph: nodes are the
 keyframes' planar base_link poses (x, y, yaw; the map is on one floor), edges are the relative
-planar motions between consecutive keyframes as the map has them (standard deviation growing
-with the distance, so the correction is distributed by distance travelled) and the loop edges
-(tight). The first keyframe is fixed (it carries the map frame). Solved by
-``scipy.optimize.least_squares`` with the analytic sparse Jacobian (:func:`relative_jacobians`).
+planar motions, as the map has them, along the spanning tree and between keyframes sharing at
+least ``LoopConfig.essential_min_shared`` points (:meth:`.map_store.MapStore.essential_edges`;
+standard deviation growing with the distance, so the correction is distributed by distance
+travelled), and the loop edges (tight). The first keyframe is fixed (it carries the map frame).
+Solved by ``scipy.optimize.least_squares`` with the analytic sparse Jacobian
+(:func:`relative_jacobians`).
 
 Units: metres, radians. Poses are ``(x, y, yaw)`` of base_link in the map frame.
 """
@@ -22,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
 from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
 
 from robotstack.errors import ConfigError, InputError
 from robotstack.geometry import wrap_angles
@@ -37,15 +40,18 @@ class LoopConfig:
       difference of the keyframe's present pose (the drift must be smaller).
     - ``min_inliers``: inliers of the PnP + refinement against the old keyframes' points that
       accept a loop edge.
+    - ``essential_min_shared``: keyframes sharing at least this many points are linked in the
+      pose graph besides the spanning tree (ORB-SLAM2: 100).
     - ``chain_sigma_m`` + ``chain_sigma_fraction`` × distance (x, y) and ``chain_sigma_rad`` +
-      ``chain_sigma_fraction`` × |dyaw| (yaw): standard deviations of the edges between
-      consecutive keyframes; ``loop_sigma_m`` / ``loop_sigma_rad``: of a loop edge.
+      ``chain_sigma_fraction`` × |dyaw| (yaw): standard deviations of the essential graph's
+      edges; ``loop_sigma_m`` / ``loop_sigma_rad``: of a loop edge.
     """
 
     min_rank_gap: int = 20
     max_distance_m: float = 2.0
     max_angle_rad: float = 0.6
     min_inliers: int = 50
+    essential_min_shared: int = 100
     chain_sigma_m: float = 0.005
     chain_sigma_rad: float = 0.002
     chain_sigma_fraction: float = 0.02
@@ -58,6 +64,7 @@ class LoopConfig:
             "max_distance_m": self.max_distance_m > 0,
             "max_angle_rad": self.max_angle_rad > 0,
             "min_inliers": self.min_inliers >= 10,
+            "essential_min_shared": self.essential_min_shared >= 1,
             "chain_sigma_m": self.chain_sigma_m > 0,
             "chain_sigma_rad": self.chain_sigma_rad > 0,
             "chain_sigma_fraction": self.chain_sigma_fraction >= 0,
@@ -126,42 +133,61 @@ class PoseGraph:
         return np.asarray(diff / self.sigma)
 
 
-def pose_graph(poses: NDArray[np.float64], loops: list[LoopEdge], config: LoopConfig) -> PoseGraph:
-    """The graph of :func:`optimize_pose_graph`: the chain edges between consecutive ``poses``
-    ((K, 3) x, y, yaw in driving order) as they are now, then the ``loops``."""
+def pose_graph(
+    poses: NDArray[np.float64],
+    edges: NDArray[np.intp],
+    loops: list[LoopEdge],
+    config: LoopConfig,
+) -> PoseGraph:
+    """The graph of :func:`optimize_pose_graph`: the ``edges`` ((E, 2) node pairs) with the
+    relative motions of ``poses`` ((K, 3) x, y, yaw) as they are now, then the ``loops``.
+    Every node must be tied to node 0 by them."""
     n = len(poses)
+    edges = np.asarray(edges, dtype=np.intp).reshape(-1, 2)
+    if np.any((edges < 0) | (edges >= n)) or np.any(edges[:, 0] == edges[:, 1]):
+        raise InputError(f"edges must join two distinct nodes of 0..{n - 1}", field="edges")
     for edge in loops:
         if not (0 <= edge.first < n and 0 <= edge.second < n and edge.first != edge.second):
             raise InputError(f"loop edge {edge} names a node outside 0..{n - 1}", field="loops")
-    chain_a = np.arange(n - 1)
-    chain_b = np.arange(1, n)
-    chain = relative(poses, chain_a, chain_b)
-    distance = np.hypot(chain[:, 0], chain[:, 1])
-    chain_xy = config.chain_sigma_m + config.chain_sigma_fraction * distance
-    chain_yaw = config.chain_sigma_rad + config.chain_sigma_fraction * np.abs(chain[:, 2])
+    pairs = np.vstack([edges, np.array([(e.first, e.second) for e in loops]).reshape(-1, 2)])
+    adjacency = csr_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    n_parts, _ = connected_components(adjacency, directed=False)
+    if n_parts > 1:
+        raise InputError(
+            f"the edges leave the graph in {n_parts} parts (every node needs a path to node 0)",
+            field="edges",
+        )
+    motion = relative(poses, edges[:, 0], edges[:, 1])
+    distance = np.hypot(motion[:, 0], motion[:, 1])
+    edge_xy = config.chain_sigma_m + config.chain_sigma_fraction * distance
+    edge_yaw = config.chain_sigma_rad + config.chain_sigma_fraction * np.abs(motion[:, 2])
     loop_sigma = [config.loop_sigma_m, config.loop_sigma_m, config.loop_sigma_rad]
     return PoseGraph(
-        first=np.concatenate([chain_a, [e.first for e in loops]]).astype(np.intp),
-        second=np.concatenate([chain_b, [e.second for e in loops]]).astype(np.intp),
-        measured=np.vstack([chain, np.array([e.motion for e in loops], dtype=np.float64)]),
+        first=np.concatenate([edges[:, 0], [e.first for e in loops]]).astype(np.intp),
+        second=np.concatenate([edges[:, 1], [e.second for e in loops]]).astype(np.intp),
+        measured=np.vstack([motion, np.array([e.motion for e in loops], dtype=np.float64)]),
         sigma=np.vstack(
-            [np.column_stack([chain_xy, chain_xy, chain_yaw]), np.tile(loop_sigma, (len(loops), 1))]
+            [np.column_stack([edge_xy, edge_xy, edge_yaw]), np.tile(loop_sigma, (len(loops), 1))]
         ),
     )
 
 
 def optimize_pose_graph(
-    poses: NDArray[np.float64], loops: list[LoopEdge], config: LoopConfig
+    poses: NDArray[np.float64],
+    edges: NDArray[np.intp],
+    loops: list[LoopEdge],
+    config: LoopConfig,
 ) -> NDArray[np.float64]:
-    """The keyframe chain ``poses`` ((K, 3) x, y, yaw in driving order) corrected to agree with
-    the ``loops`` (see the module docstring); node 0 is fixed. Without loops, ``poses``."""
+    """The keyframe poses ``poses`` ((K, 3) x, y, yaw), tied by ``edges`` ((E, 2) node pairs:
+    the essential graph), corrected to agree with the ``loops`` (see the module docstring);
+    node 0 is fixed. Without loops, ``poses``."""
     poses = np.asarray(poses, dtype=np.float64)
     n = len(poses)
     if poses.ndim != 2 or poses.shape[1] != 3:
         raise InputError(f"poses must be (K, 3), got {poses.shape}", field="poses")
     if not loops or n < 2:
         return poses.copy()
-    graph = pose_graph(poses, loops, config)
+    graph = pose_graph(poses, edges, loops, config)
     first, second = graph.first, graph.second
 
     def unpack(x: NDArray[np.float64]) -> NDArray[np.float64]:
