@@ -1,11 +1,14 @@
 """The mapper's loop closer (ORB-SLAM2's ``LoopClosing``), run once the map is finished.
 
-1. Candidates: for each keyframe, the closest keyframe at least ``loop.min_rank_gap`` older
-   whose planar base_link pose is within ``loop.max_distance_m`` and ``loop.max_angle_rad``.
-2. Geometric verification: the keyframe is placed against the points of the candidate and its
-   covisible keyframes among the old ones (descriptor matching, PnP, refinement with a
-   projection search, :class:`.tracking.Tracker`); with ``loop.min_inliers`` inliers, that pose
-   relative to the candidate is a loop edge.
+1. Candidates: the keyframes in driving order through :class:`.loop_detection.LoopDetector`
+   (place scores from a :class:`.place.PlaceIndex` over the map's points, covisibility
+   consistency), among those at least ``loop.min_rank_gap`` keyframes older.
+2. Geometric verification, best candidate first until one passes: the keyframe is placed
+   against the points of the candidate and its covisible keyframes among the old ones
+   (descriptor matching, PnP, refinement with a projection search, :class:`.tracking.Tracker`);
+   with ``loop.min_inliers`` inliers, and within ``loop.max_distance_m`` and
+   ``loop.max_angle_rad`` of its present pose, that pose relative to the candidate is a loop
+   edge.
 3. Correction: the planar pose graph over the essential graph (spanning tree and strong
    covisibility edges, :meth:`.map_store.MapStore.essential_edges`; :mod:`.loop_closing`)
    spreads the drift the loop edges show; every point moves with the oldest keyframe observing
@@ -24,12 +27,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from robotstack.geometry import wrap_angles
 from robotstack.localizers.visual.geometry3d import Matrix4, invert_pose, yaw_pose
 from robotstack.localizers.visual.local_mapping import LocalMapper
 from robotstack.localizers.visual.loop_closing import LoopEdge, optimize_pose_graph, relative
+from robotstack.localizers.visual.loop_detection import LoopDetector
 from robotstack.localizers.visual.map_store import MapStore
 from robotstack.localizers.visual.matching import HAMMING_LOW, match_descriptors
+from robotstack.localizers.visual.place import PlaceIndex
 from robotstack.localizers.visual.tracking import Tracker
 
 if TYPE_CHECKING:  # the settings' type only: mapping imports this module
@@ -70,33 +74,37 @@ class LoopCloser:
         """Detect loops, correct the keyframes and the points (see the module docstring)."""
         lc = self.config.loop
         kfs = self._store.live_keyframe_ids()
+        node = {k: i for i, k in enumerate(kfs)}
         planar = np.array([self._planar_pose(self._store.keyframes[k].T_map_cam) for k in kfs])
+        good = np.flatnonzero(~self._store.points.bad)
+        index = PlaceIndex.of_points(
+            self._store.points.desc[good], self._store.observation_matrix(good)
+        )
+        detector = LoopDetector(self._store, index, lc)
         loops: list[LoopEdge] = []
         for i, k in enumerate(kfs):
             if i < lc.min_rank_gap:
                 continue
-            old = planar[: i - lc.min_rank_gap + 1]
-            distance = np.hypot(old[:, 0] - planar[i, 0], old[:, 1] - planar[i, 1])
-            turn = np.abs(wrap_angles(old[:, 2] - planar[i, 2]))
-            near = np.flatnonzero((distance <= lc.max_distance_m) & (turn <= lc.max_angle_rad))
-            if len(near) == 0:
-                continue
-            j = int(near[np.argmin(distance[near])])
-            T_loop = self._place_against(
-                k, [kfs[n] for n in range(i - lc.min_rank_gap + 1)], kfs[j]
-            )
-            if T_loop is None:
-                continue
-            loop_pose = np.array([self._planar_pose(T_loop)])
-            if np.hypot(*(loop_pose[0, :2] - planar[i, :2])) > lc.max_distance_m:
-                continue
-            one, two = np.array([0]), np.array([1])
-            dx, dy, dyaw = relative(np.vstack([planar[j], loop_pose]), one, two)[0].tolist()
-            loops.append(LoopEdge(j, i, (dx, dy, dyaw)))
+            old = kfs[: i - lc.min_rank_gap + 1]
+            for candidate in detector.detect(k, old):
+                T_loop = self._place_against(k, old, candidate)
+                if T_loop is None:
+                    continue
+                j = node[candidate]
+                loop_pose = np.array([self._planar_pose(T_loop)])
+                drift = relative(np.vstack([planar[i], loop_pose]), np.array([0]), np.array([1]))
+                if (
+                    np.hypot(*drift[0, :2]) > lc.max_distance_m
+                    or abs(drift[0, 2]) > lc.max_angle_rad
+                ):
+                    continue
+                one, two = np.array([0]), np.array([1])
+                dx, dy, dyaw = relative(np.vstack([planar[j], loop_pose]), one, two)[0].tolist()
+                loops.append(LoopEdge(j, i, (dx, dy, dyaw)))
+                break
         self.n_loops = len(loops)
         if not loops:
             return
-        node = {k: i for i, k in enumerate(kfs)}
         essential = [
             (node[a], node[b]) for a, b in self._store.essential_edges(lc.essential_min_shared)
         ]

@@ -36,10 +36,15 @@ class LoopConfig:
 
     - ``min_rank_gap``: a loop candidate is at least this many keyframes older than the
       keyframe closing the loop (the recent ones are its local map already).
-    - ``max_distance_m`` / ``max_angle_rad``: candidates lie within this distance and heading
-      difference of the keyframe's present pose (the drift must be smaller).
+    - ``covisible_min_shared``, ``min_place_score``, ``consistency_keyframes``: loop detection
+      (:mod:`.loop_detection`): the covisible keyframes whose place scores set the threshold
+      share at least this many points (ORB-SLAM2: 15); the threshold is at least
+      ``min_place_score``; a candidate group must be consistent over this many keyframes
+      (ORB-SLAM2: 3).
     - ``min_inliers``: inliers of the PnP + refinement against the old keyframes' points that
       accept a loop edge.
+    - ``max_distance_m`` / ``max_angle_rad``: a verified loop may move the keyframe at most this
+      far from its present pose (the drift it corrects); a larger jump is refused.
     - ``essential_min_shared``: keyframes sharing at least this many points are linked in the
       pose graph besides the spanning tree (ORB-SLAM2: 100).
     - ``chain_sigma_m`` + ``chain_sigma_fraction`` × distance (x, y) and ``chain_sigma_rad`` +
@@ -48,9 +53,12 @@ class LoopConfig:
     """
 
     min_rank_gap: int = 20
+    covisible_min_shared: int = 15
+    min_place_score: int = 15
+    consistency_keyframes: int = 3
+    min_inliers: int = 50
     max_distance_m: float = 2.0
     max_angle_rad: float = 0.6
-    min_inliers: int = 50
     essential_min_shared: int = 100
     chain_sigma_m: float = 0.005
     chain_sigma_rad: float = 0.002
@@ -61,6 +69,9 @@ class LoopConfig:
     def __post_init__(self) -> None:
         checks = {
             "min_rank_gap": self.min_rank_gap >= 2,
+            "covisible_min_shared": self.covisible_min_shared >= 1,
+            "min_place_score": self.min_place_score >= 1,
+            "consistency_keyframes": self.consistency_keyframes >= 0,
             "max_distance_m": self.max_distance_m > 0,
             "max_angle_rad": self.max_angle_rad > 0,
             "min_inliers": self.min_inliers >= 10,

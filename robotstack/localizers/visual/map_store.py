@@ -25,6 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse
 from numpy.typing import NDArray
 
 from robotstack.errors import InputError
@@ -158,6 +159,15 @@ class MapStore:
     def live_keyframe_ids(self) -> list[int]:
         """Ids of the keyframes not culled, in driving order."""
         return [k for k, kf in enumerate(self.keyframes) if not kf.bad]
+
+    def observation_matrix(self, ids: NDArray[np.int64]) -> scipy.sparse.csr_matrix:
+        """Sparse (len(ids), keyframes) 0/1 matrix: which keyframes observe the points ``ids``
+        (columns: keyframe ids, culled ones included and empty)."""
+        rows = [r for r, pid in enumerate(ids.tolist()) for _ in self.points.obs[pid]]
+        cols = [k for pid in ids.tolist() for k in self.points.obs[pid]]
+        return scipy.sparse.csr_matrix(
+            (np.ones(len(rows), np.float32), (rows, cols)), shape=(len(ids), len(self.keyframes))
+        )
 
     def n_observations(self, ids: NDArray[np.int64]) -> NDArray[np.int64]:
         """Keyframes observing each point of ``ids``."""

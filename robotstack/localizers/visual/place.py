@@ -8,6 +8,13 @@ every keyframe observing it. The keyframes with the most votes, one per neighbou
 covisible keyframes, are the relocalization candidates. The 2D-3D correspondences for PnP come
 from matching all of the frame's descriptors to the points each candidate observes (a few
 hundred: brute force, ratio test), as ORB-SLAM2's ``SearchByBoW`` does for its candidates.
+
+Loop detection (:mod:`.loop_closer`) scores keyframes by appearance instead
+(:meth:`PlaceIndex.keyframe_scores`, the role of ORB-SLAM2's bag-of-words score): how many
+query descriptors have one of a keyframe's points among their nearest neighbours, without the
+look-alike rule, so that a place seen again scores although the query's own points, already in
+the map, are nearer still. The mapper builds that index over the map it is building
+(:meth:`PlaceIndex.of_points`).
 """
 
 from __future__ import annotations
@@ -75,12 +82,40 @@ class PlaceIndex:
         query_stride: int = 2,
         point_keyframes: scipy.sparse.csr_matrix | None = None,
     ) -> None:
+        matrix = (
+            point_keyframes if point_keyframes is not None else point_keyframe_matrix(visual_map)
+        )
+        self._build(visual_map.pt_desc, matrix, max_hamming, ratio, query_stride)
+
+    @classmethod
+    def of_points(
+        cls,
+        descriptors: NDArray[np.uint8],
+        point_keyframes: scipy.sparse.csr_matrix,
+        *,
+        max_hamming: int = 64,
+        ratio: float = 0.8,
+        query_stride: int = 2,
+    ) -> PlaceIndex:
+        """The index of points given by their ``descriptors`` (P, 32) and which keyframes observe
+        them (``point_keyframes``, (P, K) as :func:`point_keyframe_matrix`); settings as the
+        constructor's."""
+        index = cls.__new__(cls)
+        index._build(descriptors, point_keyframes, max_hamming, ratio, query_stride)
+        return index
+
+    def _build(
+        self,
+        descriptors: NDArray[np.uint8],
+        point_keyframes: scipy.sparse.csr_matrix,
+        max_hamming: int,
+        ratio: float,
+        query_stride: int,
+    ) -> None:
         self.max_hamming = max_hamming
         self.ratio = ratio
         self.query_stride = query_stride
-        self.point_keyframes = (
-            point_keyframes if point_keyframes is not None else point_keyframe_matrix(visual_map)
-        )
+        self.point_keyframes = point_keyframes
         self._keyframe_points = self.point_keyframes.tocsc()
         self._matcher = cv2.FlannBasedMatcher(
             {
@@ -91,10 +126,10 @@ class PlaceIndex:
             },
             {"checks": 64},
         )
-        self._n_points = visual_map.n_points
-        self._pt_desc = visual_map.pt_desc
+        self._n_points = len(descriptors)
+        self._pt_desc = descriptors
         if self._n_points:
-            self._matcher.add([np.ascontiguousarray(visual_map.pt_desc)])
+            self._matcher.add([np.ascontiguousarray(descriptors)])
             self._matcher.train()
 
     def voted_points(self, descriptors: NDArray[np.uint8]) -> NDArray[np.intp]:
@@ -115,6 +150,29 @@ class PlaceIndex:
             limit = min(float(self.max_hamming), neighbours[0].distance / self.ratio)
             points.extend(n.trainIdx for n in neighbours if n.distance <= limit)
         return np.asarray(points, dtype=np.intp)
+
+    def keyframe_scores(
+        self, descriptors: NDArray[np.uint8], *, k_nearest: int = 8
+    ) -> NDArray[np.int64]:
+        """(K,) appearance score of every keyframe for a query: the number of every
+        ``query_stride``-th query descriptor that has one of the keyframe's points among its
+        ``k_nearest`` nearest map descriptors within ``max_hamming`` (no look-alike rule: see
+        the module docstring)."""
+        n_keyframes = self.point_keyframes.shape[1]
+        if self._n_points < 2 or len(descriptors) == 0:
+            return np.zeros(n_keyframes, np.int64)
+        queried = np.ascontiguousarray(descriptors[:: self.query_stride])
+        rows: list[int] = []
+        points: list[int] = []
+        for row, neighbours in enumerate(self._matcher.knnMatch(queried, k=k_nearest)):
+            near = [n.trainIdx for n in neighbours if n.distance <= self.max_hamming]
+            rows.extend([row] * len(near))
+            points.extend(near)
+        hits = scipy.sparse.csr_matrix(
+            (np.ones(len(rows), np.float32), (rows, points)), shape=(len(queried), self._n_points)
+        )
+        per_query = hits @ self.point_keyframes  # (queries, K): neighbours in each keyframe
+        return np.asarray(np.diff((per_query > 0).tocsc().indptr), dtype=np.int64)
 
     def match_keyframe(
         self, descriptors: NDArray[np.uint8], keyframe: int
