@@ -14,7 +14,8 @@ Keyframes are fed in driving order. For keyframe ``k``:
 3. Consistency: a candidate's group (it and its connected keyframes) is consistent with a group
    of the previous keyframe when they share a keyframe; its consistency is that group's plus
    one (a new group starts at 0). A candidate whose consistency reaches
-   ``consistency_keyframes`` (3) is returned. A keyframe without candidates resets the groups.
+   ``consistency_keyframes`` (3; 0 returns every candidate) is returned. A keyframe without
+   candidates resets the groups.
 
 Geometric verification of the returned candidates is the loop closer's (:mod:`.loop_closer`).
 """
@@ -100,5 +101,7 @@ class LoopDetector:
                     enough.append(candidate)
             if not matched:
                 current.append((group, 0))
+                if self.config.consistency_keyframes == 0:
+                    enough.append(candidate)
         self._groups = current
         return enough
