@@ -1,7 +1,8 @@
 """The mapper's map store: the covisibility graph it keeps up to date as observations are
 added, erased and moved equals a recomputation from the observations (counts and the order of
 equal counts), by hand and after a whole mapping run with point culling, fusion and keyframe
-culling."""
+culling; after that run the spanning tree spans the live keyframes, every parent sharing
+points with its child."""
 
 from __future__ import annotations
 
@@ -75,6 +76,20 @@ def test_counts_follow_added_erased_and_replaced_observations(frames: list[Stere
     assert store.covisible(0) == [(1, 1)] and store.covisible(2) == []
 
 
+def _check_tree(store: MapStore) -> None:
+    live = store.live_keyframe_ids()
+    assert store.parent(0) == -1
+    for k in live[1:]:
+        parent = store.parent(k)
+        assert parent in live and k in store.children(parent)
+        seen, node = {k}, parent
+        while node != -1:  # reaches the root without a cycle
+            assert node not in seen
+            seen.add(node)
+            node = store.parent(node)
+    assert sum(len(store.children(k)) for k in live) == len(live) - 1
+
+
 def test_counts_equal_a_recomputation_after_a_whole_mapping_run() -> None:
     """30 frames of a 2.5 m circle, keyframes every 0.2 m or 2 frames and culled when two other
     keyframes see their points: point culling, fusion (replacing points) and keyframe culling
@@ -90,3 +105,8 @@ def test_counts_equal_a_recomputation_after_a_whole_mapping_run() -> None:
         mapper.add(f)
     assert mapper.n_culled_keyframes > 0 and mapper.n_fused > 0 and mapper.n_culled_points > 0
     _check(mapper.store)
+    _check_tree(mapper.store)
+    store = mapper.store
+    assert all(
+        store.shared_counts(k).get(store.parent(k), 0) > 0 for k in store.live_keyframe_ids()[1:]
+    )

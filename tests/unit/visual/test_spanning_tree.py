@@ -1,18 +1,16 @@
 """The keyframes' spanning tree: parents picked by most shared points when a keyframe's local
 mapping is over, children re-attached as ORB-SLAM2's SetBadFlag does when a keyframe is erased,
-cycles and erasing the root refused, and the essential graph's edges; the tree stays a tree over
-the live keyframes through a whole mapping run with keyframe culling."""
+cycles and erasing the root refused, and the essential graph's edges (the tree over a whole
+mapping run with keyframe culling: test_map_store)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from visual_synthetic import CALIB, arc_trajectory, make_scene, sequence
+from visual_synthetic import arc_trajectory, make_scene, sequence
 
 from robotstack.errors import InputError
-from robotstack.localizers.visual.geometry3d import yaw_pose
 from robotstack.localizers.visual.map_store import MapStore
-from robotstack.localizers.visual.mapping import Mapper, MapperConfig
 from robotstack.localizers.visual.model import StereoFeatures
 from robotstack.localizers.visual.spanning_tree import SpanningTree
 
@@ -104,38 +102,3 @@ def test_essential_edges_are_tree_and_strong_covisibility(frames: list[StereoFea
     # tree: 1->0, 2->1 (12 > 10), 3->2; covisibility >= 10: (0, 1), (1, 2), (0, 2)
     assert store.essential_edges(10) == [(0, 1), (0, 2), (1, 2), (2, 3)]
     assert store.essential_edges(100) == [(0, 1), (1, 2), (2, 3)]
-
-
-def _check_tree(store: MapStore) -> None:
-    live = store.live_keyframe_ids()
-    assert store.parent(0) == -1
-    for k in live[1:]:
-        parent = store.parent(k)
-        assert parent in live and k in store.children(parent)
-        seen, node = {k}, parent
-        while node != -1:  # reaches the root without a cycle
-            assert node not in seen
-            seen.add(node)
-            node = store.parent(node)
-    assert sum(len(store.children(k)) for k in live) == len(live) - 1
-
-
-def test_tree_spans_the_live_keyframes_after_a_mapping_run() -> None:
-    """The run of test_map_store's recomputation check: keyframes every 0.2 m, culled when two
-    other keyframes see their points."""
-    rng = np.random.default_rng(3)
-    poses = [yaw_pose(5.0, -2.5, 0.0) @ T for T in arc_trajectory(30, 0.2, 0.4)]
-    frames, mount = sequence(make_scene(rng), poses, rng)
-    config = MapperConfig(
-        min_keyframe_distance_m=0.2, max_frames_between_keyframes=2, redundancy_observers=2
-    )
-    mapper = Mapper(calibration=CALIB, T_base_cam=mount, condition="c", config=config)
-    for f in frames:
-        mapper.add(f)
-    assert mapper.n_culled_keyframes > 0
-    _check_tree(mapper.store)
-    shared = [
-        mapper.store.shared_counts(k).get(mapper.store.parent(k), 0)
-        for k in mapper.store.live_keyframe_ids()[1:]
-    ]
-    assert min(shared) > 0  # every parent shares points with its child
