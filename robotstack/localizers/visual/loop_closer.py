@@ -81,6 +81,7 @@ class LoopCloser:
             self._store.points.desc[good], self._store.observation_matrix(good)
         )
         detector = LoopDetector(self._store, index, lc)
+        one, two = np.array([0]), np.array([1])
         loops: list[LoopEdge] = []
         for i, k in enumerate(kfs):
             if i < lc.min_rank_gap:
@@ -92,13 +93,12 @@ class LoopCloser:
                     continue
                 j = node[candidate]
                 loop_pose = np.array([self._planar_pose(T_loop)])
-                drift = relative(np.vstack([planar[i], loop_pose]), np.array([0]), np.array([1]))
+                drift = relative(np.vstack([planar[i], loop_pose]), one, two)
                 if (
                     np.hypot(*drift[0, :2]) > lc.max_distance_m
                     or abs(drift[0, 2]) > lc.max_angle_rad
                 ):
                     continue
-                one, two = np.array([0]), np.array([1])
                 dx, dy, dyaw = relative(np.vstack([planar[j], loop_pose]), one, two)[0].tolist()
                 loops.append(LoopEdge(j, i, (dx, dy, dyaw)))
                 break
