@@ -1,14 +1,15 @@
 """Yaw drift of wheel odometry and of gyro-aided wheel odometry on the simulator's demo route.
 
-The chair (``CanChair``: the Joy Unit simulator over a virtual CAN bus, ``SimNoise.realistic()``
-wheel-radius asymmetry, track error, slip and encoder noise) stands still for ``--still`` s, then
-follows the office world's ``loop`` route at 0.5 m/s with pure pursuit, as ``robotstack sim
-record`` drives it. A ``SimImu`` (default ``ImuNoise``: seeded gyro bias of σ 0.3 °/s, bias walk,
-white noise, 400 Hz on a drifting clock of its own) is stepped with the true pose. Wheel odometry
-is the driver's own (``CanChair.odometry``); the gyro-aided one gets the same decoded feedback
-frames and the IMU samples. Yaw error = wrapped difference to the true heading change since the
-start, at every control step; printed: the final and the maximum |error| over the route per
-seed, and their ratio (wheel / gyro).
+The chair (``open_route_drive``: the Joy Unit simulator peer and the driver over a virtual CAN
+bus, ``SimNoise.realistic()`` wheel-radius asymmetry, track error, slip and encoder noise) stands
+still for ``--still`` s, then follows the office world's ``loop`` route at 0.5 m/s with the
+waypoint follower on the true pose, as ``robotstack sim record`` drives it. A ``SimImu``
+(default ``ImuNoise``: seeded gyro bias of σ 0.3 °/s, bias walk, white noise, 400 Hz on a
+drifting clock of its own) is stepped with the true pose. Wheel odometry is the driver's own
+(``RouteDrive.odometry_poses``); the gyro-aided one gets the same decoded feedback samples and
+the IMU samples. Yaw error = wrapped difference to the true heading change since the start, at
+every control step; printed: the final and the maximum |error| over the route per seed, and
+their ratio (wheel / gyro).
 Run: .venv/bin/python benchmarks/gyro_odometry_drift.py [--seeds 0 1 2 3 4] [--laps 1] [--still 3]
 [--bias-walk 0.002]
 """
@@ -18,15 +19,15 @@ from __future__ import annotations
 import argparse
 import math
 
-import can
 import numpy as np
 
-from robotstack.clock import NS_PER_S
+from robotstack.clock import NS_PER_S, ManualClock
 from robotstack.drivers.joyunit import SimNoise, WheelFeedback, WheelOdometry, load_profile
 from robotstack.drivers.joyunit.profile import DEFAULT_PROFILE
+from robotstack.estimate import PoseEstimate
 from robotstack.geometry import wrap_angle
 from robotstack.localizers.gyro_yaw import WheelGyroOdometry
-from robotstack.sim.drive import CanChair, PurePursuit, control_period_ns
+from robotstack.runtime.sim_drive import open_route_drive
 from robotstack.sim.imu import ImuNoise, SimImu
 from robotstack.sim.world import load_world
 
@@ -38,7 +39,16 @@ def drive(
     route = load_world("office").route("loop")
     profile = load_profile(DEFAULT_PROFILE)
     start = route.pose_at(0.0)
-    chair = CanChair(profile=profile, start_pose=start, noise=SimNoise.realistic(), seed=seed)
+    distance = route.length_m * laps
+    chair = open_route_drive(
+        route,
+        profile=profile,
+        clock=ManualClock(0),
+        speed_m_s=0.5,
+        distance_m=distance,
+        noise=SimNoise.realistic(),
+        seed=seed,
+    )
     imu = SimImu(seed=seed + 1000, noise=noise)
     gyro = WheelGyroOdometry(
         WheelOdometry(profile.geometry, max_wheel_speed_m_s=profile.limits.max_wheel_speed_m_s),
@@ -46,24 +56,17 @@ def drive(
     )
     feedback: list[WheelFeedback] = []
 
-    def listen(msg: can.Message) -> None:
-        if msg.arbitration_id == profile.feedback.message.frame_id:
-            stamp = round(msg.timestamp * NS_PER_S)
-            decoded = chair.codec.decode(msg, stamp, stamp)
-            assert isinstance(decoded, WheelFeedback)
-            feedback.append(decoded)
+    def listen(sample: WheelFeedback, _estimate: PoseEstimate) -> None:
+        feedback.append(sample)
 
-    chair.listeners.append(listen)
-    distance = route.length_m * laps
-    pursuit = PurePursuit(route, speed_m_s=0.5, distance_m=distance)
-    period = control_period_ns(profile)
+    chair.drive.driver.callbacks.append(listen)
     still_ns = round(still_s * NS_PER_S)
     wheel_err: list[float] = []
     gyro_err: list[float] = []
     now = 0
     try:
-        while now < still_ns or not pursuit.finished:
-            chair.advance(now)
+        while now < still_ns or not chair.finished:
+            chair.sense(now)
             truth = chair.ground_truth.relative_to(start).yaw
             samples = imu.step(now, chair.ground_truth)
             estimate = gyro.update(feedback, samples)
@@ -71,9 +74,11 @@ def drive(
             if estimate is not None and estimate.pose is not None and chair.odometry_poses:
                 wheel_err.append(abs(wrap_angle(chair.odometry_poses[-1].yaw - truth)))
                 gyro_err.append(abs(wrap_angle(estimate.pose.yaw - truth)))
-            command = (0.0, 0.0) if now < still_ns else pursuit.command(chair.ground_truth)
-            chair.send_command(*command)
-            now += period
+            if now < still_ns:
+                chair.drive.actuate(now, 0.0, 0.0)
+            else:
+                chair.act(now)
+            now += chair.period_ns
             if now > still_ns + 4 * distance / 0.5 * NS_PER_S:
                 raise RuntimeError(f"seed {seed}: the chair did not finish the route")
     finally:
