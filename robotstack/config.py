@@ -20,33 +20,19 @@ from pathlib import Path
 from typing import Any
 
 from robotstack.errors import ConfigError
+from robotstack.textfile import read_text
 
 ENV_PREFIX = "ROBOTSTACK_"
 #: Variables with the prefix that are not configuration keys.
 ENV_RESERVED = frozenset({"ROBOTSTACK_LOAD_PLUGINS", "ROBOTSTACK_DISABLE_PLUGIN_AUTOLOAD"})
 
 
-#: The UTF-8 byte-order mark some Windows editors put at the start of a text file.
-_UTF8_BOM = b"\xef\xbb\xbf"
-
-
 def load_toml(path: str | Path) -> dict[str, Any]:
-    """Parse one TOML file (UTF-8; a leading byte-order mark is accepted); errors name the
-    file (and the line, from tomllib, or the byte offset of text that is not UTF-8)."""
+    """Parse one TOML file (UTF-8 as :func:`~robotstack.textfile.read_text` reads it: a leading
+    byte-order mark is accepted); errors name the file (and the line, from tomllib, or the byte
+    offset of text that is not UTF-8)."""
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"cannot read: {exc.strerror}", source=str(path)) from exc
-    data = data.removeprefix(_UTF8_BOM)
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ConfigError(
-            f"not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}); TOML files "
-            "must be UTF-8",
-            source=str(path),
-        ) from exc
+    text = read_text(path, error=ConfigError)
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -1,4 +1,5 @@
-"""Reading a text input file (UTF-8) with errors that name the file."""
+"""Reading a text input file (UTF-8) with errors that name the file: the one decoding rule of
+every text loader (TUM, KITTI calibration, ZED ``.conf``, sidecars, routes, TOML)."""
 
 from __future__ import annotations
 
@@ -6,15 +7,25 @@ from pathlib import Path
 
 from robotstack.errors import InputError
 
+#: The UTF-8 byte-order mark some Windows editors put at the start of a text file.
+UTF8_BOM = b"\xef\xbb\xbf"
 
-def read_text(path: Path, what: str | None = None) -> str:
-    """The UTF-8 text of ``path``. :class:`InputError` naming the file when it cannot be read
-    or is not UTF-8; ``what`` (e.g. ``"trajectory"``) names the kind of file in the message."""
+
+def read_text(path: Path, what: str | None = None, *, error: type[InputError] = InputError) -> str:
+    """The UTF-8 text of ``path`` (a leading byte-order mark is dropped). ``error`` (an
+    :class:`InputError` class, :class:`InputError` itself by default) naming the file when it
+    cannot be read or is not UTF-8 (with the first bad byte and its offset); ``what`` (e.g.
+    ``"trajectory"``) names the kind of file in the message."""
     try:
-        return path.read_text(encoding="utf-8")
+        data = path.read_bytes()
     except OSError as exc:
         reading = f"cannot read {what}" if what else "cannot read"
-        raise InputError(f"{reading}: {exc.strerror}", source=str(path)) from exc
+        raise error(f"{reading}: {exc.strerror}", source=str(path)) from exc
+    data = data.removeprefix(UTF8_BOM)
+    try:
+        return data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        message = f"{what} is not UTF-8 text" if what else "not UTF-8 text"
-        raise InputError(message, source=str(path)) from exc
+        kind = f"{what} is not UTF-8 text" if what else "not UTF-8 text"
+        raise error(
+            f"{kind} (byte 0x{data[exc.start]:02x} at offset {exc.start})", source=str(path)
+        ) from exc
