@@ -14,8 +14,12 @@ domain is the trajectory's); the original stamp is kept in each :class:`WheelFee
 from __future__ import annotations
 
 import collections
+import gc
+import io
 import math
+import os
 import struct
+import sys
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -94,9 +98,11 @@ def read_log(path: str | Path, stats: LogStats | None = None) -> Iterator[can.Me
     opening: tuple[type[BaseException], ...] = (*errors, ImportError)
     index = 0
     try:
-        reader = can.LogReader(str(path))
+        reader = _open_reader(path)
     except opening as exc:
-        raise InputError(f"cannot read log: {exc}", source=str(path)) from exc
+        failure = InputError(f"cannot read log: {exc}", source=str(path))
+        _release_quietly(exc)
+        raise failure from None
     with reader:
         frames = iter(reader)
         while True:
@@ -111,6 +117,46 @@ def read_log(path: str | Path, stats: LogStats | None = None) -> Iterator[can.Me
             index += 1
             _check_stamp(msg.timestamp, path, f"frame {index}")
             yield msg
+
+
+class _ClampedReads(io.BufferedReader):
+    """A binary file whose ``read(n)`` never asks for more than what is left of the file:
+    python-can's BLF reader reads the header and object sizes the file states, and Python
+    allocates a buffer of the size asked for (a damaged 4-byte size is a 4 GB allocation)."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(io.FileIO(path, "rb"))
+        self._size = os.fstat(self.fileno()).st_size
+
+    def read(self, size: int | None = -1, /) -> bytes:
+        if size is not None and size > 0:
+            size = max(0, min(size, self._size - self.tell()))
+            if size == 0:
+                return b""
+        return super().read(size)
+
+
+def _release_quietly(exc: BaseException) -> None:
+    """Drop the traceback of a reader that failed to open, so the half-built reader it holds
+    is freed now, and keep what its ``__del__`` raises off the user's terminal: asammdf's MDF4
+    ``__del__`` of an instance whose ``__init__`` failed raises AttributeError, which Python
+    would print as an "Exception ignored" traceback."""
+    previous = sys.unraisablehook
+    sys.unraisablehook = lambda unraisable: None
+    try:
+        exc.__traceback__ = None
+        exc.__context__ = exc.__cause__ = None
+        del exc
+        gc.collect()
+    finally:
+        sys.unraisablehook = previous
+
+
+def _open_reader(path: Path) -> can.io.generic.MessageReader:
+    """python-can's reader of ``path``'s format (BLF over :class:`_ClampedReads`)."""
+    if path.suffix.lower() == ".blf":
+        return can.BLFReader(_ClampedReads(path))
+    return can.LogReader(str(path))
 
 
 def _reader_errors(path: Path) -> tuple[type[BaseException], ...]:

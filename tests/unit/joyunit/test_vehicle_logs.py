@@ -224,6 +224,51 @@ def test_garbage_logs_name_the_file(tmp_path: Path, suffix: str) -> None:
     assert not (tmp_path / "t.tum").exists()
 
 
+def _write_blf(path: Path) -> bytes:
+    with can.Logger(str(path)) as logger:  # type: ignore[abstract]
+        logger.on_message_received(can.Message(timestamp=1.0, arbitration_id=0x1A0, data=b"\0" * 8))
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("offset", [4, 144 + 8])  # the file header's size, an object's size
+def test_a_blf_stating_a_huge_size_reads_in_bounded_memory(tmp_path: Path, offset: int) -> None:
+    """A damaged size field in a BLF is read as it stands by python-can, and Python allocates
+    what is asked for: 4 GB for 0xffffffff (found by test_fuzz_recordings)."""
+    import tracemalloc
+
+    log = tmp_path / "huge.blf"
+    data = bytearray(_write_blf(log))
+    data[offset : offset + 4] = b"\xff\xff\xff\x7f"
+    log.write_bytes(bytes(data))
+    tracemalloc.start()
+    try:
+        assert len(list(read_log(log))) <= 1  # the size runs past the end of the file
+    finally:
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+    assert peak < 16 * 2**20
+
+
+def test_a_damaged_mf4_is_one_error_line(tmp_path: Path) -> None:
+    """asammdf's reader that fails to open printed an 'Exception ignored' traceback from its
+    __del__ after the error line (found by test_fuzz_recordings)."""
+    pytest.importorskip("asammdf")
+    log = tmp_path / "damaged.mf4"
+    log.write_bytes(b"MDF     4.10    amdf8.8.\0\0\0" + bytes(range(200)))
+    process = subprocess.run(
+        [
+            *(sys.executable, "-m", "robotstack", "odometry", "--profile", PROFILE),
+            *("--log", str(log), "--out", str(tmp_path / "t.tum")),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert process.returncode == 2
+    lines = process.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {log}: cannot read log"), lines
+
+
 def test_outputs_are_checked_first_and_never_replaced_silently(
     car_drive: Any, tmp_path: Path
 ) -> None:
