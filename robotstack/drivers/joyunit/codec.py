@@ -25,12 +25,14 @@ from robotstack.drivers.joyunit.feedback import (
 )
 from robotstack.drivers.joyunit.profile import (
     ANGULAR_UNITS,
+    ENCODE_ERRORS,
     LINEAR_UNITS,
     ChecksumAlgorithm,
     CommandMode,
     FeedbackKind,
     Profile,
     message_key,
+    neutral_values,
 )
 from robotstack.errors import InputError
 
@@ -63,19 +65,6 @@ def checksum8(data: bytes | bytearray, skip_byte: int, algorithm: ChecksumAlgori
     return value
 
 
-def _neutral(message: cantools.database.Message) -> dict[str, float]:
-    """Every signal of ``message`` at 0, or at its nearest range bound."""
-    values: dict[str, float] = {}
-    for signal in message.signals:
-        value = 0.0
-        if signal.minimum is not None:
-            value = max(value, float(signal.minimum))
-        if signal.maximum is not None:
-            value = min(value, float(signal.maximum))
-        values[signal.name] = value
-    return values
-
-
 def _clamp_to_signal(message: cantools.database.Message, name: str, value: float) -> float:
     signal = message.get_signal_by_name(name)
     if signal.minimum is not None:
@@ -93,7 +82,7 @@ class ProfileCodec:
         self._by_key: dict[tuple[int, bool], cantools.database.Message] = {
             message_key(m): m for m in profile.database.messages
         }
-        self._neutral = {m.frame_id: _neutral(m) for m in profile.database.messages}
+        self._neutral = {m.frame_id: neutral_values(m) for m in profile.database.messages}
         self._used = _used_signals(profile)
         control = profile.control
         self._feedback_key = message_key(profile.feedback.message)
@@ -162,7 +151,7 @@ class ProfileCodec:
         full.update(values)
         try:
             return bytearray(message.encode(full, scaling=True, strict=True))
-        except (cantools.database.EncodeError, ValueError) as exc:
+        except ENCODE_ERRORS as exc:
             raise InputError(f"cannot encode: {exc}", source=message.name) from exc
 
     def _frame(

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import enum
 import math
+import struct
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -330,6 +331,23 @@ def message_key(message: cantools.database.Message) -> tuple[int, bool]:
     return (int(message.frame_id), bool(message.is_extended_frame))
 
 
+#: What cantools raises for values a message cannot hold (a range, or a raw bit width).
+ENCODE_ERRORS = (CantoolsError, OverflowError, ValueError, struct.error)
+
+
+def neutral_values(message: cantools.database.Message) -> dict[str, float]:
+    """Every signal of ``message`` at 0, or at its nearest range bound."""
+    values: dict[str, float] = {}
+    for signal in message.signals:
+        value = 0.0
+        if signal.minimum is not None:
+            value = max(value, float(signal.minimum))
+        if signal.maximum is not None:
+            value = min(value, float(signal.maximum))
+        values[signal.name] = value
+    return values
+
+
 def builtin_profiles() -> list[str]:
     """Names of the profiles shipped in ``profiles/``."""
     return sorted(path.stem for path in PROFILES_DIR.glob("*.toml"))
@@ -379,6 +397,8 @@ def _parse(path: Path, data: dict[str, Any]) -> Profile:
             f"{', '.join(f'[{t}]' for t in present)} for a receive-only profile)",
         )
     command = _parse_command(root.table("command"), resolver, warnings) if present else None
+    if command is not None:
+        _check_command_encodes(root.table("command"), resolver, command)
     limits_view = root.table("limits")
     limits = _parse_limits(limits_view) if present else None
     feedback_view = root.table("feedback", required=True)
@@ -630,6 +650,32 @@ def _parse_command(view: ConfigView, resolver: _Resolver, warnings: list[str]) -
         left_sign=_sign(view, "left_sign"),
         right_sign=_sign(view, "right_sign"),
     )
+
+
+def _check_command_encodes(view: ConfigView, resolver: _Resolver, role: CommandRole) -> None:
+    """The command frame must hold a stop (0 in both motion signals, every other signal at
+    :func:`neutral_values`) and each motion signal's DBC range bounds, which the codec clamps
+    to: a DBC whose range leaves out 0, or whose raw bit width or scale cannot hold its range,
+    is refused here instead of failing in the control loop."""
+    message = role.message
+    keys = ("left", "right") if role.mode is CommandMode.WHEEL_SPEED else ("linear", "angular")
+    stop = {**neutral_values(message), role.first: 0.0, role.second: 0.0}
+    for key, name in zip(keys, (role.first, role.second), strict=True):
+        signal = message.get_signal_by_name(name)
+        low, high = signal.minimum, signal.maximum
+        where = f"signal {name!r} of {message.name!r} in {resolver.dbc.name}"
+        if (low is not None and low > 0) or (high is not None and high < 0):
+            raise view.error(
+                key, f"{where} ranges over [{low}, {high}], which leaves out 0 (a stop)"
+            )
+        for value in (0.0, low, high):
+            if value is None:
+                continue
+            try:
+                message.encode({**stop, name: float(value)}, scaling=True, strict=True)
+            except ENCODE_ERRORS as exc:
+                what = "a stop" if value == 0 else f"its range bound {value}"
+                raise view.error(key, f"{where} cannot encode {what}: {exc}") from None
 
 
 def _parse_feedback(

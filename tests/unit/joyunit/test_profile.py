@@ -155,3 +155,30 @@ def test_command_must_not_be_a_received_message(tmp_path: Path) -> None:
     toml.write_text(text)
     with pytest.raises(ConfigError, match=r"command\.message: must not be a message the host"):
         load_profile(toml)
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        # an offset that puts 0 m/s at raw -130000, beyond 16 bits (was OverflowError at the
+        # first command the control loop encoded)
+        ("(0.0005,0) [-2|2]", "(0.0005,65) [-2|2]"),
+        # a range that leaves out 0 (was an InputError naming the message only)
+        ("(0.0005,0) [-2|2]", "(0.0005,0) [7|2]"),
+        # a range bound the raw width cannot hold: the codec clamps to it
+        ("(0.0005,0) [-2|2]", "(0.0005,0) [-20|20]"),
+    ],
+)
+def test_a_command_signal_that_cannot_encode_a_stop_or_its_range_is_refused(
+    tmp_path: Path, edit: str, message: str
+) -> None:
+    """Found by test_fuzz_loaders: the profile loaded and the first stop command failed."""
+    toml, dbc = _copy(tmp_path, "joyunit-x-wheelspeed")
+    text = dbc.read_text()
+    assert edit in text
+    dbc.write_text(text.replace(edit, message, 1))
+    with pytest.raises(ConfigError) as info:
+        load_profile(toml)
+    text = str(info.value)
+    assert str(toml) in text and "command.linear" in text and "'LinearVelocity'" in text
+    assert dbc.name in text and ("a stop" in text or "range" in text)
