@@ -1,11 +1,7 @@
-"""Fuzzing the loaders: for any bytes, a loader returns a result or raises :class:`InputError`
-naming the file, never another exception, within a bounded time (the examples' deadline) and
-memory (the peak that :mod:`tracemalloc` sees, which counts NumPy's buffers too).
-
-The inputs are valid files with random edits (flipped, deleted, inserted or repeated bytes, a
-field replaced by a hostile token such as ``nan`` or a huge number) and plain random bytes. The
-runs are derandomized with bounded example counts, so the suite is reproducible and quick; raise
-``FUZZ_EXAMPLES`` for a longer hunt."""
+"""Fuzzing the loaders of files a person writes or is given: TUM, KITTI calibration, ZED
+``.conf``, robot config, map file, CAN profile + DBC, sim world. For any bytes a loader returns a
+result or raises :class:`InputError` naming the file, never another exception, within a bounded
+time and memory (the machinery: ``fuzzing.py``; recordings: ``test_fuzz_recordings.py``)."""
 
 from __future__ import annotations
 
@@ -13,8 +9,6 @@ import contextlib
 import io
 import math
 import os
-import re
-import tracemalloc
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -22,106 +16,19 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from fuzzing import FUZZ, PROJECT_ROOT, check_loader, inputs, mutated
+from hypothesis import given
 from hypothesis import strategies as st
 
+from robotstack.drivers.joyunit.codec import ProfileCodec
+from robotstack.drivers.joyunit.profile import PROFILES_DIR, load_profile
 from robotstack.drivers.zed2.modes import MODES
 from robotstack.drivers.zed2.zed_conf import ZedFactoryCalibration
-from robotstack.errors import InputError
 from robotstack.kitti import read_kitti_projections
 from robotstack.localizers.visual.mapfile import load_map, save_map
 from robotstack.runtime.robot_config import load_robot_config
+from robotstack.sim.world import World, load_world
 from robotstack.tum import read_tum
-
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
-EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "40"))
-#: Peak Python + NumPy allocation one load may make (bytes); the seeds need a few MB.
-MEMORY_LIMIT = 64 * 1024 * 1024
-FUZZ = settings(
-    max_examples=EXAMPLES,
-    deadline=3000,  # ms per example
-    derandomize=True,
-    database=None,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
-)
-
-#: Tokens that break parsers: non-finite and huge numbers, signs, TOML/INI syntax, control bytes.
-HOSTILE = [
-    b"nan", b"inf", b"-inf", b"-1", b"0", b"1e400", b"1e6", b"99999999999999999999999", b"-0",
-    b"\x00", b"\xff\xfe", b"\n", b"\r", b"=", b"[", b"]", b":", b'"', b"'''", b"{", b"#",
-    b"[[localizer]]", b"[STEREO]", b"P0:", b"\xef\xbb\xbf", b"1" * 400,
-]  # fmt: skip
-
-
-@st.composite
-def mutated(draw: st.DrawFn, seed: bytes) -> bytes:
-    """``seed`` with a few random edits, anywhere in it (uniformly: Hypothesis' own integers
-    favour small values, which would edit mostly the first bytes)."""
-    data = bytearray(seed)
-    where = draw(st.randoms(use_true_random=False))
-    for _ in range(draw(st.integers(1, 4))):
-        kind = draw(st.sampled_from(["flip", "delete", "insert", "token", "repeat", "truncate"]))
-        at = where.randrange(max(len(data), 1))
-        if kind == "flip" and data:
-            data[at] ^= 1 << draw(st.integers(0, 7))
-        elif kind == "delete":
-            del data[at : at + draw(st.integers(1, 64))]
-        elif kind == "insert":
-            data[at:at] = draw(st.binary(min_size=1, max_size=16))
-        elif kind == "token":
-            data[at : at + draw(st.integers(0, 8))] = draw(st.sampled_from(HOSTILE))
-        elif kind == "repeat":
-            data[at:at] = data[at : at + draw(st.integers(1, 256))]
-        else:
-            del data[at:]
-    return bytes(data)
-
-
-#: Right-hand sides that are valid TOML (and INI) but hostile values: wrong types, non-finite,
-#: huge, negative, empty.
-HOSTILE_LITERALS = [
-    "nan", "inf", "-inf", "-1", "0", "1e400", "1e308", "99999999999999999999", "-0.0", "true",
-    '""', '"x"', "[]", "[1, 2]", "{}", '{ x = 1 }', '"../../../etc/passwd"', '"nan"', "1979-05-27",
-]  # fmt: skip
-_ASSIGNMENT = re.compile(rb"^([ \t]*[\w.\-\"]+[ \t]*=[ \t]*)(.*)$", re.MULTILINE)
-
-
-@st.composite
-def edited_values(draw: st.DrawFn, seed: bytes) -> bytes:
-    """``seed`` (TOML or INI) with the values of a few ``key = value`` lines replaced by
-    :data:`HOSTILE_LITERALS`: the file still parses, so the edits reach the loader's checks."""
-    matches = list(_ASSIGNMENT.finditer(seed))
-    where = draw(st.randoms(use_true_random=False))
-    chosen = sorted(where.sample(matches, min(len(matches), draw(st.integers(1, 3)))),
-                    key=lambda m: m.start(), reverse=True)  # fmt: skip
-    data = seed
-    for match in chosen:
-        literal = draw(st.sampled_from(HOSTILE_LITERALS)).encode()
-        data = data[: match.start(2)] + literal + data[match.end(2) :]
-    return data
-
-
-def inputs(seed: bytes) -> st.SearchStrategy[bytes]:
-    """Edited seeds (bytes, or values of ``key = value`` lines), mostly, and random bytes."""
-    return st.one_of(
-        mutated(seed), mutated(seed), edited_values(seed), edited_values(seed),
-        st.binary(max_size=4096),
-    )  # fmt: skip
-
-
-def check_loader(load: Callable[[Path], Any], path: Path, data: bytes) -> None:
-    """``load(path)`` on ``data``: a result, or an InputError that names ``path``; bounded."""
-    path.write_bytes(data)
-    tracemalloc.start()
-    try:
-        load(path)
-    except InputError as exc:
-        assert str(path) in str(exc), f"error does not name the file: {exc}"
-    finally:
-        peak = tracemalloc.get_traced_memory()[1]
-        tracemalloc.stop()
-    assert peak < MEMORY_LIMIT, f"a {len(data)}-byte file took {peak / 2**20:.0f} MiB"
-
 
 TUM_SEED = b"""# timestamp tx ty tz qx qy qz qw
 1700000000.000000000 0.0 0.0 0.0 0 0 0 1
@@ -273,6 +180,69 @@ def test_map_file(tmp_path_factory: pytest.TempPathFactory, data: bytes) -> None
     check_loader(load_map, tmp_path_factory.mktemp("map") / "x.map", data)
 
 
+def _profile_seeds() -> list[tuple[bytes, str, bytes]]:
+    """Every shipped profile and the vehicle example: (TOML, DBC name, DBC)."""
+    seeds = []
+    for toml in [*sorted(PROFILES_DIR.glob("*.toml")),
+                 PROJECT_ROOT / "docs" / "examples" / "car-wheelspeeds.toml"]:  # fmt: skip
+        dbc = load_profile(toml).dbc_path
+        seeds.append((toml.read_bytes(), dbc.name, dbc.read_bytes()))
+    return seeds
+
+
+PROFILE_SEEDS = _profile_seeds()
+
+
+def _use_profile(path: Path) -> None:
+    """Load a profile and build what a drive or a log replay builds from it first: the codec,
+    and for a control profile a stop command."""
+    profile = load_profile(path)
+    codec = ProfileCodec(profile)
+    if profile.control is not None:
+        codec.encode_command(0.0, 0.0, enable=False, counter=0)
+
+
+@st.composite
+def profile_files(draw: st.DrawFn) -> tuple[bytes, str, bytes, bool]:
+    """A seed profile with its TOML or its DBC edited: (TOML, DBC name, DBC, DBC edited)."""
+    toml, dbc_name, dbc = draw(st.sampled_from(PROFILE_SEEDS))
+    if draw(st.booleans()):
+        return draw(inputs(toml)), dbc_name, dbc, False
+    return toml, dbc_name, draw(inputs(dbc)), True
+
+
+@FUZZ
+@given(files=profile_files())
+def test_profile_and_dbc(
+    tmp_path_factory: pytest.TempPathFactory, files: tuple[bytes, str, bytes, bool]
+) -> None:
+    """An error names the profile or its DBC (which it may name by its path in the profile)."""
+    toml, dbc_name, dbc, dbc_edited = files
+    folder = tmp_path_factory.mktemp("profile")
+    profile, dbc_path = folder / "profile.toml", folder / dbc_name
+    if dbc_edited:
+        profile.write_bytes(toml)
+        check_loader(lambda _: _use_profile(profile), dbc_path, dbc, names=[profile])
+    else:
+        dbc_path.write_bytes(dbc)
+        check_loader(_use_profile, profile, toml, names=[dbc_path])
+
+
+WORLD_SEED = load_world("office").source
+WORLD_SEED_BYTES = Path(WORLD_SEED).read_bytes()
+
+
+def _load_world(path: Path) -> World:
+    """The world loader on a file, and the textures' sizes it promises the renderer."""
+    return load_world(str(path))
+
+
+@FUZZ
+@given(data=inputs(WORLD_SEED_BYTES))
+def test_sim_world(tmp_path_factory: pytest.TempPathFactory, data: bytes) -> None:
+    check_loader(_load_world, tmp_path_factory.mktemp("world") / "world.toml", data)
+
+
 @pytest.mark.parametrize(
     ("seed", "load", "name"),
     [
@@ -281,6 +251,7 @@ def test_map_file(tmp_path_factory: pytest.TempPathFactory, data: bytes) -> None
         (ZED_SEED, _zed_rectifiers, "SN42.conf"),
         (ROBOT_SEED, lambda p: load_robot_config(p, environ={}), "robot.toml"),
         (MAP_STORED, load_map, "x.map"),
+        (WORLD_SEED_BYTES, _load_world, "world.toml"),
     ],
 )
 def test_the_seeds_load(
@@ -290,3 +261,11 @@ def test_the_seeds_load(
     path = tmp_path / name
     path.write_bytes(seed)
     load(path)
+
+
+@pytest.mark.parametrize("seed", PROFILE_SEEDS, ids=lambda seed: seed[1])
+def test_the_profile_seeds_load(tmp_path: Path, seed: tuple[bytes, str, bytes]) -> None:
+    toml, dbc_name, dbc = seed
+    (tmp_path / dbc_name).write_bytes(dbc)
+    (tmp_path / "profile.toml").write_bytes(toml)
+    _use_profile(tmp_path / "profile.toml")
