@@ -407,6 +407,7 @@ def parse_world(data: dict[str, object], *, source: str) -> World:
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
         raise InputError(f"duplicate surface name {duplicates[0]!r}", source=source, field="name")
+    _check_texture_sizes(surfaces, source)
     light = root.table("lighting")
     light.check_known(
         {
@@ -495,6 +496,35 @@ def parse_world(data: dict[str, object], *, source: str) -> World:
         conditions=conditions,
         description=root.get_str("description", ""),
     )
+
+
+#: Texels one surface's texture may have (64 Mi: 64 MiB of 8-bit albedo), and all of a world's
+#: together: a room of 1e5 m at 90 px/m would otherwise ask the renderer for 8e13 texels.
+MAX_SURFACE_TEXELS = 64 * 2**20
+MAX_WORLD_TEXELS = 256 * 2**20
+
+
+def _check_texture_sizes(surfaces: Sequence[Surface], source: str) -> None:
+    """Refuse textures the renderer could not hold, naming the surface (its size and px/m)."""
+    total = 0.0
+    for surface in surfaces:
+        texels = surface.width_m * surface.height_m * surface.px_per_m**2
+        total += texels
+        if texels > MAX_SURFACE_TEXELS:
+            raise InputError(
+                f"a {surface.width_m:g} x {surface.height_m:g} m surface at "
+                f"{surface.px_per_m:g} px/m needs {texels:.3g} texels (at most "
+                f"{MAX_SURFACE_TEXELS}): make it smaller or lower [textures] px_per_m",
+                source=source,
+                field=f"surface {surface.name}",
+            )
+    if total > MAX_WORLD_TEXELS:
+        raise InputError(
+            f"the surfaces' textures need {total:.3g} texels together (at most "
+            f"{MAX_WORLD_TEXELS}): fewer or smaller surfaces, or lower [textures] px_per_m",
+            source=source,
+            field="textures",
+        )
 
 
 def _condition_ids(view: ConfigView) -> tuple[int, ...]:

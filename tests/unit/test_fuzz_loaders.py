@@ -27,7 +27,7 @@ from robotstack.drivers.zed2.zed_conf import ZedFactoryCalibration
 from robotstack.kitti import read_kitti_projections
 from robotstack.localizers.visual.mapfile import load_map, save_map
 from robotstack.runtime.robot_config import load_robot_config
-from robotstack.sim.world import World, load_world
+from robotstack.sim.world import MAX_WORLD_TEXELS, World, load_world
 from robotstack.tum import read_tum
 
 TUM_SEED = b"""# timestamp tx ty tz qx qy qz qw
@@ -233,8 +233,11 @@ WORLD_SEED_BYTES = Path(WORLD_SEED).read_bytes()
 
 
 def _load_world(path: Path) -> World:
-    """The world loader on a file, and the textures' sizes it promises the renderer."""
-    return load_world(str(path))
+    """The world loader on a file; what it accepts the renderer can hold (its texture budget)."""
+    world = load_world(str(path))
+    texels = sum(s.width_m * s.height_m * s.px_per_m**2 for s in world.surfaces)
+    assert texels <= MAX_WORLD_TEXELS
+    return world
 
 
 @FUZZ

@@ -51,6 +51,15 @@ def _room_data() -> dict[str, Any]:
     }
 
 
+def _many_fine_walls(data: dict[str, Any]) -> None:
+    """Six 20 m walls at 1000 px/m: each texture fits, all of them together do not."""
+    data["room"].update(size_m=[20.0, 20.0])
+    data["textures"] = {"wall_px_per_m": 1000.0}
+    data["wall"] = [
+        {"name": f"w{i}", "from": [0, i], "to": [20, i], "texture": "posters"} for i in range(6)
+    ]
+
+
 @pytest.mark.parametrize(
     ("change", "field"),
     [
@@ -77,6 +86,9 @@ def _room_data() -> dict[str, Any]:
             ),
             "corner_radius_m",
         ),
+        # textures the renderer could not hold (a 1e5 m room is 8e13 texels at 90 px/m)
+        (lambda d: d["room"].update(size_m=[1e5, 1e5]), "surface floor"),
+        (_many_fine_walls, "textures"),
     ],
 )
 def test_bad_world_data_names_the_key(change: Callable[[dict[str, Any]], None], field: str) -> None:
