@@ -138,3 +138,37 @@ def check_loader(
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
     assert peak < MEMORY_LIMIT, f"a {len(data)}-byte file took {peak / 2**20:.0f} MiB"
+
+
+#: A ZED factory calibration (VGA only): the seed of the .conf fuzzing and the calibration of
+#: the video recordings.
+ZED_SEED = b"""[LEFT_CAM_VGA]
+fx=266.5
+fy=266.6
+cx=338.0
+cy=189.0
+k1=-0.0421
+k2=0.0113
+p1=0.0006
+p2=-0.0004
+k3=-0.0049
+
+[RIGHT_CAM_VGA]
+fx=266.9
+fy=266.9
+cx=337.2
+cy=189.4
+k1=-0.0419
+k2=0.0111
+p1=0.0005
+p2=-0.0003
+k3=-0.0048
+
+[STEREO]
+Baseline=119.9
+TY=0.42
+TZ=-0.61
+CV_VGA=0.0087
+RX_VGA=0.0021
+RZ_VGA=-0.0013
+"""

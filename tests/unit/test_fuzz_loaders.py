@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from fuzzing import FUZZ, PROJECT_ROOT, check_loader, inputs, mutated
+from fuzzing import FUZZ, PROJECT_ROOT, ZED_SEED, check_loader, inputs, mutated
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -56,36 +56,6 @@ def test_kitti_calib(tmp_path_factory: pytest.TempPathFactory, data: bytes) -> N
     check_loader(read_kitti_projections, tmp_path_factory.mktemp("kitti") / "calib.txt", data)
 
 
-ZED_SEED = b"""[LEFT_CAM_VGA]
-fx=266.5
-fy=266.6
-cx=338.0
-cy=189.0
-k1=-0.0421
-k2=0.0113
-p1=0.0006
-p2=-0.0004
-k3=-0.0049
-
-[RIGHT_CAM_VGA]
-fx=266.9
-fy=266.9
-cx=337.2
-cy=189.4
-k1=-0.0419
-k2=0.0111
-p1=0.0005
-p2=-0.0003
-k3=-0.0048
-
-[STEREO]
-Baseline=119.9
-TY=0.42
-TZ=-0.61
-CV_VGA=0.0087
-RX_VGA=0.0021
-RZ_VGA=-0.0013
-"""
 
 
 def _zed_rectifiers(path: Path) -> None:
