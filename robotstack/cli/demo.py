@@ -49,8 +49,10 @@ mapper_option = click.option(
     "--record",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
-    help="Record each drive to MCAP (one file per condition: NAME-cond<c>.mcap).",
+    help="Record each drive to MCAP (one file per condition: NAME-cond<c>.mcap); an existing "
+    "file is refused unless --force and kept when the drive fails.",
 )
+@click.option("--force", is_flag=True, help="Replace existing --record files.")
 @click.option("--workers", type=int, default=2, show_default=True, help="Worker processes.")
 @cache_option
 @click.option("--route", default=None, help="Drive another route of the world (e.g. loop).")
@@ -108,6 +110,7 @@ def demo(
     quick: bool,
     out_dir: Path,
     record: Path | None,
+    force: bool,
     workers: int,
     cache_dir: Path | None,
     route: str | None,
@@ -126,7 +129,8 @@ def demo(
     """Build (or reuse) maps 1-4 under conditions 1-4, then drive the route closed-loop under
     each condition with all four maps, wheel odometry and the map selector (paper 000, Section
     III), on the Joy Unit simulator over virtual CAN. Prints Table II; writes report.json."""
-    from robotstack.runtime.demo.runner import run_demo
+    from robotstack.cli.outputs import check_outputs
+    from robotstack.runtime.demo.runner import record_paths, run_demo
     from robotstack.runtime.demo.settings import full
     from robotstack.runtime.demo.settings import quick as quick_settings
 
@@ -157,6 +161,8 @@ def demo(
     if window is not None:
         changes["window"] = window
     settings = settings.replace(**changes)
+    recordings = record_paths(record, settings.driven)
+    check_outputs({f"--record (cond {c})": path for c, path in recordings.items()}, force=force)
     console = Console()
     report = run_demo(
         settings,
@@ -164,6 +170,7 @@ def demo(
         cache_dir=cache_dir or default_cache_dir(),
         workers=workers,
         record=record,
+        force=force,
         console=console,
         realtime=realtime,
         realtime_priority=realtime_priority,

@@ -8,7 +8,7 @@ import pytest
 
 from robotstack.errors import InputError
 from robotstack.runtime.demo.maps import cache_key, map_stations_m
-from robotstack.runtime.demo.runner import record_path_for
+from robotstack.runtime.demo.runner import record_paths
 from robotstack.runtime.demo.settings import CHANGED_REGION_MIN_Y_M, full, quick
 from robotstack.sim.world import load_world
 
@@ -69,6 +69,6 @@ def test_map_stations_do_not_repeat_the_start_of_a_closed_route() -> None:
 
 
 def test_record_names_one_file_per_condition() -> None:
-    assert record_path_for(None, 1, 4) is None
-    assert record_path_for(Path("r/run.mcap"), 3, 1) == "r/run.mcap"
-    assert record_path_for(Path("r/run.mcap"), 3, 4) == "r/run-cond3.mcap"
+    assert record_paths(None, (1, 2, 3, 4)) == {}
+    assert record_paths(Path("r/run.mcap"), (3,)) == {3: Path("r/run.mcap")}
+    assert record_paths(Path("r/run.mcap"), (1, 3))[3] == Path("r/run-cond3.mcap")

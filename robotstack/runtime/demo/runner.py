@@ -9,12 +9,13 @@ Output folder layout (docs/demo.md): ``report.json``, ``demo.log``, and per cond
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import multiprocessing
 import os
 import queue
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from multiprocessing.pool import AsyncResult
 from pathlib import Path
 from typing import Any
@@ -24,6 +25,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from robotstack.clock import MonotonicClock
 from robotstack.localizers.visual.mapfile import load_map
+from robotstack.outputs import atomic_output, check_outputs
 from robotstack.runtime.blas import single_threaded_blas
 from robotstack.runtime.demo.maps import align_maps, build_or_load
 from robotstack.runtime.demo.plots import write_fig4, write_fig5
@@ -81,21 +83,31 @@ def drive_task(
     *,
     realtime: bool = False,
     realtime_priority: int | None = None,
+    force: bool = False,
 ) -> dict[str, Any]:
     """Worker: drive one condition (``realtime``: through the runtime's threads, SCHED_FIFO
-    ``realtime_priority`` when given), write its files and figures; its report entry back."""
+    ``realtime_priority`` when given), write its files and figures; its report entry back.
+    The recording follows the output rule (:func:`robotstack.outputs.atomic_output`): written
+    under a temporary name and renamed onto ``record`` only when the drive ran to its end, so
+    a drive that fails leaves the file that was there (an existing one only with ``force``)."""
     clock = MonotonicClock()
     start = clock.now_ns()
-    result = run_condition(
-        settings,
-        condition_id,
-        {name: Path(p) for name, p in map_paths.items()},
-        reference_map=next(iter(map_paths)),
-        record_path=Path(record) if record else None,
-        progress=_report(f"run{condition_id}"),
-        realtime=realtime,
-        realtime_priority=realtime_priority,
+    staging = (
+        atomic_output(Path(record), force=force, create_parents=True)
+        if record
+        else contextlib.nullcontext(None)
     )
+    with staging as record_path:
+        result = run_condition(
+            settings,
+            condition_id,
+            {name: Path(p) for name, p in map_paths.items()},
+            reference_map=next(iter(map_paths)),
+            record_path=record_path,
+            progress=_report(f"run{condition_id}"),
+            realtime=realtime,
+            realtime_priority=realtime_priority,
+        )
     folder = Path(out_dir) / f"cond{condition_id}"
     errors = write_condition_files(result, folder)
     write_fig4(folder / "fig4.png", result, errors)
@@ -108,14 +120,15 @@ def drive_task(
     return summary
 
 
-def record_path_for(record: Path | None, condition_id: int, count: int) -> str | None:
-    """The MCAP file of one condition: ``record`` itself for a single condition, else
-    ``<stem>-cond<c><suffix>`` beside it."""
+def record_paths(record: Path | None, driven: Sequence[int]) -> dict[int, Path]:
+    """The MCAP file of each driven condition (none without ``record``): ``record`` itself for
+    a single condition, else ``<stem>-cond<c><suffix>`` beside it."""
     if record is None:
-        return None
-    if count == 1:
-        return str(record)
-    return str(record.with_name(f"{record.stem}-cond{condition_id}{record.suffix or '.mcap'}"))
+        return {}
+    if len(driven) == 1:
+        return {driven[0]: record}
+    suffix = record.suffix or ".mcap"
+    return {c: record.with_name(f"{record.stem}-cond{c}{suffix}") for c in driven}
 
 
 def run_demo(
@@ -128,11 +141,15 @@ def run_demo(
     console: Console | None = None,
     realtime: bool = False,
     realtime_priority: int | None = None,
+    force: bool = False,
 ) -> dict[str, Any]:
     """Run the whole demo (see the module docstring); returns the report written.
     ``realtime``: each drive runs through the runtime's threads on the real clock, one after
     the other in this process (its localization worker is a child process, and a real-time
-    drive needs the machine to itself)."""
+    drive needs the machine to itself). The recordings (:func:`record_paths`) are checked
+    before anything runs and refused when they exist unless ``force``."""
+    recordings = record_paths(record, settings.driven)
+    check_outputs(list(recordings.values()), force=force, create_parents=True)
     console = console or Console()
     clock = MonotonicClock()
     start = clock.now_ns()
@@ -163,14 +180,17 @@ def run_demo(
             [
                 (
                     functools.partial(
-                        drive_task, realtime=realtime, realtime_priority=realtime_priority
+                        drive_task,
+                        realtime=realtime,
+                        realtime_priority=realtime_priority,
+                        force=force,
                     ),
                     (
                         settings,
                         c,
                         map_paths,
                         str(out_dir),
-                        record_path_for(record, c, len(settings.driven)),
+                        str(recordings[c]) if c in recordings else None,
                     ),
                 )
                 for c in settings.driven
