@@ -22,6 +22,7 @@ import struct
 import sys
 import zlib
 from collections.abc import Iterator
+from typing import TextIO
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -179,12 +180,12 @@ def _read_candump(path: Path, stats: LogStats) -> Iterator[can.Message]:
     """candump -L lines: ``(stamp) channel ID#DATA`` (``ID##FDATA`` for CAN FD, ``ID#R`` remote,
     an optional ``R``/``T`` direction)."""
     try:
-        with path.open("r", encoding="ascii", errors="replace") as lines:
-            for number, line in enumerate(lines, start=1):
-                text = line.strip()
-                if not text:
+        with path.open("r", encoding="ascii", errors="replace") as handle:
+            for number, line in enumerate(_bounded_lines(handle), start=1):
+                text = line.strip() if line is not None else None
+                if text == "":
                     continue
-                msg = _candump_frame(text)
+                msg = _candump_frame(text) if text is not None else None
                 if msg is None:
                     stats.bad_lines += 1
                     if len(stats.bad_line_numbers) < KEPT_LINE_NUMBERS:
@@ -194,6 +195,23 @@ def _read_candump(path: Path, stats: LogStats) -> Iterator[can.Message]:
                 yield msg
     except OSError as exc:
         raise InputError(f"cannot read log: {exc.strerror}", source=str(path)) from exc
+
+
+#: The longest candump line read as one (a CAN FD frame with a long channel name is ~300
+#: characters); a longer one is not a frame, and is read past in chunks of this size.
+MAX_LINE_CHARS = 4096
+
+
+def _bounded_lines(handle: TextIO) -> Iterator[str | None]:
+    """The lines of ``handle``, ``None`` for one longer than :data:`MAX_LINE_CHARS` (read past
+    without holding it: a damaged log's tail may be a gigabyte without a newline)."""
+    while line := handle.readline(MAX_LINE_CHARS + 1):
+        if len(line) <= MAX_LINE_CHARS or line.endswith("\n"):
+            yield line
+            continue
+        while (rest := handle.readline(MAX_LINE_CHARS)) and not rest.endswith("\n"):
+            pass
+        yield None
 
 
 _CAN_ERR_FLAG = 0x20000000

@@ -23,7 +23,7 @@ from robotstack.drivers.joyunit.calibration import (
     load_calibration,
     umbmark_end_position,
 )
-from robotstack.drivers.joyunit.logs import LOG_SUFFIXES, read_log
+from robotstack.drivers.joyunit.logs import LOG_SUFFIXES, LogStats, read_log
 from robotstack.drivers.joyunit.virtual import unique_channel
 from robotstack.errors import ConfigError, InputError
 from robotstack.localizer_contract import LocalizerContext, LocalizerSpec
@@ -247,6 +247,27 @@ def test_a_blf_stating_a_huge_size_reads_in_bounded_memory(tmp_path: Path, offse
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
     assert peak < 16 * 2**20
+
+
+def test_a_log_with_a_sparse_tail_reads_in_bounded_memory(tmp_path: Path) -> None:
+    """A candump log whose tail is 64 MB without a newline (a sparse file: zeros) is read in
+    bounded memory, the tail skipped as one line that is not a frame (a 1 GB one took 2.2 GB
+    RSS: the reader held the whole line)."""
+    import tracemalloc
+
+    log = tmp_path / "sparse.log"
+    log.write_text("(1.000000) can0 1A0#0000000000000000\n(1.012000) can0 1A0#0000000000000000\n")
+    with log.open("r+b") as handle:
+        handle.truncate(64 * 2**20)
+    stats = LogStats()
+    tracemalloc.start()
+    try:
+        frames = list(read_log(log, stats))
+    finally:
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+    assert len(frames) == 2 and stats.bad_lines == 1 and stats.bad_line_numbers == [3]
+    assert peak < 4 * 2**20
 
 
 def test_a_damaged_mf4_is_one_error_line(tmp_path: Path) -> None:
