@@ -22,9 +22,9 @@ import struct
 import sys
 import zlib
 from collections.abc import Iterator
-from typing import TextIO
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TextIO
 
 import can
 import can.io.blf
