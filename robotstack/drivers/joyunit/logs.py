@@ -14,8 +14,10 @@ domain is the trajectory's); the original stamp is kept in each :class:`WheelFee
 from __future__ import annotations
 
 import collections
+import contextlib
 import gc
 import io
+import logging
 import math
 import os
 import struct
@@ -38,13 +40,15 @@ from robotstack.geometry import Pose2D
 from robotstack.tum import Trajectory
 
 LOG_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv", ".mf4")
-#: Stamps beyond this many seconds (year 2286 as Unix time) are not a time.
-MAX_STAMP_S = 1e10
+#: Stamps beyond this many seconds (year 2255 as Unix time; int64 nanoseconds end at
+#: 9.22e9 s) are not a time.
+MAX_STAMP_S = 9e9
 #: How many line numbers of skipped candump lines are kept for the report.
 KEPT_LINE_NUMBERS = 5
 #: What the format readers raise on a damaged file.
 _READER_ERRORS = (
     ValueError,
+    OverflowError,
     OSError,
     EOFError,
     KeyError,
@@ -95,6 +99,12 @@ def read_log(path: str | Path, stats: LogStats | None = None) -> Iterator[can.Me
     if path.suffix.lower() == ".log":
         yield from _read_candump(path, stats)
         return
+    with _asammdf_quiet(path):
+        yield from _read_with_python_can(path)
+
+
+def _read_with_python_can(path: Path) -> Iterator[can.Message]:
+    """:func:`read_log` of every format but candump: python-can's reader."""
     errors = _reader_errors(path)
     opening: tuple[type[BaseException], ...] = (*errors, ImportError)
     index = 0
@@ -118,6 +128,20 @@ def read_log(path: str | Path, stats: LogStats | None = None) -> Iterator[can.Me
             index += 1
             _check_stamp(msg.timestamp, path, f"frame {index}")
             yield msg
+
+
+@contextlib.contextmanager
+def _asammdf_quiet(path: Path) -> Iterator[None]:
+    """While a ``.mf4`` is read, asammdf's logger is off: it prints the parse errors of a
+    damaged file to stderr, with their tracebacks, before it raises them or skips the block;
+    :func:`read_log`'s error names the file instead."""
+    logger = logging.getLogger("asammdf")
+    previous = logger.disabled
+    logger.disabled = previous or path.suffix.lower() == ".mf4"
+    try:
+        yield
+    finally:
+        logger.disabled = previous
 
 
 class _ClampedReads(io.BufferedReader):
@@ -161,14 +185,12 @@ def _open_reader(path: Path) -> can.io.generic.MessageReader:
 
 
 def _reader_errors(path: Path) -> tuple[type[BaseException], ...]:
-    """What the reader of ``path``'s format raises on a damaged file."""
-    if path.suffix.lower() != ".mf4":
-        return _READER_ERRORS
-    try:
-        from asammdf.blocks.utils import MdfException
-    except ImportError:  # python-can then says that .mf4 needs asammdf
-        return _READER_ERRORS
-    return (*_READER_ERRORS, MdfException)
+    """What the reader of ``path``'s format raises on a damaged file: for ``.mf4`` any
+    exception, as asammdf's block parsers raise whatever they meet (OverflowError from a seek
+    to a damaged address, its zlib backend's own error class from a damaged data block)."""
+    if path.suffix.lower() == ".mf4":
+        return (Exception,)
+    return _READER_ERRORS
 
 
 def _check_stamp(stamp_s: float, path: Path, where: str) -> None:

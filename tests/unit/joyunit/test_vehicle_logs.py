@@ -166,7 +166,9 @@ def test_every_log_format_gives_the_same_odometry(
     assert f"replayed {feedback} frames, skipped {120 - feedback}" in replay.output
 
 
-@pytest.mark.parametrize("stamp", ["nan", "inf", "1e300", "-inf"])
+@pytest.mark.parametrize(
+    "stamp", ["nan", "inf", "1e300", "-inf", "9700000000"]
+)  # 9.7e9 s: past int64 ns
 def test_stamps_that_are_not_times_name_the_line(tmp_path: Path, stamp: str) -> None:
     log = tmp_path / "bad.log"
     log.write_text(
@@ -276,6 +278,35 @@ def test_a_damaged_mf4_is_one_error_line(tmp_path: Path) -> None:
     pytest.importorskip("asammdf")
     log = tmp_path / "damaged.mf4"
     log.write_bytes(b"MDF     4.10    amdf8.8.\0\0\0" + bytes(range(200)))
+    process = subprocess.run(
+        [
+            *(sys.executable, "-m", "robotstack", "odometry", "--profile", PROFILE),
+            *("--log", str(log), "--out", str(tmp_path / "t.tum")),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert process.returncode == 2
+    lines = process.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {log}: cannot read log"), lines
+
+
+@pytest.mark.parametrize("offset", [40, 48, 56])  # a damaged zlib stream in the data block
+def test_an_mf4_with_a_damaged_data_block_is_one_error_line(tmp_path: Path, offset: int) -> None:
+    """asammdf raised OverflowError or its zlib backend's IsalError (neither was an InputError)
+    and logged them with tracebacks to stderr (found by test_fuzz_recordings)."""
+    pytest.importorskip("asammdf")
+    log = tmp_path / "damaged.mf4"
+    with can.Logger(str(log)) as logger:  # type: ignore[abstract]
+        for i in range(10):
+            logger.on_message_received(
+                can.Message(timestamp=1.0 + i / 50, arbitration_id=0x1A0, data=bytes(8))
+            )
+    data = bytearray(log.read_bytes())
+    block = data.index(b"##DZ")
+    data[block + offset : block + offset + 8] = b"\xff" * 8
+    log.write_bytes(bytes(data))
     process = subprocess.run(
         [
             *(sys.executable, "-m", "robotstack", "odometry", "--profile", PROFILE),
