@@ -17,6 +17,7 @@ file and the field or row.
 from __future__ import annotations
 
 import csv
+import io
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -30,6 +31,7 @@ from numpy.typing import NDArray
 from robotstack.clock import Clock
 from robotstack.errors import InputError
 from robotstack.stereo import StereoCalibration, StereoFrame
+from robotstack.textfile import read_text
 from robotstack.tum import Trajectory, read_tum, write_tum
 
 if TYPE_CHECKING:
@@ -55,11 +57,13 @@ def calibration_from_dict(data: object, *, source: str) -> StereoCalibration:
     values: dict[str, Any] = {}
     for key in CALIBRATION_KEYS:
         value = data.get(key)
-        if isinstance(value, bool) or not isinstance(value, int | float):
+        integer = key in ("width", "height")
+        if isinstance(value, bool) or not isinstance(value, int if integer else int | float):
+            what = "an integer" if integer else "a number"
             raise InputError(
-                f"missing or not a number: {value!r}", source=source, field=f"calibration.{key}"
+                f"missing or not {what}: {value!r}", source=source, field=f"calibration.{key}"
             )
-        values[key] = int(value) if key in ("width", "height") else float(value)
+        values[key] = value if integer else float(value)
     try:
         return StereoCalibration(**values)
     except InputError as exc:
@@ -151,13 +155,11 @@ class Dataset:
         self.path = Path(path)
         meta_path = self.path / METADATA
         source = str(meta_path)
+        if not meta_path.is_file():
+            raise InputError(f"not a dataset folder: no {METADATA}", source=source)
         try:
-            text = meta_path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise InputError(f"not a dataset folder: {exc.strerror}", source=source) from exc
-        try:
-            metadata = json.loads(text)
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            metadata = json.loads(read_text(meta_path))
+        except json.JSONDecodeError as exc:
             raise InputError(f"not valid JSON: {exc}", source=source) from exc
         if not isinstance(metadata, dict):
             raise InputError("must be a JSON object", source=source)
@@ -208,12 +210,8 @@ class Dataset:
 
     def _read_frames(self) -> list[FrameRow]:
         path = self.path / self.files.get("frames", FRAMES)
-        try:
-            handle = path.open(newline="", encoding="utf-8")
-        except OSError as exc:
-            raise InputError(f"cannot read: {exc.strerror}", source=str(path)) from exc
         rows: list[FrameRow] = []
-        with handle:
+        with io.StringIO(read_text(path), newline="") as handle:
             reader = csv.reader(handle)
             header = next(reader, None)
             if header is None or tuple(header) != FRAME_COLUMNS:

@@ -93,7 +93,8 @@ def edited_values(draw: st.DrawFn, seed: bytes) -> bytes:
 #: Numbers that break counts, bit positions, lengths, scales and stamps.
 HOSTILE_NUMBERS = [
     b"0", b"-1", b"1", b"7", b"8", b"63", b"64", b"65", b"255", b"65535", b"4294967296",
-    b"99999999999999999999", b"1e400", b"1e300", b"nan", b"inf", b"-0", b"0.0", b"1.5", b"",
+    b"99999999999999999999", b"1e400", b"1e300", b"nan", b"inf", b"NaN", b"Infinity", b"-0",
+    b"0.0", b"1.5", b"",
 ]  # fmt: skip
 _NUMBER = re.compile(rb"(?<![\w.])-?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?(?![\w.])")
 

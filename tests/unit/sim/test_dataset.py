@@ -179,3 +179,34 @@ def test_a_recording_is_reproducible_for_a_seed(recording: Path, tmp_path: Path)
     assert names == sorted(p.relative_to(again) for p in again.rglob("*") if p.is_file())
     for name in names:
         assert (recording / name).read_bytes() == (again / name).read_bytes(), name
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        ('"width": 1e400', r"calibration\.width: missing or not an integer: inf"),
+        ('"width": NaN', r"calibration\.width: missing or not an integer: nan"),
+        ('"width": 63.5', r"calibration\.width: missing or not an integer: 63\.5"),
+    ],
+)
+def test_an_image_size_that_is_not_an_integer_is_named(
+    recording: Path, tmp_path: Path, edit: str, message: str
+) -> None:
+    """int() of a JSON inf or NaN raised OverflowError/ValueError; 63.5 was cut to 63."""
+    broken = _copy(recording, tmp_path)
+    text = (broken / "metadata.json").read_text()
+    width = json.loads(text)["calibration"]["width"]
+    (broken / "metadata.json").write_text(text.replace(f'"width": {width}', edit, 1))
+    with pytest.raises(InputError, match=message):
+        Dataset(broken)
+
+
+@pytest.mark.parametrize("name", ["metadata.json", "frames.csv"])
+def test_a_dataset_file_that_is_not_utf8_is_named(
+    recording: Path, tmp_path: Path, name: str
+) -> None:
+    """Reading raised UnicodeDecodeError (metadata.json at read, frames.csv mid-row)."""
+    broken = _copy(recording, tmp_path)
+    (broken / name).write_bytes((broken / name).read_bytes() + b"\xff\xfe")
+    with pytest.raises(InputError, match=rf"{name}: not UTF-8 text"):
+        Dataset(broken)
