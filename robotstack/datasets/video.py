@@ -9,7 +9,6 @@ own clock ns or empty). The calibration may sit beside them as ``run.calib.<ext>
 from __future__ import annotations
 
 import csv
-import io
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +21,7 @@ from numpy.typing import NDArray
 from robotstack.clock import seconds_to_ns
 from robotstack.errors import InputError
 from robotstack.stereo import StereoCalibration, StereoFrame
-from robotstack.textfile import read_text
+from robotstack.textfile import read_csv_rows
 
 SIDECAR_COLUMNS = ("sequence", "stamp_ns", "original_stamp_ns")
 #: Codecs a recording may use: FFV1 (lossless; ~23 ms CPU per HD720 gray frame here) and
@@ -79,13 +78,12 @@ class StampRow:
 
 def read_sidecar(path: Path) -> list[StampRow]:
     """Parse a stamp sidecar; :class:`InputError` naming file, line and column on bad input."""
-    text = read_text(path)
-    reader = csv.reader(io.StringIO(text))
-    header = next(reader, None)
+    lines = read_csv_rows(path)
+    header = lines[0][1] if lines else None
     if header is None or tuple(h.strip() for h in header) != SIDECAR_COLUMNS:
         raise InputError(f"header must be {','.join(SIDECAR_COLUMNS)}", source=f"{path}:1")
     rows: list[StampRow] = []
-    for line, fields in enumerate(reader, start=2):
+    for line, fields in lines[1:]:
         if not fields:
             continue
         where = f"{path}:{line}"

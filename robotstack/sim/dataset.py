@@ -17,7 +17,6 @@ file and the field or row.
 from __future__ import annotations
 
 import csv
-import io
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -31,7 +30,7 @@ from numpy.typing import NDArray
 from robotstack.clock import Clock
 from robotstack.errors import InputError
 from robotstack.stereo import StereoCalibration, StereoFrame
-from robotstack.textfile import read_text
+from robotstack.textfile import read_csv_rows, read_text
 from robotstack.tum import Trajectory, read_tum, write_tum
 
 if TYPE_CHECKING:
@@ -211,32 +210,28 @@ class Dataset:
     def _read_frames(self) -> list[FrameRow]:
         path = self.path / self.files.get("frames", FRAMES)
         rows: list[FrameRow] = []
-        with io.StringIO(read_text(path), newline="") as handle:
-            reader = csv.reader(handle)
-            header = next(reader, None)
-            if header is None or tuple(header) != FRAME_COLUMNS:
-                raise InputError(f"header must be {','.join(FRAME_COLUMNS)}", source=str(path))
-            for number, row in enumerate(reader, start=2):
-                where = f"{path}:{number}"
-                if len(row) != len(FRAME_COLUMNS):
-                    raise InputError(
-                        f"expected {len(FRAME_COLUMNS)} columns, got {len(row)}", source=where
-                    )
-                try:
-                    sequence, stamp = int(row[0]), int(row[1])
-                except ValueError:
-                    raise InputError(
-                        "sequence and stamp_ns must be integers", source=where, field="stamp_ns"
-                    ) from None
-                if rows and (stamp <= rows[-1].stamp_ns or sequence <= rows[-1].sequence):
-                    raise InputError(
-                        "stamps and sequence numbers must increase", source=where, field="stamp_ns"
-                    )
-                rows.append(
-                    FrameRow(
-                        sequence, stamp, self._inside(row[2], where), self._inside(row[3], where)
-                    )
+        lines = read_csv_rows(path)
+        if not lines or tuple(lines[0][1]) != FRAME_COLUMNS:
+            raise InputError(f"header must be {','.join(FRAME_COLUMNS)}", source=str(path))
+        for number, row in lines[1:]:
+            where = f"{path}:{number}"
+            if len(row) != len(FRAME_COLUMNS):
+                raise InputError(
+                    f"expected {len(FRAME_COLUMNS)} columns, got {len(row)}", source=where
                 )
+            try:
+                sequence, stamp = int(row[0]), int(row[1])
+            except ValueError:
+                raise InputError(
+                    "sequence and stamp_ns must be integers", source=where, field="stamp_ns"
+                ) from None
+            if rows and (stamp <= rows[-1].stamp_ns or sequence <= rows[-1].sequence):
+                raise InputError(
+                    "stamps and sequence numbers must increase", source=where, field="stamp_ns"
+                )
+            rows.append(
+                FrameRow(sequence, stamp, self._inside(row[2], where), self._inside(row[3], where))
+            )
         expected = self.metadata.get("frame_count")
         if expected is not None and expected != len(rows):
             raise InputError(f"{len(rows)} frame rows, metadata says {expected}", source=str(path))

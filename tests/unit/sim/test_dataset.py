@@ -201,6 +201,17 @@ def test_an_image_size_that_is_not_an_integer_is_named(
         Dataset(broken)
 
 
+def test_a_frame_list_the_csv_module_rejects_is_named(recording: Path, tmp_path: Path) -> None:
+    """A field beyond the csv module's limit raised csv.Error (a stray carriage return did too
+    before the file was read with newline="": found by test_fuzz_recordings)."""
+    broken = _copy(recording, tmp_path)
+    lines = (broken / "frames.csv").read_text().splitlines()
+    lines[2] += "x" * 200_000
+    (broken / "frames.csv").write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError, match=r"frames\.csv:3: not CSV: field larger"):
+        Dataset(broken)
+
+
 @pytest.mark.parametrize("name", ["metadata.json", "frames.csv"])
 def test_a_dataset_file_that_is_not_utf8_is_named(
     recording: Path, tmp_path: Path, name: str

@@ -126,6 +126,10 @@ def test_recorder_refuses_frames_of_another_size(tmp_path: Path) -> None:
         ("sequence,stamp_ns,original_stamp_ns\n1,2\n", ":2: expected 3 columns"),
         ("sequence,stamp_ns,original_stamp_ns\n1,x,\n", ":2: stamp_ns: not an integer"),
         ("sequence,stamp_ns,original_stamp_ns\n1,5,\n2,5,\n", ":3: sequence and stamp"),
+        # a stray carriage return (csv.Error, found by test_fuzz_recordings) ends the row
+        ("sequence,stamp_ns,original_stamp_ns\n1,5\r7,\n", ":2: expected 3 columns, got 2"),
+        # a field beyond the csv module's limit
+        ("sequence,stamp_ns,original_stamp_ns\n1," + "5" * 200_000, ":2: not CSV: field larger"),
     ],
 )
 def test_bad_sidecars_name_file_line_and_column(tmp_path: Path, text: str, message: str) -> None:
