@@ -75,21 +75,6 @@ HOSTILE_LITERALS = [
 _ASSIGNMENT = re.compile(rb"^([ \t]*[\w.\-\"]+[ \t]*=[ \t]*)(.*)$", re.MULTILINE)
 
 
-@st.composite
-def edited_values(draw: st.DrawFn, seed: bytes) -> bytes:
-    """``seed`` (TOML or INI) with the values of a few ``key = value`` lines replaced by
-    :data:`HOSTILE_LITERALS`: the file still parses, so the edits reach the loader's checks."""
-    matches = list(_ASSIGNMENT.finditer(seed))
-    where = draw(st.randoms(use_true_random=False))
-    chosen = sorted(where.sample(matches, min(len(matches), draw(st.integers(1, 3)))),
-                    key=lambda m: m.start(), reverse=True)  # fmt: skip
-    data = seed
-    for match in chosen:
-        literal = draw(st.sampled_from(HOSTILE_LITERALS)).encode()
-        data = data[: match.start(2)] + literal + data[match.end(2) :]
-    return data
-
-
 #: Numbers that break counts, bit positions, lengths, scales and stamps.
 HOSTILE_NUMBERS = [
     b"0", b"-1", b"1", b"7", b"8", b"63", b"64", b"65", b"255", b"65535", b"4294967296",
@@ -100,18 +85,33 @@ _NUMBER = re.compile(rb"(?<![\w.])-?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?(?![\w.])")
 
 
 @st.composite
-def edited_numbers(draw: st.DrawFn, seed: bytes) -> bytes:
-    """``seed`` with a few of its numbers replaced by :data:`HOSTILE_NUMBERS`: formats without
-    ``key = value`` lines (a DBC, a CAN log, a CSV) keep their syntax, so the edits reach the
-    reader's checks of bit positions, lengths, scales, counts and stamps."""
-    matches = list(_NUMBER.finditer(seed))
+def _replaced(
+    draw: st.DrawFn, seed: bytes, pattern: re.Pattern[bytes], group: int, choices: list[bytes]
+) -> bytes:
+    """``seed`` with group ``group`` of a few matches of ``pattern`` replaced by ``choices``."""
+    matches = list(pattern.finditer(seed))
     where = draw(st.randoms(use_true_random=False))
     chosen = sorted(where.sample(matches, min(len(matches), draw(st.integers(1, 3)))),
                     key=lambda m: m.start(), reverse=True)  # fmt: skip
     data = seed
     for match in chosen:
-        data = data[: match.start()] + draw(st.sampled_from(HOSTILE_NUMBERS)) + data[match.end() :]
+        data = (
+            data[: match.start(group)] + draw(st.sampled_from(choices)) + data[match.end(group) :]
+        )
     return data
+
+
+def edited_values(seed: bytes) -> st.SearchStrategy[bytes]:
+    """``seed`` (TOML or INI) with the values of a few ``key = value`` lines replaced by
+    :data:`HOSTILE_LITERALS`: the file still parses, so the edits reach the loader's checks."""
+    return _replaced(seed, _ASSIGNMENT, 2, [literal.encode() for literal in HOSTILE_LITERALS])
+
+
+def edited_numbers(seed: bytes) -> st.SearchStrategy[bytes]:
+    """``seed`` with a few of its numbers replaced by :data:`HOSTILE_NUMBERS`: formats without
+    ``key = value`` lines (a DBC, a CAN log, a CSV) keep their syntax, so the edits reach the
+    reader's checks of bit positions, lengths, scales, counts and stamps."""
+    return _replaced(seed, _NUMBER, 0, HOSTILE_NUMBERS)
 
 
 def inputs(seed: bytes) -> st.SearchStrategy[bytes]:

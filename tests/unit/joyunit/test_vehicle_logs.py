@@ -272,12 +272,8 @@ def test_a_log_with_a_sparse_tail_reads_in_bounded_memory(tmp_path: Path) -> Non
     assert peak < 4 * 2**20
 
 
-def test_a_damaged_mf4_is_one_error_line(tmp_path: Path) -> None:
-    """asammdf's reader that fails to open printed an 'Exception ignored' traceback from its
-    __del__ after the error line (found by test_fuzz_recordings)."""
-    pytest.importorskip("asammdf")
-    log = tmp_path / "damaged.mf4"
-    log.write_bytes(b"MDF     4.10    amdf8.8.\0\0\0" + bytes(range(200)))
+def assert_one_error_line(log: Path, tmp_path: Path, start: str) -> None:
+    """``robotstack odometry`` on ``log`` exits 2 with one stderr line that begins ``start``."""
     process = subprocess.run(
         [
             *(sys.executable, "-m", "robotstack", "odometry", "--profile", PROFILE),
@@ -289,7 +285,16 @@ def test_a_damaged_mf4_is_one_error_line(tmp_path: Path) -> None:
     )
     assert process.returncode == 2
     lines = process.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith(f"error: {log}: cannot read log"), lines
+    assert len(lines) == 1 and lines[0].startswith(start), lines
+
+
+def test_a_damaged_mf4_is_one_error_line(tmp_path: Path) -> None:
+    """asammdf's reader that fails to open printed an 'Exception ignored' traceback from its
+    __del__ after the error line (found by test_fuzz_recordings)."""
+    pytest.importorskip("asammdf")
+    log = tmp_path / "damaged.mf4"
+    log.write_bytes(b"MDF     4.10    amdf8.8.\0\0\0" + bytes(range(200)))
+    assert_one_error_line(log, tmp_path, f"error: {log}: cannot read log")
 
 
 @pytest.mark.parametrize("offset", [40, 48, 56])  # a damaged zlib stream in the data block
@@ -307,18 +312,7 @@ def test_an_mf4_with_a_damaged_data_block_is_one_error_line(tmp_path: Path, offs
     block = data.index(b"##DZ")
     data[block + offset : block + offset + 8] = b"\xff" * 8
     log.write_bytes(bytes(data))
-    process = subprocess.run(
-        [
-            *(sys.executable, "-m", "robotstack", "odometry", "--profile", PROFILE),
-            *("--log", str(log), "--out", str(tmp_path / "t.tum")),
-        ],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    assert process.returncode == 2
-    lines = process.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith(f"error: {log}: cannot read log"), lines
+    assert_one_error_line(log, tmp_path, f"error: {log}: cannot read log")
 
 
 def test_outputs_are_checked_first_and_never_replaced_silently(
