@@ -56,8 +56,6 @@ def test_kitti_calib(tmp_path_factory: pytest.TempPathFactory, data: bytes) -> N
     check_loader(read_kitti_projections, tmp_path_factory.mktemp("kitti") / "calib.txt", data)
 
 
-
-
 def _zed_rectifiers(path: Path) -> None:
     calibration = ZedFactoryCalibration(path)
     for mode in MODES.values():
