@@ -247,7 +247,7 @@ def _wall(
     present_in: tuple[int, ...] | None = None,
 ) -> Surface:
     a, b = np.array([start[0], start[1], 0.0]), np.array([end[0], end[1], 0.0])
-    length = float(np.linalg.norm(b - a))
+    length = math.hypot(end[0] - start[0], end[1] - start[1])  # no overflow in squaring
     u = (b - a) / length
     return Surface(
         name,
@@ -355,6 +355,8 @@ def parse_world(data: dict[str, object], *, source: str) -> World:
         start, end = _vec(wall, "from", 2), _vec(wall, "to", 2)
         if start == end:
             raise wall.error("to", "wall has zero length")
+        if not math.isfinite(math.hypot(end[0] - start[0], end[1] - start[1])):
+            raise wall.error("to", "wall is too long to measure (its ends overflow a float)")
         surfaces.append(
             _wall(
                 wall.get_str("name"),

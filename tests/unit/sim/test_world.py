@@ -89,8 +89,12 @@ def _many_fine_walls(data: dict[str, Any]) -> None:
         # textures the renderer could not hold (a 1e5 m room is 8e13 texels at 90 px/m)
         (lambda d: d["room"].update(size_m=[1e5, 1e5]), "surface floor"),
         (_many_fine_walls, "textures"),
+        # ends whose difference overflows a float (was numpy's overflow RuntimeWarning)
+        (lambda d: d["wall"][0].update({"from": [1e308, 0], "to": [-1e308, 0]}), "wall[0].to"),
+        (lambda d: d["wall"][0].update({"from": [1e200, 0], "to": [-1e200, 0]}), "surface w"),
     ],
 )
+@pytest.mark.filterwarnings("error::RuntimeWarning")
 def test_bad_world_data_names_the_key(change: Callable[[dict[str, Any]], None], field: str) -> None:
     data = _room_data()
     change(data)
