@@ -14,12 +14,19 @@ domain is the trajectory's); the original stamp is kept in each :class:`WheelFee
 from __future__ import annotations
 
 import collections
+import contextlib
+import gc
+import io
+import logging
 import math
+import os
 import struct
+import sys
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TextIO
 
 import can
 import can.io.blf
@@ -33,13 +40,15 @@ from robotstack.geometry import Pose2D
 from robotstack.tum import Trajectory
 
 LOG_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv", ".mf4")
-#: Stamps beyond this many seconds (year 2286 as Unix time) are not a time.
-MAX_STAMP_S = 1e10
+#: Stamps beyond this many seconds (year 2255 as Unix time; int64 nanoseconds end at
+#: 9.22e9 s) are not a time.
+MAX_STAMP_S = 9e9
 #: How many line numbers of skipped candump lines are kept for the report.
 KEPT_LINE_NUMBERS = 5
 #: What the format readers raise on a damaged file.
 _READER_ERRORS = (
     ValueError,
+    OverflowError,
     OSError,
     EOFError,
     KeyError,
@@ -90,13 +99,21 @@ def read_log(path: str | Path, stats: LogStats | None = None) -> Iterator[can.Me
     if path.suffix.lower() == ".log":
         yield from _read_candump(path, stats)
         return
+    with _asammdf_quiet(path):
+        yield from _read_with_python_can(path)
+
+
+def _read_with_python_can(path: Path) -> Iterator[can.Message]:
+    """:func:`read_log` of every format but candump: python-can's reader."""
     errors = _reader_errors(path)
     opening: tuple[type[BaseException], ...] = (*errors, ImportError)
     index = 0
     try:
-        reader = can.LogReader(str(path))
+        reader = _open_reader(path)
     except opening as exc:
-        raise InputError(f"cannot read log: {exc}", source=str(path)) from exc
+        failure = InputError(f"cannot read log: {exc}", source=str(path))
+        _release_quietly(exc)
+        raise failure from None
     with reader:
         frames = iter(reader)
         while True:
@@ -113,15 +130,67 @@ def read_log(path: str | Path, stats: LogStats | None = None) -> Iterator[can.Me
             yield msg
 
 
-def _reader_errors(path: Path) -> tuple[type[BaseException], ...]:
-    """What the reader of ``path``'s format raises on a damaged file."""
-    if path.suffix.lower() != ".mf4":
-        return _READER_ERRORS
+@contextlib.contextmanager
+def _asammdf_quiet(path: Path) -> Iterator[None]:
+    """While a ``.mf4`` is read, asammdf's logger is off: it prints the parse errors of a
+    damaged file to stderr, with their tracebacks, before it raises them or skips the block;
+    :func:`read_log`'s error names the file instead."""
+    logger = logging.getLogger("asammdf")
+    previous = logger.disabled
+    logger.disabled = previous or path.suffix.lower() == ".mf4"
     try:
-        from asammdf.blocks.utils import MdfException
-    except ImportError:  # python-can then says that .mf4 needs asammdf
-        return _READER_ERRORS
-    return (*_READER_ERRORS, MdfException)
+        yield
+    finally:
+        logger.disabled = previous
+
+
+class _ClampedReads(io.BufferedReader):
+    """A binary file whose ``read(n)`` never asks for more than what is left of the file:
+    python-can's BLF reader reads the header and object sizes the file states, and Python
+    allocates a buffer of the size asked for (a damaged 4-byte size is a 4 GB allocation)."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(io.FileIO(path, "rb"))
+        self._size = os.fstat(self.fileno()).st_size
+
+    def read(self, size: int | None = -1, /) -> bytes:
+        if size is not None and size > 0:
+            size = max(0, min(size, self._size - self.tell()))
+            if size == 0:
+                return b""
+        return super().read(size)
+
+
+def _release_quietly(exc: BaseException) -> None:
+    """Drop the traceback of a reader that failed to open, so the half-built reader it holds
+    is freed now, and keep what its ``__del__`` raises off the user's terminal: asammdf's MDF4
+    ``__del__`` of an instance whose ``__init__`` failed raises AttributeError, which Python
+    would print as an "Exception ignored" traceback."""
+    previous = sys.unraisablehook
+    sys.unraisablehook = lambda unraisable: None
+    try:
+        exc.__traceback__ = None
+        exc.__context__ = exc.__cause__ = None
+        del exc
+        gc.collect()
+    finally:
+        sys.unraisablehook = previous
+
+
+def _open_reader(path: Path) -> can.io.generic.MessageReader:
+    """python-can's reader of ``path``'s format (BLF over :class:`_ClampedReads`)."""
+    if path.suffix.lower() == ".blf":
+        return can.BLFReader(_ClampedReads(path))
+    return can.LogReader(str(path))
+
+
+def _reader_errors(path: Path) -> tuple[type[BaseException], ...]:
+    """What the reader of ``path``'s format raises on a damaged file: for ``.mf4`` any
+    exception, as asammdf's block parsers raise whatever they meet (OverflowError from a seek
+    to a damaged address, its zlib backend's own error class from a damaged data block)."""
+    if path.suffix.lower() == ".mf4":
+        return (Exception,)
+    return _READER_ERRORS
 
 
 def _check_stamp(stamp_s: float, path: Path, where: str) -> None:
@@ -133,12 +202,12 @@ def _read_candump(path: Path, stats: LogStats) -> Iterator[can.Message]:
     """candump -L lines: ``(stamp) channel ID#DATA`` (``ID##FDATA`` for CAN FD, ``ID#R`` remote,
     an optional ``R``/``T`` direction)."""
     try:
-        with path.open("r", encoding="ascii", errors="replace") as lines:
-            for number, line in enumerate(lines, start=1):
-                text = line.strip()
-                if not text:
+        with path.open("r", encoding="ascii", errors="replace") as handle:
+            for number, line in enumerate(_bounded_lines(handle), start=1):
+                text = line.strip() if line is not None else None
+                if text == "":
                     continue
-                msg = _candump_frame(text)
+                msg = _candump_frame(text) if text is not None else None
                 if msg is None:
                     stats.bad_lines += 1
                     if len(stats.bad_line_numbers) < KEPT_LINE_NUMBERS:
@@ -148,6 +217,23 @@ def _read_candump(path: Path, stats: LogStats) -> Iterator[can.Message]:
                 yield msg
     except OSError as exc:
         raise InputError(f"cannot read log: {exc.strerror}", source=str(path)) from exc
+
+
+#: The longest candump line read as one (a CAN FD frame with a long channel name is ~300
+#: characters); a longer one is not a frame, and is read past in chunks of this size.
+MAX_LINE_CHARS = 4096
+
+
+def _bounded_lines(handle: TextIO) -> Iterator[str | None]:
+    """The lines of ``handle``, ``None`` for one longer than :data:`MAX_LINE_CHARS` (read past
+    without holding it: a damaged log's tail may be a gigabyte without a newline)."""
+    while line := handle.readline(MAX_LINE_CHARS + 1):
+        if len(line) <= MAX_LINE_CHARS or line.endswith("\n"):
+            yield line
+            continue
+        while (rest := handle.readline(MAX_LINE_CHARS)) and not rest.endswith("\n"):
+            pass
+        yield None
 
 
 _CAN_ERR_FLAG = 0x20000000

@@ -23,7 +23,7 @@ from robotstack.drivers.joyunit.calibration import (
     load_calibration,
     umbmark_end_position,
 )
-from robotstack.drivers.joyunit.logs import LOG_SUFFIXES, read_log
+from robotstack.drivers.joyunit.logs import LOG_SUFFIXES, LogStats, read_log
 from robotstack.drivers.joyunit.virtual import unique_channel
 from robotstack.errors import ConfigError, InputError
 from robotstack.localizer_contract import LocalizerContext, LocalizerSpec
@@ -166,7 +166,9 @@ def test_every_log_format_gives_the_same_odometry(
     assert f"replayed {feedback} frames, skipped {120 - feedback}" in replay.output
 
 
-@pytest.mark.parametrize("stamp", ["nan", "inf", "1e300", "-inf"])
+@pytest.mark.parametrize(
+    "stamp", ["nan", "inf", "1e300", "-inf", "9700000000"]
+)  # 9.7e9 s: past int64 ns
 def test_stamps_that_are_not_times_name_the_line(tmp_path: Path, stamp: str) -> None:
     log = tmp_path / "bad.log"
     log.write_text(
@@ -222,6 +224,95 @@ def test_garbage_logs_name_the_file(tmp_path: Path, suffix: str) -> None:
         assert isinstance(result.exception, InputError), (suffix, result.exception)
         assert str(log) in str(result.exception)
     assert not (tmp_path / "t.tum").exists()
+
+
+def _write_blf(path: Path) -> bytes:
+    with can.Logger(str(path)) as logger:  # type: ignore[abstract]
+        logger.on_message_received(can.Message(timestamp=1.0, arbitration_id=0x1A0, data=b"\0" * 8))
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("offset", [4, 144 + 8])  # the file header's size, an object's size
+def test_a_blf_stating_a_huge_size_reads_in_bounded_memory(tmp_path: Path, offset: int) -> None:
+    """A damaged size field in a BLF is read as it stands by python-can, and Python allocates
+    what is asked for: 4 GB for 0xffffffff (found by test_fuzz_recordings)."""
+    import tracemalloc
+
+    log = tmp_path / "huge.blf"
+    data = bytearray(_write_blf(log))
+    data[offset : offset + 4] = b"\xff\xff\xff\x7f"
+    log.write_bytes(bytes(data))
+    tracemalloc.start()
+    try:
+        assert len(list(read_log(log))) <= 1  # the size runs past the end of the file
+    finally:
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+    assert peak < 16 * 2**20
+
+
+def test_a_log_with_a_sparse_tail_reads_in_bounded_memory(tmp_path: Path) -> None:
+    """A candump log whose tail is 64 MB without a newline (a sparse file: zeros) is read in
+    bounded memory, the tail skipped as one line that is not a frame (a 1 GB one took 2.2 GB
+    RSS: the reader held the whole line)."""
+    import tracemalloc
+
+    log = tmp_path / "sparse.log"
+    log.write_text("(1.000000) can0 1A0#0000000000000000\n(1.012000) can0 1A0#0000000000000000\n")
+    with log.open("r+b") as handle:
+        handle.truncate(64 * 2**20)
+    stats = LogStats()
+    tracemalloc.start()
+    try:
+        frames = list(read_log(log, stats))
+    finally:
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+    assert len(frames) == 2 and stats.bad_lines == 1 and stats.bad_line_numbers == [3]
+    assert peak < 4 * 2**20
+
+
+def assert_one_error_line(log: Path, tmp_path: Path, start: str) -> None:
+    """``robotstack odometry`` on ``log`` exits 2 with one stderr line that begins ``start``."""
+    process = subprocess.run(
+        [
+            *(sys.executable, "-m", "robotstack", "odometry", "--profile", PROFILE),
+            *("--log", str(log), "--out", str(tmp_path / "t.tum")),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert process.returncode == 2
+    lines = process.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(start), lines
+
+
+def test_a_damaged_mf4_is_one_error_line(tmp_path: Path) -> None:
+    """asammdf's reader that fails to open printed an 'Exception ignored' traceback from its
+    __del__ after the error line (found by test_fuzz_recordings)."""
+    pytest.importorskip("asammdf")
+    log = tmp_path / "damaged.mf4"
+    log.write_bytes(b"MDF     4.10    amdf8.8.\0\0\0" + bytes(range(200)))
+    assert_one_error_line(log, tmp_path, f"error: {log}: cannot read log")
+
+
+@pytest.mark.parametrize("offset", [40, 48, 56])  # a damaged zlib stream in the data block
+def test_an_mf4_with_a_damaged_data_block_is_one_error_line(tmp_path: Path, offset: int) -> None:
+    """asammdf raised OverflowError or its zlib backend's IsalError (neither was an InputError)
+    and logged them with tracebacks to stderr (found by test_fuzz_recordings)."""
+    pytest.importorskip("asammdf")
+    log = tmp_path / "damaged.mf4"
+    with can.Logger(str(log)) as logger:  # type: ignore[abstract]
+        for i in range(10):
+            logger.on_message_received(
+                can.Message(timestamp=1.0 + i / 50, arbitration_id=0x1A0, data=bytes(8))
+            )
+    data = bytearray(log.read_bytes())
+    block = data.index(b"##DZ")
+    data[block + offset : block + offset + 8] = b"\xff" * 8
+    log.write_bytes(bytes(data))
+    assert_one_error_line(log, tmp_path, f"error: {log}: cannot read log")
 
 
 def test_outputs_are_checked_first_and_never_replaced_silently(
