@@ -106,11 +106,12 @@ class LocalizationPipeline:
         another derived input) is LOST at this step with the deriver's error.
         """
         available: dict[str, object] = dict(raw)
-        self._failed = {}
+        # per call: the control thread (odometry) and the camera thread call this concurrently
+        failed_inputs: dict[str, str] = {}
         for name, state in self._derivers.items():
-            failed = [req for req in state.input_type.requires if req in self._failed]
+            failed = [req for req in state.input_type.requires if req in failed_inputs]
             if failed:
-                self._failed[name] = self._failed[failed[0]]
+                failed_inputs[name] = failed_inputs[failed[0]]
                 continue
             if not all(req in available for req in state.input_type.requires):
                 continue
@@ -121,12 +122,13 @@ class LocalizationPipeline:
             except Exception as exc:  # isolation: a failing deriver must not stop the others
                 state.errors += 1
                 state.last_error = f"{type(exc).__name__}: {exc}"
-                self._failed[name] = f"{name}: {state.last_error}"
+                failed_inputs[name] = f"{name}: {state.last_error}"
+        self._failed = failed_inputs
         estimates: dict[str, PoseEstimate] = {}
         for name, localizer in self.localizers.items():
-            failed = [key for key in localizer.inputs if key in self._failed]
+            failed = [key for key in localizer.inputs if key in failed_inputs]
             if failed:
-                estimates[name] = localizer.lost(stamp_ns, self._failed[failed[0]])
+                estimates[name] = localizer.lost(stamp_ns, failed_inputs[failed[0]])
             elif any(key in available for key in localizer.inputs):
                 estimates[name] = localizer.update(stamp_ns, available)
         return estimates
