@@ -163,8 +163,7 @@ def _covariance(payload: Mapping[str, Any], where: str) -> NDArray[np.float64] |
     if values is None:
         return None
     if len(values) != 9 or not all(
-        isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-        for v in values
+        isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values
     ):
         raise InputError(
             "must be 9 finite numbers (3x3, row-major)", source=where, field="covariance"

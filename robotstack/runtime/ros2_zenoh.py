@@ -166,4 +166,3 @@ class Ros2Publisher:
         for topic in self._topics.values():
             topic.undeclare()
         self._topics.clear()
-

@@ -119,9 +119,11 @@ def test_tls_password_and_acl_let_only_the_named_users_in(lab: Path) -> None:
 
         # the lidar user's pose reaches the localizer; the monitor sees the chair's telemetry
         assert wait_until(
-            lambda: localizer.update(clock.now_ns(), {}).status is Status.OK
-            and {"robotstack/@v1/chair1/localizer/lidar/pose", "chair1/localizer/lidar/pose"}
-            <= set(seen["monitor"]),
+            lambda: (
+                localizer.update(clock.now_ns(), {}).status is Status.OK
+                and {"robotstack/@v1/chair1/localizer/lidar/pose", "chair1/localizer/lidar/pose"}
+                <= set(seen["monitor"])
+            ),
             lidar_sends,
             timeout_s=10.0,
         )
@@ -138,12 +140,14 @@ def test_tls_password_and_acl_let_only_the_named_users_in(lab: Path) -> None:
         # nobody may command the chair; no one but "lidar" may feed it a pose; only "monitor"
         # may read; a wrong password or a plain TCP link gets no session at all
         assert not wait_until(
-            lambda: localizer.update(clock.now_ns(), {}).pose == forged.pose
-            or bridge.latest_setpoint(clock.now_ns(), 10**12) is not None
-            or any(
-                k.endswith("localizer/lidar/pose")  # published by the chair, not by the session
-                for n in ("lidar", "intruder", "wrong-password", "plain-tcp")
-                for k in seen[n]
+            lambda: (
+                localizer.update(clock.now_ns(), {}).pose == forged.pose
+                or bridge.latest_setpoint(clock.now_ns(), 10**12) is not None
+                or any(
+                    k.endswith("localizer/lidar/pose")  # published by the chair, not by the session
+                    for n in ("lidar", "intruder", "wrong-password", "plain-tcp")
+                    for k in seen[n]
+                )
             ),
             others_send,
             timeout_s=2.0,

@@ -85,7 +85,7 @@ def test_runtime_publishes_under_the_robot_keys(tmp_path: Path) -> None:
     assert odom.header.stamp.sec == (last_odometry["stamp_ns"] + 1_766_000_000 * 10**9) // 10**9
     pose_type = "geometry_msgs/msg/PoseWithCovarianceStamped"
     pose = store.deserialize_cdr(session.puts["test/localizer/map1/pose"][-1], pose_type)
-    assert pose.header.frame_id == json.loads(session.puts[f"{root}/localizer/map1/pose"][-1])[
-        "frame"
-    ]
+    assert (
+        pose.header.frame_id == json.loads(session.puts[f"{root}/localizer/map1/pose"][-1])["frame"]
+    )
     assert session.encodings["test/tf"] == "application/cdr"
