@@ -31,7 +31,7 @@ import numpy as np
 from robotstack.clock import MonotonicClock
 from robotstack.control.follower import WaypointFollower
 from robotstack.control.reference_line import ReferenceLine
-from robotstack.control.smoother import SmootherLimits, VelocitySmoother
+from robotstack.control.smoother import VelocitySmoother
 from robotstack.drivers.joyunit.profile import load_profile
 from robotstack.geometry import Pose2D
 from robotstack.localizers.visual.frontend import FrontEnd, FrontEndConfig
@@ -106,10 +106,7 @@ def control_loop(seconds: float) -> list[float]:
     clock = MonotonicClock()
     profile = load_profile("joyunit-x")
     limits = profile.limits
-    names = [f for f in SmootherLimits.__dataclass_fields__ if f != "track_m"]
-    smoother = VelocitySmoother(
-        SmootherLimits(track_m=profile.geometry.track_m, **{n: getattr(limits, n) for n in names})
-    )
+    smoother = VelocitySmoother(limits, track_m=profile.geometry.track_m)
     xs = np.linspace(0.0, 50.0, 200)
     follower = WaypointFollower(ReferenceLine.from_points(np.column_stack((xs, np.sin(xs)))))
     wake = threading.Event()

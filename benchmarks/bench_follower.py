@@ -24,7 +24,7 @@ from robotstack.control.follower import (
     WaypointFollower,
 )
 from robotstack.control.reference_line import ReferenceLine
-from robotstack.control.smoother import SmootherLimits, VelocitySmoother
+from robotstack.control.smoother import VelocitySmoother
 from robotstack.drivers.joyunit.profile import load_profile
 from robotstack.geometry import Pose2D
 from robotstack.runtime.robot_config import load_robot_config
@@ -90,10 +90,7 @@ def wheelchair_smoother() -> VelocitySmoother:
     config = load_robot_config(WHEELCHAIR, environ=os.environ)
     profile = load_profile(config.can.profile)
     limits = config.limits_for(profile)
-    names = [f for f in SmootherLimits.__dataclass_fields__ if f != "track_m"]
-    return VelocitySmoother(
-        SmootherLimits(track_m=profile.geometry.track_m, **{n: getattr(limits, n) for n in names})
-    )
+    return VelocitySmoother(limits, track_m=profile.geometry.track_m)
 
 
 def closed_loop(

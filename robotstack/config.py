@@ -12,15 +12,17 @@ a flag under ``--set``, and every other under the file's name (``<defaults>`` wi
 from __future__ import annotations
 
 import copy
-import math
 import re
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
-from robotstack.errors import ConfigError
+from robotstack.errors import ConfigError, InputError
+from robotstack.ranges import Range
 from robotstack.textfile import read_text
+
+T = TypeVar("T")
 
 ENV_PREFIX = "ROBOTSTACK_"
 #: Variables with the prefix that are not configuration keys.
@@ -137,6 +139,19 @@ class ConfigView:
         """A :class:`ConfigError` naming what set ``key`` (see :meth:`origin`) and the key."""
         return ConfigError(message, source=self.origin(key), field=self._key(key))
 
+    def build(self, factory: Callable[..., T], /, **values: Any) -> T:
+        """``factory(**values)`` (a parameter dataclass that checks itself); an
+        :class:`InputError` it raises without a source is re-homed here: onto the field's key of
+        this table and what set it, or onto the table when it names no field."""
+        try:
+            return factory(**values)
+        except InputError as exc:
+            if exc.source is not None:
+                raise
+            if exc.field:
+                raise self.error(exc.field, exc.message) from exc
+            raise ConfigError(exc.message, source=self.origin(), field=self.prefix or None) from exc
+
     def _view(self, data: Mapping[str, Any], prefix: str) -> ConfigView:
         return ConfigView(data, source=self.source, prefix=prefix, origins=self.origins)
 
@@ -188,13 +203,8 @@ class ConfigView:
         value = self.data.get(key, default)
         if value is None:
             raise self.error(key, "missing")
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(key, f"must be an integer, got {value!r}")
-        if min is not None and value < min:
-            raise self.error(key, f"must be >= {min}, got {value}")
-        if max is not None and value > max:
-            raise self.error(key, f"must be <= {max}, got {value}")
-        return value
+        self._check(key, value, Range(min, max, integer=True))
+        return int(value)
 
     def get_float(
         self,
@@ -209,18 +219,13 @@ class ConfigView:
         value = self.data.get(key, default)
         if value is None:
             raise self.error(key, "missing")
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.error(key, f"must be a number, got {value!r}")
-        number = float(value)
-        if not math.isfinite(number):
-            raise self.error(key, f"must be finite, got {value!r}")
-        if positive and number <= 0:
-            raise self.error(key, f"must be > 0, got {value}")
-        if min is not None and number < min:
-            raise self.error(key, f"must be >= {min}, got {value}")
-        if max is not None and number > max:
-            raise self.error(key, f"must be <= {max}, got {value}")
-        return number
+        self._check(key, value, Range.bounds(min=min, max=max, positive=positive))
+        return float(value)
+
+    def _check(self, key: str, value: object, allowed: Range) -> None:
+        problem = allowed.problem(value)
+        if problem is not None:
+            raise self.error(key, problem)
 
     def check_known(self, known: set[str] | frozenset[str]) -> None:
         """Reject keys this table does not know (a typo must not silently fall back)."""

@@ -14,10 +14,12 @@ class RobotstackError(Exception):
 class InputError(RobotstackError, ValueError):
     """Bad input data: a file, a field, a frame or a value that cannot be used.
 
-    ``source`` names the file or stream, ``field`` the key, column or signal within it.
+    ``source`` names the file or stream, ``field`` the key, column or signal within it;
+    ``message`` is the text without them.
     """
 
     def __init__(self, message: str, *, source: str | None = None, field: str | None = None):
+        self.message = message
         self.source = source
         self.field = field
         where = ": ".join(part for part in (source, field) if part)

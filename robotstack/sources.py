@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import enum
 import importlib
-import math
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -20,6 +19,7 @@ from urllib.parse import parse_qsl
 
 from robotstack.clock import Clock
 from robotstack.errors import InputError
+from robotstack.ranges import Range
 from robotstack.stereo import StereoSource
 
 
@@ -119,9 +119,7 @@ class SourceSpec:
             value = float(text)
         except ValueError:
             raise self.error(f"not a number: {text!r}", key) from None
-        if not math.isfinite(value):
-            raise self.error(f"must be finite, got {text!r}", key)
-        self._check_range(key, value, min, max, positive)
+        self._check(key, value, Range.bounds(min=min, max=max, positive=positive))
         return value
 
     def get_int(
@@ -139,18 +137,13 @@ class SourceSpec:
         if not _INTEGER.fullmatch(text):
             raise self.error(f"not an integer: {text!r}", key)
         value = int(text)
-        self._check_range(key, value, min, max, False)
+        self._check(key, value, Range(min, max, integer=True))
         return value
 
-    def _check_range(
-        self, key: str, value: float, low: float | None, high: float | None, positive: bool
-    ) -> None:
-        if positive and value <= 0:
-            raise self.error(f"must be > 0, got {value:g}", key)
-        if low is not None and value < low:
-            raise self.error(f"must be >= {low:g}, got {value:g}", key)
-        if high is not None and value > high:
-            raise self.error(f"must be <= {high:g}, got {value:g}", key)
+    def _check(self, key: str, value: float, allowed: Range) -> None:
+        problem = allowed.problem(value)
+        if problem is not None:
+            raise self.error(problem, key)
 
     def check_known(self, known: set[str]) -> None:
         """Reject parameters the source does not know."""

@@ -27,32 +27,8 @@ from ruckig import (
     Trajectory,
 )
 
-from robotstack.errors import ConfigError
-
-
-@dataclass(frozen=True)
-class SmootherLimits:
-    """Limits of the smoothed command (SI units). ``track_m`` is the track used for the coupled
-    wheel-speed limit; ``stop_*`` are the accelerations and jerks of a fault stop."""
-
-    max_forward_m_s: float
-    max_reverse_m_s: float
-    max_yaw_rate_rad_s: float
-    max_wheel_speed_m_s: float
-    track_m: float
-    max_linear_accel_m_s2: float
-    max_angular_accel_rad_s2: float
-    max_linear_jerk_m_s3: float
-    max_angular_jerk_rad_s3: float
-    stop_linear_accel_m_s2: float
-    stop_angular_accel_rad_s2: float
-    stop_linear_jerk_m_s3: float
-    stop_angular_jerk_rad_s3: float
-
-    def __post_init__(self) -> None:
-        for name, value in vars(self).items():
-            if not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"must be a positive finite number, got {value!r}", field=name)
+from robotstack.motion_limits import MotionLimits
+from robotstack.ranges import POSITIVE, check_fields
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,10 +52,15 @@ class VelocityState:
 
 
 class VelocitySmoother:
-    """Smooths (v, omega) targets under :class:`SmootherLimits`; see the module docstring."""
+    """Smooths (v, omega) targets under :class:`~robotstack.motion_limits.MotionLimits` on a
+    drive whose wheel contact points are ``track_m`` (m, > 0) apart (the track of the coupled
+    wheel-speed limit); see the module docstring. A track that is not a finite number > 0 is a
+    :class:`~robotstack.errors.ConfigError`."""
 
-    def __init__(self, limits: SmootherLimits) -> None:
+    def __init__(self, limits: MotionLimits, *, track_m: float) -> None:
         self.limits = limits
+        self.track_m = track_m
+        check_fields(self, {"track_m": POSITIVE})
         self._otg = Ruckig(2)
         self._trajectory = Trajectory(2)
         self._input = InputParameter(2)
@@ -111,7 +92,7 @@ class VelocitySmoother:
             scale = min(scale, limits.max_reverse_m_s / -v_m_s)
         if abs(omega_rad_s) > limits.max_yaw_rate_rad_s:
             scale = min(scale, limits.max_yaw_rate_rad_s / abs(omega_rad_s))
-        wheel = abs(v_m_s) + abs(omega_rad_s) * limits.track_m / 2.0
+        wheel = abs(v_m_s) + abs(omega_rad_s) * self.track_m / 2.0
         if wheel > limits.max_wheel_speed_m_s:
             scale = min(scale, limits.max_wheel_speed_m_s / wheel)
         return (v_m_s * scale, omega_rad_s * scale)

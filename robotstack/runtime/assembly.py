@@ -12,7 +12,6 @@ to import (the Joy Unit CLI uses them).
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -23,17 +22,18 @@ from robotstack.clock import NS_PER_S, Clock
 from robotstack.control.follower import WaypointFollower
 from robotstack.control.reference_line import ReferenceLine, read_route
 from robotstack.control.safety import SafetySupervisor
-from robotstack.control.smoother import SmootherLimits, VelocitySmoother
+from robotstack.control.smoother import VelocitySmoother
 from robotstack.drivers.joyunit.bus import open_bus
 from robotstack.drivers.joyunit.driver import JoyUnitDriver, TickResult
 from robotstack.drivers.joyunit.feedback import WheelFeedback
-from robotstack.drivers.joyunit.profile import Limits, Profile, load_profile
+from robotstack.drivers.joyunit.profile import Profile, load_profile
 from robotstack.drivers.joyunit.simulator import JoyUnitSimulator, SimNoise
 from robotstack.drivers.joyunit.virtual import open_virtual_bus
 from robotstack.errors import ConfigError, InputError
 from robotstack.geometry import Pose2D
 from robotstack.localizer_contract import LocalizerContext, LocalizerKind
 from robotstack.localizers.visual.mapfile import load_map, spec_map_path
+from robotstack.motion_limits import MotionLimits
 from robotstack.plugins import PluginManager
 from robotstack.runtime.navigator import Navigator
 from robotstack.runtime.pipeline import LocalizationPipeline
@@ -46,11 +46,6 @@ if TYPE_CHECKING:  # the robot file's types only: the Joy Unit CLI imports this 
     from robotstack.runtime.recorder import Recorder
     from robotstack.runtime.robot_config import RobotConfig
 
-#: SmootherLimits fields taken from the drive's Limits under the same name.
-_SMOOTHER_FROM_LIMITS = tuple(
-    f.name for f in dataclasses.fields(SmootherLimits) if f.name != "track_m"
-)
-
 
 @dataclass
 class Drive:
@@ -62,7 +57,7 @@ class Drive:
     supervisor: SafetySupervisor
     simulator: JoyUnitSimulator | None
     profile: Profile = field(repr=False)
-    limits: Limits = field(repr=False)
+    limits: MotionLimits = field(repr=False)
 
     def sense(self, now_ns: int) -> list[WheelFeedback]:
         """The receive half of a control cycle at ``now_ns``: the simulator peer (when there is
@@ -92,7 +87,7 @@ def load_drive_profile(cfg: RobotConfig) -> Profile:
     return load_profile(cfg.can.profile)
 
 
-def build_supervisor(limits: Limits, clock: Clock) -> SafetySupervisor:
+def build_supervisor(limits: MotionLimits, clock: Clock) -> SafetySupervisor:
     """A safety supervisor with the limits' command timeout and feedback watchdog, armed now."""
     return SafetySupervisor(
         command_timeout_s=limits.command_timeout_s,
@@ -101,10 +96,9 @@ def build_supervisor(limits: Limits, clock: Clock) -> SafetySupervisor:
     )
 
 
-def build_smoother(profile: Profile, limits: Limits) -> VelocitySmoother:
+def build_smoother(profile: Profile, limits: MotionLimits) -> VelocitySmoother:
     """A velocity smoother bounded by ``limits`` on the profile's track."""
-    values = {name: float(getattr(limits, name)) for name in _SMOOTHER_FROM_LIMITS}
-    return VelocitySmoother(SmootherLimits(track_m=profile.geometry.track_m, **values))
+    return VelocitySmoother(limits, track_m=profile.geometry.track_m)
 
 
 def open_host_bus(cfg: RobotConfig) -> can.BusABC:
@@ -187,7 +181,7 @@ def open_sim_drive(
     *,
     channel: str,
     rate_hz: float,
-    limits: Limits | None = None,
+    limits: MotionLimits | None = None,
     start_pose: Pose2D | None = None,
     noise: SimNoise | None = None,
     seed: int = 0,
@@ -222,7 +216,7 @@ def build_driver(
     bus: can.BusABC,
     profile: Profile,
     clock: Clock,
-    limits: Limits | None = None,
+    limits: MotionLimits | None = None,
     supervisor: SafetySupervisor | None = None,
     rate_hz: float = 50.0,
 ) -> JoyUnitDriver:
@@ -373,7 +367,7 @@ def build_navigator(
     pipeline: LocalizationPipeline,
     selector: MapSelector,
     follower: WaypointFollower,
-    limits: Limits,
+    limits: MotionLimits,
     map_names: Sequence[str] | None = None,
 ) -> Navigator:
     """The navigation core: pose age from ``control.max_pose_age_s``, odometry age from the

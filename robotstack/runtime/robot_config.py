@@ -14,6 +14,7 @@ against the folder of the file. The full key reference is in ``docs/navigation.m
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -26,11 +27,13 @@ from scipy.spatial.transform import Rotation
 
 from robotstack.config import ConfigView, env_overrides, load_layered, merge
 from robotstack.control.follower import FollowerParams
-from robotstack.drivers.joyunit.profile import Limits, Profile
+from robotstack.drivers.joyunit.profile import Profile
 from robotstack.errors import ConfigError, InputError
 from robotstack.localizer_contract import NAME_PATTERN, LocalizerSpec
 from robotstack.localizers.visual.frontend import FrontEndConfig
 from robotstack.localizers.visual.model import R_BASE_OPTICAL
+from robotstack.motion_limits import FIELDS as LIMIT_FIELDS
+from robotstack.motion_limits import MotionLimits
 from robotstack.selection.params import SelectorParams
 from robotstack.sources import SOURCES, SourceSpec, SourceTarget, parse_source_spec
 
@@ -204,11 +207,12 @@ class RobotConfig:
         """What set the dotted ``key``: the variable or ``--set`` flag, else :attr:`source`."""
         return ConfigView({}, source=self.source, origins=self.origins).origin(key)
 
-    def limits_for(self, profile: Profile) -> Limits:
+    def limits_for(self, profile: Profile) -> MotionLimits:
         """The profile's limits tightened by ``[limits]``; the follower must fit inside them.
 
-        Raises :class:`ConfigError` naming the key when an override would loosen a limit, or
-        when ``follower.max_speed_mps`` / ``max_yaw_rate_radps`` exceed the resulting limits.
+        Raises :class:`ConfigError` naming the key when an override would loosen a limit or
+        leave the limits inconsistent (a wheel speed below the forward speed), or when
+        ``follower.max_speed_mps`` / ``max_yaw_rate_radps`` exceed the resulting limits.
         """
         base = profile.limits
         for key, value in self.limits.items():
@@ -219,7 +223,8 @@ class RobotConfig:
                     source=self.source_of(f"limits.{key}"),
                     field=f"limits.{key}",
                 )
-        limits = dataclasses.replace(base, **self.limits)
+        view = ConfigView({}, source=self.source, prefix="limits", origins=self.origins)
+        limits = view.build(functools.partial(dataclasses.replace, base), **self.limits)
         if self.follower.max_speed_mps > limits.max_forward_m_s:
             raise ConfigError(
                 f"{self.follower.max_speed_mps} m/s exceeds limits.max_forward_m_s "
@@ -383,15 +388,7 @@ def _typed_values(view: ConfigView, cls: type[Any]) -> dict[str, Any]:
 def _build(view: ConfigView, cls: type[Any]) -> Any:
     """``cls(**values)``, its own range errors re-homed on this table's key and what set it (the
     errors of reading the values already name theirs)."""
-    values = _typed_values(view, cls)
-    try:
-        return cls(**values)
-    except InputError as exc:
-        where = ": ".join(part for part in (exc.source, exc.field) if part)
-        message = str(exc).removeprefix(f"{where}: ") if where else str(exc)
-        if exc.field:
-            raise view.error(exc.field, message) from exc
-        raise ConfigError(message, source=view.origin(), field=view.prefix or None) from exc
+    return view.build(cls, **_typed_values(view, cls))
 
 
 def _parse_zenoh(view: ConfigView, base_dir: Path) -> Path | None:
@@ -481,9 +478,8 @@ def _parse_control(view: ConfigView) -> ControlConfig:
 
 
 def _parse_limits(view: ConfigView) -> dict[str, float]:
-    every = {f.name for f in dataclasses.fields(Limits)}
     for key in view.data:
-        if key in every and key not in TIGHTENABLE_LIMITS:
+        if key in LIMIT_FIELDS and key not in TIGHTENABLE_LIMITS:
             raise view.error(key, "is a property of the drive profile, not settable per robot")
     view.check_known(TIGHTENABLE_LIMITS)
     return {key: view.get_float(key, positive=True) for key in view.data}

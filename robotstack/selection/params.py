@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from robotstack.clock import seconds_to_ns
 from robotstack.config import ConfigView
 from robotstack.errors import ConfigError
+from robotstack.ranges import COUNT, NON_NEGATIVE, POSITIVE, Range, check_fields
 
 #: Keys of the ``[selector]`` configuration table.
 CONFIG_KEYS = frozenset(
@@ -36,35 +37,15 @@ class EmptySetPolicy(enum.Enum):
     HOLD = "hold"
 
 
-_SOURCE = "selector parameters"
-
-
-def _range_problems(params: SelectorParams) -> list[tuple[str, str]]:
-    """``(key, message)`` for every parameter of ``params`` outside its range."""
-    problems: list[tuple[str, str]] = []
-    window = params.window
-    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
-        problems.append(("window", f"must be an integer >= 1, got {window!r}"))
-    if not 0.0 <= params.alpha <= 1.0:  # also rejects NaN
-        problems.append(("alpha", f"must be within [0, 1], got {params.alpha!r}"))
-    for key, value, unit in (("e_th_m", params.e_th_m, "m"), ("max_age_s", params.max_age_s, "s")):
-        if not 0.0 < value < float("inf"):
-            problems.append((key, f"must be a finite number > 0 ({unit}), got {value!r}"))
-    if params.max_gap_s is not None and not 0.0 <= params.max_gap_s < float("inf"):
-        problems.append(
-            ("max_gap_s", f"must be a finite number >= 0 (s), got {params.max_gap_s!r}")
-        )
-    if not 1.0 <= params.removal_factor < float("inf"):
-        problems.append(
-            ("removal_factor", f"must be a finite number >= 1, got {params.removal_factor!r}")
-        )
-    if not 0.0 <= params.removal_margin < float("inf"):
-        problems.append(
-            ("removal_margin", f"must be a finite number >= 0, got {params.removal_margin!r}")
-        )
-    if not isinstance(params.on_empty, EmptySetPolicy):
-        problems.append(("on_empty", f"must be an EmptySetPolicy, got {params.on_empty!r}"))
-    return problems
+#: The range of each numeric parameter.
+RANGES = {
+    "window": COUNT,
+    "alpha": Range(0.0, 1.0),
+    "e_th_m": POSITIVE,
+    "max_age_s": POSITIVE,
+    "removal_factor": Range(1.0),
+    "removal_margin": NON_NEGATIVE,
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,10 +81,11 @@ class SelectorParams:
     removal_margin: float = 0.0
 
     def __post_init__(self) -> None:
-        problems = _range_problems(self)
-        if problems:
-            key, message = problems[0]
-            raise ConfigError(message, source=_SOURCE, field=key)
+        check_fields(self, RANGES)
+        if self.max_gap_s is not None:
+            check_fields(self, {"max_gap_s": NON_NEGATIVE})
+        if not isinstance(self.on_empty, EmptySetPolicy):
+            raise ConfigError(f"must be an EmptySetPolicy, got {self.on_empty!r}", field="on_empty")
 
     @property
     def max_age_ns(self) -> int:
@@ -134,19 +116,14 @@ class SelectorParams:
             raise view.error(
                 "on_empty", f"must be one of {', '.join(choices)}, got {on_empty_text!r}"
             )
-        try:
-            return SelectorParams(
-                window=view.get_int("window", defaults.window),
-                alpha=view.get_float("alpha", defaults.alpha),
-                e_th_m=view.get_float("e_th_m", defaults.e_th_m),
-                max_age_s=view.get_float("max_age_s", defaults.max_age_s),
-                max_gap_s=view.get_float("max_gap_s") if "max_gap_s" in view.data else None,
-                on_empty=EmptySetPolicy(on_empty_text),
-                removal_factor=view.get_float("removal_factor", defaults.removal_factor),
-                removal_margin=view.get_float("removal_margin", defaults.removal_margin),
-            )
-        except ConfigError as error:
-            if error.source != _SOURCE or error.field is None:
-                raise
-            message = str(error).removeprefix(f"{_SOURCE}: {error.field}: ")
-            raise view.error(error.field, message) from None
+        return view.build(
+            SelectorParams,
+            window=view.get_int("window", defaults.window),
+            alpha=view.get_float("alpha", defaults.alpha),
+            e_th_m=view.get_float("e_th_m", defaults.e_th_m),
+            max_age_s=view.get_float("max_age_s", defaults.max_age_s),
+            max_gap_s=view.get_float("max_gap_s") if "max_gap_s" in view.data else None,
+            on_empty=EmptySetPolicy(on_empty_text),
+            removal_factor=view.get_float("removal_factor", defaults.removal_factor),
+            removal_margin=view.get_float("removal_margin", defaults.removal_margin),
+        )

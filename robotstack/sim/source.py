@@ -131,19 +131,6 @@ class SimSource:
         self._closed = True
 
 
-def _param_float(spec: SourceSpec, key: str, default: float, *, positive: bool = True) -> float:
-    text = spec.take(key)
-    if text is None:
-        return default
-    try:
-        value = float(text)
-    except ValueError:
-        raise spec.error(f"not a number: {text!r}", key) from None
-    if not np.isfinite(value) or (positive and value <= 0) or (not positive and value < 0):
-        raise spec.error(f"must be {'positive' if positive else '>= 0'}, got {text}", key)
-    return value
-
-
 def open_sim(spec: SourceSpec, *, clock: Clock) -> SimSource:
     """Open ``sim:WORLD?...`` (see the module docstring); ``WORLD`` defaults to ``office``."""
     spec.check_known(
@@ -164,25 +151,22 @@ def open_sim(spec: SourceSpec, *, clock: Clock) -> SimSource:
         world = load_world(spec.target or "office")
         condition = world.condition(spec.take("condition", "1") or "1")
         route = world.route(spec.take("route", "loop") or "loop")
-        seed_text = spec.take("seed", "0") or "0"
-        if not seed_text.isdigit():
-            raise spec.error(f"must be a non-negative integer, got {seed_text!r}", "seed")
-        height = _param_float(spec, "height", DEFAULT_CAMERA_HEIGHT_M)
+        height = spec.get_float("height", DEFAULT_CAMERA_HEIGHT_M, positive=True)
         renderer = StereoRenderer(
             world,
             resolution=spec.take("resolution", "VGA") or "VGA",
             mount=camera_mount(height_m=height),
-            seed=int(seed_text),
+            seed=spec.get_int("seed", 0, min=0),
         )
         return SimSource(
             renderer=renderer,
             condition=condition,
             route=route,
             clock=clock,
-            speed_m_s=_param_float(spec, "speed", DEFAULT_SPEED_M_S),
-            fps=_param_float(spec, "fps", DEFAULT_FPS),
-            laps=_param_float(spec, "laps", 1.0),
-            start_m=_param_float(spec, "start_m", 0.0, positive=False),
+            speed_m_s=spec.get_float("speed", DEFAULT_SPEED_M_S, positive=True),
+            fps=spec.get_float("fps", DEFAULT_FPS, positive=True),
+            laps=spec.get_float("laps", 1.0, positive=True),
+            start_m=spec.get_float("start_m", 0.0, min=0.0),
             timing=spec.take("timing", "sim") or "sim",
         )
     except InputError as exc:

@@ -29,6 +29,8 @@ from cantools.errors import Error as CantoolsError
 
 from robotstack.config import ConfigView, load_toml
 from robotstack.errors import ConfigError
+from robotstack.motion_limits import FIELDS as LIMIT_FIELDS
+from robotstack.motion_limits import MotionLimits
 
 PROFILES_DIR = Path(__file__).parent / "profiles"
 DEFAULT_PROFILE = "joyunit-x"
@@ -118,26 +120,6 @@ class Geometry:
 
 
 @dataclass(frozen=True)
-class Limits:
-    """Motion limits (SI) and safety times. ``stop_*`` are the harder profile for fault stops."""
-
-    max_wheel_speed_m_s: float
-    max_forward_m_s: float
-    max_reverse_m_s: float
-    max_yaw_rate_rad_s: float
-    max_linear_accel_m_s2: float
-    max_angular_accel_rad_s2: float
-    max_linear_jerk_m_s3: float
-    max_angular_jerk_rad_s3: float
-    stop_linear_accel_m_s2: float
-    stop_angular_accel_rad_s2: float
-    stop_linear_jerk_m_s3: float
-    stop_angular_jerk_rad_s3: float
-    command_timeout_s: float
-    feedback_watchdog_s: float
-
-
-@dataclass(frozen=True)
 class CommandRole:
     """The command frame. ``first``/``second`` are the left/right wheel signals (wheel_speed mode)
     or the linear/angular signals (twist mode, in m/s and rad/s)."""
@@ -216,7 +198,7 @@ class ControlRoles:
 
     command: CommandRole
     status: StatusRole
-    limits: Limits
+    limits: MotionLimits
 
 
 @dataclass(frozen=True)
@@ -258,7 +240,7 @@ class Profile:
         return self.require_control(_DRIVING).status
 
     @property
-    def limits(self) -> Limits:
+    def limits(self) -> MotionLimits:
         """Motion limits (:class:`ConfigError` for a receive-only profile)."""
         return self.require_control(_DRIVING).limits
 
@@ -679,7 +661,7 @@ def _check_command_encodes(view: ConfigView, resolver: _Resolver, role: CommandR
 
 
 def _parse_feedback(
-    view: ConfigView, resolver: _Resolver, limits: Limits | None, warnings: list[str]
+    view: ConfigView, resolver: _Resolver, limits: MotionLimits | None, warnings: list[str]
 ) -> FeedbackRole:
     view.check_known(
         {
@@ -792,22 +774,7 @@ def _parse_geometry(view: ConfigView, *, radius_optional: bool) -> Geometry:
     )
 
 
-_LIMIT_KEYS = tuple(Limits.__dataclass_fields__)
-
-
-def _parse_limits(view: ConfigView) -> Limits:
-    view.check_known(set(_LIMIT_KEYS))
-    values = {key: view.get_float(key, positive=True) for key in _LIMIT_KEYS}
-    limits = Limits(**values)
-    for key in ("max_forward_m_s", "max_reverse_m_s"):
-        if values[key] > limits.max_wheel_speed_m_s:
-            raise view.error(key, "must not exceed max_wheel_speed_m_s")
-    for normal, hard in (
-        ("max_linear_accel_m_s2", "stop_linear_accel_m_s2"),
-        ("max_angular_accel_rad_s2", "stop_angular_accel_rad_s2"),
-        ("max_linear_jerk_m_s3", "stop_linear_jerk_m_s3"),
-        ("max_angular_jerk_rad_s3", "stop_angular_jerk_rad_s3"),
-    ):
-        if values[hard] < values[normal]:
-            raise view.error(hard, f"the stop profile must not be softer than {normal}")
-    return limits
+def _parse_limits(view: ConfigView) -> MotionLimits:
+    view.check_known(set(LIMIT_FIELDS))
+    values = {key: view.get_float(key, positive=True) for key in LIMIT_FIELDS}
+    return view.build(MotionLimits, **values)

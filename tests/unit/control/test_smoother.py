@@ -10,15 +10,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from ruckig import RuckigError
 
-from robotstack.control.smoother import SmootherLimits, VelocitySmoother, VelocityState
+from robotstack.control.smoother import VelocitySmoother, VelocityState
 from robotstack.errors import ConfigError
+from robotstack.motion_limits import MotionLimits
 
-LIMITS = SmootherLimits(
+LIMITS = MotionLimits(
     max_forward_m_s=1.25,
     max_reverse_m_s=0.69,
     max_yaw_rate_rad_s=1.2,
     max_wheel_speed_m_s=1.4,
-    track_m=0.56,
     max_linear_accel_m_s2=0.6,
     max_angular_accel_rad_s2=1.5,
     max_linear_jerk_m_s3=1.5,
@@ -27,7 +27,10 @@ LIMITS = SmootherLimits(
     stop_angular_accel_rad_s2=3.0,
     stop_linear_jerk_m_s3=6.0,
     stop_angular_jerk_rad_s3=12.0,
+    command_timeout_s=0.2,
+    feedback_watchdog_s=0.1,
 )
+TRACK_M = 0.56
 EPS = 1e-6
 
 targets = st.lists(
@@ -47,7 +50,7 @@ targets = st.lists(
 def test_never_exceeds_velocity_acceleration_jerk_limits(
     plan: list[tuple[float, float, int, bool]], dt: float
 ) -> None:
-    smoother = VelocitySmoother(LIMITS)
+    smoother = VelocitySmoother(LIMITS, track_m=TRACK_M)
     previous = smoother.state
     for v, omega, cycles, hard in plan:
         a_max = (
@@ -80,21 +83,21 @@ def test_never_exceeds_velocity_acceleration_jerk_limits(
 @settings(max_examples=60, deadline=None)
 @given(st.floats(-3.0, 3.0), st.floats(-4.0, 4.0))
 def test_clamp_obeys_all_limits_and_keeps_the_turning_radius(v: float, omega: float) -> None:
-    smoother = VelocitySmoother(LIMITS)
+    smoother = VelocitySmoother(LIMITS, track_m=TRACK_M)
     cv, comega = smoother.clamp(v, omega)
     assert -LIMITS.max_reverse_m_s - EPS <= cv <= LIMITS.max_forward_m_s + EPS
     assert abs(comega) <= LIMITS.max_yaw_rate_rad_s + EPS
-    assert abs(cv) + abs(comega) * LIMITS.track_m / 2 <= LIMITS.max_wheel_speed_m_s + EPS
+    assert abs(cv) + abs(comega) * TRACK_M / 2 <= LIMITS.max_wheel_speed_m_s + EPS
     if abs(v) > 1e-3 and abs(omega) > 1e-3:
         assert cv / comega == pytest.approx(v / omega, rel=1e-9)
 
 
 def test_non_finite_target_clamps_to_zero() -> None:
-    assert VelocitySmoother(LIMITS).clamp(math.nan, 0.3) == (0.0, 0.0)
+    assert VelocitySmoother(LIMITS, track_m=TRACK_M).clamp(math.nan, 0.3) == (0.0, 0.0)
 
 
 def test_reaches_target_and_ramps_proportionally() -> None:
-    smoother = VelocitySmoother(LIMITS)
+    smoother = VelocitySmoother(LIMITS, track_m=TRACK_M)
     ratios = []
     for _ in range(300):
         state = smoother.step(0.8, 0.4, 0.02)
@@ -108,7 +111,7 @@ def test_reaches_target_and_ramps_proportionally() -> None:
 
 
 def _cycles_to_stop(hard: bool) -> int:
-    smoother = VelocitySmoother(LIMITS)
+    smoother = VelocitySmoother(LIMITS, track_m=TRACK_M)
     smoother.reset(VelocityState(1.0, 0.0, 0.0, 0.0))
     n = 0
     while not smoother.step(0.0, 0.0, 0.02, hard=hard).is_stopped:
@@ -122,7 +125,7 @@ def test_hard_stop_is_faster() -> None:
 
 
 def test_ruckig_error_means_stop_not_crash(monkeypatch: pytest.MonkeyPatch) -> None:
-    smoother = VelocitySmoother(LIMITS)
+    smoother = VelocitySmoother(LIMITS, track_m=TRACK_M)
     smoother.reset(VelocityState(1.0, 0.5, 0.0, 0.0))
 
     def fail(*args: object) -> object:
@@ -137,13 +140,13 @@ def test_ruckig_error_means_stop_not_crash(monkeypatch: pytest.MonkeyPatch) -> N
 
 
 def test_zero_or_bad_dt_keeps_state() -> None:
-    smoother = VelocitySmoother(LIMITS)
+    smoother = VelocitySmoother(LIMITS, track_m=TRACK_M)
     assert smoother.step(1.0, 0.0, 0.0) == VelocityState()
     assert smoother.step(1.0, 0.0, math.nan) == VelocityState()
 
 
-def test_limits_must_be_positive() -> None:
-    from dataclasses import replace
-
-    with pytest.raises(ConfigError, match="track_m"):
-        replace(LIMITS, track_m=0.0)
+@pytest.mark.parametrize("track_m", [0.0, -0.5, math.inf, math.nan])
+def test_track_must_be_a_positive_finite_number(track_m: float) -> None:
+    with pytest.raises(ConfigError, match="track_m: must be") as info:
+        VelocitySmoother(LIMITS, track_m=track_m)
+    assert info.value.field == "track_m"

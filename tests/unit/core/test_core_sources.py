@@ -42,9 +42,9 @@ def test_registry_facts() -> None:
         ("x", "not a number: 'x'"),
         ("inf", "must be finite"),
         ("nan", "must be finite"),
-        ("0", "must be > 0"),
-        ("-1", "must be > 0"),
-        ("100", "must be <= 60"),
+        ("0", r"must be within \(0, 60\], got 0\.0"),
+        ("-1", r"must be within \(0, 60\]"),
+        ("100", r"must be within \(0, 60\], got 100\.0"),
     ],
 )
 def test_float_getter_rejects_with_spec_and_key(text: str, match: str) -> None:

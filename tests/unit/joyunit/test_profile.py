@@ -128,8 +128,31 @@ def test_stop_profile_must_be_harder(tmp_path: Path) -> None:
     toml.write_text(
         toml.read_text().replace("stop_linear_accel_m_s2 = 1.5", "stop_linear_accel_m_s2 = 0.1")
     )
-    with pytest.raises(ConfigError, match="stop_linear_accel_m_s2"):
+    with pytest.raises(
+        ConfigError, match=r"limits\.stop_linear_accel_m_s2: the stop profile must not be softer"
+    ) as info:
         load_profile(toml)
+    assert info.value.source == str(toml)
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        ("max_forward_m_s = 1.25", "max_forward_m_s = 2.0", "max_forward_m_s: must not exceed"),
+        ("max_reverse_m_s = 0.69", "max_reverse_m_s = 0", "max_reverse_m_s: must be > 0"),
+        ("command_timeout_s = 0.5", "command_timeout_s = inf", "command_timeout_s: must be fin"),
+        ("feedback_watchdog_s = 0.2", 'feedback_watchdog_s = "x"', "feedback_watchdog_s: must be"),
+    ],
+)
+def test_limits_are_checked_naming_file_and_key(
+    tmp_path: Path, old: str, new: str, message: str
+) -> None:
+    toml, _ = _copy(tmp_path)
+    assert old in toml.read_text()
+    toml.write_text(toml.read_text().replace(old, new))
+    with pytest.raises(ConfigError, match=rf"limits\.{message}") as info:
+        load_profile(toml)
+    assert info.value.source == str(toml)
 
 
 def test_with_calibration_overrides_only_given_values() -> None:

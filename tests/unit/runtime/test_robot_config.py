@@ -233,6 +233,21 @@ def test_limits_may_only_tighten_the_profile(tmp_path: Path) -> None:
         fast.limits_for(profile)
 
 
+def test_tightened_limits_must_stay_consistent(tmp_path: Path) -> None:
+    """A wheel speed tightened below the profile's forward speed names the forward key."""
+    path = write(tmp_path, MINIMAL + "[limits]\nmax_wheel_speed_m_s = 0.8\n")
+    config = load_robot_config(path, environ={})
+    with pytest.raises(ConfigError, match=r"limits\.max_forward_m_s: must not exceed") as info:
+        config.limits_for(load_profile("joyunit-x"))
+    assert info.value.source == str(path)
+    fixed = load_robot_config(path, environ={"ROBOTSTACK_LIMITS__MAX_FORWARD_M_S": "0.7"})
+    assert fixed.limits_for(load_profile("joyunit-x")).max_wheel_speed_m_s == 0.8
+    env = {"ROBOTSTACK_LIMITS__MAX_FORWARD_M_S": "0.9"}
+    with pytest.raises(ConfigError, match=r"limits\.max_forward_m_s: must not exceed") as info:
+        load_robot_config(path, environ=env).limits_for(load_profile("joyunit-x"))
+    assert info.value.source == "ROBOTSTACK_LIMITS__MAX_FORWARD_M_S"
+
+
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
@@ -248,7 +263,7 @@ def test_limits_may_only_tighten_the_profile(tmp_path: Path) -> None:
             '[[localizer]]\nplugin = "wheel-odometry"\nname = "odo2"\nprofile = 3\n',
             r"localizer\[2\]\.profile: 3 differs from can\.profile",
         ),
-        ("[control]\nrate_hz = 0.5\n", r"control\.rate_hz: must be >= 1"),
+        ("[control]\nrate_hz = 0.5\n", r"control\.rate_hz: must be within \[1, 1000\]"),
         ("[frontend]\nn_features = 10\n", r"frontend\.n_features: out of range: 10"),
         ("[frontend]\nn_features = 1500.0\n", r"frontend\.n_features: must be an integer"),
         ("[frontend]\nn_feature = 1500\n", r"frontend\.n_feature: unknown key"),

@@ -60,9 +60,7 @@ def test_from_config_reads_the_table_and_names_file_and_key(tmp_path: Path) -> N
     assert params == SelectorParams(window=50, alpha=0.5, e_th_m=0.3, max_gap_s=0.4)
     path.write_text("[selector]\nwindow = 0\n", encoding="utf-8")
     bad = load_layered(defaults={}, path=path, environ={}).table("selector")
-    with pytest.raises(
-        ConfigError, match=r"robot\.toml: selector\.window: must be an integer >= 1"
-    ):
+    with pytest.raises(ConfigError, match=r"robot\.toml: selector\.window: must be >= 1"):
         SelectorParams.from_config(bad)
 
 
@@ -79,8 +77,8 @@ def test_environment_overrides_the_file(tmp_path: Path) -> None:
         ({"windw": 10}, "unknown key"),
         ({"window": 2.5}, "must be an integer"),
         ({"alpha": "high"}, "must be a number"),
-        ({"e_th_m": -1.0}, "must be a finite number > 0"),
-        ({"max_gap_s": -1.0}, "must be a finite number >= 0"),
+        ({"e_th_m": -1.0}, "e_th_m: must be > 0"),
+        ({"max_gap_s": -1.0}, "max_gap_s: must be >= 0"),
         ({"max_gap_s": "long"}, "must be a number"),
     ],
 )

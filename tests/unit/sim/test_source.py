@@ -59,6 +59,12 @@ def test_clock_timing_renders_where_the_chair_is_now() -> None:
     ("spec", "message"),
     [
         ("sim:office?fps=0", "fps"),
+        ("sim:office?fps=inf", "fps: must be finite"),
+        ("sim:office?laps=-1", "laps: must be > 0"),
+        ("sim:office?start_m=-1", "start_m: must be >= 0"),
+        ("sim:office?seed=-1", "seed: must be >= 0"),
+        ("sim:office?seed=1.5", "seed: not an integer"),
+        ("sim:office?seed=%C2%B2", "seed: not an integer"),
         ("sim:office?speed=fast", "speed"),
         ("sim:office?colour=1", "colour"),
         ("sim:office?condition=5", "condition"),
