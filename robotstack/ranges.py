@@ -5,13 +5,14 @@ A :class:`Range` is an interval (each end closed or open, or absent) of finite n
 integers. :meth:`Range.problem` says what is wrong with a value (``None`` when it fits) in the
 words every error uses: ``must be a number``/``must be an integer``, ``must be finite``,
 ``must be > 0``, ``must be within (0, 1]``, each with ``got <value>``. :func:`check_fields` checks
-named fields of an object and raises the first problem as an error naming the field; the
-configuration loaders re-home such an error onto their file and key.
+named fields of an object (:func:`check_value` one value) and raises the first problem as an
+error naming the field; the configuration loaders re-home such an error onto their file and key.
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -21,7 +22,8 @@ from robotstack.errors import ConfigError, InputError
 @dataclass(frozen=True)
 class Range:
     """Finite numbers (integers when ``integer``) from ``low`` to ``high``; an end that is
-    ``None`` is unbounded, an open end excludes its bound. Booleans are never numbers here."""
+    ``None`` is unbounded, an open end excludes its bound. NumPy scalars count as numbers and
+    integers; booleans never do."""
 
     low: float | None = None
     high: float | None = None
@@ -61,11 +63,11 @@ class Range:
         """What is wrong with ``value`` (its type, finiteness, then bounds), or ``None``."""
         number: float
         if self.integer:
-            if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral):
                 return f"must be an integer, got {value!r}"
-            number = value
+            number = int(value)
         else:
-            if isinstance(value, bool) or not isinstance(value, int | float):
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):
                 return f"must be a number, got {value!r}"
             try:
                 number = float(value)
@@ -91,6 +93,20 @@ COUNT = Range(1, integer=True)
 FINITE = Range()
 
 
+def check_value(
+    value: object,
+    allowed: Range,
+    field: str,
+    *,
+    source: str | None = None,
+    error: type[InputError] = ConfigError,
+) -> None:
+    """Raise ``error`` naming ``field`` (and ``source``) when ``value`` is outside ``allowed``."""
+    problem = allowed.problem(value)
+    if problem is not None:
+        raise error(problem, source=source, field=field)
+
+
 def check_fields(
     obj: object,
     ranges: Mapping[str, Range],
@@ -108,6 +124,4 @@ def check_fields(
             else [(name, value)]
         )
         for key, item in items:
-            problem = allowed.problem(item)
-            if problem is not None:
-                raise error(problem, source=source, field=key)
+            check_value(item, allowed, key, source=source, error=error)

@@ -13,6 +13,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robotstack.errors import InputError
+from robotstack.ranges import COUNT, FINITE, POSITIVE, check_fields
+
+#: The range of each intrinsic of a rectified pair.
+_CALIBRATION_RANGES = {
+    "width": COUNT,
+    "height": COUNT,
+    "fx": POSITIVE,
+    "fy": POSITIVE,
+    "cx": FINITE,
+    "cy": FINITE,
+    "baseline_m": POSITIVE,
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -32,15 +44,7 @@ class StereoCalibration:
     baseline_m: float
 
     def __post_init__(self) -> None:
-        for name in ("fx", "fy", "baseline_m"):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0:
-                raise InputError(f"must be finite and positive, got {value!r}", field=name)
-        for name in ("cx", "cy"):
-            if not np.isfinite(getattr(self, name)):
-                raise InputError("must be finite", field=name)
-        if self.width <= 0 or self.height <= 0:
-            raise InputError(f"image size must be positive, got {self.width}x{self.height}")
+        check_fields(self, _CALIBRATION_RANGES, error=InputError)
 
     @property
     def K(self) -> NDArray[np.float64]:

@@ -40,6 +40,7 @@ from dataclasses import dataclass
 from robotstack.control.reference_line import ReferenceLine
 from robotstack.errors import ConfigError
 from robotstack.geometry import Pose2D, wrap_angle
+from robotstack.ranges import NON_NEGATIVE, POSITIVE, Range, check_fields
 
 
 class TargetHeading(enum.StrEnum):
@@ -56,6 +57,21 @@ class FollowerState(enum.StrEnum):
     GOAL_REACHED = "goal_reached"
     NO_LOCALIZATION = "no_localization"
     OFF_ROUTE = "off_route"
+
+
+#: The range of each numeric parameter.
+_RANGES = {
+    "max_speed_mps": POSITIVE,
+    "heading_threshold_rad": Range(0.0, math.pi, low_open=True),
+    "alpha_s": POSITIVE,
+    "lookahead_m": POSITIVE,
+    "max_yaw_rate_radps": POSITIVE,
+    "goal_tolerance_m": POSITIVE,
+    "search_window_m": POSITIVE,
+    "max_cross_track_m": POSITIVE,
+    "slowdown_distance_m": NON_NEGATIVE,
+    "min_speed_mps": NON_NEGATIVE,
+}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -93,28 +109,7 @@ class FollowerParams:
     min_speed_mps: float = 0.1
 
     def __post_init__(self) -> None:
-        positive = (
-            "max_speed_mps",
-            "alpha_s",
-            "lookahead_m",
-            "max_yaw_rate_radps",
-            "goal_tolerance_m",
-            "search_window_m",
-            "max_cross_track_m",
-        )
-        for name in positive:
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ConfigError(f"must be a finite number > 0, got {value!r}", field=name)
-        for name in ("slowdown_distance_m", "min_speed_mps"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ConfigError(f"must be a finite number >= 0, got {value!r}", field=name)
-        if not 0.0 < self.heading_threshold_rad <= math.pi:
-            raise ConfigError(
-                f"must be in (0, pi], got {self.heading_threshold_rad!r}",
-                field="heading_threshold_rad",
-            )
+        check_fields(self, _RANGES)
         if self.min_speed_mps > self.max_speed_mps:
             raise ConfigError(
                 f"must not exceed max_speed_mps ({self.max_speed_mps}), got {self.min_speed_mps}",

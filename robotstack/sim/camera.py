@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robotstack.errors import InputError
+from robotstack.ranges import FINITE, check_value
 from robotstack.stereo import StereoCalibration
 
 ZED2_BASELINE_M = 0.12
@@ -64,8 +65,7 @@ def camera_mount(
     """``T_base_cam`` of the left eye: position (m) in base_link, looking forward, turned by
     ``yaw_rad`` (left positive) and tilted down by ``pitch_down_rad``."""
     for name, value in (("height_m", height_m), ("pitch_down_rad", pitch_down_rad)):
-        if not math.isfinite(value):
-            raise InputError(f"must be finite, got {value!r}", field=name)
+        check_value(value, FINITE, name, error=InputError)
     cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
     cp, sp = math.cos(pitch_down_rad), math.sin(pitch_down_rad)
     yaw = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])

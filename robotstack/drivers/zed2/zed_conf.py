@@ -16,7 +16,6 @@ key. Keys are case-insensitive, so ``BaseLine`` (some older files) reads as ``Ba
 from __future__ import annotations
 
 import configparser
-import math
 import re
 import warnings
 from pathlib import Path
@@ -27,6 +26,7 @@ import numpy as np
 from robotstack.drivers.zed2.modes import MODES, Mode, mode_for_eye_size
 from robotstack.drivers.zed2.rectify import Matrix, Rectifier, StereoRig
 from robotstack.errors import InputError
+from robotstack.ranges import FINITE, POSITIVE, check_value
 from robotstack.textfile import read_text
 
 RESOLUTIONS = tuple(mode.calib_key for mode in MODES.values())
@@ -85,8 +85,7 @@ class ZedFactoryCalibration:
                     value = float(text)
                 except ValueError:
                     raise InputError(f"not a number: {text!r}", source=where, field=key) from None
-                if not math.isfinite(value):
-                    raise InputError(f"not finite: {text!r}", source=where, field=key)
+                check_value(value, FINITE, key, source=where, error=InputError)
                 return value
         if zeroed is not None:
             zeroed.append(f"[{section}] {'/'.join(keys)}")
@@ -101,8 +100,7 @@ class ZedFactoryCalibration:
             for k in INTRINSIC_KEYS
         )
         for name, value in (("fx", fx), ("fy", fy)):
-            if value <= 0:
-                raise InputError(f"must be positive, got {value}", source=where, field=name)
+            check_value(value, POSITIVE, name, source=where, error=InputError)
         width, height = mode.eye_size
         for name, value, size in (("cx", cx, width), ("cy", cy, height)):
             if not 0 <= value <= size:
@@ -119,12 +117,9 @@ class ZedFactoryCalibration:
         K_left, D_left = self._eye("LEFT", mode, zeroed)
         K_right, D_right = self._eye("RIGHT", mode, zeroed)
         baseline_mm = self._value("STEREO", ("Baseline",))
-        if baseline_mm <= 0:
-            raise InputError(
-                f"must be positive (mm), got {baseline_mm}",
-                source=f"{self.path} [STEREO]",
-                field="Baseline",
-            )
+        check_value(
+            baseline_mm, POSITIVE, "Baseline", source=f"{self.path} [STEREO]", error=InputError
+        )
         ty_mm = self._value("STEREO", (f"TY_{res}", "TY"), zeroed)
         tz_mm = self._value("STEREO", (f"TZ_{res}", "TZ"), zeroed)
         rotation = np.array(

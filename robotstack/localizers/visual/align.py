@@ -51,12 +51,27 @@ from robotstack.localizers.visual.localizer import (
     VisualLocalizer,
 )
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap
+from robotstack.ranges import COUNT, POSITIVE, Range, check_fields
 
 MODELS = ("se3", "planar")
 
 
 class AlignmentError(InputError):
     """The data does not support an alignment (too few matches, large residuals, degenerate)."""
+
+
+#: The range of each numeric field.
+_RANGES = {
+    "min_relocalized": Range(3, integer=True),
+    "min_inliers": Range(3, integer=True),
+    "min_inlier_ratio": Range(0.0, 1.0, low_open=True),
+    "inlier_m": POSITIVE,
+    "inlier_rad": POSITIVE,
+    "max_rms_m": POSITIVE,
+    "max_residual_m": POSITIVE,
+    "min_spread_m": POSITIVE,
+    "ransac_iterations": COUNT,
+}
 
 
 @dataclass(frozen=True)
@@ -92,20 +107,7 @@ class AlignmentConfig:
             raise ConfigError(
                 f"unknown model {self.model!r} (known: {', '.join(MODELS)})", field="model"
             )
-        checks = {
-            "min_relocalized": self.min_relocalized >= 3,
-            "min_inliers": self.min_inliers >= 3,
-            "min_inlier_ratio": 0.0 < self.min_inlier_ratio <= 1.0,
-            "inlier_m": self.inlier_m > 0,
-            "inlier_rad": self.inlier_rad > 0,
-            "max_rms_m": self.max_rms_m > 0,
-            "max_residual_m": self.max_residual_m > 0,
-            "min_spread_m": self.min_spread_m > 0,
-            "ransac_iterations": self.ransac_iterations >= 1,
-        }
-        for name, ok in checks.items():
-            if not ok:
-                raise ConfigError(f"out of range: {getattr(self, name)!r}", field=name)
+        check_fields(self, _RANGES)
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from robotstack.errors import ConfigError, InputError
+from robotstack.errors import InputError
 from robotstack.geometry import Pose2D
 from robotstack.localizers.visual.align import apply_alignment
 from robotstack.localizers.visual.geometry3d import Matrix4, invert_pose, make_pose, rotation_angle
@@ -62,8 +62,17 @@ from robotstack.localizers.visual.mapping import (
 )
 from robotstack.localizers.visual.model import BuildEvent, StereoFeatures, VisualMap
 from robotstack.localizers.visual.posed_map import covisibility_edges
+from robotstack.ranges import COUNT, POSITIVE, check_fields
 from robotstack.stereo import StereoCalibration
 from robotstack.tum import Trajectory
+
+#: The range of each numeric field.
+_RANGES = {
+    "link_placements": COUNT,
+    "link_tolerance_m": POSITIVE,
+    "link_tolerance_rad": POSITIVE,
+    "min_submap_keyframes": COUNT,
+}
 
 
 @dataclass(frozen=True)
@@ -86,15 +95,7 @@ class AtlasConfig:
     localizer: LocalizerConfig | None = None
 
     def __post_init__(self) -> None:
-        checks = {
-            "link_placements": self.link_placements >= 1,
-            "link_tolerance_m": self.link_tolerance_m > 0,
-            "link_tolerance_rad": self.link_tolerance_rad > 0,
-            "min_submap_keyframes": self.min_submap_keyframes >= 1,
-        }
-        for name, ok in checks.items():
-            if not ok:
-                raise ConfigError(f"out of range: {getattr(self, name)!r}", field=name)
+        check_fields(self, _RANGES)
 
 
 @dataclass(frozen=True)

@@ -28,13 +28,27 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.errors import ConfigError
 from robotstack.localizers.visual.model import StereoFeatures
 from robotstack.localizers.visual.runs import expand_runs
+from robotstack.ranges import POSITIVE, Range, check_fields
 from robotstack.stereo import StereoFrame
 
 #: Bytes of one ORB descriptor.
 DESCRIPTOR_BYTES = 32
+
+
+#: The range of each numeric field.
+_RANGES = {
+    "n_features": Range(50, integer=True),
+    "scale_factor": Range(1.0, 2.0, low_open=True),
+    "n_levels": Range(1, 16, integer=True),
+    "fast_threshold": Range(1, 100, integer=True),
+    "grid_cell_px": Range(8, 512, integer=True),
+    "candidate_factor": Range(1.0),
+    "stereo_max_hamming": Range(0, 256, low_open=True, integer=True),
+    "stereo_ratio": Range(0.0, 1.0, low_open=True),
+    "depth_limit_baselines": POSITIVE,
+}
 
 
 @dataclass(frozen=True)
@@ -66,20 +80,7 @@ class FrontEndConfig:
     parallel_eyes: bool = True
 
     def __post_init__(self) -> None:
-        checks = {
-            "n_features": self.n_features >= 50,
-            "scale_factor": 1.0 < self.scale_factor <= 2.0,
-            "n_levels": 1 <= self.n_levels <= 16,
-            "fast_threshold": 1 <= self.fast_threshold <= 100,
-            "grid_cell_px": 8 <= self.grid_cell_px <= 512,
-            "candidate_factor": self.candidate_factor >= 1.0,
-            "stereo_max_hamming": 0 < self.stereo_max_hamming <= 256,
-            "stereo_ratio": 0.0 < self.stereo_ratio <= 1.0,
-            "depth_limit_baselines": self.depth_limit_baselines > 0.0,
-        }
-        for name, ok in checks.items():
-            if not ok:
-                raise ConfigError(f"out of range: {getattr(self, name)!r}", field=name)
+        check_fields(self, _RANGES)
 
 
 def hamming_rows(a: NDArray[np.uint8], b: NDArray[np.uint8]) -> NDArray[np.int32]:

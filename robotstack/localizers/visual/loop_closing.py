@@ -26,8 +26,26 @@ from scipy.optimize import least_squares
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
-from robotstack.errors import ConfigError, InputError
+from robotstack.errors import InputError
 from robotstack.geometry import wrap_angles
+from robotstack.ranges import COUNT, NON_NEGATIVE, POSITIVE, Range, check_fields
+
+#: The range of each numeric field.
+_RANGES = {
+    "min_rank_gap": Range(2, integer=True),
+    "covisible_min_shared": COUNT,
+    "min_place_score": COUNT,
+    "consistency_keyframes": Range(0, integer=True),
+    "max_distance_m": POSITIVE,
+    "max_angle_rad": POSITIVE,
+    "min_inliers": Range(10, integer=True),
+    "essential_min_shared": COUNT,
+    "chain_sigma_m": POSITIVE,
+    "chain_sigma_rad": POSITIVE,
+    "chain_sigma_fraction": NON_NEGATIVE,
+    "loop_sigma_m": POSITIVE,
+    "loop_sigma_rad": POSITIVE,
+}
 
 
 @dataclass(frozen=True)
@@ -67,24 +85,7 @@ class LoopConfig:
     loop_sigma_rad: float = 0.01
 
     def __post_init__(self) -> None:
-        checks = {
-            "min_rank_gap": self.min_rank_gap >= 2,
-            "covisible_min_shared": self.covisible_min_shared >= 1,
-            "min_place_score": self.min_place_score >= 1,
-            "consistency_keyframes": self.consistency_keyframes >= 0,
-            "max_distance_m": self.max_distance_m > 0,
-            "max_angle_rad": self.max_angle_rad > 0,
-            "min_inliers": self.min_inliers >= 10,
-            "essential_min_shared": self.essential_min_shared >= 1,
-            "chain_sigma_m": self.chain_sigma_m > 0,
-            "chain_sigma_rad": self.chain_sigma_rad > 0,
-            "chain_sigma_fraction": self.chain_sigma_fraction >= 0,
-            "loop_sigma_m": self.loop_sigma_m > 0,
-            "loop_sigma_rad": self.loop_sigma_rad > 0,
-        }
-        for name, ok in checks.items():
-            if not ok:
-                raise ConfigError(f"out of range: {getattr(self, name)!r}", field=name)
+        check_fields(self, _RANGES)
 
 
 @dataclass(frozen=True)

@@ -36,12 +36,56 @@ from robotstack.localizers.visual.loop_closing import LoopConfig
 from robotstack.localizers.visual.map_store import MapStore
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap
 from robotstack.localizers.visual.tracking import Tracker
+from robotstack.ranges import COUNT, NON_NEGATIVE, POSITIVE, Range, check_fields
 from robotstack.stereo import StereoCalibration
 from robotstack.tum import Trajectory
 
 
 class TrackingLostError(InputError):
     """The mapper could not place a frame in the map (the map would be wrong past it)."""
+
+
+#: The range of each numeric field.
+_RANGES = {
+    "n_levels": Range(1, 16, integer=True),
+    "min_init_points": Range(10, integer=True),
+    "min_new_points": Range(0, integer=True),
+    "max_new_points": COUNT,
+    "max_point_depth_baselines": POSITIVE,
+    "motion_radius_px": POSITIVE,
+    "local_radius_px": POSITIVE,
+    "min_matches": Range(6, integer=True),
+    "min_pnp_inliers": Range(6, integer=True),
+    "min_inliers": Range(6, integer=True),
+    "pnp_reprojection_px": POSITIVE,
+    "pnp_iterations": Range(10, integer=True),
+    "reference_ratios": Range(0.0, 1.0, low_open=True),
+    "reference_radii_px": POSITIVE,
+    "reference_pnp_iterations": Range(10, integer=True),
+    "local_map_keyframes": COUNT,
+    "keyframe_tracked_ratio": Range(0.0, 1.0, low_open=True),
+    "keyframe_min_tracked": Range(0, integer=True),
+    "min_keyframe_distance_m": NON_NEGATIVE,
+    "min_keyframe_angle_rad": NON_NEGATIVE,
+    "max_frames_between_keyframes": COUNT,
+    "min_frames_between_keyframes": Range(0, integer=True),
+    "close_depth_baselines": POSITIVE,
+    "ba_window_keyframes": COUNT,
+    "ba_fixed_keyframes": COUNT,
+    "ba_max_evaluations": COUNT,
+    "fuse_keyframes": Range(0, integer=True),
+    "fuse_radius_px": POSITIVE,
+    "fuse_ratio": Range(0.0, 1.0, low_open=True),
+    "cull_found_ratio": Range(0.0, 1.0),
+    "cull_min_keyframes": COUNT,
+    "redundancy_ratio": Range(0.0, 1.0, low_open=True),
+    "redundancy_observers": COUNT,
+    "floor_sigma_m": POSITIVE,
+    "tilt_sigma_rad": POSITIVE,
+    "odom_sigma_m": POSITIVE,
+    "odom_sigma_rad": POSITIVE,
+    "odom_sigma_fraction": NON_NEGATIVE,
+}
 
 
 @dataclass(frozen=True)
@@ -145,50 +189,9 @@ class MapperConfig:
     loop: LoopConfig = field(default_factory=LoopConfig)
 
     def __post_init__(self) -> None:
-        checks = {
-            "n_levels": 1 <= self.n_levels <= 16,
-            "min_init_points": self.min_init_points >= 10,
-            "min_new_points": self.min_new_points >= 0,
-            "max_new_points": self.max_new_points >= 1,
-            "max_point_depth_baselines": self.max_point_depth_baselines > 0,
-            "motion_radius_px": self.motion_radius_px > 0,
-            "local_radius_px": self.local_radius_px > 0,
-            "min_matches": self.min_matches >= 6,
-            "min_pnp_inliers": self.min_pnp_inliers >= 6,
-            "min_inliers": self.min_inliers >= 6,
-            "pnp_reprojection_px": self.pnp_reprojection_px > 0,
-            "pnp_iterations": self.pnp_iterations >= 10,
-            "reference_ratios": all(0.0 < r <= 1.0 for r in self.reference_ratios),
-            "reference_radii_px": bool(self.reference_radii_px)
-            and all(r > 0 for r in self.reference_radii_px),
-            "reference_pnp_iterations": self.reference_pnp_iterations >= 10,
-            "local_map_keyframes": self.local_map_keyframes >= 1,
-            "keyframe_tracked_ratio": 0.0 < self.keyframe_tracked_ratio <= 1.0,
-            "keyframe_min_tracked": self.keyframe_min_tracked >= 0,
-            "min_keyframe_distance_m": self.min_keyframe_distance_m >= 0,
-            "min_keyframe_angle_rad": self.min_keyframe_angle_rad >= 0,
-            "max_frames_between_keyframes": self.max_frames_between_keyframes >= 1,
-            "min_frames_between_keyframes": self.min_frames_between_keyframes >= 0,
-            "close_depth_baselines": self.close_depth_baselines > 0,
-            "ba_window_keyframes": self.ba_window_keyframes >= 1,
-            "ba_fixed_keyframes": self.ba_fixed_keyframes >= 1,
-            "ba_max_evaluations": self.ba_max_evaluations >= 1,
-            "fuse_keyframes": self.fuse_keyframes >= 0,
-            "fuse_radius_px": self.fuse_radius_px > 0,
-            "fuse_ratio": 0.0 < self.fuse_ratio <= 1.0,
-            "cull_found_ratio": 0.0 <= self.cull_found_ratio <= 1.0,
-            "cull_min_keyframes": self.cull_min_keyframes >= 1,
-            "redundancy_ratio": 0.0 < self.redundancy_ratio <= 1.0,
-            "redundancy_observers": self.redundancy_observers >= 1,
-            "floor_sigma_m": self.floor_sigma_m > 0,
-            "tilt_sigma_rad": self.tilt_sigma_rad > 0,
-            "odom_sigma_m": self.odom_sigma_m > 0,
-            "odom_sigma_rad": self.odom_sigma_rad > 0,
-            "odom_sigma_fraction": self.odom_sigma_fraction >= 0,
-        }
-        for name, ok in checks.items():
-            if not ok:
-                raise ConfigError(f"out of range: {getattr(self, name)!r}", field=name)
+        check_fields(self, _RANGES)
+        if not self.reference_radii_px:
+            raise ConfigError("must not be empty", field="reference_radii_px")
         if self.loop_closing and not self.floor:
             raise ConfigError("loop closing needs floor (its pose graph is planar)", field="loop")
 

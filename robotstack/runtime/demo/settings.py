@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 from robotstack.config import ConfigView
 from robotstack.errors import InputError
+from robotstack.ranges import NON_NEGATIVE, POSITIVE, check_fields
 from robotstack.selection.params import SelectorParams
 from robotstack.sim.routes import Route
 from robotstack.sim.world import World
@@ -33,6 +34,17 @@ MAPPERS = ("slam", "posed")
 #: Corner points (world frame, m) of the quick route: north up the aisle between the island's
 #: blocks, then west along the windows.
 QUICK_POINTS: tuple[tuple[float, float], ...] = ((11.5, 3.5), (11.5, 9.5), (3.0, 9.5))
+
+
+#: The range of each numeric setting the selector and the follower do not check themselves.
+_RANGES = {
+    "map_spacing_m": POSITIVE,
+    "camera_hz": POSITIVE,
+    "control_hz": POSITIVE,
+    "speed_mps": POSITIVE,
+    "timeout_factor": POSITIVE,
+    "start_m": NON_NEGATIVE,
+}
 
 
 @dataclass(frozen=True)
@@ -107,10 +119,7 @@ class DemoSettings:
             raise InputError("at least one condition is needed", field="conditions")
         if len(set(self.conditions)) != len(self.conditions):
             raise InputError(f"conditions repeat: {self.conditions}", field="conditions")
-        for name in ("map_spacing_m", "camera_hz", "control_hz", "speed_mps", "timeout_factor"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise InputError(f"must be a positive number, got {value!r}", field=name)
+        check_fields(self, _RANGES, error=InputError)
         if self.mapper not in MAPPERS:
             raise InputError(
                 f"must be one of {', '.join(MAPPERS)}, got {self.mapper!r}", field="mapper"
@@ -119,8 +128,6 @@ class DemoSettings:
             raise InputError("the camera rate cannot exceed the control rate", field="camera_hz")
         if self.limit_m is not None and not self.limit_m > 1.0:
             raise InputError(f"must be more than 1 m, got {self.limit_m!r}", field="limit_m")
-        if not (math.isfinite(self.start_m) and self.start_m >= 0.0):
-            raise InputError(f"must be >= 0, got {self.start_m!r}", field="start_m")
         self.selector_params()  # the selector's own checks, naming the key
         unknown = sorted(set(self.drives or ()) - set(self.conditions))
         if unknown:

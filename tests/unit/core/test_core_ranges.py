@@ -8,7 +8,15 @@ from dataclasses import dataclass
 import pytest
 
 from robotstack.errors import ConfigError, InputError
-from robotstack.ranges import COUNT, FINITE, NON_NEGATIVE, POSITIVE, Range, check_fields
+from robotstack.ranges import (
+    COUNT,
+    FINITE,
+    NON_NEGATIVE,
+    POSITIVE,
+    Range,
+    check_fields,
+    check_value,
+)
 
 
 @pytest.mark.parametrize(
@@ -80,3 +88,9 @@ def test_check_fields_takes_the_error_class_and_source() -> None:
         check_fields(_Params(math.nan, ()), {"rate_hz": POSITIVE}, source="x.c", error=InputError)
     assert type(info.value) is InputError
     assert str(info.value) == "x.c: rate_hz: must be finite, got nan"
+
+
+def test_check_value_names_source_and_field() -> None:
+    check_value(0.5, POSITIVE, "Baseline")
+    with pytest.raises(InputError, match=r"^x\.conf \[STEREO\]: Baseline: must be > 0, got 0"):
+        check_value(0, POSITIVE, "Baseline", source="x.conf [STEREO]", error=InputError)

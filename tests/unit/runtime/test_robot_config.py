@@ -252,7 +252,7 @@ def test_tightened_limits_must_stay_consistent(tmp_path: Path) -> None:
     ("extra", "message"),
     [
         ("[follower]\nlookahed_m = 1.0\n", r"follower\.lookahed_m: unknown key"),
-        ("[follower]\nlookahead_m = -1.0\n", r"follower\.lookahead_m: must be a finite number > 0"),
+        ("[follower]\nlookahead_m = -1.0\n", r"follower\.lookahead_m: must be > 0"),
         ('[follower]\nlookahead_m = "far"\n', r"follower\.lookahead_m: must be a number"),
         ('[follower]\ntarget_heading = "north"\n', r"follower\.target_heading: must be one of"),
         ("[selector]\nalpha = 2.0\n", r"selector\.alpha: must be within \[0, 1\]"),
@@ -264,7 +264,7 @@ def test_tightened_limits_must_stay_consistent(tmp_path: Path) -> None:
             r"localizer\[2\]\.profile: 3 differs from can\.profile",
         ),
         ("[control]\nrate_hz = 0.5\n", r"control\.rate_hz: must be within \[1, 1000\]"),
-        ("[frontend]\nn_features = 10\n", r"frontend\.n_features: out of range: 10"),
+        ("[frontend]\nn_features = 10\n", r"frontend\.n_features: must be >= 50, got 10"),
         ("[frontend]\nn_features = 1500.0\n", r"frontend\.n_features: must be an integer"),
         ("[frontend]\nn_feature = 1500\n", r"frontend\.n_feature: unknown key"),
         ("[follower]\ninterpolate_target = 1\n", r"follower\.interpolate_target: must be true"),
@@ -332,11 +332,11 @@ def test_bad_environment_value_is_reported_with_the_key(tmp_path: Path) -> None:
     ("environ", "assignments", "expected"),
     [
         ({}, ["follower.x=1"], "--set: follower.x: unknown key"),
-        ({}, ["follower.lookahead_m=-1"], "--set: follower.lookahead_m: must be a finite"),
+        ({}, ["follower.lookahead_m=-1"], "--set: follower.lookahead_m: must be > 0, got -1"),
         (
             {"ROBOTSTACK_FOLLOWER__LOOKAHEAD_M": "-1"},
             [],
-            "ROBOTSTACK_FOLLOWER__LOOKAHEAD_M: follower.lookahead_m: must be a finite",
+            "ROBOTSTACK_FOLLOWER__LOOKAHEAD_M: follower.lookahead_m: must be > 0",
         ),
         ({"ROBOTSTACK_FRONTEND__N_FEATURE": "9"}, [], "ROBOTSTACK_FRONTEND__N_FEATURE: frontend."),
         ({}, ["can=1"], "--set: can: must be a table"),

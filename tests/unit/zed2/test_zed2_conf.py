@@ -65,8 +65,8 @@ def test_missing_resolution_names_file_and_section(tmp_path: Path) -> None:
         (("fy=533.25\n", ""), "[LEFT_CAM_HD]: fy", "key missing"),
         (("RX_HD=", "RX_XX="), "[STEREO]: RX_HD", "key missing"),
         (("Baseline=119.9", "Baseline=abc"), "[STEREO]: Baseline", "not a number: 'abc'"),
-        (("Baseline=119.9", "Baseline=-119.9"), "[STEREO]: Baseline", "must be positive"),
-        (("TY=0.42", "TY=nan"), "[STEREO]: TY", "not finite"),
+        (("Baseline=119.9", "Baseline=-119.9"), "[STEREO]: Baseline", "must be > 0, got -119.9"),
+        (("TY=0.42", "TY=nan"), "[STEREO]: TY", "must be finite, got nan"),
         (("Baseline=119.9", "Base=119.9"), "[STEREO]: Baseline", "key missing"),
     ],
 )

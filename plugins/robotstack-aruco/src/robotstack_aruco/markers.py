@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robotstack.errors import InputError
+from robotstack.ranges import FINITE, POSITIVE, check_value
 
 FORMAT_VERSION = 1
 
@@ -74,11 +75,8 @@ class MarkerMap:
 
 
 def _number(table: dict[str, Any], key: str, where: str, *, positive: bool = False) -> float:
-    value = table.get(key)
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise InputError(f"must be a finite number, got {value!r}", source=where, field=key)
-    if positive and value <= 0:
-        raise InputError(f"must be > 0, got {value!r}", source=where, field=key)
+    value: Any = table.get(key)
+    check_value(value, POSITIVE if positive else FINITE, key, source=where, error=InputError)
     return float(value)
 
 

@@ -1,0 +1,93 @@
+"""The callers of the one range check still reject what they rejected (and accept their bounds):
+the parameter dataclasses of the mapper, front end, loop closing, alignment, atlas, follower,
+selector and demo, the stereo calibration, and the ZED and marker-map loaders."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from robotstack.control.follower import FollowerParams
+from robotstack.errors import InputError
+from robotstack.localizers.visual.align import AlignmentConfig
+from robotstack.localizers.visual.atlas import AtlasConfig
+from robotstack.localizers.visual.frontend import FrontEndConfig
+from robotstack.localizers.visual.loop_closing import LoopConfig
+from robotstack.localizers.visual.mapping import MapperConfig
+from robotstack.runtime.demo.settings import DemoSettings
+from robotstack.selection import SelectorParams
+from robotstack.stereo import StereoCalibration
+
+CALIBRATION = StereoCalibration(672, 376, 350.0, 350.0, 336.0, 188.0, 0.12)
+
+#: (class or instance to replace on, field, rejected values, accepted boundary values).
+CASES: list[tuple[Any, str, tuple[Any, ...], tuple[Any, ...]]] = [
+    (FrontEndConfig(), "n_features", (49, 50.0, math.nan), (50,)),
+    (FrontEndConfig(), "scale_factor", (1.0, 2.01, math.inf), (2.0, 1.01)),
+    (FrontEndConfig(), "stereo_max_hamming", (0, 257, True), (1, 256)),
+    (FrontEndConfig(), "stereo_ratio", (0.0, 1.1), (1.0,)),
+    (FrontEndConfig(), "depth_limit_baselines", (0.0, -1.0, math.inf), (1e-9,)),
+    (MapperConfig(), "n_levels", (0, 17), (1, 16)),
+    (MapperConfig(), "min_new_points", (-1,), (0,)),
+    (MapperConfig(), "cull_found_ratio", (-0.01, 1.01), (0.0, 1.0)),
+    (MapperConfig(), "reference_ratios", ((0.5, 0.0), (1.2,)), ((1.0, 0.5),)),
+    (MapperConfig(), "reference_radii_px", ((), (3.0, 0.0)), ((1.0,),)),
+    (MapperConfig(), "odom_sigma_fraction", (-0.1, math.nan), (0.0,)),
+    (LoopConfig(), "min_rank_gap", (1,), (2,)),
+    (LoopConfig(), "chain_sigma_fraction", (-1e-9,), (0.0,)),
+    (AlignmentConfig(), "min_inlier_ratio", (0.0, 1.5), (1.0,)),
+    (AlignmentConfig(), "ransac_iterations", (0,), (1,)),
+    (AtlasConfig(), "min_submap_keyframes", (0,), (1,)),
+    (AtlasConfig(), "link_tolerance_rad", (0.0,), (0.01,)),
+    (FollowerParams(), "heading_threshold_rad", (0.0, 3.15), (math.pi,)),
+    (FollowerParams(), "lookahead_m", (0.0, math.inf), (0.1,)),
+    (FollowerParams(), "min_speed_mps", (-0.1,), (0.0,)),
+    (SelectorParams(), "window", (0, True, 2.5), (1,)),
+    (SelectorParams(), "alpha", (-0.01, 1.01, math.nan), (0.0, 1.0)),
+    (SelectorParams(), "removal_factor", (0.99, math.inf), (1.0,)),
+    (DemoSettings(), "camera_hz", (0.0, math.nan), (0.5,)),
+    (DemoSettings(), "start_m", (-1.0, math.inf), (0.0,)),
+    (CALIBRATION, "fx", (0.0, -1.0, math.nan), (1.0,)),
+    (CALIBRATION, "cx", (math.inf,), (-5.0,)),
+    (CALIBRATION, "width", (0, 672.0), (1,)),
+    (CALIBRATION, "baseline_m", (0.0, math.inf), (0.001,)),
+]
+
+
+@pytest.mark.parametrize(
+    ("base", "name", "rejected", "accepted"),
+    CASES,
+    ids=[f"{type(c[0]).__name__}.{c[1]}" for c in CASES],
+)
+def test_rejects_outside_and_accepts_the_bounds(
+    base: Any, name: str, rejected: tuple[Any, ...], accepted: tuple[Any, ...]
+) -> None:
+    for value in rejected:
+        with pytest.raises(InputError) as info:
+            dataclasses.replace(base, **{name: value})
+        assert info.value.field is not None and info.value.field.startswith(name), value
+    for value in accepted:
+        assert getattr(dataclasses.replace(base, **{name: value}), name) == value
+
+
+def test_marker_map_numbers_name_file_entry_and_key(tmp_path: Path) -> None:
+    from robotstack_aruco.markers import load_marker_map
+
+    path = tmp_path / "markers.toml"
+    for size, message in (
+        ("0.0", "must be > 0"),
+        ("inf", "must be finite"),
+        ('"a"', "must be a number"),
+    ):
+        path.write_text(
+            'version = 1\ndictionary = "DICT_4X4_50"\n'
+            f"[[marker]]\nid = 1\nx = 0\ny = 0\nz = 1\nyaw = 0\nsize_m = {size}\n",
+            encoding="utf-8",
+        )
+        with pytest.raises(InputError, match=rf"size_m: {message}") as info:
+            load_marker_map(path)
+        assert str(path) in str(info.value)
