@@ -36,6 +36,7 @@ from robotstack.localizer_contract import (
     RegisterLocalizer,
     input_samples,
 )
+from robotstack.ranges import Range, check_value
 
 PLUGIN_NAME = "wheel-odometry"
 _OPTIONS = frozenset(
@@ -91,10 +92,7 @@ def _multiplier(spec: LocalizerSpec, key: str) -> float | None:
     value = spec.options.get(key)
     if value is None:
         return None
-    if isinstance(value, bool) or not isinstance(value, int | float) or not 0.5 <= value <= 1.5:
-        raise ConfigError(
-            f"must be a number in [0.5, 1.5], got {value!r}", source=spec.source, field=key
-        )
+    check_value(value, Range(0.5, 1.5), key, source=spec.source)
     return float(value)
 
 

@@ -41,6 +41,7 @@ from robotstack.localizer_contract import (
     LocalizerSpec,
     RegisterLocalizer,
 )
+from robotstack.ranges import POSITIVE, check_value
 from robotstack.zenoh_session import open_session
 
 
@@ -62,8 +63,7 @@ class ZenohRemoteLocalizer:
         if not isinstance(robot, str):
             raise ConfigError("needs the robot name", source=spec.source, field="robot")
         max_age = spec.options.get("max_age_s", 0.3)
-        if isinstance(max_age, bool) or not isinstance(max_age, int | float) or max_age <= 0:
-            raise ConfigError("must be a number > 0", source=spec.source, field="max_age_s")
+        check_value(max_age, POSITIVE, "max_age_s", source=spec.source)
         self._max_age_ns = seconds_to_ns(float(max_age))
         self._clock = context.clock
         self._mapper = StampMapper()

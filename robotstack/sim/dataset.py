@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 
 from robotstack.clock import Clock
 from robotstack.errors import InputError
+from robotstack.ranges import COUNT, FINITE, check_value
 from robotstack.stereo import StereoCalibration, StereoFrame
 from robotstack.textfile import read_csv_rows, read_text
 from robotstack.tum import Trajectory, read_tum, write_tum
@@ -55,14 +56,11 @@ def calibration_from_dict(data: object, *, source: str) -> StereoCalibration:
         raise InputError("must be an object", source=source, field="calibration")
     values: dict[str, Any] = {}
     for key in CALIBRATION_KEYS:
-        value = data.get(key)
-        integer = key in ("width", "height")
-        if isinstance(value, bool) or not isinstance(value, int if integer else int | float):
-            what = "an integer" if integer else "a number"
-            raise InputError(
-                f"missing or not {what}: {value!r}", source=source, field=f"calibration.{key}"
-            )
-        values[key] = value if integer else float(value)
+        value: Any = data.get(key)
+        size = key in ("width", "height")
+        allowed = COUNT if size else FINITE
+        check_value(value, allowed, f"calibration.{key}", source=source, error=InputError)
+        values[key] = int(value) if size else float(value)
     try:
         return StereoCalibration(**values)
     except InputError as exc:

@@ -91,3 +91,47 @@ def test_marker_map_numbers_name_file_entry_and_key(tmp_path: Path) -> None:
         with pytest.raises(InputError, match=rf"size_m: {message}") as info:
             load_marker_map(path)
         assert str(path) in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("plugin", "options", "message"),
+    [
+        ("wheel-odometry", {"track_multiplier": 1.6}, r"track_multiplier: must be within \[0.5"),
+        ("wheel-odometry", {"left_radius_multiplier": True}, "left_radius_multiplier: must be a"),
+        ("zenoh-remote", {"robot": "r", "max_age_s": 0}, "max_age_s: must be > 0"),
+        ("zenoh-remote", {"robot": "r", "max_age_s": math.nan}, "max_age_s: must be finite"),
+    ],
+)
+def test_localizer_options_name_the_entry_and_key(
+    plugin: str, options: dict[str, object], message: str
+) -> None:
+    from robotstack.clock import ManualClock
+    from robotstack.errors import ConfigError
+    from robotstack.localizer_contract import LocalizerContext, LocalizerSpec
+    from robotstack.plugins import PluginManager
+
+    spec = LocalizerSpec(
+        name="x", plugin=plugin, options=options, base_dir=Path(), source="robot.toml: localizer[1]"
+    )
+    with pytest.raises(ConfigError, match=rf"^robot\.toml: localizer\[1\]: {message}"):
+        PluginManager(autoload=False).create_localizer(spec, LocalizerContext(clock=ManualClock()))
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("width", 640.5, "must be an integer"),
+        ("width", None, "must be an integer, got None"),
+        ("fx", math.inf, "must be finite"),
+        ("fx", "350", "must be a number"),
+        ("baseline_m", 0.0, "baseline_m: must be > 0"),
+    ],
+)
+def test_dataset_calibration_names_the_file_and_key(key: str, value: object, message: str) -> None:
+    from robotstack.sim.dataset import calibration_from_dict, calibration_to_dict
+
+    data: dict[str, object] = dict(calibration_to_dict(CALIBRATION))
+    data[key] = value
+    with pytest.raises(InputError, match=message) as info:
+        calibration_from_dict(data, source="metadata.json")
+    assert str(info.value).startswith("metadata.json: calibration")

@@ -184,9 +184,9 @@ def test_a_recording_is_reproducible_for_a_seed(recording: Path, tmp_path: Path)
 @pytest.mark.parametrize(
     ("edit", "message"),
     [
-        ('"width": 1e400', r"calibration\.width: missing or not an integer: inf"),
-        ('"width": NaN', r"calibration\.width: missing or not an integer: nan"),
-        ('"width": 63.5', r"calibration\.width: missing or not an integer: 63\.5"),
+        ('"width": 1e400', r"calibration\.width: must be an integer, got inf"),
+        ('"width": NaN', r"calibration\.width: must be an integer, got nan"),
+        ('"width": 63.5', r"calibration\.width: must be an integer, got 63\.5"),
     ],
 )
 def test_an_image_size_that_is_not_an_integer_is_named(

@@ -20,6 +20,7 @@ from robotstack.errors import ConfigError
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
 from robotstack.localizer_contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
+from robotstack.ranges import FINITE, check_value
 from robotstack.stereo import StereoFrame
 from robotstack_aruco.markers import MarkerMap, load_marker_map
 
@@ -46,8 +47,7 @@ def _mount_from(spec: LocalizerSpec, context: LocalizerContext) -> NDArray[np.fl
             raise ConfigError("camera_mount resource must be a 4x4 transform", source=spec.source)
         return array
     height = spec.options.get("camera_height_m", 0.0)
-    if isinstance(height, bool) or not isinstance(height, int | float):
-        raise ConfigError("must be a number", source=spec.source, field="camera_height_m")
+    check_value(height, FINITE, "camera_height_m", source=spec.source)
     mount_default = np.eye(4)
     mount_default[:3, :3] = R_BASE_OPTICAL
     mount_default[2, 3] = float(height)

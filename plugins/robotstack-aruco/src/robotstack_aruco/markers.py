@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robotstack.errors import InputError
-from robotstack.ranges import FINITE, POSITIVE, check_value
+from robotstack.ranges import FINITE, POSITIVE, Range, check_value
 
 FORMAT_VERSION = 1
 
@@ -112,11 +112,8 @@ def load_marker_map(path: str | Path) -> MarkerMap:
         where = f"{path}: marker[{index}]"
         if not isinstance(entry, dict):
             raise InputError("must be a table", source=where)
-        marker_id = entry.get("id")
-        if isinstance(marker_id, bool) or not isinstance(marker_id, int) or marker_id < 0:
-            raise InputError(
-                f"must be a non-negative integer, got {marker_id!r}", source=where, field="id"
-            )
+        marker_id: Any = entry.get("id")
+        check_value(marker_id, Range(0, integer=True), "id", source=where, error=InputError)
         if marker_id in markers:
             raise InputError(f"marker id {marker_id} appears twice", source=where, field="id")
         pose = marker_pose(*(_number(entry, k, where) for k in ("x", "y", "z", "yaw")))
