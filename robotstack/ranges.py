@@ -64,20 +64,26 @@ class Range:
         number: float
         if self.integer:
             if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-                return f"must be an integer, got {value!r}"
+                return f"must be an integer, got {_got(value)}"
             number = int(value)
         else:
             if isinstance(value, bool) or not isinstance(value, numbers.Real):
-                return f"must be a number, got {value!r}"
+                return f"must be a number, got {_got(value)}"
             try:
                 number = float(value)
             except OverflowError:  # an integer beyond the float range
                 number = math.inf
             if not math.isfinite(number):
-                return f"must be finite, got {value!r}"
+                return f"must be finite, got {_got(value)}"
         if not self.contains(number):
-            return f"must be {self.describe()}, got {value!r}"
+            return f"must be {self.describe()}, got {_got(value)}"
         return None
+
+
+def _got(value: object) -> str:
+    """A value as an error quotes it: numbers as printed (NumPy's too), anything else as repr."""
+    number = isinstance(value, numbers.Number) and not isinstance(value, bool)
+    return str(value) if number else repr(value)
 
 
 def _show(bound: float) -> str:

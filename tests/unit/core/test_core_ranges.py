@@ -94,3 +94,11 @@ def test_check_value_names_source_and_field() -> None:
     check_value(0.5, POSITIVE, "Baseline")
     with pytest.raises(InputError, match=r"^x\.conf \[STEREO\]: Baseline: must be > 0, got 0"):
         check_value(0, POSITIVE, "Baseline", source="x.conf [STEREO]", error=InputError)
+
+
+def test_numpy_scalars_are_numbers_quoted_as_printed() -> None:
+    import numpy as np
+
+    assert COUNT.problem(np.int64(3)) is None and POSITIVE.problem(np.float32(0.5)) is None
+    assert POSITIVE.problem(np.float64(-1.5)) == "must be > 0, got -1.5"
+    assert COUNT.problem(np.float64(2.0)) == "must be an integer, got 2.0"
