@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from robotstack.config import ConfigView, load_toml
 from robotstack.errors import InputError
+from robotstack.ranges import FINITE
 from robotstack.sim import textures
 from robotstack.sim.conditions import Condition, find_condition, parse_condition
 from robotstack.sim.routes import Route, parse_route
@@ -223,13 +224,8 @@ class World:
 
 def _vec(view: ConfigView, key: str, size: int, default: list[float] | None = None) -> list[float]:
     value = view.data.get(key, default)
-    if (
-        not isinstance(value, list)
-        or len(value) != size
-        or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
-        or not all(math.isfinite(float(v)) for v in value)
-    ):
-        raise view.error(key, f"must be a list of {size} numbers")
+    if not isinstance(value, list) or len(value) != size or any(map(FINITE.problem, value)):
+        raise view.error(key, f"must be a list of {size} finite numbers, got {value!r}")
     return [float(v) for v in value]
 
 

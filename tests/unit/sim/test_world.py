@@ -65,6 +65,8 @@ def _many_fine_walls(data: dict[str, Any]) -> None:
     [
         (lambda d: d.update(colour="red"), "colour"),
         (lambda d: d["room"].update(size_m=[4.0]), "room.size_m"),
+        (lambda d: d["room"].update(size_m=[4.0, math.inf]), "room.size_m"),
+        (lambda d: d["wall"][0].update(to=[0, True]), "wall[0].to"),
         (lambda d: d["wall"][0].update(texture="marble"), "texture"),
         (lambda d: d["wall"][0].update(slot="window"), "texture"),
         (
