@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 from robotstack.errors import InputError
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
+from robotstack.ranges import FINITE
 
 PAYLOAD_VERSION = 1
 KEY_ROOT = "robotstack/@v1"
@@ -162,9 +163,7 @@ def _covariance(payload: Mapping[str, Any], where: str) -> NDArray[np.float64] |
     values = _field(payload, "covariance", list, where, optional=True)
     if values is None:
         return None
-    if len(values) != 9 or not all(
-        isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values
-    ):
+    if len(values) != 9 or any(map(FINITE.problem, values)):
         raise InputError(
             "must be 9 finite numbers (3x3, row-major)", source=where, field="covariance"
         )

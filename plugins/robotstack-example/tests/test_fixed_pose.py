@@ -37,8 +37,9 @@ def test_fixed_pose_reports_its_pose_in_its_frame() -> None:
     assert estimate.pose == Pose2D(2.0, 1.0, 0.0) and estimate.frame == "map1"
     assert estimate.covariance is not None and estimate.covariance[0, 0] == pytest.approx(0.0025)
     assert loc.update(clock.now_ns(), {}).status is Status.LOST
-    with pytest.raises(ConfigError, match="x"):
-        manager.create_localizer(
-            LocalizerSpec(name="bad", plugin="fixed-pose", options={"x": "two"}),
-            LocalizerContext(clock=clock),
-        )
+    for bad, message in (("two", "must be a number"), (float("nan"), "must be finite")):
+        with pytest.raises(ConfigError, match=f"x: {message}"):
+            manager.create_localizer(
+                LocalizerSpec(name="bad", plugin="fixed-pose", options={"x": bad}),
+                LocalizerContext(clock=clock),
+            )

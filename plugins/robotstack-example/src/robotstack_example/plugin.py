@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -17,6 +18,7 @@ from robotstack.localizer_contract import (
     LocalizerSpec,
     RegisterLocalizer,
 )
+from robotstack.ranges import FINITE, check_value
 
 
 class FixedPoseLocalizer:
@@ -60,9 +62,8 @@ class FixedPoseLocalizer:
 
 
 def _number(spec: LocalizerSpec, key: str, default: float) -> float:
-    value = spec.options.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError("must be a number", source=spec.source, field=key)
+    value: Any = spec.options.get(key, default)
+    check_value(value, FINITE, key, source=spec.source)
     return float(value)
 
 
