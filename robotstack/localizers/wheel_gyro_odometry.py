@@ -20,8 +20,8 @@ the integration, the standstill bias estimate and the fallback to wheel yaw.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -44,6 +44,7 @@ from robotstack.localizer_contract import (
 )
 from robotstack.localizers.gyro_yaw import WheelGyroOdometry
 from robotstack.localizers.wheel_odometry import build_wheel_odometry
+from robotstack.ranges import FINITE, POSITIVE, check_value
 
 PLUGIN_NAME = "wheel-gyro-odometry"
 #: Positive numbers of the options (name -> default).
@@ -93,15 +94,8 @@ class WheelGyroOdometryLocalizer:
 
 
 def _number(spec: LocalizerSpec, key: str, default: float, *, positive: bool) -> float:
-    value = spec.options.get(key, default)
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, int | float)
-        or not math.isfinite(value)
-        or (positive and value <= 0)
-    ):
-        kind = "a positive number" if positive else "a finite number"
-        raise ConfigError(f"must be {kind}, got {value!r}", source=spec.source, field=key)
+    value: Any = spec.options.get(key, default)
+    check_value(value, POSITIVE if positive else FINITE, key, source=spec.source)
     return float(value)
 
 
@@ -110,11 +104,7 @@ def _mount(spec: LocalizerSpec, context: LocalizerContext) -> np.ndarray:
     if rpy is None:
         resource = context.resources.get("imu_mount")
         return np.eye(3) if resource is None else np.asarray(resource, dtype=float)
-    if (
-        not isinstance(rpy, list)
-        or len(rpy) != 3
-        or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in rpy)
-    ):
+    if not isinstance(rpy, list) or len(rpy) != 3 or any(map(FINITE.problem, rpy)):
         raise ConfigError(
             f"must be [roll, pitch, yaw] in degrees, got {rpy!r}",
             source=spec.source,

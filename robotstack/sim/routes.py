@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from robotstack.config import ConfigView
 from robotstack.errors import InputError
 from robotstack.geometry import Pose2D, wrap_angle
+from robotstack.ranges import FINITE
 
 
 @dataclass(frozen=True)
@@ -155,10 +156,7 @@ def parse_route(view: ConfigView) -> Route:
     name = view.get_str("name")
     raw = view.data.get("points")
     if not isinstance(raw, list) or not all(
-        isinstance(p, list)
-        and len(p) == 2
-        and all(isinstance(v, int | float) and not isinstance(v, bool) for v in p)
-        for p in raw
+        isinstance(p, list) and len(p) == 2 and not any(map(FINITE.problem, p)) for p in raw
     ):
         raise view.error("points", "must be a list of [x, y] pairs (m)")
     points = [(float(p[0]), float(p[1])) for p in raw]

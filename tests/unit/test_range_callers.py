@@ -135,3 +135,33 @@ def test_dataset_calibration_names_the_file_and_key(key: str, value: object, mes
     with pytest.raises(InputError, match=message) as info:
         calibration_from_dict(data, source="metadata.json")
     assert str(info.value).startswith("metadata.json: calibration")
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"min_inliers": 0}, "min_inliers: must be > 0, got 0"),
+        ({"min_inliers": 2.5}, "min_inliers: must be an integer"),
+        ({"max_rms": math.inf}, "max_rms: must be finite"),
+        ({"max_rms": True}, "max_rms: must be a number"),
+    ],
+)
+def test_visual_localizer_options_name_the_entry_and_key(
+    options: dict[str, object], message: str
+) -> None:
+    from robotstack.errors import ConfigError
+    from robotstack.localizers.visual.localizer import LocalizerConfig
+
+    with pytest.raises(ConfigError, match=rf"^robot\.toml: localizer\[1\]: {message}"):
+        LocalizerConfig.from_options(options, source="robot.toml: localizer[1]")
+
+
+def test_route_points_must_be_finite() -> None:
+    from robotstack.config import ConfigView
+    from robotstack.errors import ConfigError
+    from robotstack.sim.routes import parse_route
+
+    for points in ([[0, 0], [1, math.inf]], [[0, 0], [1, True]]):
+        view = ConfigView({"name": "r", "points": points}, source="w.toml", prefix="route[0]")
+        with pytest.raises(ConfigError, match=r"^w\.toml: route\[0\]\.points: must be a list"):
+            parse_route(view)

@@ -47,6 +47,7 @@ from robotstack.localizers.visual.model import StereoFeatures, VisualMap, close_
 from robotstack.localizers.visual.place import PlaceIndex, point_keyframe_matrix
 from robotstack.localizers.visual.pose_solver import PoseFit, refine_pose
 from robotstack.localizers.visual.runs import expand_runs
+from robotstack.ranges import Range, check_value
 
 #: Name of the derived input this localizer consumes.
 STEREO_FEATURES = "stereo_features"
@@ -113,17 +114,10 @@ class LocalizerConfig:
                     source=source,
                     field=key,
                 )
-            want_int = known[key] in ("int", int)
-            ok = isinstance(value, int) if want_int else isinstance(value, int | float)
-            if not ok or isinstance(value, bool):
-                kind = "an integer" if want_int else "a number"
-                raise ConfigError(f"must be {kind}, got {value!r}", source=source, field=key)
+            allowed = Range(0, low_open=True, integer=known[key] in ("int", int))
+            check_value(value, allowed, key, source=source)
             values[key] = value
-        config = LocalizerConfig(**values)
-        for f in fields(config):
-            if getattr(config, f.name) <= 0:
-                raise ConfigError("must be positive", source=source, field=f.name)
-        return config
+        return LocalizerConfig(**values)
 
 
 @dataclass(frozen=True)
