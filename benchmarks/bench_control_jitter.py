@@ -120,7 +120,7 @@ def control_loop(seconds: float) -> list[float]:
             wake.wait(deadline - now)
         lateness.append(clock.now_ns() / 1e9 - deadline)
         cmd = follower.command(pose)
-        smoother.step(cmd.v_mps, cmd.omega_radps, PERIOD_S)
+        smoother.step(cmd.v_m_s, cmd.omega_rad_s, PERIOD_S)
         pose = Pose2D(pose.x + 0.01, pose.y, pose.yaw)
         deadline += PERIOD_S
     return lateness

@@ -126,9 +126,9 @@ def closed_loop(
                 cmd.state is FollowerState.GOAL_REACHED,
             )
         if smoother is None:
-            pose = step(pose, cmd.v_mps, cmd.omega_radps)
+            pose = step(pose, cmd.v_m_s, cmd.omega_rad_s)
         else:
-            shaped = smoother.step(cmd.v_mps, cmd.omega_radps, DT_S)
+            shaped = smoother.step(cmd.v_m_s, cmd.omega_rad_s, DT_S)
             pose = step(pose, shaped.v_m_s, shaped.omega_rad_s)
     return math.sqrt(statistics.fmean(e * e for e in errors)), max(errors), False
 

@@ -34,7 +34,7 @@ def line_error_m(visual_map: VisualMap, settings: DemoSettings) -> NDArray[np.fl
     """Planar distance of each keyframe's base_link to the true pose at its station."""
     route = settings.route(load_world(settings.world))
     stations = map_stations_m(route.length_m, settings.map_spacing_m, route.closed)
-    period_ns = round(settings.map_spacing_m / settings.speed_mps * 1e9)
+    period_ns = round(settings.map_spacing_m / settings.speed_m_s * 1e9)
     truth = [
         route.pose_at(float(stations[round(int(s) / period_ns)])) for s in visual_map.kf_stamps_ns
     ]

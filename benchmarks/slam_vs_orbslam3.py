@@ -161,7 +161,7 @@ def sim_drive(settings: DemoSettings, condition_id: int, work: Path, name: str) 
     seed = settings.map_seed + condition_id
     renderer = StereoRenderer(world, resolution=settings.resolution, mount=mount, seed=seed)
     stations = map_stations_m(route.length_m, settings.map_spacing_m, route.closed)
-    period_ns = round(settings.map_spacing_m / settings.speed_mps * 1e9)
+    period_ns = round(settings.map_spacing_m / settings.speed_m_s * 1e9)
     folder = work / f"sim-cond{condition_id}"
     for eye in ("image_l", "image_r"):
         (folder / eye).mkdir(parents=True)

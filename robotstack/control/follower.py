@@ -10,7 +10,7 @@ Each call of :meth:`WaypointFollower.command` takes the robot pose x_R (map fram
 3. computes t_D = ||t_T − t_R|| (eq. 2) and the **signed** heading error
    θ_D = wrap(θ_T − θ_R) (eq. 3 writes |θ_T − θ_R|, which loses the direction to turn);
 4. commands V_T = V_m if |θ_D| <= θ_h, else V_m / 2 (eq. 4), and V_θ = θ_D / α (eq. 5), clamped
-   to ``max_yaw_rate_radps``; V_T optionally scales down over the last ``slowdown_distance_m``.
+   to ``max_yaw_rate_rad_s``; V_T optionally scales down over the last ``slowdown_distance_m``.
 
 Target orientation θ_T (``target_heading``):
 
@@ -61,16 +61,16 @@ class FollowerState(enum.StrEnum):
 
 #: The range of each numeric parameter.
 _RANGES = {
-    "max_speed_mps": POSITIVE,
+    "max_speed_m_s": POSITIVE,
     "heading_threshold_rad": Range(0.0, math.pi, low_open=True),
     "alpha_s": POSITIVE,
     "lookahead_m": POSITIVE,
-    "max_yaw_rate_radps": POSITIVE,
+    "max_yaw_rate_rad_s": POSITIVE,
     "goal_tolerance_m": POSITIVE,
     "search_window_m": POSITIVE,
     "max_cross_track_m": POSITIVE,
     "slowdown_distance_m": NON_NEGATIVE,
-    "min_speed_mps": NON_NEGATIVE,
+    "min_speed_m_s": NON_NEGATIVE,
 }
 
 
@@ -78,11 +78,11 @@ _RANGES = {
 class FollowerParams:
     """Follower parameters (SI units).
 
-    - ``max_speed_mps``: V_m, the translational speed on the line (m/s, > 0).
+    - ``max_speed_m_s``: V_m, the translational speed on the line (m/s, > 0).
     - ``heading_threshold_rad``: θ_h; above it V_T is halved (rad, in (0, pi]).
     - ``alpha_s``: α of eq. 5, V_θ = θ_D / α (s, > 0).
     - ``lookahead_m``: distance from x_N to the target x_T along the line (m, > 0).
-    - ``max_yaw_rate_radps``: clamp of |V_θ| (rad/s, > 0).
+    - ``max_yaw_rate_rad_s``: clamp of |V_θ| (rad/s, > 0).
     - ``goal_tolerance_m``: goal reached within this distance of the last keyframe (m, > 0).
     - ``search_window_m``: how far ahead of the progress the nearest point is searched (m, > 0);
       keep it below the distance at which the route comes back near itself.
@@ -91,29 +91,29 @@ class FollowerParams:
     - ``interpolate_target``: target the point exactly ``lookahead_m`` ahead instead of the next
       keyframe at or beyond it (smoother with sparse keyframes).
     - ``slowdown_distance_m``: over this remaining arc length V_T falls linearly towards
-      ``min_speed_mps`` (m, >= 0; 0 disables).
-    - ``min_speed_mps``: floor of the slow-down (m/s, >= 0, <= ``max_speed_mps``).
+      ``min_speed_m_s`` (m, >= 0; 0 disables).
+    - ``min_speed_m_s``: floor of the slow-down (m/s, >= 0, <= ``max_speed_m_s``).
     """
 
-    max_speed_mps: float = 0.5
+    max_speed_m_s: float = 0.5
     heading_threshold_rad: float = 0.35
     alpha_s: float = 1.0
     lookahead_m: float = 1.0
-    max_yaw_rate_radps: float = 0.8
+    max_yaw_rate_rad_s: float = 0.8
     goal_tolerance_m: float = 0.2
     search_window_m: float = 2.0
     max_cross_track_m: float = 1.0
     target_heading: TargetHeading = TargetHeading.BEARING
     interpolate_target: bool = False
     slowdown_distance_m: float = 1.0
-    min_speed_mps: float = 0.1
+    min_speed_m_s: float = 0.1
 
     def __post_init__(self) -> None:
         check_fields(self, _RANGES)
-        if self.min_speed_mps > self.max_speed_mps:
+        if self.min_speed_m_s > self.max_speed_m_s:
             raise ConfigError(
-                f"must not exceed max_speed_mps ({self.max_speed_mps}), got {self.min_speed_mps}",
-                field="min_speed_mps",
+                f"must not exceed max_speed_m_s ({self.max_speed_m_s}), got {self.min_speed_m_s}",
+                field="min_speed_m_s",
             )
         try:
             heading = TargetHeading(self.target_heading)
@@ -129,7 +129,7 @@ class FollowerParams:
 class FollowerCommand:
     """One follower output.
 
-    - ``v_mps``: forward speed V_T (m/s, base_link x); ``omega_radps``: yaw rate V_θ (rad/s,
+    - ``v_m_s``: forward speed V_T (m/s, base_link x); ``omega_rad_s``: yaw rate V_θ (rad/s,
       counter-clockwise positive). Both are 0 unless ``state`` is ``FOLLOWING``.
     - ``progress_index``: x_N, the keyframe nearest the progress point; ``target_index``: the
       keyframe x_T (with ``interpolate_target``, the first keyframe at or after the target point).
@@ -141,8 +141,8 @@ class FollowerCommand:
       ``None`` when no target was computed.
     """
 
-    v_mps: float
-    omega_radps: float
+    v_m_s: float
+    omega_rad_s: float
     state: FollowerState
     progress_index: int
     target_index: int
@@ -196,8 +196,8 @@ class WaypointFollower:
     def _stopped(self, state: FollowerState, cross_track_m: float | None) -> FollowerCommand:
         line = self._line
         return FollowerCommand(
-            v_mps=0.0,
-            omega_radps=0.0,
+            v_m_s=0.0,
+            omega_rad_s=0.0,
             state=state,
             progress_index=line.nearest_vertex_at(self._progress_m),
             target_index=self._target_index(),
@@ -242,13 +242,13 @@ class WaypointFollower:
             theta_t = math.atan2(ty - pose.y, tx - pose.x)
         theta_d = wrap_angle(theta_t - pose.yaw)
 
-        v = p.max_speed_mps if abs(theta_d) <= p.heading_threshold_rad else 0.5 * p.max_speed_mps
+        v = p.max_speed_m_s if abs(theta_d) <= p.heading_threshold_rad else 0.5 * p.max_speed_m_s
         if p.slowdown_distance_m > 0.0 and remaining_m < p.slowdown_distance_m:
-            v = min(v, max(p.min_speed_mps, v * remaining_m / p.slowdown_distance_m))
-        omega = min(max(theta_d / p.alpha_s, -p.max_yaw_rate_radps), p.max_yaw_rate_radps)
+            v = min(v, max(p.min_speed_m_s, v * remaining_m / p.slowdown_distance_m))
+        omega = min(max(theta_d / p.alpha_s, -p.max_yaw_rate_rad_s), p.max_yaw_rate_rad_s)
         return FollowerCommand(
-            v_mps=v,
-            omega_radps=omega,
+            v_m_s=v,
+            omega_rad_s=omega,
             state=FollowerState.FOLLOWING,
             progress_index=line.nearest_vertex_at(self._progress_m),
             target_index=target_index,

@@ -153,7 +153,7 @@ class ControlLoop:
         stopped = self.localization_stopped()
         if stopped is not None:
             command = NavCommand(now_ns, 0.0, 0.0, command.state, stopped, command.pose)
-        tick = self.drive.actuate(now_ns, command.v_mps, command.omega_radps)
+        tick = self.drive.actuate(now_ns, command.v_m_s, command.omega_rad_s)
         self.last_cycle = (command, tick)
         self.cycles += 1
         if command.state is NavState.GOAL_REACHED:
@@ -209,7 +209,7 @@ class ControlLoop:
         odometry = self.navigator.last_odometry
         recording.record(
             CommandRecord(
-                now_ns, (command.v_mps, command.omega_radps), (tick.v_m_s, tick.omega_rad_s)
+                now_ns, (command.v_m_s, command.omega_rad_s), (tick.v_m_s, tick.omega_rad_s)
             )
         )
         if odometry is not None and odometry.pose is not None:

@@ -73,10 +73,10 @@ SELECTION = _object(
 COMMAND = _object(
     "robotstack.VelocityCommand",
     {
-        "v_mps": {**_NUMBER, "description": "forward speed (m/s)"},
-        "omega_radps": {**_NUMBER, "description": "yaw rate, counter-clockwise (rad/s)"},
+        "v_m_s": {**_NUMBER, "description": "forward speed (m/s)"},
+        "omega_rad_s": {**_NUMBER, "description": "yaw rate, counter-clockwise (rad/s)"},
     },
-    ["v_mps", "omega_radps"],
+    ["v_m_s", "omega_rad_s"],
 )
 
 #: ``/can/frames``: one raw CAN frame, received or sent.

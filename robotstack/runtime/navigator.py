@@ -48,12 +48,12 @@ class NavState(enum.StrEnum):
 
 @dataclass(frozen=True)
 class NavCommand:
-    """One control decision: ``v_mps``/``omega_radps`` (base_link), the state, the pose used
+    """One control decision: ``v_m_s``/``omega_rad_s`` (base_link), the state, the pose used
     (map frame), and the follower's output when it ran."""
 
     stamp_ns: int
-    v_mps: float
-    omega_radps: float
+    v_m_s: float
+    omega_rad_s: float
     state: NavState
     reason: str
     pose: Pose2D | None = None
@@ -221,8 +221,8 @@ class Navigator:
             return self._count(
                 NavCommand(
                     now_ns,
-                    follow.v_mps,
-                    follow.omega_radps,
+                    follow.v_m_s,
+                    follow.omega_rad_s,
                     NavState.FOLLOWING,
                     "following",
                     pose,
@@ -239,7 +239,7 @@ class Navigator:
         )
 
     def _count(self, command: NavCommand) -> NavCommand:
-        if command.v_mps == 0.0 and command.omega_radps == 0.0:
+        if command.v_m_s == 0.0 and command.omega_rad_s == 0.0:
             self.stats.zero_commands += 1
         self.stats.last_reason = command.reason
         self.stats.states[command.state.value] = self.stats.states.get(command.state.value, 0) + 1

@@ -10,7 +10,7 @@ and is closed once. Topics:
 - ``/selection`` (JSON): step status, selected map, valid set, v per map, stamps.
 - ``/camera/left/compressed`` (foxglove.CompressedImage, JPEG, decimated) and
   ``/camera/left/calibration`` (foxglove.CameraCalibration, latched).
-- ``/cmd/commanded`` and ``/cmd/smoothed`` (JSON: v_mps, omega_radps).
+- ``/cmd/commanded`` and ``/cmd/smoothed`` (JSON: v_m_s, omega_rad_s).
 - ``/can/frames`` (JSON), ``/diagnostics`` (foxglove.Log: faults and state changes).
 - ``/scene`` (foxglove.SceneUpdate: the reference line), ``/map/<name>/keyframes``
   (foxglove.PosesInFrame) and ``/map/<name>/points`` (foxglove.PointCloud), all latched.
@@ -416,7 +416,7 @@ class McapRecorder:
                 json_channels.COMMAND,
                 log_time,
                 record.log_ns,
-                {"v_mps": v, "omega_radps": omega},
+                {"v_m_s": v, "omega_rad_s": omega},
             )
 
     def _can_frame(self, record: CanFrameRecord, log_time: int) -> None:

@@ -212,7 +212,7 @@ class RobotConfig:
 
         Raises :class:`ConfigError` naming the key when an override would loosen a limit or
         leave the limits inconsistent (a wheel speed below the forward speed), or when
-        ``follower.max_speed_mps`` / ``max_yaw_rate_radps`` exceed the resulting limits.
+        ``follower.max_speed_m_s`` / ``max_yaw_rate_rad_s`` exceed the resulting limits.
         """
         base = profile.limits
         for key, value in self.limits.items():
@@ -225,19 +225,19 @@ class RobotConfig:
                 )
         view = ConfigView({}, source=self.source, prefix="limits", origins=self.origins)
         limits = view.build(functools.partial(dataclasses.replace, base), **self.limits)
-        if self.follower.max_speed_mps > limits.max_forward_m_s:
+        if self.follower.max_speed_m_s > limits.max_forward_m_s:
             raise ConfigError(
-                f"{self.follower.max_speed_mps} m/s exceeds limits.max_forward_m_s "
+                f"{self.follower.max_speed_m_s} m/s exceeds limits.max_forward_m_s "
                 f"({limits.max_forward_m_s})",
-                source=self.source_of("follower.max_speed_mps"),
-                field="follower.max_speed_mps",
+                source=self.source_of("follower.max_speed_m_s"),
+                field="follower.max_speed_m_s",
             )
-        if self.follower.max_yaw_rate_radps > limits.max_yaw_rate_rad_s:
+        if self.follower.max_yaw_rate_rad_s > limits.max_yaw_rate_rad_s:
             raise ConfigError(
-                f"{self.follower.max_yaw_rate_radps} rad/s exceeds limits.max_yaw_rate_rad_s "
+                f"{self.follower.max_yaw_rate_rad_s} rad/s exceeds limits.max_yaw_rate_rad_s "
                 f"({limits.max_yaw_rate_rad_s})",
-                source=self.source_of("follower.max_yaw_rate_radps"),
-                field="follower.max_yaw_rate_radps",
+                source=self.source_of("follower.max_yaw_rate_rad_s"),
+                field="follower.max_yaw_rate_rad_s",
             )
         return limits
 

@@ -158,7 +158,7 @@ def status_snapshot(
         selected=step.selection.selected if step is not None else None,
         valid=step.selection.trace.valid if step is not None else (),
         selection_status=step.selection.status.value if step is not None else "no frame",
-        commanded=(command.v_mps, command.omega_radps) if command else (0.0, 0.0),
+        commanded=(command.v_m_s, command.omega_rad_s) if command else (0.0, 0.0),
         sent=(tick.v_m_s, tick.omega_rad_s) if tick else (0.0, 0.0),
         enabled=tick.enable if tick else False,
         localization_hz=localization_hz,

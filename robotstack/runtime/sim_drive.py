@@ -62,15 +62,15 @@ def driver_params(speed_m_s: float) -> FollowerParams:
     the point L = :data:`LOOKAHEAD_M` ahead (2 v sin θ_D / L for small θ_D), and θ_h = π never
     halves the speed."""
     return FollowerParams(
-        max_speed_mps=speed_m_s,
+        max_speed_m_s=speed_m_s,
         heading_threshold_rad=math.pi,
         alpha_s=LOOKAHEAD_M / (2.0 * speed_m_s),
         lookahead_m=LOOKAHEAD_M,
-        max_yaw_rate_radps=MAX_YAW_RATE_RAD_S,
+        max_yaw_rate_rad_s=MAX_YAW_RATE_RAD_S,
         goal_tolerance_m=GOAL_TOLERANCE_M,
         interpolate_target=True,
         slowdown_distance_m=SLOWDOWN_M,
-        min_speed_mps=min(MIN_SPEED_M_S, speed_m_s),
+        min_speed_m_s=min(MIN_SPEED_M_S, speed_m_s),
     )
 
 
@@ -114,7 +114,7 @@ class RouteDrive:
         """The driver's command for the true pose, through the chair's send half (supervisor,
         smoother, command frame) at ``now_ns``."""
         command = self.follower.command(self.ground_truth)
-        self.drive.actuate(now_ns, command.v_mps, command.omega_radps)
+        self.drive.actuate(now_ns, command.v_m_s, command.omega_rad_s)
         self.last_command = command
         return command
 

@@ -95,7 +95,7 @@ class ZenohBridge:
             self._setpoint = (self._mapper.map(stamp, received), v, omega)
 
     def latest_setpoint(self, now_ns: int, max_age_ns: int) -> tuple[float, float] | None:
-        """The newest setpoint ``(v_mps, omega_radps)`` if it is younger than ``max_age_ns``."""
+        """The newest setpoint ``(v_m_s, omega_rad_s)`` if it is younger than ``max_age_ns``."""
         with self._lock:
             setpoint = self._setpoint
         if setpoint is None or now_ns - setpoint[0] > max_age_ns:

@@ -134,23 +134,23 @@ def generate(
     seed: int = 0,
     *,
     laps: float = 2.0,
-    speed_mps: float = 1.0,
+    speed_m_s: float = 1.0,
     rate_hz: float = 10.0,
     odom_rate_hz: float = 50.0,
     lead_in_steps: int = 100,
     bursts: tuple[Burst, ...] = DEFAULT_BURSTS,
 ) -> Scenario:
     """Generate a scenario. The robot stands still for ``lead_in_steps`` steps (so a selector
-    with w <= that is warmed up when it starts), then drives ``laps`` loops at ``speed_mps``.
+    with w <= that is warmed up when it starts), then drives ``laps`` loops at ``speed_m_s``.
     Burst steps count from the end of the lead-in. Deterministic for a given ``seed``."""
     rng = np.random.default_rng(seed)
     step_s = 1.0 / rate_hz
     lead_in_s = lead_in_steps * step_s
-    drive_s = laps * loop_length_m() / speed_mps
+    drive_s = laps * loop_length_m() / speed_m_s
     n_steps = lead_in_steps + math.floor(drive_s * rate_hz) + 1
 
     def truth_at(t_s: float) -> Pose2D:
-        return loop_pose(speed_mps * min(max(t_s - lead_in_s, 0.0), drive_s))
+        return loop_pose(speed_m_s * min(max(t_s - lead_in_s, 0.0), drive_s))
 
     stamps = [seconds_to_ns(1.0 + k * step_s) for k in range(n_steps)]
     truth = [truth_at(k * step_s) for k in range(n_steps)]

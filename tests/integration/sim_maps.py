@@ -64,7 +64,7 @@ window = 3
 [route]
 map = "map1"
 [follower]
-max_speed_mps = 0.3
+max_speed_m_s = 0.3
 lookahead_m = 0.8
 goal_tolerance_m = 0.3
 [control]

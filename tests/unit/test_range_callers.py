@@ -45,7 +45,7 @@ CASES: list[tuple[Any, str, tuple[Any, ...], tuple[Any, ...]]] = [
     (AtlasConfig(), "link_tolerance_rad", (0.0,), (0.01,)),
     (FollowerParams(), "heading_threshold_rad", (0.0, 3.15), (math.pi,)),
     (FollowerParams(), "lookahead_m", (0.0, math.inf), (0.1,)),
-    (FollowerParams(), "min_speed_mps", (-0.1,), (0.0,)),
+    (FollowerParams(), "min_speed_m_s", (-0.1,), (0.0,)),
     (SelectorParams(), "window", (0, True, 2.5), (1,)),
     (SelectorParams(), "alpha", (-0.01, 1.01, math.nan), (0.0, 1.0)),
     (SelectorParams(), "removal_factor", (0.99, math.inf), (1.0,)),

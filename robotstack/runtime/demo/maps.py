@@ -136,7 +136,7 @@ def build_map(
     )
     front_end = FrontEnd(FrontEndConfig())
     stations = map_stations_m(route.length_m, settings.map_spacing_m, route.closed)
-    period_ns = round(settings.map_spacing_m / settings.speed_mps * 1e9)
+    period_ns = round(settings.map_spacing_m / settings.speed_m_s * 1e9)
     poses: list[NDArray[np.float64]] = []
 
     def drive() -> Iterator[StereoFeatures]:

@@ -148,11 +148,11 @@ def demo_config(
         "selector": settings.selector_table(),
         "route": {"map": reference_map},
         "follower": {
-            "max_speed_mps": settings.speed_mps,
+            "max_speed_m_s": settings.speed_m_s,
             "lookahead_m": settings.lookahead_m,
             "alpha_s": settings.alpha_s,
             "heading_threshold_rad": settings.heading_threshold_rad,
-            "max_yaw_rate_radps": settings.max_yaw_rate_radps,
+            "max_yaw_rate_rad_s": settings.max_yaw_rate_rad_s,
             "goal_tolerance_m": settings.goal_tolerance_m,
         },
         "control": {
@@ -290,7 +290,7 @@ def warmup_s(settings: DemoSettings) -> float:
 
 def time_limit_s(settings: DemoSettings, length_m: float) -> float:
     """A drive not at the goal after this long (s) is stopped as not completed."""
-    return warmup_s(settings) + settings.timeout_factor * length_m / settings.speed_mps + 10.0
+    return warmup_s(settings) + settings.timeout_factor * length_m / settings.speed_m_s + 10.0
 
 
 class _Drive:
@@ -317,7 +317,7 @@ class _Drive:
         self.warmup_s = warmup_s(settings)
         self.limit_s = time_limit_s(settings, length_m)
         self.expected_cycles = math.ceil(
-            (self.warmup_s + length_m / settings.speed_mps) * settings.control_hz
+            (self.warmup_s + length_m / settings.speed_m_s) * settings.control_hz
         )
         self.stall_cycles = round(STALL_S * settings.control_hz)
         self.best_progress = 0.0

@@ -41,7 +41,7 @@ _RANGES = {
     "map_spacing_m": POSITIVE,
     "camera_hz": POSITIVE,
     "control_hz": POSITIVE,
-    "speed_mps": POSITIVE,
+    "speed_m_s": POSITIVE,
     "timeout_factor": POSITIVE,
     "start_m": NON_NEGATIVE,
 }
@@ -71,8 +71,8 @@ class DemoSettings:
     - ``inject_gaps``: seeded LOST stretches and late frames in the map localizers' output,
       between the localizers and the selector (:mod:`robotstack.runtime.demo.gaps`); it
       changes the drives, not the maps, so it is not part of the map cache key;
-    - follower: ``speed_mps`` (V_m), ``lookahead_m``, ``alpha_s``, ``heading_threshold_rad``,
-      ``max_yaw_rate_radps``, ``goal_tolerance_m``;
+    - follower: ``speed_m_s`` (V_m), ``lookahead_m``, ``alpha_s``, ``heading_threshold_rad``,
+      ``max_yaw_rate_rad_s``, ``goal_tolerance_m``;
     - ``odometry_noise``: realistic wheel slip and encoder noise in the Joy Unit simulator;
     - ``timeout_factor``: a run that has not reached the goal after this many times the nominal
       driving time (plus the warm-up) is stopped and reported as not completed;
@@ -102,11 +102,11 @@ class DemoSettings:
     removal_margin: float = 0.0
     inject_gaps: bool = False
     max_pose_age_s: float = 1.0
-    speed_mps: float = 0.5
+    speed_m_s: float = 0.5
     lookahead_m: float = 1.0
     alpha_s: float = 1.0
     heading_threshold_rad: float = 0.35
-    max_yaw_rate_radps: float = 0.6
+    max_yaw_rate_rad_s: float = 0.6
     goal_tolerance_m: float = 0.2
     odometry_noise: bool = True
     timeout_factor: float = 2.5

@@ -55,7 +55,7 @@ def square_loop(side_m: float = 4.0, step_m: float = 0.4, overlap_m: float = 0.0
 
 def step(pose: Pose2D, cmd: FollowerCommand, dt_s: float = DT_S) -> Pose2D:
     """Exact unicycle motion over ``dt_s`` under a constant (v, omega)."""
-    v, w = cmd.v_mps, cmd.omega_radps
+    v, w = cmd.v_m_s, cmd.omega_rad_s
     if abs(w) < 1e-9:
         return Pose2D(
             pose.x + v * dt_s * math.cos(pose.yaw), pose.y + v * dt_s * math.sin(pose.yaw), pose.yaw
@@ -96,11 +96,11 @@ def drive(follower: WaypointFollower, start: Pose2D, max_steps: int = 5000) -> R
 
 
 def test_on_a_straight_line_it_drives_straight_at_full_speed() -> None:
-    follower = WaypointFollower(straight(), FollowerParams(max_speed_mps=0.6))
+    follower = WaypointFollower(straight(), FollowerParams(max_speed_m_s=0.6))
     cmd = follower.command(Pose2D(0.0, 0.0, 0.0))
     assert cmd.state is FollowerState.FOLLOWING
-    assert cmd.v_mps == pytest.approx(0.6)
-    assert cmd.omega_radps == pytest.approx(0.0)
+    assert cmd.v_m_s == pytest.approx(0.6)
+    assert cmd.omega_rad_s == pytest.approx(0.0)
     assert cmd.cross_track_error_m == pytest.approx(0.0)
     assert cmd.progress_index == 0
     assert cmd.target_index == 2  # first keyframe >= 1 m ahead at 0.5 m spacing
@@ -108,11 +108,11 @@ def test_on_a_straight_line_it_drives_straight_at_full_speed() -> None:
 
 
 def test_straight_line_closed_loop_converges_and_stops_at_the_goal() -> None:
-    params = FollowerParams(max_speed_mps=0.5, goal_tolerance_m=0.15)
+    params = FollowerParams(max_speed_m_s=0.5, goal_tolerance_m=0.15)
     follower = WaypointFollower(straight(), params)
     run = drive(follower, Pose2D(0.0, 0.4, 0.3))
     assert run.final.state is FollowerState.GOAL_REACHED
-    assert run.final.v_mps == 0.0 and run.final.omega_radps == 0.0
+    assert run.final.v_m_s == 0.0 and run.final.omega_rad_s == 0.0
     last = run.poses[-1]
     assert math.hypot(last.x - 10.0, last.y) <= 0.15 + 0.5 * DT_S
     # The 0.4 m start offset shrinks: the second half of the line is tracked within 3 cm.
@@ -125,31 +125,31 @@ def test_turns_both_ways_with_the_right_sign(sweep_rad: float, sign: float) -> N
     line = arc(3.0, sweep_rad)
     follower = WaypointFollower(line)
     first = follower.command(Pose2D(0.0, 0.0, 0.0))
-    assert math.copysign(1.0, first.omega_radps) == sign
+    assert math.copysign(1.0, first.omega_rad_s) == sign
     assert first.heading_error_rad is not None and first.heading_error_rad * sign > 0
     run = drive(WaypointFollower(line), Pose2D(0.0, 0.0, 0.0))
     assert run.final.state is FollowerState.GOAL_REACHED
     assert run.max_abs_cross_track() < 0.1
-    omegas = [c.omega_radps for c in run.commands if c.state is FollowerState.FOLLOWING]
+    omegas = [c.omega_rad_s for c in run.commands if c.state is FollowerState.FOLLOWING]
     assert sum(1 for w in omegas if w * sign > 0) > 0.9 * len(omegas)
 
 
 def test_heading_error_is_signed_and_wrapped_across_pi() -> None:
     # Line heading -x (yaw pi); robot heading just past pi on either side.
     line = ReferenceLine.from_points([(0.0, 0.0), (-1.0, 0.0), (-2.0, 0.0)])
-    params = FollowerParams(target_heading=TargetHeading.KEYFRAME, max_yaw_rate_radps=10.0)
+    params = FollowerParams(target_heading=TargetHeading.KEYFRAME, max_yaw_rate_rad_s=10.0)
     cmd_ccw = WaypointFollower(line, params).command(Pose2D(0.0, 0.0, math.pi - 0.1))
     cmd_cw = WaypointFollower(line, params).command(Pose2D(0.0, 0.0, -math.pi + 0.1))
     assert cmd_ccw.heading_error_rad == pytest.approx(0.1)
     assert cmd_cw.heading_error_rad == pytest.approx(-0.1)
-    assert cmd_ccw.omega_radps > 0 > cmd_cw.omega_radps
+    assert cmd_ccw.omega_rad_s > 0 > cmd_cw.omega_rad_s
 
 
 def test_robot_left_of_the_line_steers_right_in_bearing_mode() -> None:
     follower = WaypointFollower(straight())
     cmd = follower.command(Pose2D(0.0, 0.3, 0.0))
     assert cmd.cross_track_error_m == pytest.approx(0.3)
-    assert cmd.omega_radps < 0
+    assert cmd.omega_rad_s < 0
     assert cmd.heading_error_rad == pytest.approx(math.atan2(-0.3, 1.0))
 
 
@@ -166,26 +166,26 @@ def test_keyframe_mode_aims_at_the_keyframe_yaw() -> None:
 def test_heading_threshold_halves_the_speed() -> None:
     line = straight()
     params = FollowerParams(
-        max_speed_mps=0.8, heading_threshold_rad=0.3, target_heading=TargetHeading.KEYFRAME
+        max_speed_m_s=0.8, heading_threshold_rad=0.3, target_heading=TargetHeading.KEYFRAME
     )
     within = WaypointFollower(line, params).command(Pose2D(0.0, 0.0, -0.29))
     beyond = WaypointFollower(line, params).command(Pose2D(0.0, 0.0, 0.31))
-    assert within.v_mps == pytest.approx(0.8)
-    assert beyond.v_mps == pytest.approx(0.4)
+    assert within.v_m_s == pytest.approx(0.8)
+    assert beyond.v_m_s == pytest.approx(0.4)
 
 
 def test_yaw_rate_is_theta_over_alpha_and_clamped() -> None:
     line = straight()
-    params = FollowerParams(alpha_s=2.0, max_yaw_rate_radps=0.3, target_heading="keyframe")
+    params = FollowerParams(alpha_s=2.0, max_yaw_rate_rad_s=0.3, target_heading="keyframe")
     small = WaypointFollower(line, params).command(Pose2D(0.0, 0.0, -0.2))
     large = WaypointFollower(line, params).command(Pose2D(0.0, 0.0, 1.5))
-    assert small.omega_radps == pytest.approx(0.1)
-    assert large.omega_radps == pytest.approx(-0.3)
+    assert small.omega_rad_s == pytest.approx(0.1)
+    assert large.omega_rad_s == pytest.approx(-0.3)
 
 
 def test_loop_route_passing_its_start_completes_the_whole_loop() -> None:
     line = square_loop()
-    follower = WaypointFollower(line, FollowerParams(max_speed_mps=0.5, lookahead_m=0.8))
+    follower = WaypointFollower(line, FollowerParams(max_speed_m_s=0.5, lookahead_m=0.8))
     first = follower.command(Pose2D(0.0, 0.0, 0.0))
     # At the start the robot is also at the last keyframe: that is not the goal.
     assert first.state is FollowerState.FOLLOWING
@@ -207,7 +207,7 @@ def test_loop_route_over_its_own_start_drives_the_overlap_not_a_second_lap() -> 
     last = run.poses[-1]
     assert math.hypot(last.x - 2.0, last.y) <= 0.25
     # One lap and the overlap (18 m along the line, less where corners are cut), not two laps.
-    driven_m = sum(c.v_mps * DT_S for c in run.commands)
+    driven_m = sum(c.v_m_s * DT_S for c in run.commands)
     assert 15.0 < driven_m < 19.0
 
 
@@ -253,8 +253,8 @@ def test_progress_is_monotone_for_any_pose_sequence(
     for x, y, yaw in poses:
         cmd = follower.command(Pose2D(x, y, yaw))
         assert cmd.progress_m >= last
-        assert abs(cmd.omega_radps) <= follower.params.max_yaw_rate_radps
-        assert 0.0 <= cmd.v_mps <= follower.params.max_speed_mps
+        assert abs(cmd.omega_rad_s) <= follower.params.max_yaw_rate_rad_s
+        assert 0.0 <= cmd.v_m_s <= follower.params.max_speed_m_s
         last = cmd.progress_m
 
 
@@ -263,11 +263,11 @@ def test_goal_stop_is_latched_until_reset() -> None:
     follower.reset(start_index=6)  # s = 3 m
     cmd = follower.command(Pose2D(3.9, 0.05, 0.0))
     assert cmd.state is FollowerState.GOAL_REACHED
-    assert (cmd.v_mps, cmd.omega_radps) == (0.0, 0.0)
+    assert (cmd.v_m_s, cmd.omega_rad_s) == (0.0, 0.0)
     # Drifting away again does not restart motion.
     later = follower.command(Pose2D(3.5, 0.0, 0.0))
     assert later.state is FollowerState.GOAL_REACHED
-    assert later.v_mps == 0.0
+    assert later.v_m_s == 0.0
     follower.reset()
     assert follower.command(Pose2D(0.0, 0.0, 0.0)).state is FollowerState.FOLLOWING
 
@@ -279,19 +279,19 @@ def test_overshooting_the_end_counts_as_goal() -> None:
 
 
 def test_slows_down_approaching_the_goal() -> None:
-    params = FollowerParams(max_speed_mps=0.6, slowdown_distance_m=2.0, min_speed_mps=0.1)
+    params = FollowerParams(max_speed_m_s=0.6, slowdown_distance_m=2.0, min_speed_m_s=0.1)
     follower = WaypointFollower(straight(10.0), params)
     follower.reset(start_index=16)  # s = 8 m, 2 m left
     speeds = []
     for x in (8.0, 8.5, 9.0, 9.5, 9.7):
-        speeds.append(follower.command(Pose2D(x, 0.0, 0.0)).v_mps)
+        speeds.append(follower.command(Pose2D(x, 0.0, 0.0)).v_m_s)
     assert speeds[0] == pytest.approx(0.6)
     assert speeds[2] == pytest.approx(0.3)
     assert all(b < a for a, b in itertools.pairwise(speeds))
     assert speeds[-1] >= 0.1
     no_slowdown = WaypointFollower(straight(10.0), FollowerParams(slowdown_distance_m=0.0))
     no_slowdown.reset(start_index=18)
-    assert no_slowdown.command(Pose2D(9.5, 0.0, 0.0)).v_mps == pytest.approx(0.5)
+    assert no_slowdown.command(Pose2D(9.5, 0.0, 0.0)).v_m_s == pytest.approx(0.5)
 
 
 def test_no_pose_means_zero_command_and_keeps_progress() -> None:
@@ -299,7 +299,7 @@ def test_no_pose_means_zero_command_and_keeps_progress() -> None:
     follower.command(Pose2D(1.0, 0.0, 0.0))
     cmd = follower.command(None)
     assert cmd.state is FollowerState.NO_LOCALIZATION
-    assert (cmd.v_mps, cmd.omega_radps) == (0.0, 0.0)
+    assert (cmd.v_m_s, cmd.omega_rad_s) == (0.0, 0.0)
     assert cmd.cross_track_error_m is None
     assert cmd.progress_m == pytest.approx(1.0)
     assert follower.command(Pose2D(1.1, 0.0, 0.0)).state is FollowerState.FOLLOWING
@@ -309,7 +309,7 @@ def test_far_from_the_line_stops_off_route() -> None:
     follower = WaypointFollower(straight(), FollowerParams(max_cross_track_m=0.5))
     cmd = follower.command(Pose2D(1.0, -0.7, 0.0))
     assert cmd.state is FollowerState.OFF_ROUTE
-    assert (cmd.v_mps, cmd.omega_radps) == (0.0, 0.0)
+    assert (cmd.v_m_s, cmd.omega_rad_s) == (0.0, 0.0)
     assert cmd.cross_track_error_m == pytest.approx(-0.7)
 
 
@@ -338,18 +338,18 @@ def test_map_switch_offset_does_not_jump_progress_or_command() -> None:
         assert switched.state is FollowerState.FOLLOWING
         assert switched.progress_m >= before.progress_m
         assert switched.progress_index >= before.progress_index
-        assert abs(switched.omega_radps - before.omega_radps) < 0.12
-        assert switched.v_mps == pytest.approx(before.v_mps)
+        assert abs(switched.omega_rad_s - before.omega_rad_s) < 0.12
+        assert switched.v_m_s == pytest.approx(before.v_m_s)
 
 
 @pytest.mark.parametrize(
     ("kwargs", "field_name"),
     [
-        ({"max_speed_mps": 0.0}, "max_speed_mps"),
+        ({"max_speed_m_s": 0.0}, "max_speed_m_s"),
         ({"alpha_s": -1.0}, "alpha_s"),
         ({"lookahead_m": math.nan}, "lookahead_m"),
         ({"heading_threshold_rad": 4.0}, "heading_threshold_rad"),
-        ({"min_speed_mps": 0.9}, "min_speed_mps"),
+        ({"min_speed_m_s": 0.9}, "min_speed_m_s"),
         ({"slowdown_distance_m": -0.1}, "slowdown_distance_m"),
         ({"target_heading": "north"}, "target_heading"),
     ],

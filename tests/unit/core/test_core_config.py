@@ -33,14 +33,14 @@ def test_layers_in_order(tmp_path: Path) -> None:
 
 def test_errors_name_file_and_key(tmp_path: Path) -> None:
     path = tmp_path / "robot.toml"
-    path.write_text('[can]\nbitrate = "fast"\n[limits]\nmax_v_mps = -1.0\n')
+    path.write_text('[can]\nbitrate = "fast"\n[limits]\nmax_v_m_s = -1.0\n')
     view = ConfigView(load_toml(path), source=str(path))
     with pytest.raises(ConfigError, match=r"robot\.toml: can\.bitrate: must be an integer"):
         view.table("can").get_int("bitrate")
-    with pytest.raises(ConfigError, match=r"limits\.max_v_mps: must be > 0"):
-        view.table("limits").get_float("max_v_mps", positive=True)
+    with pytest.raises(ConfigError, match=r"limits\.max_v_m_s: must be > 0"):
+        view.table("limits").get_float("max_v_m_s", positive=True)
     with pytest.raises(ConfigError, match=r"limits\.typo: unknown key"):
-        ConfigView({"typo": 1}, source="f", prefix="limits").check_known({"max_v_mps"})
+        ConfigView({"typo": 1}, source="f", prefix="limits").check_known({"max_v_m_s"})
     with pytest.raises(ConfigError, match="missing"):
         view.table("can").get_str("channel")
 

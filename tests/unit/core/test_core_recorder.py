@@ -118,7 +118,7 @@ def test_mcap_channels_counts_and_schemas(tmp_path: Path) -> None:
     json_schemas = {
         "/localizer/map1/status": ("robotstack.LocalizerStatus", "quality"),
         "/selection": ("robotstack.Selection", "valid"),
-        "/cmd/commanded": ("robotstack.VelocityCommand", "omega_radps"),
+        "/cmd/commanded": ("robotstack.VelocityCommand", "omega_rad_s"),
         "/can/frames": ("robotstack.CanFrame", "original_stamp_ns"),
     }
     with path.open("rb") as handle:

@@ -163,7 +163,7 @@ max_age_s = 0.2
 [route]
 file = "route.csv"
 [follower]
-max_speed_mps = 0.5
+max_speed_m_s = 0.5
 [control]
 rate_hz = 50.0
 max_pose_age_s = 0.3

@@ -52,8 +52,8 @@ def test_selected_localizer_lost_stops_within_one_cycle(following, clock) -> Non
     runtime.localization.step()  # the localization step that sees the loss
     clock.advance(PERIOD_NS)
     command = runtime.control.step(clock.now_ns())  # the very next cycle
-    assert command.state is NavState.NOT_LOCALIZED and command.v_mps == 0.0
-    assert command.omega_radps == 0.0
+    assert command.state is NavState.NOT_LOCALIZED and command.v_m_s == 0.0
+    assert command.omega_rad_s == 0.0
     assert "no_valid_map" in runtime.status().reason
 
 
@@ -75,7 +75,7 @@ def test_all_maps_invalid_stops(following, clock) -> None:  # type: ignore[no-un
     runtime.localization.step()
     clock.advance(PERIOD_NS)
     command = runtime.control.step(clock.now_ns())
-    assert command.v_mps == 0.0 and command.state is NavState.NOT_LOCALIZED
+    assert command.v_m_s == 0.0 and command.state is NavState.NOT_LOCALIZED
     # the selector re-initializes (SelectorParams.on_empty "reinit"): the maps that went missing
     # are valid again but not yet compared, so nothing is selected until they have full windows
     assert runtime.status().selected is None
@@ -98,7 +98,7 @@ def test_silent_camera_stops_once_the_pose_is_too_old(following, clock) -> None:
     first_stale = states.index(NavState.POSE_STALE)
     assert all(s is NavState.FOLLOWING for s in states[:first_stale])
     assert first_stale * PERIOD_NS <= 0.3e9  # the last fix was at most one frame before
-    assert all(c.v_mps == 0.0 for c in commands[first_stale:])
+    assert all(c.v_m_s == 0.0 for c in commands[first_stale:])
     assert runtime.status().state == "pose_stale"
 
 
@@ -109,7 +109,7 @@ def test_camera_stream_end_stops_at_once_and_ends_the_run(following, clock) -> N
     assert runtime.localization.camera.state is CameraState.ENDED
     clock.advance(PERIOD_NS)
     command = runtime.control.step(clock.now_ns())
-    assert command.v_mps == 0.0 and command.reason == "camera stream ended"
+    assert command.v_m_s == 0.0 and command.reason == "camera stream ended"
     assert runtime.stop_reason == "camera stream ended"
     _ramp_to_disabled(runtime, clock)
 
@@ -120,7 +120,7 @@ def test_camera_failure_stops_with_the_error(following, clock) -> None:  # type:
     assert runtime.localization.step() is None
     clock.advance(PERIOD_NS)
     command = runtime.control.step(clock.now_ns())
-    assert command.v_mps == 0.0 and "device unplugged" in command.reason
+    assert command.v_m_s == 0.0 and "device unplugged" in command.reason
     assert "device unplugged" in runtime.status().camera
 
 
@@ -226,7 +226,7 @@ def test_a_failing_selection_step_stops_the_chair(following, clock, monkeypatch)
     assert runtime.localization.camera.state is CameraState.FAILED
     clock.advance(PERIOD_NS)
     command = runtime.control.step(clock.now_ns())
-    assert command.v_mps == 0.0 and "localization step failed" in command.reason
+    assert command.v_m_s == 0.0 and "localization step failed" in command.reason
     assert "selector bug" in command.reason
     summary = runtime.summary()
     assert summary.failed and "selector bug" in summary.camera
@@ -280,7 +280,7 @@ def test_control_loop_runs_on_while_localization_blocks(tmp_path: Path) -> None:
         during = runtime.control.cycles - before
         assert during >= 10, during  # nominally 50: generous for a loaded machine
         assert (
-            runtime.control.last_command is not None and runtime.control.last_command.v_mps == 0.0
+            runtime.control.last_command is not None and runtime.control.last_command.v_m_s == 0.0
         )
         assert runtime.drive.driver.counters.sent >= runtime.control.cycles
     finally:

@@ -92,7 +92,7 @@ def test_a_dead_worker_stops_the_chair(tmp_path: Path) -> None:
         assert runtime.localization.camera.state is CameraState.FAILED
         clock.advance(PERIOD_NS)
         command = runtime.control.step(clock.now_ns())
-        assert command.v_mps == 0.0 and "localization worker ended" in command.reason
+        assert command.v_m_s == 0.0 and "localization worker ended" in command.reason
         assert runtime.stop_reason is not None
     finally:
         runtime.close()

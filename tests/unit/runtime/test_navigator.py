@@ -113,7 +113,7 @@ def setup() -> tuple[Navigator, ManualClock]:
     navigator = Navigator(
         pipeline=pipeline,
         selector=MapSelector(["map1", "map2", "map3"], SelectorParams(window=3, max_age_s=0.2)),
-        follower=WaypointFollower(line, FollowerParams(max_speed_mps=0.5)),
+        follower=WaypointFollower(line, FollowerParams(max_speed_m_s=0.5)),
         max_pose_age_s=0.3,
         max_odom_age_s=0.1,
     )
@@ -144,8 +144,8 @@ def _run(
 def test_follows_once_selector_warmed_up_and_corrects_odom_frame(setup) -> None:  # type: ignore[no-untyped-def]
     navigator, clock = setup
     commands = _run(navigator, clock, 40)
-    assert commands[0].state is NavState.NOT_LOCALIZED and commands[0].v_mps == 0.0
-    assert commands[-1].state is NavState.FOLLOWING and commands[-1].v_mps > 0.0
+    assert commands[0].state is NavState.NOT_LOCALIZED and commands[0].v_m_s == 0.0
+    assert commands[-1].state is NavState.FOLLOWING and commands[-1].v_m_s > 0.0
     pose = commands[-1].pose
     assert pose is not None
     assert abs(pose.y) < 1e-9  # map→odom correction removed the odometry frame's offset
@@ -158,7 +158,7 @@ def test_lost_localization_stops_within_one_cycle(setup) -> None:  # type: ignor
     WORLD.lost = {"map1", "map2", "map3"}
     # the next frame arrives on the next cycle (index 0 of the run) and the command stops at once
     commands = _run(navigator, clock, 1)
-    assert commands[0].v_mps == 0.0 and commands[0].state is NavState.NOT_LOCALIZED
+    assert commands[0].v_m_s == 0.0 and commands[0].state is NavState.NOT_LOCALIZED
     assert "no_valid_map" in commands[0].reason
 
 
@@ -176,7 +176,7 @@ def test_camera_silence_stops_after_pose_age(setup) -> None:  # type: ignore[no-
     _run(navigator, clock, 40)
     commands = _run(navigator, clock, 30, camera=False)
     stale = [i for i, c in enumerate(commands) if c.state is NavState.POSE_STALE]
-    assert stale and all(c.v_mps == 0.0 for c in commands[stale[0] :])
+    assert stale and all(c.v_m_s == 0.0 for c in commands[stale[0] :])
     # 0.3 s max age at 20 ms cycles: stopped no later than the 16th silent cycle
     assert stale[0] <= 16
 
@@ -185,7 +185,7 @@ def test_odometry_silence_stops(setup) -> None:  # type: ignore[no-untyped-def]
     navigator, clock = setup
     _run(navigator, clock, 40)
     commands = _run(navigator, clock, 10, odometry=False)
-    assert commands[-1].state is NavState.ODOMETRY_STALE and commands[-1].v_mps == 0.0
+    assert commands[-1].state is NavState.ODOMETRY_STALE and commands[-1].v_m_s == 0.0
 
 
 def test_wrong_map_excluded_and_others_keep_driving(setup) -> None:  # type: ignore[no-untyped-def]
@@ -194,7 +194,7 @@ def test_wrong_map_excluded_and_others_keep_driving(setup) -> None:  # type: ign
     WORLD.map_offset["map2"] = 1.5  # map2 jumps 1.5 m: disagrees with map1 and map3
     commands = _run(navigator, clock, 30)
     assert navigator.selector.valid == ("map1", "map3")
-    assert all(c.v_mps > 0 for c in commands[5:])
+    assert all(c.v_m_s > 0 for c in commands[5:])
 
 
 def test_odometry_history_is_published_bounded_and_never_mutated(setup) -> None:  # type: ignore[no-untyped-def]

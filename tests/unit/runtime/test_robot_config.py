@@ -65,7 +65,7 @@ def test_minimal_file_takes_defaults_and_resolves_paths(tmp_path: Path) -> None:
 def test_shipped_configs_load_and_fit_the_drive_limits(name: str) -> None:
     config = load_robot_config(CONFIGS / name, environ={})
     limits = config.limits_for(load_profile(config.can.profile))
-    assert config.follower.max_speed_mps <= limits.max_forward_m_s
+    assert config.follower.max_speed_m_s <= limits.max_forward_m_s
     assert [s.plugin for s in config.localizers].count("visual-sparse-map") == 4
     assert config.route.map == "map1"
 
@@ -225,11 +225,11 @@ def test_limits_may_only_tighten_the_profile(tmp_path: Path) -> None:
         loose.limits_for(profile)
     fast = load_robot_config(
         write(
-            tmp_path, MINIMAL + "[limits]\nmax_forward_m_s = 0.4\n[follower]\nmax_speed_mps = 0.5\n"
+            tmp_path, MINIMAL + "[limits]\nmax_forward_m_s = 0.4\n[follower]\nmax_speed_m_s = 0.5\n"
         ),
         environ={},
     )
-    with pytest.raises(ConfigError, match=r"follower\.max_speed_mps: 0\.5 m/s exceeds"):
+    with pytest.raises(ConfigError, match=r"follower\.max_speed_m_s: 0\.5 m/s exceeds"):
         fast.limits_for(profile)
 
 
@@ -347,7 +347,7 @@ def test_bad_environment_value_is_reported_with_the_key(tmp_path: Path) -> None:
         (
             {"ROBOTSTACK_FOLLOWER__MAX_SPEED_MPS": "5"},
             [],
-            "ROBOTSTACK_FOLLOWER__MAX_SPEED_MPS: follower.max_speed_mps: 5.0 m/s exceeds",
+            "ROBOTSTACK_FOLLOWER__MAX_SPEED_MPS: follower.max_speed_m_s: 5.0 m/s exceeds",
         ),
     ],
 )
