@@ -152,6 +152,26 @@ class ConfigView:
                 raise self.error(exc.field, exc.message) from exc
             raise ConfigError(exc.message, source=self.origin(), field=self.prefix or None) from exc
 
+    def renamed(self, renames: Mapping[str, str], warnings: list[str]) -> ConfigView:
+        """This table with each deprecated key of ``renames`` (old -> new spelling) read as its
+        new spelling: a warning naming what set it and the key goes to ``warnings``, and errors
+        about the value still name what set it. Both spellings at once is an error."""
+        data = dict(self.data)
+        origins = dict(self.origins)
+        for old, new in renames.items():
+            if old not in data:
+                continue
+            if new in data:
+                raise self.error(old, f"deprecated spelling of {self._key(new)}, which is set too")
+            warnings.append(
+                f"{self.origin(old)}: {self._key(old)}: deprecated spelling, read as "
+                f"{self._key(new)} (rename it; the old spelling will stop being read)"
+            )
+            data[new] = data.pop(old)
+            if self._key(old) in origins:
+                origins[self._key(new)] = origins.pop(self._key(old))
+        return ConfigView(data, source=self.source, prefix=self.prefix, origins=origins)
+
     def _view(self, data: Mapping[str, Any], prefix: str) -> ConfigView:
         return ConfigView(data, source=self.source, prefix=prefix, origins=self.origins)
 

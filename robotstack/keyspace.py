@@ -174,7 +174,8 @@ def _covariance(payload: Mapping[str, Any], where: str) -> NDArray[np.float64] |
 
 
 def decode_setpoint(data: bytes, *, where: str) -> tuple[int, float, float]:
-    """``(stamp_ns, v_mps, omega_radps)`` of a setpoint payload; values must be finite."""
+    """``(stamp_ns, v, omega)`` (m/s, rad/s) of a setpoint payload, whose fields keep their
+    version-1 names ``v_mps`` and ``omega_radps``; values must be finite."""
     payload = decode_json(data, where=where)
     stamp = _field(payload, "stamp_ns", int, where)
     v = float(_field(payload, "v_mps", (int, float), where))

@@ -209,6 +209,8 @@ def navigate(
         flags=flags,
         flag_names={"zenoh.config": "--zenoh-config"},
     )
+    for warning in cfg.warnings:
+        click.echo(f"warning: {warning}", err=True)
     if tum_dir is not None:
         names = TumRecorder.file_names([spec.name for spec in cfg.localizers])
         check_outputs({f"--tum ({name})": tum_dir / name for name in names}, force=force)

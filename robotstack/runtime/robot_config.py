@@ -61,6 +61,13 @@ TIGHTENABLE_LIMITS = frozenset(
         "feedback_watchdog_s",
     }
 )
+#: Old spellings of ``[follower]`` keys (units ``_mps``/``_radps`` before the ``_m_s``/``_rad_s``
+#: convention), still read with a warning.
+DEPRECATED_FOLLOWER_KEYS = {
+    "max_speed_mps": "max_speed_m_s",
+    "max_yaw_rate_radps": "max_yaw_rate_rad_s",
+    "min_speed_mps": "min_speed_m_s",
+}
 _TOP_KEYS = frozenset(
     {
         "robot",
@@ -202,6 +209,8 @@ class RobotConfig:
     zenoh_config: Path | None = None
     #: Dotted keys set by an environment variable or a flag, to its name (see ConfigView).
     origins: Mapping[str, str] = field(default_factory=dict)
+    #: What loading noticed without refusing (deprecated key spellings); printed by the commands.
+    warnings: tuple[str, ...] = ()
 
     def source_of(self, key: str) -> str:
         """What set the dotted ``key``: the variable or ``--set`` flag, else :attr:`source`."""
@@ -286,6 +295,8 @@ def parse_robot_config(root: ConfigView, *, base_dir: Path) -> RobotConfig:
     can = _parse_can(root.table("can"), base_dir)
     zenoh_config = _parse_zenoh(root.table("zenoh"), base_dir)
     localizers = _parse_localizers(root, base_dir, can.profile, zenoh_config)
+    warnings: list[str] = []
+    follower = root.table("follower").renamed(DEPRECATED_FOLLOWER_KEYS, warnings)
     return RobotConfig(
         name=robot.get_str("name"),
         source=root.source,
@@ -296,11 +307,12 @@ def parse_robot_config(root: ConfigView, *, base_dir: Path) -> RobotConfig:
         localizers=localizers,
         selector=SelectorParams.from_config(root.table("selector")),
         route=_parse_route(root.table("route"), localizers, base_dir),
-        follower=_build(root.table("follower"), FollowerParams),
+        follower=_build(follower, FollowerParams),
         control=_parse_control(root.table("control")),
         limits=_parse_limits(root.table("limits")),
         zenoh_config=zenoh_config,
-        origins=root.origins,
+        origins=follower.origins,  # the root's, with the deprecated keys moved
+        warnings=tuple(warnings),
     )
 
 

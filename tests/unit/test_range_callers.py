@@ -74,25 +74,6 @@ def test_rejects_outside_and_accepts_the_bounds(
         assert getattr(dataclasses.replace(base, **{name: value}), name) == value
 
 
-def test_marker_map_numbers_name_file_entry_and_key(tmp_path: Path) -> None:
-    from robotstack_aruco.markers import load_marker_map
-
-    path = tmp_path / "markers.toml"
-    for size, message in (
-        ("0.0", "must be > 0"),
-        ("inf", "must be finite"),
-        ('"a"', "must be a number"),
-    ):
-        path.write_text(
-            'version = 1\ndictionary = "DICT_4X4_50"\n'
-            f"[[marker]]\nid = 1\nx = 0\ny = 0\nz = 1\nyaw = 0\nsize_m = {size}\n",
-            encoding="utf-8",
-        )
-        with pytest.raises(InputError, match=rf"size_m: {message}") as info:
-            load_marker_map(path)
-        assert str(path) in str(info.value)
-
-
 @pytest.mark.parametrize(
     ("plugin", "options", "message"),
     [

@@ -137,6 +137,15 @@ def test_marker_map_errors_name_file_and_field(tmp_path: Path) -> None:
     path.write_text(MARKERS.replace("id = 7", "id = 3"))
     with pytest.raises(InputError, match="appears twice"):
         load_marker_map(path)
+    for entry, message in (
+        ("id = 7\nsize_m = 0", "size_m: must be > 0, got 0"),
+        ("id = 7\nsize_m = inf", "size_m: must be finite"),
+        ('id = 7\nsize_m = "a"', "size_m: must be a number"),
+        ("id = -7\nsize_m = 0.4", "id: must be >= 0, got -7"),
+    ):
+        path.write_text(MARKERS.replace("id = 7\nsize_m = 0.4", entry))
+        with pytest.raises(InputError, match=rf"m\.toml: marker\[1\]: {message}"):
+            load_marker_map(path)
 
 
 def test_entry_point_registers_and_failures_are_isolated(marker_file: Path) -> None:

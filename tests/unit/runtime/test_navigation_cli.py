@@ -149,3 +149,21 @@ def test_sigusr1_asks_for_a_reset_and_the_handlers_are_restored() -> None:
         os.kill(os.getpid(), signal.SIGTERM)
     assert runtime.resets == 1 and runtime.stops == ["signal SIGTERM"]
     assert signal.getsignal(signal.SIGUSR1) == before
+
+
+def test_a_deprecated_key_spelling_is_a_printed_warning(tmp_path: Path) -> None:
+    config = write_config(tmp_path)
+    result = CliRunner().invoke(
+        navigate,
+        [
+            "--config",
+            str(config),
+            "--set",
+            "follower.min_speed_mps=0.05",
+            "--set",
+            "control.rate_hz=1.5",
+        ],
+    )
+    assert isinstance(result.exception, ConfigError)  # refused after loading, before running
+    warning = "warning: --set: follower.min_speed_mps: deprecated spelling, read as follower."
+    assert f"{warning}min_speed_m_s" in result.stderr

@@ -405,3 +405,43 @@ def test_zenoh_config_file_reaches_every_session_of_the_run(tmp_path: Path) -> N
     assert load_robot_config(write(tmp_path, MINIMAL), environ={}).zenoh_config is None
     with pytest.raises(ConfigError, match=r"robot\.toml: zenoh\.listen"):
         load_robot_config(write(tmp_path, MINIMAL + '\n[zenoh]\nlisten = ["x"]\n'), environ={})
+
+
+def test_deprecated_follower_spellings_are_read_with_a_warning(tmp_path: Path) -> None:
+    old = "[follower]\nmax_speed_mps = 0.4\nmax_yaw_rate_radps = 0.5\nmin_speed_mps = 0.05\n"
+    path = write(tmp_path, MINIMAL + old)
+    config = load_robot_config(path, environ={})
+    follower = config.follower
+    assert (follower.max_speed_m_s, follower.max_yaw_rate_rad_s) == (0.4, 0.5)
+    assert follower.min_speed_m_s == 0.05
+    assert config.warnings == tuple(
+        f"{path}: follower.{key}: deprecated spelling, read as follower.{new} (rename it; the "
+        "old spelling will stop being read)"
+        for key, new in (
+            ("max_speed_mps", "max_speed_m_s"),
+            ("max_yaw_rate_radps", "max_yaw_rate_rad_s"),
+            ("min_speed_mps", "min_speed_m_s"),
+        )
+    )
+    assert load_robot_config(write(tmp_path, MINIMAL), environ={}).warnings == ()
+
+
+def test_deprecated_spelling_errors_name_what_set_it(tmp_path: Path) -> None:
+    path = write(tmp_path, MINIMAL + "[follower]\nmax_speed_mps = -1.0\n")
+    with pytest.raises(ConfigError, match=r"robot\.toml: follower\.max_speed_m_s: must be > 0"):
+        load_robot_config(path, environ={})
+    both = write(tmp_path, MINIMAL + "[follower]\nmax_speed_mps = 0.3\nmax_speed_m_s = 0.3\n")
+    with pytest.raises(
+        ConfigError, match=r"robot\.toml: follower\.max_speed_mps: deprecated spelling of follower"
+    ):
+        load_robot_config(both, environ={})
+    variable = "ROBOTSTACK_FOLLOWER__MAX_SPEED_MPS"
+    plain = write(tmp_path, MINIMAL)
+    config = load_robot_config(plain, environ={variable: "0.3"})
+    assert config.follower.max_speed_m_s == 0.3
+    assert config.warnings[0].startswith(f"{variable}: follower.max_speed_mps: deprecated")
+    with pytest.raises(ConfigError, match=rf"^{variable}: follower\.max_speed_m_s: must be > 0"):
+        load_robot_config(plain, environ={variable: "0"})
+    fast = load_robot_config(plain, environ={variable: "3.0"})
+    with pytest.raises(ConfigError, match=rf"^{variable}: follower\.max_speed_m_s: 3\.0 m/s"):
+        fast.limits_for(load_profile("joyunit-x"))
