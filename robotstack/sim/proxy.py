@@ -83,6 +83,9 @@ class LocalizationProxy:
             return ProxyResult(0, np.inf)
         obj = points[[m.trainIdx for m in good]]
         img = np.array([keypoints[m.queryIdx].pt for m in good])
+        # RANSAC draws from the thread's OpenCV RNG: seeded, a frame's pose does not depend on
+        # what ran before in this thread (other maps, earlier runs, test order)
+        cv2.setRNGSeed(0)
         ok, rvec, tvec, inliers = cv2.solvePnPRansac(
             obj,
             img,

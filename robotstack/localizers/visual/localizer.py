@@ -447,6 +447,9 @@ class VisualLocalizer:
             return None
         obj = self.map.pt_xyz[points].astype(np.float64)
         img = features.keypoints_px[keypoints].astype(np.float64)
+        # RANSAC draws from the thread's OpenCV RNG: seeded, a frame's pose does not depend on
+        # what ran before in this thread (other maps, earlier runs, test order)
+        cv2.setRNGSeed(0)
         ok, rvec, tvec, inliers = cv2.solvePnPRansac(
             obj,
             img,

@@ -343,6 +343,9 @@ class Tracker:
             rvec = matrix_to_rotvec(T_cam_map[:3, :3]).reshape(3, 1)
             tvec = T_cam_map[:3, 3].reshape(3, 1).copy()
             flags = cv2.SOLVEPNP_ITERATIVE
+        # RANSAC draws from the thread's OpenCV RNG: seeded, a frame's pose does not depend on
+        # what ran before in this thread (other maps, earlier runs, test order)
+        cv2.setRNGSeed(0)
         ok, rvec_out, tvec_out, inliers = cv2.solvePnPRansac(
             np.asarray(xyz_map, dtype=np.float64),
             np.asarray(uv_px, dtype=np.float64),
