@@ -224,5 +224,3 @@ def test_lost_map_relocalizes_at_the_interval_and_at_once_after_tracking(corrido
     # tracking that fails right after a relocalization tries again at once
     assert not loc.update(11 * 10**8, frame(2.6, 11, unseen)).ok
     assert calls[-1] == 11 * 10**8
-
-
