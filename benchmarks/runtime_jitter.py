@@ -59,6 +59,7 @@ from robotstack.runtime.assembly import build_runtime
 from robotstack.runtime.navigation import NavigationRuntime
 from robotstack.runtime.navigator import NavCommand
 from robotstack.runtime.recorder import McapRecorder
+from robotstack.runtime.records import ImageRecord
 from robotstack.runtime.robot_config import load_robot_config
 from robotstack.runtime.run_status import percentiles_ms
 from robotstack.stereo import StereoCalibration, StereoFrame
@@ -279,9 +280,14 @@ def run_mode(
         stream = None
         if recorded is not None:
             camera_priority = None if fifo is None else max(1, fifo - 1)
-            assert runtime.recording is not None
+            recording = runtime.recording
+            assert recording is not None
             stream = ImageStream(
-                recorded, runtime.recording.image, clock, RECORD_HZ, camera_priority
+                recorded,
+                lambda f: recording.record(ImageRecord(f.stamp_ns, f)),
+                clock,
+                RECORD_HZ,
+                camera_priority,
             )
             stream.start()
         try:
