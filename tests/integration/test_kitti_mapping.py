@@ -140,6 +140,6 @@ def test_every_third_frame_builds_one_map(kitti) -> None:
         f"\nKITTI every 3rd frame: {visual_map.n_keyframes} keyframes, keyframe ATE after SE(3) "
         f"{aligned.position_3d_m.rmse:.3f} m, after Sim(3) {similar.position_3d_m.rmse:.3f} m"
     )
-    # just under twice the measured figures (0.861 m, 0.093 m)
+    # just under twice the measured figures (0.860 m, 0.093 m)
     assert aligned.position_3d_m.rmse < 1.7
     assert similar.position_3d_m.rmse < 0.18

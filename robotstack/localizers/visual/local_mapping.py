@@ -41,7 +41,12 @@ from robotstack.localizers.visual.full_bundle import full_bundle_adjust
 from robotstack.localizers.visual.geometry3d import Matrix4, invert_pose, transform_points
 from robotstack.localizers.visual.map_store import Keyframe, MapStore
 from robotstack.localizers.visual.matching import HAMMING_LOW, search_by_projection
-from robotstack.localizers.visual.model import StereoFeatures, close_right_x
+from robotstack.localizers.visual.model import (
+    StereoFeatures,
+    camera_points,
+    close_right_x,
+    disparity_depth_m,
+)
 from robotstack.stereo import StereoCalibration
 
 if TYPE_CHECKING:  # the settings' type only: mapping imports this module
@@ -108,12 +113,10 @@ class LocalMapper:
         calib = self.calibration
         free = kf.point_ids < 0
         close = np.flatnonzero(free & np.isfinite(f.depth_m))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            far_depth = calib.fx * calib.baseline_m / (f.keypoints_px[:, 0] - f.right_x_px)
+        far_depth = disparity_depth_m(f)
         far_ok = (
             free
             & ~np.isfinite(f.depth_m)
-            & (far_depth > 0)
             & (far_depth <= self.config.max_point_depth_baselines * calib.baseline_m)
         )
         far = np.flatnonzero(far_ok)
@@ -129,13 +132,8 @@ class LocalMapper:
             cand = cand[depth_order[: round(budget * self.config.max_new_points)]]
         if len(cand) == 0:
             return
-        z = np.where(np.isfinite(f.depth_m[cand]), f.depth_m[cand], far_depth[cand]).astype(
-            np.float64
-        )
-        uv = f.keypoints_px[cand].astype(np.float64)
-        xyz_cam = np.column_stack(
-            [(uv[:, 0] - calib.cx) * z / calib.fx, (uv[:, 1] - calib.cy) * z / calib.fy, z]
-        )
+        z = np.where(np.isfinite(f.depth_m[cand]), f.depth_m[cand], far_depth[cand])
+        xyz_cam = camera_points(f, cand, z)
         ids = self._store.add_points(kf, cand, transform_points(kf.T_map_cam, xyz_cam))
         self._store.update_points(ids)
 

@@ -181,3 +181,27 @@ def close_right_x(features: StereoFeatures) -> NDArray[np.float64]:
     KITTI's scale by 5 %; in the localizer, taking them as stereo cost KITTI's odd frames 0.036 →
     0.040 m)."""
     return np.where(np.isfinite(features.depth_m), features.right_x_px, np.nan).astype(np.float64)
+
+
+def disparity_depth_m(features: StereoFeatures) -> NDArray[np.float32]:
+    """Depth (m) of every keypoint from its stereo disparity, at any depth (the front end's
+    ``depth_m`` stops at its limit); NaN where there is no match or the disparity is not
+    positive."""
+    calib = features.calibration
+    disparity = features.keypoints_px[:, 0] - features.right_x_px
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = calib.fx * calib.baseline_m / disparity
+    return np.where(disparity > 0, depth, np.nan).astype(np.float32)
+
+
+def camera_points(
+    features: StereoFeatures, rows: NDArray[np.intp], depth_m: NDArray[np.floating]
+) -> NDArray[np.float64]:
+    """Keypoints ``rows`` at depths ``depth_m`` (m) as (N, 3) points in the left camera's
+    optical frame (m)."""
+    calib = features.calibration
+    z = np.asarray(depth_m, dtype=np.float64)
+    uv = features.keypoints_px[rows].astype(np.float64)
+    return np.column_stack(
+        [(uv[:, 0] - calib.cx) * z / calib.fx, (uv[:, 1] - calib.cy) * z / calib.fy, z]
+    )

@@ -20,7 +20,7 @@ from robotstack.errors import InputError
 from robotstack.localizers.visual.frontend import hamming_rows
 from robotstack.localizers.visual.geometry3d import invert_pose
 from robotstack.localizers.visual.matching import match_by_projection, project
-from robotstack.localizers.visual.model import StereoFeatures, VisualMap
+from robotstack.localizers.visual.model import StereoFeatures, VisualMap, camera_points
 
 #: Keyframes share an edge when they see at least this many points (ORB-SLAM2: 15).
 COVISIBILITY_MIN_SHARED = 15
@@ -29,13 +29,7 @@ COVISIBILITY_MIN_SHARED = 15
 def backproject(features: StereoFeatures) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
     """Keypoints with stereo depth and their 3D positions in the camera optical frame (m)."""
     rows = np.flatnonzero(np.isfinite(features.depth_m))
-    calib = features.calibration
-    z = features.depth_m[rows].astype(np.float64)
-    uv = features.keypoints_px[rows].astype(np.float64)
-    xyz = np.stack(
-        [(uv[:, 0] - calib.cx) * z / calib.fx, (uv[:, 1] - calib.cy) * z / calib.fy, z], 1
-    )
-    return rows, xyz
+    return rows, camera_points(features, rows, features.depth_m[rows])
 
 
 def covisibility_edges(

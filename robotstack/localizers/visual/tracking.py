@@ -41,6 +41,7 @@ from robotstack.localizers.visual.geometry3d import (
     matrix_to_rotvec,
     rotation_angle,
     rotvec_to_matrix,
+    transform_points,
     yaw_pose,
 )
 from robotstack.localizers.visual.map_store import Keyframe, MapStore
@@ -50,7 +51,12 @@ from robotstack.localizers.visual.matching import (
     nearest_two,
     search_by_projection,
 )
-from robotstack.localizers.visual.model import StereoFeatures, close_right_x
+from robotstack.localizers.visual.model import (
+    StereoFeatures,
+    camera_points,
+    close_right_x,
+    disparity_depth_m,
+)
 from robotstack.localizers.visual.pose_solver import refine_pose
 from robotstack.stereo import StereoCalibration
 
@@ -285,9 +291,10 @@ class Tracker:
         after a large motion the few near ones are too few for a hypothesis. Far points fix
         the rotation and, with the near ones, the translation well enough for the guided
         searches against the map to converge."""
-        kf = self._store.keyframes[self._store.last_keyframe_id()].features
-        disparity = kf.keypoints_px[:, 0] - kf.right_x_px
-        stereo = np.flatnonzero(disparity > 0.0)
+        keyframe = self._store.keyframes[self._store.last_keyframe_id()]
+        kf = keyframe.features
+        depth = disparity_depth_m(kf)
+        stereo = np.flatnonzero(np.isfinite(depth))
         m = best_unique(
             *nearest_two(features.descriptors, kf.descriptors[stereo]),
             max_hamming=HAMMING_LOW,
@@ -295,16 +302,10 @@ class Tracker:
         )
         if len(m) < self.config.min_matches:
             return None
-        c = self.calibration
         j = stereo[m.keypoints]
-        z = c.fx * c.baseline_m / disparity[j].astype(np.float64)
-        uv = kf.keypoints_px[j].astype(np.float64)
-        xyz_cam = np.column_stack([(uv[:, 0] - c.cx) * z / c.fx, (uv[:, 1] - c.cy) * z / c.fy, z])
-        T_map_kf = self._store.keyframes[self._store.last_keyframe_id()].T_map_cam
-        xyz_map = xyz_cam @ T_map_kf[:3, :3].T + T_map_kf[:3, 3]
         return self._pnp_hypothesis(
             features.keypoints_px[m.rows],
-            xyz_map,
+            transform_points(keyframe.T_map_cam, camera_points(kf, j, depth[j])),
             iterations=self.config.reference_pnp_iterations,
             guess=prediction,
         )
