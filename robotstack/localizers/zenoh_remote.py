@@ -33,7 +33,7 @@ from robotstack.clock import StampMapper, seconds_to_ns
 from robotstack.errors import ConfigError, InputError
 from robotstack.estimate import PoseEstimate
 from robotstack.geometry import Pose2D
-from robotstack.keyspace import decode_estimate, key
+from robotstack.keyspace import key
 from robotstack.localizer_contract import (
     STEREO_FRAME,
     LocalizerContext,
@@ -41,6 +41,7 @@ from robotstack.localizer_contract import (
     LocalizerSpec,
     RegisterLocalizer,
 )
+from robotstack.payloads.v1 import decode_estimate
 from robotstack.ranges import POSITIVE, check_value
 from robotstack.zenoh_session import open_session
 

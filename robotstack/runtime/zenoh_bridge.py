@@ -19,7 +19,8 @@ from typing import Any
 from robotstack.clock import Clock, StampMapper
 from robotstack.errors import InputError
 from robotstack.estimate import PoseEstimate
-from robotstack.keyspace import ENCODING, decode_setpoint, encode_estimate, encode_json, key
+from robotstack.keyspace import ENCODING, key
+from robotstack.payloads.v1 import decode_setpoint, encode_diagnostic, encode_estimate, encode_json
 from robotstack.runtime.ros2_zenoh import Ros2Publisher
 from robotstack.zenoh_session import open_session
 
@@ -77,12 +78,7 @@ class ZenohBridge:
 
     def publish_diagnostic(self, stamp_ns: int, text: str, *, fault: bool) -> None:
         """A state change or fault under ``diagnostics``."""
-        self._put(
-            key(self._robot, "diagnostics"),
-            encode_json(
-                {"stamp_ns": stamp_ns, "level": "fault" if fault else "info", "text": text}
-            ),
-        )
+        self._put(key(self._robot, "diagnostics"), encode_diagnostic(stamp_ns, text, fault=fault))
 
     def _on_setpoint(self, sample: Any) -> None:
         received = self._clock.now_ns()

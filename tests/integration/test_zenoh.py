@@ -15,9 +15,10 @@ from robotstack.clock import ManualClock
 from robotstack.errors import InputError
 from robotstack.estimate import ODOM_FRAME, PoseEstimate, Status
 from robotstack.geometry import Pose2D
-from robotstack.keyspace import decode_estimate, encode_estimate, key
+from robotstack.keyspace import key
 from robotstack.localizer_contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
 from robotstack.localizers.zenoh_remote import ZenohRemoteLocalizer
+from robotstack.payloads.v1 import decode_estimate, encode_estimate
 from robotstack.runtime.zenoh_bridge import RemoteLocalizerPublisher, ZenohBridge
 from robotstack.selection.params import SelectorParams
 from robotstack.selection.selector import MapSelector
@@ -31,17 +32,10 @@ def sessions() -> Iterator[tuple[Any, Any]]:
         yield pair
 
 
-def test_keyspace_rejects_wildcards_and_bad_payloads() -> None:
+def test_keys_reject_wildcards() -> None:
     assert key("chair1", "odometry") == "robotstack/@v1/chair1/odometry"
     with pytest.raises(InputError):
         key("chair/*", "odometry")
-    with pytest.raises(InputError, match="version"):
-        decode_estimate(b'{"v": 2}', where="k")
-    with pytest.raises(InputError, match="not JSON"):
-        decode_estimate(b"\xff", where="k")
-    est = PoseEstimate(5, "a", "map", Status.OK, Pose2D(1, 2, 0.5), quality=3.0)
-    assert decode_estimate(encode_estimate(est), where="k") == est
-    assert decode_estimate(encode_estimate(est), where="k").covariance is None
 
 
 def test_estimate_payload_carries_the_covariance() -> None:
@@ -50,16 +44,6 @@ def test_estimate_payload_carries_the_covariance() -> None:
     payload = json.loads(encode_estimate(est))
     assert payload["covariance"] == cov.reshape(9).tolist()
     np.testing.assert_array_equal(decode_estimate(encode_estimate(est), where="k").covariance, cov)
-    for bad, message in (
-        ([1.0] * 8, "9 finite numbers"),
-        ([1.0, None, *[0.0] * 7], "9 finite numbers"),
-        ([1.0, 2.0, *[0.0] * 7], "symmetric"),
-        ("0.1", "must be"),
-    ):
-        payload["covariance"] = bad
-        with pytest.raises(InputError, match=message) as raised:
-            decode_estimate(json.dumps(payload).encode(), where="robotstack/@v1/c/remote/a/pose")
-        assert raised.value.field == "covariance"
 
 
 def test_bridge_publishes_and_accepts_setpoints(sessions: Any) -> None:

@@ -15,7 +15,8 @@ from zenoh_loopback import loopback_sessions, wait_until
 from robotstack.clock import ManualClock
 from robotstack.estimate import ODOM_FRAME, PoseEstimate, Status
 from robotstack.geometry import Pose2D, quaternion_to_yaw
-from robotstack.keyspace import decode_estimate, key
+from robotstack.keyspace import key
+from robotstack.payloads.v1 import decode_estimate
 from robotstack.runtime.ros2_messages import UNESTIMATED_VARIANCE
 from robotstack.runtime.ros2_zenoh import Ros2Layout, Ros2Publisher, dds_type_name, ros_topic
 from robotstack.runtime.zenoh_bridge import ZenohBridge

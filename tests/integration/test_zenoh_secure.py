@@ -15,9 +15,10 @@ from robotstack.clock import ManualClock
 from robotstack.errors import ConfigError
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
-from robotstack.keyspace import encode_json, key
+from robotstack.keyspace import key
 from robotstack.localizer_contract import LocalizerContext, LocalizerSpec
 from robotstack.localizers.zenoh_remote import ZenohRemoteLocalizer
+from robotstack.payloads.v1 import encode_json
 from robotstack.runtime.ros2_zenoh import Ros2Publisher
 from robotstack.runtime.zenoh_bridge import RemoteLocalizerPublisher, ZenohBridge
 from robotstack.zenoh_session import open_session, session_config
