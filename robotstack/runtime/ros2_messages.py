@@ -8,6 +8,11 @@ stack does not know is all zeros ("covariance unknown"); a known planar (x, y, y
 fills rows/columns 0, 1 and 5 of the 6x6 matrix (x, y, z, roll, pitch, yaw; m², rad²), with
 :data:`UNESTIMATED_VARIANCE` on the diagonal of z, roll and pitch, which a planar localizer does
 not estimate (the value ROS 2D drivers and ``robot_localization`` users put there).
+
+Header stamps are ROS time, ``builtin_interfaces/msg/Time``: int32 seconds since the Unix epoch
+and uint32 nanoseconds, so a stamp before 1970 or past 2038-01-19T03:14:07Z has no ROS 2
+spelling; :func:`check_ros_stamp` refuses it (an :class:`InputError` naming the stamp) rather
+than let it wrap round to a wrong time.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robotstack.clock import NS_PER_S
-from robotstack.errors import RobotstackError
+from robotstack.errors import InputError, RobotstackError
 from robotstack.estimate import PoseEstimate
 from robotstack.geometry import Pose2D, yaw_to_quaternion
 
@@ -29,6 +34,20 @@ _PLANAR = (0, 1, 5)  # x, y, yaw in ROS's 6x6 (x, y, z, roll, pitch, yaw)
 ODOMETRY = "nav_msgs/msg/Odometry"
 POSE_WITH_COVARIANCE = "geometry_msgs/msg/PoseWithCovarianceStamped"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+#: The latest ROS 2 header stamp (ns since the Unix epoch): int32 seconds, 2038-01-19T03:14:07Z.
+ROS_STAMP_MAX_NS = (2**31 - 1) * NS_PER_S + NS_PER_S - 1
+
+
+def check_ros_stamp(stamp_ns: int, *, source: str | None = None) -> None:
+    """Refuse a stamp (ns since the Unix epoch) that a ROS 2 header cannot hold: negative or
+    past :data:`ROS_STAMP_MAX_NS` (see the module docstring); ``source`` names its data."""
+    if not 0 <= stamp_ns <= ROS_STAMP_MAX_NS:
+        raise InputError(
+            f"{stamp_ns} ns ({stamp_ns / NS_PER_S:.3f} s since the Unix epoch) is outside a "
+            "ROS 2 header's time, int32 seconds: 1970-01-01T00:00:00Z to 2038-01-19T03:14:07Z",
+            source=source,
+            field="stamp",
+        )
 
 
 def typestore() -> Any:
@@ -68,6 +87,8 @@ class RosMessages:
         self.t = self.store.types
 
     def header(self, stamp_ns: int, frame: str) -> Any:
+        """A ``std_msgs/msg/Header``; a stamp ROS 2 cannot hold raises (:func:`check_ros_stamp`)."""
+        check_ros_stamp(stamp_ns, source=f"header of frame {frame!r}")
         stamp = self.t["builtin_interfaces/msg/Time"](
             sec=stamp_ns // NS_PER_S, nanosec=stamp_ns % NS_PER_S
         )

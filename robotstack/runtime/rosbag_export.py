@@ -13,6 +13,9 @@ MCAP:
   composed with the inverse of the odometry interpolated at that stamp; planar, REP-105);
 - ``/localizer/<name>/pose`` (``geometry_msgs/msg/PoseStamped``, frame ``map``): every pose
   trajectory as it is (3-D rows kept), the selected one as ``selected``.
+
+A stamp that a ROS 2 header cannot hold (before 1970, past 2038-01-19T03:14:07Z) is refused
+before the bag folder is made.
 """
 
 from __future__ import annotations
@@ -26,7 +29,13 @@ from robotstack.clock import NS_PER_S
 from robotstack.errors import InputError, RobotstackError
 from robotstack.estimate import ODOM_FRAME
 from robotstack.geometry import Pose2D
-from robotstack.runtime.ros2_messages import BASE_FRAME, RosMessages, body_twist, pose_row
+from robotstack.runtime.ros2_messages import (
+    BASE_FRAME,
+    RosMessages,
+    body_twist,
+    check_ros_stamp,
+    pose_row,
+)
 from robotstack.tum import Trajectory
 
 ODOM_TOPIC = "/odom"
@@ -85,6 +94,10 @@ def export_bag(
         poses["selected"] = selected
     if odometry is None and not poses:
         raise InputError("nothing to export: give odometry or pose trajectories")
+    for label, trajectory in (("odometry", odometry), *poses.items()):
+        if trajectory is not None and len(trajectory):  # stamps increase: the ends suffice
+            for stamp in (int(trajectory.stamps_ns[0]), int(trajectory.stamps_ns[-1])):
+                check_ros_stamp(stamp, source=f"trajectory {label!r}")
     writer_class, plugins = _writer()
     build = RosMessages()
     typestore = build.store

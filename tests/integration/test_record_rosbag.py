@@ -19,6 +19,7 @@ from robotstack.cli.scenario import scenario
 from robotstack.errors import InputError
 from robotstack.estimate import ODOM_FRAME
 from robotstack.geometry import Pose2D, quaternion_to_yaw
+from robotstack.runtime.ros2_messages import ROS_STAMP_MAX_NS
 from robotstack.runtime.rosbag_export import export_bag as write_bag
 from robotstack.tum import read_tum
 
@@ -131,3 +132,22 @@ def test_export_bag_refuses_an_existing_folder_and_nothing_to_write(
         write_bag(tmp_path, odometry=read_tum(run / "odom.tum"))
     with pytest.raises(InputError, match="nothing to export"):
         write_bag(tmp_path / "new")
+
+
+@pytest.mark.parametrize(
+    ("first_s", "name"), [(2**31 - 0.5, "odometry"), (-2.0, "odometry"), (2**31 + 10.0, "map1")]
+)
+def test_export_bag_refuses_stamps_a_ros_header_cannot_hold(
+    run: Path, tmp_path: Path, first_s: float, name: str
+) -> None:
+    odom = read_tum(run / "odom.tum")
+    shifted = type(odom)(odom.stamps_ns - odom.stamps_ns[0] + int(first_s * 1e9), odom.rows)
+    trajectories = {"odometry": shifted} if name == "odometry" else {"poses": {name: shifted}}
+    out = tmp_path / "bag"
+    with pytest.raises(InputError, match="2038-01-19T03:14:07Z") as raised:
+        write_bag(out, **trajectories)  # type: ignore[arg-type]
+    assert raised.value.source == f"trajectory {name!r}" and raised.value.field == "stamp"
+    first, last = int(shifted.stamps_ns[0]), int(shifted.stamps_ns[-1])
+    offending = first if not 0 <= first <= ROS_STAMP_MAX_NS else last  # the ends, in order
+    assert f"{offending} ns" in str(raised.value)
+    assert not out.exists()  # refused before the bag folder is made
