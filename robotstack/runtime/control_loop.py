@@ -216,7 +216,12 @@ class ControlLoop:
             map_frame = self.navigator.map_frame or "map"
             recording.record(
                 TransformsRecord(
-                    now_ns, odometry.stamp_ns, map_frame, self.navigator.map_to_odom, odometry.pose
+                    now_ns,
+                    odometry.stamp_ns,
+                    map_frame,
+                    self.navigator.map_to_odom,
+                    odometry.pose,
+                    self.navigator.map_to_odom_stamp_ns,
                 )
             )
         if changed:

@@ -121,6 +121,9 @@ class Navigator:
         self._max_odom_age_ns = seconds_to_ns(max_odom_age_s)
         self._history_ns = seconds_to_ns(odometry_history_s)
         self.map_to_odom: Pose2D | None = None
+        #: The stamp of the selector step that set :attr:`map_to_odom` (kept when a later step
+        #: selects nothing, as the correction is).
+        self.map_to_odom_stamp_ns: int | None = None
         self.map_frame: str | None = None
         self._fix_ns: int | None = None
         self.last_step: LocalizationStep | None = None
@@ -186,6 +189,7 @@ class Navigator:
         if result.ok and result.estimate is not None and odometry is not None:
             assert result.pose is not None and odometry.pose is not None
             self.map_to_odom = result.pose @ odometry.pose.inverse()
+            self.map_to_odom_stamp_ns = step.stamp_ns
             self.map_frame = result.estimate.frame
             self._fix_ns = step.stamp_ns
             self.stats.selections += 1

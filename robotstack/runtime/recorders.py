@@ -3,8 +3,9 @@
 :class:`FanOutRecorder` hands every record to each of its recorders (MCAP and Zenoh together).
 :class:`TumRecorder` writes every localizer's trajectory and the selected one as TUM files.
 :class:`ZenohRecorder` publishes through a :class:`~robotstack.runtime.zenoh_bridge.ZenohBridge`
-what the bridge has keys for: estimates (odometry under ``odometry``), selection steps and
-diagnostics; the runtime's status snapshots go out with :meth:`ZenohRecorder.status`.
+what the bridge has keys for: estimates (odometry under ``odometry``), the map→odom correction
+when a selector step changes it, selection steps and diagnostics; the runtime's status snapshots
+go out with :meth:`ZenohRecorder.status`.
 """
 
 from __future__ import annotations
@@ -16,7 +17,13 @@ from pathlib import Path
 from robotstack.estimate import ODOM_FRAME, PoseEstimate
 from robotstack.geometry import Pose2D
 from robotstack.runtime.recorder import NullRecorder, Recorder
-from robotstack.runtime.records import DiagnosticRecord, EstimateRecord, Record, SelectionRecord
+from robotstack.runtime.records import (
+    DiagnosticRecord,
+    EstimateRecord,
+    Record,
+    SelectionRecord,
+    TransformsRecord,
+)
 from robotstack.runtime.run_status import StatusSnapshot
 from robotstack.runtime.zenoh_bridge import ZenohBridge
 from robotstack.tum import Trajectory, write_tum
@@ -37,8 +44,16 @@ class FanOutRecorder:
         self.recorders = (*self.recorders, recorder)
 
     def record(self, record: Record) -> None:
+        """Hand ``record`` to every recorder, also past one that raises; then raise the first
+        failure (a failing Zenoh publisher costs its own records, not the MCAP file's)."""
+        failure: Exception | None = None
         for recorder in self.recorders:
-            recorder.record(record)
+            try:
+                recorder.record(record)
+            except Exception as exc:
+                failure = failure or exc
+        if failure is not None:
+            raise failure
 
     def close(self) -> None:
         for recorder in self.recorders:
@@ -97,13 +112,15 @@ class TumRecorder(NullRecorder):
 
 
 class ZenohRecorder(NullRecorder):
-    """A :class:`Recorder` publishing over Zenoh (see the module docstring). Transforms, images,
-    per-cycle commands and raw CAN frames stay local (they have no key in the key space, and
-    50 Hz traffic belongs in the MCAP file). ``close`` undeclares the bridge; the session is
-    the caller's."""
+    """A :class:`Recorder` publishing over Zenoh (see the module docstring). Of the per-cycle
+    transforms only a changed map→odom goes out (odom→base_link goes with each odometry
+    estimate); images, per-cycle commands and raw CAN frames stay local (they have no key in
+    the key space, and 50 Hz traffic belongs in the MCAP file). ``close`` undeclares the
+    bridge; the session is the caller's."""
 
     def __init__(self, bridge: ZenohBridge) -> None:
         self.bridge = bridge
+        self._map_to_odom: tuple[str, int] | None = None  # (map frame, stamp) last published
 
     def record(self, record: Record) -> None:
         match record:
@@ -111,10 +128,21 @@ class ZenohRecorder(NullRecorder):
                 self.bridge.publish_odometry(estimate)
             case EstimateRecord(estimate=estimate):
                 self.bridge.publish_estimate(estimate)
+            case TransformsRecord(map_to_odom=Pose2D() as correction, map_to_odom_stamp_ns=int()):
+                self._publish_map_to_odom(record, correction)
             case SelectionRecord():
                 self.bridge.publish_selection(record.stamp_ns, record.fields)
             case DiagnosticRecord():
                 self.bridge.publish_diagnostic(record.log_ns, record.text, fault=record.fault)
+
+    def _publish_map_to_odom(self, record: TransformsRecord, correction: Pose2D) -> None:
+        assert record.map_to_odom_stamp_ns is not None
+        published = (record.map_frame, record.map_to_odom_stamp_ns)
+        if published != self._map_to_odom:
+            self._map_to_odom = published
+            self.bridge.publish_map_to_odom(
+                record.map_to_odom_stamp_ns, record.map_frame, correction
+            )
 
     def status(self, snapshot: StatusSnapshot) -> None:
         """Publish a runtime status snapshot under ``status``."""

@@ -38,8 +38,9 @@ class EstimateRecord:
 
 @dataclass(frozen=True, slots=True)
 class TransformsRecord:
-    """The REP-105 chain at ``log_ns``: ``map_frame``→odom (``None``: no map selected yet) and
-    odom→base_link (the odometry pose stamped ``stamp_ns``)."""
+    """The REP-105 chain at ``log_ns``: ``map_frame``→odom (``None``: no map selected yet; set
+    by the selector step stamped ``map_to_odom_stamp_ns``) and odom→base_link (the odometry
+    pose stamped ``stamp_ns``)."""
 
     channel: ClassVar[str] = "transforms"
     log_ns: int
@@ -47,6 +48,7 @@ class TransformsRecord:
     map_frame: str
     map_to_odom: Pose2D | None
     odom_to_base: Pose2D
+    map_to_odom_stamp_ns: int | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,13 +1,14 @@
 """Distributed operation over Eclipse Zenoh (optional extra ``robotstack[zenoh]``).
 
 :class:`ZenohBridge` publishes the stack's data under the key space of :mod:`robotstack.keyspace`
-and accepts velocity setpoints; :class:`RemoteLocalizerPublisher` runs on another machine and
-feeds a localizer's estimates to the robot, where the ``zenoh-remote`` localizer hands them to the
-selector. Sessions are configured explicitly (peer mode, multicast scouting off, listen/connect
-endpoints, an optional Zenoh configuration file), so nothing leaves the hosts the user names.
+(payloads :mod:`robotstack.payloads.v1`) and accepts velocity setpoints;
+:class:`RemoteLocalizerPublisher` runs on another machine and feeds a localizer's estimates to
+the robot, where the ``zenoh-remote`` localizer hands them to the selector. Sessions are
+configured explicitly (peer mode, multicast scouting off, listen/connect endpoints, an optional
+Zenoh configuration file), so nothing leaves the hosts the user names.
 Every payload is tagged with its encoding (``application/json``). With a
 :class:`~robotstack.runtime.ros2_zenoh.Ros2Publisher`, the bridge also publishes the estimates as
-CDR-encoded ROS 2 messages.
+CDR-encoded ROS 2 messages, and the selector's map→odom correction on their ``tf``.
 """
 
 from __future__ import annotations
@@ -19,8 +20,15 @@ from typing import Any
 from robotstack.clock import Clock, StampMapper
 from robotstack.errors import InputError
 from robotstack.estimate import PoseEstimate
+from robotstack.geometry import Pose2D
 from robotstack.keyspace import ENCODING, key
-from robotstack.payloads.v1 import decode_setpoint, encode_diagnostic, encode_estimate, encode_json
+from robotstack.payloads.v1 import (
+    decode_setpoint,
+    encode_diagnostic,
+    encode_estimate,
+    encode_json,
+    encode_map_to_odom,
+)
 from robotstack.runtime.ros2_zenoh import Ros2Publisher
 from robotstack.zenoh_session import open_session
 
@@ -67,6 +75,13 @@ class ZenohBridge:
         self._put(key(self._robot, "odometry"), encode_estimate(estimate))
         if self._ros2 is not None:
             self._ros2.publish_odometry(estimate)
+
+    def publish_map_to_odom(self, stamp_ns: int, map_frame: str, pose: Pose2D) -> None:
+        """The selector's map→odom correction under ``map_to_odom`` (and on the ROS 2 ``tf``),
+        valid from the selector step stamped ``stamp_ns`` (stack clock)."""
+        self._put(key(self._robot, "map_to_odom"), encode_map_to_odom(stamp_ns, map_frame, pose))
+        if self._ros2 is not None:
+            self._ros2.publish_map_to_odom(stamp_ns, map_frame, pose)
 
     def publish_selection(self, stamp_ns: int, record: Mapping[str, Any]) -> None:
         """One selector step under ``selection``."""

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Iterator
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -13,11 +14,12 @@ import pytest
 from zenoh_loopback import loopback_sessions, wait_until
 
 from robotstack.clock import ManualClock
+from robotstack.errors import InputError
 from robotstack.estimate import ODOM_FRAME, PoseEstimate, Status
 from robotstack.geometry import Pose2D, quaternion_to_yaw
 from robotstack.keyspace import key
-from robotstack.payloads.v1 import decode_estimate
-from robotstack.runtime.ros2_messages import UNESTIMATED_VARIANCE
+from robotstack.payloads.v1 import decode_estimate, decode_map_to_odom
+from robotstack.runtime.ros2_messages import ROS_STAMP_MAX_NS, UNESTIMATED_VARIANCE
 from robotstack.runtime.ros2_zenoh import Ros2Layout, Ros2Publisher, dds_type_name, ros_topic
 from robotstack.runtime.zenoh_bridge import ZenohBridge
 
@@ -153,3 +155,116 @@ def test_ros2_messages_decode_with_rosbags(sessions: Any, layout: Ros2Layout) ->
     assert str(json_sample.encoding) == "application/json"
     decoded_json = decode_estimate(json_sample.payload.to_bytes(), where="test")
     np.testing.assert_array_equal(decoded_json.covariance, COVARIANCE)
+
+
+def _liveliness_keys(session: Any) -> set[str]:
+    return {
+        str(reply.ok.key_expr) for reply in session.liveliness().get("@ros2_lv/0/**") if reply.ok
+    }
+
+
+@pytest.mark.parametrize("layout", list(Ros2Layout))
+def test_rmw_zenoh_liveliness_tokens_announce_node_and_publishers(
+    sessions: Any, layout: Ros2Layout
+) -> None:
+    robot_side, ros_side = sessions
+    ros2 = Ros2Publisher(robot_side, layout=layout, namespace="chair1", stamp_offset_ns=OFFSET_NS)
+    odometry = PoseEstimate(10**9, "wheel-odometry", ODOM_FRAME, Status.OK, Pose2D(1, 2, 0.3))
+    zid = str(robot_side.zid())
+    node = f"@ros2_lv/0/{zid}/0/0/NN/%/%chair1/robotstack"
+    try:
+        ros2.publish_odometry(odometry)  # declares odom (entity 1) and tf (entity 2)
+        if layout is Ros2Layout.BRIDGE:  # zenoh-bridge-ros2dds announces on DDS itself
+            assert not wait_until(
+                lambda: bool(_liveliness_keys(ros_side)), lambda: None, timeout_s=0.5
+            )
+            return
+        odom_type, tf_type = "nav_msgs/msg/Odometry", "tf2_msgs/msg/TFMessage"
+        expected = {
+            node,
+            f"@ros2_lv/0/{zid}/0/1/MP/%/%chair1/robotstack/%chair1%odom/"
+            f"nav_msgs::msg::dds_::Odometry_/{STORE.hash_rihs01(odom_type)}/::,10:,:,:,,",
+            f"@ros2_lv/0/{zid}/0/2/MP/%/%chair1/robotstack/%chair1%tf/"
+            f"tf2_msgs::msg::dds_::TFMessage_/{STORE.hash_rihs01(tf_type)}/::,10:,:,:,,",
+        }
+        keys: set[str] = set()
+
+        def query() -> None:
+            keys.clear()
+            keys.update(_liveliness_keys(ros_side))
+
+        assert wait_until(lambda: keys == expected, query), keys
+        # each token parses as rmw_zenoh's graph cache splits it: 13 chunks, the data key's parts
+        odom_token = next(k for k in keys if "%odom" in k).split("/")
+        assert len(odom_token) == 13 and odom_token[5] == "MP"
+        data_key = ros2.key_of("odom", odom_type).split("/")
+        assert odom_token[9] == "%" + "%".join(data_key[1:-2])  # the topic, mangled
+        assert odom_token[10:12] == data_key[-2:]  # type name and hash
+    finally:
+        ros2.close()
+    assert wait_until(lambda: not keys, query)  # undeclared with the publisher
+
+
+def test_map_to_odom_goes_out_on_tf_with_its_stamp(sessions: Any) -> None:
+    robot_side, ros_side = sessions
+    clock = ManualClock(10_000_000_000)
+    ros2 = Ros2Publisher(robot_side, namespace="chair1", stamp_offset_ns=OFFSET_NS)
+    bridge = ZenohBridge(robot_side, robot="chair1", clock=clock, ros2=ros2)
+    samples: dict[str, list[Any]] = {}
+    subscribers = [
+        ros_side.declare_subscriber(
+            expr, lambda s: samples.setdefault(str(s.key_expr), []).append(s)
+        )
+        for expr in ("chair1/tf", key("chair1", "map_to_odom"))
+    ]
+    try:
+        assert wait_until(
+            lambda: len(samples.get("chair1/tf", [])) >= 1,
+            lambda: bridge.publish_map_to_odom(9_950_000_000, "map2", Pose2D(0.5, -0.25, 0.1)),
+        )
+    finally:
+        for subscriber in subscribers:
+            subscriber.undeclare()
+        bridge.close()
+    tf = STORE.deserialize_cdr(
+        samples["chair1/tf"][-1].payload.to_bytes(), "tf2_msgs/msg/TFMessage"
+    )
+    (transform,) = tf.transforms
+    assert (transform.header.frame_id, transform.child_frame_id) == ("map2", "odom")
+    stamp = transform.header.stamp
+    assert stamp.sec * 10**9 + stamp.nanosec == 9_950_000_000 + OFFSET_NS
+    assert (transform.transform.translation.x, transform.transform.translation.y) == (0.5, -0.25)
+    r = transform.transform.rotation
+    assert quaternion_to_yaw(r.x, r.y, r.z, r.w) == pytest.approx(0.1)
+    (json_sample,) = samples[key("chair1", "map_to_odom")][-1:]
+    assert str(json_sample.encoding) == "application/json"
+    correction = decode_map_to_odom(json_sample.payload.to_bytes(), where="test")
+    assert (correction.stamp_ns, correction.frame) == (9_950_000_000, "map2")
+
+
+@pytest.mark.parametrize(
+    ("stamp_ns", "shown"),
+    [(2**31 * 10**9, "2147483648.000 s"), (-1, "-0.000 s"), (-(10**9) - 1, "-1.000 s")],
+)
+def test_stamps_a_ros_header_cannot_hold_are_refused(stamp_ns: int, shown: str) -> None:
+    ros2 = Ros2Publisher(FakeZenoh(), stamp_offset_ns=0)
+    estimate = PoseEstimate(stamp_ns, "map1", "map", Status.OK, Pose2D(0, 0, 0))
+    with pytest.raises(InputError, match="2038-01-19T03:14:07Z") as raised:
+        ros2.publish_pose(estimate)
+    assert raised.value.field == "stamp" and f"{stamp_ns} ns ({shown}" in str(raised.value)
+    ros2.publish_pose(replace(estimate, stamp_ns=ROS_STAMP_MAX_NS))  # the last one ROS holds
+    assert ROS_STAMP_MAX_NS == 2_147_483_647_999_999_999
+
+
+class FakeZenoh:
+    """A session that declares publishers that drop everything."""
+
+    def declare_publisher(self, key: str, encoding: str) -> Any:
+        class Publisher:
+            def put(self, payload: bytes, attachment: bytes | None = None) -> None:
+                pass
+
+            def undeclare(self) -> None:
+                pass
+
+        return Publisher()

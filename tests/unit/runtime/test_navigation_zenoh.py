@@ -89,3 +89,25 @@ def test_runtime_publishes_under_the_robot_keys(tmp_path: Path) -> None:
         pose.header.frame_id == json.loads(session.puts[f"{root}/localizer/map1/pose"][-1])["frame"]
     )
     assert session.encodings["test/tf"] == "application/cdr"
+
+    # map→odom: once per selector step that changed it, stamped with that step's frame
+    corrections = [json.loads(p) for p in session.puts[f"{root}/map_to_odom"]]
+    selections = [json.loads(p) for p in session.puts[f"{root}/selection"]]
+    selected_stamps = [s["frame_stamp_ns"] for s in selections if s["status"] == "selected"]
+    stamps = [c["stamp_ns"] for c in corrections]
+    assert stamps and stamps == sorted(set(stamps)) and set(stamps) <= set(selected_stamps)
+    assert len(stamps) >= len(selected_stamps) - 1  # the step of the last cycle may be pending
+    assert {(c["frame"], c["child_frame"]) for c in corrections} == {(pose.header.frame_id, "odom")}
+    tf_type = "tf2_msgs/msg/TFMessage"
+    ros_corrections = [
+        t
+        for payload in session.puts["test/tf"]
+        for t in store.deserialize_cdr(payload, tf_type).transforms
+        if t.child_frame_id == "odom"
+    ]
+    assert [
+        t.header.stamp.sec * 10**9 + t.header.stamp.nanosec - 1_766_000_000 * 10**9
+        for t in ros_corrections
+    ] == stamps
+    assert ros_corrections[-1].header.frame_id == corrections[-1]["frame"]
+    assert ros_corrections[-1].transform.translation.x == corrections[-1]["x"]
