@@ -8,12 +8,15 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+import pytest
 from navigation_scripted import build, load, run
 from rosbags.typesys import Stores, get_typestore
 
 from robotstack.clock import ManualClock
 from robotstack.keyspace import KEY_ROOT
+from robotstack.runtime.recorder import NullRecorder
 from robotstack.runtime.recorders import FanOutRecorder, ZenohRecorder
+from robotstack.runtime.records import DiagnosticRecord, Record
 from robotstack.runtime.ros2_zenoh import Ros2Publisher
 from robotstack.runtime.zenoh_bridge import ZenohBridge
 
@@ -111,3 +114,22 @@ def test_runtime_publishes_under_the_robot_keys(tmp_path: Path) -> None:
     ] == stamps
     assert ros_corrections[-1].header.frame_id == corrections[-1]["frame"]
     assert ros_corrections[-1].transform.translation.x == corrections[-1]["x"]
+
+
+def test_fan_out_hands_records_past_a_failing_recorder() -> None:
+    class Failing(NullRecorder):
+        def record(self, record: Record) -> None:
+            raise ConnectionError("zenoh put failed")
+
+    class Keeping(NullRecorder):
+        def __init__(self) -> None:
+            self.records: list[Record] = []
+
+        def record(self, record: Record) -> None:
+            self.records.append(record)
+
+    keeping = Keeping()
+    record = DiagnosticRecord(5, "following: localized", False)
+    with pytest.raises(ConnectionError, match="zenoh put failed"):
+        FanOutRecorder([Failing(), keeping]).record(record)
+    assert keeping.records == [record]  # the MCAP file behind a failing publisher still gets it
