@@ -20,6 +20,7 @@ import jsonschema
 import pytest
 from click.testing import CliRunner
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
 from sim_maps import posed_route_map, write_sim_config
 
 from robotstack.cli.localize import localize
@@ -137,6 +138,44 @@ def test_navigation_run_records_every_channel(map_dir: Path, tmp_path: Path) -> 
     assert len(metadata["maps"]["map1.sha256"]) == 64
     assert metadata["robotstack"]["robot"] == "record-test"
     assert "robot-config.json" in attachments
+
+    # what Foxglove's 3D panel needs (the protobuf channels decoded with mcap-protobuf-support):
+    # every drawn frame reaches `map` through /tf and /tf_static, the camera through base_link
+    parents: dict[str, str] = {}
+    drawn: dict[str, str] = {}
+    protobuf = [c.topic for c in summary.channels.values() if c.message_encoding == "protobuf"]
+    with path.open("rb") as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        for _, channel, _, message in reader.iter_decoded_messages(
+            topics=protobuf, log_time_order=False
+        ):
+            if channel.topic in ("/tf", "/tf_static"):
+                parents.update({t.child_frame_id: t.parent_frame_id for t in message.transforms})
+            elif channel.topic == "/scene":
+                (entity,) = message.entities
+                assert entity.id == "reference_line" and len(entity.lines[0].points) == len(line)
+                drawn["/scene"] = entity.frame_id
+            elif channel.topic == "/map/map1/keyframes":
+                assert len(message.poses) >= 2
+                drawn[channel.topic] = message.frame_id
+            elif channel.topic.startswith(("/camera/", "/map/")):
+                drawn[channel.topic] = message.frame_id
+
+    def chain(frame: str) -> list[str]:
+        frames = [frame]
+        while frames[-1] in parents and len(frames) < 10:
+            frames.append(parents[frames[-1]])
+        return frames
+
+    assert chain(drawn["/camera/left/compressed"]) == [
+        "camera_left_optical",
+        "base_link",
+        "odom",
+        "map",
+    ]
+    assert drawn["/camera/left/calibration"] == "camera_left_optical"
+    assert {chain(frame)[-1] for frame in drawn.values()} == {"map"}
+    assert set(drawn) >= {"/scene", "/map/map1/keyframes", "/map/map1/points"}
 
     # the same run as TUM files (navigate --tum): one pose per OK step, selected at each selection
     assert len((tum_dir / "map1.tum").read_text().splitlines()) == map_ok
