@@ -118,6 +118,16 @@ def test_recording_holds_the_drive(short_run: tuple[Path, dict[str, object]]) ->
     assert counts["/selection"] == entry["steps"]
     assert counts["/cmd/smoothed"] == entry["control_cycles"]
     assert counts["/can/frames"] > entry["control_cycles"]  # commands out + feedback in
+    # as Foxglove reads it: CRCs valid, dated, no message below the one before it, the scene
+    with (root / "run.mcap").open("rb") as handle:
+        reader = make_reader(handle, validate_crcs=True)
+        rows = [(c.topic, m.log_time) for _, c, m in reader.iter_messages(log_time_order=False)]
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    log_times = [t for _, t in rows]
+    assert log_times == sorted(log_times)
+    assert log_times[0] >= int(metadata["time"]["wall_start_ns"]) > 1_600_000_000 * 10**9
+    scene = {"/tf_static", "/scene", "/camera/left/calibration", "/map/map1/keyframes"}
+    assert scene <= set(counts) and all(counts[topic] >= 1 for topic in scene)
 
 
 def test_report_schema_names_the_bad_key() -> None:
