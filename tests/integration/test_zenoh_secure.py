@@ -19,7 +19,7 @@ from robotstack.keyspace import key
 from robotstack.localizer_contract import LocalizerContext, LocalizerSpec
 from robotstack.localizers.zenoh_remote import ZenohRemoteLocalizer
 from robotstack.payloads.v1 import encode_json
-from robotstack.runtime.ros2_zenoh import Ros2Publisher
+from robotstack.runtime.ros2_zenoh import Ros2Layout, Ros2Publisher
 from robotstack.runtime.zenoh_bridge import RemoteLocalizerPublisher, ZenohBridge
 from robotstack.zenoh_session import open_session, session_config
 
@@ -183,3 +183,42 @@ def test_config_file_is_merged_under_the_safe_defaults(lab: Path, tmp_path: Path
         session_config(config_file=typo)
     with pytest.raises(ConfigError, match="not found"):
         session_config(config_file=tmp_path / "absent.json5")
+
+
+def test_monitor_sees_the_rmw_zenoh_graph_and_no_one_else(lab: Path) -> None:
+    """With ``--zenoh-ros2 rmw_zenoh`` the chair's liveliness tokens (rmw_zenoh's graph: what
+    ``ros2 topic list`` shows) reach the monitor, and only the monitor."""
+    port = free_port()
+    chair = open_session(listen=[f"tls/127.0.0.1:{port}"], config_file=lab / "chair.json5")
+    ros2 = Ros2Publisher(chair, layout=Ros2Layout.RMW_ZENOH, namespace="chair1")
+    sessions = {name: _remote(lab, name, (port,)) for name in ("monitor", "lidar", "intruder")}
+    odometry = PoseEstimate(10**9, "wheel-odometry", "odom", Status.OK, Pose2D(1.0, 2.0, 0.3))
+    graph: dict[str, set[str]] = {name: set() for name in sessions}
+
+    def query() -> None:
+        ros2.publish_odometry(odometry)
+        for name, s in sessions.items():
+            graph[name] = {str(r.ok.key_expr) for r in s.liveliness().get("@ros2_lv/0/**") if r.ok}
+
+    announced: dict[str, set[str]] = {name: set() for name in sessions}  # as rmw_zenoh follows it
+    watchers = [
+        s.liveliness().declare_subscriber(
+            "@ros2_lv/0/**",
+            lambda sample, n=name: announced[n].add(str(sample.key_expr)),
+            history=True,
+        )
+        for name, s in sessions.items()
+    ]
+    try:
+        assert wait_until(lambda: len(graph["monitor"]) == 3, query, timeout_s=10.0), graph
+        assert {k.split("/")[5] for k in graph["monitor"]} == {"NN", "MP"}
+        assert wait_until(lambda: announced["monitor"] >= graph["monitor"], lambda: None)
+        assert not graph["lidar"] and not graph["intruder"]
+        assert not announced["lidar"] and not announced["intruder"]
+    finally:
+        for watcher in watchers:
+            watcher.undeclare()
+        ros2.close()
+        for s in sessions.values():
+            s.close()
+        chair.close()
