@@ -175,6 +175,8 @@ def decode(data: bytes, kind: type[_S], *, where: str, versioned: bool = True) -
         raise _invalid(exc, where) from None
     except msgspec.DecodeError as exc:
         raise InputError(f"payload is not JSON: {exc}", source=where) from None
+    except UnicodeDecodeError as exc:  # msgspec's error for a string that is not UTF-8
+        raise InputError(f"payload is not JSON: not UTF-8: {exc}", source=where) from None
 
 
 def encode_estimate(estimate: PoseEstimate) -> bytes:

@@ -5,9 +5,13 @@ bad payload is refused naming the key and the field."""
 from __future__ import annotations
 
 import json
+from typing import Any
 
 import numpy as np
 import pytest
+from fuzzing import FUZZ, inputs
+from hypothesis import given
+from hypothesis import strategies as st
 
 from robotstack.errors import InputError
 from robotstack.estimate import PoseEstimate, Status
@@ -128,6 +132,7 @@ def _payload(**changes: object) -> bytes:
         (GOLDEN[0][1].replace(b"1.5", b"NaN"), None, "not JSON"),
         (GOLDEN[0][1].replace(b"1.5", b"1e999"), "x", "Number out of range"),
         (b"\xff", None, "not JSON"),
+        (GOLDEN[0][1].replace(b'"map1"', b'"\xedap1"'), None, "not UTF-8"),
         (b"[1, 2]", None, "payload must be a JSON object"),
         (GOLDEN[0][1] + b" trailing", None, "not JSON"),
     ],
@@ -163,3 +168,32 @@ def test_setpoints_and_map_to_odom() -> None:
     with pytest.raises(InputError) as raised:
         decode_map_to_odom(payload.replace(b'"yaw":0.5', b'"yaw":null'), where=KEY)
     assert raised.value.field == "yaw"
+
+
+SETPOINT = b'{"stamp_ns":123,"v_mps":0.4,"omega_radps":-0.1}'
+MAP_TO_ODOM = (
+    b'{"v":1,"stamp_ns":42,"frame":"map1","child_frame":"odom","x":1.0,"y":-2.0,"yaw":0.5}'
+)
+
+
+@FUZZ
+@given(
+    decoder=st.sampled_from(
+        [
+            (decode_estimate, GOLDEN[0][1]),
+            (decode_estimate, GOLDEN[2][1]),
+            (decode_setpoint, SETPOINT),
+            (decode_map_to_odom, MAP_TO_ODOM),
+        ]
+    ),
+    data=st.data(),
+)
+def test_fuzzed_payloads_decode_or_name_the_key(decoder: Any, data: st.DataObject) -> None:
+    """Edited payloads and random bytes: a result or an InputError naming the key, nothing
+    else (the fuzz suite's rule for everything the stack reads)."""
+    decode, seed = decoder
+    payload = data.draw(inputs(seed))
+    try:
+        decode(payload, where=KEY)
+    except InputError as exc:
+        assert exc.source == KEY
