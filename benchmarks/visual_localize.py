@@ -10,13 +10,16 @@ relocalize, as in multi-map use) (one localizer instance each, the front end
 once per frame), repeated until ``--frames`` frames have run. OpenCV runs single-threaded
 (``cv2.setNumThreads(1)``), so everything runs on one core.
 Reports frames/s of the whole step (front end + all localizers) twice: from wall time, and from
-the CPU time of the thread (what an otherwise idle core would deliver: the machine is shared,
-and wall time includes waiting for the CPU), and the mean CPU time per frame of each stage: ORB
-extraction, stereo matching, projection matching, PnP (RANSAC and refinement) and
-relocalization.
+the CPU time of the process, all its threads (what otherwise idle cores would deliver: the
+machine is shared, and wall time includes waiting for the CPU), and the mean CPU time per frame
+of each stage: ORB extraction (both eyes, each timed in the thread that ran it, so
+``--parallel-eyes`` moves the right eye to a second core but keeps its CPU in the columns),
+stereo matching, projection matching, PnP (RANSAC and refinement) and relocalization; then the
+share of frames localized and the mean and largest position error of those against the ground
+truth (m, base_link in the map frame, every map's estimates together).
 
     .venv/bin/python benchmarks/visual_localize.py --mode vga --maps 1,2,4,8
-    .venv/bin/python benchmarks/visual_localize.py --mode hd720 --maps 1
+    .venv/bin/python benchmarks/visual_localize.py --mode hd720 --maps 1,4 --parallel-eyes
     .venv/bin/python benchmarks/visual_localize.py --source sim --mode vga --maps 1,4
     .venv/bin/python benchmarks/visual_localize.py --source sim --conditions 1,2,3,4 --start-m 27
 """
@@ -111,7 +114,7 @@ def main() -> None:
     parser.add_argument(
         "--parallel-eyes",
         action="store_true",
-        help="right-eye ORB in a worker thread (wall time only: its CPU is not in the CPU columns)",
+        help="right-eye ORB in a worker thread (a second core: less wall time, same CPU columns)",
     )
     args = parser.parse_args()
     cv2.setNumThreads(1)
@@ -133,6 +136,7 @@ def main() -> None:
         even = [mapping_front_end.extract(f) for f in frames[0::2]]
         maps = [map_from_posed_frames(even, list(T_map_cam[0::2]), T_base_cam=mount)]
         odd = frames[1::2]
+        odd_T_map_cam = T_map_cam[1::2]
     else:
         by_condition = {}
         conditions = [int(c) for c in (args.conditions or "1").split(",")]
@@ -145,7 +149,7 @@ def main() -> None:
                 map_features, list(map_poses), T_base_cam=mount
             )
         maps = [by_condition[c] for c in conditions]
-        odd, _, _ = sim_frames(
+        odd, odd_T_map_cam, _ = sim_frames(
             args.mode,
             fps=5.0,
             start_m=args.start_m + 0.25,
@@ -153,6 +157,7 @@ def main() -> None:
             condition=args.run_condition,
         )
         frames = odd
+    gt_xyz = (odd_T_map_cam @ np.linalg.inv(mount))[:, :3, 3]  # base_link in the map (m)
     visual_map = maps[0]
     print(
         f"mode {args.mode} {frames[0].calibration.width}x{frames[0].calibration.height}, "
@@ -162,7 +167,7 @@ def main() -> None:
     )
     header = (
         f"{'maps':>4} {'wall Hz':>8} {'CPU Hz':>7} {'CPU ms':>7} {'orb':>6} {'stereo':>7} "
-        f"{'proj':>6} {'pnp':>6} {'reloc':>6} {'ok %':>5}"
+        f"{'proj':>6} {'pnp':>6} {'reloc':>6} {'ok %':>5} {'err m':>6} {'max m':>6}"
     )
     print(header)
     for n_maps in (int(n) for n in args.maps.split(",")):
@@ -172,8 +177,9 @@ def main() -> None:
             for i in range(n_maps)
         ]
         ok = 0
+        errors_m: list[float] = []
         start = time.perf_counter_ns()
-        cpu_start = time.thread_time_ns()
+        cpu_start = time.process_time_ns()
         for k in range(args.frames):
             frame = odd[k % len(odd)]
             if k and k % len(odd) == 0:
@@ -182,9 +188,13 @@ def main() -> None:
             stamp = frame.stamp_ns + (k // len(odd)) * 10_000_000_000
             features = front_end.extract(frame)
             for loc in localizers:
-                ok += loc.update(stamp, {STEREO_FEATURES: features}).ok
+                if loc.update(stamp, {STEREO_FEATURES: features}).ok and loc.T_map_base is not None:
+                    ok += 1
+                    error = loc.T_map_base[:3, 3] - gt_xyz[k % len(odd)]
+                    errors_m.append(float(np.linalg.norm(error)))
         wall_ms = (time.perf_counter_ns() - start) / args.frames / 1e6
-        cpu_ms = (time.thread_time_ns() - cpu_start) / args.frames / 1e6
+        cpu_ms = (time.process_time_ns() - cpu_start) / args.frames / 1e6
+        front_end.close()
 
         def stage(name: str, parts: list[dict[str, int]]) -> float:
             return float(sum(p.get(name, 0) for p in parts)) / float(args.frames) / 1e6
@@ -195,8 +205,11 @@ def main() -> None:
             f"{stage('orb', [front_end.stage_ns]):>6.1f} "
             f"{stage('stereo', [front_end.stage_ns]):>7.1f} "
             f"{stage('projection_match', locs):>6.1f} {stage('pnp', locs):>6.1f} "
-            f"{stage('relocalization', locs):>6.1f} {100.0 * ok / args.frames / n_maps:>5.0f}"
+            f"{stage('relocalization', locs):>6.1f} {100.0 * ok / args.frames / n_maps:>5.0f} "
+            f"{np.mean(errors_m) if errors_m else np.nan:>6.3f} "
+            f"{max(errors_m, default=np.nan):>6.3f}"
         )
+    mapping_front_end.close()
     print("stage columns: mean CPU ms per frame, summed over all maps; reloc includes its PnP")
 
 

@@ -132,9 +132,11 @@ class FrontEnd:
     """ORB extraction and stereo matching: ``extract(frame) -> StereoFeatures``.
 
     Holds only the OpenCV detector; no per-frame state, so one instance may serve every map.
-    ``stage_timer``, when given (e.g. ``time.perf_counter_ns`` in a benchmark), accumulates the
-    time of the stages ``orb`` and ``stereo`` into :attr:`stage_ns` (ns); the front end itself
-    reads no clock. With ``parallel_eyes`` it owns a worker thread: :meth:`close` stops it.
+    ``stage_timer``, when given (e.g. ``time.thread_time_ns`` in a benchmark), accumulates the
+    time of the stages ``orb`` and ``stereo`` into :attr:`stage_ns` (ns); each eye's ORB is
+    timed in the thread that ran it, so with a thread CPU clock ``orb`` is the CPU of both eyes
+    also with ``parallel_eyes``. The front end itself reads no clock. With ``parallel_eyes`` it
+    owns a worker thread: :meth:`close` stops it.
     """
 
     def __init__(
@@ -165,43 +167,44 @@ class FrontEnd:
             self._pool.shutdown(wait=True)
             self._pool = None
 
-    def _detect(self, orb: cv2.ORB, image: NDArray[np.uint8], n_keep: int) -> _Orb:
-        keypoints = orb.detect(image, None)
-        if keypoints:
-            xy = np.asarray(cv2.KeyPoint.convert(keypoints), dtype=np.float32)
-            response = np.array([k.response for k in keypoints], dtype=np.float32)
-            chosen = spread_over_grid(xy, response, cell_px=self.config.grid_cell_px, n_keep=n_keep)
-            keypoints = [keypoints[i] for i in chosen]
-        keypoints, descriptors = orb.compute(image, keypoints)
+    def _detect(self, orb: cv2.ORB, image: NDArray[np.uint8], n_keep: int) -> tuple[_Orb, int]:
+        """One eye's ORB, spread over the grid, and the timer's ns it took (0 without a timer).
+
+        One ``detectAndCompute`` builds the pyramid once; descriptors of the candidates the grid
+        drops are computed too but cost less than a second pyramid (``detect`` then ``compute``
+        of the kept ones gives the same keypoints and descriptors, bit for bit).
+        """
+        start = self._timer() if self._timer else 0
+        keypoints, descriptors = orb.detectAndCompute(image, None)
         if descriptors is None or len(keypoints) == 0:
-            return _Orb(
+            empty = _Orb(
                 np.zeros((0, 2), np.float32),
                 np.zeros(0, np.int8),
                 np.zeros((0, DESCRIPTOR_BYTES), np.uint8),
             )
-        return _Orb(
-            np.asarray(cv2.KeyPoint.convert(keypoints), dtype=np.float32),
-            np.array([k.octave for k in keypoints], dtype=np.int8),
-            np.ascontiguousarray(descriptors, dtype=np.uint8),
-        )
+            return empty, (self._timer() - start if self._timer else 0)
+        xy = np.asarray(cv2.KeyPoint.convert(keypoints), dtype=np.float32)
+        response = np.array([k.response for k in keypoints], dtype=np.float32)
+        octave = np.array([k.octave for k in keypoints], dtype=np.int8)
+        chosen = spread_over_grid(xy, response, cell_px=self.config.grid_cell_px, n_keep=n_keep)
+        result = _Orb(xy[chosen], octave[chosen], np.ascontiguousarray(descriptors[chosen]))
+        return result, (self._timer() - start if self._timer else 0)
 
     def extract(self, frame: StereoFrame) -> StereoFeatures:
         """Features of one rectified stereo frame (see the module docstring)."""
-        start = self._timer() if self._timer else 0
         n = self.config.n_features
         if self._pool is not None:
             pending = self._pool.submit(self._detect, self._orb_right, frame.right, n)
-            left = self._detect(self._orb_left, frame.left, n)
-            right = pending.result()
+            left, left_ns = self._detect(self._orb_left, frame.left, n)
+            right, right_ns = pending.result()
         else:
-            left = self._detect(self._orb_left, frame.left, n)
-            right = self._detect(self._orb_right, frame.right, n)
-        middle = self._timer() if self._timer else 0
+            left, left_ns = self._detect(self._orb_left, frame.left, n)
+            right, right_ns = self._detect(self._orb_right, frame.right, n)
+        start = self._timer() if self._timer else 0
         right_x = self._match_stereo(frame, left, right)
         if self._timer:
-            end = self._timer()
-            self.stage_ns["orb"] = self.stage_ns.get("orb", 0) + middle - start
-            self.stage_ns["stereo"] = self.stage_ns.get("stereo", 0) + end - middle
+            self.stage_ns["orb"] = self.stage_ns.get("orb", 0) + left_ns + right_ns
+            self.stage_ns["stereo"] = self.stage_ns.get("stereo", 0) + self._timer() - start
         calib = frame.calibration
         disparity = left.xy[:, 0] - right_x
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -323,12 +326,13 @@ class FrontEnd:
         patch_l = sample(frame.left, ul[:, None] + offsets[None, :], rows)
         patch_l -= patch_l[:, w : w + 1, w : w + 1]
         strip_r = sample(frame.right, ur[:, None] + strip[None, :], rows)
-        # windows of the strip, one per shift: (n, rows, shifts, cols)
-        windows = np.lib.stride_tricks.sliding_window_view(strip_r, 2 * w + 1, axis=2)
-        centre = strip_r[:, w, w : w + 2 * search + 1]
-        sad = np.abs(windows - centre[:, None, :, None] - patch_l[:, :, None, :]).sum(
-            axis=(1, 3), dtype=np.float64
-        )
+        # one shift at a time: small int16 temporaries, exact int32 sums (< 81 x 765)
+        sad = np.empty((n, 2 * search + 1), dtype=np.int32)
+        for shift in range(2 * search + 1):
+            diff = strip_r[:, :, shift : shift + 2 * w + 1] - patch_l
+            diff -= strip_r[:, w, w + shift, None, None]
+            np.abs(diff, out=diff)
+            sad[:, shift] = diff.reshape(n, -1).sum(axis=1, dtype=np.int32)
         best = np.argmin(sad, axis=1)
         idx = np.arange(n)
         b = np.clip(best, 1, 2 * search - 1)
