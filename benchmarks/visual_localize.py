@@ -27,6 +27,7 @@ truth (m, base_link in the map frame, every map's estimates together).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 
@@ -111,19 +112,43 @@ def main() -> None:
         "conditions; 27: the window side, where conditions differ)",
     )
     parser.add_argument("--features", type=int, default=None, help="ORB features per frame")
+    parser.add_argument("--fast-threshold", type=int, default=None, help="FAST threshold")
+    parser.add_argument("--levels", type=int, default=None, help="ORB pyramid levels")
+    parser.add_argument(
+        "--candidate-factor", type=float, default=None, help="candidates per kept keypoint"
+    )
+    parser.add_argument(
+        "--first-level",
+        type=int,
+        default=0,
+        help="finest pyramid level of the localized frames (the map keeps level 0)",
+    )
     parser.add_argument(
         "--parallel-eyes",
         action="store_true",
         help="right-eye ORB in a worker thread (a second core: less wall time, same CPU columns)",
     )
+    parser.add_argument(
+        "--mono",
+        action="store_true",
+        help="localized frames without the right eye (no stereo; the map keeps stereo)",
+    )
     args = parser.parse_args()
     cv2.setNumThreads(1)
     single_threaded_blas()  # as the CLI runs
     default_features = 1000 if args.mode == "vga" else 1500
+    tuning = {
+        "fast_threshold": args.fast_threshold,
+        "n_levels": args.levels,
+        "candidate_factor": args.candidate_factor,
+    }
     config = FrontEndConfig(
-        n_features=args.features or default_features, parallel_eyes=args.parallel_eyes
+        n_features=args.features or default_features,
+        parallel_eyes=args.parallel_eyes,
+        **{k: v for k, v in tuning.items() if v is not None},
     )
     mapping_front_end = FrontEnd(config)
+    config = dataclasses.replace(config, first_level=args.first_level, stereo=not args.mono)
     if args.source == "kitti":
         if not (KITTI_DIR / "calib.txt").is_file():
             raise SystemExit(f"KITTI data not found at {KITTI_DIR}")
@@ -161,7 +186,9 @@ def main() -> None:
     visual_map = maps[0]
     print(
         f"mode {args.mode} {frames[0].calibration.width}x{frames[0].calibration.height}, "
-        f"{config.n_features} features, parallel eyes {config.parallel_eyes}, "
+        f"{config.n_features} features, FAST {config.fast_threshold}, {config.n_levels} levels, "
+        f"{config.candidate_factor:g} candidates/feature, first level {config.first_level}, "
+        f"stereo {config.stereo}, parallel eyes {config.parallel_eyes}, "
         f"map {visual_map.n_keyframes} keyframes "
         f"{visual_map.n_points} points; {args.frames} frames per row"
     )

@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from robotstack.errors import ConfigError
 from robotstack.localizers.visual.model import StereoFeatures
 from robotstack.localizers.visual.runs import expand_runs
 from robotstack.ranges import POSITIVE, Range, check_fields
@@ -42,6 +43,7 @@ _RANGES = {
     "n_features": Range(50, integer=True),
     "scale_factor": Range(1.0, 2.0, low_open=True),
     "n_levels": Range(1, 16, integer=True),
+    "first_level": Range(0, 15, integer=True),
     "fast_threshold": Range(1, 100, integer=True),
     "grid_cell_px": Range(8, 512, integer=True),
     "candidate_factor": Range(1.0),
@@ -66,6 +68,14 @@ class FrontEndConfig:
     - ``depth_limit_baselines``: depth limit in baselines (ORB-SLAM2 ThDepth).
     - ``parallel_eyes``: extract the right image's ORB in a worker thread while the caller's
       thread does the left one (OpenCV releases the GIL: two cores, less latency).
+    - ``first_level``: the finest pyramid level extracted (0: the full image). Above 0 the
+      ORB runs on the image downscaled by ``scale_factor ** first_level`` with the levels
+      ``first_level .. n_levels - 1`` only, keypoints numbered with their octave in the full
+      pyramid and placed in full-resolution pixels, so they match maps built at full resolution
+      (cheaper, coarser: a tracking option, see docs/visual-map.md).
+    - ``stereo``: extract and match the right image. Without it no keypoint has a right-image
+      match or a depth (localization in a map is then monocular PnP against the map's points;
+      building a map needs stereo).
     """
 
     n_features: int = 1500
@@ -78,9 +88,16 @@ class FrontEndConfig:
     stereo_ratio: float = 0.9
     depth_limit_baselines: float = 40.0
     parallel_eyes: bool = True
+    first_level: int = 0
+    stereo: bool = True
 
     def __post_init__(self) -> None:
         check_fields(self, _RANGES)
+        if self.first_level >= self.n_levels:
+            raise ConfigError(
+                f"must be below n_levels ({self.n_levels}), got {self.first_level}",
+                field="first_level",
+            )
 
 
 def hamming_rows(a: NDArray[np.uint8], b: NDArray[np.uint8]) -> NDArray[np.int32]:
@@ -128,6 +145,11 @@ class _Orb:
     descriptors: NDArray[np.uint8]
 
 
+_NO_ORB = _Orb(
+    np.zeros((0, 2), np.float32), np.zeros(0, np.int8), np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
+)
+
+
 class FrontEnd:
     """ORB extraction and stereo matching: ``extract(frame) -> StereoFeatures``.
 
@@ -151,7 +173,7 @@ class FrontEnd:
             cv2.ORB.create(
                 nfeatures=int(c.n_features * c.candidate_factor),
                 scaleFactor=c.scale_factor,
-                nlevels=c.n_levels,
+                nlevels=c.n_levels - c.first_level,
                 edgeThreshold=19,
                 patchSize=31,
                 fastThreshold=c.fast_threshold,
@@ -175,17 +197,20 @@ class FrontEnd:
         of the kept ones gives the same keypoints and descriptors, bit for bit).
         """
         start = self._timer() if self._timer else 0
+        first = self.config.first_level
+        if first:
+            height, width = image.shape
+            size = (round(width / self._scales[first]), round(height / self._scales[first]))
+            image = np.asarray(cv2.resize(image, size, interpolation=cv2.INTER_LINEAR), np.uint8)
         keypoints, descriptors = orb.detectAndCompute(image, None)
         if descriptors is None or len(keypoints) == 0:
-            empty = _Orb(
-                np.zeros((0, 2), np.float32),
-                np.zeros(0, np.int8),
-                np.zeros((0, DESCRIPTOR_BYTES), np.uint8),
-            )
-            return empty, (self._timer() - start if self._timer else 0)
+            return _NO_ORB, (self._timer() - start if self._timer else 0)
         xy = np.asarray(cv2.KeyPoint.convert(keypoints), dtype=np.float32)
         response = np.array([k.response for k in keypoints], dtype=np.float32)
         octave = np.array([k.octave for k in keypoints], dtype=np.int8)
+        if first:  # back to full-resolution pixels and full-pyramid octaves
+            xy = (xy * np.float32(self._scales[first])).astype(np.float32)
+            octave += np.int8(first)
         chosen = spread_over_grid(xy, response, cell_px=self.config.grid_cell_px, n_keep=n_keep)
         result = _Orb(xy[chosen], octave[chosen], np.ascontiguousarray(descriptors[chosen]))
         return result, (self._timer() - start if self._timer else 0)
@@ -193,7 +218,10 @@ class FrontEnd:
     def extract(self, frame: StereoFrame) -> StereoFeatures:
         """Features of one rectified stereo frame (see the module docstring)."""
         n = self.config.n_features
-        if self._pool is not None:
+        if not self.config.stereo:
+            left, left_ns = self._detect(self._orb_left, frame.left, n)
+            right, right_ns = _NO_ORB, 0
+        elif self._pool is not None:
             pending = self._pool.submit(self._detect, self._orb_right, frame.right, n)
             left, left_ns = self._detect(self._orb_left, frame.left, n)
             right, right_ns = pending.result()

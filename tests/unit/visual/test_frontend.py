@@ -117,3 +117,40 @@ def test_parallel_eyes_give_the_same_features() -> None:
     parallel.close()
     assert np.array_equal(a.keypoints_px, b.keypoints_px)
     assert np.array_equal(a.right_x_px, b.right_x_px, equal_nan=True)
+
+
+def test_first_level_extracts_coarse_levels_in_full_resolution_pixels() -> None:
+    disparity = 12.4
+    frame = shifted_pair(disparity)
+    full = FrontEnd(FrontEndConfig(parallel_eyes=False)).extract(frame)
+    coarse = FrontEnd(FrontEndConfig(first_level=2, parallel_eyes=False)).extract(frame)
+    assert set(np.unique(coarse.octaves)) == set(range(2, 8))
+    # full-resolution pixels: the keypoints span the image, not its downscaled top-left part
+    assert coarse.keypoints_px[:, 0].max() > 0.9 * WIDTH
+    assert coarse.keypoints_px[:, 1].max() > 0.9 * HEIGHT
+    matched = np.isfinite(coarse.right_x_px)
+    assert matched.mean() > 0.6
+    measured = coarse.keypoints_px[matched, 0] - coarse.right_x_px[matched]
+    assert abs(float(np.median(measured)) - disparity) < 0.3
+    # the same corner found at level 2 of both pyramids has the same descriptor, near enough
+    level2 = full.octaves == 2
+    near = np.hypot(*(full.keypoints_px[level2, None, :] - coarse.keypoints_px[None, :, :]).T)
+    pairs = np.argwhere(near.T < 1.0)
+    assert len(pairs) > 20
+    distance = hamming_rows(full.descriptors[level2][pairs[:, 0]], coarse.descriptors[pairs[:, 1]])
+    assert np.median(distance) < 40
+
+
+def test_first_level_must_leave_a_level() -> None:
+    with pytest.raises(ConfigError, match="first_level"):
+        FrontEndConfig(n_levels=4, first_level=4)
+
+
+def test_without_stereo_the_left_features_stay_and_nothing_has_depth() -> None:
+    frame = shifted_pair(9.3)
+    stereo = FrontEnd(FrontEndConfig(parallel_eyes=False)).extract(frame)
+    mono = FrontEnd(FrontEndConfig(stereo=False)).extract(frame)
+    assert np.array_equal(mono.keypoints_px, stereo.keypoints_px)
+    assert np.array_equal(mono.descriptors, stereo.descriptors)
+    assert np.isfinite(stereo.right_x_px).sum() > 100
+    assert not np.any(np.isfinite(mono.right_x_px)) and not np.any(np.isfinite(mono.depth_m))
