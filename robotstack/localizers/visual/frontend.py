@@ -180,7 +180,7 @@ class FrontEnd:
             )
             for _ in range(2)
         )
-        self._pool = ThreadPoolExecutor(max_workers=1) if c.parallel_eyes else None
+        self._pool = ThreadPoolExecutor(max_workers=1) if c.parallel_eyes and c.stereo else None
         self._scales = c.scale_factor ** np.arange(c.n_levels, dtype=np.float64)
 
     def close(self) -> None:
