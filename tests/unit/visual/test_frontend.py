@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import cv2
 import numpy as np
 import pytest
@@ -154,3 +156,18 @@ def test_without_stereo_the_left_features_stay_and_nothing_has_depth() -> None:
     assert np.array_equal(mono.descriptors, stereo.descriptors)
     assert np.isfinite(stereo.right_x_px).sum() > 100
     assert not np.any(np.isfinite(mono.right_x_px)) and not np.any(np.isfinite(mono.depth_m))
+
+
+def test_stage_timer_counts_both_eyes_in_their_own_threads() -> None:
+    local = threading.local()
+
+    def ticks() -> int:  # a per-thread clock: one tick per reading
+        local.now = getattr(local, "now", 0) + 1
+        return int(local.now)
+
+    for parallel in (False, True):
+        front_end = FrontEnd(FrontEndConfig(parallel_eyes=parallel), stage_timer=ticks)
+        front_end.extract(shifted_pair(9.3))
+        front_end.close()
+        # each eye: one reading before and one after, in the thread that ran it
+        assert front_end.stage_ns == {"orb": 2, "stereo": 1}
