@@ -1,13 +1,13 @@
 """Benchmark: visual localization rate against N maps, with per-stage timings.
 
-Real KITTI stereo frames (../shared/data/kitti-stereo-seq2) resized to the ZED2's VGA (672x376)
-or HD720 (1280x720) modes, intrinsics scaled with them, or (``--source sim``) the simulator's
-office rendered at the mode. A map is built from frames at their ground-truth poses (KITTI: the
-even frames; sim: one every 0.5 m); the other frames (KITTI: odd; sim: 0.1 m apart, offset by
-0.25 m) are localized, in order, in N copies of it (sim with ``--conditions``: in maps built
-under those conditions, so that the maps of other conditions are lost on the window side and
-relocalize, as in multi-map use) (one localizer instance each, the front end
-once per frame), repeated until ``--frames`` frames have run. OpenCV runs single-threaded
+Real KITTI stereo frames (../shared/data/kitti-stereo-seq2) resized to the ZED2's VGA (672x376) or
+HD720 (1280x720) modes, intrinsics scaled with them (``--mode kitti``: at their own 1241x376), or
+(``--source sim``) the simulator's office rendered at the mode. A map is built from frames at their
+ground-truth poses (KITTI: the even frames; sim: one every 0.5 m); the other frames (KITTI: odd;
+sim: 0.1 m apart, offset by 0.25 m) are localized, in order, in N copies of it (sim with
+``--conditions``: in maps built under those conditions, so that the maps of other conditions are
+lost on the window side and relocalize, as in multi-map use) (one localizer instance each, the
+front end once per frame), repeated until ``--frames`` frames have run. OpenCV runs single-threaded
 (``cv2.setNumThreads(1)``), so everything runs on one core.
 Reports frames/s of the whole step (front end + all localizers) twice: from wall time, and from
 the CPU time of the process, all its threads (what otherwise idle cores would deliver: the
@@ -20,6 +20,7 @@ truth (m, base_link in the map frame, every map's estimates together).
 
     .venv/bin/python benchmarks/visual_localize.py --mode vga --maps 1,2,4,8
     .venv/bin/python benchmarks/visual_localize.py --mode hd720 --maps 1,4 --parallel-eyes
+    .venv/bin/python benchmarks/visual_localize.py --mode hd720 --maps 1,4 --mono --first-level 1
     .venv/bin/python benchmarks/visual_localize.py --source sim --mode vga --maps 1,4
     .venv/bin/python benchmarks/visual_localize.py --source sim --conditions 1,2,3,4 --start-m 27
 """
@@ -47,13 +48,17 @@ from robotstack.sources import open_source
 from robotstack.stereo import StereoCalibration, StereoFrame
 
 KITTI_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti-stereo-seq2"
-MODES = {"vga": (672, 376), "hd720": (1280, 720)}
+MODES = {"vga": (672, 376), "hd720": (1280, 720), "kitti": None}  # kitti: its own 1241x376
 
 
 def resized_frames(mode: str) -> list[StereoFrame]:
-    """Every KITTI frame resized to the mode's size, with the intrinsics scaled."""
-    width, height = MODES[mode]
+    """Every KITTI frame resized to the mode's size, with the intrinsics scaled (``kitti``: as
+    recorded)."""
     source = KittiSource(KITTI_DIR)
+    size = MODES[mode]
+    if size is None:
+        return list(iter(source.read, None))
+    width, height = size
     c = source.calibration
     sx, sy = width / c.width, height / c.height
     calib = StereoCalibration(
@@ -61,7 +66,6 @@ def resized_frames(mode: str) -> list[StereoFrame]:
     )
     frames = []
     while (frame := source.read()) is not None:
-        size = (width, height)
         left = np.asarray(cv2.resize(frame.left, size, interpolation=cv2.INTER_AREA), np.uint8)
         right = np.asarray(cv2.resize(frame.right, size, interpolation=cv2.INTER_AREA), np.uint8)
         frames.append(StereoFrame(frame.stamp_ns, left, right, calib, frame.sequence))
@@ -134,6 +138,8 @@ def main() -> None:
         help="localized frames without the right eye (no stereo; the map keeps stereo)",
     )
     args = parser.parse_args()
+    if args.source == "sim" and MODES[args.mode] is None:
+        parser.error("--mode kitti needs --source kitti")
     cv2.setNumThreads(1)
     single_threaded_blas()  # as the CLI runs
     default_features = 1000 if args.mode == "vga" else 1500
