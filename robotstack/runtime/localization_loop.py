@@ -22,7 +22,7 @@ import queue
 import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 from robotstack.clock import NS_PER_S, Clock
 from robotstack.estimate import PoseEstimate
@@ -86,6 +86,27 @@ class FrameLocalizer(Protocol):
 
     def close(self) -> None:
         """Release workers (nothing for in-process localization)."""
+        ...
+
+
+@runtime_checkable
+class PipelinedLocalizer(FrameLocalizer, Protocol):
+    """A :class:`FrameLocalizer` that takes up to :attr:`depth` frames before the estimates of
+    the first come back (:class:`~robotstack.runtime.worker.ProcessLocalizer`)."""
+
+    depth: int
+
+    @property
+    def in_flight(self) -> int:
+        """Frames submitted whose estimates have not been collected."""
+        ...
+
+    def submit(self, stamp_ns: int, frame: StereoFrame) -> None:
+        """Start localizing ``frame`` (at most :attr:`depth` in flight)."""
+        ...
+
+    def collect(self) -> tuple[int, Mapping[str, PoseEstimate]]:
+        """Wait for the oldest frame in flight: its stamp and every map localizer's estimate."""
         ...
 
 
@@ -177,12 +198,14 @@ class LocalizationLoop:
         self.handoff = handoff
         self.recording = recording
         self.pacer = FramePacer(replay=replay)
+        self.frames_read = 0
         self.frames_localized = 0
         self.frames_skipped = 0  # behind a replay, a repeated stamp, or the control loop
         #: Frame stamp to estimates handed over (ns), per localized frame.
         self.latency_ns: collections.deque[int] = collections.deque(maxlen=LATENCY_KEPT)
         self._last_stamp_ns: int | None = None
         self._done_stamps: collections.deque[int] = collections.deque()
+        self._pending: collections.deque[StereoFrame] = collections.deque()  # in flight
 
     @property
     def camera(self) -> CameraStatus:
@@ -200,8 +223,13 @@ class LocalizationLoop:
             self._failed("camera failed", exc)
             return None
         if frame is None:
-            self.handoff.status = CameraStatus(CameraState.ENDED)
-            return None
+            localized = None
+            if isinstance(self.localizer, PipelinedLocalizer):  # the frames still in flight
+                localized = self._collect(self.localizer, keep=0)
+            if self.camera.state is not CameraState.FAILED:
+                self.handoff.status = CameraStatus(CameraState.ENDED)
+            return localized
+        self.frames_read += 1
         if self.camera.state is not CameraState.RUNNING:
             self.handoff.status = CameraStatus(CameraState.RUNNING)
         now_ns = self.clock.now_ns()
@@ -217,12 +245,44 @@ class LocalizationLoop:
         if self.handoff.full:
             self.frames_skipped += 1  # the control loop has not taken the last ones yet
             return None
+        localizer = self.localizer
+        if not isinstance(localizer, PipelinedLocalizer):
+            try:
+                estimates = localizer.localize(stamp_ns, frame)
+            except Exception as exc:  # isolation: a failing localization worker stops the chair
+                self._failed("localization failed", exc)
+                return None
+            self._last_stamp_ns = stamp_ns
+            return self._hand_over(stamp_ns, frame, estimates)
         try:
-            estimates = self.localizer.localize(stamp_ns, frame)
+            localizer.submit(stamp_ns, frame)
         except Exception as exc:  # isolation: a failing localization worker stops the chair
             self._failed("localization failed", exc)
             return None
         self._last_stamp_ns = stamp_ns
+        self._pending.append(frame)
+        return self._collect(localizer, keep=localizer.depth - 1)
+
+    def _collect(self, localizer: PipelinedLocalizer, *, keep: int) -> LocalizedFrame | None:
+        """Select and hand over the frames in flight beyond ``keep`` (oldest first); the last
+        one handed over, or ``None``."""
+        localized = None
+        while localizer.in_flight > keep:
+            frame = self._pending.popleft()
+            try:
+                stamp_ns, estimates = localizer.collect()
+            except Exception as exc:  # isolation: a failing localization worker stops the chair
+                self._failed("localization failed", exc)
+                return None
+            localized = self._hand_over(stamp_ns, frame, estimates)
+            if localized is None:
+                return None
+        return localized
+
+    def _hand_over(
+        self, stamp_ns: int, frame: StereoFrame, estimates: Mapping[str, PoseEstimate]
+    ) -> LocalizedFrame | None:
+        """The selector step of a localized frame, handed to the control loop and recorded."""
         try:
             step = self.select(stamp_ns, estimates)
         except Exception as exc:  # isolation: a failing selection step stops the chair

@@ -13,11 +13,16 @@ stops the chair.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import dataclasses
 import multiprocessing as mp
 import os
+import queue
+import threading
+import time
 from collections.abc import Collection, Mapping
+from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
 from pathlib import Path
@@ -33,6 +38,7 @@ from robotstack.localizer_contract import STEREO_FRAME, LocalizerContext, Locali
 from robotstack.plugins import PluginManager
 from robotstack.runtime.blas import single_threaded_blas
 from robotstack.runtime.pipeline import LocalizationPipeline
+from robotstack.runtime.reloc_budget import RELOC_PER_FRAME
 from robotstack.runtime.robot_config import RobotConfig
 from robotstack.stereo import StereoCalibration, StereoFrame
 
@@ -40,6 +46,8 @@ from robotstack.stereo import StereoCalibration, StereoFrame
 START_TIMEOUT_S = 300.0
 #: Default time (s) the worker may take for one frame.
 REPLY_TIMEOUT_S = 30.0
+#: Frames in flight by default: the front end of one overlaps the map localizers of the other.
+PIPELINE_DEPTH = 2
 
 EstimateTuple = tuple[
     int,
@@ -104,7 +112,13 @@ def _pipeline_from_payload(payload: Mapping[str, Any]) -> LocalizationPipeline:
     context = LocalizerContext(clock=MonotonicClock(), resources=resources)
     modules = payload["plugin_modules"]
     manager = PluginManager() if modules is None else PluginManager(builtins=modules)
-    return LocalizationPipeline(manager=manager, specs=specs, context=context)
+    return LocalizationPipeline(
+        manager=manager,
+        specs=specs,
+        context=context,
+        reloc_per_frame=RELOC_PER_FRAME,
+        stage_timer=time.thread_time_ns,
+    )
 
 
 def _as_tuple(estimate: PoseEstimate) -> EstimateTuple:
@@ -137,33 +151,27 @@ def _from_tuple(item: EstimateTuple) -> PoseEstimate:
     )
 
 
-def worker_main(conn: Connection, payload: dict[str, Any]) -> None:
-    """The worker process: build the pipeline, then answer frames until told to stop."""
-    try:
-        single_threaded_blas()
-        priority = payload["realtime_priority"]
-        if priority is not None:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        pipeline = _pipeline_from_payload(payload)
-    except Exception as exc:  # reported to the parent, which refuses to start
-        conn.send(("error", f"{type(exc).__name__}: {exc}"))
-        return
-    conn.send(("ready", None))
-    shm: SharedMemory | None = None
+def _receive_frames(
+    frames: Connection,
+    pipeline: LocalizationPipeline,
+    derived: queue.SimpleQueue[tuple[Any, ...] | None],
+) -> None:
+    """The worker's front-end thread: each frame from its shared-memory slot through the
+    pipeline's derivers (the front end), onto ``derived`` for the map thread; ``None`` at the
+    end."""
+    blocks: dict[str, SharedMemory] = {}  # the parent owns and unlinks them
     try:
         while True:
             try:
-                message = conn.recv()
+                message = frames.recv()
             except EOFError:
                 return
             if message[0] == "stop":
                 return
             _, name, shape, stamp_ns, sequence, calibration, original_ns = message
-            if shm is None or shm.name != name:
-                if shm is not None:
-                    shm.close()
-                shm = SharedMemory(name=name)  # the parent owns and unlinks it
-            images = np.ndarray((2, *shape), dtype=np.uint8, buffer=shm.buf)
+            if name not in blocks:
+                blocks[name] = SharedMemory(name=name)
+            images = np.ndarray((2, *shape), dtype=np.uint8, buffer=blocks[name].buf)
             frame = StereoFrame(
                 stamp_ns=stamp_ns,
                 left=images[0],
@@ -173,15 +181,73 @@ def worker_main(conn: Connection, payload: dict[str, Any]) -> None:
                 original_stamp_ns=original_ns,
             )
             try:
-                estimates = pipeline.process(stamp_ns, {STEREO_FRAME: frame})
-            except Exception as exc:  # isolation: the parent stops the chair on this reply
-                conn.send(("error", f"{type(exc).__name__}: {exc}"))
-                continue
+                derived.put(("derived", stamp_ns, pipeline.derive({STEREO_FRAME: frame})))
+            except Exception as exc:  # reported with this frame's reply
+                derived.put(("error", stamp_ns, f"{type(exc).__name__}: {exc}"))
             del images, frame
-            conn.send(("result", [(name, _as_tuple(e)) for name, e in estimates.items()]))
     finally:
-        if shm is not None:
-            shm.close()
+        derived.put(None)
+        # the map thread may still read a frame's images: the blocks close with the process
+
+
+def worker_main(frames: Connection, results: Connection, payload: dict[str, Any]) -> None:
+    """The worker process: build the pipeline, then answer frames until told to stop. Two
+    threads: the front end of the next frame runs (OpenCV releases the GIL) while this thread
+    runs the map localizers on the current one."""
+    try:
+        single_threaded_blas()
+        priority = payload["realtime_priority"]
+        if priority is not None:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        pipeline = _pipeline_from_payload(payload)
+    except Exception as exc:  # reported to the parent, which refuses to start
+        results.send(("error", f"{type(exc).__name__}: {exc}"))
+        return
+    results.send(("ready", None))
+    derived: queue.SimpleQueue[tuple[Any, ...] | None] = queue.SimpleQueue()
+    receiver = threading.Thread(
+        target=_receive_frames, args=(frames, pipeline, derived), name="front-end", daemon=True
+    )
+    receiver.start()
+    budget = pipeline.reloc_budget
+    while (item := derived.get()) is not None:
+        kind, stamp_ns, detail = item
+        if kind == "error":
+            results.send(("error", detail))
+            continue
+        try:
+            estimates = pipeline.localize(stamp_ns, detail)
+        except Exception as exc:  # isolation: the parent stops the chair on this reply
+            results.send(("error", f"{type(exc).__name__}: {exc}"))
+            continue
+        del detail
+        results.send(
+            (
+                "result",
+                (
+                    stamp_ns,
+                    [(name, _as_tuple(e)) for name, e in estimates.items()],
+                    dict(pipeline.stage_ns),
+                    (0, 0) if budget is None else (budget.granted, budget.deferred),
+                ),
+            )
+        )
+    receiver.join()
+
+
+@dataclass
+class WorkerStats:
+    """What the parent measured of the frames' way and what the worker reported.
+
+    ``transfer_cpu_ns``: the parent's CPU time per frame to copy both images into shared memory
+    and send the header; ``stage_cpu_ns``: the worker's CPU time (ns) per deriver and localizer
+    name, summed over all frames; ``reloc_granted``/``reloc_deferred``: the worker's
+    relocalization budget (:mod:`robotstack.runtime.reloc_budget`)."""
+
+    transfer_cpu_ns: list[int] = field(default_factory=list)
+    stage_cpu_ns: dict[str, int] = field(default_factory=dict)
+    reloc_granted: int = 0
+    reloc_deferred: int = 0
 
 
 class ProcessLocalizer:
@@ -190,7 +256,9 @@ class ProcessLocalizer:
     ``plugin_modules`` replace the worker's built-in plugin modules (name → module; entry
     points load as usual); ``names`` selects the ``[[localizer]]`` entries it runs (all when
     None); ``realtime_priority`` runs the worker SCHED_FIFO (1-99);
-    ``reply_timeout_s`` bounds one frame's localization."""
+    ``reply_timeout_s`` bounds one frame's localization; ``depth``: frames in flight at most
+    (:meth:`submit`/:meth:`collect`; 2: the front end of a frame overlaps the maps of the one
+    before, each frame in its own shared-memory block)."""
 
     def __init__(
         self,
@@ -200,21 +268,34 @@ class ProcessLocalizer:
         names: Collection[str] | None = None,
         realtime_priority: int | None = None,
         reply_timeout_s: float = REPLY_TIMEOUT_S,
+        depth: int = PIPELINE_DEPTH,
     ) -> None:
+        if depth < 1:
+            raise ValueError(f"depth must be >= 1, got {depth}")
         context = mp.get_context("spawn")
-        self._conn, child = context.Pipe()
+        frames_in, self._frames = context.Pipe(duplex=False)
+        self._results, results_out = context.Pipe(duplex=False)
         self._process = context.Process(
             target=worker_main,
-            args=(child, worker_payload(cfg, plugin_modules, realtime_priority, names)),
+            args=(
+                frames_in,
+                results_out,
+                worker_payload(cfg, plugin_modules, realtime_priority, names),
+            ),
             name="robotstack-localization",
             daemon=True,
         )
         self._process.start()
-        child.close()
+        frames_in.close()
+        results_out.close()
         self._reply_timeout_s = reply_timeout_s
-        self._shm: SharedMemory | None = None
+        self.depth = depth
+        self._blocks: list[SharedMemory | None] = [None] * depth
+        self._submitted = 0
+        self._in_flight: collections.deque[int] = collections.deque()
         self._closed = False
         self.frames = 0
+        self.stats = WorkerStats()
         try:
             kind, detail = self._receive(START_TIMEOUT_S)
         except LocalizationWorkerError:
@@ -229,14 +310,19 @@ class ProcessLocalizer:
         """The worker's process id."""
         return self._process.pid
 
+    @property
+    def in_flight(self) -> int:
+        """Frames submitted whose estimates have not been collected."""
+        return len(self._in_flight)
+
     def _receive(self, timeout_s: float) -> tuple[str, Any]:
         try:
-            ready = self._conn.poll(timeout_s)
+            ready = self._results.poll(timeout_s)
             if not ready:
                 raise LocalizationWorkerError(
                     f"localization worker did not answer within {timeout_s:g} s"
                 )
-            kind, detail = self._conn.recv()
+            kind, detail = self._results.recv()
         except (EOFError, OSError) as exc:
             code = self._process.exitcode
             raise LocalizationWorkerError(
@@ -244,22 +330,26 @@ class ProcessLocalizer:
             ) from exc
         return str(kind), detail
 
-    def _block_for(self, frame: StereoFrame) -> SharedMemory:
-        size = frame.left.nbytes * 2
-        shm = self._shm
+    def _block_for(self, slot: int, size: int) -> SharedMemory:
+        shm = self._blocks[slot]
         if shm is None or shm.size < size:
             if shm is not None:
                 shm.close()
                 shm.unlink()
             shm = SharedMemory(create=True, size=size)
-            self._shm = shm
+            self._blocks[slot] = shm
         return shm
 
-    def localize(self, stamp_ns: int, frame: StereoFrame) -> Mapping[str, PoseEstimate]:
-        """Send ``frame`` to the worker and wait for every localizer's estimate."""
+    def submit(self, stamp_ns: int, frame: StereoFrame) -> None:
+        """Send ``frame`` (stamp ``stamp_ns``, stack clock) to the worker without waiting;
+        at most :attr:`depth` frames may be in flight (a frame's block is reused only after its
+        estimates were collected)."""
         if self._closed:
             raise LocalizationWorkerError("localization worker is closed")
-        shm = self._block_for(frame)
+        if len(self._in_flight) >= self.depth:
+            raise LocalizationWorkerError(f"{self.depth} frames already in flight")
+        cpu_ns = time.thread_time_ns()
+        shm = self._block_for(self._submitted % self.depth, frame.left.nbytes * 2)
         shape = frame.left.shape
         images = np.ndarray((2, *shape), dtype=np.uint8, buffer=shm.buf)
         images[0] = frame.left
@@ -270,7 +360,7 @@ class ProcessLocalizer:
             for f in dataclasses.fields(frame.calibration)
         }
         try:
-            self._conn.send(
+            self._frames.send(
                 (
                     "frame",
                     shm.name,
@@ -283,11 +373,38 @@ class ProcessLocalizer:
             )
         except OSError as exc:
             raise LocalizationWorkerError(f"localization worker unreachable: {exc}") from exc
+        self.stats.transfer_cpu_ns.append(time.thread_time_ns() - cpu_ns)
+        self._submitted += 1
+        self._in_flight.append(stamp_ns)
+
+    def collect(self) -> tuple[int, dict[str, PoseEstimate]]:
+        """Wait for the oldest frame in flight: its stamp (ns) and every localizer's estimate.
+        Raises :class:`LocalizationWorkerError` when nothing is in flight, or the worker failed,
+        died or did not answer within ``reply_timeout_s``."""
+        if not self._in_flight:
+            raise LocalizationWorkerError("no frame in flight")
         kind, detail = self._receive(self._reply_timeout_s)
+        expected = self._in_flight.popleft()
         if kind != "result":
             raise LocalizationWorkerError(f"localization worker failed: {detail}")
+        stamp_ns, estimates, stage_ns, (granted, deferred) = detail
+        if stamp_ns != expected:
+            raise LocalizationWorkerError(
+                f"localization worker answered frame {stamp_ns} ns, expected {expected} ns"
+            )
         self.frames += 1
-        return {str(name): _from_tuple(item) for name, item in detail}
+        stats = self.stats
+        stats.stage_cpu_ns = {str(k): int(v) for k, v in stage_ns.items()}
+        stats.reloc_granted, stats.reloc_deferred = int(granted), int(deferred)
+        return int(stamp_ns), {str(name): _from_tuple(item) for name, item in estimates}
+
+    def localize(self, stamp_ns: int, frame: StereoFrame) -> Mapping[str, PoseEstimate]:
+        """Send ``frame`` to the worker and wait for every localizer's estimate (nothing else
+        may be in flight)."""
+        if self._in_flight:
+            raise LocalizationWorkerError(f"{len(self._in_flight)} frames still in flight")
+        self.submit(stamp_ns, frame)
+        return self.collect()[1]
 
     def close(self) -> None:
         """Stop the worker (terminate it if it does not stop) and free the shared memory."""
@@ -295,13 +412,15 @@ class ProcessLocalizer:
             return
         self._closed = True
         with contextlib.suppress(OSError):  # a worker already gone is terminated below
-            self._conn.send(("stop",))
+            self._frames.send(("stop",))
         self._process.join(timeout=5.0)
         if self._process.is_alive():
             self._process.terminate()
             self._process.join(timeout=5.0)
-        self._conn.close()
-        if self._shm is not None:
-            self._shm.close()
-            self._shm.unlink()
-            self._shm = None
+        self._frames.close()
+        self._results.close()
+        for shm in self._blocks:
+            if shm is not None:
+                shm.close()
+                shm.unlink()
+        self._blocks = [None] * self.depth

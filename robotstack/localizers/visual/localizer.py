@@ -170,6 +170,10 @@ class VisualLocalizer:
         self._place = PlaceIndex(m, point_keyframes=self._point_keyframes)
         self._T_base_cam = m.T_base_cam if camera_mount is None else camera_mount
         self._T_cam_base = invert_pose(self._T_base_cam)
+        #: Asked (with the frame stamp) before each relocalization the interval allows; False
+        #: defers it to a later frame (this one is LOST, the reason stated). A runtime sets it
+        #: to share a per-frame budget among maps; ``None``: always allowed.
+        self.reloc_permit: Callable[[int], bool] | None = None
         self.reset()
 
     @property
@@ -242,6 +246,11 @@ class VisualLocalizer:
                     self._name,
                     self._frame,
                     f"{error}; next relocalization in {wait_ns / 1e9:.2f} s",
+                )
+            if self.reloc_permit is not None and not self.reloc_permit(stamp_ns):
+                self._lose(stamp_ns)
+                return PoseEstimate.lost(
+                    stamp_ns, self._name, self._frame, f"{error}; relocalization deferred"
                 )
             self._last_reloc_ns = stamp_ns
             start = self._tick()

@@ -84,7 +84,9 @@ def test_a_dead_worker_stops_the_chair(tmp_path: Path) -> None:
     try:
         run(runtime, clock, 50)
         assert runtime.localization.camera.state is CameraState.RUNNING
-        assert runtime.navigator.stats.frames == 10
+        # ten frames read: nine handed over, the tenth in flight (its front end overlaps)
+        assert runtime.navigator.stats.frames == 9
+        assert runtime.localization.localizer.in_flight == 1  # type: ignore[attr-defined]
         pid = runtime.localization.localizer.pid  # type: ignore[attr-defined]
         assert pid is not None
         os.kill(pid, signal.SIGKILL)

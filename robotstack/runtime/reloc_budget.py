@@ -1,0 +1,77 @@
+"""A per-frame budget of relocalizations shared by the map localizers of one pipeline.
+
+A relocalization (place retrieval, PnP RANSAC on several candidates) costs several times a
+tracked frame. Each visual localizer throttles its own tries (``reloc_interval_s``), but lost
+maps whose tries fall on the same frame add up, and that frame's selector step waits for all of
+them. :class:`RelocalizationBudget` grants at most ``per_frame`` relocalizations per frame stamp,
+round-robin: a map that asks is refused while another map that asked on the previous frame was
+granted less recently (it asks again now, its try having been deferred). A refused map is LOST
+for this frame with the reason stated and asks again on the next one: a deferral never yields
+a pose.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from typing import Protocol, runtime_checkable
+
+#: Relocalizations per frame the runtime's worker allows across its maps.
+RELOC_PER_FRAME = 1
+
+
+@runtime_checkable
+class PermitTaker(Protocol):
+    """A localizer that asks a permit before each relocalization (the visual localizer)."""
+
+    reloc_permit: Callable[[int], bool] | None
+
+
+class RelocalizationBudget:
+    """See the module docstring; ``per_frame`` >= 1. Single-threaded (one pipeline's maps)."""
+
+    def __init__(self, per_frame: int = RELOC_PER_FRAME) -> None:
+        if per_frame < 1:
+            raise ValueError(f"per_frame must be >= 1, got {per_frame}")
+        self.per_frame = per_frame
+        self._stamp_ns: int | None = None
+        self._used = 0
+        self._asked: set[str] = set()
+        self._asked_before: set[str] = set()
+        self._granted_ns: dict[str, int] = {}
+        self.granted = 0
+        self.deferred = 0
+
+    def permit(self, name: str, stamp_ns: int) -> bool:
+        """May map ``name`` relocalize on the frame stamped ``stamp_ns`` (ns)?"""
+        if stamp_ns != self._stamp_ns:
+            self._asked_before, self._asked = self._asked, set()
+            self._stamp_ns, self._used = stamp_ns, 0
+        self._asked.add(name)
+        mine = self._granted_ns.get(name, -1)
+        turn_of_other = any(
+            self._granted_ns.get(other, -1) < mine for other in self._asked_before - {name}
+        )
+        if self._used >= self.per_frame or turn_of_other:
+            self.deferred += 1
+            return False
+        self._used += 1
+        self._granted_ns[name] = stamp_ns
+        self.granted += 1
+        return True
+
+    def install(self, localizers: Iterable[tuple[str, object]]) -> list[str]:
+        """Give every :class:`PermitTaker` among ``(name, localizer)`` this budget; returns the
+        names that take it."""
+        names = []
+        for name, localizer in localizers:
+            if isinstance(localizer, PermitTaker):
+                localizer.reloc_permit = _bound(self, name)
+                names.append(name)
+        return names
+
+
+def _bound(budget: RelocalizationBudget, name: str) -> Callable[[int], bool]:
+    def permit(stamp_ns: int) -> bool:
+        return budget.permit(name, stamp_ns)
+
+    return permit
