@@ -5,8 +5,13 @@ The worker (spawned, so it starts clean) builds its own pipeline from the robot 
 ``[[localizer]]`` specs, front end and camera mount, passed as plain data. Each frame's two
 images go through one :class:`multiprocessing.shared_memory.SharedMemory` block; a pipe carries
 the small header (stamp, sequence, calibration) one way and the estimates (plain tuples) back.
-One frame is in flight at a time: :meth:`ProcessLocalizer.localize` blocks the camera thread
-(not the control loop) until the worker answers. A worker that dies, refuses or does not
+Two frames are in flight (:meth:`ProcessLocalizer.submit`, :meth:`ProcessLocalizer.collect`),
+each in its own shared-memory block: in the worker a front-end thread derives the features of
+the newer frame (OpenCV's ORB releases the GIL) while the main thread runs the map localizers on
+the older one, with a per-frame relocalization budget (:mod:`robotstack.runtime.reloc_budget`),
+so the front end and the maps use two cores. :meth:`ProcessLocalizer.localize` (one frame,
+waiting for its estimates) remains for callers that want no overlap. Either way the camera
+thread waits (not the control loop). A worker that dies, refuses or does not
 answer within ``reply_timeout_s`` raises :class:`LocalizationWorkerError`; the runtime then
 stops the chair.
 """
@@ -324,11 +329,15 @@ class ProcessLocalizer:
                 )
             kind, detail = self._results.recv()
         except (EOFError, OSError) as exc:
-            code = self._process.exitcode
-            raise LocalizationWorkerError(
-                f"localization worker ended (exit code {code}): {type(exc).__name__}"
-            ) from exc
+            raise self._ended(exc) from exc
         return str(kind), detail
+
+    def _ended(self, exc: BaseException) -> LocalizationWorkerError:
+        self._process.join(timeout=1.0)  # a worker that closed its pipe is ending
+        code = self._process.exitcode
+        return LocalizationWorkerError(
+            f"localization worker ended (exit code {code}): {type(exc).__name__}"
+        )
 
     def _block_for(self, slot: int, size: int) -> SharedMemory:
         shm = self._blocks[slot]
@@ -372,7 +381,7 @@ class ProcessLocalizer:
                 )
             )
         except OSError as exc:
-            raise LocalizationWorkerError(f"localization worker unreachable: {exc}") from exc
+            raise self._ended(exc) from exc
         self.stats.transfer_cpu_ns.append(time.thread_time_ns() - cpu_ns)
         self._submitted += 1
         self._in_flight.append(stamp_ns)

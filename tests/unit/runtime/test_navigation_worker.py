@@ -90,6 +90,7 @@ def test_a_dead_worker_stops_the_chair(tmp_path: Path) -> None:
         pid = runtime.localization.localizer.pid  # type: ignore[attr-defined]
         assert pid is not None
         os.kill(pid, signal.SIGKILL)
+        runtime.localization.localizer._process.join(10.0)  # type: ignore[attr-defined]
         assert runtime.localization.step() is None
         assert runtime.localization.camera.state is CameraState.FAILED
         clock.advance(PERIOD_NS)
