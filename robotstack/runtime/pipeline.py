@@ -12,7 +12,7 @@ frames.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 
 from robotstack.errors import PluginError
@@ -164,11 +164,16 @@ class LocalizationPipeline:
         self._failed = failed_inputs
         return DerivedInputs(available, failed_inputs)
 
-    def localize(self, stamp_ns: int, derived: DerivedInputs) -> dict[str, PoseEstimate]:
-        """Update every localizer that has new data in ``derived`` (see :meth:`process`)."""
+    def localize(
+        self, stamp_ns: int, derived: DerivedInputs, names: Collection[str] | None = None
+    ) -> dict[str, PoseEstimate]:
+        """Update every localizer (or those of ``names``) that has new data in ``derived``
+        (see :meth:`process`)."""
         available, failed_inputs = derived.available, derived.failed
         estimates: dict[str, PoseEstimate] = {}
         for name, localizer in self.localizers.items():
+            if names is not None and name not in names:
+                continue
             failed = [key for key in localizer.inputs if key in failed_inputs]
             if failed:
                 estimates[name] = localizer.lost(stamp_ns, failed_inputs[failed[0]])

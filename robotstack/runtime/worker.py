@@ -39,7 +39,12 @@ from robotstack.clock import MonotonicClock
 from robotstack.errors import RobotstackError
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
-from robotstack.localizer_contract import STEREO_FRAME, LocalizerContext, LocalizerSpec
+from robotstack.localizer_contract import (
+    STEREO_FRAME,
+    LocalizerContext,
+    LocalizerKind,
+    LocalizerSpec,
+)
 from robotstack.plugins import PluginManager
 from robotstack.runtime.blas import single_threaded_blas
 from robotstack.runtime.pipeline import LocalizationPipeline
@@ -156,6 +161,39 @@ def _from_tuple(item: EstimateTuple) -> PoseEstimate:
     )
 
 
+def lost_maps(pipeline: LocalizationPipeline) -> list[str]:
+    """The map localizers whose last estimate was not OK (none yet: not lost)."""
+    return [
+        name
+        for name, loc in pipeline.localizers.items()
+        if loc.kind is LocalizerKind.MAP
+        and loc.last_estimate is not None
+        and not loc.last_estimate.ok
+    ]
+
+
+def tracking_first(pipeline: LocalizationPipeline, lost: Collection[str]) -> list[str]:
+    """The localizers that run before a frame's estimates are sent: all but the ``lost``."""
+    return [name for name in pipeline.localizers if name not in lost]
+
+
+def relocalizing(
+    pipeline: LocalizationPipeline, lost: Collection[str], stamp_ns: int
+) -> dict[str, PoseEstimate]:
+    """What the selector gets at ``stamp_ns`` for each ``lost`` map: LOST, since the map runs
+    (and may relocalize) only after the estimates are sent; a relocalized map counts from the
+    next frame, when it tracks."""
+    estimates = {}
+    for name in lost:
+        localizer = pipeline.localizers[name]
+        last = localizer.last_estimate
+        reason = last.error if last is not None and last.error else "lost"
+        estimates[name] = PoseEstimate.lost(
+            stamp_ns, name, localizer.frame, f"relocalizing after this frame's step ({reason})"
+        )
+    return estimates
+
+
 def _receive_frames(
     frames: Connection,
     pipeline: LocalizationPipeline,
@@ -220,12 +258,13 @@ def worker_main(frames: Connection, results: Connection, payload: dict[str, Any]
         if kind == "error":
             results.send(("error", detail))
             continue
+        lost = lost_maps(pipeline)
         try:
-            estimates = pipeline.localize(stamp_ns, detail)
+            estimates = pipeline.localize(stamp_ns, detail, names=tracking_first(pipeline, lost))
+            estimates.update(relocalizing(pipeline, lost, stamp_ns))
         except Exception as exc:  # isolation: the parent stops the chair on this reply
             results.send(("error", f"{type(exc).__name__}: {exc}"))
             continue
-        del detail
         results.send(
             (
                 "result",
@@ -237,6 +276,11 @@ def worker_main(frames: Connection, results: Connection, payload: dict[str, Any]
                 ),
             )
         )
+        try:  # the lost maps relocalize while the parent runs this frame's selector step
+            pipeline.localize(stamp_ns, detail, names=lost)
+        except Exception as exc:  # isolation: the parent stops the chair on this reply
+            results.send(("error", f"{type(exc).__name__}: {exc}"))
+        del detail
     receiver.join()
 
 
