@@ -41,6 +41,8 @@ RATE_WINDOW_NS = 2 * NS_PER_S
 MAX_PENDING_FRAMES = 2
 #: Frames whose localization latency is kept for the summary (2 h at 15 Hz).
 LATENCY_KEPT = 108_000
+#: How often (s) the pipelined loop's threads look at the halt and the end of the reading.
+COLLECT_POLL_S = 0.05
 
 
 class CameraState(enum.StrEnum):
@@ -205,7 +207,10 @@ class LocalizationLoop:
         self.latency_ns: collections.deque[int] = collections.deque(maxlen=LATENCY_KEPT)
         self._last_stamp_ns: int | None = None
         self._done_stamps: collections.deque[int] = collections.deque()
-        self._pending: collections.deque[StereoFrame] = collections.deque()  # in flight
+        self._pending: queue.SimpleQueue[StereoFrame] = queue.SimpleQueue()  # in flight
+        self._collector: threading.Thread | None = None
+        self._status_lock = threading.Lock()  # camera side only: the control loop never takes it
+        self.frames_submitted = 0
 
     @property
     def camera(self) -> CameraStatus:
@@ -224,14 +229,14 @@ class LocalizationLoop:
             return None
         if frame is None:
             localized = None
-            if isinstance(self.localizer, PipelinedLocalizer):  # the frames still in flight
+            pipelined = isinstance(self.localizer, PipelinedLocalizer)
+            if pipelined and self._collector is None:  # the frames still in flight
                 localized = self._collect(self.localizer, keep=0)
-            if self.camera.state is not CameraState.FAILED:
-                self.handoff.status = CameraStatus(CameraState.ENDED)
+            self._set_status(CameraStatus(CameraState.ENDED))
             return localized
         self.frames_read += 1
-        if self.camera.state is not CameraState.RUNNING:
-            self.handoff.status = CameraStatus(CameraState.RUNNING)
+        if self.camera.state is CameraState.STARTING:
+            self._set_status(CameraStatus(CameraState.RUNNING))
         now_ns = self.clock.now_ns()
         stamp_ns = self.pacer.place(frame.stamp_ns, now_ns)
         if self.pacer.replay and now_ns - stamp_ns > REPLAY_MAX_LAG_NS:
@@ -260,7 +265,10 @@ class LocalizationLoop:
             self._failed("localization failed", exc)
             return None
         self._last_stamp_ns = stamp_ns
-        self._pending.append(frame)
+        self.frames_submitted += 1
+        self._pending.put(frame)
+        if self._collector is not None:
+            return None  # the collector thread hands it over
         return self._collect(localizer, keep=localizer.depth - 1)
 
     def _collect(self, localizer: PipelinedLocalizer, *, keep: int) -> LocalizedFrame | None:
@@ -268,7 +276,7 @@ class LocalizationLoop:
         one handed over, or ``None``."""
         localized = None
         while localizer.in_flight > keep:
-            frame = self._pending.popleft()
+            frame = self._pending.get_nowait()
             try:
                 stamp_ns, estimates = localizer.collect()
             except Exception as exc:  # isolation: a failing localization worker stops the chair
@@ -303,9 +311,15 @@ class LocalizationLoop:
     def _failed(self, what: str, exc: Exception) -> None:
         """End the camera side with ``what`` and the exception as the reason (the control loop
         then commands zero and ends the run)."""
-        self.handoff.status = CameraStatus(
-            CameraState.FAILED, f"{what}: {type(exc).__name__}: {exc}"
-        )
+        self._set_status(CameraStatus(CameraState.FAILED, f"{what}: {type(exc).__name__}: {exc}"))
+
+    def _set_status(self, status: CameraStatus) -> None:
+        """Replace the camera's status, unless it has stopped already: the first reason (a
+        failure, or the end of the stream) is kept (the camera and the collector thread both
+        write it; the control loop only reads it)."""
+        with self._status_lock:
+            if self.handoff.status.stopped is None:
+                self.handoff.status = status
 
     def rate_hz(self, now_ns: int) -> float:
         """Frames localized per second over the last :data:`RATE_WINDOW_NS` before ``now_ns``."""
@@ -313,8 +327,67 @@ class LocalizationLoop:
         return len(recent) / (RATE_WINDOW_NS / NS_PER_S)
 
     def run(self, halt: threading.Event, stopping: Callable[[], bool]) -> None:
-        """Steps until ``halt`` is set, ``stopping()`` is true or the camera stops."""
+        """Steps until ``halt`` is set, ``stopping()`` is true or the camera stops. With a
+        :class:`PipelinedLocalizer`, a collector thread (``nav-localized``, started here, so at
+        this thread's scheduling policy) hands each frame over as soon as its estimates are
+        back, while this thread reads and submits the next ones (at most ``depth`` in flight)."""
+        localizer = self.localizer
+        if isinstance(localizer, PipelinedLocalizer):
+            self._run_pipelined(localizer, halt, stopping)
+            return
         while not halt.is_set() and not stopping():
             self.step(halt)
             if self.camera.stopped is not None:
+                return
+
+    def _run_pipelined(
+        self, localizer: PipelinedLocalizer, halt: threading.Event, stopping: Callable[[], bool]
+    ) -> None:
+        slots = threading.Semaphore(localizer.depth)  # released when a frame is collected
+        reading = threading.Event()
+        reading.set()
+        collector = threading.Thread(
+            target=self._collect_main,
+            args=(localizer, slots, halt, reading),
+            name="nav-localized",
+            daemon=True,
+        )
+        self._collector = collector
+        collector.start()
+        try:
+            while not halt.is_set() and not stopping() and self.camera.stopped is None:
+                if not slots.acquire(timeout=COLLECT_POLL_S):
+                    continue
+                submitted = self.frames_submitted
+                self.step(halt)
+                if self.frames_submitted == submitted:
+                    slots.release()  # nothing submitted
+        finally:
+            reading.clear()
+            collector.join()
+
+    def _collect_main(
+        self,
+        localizer: PipelinedLocalizer,
+        slots: threading.Semaphore,
+        halt: threading.Event,
+        reading: threading.Event,
+    ) -> None:
+        """The collector thread: each frame in flight, oldest first, selected and handed over;
+        ends when the reading has ended and nothing is in flight, or at ``halt``."""
+        while not halt.is_set():
+            try:
+                frame = self._pending.get(timeout=COLLECT_POLL_S)
+            except queue.Empty:
+                if not reading.is_set():
+                    return
+                continue
+            try:
+                stamp_ns, estimates = localizer.collect()
+            except Exception as exc:  # isolation: a failing localization worker stops the chair
+                self._failed("localization failed", exc)
+                return
+            finally:
+                slots.release()
+            if self._hand_over(stamp_ns, frame, estimates) is None:
                 return

@@ -5,14 +5,18 @@ over at its own stamp, draining the frames in flight when the stream ends."""
 
 from __future__ import annotations
 
+import queue
+import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 from navigation_scripted import CALIBRATION, PLUGIN_MODULES, build, load, run, write_config
 
-from robotstack.clock import ManualClock
-from robotstack.runtime.localization_loop import CameraState
+from robotstack.clock import ManualClock, MonotonicClock
+from robotstack.estimate import PoseEstimate
+from robotstack.runtime.localization_loop import CameraState, FrameHandoff, LocalizationLoop
+from robotstack.runtime.navigator import LocalizationStep
 from robotstack.runtime.robot_config import load_robot_config
 from robotstack.runtime.worker import LocalizationWorkerError, ProcessLocalizer
 from robotstack.stereo import StereoFrame
@@ -71,3 +75,102 @@ def test_the_camera_loop_hands_every_frame_over_and_drains_at_the_end(tmp_path: 
         assert stamps == sorted(stamps) and stamps[-1] == last.stamp_ns
     finally:
         runtime.close()
+
+
+class HeldLocalizer:
+    """An in-process :class:`PipelinedLocalizer`: a frame's estimates (none: no maps) come
+    back when the test releases them."""
+
+    depth = 2
+
+    def __init__(self) -> None:
+        self.stamps: list[int] = []
+        self.released = threading.Semaphore(0)
+        self._waiting: queue.SimpleQueue[int] = queue.SimpleQueue()
+        self._in_flight = 0
+
+    @property
+    def in_flight(self) -> int:
+        return self._in_flight
+
+    def submit(self, stamp_ns: int, frame: StereoFrame) -> None:
+        assert self._in_flight < self.depth
+        self._in_flight += 1
+        self.stamps.append(stamp_ns)
+        self._waiting.put(stamp_ns)
+
+    def collect(self) -> tuple[int, dict[str, PoseEstimate]]:
+        stamp = self._waiting.get(timeout=10)
+        assert self.released.acquire(timeout=10)
+        self._in_flight -= 1
+        return stamp, {}
+
+    def localize(self, stamp_ns: int, frame: StereoFrame) -> dict[str, PoseEstimate]:
+        raise AssertionError("the pipelined loop submits")
+
+    def close(self) -> None:
+        pass
+
+
+class GatedSource:
+    """Frames stamped by a real clock, each read waiting for the test's permission."""
+
+    calibration = CALIBRATION
+
+    def __init__(self) -> None:
+        self.gate = threading.Semaphore(0)
+        self.closed = threading.Event()
+        self.clock = MonotonicClock()
+        self.sequence = 0
+
+    def read(self) -> StereoFrame | None:
+        while not self.gate.acquire(timeout=0.05):
+            if self.closed.is_set():
+                return None
+        self.sequence += 1
+        frame = _frame(0, self.sequence)
+        return StereoFrame(self.clock.now_ns(), frame.left, frame.right, CALIBRATION, self.sequence)
+
+    def close(self) -> None:
+        self.closed.set()
+
+
+def test_the_collector_hands_a_frame_over_while_the_camera_waits_for_the_next() -> None:
+    source = GatedSource()
+    localizer = HeldLocalizer()
+    handoff = FrameHandoff()
+    selected = threading.Event()
+
+    def select(stamp_ns: int, estimates: object) -> LocalizationStep:
+        selected.set()
+        return LocalizationStep(stamp_ns, {}, None, None)  # type: ignore[arg-type]
+
+    loop = LocalizationLoop(
+        source=source, localizer=localizer, select=select, clock=MonotonicClock(), handoff=handoff
+    )
+    halt = threading.Event()
+    camera = threading.Thread(target=loop.run, args=(halt, lambda: False))
+    camera.start()
+    try:
+        source.gate.release()  # frame 1 is read and submitted; then the camera waits for frame 2
+        localizer.released.release()  # frame 1's estimates are back
+        assert selected.wait(10)
+        taken = handoff.take()
+        assert taken is not None and [taken.stamp_ns] == localizer.stamps  # frame 2 never read
+        assert (loop.frames_read, loop.frames_localized) == (1, 1)
+        source.gate.release()
+        source.gate.release()  # frames 2 and 3 in flight: frame 4 waits for a free slot
+        source.gate.release()
+        for _ in range(3):
+            localizer.released.release()
+        source.close()
+        camera.join(timeout=10)
+        assert not camera.is_alive()
+        assert loop.camera.state is CameraState.ENDED
+        # every frame read was localized, or skipped because the control loop took none
+        assert loop.frames_read == 4 and loop.frames_localized == len(localizer.stamps)
+        assert loop.frames_localized + loop.frames_skipped == 4
+    finally:
+        halt.set()
+        source.close()
+        camera.join(timeout=10)
