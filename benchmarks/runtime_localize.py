@@ -20,7 +20,7 @@ worker's per-frame budget.
 Figures per mode: frames exposed, read, localized (selector step handed to the control loop),
 dropped (exposed but never localized), OK per map; wall Hz (localized / s); CPU ms per frame of
 each stage (the worker's front end and each map, the image transfer into shared memory, the
-selector step, the whole worker and this process); relocalization tries granted / deferred;
+selector step, each worker process and this process); relocalization tries granted / deferred;
 latency from frame stamp to the selector step handed over, p50/p99/max; the control loop's
 command lateness (end of the step, CAN frame sent, minus its deadline) p50/p99/max. The machine
 may be shared: the CPU figures hold however loaded it is, wall Hz and latencies only on an idle
@@ -169,29 +169,27 @@ def process_cpu_s(pid: int) -> float:
 
 class Sampler:
     """Samples, at each status callback of the run, the frames localized, the clock and the CPU
-    time of this process and of the worker: the figures come from the first and the last
-    sample, so neither the maps' loading nor the shutdown is in them."""
+    time of this process and of the worker processes (``pids``: name → pid): the figures come
+    from the second and the last sample, so neither the maps' loading nor the shutdown is in
+    them."""
 
-    def __init__(self, clock: Clock, frames: Callable[[], int], worker_pid: int | None) -> None:
+    def __init__(self, clock: Clock, frames: Callable[[], int], pids: dict[str, int]) -> None:
         self._clock = clock
         self._frames = frames
-        self._pid = worker_pid
-        self.samples: list[tuple[int, int, float, float]] = []
+        self._pids = pids
+        self.samples: list[tuple[int, int, dict[str, float]]] = []
 
     def __call__(self, _status: object) -> None:
-        worker = process_cpu_s(self._pid) if self._pid is not None else 0.0
-        self.samples.append((self._clock.now_ns(), self._frames(), time.process_time(), worker))
+        cpu = {name: process_cpu_s(pid) for name, pid in self._pids.items()}
+        cpu["navigation process"] = time.process_time()
+        self.samples.append((self._clock.now_ns(), self._frames(), cpu))
 
-    def rates(self) -> tuple[float, float, float, int]:
-        """Frames/s, CPU ms per frame of this process and of the worker, frames counted."""
-        (t0, f0, m0, w0), (t1, f1, m1, w1) = self.samples[1], self.samples[-1]
+    def rates(self) -> tuple[float, dict[str, float], int]:
+        """Frames/s, CPU ms per frame of each process, frames counted."""
+        (t0, f0, c0), (t1, f1, c1) = self.samples[1], self.samples[-1]
         frames = max(f1 - f0, 1)
-        return (
-            (f1 - f0) / ((t1 - t0) / NS_PER_S),
-            1e3 * (m1 - m0) / frames,
-            1e3 * (w1 - w0) / frames,
-            f1 - f0,
-        )
+        cpu = {name: 1e3 * (c1[name] - c0[name]) / frames for name in c0}
+        return (f1 - f0) / ((t1 - t0) / NS_PER_S), cpu, f1 - f0
 
 
 def run_mode(
@@ -213,11 +211,17 @@ def run_mode(
     loop.select, ok, select_cpu = count_selector(loop.select)
     localizer = loop.localizer
     worker = localizer if isinstance(localizer, ProcessLocalizer) else None
-    sampler = Sampler(clock, lambda: loop.frames_localized, worker.pid if worker else None)
+    pids = {}
+    if worker is not None:  # the front-end and the map process (older workers: one process)
+        names = ("front-end process", "map process")
+        for name, pid in zip(names, getattr(worker, "pids", (worker.pid,)), strict=False):
+            if pid is not None:
+                pids[name] = pid
+    sampler = Sampler(clock, lambda: loop.frames_localized, pids)
     load_before = os.getloadavg()
     summary = runtime.run(duration_s=seconds, status_period_s=0.5, on_status=sampler)
     end_ns = clock.now_ns()
-    wall_hz, main_cpu_ms, worker_cpu_ms, counted = sampler.rates()
+    wall_hz, process_cpu_ms, counted = sampler.rates()
     exposed = camera.exposed(end_ns)
     localized = loop.frames_localized
     stages: dict[str, float] = {}
@@ -235,12 +239,12 @@ def run_mode(
         "frames_read": camera.read_count,
         "frames_localized": localized,
         "frames_dropped": exposed - localized,
+        "frames_skipped": loop.frames_skipped,
         "ok_per_map": ok,
         "wall_hz": wall_hz,
         "frames_counted": counted,
         "stage_cpu_ms_per_frame": stages,
-        "worker_cpu_ms_per_frame": worker_cpu_ms,
-        "main_cpu_ms_per_frame": main_cpu_ms,
+        "process_cpu_ms_per_frame": process_cpu_ms,
         "reloc_granted": stats.reloc_granted if stats else None,
         "reloc_deferred": stats.reloc_deferred if stats else None,
         "latency_ms": percentiles_ms(loop.latency_ns),
@@ -262,15 +266,19 @@ def report(result: dict[str, object]) -> str:
     assert isinstance(lat, dict) and isinstance(late, dict)
     stage_text = "  ".join(f"{k} {v:.1f}" for k, v in stages.items())
     ok_text = "  ".join(f"{k} {v}" for k, v in sorted(ok.items()))
+    processes = result["process_cpu_ms_per_frame"]
+    assert isinstance(processes, dict)
+    process_text = "  ".join(f"{k} {v:.1f}" for k, v in processes.items())
     return "\n".join(
         [
             f"{result['mode']}: {result['fps']:g} fps for {result['seconds']:.1f} s | frames "
             f"exposed {result['frames_exposed']} read {result['frames_read']} localized "
-            f"{result['frames_localized']} dropped {result['frames_dropped']} | wall "
+            f"{result['frames_localized']} dropped {result['frames_dropped']} (skipped by the loop "
+            f"{result['frames_skipped']}) | wall "
             f"{result['wall_hz']:.2f} Hz",
             f"  OK per map: {ok_text}",
-            f"  CPU ms/frame: {stage_text} | worker process {result['worker_cpu_ms_per_frame']:.1f}"
-            f"  this process {result['main_cpu_ms_per_frame']:.1f}",
+            f"  CPU ms/frame: {stage_text}",
+            f"  CPU ms/frame by process: {process_text}",
             f"  relocalizations granted {result['reloc_granted']} deferred "
             f"{result['reloc_deferred']}",
             f"  latency stamp->selector step p50 {lat.get('p50', math.nan):.1f} p99 "

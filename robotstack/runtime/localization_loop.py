@@ -229,9 +229,9 @@ class LocalizationLoop:
             return None
         if frame is None:
             localized = None
-            pipelined = isinstance(self.localizer, PipelinedLocalizer)
-            if pipelined and self._collector is None:  # the frames still in flight
-                localized = self._collect(self.localizer, keep=0)
+            localizer = self.localizer
+            if isinstance(localizer, PipelinedLocalizer) and self._collector is None:
+                localized = self._collect(localizer, keep=0)  # the frames still in flight
             self._set_status(CameraStatus(CameraState.ENDED))
             return localized
         self.frames_read += 1

@@ -3,7 +3,8 @@
 Built from ``[[localizer]]`` specs through the plugin manager. Derived inputs (e.g. the ORB front
 end's ``stereo_features``) are computed only when some localizer needs them, once per new raw
 input, in dependency order, and shared by every localizer that declared them; so N visual maps
-cost one feature extraction. Every localizer runs behind :class:`IsolatedLocalizer`. With
+cost one feature extraction. Every localizer runs behind :class:`IsolatedLocalizer`
+(``derive_only``: no localizer is built, only the derivers their inputs need). With
 ``reloc_per_frame``, the map localizers share a per-frame relocalization budget
 (:mod:`robotstack.runtime.reloc_budget`). :meth:`LocalizationPipeline.derive` (the front end) and
 :meth:`LocalizationPipeline.localize` (the localizers) may run in two threads on consecutive
@@ -59,6 +60,7 @@ class LocalizationPipeline:
         context: LocalizerContext,
         reloc_per_frame: int | None = None,
         stage_timer: Callable[[], int] | None = None,
+        derive_only: bool = False,
     ) -> None:
         plugins = manager.localizer_plugins()
         input_types = manager.input_types()
@@ -67,10 +69,14 @@ class LocalizationPipeline:
         if duplicates:
             raise PluginError(f"localizer names must be unique, repeated: {duplicates}")
         self.localizers: dict[str, IsolatedLocalizer] = {}
+        needed: list[str] = []  # the inputs of every spec's localizer
         for spec in specs:
             if spec.plugin not in plugins:
                 manager.create_localizer(spec, context)  # raises the manager's clear error
             plugin = plugins[spec.plugin]
+            needed.extend(plugin.inputs)
+            if derive_only:
+                continue
             instance = plugin.factory(spec, context)
             self.localizers[spec.name] = IsolatedLocalizer(
                 instance, kind=plugin.kind, inputs=plugin.inputs
@@ -90,12 +96,14 @@ class LocalizationPipeline:
         self._timer = stage_timer
         self._derivers: dict[str, DeriverState] = {}
         self._failed: dict[str, str] = {}
-        for name in self._derivation_order(input_types):
+        for name in self._derivation_order(input_types, needed):
             input_type = input_types[name]
             assert input_type.factory is not None
             self._derivers[name] = DeriverState(input_type, input_type.factory(context))
 
-    def _derivation_order(self, input_types: Mapping[str, InputType]) -> list[str]:
+    def _derivation_order(
+        self, input_types: Mapping[str, InputType], needed: Sequence[str]
+    ) -> list[str]:
         order: list[str] = []
 
         def visit(name: str, chain: tuple[str, ...]) -> None:
@@ -108,9 +116,8 @@ class LocalizationPipeline:
                 visit(required, (*chain, name))
             order.append(name)
 
-        for localizer in self.localizers.values():
-            for name in localizer.inputs:
-                visit(name, ())
+        for name in needed:
+            visit(name, ())
         return order
 
     def names(self, kind: LocalizerKind) -> list[str]:

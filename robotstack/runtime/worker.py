@@ -1,19 +1,23 @@
-"""Localization in a worker process, so the front end and the map localizers do not share the
-control loop's GIL.
+"""Localization in worker processes, so the front end and the map localizers do not share the
+control loop's GIL, nor each other's.
 
-The worker (spawned, so it starts clean) builds its own pipeline from the robot description's
-``[[localizer]]`` specs, front end and camera mount, passed as plain data. Each frame's two
-images go through one :class:`multiprocessing.shared_memory.SharedMemory` block; a pipe carries
-the small header (stamp, sequence, calibration) one way and the estimates (plain tuples) back.
-Two frames are in flight (:meth:`ProcessLocalizer.submit`, :meth:`ProcessLocalizer.collect`),
-each in its own shared-memory block: in the worker a front-end thread derives the features of
-the newer frame (OpenCV's ORB releases the GIL) while the main thread runs the map localizers on
-the older one, with a per-frame relocalization budget (:mod:`robotstack.runtime.reloc_budget`),
-so the front end and the maps use two cores. :meth:`ProcessLocalizer.localize` (one frame,
-waiting for its estimates) remains for callers that want no overlap. Either way the camera
-thread waits (not the control loop). A worker that dies, refuses or does not
-answer within ``reply_timeout_s`` raises :class:`LocalizationWorkerError`; the runtime then
-stops the chair.
+Two spawned processes (so they start clean) build their parts of the pipeline from the robot
+description's ``[[localizer]]`` specs, front end and camera mount, passed as plain data: the
+front-end process only the derivers (:meth:`LocalizationPipeline.derive`: ORB, stereo
+matching), the map process the map localizers. Each frame's two images go through a
+:class:`multiprocessing.shared_memory.SharedMemory` block of the parent; a pipe carries the
+small header (stamp, sequence, calibration) to the front end, a second pipe the derived inputs
+(the features, as the pipe pickles them: between these processes only, never from a file) to
+the map process, a third the estimates (plain tuples) back. Two frames are in flight
+(:meth:`ProcessLocalizer.submit`, :meth:`ProcessLocalizer.collect`), each in its own block
+(reused only after its estimates were collected): the front end of the newer frame runs on one
+core while the maps of the older one run on the other. In the map process the maps that track
+run first and their estimates go back at once; the lost maps run after that, with a per-frame
+relocalization budget (:mod:`robotstack.runtime.reloc_budget`), and are LOST for that frame's
+selector step (:func:`relocalizing`). :meth:`ProcessLocalizer.localize` (one frame, waiting for
+its estimates) remains for callers that want no overlap. The camera thread waits, never the
+control loop. A worker that dies, refuses or does not answer within ``reply_timeout_s`` raises
+:class:`LocalizationWorkerError`; the runtime then stops the chair.
 """
 
 from __future__ import annotations
@@ -23,8 +27,6 @@ import contextlib
 import dataclasses
 import multiprocessing as mp
 import os
-import queue
-import threading
 import time
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
@@ -47,7 +49,7 @@ from robotstack.localizer_contract import (
 )
 from robotstack.plugins import PluginManager
 from robotstack.runtime.blas import single_threaded_blas
-from robotstack.runtime.pipeline import LocalizationPipeline
+from robotstack.runtime.pipeline import DerivedInputs, LocalizationPipeline
 from robotstack.runtime.reloc_budget import RELOC_PER_FRAME
 from robotstack.runtime.robot_config import RobotConfig
 from robotstack.stereo import StereoCalibration, StereoFrame
@@ -105,7 +107,9 @@ def worker_payload(
     }
 
 
-def _pipeline_from_payload(payload: Mapping[str, Any]) -> LocalizationPipeline:
+def _pipeline_from_payload(
+    payload: Mapping[str, Any], *, derive_only: bool = False
+) -> LocalizationPipeline:
     specs = [
         LocalizerSpec(
             name=s["name"],
@@ -128,6 +132,7 @@ def _pipeline_from_payload(payload: Mapping[str, Any]) -> LocalizationPipeline:
         context=context,
         reloc_per_frame=RELOC_PER_FRAME,
         stage_timer=time.thread_time_ns,
+        derive_only=derive_only,
     )
 
 
@@ -194,73 +199,95 @@ def relocalizing(
     return estimates
 
 
-def _receive_frames(
-    frames: Connection,
-    pipeline: LocalizationPipeline,
-    derived: queue.SimpleQueue[tuple[Any, ...] | None],
-) -> None:
-    """The worker's front-end thread: each frame from its shared-memory slot through the
-    pipeline's derivers (the front end), onto ``derived`` for the map thread; ``None`` at the
-    end."""
-    blocks: dict[str, SharedMemory] = {}  # the parent owns and unlinks them
-    try:
-        while True:
-            try:
-                message = frames.recv()
-            except EOFError:
-                return
-            if message[0] == "stop":
-                return
-            _, name, shape, stamp_ns, sequence, calibration, original_ns = message
-            if name not in blocks:
-                blocks[name] = SharedMemory(name=name)
-            images = np.ndarray((2, *shape), dtype=np.uint8, buffer=blocks[name].buf)
-            frame = StereoFrame(
-                stamp_ns=stamp_ns,
-                left=images[0],
-                right=images[1],
-                calibration=StereoCalibration(**calibration),
-                sequence=sequence,
-                original_stamp_ns=original_ns,
-            )
-            try:
-                derived.put(("derived", stamp_ns, pipeline.derive({STEREO_FRAME: frame})))
-            except Exception as exc:  # reported with this frame's reply
-                derived.put(("error", stamp_ns, f"{type(exc).__name__}: {exc}"))
-            del images, frame
-    finally:
-        derived.put(None)
-        # the map thread may still read a frame's images: the blocks close with the process
+def _frame_from(blocks: dict[str, SharedMemory], header: tuple[Any, ...]) -> StereoFrame:
+    """The frame a header names, its images in the parent's shared-memory block (mapped once
+    per block; the parent owns and unlinks them, the mappings close with the process)."""
+    name, shape, stamp_ns, sequence, calibration, original_ns = header
+    if name not in blocks:
+        blocks[name] = SharedMemory(name=name)
+    images = np.ndarray((2, *shape), dtype=np.uint8, buffer=blocks[name].buf)
+    return StereoFrame(
+        stamp_ns=stamp_ns,
+        left=images[0],
+        right=images[1],
+        calibration=StereoCalibration(**calibration),
+        sequence=sequence,
+        original_stamp_ns=original_ns,
+    )
 
 
-def worker_main(frames: Connection, results: Connection, payload: dict[str, Any]) -> None:
-    """The worker process: build the pipeline, then answer frames until told to stop. Two
-    threads: the front end of the next frame runs (OpenCV releases the GIL) while this thread
-    runs the map localizers on the current one."""
+def _start(payload: Mapping[str, Any], *, derive_only: bool) -> LocalizationPipeline:
+    single_threaded_blas()
+    priority = payload["realtime_priority"]
+    if priority is not None:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    return _pipeline_from_payload(payload, derive_only=derive_only)
+
+
+def front_end_main(frames: Connection, maps: Connection, payload: dict[str, Any]) -> None:
+    """The front-end process: each frame (header from the parent, images in shared memory)
+    through the derivers, the derived inputs on to the map process; a ``stop`` is passed on."""
     try:
-        single_threaded_blas()
-        priority = payload["realtime_priority"]
-        if priority is not None:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        pipeline = _pipeline_from_payload(payload)
+        pipeline = _start(payload, derive_only=True)
+    except Exception as exc:  # reported through the map process, which refuses to start
+        maps.send(("error", f"front end: {type(exc).__name__}: {exc}"))
+        return
+    maps.send(("ready", None))
+    blocks: dict[str, SharedMemory] = {}
+    while True:
+        try:
+            message = frames.recv()
+        except EOFError:
+            return
+        if message[0] == "stop":
+            maps.send(("stop",))
+            return
+        header = message[1:]
+        try:
+            derived = pipeline.derive({STEREO_FRAME: _frame_from(blocks, header)})
+            crossing = {k: v for k, v in derived.available.items() if k != STEREO_FRAME}
+            reply: tuple[Any, ...] = ("frame", header, crossing, dict(derived.failed))
+            reply += (dict(pipeline.stage_ns),)
+        except Exception as exc:  # reported with this frame's reply
+            reply = ("error", f"front end: {type(exc).__name__}: {exc}")
+        try:
+            maps.send(reply)
+        except OSError:  # the map process is gone: the parent sees its pipe close
+            return
+
+
+def maps_main(front: Connection, results: Connection, payload: dict[str, Any]) -> None:
+    """The map process: build the map localizers, then localize each frame the front-end
+    process derived and send the estimates to the parent; the lost maps run after that."""
+    try:
+        pipeline = _start(payload, derive_only=False)
+        kind, detail = front.recv()
     except Exception as exc:  # reported to the parent, which refuses to start
         results.send(("error", f"{type(exc).__name__}: {exc}"))
         return
+    if kind != "ready":
+        results.send(("error", detail))
+        return
     results.send(("ready", None))
-    derived: queue.SimpleQueue[tuple[Any, ...] | None] = queue.SimpleQueue()
-    receiver = threading.Thread(
-        target=_receive_frames, args=(frames, pipeline, derived), name="front-end", daemon=True
-    )
-    receiver.start()
+    blocks: dict[str, SharedMemory] = {}
     budget = pipeline.reloc_budget
-    while (item := derived.get()) is not None:
-        kind, stamp_ns, detail = item
-        if kind == "error":
-            results.send(("error", detail))
+    while True:
+        try:
+            message = front.recv()
+        except EOFError:
+            results.send(("error", "the front-end process ended"))
+            return
+        if message[0] == "stop":
+            return
+        if message[0] == "error":
+            results.send(message)
             continue
+        _, header, crossing, failed, front_ns = message
+        stamp_ns = header[2]
+        derived = DerivedInputs({STEREO_FRAME: _frame_from(blocks, header), **crossing}, failed)
         lost = lost_maps(pipeline)
         try:
-            estimates = pipeline.localize(stamp_ns, detail, names=tracking_first(pipeline, lost))
+            estimates = pipeline.localize(stamp_ns, derived, names=tracking_first(pipeline, lost))
             estimates.update(relocalizing(pipeline, lost, stamp_ns))
         except Exception as exc:  # isolation: the parent stops the chair on this reply
             results.send(("error", f"{type(exc).__name__}: {exc}"))
@@ -271,17 +298,16 @@ def worker_main(frames: Connection, results: Connection, payload: dict[str, Any]
                 (
                     stamp_ns,
                     [(name, _as_tuple(e)) for name, e in estimates.items()],
-                    dict(pipeline.stage_ns),
+                    {**front_ns, **pipeline.stage_ns},
                     (0, 0) if budget is None else (budget.granted, budget.deferred),
                 ),
             )
         )
         try:  # the lost maps relocalize while the parent runs this frame's selector step
-            pipeline.localize(stamp_ns, detail, names=lost)
+            pipeline.localize(stamp_ns, derived, names=lost)
         except Exception as exc:  # isolation: the parent stops the chair on this reply
             results.send(("error", f"{type(exc).__name__}: {exc}"))
-        del detail
-    receiver.join()
+        del derived
 
 
 @dataclass
@@ -300,11 +326,11 @@ class WorkerStats:
 
 
 class ProcessLocalizer:
-    """A :class:`~robotstack.runtime.localization_loop.FrameLocalizer` backed by one spawned worker
-    process (see the module docstring). Blocks until the worker has loaded its maps.
+    """A :class:`~robotstack.runtime.localization_loop.PipelinedLocalizer` backed by the
+    front-end and the map process (see the module docstring). Blocks until the maps are loaded.
     ``plugin_modules`` replace the worker's built-in plugin modules (name → module; entry
     points load as usual); ``names`` selects the ``[[localizer]]`` entries it runs (all when
-    None); ``realtime_priority`` runs the worker SCHED_FIFO (1-99);
+    None); ``realtime_priority`` runs both processes SCHED_FIFO (1-99);
     ``reply_timeout_s`` bounds one frame's localization; ``depth``: frames in flight at most
     (:meth:`submit`/:meth:`collect`; 2: the front end of a frame overlaps the maps of the one
     before, each frame in its own shared-memory block)."""
@@ -322,21 +348,26 @@ class ProcessLocalizer:
         if depth < 1:
             raise ValueError(f"depth must be >= 1, got {depth}")
         context = mp.get_context("spawn")
+        payload = worker_payload(cfg, plugin_modules, realtime_priority, names)
         frames_in, self._frames = context.Pipe(duplex=False)
+        link_in, link_out = context.Pipe(duplex=False)
         self._results, results_out = context.Pipe(duplex=False)
-        self._process = context.Process(
-            target=worker_main,
-            args=(
-                frames_in,
-                results_out,
-                worker_payload(cfg, plugin_modules, realtime_priority, names),
-            ),
-            name="robotstack-localization",
+        self._front = context.Process(
+            target=front_end_main,
+            args=(frames_in, link_out, payload),
+            name="robotstack-front-end",
             daemon=True,
         )
+        self._process = context.Process(
+            target=maps_main,
+            args=(link_in, results_out, payload),
+            name="robotstack-maps",
+            daemon=True,
+        )
+        self._front.start()
         self._process.start()
-        frames_in.close()
-        results_out.close()
+        for child_end in (frames_in, link_in, link_out, results_out):
+            child_end.close()
         self._reply_timeout_s = reply_timeout_s
         self.depth = depth
         self._blocks: list[SharedMemory | None] = [None] * depth
@@ -356,8 +387,13 @@ class ProcessLocalizer:
 
     @property
     def pid(self) -> int | None:
-        """The worker's process id."""
+        """The map process's id (it answers the frames)."""
         return self._process.pid
+
+    @property
+    def pids(self) -> tuple[int | None, int | None]:
+        """The front-end and the map process's ids."""
+        return self._front.pid, self._process.pid
 
     @property
     def in_flight(self) -> int:
@@ -377,10 +413,10 @@ class ProcessLocalizer:
         return str(kind), detail
 
     def _ended(self, exc: BaseException) -> LocalizationWorkerError:
-        self._process.join(timeout=1.0)  # a worker that closed its pipe is ending
-        code = self._process.exitcode
+        codes = [self._front.exitcode, self._process.exitcode]  # None: running (or not reaped)
         return LocalizationWorkerError(
-            f"localization worker ended (exit code {code}): {type(exc).__name__}"
+            f"localization worker ended (exit codes front end {codes[0]}, maps {codes[1]}): "
+            f"{type(exc).__name__}"
         )
 
     def _block_for(self, slot: int, size: int) -> SharedMemory:
@@ -465,11 +501,12 @@ class ProcessLocalizer:
             return
         self._closed = True
         with contextlib.suppress(OSError):  # a worker already gone is terminated below
-            self._frames.send(("stop",))
-        self._process.join(timeout=5.0)
-        if self._process.is_alive():
-            self._process.terminate()
-            self._process.join(timeout=5.0)
+            self._frames.send(("stop",))  # the front end passes it on to the map process
+        for process in (self._front, self._process):
+            process.join(timeout=5.0)
+            if process.is_alive():
+                process.terminate()
+                process.join(timeout=5.0)
         self._frames.close()
         self._results.close()
         for shm in self._blocks:

@@ -91,7 +91,13 @@ def test_a_dead_worker_stops_the_chair(tmp_path: Path) -> None:
         assert pid is not None
         os.kill(pid, signal.SIGKILL)
         runtime.localization.localizer._process.join(10.0)  # type: ignore[attr-defined]
-        assert runtime.localization.step() is None
+        # the frame in flight may have been localized before the kill: it is handed over
+        late = runtime.localization.step()
+        assert late is None or late.stamp_ns < clock.now_ns()
+        if runtime.localization.camera.state is not CameraState.FAILED:
+            clock.advance(PERIOD_NS)
+            runtime.control.step(clock.now_ns())  # takes it: the next frame is not skipped
+            assert runtime.localization.step() is None
         assert runtime.localization.camera.state is CameraState.FAILED
         clock.advance(PERIOD_NS)
         command = runtime.control.step(clock.now_ns())
