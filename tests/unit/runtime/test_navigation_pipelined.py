@@ -11,10 +11,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from navigation_scripted import CALIBRATION, PLUGIN_MODULES, build, load, run, write_config
+from navigation_scripted import (
+    CALIBRATION,
+    PLUGIN_MODULES,
+    WORLD,
+    build,
+    load,
+    run,
+    write_config,
+)
+from navigation_scripted import manager as scripted_manager
 
 from robotstack.clock import ManualClock, MonotonicClock
 from robotstack.estimate import PoseEstimate
+from robotstack.geometry import Pose2D
+from robotstack.localizer_contract import STEREO_FRAME
+from robotstack.runtime import assembly, worker
 from robotstack.runtime.localization_loop import CameraState, FrameHandoff, LocalizationLoop
 from robotstack.runtime.navigator import LocalizationStep
 from robotstack.runtime.robot_config import load_robot_config
@@ -174,3 +186,26 @@ def test_the_collector_hands_a_frame_over_while_the_camera_waits_for_the_next() 
         halt.set()
         source.close()
         camera.join(timeout=10)
+
+
+def test_a_lost_map_runs_after_the_estimates_and_is_lost_for_the_selector(tmp_path: Path) -> None:
+    clock = ManualClock(1_000_000_000)
+    cfg = load(tmp_path)
+    pipeline = assembly.build_pipeline(cfg, clock, scripted_manager())
+    WORLD.reset(Pose2D.identity)
+    WORLD.lost = {"map2"}
+    frame = _frame(0, 1)
+    first = pipeline.process(100, {STEREO_FRAME: frame})
+    assert first["map1"].ok and not first["map2"].ok
+    lost = worker.lost_maps(pipeline)
+    assert lost == ["map2"] and "map2" not in worker.tracking_first(pipeline, lost)
+    WORLD.lost = set()  # map2 would relocalize on this frame, but only after the estimates
+    derived = pipeline.derive({STEREO_FRAME: frame})
+    sent = pipeline.localize(200, derived, names=worker.tracking_first(pipeline, lost))
+    sent.update(worker.relocalizing(pipeline, lost, 200))
+    assert sent["map1"].ok and set(sent) >= {"map1", "map2"}
+    late = sent["map2"]
+    assert not late.ok and late.pose is None and late.stamp_ns == 200
+    assert late.error == "relocalizing after this frame's step (scripted loss)"
+    after = pipeline.localize(200, derived, names=lost)  # the map runs after the estimates
+    assert after["map2"].ok and worker.lost_maps(pipeline) == []  # tracks from the next frame
