@@ -40,7 +40,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import cv2
@@ -211,13 +211,14 @@ def time_control_step(runtime: NavigationRuntime, clock: Clock) -> tuple[list[in
     return done_late, step_cpu
 
 
-def write_config(cache: Path) -> Path:
-    """A robot file: simulator peer on a virtual bus, wheel odometry, the four maps, a route
-    away from the drive."""
+def write_config(cache: Path, names: Iterable[str] = tuple(SUBSETS)) -> Path:
+    """A robot file: simulator peer on a virtual bus, wheel odometry, the maps ``names``
+    (``cache/<name>.map``; the four of :data:`SUBSETS` by default), a route away from the
+    drive."""
     maps = "".join(
         f'[[localizer]]\nplugin = "visual-sparse-map"\nname = "{name}"\nframe = "map"\n'
         f'map = "{name}.map"\n\n'
-        for name in SUBSETS
+        for name in names
     )
     route = cache / "bench-route.csv"
     route.write_text("x,y\n1000,1000\n1100,1000\n")

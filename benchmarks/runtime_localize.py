@@ -1,30 +1,32 @@
 """The navigation runtime's own localization path at the chair's camera mode: HD720 at 15 Hz,
 four maps, two of them lost and relocalizing.
 
-Run: ``.venv/bin/python benchmarks/runtime_localize.py [--seconds 30] [--fps 15]
-[--modes process,thread] [--fifo 10] [--json out.json]``.
+Run: ``.venv/bin/python benchmarks/runtime_localize.py [--seconds 20] [--fps 15]
+[--mode hd720|vga] [--maps 4] [--modes process,thread] [--fifo 10] [--json out.json]``.
 
 The whole runtime runs as ``robotstack navigate`` runs it (control thread at 50 Hz, camera
-thread, the localization worker process or the camera thread, selector step, Joy Unit simulator
-peer on a virtual bus, wheel odometry, follower, smoother, supervisor), on a real monotonic
-clock; the robot file and the control-step timing are :mod:`runtime_jitter`'s. The camera is
-:class:`PacedCamera`: the 51 KITTI frames of ``../shared/data/kitti-stereo-seq2`` resized to
-1280x720 (intrinsics scaled alike), replayed round and round at ``--fps``, each stamped at its
+thread, the localization worker processes or the camera thread, selector step, Joy Unit
+simulator peer on a virtual bus, wheel odometry, follower, smoother, supervisor), on a real
+monotonic clock; the robot file and the control-step timing are :mod:`runtime_jitter`'s. The
+camera is :class:`PacedCamera`: the 51 KITTI frames of ``../shared/data/kitti-stereo-seq2``
+resized to the mode (HD720 1280x720, VGA 672x376; intrinsics scaled alike, as
+:mod:`visual_localize` does), replayed round and round at ``--fps``, each stamped at its
 exposure time; a frame not read before the next one is exposed is dropped, as the camera's
-one-frame buffer drops it. Maps (built at HD720, cached under ``--cache``): ``map1`` from the
-even frames and ``map2`` from the odd ones at their ground-truth poses (they track), ``map3``
-and ``map4`` from the same frames mirrored left-right at the same poses: the camera never sees
-that place, so these two are lost for the whole run and relocalize under their interval and the
-worker's per-frame budget.
+one-frame buffer drops it. Maps (built at the mode, cached under ``--cache``): ``map1`` from
+the even frames and ``map2`` from the odd ones at their ground-truth poses (they track),
+``map3`` and ``map4`` from the same frames mirrored left-right at the same poses: the camera
+never sees that place, so these two are lost for the whole run and relocalize under their
+interval and the worker's per-frame budget. ``--maps N`` runs map1..mapN. The front end has
+:data:`N_FEATURES` features per frame (``configs/wheelchair.toml``'s 1500 at HD720).
 
 Figures per mode: frames exposed, read, localized (selector step handed to the control loop),
 dropped (exposed but never localized), OK per map; wall Hz (localized / s); CPU ms per frame of
-each stage (the worker's front end and each map, the image transfer into shared memory, the
-selector step, each worker process and this process); relocalization tries granted / deferred;
-latency from frame stamp to the selector step handed over, p50/p99/max; the control loop's
-command lateness (end of the step, CAN frame sent, minus its deadline) p50/p99/max. The machine
-may be shared: the CPU figures hold however loaded it is, wall Hz and latencies only on an idle
-machine.
+each stage (the front end's calling thread and each map, the image transfer into shared memory,
+the selector step), of each worker process and of this process; relocalization tries granted /
+deferred; latency from frame stamp to the selector step handed over, p50/p99/max; the control
+loop's command lateness (end of the step, CAN frame sent, minus its deadline) p50/p99/max. The
+machine may be shared: the CPU figures hold however loaded it is, wall Hz and latencies only on
+an idle machine.
 """
 
 from __future__ import annotations
@@ -40,8 +42,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from runtime_jitter import KITTI_DIR, MOUNT, hd720_frames, load_frames, time_control_step
+from runtime_jitter import KITTI_DIR, MOUNT, time_control_step
 from runtime_jitter import write_config as write_robot_file
+from visual_localize import MODES, resized_frames
 
 from robotstack.clock import NS_PER_S, Clock, MonotonicClock
 from robotstack.datasets.kitti import read_kitti_ground_truth
@@ -59,8 +62,9 @@ from robotstack.stereo import StereoCalibration, StereoFrame
 
 #: The maps: (first frame, step, mirrored).
 MAPS = {"map1": (0, 2, False), "map2": (1, 2, False), "map3": (0, 2, True), "map4": (1, 2, True)}
-#: The front end as configs/wheelchair.toml sets it.
-N_FEATURES = 1500
+#: ORB features per frame by mode (HD720: as configs/wheelchair.toml sets it; VGA: as
+#: visual_localize.py runs it).
+N_FEATURES = {"hd720": 1500, "vga": 1000}
 
 
 def mirrored(frame: StereoFrame) -> StereoFrame:
@@ -74,12 +78,12 @@ def mirrored(frame: StereoFrame) -> StereoFrame:
     )
 
 
-def build_maps(frames: list[StereoFrame], cache: Path) -> None:
+def build_maps(frames: list[StereoFrame], cache: Path, n_features: int) -> None:
     """The four maps of :data:`MAPS` at the frames' resolution, at the ground-truth poses."""
     if all((cache / f"{name}.map").is_file() for name in MAPS):
         return
     cache.mkdir(parents=True, exist_ok=True)
-    front_end = FrontEnd(FrontEndConfig(n_features=N_FEATURES))
+    front_end = FrontEnd(FrontEndConfig(n_features=n_features))
     gt = read_kitti_ground_truth(KITTI_DIR)
     assert gt is not None
     T_world_cam = to_matrices(gt)
@@ -213,8 +217,11 @@ def run_mode(
     worker = localizer if isinstance(localizer, ProcessLocalizer) else None
     pids = {}
     if worker is not None:  # the front-end and the map process (older workers: one process)
-        names = ("front-end process", "map process")
-        for name, pid in zip(names, getattr(worker, "pids", (worker.pid,)), strict=False):
+        two = getattr(worker, "pids", None)
+        named = [("worker process", worker.pid)]
+        if two is not None:
+            named = list(zip(("front-end process", "map process"), two, strict=True))
+        for name, pid in named:
             if pid is not None:
                 pids[name] = pid
     sampler = Sampler(clock, lambda: loop.frames_localized, pids)
@@ -271,7 +278,8 @@ def report(result: dict[str, object]) -> str:
     process_text = "  ".join(f"{k} {v:.1f}" for k, v in processes.items())
     return "\n".join(
         [
-            f"{result['mode']}: {result['fps']:g} fps for {result['seconds']:.1f} s | frames "
+            f"{result['mode']} {result['camera_mode']}: {result['fps']:g} fps for "
+            f"{result['seconds']:.1f} s | frames "
             f"exposed {result['frames_exposed']} read {result['frames_read']} localized "
             f"{result['frames_localized']} dropped {result['frames_dropped']} (skipped by the loop "
             f"{result['frames_skipped']}) | wall "
@@ -294,21 +302,28 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--fps", type=float, default=15.0, help="camera frame rate")
+    parser.add_argument("--mode", choices=sorted(MODES), default="hd720", help="camera mode")
+    parser.add_argument("--maps", type=int, choices=(1, 2, 3, 4), default=4, help="map1..mapN")
     parser.add_argument("--modes", default="process", help="process and/or thread")
     parser.add_argument("--fifo", type=int, default=None, help="SCHED_FIFO priority of control")
-    parser.add_argument("--cache", type=Path, default=Path("/tmp/robotstack-bench-hd720-maps"))
+    parser.add_argument(
+        "--cache", type=Path, default=None, help="maps (default /tmp/robotstack-bench-MODE-maps)"
+    )
     parser.add_argument("--json", type=Path, default=None, help="Also write the figures here.")
     args = parser.parse_args()
     if not (KITTI_DIR / "calib.txt").is_file():
         raise SystemExit(f"KITTI frames not found at {KITTI_DIR}")
     cv2.setNumThreads(1)
-    frames = hd720_frames(load_frames())
-    build_maps(frames, args.cache)
-    config = write_robot_file(args.cache)
-    config.write_text(config.read_text() + f"[frontend]\nn_features = {N_FEATURES}\n")
+    cache = args.cache or Path(f"/tmp/robotstack-bench-{args.mode}-maps")
+    frames = resized_frames(args.mode)
+    build_maps(frames, cache, N_FEATURES[args.mode])
+    config = write_robot_file(cache, list(MAPS)[: args.maps])
+    features = N_FEATURES[args.mode]
+    config.write_text(config.read_text() + f"[frontend]\nn_features = {features}\n")
     results = []
     for mode in args.modes.split(","):
         result = run_mode(mode, frames, config, seconds=args.seconds, fps=args.fps, fifo=args.fifo)
+        result["camera_mode"] = f"{args.mode} x{args.maps} maps"
         print(report(result), flush=True)
         results.append(result)
     if args.json is not None:
