@@ -11,7 +11,11 @@ failing localization or selection step ends the camera side as failed: the contr
 commands zero and ends the run.
 
 :meth:`LocalizationLoop.run` repeats steps in the camera thread; the demo calls :meth:`step`
-itself on a manual clock.
+itself on a manual clock. A :class:`PipelinedLocalizer` (the worker processes) takes the next
+frame before the estimates of the last one are back: :meth:`LocalizationLoop.run` then starts a
+collector thread that runs the selector step and the hand-over of each frame as soon as its
+estimates arrive, while the camera thread reads and submits; a :meth:`step` called alone hands
+over the oldest frame in flight once ``depth`` frames are (and the rest when the source ends).
 """
 
 from __future__ import annotations
