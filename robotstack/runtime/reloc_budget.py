@@ -7,7 +7,9 @@ them. :class:`RelocalizationBudget` grants at most ``per_frame`` relocalizations
 round-robin: a map that asks is refused while another map that asked on the previous frame was
 granted less recently (it asks again now, its try having been deferred). A refused map is LOST
 for this frame with the reason stated and asks again on the next one: a deferral never yields
-a pose.
+a pose. The maps in :attr:`RelocalizationBudget.exempt` (the runtime's worker puts there the
+maps that tracked until this frame) are always granted: a map whose tracking just failed
+relocalizes at once, never behind the maps that were lost already.
 """
 
 from __future__ import annotations
@@ -40,9 +42,14 @@ class RelocalizationBudget:
         self._granted_ns: dict[str, int] = {}
         self.granted = 0
         self.deferred = 0
+        #: Maps that are always granted, uncounted (the maps that tracked until this frame:
+        #: a map whose tracking just failed relocalizes at once, as without a budget).
+        self.exempt: frozenset[str] = frozenset()
 
     def permit(self, name: str, stamp_ns: int) -> bool:
         """May map ``name`` relocalize on the frame stamped ``stamp_ns`` (ns)?"""
+        if name in self.exempt:
+            return True
         if stamp_ns != self._stamp_ns:
             self._asked_before, self._asked = self._asked, set()
             self._stamp_ns, self._used = stamp_ns, 0

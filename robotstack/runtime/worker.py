@@ -286,8 +286,11 @@ def maps_main(front: Connection, results: Connection, payload: dict[str, Any]) -
         stamp_ns = header[2]
         derived = DerivedInputs({STEREO_FRAME: _frame_from(blocks, header), **crossing}, failed)
         lost = lost_maps(pipeline)
+        tracking = tracking_first(pipeline, lost)
+        if budget is not None:
+            budget.exempt = frozenset(tracking)
         try:
-            estimates = pipeline.localize(stamp_ns, derived, names=tracking_first(pipeline, lost))
+            estimates = pipeline.localize(stamp_ns, derived, names=tracking)
             estimates.update(relocalizing(pipeline, lost, stamp_ns))
         except Exception as exc:  # isolation: the parent stops the chair on this reply
             results.send(("error", f"{type(exc).__name__}: {exc}"))

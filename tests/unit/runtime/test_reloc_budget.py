@@ -60,3 +60,12 @@ def test_install_gives_the_budget_only_to_permit_takers() -> None:
 def test_a_budget_below_one_is_refused() -> None:
     with pytest.raises(ValueError, match="per_frame"):
         RelocalizationBudget(0)
+
+
+def test_an_exempt_map_is_always_granted_and_uses_no_budget() -> None:
+    budget = RelocalizationBudget(1)
+    budget.exempt = frozenset({"map1"})
+    assert budget.permit("map1", 1) and budget.permit("map1", 1)  # tracking just failed
+    assert budget.permit("map3", 1)  # the frame's one try is still there for a lost map
+    assert not budget.permit("map4", 1)
+    assert (budget.granted, budget.deferred) == (1, 1)
