@@ -94,6 +94,14 @@ mapper_option = click.option(
     help="... and the other's v plus this margin (>= 0, v's unit).",
 )
 @click.option(
+    "--odometry",
+    type=click.Choice(["wheel", "wheel-gyro"]),
+    default="wheel",
+    show_default=True,
+    help="The selector's interoceptive source: wheel odometry, or wheel odometry with the "
+    "heading from the simulated IMU's gyroscope (wheel-gyro-odometry).",
+)
+@click.option(
     "--realtime",
     is_flag=True,
     help="Drive through the runtime's threads on the real clock, frames at the camera rate "
@@ -123,6 +131,7 @@ def demo(
     selector_on_empty: str,
     removal_factor: float,
     removal_margin: float,
+    odometry: str,
     realtime: bool,
     realtime_priority: int | None,
 ) -> None:
@@ -161,6 +170,7 @@ def demo(
         "selector_on_empty": selector_on_empty,
         "removal_factor": removal_factor,
         "removal_margin": removal_margin,
+        "odometry": odometry,
     }
     if route is not None:
         changes["route_name"] = route

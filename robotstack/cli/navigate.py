@@ -49,6 +49,8 @@ def status_text(status: StatusSnapshot) -> Text:
         f"w {status.commanded[1]:+.2f}/{status.sent[1]:+.2f} rad/s "
     )
     text.append(f"loc {status.localization_hz:4.1f} Hz  cam {status.camera}  ")
+    if status.imu != "off":
+        text.append(f"imu {status.imu}  ", style=None if status.imu == "ok" else "yellow")
     text.append(f"{status.progress_m:5.1f}/{status.progress_m + status.remaining_m:.1f} m ")
     text.append(f"late<= {status.late_max_ms:.1f} ms")
     if status.recording_dropped:
@@ -70,6 +72,7 @@ def summary_table(summary: RunSummary) -> Table:
     table.add_row("zero commands", str(summary.zero_commands))
     table.add_row("states", ", ".join(f"{k} {v}" for k, v in sorted(summary.states.items())))
     table.add_row("camera", summary.camera)
+    table.add_row("imu", summary.imu)
     late = summary.lateness_ms
     if late:
         table.add_row(

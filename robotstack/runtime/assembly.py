@@ -41,6 +41,7 @@ from robotstack.selection.selector import MapSelector
 from robotstack.stereo import StereoSource
 
 if TYPE_CHECKING:  # the robot file's types only: the Joy Unit CLI imports this module lazily
+    from robotstack.runtime.imu_feed import ImuFeed
     from robotstack.runtime.localization_loop import FrameLocalizer
     from robotstack.runtime.navigation import NavigationRuntime
     from robotstack.runtime.recorder import Recorder
@@ -235,11 +236,15 @@ def build_driver(
 
 
 def build_context(cfg: RobotConfig, clock: Clock) -> LocalizerContext:
-    """The localizers' context: the clock, the front-end settings and the camera mount (only
-    when ``[camera.mount]`` is given; otherwise each map uses its stored mount)."""
+    """The localizers' context: the clock, the front-end settings, the camera mount (only
+    when ``[camera.mount]`` is given; otherwise each map uses its stored mount) and, with an
+    ``[imu]``, the IMU's rotation into base_link (``imu_mount``:
+    :meth:`RobotConfig.imu_to_base`)."""
     resources: dict[str, object] = {"visual_frontend": cfg.frontend}
     if cfg.camera.mount is not None:
         resources["camera_mount"] = cfg.camera.mount.T_base_cam()
+    if cfg.imu.enabled:
+        resources["imu_mount"] = cfg.imu_to_base()
     return LocalizerContext(clock=clock, resources=resources)
 
 
@@ -382,6 +387,48 @@ def build_navigator(
     )
 
 
+def open_imu(cfg: RobotConfig, clock: Clock, drive: Drive, *, sim_seed: int = 0) -> ImuFeed | None:
+    """The ``[imu]`` feed: ``None`` when ``off``; ``sim``: the simulated IMU on the simulator
+    peer's true pose (noise from ``sim_seed``); ``auto`` or a hidraw node: the ZED2 sensor
+    interface. ``auto`` that finds none starts without it (the status shows it missing, and it
+    is looked for again); a named node that cannot be opened is an error naming ``imu.device``."""
+    from robotstack.drivers.zed2.hidraw import SensorError
+    from robotstack.runtime.imu_feed import LiveImuFeed, sim_imu_feed
+
+    imu = cfg.imu
+    if not imu.enabled:
+        return None
+    if imu.device == "sim":
+        simulator = drive.simulator
+        if simulator is None:
+            raise ConfigError(
+                "the simulated IMU needs the simulator peer",
+                source=cfg.source_of("imu.device"),
+                field="imu.device",
+            )
+        return sim_imu_feed(
+            clock,
+            lambda: simulator.ground_truth,
+            cfg.imu_to_base(),
+            seed=sim_seed + IMU_SEED_OFFSET,
+            stale_s=imu.stale_s,
+        )
+    feed = LiveImuFeed(clock, imu.device, stale_s=imu.stale_s)
+    try:
+        feed.start()
+    except SensorError as exc:
+        if imu.device != "auto":
+            raise ConfigError(
+                str(exc), source=cfg.source_of("imu.device"), field="imu.device"
+            ) from exc
+        feed.error = str(exc)
+    return feed
+
+
+#: Added to the drive's simulation seed for the simulated IMU's noise.
+IMU_SEED_OFFSET = 7919
+
+
 def control_period_ns(cfg: RobotConfig) -> int:
     """The control loop's period (ns)."""
     return round(NS_PER_S / cfg.control.rate_hz)
@@ -407,7 +454,7 @@ def build_runtime(
     """Everything a run needs from a robot description: reference line, drive (the simulator
     peer starting at ``sim_start``, by default the route's start, with ``sim_noise`` and
     ``sim_seed``: :func:`build_drive`), pipeline, selector, follower, navigator, camera
-    (``source`` instead of ``camera.source`` when given).
+    (``source`` instead of ``camera.source`` when given), IMU (:func:`open_imu`).
     ``localization``: ``thread`` (this process) or ``process`` (the map localizers in a worker
     process, frames through shared memory: :mod:`robotstack.runtime.worker`; this process keeps
     only the wheel odometry, so each map is loaded once). Whatever was opened is closed again when a
@@ -452,6 +499,10 @@ def build_runtime(
             map_names=map_names,
         )
         camera = source if source is not None else open_camera(cfg, clock, drive)
+        opened.append(camera.close)
+        imu = open_imu(cfg, clock, drive, sim_seed=sim_seed)
+        if imu is not None:
+            opened.append(imu.close)
         return NavigationRuntime(
             navigator=navigator,
             drive=drive,
@@ -462,6 +513,7 @@ def build_runtime(
             localizer=localizer,
             realtime_priority=realtime_priority,
             replay=source is None and cfg.camera.spec.scheme in FILE_SOURCE_SCHEMES,
+            imu=imu,
         )
     except BaseException:
         for close in reversed(opened):

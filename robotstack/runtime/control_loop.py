@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Protocol
 from robotstack.clock import NS_PER_S, Clock
 from robotstack.drivers.joyunit.driver import TickResult
 from robotstack.runtime import run_status
+from robotstack.runtime.imu_feed import ImuFeed
 from robotstack.runtime.localization_loop import FrameHandoff
 from robotstack.runtime.navigator import LocalizationStep, NavCommand, Navigator, NavState
 from robotstack.runtime.recorder import Recorder
@@ -82,7 +83,8 @@ class StopRequest:
 class ControlLoop:
     """The control side; see the module docstring. Keyword-only: ``navigator``, ``drive``,
     ``clock``, ``period_ns`` (control period), ``handoff`` (frames from the localization loop),
-    ``stop`` (the run's stop request), ``recording`` (optional).
+    ``stop`` (the run's stop request), ``recording`` (optional), ``imu`` (optional: polled in
+    :meth:`sense`).
 
     Read from other threads (each replaced whole): :attr:`last_cycle`, :attr:`last_reset`,
     :attr:`cycles`, :attr:`late_max_ns`."""
@@ -97,8 +99,10 @@ class ControlLoop:
         handoff: FrameHandoff,
         stop: StopRequest,
         recording: Recorder | None = None,
+        imu: ImuFeed | None = None,
     ) -> None:
         self.navigator = navigator
+        self.imu = imu
         self.drive = drive
         self.clock = clock
         self.period_ns = period_ns
@@ -138,8 +142,14 @@ class ControlLoop:
 
     def sense(self, now_ns: int) -> None:
         """The drive's receive half (:meth:`Drive.sense`: the simulator peer up to ``now_ns``,
-        the frames on the bus), its feedback into wheel odometry."""
-        for sample in self.drive.sense(now_ns):
+        the frames on the bus), the IMU's new samples (when there is an IMU), then the wheel
+        feedback into odometry: the gyro samples of a wheel interval are in before it."""
+        feedback = self.drive.sense(now_ns)
+        if self.imu is not None:
+            samples = self.imu.poll(now_ns)
+            if samples:
+                self.navigator.on_imu(now_ns, samples)
+        for sample in feedback:
             self.navigator.on_wheel_feedback(sample.stamp_ns, sample)
 
     def act(self, now_ns: int) -> NavCommand:

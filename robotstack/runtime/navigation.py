@@ -43,6 +43,7 @@ from robotstack.drivers.joyunit.realtime import set_fifo_priority
 from robotstack.errors import ConfigError
 from robotstack.runtime import run_status
 from robotstack.runtime.control_loop import SHUTDOWN_WAIT_NS, ControlLoop, StopRequest
+from robotstack.runtime.imu_feed import ImuFeed
 from robotstack.runtime.localization_loop import (
     CameraState,
     FrameHandoff,
@@ -71,7 +72,8 @@ class NavigationRuntime:
     (SCHED_FIFO 1-99 for the control thread, optional; then the camera thread runs one below
     it, the thread in :meth:`run` and the recording thread two below, a localization worker
     built by :func:`~robotstack.runtime.assembly.build_runtime` three below: no thread that
-    holds the GIL is preempted by the machine's other work while the control loop waits for it).
+    holds the GIL is preempted by the machine's other work while the control loop waits for it),
+    ``imu`` (optional: the control loop polls it; its state is in the status and the summary).
     """
 
     def __init__(
@@ -86,6 +88,7 @@ class NavigationRuntime:
         localizer: FrameLocalizer | None = None,
         realtime_priority: int | None = None,
         replay: bool = False,
+        imu: ImuFeed | None = None,
     ) -> None:
         if realtime_priority is not None and not 1 <= realtime_priority <= 99:
             raise ConfigError(
@@ -108,7 +111,9 @@ class NavigationRuntime:
             handoff=handoff,
             stop=self.stop,
             recording=self.recording,
+            imu=imu,
         )
+        self.imu = imu
         self.localization = LocalizationLoop(
             source=source,
             localizer=localizer or InProcessLocalizer(navigator),
@@ -156,6 +161,7 @@ class NavigationRuntime:
             length_m=follower.line.length_m,
             reset=control.last_reset,
             recording_drops=self.recording.drops() if self.recording is not None else {},
+            imu=self.imu.state(now_ns) if self.imu is not None else "off",
         )
 
     def summary(self) -> RunSummary:
@@ -175,6 +181,7 @@ class NavigationRuntime:
             frames_skipped=self.localization.frames_skipped,
             recording_drops=recording.drops() if recording is not None else {},
             recording_error=recording.error if recording is not None else None,
+            imu=self.imu.state(self.clock.now_ns()) if self.imu is not None else "off",
         )
 
     # -- threads ---------------------------------------------------------------------------
@@ -292,6 +299,8 @@ class NavigationRuntime:
                 thread.join(timeout=5.0)
             self.localization.localizer.close()
             self.drive.close()
+            if self.imu is not None:
+                self.imu.close()
             if self.recording is not None:
                 self.recording.close()
         return self.summary()

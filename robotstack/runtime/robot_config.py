@@ -81,8 +81,13 @@ _TOP_KEYS = frozenset(
         "control",
         "limits",
         "zenoh",
+        "imu",
     }
 )
+#: ``[imu] device`` values besides a hidraw path.
+IMU_DEVICES = ("off", "auto", "sim")
+#: The interoceptive localizers that read the ``imu`` input.
+IMU_PLUGINS = frozenset({"wheel-gyro-odometry"})
 
 DEFAULTS: Mapping[str, Any] = {
     "robot": {"name": "robot"},
@@ -145,6 +150,40 @@ class CameraConfig:
     def spec(self) -> SourceSpec:
         """The parsed source spec."""
         return parse_source_spec(self.source)
+
+
+@dataclass(frozen=True)
+class ImuConfig:
+    """``[imu]``: the inertial sensor that feeds the ``imu`` input (``wheel-gyro-odometry``).
+
+    - ``device``: ``off`` (default: no IMU), ``auto`` (the first ZED sensor interface found over
+      HID, looked for again while it is missing), a hidraw node (``/dev/hidraw3``), or ``sim``
+      (the simulated IMU on the simulated chair; ``can.simulator`` only).
+    - ``roll_rad``/``pitch_rad``/``yaw_rad``: the IMU's axes in the left camera's body frame
+      (REP-103, as ``[camera.mount]``), roll-pitch-yaw about fixed x, y, z (rad). The ZED2's
+      factory calibration file has no IMU section that could be confirmed, so this comes from
+      the robot description; with ``[camera.mount]`` the IMU's rotation into base_link is the
+      mount's rotation times this one, without it this one alone.
+    - ``stale_s``: no sample for this long (s) shows the IMU as stale in the run status.
+    """
+
+    device: str = "off"
+    roll_rad: float = 0.0
+    pitch_rad: float = 0.0
+    yaw_rad: float = 0.0
+    stale_s: float = 0.1
+
+    @property
+    def enabled(self) -> bool:
+        """Whether an IMU is read at all."""
+        return self.device != "off"
+
+    def R_cam_imu(self) -> NDArray[np.float64]:
+        """3x3 rotation taking IMU-frame vectors into the left camera's body frame."""
+        matrix: NDArray[np.float64] = Rotation.from_euler(
+            "xyz", [self.roll_rad, self.pitch_rad, self.yaw_rad]
+        ).as_matrix()
+        return matrix
 
 
 @dataclass(frozen=True)
@@ -211,6 +250,21 @@ class RobotConfig:
     origins: Mapping[str, str] = field(default_factory=dict)
     #: What loading noticed without refusing (deprecated key spellings); printed by the commands.
     warnings: tuple[str, ...] = ()
+    imu: ImuConfig = field(default_factory=ImuConfig)
+
+    def imu_to_base(self) -> NDArray[np.float64]:
+        """3x3 rotation taking IMU-frame vectors into base_link: ``[camera.mount]``'s body
+        rotation (identity without one) times ``[imu]``'s."""
+        mount = self.camera.mount
+        body = (
+            np.eye(3)
+            if mount is None
+            else Rotation.from_euler(
+                "xyz", [mount.roll_rad, mount.pitch_rad, mount.yaw_rad]
+            ).as_matrix()
+        )
+        rotation: NDArray[np.float64] = body @ self.imu.R_cam_imu()
+        return rotation
 
     def source_of(self, key: str) -> str:
         """What set the dotted ``key``: the variable or ``--set`` flag, else :attr:`source`."""
@@ -297,6 +351,7 @@ def parse_robot_config(root: ConfigView, *, base_dir: Path) -> RobotConfig:
     localizers = _parse_localizers(root, base_dir, can.profile, zenoh_config)
     warnings: list[str] = []
     follower = root.table("follower").renamed(DEPRECATED_FOLLOWER_KEYS, warnings)
+    imu = _parse_imu(root.table("imu"), can, localizers)
     return RobotConfig(
         name=robot.get_str("name"),
         source=root.source,
@@ -313,6 +368,7 @@ def parse_robot_config(root: ConfigView, *, base_dir: Path) -> RobotConfig:
         zenoh_config=zenoh_config,
         origins=follower.origins,  # the root's, with the deprecated keys moved
         warnings=tuple(warnings),
+        imu=imu,
     )
 
 
@@ -453,6 +509,27 @@ def _parse_localizers(
             )
         )
     return tuple(specs)
+
+
+def _parse_imu(view: ConfigView, can: CanConfig, localizers: Sequence[LocalizerSpec]) -> ImuConfig:
+    view.check_known({f.name for f in dataclasses.fields(ImuConfig)})
+    device = view.get_str("device", "off")
+    if device not in IMU_DEVICES and not device.startswith("/"):
+        known = ", ".join(IMU_DEVICES)
+        raise view.error("device", f"must be {known} or a hidraw node path, got {device!r}")
+    if device == "sim" and not can.simulator:
+        raise view.error("device", "the simulated IMU needs the simulated chair (can.simulator)")
+    readers = [s.name for s in localizers if s.plugin in IMU_PLUGINS]
+    if readers and device == "off":
+        raise view.error(
+            "device", f"localizer {readers[0]!r} reads the IMU: set imu.device (auto, a path, sim)"
+        )
+    angles = {n: view.get_float(n, 0.0) for n in ("roll_rad", "pitch_rad", "yaw_rad")}
+    for name, value in angles.items():
+        if abs(value) > math.pi:
+            raise view.error(name, f"must be within [-pi, pi], got {value}")
+    stale_s = view.get_float("stale_s", 0.1, positive=True, max=10.0)
+    return ImuConfig(device=device, stale_s=stale_s, **angles)
 
 
 def _parse_route(

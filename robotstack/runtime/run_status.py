@@ -21,7 +21,8 @@ class StatusSnapshot:
     holds the chair (``fault``, ``camera_stopped``, ``shutdown``); ``reason`` says why.
     Speeds: ``commanded`` (follower, after the navigator's checks) and ``sent`` (smoothed, on
     the bus), each ``(v m/s, omega rad/s)``. ``reset``: the outcome of the last requested reset
-    (``None`` before the first); ``recording_dropped``: records the recording queue dropped."""
+    (``None`` before the first); ``recording_dropped``: records the recording queue dropped;
+    ``imu``: the IMU's state (``off``, ``ok``, ``stale (...)``, ``missing: ...``)."""
 
     stamp_ns: int
     state: str
@@ -42,6 +43,7 @@ class StatusSnapshot:
     remaining_m: float
     reset: str | None = None
     recording_dropped: int = 0
+    imu: str = "off"
 
 
 @dataclass
@@ -51,7 +53,7 @@ class RunSummary:
     loop's lateness (wake-up time minus deadline, ms) and the localization latency (frame stamp
     to estimates handed to the control loop, ms) percentiles, frames the camera side skipped,
     and the records the recording queue dropped per channel (``recording_error``: the
-    recorder's first failure)."""
+    recorder's first failure), and the IMU's state at the end (``off`` without one)."""
 
     reason: str
     cycles: int
@@ -67,6 +69,7 @@ class RunSummary:
     frames_skipped: int = 0
     recording_drops: dict[str, int] = field(default_factory=dict)
     recording_error: str | None = None
+    imu: str = "off"
 
 
 def percentiles_ms(samples_ns: Iterable[int]) -> dict[str, float]:
@@ -147,6 +150,7 @@ def status_snapshot(
     length_m: float,
     reset: str | None,
     recording_drops: Mapping[str, int],
+    imu: str = "off",
 ) -> StatusSnapshot:
     """The status line's snapshot (``state``/``reason``: from :func:`state_text` and
     :func:`state_reason`, ignored before the first cycle)."""
@@ -171,6 +175,7 @@ def status_snapshot(
         remaining_m=length_m - progress_m,
         reset=reset,
         recording_dropped=sum(recording_drops.values()),
+        imu=imu,
     )
 
 
@@ -188,6 +193,7 @@ def run_summary(
     frames_skipped: int,
     recording_drops: Mapping[str, int],
     recording_error: str | None,
+    imu: str = "off",
 ) -> RunSummary:
     """The run's summary (``trips``: the supervisor's latched trip reasons)."""
     faults = list(trips)
@@ -206,4 +212,5 @@ def run_summary(
         frames_skipped=frames_skipped,
         recording_drops=dict(recording_drops),
         recording_error=recording_error,
+        imu=imu,
     )

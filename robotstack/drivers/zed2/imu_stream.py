@@ -66,6 +66,17 @@ def ping(device: FeatureDevice) -> None:
     device.set_feature(bytes([REPORT_ID_REQUEST, COMMAND_PING]))
 
 
+def stamp_batch(mapper: StampMapper, device_times_ns: list[int], received_ns: int) -> list[int]:
+    """Stack-clock stamps (ns) of one batch of samples stamped ``device_times_ns`` (the IMU's
+    clock, oldest first) and read together at ``received_ns``: the newest arrived by then, each
+    older one at the latest its device spacing before that, so the offset is learned from the
+    newest of every batch and samples read together keep their spacing."""
+    if not device_times_ns:
+        return []
+    newest = device_times_ns[-1]
+    return [mapper.map(t, received_ns - (newest - t)) for t in device_times_ns]
+
+
 @dataclass(frozen=True, slots=True)
 class SyncEvent:
     """A sample the MCU marked as taken at a video frame: its frame-sync ``count`` and stamps."""
@@ -124,10 +135,7 @@ class ImuStream:
             self._last_ping_ns = now
         reports = self.parser.parse(self._read(MAX_REPORTS_PER_POLL))
         received = self._clock.now_ns()
-        times = reports.device_time_ns.tolist()
-        # The newest report arrived by ``received``; each older one at the latest its MCU
-        # spacing before that, so the offset is learned from the newest of every batch.
-        stamps = [self.mapper.map(t, received - (times[-1] - t)) for t in times]
+        stamps = stamp_batch(self.mapper, reports.device_time_ns.tolist(), received)
         if stamps:
             self._last_sample_received_ns = received
             self.samples_total += len(stamps)

@@ -47,7 +47,7 @@ from robotstack.plugins import PluginManager
 from robotstack.runtime import run_description
 from robotstack.runtime.assembly import build_runtime
 from robotstack.runtime.demo.gaps import GapInjector
-from robotstack.runtime.demo.settings import DemoSettings
+from robotstack.runtime.demo.settings import ODOMETRY_SOURCES, DemoSettings
 from robotstack.runtime.navigation import NavigationRuntime
 from robotstack.runtime.navigator import LocalizationStep, NavCommand, NavState
 from robotstack.runtime.recorder import McapRecorder, Recorder
@@ -58,7 +58,6 @@ from robotstack.selection.trace import StepTrace
 from robotstack.sim.world import load_world
 from robotstack.stereo import StereoFrame
 
-ODOMETRY_NAME = "wheel-odometry"
 #: The shared frame of the aligned maps (= the world frame of map 1's start).
 MAP_FRAME = "map"
 #: A run whose follower progress has not grown by this much (m) for ``STALL_S`` is stopped.
@@ -124,10 +123,12 @@ def demo_config(
     """The robot description of one drive (as a ``robot.toml`` would give it, checked by the
     same parser): Joy Unit on a ``virtual`` channel with the simulator peer, the simulated ZED2
     (one frame every ``frame_every`` control cycles, the run's sensor-noise seed) and its mount,
-    wheel odometry and one visual-sparse-map localizer per map (all in :data:`MAP_FRAME`), the
+    the interoceptive localizer of ``settings.odometry`` (with the simulated IMU for
+    ``wheel-gyro``) and one visual-sparse-map localizer per map (all in :data:`MAP_FRAME`), the
     selector, the route from ``reference_map``'s keyframes, the follower and the control loop."""
     fps = settings.control_hz / settings.frame_every
-    localizers: list[dict[str, object]] = [{"plugin": "wheel-odometry", "name": ODOMETRY_NAME}]
+    plugin, odometry_name = ODOMETRY_SOURCES[settings.odometry]
+    localizers: list[dict[str, object]] = [{"plugin": plugin, "name": odometry_name}]
     localizers += [
         {"plugin": "visual-sparse-map", "name": name, "frame": MAP_FRAME, "map": str(path)}
         for name, path in map_paths.items()
@@ -145,6 +146,7 @@ def demo_config(
             },
         },
         "localizer": localizers,
+        "imu": {"device": "sim" if plugin != "wheel-odometry" else "off"},
         "selector": settings.selector_table(),
         "route": {"map": reference_map},
         "follower": {

@@ -30,6 +30,11 @@ CHANGED_REGION_MIN_Y_M = 7.5
 
 #: Map builders (see :mod:`robotstack.runtime.demo.maps`).
 MAPPERS = ("slam", "posed")
+#: Interoceptive sources of the selector (``--odometry``) -> (localizer plugin, instance name).
+ODOMETRY_SOURCES: dict[str, tuple[str, str]] = {
+    "wheel": ("wheel-odometry", "wheel-odometry"),
+    "wheel-gyro": ("wheel-gyro-odometry", "wheel-gyro-odometry"),
+}
 
 #: Corner points (world frame, m) of the quick route: north up the aisle between the island's
 #: blocks, then west along the windows.
@@ -74,6 +79,9 @@ class DemoSettings:
     - follower: ``speed_m_s`` (V_m), ``lookahead_m``, ``alpha_s``, ``heading_threshold_rad``,
       ``max_yaw_rate_rad_s``, ``goal_tolerance_m``;
     - ``odometry_noise``: realistic wheel slip and encoder noise in the Joy Unit simulator;
+    - ``odometry``: the interoceptive source of the selector's eqs. 1-4 and of the navigator,
+      ``wheel`` (wheel odometry) or ``wheel-gyro`` (wheel translation, heading from the
+      simulated IMU's gyroscope: ``wheel-gyro-odometry``); it changes the drives, not the maps;
     - ``timeout_factor``: a run that has not reached the goal after this many times the nominal
       driving time (plus the warm-up) is stopped and reported as not completed;
     - ``start_m``/``limit_m``: when ``limit_m`` is set, the route is cut to the ``limit_m``
@@ -109,6 +117,7 @@ class DemoSettings:
     max_yaw_rate_rad_s: float = 0.6
     goal_tolerance_m: float = 0.2
     odometry_noise: bool = True
+    odometry: str = "wheel"
     timeout_factor: float = 2.5
     start_m: float = 0.0
     limit_m: float | None = None
@@ -123,6 +132,11 @@ class DemoSettings:
         if self.mapper not in MAPPERS:
             raise InputError(
                 f"must be one of {', '.join(MAPPERS)}, got {self.mapper!r}", field="mapper"
+            )
+        if self.odometry not in ODOMETRY_SOURCES:
+            raise InputError(
+                f"must be one of {', '.join(ODOMETRY_SOURCES)}, got {self.odometry!r}",
+                field="odometry",
             )
         if self.camera_hz > self.control_hz:
             raise InputError("the camera rate cannot exceed the control rate", field="camera_hz")
