@@ -1,5 +1,5 @@
 """``robotstack zed2 imu``: read the ZED2's sensor interface live, show rates and values, record
-the reports to CSV; and the sensor-interface table ``zed2 probe`` prints."""
+the reports to CSV or MCAP; and the sensor-interface table ``zed2 probe`` prints."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import click
 import numpy as np
@@ -16,12 +16,44 @@ from rich.console import Console
 from rich.table import Table
 
 from robotstack.cli.outputs import atomic_outputs, check_outputs
-from robotstack.clock import NS_PER_S, Clock, MonotonicClock, seconds_to_ns
+from robotstack.clock import NS_PER_S, Clock, MonotonicClock, WallClock, seconds_to_ns
 
 if TYPE_CHECKING:
+    from collections.abc import Sequence
+
     from robotstack.drivers.zed2.hid_discovery import SensorDiscovery
-    from robotstack.drivers.zed2.imu_csv import ImuCsvWriter
     from robotstack.drivers.zed2.imu_stream import LiveImu
+    from robotstack.drivers.zed2.sensor_report import SensorReports
+    from robotstack.runtime.recorder import Recorder
+
+#: ``--record`` suffixes.
+RECORD_SUFFIXES = (".csv", ".mcap")
+
+
+class ReportWriter(Protocol):
+    """Where ``watch`` writes every accepted report (``ImuCsvWriter``, :class:`McapImuWriter`)."""
+
+    def write(self, reports: SensorReports, stamps_ns: Sequence[int]) -> None:
+        """One batch of reports, stamped ``stamps_ns`` (stack clock)."""
+        ...
+
+
+class McapImuWriter:
+    """Writes each batch as ``/imu`` messages through the runtime's MCAP recorder (the same time
+    base as ``navigate --record``: log time = stack clock + the offset to the wall clock read
+    when the file was opened), logged when the batch was read (``clock``)."""
+
+    def __init__(self, recorder: Recorder, clock: Clock) -> None:
+        self._recorder = recorder
+        self._clock = clock
+
+    def write(self, reports: SensorReports, stamps_ns: Sequence[int]) -> None:
+        from robotstack.drivers.zed2.imu_csv import report_rows
+        from robotstack.runtime.records import ImuRecord
+
+        rows = tuple(report_rows(reports, stamps_ns))
+        self._recorder.record(ImuRecord(self._clock.now_ns(), rows))
+
 
 console = Console()
 
@@ -47,7 +79,7 @@ def watch(
     *,
     duration_s: float | None,
     stall_s: float,
-    writer: ImuCsvWriter | None = None,
+    writer: ReportWriter | None = None,
     show: Callable[[str], None] = console.print,
 ) -> WatchSummary:
     """Poll ``live`` until ``duration_s`` (None: until Ctrl-C), showing one line per second.
@@ -124,7 +156,7 @@ def sensor_table(discovery: SensorDiscovery) -> Table:
 @click.option("--duration", "duration_s", type=float,
               help="Stop after this many seconds (default: until Ctrl-C).")  # fmt: skip
 @click.option("--record", "record_path", type=click.Path(dir_okay=False, path_type=Path),
-              help="Write every accepted report to this .csv file.")  # fmt: skip
+              help="Write every accepted report to this .csv or .mcap file.")  # fmt: skip
 @click.option("--force", is_flag=True, help="Replace an existing --record file.")
 @click.option("--stall-s", default=1.0, show_default=True,
               help="Fail when no report has come for this long (s).")  # fmt: skip
@@ -142,17 +174,20 @@ def imu(
     once per second; fails when the stream stalls or no sample came.
 
     \b
-    Example:
+    Examples:
       robotstack zed2 imu --duration 10 --record imu.csv
+      robotstack zed2 imu --duration 10 --record imu.mcap
     """
     from robotstack.drivers.zed2.hidraw import SensorError
-    from robotstack.drivers.zed2.imu_csv import ImuCsvWriter
     from robotstack.drivers.zed2.imu_stream import open_live
 
     if duration_s is not None and not duration_s > 0:
         raise click.BadParameter("must be positive", param_hint="--duration")
-    if record_path is not None and record_path.suffix.lower() != ".csv":
-        raise click.BadParameter(f"{record_path}: only .csv is written", param_hint="--record")
+    if record_path is not None and record_path.suffix.lower() not in RECORD_SUFFIXES:
+        raise click.BadParameter(
+            f"{record_path}: only {' and '.join(RECORD_SUFFIXES)} are written",
+            param_hint="--record",
+        )
     check_outputs({"--record": record_path}, force=force)
     clock = MonotonicClock()
     live = open_live(clock, device, sysfs_root=sysfs)
@@ -166,9 +201,7 @@ def imu(
         with atomic_outputs({"--record": record_path}, force=force) as temporaries:
             target = temporaries.get("--record")
             with contextlib.ExitStack() as stack:
-                writer = None
-                if target is not None:
-                    writer = ImuCsvWriter(stack.enter_context(target.open("w", encoding="utf-8")))
+                writer = None if target is None else _open_writer(stack, target, clock, live)
                 summary = watch(live, clock, duration_s=duration_s, stall_s=stall_s, writer=writer)
             if summary.samples == 0:
                 raise SensorError(f"{live.device.path}: no IMU sample in {summary.seconds:.1f} s")
@@ -179,3 +212,25 @@ def imu(
         f"{summary.rejected} reports rejected"
         + (f"; written to {record_path}" if record_path is not None else "")
     )
+
+
+def _open_writer(
+    stack: contextlib.ExitStack, target: Path, clock: Clock, live: LiveImu
+) -> ReportWriter:
+    """The writer of ``target`` (a temporary of the output rule), closed by ``stack``: CSV, or
+    MCAP with the sensor interface described in a ``zed2_sensor`` metadata record."""
+    if target.suffix.lower() == ".csv":
+        from robotstack.drivers.zed2.imu_csv import ImuCsvWriter
+
+        return ImuCsvWriter(stack.enter_context(target.open("w", encoding="utf-8")))
+    from robotstack.runtime.recorder import McapRecorder
+    from robotstack.runtime.records import RunInfoRecord
+
+    recorder = McapRecorder(target, clock=clock, wall_clock=WallClock())
+    stack.callback(recorder.close)
+    info = live.info
+    described = {"device": live.device.path}
+    if info is not None:
+        described |= {"model": info.model, "serial": info.serial or "", "firmware": info.firmware}
+    recorder.record(RunInfoRecord(clock.now_ns(), {"zed2_sensor": described}))
+    return McapImuWriter(recorder, clock)

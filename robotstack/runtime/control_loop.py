@@ -31,8 +31,10 @@ from robotstack.runtime.records import (
     CommandRecord,
     DiagnosticRecord,
     EstimateRecord,
+    ImuRecord,
     SelectionRecord,
     TransformsRecord,
+    imu_rows,
 )
 from robotstack.stereo import StereoFrame
 
@@ -142,13 +144,16 @@ class ControlLoop:
 
     def sense(self, now_ns: int) -> None:
         """The drive's receive half (:meth:`Drive.sense`: the simulator peer up to ``now_ns``,
-        the frames on the bus), the IMU's new samples (when there is an IMU), then the wheel
-        feedback into odometry: the gyro samples of a wheel interval are in before it."""
+        the frames on the bus), the IMU's new samples (when there is an IMU; recorded as one
+        ``/imu`` batch), then the wheel feedback into odometry: the gyro samples of a wheel
+        interval are in before it."""
         feedback = self.drive.sense(now_ns)
         if self.imu is not None:
             samples = self.imu.poll(now_ns)
             if samples:
                 self.navigator.on_imu(now_ns, samples)
+                if self.recording is not None:
+                    self.recording.record(ImuRecord(now_ns, imu_rows(samples)))
         for sample in feedback:
             self.navigator.on_wheel_feedback(sample.stamp_ns, sample)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from robotstack.drivers.zed2.imu_csv import COLUMNS as IMU_COLUMNS
 from robotstack.estimate import Status
 from robotstack.selection.trace import SelectionStatus
 
@@ -95,4 +96,36 @@ CAN_FRAME = _object(
         },
     },
     ["id", "dlc", "data", "extended", "error_frame", "direction"],
+)
+
+#: ``/imu``: one IMU sample or ZED2 sensor report (the columns of ``zed2 imu --record``'s CSV;
+#: the runtime's samples carry the stamps, gyro, accelerometer and IMU temperature only).
+_IMU_INTEGERS = {
+    "device_time_ns": "the sample in the IMU's own clock (ns)",
+    "frame_sync": "1: taken at a video frame",
+    "frame_sync_count": "the MCU's video frame count",
+    "moving": "1: the MCU flags motion",
+    "falling": "1: the MCU flags free fall",
+}
+_IMU_UNITS = {
+    "_rad_s": "rad/s, IMU frame",
+    "_m_s2": "m/s^2 (specific force), IMU frame",
+    "_c": "degC",
+    "_t": "tesla",
+    "_pa": "Pa",
+    "_percent": "% relative humidity",
+}
+
+
+def _imu_property(name: str) -> dict[str, Any]:
+    if name in _IMU_INTEGERS:
+        return {"type": ["integer", "null"], "description": _IMU_INTEGERS[name]}
+    unit = next(u for suffix, u in _IMU_UNITS.items() if name.endswith(suffix))
+    return {**_NUMBER, "description": unit}
+
+
+IMU = _object(
+    "robotstack.ImuSample",
+    {name: _imu_property(name) for name in IMU_COLUMNS if name != "stamp_ns"},
+    [n for n in IMU_COLUMNS if n.startswith(("gyro_", "accel_"))],
 )

@@ -12,6 +12,8 @@ and is closed once. Topics:
   ``/camera/left/calibration`` (foxglove.CameraCalibration, latched).
 - ``/cmd/commanded`` and ``/cmd/smoothed`` (JSON: v_m_s, omega_rad_s).
 - ``/can/frames`` (JSON), ``/diagnostics`` (foxglove.Log: faults and state changes).
+- ``/imu`` (JSON, one message per sample: stamps, gyro rad/s, accelerometer m/s², IMU frame;
+  Foxglove has no IMU schema), when the run has an IMU or ``zed2 imu --record`` writes it.
 - ``/scene`` (foxglove.SceneUpdate: the reference line), ``/map/<name>/keyframes``
   (foxglove.PosesInFrame) and ``/map/<name>/points`` (foxglove.PointCloud), all latched.
 
@@ -91,6 +93,7 @@ from robotstack.runtime.records import (
     DiagnosticRecord,
     EstimateRecord,
     ImageRecord,
+    ImuRecord,
     Record,
     RunInfoRecord,
     SceneRecord,
@@ -318,6 +321,12 @@ class McapRecorder:
                     self._command(record, log_time)
                 case CanFrameRecord():
                     self._can_frame(record, log_time)
+                case ImuRecord():
+                    for row in record.rows:
+                        stamp = row["stamp_ns"]
+                        assert isinstance(stamp, int)
+                        fields = {k: v for k, v in row.items() if k != "stamp_ns"}
+                        self._log_json("/imu", json_channels.IMU, log_time, stamp, fields)
                 case DiagnosticRecord():
                     self._diagnostic(record.log_ns, record.text, record.fault, log_time)
                 case SceneRecord():

@@ -14,7 +14,7 @@ and drop counters.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from robotstack.estimate import PoseEstimate
 from robotstack.geometry import Pose2D
+from robotstack.imu import ImuSample
 from robotstack.stereo import StereoFrame
 
 
@@ -94,6 +95,35 @@ class CanFrameRecord:
 
 
 @dataclass(frozen=True, slots=True)
+class ImuRecord:
+    """IMU samples taken in at ``log_ns`` (one batch), each a row keyed by the ZED2 report
+    columns (:data:`robotstack.drivers.zed2.imu_csv.COLUMNS`: ``stamp_ns`` stack clock,
+    ``device_time_ns`` the IMU's clock, SI values; keys a sample does not carry are absent)."""
+
+    channel: ClassVar[str] = "imu"
+    log_ns: int
+    rows: tuple[Mapping[str, int | float | None], ...]
+
+
+def imu_rows(samples: Sequence[ImuSample]) -> tuple[dict[str, int | float | None], ...]:
+    """The rows of core samples (stamps, gyro, accelerometer, IMU temperature)."""
+    return tuple(
+        {
+            "stamp_ns": s.stamp_ns,
+            "device_time_ns": s.original_stamp_ns,
+            "gyro_x_rad_s": s.angular_velocity_rad_s[0],
+            "gyro_y_rad_s": s.angular_velocity_rad_s[1],
+            "gyro_z_rad_s": s.angular_velocity_rad_s[2],
+            "accel_x_m_s2": s.linear_acceleration_m_s2[0],
+            "accel_y_m_s2": s.linear_acceleration_m_s2[1],
+            "accel_z_m_s2": s.linear_acceleration_m_s2[2],
+            "imu_temp_c": s.temperature_c,
+        }
+        for s in samples
+    )
+
+
+@dataclass(frozen=True, slots=True)
 class DiagnosticRecord:
     """A state change, warning (``fault`` False) or fault."""
 
@@ -146,6 +176,7 @@ Record = (
     | ImageRecord
     | CommandRecord
     | CanFrameRecord
+    | ImuRecord
     | DiagnosticRecord
     | SceneRecord
     | RunInfoRecord

@@ -1,4 +1,5 @@
-"""ZED2 sensor reports as CSV: one row per accepted report, SI units, empty cells for values the
+"""ZED2 sensor reports as rows (CSV, or MCAP through the runtime's recorder): one row per
+accepted report, SI units, empty cells for values the
 report did not carry (magnetometer or environment reading not new, camera temperature invalid).
 
 Columns: ``stamp_ns`` (stack clock), ``device_time_ns`` (MCU clock), ``gyro_x_rad_s`` ..
@@ -29,8 +30,35 @@ COLUMNS = (
 )  # fmt: skip
 
 
-def _cell(value: float) -> str:
-    return "" if math.isnan(value) else repr(value)
+#: A row's value: an int (stamps, flags, counts), a float, or None (not carried).
+Cell = int | float | None
+
+
+def report_rows(reports: SensorReports, stamps_ns: Sequence[int]) -> list[dict[str, Cell]]:
+    """One row per report, keyed by :data:`COLUMNS`, stamped ``stamps_ns`` (stack clock); a
+    value the report did not carry (NaN) is None."""
+    floats = np.column_stack(
+        [
+            reports.gyro_rad_s,
+            reports.accel_m_s2,
+            reports.imu_temp_c,
+            reports.mag_t,
+            reports.env_temp_c,
+            reports.pressure_pa,
+            reports.humidity_percent,
+            reports.camera_temp_c,
+        ]
+    ).tolist()
+    flags = np.column_stack(
+        [reports.frame_sync, reports.frame_sync_count, reports.moving, reports.falling]
+    ).astype(np.int64)
+    device = reports.device_time_ns.tolist()
+    rows: list[dict[str, Cell]] = []
+    for stamp, dev, values, ints in zip(stamps_ns, device, floats, flags.tolist(), strict=True):
+        cells: list[Cell] = [stamp, dev]
+        cells += [None if math.isnan(v) else v for v in values]
+        rows.append(dict(zip(COLUMNS, [*cells, *ints], strict=True)))
+    return rows
 
 
 class ImuCsvWriter:
@@ -42,23 +70,9 @@ class ImuCsvWriter:
         self.rows = 0
 
     def write(self, reports: SensorReports, stamps_ns: Sequence[int]) -> None:
-        """One row per report, stamped ``stamps_ns`` (stack clock)."""
-        floats = np.column_stack(
-            [
-                reports.gyro_rad_s,
-                reports.accel_m_s2,
-                reports.imu_temp_c,
-                reports.mag_t,
-                reports.env_temp_c,
-                reports.pressure_pa,
-                reports.humidity_percent,
-                reports.camera_temp_c,
-            ]
-        ).tolist()
-        flags = np.column_stack(
-            [reports.frame_sync, reports.frame_sync_count, reports.moving, reports.falling]
-        ).astype(np.int64)
-        device = reports.device_time_ns.tolist()
-        for stamp, dev, values, ints in zip(stamps_ns, device, floats, flags.tolist(), strict=True):
-            self._writer.writerow([stamp, dev, *map(_cell, values), *ints])
-        self.rows += len(device)
+        """One row per report, stamped ``stamps_ns`` (stack clock); empty cells for None."""
+        for row in report_rows(reports, stamps_ns):
+            self._writer.writerow(
+                ["" if v is None else v if isinstance(v, int) else repr(v) for v in row.values()]
+            )
+        self.rows += len(reports.device_time_ns)

@@ -4,12 +4,14 @@ stale with the odometry on wheel yaw, and the live feed that goes missing and co
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 from navigation_scripted import PLUGIN_MODULES, TickSource, write_config
 
 from robotstack.clock import ManualClock
@@ -22,6 +24,7 @@ from robotstack.plugins import PluginManager
 from robotstack.runtime import assembly
 from robotstack.runtime.imu_feed import LiveImuFeed, SimImuFeed
 from robotstack.runtime.navigation import NavigationRuntime
+from robotstack.runtime.recorder import McapRecorder
 from robotstack.runtime.robot_config import RobotConfig, load_robot_config
 from robotstack.sim.imu import ImuNoise, SimImu
 
@@ -248,3 +251,23 @@ def test_auto_without_a_sensor_interface_starts_missing(tmp_path: Path) -> None:
         assert feed.state(clock.now_ns()).startswith("missing: ")
     finally:
         drive.close()
+
+
+def test_a_recorded_run_has_the_imu_samples(tmp_path: Path) -> None:
+    clock = ManualClock(10**9)
+    cfg = _load(tmp_path, '[imu]\ndevice = "sim"\n')
+    path = tmp_path / "run.mcap"
+    recorder = McapRecorder(path, clock=clock, wall_clock=ManualClock(1_700_000_000 * 10**9))
+    runtime = assembly.build_runtime(
+        cfg, clock, manager=_manager(), source=TickSource(clock), recorder=recorder
+    )
+    try:
+        _step(runtime, clock, 50)  # 1 s
+    finally:
+        runtime.close()
+    with path.open("rb") as f:
+        messages = list(make_reader(f).iter_messages(topics=["/imu"]))
+    assert 390 <= len(messages) <= 400  # 400 Hz (none at the first cycle)
+    body = json.loads(messages[-1][2].data)
+    assert body["accel_z_m_s2"] == pytest.approx(9.81, abs=0.05)
+    assert body["device_time_ns"] > body["stamp_ns"]  # the IMU clock's own origin

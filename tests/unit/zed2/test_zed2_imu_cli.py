@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
+import jsonschema
 import pytest
 from click.testing import CliRunner
 from imu_fakes import FakeHidraw, FakeMcu
+from mcap.reader import make_reader
 from rich.console import Console
 
 from robotstack.cli.zed2 import zed2
@@ -71,8 +74,40 @@ def test_cli_records_and_refuses_to_overwrite(
     assert out.read_text(encoding="utf-8").count("\n") == 401
     again = runner.invoke(zed2, ["imu", "--duration", "1", "--record", str(out)])
     assert again.exit_code == 2 and "exists" in again.output
-    wrong = runner.invoke(zed2, ["imu", "--record", str(tmp_path / "imu.mcap")])
-    assert wrong.exit_code == 2 and "only .csv" in wrong.output
+    wrong = runner.invoke(zed2, ["imu", "--record", str(tmp_path / "imu.bag")])
+    assert wrong.exit_code == 2 and "only .csv and .mcap" in wrong.output
+
+
+def test_cli_records_mcap_on_the_recorders_time_base(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    clock = ManualClock(start_ns=10**12)
+    live, _ = fake_live(clock)
+    monkeypatch.setattr(imu_stream, "open_live", lambda *a, **k: live)
+    monkeypatch.setattr("robotstack.cli.zed2_imu.MonotonicClock", lambda: clock)
+    live.close = lambda: None  # type: ignore[method-assign]
+    out = tmp_path / "imu.mcap"
+    result = CliRunner().invoke(zed2, ["imu", "--duration", "1", "--record", str(out)])
+    assert result.exit_code == 0, result.output
+    with out.open("rb") as f:
+        reader = make_reader(f)
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+        messages = list(reader.iter_messages(topics=["/imu"]))
+    assert metadata["zed2_sensor"]["device"] == "/dev/hidraw-fake"
+    offset = int(metadata["time"]["offset_ns"])
+    assert len(messages) == 400
+    schema, channel, message = messages[5]
+    assert schema is not None and schema.name == "robotstack.ImuSample"
+    assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+    body = json.loads(message.data)
+    jsonschema.validate(body, json.loads(schema.data))
+    assert body["gyro_z_rad_s"] == pytest.approx(0.5, abs=1e-3)
+    assert body["mag_x_t"] is None and body["frame_sync"] == 0
+    assert body["device_time_ns"] > 0 and body["stamp_ns"] <= clock.now_ns()
+    # log time: when the batch was read, on the stack clock plus the file's offset
+    assert body["stamp_ns"] + offset <= message.log_time <= clock.now_ns() + offset
+    stamps = [json.loads(m.data)["stamp_ns"] for _, _, m in messages]
+    assert stamps == sorted(stamps) and len(set(stamps)) == 400
 
 
 def test_cli_without_a_sensor_fails(tmp_path: Path) -> None:
