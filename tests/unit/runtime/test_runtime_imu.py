@@ -16,12 +16,14 @@ from navigation_scripted import PLUGIN_MODULES, TickSource, write_config
 
 from robotstack.clock import ManualClock
 from robotstack.drivers.zed2.hidraw import SensorError
-from robotstack.errors import ConfigError
+from robotstack.errors import ConfigError, InputError
 from robotstack.geometry import Pose2D
 from robotstack.imu import ImuSample
 from robotstack.localizers.wheel_gyro_odometry import WheelGyroOdometryLocalizer
 from robotstack.plugins import PluginManager
 from robotstack.runtime import assembly
+from robotstack.runtime.demo.session import demo_config
+from robotstack.runtime.demo.settings import quick
 from robotstack.runtime.imu_feed import LiveImuFeed, SimImuFeed
 from robotstack.runtime.navigation import NavigationRuntime
 from robotstack.runtime.recorder import McapRecorder
@@ -271,3 +273,20 @@ def test_a_recorded_run_has_the_imu_samples(tmp_path: Path) -> None:
     body = json.loads(messages[-1][2].data)
     assert body["accel_z_m_s2"] == pytest.approx(9.81, abs=0.05)
     assert body["device_time_ns"] > body["stamp_ns"]  # the IMU clock's own origin
+
+
+# -- the demo's choice of interoceptive source -------------------------------------------
+
+
+def test_demo_odometry_choice_sets_the_localizer_and_the_sim_imu(tmp_path: Path) -> None:
+    maps = {"map1": tmp_path / "m1.map", "map2": tmp_path / "m2.map"}
+    for odometry, plugin, device in (
+        ("wheel", "wheel-odometry", "off"),
+        ("wheel-gyro", "wheel-gyro-odometry", "sim"),
+    ):
+        settings = quick().replace(odometry=odometry)
+        cfg = demo_config(settings, 1, maps, reference_map="map1", channel="demo-test")
+        assert cfg.localizers[0].plugin == plugin and cfg.localizers[0].name == plugin
+        assert cfg.imu.device == device
+    with pytest.raises(InputError, match=r"odometry.*wheel, wheel-gyro.*'gyro'"):
+        quick().replace(odometry="gyro")
