@@ -3,13 +3,14 @@
 The chair (``open_route_drive``: the Joy Unit simulator peer and the driver over a virtual CAN
 bus, ``SimNoise.realistic()`` wheel-radius asymmetry, track error, slip and encoder noise) stands
 still for ``--still`` s, then follows the office world's ``loop`` route at 0.5 m/s with the
-waypoint follower on the true pose, as ``robotstack sim record`` drives it. A ``SimImu``
-(default ``ImuNoise``: seeded gyro bias of σ 0.3 °/s, bias walk, white noise, 400 Hz on a
-drifting clock of its own) is stepped with the true pose. Wheel odometry is the driver's own
-(``RouteDrive.odometry_poses``); the gyro-aided one gets the same decoded feedback samples and
-the IMU samples. Yaw error = wrapped difference to the true heading change since the start, at
-every control step; printed: the final and the maximum |error| over the route per seed, and
-their ratio (wheel / gyro).
+waypoint follower on the true pose, as ``robotstack sim record`` drives it. The chair carries
+the simulated IMU (``open_route_drive(imu=...)``: a ``SimImu``, default ``ImuNoise``: seeded gyro
+bias of σ 0.3 °/s, bias walk, white noise, 400 Hz on a drifting clock of its own, stepped with the
+true pose, its stamps mapped onto the stack clock as the runtime's ``[imu] device = "sim"``).
+Wheel odometry is the driver's own (``RouteDrive.odometry_poses``); the gyro-aided one gets the
+same decoded feedback samples and the IMU samples. Yaw error = wrapped difference to the true
+heading change since the start, at every control step; printed: the final and the maximum |error|
+over the route per seed, and their ratio (wheel / gyro).
 Run: .venv/bin/python benchmarks/gyro_odometry_drift.py [--seeds 0 1 2 3 4] [--laps 1] [--still 3]
 [--bias-walk 0.002]
 """
@@ -28,7 +29,7 @@ from robotstack.estimate import PoseEstimate
 from robotstack.geometry import wrap_angle
 from robotstack.localizers.gyro_yaw import WheelGyroOdometry
 from robotstack.runtime.sim_drive import open_route_drive
-from robotstack.sim.imu import ImuNoise, SimImu
+from robotstack.sim.imu import ImuNoise
 from robotstack.sim.world import load_world
 
 
@@ -48,8 +49,9 @@ def drive(
         distance_m=distance,
         noise=SimNoise.realistic(),
         seed=seed,
+        imu=noise,
+        imu_seed=seed + 1000,
     )
-    imu = SimImu(seed=seed + 1000, noise=noise)
     gyro = WheelGyroOdometry(
         WheelOdometry(profile.geometry, max_wheel_speed_m_s=profile.limits.max_wheel_speed_m_s),
         np.eye(3),
@@ -68,8 +70,7 @@ def drive(
         while now < still_ns or not chair.finished:
             chair.sense(now)
             truth = chair.ground_truth.relative_to(start).yaw
-            samples = imu.step(now, chair.ground_truth)
-            estimate = gyro.update(feedback, samples)
+            estimate = gyro.update(feedback, chair.imu_samples)
             feedback.clear()
             if estimate is not None and estimate.pose is not None and chair.odometry_poses:
                 wheel_err.append(abs(wrap_angle(chair.odometry_poses[-1].yaw - truth)))

@@ -8,7 +8,9 @@ the driver is the runtime's waypoint follower
 (:class:`~robotstack.control.follower.WaypointFollower`) on the route as a reference line, fed
 the simulator's true pose. One cycle is :meth:`RouteDrive.sense` then :meth:`RouteDrive.act`, the
 two halves of the control loop's cycle, so a caller can look at the chair (render a frame)
-between them; time is a :class:`~robotstack.clock.ManualClock` the caller sets.
+between them; time is a :class:`~robotstack.clock.ManualClock` the caller sets. With ``imu``
+the chair carries the simulated IMU (:class:`~robotstack.runtime.imu_feed.SimImuFeed`, as the
+runtime's ``[imu] device = "sim"``), stepped in :meth:`RouteDrive.sense` with the true pose.
 """
 
 from __future__ import annotations
@@ -26,7 +28,10 @@ from robotstack.drivers.joyunit.simulator import JoyUnitSimulator, SimNoise
 from robotstack.drivers.joyunit.virtual import unique_channel
 from robotstack.estimate import PoseEstimate
 from robotstack.geometry import Pose2D
-from robotstack.runtime.assembly import Drive, open_sim_drive
+from robotstack.imu import ImuSample
+from robotstack.runtime.assembly import IMU_SEED_OFFSET, Drive, open_sim_drive
+from robotstack.runtime.imu_feed import SimImuFeed
+from robotstack.sim.imu import ImuNoise, SimImu
 from robotstack.sim.routes import Route
 
 #: Spacing (m) of the reference line's vertices along the route.
@@ -79,9 +84,17 @@ class RouteDrive:
     frame) on ``clock``; see the module docstring. Open one with :func:`open_route_drive`.
 
     :attr:`odometry_stamps_ns` / :attr:`odometry_poses`: the driver's wheel odometry
-    (odom→base_link, odom = the start pose) at every feedback frame, as the chair computes it."""
+    (odom→base_link, odom = the start pose) at every feedback frame, as the chair computes it;
+    :attr:`imu_samples`: the IMU's samples of the last :meth:`sense` (none without ``imu``)."""
 
-    def __init__(self, *, drive: Drive, follower: WaypointFollower, clock: ManualClock) -> None:
+    def __init__(
+        self,
+        *,
+        drive: Drive,
+        follower: WaypointFollower,
+        clock: ManualClock,
+        imu: SimImuFeed | None = None,
+    ) -> None:
         if drive.simulator is None:
             raise ValueError("a route drive needs the simulator peer")
         self.drive = drive
@@ -92,6 +105,8 @@ class RouteDrive:
         self.odometry_stamps_ns: list[int] = []
         self.odometry_poses: list[Pose2D] = []
         self.last_command: FollowerCommand | None = None
+        self.imu = imu
+        self.imu_samples: list[ImuSample] = []
         drive.driver.callbacks.append(self._on_odometry)
 
     @property
@@ -106,9 +121,12 @@ class RouteDrive:
         return self.follower.goal_reached and max(map(abs, speeds)) < STOPPED_M_S
 
     def sense(self, now_ns: int) -> None:
-        """Time to ``now_ns``; the chair's receive half (simulator stepped, feedback handled)."""
+        """Time to ``now_ns``; the chair's receive half (simulator stepped, feedback handled),
+        then the IMU's samples up to ``now_ns`` (:attr:`imu_samples`)."""
         self.clock.set(now_ns)
         self.drive.sense(now_ns)
+        if self.imu is not None:
+            self.imu_samples = self.imu.poll(now_ns)
 
     def act(self, now_ns: int) -> FollowerCommand:
         """The driver's command for the true pose, through the chair's send half (supervisor,
@@ -138,12 +156,16 @@ def open_route_drive(
     distance_m: float | None = None,
     noise: SimNoise | None = None,
     seed: int = 0,
+    imu: ImuNoise | None = None,
+    imu_seed: int | None = None,
 ) -> RouteDrive:
     """The chair at the start of ``route`` (its time starts at ``clock``'s now), commanded at
     the profile's command cycle, driven for ``distance_m`` (default: the route's length) at up
     to ``speed_m_s``; drive imperfections ``noise`` (none by default; ``SimNoise.realistic()``
-    gives 1-2 % odometry drift) drawn from ``seed``. Frames keep the simulator's stamps, so a
-    drive is deterministic for a seed."""
+    gives 1-2 % odometry drift) drawn from ``seed``; with ``imu`` a simulated IMU with these
+    imperfections, its axes along base_link, drawn from ``imu_seed`` (default: ``seed`` plus
+    the runtime's offset). Frames keep the simulator's stamps, so a drive is deterministic for a
+    seed."""
     distance = route.length_m if distance_m is None else distance_m
     drive = open_sim_drive(
         profile,
@@ -156,4 +178,14 @@ def open_route_drive(
         sender_stamps=True,
     )
     follower = WaypointFollower(route_line(route, distance), driver_params(speed_m_s))
-    return RouteDrive(drive=drive, follower=follower, clock=clock)
+    feed = None
+    if imu is not None:
+        simulator = drive.simulator
+        assert simulator is not None
+        sim_imu = SimImu(
+            start_ns=clock.now_ns(),
+            noise=imu,
+            seed=seed + IMU_SEED_OFFSET if imu_seed is None else imu_seed,
+        )
+        feed = SimImuFeed(sim_imu, lambda: simulator.ground_truth)
+    return RouteDrive(drive=drive, follower=follower, clock=clock, imu=feed)

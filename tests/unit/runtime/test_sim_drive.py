@@ -13,6 +13,7 @@ from robotstack.control.follower import FollowerState
 from robotstack.drivers.joyunit import SimNoise, load_profile
 from robotstack.geometry import Pose2D, wrap_angle
 from robotstack.runtime.sim_drive import RouteDrive, open_route_drive, route_line
+from robotstack.sim.imu import ImuNoise
 from robotstack.sim.routes import Route
 
 ROUTE = Route("rect", [(0, 0), (6, 0), (6, 3), (0, 3)], closed=True, corner_radius_m=1.0)
@@ -90,3 +91,39 @@ def test_route_line_follows_the_route_for_the_distance() -> None:
     x, y = line.points_m[-1]
     assert math.hypot(x - half.x, y - half.y) < 1e-9
     assert abs(wrap_angle(float(line.yaws_rad[-1]) - half.yaw)) < 1e-9
+
+
+def test_the_chair_carries_the_simulated_imu() -> None:
+    chair = open_route_drive(
+        ROUTE,
+        profile=load_profile("joyunit-x"),
+        clock=ManualClock(0),
+        speed_m_s=0.8,
+        distance_m=0.5 * ROUTE.length_m,
+        imu=ImuNoise.ideal(),
+    )
+    start_yaw = chair.ground_truth.yaw
+    turned = 0.0
+    count = 0
+    now = 0
+    last_stamp = -1
+    try:
+        while not chair.finished:
+            chair.sense(now)
+            for sample in chair.imu_samples:
+                assert last_stamp < sample.stamp_ns <= now
+                if last_stamp >= 0:
+                    dt_s = (sample.stamp_ns - last_stamp) / 1e9
+                    turned += sample.angular_velocity_rad_s[2] * dt_s
+                last_stamp = sample.stamp_ns
+            count += len(chair.imu_samples)
+            chair.act(now)
+            now += chair.period_ns
+            assert now < 60 * 10**9, "the drive did not finish"
+    finally:
+        chair.close()
+    assert count == pytest.approx(400 * now / 1e9, abs=10)  # 400 Hz
+    # an ideal gyro integrates to the true heading change (most of two corners)
+    true_turn = wrap_angle(chair.ground_truth.yaw - start_yaw)
+    assert true_turn > 2.5
+    assert wrap_angle(turned) == pytest.approx(true_turn, abs=0.01)
