@@ -123,6 +123,13 @@ def test_summary_and_status_show_recording_drops_and_localization_latency() -> N
     assert "rec dropped" not in status_text(_status()).plain
 
 
+def test_status_line_shows_the_imu_when_there_is_one() -> None:
+    assert "imu" not in status_text(_status()).plain  # off
+    assert "imu ok" in status_text(_status(imu="ok")).plain
+    missing = "missing: no ZED sensor interface under /sys/class/hidraw"
+    assert f"imu {missing}" in status_text(_status(imu=missing)).plain
+
+
 def test_status_line_tells_how_to_reset_and_what_the_last_reset_did() -> None:
     text = status_text(_status(state="fault", fault="drive reports fault 0x4")).plain
     assert f"kill -USR1 {os.getpid()}" in text
