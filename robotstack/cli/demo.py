@@ -136,14 +136,16 @@ def demo(
     realtime_priority: int | None,
 ) -> None:
     """Build (or reuse) maps 1-4 under conditions 1-4, then drive the route closed-loop under
-    each condition with all four maps, wheel odometry and the map selector (paper 000, Section
-    III), on the Joy Unit simulator over virtual CAN. Prints Table II; writes report.json;
-    exits 1 when a goal is not met.
+    each condition with all four maps, the interoceptive source (``--odometry``, wheel
+    odometry by default) and the map selector (paper 000, Section III), on the Joy Unit
+    simulator over virtual CAN. Prints Table II; writes report.json; exits 1 when a goal is not
+    met.
 
     \b
     Examples:
       robotstack demo --quick
       robotstack demo --quick --out run1 --record run1/run.mcap
+      robotstack demo --quick --odometry wheel-gyro
     """
     from robotstack.cli.outputs import check_outputs
     from robotstack.runtime.demo.report import goal_lines, unmet_goals
