@@ -136,7 +136,7 @@ def demo(
     realtime_priority: int | None,
 ) -> None:
     """Build (or reuse) maps 1-4 under conditions 1-4, then drive the route closed-loop under
-    each condition with all four maps, the interoceptive source (``--odometry``, wheel
+    each condition with all four maps, the interoceptive source (--odometry, wheel
     odometry by default) and the map selector (paper 000, Section III), on the Joy Unit
     simulator over virtual CAN. Prints Table II; writes report.json; exits 1 when a goal is not
     met.
