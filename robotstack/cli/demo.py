@@ -94,6 +94,14 @@ mapper_option = click.option(
     help="... and the other's v plus this margin (>= 0, v's unit).",
 )
 @click.option(
+    "--odometry",
+    type=click.Choice(["wheel", "wheel-gyro"]),
+    default="wheel",
+    show_default=True,
+    help="The selector's interoceptive source: wheel odometry, or wheel odometry with the "
+    "heading from the simulated IMU's gyroscope (wheel-gyro-odometry).",
+)
+@click.option(
     "--realtime",
     is_flag=True,
     help="Drive through the runtime's threads on the real clock, frames at the camera rate "
@@ -123,18 +131,21 @@ def demo(
     selector_on_empty: str,
     removal_factor: float,
     removal_margin: float,
+    odometry: str,
     realtime: bool,
     realtime_priority: int | None,
 ) -> None:
     """Build (or reuse) maps 1-4 under conditions 1-4, then drive the route closed-loop under
-    each condition with all four maps, wheel odometry and the map selector (paper 000, Section
-    III), on the Joy Unit simulator over virtual CAN. Prints Table II; writes report.json;
-    exits 1 when a goal is not met.
+    each condition with all four maps, the interoceptive source (--odometry, wheel
+    odometry by default) and the map selector (paper 000, Section III), on the Joy Unit
+    simulator over virtual CAN. Prints Table II; writes report.json; exits 1 when a goal is not
+    met.
 
     \b
     Examples:
       robotstack demo --quick
       robotstack demo --quick --out run1 --record run1/run.mcap
+      robotstack demo --quick --odometry wheel-gyro
     """
     from robotstack.cli.outputs import check_outputs
     from robotstack.runtime.demo.report import goal_lines, unmet_goals
@@ -161,6 +172,7 @@ def demo(
         "selector_on_empty": selector_on_empty,
         "removal_factor": removal_factor,
         "removal_margin": removal_margin,
+        "odometry": odometry,
     }
     if route is not None:
         changes["route_name"] = route
