@@ -47,6 +47,8 @@ CONFIGS: dict[str, tuple[SelectorParams, StepPolicy]] = {
     "removal_factor=2": (replace(DEFAULT, removal_factor=2.0), StepPolicy.INTERPOLATE),
     "removal_margin=0.005": (replace(DEFAULT, removal_margin=0.005), StepPolicy.INTERPOLATE),
     "window=50": (replace(DEFAULT, window=50), StepPolicy.INTERPOLATE),
+    "bridge_gaps=false": (replace(DEFAULT, bridge_gaps=False), StepPolicy.INTERPOLATE),
+    "start_quorum=1 (paper's start)": (replace(DEFAULT, start_quorum=1), StepPolicy.INTERPOLATE),
     "max_gap_s=0.2 (no late poses)": (replace(DEFAULT, max_gap_s=0.2), StepPolicy.INTERPOLATE),
 }
 #: The configurations of the per-drive table.

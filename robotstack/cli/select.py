@@ -77,7 +77,9 @@ def summary_tables(run: OfflineRun, params: SelectorParams) -> list[Table]:
         f"e_th={params.e_th_m:g} m, max age {params.max_age_s:g} s, "
         f"late up to {params.gap_s:g} s, "
         f"on empty {params.on_empty.value}, removal x{params.removal_factor:g} "
-        f"+{params.removal_margin:g})"
+        f"+{params.removal_margin:g}, "
+        f"{'bridged' if params.bridge_gaps else 'no bridged'} gaps, "
+        f"start quorum {params.start_quorum})"
     )
     outcome.add_column("steps")
     for status in run.status_counts():
@@ -225,6 +227,18 @@ def select_trajectories(
     help="... and by this absolute margin (v's unit). Default 0.",
 )
 @click.option(
+    "--bridge-gaps/--no-bridge-gaps",
+    default=None,
+    help="A map back from a gap of at most w/2 steps near its last pose carried by odometry "
+    "keeps its window (default), or every gap restarts the window.",
+)
+@click.option(
+    "--start-quorum",
+    type=click.IntRange(min=1),
+    help="Maps with full windows that must agree before the first comparison starts. "
+    "Default 2; 1 is the paper's start.",
+)
+@click.option(
     "--policy",
     type=click.Choice([p.value for p in StepPolicy]),
     default=StepPolicy.INTERPOLATE.value,
@@ -253,6 +267,8 @@ def select(
     on_empty: str | None,
     removal_factor: float | None,
     removal_margin: float | None,
+    bridge_gaps: bool | None,
+    start_quorum: int | None,
     policy: str,
     step_hz: float | None,
     plot: bool,
@@ -277,6 +293,8 @@ def select(
             ("on_empty", "--on-empty", on_empty),
             ("removal_factor", "--removal-factor", removal_factor),
             ("removal_margin", "--removal-margin", removal_margin),
+            ("bridge_gaps", "--bridge-gaps", bridge_gaps),
+            ("start_quorum", "--start-quorum", start_quorum),
         )
         if value is not None
     }

@@ -21,6 +21,8 @@ CONFIG_KEYS = frozenset(
         "on_empty",
         "removal_factor",
         "removal_margin",
+        "bridge_gaps",
+        "start_quorum",
     }
 )
 
@@ -45,6 +47,7 @@ RANGES = {
     "max_age_s": POSITIVE,
     "removal_factor": Range(1.0),
     "removal_margin": NON_NEGATIVE,
+    "start_quorum": COUNT,
 }
 
 
@@ -69,6 +72,19 @@ class SelectorParams:
     - ``removal_factor``, ``removal_margin``: Algorithm 1 removes a map only when its v exceeds
       the other map's v by this factor and by this margin (v's unit); 1 and 0 are the paper's
       rule (any larger v).
+    - ``bridge_gaps``: a map that goes missing (LOST, stale, absent) for fewer than w/2 steps
+      keeps its window when its first pose back is within ``e_th_m`` of its last pose carried
+      across the gap by the odometry's motion (it did not relocalize elsewhere): the gap's
+      slots hold no motion and the pose back is differenced with the last one, as for a late
+      pose. It still leaves M_pos while missing and returns through Algorithm 2 (or, after a
+      re-initialization, starts the comparison if it is near the carried selection) at once,
+      instead of after w fresh differences. ``False``: every gap restarts the window.
+    - ``start_quorum``: at the start (and after a restart) the comparison begins only when at
+      least this many maps with full windows agree (pairwise e below ``e_th_m``); the largest
+      such group starts, and only if no other group is as large; the other maps join through
+      Algorithm 2. A lone map has nothing to be compared with, so it is not selected on its
+      own. Capped at the number of maps; 1 is the paper's start (every map with a full window
+      starts and they meet in Algorithm 1).
     """
 
     window: int = 100
@@ -79,6 +95,8 @@ class SelectorParams:
     on_empty: EmptySetPolicy = EmptySetPolicy.REINIT
     removal_factor: float = 1.0
     removal_margin: float = 0.0
+    bridge_gaps: bool = True
+    start_quorum: int = 2
 
     def __post_init__(self) -> None:
         check_fields(self, RANGES)
@@ -86,6 +104,10 @@ class SelectorParams:
             check_fields(self, {"max_gap_s": NON_NEGATIVE})
         if not isinstance(self.on_empty, EmptySetPolicy):
             raise ConfigError(f"must be an EmptySetPolicy, got {self.on_empty!r}", field="on_empty")
+        if not isinstance(self.bridge_gaps, bool):
+            raise ConfigError(
+                f"must be true or false, got {self.bridge_gaps!r}", field="bridge_gaps"
+            )
 
     @property
     def max_age_ns(self) -> int:
@@ -126,4 +148,6 @@ class SelectorParams:
             on_empty=EmptySetPolicy(on_empty_text),
             removal_factor=view.get_float("removal_factor", defaults.removal_factor),
             removal_margin=view.get_float("removal_margin", defaults.removal_margin),
+            bridge_gaps=view.get_bool("bridge_gaps", defaults.bridge_gaps),
+            start_quorum=view.get_int("start_quorum", defaults.start_quorum),
         )

@@ -65,14 +65,14 @@ class _Window:
         slot: int,
         present: NDArray[np.bool_],
         poses: NDArray[np.float64],
-        late: NDArray[np.bool_] | None = None,
+        keep: NDArray[np.bool_] | None = None,
     ) -> None:
-        """Record this step's poses ``(n, 3)`` of ``x, y, yaw`` where ``present``. A ``late``
-        source (no fresh pose, but not missing) keeps its window: this step's slot holds no
-        motion and its next present pose is differenced with its last one, so the window's sum
-        still spans every step. Any other source without a pose, or one present without a
-        pose before, restarts its window."""
-        waiting = np.zeros_like(present) if late is None else late & self.has_prev & ~present
+        """Record this step's poses ``(n, 3)`` of ``x, y, yaw`` where ``present``. A source
+        without a pose that is to ``keep`` its window (late, or in a gap it may bridge) has no
+        motion in this step's slot and its next present pose is differenced with its last one,
+        so the window's sum still spans every step. Any other source without a pose, or one
+        present without a pose before, restarts its window."""
+        waiting = np.zeros_like(present) if keep is None else keep & self.has_prev & ~present
         moved = present & self.has_prev
         delta = poses - self.prev
         self.dist[moved, slot] = np.hypot(delta[moved, 0], delta[moved, 1])
@@ -176,6 +176,13 @@ class MapSelector:
         self._fix: tuple[Pose2D, Pose2D] | None = None
         #: The odometry's pose at the current step (``None`` when it is not fresh).
         self._odom_now: Pose2D | None = None
+        #: Per map: steps since its last fresh pose, whether one of them was missing (not only
+        #: late), and the odometry at its last fresh pose with the odometry's epoch then (the
+        #: epoch counts the odometry's restarts), to carry that pose across a gap.
+        self._gap = np.zeros(n, dtype=np.int64)
+        self._missed = np.zeros(n, dtype=bool)
+        self._anchor: list[tuple[Pose2D, int] | None] = [None] * n
+        self._odom_epoch = 0
 
     @property
     def valid(self) -> tuple[str, ...]:
@@ -219,6 +226,8 @@ class MapSelector:
             self._history.add(odom_estimate.stamp_ns, odom_pose)
         if odom_estimate is not None:
             self._odom_last_seen = odom_estimate.stamp_ns
+        if odom_state not in (InputState.OK, InputState.LATE):
+            self._odom_epoch += 1
         odom_row = np.zeros((1, 3)) if odom_pose is None else odom_pose.as_array()[None, :]
         self._odom.push(
             slot,
@@ -244,7 +253,8 @@ class MapSelector:
                 events[i].append(detail)
         present = np.array([s is InputState.OK for s in states], dtype=bool)
         late = np.array([s is InputState.LATE for s in states], dtype=bool)
-        self._maps.push(slot, present, poses, late)
+        keep = self._bridge(present, late, poses, odom_pose, events)
+        self._maps.push(slot, present, poses, keep)
 
         v, vd, vt = self._indicators(present, odom_pose is not None)
         self._odom_now = odom_pose
@@ -308,6 +318,50 @@ class MapSelector:
         if then is None:
             return estimate.pose
         return estimate.pose @ odom_pose.relative_to(then)
+
+    def _bridge(
+        self,
+        present: NDArray[np.bool_],
+        late: NDArray[np.bool_],
+        poses: NDArray[np.float64],
+        odom_pose: Pose2D | None,
+        events: list[list[str]],
+    ) -> NDArray[np.bool_]:
+        """Which maps without a fresh pose keep their window at this step (late ones, and
+        with ``bridge_gaps`` those missing for at most w/2 steps), and, for a map back from a
+        gap, whether its window goes on: only if its pose is within e_th of its last pose
+        carried across the gap by the odometry's motion, else the window restarts (a
+        relocalization elsewhere). A gap of late poses only is not checked (see "Late poses")."""
+        p = self.params
+        back = present & self._missed & self._maps.has_prev
+        for i in np.flatnonzero(back).tolist():
+            anchor = self._anchor[i]
+            if anchor is None or anchor[1] != self._odom_epoch or odom_pose is None:
+                self._maps.has_prev[i] = False
+                events[i].append("back: no odometry across the gap, window restarts")
+                continue
+            prev = Pose2D(*self._maps.prev[i].tolist())
+            carried = prev @ odom_pose.relative_to(anchor[0])
+            e = math.hypot(poses[i, 0] - carried.x, poses[i, 1] - carried.y)
+            if e < p.e_th_m:
+                events[i].append(
+                    f"back: e={e:.3f} m < e_th to its last pose carried by odometry, window kept"
+                )
+            else:
+                self._maps.has_prev[i] = False
+                events[i].append(
+                    f"back: e={e:.3f} m >= e_th to its last pose carried by odometry, "
+                    "window restarts"
+                )
+        anchor_now = None if odom_pose is None else (odom_pose, self._odom_epoch)
+        for i in np.flatnonzero(present).tolist():
+            self._anchor[i] = anchor_now
+        self._gap = np.where(present, 0, self._gap + 1)
+        self._missed = ~present & (self._missed | ~late)
+        keep = ~present & (late & ~self._missed)
+        if p.bridge_gaps:
+            keep |= ~present & (2 * self._gap <= p.window)
+        return keep
 
     def _on_empty(self, events: list[list[str]]) -> None:
         """The last compared valid map went missing: apply ``params.on_empty``."""
@@ -487,46 +541,91 @@ class MapSelector:
     ) -> NDArray[np.bool_]:
         """Pending maps whose window is full are compared from this step.
 
-        At the start they all enter Algorithm 1 together, as the paper's maps do after step w;
-        after a re-initialization only the maps within e_th of the last selected pose carried
-        forward with odometry may start the new comparison, the others wait and join through
-        Algorithm 2; the start waits while a
-        present pending map's window is at least three quarters full, so a map that began a few
-        frames late is not shut out by one that happened to begin first. Later, a pending map
-        joins like a returning one, through Algorithm 2: it must agree with the maps already
-        compared. Returns the maps that joined that way (not yet valid).
+        While no map is compared (the start, a re-initialization) they start the comparison
+        if confirmed (:meth:`_start`). Later, a pending map joins like a returning one,
+        through Algorithm 2: it must agree with the maps already compared. Returns the maps
+        that join through Algorithm 2 (not yet valid).
         """
         ready = self._pending & present & self._maps.full
         newcomers = np.zeros_like(ready)
         if not ready.any():
             return newcomers
         if not (self._valid & ~self._pending).any():
-            starters = np.ones_like(ready)
-            distance = self._near_fix(poses, present)
-            if self._reinit and self._fix is not None:
-                starters = distance < self.params.e_th_m
-            ready &= starters
-            filling = self._pending & self._maps.has_prev & ~self._maps.full & starters
-            if not ready.any() or (filling & (4 * self._maps.fill >= 3 * self.params.window)).any():
-                return newcomers
-            for i in np.flatnonzero(ready).tolist():
-                checked = self._reinit and self._fix is not None
-                events[i].append(
-                    "compared: window full"
-                    + (
-                        f", e={distance[i]:.3f} m < e_th to the last selection carried by odometry"
-                        if checked
-                        else ""
-                    )
-                )
-            self._pending &= ~ready
-            self._reinit = False
-            return newcomers
+            return self._start(ready, present, poses, events)
         for i in np.flatnonzero(ready).tolist():
             events[i].append("compared: window full, joins through Algorithm 2")
         self._pending &= ~ready
         self._valid &= ~ready
         return ready
+
+    def _start(
+        self,
+        ready: NDArray[np.bool_],
+        present: NDArray[np.bool_],
+        poses: NDArray[np.float64],
+        events: list[list[str]],
+    ) -> NDArray[np.bool_]:
+        """No map is compared: start the comparison from the ready maps (pending, fresh, full
+        window) when they are confirmed. After a re-initialization the confirmation is the
+        last selection carried by odometry (each starter within e_th of it); otherwise it is
+        agreement among the maps, :meth:`_start_group`. The start waits while a present
+        pending map that could start has its window at least three quarters full. Returns the
+        ready maps that join through Algorithm 2 instead (not yet valid)."""
+        p = self.params
+        newcomers = np.zeros_like(ready)
+        carried = self._reinit and self._fix is not None
+        distance = self._near_fix(poses, present)
+        starters = distance < p.e_th_m if carried else np.ones_like(ready)
+        ready = ready & starters
+        filling = self._pending & self._maps.has_prev & ~self._missed & ~self._maps.full
+        if not ready.any() or (filling & starters & (4 * self._maps.fill >= 3 * p.window)).any():
+            return newcomers
+        if carried:
+            for i in np.flatnonzero(ready).tolist():
+                events[i].append(
+                    f"compared: window full, e={distance[i]:.3f} m < e_th to the last "
+                    "selection carried by odometry"
+                )
+        elif min(p.start_quorum, len(self.map_names)) > 1:
+            group = self._start_group(ready, poses)
+            if group is None:
+                return newcomers
+            size = int(group.sum())
+            for i in np.flatnonzero(group).tolist():
+                events[i].append(f"compared: window full, one of {size} agreeing maps")
+            newcomers = ready & ~group
+            for i in np.flatnonzero(newcomers).tolist():
+                events[i].append("compared: window full, joins through Algorithm 2")
+            self._valid &= ~newcomers
+            self._pending &= ~newcomers
+            ready = group
+        else:
+            for i in np.flatnonzero(ready).tolist():
+                events[i].append("compared: window full")
+        self._pending &= ~ready
+        self._reinit = False
+        return newcomers
+
+    def _start_group(
+        self, ready: NDArray[np.bool_], poses: NDArray[np.float64]
+    ) -> NDArray[np.bool_] | None:
+        """The largest group of ready maps that agree pairwise (eq. 5 below e_th), if it has
+        at least ``start_quorum`` members (capped at the number of maps) and no other group
+        is as large; ``None`` otherwise (nothing is confirmed: wait). The candidate groups are
+        each ready map's neighbours within e_th, kept where they agree pairwise."""
+        p = self.params
+        index = np.flatnonzero(ready)
+        close = _distances(poses[index], poses[index]) < p.e_th_m
+        groups = {tuple(index[row].tolist()) for row in close if close[np.ix_(row, row)].all()}
+        if not groups:
+            return None
+        size = max(len(g) for g in groups)
+        largest = [g for g in groups if len(g) == size]
+        if size < min(p.start_quorum, len(self.map_names)) or len(largest) > 1:
+            return None
+        group = np.zeros_like(ready)
+        group[list(largest[0])] = True
+        return group
 
     def _select(self, v: NDArray[np.float64]) -> str:
         """Eq. (6): argmin v over the compared maps of M_pos with a fresh pose at this step; a

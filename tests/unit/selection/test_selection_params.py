@@ -37,6 +37,8 @@ def test_defaults_are_the_papers() -> None:
         ({"max_age_s": 0.0}, "max_age_s"),
         ({"max_gap_s": -0.1}, "max_gap_s"),
         ({"max_gap_s": math.inf}, "max_gap_s"),
+        ({"start_quorum": 0}, "start_quorum"),
+        ({"bridge_gaps": 1}, "bridge_gaps"),
     ],
 )
 def test_out_of_range_values_are_rejected(kwargs: dict[str, float], field: str) -> None:
@@ -80,6 +82,8 @@ def test_environment_overrides_the_file(tmp_path: Path) -> None:
         ({"e_th_m": -1.0}, "e_th_m: must be > 0"),
         ({"max_gap_s": -1.0}, "max_gap_s: must be >= 0"),
         ({"max_gap_s": "long"}, "must be a number"),
+        ({"bridge_gaps": 1}, "bridge_gaps: must be true or false"),
+        ({"start_quorum": 0}, "start_quorum: must be >= 1"),
     ],
 )
 def test_bad_tables_are_rejected(data: dict[str, object], message: str) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 from selection_helpers import Driver, map_estimate, odom_estimate, path_pose, stamp
@@ -122,7 +123,7 @@ def test_readmission_needs_agreement_with_every_valid_map() -> None:
 
 
 def test_lost_map_is_excluded_its_pose_ignored_and_its_window_restarts() -> None:
-    driver = Driver(NAMES, PARAMS)
+    driver = Driver(NAMES, replace(PARAMS, bridge_gaps=False))
     driver.run(2 * W)
     far = Pose2D(50.0, 50.0, 0.0)
     lost = PoseEstimate(stamp(driver.k), "b", "b", Status.LOST, far, error="no features")
@@ -232,10 +233,21 @@ def test_a_wrong_late_starter_after_the_start_stays_out() -> None:
     assert event.startswith("compared: window full, joins through Algorithm 2; out: e=15.000 m")
 
 
-def test_a_late_starter_off_from_its_first_pose_is_removed_by_algorithm_1() -> None:
-    # The wrong map reports first; the right ones, late by two steps, are not shut out by it.
+@pytest.mark.parametrize(
+    ("quorum", "expected"),
+    [
+        (2, "compared: window full, joins through Algorithm 2; out: e=15.000 m >= e_th to b"),
+        (1, "compared: window full; alg1: e=15.000 m"),
+    ],
+)
+def test_a_map_off_from_its_first_pose_that_reports_first_does_not_shut_out_the_others(
+    quorum: int, expected: str
+) -> None:
+    # The wrong map reports first; the right ones, late by two steps, are not shut out by it:
+    # with the quorum they start and it fails Algorithm 2, with the paper's start it meets
+    # them in Algorithm 1 (and its shaky v loses).
     wrong = Pose2D(15.0, 0.0, 0.0)
-    driver = Driver(NAMES, PARAMS)
+    driver = Driver(NAMES, replace(PARAMS, start_quorum=quorum))
     for _ in range(2):
         driver.step({"b": None, "c": None, "a": offset(driver.k, wrong)})
     shaky = Pose2D(0.0, 0.05, 0.0)
@@ -245,9 +257,9 @@ def test_a_late_starter_off_from_its_first_pose_is_removed_by_algorithm_1() -> N
     ]
     assert results[-1].trace.valid == ("b", "c")
     assert results[-1].trace.maps["a"].event is None
-    # The start waited two steps for b and c (their windows were 8/10 full), then compared all.
+    # The start waited two steps for b and c (their windows were 8/10 full), then compared.
     assert all(r.status is SelectionStatus.WARMING_UP for r in results[:W])
-    assert "alg1: e=15.000 m" in (results[W].trace.maps["a"].event or "")
+    assert (results[W].trace.maps["a"].event or "").startswith(expected)
 
 
 def test_selected_map_lost_hands_over_at_the_same_step() -> None:
@@ -277,7 +289,7 @@ def test_hold_keeps_an_empty_valid_set_until_reset() -> None:
 
 
 def test_reinit_after_every_map_went_missing_keeps_the_removed_map_out() -> None:
-    driver = Driver(NAMES, PARAMS)
+    driver = Driver(NAMES, replace(PARAMS, bridge_gaps=False))
     driver.run(2 * W)
     assert driver.step({"c": offset(driver.k, JUMP)}).trace.valid == ("a", "b")
     result = driver.step({"a": None, "b": None, "c": offset(driver.k, JUMP)})
@@ -374,7 +386,7 @@ def test_disagreeing_maps_with_equal_v_both_stay_valid() -> None:
     # Algorithm 1 flags only the strictly larger v: a map offset from the very start, with the
     # same motion, cannot be told from the right one (the paper assumes a correct start).
     # Positions are exact binary fractions, so both maps' differences are bit-identical.
-    selector = MapSelector(("a", "b"), PARAMS)
+    selector = MapSelector(("a", "b"), replace(PARAMS, start_quorum=1))
     for k in range(W + 3):
         pose = Pose2D(0.125 * k, 0.0, 0.0)
         shifted = Pose2D(pose.x + 1.0, 0.5, 0.0)
@@ -394,7 +406,9 @@ def test_removal_margin_keeps_maps_whose_v_differs_by_less(
     factor: float, margin: float, removed: bool
 ) -> None:
     # Map b is offset from the start and a little shakier than a: v_b is about 1.5 v_a.
-    params = SelectorParams(window=W, max_age_s=0.15, removal_factor=factor, removal_margin=margin)
+    params = SelectorParams(
+        window=W, max_age_s=0.15, removal_factor=factor, removal_margin=margin, start_quorum=1
+    )
     selector = MapSelector(("a", "b"), params)
     result = None
     for k in range(W + 2):
@@ -464,7 +478,7 @@ def test_after_a_reinit_a_map_near_the_carried_selection_starts_when_the_last_on
     where the robot now is). a and b had gone missing before; back on the true path, they are
     within e_th of the last selection carried by odometry and start the new comparison."""
     names = ("a", "b", "c", "d")
-    driver = Driver(names, SelectorParams(window=W, max_age_s=0.15))
+    driver = Driver(names, SelectorParams(window=W, max_age_s=0.15, bridge_gaps=False))
     driver.run(2 * W)
     for _ in range(3):  # a and b LOST, c and d compared
         assert driver.step({"a": None, "b": None}).selected in ("c", "d")
@@ -491,3 +505,103 @@ def test_after_a_reinit_a_map_back_off_the_carried_selection_cannot_start() -> N
         result = driver.step({"c": wrong @ path_pose(driver.k)})
     assert result.selected in ("a", "b")
     assert "c" not in result.trace.valid
+
+
+def test_a_map_back_from_a_short_gap_near_its_carried_pose_keeps_its_window() -> None:
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    for _ in range(W // 2):  # the longest gap that may be bridged: w/2 steps
+        result = driver.step({"b": None})
+        assert "b" not in result.trace.valid
+    result = driver.step()
+    b = result.trace.maps["b"]
+    # the chord over the gap is a little shorter than the arc: 0.1 mm in 0.6 m on this curve
+    assert b.window_fill == W and b.v is not None and b.v < 3e-5
+    assert b.event is not None and b.event.startswith("back: e=0.000 m < e_th")
+    assert "alg2: within e_th of every valid map" in b.event
+    assert result.trace.valid == NAMES
+
+
+def test_a_map_back_from_a_gap_relocalized_elsewhere_restarts_its_window() -> None:
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    for _ in range(3):
+        driver.step({"b": None})
+    result = driver.step({"b": offset(driver.k, JUMP)})
+    b = result.trace.maps["b"]
+    assert b.window_fill == 0 and b.v is None and not b.valid
+    assert (
+        b.event == "back: e=0.943 m >= e_th to its last pose carried by odometry, window restarts"
+    )
+
+
+def test_a_gap_longer_than_half_the_window_restarts_the_window() -> None:
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    for _ in range(W // 2 + 1):
+        driver.step({"b": None})
+    result = driver.step()
+    b = result.trace.maps["b"]
+    assert b.window_fill == 0 and b.event is None and not b.valid
+
+
+def test_a_bridged_map_restarts_its_window_when_the_odometry_went_missing_meanwhile() -> None:
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    driver.step({"b": None})
+    driver.step({"b": None}, odom=None)
+    result = driver.step()
+    b = result.trace.maps["b"]
+    assert b.window_fill == 0
+    assert b.event == "back: no odometry across the gap, window restarts"
+
+
+def test_the_start_waits_for_two_agreeing_maps_a_lone_map_is_not_selected() -> None:
+    driver = Driver(NAMES, PARAMS)
+    # only "a" reports for the first 2w steps: nothing to compare it with
+    for _ in range(2 * W):
+        result = driver.step({"b": None, "c": None})
+        assert result.status is SelectionStatus.WARMING_UP and not result.ok
+    wrong = [driver.step({"b": offset(driver.k, JUMP)}) for _ in range(W + 1)]
+    last = wrong[-1]
+    assert last.status is SelectionStatus.SELECTED
+    assert last.selected in ("a", "c") and last.trace.valid == ("a", "c")
+    events = {name: m.event for r in wrong for name, m in r.trace.maps.items() if m.event}
+    assert events["a"] == events["c"] == "compared: window full, one of 2 agreeing maps"
+    assert events["b"].startswith("compared: window full, joins through Algorithm 2; out: e=0.943")
+
+
+def test_the_start_waits_while_two_groups_of_maps_disagree_and_are_as_large() -> None:
+    driver = Driver(("a", "b"), PARAMS)
+    results = [driver.step({"b": offset(driver.k, JUMP)}) for _ in range(3 * W)]
+    assert all(r.status is SelectionStatus.WARMING_UP for r in results)
+    assert results[-1].trace.valid == ("a", "b")
+
+
+def test_start_quorum_1_is_the_papers_start_a_lone_map_is_compared() -> None:
+    driver = Driver(NAMES, replace(PARAMS, start_quorum=1))
+    results = [driver.step({"b": None, "c": None}) for _ in range(W + 1)]
+    assert results[-1].status is SelectionStatus.SELECTED and results[-1].selected == "a"
+    assert results[-1].trace.maps["a"].event == "compared: window full"
+
+
+def test_one_configured_map_starts_alone() -> None:
+    driver = Driver(("a",), PARAMS)
+    results = driver.run(W + 1)
+    assert results[-1].selected == "a"
+
+
+def test_after_a_dropout_a_map_back_near_the_carried_selection_is_selected_at_once() -> None:
+    """Every map goes missing for three steps (a covered camera): the set empties. With
+    bridged windows the maps back on the true path are near their own carried poses (windows
+    kept) and near the last selection carried by odometry: selected at the first step back,
+    instead of after w fresh differences."""
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    results = [driver.step(dict.fromkeys(NAMES)) for _ in range(3)]
+    assert results[0].status is SelectionStatus.NO_VALID_MAP
+    back = driver.step({"c": offset(driver.k, JUMP)})
+    assert back.status is SelectionStatus.SELECTED and back.selected in ("a", "b")
+    assert back.trace.maps["c"].pending  # its window restarted: it joins through Algorithm 2
+    assert "to the last selection carried by odometry" in (back.trace.maps["a"].event or "")
+    assert "window restarts" in (back.trace.maps["c"].event or "")
