@@ -17,7 +17,7 @@ Then, per drive under the default configuration (and, to compare, with ``max_gap
 ``max_age_s``, where no pose is ever late): the maps, the coverage, where the rest of the fresh
 time went (warming up at the start, warming up later, no valid map, no fresh map), the selected
 and the best single map's mean error and the largest selected error. ``--quick`` runs only
-these two configurations.
+these two configurations, ``--config LABEL`` (repeatable) only the configurations named.
 """
 
 from __future__ import annotations
@@ -125,6 +125,12 @@ def main() -> None:
     parser.add_argument("--drives", type=int, default=15)
     parser.add_argument("--first-seed", type=int, default=0)
     parser.add_argument("--quick", action="store_true", help="only the per-drive configurations")
+    parser.add_argument(
+        "--config",
+        action="append",
+        choices=list(CONFIGS),
+        help="run only this configuration (repeatable; no per-drive tables)",
+    )
     args = parser.parse_args()
     seeds = range(args.first_seed, args.first_seed + args.drives)
     print(f"{args.drives} drives, seeds {seeds.start}-{seeds.stop - 1}")
@@ -135,7 +141,7 @@ def main() -> None:
     print(header)
     per_drive: dict[str, list[DriveResult]] = {}
     for label, (params, policy) in CONFIGS.items():
-        if args.quick and label not in PER_DRIVE:
+        if (args.quick and label not in PER_DRIVE) or (args.config and label not in args.config):
             continue
         results = [run_drive(seed, params, policy) for seed in seeds]
         per_drive[label] = results
@@ -148,6 +154,8 @@ def main() -> None:
             f"{reached:>3}/{len(results):<2} {statistics.median(means):>20.3f} "
             f"{better:>4}/{len(results):<2} {np.nanmax([r.max_m for r in results]):>12.2f}"
         )
+    if args.config:
+        return
     best = [r.best_single_mean_m for r in per_drive[PER_DRIVE[0]]]
     print(f"best single map's mean error, median over drives: {statistics.median(best):.3f} m")
     for label in PER_DRIVE:
