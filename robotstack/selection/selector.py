@@ -201,8 +201,9 @@ class MapSelector:
         step out and keeps its window and place; one absent, LOST, INITIALIZING or older is
         missing: it takes part in no comparison, a compared valid map leaves the valid set, a
         pending one stays, and its window restarts unless the gap may be bridged
-        (``bridge_gaps``, checked against its last pose carried by odometry when it is back). Every present map pose is brought to the
-        odometry's stamp with the odometry motion in between, so maps are compared at one time.
+        (``bridge_gaps``, checked against its last pose carried by odometry when it is back).
+        Every present map pose is brought to the odometry's stamp with the odometry motion in
+        between, so maps are compared at one time.
         Raises :class:`InputError` for unknown map names, an estimate whose source differs from
         its key, stamps after the step, or stamps that run back.
         """
