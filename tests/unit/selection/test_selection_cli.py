@@ -76,11 +76,17 @@ def test_select_flags_and_config_layers(scenario_dir: Path, tmp_path: Path) -> N
             "latest",
             "--step-hz",
             "5",
+            "--no-bridge-gaps",
+            "--start-quorum",
+            "1",
             "--force",
         ),
     )
     assert result.exit_code == 0, result.output
     assert "w=20" in result.output
+    assert "no bridged gaps, start quorum 1" in " ".join(result.output.split())
+    result = CliRunner().invoke(cli, select_args(scenario_dir, tmp_path, "--start-quorum", "0"))
+    assert result.exit_code == 2 and "start-quorum" in result.output
     result = CliRunner().invoke(cli, select_args(scenario_dir, tmp_path, "--alpha", "1.5"))
     assert result.exit_code == 2 and "alpha" in result.output
 
