@@ -85,6 +85,7 @@ def build(frames: list[StereoFrame], mount: np.ndarray, condition: str) -> dict[
         "local_ba": mapper.n_local_ba,
         "culled_keyframes": mapper.n_culled_keyframes,
         "culled_points": mapper.n_culled_points,
+        "triangulated_points": mapper.n_triangulated,
     }
 
 
@@ -118,7 +119,8 @@ def report(name: str, frames: list[StereoFrame], run: dict[str, object], truth) 
     )
     print(
         f"   map: {visual_map.n_keyframes} keyframes (culled {run['culled_keyframes']}), "
-        f"{visual_map.n_points} points, {size / 1e6:.2f} MB, "
+        f"{visual_map.n_points} points ({run['triangulated_points']} triangulated, before "
+        f"culling), {size / 1e6:.2f} MB, "
         f"{size / 1e6 / length * 100.0 if length else math.nan:.2f} MB per 100 m "
         f"(saved in {save_s:.2f} s)"
     )

@@ -7,13 +7,16 @@ tracker (:mod:`.tracking`) hands it a new keyframe, and the global bundle adjust
    ``dmin = dmax / scale ** (n_levels - 1)``, :meth:`.map_store.MapStore.update_points`).
 2. Recently created points found in too few of the frames that should see them, or observed by
    too few keyframes, are culled (:mod:`.culling`).
-3. Fusion (:meth:`LocalMapper.fuse`): points projected between the keyframe and its best
+3. New map points from matches between the keyframe and its best covisible keyframes
+   (:meth:`LocalMapper.triangulate`; ORB-SLAM2's CreateNewMapPoints: :mod:`.epipolar_matching`,
+   :mod:`.triangulation`), when ``config.triangulation_keyframes`` is not 0.
+4. Fusion (:meth:`LocalMapper.fuse`): points projected between the keyframe and its best
    covisible keyframes gain observations or are merged with a duplicate.
-4. Local bundle adjustment (:mod:`.bundle`) over the keyframe and its best covisible
+5. Local bundle adjustment (:mod:`.bundle`) over the keyframe and its best covisible
    keyframes, with the keyframes outside the window that see the same points held fixed (and
    the first keyframe always fixed: it carries the map frame), plus the floor prior and the
    odometry factors between consecutive keyframes (:meth:`LocalMapper._pose_factors`).
-5. Redundant covisible keyframes are culled (:mod:`.culling`).
+6. Redundant covisible keyframes are culled (:mod:`.culling`).
 
 Frames: ``T_map_cam`` maps the camera optical frame into the map; ``T_base_cam`` is the camera
 mount (camera optical to base_link). Units: metres, radians, pixels.
@@ -37,6 +40,7 @@ from robotstack.localizers.visual.bundle import (
     planar_motion,
 )
 from robotstack.localizers.visual.culling import recent_points_to_cull, redundant_keyframes
+from robotstack.localizers.visual.epipolar_matching import search_for_triangulation
 from robotstack.localizers.visual.full_bundle import full_bundle_adjust
 from robotstack.localizers.visual.geometry3d import Matrix4, invert_pose, transform_points
 from robotstack.localizers.visual.map_store import Keyframe, MapStore
@@ -46,6 +50,12 @@ from robotstack.localizers.visual.model import (
     camera_points,
     close_right_x,
     disparity_depth_m,
+)
+from robotstack.localizers.visual.triangulation import (
+    View,
+    median_depth_m,
+    triangulate_pairs,
+    wide_enough,
 )
 from robotstack.stereo import StereoCalibration
 
@@ -58,7 +68,8 @@ class LocalMapper:
     intrinsics; ``T_base_cam``: camera mount; ``floor_z_m``: base_link height of the floor
     plane in the map (the floor prior, with ``config.floor``). Counts what it did:
     ``n_local_ba``, ``n_culled_points``, ``n_culled_keyframes``, ``n_fused`` (points that
-    gained observations by fusion), ``n_global_ba``."""
+    gained observations by fusion), ``n_global_ba``, ``n_triangulated`` (points created from
+    two keyframes' matches, :meth:`triangulate`)."""
 
     def __init__(
         self,
@@ -79,6 +90,7 @@ class LocalMapper:
         self.n_culled_keyframes = 0
         self.n_fused = 0
         self.n_global_ba = 0
+        self.n_triangulated = 0
 
     def insert_keyframe(
         self,
@@ -98,6 +110,7 @@ class LocalMapper:
         self.create_points(kf)
         self._store.update_points(np.unique(matched_pt))
         self._cull_points()
+        self.triangulate(kf_id)
         self.fuse(kf_id)
         self._local_bundle_adjustment(kf_id)
         return kf, self._cull_keyframes(kf_id)
@@ -136,6 +149,48 @@ class LocalMapper:
         xyz_cam = camera_points(f, cand, z)
         ids = self._store.add_points(kf, cand, transform_points(kf.T_map_cam, xyz_cam))
         self._store.update_points(ids)
+
+    def triangulate(self, kf_id: int) -> None:
+        """ORB-SLAM2's CreateNewMapPoints: with each of its ``triangulation_keyframes`` best
+        covisible keyframes whose baseline is wide enough for the scene
+        (:func:`.triangulation.wide_enough`), the keypoints of both without a map point are
+        matched under the epipolar constraint (:mod:`.epipolar_matching`) and triangulated
+        (:func:`.triangulation.triangulate_pairs`: parallax, depth, reprojection, scale
+        checks); each point kept is observed by both keyframes and is a recent point for
+        culling like the stereo ones."""
+        c = self.config
+        if c.triangulation_keyframes == 0:
+            return
+        store = self._store
+        kf = store.keyframes[kf_id]
+        created: list[NDArray[np.int64]] = []
+        for k, _ in store.covisible(kf_id, c.triangulation_keyframes):
+            other = store.keyframes[k]
+            seen = other.point_ids[other.point_ids >= 0]
+            if not wide_enough(
+                kf.T_map_cam,
+                other.T_map_cam,
+                stereo_baseline_m=self.calibration.baseline_m,
+                median_depth2_m=median_depth_m(other.T_map_cam, store.points.xyz[seen]),
+            ):
+                continue
+            view1 = View(kf.features, kf.T_map_cam)
+            view2 = View(other.features, other.T_map_cam)
+            rows1, rows2 = search_for_triangulation(
+                view1, kf.point_ids < 0, view2, other.point_ids < 0, ratio=c.triangulation_ratio
+            )
+            tri = triangulate_pairs(view1, rows1, view2, rows2)
+            keep = np.flatnonzero(tri.ok)
+            if len(keep) == 0:
+                continue
+            ids = store.add_points(kf, rows1[keep], tri.xyz_map[keep])
+            for pid, kp in zip(ids.tolist(), rows2[keep].tolist(), strict=True):
+                store.add_observation(pid, k, kp)
+            created.append(ids)
+        if created:
+            ids = np.concatenate(created)
+            store.update_points(ids)
+            self.n_triangulated += len(ids)
 
     def _budget_scale(self, kf: Keyframe) -> float:
         """Factor on the new-point budgets (``min_new_points``, ``max_new_points``): the

@@ -73,6 +73,8 @@ _RANGES = {
     "ba_window_keyframes": COUNT,
     "ba_fixed_keyframes": COUNT,
     "ba_max_evaluations": COUNT,
+    "triangulation_keyframes": Range(0, integer=True),
+    "triangulation_ratio": Range(0.0, 1.0, low_open=True),
     "fuse_keyframes": Range(0, integer=True),
     "fuse_radius_px": POSITIVE,
     "fuse_ratio": Range(0.0, 1.0, low_open=True),
@@ -121,6 +123,10 @@ class MapperConfig:
       ``close_tracked_min``/``close_untracked_min``: the "few close points" test.
     - ``ba_window_keyframes``: keyframes optimised by local BA; ``ba_fixed_keyframes``: most
       keyframes held fixed around them; ``ba_max_evaluations``: solver budget per local BA.
+    - ``triangulation_keyframes``: new points are also triangulated between a new keyframe
+      and this many of its best covisible keyframes
+      (:meth:`.local_mapping.LocalMapper.triangulate`; 0 turns it off; ORB-SLAM2: 10);
+      ``triangulation_ratio``: ratio test of that epipolar matching.
     - ``fuse_keyframes``/``fuse_radius_px``/``fuse_ratio``: point fusion with the best
       covisible keyframes (:meth:`.local_mapping.LocalMapper.fuse`; 0 turns it off), its
       search radius (px at octave 0) and ratio test (1: none, as ORB-SLAM2's Fuse).
@@ -172,6 +178,8 @@ class MapperConfig:
     ba_window_keyframes: int = 5
     ba_fixed_keyframes: int = 3
     ba_max_evaluations: int = 8
+    triangulation_keyframes: int = 10
+    triangulation_ratio: float = 0.8
     fuse_keyframes: int = 10
     fuse_radius_px: float = 3.0
     fuse_ratio: float = 1.0
@@ -297,6 +305,11 @@ class Mapper:
     def n_fused(self) -> int:
         """Points that gained observations by fusion (local mapping and loop closing)."""
         return self._local_mapper.n_fused
+
+    @property
+    def n_triangulated(self) -> int:
+        """Points triangulated between two keyframes' matches (before any culling)."""
+        return self._local_mapper.n_triangulated
 
     @property
     def n_global_ba(self) -> int:
