@@ -23,7 +23,8 @@ rectified images.
 
 Per run: frames, frames tracked (robotstack: placed, any method; ORB-SLAM3: state OK),
 keyframes, ATE = position RMSE of the left camera after a rigid SE(3) fit
-(:func:`robotstack.evaluation.accuracy`) for the final keyframes and for every tracked frame
+(:func:`robotstack.evaluation.accuracy`) for the final keyframes (also after a similarity
+fit, Sim(3): the shape without the scale) and for every tracked frame
 (poses as tracked), and ms per frame. robotstack: process CPU and wall time of front end +
 mapper (local BA, loop closing) over the frames. ORB-SLAM3: CPU = the whole process's CPU
 (all its threads: tracking, local mapping, loop closing) minus that of a 2-frame run of the
@@ -99,6 +100,7 @@ class Row:
     tracked: int | None = None
     keyframes: int | None = None
     ate_kf_m: float | None = None
+    ate_kf_sim3_m: float | None = None
     ate_frames_m: float | None = None
     cpu_ms: float | None = None
     wall_ms: float | None = None
@@ -196,17 +198,22 @@ def sim_drive(settings: DemoSettings, condition_id: int, work: Path, name: str) 
 
 
 def ate_m(
-    sequence: Sequence, stamps_ns: NDArray[np.int64], T_world_cam: NDArray[np.float64]
+    sequence: Sequence,
+    stamps_ns: NDArray[np.int64],
+    T_world_cam: NDArray[np.float64],
+    alignment: str = "se3",
 ) -> float | None:
-    """Position RMSE (m) of the camera poses after a rigid SE(3) fit to the truth at the
-    nearest stamps (within 1 ms); ``None`` with fewer than 3 matched poses."""
+    """Position RMSE (m) of the camera poses after a rigid SE(3) fit (or a similarity,
+    ``alignment="sim3"``) to the truth at the nearest stamps (within 1 ms); ``None`` with
+    fewer than 3 matched poses."""
     if len(stamps_ns) < 3:
         return None
     match = associate(sequence.stamps_ns, np.asarray(stamps_ns, np.int64), max_dt_ns=1_000_000)
     ok = match >= 0
     if ok.sum() < 3:
         return None
-    return accuracy(sequence.T_world_cam[ok], T_world_cam[match[ok]], "se3").position_3d_m.rmse
+    truth, est = sequence.T_world_cam[ok], T_world_cam[match[ok]]
+    return accuracy(truth, est, alignment).position_3d_m.rmse
 
 
 # ---------------------------------------------------------------- robotstack
@@ -250,6 +257,9 @@ def run_robotstack(
     if visual_map is not None:
         row.keyframes = visual_map.n_keyframes
         row.ate_kf_m = ate_m(sequence, visual_map.kf_stamps_ns, visual_map.kf_T_map_cam)
+        row.ate_kf_sim3_m = ate_m(
+            sequence, visual_map.kf_stamps_ns, visual_map.kf_T_map_cam, "sim3"
+        )
         if log.methods["odometry"]:
             row.note = f"{log.methods['odometry']} frames bridged by odometry"
     return row
@@ -348,6 +358,7 @@ def run_orbslam3(
         keyframes = read_tum(kf_path)
         row.keyframes = len(keyframes)
         row.ate_kf_m = ate_m(sequence, keyframes.stamps_ns, to_matrices(keyframes))
+        row.ate_kf_sim3_m = ate_m(sequence, keyframes.stamps_ns, to_matrices(keyframes), "sim3")
     row.cpu_ms = 1e3 * max(cpu - startup_s, 0.0) / n
     row.wall_ms = float(np.mean([r["ms"] for r in records]))
     started = int(np.argmax(ok)) if ok.any() else len(records)
@@ -377,15 +388,17 @@ def _num(value: float | int | None, fmt: str) -> str:
 def print_table(rows: list[Row]) -> None:
     """A Markdown table, one row per sequence and system."""
     head = (
-        "| sequence | system | frames | tracked | keyframes | ATE keyframes m | ATE frames m "
+        "| sequence | system | frames | tracked | keyframes | ATE keyframes m "
+        "| ATE keyframes Sim(3) m | ATE frames m "
         "| CPU ms/frame | wall ms/frame | note |"
     )
     print(head)
-    print("|" + "---|" * 10)
+    print("|" + "---|" * 11)
     for r in rows:
         print(
             f"| {r.sequence} | {r.system} | {r.frames} | {_num(r.tracked, 'd')} | "
             f"{_num(r.keyframes, 'd')} | {_num(r.ate_kf_m, '.3f')} | "
+            f"{_num(r.ate_kf_sim3_m, '.3f')} | "
             f"{_num(r.ate_frames_m, '.3f')} | {_num(r.cpu_ms, '.0f')} | "
             f"{_num(r.wall_ms, '.0f')} | {r.note} |",
             flush=True,

@@ -5,7 +5,7 @@ Only keypoints without a map point take part (``free1``, ``free2``). A pair is a
 when keypoint 2 lies within the epipolar band of keypoint 1: its distance (px) from the line
 ``F12ᵀ x1`` (:func:`.triangulation.fundamental_matrix`) at most ``sqrt(3.84)`` × the sigma
 (``scale ** octave``) of keypoint 2's octave (chi-square, 1 dof, 95 %). Where neither keypoint
-has a trusted stereo match, keypoint 2 must also be more than ``10 sqrt(scale ** octave)`` px
+has a stereo match, keypoint 2 must also be more than ``10 sqrt(scale ** octave)`` px
 from the epipole (a point near the epipole is seen along the baseline, without parallax).
 Among the candidates each keypoint 1 takes its nearest in Hamming distance, within
 ``max_hamming`` and below ``ratio`` × the second nearest (ORB-SLAM2 restricts candidates by its
@@ -57,7 +57,7 @@ def search_for_triangulation(
     q, k = np.nonzero(np.abs(distance) <= np.float32(np.sqrt(CHI2_EPIPOLAR)) * sigma)
     epipole = project(invert_pose(T_map_cam2), T_map_cam1[None, :3, 3], f2.calibration)
     if epipole.depth_m[0] > 0.0:
-        mono = ~np.isfinite(f1.depth_m[i1[q]]) & ~np.isfinite(f2.depth_m[i2[k]])
+        mono = ~np.isfinite(f1.right_x_px[i1[q]]) & ~np.isfinite(f2.right_x_px[i2[k]])
         near = np.sum((uv2[k] - epipole.uv_px[0]) ** 2, axis=1) < 100.0 * sigma[k]
         keep = ~(mono & near)
         q, k = q[keep], k[keep]

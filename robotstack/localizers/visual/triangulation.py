@@ -12,7 +12,9 @@ For two keyframes (left cameras ``T_map_cam1``, ``T_map_cam2``) and matched keyp
   point of one keyframe where its stereo match has more parallax than the two rays, then the
   checks (:class:`TriangulationChecks`): parallax, positive depth in both cameras,
   reprojection within a chi-square bound scaled by the octave's ``sigma² = scale²ᵒᶜᵗᵃᵛᵉ``
-  (2 degrees of freedom mono, 3 with a trusted stereo match), scale consistency (ratio of
+  (2 degrees of freedom mono, 3 with a stereo match: any, as ORB-SLAM2's ``mvuRight``, the far
+  ones too, whose disparity then rejects a wrong match along the epipolar line), scale
+  consistency (ratio of
   the distances to the two centres against the ratio of the octaves' scales).
 
 Frames: ``T_map_cam`` maps the camera optical frame (z forward, x right, y down) into the map;
@@ -28,7 +30,7 @@ from numpy.typing import NDArray
 
 from robotstack.localizers.visual.geometry3d import Matrix4, invert_pose, transform_points
 from robotstack.localizers.visual.matching import project
-from robotstack.localizers.visual.model import StereoFeatures, camera_points, close_right_x
+from robotstack.localizers.visual.model import StereoFeatures, camera_points
 from robotstack.stereo import StereoCalibration
 
 
@@ -38,7 +40,7 @@ class TriangulationChecks:
 
     - ``max_cos_parallax``: two monocular rays need an angle whose cosine is below this.
     - ``chi2_mono`` / ``chi2_stereo``: reprojection bound (px², times the octave's sigma²) of
-      an observation without / with a trusted stereo match (95 % of chi-square, 2 and 3 dof).
+      an observation without / with a stereo match (95 % of chi-square, 2 and 3 dof).
     - ``scale_ratio_factor``: the ratio of the point's distances to the two camera centres may
       differ from the ratio of the two octaves' scales by this times the pyramid scale factor.
     """
@@ -172,10 +174,11 @@ def _reprojection_ok(
     xyz_map: NDArray[np.float64],
     checks: TriangulationChecks,
 ) -> NDArray[np.bool_]:
-    """In front of the camera and within the chi-square bound of keypoints ``rows``."""
+    """In front of the camera and within the chi-square bound of keypoints ``rows`` (the right
+    image's residual too where the keypoint has any stereo match)."""
     proj = project(T_cam_map, xyz_map, f.calibration)
     uv = f.keypoints_px[rows].astype(np.float64)
-    right = close_right_x(f)[rows]
+    right = f.right_x_px[rows].astype(np.float64)
     stereo = np.isfinite(right)
     with np.errstate(invalid="ignore"):
         err2 = np.sum((proj.uv_px - uv) ** 2, axis=1)

@@ -5,6 +5,8 @@ and the epipolar pair matcher."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -168,8 +170,8 @@ def test_reprojection_bound_grows_with_the_octave() -> None:
 
 
 def test_stereo_observations_use_the_tighter_three_dof_bound() -> None:
-    """A trusted stereo match adds the right image's residual: keypoint 2's right x 4 px off
-    (its depth kept) fails 7.8 px² at octave 0, where the same pair without stereo passes."""
+    """A stereo match adds the right image's residual: keypoint 2's right x 4 px off (its
+    depth kept) fails 7.8 px² at octave 0, where the same pair without stereo passes."""
     rng = np.random.default_rng(7)
     xyz = points_ahead(rng, 30, (4.0, 8.0))
     T1, T2 = camera(0.0), camera(1.0)
@@ -189,6 +191,11 @@ def test_stereo_observations_use_the_tighter_three_dof_bound() -> None:
     rows = all_rows(30)
     assert triangulate_pairs(view_of(T1, xyz), rows, v2, rows).ok.all()
     assert not triangulate_pairs(view_of(T1, xyz), rows, View(bad_right, T2), rows).ok.any()
+    # a far stereo match (no trusted depth) is checked in the right image too
+    far = dataclasses.replace(bad_right, depth_m=np.full(30, np.nan, np.float32))
+    assert not triangulate_pairs(view_of(T1, xyz), rows, View(far, T2), rows).ok.any()
+    good_far = dataclasses.replace(far, right_x_px=f.right_x_px)
+    assert triangulate_pairs(view_of(T1, xyz), rows, View(good_far, T2), rows).ok.all()
 
 
 def test_scale_consistency_refuses_octaves_that_disagree_with_the_distances() -> None:
