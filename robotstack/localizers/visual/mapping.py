@@ -125,7 +125,8 @@ class MapperConfig:
       keyframes held fixed around them; ``ba_max_evaluations``: solver budget per local BA.
     - ``triangulation_keyframes``: new points are also triangulated between a new keyframe
       and this many of its best covisible keyframes
-      (:meth:`.local_mapping.LocalMapper.triangulate`; 0 turns it off; ORB-SLAM2: 10);
+      (:meth:`.local_mapping.LocalMapper.triangulate`; ORB-SLAM2: 10; off, 0, by default: on
+      the KITTI excerpt it cost accuracy and CPU, see docs/visual-mapping.md);
       ``triangulation_ratio``: ratio test of that epipolar matching.
     - ``fuse_keyframes``/``fuse_radius_px``/``fuse_ratio``: point fusion with the best
       covisible keyframes (:meth:`.local_mapping.LocalMapper.fuse`; 0 turns it off), its
@@ -178,7 +179,7 @@ class MapperConfig:
     ba_window_keyframes: int = 5
     ba_fixed_keyframes: int = 3
     ba_max_evaluations: int = 8
-    triangulation_keyframes: int = 10
+    triangulation_keyframes: int = 0
     triangulation_ratio: float = 0.8
     fuse_keyframes: int = 10
     fuse_radius_px: float = 3.0

@@ -7,8 +7,12 @@ from __future__ import annotations
 
 import dataclasses
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
+from visual_synthetic import CALIB as SYN_CALIB
+from visual_synthetic import N_LEVELS, arc_trajectory, make_scene, sequence
+from visual_synthetic import SCALE as SYN_SCALE
 
 from robotstack.localizers.visual.epipolar_matching import search_for_triangulation
 from robotstack.localizers.visual.geometry3d import (
@@ -17,6 +21,10 @@ from robotstack.localizers.visual.geometry3d import (
     rotvec_to_matrix,
     transform_points,
 )
+from robotstack.localizers.visual.local_mapping import LocalMapper
+from robotstack.localizers.visual.map_store import MapStore
+from robotstack.localizers.visual.mapping import MapperConfig
+from robotstack.localizers.visual.matching import HAMMING_LOW, match_descriptors
 from robotstack.localizers.visual.model import StereoFeatures
 from robotstack.localizers.visual.triangulation import (
     View,
@@ -268,3 +276,48 @@ def test_epipolar_matcher_finds_true_pairs_and_not_twins_off_the_line() -> None:
     free2[n:] = True
     rows1, _ = search_for_triangulation(v1, free1, v2, free2)
     assert len(rows1) == 0
+
+
+def test_local_mapper_triangulates_points_at_their_scene_positions() -> None:
+    """Two keyframes 1 m apart in the synthetic hall, the second observing the first's stereo
+    points: keypoints left without a point (beyond 12 m, 100 baselines) are triangulated, each
+    new point observed by both keyframes and near the scene point its descriptor comes from;
+    with ``triangulation_keyframes=0`` nothing is added."""
+    rng = np.random.default_rng(12)
+    scene = make_scene(rng)
+    poses = arc_trajectory(2, 1.0, 0.1)
+    frames, mount = sequence(scene, poses, rng)
+    for n_keyframes in (10, 0):  # ORB-SLAM2's 10; 0 (off) is the default
+        store = MapStore(n_levels=N_LEVELS)
+        store.scale_factor = SYN_SCALE
+        config = MapperConfig(triangulation_keyframes=n_keyframes)
+        mapper = LocalMapper(store, config, calibration=SYN_CALIB, T_base_cam=mount, floor_z_m=0.0)
+        kf0 = store.add_keyframe(frames[0], poses[0] @ mount, None)
+        mapper.create_points(kf0, every_stereo_match=True)
+        kf1 = store.add_keyframe(frames[1], poses[1] @ mount, None)
+        seen = match_descriptors(
+            store.points.desc, frames[1].descriptors, max_hamming=HAMMING_LOW, ratio=0.8
+        )
+        for pid, kp in zip(seen.rows.tolist(), seen.keypoints.tolist(), strict=True):
+            store.add_observation(pid, kf1.rank, kp)
+        before = len(store.points)
+        mapper.triangulate(kf1.rank)
+        new = np.arange(before, len(store.points))
+        assert mapper.n_triangulated == len(new)
+        if n_keyframes == 0:
+            assert len(new) == 0
+            continue
+        assert len(new) > 20
+        assert all(set(store.points.obs[p]) == {0, 1} for p in new.tolist())
+        source = np.array(
+            [
+                m.trainIdx
+                for m in cv2.BFMatcher(cv2.NORM_HAMMING).match(store.points.desc[new], scene.desc)
+            ]
+        )
+        error = np.linalg.norm(store.points.xyz[new] - scene.xyz[source], axis=1)
+        distance = np.linalg.norm(store.points.xyz[new] - kf1.T_map_cam[:3, 3], axis=1)
+        # 0.3 px noise, 10-13 m away, 1 m of mostly forward motion (little parallax near the
+        # optical axis): a few percent of the distance
+        assert np.median(error / distance) < 0.08
+        assert np.mean(error / distance < 0.15) > 0.8
