@@ -45,7 +45,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -424,6 +424,15 @@ def main() -> int:
         help="ORB-SLAM3 runs per sequence (its threads make runs differ; robotstack's do not)",
     )
     parser.add_argument("--keep", type=Path, help="keep the exported folders and outputs here")
+    parser.add_argument(
+        "--triangulation-keyframes",
+        type=int,
+        default=0,
+        help="MapperConfig.triangulation_keyframes of every robotstack configuration (0: off)",
+    )
+    parser.add_argument(
+        "--triangulation-ratio", type=float, default=0.8, help="MapperConfig.triangulation_ratio"
+    )
     args = parser.parse_args()
     cv2.setNumThreads(1)
     python = args.peer_venv / "bin" / "python"
@@ -474,8 +483,13 @@ def main() -> int:
                 startup = startup_cpu_s(python, vocab, sequences[0].folder, work)
                 print(f"ORB-SLAM3 start-up + shutdown: {startup:.1f} s CPU", flush=True)
             for sequence in sequences:
-                for system, config, with_odometry in variants:
+                for system, base_config, with_odometry in variants:
                     odometry = sequence.odometry if with_odometry else None
+                    config = replace(
+                        base_config,
+                        triangulation_keyframes=args.triangulation_keyframes,
+                        triangulation_ratio=args.triangulation_ratio,
+                    )
                     rows.append(run_robotstack(sequence, system, config, odometry))
                     print(f"done: {sequence.name}, {system}", flush=True)
                 for run in range(args.orbslam3_runs if startup is not None else 0):

@@ -31,7 +31,7 @@ from robotstack.localizers.visual.align import align_map
 from robotstack.localizers.visual.frontend import FrontEnd
 from robotstack.localizers.visual.geometry3d import invert_pose
 from robotstack.localizers.visual.mapfile import save_map
-from robotstack.localizers.visual.mapping import Mapper
+from robotstack.localizers.visual.mapping import Mapper, MapperConfig
 from robotstack.localizers.visual.model import VisualMap, default_camera_mount
 from robotstack.runtime.blas import single_threaded_blas
 from robotstack.sources import open_source
@@ -61,10 +61,14 @@ def load(spec: str, limit: int | None) -> tuple[list[StereoFrame], np.ndarray, n
     return frames, np.asarray(mount), poses
 
 
-def build(frames: list[StereoFrame], mount: np.ndarray, condition: str) -> dict[str, object]:
+def build(
+    frames: list[StereoFrame], mount: np.ndarray, condition: str, config: MapperConfig
+) -> dict[str, object]:
     """Run front end + mapper with per-frame CPU and wall timings."""
     front_end = FrontEnd()
-    mapper = Mapper(calibration=frames[0].calibration, T_base_cam=mount, condition=condition)
+    mapper = Mapper(
+        calibration=frames[0].calibration, T_base_cam=mount, condition=condition, config=config
+    )
     extract_cpu, track_cpu, keyframe_cpu = [], [], []
     wall0 = time.perf_counter()
     for frame in frames:
@@ -144,16 +148,25 @@ def main() -> None:
     parser.add_argument("--condition", default="1", help="sim condition of the first map")
     parser.add_argument("--frames", type=int, default=None, help="at most this many frames")
     parser.add_argument("--align-condition", default=None, help="sim condition of a second map")
+    parser.add_argument(
+        "--triangulation-keyframes",
+        type=int,
+        default=0,
+        help="MapperConfig.triangulation_keyframes (0: off, the default)",
+    )
     args = parser.parse_args()
+    config = MapperConfig(triangulation_keyframes=args.triangulation_keyframes)
     cv2.setNumThreads(1)
     single_threaded_blas()  # as the CLI runs
     spec = args.source or SIM.format(condition=args.condition)
     frames, mount, truth = load(spec, args.frames)
-    first = report(spec, frames, build(frames, mount, args.condition), truth)
+    first = report(spec, frames, build(frames, mount, args.condition, config), truth)
     if args.align_condition is not None:
         spec2 = SIM.format(condition=args.align_condition)
         frames2, mount2, truth2 = load(spec2, args.frames)
-        second = report(spec2, frames2, build(frames2, mount2, args.align_condition), truth2)
+        second = report(
+            spec2, frames2, build(frames2, mount2, args.align_condition, config), truth2
+        )
         t0 = time.perf_counter()
         result = align_map(second, first, source=spec2)
         print(
