@@ -34,6 +34,8 @@ same image size (vocabulary load, start and shutdown), over the frames; wall = m
     .venv/bin/python benchmarks/slam_vs_orbslam3.py                  # KITTI x3, sim quick x4
     .venv/bin/python benchmarks/slam_vs_orbslam3.py --route loop     # the 49 m sim loop
     .venv/bin/python benchmarks/slam_vs_orbslam3.py --no-sim --kitti-steps 1
+    .venv/bin/python benchmarks/slam_vs_orbslam3.py --triangulation-keyframes 10   # new points
+                                                    # also triangulated between keyframes
 """
 
 from __future__ import annotations
