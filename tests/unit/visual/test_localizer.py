@@ -121,7 +121,7 @@ def test_pose_jump_against_motion_model_is_refused(corridor) -> None:
     config = LocalizerConfig(max_jump_m=0.5)
     loc = VisualLocalizer(visual_map, name="m", config=config)
     run(loc, xyz, desc, [(5.0, 0.0, 0.0), (5.2, 0.0, 0.0)], seed=3000)
-    assert loc._velocity is not None
+    assert loc._tracker._velocity is not None
     # tracking predicts 5.4; the frame is at 9 m: the tracker must not accept a jump; the
     # relocalizer then finds the place afresh (a confirmed, independent solution)
     (estimate,) = run(loc, xyz, desc, [(9.0, 0.0, 0.0)], seed=3100)
