@@ -52,10 +52,11 @@ def pnp_ransac(
     reprojection_px: float,
     min_inliers: int,
     guess: NDArray[np.float64] | None = None,
-) -> NDArray[np.float64] | None:
-    """``T_cam_map`` (4x4) of PnP with RANSAC on map points (N, 3, m) and their pixels (N, 2):
-    EPnP minimal sets, or from ``guess`` (a ``T_cam_map``) the iterative solver; ``None`` when
-    it fails or keeps fewer than ``min_inliers`` inliers (``reprojection_px`` gate).
+) -> tuple[NDArray[np.float64], NDArray[np.intp]] | None:
+    """``T_cam_map`` (4x4) of PnP with RANSAC on map points (N, 3, m) and their pixels (N, 2),
+    and the RANSAC inliers (indices into the N): EPnP minimal sets, or from ``guess`` (a
+    ``T_cam_map``) the iterative solver; ``None`` when it fails or keeps fewer than
+    ``min_inliers`` inliers (``reprojection_px`` gate).
 
     RANSAC draws from the thread's OpenCV RNG, which is seeded here: a frame's pose does not
     depend on what ran before in the thread (other maps, earlier runs, test order)."""
@@ -85,7 +86,9 @@ def pnp_ransac(
     T = np.eye(4)
     T[:3, :3] = rotvec_to_matrix(np.asarray(rvec_out, dtype=np.float64).reshape(3))
     T[:3, 3] = np.asarray(tvec_out, dtype=np.float64).reshape(3)
-    return T if bool(np.all(np.isfinite(T))) else None
+    if not np.all(np.isfinite(T)):
+        return None
+    return T, np.asarray(inliers, dtype=np.intp).ravel()
 
 
 def _residuals(

@@ -444,19 +444,20 @@ class Tracker:
             n_good = int(np.count_nonzero(fit.inliers))
         return T_map_cam, n_good
 
-    def _pnp_hypothesis(
+    def _pnp(
         self,
         uv_px: NDArray[np.float32],
         xyz_map: NDArray[np.float64],
         *,
         iterations: int,
         guess: Matrix4 | None = None,
-    ) -> Matrix4 | None:
+    ) -> tuple[Matrix4, NDArray[np.intp]] | None:
         """``T_map_cam`` of PnP with RANSAC (:func:`.pose_solver.pnp_ransac`: EPnP minimal
         sets, or the iterative solver from ``guess``) on matched pixels (N, 2) and map
-        positions (N, 3, m), or ``None`` below ``min_pnp_inliers`` inliers."""
+        positions (N, 3, m) and its inliers (indices into the N), or ``None`` below
+        ``min_pnp_inliers`` inliers."""
         start = self._tick()
-        T_cam_map = pnp_ransac(
+        found = pnp_ransac(
             xyz_map,
             uv_px,
             self.calibration.K,
@@ -466,24 +467,33 @@ class Tracker:
             guess=None if guess is None else invert_pose(guess),
         )
         self._tock("pnp", start)
-        return None if T_cam_map is None else invert_pose(T_cam_map)
+        return None if found is None else (invert_pose(found[0]), found[1])
+
+    def _pnp_hypothesis(
+        self,
+        uv_px: NDArray[np.float32],
+        xyz_map: NDArray[np.float64],
+        *,
+        iterations: int,
+        guess: Matrix4 | None = None,
+    ) -> Matrix4 | None:
+        """The pose of :meth:`_pnp`, or ``None``."""
+        found = self._pnp(uv_px, xyz_map, iterations=iterations, guess=guess)
+        return None if found is None else found[0]
 
     def solve_pnp(
         self,
         features: StereoFeatures,
         kp: NDArray[np.int64],
         pt: NDArray[np.int64],
-        guess: Matrix4 | None,
-        *,
-        iterations: int | None = None,
+        guess: Matrix4,
     ) -> Matrix4 | None:
-        """PnP with RANSAC from ``guess`` (``None``: EPnP without one; ``iterations``, by
-        default ``pnp_iterations``), then motion-only BA on the whole match set (its gate
-        decides the inliers); ``T_map_cam`` or ``None``."""
+        """PnP with RANSAC from ``guess``, then motion-only BA on the whole match set (its
+        gate decides the inliers); ``T_map_cam`` or ``None``."""
         pose = self._pnp_hypothesis(
             features.keypoints_px[kp],
             self._map.points.xyz[pt],
-            iterations=self.config.pnp_iterations if iterations is None else iterations,
+            iterations=self.config.pnp_iterations,
             guess=guess,
         )
         if pose is None:
@@ -542,23 +552,31 @@ class Tracker:
     ) -> list[Placement]:
         """Relocalization (ORB-SLAM2's ``Relocalization``): for each place-index candidate
         keyframe, EPnP RANSAC on its descriptor matches (``reference_pnp_iterations``) and
-        motion-only BA (:meth:`solve_pnp`), then the local map around the candidate's points
-        is searched and the pose refined (:meth:`refine_with_local_map`). Every candidate
-        that reaches ``min_inliers`` is returned: choosing among them (support, agreement) is
-        the caller's."""
+        motion-only BA on the RANSAC inliers only (descriptor matches carry many outliers,
+        which would pull the robust refinement: KITTI's first odd frame in the even-frame map,
+        0.03 m from EPnP, went to 0.56 m refined on all matches), then the local map around
+        the candidate's points is searched and the pose refined
+        (:meth:`refine_with_local_map`). Every candidate that reaches ``min_inliers`` is
+        returned: choosing among them (support, agreement) is the caller's."""
         placed: list[Placement] = []
         for candidate in candidates:
             kp = candidate.keypoints.astype(np.int64)
             pt = candidate.points.astype(np.int64)
             if len(kp) < self.config.min_matches:
                 continue
-            pose = self.solve_pnp(
-                features, kp, pt, None, iterations=self.config.reference_pnp_iterations
+            found = self._pnp(
+                features.keypoints_px[kp],
+                self._map.points.xyz[pt],
+                iterations=self.config.reference_pnp_iterations,
             )
-            if pose is None:
+            if found is None:
+                continue
+            pose, inliers = found
+            fit = self._optimize(features, kp[inliers], pt[inliers], invert_pose(pose))
+            if np.count_nonzero(fit.inliers) < self.config.min_pnp_inliers:
                 continue
             local = self._local_points(np.unique(pt))
-            refined = self.refine_with_local_map(features, local, pose)
+            refined = self.refine_with_local_map(features, local, invert_pose(fit.T_cam_map))
             if refined is not None:
                 placed.append(replace(refined, method="relocalization"))
         return placed
