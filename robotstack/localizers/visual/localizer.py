@@ -255,7 +255,6 @@ class VisualLocalizer:
                 )
             self._last_reloc_ns = stamp_ns
             start = self._tick()
-            self._tracker.lose()  # a relocalized pose starts without a velocity
             solution, reloc_error = self._relocalize(features)
             self._tock("relocalization", start)
             if solution is None:

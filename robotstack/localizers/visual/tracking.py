@@ -200,7 +200,8 @@ class Tracker:
 
     def accept(self, placed: Placement, stamp_ns: int, T_odom_base: Matrix4 | None = None) -> None:
         """Take ``placed`` as the frame's pose: the motion model's velocity and interval are
-        updated (none after a relocalization or a start without a pose before)."""
+        updated from the last pose (none when there was none: lost before, or a start at a
+        pose; a relocalization right after a tracked frame keeps the motion since it)."""
         T_map_cam = placed.T_map_cam
         if self._last_T is not None and self._last_stamp_ns is not None:
             self._velocity = invert_pose(self._last_T) @ T_map_cam
@@ -234,6 +235,8 @@ class Tracker:
             return self._last_T @ self.T_cam_base @ base_motion @ self.T_base_cam
         if self._velocity is None or self._last_stamp_ns is None or not self._last_dt_ns:
             return self._last_T
+        if stamp_ns - self._last_stamp_ns == self._last_dt_ns:
+            return self._last_T @ self._velocity  # a steady frame rate: the motion as it was
         ratio = (stamp_ns - self._last_stamp_ns) / self._last_dt_ns
         ratio = min(max(ratio, 0.0), MAX_INTERVAL_RATIO)
         step = np.eye(4)
