@@ -40,6 +40,19 @@ def run(loc: VisualLocalizer, xyz, desc, path: list[tuple[float, float, float]],
     return out
 
 
+def count_relocalizations(loc: VisualLocalizer) -> list[int]:
+    """The stamps of the frames ``loc`` tries to relocalize from now on (filled as it runs)."""
+    calls: list[int] = []
+    relocalize = loc._relocalize
+
+    def counted(features):  # type: ignore[no-untyped-def]
+        calls.append(features.stamp_ns)
+        return relocalize(features)
+
+    loc._relocalize = counted  # type: ignore[method-assign]
+    return calls
+
+
 def test_tracks_between_keyframes_accurately(corridor) -> None:
     visual_map, xyz, desc = corridor
     loc = VisualLocalizer(visual_map, name="map1")
@@ -199,14 +212,7 @@ def test_lost_map_relocalizes_at_the_interval_and_at_once_after_tracking(corrido
     visual_map, xyz, desc = corridor
     other_xyz, other_desc = world_points(seed=78)
     loc = VisualLocalizer(visual_map, name="m", config=LocalizerConfig(reloc_interval_s=0.3))
-    calls: list[int] = []
-    relocalize = loc._relocalize
-
-    def counted(features):  # type: ignore[no-untyped-def]
-        calls.append(features.stamp_ns)
-        return relocalize(features)
-
-    loc._relocalize = counted  # type: ignore[method-assign]
+    calls = count_relocalizations(loc)
 
     def frame(x: float, i: int, world: tuple) -> dict:  # type: ignore[type-arg]
         feats = observe(*world, base_pose(x, 0.0, 0.0) @ MOUNT, seed=3000 + i, stamp_ns=i * 10**8)
@@ -232,14 +238,7 @@ def test_motion_model_scales_with_the_frame_interval(corridor) -> None:
     # frame would go to relocalization
     visual_map, xyz, desc = corridor
     loc = VisualLocalizer(visual_map, name="m", config=LocalizerConfig(max_jump_m=0.35))
-    calls: list[int] = []
-    relocalize = loc._relocalize
-
-    def counted(features):  # type: ignore[no-untyped-def]
-        calls.append(features.stamp_ns)
-        return relocalize(features)
-
-    loc._relocalize = counted  # type: ignore[method-assign]
+    calls = count_relocalizations(loc)
     estimates = []
     for i, (x, stamp_s) in enumerate([(2.0, 0.0), (2.3, 0.1), (2.6, 0.2), (3.5, 0.5)]):
         feats = observe(
