@@ -119,9 +119,7 @@ class LocalizerConfig:
 
     def tracking(self) -> MapperConfig:
         """The settings of the tracker in localization mode (the mapper's defaults for the
-        rest: PnP thresholds). No PnP RANSAC in the motion model: the prediction is refined on
-        the matches (measured on KITTI's odd frames: RANSAC there cost 2.8 ms of CPU per frame
-        and map for the same accuracy)."""
+        rest: PnP thresholds)."""
         return MapperConfig(
             n_levels=self.n_levels,
             motion_radius_px=self.wide_radius_px,
@@ -130,7 +128,6 @@ class LocalizerConfig:
             pnp_reprojection_px=self.ransac_px,
             reference_pnp_iterations=self.reloc_pnp_iterations,
             local_map_keyframes=self.local_keyframes,
-            motion_ransac=False,
         )
 
 

@@ -106,11 +106,7 @@ class MapperConfig:
       pose keeping fewer than this fraction of the last frame's inliers is checked against the
       wide-baseline fallback (our addition: a missed turn looks like a sideways shift for far
       points, and keeps about half).
-    - ``pnp_reprojection_px`` / ``pnp_iterations``: RANSAC gate (px) and iterations;
-      ``motion_ransac``: the motion model's pose by PnP RANSAC around the prediction (off: the
-      prediction refined directly, ORB-SLAM2's TrackWithMotionModel, as the localizer does;
-      measured without it the KITTI all-frames map's keyframe ATE after SE(3) went from 0.594
-      to 1.412 m).
+    - ``pnp_reprojection_px`` / ``pnp_iterations``: RANSAC gate (px) and iterations.
     - ``reference_ratios``, ``reference_radii_px``, ``reference_pnp_iterations``: the
       wide-baseline fallback (see :meth:`.tracking.Tracker._track_reference`): ratio tests of its
       descriptor matches (one PnP hypothesis each), radii of its converging guided searches,
@@ -163,7 +159,6 @@ class MapperConfig:
     min_pnp_inliers: int = 10
     min_inliers: int = 30
     motion_min_inlier_ratio: float = 0.5
-    motion_ransac: bool = True
     pnp_reprojection_px: float = 3.0
     pnp_iterations: int = 100
     reference_ratios: tuple[float, ...] = (0.7, 0.8, 0.9)

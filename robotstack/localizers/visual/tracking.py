@@ -8,8 +8,7 @@ frame in a map and, while mapping, decides whether it becomes a keyframe.
    the covisible neighbours of anchor keyframes: while mapping the last two keyframes, in
    localization the reference keyframe) are projected and matched on a grid
    (:mod:`.matching`); the pose is solved by PnP with RANSAC
-   (:func:`.pose_solver.pnp_ransac`; without ``motion_ransac``, as in localization, the
-   prediction itself is refined) and refined by motion-only bundle adjustment
+   (:func:`.pose_solver.pnp_ransac`) and refined by motion-only bundle adjustment
    (:mod:`.pose_solver`: stereo residuals where the front end trusts the depth, monocular
    elsewhere, :func:`.model.close_right_x`), then the local map is searched again with the
    refined pose and the pose refined once more.
@@ -361,12 +360,7 @@ class Tracker:
             )
         if len(kp) < self.config.min_matches:
             return None
-        if self.config.motion_ransac:
-            pose = self.solve_pnp(features, kp, pt, prediction)
-        else:  # the prediction refined on the matches (ORB-SLAM2's TrackWithMotionModel)
-            fit = self._optimize(features, kp, pt, invert_pose(prediction))
-            good = np.count_nonzero(fit.inliers) >= self.config.min_pnp_inliers
-            pose = invert_pose(fit.T_cam_map) if good else None
+        pose = self.solve_pnp(features, kp, pt, prediction)
         if pose is None:
             return None
         return self.refine_with_local_map(features, local, pose)
