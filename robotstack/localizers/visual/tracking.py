@@ -12,9 +12,8 @@ frame in a map and, while mapping, decides whether it becomes a keyframe.
    (:mod:`.pose_solver`: stereo residuals where the front end trusts the depth, monocular
    elsewhere, :func:`.model.close_right_x`), then the local map is searched again with the
    refined pose and the pose refined once more.
-3. While mapping, if that fails, or keeps fewer than ``motion_min_inlier_ratio`` of the last
-   frame's inliers (a missed turn: for far points a sideways shift looks like one), the
-   wide-baseline fallback
+3. If that fails, or keeps fewer than ``motion_min_inlier_ratio`` of the last frame's inliers
+   (a missed turn: for far points a sideways shift looks like one), the wide-baseline fallback
    (:meth:`Tracker._track_reference`) matches the frame by descriptor against the local map and
    lets several PnP hypotheses compete (the motion model's pose wins if it keeps more); with
    odometry, a frame vision cannot place keeps the odometry prediction.
@@ -25,10 +24,10 @@ frame in a map and, while mapping, decides whether it becomes a keyframe.
 
 Localization mode (ORB-SLAM2's ``InformOnlyTracking``): the map is a loaded map
 (:class:`.map_view.LoadedMapView`) instead of the mapper's store (:class:`.map_store.MapStore`);
-the tracker then never writes to it (no found/visible counts), makes no keyframe decision and
-has no wide-baseline fallback: relocalization takes over (see :meth:`Tracker._place`).
-Placing and accepting a pose are separate steps (:meth:`Tracker.place`, :meth:`Tracker.accept`)
-so that the localizer can refuse a pose by its own checks.
+the tracker then never writes to it (no found/visible counts), makes no keyframe decision, and
+has no keyframe-stereo hypothesis in the fallback (a loaded map keeps only the keypoints that
+observe a point). Placing and accepting a pose are separate steps (:meth:`Tracker.place`,
+:meth:`Tracker.accept`) so that the localizer can refuse a pose by its own checks.
 
 The tracker holds the motion state (last pose and stamp, velocity, last odometry pose, the
 points the last frame tracked, the reference keyframe).
@@ -257,22 +256,14 @@ class Tracker:
     ) -> Placement | None:
         """Place the frame (see the module docstring); with ``odometry`` (the prediction is the
         wheel odometry's), a frame vision cannot place keeps the prediction and the map
-        points found around it; ``None`` when it cannot be placed.
-
-        In localization mode there is no fallback: a frame the motion model cannot place goes
-        to relocalization (ORB-SLAM2's InformOnlyTracking), which searches the whole map and
-        has the stricter checks. Measured on KITTI's odd frames in the even-frame map: the
-        fallback cost 150 ms of CPU where the motion model failed (after a relocalization,
-        without a velocity) and its pose was then refused by the localizer's jump check."""
+        points found around it; ``None`` when it cannot be placed."""
         local = self._local_points(self._last_points)
         result = self._track_by_projection(features, local, prediction)
-        if result is not None and (
-            self._store is None
-            or len(result.points) >= self.config.motion_min_inlier_ratio * self._last_inliers
+        if (
+            result is not None
+            and len(result.points) >= self.config.motion_min_inlier_ratio * self._last_inliers
         ):
             return replace(result, method="motion")
-        if self._store is None:
-            return None
         reference = self._track_reference(features, local, prediction)
         if result is not None and (
             reference is None or len(reference.points) <= len(result.points)
@@ -410,18 +401,19 @@ class Tracker:
     def _keyframe_stereo_hypothesis(
         self, features: StereoFeatures, prediction: Matrix4
     ) -> Matrix4 | None:
-        """``T_map_cam`` from PnP RANSAC on the frame's descriptor matches to the last
-        keyframe's stereo keypoints at any depth (their positions from the keyframe's pose and
-        disparity), or ``None`` (mapping only, as the fallback).
+        """While mapping, ``T_map_cam`` from PnP RANSAC on the frame's descriptor matches to
+        the last keyframe's stereo keypoints at any depth (their positions from the keyframe's
+        pose and disparity), or ``None`` (always in localization: a loaded map keeps only the
+        keypoints with a point).
 
         The map holds only the points within ``max_point_depth_baselines``; outdoors most
         stereo matches lie beyond (KITTI's first frame: 172 of 962 within 40 baselines), and
         after a large motion the few near ones are too few for a hypothesis. Far points fix
         the rotation and, with the near ones, the translation well enough for the guided
         searches against the map to converge."""
-        store = self._store
-        assert store is not None, "the fallback runs while mapping only"
-        keyframe = store.keyframes[store.last_keyframe_id()]
+        if self._store is None:
+            return None
+        keyframe = self._store.keyframes[self._store.last_keyframe_id()]
         kf = keyframe.features
         depth = disparity_depth_m(kf)
         stereo = np.flatnonzero(np.isfinite(depth))
