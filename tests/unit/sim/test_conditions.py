@@ -193,12 +193,14 @@ def test_furniture_casts_shadows(office: World) -> None:
 def test_the_partition_stands_elsewhere_at_night(
     office: World, office_renderer: StereoRenderer
 ) -> None:
-    """One mobile partition: in bay 2 by day, parked 2.2 m further west at night, so a map of
-    the other time of day sees the same printed panels 2.2 m away."""
+    """Two mobile bookcases: beside the north leg in bay 2 by day, parked 2.2 m further west at
+    night, so a map of the other time of day sees the same shelves 2.2 m away."""
     index = {s.name: i for i, s in enumerate(office.surfaces)}
-    day, night = index["partition_day"], index["partition_night"]
-    assert np.array_equal(office.albedo(day, "posters"), office.albedo(night, "posters"))
-    assert office.surfaces[night].origin[0] - office.surfaces[day].origin[0] == pytest.approx(-2.2)
+    for name in ("partition", "partition_south"):
+        day, night = index[f"{name}_day"], index[f"{name}_night"]
+        assert np.array_equal(office.albedo(day, "shelves"), office.albedo(night, "shelves"))
+        shift = office.surfaces[night].origin[0] - office.surfaces[day].origin[0]
+        assert shift == pytest.approx(-2.2)
     T_world_cam = office_renderer.camera_pose(Pose2D(9.0, 9.5, np.pi))
     cal = office_renderer.calibration
     point = np.linalg.inv(T_world_cam) @ np.array([6.6, 11.0, 1.0, 1.0])  # on the day panels
