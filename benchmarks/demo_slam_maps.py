@@ -4,10 +4,12 @@ Builds maps 1-4 exactly as ``robotstack demo --mapper slam`` does
 (:func:`robotstack.runtime.demo.maps.build_map`: map-construction drive, wheel odometry with
 drive noise, mapper with floor prior and loop closing), registers maps 2-4 to map 1
 (:func:`~robotstack.runtime.demo.maps.align_to_reference`), and reports per map: keyframes,
-the mapping rate (render + front end + mapper, CPU time of this process), the keyframe line's
-planar distance to the true route at the keyframes' stations (max, RMS), and for
-maps 2-4 the alignment (relocalized / from the guess / inliers, residual RMS and max) and the
-aligned line's error. Nothing is cached.
+their spacing along the line and the median number of points a keyframe observes (the
+localizer asks a relocalization for ``reloc_support_fraction`` of it), the mapping rate
+(render + front end + mapper, CPU time of this process), the keyframe line's planar distance
+to the true route at the keyframes' stations (max, RMS), and for maps 2-4 the alignment
+(relocalized / from the guess / inliers, residual RMS and max) and the aligned line's error.
+Nothing is cached.
 
     .venv/bin/python benchmarks/demo_slam_maps.py            # quick route
     .venv/bin/python benchmarks/demo_slam_maps.py --full     # the 49 m loop
@@ -24,6 +26,7 @@ from numpy.typing import NDArray
 
 from robotstack.localizers.visual.align import AlignmentError
 from robotstack.localizers.visual.model import VisualMap
+from robotstack.localizers.visual.place import point_keyframe_matrix
 from robotstack.runtime.blas import single_threaded_blas
 from robotstack.runtime.demo.maps import align_to_reference, build_map, map_stations_m
 from robotstack.runtime.demo.settings import DemoSettings, full, quick
@@ -60,8 +63,12 @@ def main() -> None:
         maps[c] = build_map(settings, c, progress=progress)
         cpu = time.process_time() - t0
         err = line_error_m(maps[c], settings)
+        per_keyframe = np.diff(point_keyframe_matrix(maps[c]).tocsc().indptr)
+        spacing = np.hypot(*np.diff(maps[c].reference_line[:, :2], axis=0).T)
         print(
-            f"map {c}: {maps[c].n_keyframes} keyframes, {frames[0]} frames, "
+            f"map {c}: {maps[c].n_keyframes} keyframes (spacing median {np.median(spacing):.2f} m, "
+            f"max {spacing.max():.2f} m; median {np.median(per_keyframe):.0f} points observed per "
+            f"keyframe, {maps[c].n_points} points), {frames[0]} frames, "
             f"{frames[0] / cpu:.1f} frames/s CPU (render + front end + mapper); line error "
             f"max {err.max():.3f} m, RMS {np.sqrt(np.mean(err**2)):.3f} m",
             flush=True,

@@ -28,10 +28,11 @@ cache_option = click.option(
 #: ``--mapper``: how the demo's maps are built (docs/demo.md).
 mapper_option = click.option(
     "--mapper",
-    type=click.Choice(["posed", "slam"]),
-    default="posed",
+    type=click.Choice(["slam", "posed"]),
+    default="slam",
     show_default=True,
-    help="posed: maps at the simulator's true poses; slam: the stereo mapper + alignment.",
+    help="slam: the stereo mapper on the mapping drives + alignment; posed: maps at the "
+    "simulator's true poses (a reference).",
 )
 
 

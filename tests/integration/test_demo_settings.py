@@ -53,7 +53,7 @@ def test_cache_key_is_stable_and_covers_what_the_map_depends_on() -> None:
     assert key == cache_key(quick(), 1)
     assert key != cache_key(settings, 2)
     assert key != cache_key(settings.replace(resolution="HD720"), 1)
-    assert key != cache_key(settings.replace(mapper="slam"), 1)
+    assert key != cache_key(settings.replace(mapper="posed"), 1)
     assert key != cache_key(settings.replace(map_seed=1), 1)
     assert key != cache_key(settings.replace(route_name="loop"), 1)
     # the running conditions and the drive settings do not change the maps

@@ -4,14 +4,15 @@ A map-construction drive renders one stereo frame every ``map_spacing_m`` along 
 the map's condition (its own sensor-noise seed) and runs the ORB front end on each. Two builders
 (``DemoSettings.mapper``):
 
-- ``"slam"``: the stereo mapper (:func:`robotstack.localizers.visual.mapping.build_map`,
-  ORB-SLAM2-style tracking, keyframes, local BA) with the drive's wheel odometry
-  (:func:`drive_odometry`) as motion prior and BA factor and the floor prior, started at the
-  route's known start pose, so map 1's frame is the world frame of the route start; maps 2-4
-  are then registered to map 1 by :func:`~robotstack.localizers.visual.align.align_map`
-  (planar model: one floor; the identity as the guess, since every map starts at that pose)
-  and moved into its frame. Errors are computed in the world frame = map 1's frame.
-- ``"posed"`` (default): :func:`map_from_posed_frames` at the simulator's true camera poses (a
+- ``"slam"`` (default, the maps a user can build): the stereo mapper
+  (:func:`robotstack.localizers.visual.mapping.build_map`, ORB-SLAM2-style tracking, keyframes,
+  local BA) with the drive's wheel odometry (:func:`drive_odometry`) as motion prior and BA
+  factor and the floor prior, started at the route's known start pose, so map 1's frame is the
+  world frame of the route start; maps 2-4 are then registered to map 1 by
+  :func:`~robotstack.localizers.visual.align.align_map` (planar model: one floor; the identity
+  as the guess, since every map starts at that pose) and moved into its frame. Errors are
+  computed in the world frame = map 1's frame.
+- ``"posed"`` (a reference): :func:`map_from_posed_frames` at the simulator's true camera poses (a
   surveyed drive), one keyframe per frame; every map is in the world frame by construction, and
   the alignment to map 1 is the identity (checked: the keyframe lines coincide).
 

@@ -207,6 +207,7 @@ def run_demo(
         "maps": {
             name: {
                 "path": map_paths[name],
+                "builder": settings.mapper,
                 "built": r["built"],
                 "wall_s": r["wall_s"],
                 **_map_figures(Path(map_paths[name])),

@@ -56,8 +56,9 @@ class DemoSettings:
       ``route_points`` / ``route_closed`` / ``corner_radius_m`` are filled by :meth:`route`;
     - ``resolution``: camera resolution (``VGA`` or ``HD720``); camera mount
       ``mount_forward_m``/``mount_left_m``/``mount_height_m`` (as in ``configs/sim.toml``);
-    - ``mapper``: ``posed`` (maps at the simulator's true poses, default) or ``slam`` (the
-      stereo mapper, then alignment to map 1), see :mod:`robotstack.runtime.demo.maps`;
+    - ``mapper``: ``slam`` (default: the stereo mapper on the mapping drives with their wheel
+      odometry, then alignment to map 1, as a user builds maps) or ``posed`` (maps at the
+      simulator's true poses, a reference), see :mod:`robotstack.runtime.demo.maps`;
     - ``map_spacing_m``: distance between the frames of a map-construction drive;
       ``map_seed``: sensor-noise seed of those drives (the evaluation drives use
       ``run_seed``, so maps and runs see different noise, as in the paper's two recordings);
@@ -88,7 +89,7 @@ class DemoSettings:
     mount_forward_m: float = 0.35
     mount_left_m: float = 0.06
     mount_height_m: float = 1.05
-    mapper: str = "posed"
+    mapper: str = "slam"
     map_spacing_m: float = 0.3
     map_seed: int = 1000
     run_seed: int = 2000
