@@ -28,6 +28,10 @@ from robotstack.runtime.demo.runner import run_demo
 from robotstack.runtime.demo.settings import CHANGED_REGION_MIN_Y_M, quick
 
 RUNNING = 3
+#: The surveyed maps: the 5 m segment lies wholly in the changed region, and whether the slam
+#: night maps register to map 1 there is not measured (on the whole quick route their
+#: alignment rests on the unchanged part, docs/demo.md); posed maps keep the test on the drive.
+MAPPER = "posed"
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +45,7 @@ def short_run(demo_root: Path) -> tuple[Path, dict[str, object]]:
     root = demo_root
     # 4.5 m along the quick route is y = 8 m, inside the changed region; 5 m from there round
     # the corner onto the window leg.
-    settings = quick().replace(start_m=4.5, limit_m=5.0, drives=(RUNNING,))
+    settings = quick().replace(mapper=MAPPER, start_m=4.5, limit_m=5.0, drives=(RUNNING,))
     report = run_demo(
         settings,
         out_dir=root / "out",
@@ -95,7 +99,9 @@ def test_run_completes_and_report_validates(short_run: tuple[Path, dict[str, obj
     assert len(list((root / "cache").glob("*.map"))) == 4
     # a second run reuses the cached maps
     again = run_demo(
-        quick().replace(start_m=4.5, limit_m=5.0, drives=(RUNNING,), conditions=(1, 2, 3, 4)),
+        quick().replace(
+            mapper=MAPPER, start_m=4.5, limit_m=5.0, drives=(RUNNING,), conditions=(1, 2, 3, 4)
+        ),
         out_dir=root / "out2",
         cache_dir=root / "cache",
         workers=1,
@@ -152,6 +158,7 @@ def test_report_schema_names_the_bad_key() -> None:
 def _gap_run(root: Path, on_empty: str) -> tuple[dict[str, Any], list[dict[str, str]]]:
     """The short drive with injected gaps and ``on_empty``: its report entry and trace rows."""
     settings = quick().replace(
+        mapper=MAPPER,
         start_m=4.5,
         limit_m=5.0,
         drives=(RUNNING,),
@@ -262,7 +269,7 @@ def test_realtime_drives_complete_and_report_latency_and_drops(
     """``robotstack demo --realtime`` on the short route (the maps of ``short_run``): the drives
     run through the runtime's threads on the real clock. Checked: what does not depend on how
     fast this machine is."""
-    settings = quick().replace(start_m=4.5, limit_m=5.0, drives=REALTIME_DRIVES)
+    settings = quick().replace(mapper=MAPPER, start_m=4.5, limit_m=5.0, drives=REALTIME_DRIVES)
     out = demo_root / "realtime"
     report = run_demo(
         settings,
