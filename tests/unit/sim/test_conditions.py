@@ -58,6 +58,11 @@ def test_window_side_changes_between_conditions_and_far_side_barely(
         assert far > 0.85, (a, b, far)
         if (a, b) == (3, 4):  # both night: only the dark windows differ
             assert window < far
+        elif (a, b) == (1, 2):  # both day: the blinds and the sun differ, the bookcases do not
+            # (they stand in the same place and fill much of the view near them: 0.805 against
+            # 0.984 on the far side, measured)
+            assert window < 0.85, (a, b, window)
+            assert window < far - 0.15, (a, b, window, far)
         else:  # daylight, sun patches or blinds differ: the window side looks different
             assert window < 0.8, (a, b, window)
             assert window < far - 0.2, (a, b, window, far)
@@ -193,12 +198,14 @@ def test_furniture_casts_shadows(office: World) -> None:
 def test_the_partition_stands_elsewhere_at_night(
     office: World, office_renderer: StereoRenderer
 ) -> None:
-    """One mobile partition: in bay 2 by day, parked 2.2 m further west at night, so a map of
-    the other time of day sees the same printed panels 2.2 m away."""
+    """Two mobile bookcases: beside the north leg in bay 2 by day, parked 2.2 m further west at
+    night, so a map of the other time of day sees the same shelves 2.2 m away."""
     index = {s.name: i for i, s in enumerate(office.surfaces)}
-    day, night = index["partition_day"], index["partition_night"]
-    assert np.array_equal(office.albedo(day, "posters"), office.albedo(night, "posters"))
-    assert office.surfaces[night].origin[0] - office.surfaces[day].origin[0] == pytest.approx(-2.2)
+    for name in ("partition", "partition_south"):
+        day, night = index[f"{name}_day"], index[f"{name}_night"]
+        assert np.array_equal(office.albedo(day, "shelves"), office.albedo(night, "shelves"))
+        shift = office.surfaces[night].origin[0] - office.surfaces[day].origin[0]
+        assert shift == pytest.approx(-2.2)
     T_world_cam = office_renderer.camera_pose(Pose2D(9.0, 9.5, np.pi))
     cal = office_renderer.calibration
     point = np.linalg.inv(T_world_cam) @ np.array([6.6, 11.0, 1.0, 1.0])  # on the day panels
