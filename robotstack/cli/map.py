@@ -426,6 +426,13 @@ def _map_line(atlas_map: AtlasMap, path: Path) -> str:
     help="Where the aligned maps go (same names); default: NAME.aligned.map beside each input.",
 )
 @click.option("--model", type=click.Choice(["se3", "planar"]), default="se3", show_default=True)
+@click.option(
+    "--same-start",
+    is_flag=True,
+    help="The maps were built from the reference's start pose (e.g. `map build --odometry` "
+    "from one docking spot): keyframes place recognition misses are tracked from their own "
+    "pose in the reference (an identity guess); the fit and its checks are unchanged.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON.")
 @FORCE_OPTION
 def align(
@@ -434,6 +441,7 @@ def align(
     maps: tuple[Path, ...],
     out_dir: Path | None,
     model: str,
+    same_start: bool,
     as_json: bool,
     force: bool,
 ) -> None:
@@ -442,6 +450,7 @@ def align(
     \b
     Example:
       robotstack map align --reference c1.map c2.map c3.map --out-dir aligned/
+      robotstack map align --model planar --same-start --reference day.map night.map
     """
     targets = {
         path: (out_dir / path.name) if out_dir else path.with_suffix(".aligned.map")
@@ -459,7 +468,13 @@ def align(
             raise InputError("is the reference itself", source=str(path))
         visual_map = load_map(path)
         try:
-            result = align_map(visual_map, reference, config=config, source=str(path))
+            result = align_map(
+                visual_map,
+                reference,
+                config=config,
+                source=str(path),
+                guess=np.eye(4) if same_start else None,
+            )
         except RobotstackError as exc:
             failures.append(str(exc))
             rows.append({"map": str(path), "error": str(exc)})
@@ -473,6 +488,7 @@ def align(
                 "out": str(target),
                 "keyframes": result.n_keyframes,
                 "relocalized": result.n_relocalized,
+                "from_start": result.n_seeded,
                 "inliers": result.n_inliers,
                 "inlier_ratio": result.inlier_ratio,
                 "rms_m": result.rms_m,
@@ -496,7 +512,8 @@ def align(
                 continue
             table.add_row(
                 str(row["map"]),
-                f"{row['relocalized']}/{row['keyframes']}",
+                f"{row['relocalized']}/{row['keyframes']}"
+                + (f" ({row['from_start']} from start)" if row["from_start"] else ""),
                 f"{row['inliers']} ({float(row['inlier_ratio']):.0%})",  # type: ignore[arg-type]
                 f"{row['rms_m']:.3f}",
                 f"{row['max_m']:.3f}",

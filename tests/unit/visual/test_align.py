@@ -194,3 +194,34 @@ def test_map_align_and_info_cli(reference, curve, tmp_path) -> None:
     assert info["keyframes"] == aligned.n_keyframes
     assert info["mb_per_100_m"] > 0
     assert 1.0 < info["T_align_translation_m"] < 2.5
+
+
+def test_map_align_same_start_tracks_from_the_start_pose(
+    reference, curve, tmp_path, monkeypatch
+) -> None:
+    """`--same-start` passes the identity as the guess (the library's guess test shows what it
+    does); the JSON says how many keyframes came from it; without the flag there is no guess."""
+    import robotstack.cli.map as cli_map
+
+    T = yaw_pose(0.1, -0.05, 0.02)
+    save_map(reference, tmp_path / "a.map")
+    save_map(_map(9, curve[1::2], invert_pose(T), "B"), tmp_path / "b.map")
+    guesses: list[object] = []
+
+    def blind_align(visual_map, ref, **kwargs):  # type: ignore[no-untyped-def]
+        guesses.append(kwargs.get("guess"))
+        blind = LocalizerConfig(reloc_min_inliers=10000)
+        return align_map(visual_map, ref, localizer_config=blind, **kwargs)
+
+    monkeypatch.setattr(cli_map, "align_map", blind_align)
+    runner = CliRunner()
+    args = ["align", "--model", "planar", "--reference", str(tmp_path / "a.map")]
+    refused = runner.invoke(map_group, [*args, str(tmp_path / "b.map"), "--json"])
+    assert refused.exit_code != 0 and guesses == [None]
+    result = runner.invoke(map_group, [*args, "--same-start", str(tmp_path / "b.map"), "--json"])
+    assert result.exit_code == 0, result.output
+    assert np.array_equal(guesses[1], np.eye(4))
+    row = json.loads(result.output)["maps"][0]
+    assert row["from_start"] == row["relocalized"] > 0
+    aligned = load_map(tmp_path / "b.aligned.map")
+    assert np.linalg.norm((aligned.T_align @ invert_pose(T))[:3, 3]) < 0.02
