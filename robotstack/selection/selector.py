@@ -332,30 +332,34 @@ class MapSelector:
     ) -> NDArray[np.bool_]:
         """Which maps without a fresh pose keep their window at this step (late ones, and
         with ``bridge_gaps`` those missing for at most w/2 steps), and, for a map back from a
-        gap, whether its window goes on: only if its pose is within e_th of its last pose
-        carried across the gap by the odometry's motion, else the window restarts (a
-        relocalization elsewhere). A gap of late poses only is not checked (see "Late poses")."""
+        gap whose window was kept (late steps only, or bridged), whether it goes on: only if
+        its pose is within e_th of its last pose carried across the gap by the odometry's
+        motion, else the window restarts (a relocalization elsewhere) and a compared valid map
+        leaves M_pos (a late-only gap keeps a compared map's place, and its jump would
+        otherwise be selected when no other compared map is there to disagree)."""
         p = self.params
-        back = present & self._missed & self._maps.has_prev
+        back = present & (self._gap > 0) & self._maps.has_prev
         for i in np.flatnonzero(back).tolist():
             anchor = self._anchor[i]
             if anchor is None or anchor[1] != self._odom_epoch or odom_pose is None:
-                self._maps.has_prev[i] = False
-                events[i].append("back: no odometry across the gap, window restarts")
-                continue
-            prev = Pose2D(*self._maps.prev[i].tolist())
-            carried = prev @ odom_pose.relative_to(anchor[0])
-            e = math.hypot(poses[i, 0] - carried.x, poses[i, 1] - carried.y)
-            if e < p.e_th_m:
-                events[i].append(
-                    f"back: e={e:.3f} m < e_th to its last pose carried by odometry, window kept"
-                )
+                text = "back: no odometry across the gap, window restarts"
             else:
-                self._maps.has_prev[i] = False
-                events[i].append(
-                    f"back: e={e:.3f} m >= e_th to its last pose carried by odometry, "
-                    "window restarts"
-                )
+                prev = Pose2D(*self._maps.prev[i].tolist())
+                carried = prev @ odom_pose.relative_to(anchor[0])
+                e = math.hypot(poses[i, 0] - carried.x, poses[i, 1] - carried.y)
+                if e < p.e_th_m:
+                    events[i].append(
+                        f"back: e={e:.3f} m < e_th to its last pose carried by odometry, "
+                        "window kept"
+                    )
+                    continue
+                text = f"back: e={e:.3f} m >= e_th to its last pose carried by odometry, "
+                text += "window restarts"
+            self._maps.has_prev[i] = False
+            if self._valid[i] and not self._pending[i]:
+                self._valid[i] = False
+                text += ", leaves the valid set"
+            events[i].append(text)
         anchor_now = None if odom_pose is None else (odom_pose, self._odom_epoch)
         for i in np.flatnonzero(present).tolist():
             self._anchor[i] = anchor_now

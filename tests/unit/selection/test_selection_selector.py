@@ -605,3 +605,52 @@ def test_after_a_dropout_a_map_back_near_the_carried_selection_is_selected_at_on
     assert back.trace.maps["c"].pending  # its window restarted: it joins through Algorithm 2
     assert "to the last selection carried by odometry" in (back.trace.maps["a"].event or "")
     assert "window restarts" in (back.trace.maps["c"].event or "")
+
+
+def test_the_only_compared_map_back_from_late_frames_relocalized_elsewhere_is_not_selected() -> (
+    None
+):
+    """Streams seed 16: the one compared map is late for two steps (window and place kept) and
+    its next pose has jumped 0.94 m. Checked against its last pose carried by odometry, it
+    leaves the valid set and restarts its window; with nothing confirmed left nothing is
+    selected, and after the re-initialization the jumped map is not near the last selection
+    carried by odometry, so it never starts: the chair stays stopped."""
+    driver = Driver(("a",), PARAMS)
+    driver.run(2 * W)
+    frozen = map_estimate("a", driver.k - 1, path_pose(driver.k - 1))
+    assert driver.step({"a": frozen}).selected == "a"  # 0.1 s old
+    for _ in range(2):  # 0.2 s and 0.3 s old: late
+        assert driver.step({"a": frozen}).status is SelectionStatus.NO_FRESH_MAP
+    result = driver.step({"a": offset(driver.k, JUMP)})
+    a = result.trace.maps["a"]
+    assert result.status is SelectionStatus.NO_VALID_MAP and result.pose is None
+    assert a.event is not None and a.event.startswith(
+        "back: e=0.943 m >= e_th to its last pose carried by odometry, window restarts, "
+        "leaves the valid set"
+    )
+    results = [driver.step({"a": offset(driver.k, JUMP)}) for _ in range(3 * W)]
+    assert all(r.pose is None for r in results)
+
+
+def test_a_compared_map_back_from_late_frames_relocalized_elsewhere_leaves_the_valid_set() -> None:
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    frozen = map_estimate("b", driver.k - 1, path_pose(driver.k - 1))
+    for _ in range(3):  # 0.1 s old, then late twice
+        assert driver.step({"b": frozen}).trace.maps["b"].valid
+    result = driver.step({"b": offset(driver.k, JUMP)})
+    b = result.trace.maps["b"]
+    assert result.selected in ("a", "c") and b.window_fill == 0 and not b.valid
+    assert b.event is not None and b.event.endswith("window restarts, leaves the valid set")
+    assert driver.step().trace.maps["b"].window_fill == 1  # refills, then Algorithm 2
+
+
+def test_a_map_back_from_late_frames_near_its_carried_pose_says_so() -> None:
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    frozen = map_estimate("b", driver.k - 1, path_pose(driver.k - 1))
+    for _ in range(3):  # 0.1 s old, then late twice
+        driver.step({"b": frozen})
+    b = driver.step().trace.maps["b"]
+    assert b.valid and b.window_fill == W
+    assert b.event == "back: e=0.000 m < e_th to its last pose carried by odometry, window kept"
