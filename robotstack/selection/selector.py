@@ -171,9 +171,13 @@ class MapSelector:
         #: After a re-initialization until a new comparison starts: only maps near the last
         #: selection carried by odometry may start it (at the start, every map may).
         self._reinit = False
+        #: Per map: consecutive steps within e_th of the last selection carried by odometry
+        #: while a re-initialization waits (a map known to disagree needs a full window of them).
+        self._near_steps = np.zeros(n, dtype=np.int64)
         self._selected: str | None = None
-        #: The last selected pose (map frame, at the odometry's stamp) and the odometry then.
-        self._fix: tuple[Pose2D, Pose2D] | None = None
+        #: The last selected pose (map frame, at the odometry's stamp), the odometry then and
+        #: its epoch then (a restart of the odometry since makes it unusable).
+        self._fix: tuple[Pose2D, Pose2D, int] | None = None
         #: The odometry's pose at the current step (``None`` when it is not fresh).
         self._odom_now: Pose2D | None = None
         #: Per map: steps since its last fresh pose, whether one of them was missing (not only
@@ -290,7 +294,7 @@ class MapSelector:
             estimate_out = map_estimates[selected]
             pose_out = compared_poses[index]
             assert odom_pose is not None and pose_out is not None
-            self._fix = (pose_out, odom_pose)
+            self._fix = (pose_out, odom_pose, self._odom_epoch)
         trace = self._trace(
             stamp_ns=stamp_ns,
             status=status,
@@ -394,6 +398,7 @@ class MapSelector:
         # Algorithm 2 once a map is compared again; until then nothing is selected and the
         # robot stays stopped.
         self._reinit = True
+        self._near_steps[:] = 0
         back = ~self._removed & ~self._valid
         for i in np.flatnonzero(back).tolist():
             events[i].append(
@@ -530,15 +535,26 @@ class MapSelector:
                     "which was compared before"
                 )
 
+    def _carried(self) -> bool:
+        """Whether the last selection can be carried to this step by the odometry: there is
+        one, the odometry is fresh now and has not gone missing since."""
+        return (
+            self._fix is not None
+            and self._odom_now is not None
+            and self._fix[2] == self._odom_epoch
+        )
+
     def _near_fix(
         self, poses: NDArray[np.float64], present: NDArray[np.bool_]
     ) -> NDArray[np.float64]:
         """Eq. (5) distance (m) of each present map to the last selected pose carried to this
-        step with the odometry's motion since (dead reckoning); inf where not defined."""
+        step with the odometry's motion since (dead reckoning); inf where not defined (no
+        selection yet, no odometry now, or the odometry went missing since)."""
         far = np.full(len(self.map_names), np.inf)
-        if self._fix is None or self._odom_now is None:
+        if not self._carried():
             return far
-        pose, odom_then = self._fix
+        assert self._fix is not None and self._odom_now is not None
+        pose, odom_then, _ = self._fix
         carried = pose @ self._odom_now.relative_to(odom_then)
         distance = np.hypot(poses[:, 0] - carried.x, poses[:, 1] - carried.y)
         return np.where(present, distance, far)
@@ -555,10 +571,10 @@ class MapSelector:
         """
         ready = self._pending & present & self._maps.full
         newcomers = np.zeros_like(ready)
-        if not ready.any():
-            return newcomers
         if not (self._valid & ~self._pending).any():
             return self._start(ready, present, poses, events)
+        if not ready.any():
+            return newcomers
         for i in np.flatnonzero(ready).tolist():
             events[i].append("compared: window full, joins through Algorithm 2")
         self._pending &= ~ready
@@ -574,18 +590,25 @@ class MapSelector:
     ) -> NDArray[np.bool_]:
         """No map is compared: start the comparison from the ready maps (pending, fresh, full
         window) when they are confirmed. After a re-initialization the confirmation is the
-        last selection carried by odometry (each starter within e_th of it); otherwise it is
+        last selection carried by odometry: each starter within e_th of it, and a map known to
+        disagree (M_neg, not pending) within e_th of it at each of the last w steps, as
+        Algorithm 2 against the carried selection held for a full window; otherwise it is
         agreement among the maps, :meth:`_start_group`. The start waits while a present
         pending map that could start has its window at least three quarters full. Returns the
         ready maps that join through Algorithm 2 instead (not yet valid)."""
         p = self.params
         newcomers = np.zeros_like(ready)
-        carried = self._reinit and self._fix is not None
+        carried = self._reinit and self._carried()
         distance = self._near_fix(poses, present)
         starters = distance < p.e_th_m if carried else np.ones_like(ready)
+        rejoin = np.zeros_like(ready)
+        if carried:
+            self._near_steps = np.where(starters, self._near_steps + 1, 0)
+            rejoin = ~self._valid & self._maps.full & (self._near_steps >= p.window)
         ready = ready & starters
         filling = self._pending & self._maps.has_prev & ~self._missed & ~self._maps.full
-        if not ready.any() or (filling & starters & (4 * self._maps.fill >= 3 * p.window)).any():
+        waiting = (filling & starters & (4 * self._maps.fill >= 3 * p.window)).any()
+        if not (ready | rejoin).any() or waiting:
             return newcomers
         if carried:
             for i in np.flatnonzero(ready).tolist():
@@ -593,6 +616,13 @@ class MapSelector:
                     f"compared: window full, e={distance[i]:.3f} m < e_th to the last "
                     "selection carried by odometry"
                 )
+            for i in np.flatnonzero(rejoin).tolist():
+                events[i].append(
+                    f"compared: e={distance[i]:.3f} m < e_th to the last selection carried by "
+                    f"odometry at each of the last {p.window} steps, no longer known to disagree"
+                )
+            self._valid |= rejoin
+            self._removed &= ~rejoin
         elif min(p.start_quorum, len(self.map_names)) > 1:
             group = self._start_group(ready, poses)
             if group is None:

@@ -654,3 +654,53 @@ def test_a_map_back_from_late_frames_near_its_carried_pose_says_so() -> None:
     b = driver.step().trace.maps["b"]
     assert b.valid and b.window_fill == W
     assert b.event == "back: e=0.000 m < e_th to its last pose carried by odometry, window kept"
+
+
+def _removed_c_then_a_and_b_lost(driver: Driver) -> None:
+    """c jumps and Algorithm 1 removes it; then a and b go missing for good: the set empties
+    and re-initializes with c known to disagree."""
+    driver.run(2 * W)
+    assert driver.step({"c": offset(driver.k, JUMP)}).trace.valid == ("a", "b")
+    result = driver.step({"a": None, "b": None, "c": offset(driver.k, JUMP)})
+    assert result.status is SelectionStatus.NO_VALID_MAP
+
+
+def test_after_a_reinit_a_removed_map_near_the_carried_selection_for_a_window_starts() -> None:
+    """Streams seed 13: the map known to disagree is back on the true path while the maps
+    compared last stay LOST. Near the last selection carried by odometry at each of w steps, it
+    starts the comparison (before, nothing could start: the chair stayed stopped)."""
+    driver = Driver(NAMES, PARAMS)
+    _removed_c_then_a_and_b_lost(driver)
+    results = [driver.step({"a": None, "b": None}) for _ in range(W)]
+    assert all(r.pose is None for r in results[: W - 1])
+    assert results[W - 1].selected == "c"
+    assert (results[W - 1].trace.maps["c"].event or "").startswith(
+        "compared: e=0.000 m < e_th to the last selection carried by odometry at each of the "
+        f"last {W} steps"
+    )
+
+
+def test_after_a_reinit_a_removed_map_off_the_carried_selection_never_starts() -> None:
+    """The same with c still off (the trap), or near the carried selection for fewer than w
+    steps in a row: nothing is selected."""
+    driver = Driver(NAMES, PARAMS)
+    _removed_c_then_a_and_b_lost(driver)
+    for k in range(4 * W):
+        near = k % W != W - 1  # one step off in every w
+        pose = path_pose(driver.k) if near else offset(driver.k, JUMP)
+        assert driver.step({"a": None, "b": None, "c": pose}).pose is None
+
+
+def test_after_a_reinit_the_last_selection_is_not_carried_across_missing_odometry() -> None:
+    """The odometry goes missing during the dropout (its frame may have moved): the last
+    selection can no longer be carried, so a lone map back on the path does not start; the
+    start waits for two agreeing maps, as at the first start."""
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    assert driver.step(dict.fromkeys(NAMES)).status is SelectionStatus.NO_VALID_MAP
+    driver.step(dict.fromkeys(NAMES), odom=None)
+    results = [driver.step({"b": None, "c": None}) for _ in range(3 * W)]
+    assert all(r.pose is None for r in results)
+    results = [driver.step({"c": None}) for _ in range(W + 1)]
+    assert results[-1].selected in ("a", "b")
+    assert results[-1].trace.maps["b"].event == "compared: window full, one of 2 agreeing maps"
