@@ -202,10 +202,11 @@ class MapSelector:
         """One synchronous step at ``stamp_ns`` (ns, strictly increasing).
 
         A map whose estimate is late (older than ``max_age_s``, up to ``max_gap_s``) sits the
-        step out and keeps its window and place; one absent, LOST, INITIALIZING or older is
-        missing: it takes part in no comparison, a compared valid map leaves the valid set, a
-        pending one stays, and its window restarts unless the gap may be bridged
-        (``bridge_gaps``, checked against its last pose carried by odometry when it is back).
+        step out and keeps its window and place until its next fresh pose, which is checked
+        against its last one carried by odometry (a compared map that fails leaves); one
+        absent, LOST, INITIALIZING or older is missing: it takes part in no comparison, a
+        compared valid map leaves the valid set, a pending one stays, and its window restarts
+        unless the gap may be bridged (``bridge_gaps``, checked the same way when it is back).
         Every present map pose is brought to the odometry's stamp with the odometry motion in
         between, so maps are compared at one time.
         Raises :class:`InputError` for unknown map names, an estimate whose source differs from
