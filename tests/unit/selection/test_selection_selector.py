@@ -605,3 +605,102 @@ def test_after_a_dropout_a_map_back_near_the_carried_selection_is_selected_at_on
     assert back.trace.maps["c"].pending  # its window restarted: it joins through Algorithm 2
     assert "to the last selection carried by odometry" in (back.trace.maps["a"].event or "")
     assert "window restarts" in (back.trace.maps["c"].event or "")
+
+
+def test_the_only_compared_map_back_from_late_frames_relocalized_elsewhere_is_not_selected() -> (
+    None
+):
+    """Streams seed 16: the one compared map is late for two steps (window and place kept) and
+    its next pose has jumped 0.94 m. Checked against its last pose carried by odometry, it
+    leaves the valid set and restarts its window; with nothing confirmed left nothing is
+    selected, and after the re-initialization the jumped map is not near the last selection
+    carried by odometry, so it never starts: the chair stays stopped."""
+    driver = Driver(("a",), PARAMS)
+    driver.run(2 * W)
+    frozen = map_estimate("a", driver.k - 1, path_pose(driver.k - 1))
+    assert driver.step({"a": frozen}).selected == "a"  # 0.1 s old
+    for _ in range(2):  # 0.2 s and 0.3 s old: late
+        assert driver.step({"a": frozen}).status is SelectionStatus.NO_FRESH_MAP
+    result = driver.step({"a": offset(driver.k, JUMP)})
+    a = result.trace.maps["a"]
+    assert result.status is SelectionStatus.NO_VALID_MAP and result.pose is None
+    assert a.event is not None and a.event.startswith(
+        "back: e=0.943 m >= e_th to its last pose carried by odometry, window restarts, "
+        "leaves the valid set"
+    )
+    results = [driver.step({"a": offset(driver.k, JUMP)}) for _ in range(3 * W)]
+    assert all(r.pose is None for r in results)
+
+
+def test_a_compared_map_back_from_late_frames_relocalized_elsewhere_leaves_the_valid_set() -> None:
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    frozen = map_estimate("b", driver.k - 1, path_pose(driver.k - 1))
+    for _ in range(3):  # 0.1 s old, then late twice
+        assert driver.step({"b": frozen}).trace.maps["b"].valid
+    result = driver.step({"b": offset(driver.k, JUMP)})
+    b = result.trace.maps["b"]
+    assert result.selected in ("a", "c") and b.window_fill == 0 and not b.valid
+    assert b.event is not None and b.event.endswith("window restarts, leaves the valid set")
+    assert driver.step().trace.maps["b"].window_fill == 1  # refills, then Algorithm 2
+
+
+def test_a_map_back_from_late_frames_near_its_carried_pose_says_so() -> None:
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    frozen = map_estimate("b", driver.k - 1, path_pose(driver.k - 1))
+    for _ in range(3):  # 0.1 s old, then late twice
+        driver.step({"b": frozen})
+    b = driver.step().trace.maps["b"]
+    assert b.valid and b.window_fill == W
+    assert b.event == "back: e=0.000 m < e_th to its last pose carried by odometry, window kept"
+
+
+def _removed_c_then_a_and_b_lost(driver: Driver) -> None:
+    """c jumps and Algorithm 1 removes it; then a and b go missing for good: the set empties
+    and re-initializes with c known to disagree."""
+    driver.run(2 * W)
+    assert driver.step({"c": offset(driver.k, JUMP)}).trace.valid == ("a", "b")
+    result = driver.step({"a": None, "b": None, "c": offset(driver.k, JUMP)})
+    assert result.status is SelectionStatus.NO_VALID_MAP
+
+
+def test_after_a_reinit_a_removed_map_near_the_carried_selection_for_a_window_starts() -> None:
+    """Streams seed 13: the map known to disagree is back on the true path while the maps
+    compared last stay LOST. Near the last selection carried by odometry at each of w steps, it
+    starts the comparison (before, nothing could start: the chair stayed stopped)."""
+    driver = Driver(NAMES, PARAMS)
+    _removed_c_then_a_and_b_lost(driver)
+    results = [driver.step({"a": None, "b": None}) for _ in range(W)]
+    assert all(r.pose is None for r in results[: W - 1])
+    assert results[W - 1].selected == "c"
+    assert (results[W - 1].trace.maps["c"].event or "").startswith(
+        "compared: e=0.000 m < e_th to the last selection carried by odometry at each of the "
+        f"last {W} steps"
+    )
+
+
+def test_after_a_reinit_a_removed_map_off_the_carried_selection_never_starts() -> None:
+    """The same with c still off (the trap), or near the carried selection for fewer than w
+    steps in a row: nothing is selected."""
+    driver = Driver(NAMES, PARAMS)
+    _removed_c_then_a_and_b_lost(driver)
+    for k in range(4 * W):
+        near = k % W != W - 1  # one step off in every w
+        pose = path_pose(driver.k) if near else offset(driver.k, JUMP)
+        assert driver.step({"a": None, "b": None, "c": pose}).pose is None
+
+
+def test_after_a_reinit_the_last_selection_is_not_carried_across_missing_odometry() -> None:
+    """The odometry goes missing during the dropout (its frame may have moved): the last
+    selection can no longer be carried, so a lone map back on the path does not start; the
+    start waits for two agreeing maps, as at the first start."""
+    driver = Driver(NAMES, PARAMS)
+    driver.run(2 * W)
+    assert driver.step(dict.fromkeys(NAMES)).status is SelectionStatus.NO_VALID_MAP
+    driver.step(dict.fromkeys(NAMES), odom=None)
+    results = [driver.step({"b": None, "c": None}) for _ in range(3 * W)]
+    assert all(r.pose is None for r in results)
+    results = [driver.step({"c": None}) for _ in range(W + 1)]
+    assert results[-1].selected in ("a", "b")
+    assert results[-1].trace.maps["b"].event == "compared: window full, one of 2 agreeing maps"
