@@ -83,8 +83,9 @@ class SelectorParams:
       least this many maps with full windows agree (pairwise e below ``e_th_m``); the largest
       such group starts, and only if no other group is as large; the other maps join through
       Algorithm 2. A lone map has nothing to be compared with, so it is not selected on its
-      own. Capped at the number of maps; 1 is the paper's start (every map with a full window
-      starts and they meet in Algorithm 1).
+      own while another map could still confirm or contradict it. Capped at the number of
+      maps not LOST (or INITIALIZING) throughout their window; 1 is the paper's start (every
+      map with a full window starts and they meet in Algorithm 1).
     """
 
     window: int = 100

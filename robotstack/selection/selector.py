@@ -180,6 +180,10 @@ class MapSelector:
         self._fix: tuple[Pose2D, Pose2D, int] | None = None
         #: The odometry's pose at the current step (``None`` when it is not fresh).
         self._odom_now: Pose2D | None = None
+        #: Per map at the current step: LOST or INITIALIZING with nothing in its window (it has
+        #: looked and placed nothing since its window restarted: it can neither confirm nor
+        #: contradict a start, so the start quorum does not wait for it).
+        self._silent = np.zeros(n, dtype=bool)
         #: Per map: steps since its last fresh pose, whether one of them was missing (not only
         #: late), and the odometry at its last fresh pose with the odometry's epoch then (the
         #: epoch counts the odometry's restarts), to carry that pose across a gap.
@@ -263,6 +267,8 @@ class MapSelector:
         late = np.array([s is InputState.LATE for s in states], dtype=bool)
         keep = self._bridge(present, late, poses, odom_pose, events)
         self._maps.push(slot, present, poses, keep)
+        no_pose = np.array([s in (InputState.LOST, InputState.INITIALIZING) for s in states])
+        self._silent = no_pose & (self._maps.fill == 0)
 
         v, vd, vt = self._indicators(present, odom_pose is not None)
         self._odom_now = odom_pose
@@ -624,7 +630,7 @@ class MapSelector:
                 )
             self._valid |= rejoin
             self._removed &= ~rejoin
-        elif min(p.start_quorum, len(self.map_names)) > 1:
+        elif self._quorum() > 1:
             group = self._start_group(ready, poses)
             if group is None:
                 return newcomers
@@ -659,11 +665,19 @@ class MapSelector:
             return None
         size = max(len(g) for g in groups)
         largest = [g for g in groups if len(g) == size]
-        if size < min(p.start_quorum, len(self.map_names)) or len(largest) > 1:
+        if size < self._quorum() or len(largest) > 1:
             return None
         group = np.zeros_like(ready)
         group[list(largest[0])] = True
         return group
+
+    def _quorum(self) -> int:
+        """Agreeing maps a start needs: ``start_quorum``, capped at the maps that could
+        confirm or contradict it (every map but the silent ones: LOST or INITIALIZING with an
+        empty window), and at least 1. In paper 000's setting the other conditions' maps are
+        often all LOST at the start: the own map then starts as in the paper; a map that only
+        reports late or not at all is still waited for."""
+        return max(1, min(self.params.start_quorum, len(self.map_names) - int(self._silent.sum())))
 
     def _select(self, v: NDArray[np.float64]) -> str:
         """Eq. (6): argmin v over the compared maps of M_pos with a fresh pose at this step; a

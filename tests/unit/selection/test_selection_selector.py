@@ -571,6 +571,29 @@ def test_the_start_waits_for_two_agreeing_maps_a_lone_map_is_not_selected() -> N
     assert events["b"].startswith("compared: window full, joins through Algorithm 2; out: e=0.943")
 
 
+def test_maps_lost_throughout_do_not_hold_the_start_a_silent_one_is_waited_for() -> None:
+    """Paper 000's setting: at the start only the own condition's map places the chair, the
+    others answer LOST. They can neither confirm nor contradict it, so the quorum is capped at
+    the maps that could ("a" starts alone after its window); a map that does not answer at all
+    (absent) is still waited for."""
+
+    def lost(name: str, k: int) -> PoseEstimate:
+        return PoseEstimate.lost(stamp(k), name, name, "no map points matched")
+
+    driver = Driver(NAMES, PARAMS)
+    results = [
+        driver.step({"b": lost("b", driver.k), "c": lost("c", driver.k)}) for _ in range(W + 1)
+    ]
+    assert results[-1].status is SelectionStatus.SELECTED and results[-1].selected == "a"
+    assert results[-1].trace.maps["a"].event == "compared: window full"
+    # the maps come back later and join through Algorithm 2 as usual
+    joined = [driver.step() for _ in range(W + 1)]
+    assert joined[-1].trace.valid == NAMES
+    waiting = Driver(NAMES, PARAMS)
+    held = [waiting.step({"b": lost("b", waiting.k), "c": None}) for _ in range(2 * W)]
+    assert all(r.status is SelectionStatus.WARMING_UP for r in held)
+
+
 def test_the_start_waits_while_two_groups_of_maps_disagree_and_are_as_large() -> None:
     driver = Driver(("a", "b"), PARAMS)
     results = [driver.step({"b": offset(driver.k, JUMP)}) for _ in range(3 * W)]
