@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from navigation_scripted import PLUGIN_MODULES, TickSource, write_config
+from navigation_scripted import PLUGIN_MODULES, WORLD, TickSource, write_config
 
 from robotstack.clock import ManualClock
 from robotstack.drivers.zed2.hidraw import SensorError
@@ -54,7 +54,12 @@ def _manager() -> PluginManager:
 
 
 def _runtime(cfg: RobotConfig, clock: ManualClock) -> NavigationRuntime:
-    return assembly.build_runtime(cfg, clock, manager=_manager(), source=TickSource(clock))
+    runtime = assembly.build_runtime(cfg, clock, manager=_manager(), source=TickSource(clock))
+    # the scripted maps report this run's simulator pose, not one an earlier test left behind
+    simulator = runtime.drive.simulator
+    if simulator is not None:
+        WORLD.reset(lambda: simulator.ground_truth)
+    return runtime
 
 
 def _gyro(runtime: NavigationRuntime) -> WheelGyroOdometryLocalizer:
