@@ -220,11 +220,14 @@ def test_injected_gaps_stop_the_chair_and_it_resumes(demo_root: Path) -> None:
         aged = sum(r[f"{m}.input"] == "ok" and float(r[f"{m}.age_s"]) > 0 for r in rows)
         assert (late, aged) == (counts[m]["late_beyond_steps"], counts[m]["late_within_steps"])
     assert sum(c["late_beyond_steps"] + c["late_within_steps"] for c in counts.values()) > 0
-    # the valid set runs empty: the chair comes to rest, then the selector selects again and
-    # it drives on
+    # the valid set runs empty: nothing is selected and the chair brakes (the selection's age
+    # limit stops it); maps back from a short gap near their carried poses keep their windows
+    # (bridge_gaps), so the selector selects again within about a second, before the chair has
+    # come to rest, and it drives on
     empty = _first_empty_after_selection(rows)
     back = next(i for i in range(empty, len(rows)) if rows[i]["status"] == "selected")
-    assert min(_moved_m(rows, i) for i in range(empty + 1, back)) < 0.001
+    assert all(rows[i]["selected"] == "" for i in range(empty, back))
+    assert _moved_m(rows, back) < 0.6 * _moved_m(rows, empty)
     assert max(_moved_m(rows, i) for i in range(back + 1, len(rows))) > 0.05
     # every change of a map's state in the selector has its reason in the trace
     for m in maps:

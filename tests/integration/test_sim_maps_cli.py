@@ -16,7 +16,19 @@ pytestmark = pytest.mark.slow  # renders 4 x ~47 frames
 
 def test_writes_four_maps_in_one_frame_and_reuses_the_cache(tmp_path: Path) -> None:
     out, cache = tmp_path / "maps", tmp_path / "cache"
-    args = ["maps", "--route", "quick", "--out", str(out), "--cache", str(cache)]
+    # the surveyed maps: built on the same stations along the route, so their reference lines
+    # coincide (the mapper's default maps choose their own keyframes and drift)
+    args = [
+        "maps",
+        "--route",
+        "quick",
+        "--mapper",
+        "posed",
+        "--out",
+        str(out),
+        "--cache",
+        str(cache),
+    ]
     first = CliRunner().invoke(sim, args, catch_exceptions=False)
     assert first.exit_code == 0, first.output
     files = sorted(out.glob("*.map"))
