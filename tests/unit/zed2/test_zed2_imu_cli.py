@@ -58,14 +58,21 @@ def test_watch_fails_on_a_stalled_stream() -> None:
         watch(live, clock, duration_s=5.0, stall_s=1.0, show=lambda _: None)
 
 
-def test_cli_records_and_refuses_to_overwrite(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def _cli_on_fake_device(monkeypatch: pytest.MonkeyPatch) -> ManualClock:
+    """``zed2 imu`` opens the fake sensor (400 Hz on the returned manual clock) instead of a
+    device."""
     clock = ManualClock(start_ns=10**12)
     live, _ = fake_live(clock)
     monkeypatch.setattr(imu_stream, "open_live", lambda *a, **k: live)
     monkeypatch.setattr("robotstack.cli.zed2_imu.MonotonicClock", lambda: clock)
     live.close = lambda: None  # type: ignore[method-assign]
+    return clock
+
+
+def test_cli_records_and_refuses_to_overwrite(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    _cli_on_fake_device(monkeypatch)
     out = tmp_path / "imu.csv"
     runner = CliRunner()
     result = runner.invoke(zed2, ["imu", "--duration", "1", "--record", str(out)])
@@ -81,11 +88,7 @@ def test_cli_records_and_refuses_to_overwrite(
 def test_cli_records_mcap_on_the_recorders_time_base(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    clock = ManualClock(start_ns=10**12)
-    live, _ = fake_live(clock)
-    monkeypatch.setattr(imu_stream, "open_live", lambda *a, **k: live)
-    monkeypatch.setattr("robotstack.cli.zed2_imu.MonotonicClock", lambda: clock)
-    live.close = lambda: None  # type: ignore[method-assign]
+    clock = _cli_on_fake_device(monkeypatch)
     out = tmp_path / "imu.mcap"
     result = CliRunner().invoke(zed2, ["imu", "--duration", "1", "--record", str(out)])
     assert result.exit_code == 0, result.output
