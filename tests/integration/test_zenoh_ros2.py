@@ -218,10 +218,11 @@ def test_map_to_odom_goes_out_on_tf_with_its_stamp(sessions: Any) -> None:
         for expr in ("chair1/tf", key("chair1", "map_to_odom"))
     ]
     try:
+        # both keys are waited for: the two samples travel apart and either may land first
         assert wait_until(
-            lambda: len(samples.get("chair1/tf", [])) >= 1,
+            lambda: all(samples.get(k) for k in ("chair1/tf", key("chair1", "map_to_odom"))),
             lambda: bridge.publish_map_to_odom(9_950_000_000, "map2", Pose2D(0.5, -0.25, 0.1)),
-        )
+        ), sorted(samples)
     finally:
         for subscriber in subscribers:
             subscriber.undeclare()
