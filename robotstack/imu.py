@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robotstack.clock import NS_PER_S, seconds_to_ns
 from robotstack.errors import InputError
 
 
@@ -48,3 +49,31 @@ def yaw_rate_in_base(sample: ImuSample, imu_to_base: np.ndarray) -> float:
     if rotation.shape != (3, 3):
         raise InputError(f"imu_to_base must be 3x3, got shape {rotation.shape}")
     return float(rotation[2] @ np.asarray(sample.angular_velocity_rad_s, dtype=float))
+
+
+class SampleFreshness:
+    """The IMU watchdog: when samples last came (stack clock, ns), how many in all, and whether
+    none has come for ``stale_s`` (s) — the check a consumer makes before trusting the IMU."""
+
+    def __init__(self, stale_s: float) -> None:
+        self.stale_ns = seconds_to_ns(stale_s)
+        self.last_ns: int | None = None
+        self.samples = 0
+
+    def saw(self, now_ns: int, count: int) -> None:
+        """``count`` samples were received at ``now_ns`` (none: nothing changes)."""
+        if count:
+            self.last_ns = now_ns
+            self.samples += count
+
+    def stale(self, now_ns: int) -> bool:
+        """No sample within ``stale_s`` of ``now_ns`` (or none yet)."""
+        return self.last_ns is None or now_ns - self.last_ns > self.stale_ns
+
+    def state(self, now_ns: int) -> str:
+        """``ok``, or ``stale (...)`` with the age of the last sample."""
+        if self.last_ns is None:
+            return "stale (no sample yet)"
+        if self.stale(now_ns):
+            return f"stale ({(now_ns - self.last_ns) / NS_PER_S:.2f} s)"
+        return "ok"

@@ -24,11 +24,11 @@ from typing import Protocol
 
 import numpy as np
 
-from robotstack.clock import NS_PER_S, Clock, StampMapper, seconds_to_ns
+from robotstack.clock import Clock, StampMapper, seconds_to_ns
 from robotstack.drivers.zed2.hidraw import SensorError
 from robotstack.drivers.zed2.imu_stream import LiveImu, open_live, stamp_batch
 from robotstack.geometry import Pose2D
-from robotstack.imu import ImuSample
+from robotstack.imu import ImuSample, SampleFreshness
 from robotstack.sim.imu import SimImu
 
 
@@ -48,28 +48,6 @@ class ImuFeed(Protocol):
         ...
 
 
-class _Freshness:
-    """When the last sample came (stack clock), and the state text from it."""
-
-    def __init__(self, stale_s: float) -> None:
-        self.stale_ns = seconds_to_ns(stale_s)
-        self.last_ns: int | None = None
-        self.samples = 0
-
-    def saw(self, now_ns: int, count: int) -> None:
-        if count:
-            self.last_ns = now_ns
-            self.samples += count
-
-    def state(self, now_ns: int) -> str:
-        if self.last_ns is None:
-            return "stale (no sample yet)"
-        age_ns = now_ns - self.last_ns
-        if age_ns > self.stale_ns:
-            return f"stale ({age_ns / NS_PER_S:.2f} s)"
-        return "ok"
-
-
 class SimImuFeed:
     """The simulated IMU on the simulated chair: ``imu`` stepped with ``pose()`` (the chair's
     true pose, world frame) at each poll; its samples restamped from the IMU clock through a
@@ -79,7 +57,7 @@ class SimImuFeed:
         self.imu = imu
         self._pose = pose
         self.mapper = StampMapper()
-        self._fresh = _Freshness(stale_s)
+        self._fresh = SampleFreshness(stale_s)
 
     def poll(self, now_ns: int) -> list[ImuSample]:
         samples = self.imu.step(now_ns, self._pose())
@@ -113,7 +91,7 @@ class LiveImuFeed:
         self.device = device
         self._opener = opener
         self._retry_ns = seconds_to_ns(retry_s)
-        self._fresh = _Freshness(stale_s)
+        self._fresh = SampleFreshness(stale_s)
         self.live: LiveImu | None = None
         self.error: str | None = None
         self.reopens = 0

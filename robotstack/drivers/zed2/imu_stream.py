@@ -29,7 +29,7 @@ from robotstack.drivers.zed2.sensor_report import (
     SensorReports,
     uses_new_env_scales,
 )
-from robotstack.imu import ImuSample
+from robotstack.imu import ImuSample, SampleFreshness
 
 REPORT_ID_REQUEST = 0x21
 COMMAND_PING = 0xF2
@@ -117,13 +117,11 @@ class ImuStream:
         self._read = read_reports
         self._keep_alive = keep_alive
         self._ping_interval_ns = seconds_to_ns(ping_interval_s)
-        self._stale_ns = seconds_to_ns(stale_s)
         self.parser = ReportParser(new_env_scales=new_env_scales)
         self.mapper = StampMapper()
         self.sync_events: deque[SyncEvent] = deque(maxlen=sync_history)
         self._last_ping_ns: int | None = None
-        self._last_sample_received_ns: int | None = None
-        self.samples_total = 0
+        self.freshness = SampleFreshness(stale_s)
 
     def poll(self) -> ImuBatch:
         """Ping when due, read every waiting report, parse and stamp them."""
@@ -136,9 +134,7 @@ class ImuStream:
         reports = self.parser.parse(self._read(MAX_REPORTS_PER_POLL))
         received = self._clock.now_ns()
         stamps = stamp_batch(self.mapper, reports.device_time_ns.tolist(), received)
-        if stamps:
-            self._last_sample_received_ns = received
-            self.samples_total += len(stamps)
+        self.freshness.saw(received, len(stamps))
         for i in reports.frame_sync.nonzero()[0].tolist():
             self.sync_events.append(
                 SyncEvent(
@@ -150,8 +146,12 @@ class ImuStream:
     @property
     def stale(self) -> bool:
         """No sample received within ``stale_s`` (or none yet)."""
-        last = self._last_sample_received_ns
-        return last is None or self._clock.now_ns() - last > self._stale_ns
+        return self.freshness.stale(self._clock.now_ns())
+
+    @property
+    def samples_total(self) -> int:
+        """Samples received since the stream was made."""
+        return self.freshness.samples
 
     def sync_for_frame(self, frame_stamp_ns: int, tolerance_ns: int) -> SyncEvent | None:
         """The frame-sync sample nearest a video frame's stack stamp, within ``tolerance_ns``
