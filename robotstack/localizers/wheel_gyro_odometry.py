@@ -29,8 +29,7 @@ from scipy.spatial.transform import Rotation
 from robotstack import hookimpl
 from robotstack.drivers.joyunit.feedback import WheelFeedback
 from robotstack.errors import ConfigError
-from robotstack.estimate import ODOM_FRAME, PoseEstimate, Status
-from robotstack.geometry import Pose2D
+from robotstack.estimate import PoseEstimate
 from robotstack.imu import ImuSample
 from robotstack.localizer_contract import (
     IMU,
@@ -43,7 +42,7 @@ from robotstack.localizer_contract import (
     input_samples,
 )
 from robotstack.localizers.gyro_yaw import WheelGyroOdometry
-from robotstack.localizers.wheel_odometry import build_wheel_odometry
+from robotstack.localizers.wheel_odometry import OdometryLocalizer, build_wheel_odometry
 from robotstack.ranges import FINITE, POSITIVE, check_value
 
 PLUGIN_NAME = "wheel-gyro-odometry"
@@ -57,40 +56,14 @@ _NUMBERS: Mapping[str, float] = {
 _OPTIONS = frozenset({*_NUMBERS, "imu_mount_rpy_deg", "initial_bias_rad_s"})
 
 
-class WheelGyroOdometryLocalizer:
+class WheelGyroOdometryLocalizer(OdometryLocalizer[WheelGyroOdometry]):
     """Feeds :class:`WheelGyroOdometry` from the ``wheel_odometry`` and ``imu`` inputs."""
 
-    def __init__(self, name: str, odometry: WheelGyroOdometry) -> None:
-        self._name = name
-        self._odometry = odometry
-
-    @property
-    def name(self) -> str:
-        return self._name
-
-    @property
-    def frame(self) -> str:
-        return ODOM_FRAME
-
-    @property
-    def odometry(self) -> WheelGyroOdometry:
-        """The integrator (counters, bias estimate)."""
-        return self._odometry
-
-    def update(self, stamp_ns: int, inputs: Mapping[str, object]) -> PoseEstimate:
-        """Integrate the new samples; the estimate is that of the newest integrated interval."""
-        estimate = self._odometry.update(
+    def _integrate(self, inputs: Mapping[str, object]) -> PoseEstimate | None:
+        return self._odometry.update(
             input_samples(inputs.get(WHEEL_ODOMETRY), WheelFeedback, WHEEL_ODOMETRY),
             input_samples(inputs.get(IMU), ImuSample, IMU),
         )
-        if estimate is None:
-            return PoseEstimate(
-                stamp_ns, self._name, ODOM_FRAME, Status.INITIALIZING, error="no wheel feedback yet"
-            )
-        return estimate
-
-    def reset(self, initial_pose: Pose2D | None = None) -> None:
-        self._odometry.reset(initial_pose)
 
 
 def _number(spec: LocalizerSpec, key: str, default: float, *, positive: bool) -> float:

@@ -18,6 +18,7 @@ or a sequence of them (everything since the last update, oldest first).
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Generic, Protocol, TypeVar
 
 from robotstack import hookimpl
 from robotstack.drivers.joyunit.calibration import Calibration, load_calibration
@@ -50,10 +51,18 @@ _OPTIONS = frozenset(
 )
 
 
-class WheelOdometryLocalizer:
-    """Integrates wheel feedback into poses in frame ``odom`` (see the module docstring)."""
+class _Integrator(Protocol):
+    def reset(self, initial_pose: Pose2D | None = None) -> None: ...
 
-    def __init__(self, name: str, odometry: WheelOdometry) -> None:
+
+_OdometryT = TypeVar("_OdometryT", bound=_Integrator)
+
+
+class OdometryLocalizer(Generic[_OdometryT]):
+    """An integrator of interoceptive samples as a localizer in frame ``odom``: INITIALIZING
+    until the integrator has its first estimate; subclasses feed it in :meth:`_integrate`."""
+
+    def __init__(self, name: str, odometry: _OdometryT) -> None:
         self._name = name
         self._odometry = odometry
 
@@ -66,26 +75,39 @@ class WheelOdometryLocalizer:
         return ODOM_FRAME
 
     @property
-    def odometry(self) -> WheelOdometry:
-        """The integrator (counters of rejected samples, distance)."""
+    def odometry(self) -> _OdometryT:
+        """The integrator (its counters, distance, bias estimate)."""
         return self._odometry
 
     def update(self, stamp_ns: int, inputs: Mapping[str, object]) -> PoseEstimate:
-        """Integrate the new feedback; the estimate is that of the newest sample."""
+        """Integrate the new samples; the estimate is that of the newest one integrated."""
+        estimate = self._integrate(inputs)
+        if estimate is None:
+            return PoseEstimate(
+                stamp_ns, self._name, ODOM_FRAME, Status.INITIALIZING, error="no wheel feedback yet"
+            )
+        return estimate
+
+    def _integrate(self, inputs: Mapping[str, object]) -> PoseEstimate | None:
+        raise NotImplementedError
+
+    def reset(self, initial_pose: Pose2D | None = None) -> None:
+        self._odometry.reset(initial_pose)
+
+
+class WheelOdometryLocalizer(OdometryLocalizer[WheelOdometry]):
+    """Integrates wheel feedback into poses in frame ``odom`` (see the module docstring)."""
+
+    def _integrate(self, inputs: Mapping[str, object]) -> PoseEstimate | None:
         samples = input_samples(inputs.get(WHEEL_ODOMETRY), WheelFeedback, WHEEL_ODOMETRY)
         for sample in samples:
             self._odometry.update(sample)
         estimate = self._odometry.estimate
         if estimate is None:
-            return PoseEstimate(
-                stamp_ns, self._name, ODOM_FRAME, Status.INITIALIZING, error="no wheel feedback yet"
-            )
+            return None
         return PoseEstimate(
             estimate.stamp_ns, self._name, ODOM_FRAME, estimate.status, pose=estimate.pose
         )
-
-    def reset(self, initial_pose: Pose2D | None = None) -> None:
-        self._odometry.reset(initial_pose)
 
 
 def _multiplier(spec: LocalizerSpec, key: str) -> float | None:
