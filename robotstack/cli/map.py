@@ -3,11 +3,13 @@
 - ``map build --source SOURCE --out FILE``: run the front end and the mapper over a stereo
   source (``kitti:DIR``, ``sim:office?condition=1&route=loop``, ``video:...``, ``zed2:...``) and
   save the map (:mod:`robotstack.localizers.visual.mapfile` format); optionally the keyframe
-  and every-frame trajectories as TUM files. Every frame vision could not place (a wheel
-  odometry bridge) is logged, and the tracking methods are summed up at the end. With
-  ``--submaps`` a frame no bridge can place starts a new submap, merged where a place is
-  recognised (:mod:`robotstack.localizers.visual.atlas`); every event is logged and stored in
-  the map; submaps that never linked are written beside the map and the command exits 1.
+  and every-frame trajectories as TUM files. The build runs through
+  :mod:`robotstack.localizers.visual.atlas`: a frame no odometry bridge can place starts a new
+  submap, merged where a place is recognised (``--no-submaps``: the build stops instead, exit
+  status 2, nothing written). Every bridge, lost frame, submap and merge is logged and stored in
+  the map; the tracking methods are summed up at the end. Submaps that never linked are written
+  beside the map and the command exits 1, as it does when the main map is not the one
+  ``--start-pose`` anchors.
 - ``map align --reference A.map B.map ...``: register each map to the reference
   (:mod:`robotstack.localizers.visual.align`), print the residuals, write the aligned maps.
 - ``map info FILE``: keyframes, points, reference line length, file size, condition, alignment,
@@ -25,7 +27,6 @@ from collections import Counter
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
 
 import click
 import numpy as np
@@ -39,12 +40,17 @@ from robotstack.clock import MonotonicClock, ns_to_seconds
 from robotstack.errors import InputError, RobotstackError
 from robotstack.geometry import Pose2D
 from robotstack.localizers.visual.align import AlignmentConfig, align_map, apply_alignment
-from robotstack.localizers.visual.atlas import AtlasMap, build_atlas
+from robotstack.localizers.visual.atlas import AtlasConfig, AtlasMap, build_atlas
 from robotstack.localizers.visual.frontend import FrontEnd, FrontEndConfig
 from robotstack.localizers.visual.geometry3d import invert_pose, rotation_angle
 from robotstack.localizers.visual.mapfile import load_map, map_summary, save_map
-from robotstack.localizers.visual.mapping import MapperConfig, TrackResult, build_map
-from robotstack.localizers.visual.model import BuildEvent, StereoFeatures, VisualMap
+from robotstack.localizers.visual.mapping import MapperConfig, TrackResult
+from robotstack.localizers.visual.model import (
+    EVENT_KINDS,
+    BuildEvent,
+    StereoFeatures,
+    VisualMap,
+)
 from robotstack.runtime.robot_config import CameraMount
 from robotstack.runtime.stream_localization import wanted
 from robotstack.sources import open_source, parse_source_spec
@@ -101,8 +107,9 @@ def default_floor(source_spec: str) -> bool:
     return parse_source_spec(source_spec).scheme != "kitti"
 
 
-#: Tracking methods of :class:`TrackResult` by vision (the rest are logged frame by frame).
-VISION_METHODS = frozenset({"init", "motion", "keyframe"})
+#: Tracking methods of :class:`TrackResult` logged by the atlas or not at all: vision's, and
+#: the odometry bridge (a ``bridge`` event); any other is logged frame by frame here.
+LOGGED_METHODS = frozenset({"init", "motion", "keyframe", "odometry"})
 METHOD_NAMES = {"odometry": "odometry (bridges)", "keyframe": "last-keyframe fallback"}
 
 
@@ -160,17 +167,19 @@ class BuildLog:
 
 
 def placement_line(result: TrackResult) -> str | None:
-    """The log line of a frame vision did not track (``None`` for one it did): an odometry
-    bridge, or any other placement the mapper reports."""
-    if result.method in VISION_METHODS:
+    """The log line of a frame placed by a method the mapper may add later (``None`` for
+    vision's methods and the odometry bridge, which the atlas logs as a ``bridge`` event)."""
+    if result.method in LOGGED_METHODS:
         return None
     where = f"frame {result.sequence} ({ns_to_seconds(result.stamp_ns):.3f} s)"
-    if result.method == "odometry":
-        return (
-            f"{where}: vision could not place it ({result.n_inliers} inliers); bridged by wheel "
-            f"odometry{', new keyframe' if result.keyframe else ''}"
-        )
     return f"{where}: not tracked by vision: placed by {result.method!r}"
+
+
+def event_counts(events: tuple[BuildEvent, ...]) -> str:
+    """``lost 2, submap 2, merge 1, bridge 3``: a build's events by kind (``EVENT_KINDS``
+    order), ``none`` for a build that never lost track nor bridged a frame."""
+    counts = Counter(e.kind for e in events)
+    return ", ".join(f"{k} {counts[k]}" for k in EVENT_KINDS if counts[k]) or "none"
 
 
 def submap_path(out_path: Path, submap: int) -> Path:
@@ -261,12 +270,13 @@ def map_group() -> None:
     "left out).",
 )
 @click.option(
-    "--submaps",
-    is_flag=True,
+    "--submaps/--no-submaps",
+    default=True,
+    show_default=True,
     help="When tracking is lost (and no odometry bridges it), close the map as a submap, "
-    "relocalize, start a new submap and merge it where a place is recognised, instead of "
-    "stopping. Submaps that never link are written as OUT-stem.submapN.map and the command "
-    "exits 1.",
+    "relocalize, start a new submap and merge it where a place is recognised. Submaps that "
+    "never link are written as OUT-stem.submapN.map and the command exits 1. --no-submaps: "
+    "a lost frame stops the build (exit status 2, nothing written).",
 )
 @TRAJECTORY_FRAME_OPTION
 @FORCE_OPTION
@@ -293,10 +303,12 @@ def build(
     """Build a map from a stereo source and save it.
 
     Logs every frame vision did not track (a wheel odometry bridge) and ends with the count of
-    frames per tracking method. Without odometry a frame vision cannot place
-    stops the build (exit status 2, nothing written), unless ``--submaps`` is given: then
-    every lost frame, relocalization, submap and merge is logged and stored in the map, and
-    submaps that never linked to the main map are written beside it (exit status 1).
+    frames per tracking method. Without odometry a frame vision cannot place closes the map as
+    a submap and starts a new one, merged where a place is recognised: every bridge, lost
+    frame, relocalization, submap and merge is logged and stored in the map. Exit status 1
+    (every map written) when submaps never linked to the main map (written beside it) or the
+    main map lacks the first submap, the one --start-pose anchors. With ``--no-submaps`` a lost
+    frame stops the build (exit status 2, nothing written).
 
     \b
     Examples:
@@ -352,26 +364,26 @@ def build(
     def event(item: BuildEvent) -> None:
         console.print(item.line(), markup=False, highlight=False)
 
-    arguments: dict[str, Any] = {
-        "calibration": source.calibration,
-        "T_base_cam": T_base_cam,
-        "condition": condition,
-        "start_pose": start,
-        "odometry": trajectory,
-        "config": config,
-    }
     try:
-        if submaps:
-            maps = build_atlas(stream(), **arguments, on_frame=progress, on_event=event)
-        else:
-            whole = build_map(stream(), **arguments, on_frame=progress)
-            maps = [AtlasMap(whole, (0,), {0: np.eye(4)})]
+        maps = build_atlas(
+            stream(),
+            calibration=source.calibration,
+            T_base_cam=T_base_cam,
+            condition=condition,
+            start_pose=start,
+            odometry=trajectory,
+            config=config,
+            atlas_config=AtlasConfig(new_submaps=submaps),
+            on_frame=progress,
+            on_event=event,
+        )
     finally:
         source.close()
         console.print(log.summary())
     separate = {submap_path(out_path, m.submaps[0]): m for m in maps[1:]}
     submap_outputs = {f"submap {m.submaps[0]}": p for p, m in separate.items()}
     main = maps[0]
+    console.print(f"events: {event_counts(main.visual_map.build_events)}", markup=False)
     # checked again: nothing may have appeared there meanwhile
     with atomic_outputs(outputs | submap_outputs, force=force) as staged:
         save_map(main.visual_map, staged["--out"])
@@ -389,6 +401,7 @@ def build(
         click.echo(f"{path}: separate map, {_map_line(other, path)}")
     for stale in sorted(set(existing_submap_files(out_path)) - set(separate)):
         console.print(f"{stale}: a submap of an earlier build (left as it was)", markup=False)
+    failed = False
     if separate:
         console.print(
             f"{len(separate)} submap(s) share no recognised place with the main map and were "
@@ -396,6 +409,16 @@ def build(
             "register them once they overlap a map)",
             markup=False,
         )
+        failed = True
+    if start is not None and 0 not in main.submaps:
+        console.print(
+            f"{out_path} is not in the --start-pose frame: that frame is submap 0's, which is "
+            f"not in the main map (submaps {', '.join(str(s) for s in main.submaps)}; its frame "
+            "is its first keyframe's base_link, see the [dropped]/[separate] lines)",
+            markup=False,
+        )
+        failed = True
+    if failed:
         ctx.exit(1)
 
 
@@ -574,5 +597,6 @@ def info(
         table.add_row(key, text)
     console = Console(soft_wrap=True)
     console.print(table)
+    console.print(f"build events: {event_counts(events)}", markup=False)
     for item in events:
         console.print(item.line(), markup=False, highlight=False)

@@ -1,4 +1,4 @@
-"""Real images: ``map build --submaps`` on the KITTI excerpt every 4th frame (about 4 m and 10
+"""Real images: ``map build`` (submaps by default) on the KITTI excerpt every 4th frame (about 4 m and 10
 degrees apart), where ``build_map`` loses track at its second frame. The car never comes back,
 so no place is recognised: the build keeps every submap big enough to localize in as its own
 map, logs and stores why, and exits 1 (see docs/visual-mapping.md, "Lost while mapping:
@@ -21,11 +21,11 @@ pytestmark = pytest.mark.slow  # 17 real frames through the front end, mapper an
 KITTI_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "kitti-stereo-seq2"
 
 
-def test_every_third_frame_gives_logged_submaps(tmp_path: Path) -> None:
+def test_every_fourth_frame_gives_logged_submaps(tmp_path: Path) -> None:
     if not (KITTI_DIR / "calib.txt").is_file():
         pytest.skip(f"real KITTI data not found at {KITTI_DIR} (only present on project machines)")
     out = tmp_path / "kitti4.map"
-    args = ["build", "--source", f"kitti:{KITTI_DIR}", "--frames", "::4", "--submaps"]
+    args = ["build", "--source", f"kitti:{KITTI_DIR}", "--frames", "::4"]
     result = CliRunner().invoke(map_group, [*args, "--out", str(out)])
     assert result.exit_code == 1, result.output
     assert "[lost] frame 4: submap 0 lost track" in result.output

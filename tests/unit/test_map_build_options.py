@@ -1,6 +1,6 @@
 """``robotstack map build`` options, through the CLI, with the mapper replaced by a recorder:
-what reaches ``MapperConfig`` and ``build_map``, the refusals before a build starts (exit
-status 2), the bridge log lines and the tracking summary."""
+what reaches ``MapperConfig``, ``AtlasConfig`` and ``build_atlas``, the refusals before a
+build starts (exit status 2), the log lines and the tracking summary."""
 
 from __future__ import annotations
 
@@ -13,7 +13,9 @@ import pytest
 from click.testing import CliRunner, Result
 
 from robotstack.cli import map as map_cli
+from robotstack.localizers.visual.atlas import AtlasConfig
 from robotstack.localizers.visual.mapping import MapperConfig, TrackingLostError, TrackResult
+from robotstack.localizers.visual.model import BuildEvent
 from robotstack.tum import Trajectory, write_tum
 
 
@@ -34,17 +36,21 @@ def kitti_dir(tmp_path: Path) -> Path:
 
 
 class Recorder:
-    """Stands in for ``build_map``: keeps its arguments, reports ``results`` to ``on_frame``,
-    then stops as the mapper does when it loses track without odometry."""
+    """Stands in for ``build_atlas``: keeps its arguments, reports ``results`` to ``on_frame``
+    and ``events`` to ``on_event``, then stops as the mapper does when it loses track without
+    odometry or new submaps."""
 
-    def __init__(self, results: list[TrackResult]) -> None:
+    def __init__(self, results: list[TrackResult], events: tuple[BuildEvent, ...] = ()) -> None:
         self.results = results
+        self.events = events
         self.kwargs: dict[str, Any] = {}
 
     def __call__(self, features: object, **kwargs: Any) -> None:
         self.kwargs = kwargs
         for result in self.results:
-            kwargs["on_frame"](result)
+            kwargs["on_frame"](result, 0)
+        for event in self.events:
+            kwargs["on_event"](event)
         raise TrackingLostError("tracking lost", source="frame 9")
 
 
@@ -53,7 +59,7 @@ def _result(sequence: int, method: str, keyframe: bool) -> TrackResult:
 
 
 def _build(args: list[str], monkeypatch: pytest.MonkeyPatch, recorder: Recorder) -> Result:
-    monkeypatch.setattr(map_cli, "build_map", recorder)
+    monkeypatch.setattr(map_cli, "build_atlas", recorder)
     return CliRunner().invoke(map_cli.map_group, ["build", *args])
 
 
@@ -74,7 +80,10 @@ def test_floor_loop_closing_and_odometry_reach_the_mapper(
     assert isinstance(odometry, Trajectory) and list(odometry.stamps_ns) == [0, 10**8]
     assert not out.exists()  # a failed build writes nothing
 
-    _build(args, monkeypatch, recorder)
+    assert recorder.kwargs["atlas_config"] == AtlasConfig()  # new submaps by default
+
+    _build([*args, "--no-submaps"], monkeypatch, recorder)
+    assert recorder.kwargs["atlas_config"] == AtlasConfig(new_submaps=False)
     assert not recorder.kwargs["config"].floor  # default for kitti: a car on sloped roads
     assert not recorder.kwargs["config"].loop_closing
 
@@ -141,14 +150,19 @@ def test_logs_every_odometry_bridge_and_sums_up_the_methods(
         _result(6, "motion", False),
         _result(7, "submap", True),  # a method this CLI does not know yet is logged too
     ]
+    events = tuple(
+        BuildEvent("bridge", r.sequence, r.stamp_ns, 0, -1, "bridged by wheel odometry")
+        for r in results
+        if r.method == "odometry"
+    )
     result = _build(
         ["--source", f"kitti:{kitti_dir}", "--out", str(tmp_path / "m.map")],
         monkeypatch,
-        Recorder(results),
+        Recorder(results, events),
     )
+    # each bridge once: the atlas's event line, no line of the CLI's own
     bridges = [line for line in result.output.splitlines() if "bridged by wheel odometry" in line]
-    assert [line.split()[1] for line in bridges] == ["3", "5"]
-    assert "frame 3 (0.300 s)" in bridges[0]
+    assert bridges == [f"[bridge] frame {i}: bridged by wheel odometry" for i in (3, 5)]
     assert "frame 7 (0.700 s): not tracked by vision: placed by 'submap'" in result.output
     assert (
         "tracking: init 1, motion 2, last-keyframe fallback 1, odometry (bridges) 2, waiting 1, "

@@ -27,7 +27,11 @@ ORB-SLAM3's Atlas idea on top of :class:`~robotstack.localizers.visual.mapping.M
    something else) is dropped, and that is logged too.
 
 Every lost frame, relocalization, submap, placement, merge, drop and separate map is a
-:class:`BuildEvent`, in the order it happened, stored in every map the build returns.
+:class:`BuildEvent`, in the order it happened, stored in every map the build returns; so is
+every frame the wheel odometry bridged (``bridge``: a frame vision could not place, which the
+mapper placed by the odometry's prediction, :class:`TrackResult` ``method == "odometry"``).
+With ``AtlasConfig(new_submaps=False)`` a lost frame stops the build instead
+(:class:`TrackingLostError`, as :func:`~robotstack.localizers.visual.mapping.build_map`).
 
 Frames: ``T_map_cam`` (camera optical → map) and base_link poses ``T_map_base = T_map_cam ·
 T_base_cam⁻¹`` as in :mod:`.model`; a submap's poses are in its own frame until merged.
@@ -86,6 +90,8 @@ class AtlasConfig:
       dropped (logged), not kept as a map.
     - ``localizer``: settings of the relocalization in closed submaps (default
       :class:`LocalizerConfig`).
+    - ``new_submaps``: a frame the current submap cannot place starts a new submap; ``False``:
+      it raises :class:`TrackingLostError` (the build stops, as ``build_map``'s).
     """
 
     link_placements: int = 3
@@ -93,6 +99,7 @@ class AtlasConfig:
     link_tolerance_rad: float = 0.1
     min_submap_keyframes: int = 3
     localizer: LocalizerConfig | None = None
+    new_submaps: bool = True
 
     def __post_init__(self) -> None:
         check_fields(self, _RANGES)
@@ -220,7 +227,9 @@ class Atlas:
         return self._submaps[-1].id if self._submaps else 0
 
     def add(self, features: StereoFeatures, T_odom_base: Matrix4 | None = None) -> TrackResult:
-        """Map one frame; a frame the current submap cannot place starts a new one (logged).
+        """Map one frame; a frame the current submap cannot place starts a new one (logged;
+        with ``new_submaps=False`` it raises :class:`TrackingLostError`), an odometry bridge is
+        logged.
 
         ``T_odom_base``: as :meth:`Mapper.add`. Returns the frame's :class:`TrackResult` in the
         frame of :attr:`current_submap`.
@@ -233,12 +242,23 @@ class Atlas:
         try:
             result = current.mapper.add(features, T_odom_base)
         except TrackingLostError as exc:
+            if not self.atlas_config.new_submaps:
+                raise
             found = self._lose(current, features, exc)
             current = self._start(features, None)
             result = current.mapper.add(features, T_odom_base)  # a new mapper never loses track
             if result.keyframe:
                 self._record(current, features, result, found)
         else:
+            if result.method == "odometry":
+                self._emit(
+                    "bridge",
+                    features.sequence,
+                    features.stamp_ns,
+                    (current.id, -1),
+                    f"vision could not place it ({result.n_inliers} inliers); bridged by wheel "
+                    f"odometry in submap {current.id}{', new keyframe' if result.keyframe else ''}",
+                )
             tracked = result.method != "init"  # an init result without keyframe is not placed
             if len(self._submaps) > 1 and (result.keyframe or (current.streak and tracked)):
                 self._record(current, features, result, self._relocalize(current, features))

@@ -66,13 +66,24 @@ class StereoFeatures:
         )
 
 
-#: Kinds of :class:`BuildEvent` (see :mod:`robotstack.localizers.visual.atlas`).
-EVENT_KINDS = ("lost", "relocalized", "submap", "placed", "merge", "dropped", "separate")
+#: Kinds of :class:`BuildEvent` (see :mod:`robotstack.localizers.visual.atlas`; ``bridge``: a
+#: frame vision could not place, placed by the wheel odometry).
+EVENT_KINDS = (
+    "lost",
+    "relocalized",
+    "submap",
+    "placed",
+    "merge",
+    "dropped",
+    "separate",
+    "bridge",
+)
 
 
 @dataclass(frozen=True)
 class BuildEvent:
-    """One entry of a map build's log of submaps (:mod:`robotstack.localizers.visual.atlas`).
+    """One entry of a map build's log of bridges and submaps
+    (:mod:`robotstack.localizers.visual.atlas`).
 
     ``kind``: one of :data:`EVENT_KINDS`; ``sequence``/``stamp_ns``: the frame it concerns (-1
     when none, e.g. a merge decided at the end); ``submap``: the submap it concerns; ``other``:

@@ -10,18 +10,20 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
-from click.testing import CliRunner
+from click.testing import CliRunner, Result
 from visual_synthetic import CALIB, arc_trajectory, make_scene, observe, sequence
 
 from robotstack.errors import ConfigError
+from robotstack.geometry import Pose2D
 from robotstack.localizers.visual.atlas import (
     AtlasConfig,
     AtlasMap,
     build_atlas,
 )
 from robotstack.localizers.visual.mapfile import load_map, save_map
-from robotstack.localizers.visual.mapping import build_map
+from robotstack.localizers.visual.mapping import MapperConfig, TrackingLostError, build_map
 from robotstack.localizers.visual.model import BuildEvent, StereoFeatures
+from robotstack.tum import Trajectory
 
 Drive = tuple[list[StereoFeatures], np.ndarray, list[np.ndarray]]
 
@@ -157,8 +159,8 @@ def kitti_dir(tmp_path: Path) -> Path:
     return root
 
 
-def _cli_build(monkeypatch: pytest.MonkeyPatch, drive: Drive, args: list[str]) -> tuple[int, str]:
-    """``map build --submaps`` with the synthetic drive in place of the source's frames."""
+def _cli_invoke(monkeypatch: pytest.MonkeyPatch, drive: Drive, args: list[str]) -> Result:
+    """``map build ARGS`` with the synthetic drive in place of the source's frames."""
     from robotstack.cli import map as map_cli
 
     frames, mount, _ = drive
@@ -170,7 +172,11 @@ def _cli_build(monkeypatch: pytest.MonkeyPatch, drive: Drive, args: list[str]) -
         return build_atlas(frames, **kwargs)
 
     monkeypatch.setattr(map_cli, "build_atlas", synthetic)
-    result = CliRunner().invoke(map_cli.map_group, ["build", "--submaps", *args])
+    return CliRunner().invoke(map_cli.map_group, ["build", *args])
+
+
+def _cli_build(monkeypatch: pytest.MonkeyPatch, drive: Drive, args: list[str]) -> tuple[int, str]:
+    result = _cli_invoke(monkeypatch, drive, args)
     return result.exit_code, result.output
 
 
@@ -178,7 +184,7 @@ def test_cli_writes_every_map_and_exits_1_when_submaps_remain(
     kitti_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     out = tmp_path / "maps" / "hall.map"
-    args = ["--source", f"kitti:{kitti_dir}", "--out", str(out)]
+    args = ["--source", f"kitti:{kitti_dir}", "--out", str(out), "--submaps"]
     code, output = _cli_build(monkeypatch, _drive(range(25, 60)), args)
     assert code == 1, output
     assert "[lost] frame 25" in output and "[separate]" in output
@@ -204,7 +210,8 @@ def test_cli_merged_build_exits_0_and_map_info_shows_the_events(
         monkeypatch, _drive(range(25, 29)), [*args, "--frames-trajectory", str(frames_tum)]
     )
     assert code == 0, output
-    assert "[merge] frame" in output and "submaps 0, 2" in output
+    assert "[merge] frame" in output and "submaps 0, 2" in output  # submaps by default
+    assert "events: lost 2, relocalized 1, submap 2, placed 3, merge 1, dropped 1" in output
     assert not list(tmp_path.glob("hall.submap*"))
     # every frame of the merged submaps, in the map frame: the drive's arc, frames 25-28 left out
     rows = np.loadtxt(frames_tum)
@@ -212,6 +219,9 @@ def test_cli_merged_build_exits_0_and_map_info_shows_the_events(
     info = CliRunner().invoke(map_cli.map_group, ["info", str(out)])
     assert info.exit_code == 0
     assert "[merge]" in info.output and "[dropped]" in info.output
+    assert (
+        "build events: lost 2, relocalized 1, submap 2, placed 3, merge 1, dropped 1" in info.output
+    )
     as_json = CliRunner().invoke(map_cli.map_group, ["info", "--json", str(out)])
     assert '"kind": "merge"' in as_json.output
 
@@ -251,3 +261,65 @@ def test_a_submap_that_starts_late_is_placed_from_its_first_keyframe() -> None:
     stamps = [f.stamp_ns for f in frames]
     truth = np.array([poses[stamps.index(int(s))][:3, 3] for s in vm.kf_stamps_ns])
     assert np.max(np.linalg.norm(vm.reference_line - truth, axis=1)) < 0.1
+
+
+def _odometry(frames: list[StereoFeatures], poses: list[np.ndarray]) -> Trajectory:
+    """Perfect planar wheel odometry at the frames' stamps."""
+    return Trajectory.from_poses2d(
+        [f.stamp_ns for f in frames],
+        [Pose2D(T[0, 3], T[1, 3], float(np.arctan2(T[1, 0], T[0, 0]))) for T in poses],
+    )
+
+
+def test_every_odometry_bridge_is_an_event_stored_in_the_map(tmp_path: Path) -> None:
+    frames, mount, poses = _drive(range(25, 26))
+    events: list[BuildEvent] = []
+    maps = _build(
+        frames,
+        mount,
+        odometry=_odometry(frames, poses),
+        config=MapperConfig(floor=True),
+        on_event=events.append,
+    )
+    # bridged, so never lost: no submap
+    assert [(e.kind, e.sequence, e.submap) for e in events] == [("bridge", 25, 0)]
+    assert "bridged by wheel odometry in submap 0, new keyframe" in events[0].detail
+    assert [m.submaps for m in maps] == [(0,)]
+    save_map(maps[0].visual_map, tmp_path / "m.map")
+    assert load_map(tmp_path / "m.map").build_events == tuple(events)
+
+
+def test_without_new_submaps_a_lost_frame_stops_the_build() -> None:
+    frames, mount, _ = _drive(range(25, 29))
+    with pytest.raises(TrackingLostError, match="frame 25"):
+        _build(frames, mount, atlas_config=AtlasConfig(new_submaps=False))
+
+
+def test_cli_without_submaps_stops_at_the_lost_frame_and_writes_nothing(
+    kitti_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "hall.map"
+    args = ["--source", f"kitti:{kitti_dir}", "--out", str(out), "--no-submaps"]
+    result = _cli_invoke(monkeypatch, _drive(range(25, 29)), args)
+    # robotstack's main() turns the error into its message and exit status 2
+    assert isinstance(result.exception, TrackingLostError), result.output
+    assert "frame 25" in str(result.exception)
+    assert not out.exists() and "[lost]" not in result.output
+
+
+def test_cli_exits_1_when_the_start_pose_frame_is_not_the_main_maps(
+    kitti_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The first two frames see another hall: submap 0 (one keyframe) is dropped and the map
+    is submap 1's, in its own frame, not the one --start-pose anchors."""
+    out = tmp_path / "hall.map"
+    args = ["--source", f"kitti:{kitti_dir}", "--out", str(out)]
+    code, output = _cli_build(monkeypatch, _drive(range(0, 2)), args)
+    assert code == 0, output
+    assert "[dropped]" in output and "submaps 1" in output
+    code, output = _cli_build(
+        monkeypatch, _drive(range(0, 2)), [*args, "--force", "--start-pose", "1,2,0"]
+    )
+    assert code == 1, output
+    assert "is not in the --start-pose frame" in output
+    assert load_map(out).n_keyframes >= 3  # written all the same, and said so
