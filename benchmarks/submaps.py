@@ -5,7 +5,11 @@ every map's keyframe ATE against the ground truth.
 Sequences: the KITTI excerpt (``../shared/data/kitti-stereo-seq2``) every ``--kitti-steps``-th
 frame (default 1, 2, 3 and 4; floor off, the mapper's defaults, as ``map build`` on a
 ``kitti:`` source; ATE of the left camera) and the simulator's quick office route, condition 1,
-every 9th frame (about 0.3 m apart; floor off, the mapper's defaults; ATE of base_link). Per
+every 9th frame (about 0.3 m apart; floor off, the mapper's defaults; ATE of base_link), and
+with ``--demo-conditions`` the demo's quick map-construction drives of those conditions as
+``benchmarks/slam_vs_orbslam3.py`` renders them (its ``sim_drive``; the mapper's defaults,
+vision only, as that benchmark's ``default`` rows, where ``build_map`` loses track at the
+route's corner in conditions 1 and 4; ATE of the left camera). Per
 sequence: the build's events as they happen, then per map its submaps, keyframes and ATE =
 position RMSE after a rigid SE(3) fit and after a similarity fit, Sim(3)
 (:func:`robotstack.evaluation.accuracy`; a separate map is in its own frame, so the fit is
@@ -13,12 +17,14 @@ what compares it); then ``build_map`` over the same features: where it does not 
 whether the atlas's map is the very same map (every array equal), and the mapper's process CPU
 per frame for both (front end excluded: the features are extracted once, beforehand).
 
-    .venv/bin/python benchmarks/submaps.py [--no-sim] [--no-kitti] [--kitti-steps 1,2,3,4]
+    .venv/bin/python benchmarks/submaps.py [--no-sim] [--no-kitti] [--kitti-steps 1,2,3,4] \
+        [--demo-conditions 1,4]
 """
 
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -35,6 +41,7 @@ from robotstack.localizers.visual.frontend import FrontEnd
 from robotstack.localizers.visual.geometry3d import invert_pose
 from robotstack.localizers.visual.mapping import MapperConfig, TrackingLostError, build_map
 from robotstack.localizers.visual.model import StereoFeatures, VisualMap, default_camera_mount
+from robotstack.runtime.demo.settings import quick
 from robotstack.sources import open_source
 from robotstack.stereo import StereoSource
 
@@ -127,6 +134,9 @@ def main() -> None:
     parser.add_argument("--no-kitti", action="store_true")
     parser.add_argument("--no-sim", action="store_true")
     parser.add_argument("--kitti-steps", default="1,2,3,4", help="comma-separated frame steps")
+    parser.add_argument(
+        "--demo-conditions", default="", help="comma-separated conditions of the demo's drives"
+    )
     args = parser.parse_args()
     cv2.setNumThreads(1)
     front_end = FrontEnd()
@@ -160,6 +170,25 @@ def main() -> None:
             truth=to_matrices(ground_truth),
             poses=lambda vm: vm.kf_T_map_cam @ invert_pose(vm.T_base_cam),
         )
+
+    conditions = [int(c) for c in args.demo_conditions.split(",") if c]
+    if conditions:
+        from slam_vs_orbslam3 import sim_drive  # this folder's: the frames that benchmark maps
+
+        with tempfile.TemporaryDirectory() as work:
+            for c in conditions:
+                drive = sim_drive(quick(), c, Path(work), f"sim quick cond {c}")
+                source = KittiSource(drive.folder)
+                features = features_of(source, 1, front_end)
+                source.close()
+                report(
+                    drive.name,
+                    features,
+                    mount=drive.T_base_cam,
+                    truth_stamps_ns=drive.stamps_ns,
+                    truth=drive.T_world_cam,
+                    poses=lambda vm: vm.kf_T_map_cam,
+                )
 
 
 if __name__ == "__main__":
