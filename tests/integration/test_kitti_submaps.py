@@ -1,5 +1,5 @@
-"""Real images: ``map build`` (submaps by default) on the KITTI excerpt every 4th frame (about 4 m and 10
-degrees apart), where ``build_map`` loses track at its second frame. The car never comes back,
+"""Real images: ``map build`` (submaps by default) on the KITTI excerpt every 4th frame (about
+4 m and 10 degrees apart), where ``build_map`` loses track at its second frame. The car never comes back,
 so no place is recognised: the build keeps every submap big enough to localize in as its own
 map, logs and stores why, and exits 1 (see docs/visual-mapping.md, "Lost while mapping:
 submaps")."""
