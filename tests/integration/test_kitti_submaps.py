@@ -1,8 +1,8 @@
 """Real images: ``map build`` (submaps by default) on the KITTI excerpt every 4th frame (about
-4 m and 10 degrees apart), where ``build_map`` loses track at its second frame. The car never comes back,
-so no place is recognised: the build keeps every submap big enough to localize in as its own
-map, logs and stores why, and exits 1 (see docs/visual-mapping.md, "Lost while mapping:
-submaps")."""
+4 m and 10 degrees apart), where ``build_map`` loses track at its second frame. The car never
+comes back, so no place is recognised: the build keeps every submap big enough to localize in
+as its own map, logs and stores why, and exits 1 (see docs/visual-mapping.md, "Lost while
+mapping: submaps")."""
 
 from __future__ import annotations
 
