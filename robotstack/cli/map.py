@@ -306,9 +306,9 @@ def build(
     frames per tracking method. Without odometry a frame vision cannot place closes the map as
     a submap and starts a new one, merged where a place is recognised: every bridge, lost
     frame, relocalization, submap and merge is logged and stored in the map. Exit status 1
-    (every map written) when submaps never linked to the main map (written beside it) or the
-    main map lacks the first submap, the one --start-pose anchors. With ``--no-submaps`` a lost
-    frame stops the build (exit status 2, nothing written).
+    (every map written) when submaps never linked to the main map (written beside it) or, with
+    --start-pose, when the main map lacks submap 0, the one that pose anchors. With
+    --no-submaps a lost frame stops the build (exit status 2, nothing written).
 
     \b
     Examples:
