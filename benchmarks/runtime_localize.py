@@ -35,8 +35,10 @@ import argparse
 import json
 import math
 import os
+import re
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -148,21 +150,28 @@ class PacedCamera:
 def count_selector(
     runtime_select: Callable[[int, Mapping[str, PoseEstimate]], LocalizationStep],
 ) -> tuple[
-    Callable[[int, Mapping[str, PoseEstimate]], LocalizationStep], dict[str, int], list[int]
+    Callable[[int, Mapping[str, PoseEstimate]], LocalizationStep],
+    dict[str, int],
+    list[int],
+    Counter[tuple[str, str]],
 ]:
-    """Wrap the selector step: OK estimates per map, and the step's CPU time (ns) per frame."""
+    """Wrap the selector step: OK estimates per map, the step's CPU time (ns) per frame, and the
+    reasons of the estimates that were not OK (map, reason with its numbers as ``N``)."""
     ok: dict[str, int] = {}
     cpu: list[int] = []
+    reasons: Counter[tuple[str, str]] = Counter()
 
     def select(stamp_ns: int, estimates: Mapping[str, PoseEstimate]) -> LocalizationStep:
         for name, estimate in estimates.items():
             ok[name] = ok.get(name, 0) + int(estimate.ok)
+            if not estimate.ok:
+                reasons[name, re.sub(r"\d+(\.\d+)?", "N", estimate.error or "")] += 1
         start = time.thread_time_ns()
         step = runtime_select(stamp_ns, estimates)
         cpu.append(time.thread_time_ns() - start)
         return step
 
-    return select, ok, cpu
+    return select, ok, cpu, reasons
 
 
 def process_cpu_s(pid: int) -> float:
@@ -212,7 +221,7 @@ def run_mode(
     runtime = build_runtime(cfg, clock, localization=mode, realtime_priority=fifo, source=camera)
     done_late, _ = time_control_step(runtime, clock)
     loop = runtime.localization
-    loop.select, ok, select_cpu = count_selector(loop.select)
+    loop.select, ok, select_cpu, reasons = count_selector(loop.select)
     localizer = loop.localizer
     worker = localizer if isinstance(localizer, ProcessLocalizer) else None
     pids = {}
@@ -248,12 +257,14 @@ def run_mode(
         "frames_dropped": exposed - localized,
         "frames_skipped": loop.frames_skipped,
         "ok_per_map": ok,
+        "not_ok_reasons": {f"{m}: {r}": n for (m, r), n in sorted(reasons.items())},
         "wall_hz": wall_hz,
         "frames_counted": counted,
         "stage_cpu_ms_per_frame": stages,
         "process_cpu_ms_per_frame": process_cpu_ms,
         "reloc_granted": stats.reloc_granted if stats else None,
         "reloc_deferred": stats.reloc_deferred if stats else None,
+        "reloc_skipped": getattr(stats, "reloc_skipped", None),
         "latency_ms": percentiles_ms(loop.latency_ns),
         "command_lateness_ms": percentiles_ms(done_late),
         "cycles": summary.cycles,
@@ -273,6 +284,9 @@ def report(result: dict[str, object]) -> str:
     assert isinstance(lat, dict) and isinstance(late, dict)
     stage_text = "  ".join(f"{k} {v:.1f}" for k, v in stages.items())
     ok_text = "  ".join(f"{k} {v}" for k, v in sorted(ok.items()))
+    reasons = result["not_ok_reasons"]
+    assert isinstance(reasons, dict)
+    reason_text = "".join(f"\n    {v} {k}" for k, v in reasons.items())
     processes = result["process_cpu_ms_per_frame"]
     assert isinstance(processes, dict)
     process_text = "  ".join(f"{k} {v:.1f}" for k, v in processes.items())
@@ -285,10 +299,12 @@ def report(result: dict[str, object]) -> str:
             f"{result['frames_skipped']}) | wall "
             f"{result['wall_hz']:.2f} Hz",
             f"  OK per map: {ok_text}",
+            f"  not OK: {reason_text}",
             f"  CPU ms/frame: {stage_text}",
             f"  CPU ms/frame by process: {process_text}",
             f"  relocalizations granted {result['reloc_granted']} deferred "
-            f"{result['reloc_deferred']}",
+            f"{result['reloc_deferred']}; lost maps skipped a frame (newer one waiting) "
+            f"{result['reloc_skipped']}",
             f"  latency stamp->selector step p50 {lat.get('p50', math.nan):.1f} p99 "
             f"{lat.get('p99', math.nan):.1f} max {lat.get('max', math.nan):.1f} ms | "
             f"control command lateness p50 {late.get('p50', math.nan):.2f} p99 "

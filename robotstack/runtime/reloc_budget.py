@@ -10,6 +10,12 @@ for this frame with the reason stated and asks again on the next one: a deferral
 a pose. The maps in :attr:`RelocalizationBudget.exempt` (the runtime's worker puts there the
 maps that tracked until this frame) are always granted: a map whose tracking just failed
 relocalizes at once, never behind the maps that were lost already.
+
+:class:`IdleGate` decides when the runtime's map process lets a lost map run at all: only while
+no newer frame waits for its tracking maps (a relocalization try started then would delay that
+frame's estimates by the whole try), unless the map has not run for :data:`RELOC_MAX_WAIT_NS` of
+frame time (so a map process that is always behind still relocalizes its lost maps, at that
+interval).
 """
 
 from __future__ import annotations
@@ -19,6 +25,8 @@ from typing import Protocol, runtime_checkable
 
 #: Relocalizations per frame the runtime's worker allows across its maps.
 RELOC_PER_FRAME = 1
+#: Frame time (ns) a lost map waits at most for a frame with no newer one behind it.
+RELOC_MAX_WAIT_NS = 500_000_000
 
 
 @runtime_checkable
@@ -82,3 +90,26 @@ def _bound(budget: RelocalizationBudget, name: str) -> Callable[[int], bool]:
         return budget.permit(name, stamp_ns)
 
     return permit
+
+
+class IdleGate:
+    """See the module docstring; ``max_wait_ns`` > 0. Single-threaded (the map process)."""
+
+    def __init__(self, max_wait_ns: int = RELOC_MAX_WAIT_NS) -> None:
+        if max_wait_ns <= 0:
+            raise ValueError(f"max_wait_ns must be > 0, got {max_wait_ns}")
+        self.max_wait_ns = max_wait_ns
+        self._ran_ns: dict[str, int] = {}
+        #: Frames a lost map skipped because a newer frame was waiting.
+        self.skipped = 0
+
+    def allow(self, name: str, stamp_ns: int, *, newer_waiting: bool) -> bool:
+        """May lost map ``name`` run on the frame stamped ``stamp_ns`` (ns), a newer frame
+        waiting behind it or not?"""
+        last = self._ran_ns.get(name)
+        overdue = last is None or not 0 <= stamp_ns - last < self.max_wait_ns
+        if newer_waiting and not overdue:
+            self.skipped += 1
+            return False
+        self._ran_ns[name] = stamp_ns
+        return True

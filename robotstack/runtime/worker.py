@@ -13,7 +13,8 @@ the map process, a third the estimates (plain tuples) back. Two frames are in fl
 (reused only after its estimates were collected): the front end of the newer frame runs on one
 core while the maps of the older one run on the other. In the map process the maps that track
 run first and their estimates go back at once; the lost maps run after that, with a per-frame
-relocalization budget (:mod:`robotstack.runtime.reloc_budget`), and are LOST for that frame's
+relocalization budget (:mod:`robotstack.runtime.reloc_budget`), and only while no newer frame
+waits for the tracking maps (:func:`relocalize_when_idle`), and are LOST for that frame's
 selector step (:func:`relocalizing`). :meth:`ProcessLocalizer.localize` (one frame, waiting for
 its estimates) remains for callers that want no overlap. The camera thread waits, never the
 control loop. A worker that dies, refuses or does not answer within ``reply_timeout_s`` raises
@@ -28,7 +29,7 @@ import dataclasses
 import multiprocessing as mp
 import os
 import time
-from collections.abc import Collection, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
@@ -50,7 +51,7 @@ from robotstack.localizer_contract import (
 from robotstack.plugins import PluginManager
 from robotstack.runtime.blas import single_threaded_blas
 from robotstack.runtime.pipeline import DerivedInputs, LocalizationPipeline
-from robotstack.runtime.reloc_budget import RELOC_PER_FRAME
+from robotstack.runtime.reloc_budget import RELOC_PER_FRAME, IdleGate
 from robotstack.runtime.robot_config import RobotConfig
 from robotstack.stereo import StereoCalibration, StereoFrame
 
@@ -199,6 +200,26 @@ def relocalizing(
     return estimates
 
 
+def relocalize_when_idle(
+    pipeline: LocalizationPipeline,
+    stamp_ns: int,
+    derived: DerivedInputs,
+    lost: Collection[str],
+    gate: IdleGate,
+    *,
+    newer_waiting: Callable[[], bool],
+) -> dict[str, PoseEstimate]:
+    """Run the ``lost`` maps on the ``derived`` inputs of the frame stamped ``stamp_ns`` (ns),
+    one at a time, each only when ``gate`` allows it given ``newer_waiting()`` (asked before each
+    map: is a newer frame waiting for the tracking maps?); the estimates of the maps that ran
+    (the selector has had this frame's LOST ones already)."""
+    estimates: dict[str, PoseEstimate] = {}
+    for name in lost:
+        if gate.allow(name, stamp_ns, newer_waiting=newer_waiting()):
+            estimates.update(pipeline.localize(stamp_ns, derived, names=[name]))
+    return estimates
+
+
 def _frame_from(blocks: dict[str, SharedMemory], header: tuple[Any, ...]) -> StereoFrame:
     """The frame a header names, its images in the parent's shared-memory block (mapped once
     per block; the parent owns and unlinks them, the mappings close with the process)."""
@@ -271,6 +292,7 @@ def maps_main(front: Connection, results: Connection, payload: dict[str, Any]) -
     results.send(("ready", None))
     blocks: dict[str, SharedMemory] = {}
     budget = pipeline.reloc_budget
+    gate = IdleGate()
     while True:
         try:
             message = front.recv()
@@ -303,11 +325,12 @@ def maps_main(front: Connection, results: Connection, payload: dict[str, Any]) -
                     [(name, _as_tuple(e)) for name, e in estimates.items()],
                     {**front_ns, **pipeline.stage_ns},
                     (0, 0) if budget is None else (budget.granted, budget.deferred),
+                    gate.skipped,
                 ),
             )
         )
         try:  # the lost maps relocalize while the parent runs this frame's selector step
-            pipeline.localize(stamp_ns, derived, names=lost)
+            relocalize_when_idle(pipeline, stamp_ns, derived, lost, gate, newer_waiting=front.poll)
         except Exception as exc:  # isolation: the parent stops the chair on this reply
             results.send(("error", f"{type(exc).__name__}: {exc}"))
         del derived
@@ -320,12 +343,14 @@ class WorkerStats:
     ``transfer_cpu_ns``: the parent's CPU time per frame to copy both images into shared memory
     and send the header; ``stage_cpu_ns``: the worker's CPU time (ns) per deriver and localizer
     name, summed over all frames; ``reloc_granted``/``reloc_deferred``: the worker's
-    relocalization budget (:mod:`robotstack.runtime.reloc_budget`)."""
+    relocalization budget (:mod:`robotstack.runtime.reloc_budget`); ``reloc_skipped``: frames a
+    lost map did not run because a newer frame was waiting (:class:`IdleGate`)."""
 
     transfer_cpu_ns: list[int] = field(default_factory=list)
     stage_cpu_ns: dict[str, int] = field(default_factory=dict)
     reloc_granted: int = 0
     reloc_deferred: int = 0
+    reloc_skipped: int = 0
 
 
 class ProcessLocalizer:
@@ -479,7 +504,7 @@ class ProcessLocalizer:
         expected = self._in_flight.popleft()
         if kind != "result":
             raise LocalizationWorkerError(f"localization worker failed: {detail}")
-        stamp_ns, estimates, stage_ns, (granted, deferred) = detail
+        stamp_ns, estimates, stage_ns, (granted, deferred), skipped = detail
         if stamp_ns != expected:
             raise LocalizationWorkerError(
                 f"localization worker answered frame {stamp_ns} ns, expected {expected} ns"
@@ -488,6 +513,7 @@ class ProcessLocalizer:
         stats = self.stats
         stats.stage_cpu_ns = {str(k): int(v) for k, v in stage_ns.items()}
         stats.reloc_granted, stats.reloc_deferred = int(granted), int(deferred)
+        stats.reloc_skipped = int(skipped)
         return int(stamp_ns), {str(name): _from_tuple(item) for name, item in estimates}
 
     def localize(self, stamp_ns: int, frame: StereoFrame) -> Mapping[str, PoseEstimate]:

@@ -209,3 +209,44 @@ def test_a_lost_map_runs_after_the_estimates_and_is_lost_for_the_selector(tmp_pa
     assert late.error == "relocalizing after this frame's step (scripted loss)"
     after = pipeline.localize(200, derived, names=lost)  # the map runs after the estimates
     assert after["map2"].ok and worker.lost_maps(pipeline) == []  # tracks from the next frame
+
+
+def test_a_lost_map_runs_after_the_estimates_only_while_no_newer_frame_waits(
+    tmp_path: Path,
+) -> None:
+    clock = ManualClock(1_000_000_000)
+    cfg = load(tmp_path)
+    pipeline = assembly.build_pipeline(cfg, clock, scripted_manager())
+    WORLD.reset(Pose2D.identity)
+    WORLD.lost = {"map2"}
+    frame = _frame(0, 1)
+    pipeline.process(100, {STEREO_FRAME: frame})
+    lost = worker.lost_maps(pipeline)
+    assert lost == ["map2"]
+    WORLD.lost = set()
+    gate = worker.IdleGate(max_wait_ns=1_000)
+    ran = worker.relocalize_when_idle(  # never ran in the gate: runs although a frame waits
+        pipeline,
+        200,
+        pipeline.derive({STEREO_FRAME: frame}),
+        lost,
+        gate,
+        newer_waiting=lambda: True,
+    )
+    assert ran["map2"].ok
+    WORLD.lost = {"map2"}
+    pipeline.process(300, {STEREO_FRAME: frame})
+    WORLD.lost = set()
+    derived = pipeline.derive({STEREO_FRAME: frame})
+    held = worker.relocalize_when_idle(
+        pipeline, 400, derived, lost, gate, newer_waiting=lambda: True
+    )
+    assert held == {} and worker.lost_maps(pipeline) == ["map2"] and gate.skipped == 1
+    asked: list[bool] = []
+
+    def idle() -> bool:
+        asked.append(False)
+        return False
+
+    ran = worker.relocalize_when_idle(pipeline, 500, derived, lost, gate, newer_waiting=idle)
+    assert ran["map2"].ok and asked == [False] and worker.lost_maps(pipeline) == []

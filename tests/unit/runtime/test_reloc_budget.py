@@ -1,12 +1,13 @@
 """The per-frame relocalization budget: at most one try per frame across maps, round-robin over
 the lost maps, a deferral never a pose (the visual localizer's side is in
-tests/unit/visual/test_localizer_reloc_permit.py)."""
+tests/unit/visual/test_localizer_reloc_permit.py); the map process's idle gate: a lost map
+waits while a newer frame does, up to its longest wait."""
 
 from __future__ import annotations
 
 import pytest
 
-from robotstack.runtime.reloc_budget import RelocalizationBudget
+from robotstack.runtime.reloc_budget import IdleGate, RelocalizationBudget
 
 
 def test_one_try_per_frame_and_the_lost_maps_take_turns() -> None:
@@ -69,3 +70,27 @@ def test_an_exempt_map_is_always_granted_and_uses_no_budget() -> None:
     assert budget.permit("map3", 1)  # the frame's one try is still there for a lost map
     assert not budget.permit("map4", 1)
     assert (budget.granted, budget.deferred) == (1, 1)
+
+
+def test_the_idle_gate_holds_a_lost_map_back_while_a_newer_frame_waits() -> None:
+    gate = IdleGate(max_wait_ns=500)
+    assert gate.allow("map3", 0, newer_waiting=True)  # never ran: runs whatever waits
+    assert not gate.allow("map3", 100, newer_waiting=True)
+    assert not gate.allow("map3", 499, newer_waiting=True)
+    assert gate.skipped == 2
+    assert gate.allow("map3", 600, newer_waiting=False)  # idle: runs
+
+
+def test_the_idle_gate_lets_a_map_run_once_it_waited_max_wait_of_frame_time() -> None:
+    gate = IdleGate(max_wait_ns=500)
+    assert gate.allow("map3", 0, newer_waiting=False)
+    assert not gate.allow("map3", 499, newer_waiting=True)
+    assert gate.allow("map3", 500, newer_waiting=True)  # overdue: the process is always behind
+    assert not gate.allow("map3", 600, newer_waiting=True)
+    assert gate.allow("map3", 100, newer_waiting=True)  # the stream went back (a replay restart)
+    assert gate.allow("map4", 600, newer_waiting=True)  # each map waits on its own
+
+
+def test_the_idle_gate_wants_a_positive_wait() -> None:
+    with pytest.raises(ValueError, match="max_wait_ns"):
+        IdleGate(max_wait_ns=0)
