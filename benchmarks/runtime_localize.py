@@ -23,7 +23,9 @@ Figures per mode: frames exposed, read, localized (selector step handed to the c
 dropped (exposed but never localized), OK per map; wall Hz (localized / s); CPU ms per frame of
 each stage (the front end's calling thread and each map, the image transfer into shared memory,
 the selector step), of each worker process and of this process; relocalization tries granted /
-deferred; latency from frame stamp to the selector step handed over, p50/p99/max; the control
+deferred, frames a lost map skipped (a newer one waiting); latency from frame stamp to the
+selector step handed over, p50/p99/max, and its parts: stamp to submitted to the worker, submitted
+to estimates collected; the not-OK reasons per map; the control
 loop's command lateness (end of the step, CAN frame sent, minus its deadline) p50/p99/max. The
 machine may be shared: the CPU figures hold however loaded it is, wall Hz and latencies only on
 an idle machine.
@@ -174,6 +176,32 @@ def count_selector(
     return select, ok, cpu, reasons
 
 
+class LatencyParts:
+    """Wraps a worker's ``submit`` and ``collect`` to time each frame's way (ns, ``clock``):
+    frame stamp to submitting (the camera's wait for a free slot and the read), submitting to
+    estimates collected (front end, maps and the waits for a core or for the other frame)."""
+
+    def __init__(self, worker: ProcessLocalizer, clock: Clock) -> None:
+        self._clock = clock
+        self._submit, self._collect = worker.submit, worker.collect
+        self._submitted: dict[int, int] = {}
+        self.to_submit_ns: list[int] = []
+        self.to_collect_ns: list[int] = []
+        worker.submit = self.submit  # type: ignore[method-assign]
+        worker.collect = self.collect  # type: ignore[method-assign]
+
+    def submit(self, stamp_ns: int, frame: StereoFrame) -> None:
+        now = self._clock.now_ns()  # before the send: the collector may not pop it earlier
+        self._submitted[stamp_ns] = now
+        self.to_submit_ns.append(now - stamp_ns)
+        self._submit(stamp_ns, frame)
+
+    def collect(self) -> tuple[int, dict[str, PoseEstimate]]:
+        stamp_ns, estimates = self._collect()
+        self.to_collect_ns.append(self._clock.now_ns() - self._submitted.pop(stamp_ns))
+        return stamp_ns, estimates
+
+
 def process_cpu_s(pid: int) -> float:
     """User + system CPU time (s) of process ``pid`` so far (Linux /proc)."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -233,6 +261,7 @@ def run_mode(
         for name, pid in named:
             if pid is not None:
                 pids[name] = pid
+    parts = None if worker is None else LatencyParts(worker, clock)
     sampler = Sampler(clock, lambda: loop.frames_localized, pids)
     load_before = os.getloadavg()
     summary = runtime.run(duration_s=seconds, status_period_s=0.5, on_status=sampler)
@@ -266,12 +295,19 @@ def run_mode(
         "reloc_deferred": stats.reloc_deferred if stats else None,
         "reloc_skipped": getattr(stats, "reloc_skipped", None),
         "latency_ms": percentiles_ms(loop.latency_ns),
+        "stamp_to_submit_ms": percentiles_ms(parts.to_submit_ns if parts else []),
+        "submit_to_collect_ms": percentiles_ms(parts.to_collect_ns if parts else []),
         "command_lateness_ms": percentiles_ms(done_late),
         "cycles": summary.cycles,
         "ended": summary.reason,
         "load_before": [round(x, 2) for x in load_before],
         "load_after": [round(x, 2) for x in os.getloadavg()],
     }
+
+
+def _p50_p99(figures: object) -> str:
+    assert isinstance(figures, dict)
+    return f"{figures.get('p50', math.nan):.1f}/{figures.get('p99', math.nan):.1f} ms"
 
 
 def report(result: dict[str, object]) -> str:
@@ -309,6 +345,8 @@ def report(result: dict[str, object]) -> str:
             f"{lat.get('p99', math.nan):.1f} max {lat.get('max', math.nan):.1f} ms | "
             f"control command lateness p50 {late.get('p50', math.nan):.2f} p99 "
             f"{late.get('p99', math.nan):.2f} max {late.get('max', math.nan):.2f} ms",
+            f"  of which stamp->submitted p50/p99 {_p50_p99(result['stamp_to_submit_ms'])}, "
+            f"submitted->estimates collected p50/p99 {_p50_p99(result['submit_to_collect_ms'])}",
             f"  load {result['load_before'][0]:.2f} -> {result['load_after'][0]:.2f}",  # type: ignore[index]
         ]
     )
