@@ -14,8 +14,7 @@ the map process, a third the estimates (plain tuples) back. Two frames are in fl
 core while the maps of the older one run on the other. In the map process the maps that track
 run first and their estimates go back at once; the lost maps run after that, with a per-frame
 relocalization budget (:mod:`robotstack.runtime.reloc_budget`), and only while no newer frame
-waits for the tracking maps (:func:`relocalize_when_idle`), one SCHED_FIFO step below the front
-end when the worker runs realtime (:func:`one_step_below`), and are LOST for that frame's
+waits for the tracking maps (:func:`relocalize_when_idle`), and are LOST for that frame's
 selector step (:func:`relocalizing`). :meth:`ProcessLocalizer.localize` (one frame, waiting for
 its estimates) remains for callers that want no overlap. The camera thread waits, never the
 control loop. A worker that dies, refuses or does not answer within ``reply_timeout_s`` raises
@@ -30,7 +29,7 @@ import dataclasses
 import multiprocessing as mp
 import os
 import time
-from collections.abc import Callable, Collection, Iterator, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
@@ -238,33 +237,11 @@ def _frame_from(blocks: dict[str, SharedMemory], header: tuple[Any, ...]) -> Ste
     )
 
 
-def _set_fifo(priority: int) -> None:
-    """This thread SCHED_FIFO at ``priority`` (1-99)."""
-    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-
-
-@contextlib.contextmanager
-def one_step_below(
-    priority: int | None, set_priority: Callable[[int], None] = _set_fifo
-) -> Iterator[None]:
-    """Run the block at SCHED_FIFO ``priority - 1``, back to ``priority`` after it (the map
-    process's relocalizations: the front end, at ``priority``, preempts them). Nothing changes
-    when ``priority`` is None (not realtime) or 1 (no step below)."""
-    if priority is None or priority <= 1:
-        yield
-        return
-    set_priority(priority - 1)
-    try:
-        yield
-    finally:
-        set_priority(priority)
-
-
 def _start(payload: Mapping[str, Any], *, derive_only: bool) -> LocalizationPipeline:
     single_threaded_blas()
     priority = payload["realtime_priority"]
     if priority is not None:
-        _set_fifo(priority)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     return _pipeline_from_payload(payload, derive_only=derive_only)
 
 
@@ -353,10 +330,7 @@ def maps_main(front: Connection, results: Connection, payload: dict[str, Any]) -
             )
         )
         try:  # the lost maps relocalize while the parent runs this frame's selector step
-            with one_step_below(payload["realtime_priority"]):
-                relocalize_when_idle(
-                    pipeline, stamp_ns, derived, lost, gate, newer_waiting=front.poll
-                )
+            relocalize_when_idle(pipeline, stamp_ns, derived, lost, gate, newer_waiting=front.poll)
         except Exception as exc:  # isolation: the parent stops the chair on this reply
             results.send(("error", f"{type(exc).__name__}: {exc}"))
         del derived

@@ -250,17 +250,3 @@ def test_a_lost_map_runs_after_the_estimates_only_while_no_newer_frame_waits(
 
     ran = worker.relocalize_when_idle(pipeline, 500, derived, lost, gate, newer_waiting=idle)
     assert ran["map2"].ok and asked == [False] and worker.lost_maps(pipeline) == []
-
-
-def test_relocalization_runs_one_fifo_step_below_and_the_priority_comes_back() -> None:
-    set_to: list[int] = []
-    with worker.one_step_below(7, set_to.append):
-        assert set_to == [6]
-    assert set_to == [6, 7]
-    with pytest.raises(RuntimeError), worker.one_step_below(7, set_to.append):
-        raise RuntimeError("a failing map")
-    assert set_to == [6, 7, 6, 7]
-    for priority in (None, 1):  # not realtime, or no step below
-        with worker.one_step_below(priority, set_to.append):
-            pass
-    assert set_to == [6, 7, 6, 7]
