@@ -60,6 +60,7 @@ def _run(
         maps=maps,
         policy=StepPolicy.INTERPOLATE,
         max_age_ns=params.max_age_ns,
+        jump_m=params.e_th_m,
     )
     run = run_offline(steps, MapSelector(list(maps), params))
     return run, step_errors(run, truth, max_age_ns=params.max_age_ns)

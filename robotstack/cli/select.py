@@ -155,7 +155,14 @@ def select_trajectories(
         name: EstimateBuffer.from_trajectory(traj, source=name, frame=name)
         for name, traj in maps.items()
     }
-    steps = form_steps(stamps, odom=odom, maps=buffers, policy=policy, max_age_ns=params.max_age_ns)
+    steps = form_steps(
+        stamps,
+        odom=odom,
+        maps=buffers,
+        policy=policy,
+        max_age_ns=params.max_age_ns,
+        jump_m=params.e_th_m,
+    )
     return run_offline(steps, MapSelector(list(buffers), params))
 
 

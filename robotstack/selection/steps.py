@@ -9,14 +9,19 @@ estimate per source under a :class:`StepPolicy`:
   (b - a <= max age), the pose linearly interpolated at t (yaw along the shorter arc), stamped t;
   otherwise the same as ``LATEST``. A wider bracket is a gap: interpolating across it would
   invent poses the localizer never gave, and the stamps a source yields would run back when a
-  step inside the gap interpolates and a later one falls back to the older pose. Offline replay
-  has the bracketing pose; online it arrives one frame later, so the runtime uses ``LATEST``.
+  step inside the gap interpolates and a later one falls back to the older pose. A bracket
+  across a jump is treated the same (``LATEST``) when a reference stream (the odometry) is
+  given: the later pose lies ``jump_m`` or more from the earlier one carried to its stamp by
+  the reference's motion (a relocalization), so a pose between them is neither of the two the
+  localizer gave. Offline replay has the bracketing pose; online it arrives one frame later,
+  so the runtime uses ``LATEST``.
 """
 
 from __future__ import annotations
 
 import bisect
 import enum
+import math
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 
@@ -80,9 +85,20 @@ class EstimateBuffer:
         del self._stamps[:keep_from]
         del self._estimates[:keep_from]
 
-    def sample(self, stamp_ns: int, policy: StepPolicy, max_age_ns: int) -> PoseEstimate | None:
+    def sample(
+        self,
+        stamp_ns: int,
+        policy: StepPolicy,
+        max_age_ns: int,
+        *,
+        reference: EstimateBuffer | None = None,
+        jump_m: float = math.inf,
+    ) -> PoseEstimate | None:
         """This source's estimate for the step at ``stamp_ns``; ``None`` when nothing is
-        stamped at or before it."""
+        stamped at or before it. With a ``reference`` (frame: its own, e.g. ``odom``), an
+        interpolation also needs the bracketing poses to agree with the reference's motion
+        between their stamps to within ``jump_m`` (m); where that cannot be checked (no
+        reference pose at either stamp) it falls back to the earlier pose as well."""
         index = bisect.bisect_right(self._stamps, stamp_ns)
         if index == 0:
             return None
@@ -95,6 +111,7 @@ class EstimateBuffer:
             or after.pose is None
             or not (before.ok and after.ok)
             or after.stamp_ns - before.stamp_ns > max_age_ns
+            or (reference is not None and _jumps(before, after, reference, max_age_ns, jump_m))
         ):
             return before
         fraction = (stamp_ns - before.stamp_ns) / (after.stamp_ns - before.stamp_ns)
@@ -105,6 +122,31 @@ class EstimateBuffer:
             Status.OK,
             before.pose.interpolate(after.pose, fraction),
         )
+
+
+def _jumps(
+    before: PoseEstimate,
+    after: PoseEstimate,
+    reference: EstimateBuffer,
+    max_age_ns: int,
+    jump_m: float,
+) -> bool:
+    """Whether ``after`` lies ``jump_m`` (m) or more from ``before`` carried to its stamp by
+    the reference's motion between the two stamps (``True`` also when the reference has no
+    pose at either stamp: the bracket is not known to be free of a jump)."""
+    assert before.pose is not None and after.pose is not None
+    start = reference.sample(before.stamp_ns, StepPolicy.INTERPOLATE, max_age_ns)
+    end = reference.sample(after.stamp_ns, StepPolicy.INTERPOLATE, max_age_ns)
+    if (
+        start is None
+        or end is None
+        or start.pose is None
+        or end.pose is None
+        or start.stamp_ns != before.stamp_ns
+        or end.stamp_ns != after.stamp_ns
+    ):
+        return True
+    return (before.pose @ end.pose.relative_to(start.pose)).distance_to(after.pose) >= jump_m
 
 
 @dataclass(frozen=True, slots=True)
@@ -124,10 +166,17 @@ def form_steps(
     maps: Mapping[str, EstimateBuffer],
     policy: StepPolicy,
     max_age_ns: int,
+    jump_m: float | None = None,
 ) -> Iterator[Step]:
-    """One :class:`Step` per stamp, sampled from the buffers under ``policy``."""
+    """One :class:`Step` per stamp, sampled from the buffers under ``policy``; with ``jump_m``
+    (m), a map's pose is not interpolated across a jump of that size or more against the
+    odometry's motion (see the module docstring)."""
+    reference, limit = (None, math.inf) if jump_m is None else (odom, jump_m)
     for stamp in stamps_ns:
-        sampled = {name: buf.sample(stamp, policy, max_age_ns) for name, buf in maps.items()}
+        sampled = {
+            name: buf.sample(stamp, policy, max_age_ns, reference=reference, jump_m=limit)
+            for name, buf in maps.items()
+        }
         yield Step(
             stamp,
             {name: est for name, est in sampled.items() if est is not None},

@@ -73,3 +73,37 @@ def test_from_trajectory_and_form_steps() -> None:
     assert steps[0].maps == {} and steps[0].odom is None
     assert steps[1].maps["a"].pose == Pose2D(0.5, 0.0, 0.0)
     assert steps[1].odom is not None and steps[1].odom.frame == "odom"
+
+
+def test_no_interpolation_across_a_jump_against_the_odometry() -> None:
+    # The map's poses 100 ms apart are 1.0 m apart; the odometry moved 0.1 m: a relocalization
+    # jump of 0.9 m (seed 15 of the realistic streams selected a pose halfway along one).
+    jumped = EstimateBuffer("a", [ok(0, 0.0), ok(100 * MS, 1.0)])
+    odom = EstimateBuffer(
+        "odometry", [ok(k * 50 * MS, 0.05 * k, source="odometry") for k in range(3)]
+    )
+    assert jumped.sample(50 * MS, StepPolicy.INTERPOLATE, MAX_AGE) == ok(50 * MS, 0.5)
+    assert jumped.sample(
+        50 * MS, StepPolicy.INTERPOLATE, MAX_AGE, reference=odom, jump_m=0.2
+    ) == ok(0, 0.0)
+    # A bracket that moves as the odometry does is interpolated.
+    smooth = EstimateBuffer("a", [ok(0, 3.0), ok(100 * MS, 3.1)])
+    mid = smooth.sample(50 * MS, StepPolicy.INTERPOLATE, MAX_AGE, reference=odom, jump_m=0.2)
+    assert mid is not None and mid.stamp_ns == 50 * MS and mid.pose is not None
+    assert mid.pose.x == pytest.approx(3.05)
+    # Where the odometry does not reach the bracket the jump cannot be ruled out: no pose between.
+    short = EstimateBuffer("odometry", [ok(0, 0.0, source="odometry")])
+    assert smooth.sample(
+        50 * MS, StepPolicy.INTERPOLATE, MAX_AGE, reference=short, jump_m=0.2
+    ) == ok(0, 3.0)
+    steps = list(
+        form_steps(
+            [50 * MS],
+            odom=odom,
+            maps={"a": jumped},
+            policy=StepPolicy.INTERPOLATE,
+            max_age_ns=MAX_AGE,
+            jump_m=0.2,
+        )
+    )
+    assert steps[0].maps["a"] == ok(0, 0.0)
