@@ -191,6 +191,9 @@ class MapSelector:
         self._missed = np.zeros(n, dtype=bool)
         self._anchor: list[tuple[Pose2D, int] | None] = [None] * n
         self._odom_epoch = 0
+        #: Per map at the current step, when it was fresh at the step before too: its distance
+        #: (m) from its previous pose carried by the odometry's motion since (NaN otherwise).
+        self._jump = np.full(n, np.nan)
 
     @property
     def valid(self) -> tuple[str, ...]:
@@ -349,21 +352,19 @@ class MapSelector:
         leaves M_pos (a late-only gap keeps a compared map's place, and its jump would
         otherwise be selected when no other compared map is there to disagree)."""
         p = self.params
+        moved = self._own_motion_error(present, poses, odom_pose)
+        self._jump = np.where(present & (self._gap == 0), moved, np.nan)
         back = present & (self._gap > 0) & self._maps.has_prev
         for i in np.flatnonzero(back).tolist():
-            anchor = self._anchor[i]
-            if anchor is None or anchor[1] != self._odom_epoch or odom_pose is None:
+            e = float(moved[i])
+            if math.isnan(e):
                 text = "back: no odometry across the gap, window restarts"
+            elif e < p.e_th_m:
+                events[i].append(
+                    f"back: e={e:.3f} m < e_th to its last pose carried by odometry, window kept"
+                )
+                continue
             else:
-                prev = Pose2D(*self._maps.prev[i].tolist())
-                carried = prev @ odom_pose.relative_to(anchor[0])
-                e = math.hypot(poses[i, 0] - carried.x, poses[i, 1] - carried.y)
-                if e < p.e_th_m:
-                    events[i].append(
-                        f"back: e={e:.3f} m < e_th to its last pose carried by odometry, "
-                        "window kept"
-                    )
-                    continue
                 text = f"back: e={e:.3f} m >= e_th to its last pose carried by odometry, "
                 text += "window restarts"
             self._maps.has_prev[i] = False
@@ -380,6 +381,24 @@ class MapSelector:
         if p.bridge_gaps:
             keep |= ~present & (2 * self._gap <= p.window)
         return keep
+
+    def _own_motion_error(
+        self, present: NDArray[np.bool_], poses: NDArray[np.float64], odom_pose: Pose2D | None
+    ) -> NDArray[np.float64]:
+        """Per present map with a previous pose: the planar distance (m) of its pose now from
+        its previous pose carried to this step by the odometry's motion since (eq. 5 against
+        its own dead-reckoned pose); NaN where that is not defined (no odometry now or at its
+        previous pose, or the odometry went missing in between)."""
+        out = np.full(len(self.map_names), np.nan)
+        if odom_pose is None:
+            return out
+        for i in np.flatnonzero(present & self._maps.has_prev).tolist():
+            anchor = self._anchor[i]
+            if anchor is None or anchor[1] != self._odom_epoch:
+                continue
+            carried = Pose2D(*self._maps.prev[i].tolist()) @ odom_pose.relative_to(anchor[0])
+            out[i] = math.hypot(poses[i, 0] - carried.x, poses[i, 1] - carried.y)
+        return out
 
     def _on_empty(self, events: list[list[str]]) -> None:
         """The last compared valid map went missing: apply ``params.on_empty``."""
@@ -502,6 +521,7 @@ class MapSelector:
         """Pending maps with a full window join the comparison (:meth:`_admit_pending`), then
         Algorithm 1, then Algorithm 2, on the current poses (eq. 5 distances)."""
         p = self.params
+        compared_before = self._valid & ~self._pending
         newcomers = self._admit_pending(present, poses, events)
         # Every compared valid map has a full window here: it has been present (or late) since
         # it was compared first (or readmitted with a full window), else it would have left. A
@@ -521,6 +541,7 @@ class MapSelector:
                 f"alg1: e={e[row, col]:.3f} m >= e_th to {self.map_names[j]} "
                 f"and v={v[i]:.4g} > {v[j]:.4g}"
             )
+        self._leave_on_jump(present & compared_before, events)
         pos = np.flatnonzero(self._valid & ~self._pending & present)
         neg = np.flatnonzero(~self._valid & present & ~np.isnan(v))
         if len(pos) == 0 or len(neg) == 0:
@@ -541,6 +562,25 @@ class MapSelector:
                     f"out: e={e[k, far]:.3f} m >= e_th to {self.map_names[int(pos[far])]}, "
                     "which was compared before"
                 )
+
+    def _leave_on_jump(self, candidates: NDArray[np.bool_], events: list[list[str]]) -> None:
+        """After Algorithm 1: a ``candidate`` (present, compared before this step) still valid
+        whose pose moved e_th or more away from its
+        previous step's pose carried by the odometry (a relocalization jump without a gap)
+        leaves M_pos, as one back from a gap that fails that check does. Algorithm 1 needs a
+        pair, so without this a lone compared map's jump would be selected; and of a pair, the
+        jumped map can win Algorithm 1 on v noise (a jump of d adds only about alpha * d / w
+        to v). Its window is kept: it returns through Algorithm 2 (or, after a
+        re-initialization, starts near the carried selection), so it is selected again only
+        where another reference agrees with its new pose. A map that starts at this step was
+        confirmed by that start (agreeing maps, or the carried selection) and is not checked."""
+        jumped = candidates & self._valid & (self._jump >= self.params.e_th_m)
+        for i in np.flatnonzero(jumped).tolist():
+            self._valid[i] = False
+            events[i].append(
+                f"jump: e={self._jump[i]:.3f} m >= e_th to its last pose carried by odometry, "
+                "leaves the valid set"
+            )
 
     def _carried(self) -> bool:
         """Whether the last selection can be carried to this step by the odometry: there is

@@ -727,3 +727,45 @@ def test_after_a_reinit_the_last_selection_is_not_carried_across_missing_odometr
     results = [driver.step({"c": None}) for _ in range(W + 1)]
     assert results[-1].selected in ("a", "b")
     assert results[-1].trace.maps["b"].event == "compared: window full, one of 2 agreeing maps"
+
+
+def test_the_only_compared_map_jumping_without_a_gap_is_not_selected() -> None:
+    """A lone compared map jumps 0.94 m between two consecutive fresh poses. Algorithm 1 needs
+    a pair, so before this check the jump went into v only and the map stayed selected 0.94 m
+    off. Checked against its previous pose carried by odometry it leaves the valid set; after
+    the re-initialization it starts again only when it is back near the last selection
+    carried by odometry."""
+    driver = Driver(("a",), PARAMS)
+    assert driver.run(2 * W)[-1].selected == "a"
+    result = driver.step({"a": offset(driver.k, JUMP)})
+    a = result.trace.maps["a"]
+    assert result.status is SelectionStatus.NO_VALID_MAP and result.pose is None
+    assert a.event is not None and a.event.startswith(
+        "jump: e=0.943 m >= e_th to its last pose carried by odometry, leaves the valid set"
+    )
+    results = [driver.step({"a": offset(driver.k, JUMP)}) for _ in range(3 * W)]
+    assert all(r.pose is None for r in results)
+    back = driver.step()
+    assert back.selected == "a" and back.pose is not None
+    assert back.pose.distance_to(path_pose(driver.k - 1)) < 1e-9
+
+
+def test_a_jumped_map_that_wins_algorithm_1_on_v_is_not_selected() -> None:
+    """Of two compared maps, b zigzags 0.15 m about the path (within e_th of a, but a large v)
+    and a jumps 0.94 m: the jump adds only about alpha * 0.94 / w to a's v, so Algorithm 1
+    removes b, the right map, and a stayed selected 0.94 m off. The jump check takes a out
+    after Algorithm 1: nothing is selected, the robot stops."""
+    driver = Driver(("a", "b"), PARAMS)
+
+    def zigzag(k: int) -> Pose2D:
+        return path_pose(k) @ Pose2D(0.0, 0.15 if k % 2 else -0.15, 0.0)
+
+    for _ in range(2 * W):
+        assert driver.step({"b": zigzag(driver.k)}).status is not SelectionStatus.NO_VALID_MAP
+    assert driver.results[-1].selected == "a"
+    result = driver.step({"a": offset(driver.k, JUMP), "b": zigzag(driver.k)})
+    a, b = result.trace.maps["a"], result.trace.maps["b"]
+    assert b.event is not None and b.event.startswith("alg1:")  # the paper's rule, on v
+    assert a.event is not None and a.event.startswith("jump: e=0.943 m")
+    assert result.status is SelectionStatus.NO_VALID_MAP and result.pose is None
+    assert b.valid is False and a.pending  # b known to disagree, a not confirmed
