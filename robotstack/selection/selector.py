@@ -215,7 +215,9 @@ class MapSelector:
         compared valid map leaves the valid set, a pending one stays, and its window restarts
         unless the gap may be bridged (``bridge_gaps``, checked the same way when it is back).
         Every present map pose is brought to the odometry's stamp with the odometry motion in
-        between, so maps are compared at one time.
+        between, so maps are compared at one time. A compared map fresh at consecutive steps
+        whose pose jumps e_th or more from its previous one carried by odometry leaves the
+        valid set after Algorithm 1 (see ``docs/selection.md``, "Jumps without a gap").
         Raises :class:`InputError` for unknown map names, an estimate whose source differs from
         its key, stamps after the step, or stamps that run back.
         """
