@@ -15,8 +15,10 @@ and prints, per configuration over all drives:
 
 Then, per drive under the default configuration (and, to compare, with ``max_gap_s`` at
 ``max_age_s``, where no pose is ever late): the maps, the coverage, where the rest of the fresh
-time went (warming up at the start, warming up later, no valid map, no fresh map), the selected
-and the best single map's mean error and the largest selected error. ``--quick`` runs only
+time went (warming up at the start, warming up later, no valid map, no fresh map), the share
+of the fresh time at which no map was within e_th of the truth ("no right": only a wrong pose
+could have been selected there), the selected and the best single map's mean error and the
+largest selected error. ``--quick`` runs only
 these two configurations, ``--config LABEL`` (repeatable) only the configurations named.
 """
 
@@ -27,6 +29,7 @@ import statistics
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numpy.typing import NDArray
 
 from robotstack.cli.select import select_trajectories, step_stamps
 from robotstack.selection import EmptySetPolicy, SelectionResult, SelectorParams
@@ -68,6 +71,9 @@ class DriveResult:
     best_single_mean_m: float
     #: Share of the fresh steps lost to each of :data:`LOSSES`.
     losses: dict[str, float]
+    #: Share of the fresh steps at which no map's pose lies within e_th of the truth: nothing
+    #: right could be selected there, so coverage above ``1 - no_right_map`` needs a wrong pose.
+    no_right_map: float
 
 
 def run_drive(seed: int, params: SelectorParams, policy: StepPolicy) -> DriveResult:
@@ -88,7 +94,23 @@ def run_drive(seed: int, params: SelectorParams, policy: StepPolicy) -> DriveRes
         selected.max_m if selected else float("nan"),
         min(singles),
         _losses(run.results, params.window),
+        _no_right_map(run.results, errors, params.e_th_m),
     )
+
+
+def _no_right_map(
+    results: list[SelectionResult], errors: dict[str, NDArray[np.float64]], e_th_m: float
+) -> float:
+    """Share of the steps with a fresh map pose at which no map's compared pose is within
+    ``e_th_m`` of the truth (maps' errors from :func:`step_errors`)."""
+    maps = [name for name in errors if name != SELECTED]
+    fresh = [
+        k
+        for k, r in enumerate(results)
+        if any(m.input is InputState.OK for m in r.trace.maps.values())
+    ]
+    wrong = [k for k in fresh if not any(errors[name][k] < e_th_m for name in maps)]
+    return len(wrong) / len(fresh) if fresh else 0.0
 
 
 def _losses(results: list[SelectionResult], window: int) -> dict[str, float]:
@@ -111,12 +133,12 @@ def _losses(results: list[SelectionResult], window: int) -> dict[str, float]:
 def _print_per_drive(label: str, seeds: range, results: list[DriveResult]) -> None:
     print(f"\nper drive, {label}:")
     losses = " ".join(f"{k:>9}" for k in LOSSES)
-    print(f"seed maps coverage {losses}    mean best map    max")
+    print(f"seed maps coverage {losses}  no right    mean best map    max")
     for seed, r in zip(seeds, results, strict=True):
         lost = " ".join(f"{r.losses[k]:>9.1%}" for k in LOSSES)
         print(
-            f"{seed:>4} {r.maps:>4} {r.coverage:>8.1%} {lost} {r.mean_m:>7.3f} "
-            f"{r.best_single_mean_m:>8.3f} {r.max_m:>6.2f}"
+            f"{seed:>4} {r.maps:>4} {r.coverage:>8.1%} {lost} {r.no_right_map:>9.1%} "
+            f"{r.mean_m:>7.3f} {r.best_single_mean_m:>8.3f} {r.max_m:>6.2f}"
         )
 
 
