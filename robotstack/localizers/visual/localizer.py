@@ -1,20 +1,21 @@
 """Localization mode in a visual sparse map: tracking only, the map is never changed.
 
-Per frame (ORB-SLAM2's localization mode):
+Per frame, the mapper's tracker in localization mode (:class:`.tracking.Tracker` on a
+:class:`.map_view.LoadedMapView`, ORB-SLAM2's ``InformOnlyTracking``): the constant-velocity
+motion model scaled by the frame interval, the projection search of the local map with PnP
+RANSAC and motion-only refinement (:mod:`.pose_solver`), the local-map search and refinement,
+the wide-baseline fallback when the motion model fails, and relocalization from the place
+index's candidate keyframes (:mod:`.place`). This module adds what a localizer answers for:
 
-1. predict the camera pose with a constant-velocity motion model (scaled by the frame interval);
-2. project the points of the local map (keyframes that saw the last frame's matches and their
-   covisible neighbours) that pass the visibility tests, match them on the keypoint grid in a wide
-   window and refine the predicted pose on them (robust motion-only Gauss-Newton with stereo
-   residuals, :mod:`.pose_solver`); too few inliers and the frame goes to relocalization;
-3. project the local map again with that pose in a narrow window (keypoints one level below
-   the predicted one or at it, as ORB-SLAM2's local-map search) for more matches, and refine
-   again (χ² gate on the reprojection error scaled by the keypoint's octave);
-4. accept the pose when the inliers reach ``min_inliers``, their RMS reprojection error is small
-   and the pose stays within ``max_jump_m``/``max_jump_rad`` of the prediction; otherwise
-   relocalize: retrieve keyframes from the place index, PnP RANSAC on each candidate's matches,
-   the same refinement, and accept only a solution with ``reloc_min_inliers`` inliers that no
-   other candidate contradicts (an ambiguous place is LOST, not a guess).
+1. a pose is accepted when the tracker places the frame with ``min_inliers`` inliers, their
+   RMS reprojection error is small, the pose stays within ``max_jump_m``/``max_jump_rad`` of
+   the motion model's prediction and its position standard deviation (from the refinement's
+   information matrix) is below ``max_position_sigma_m``; otherwise the frame relocalizes;
+2. a relocalization is accepted only with ``reloc_min_inliers`` inliers (and a share of a
+   typical keyframe's points), a stricter position sigma, and when no other candidate
+   contradicts it (an ambiguous place is LOST, not a guess); while lost it is tried at most
+   every ``reloc_interval_s`` of frame time;
+3. frames of another calibration than the map's are LOST.
 
 Output: map→base_link :class:`PoseEstimate` (``T_map_base = T_map_cam @ inv(T_base_cam)``, the
 map's camera mount), planar (x, y, yaw of base_link), ``quality`` = inlier count. The full 3D pose
@@ -28,25 +29,18 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from robotstack.errors import ConfigError
 from robotstack.estimate import PoseEstimate, Status
 from robotstack.geometry import Pose2D
-from robotstack.localizers.visual.geometry3d import (
-    invert_pose,
-    matrix_to_rotvec,
-    rotation_angle,
-    rotvec_to_matrix,
-    yaw_pose,
-)
-from robotstack.localizers.visual.matching import search_by_projection
-from robotstack.localizers.visual.model import StereoFeatures, VisualMap, close_right_x
-from robotstack.localizers.visual.place import PlaceIndex, point_keyframe_matrix
-from robotstack.localizers.visual.pose_solver import PoseFit, refine_pose
-from robotstack.localizers.visual.runs import expand_runs
+from robotstack.localizers.visual.geometry3d import invert_pose, rotation_angle, yaw_pose
+from robotstack.localizers.visual.map_view import LoadedMapView
+from robotstack.localizers.visual.mapping import MapperConfig
+from robotstack.localizers.visual.model import StereoFeatures, VisualMap
+from robotstack.localizers.visual.place import PlaceIndex
+from robotstack.localizers.visual.tracking import Placement, Tracker
 from robotstack.ranges import Range, check_value
 
 #: Name of the derived input this localizer consumes.
@@ -64,8 +58,11 @@ class LocalizerConfig:
     - ``max_rms``: RMS reprojection error of the inliers per residual component (u, v and, for
       stereo keypoints, u_right), in units of their octave's pixel size
       (``scale_factor ** octave`` px), above which the pose is refused.
-    - ``wide_radius_px``/``narrow_radius_px``: search windows of the two projection passes.
-    - ``ransac_px``: RANSAC inlier threshold.
+    - ``wide_radius_px``/``narrow_radius_px``: search windows (px at octave 0) of the
+      tracker's motion-model and local-map projection searches (its ``motion_radius_px`` and
+      ``local_radius_px``).
+    - ``ransac_px``: PnP RANSAC inlier threshold; ``reloc_pnp_iterations``: RANSAC iterations
+      of relocalization and the wide-baseline fallback.
     - ``max_jump_m``/``max_jump_rad``: largest disagreement between a tracked pose and the
       motion-model prediction.
     - ``local_keyframes``: keyframes (by shared matches) whose points form the local map.
@@ -92,6 +89,7 @@ class LocalizerConfig:
     wide_radius_px: float = 10.0
     narrow_radius_px: float = 4.0
     ransac_px: float = 4.0
+    reloc_pnp_iterations: int = 200
     max_jump_m: float = 1.0
     max_jump_rad: float = 0.35
     local_keyframes: int = 8
@@ -119,13 +117,29 @@ class LocalizerConfig:
             values[key] = value
         return LocalizerConfig(**values)
 
+    def tracking(self) -> MapperConfig:
+        """The settings of the tracker in localization mode (the mapper's defaults for the
+        rest: PnP and fallback thresholds)."""
+        return MapperConfig(
+            n_levels=self.n_levels,
+            motion_radius_px=self.wide_radius_px,
+            local_radius_px=self.narrow_radius_px,
+            min_inliers=self.min_inliers,
+            pnp_reprojection_px=self.ransac_px,
+            reference_pnp_iterations=self.reloc_pnp_iterations,
+            local_map_keyframes=self.local_keyframes,
+        )
+
 
 @dataclass(frozen=True)
 class _Solution:
+    """A placement the localizer's checks passed: its ``T_cam_map``, inlier count and RMS
+    error (octave-scaled px per residual component)."""
+
+    placement: Placement
     T_cam_map: NDArray[np.float64]
     inliers: int
     rms: float
-    points: NDArray[np.intp]
     information: NDArray[np.float64]
 
 
@@ -153,27 +167,26 @@ class VisualLocalizer:
         self._name = name
         self._frame = frame or name
         self._timer = stage_timer
-        self.stage_ns: dict[str, int] = {}
-        m = visual_map
-        self._K = m.calibration.K
-        self._point_keyframes = point_keyframe_matrix(m)
-        csc = self._point_keyframes.tocsc()
-        self._kf_points = [
-            csc.indices[csc.indptr[k] : csc.indptr[k + 1]] for k in range(m.n_keyframes)
-        ]
-        self._neighbours = _neighbour_lists(m)
-        per_keyframe = [len(p) for p in self._kf_points]
-        typical = float(np.median(per_keyframe)) if per_keyframe else 0.0
+        self._stage_ns: dict[str, int] = {}
+        self._view = LoadedMapView(visual_map)
         self._reloc_min_inliers = max(
-            self.config.reloc_min_inliers, math.ceil(self.config.reloc_support_fraction * typical)
+            self.config.reloc_min_inliers,
+            math.ceil(self.config.reloc_support_fraction * self._view.typical_keyframe_points()),
         )
-        self._place = PlaceIndex(m, point_keyframes=self._point_keyframes)
-        self._T_base_cam = m.T_base_cam if camera_mount is None else camera_mount
+        self._place = PlaceIndex(visual_map, point_keyframes=self._view.point_keyframes)
+        self._T_base_cam = visual_map.T_base_cam if camera_mount is None else camera_mount
         self._T_cam_base = invert_pose(self._T_base_cam)
         #: Asked (with the frame stamp) before each relocalization the interval allows; False
         #: defers it to a later frame (this one is LOST, the reason stated). A runtime sets it
         #: to share a per-frame budget among maps; ``None``: always allowed.
         self.reloc_permit: Callable[[int], bool] | None = None
+        self._tracker = Tracker(
+            self._view,
+            self.config.tracking(),
+            calibration=visual_map.calibration,
+            T_base_cam=self._T_base_cam,
+            stage_timer=stage_timer,
+        )
         self.reset()
 
     @property
@@ -191,16 +204,20 @@ class VisualLocalizer:
         """4x4 map→base_link pose of the last OK frame (``None`` while lost)."""
         return self._T_map_base
 
+    @property
+    def stage_ns(self) -> dict[str, int]:
+        """CPU time per stage since the last reset (ns, with ``stage_timer``): the tracker's
+        ``projection_match`` and ``pnp`` (PnP RANSAC and refinement), and ``relocalization``
+        (which includes its own projection searches and PnP)."""
+        return {**self._tracker.stage_ns, **self._stage_ns}
+
     def reset(self, initial_pose: Pose2D | None = None) -> None:
         """Forget the tracking state; ``initial_pose`` (map frame, base_link) seeds the search."""
-        self._T_cam_map: NDArray[np.float64] | None = None
-        self._velocity: NDArray[np.float64] | None = None
-        self._last_stamp_ns: int | None = None
-        self._last_dt_ns: int | None = None
-        self._local_kfs: NDArray[np.intp] = np.zeros(0, np.intp)
+        self._tracker.lose()
         self._T_map_base: NDArray[np.float64] | None = None
         self._last_reloc_ns: int | None = None
-        self.stage_ns = {}
+        self._stage_ns = {}
+        self._tracker.stage_ns = {}
         if initial_pose is not None and self.map.n_keyframes:
             line = self.map.reference_line
             nearest = int(
@@ -209,15 +226,7 @@ class VisualLocalizer:
             T_map_base = yaw_pose(
                 initial_pose.x, initial_pose.y, initial_pose.yaw, float(line[nearest, 2])
             )
-            self._T_cam_map = invert_pose(T_map_base @ self._T_base_cam)
-            self._local_kfs = np.array([nearest], dtype=np.intp)
-
-    def _tick(self) -> int:
-        return self._timer() if self._timer is not None else 0
-
-    def _tock(self, stage: str, start: int) -> None:
-        if self._timer is not None:
-            self.stage_ns[stage] = self.stage_ns.get(stage, 0) + self._timer() - start
+            self._tracker.start_at(T_map_base @ self._T_base_cam, nearest)
 
     def update(self, stamp_ns: int, inputs: Mapping[str, object]) -> PoseEstimate:
         """Localize one frame's features (``inputs["stereo_features"]``)."""
@@ -229,18 +238,19 @@ class VisualLocalizer:
             return PoseEstimate.lost(stamp_ns, self._name, self._frame, mismatch)
         solution: _Solution | None = None
         error = "no map points matched"
-        if self._T_cam_map is not None:
-            predicted = self._predict(stamp_ns)
-            solution = self._track(features, predicted)
+        tracking = self._tracker.has_pose
+        if tracking:
+            placed = self._tracker.place(features, stamp_ns)
+            solution = None if placed is None else self._solution(placed)
             if solution is None:
                 error = "tracking failed"
-            elif not self._close(solution.T_cam_map, predicted):
+            elif not self._close(solution.T_cam_map, _prediction(placed)):
                 solution, error = None, "pose jumped away from the motion model"
         if solution is None:
             # tracking just failed: relocalize at once; lost before: at the interval
-            wait_ns = self._reloc_wait_ns(stamp_ns) if self._T_cam_map is None else 0
+            wait_ns = 0 if tracking else self._reloc_wait_ns(stamp_ns)
             if wait_ns > 0:
-                self._lose(stamp_ns)
+                self._lose()
                 return PoseEstimate.lost(
                     stamp_ns,
                     self._name,
@@ -248,7 +258,7 @@ class VisualLocalizer:
                     f"{error}; next relocalization in {wait_ns / 1e9:.2f} s",
                 )
             if self.reloc_permit is not None and not self.reloc_permit(stamp_ns):
-                self._lose(stamp_ns)
+                self._lose()
                 return PoseEstimate.lost(
                     stamp_ns, self._name, self._frame, f"{error}; relocalization deferred"
                 )
@@ -258,12 +268,12 @@ class VisualLocalizer:
             self._tock("relocalization", start)
             if solution is None:
                 error = f"{error}; relocalization: {reloc_error}"
-                self._lose(stamp_ns)
+                self._lose()
                 return PoseEstimate.lost(stamp_ns, self._name, self._frame, error)
         covariance = self._planar_covariance(solution)
         sigma_m = _position_sigma(covariance)
         if sigma_m > self.config.max_position_sigma_m:
-            self._lose(stamp_ns)
+            self._lose()
             return PoseEstimate.lost(
                 stamp_ns,
                 self._name,
@@ -271,7 +281,7 @@ class VisualLocalizer:
                 f"pose too uncertain: position sigma {sigma_m:.3f} m with "
                 f"{solution.inliers} inliers",
             )
-        self._accept(stamp_ns, solution)
+        self._tracker.accept(solution.placement, stamp_ns)
         T_map_base = invert_pose(solution.T_cam_map) @ self._T_cam_base
         self._T_map_base = T_map_base
         yaw = math.atan2(T_map_base[1, 0], T_map_base[0, 0])
@@ -284,6 +294,13 @@ class VisualLocalizer:
             covariance=covariance,
             quality=float(solution.inliers),
         )
+
+    def _tick(self) -> int:
+        return self._timer() if self._timer is not None else 0
+
+    def _tock(self, stage: str, start: int) -> None:
+        if self._timer is not None:
+            self._stage_ns[stage] = self._stage_ns.get(stage, 0) + self._timer() - start
 
     def _reloc_wait_ns(self, stamp_ns: int) -> int:
         """Frame time (ns) until the next relocalization may be tried; 0 or less: now."""
@@ -321,206 +338,41 @@ class VisualLocalizer:
             )
         return None
 
-    def _predict(self, stamp_ns: int) -> NDArray[np.float64]:
-        assert self._T_cam_map is not None
-        if self._velocity is None or self._last_stamp_ns is None or not self._last_dt_ns:
-            return self._T_cam_map
-        ratio = min(max((stamp_ns - self._last_stamp_ns) / self._last_dt_ns, 0.0), 3.0)
-        step = np.eye(4)
-        step[:3, :3] = rotvec_to_matrix(matrix_to_rotvec(self._velocity[:3, :3]) * ratio)
-        step[:3, 3] = self._velocity[:3, 3] * ratio
-        return step @ self._T_cam_map
-
     def _close(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
+        """Whether the ``T_cam_map`` poses ``a`` and ``b`` are within the jump limits."""
         delta = a @ invert_pose(b)
         moved = float(np.linalg.norm(invert_pose(a)[:3, 3] - invert_pose(b)[:3, 3]))
         return moved <= self.config.max_jump_m and (
             rotation_angle(delta[:3, :3]) <= self.config.max_jump_rad
         )
 
-    def _accept(self, stamp_ns: int, solution: _Solution) -> None:
-        if self._T_cam_map is not None and self._last_stamp_ns is not None:
-            self._velocity = solution.T_cam_map @ invert_pose(self._T_cam_map)
-            self._last_dt_ns = stamp_ns - self._last_stamp_ns
-        else:
-            self._velocity = None
-        self._T_cam_map = solution.T_cam_map
-        self._last_stamp_ns = stamp_ns
-        self._local_kfs = self._keyframes_seeing(solution.points)
-
-    def _lose(self, stamp_ns: int) -> None:
-        self._T_cam_map = None
-        self._velocity = None
-        self._last_stamp_ns = stamp_ns
+    def _lose(self) -> None:
+        self._tracker.lose()
         self._T_map_base = None
 
-    def _keyframes_seeing(self, points: NDArray[np.intp]) -> NDArray[np.intp]:
-        """Keyframes that observe the most of ``points``, best first."""
-        if len(points) == 0:
-            return np.zeros(0, np.intp)
-        csr = self._point_keyframes
-        start = csr.indptr[points]
-        run, position = expand_runs(csr.indptr[points + 1] - start)
-        counts = np.bincount(csr.indices[start[run] + position], minlength=self.map.n_keyframes)
-        order = np.argsort(-counts, kind="stable")[: self.config.local_keyframes]
-        return order[counts[order] > 0].astype(np.intp)
-
-    def _local_points(self, keyframes: NDArray[np.intp]) -> NDArray[np.intp]:
-        """Points of the given keyframes and of the best keyframe's covisible neighbours."""
-        if len(keyframes) == 0:
-            return np.zeros(0, np.intp)
-        chosen = set(keyframes.tolist())
-        chosen.update(self._neighbours[int(keyframes[0])][: self.config.local_keyframes].tolist())
-        return np.unique(np.concatenate([self._kf_points[k] for k in chosen])).astype(np.intp)
-
-    def _project_and_match(
-        self,
-        features: StereoFeatures,
-        T_cam_map: NDArray[np.float64],
-        local: NDArray[np.intp],
-        radius_px: float,
-        octave_range: tuple[int, int],
-    ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-        """Map points (ids) and keypoints (rows) matched by projection with ``T_cam_map``,
-        keypoints within ``octave_range`` of each point's predicted level."""
-        m = self.map
-        vis, matches = search_by_projection(
-            features,
-            T_cam_map,
-            xyz_map=m.pt_xyz[local],
-            normals_map=m.pt_normal[local],
-            min_distance_m=m.pt_min_dist_m[local],
-            max_distance_m=m.pt_max_dist_m[local],
-            descriptors=m.pt_desc[local],
-            scale_factor=m.scale_factor,
-            n_levels=self.config.n_levels,
-            radius_px=radius_px,
-            octave_range=octave_range,
-        )
-        return local[vis.index[matches.rows]], matches.keypoints
-
-    def _track(self, features: StereoFeatures, predicted: NDArray[np.float64]) -> _Solution | None:
-        matched = self._match_and_refine(
-            features,
-            predicted,
-            self._local_kfs,
-            self.config.wide_radius_px,
-            rounds=2,
-            octave_range=(-1, 1),
-        )
-        if matched is None:
-            return None
-        fit, points = matched
-        if int(fit.inliers.sum()) < self.config.min_inliers:
-            return None  # the prediction was off: relocalization, with its stricter checks
-        pose = fit.T_cam_map
-        return self._refine_with_local_map(features, pose, self._keyframes_seeing(points))
-
-    def _match_and_refine(
-        self,
-        features: StereoFeatures,
-        pose: NDArray[np.float64],
-        keyframes: NDArray[np.intp],
-        radius_px: float,
-        *,
-        rounds: int,
-        octave_range: tuple[int, int],
-    ) -> tuple[PoseFit, NDArray[np.intp]] | None:
-        """Project the local map of ``keyframes`` with ``pose``, match within ``radius_px``, and
-        refine the pose on the matches; ``None`` with fewer than ``min_inliers`` matches."""
-        local = self._local_points(keyframes)
-        start = self._tick()
-        points, keypoints = self._project_and_match(features, pose, local, radius_px, octave_range)
-        self._tock("projection_match", start)
-        if len(points) < self.config.min_inliers:
-            return None
-        start = self._tick()
-        fit = refine_pose(
-            pose,
-            self.map.pt_xyz[points],
-            features.keypoints_px[keypoints].astype(np.float64),
-            close_right_x(features)[keypoints],
-            features.octaves[keypoints],
-            calibration=features.calibration,
-            scale_factor=self.map.scale_factor,
-            rounds=rounds,
-        )
-        self._tock("pnp", start)
-        return fit, points
-
-    def _ransac(
-        self, features: StereoFeatures, points: NDArray[np.intp], keypoints: NDArray[np.intp]
-    ) -> NDArray[np.float64] | None:
-        """PnP RANSAC then LM refinement on the inliers; ``None`` below 15 inliers."""
-        if len(points) < 15:
-            return None
-        obj = self.map.pt_xyz[points].astype(np.float64)
-        img = features.keypoints_px[keypoints].astype(np.float64)
-        # RANSAC draws from the thread's OpenCV RNG: seeded, a frame's pose does not depend on
-        # what ran before in this thread (other maps, earlier runs, test order)
-        cv2.setRNGSeed(0)
-        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
-            obj,
-            img,
-            self._K,
-            None,
-            iterationsCount=200,
-            reprojectionError=self.config.ransac_px,
-            confidence=0.999,
-            flags=cv2.SOLVEPNP_EPNP,
-        )
-        if not ok or inliers is None or len(inliers) < 15:
-            return None
-        idx = inliers.ravel()
-        rvec, tvec = cv2.solvePnPRefineLM(obj[idx], img[idx], self._K, None, rvec, tvec)
-        pose = np.eye(4)
-        pose[:3, :3] = rotvec_to_matrix(np.asarray(rvec, dtype=np.float64))
-        pose[:3, 3] = np.asarray(tvec, dtype=np.float64).ravel()
-        return pose
-
-    def _refine_with_local_map(
-        self,
-        features: StereoFeatures,
-        pose: NDArray[np.float64],
-        keyframes: NDArray[np.intp],
-    ) -> _Solution | None:
-        """Narrow projection search around ``pose``, then robust motion-only refinement."""
-        matched = self._match_and_refine(
-            features,
-            pose,
-            keyframes,
-            self.config.narrow_radius_px,
-            rounds=4,
-            octave_range=(-1, 0),
-        )
-        return None if matched is None else self._solution(*matched)
-
-    def _solution(self, fit: PoseFit, points: NDArray[np.intp]) -> _Solution | None:
-        """The fit as a solution, if it has enough inliers with a small RMS error."""
-        n_in = int(fit.inliers.sum())
-        if n_in < self.config.min_inliers:
+    def _solution(self, placed: Placement) -> _Solution | None:
+        """The placement as a solution, if its inliers have a small RMS error."""
+        fit = placed.fit
+        if fit is None:
             return None
         inl = fit.inliers
         rms = float(np.sqrt(np.sum(fit.chi2[inl]) / np.sum(fit.components[inl])))
         if rms > self.config.max_rms:
             return None
-        return _Solution(fit.T_cam_map, n_in, rms, points[fit.inliers], fit.information)
+        T_cam_map = invert_pose(placed.T_map_cam)
+        return _Solution(placed, T_cam_map, len(placed.points), rms, fit.information)
 
     def _relocalize(self, features: StereoFeatures) -> tuple[_Solution | None, str]:
         candidates = self._place.candidates(
             features.descriptors,
             max_candidates=self.config.reloc_candidates,
-            neighbours=self._neighbours,
+            neighbours=self._view.neighbours,
         )
         if not candidates:
             return None, "no keyframe recognised"
         solutions: list[_Solution] = []
-        for candidate in candidates:
-            pose = self._ransac(features, candidate.points, candidate.keypoints)
-            if pose is None:
-                continue
-            keyframes = np.r_[candidate.keyframe, self._keyframes_seeing(candidate.points)]
-            solution = self._refine_with_local_map(features, pose, keyframes.astype(np.intp))
+        for placed in self._tracker.relocalize(features, candidates):
+            solution = self._solution(placed)
             if (
                 solution is not None
                 and solution.inliers >= self._reloc_min_inliers
@@ -543,17 +395,12 @@ class VisualLocalizer:
         return best, ""
 
 
+def _prediction(placed: Placement | None) -> NDArray[np.float64]:
+    """The ``T_cam_map`` a tracked placement was predicted at."""
+    assert placed is not None and placed.prediction is not None
+    return invert_pose(placed.prediction)
+
+
 def _position_sigma(covariance: NDArray[np.float64]) -> float:
     """Standard deviation (m) along the most uncertain horizontal axis of a planar covariance."""
     return math.sqrt(max(float(np.max(np.linalg.eigvalsh(covariance[:2, :2]))), 0.0))
-
-
-def _neighbour_lists(visual_map: VisualMap) -> list[NDArray[np.intp]]:
-    """Covisible keyframes of every keyframe, most shared points first."""
-    cov = visual_map.covisibility
-    result: list[NDArray[np.intp]] = []
-    for k in range(visual_map.n_keyframes):
-        rows = cov[(cov[:, 0] == k) | (cov[:, 1] == k)]
-        other = np.where(rows[:, 0] == k, rows[:, 1], rows[:, 0])
-        result.append(other[np.argsort(-rows[:, 2], kind="stable")].astype(np.intp))
-    return result

@@ -156,6 +156,6 @@ class LoopCloser:
         if pose is None:
             return None
         refined = self._tracker.refine_with_local_map(features, ids, pose)
-        if refined is None or len(refined[2]) < self.config.loop.min_inliers:
+        if refined is None or len(refined.points) < self.config.loop.min_inliers:
             return None
-        return refined[0]
+        return refined.T_map_cam

@@ -21,6 +21,7 @@ in the map frame. Units: metres, pixels.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -159,6 +160,18 @@ class MapStore:
         return scipy.sparse.csr_matrix(
             (np.ones(len(rows), np.float32), (rows, cols)), shape=(len(ids), len(self.keyframes))
         )
+
+    def keyframe_votes(self, ids: NDArray[np.int64]) -> Counter[int]:
+        """``{keyframe: how many of the points ids it observes}``, in the order the points'
+        observations meet the keyframes."""
+        votes: Counter[int] = Counter()
+        for pid in ids.tolist():
+            votes.update(self.points.obs[pid].keys())
+        return votes
+
+    def keyframe_point_ids(self, kf_id: int) -> NDArray[np.int64]:
+        """Keyframe ``kf_id``'s point of each keypoint (-1: none)."""
+        return self.keyframes[kf_id].point_ids
 
     def n_observations(self, ids: NDArray[np.int64]) -> NDArray[np.int64]:
         """Keyframes observing each point of ``ids``."""

@@ -57,6 +57,7 @@ _RANGES = {
     "min_matches": Range(6, integer=True),
     "min_pnp_inliers": Range(6, integer=True),
     "min_inliers": Range(6, integer=True),
+    "motion_min_inlier_ratio": Range(0.0, 1.0),
     "pnp_reprojection_px": POSITIVE,
     "pnp_iterations": Range(10, integer=True),
     "reference_ratios": Range(0.0, 1.0, low_open=True),
@@ -103,7 +104,10 @@ class MapperConfig:
       ``scale_factor ** octave``) after the motion prediction / after the first pose estimate.
     - ``min_matches``: matches needed to attempt PnP; ``min_pnp_inliers``: PnP inliers needed to
       go on to the local map search (ORB-SLAM2: 10); ``min_inliers``: inliers after the local
-      map search to accept a pose (ORB-SLAM2: 30).
+      map search to accept a pose (ORB-SLAM2: 30); ``motion_min_inlier_ratio``: a motion-model
+      pose keeping fewer than this fraction of the last frame's inliers is checked against the
+      wide-baseline fallback (our addition: a missed turn looks like a sideways shift for far
+      points, and keeps about half).
     - ``pnp_reprojection_px`` / ``pnp_iterations``: RANSAC gate (px) and iterations.
     - ``reference_ratios``, ``reference_radii_px``, ``reference_pnp_iterations``: the
       wide-baseline fallback (see :meth:`.tracking.Tracker._track_reference`): ratio tests of its
@@ -161,6 +165,7 @@ class MapperConfig:
     min_matches: int = 20
     min_pnp_inliers: int = 10
     min_inliers: int = 30
+    motion_min_inlier_ratio: float = 0.5
     pnp_reprojection_px: float = 3.0
     pnp_iterations: int = 100
     reference_ratios: tuple[float, ...] = (0.7, 0.8, 0.9)
@@ -345,7 +350,8 @@ class Mapper:
                 f"the local map and against the last keyframe (stamp {features.stamp_ns} ns)",
                 source=f"frame {features.sequence}",
             )
-        T_map_cam, matched_kp, matched_pt, method = tracked
+        T_map_cam, matched_kp, matched_pt = tracked.T_map_cam, tracked.keypoints, tracked.points
+        method = tracked.method
         culled: list[int] = []
         inserted = method == "odometry" or self._tracker.need_keyframe(
             features, T_map_cam, matched_kp, matched_pt

@@ -7,6 +7,9 @@ scale (``scale_factor ** octave``); a Huber kernel per observation (threshold âˆ
 next. The Jacobian is analytic (left-multiplied SE(3) increment), so one iteration is a handful
 of vectorised numpy operations: this runs once or twice per frame and per map.
 
+:func:`pnp_ransac` is the one PnP RANSAC of tracking and relocalization (OpenCV's
+``solvePnPRansac``, seeded).
+
 Frames: ``T_cam_map`` maps map points (m) into the left camera's optical frame.
 """
 
@@ -14,10 +17,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from robotstack.localizers.visual.geometry3d import rotvec_to_matrix
+from robotstack.localizers.visual.geometry3d import matrix_to_rotvec, rotvec_to_matrix
 from robotstack.stereo import StereoCalibration
 
 CHI2_MONO = 5.991
@@ -37,6 +41,54 @@ class PoseFit:
     chi2: NDArray[np.float64]
     components: NDArray[np.int64]
     information: NDArray[np.float64]
+
+
+def pnp_ransac(
+    xyz_map: NDArray[np.float64],
+    uv_px: NDArray[np.float32] | NDArray[np.float64],
+    K: NDArray[np.float64],
+    *,
+    iterations: int,
+    reprojection_px: float,
+    min_inliers: int,
+    guess: NDArray[np.float64] | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.intp]] | None:
+    """``T_cam_map`` (4x4) of PnP with RANSAC on map points (N, 3, m) and their pixels (N, 2),
+    and the RANSAC inliers (indices into the N): EPnP minimal sets, or from ``guess`` (a
+    ``T_cam_map``) the iterative solver; ``None`` when it fails or keeps fewer than
+    ``min_inliers`` inliers (``reprojection_px`` gate).
+
+    RANSAC draws from the thread's OpenCV RNG, which is seeded here: a frame's pose does not
+    depend on what ran before in the thread (other maps, earlier runs, test order)."""
+    if guess is None:
+        rvec, tvec = np.zeros((3, 1)), np.zeros((3, 1))
+        flags = cv2.SOLVEPNP_EPNP
+    else:
+        rvec = matrix_to_rotvec(guess[:3, :3]).reshape(3, 1)
+        tvec = guess[:3, 3].reshape(3, 1).copy()
+        flags = cv2.SOLVEPNP_ITERATIVE
+    cv2.setRNGSeed(0)
+    ok, rvec_out, tvec_out, inliers = cv2.solvePnPRansac(
+        np.asarray(xyz_map, dtype=np.float64),
+        np.asarray(uv_px, dtype=np.float64),
+        K,
+        None,
+        rvec=rvec,
+        tvec=tvec,
+        useExtrinsicGuess=guess is not None,
+        iterationsCount=iterations,
+        reprojectionError=reprojection_px,
+        confidence=0.999,
+        flags=flags,
+    )
+    if not ok or inliers is None or len(inliers) < min_inliers:
+        return None
+    T = np.eye(4)
+    T[:3, :3] = rotvec_to_matrix(np.asarray(rvec_out, dtype=np.float64).reshape(3))
+    T[:3, 3] = np.asarray(tvec_out, dtype=np.float64).reshape(3)
+    if not np.all(np.isfinite(T)):
+        return None
+    return T, np.asarray(inliers, dtype=np.intp).ravel()
 
 
 def _residuals(

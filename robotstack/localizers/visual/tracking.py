@@ -1,36 +1,49 @@
-"""The mapper's tracker (ORB-SLAM2's ``Tracking``, mapper side): places each frame in the map
-being built (:mod:`.map_store`) and decides whether it becomes a keyframe.
+"""The tracker (ORB-SLAM2's ``Tracking``), one for the mapper and the localizer: places each
+frame in a map and, while mapping, decides whether it becomes a keyframe.
 
-1. The pose is predicted by a constant-velocity motion model, or by the wheel odometry's
-   relative motion when given.
-2. The local map's points (those of the keyframes that share points with the last frame and
-   of the last two keyframes' best covisible neighbours) are projected and matched on a grid
-   (:mod:`.matching`); the pose is solved by PnP with RANSAC (``cv2.solvePnPRansac``) and
-   refined by motion-only bundle adjustment (:mod:`.pose_solver`: stereo residuals where the
-   front end trusts the depth, monocular elsewhere, :func:`.model.close_right_x`), then
-   the local map is searched again with the refined pose and the pose refined once more.
-3. If that fails, or keeps fewer than half of the last frame's inliers (a missed turn: for
-   far points a sideways shift looks like one), the wide-baseline fallback
+1. The pose is predicted by a constant-velocity motion model, scaled by the frame interval
+   (the last motion times this interval over the last one, at most :data:`MAX_INTERVAL_RATIO`),
+   or by the wheel odometry's relative motion when given.
+2. The local map's points (those of the keyframes that share points with the last frame, plus
+   the covisible neighbours of anchor keyframes: while mapping the last two keyframes, in
+   localization the reference keyframe) are projected and matched on a grid
+   (:mod:`.matching`); the pose is solved by PnP with RANSAC
+   (:func:`.pose_solver.pnp_ransac`) and refined by motion-only bundle adjustment
+   (:mod:`.pose_solver`: stereo residuals where the front end trusts the depth, monocular
+   elsewhere, :func:`.model.close_right_x`), then the local map is searched again with the
+   refined pose and the pose refined once more.
+3. If that fails, or keeps fewer than ``motion_min_inlier_ratio`` of the last frame's inliers
+   (a missed turn: for far points a sideways shift looks like one), the wide-baseline fallback
    (:meth:`Tracker._track_reference`) matches the frame by descriptor against the local map and
    lets several PnP hypotheses compete (the motion model's pose wins if it keeps more); with
    odometry, a frame vision cannot place keeps the odometry prediction.
-4. Keyframe policy (ORB-SLAM2, stereo; :meth:`Tracker.need_keyframe`).
+4. Relocalization (:meth:`Tracker.relocalize`) places a frame without a prediction from the
+   place index's candidate keyframes: EPnP RANSAC on each candidate's matches, then the same
+   refinement and local-map search.
+5. Keyframe policy while mapping (ORB-SLAM2, stereo; :meth:`Tracker.need_keyframe`).
 
-The tracker holds the motion state (last pose, velocity, last odometry pose, the points the
-last frame tracked, the reference keyframe); it counts found/visible frames on the map points
-but adds no observations (that is :mod:`.local_mapping`'s).
+Localization mode (ORB-SLAM2's ``InformOnlyTracking``): the map is a loaded map
+(:class:`.map_view.LoadedMapView`) instead of the mapper's store (:class:`.map_store.MapStore`);
+the tracker then never writes to it (no found/visible counts), makes no keyframe decision, and
+has no keyframe-stereo hypothesis in the fallback (a loaded map keeps only the keypoints that
+observe a point). Placing and accepting a pose are separate steps (:meth:`Tracker.place`,
+:meth:`Tracker.accept`) so that the localizer can refuse a pose by its own checks.
+
+The tracker holds the motion state (last pose and stamp, velocity, last odometry pose, the
+points the last frame tracked, the reference keyframe).
 
 Frames: ``T_map_cam`` maps the camera optical frame into the map; ``T_base_cam`` is the camera
 mount (camera optical to base_link); ``T_odom_base`` the odometry pose. Units: metres,
-radians, pixels.
+radians, pixels, nanoseconds.
 """
 
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -45,6 +58,7 @@ from robotstack.localizers.visual.geometry3d import (
     yaw_pose,
 )
 from robotstack.localizers.visual.map_store import Keyframe, MapStore
+from robotstack.localizers.visual.map_view import LoadedMapView, TrackingMap
 from robotstack.localizers.visual.matching import (
     HAMMING_LOW,
     best_unique,
@@ -57,37 +71,65 @@ from robotstack.localizers.visual.model import (
     close_right_x,
     disparity_depth_m,
 )
-from robotstack.localizers.visual.pose_solver import refine_pose
+from robotstack.localizers.visual.place import PlaceCandidate
+from robotstack.localizers.visual.pose_solver import PoseFit, pnp_ransac, refine_pose
 from robotstack.stereo import StereoCalibration
 
 if TYPE_CHECKING:  # the settings' type only: mapping imports this module
     from robotstack.localizers.visual.mapping import MapperConfig
 
-#: A tracked pose: ``T_map_cam``, the inlier keypoints and their map points.
-Placement = tuple[Matrix4, NDArray[np.int64], NDArray[np.int64]]
+#: The motion model extrapolates over at most this many last frame intervals.
+MAX_INTERVAL_RATIO = 3.0
+
+
+@dataclass(frozen=True)
+class Placement:
+    """A tracked pose: ``T_map_cam``, the inlier keypoints and their map points, the last
+    refinement (its ``inliers`` mask is over that refinement's matches, of which ``keypoints``
+    are the inliers), how it was found (``"motion"``, ``"keyframe"``: the wide-baseline
+    fallback, ``"odometry"``: the odometry prediction alone, ``"relocalization"``) and the
+    prediction it started from (``None`` for a relocalization)."""
+
+    T_map_cam: Matrix4
+    keypoints: NDArray[np.int64]
+    points: NDArray[np.int64]
+    fit: PoseFit | None
+    method: str = ""
+    prediction: Matrix4 | None = None
 
 
 class Tracker:
-    """Tracks frames against ``store`` (see the module docstring). ``calibration``: rectified
-    intrinsics; ``T_base_cam``: camera mount; ``floor_z_m``: base_link height of the floor
-    plane in the map (used with ``config.floor``)."""
+    """Tracks frames against ``store`` (see the module docstring): the mapper's
+    :class:`.map_store.MapStore`, or a :class:`.map_view.LoadedMapView` for localization only.
+    ``calibration``: rectified intrinsics; ``T_base_cam``: camera mount; ``floor_z_m``:
+    base_link height of the floor plane in the map (used with ``config.floor``).
+    ``stage_timer``, when given (e.g. ``time.thread_time_ns`` in a benchmark), times the
+    projection searches and the PnP/refinement into :attr:`stage_ns`; the tracker itself reads
+    no clock."""
 
     def __init__(
         self,
-        store: MapStore,
+        store: MapStore | LoadedMapView,
         config: MapperConfig,
         *,
         calibration: StereoCalibration,
         T_base_cam: Matrix4,
-        floor_z_m: float,
+        floor_z_m: float = 0.0,
+        stage_timer: Callable[[], int] | None = None,
     ) -> None:
-        self._store = store
+        self._map: TrackingMap = store
+        #: The mapper's store; ``None`` in localization mode (the map is never written).
+        self._store = store if isinstance(store, MapStore) else None
         self.config = config
         self.calibration = calibration
         self.T_base_cam = T_base_cam
         self.T_cam_base = invert_pose(T_base_cam)
         self._floor_z_m = floor_z_m
+        self._timer = stage_timer
+        self.stage_ns: dict[str, int] = {}
         self._last_T: Matrix4 | None = None
+        self._last_stamp_ns: int | None = None
+        self._last_dt_ns: int | None = None
         self._velocity: Matrix4 | None = None
         self._last_points: NDArray[np.int64] = np.zeros(0, np.int64)
         self._last_inliers = 0
@@ -95,35 +137,83 @@ class Tracker:
         self._frames_since_keyframe = 0
         self._ref_kf = 0
 
+    @property
+    def localization_only(self) -> bool:
+        """Whether the map is a loaded one, never written (ORB-SLAM2's localization mode)."""
+        return self._store is None
+
+    @property
+    def has_pose(self) -> bool:
+        """Whether there is a last pose to predict from (not lost)."""
+        return self._last_T is not None
+
     def start(self, kf: Keyframe, T_odom_base: Matrix4 | None) -> None:
         """Start from the first keyframe ``kf`` (its points created)."""
         self._last_T = kf.T_map_cam
+        self._last_stamp_ns = kf.features.stamp_ns
         self._last_odom = T_odom_base
         self._last_points = kf.point_ids[kf.point_ids >= 0]
         self._frames_since_keyframe = 0
 
-    def track(
-        self, features: StereoFeatures, T_odom_base: Matrix4 | None
-    ) -> tuple[Matrix4, NDArray[np.int64], NDArray[np.int64], str] | None:
-        """Place a frame: ``T_map_cam``, the inlier keypoints, their map points and the method
-        (see :class:`~.mapping.TrackResult`), or ``None`` when it cannot be placed (the motion
+    def start_at(self, T_map_cam: Matrix4, kf_id: int) -> None:
+        """Track on from a given pose near keyframe ``kf_id`` (its points seed the local map),
+        without a velocity."""
+        self.lose()
+        self._last_T = T_map_cam.copy()
+        ids = self._map.keyframe_point_ids(kf_id)
+        self._last_points = ids[ids >= 0]
+        self._ref_kf = kf_id
+
+    def lose(self) -> None:
+        """Forget the motion state (the next frame needs a relocalization or a start)."""
+        self._last_T = None
+        self._last_stamp_ns = None
+        self._last_dt_ns = None
+        self._velocity = None
+        self._last_points = np.zeros(0, np.int64)
+        self._last_inliers = 0
+        self._last_odom = None
+
+    def track(self, features: StereoFeatures, T_odom_base: Matrix4 | None) -> Placement | None:
+        """Place a frame and accept its pose (:meth:`place`, :meth:`accept`; with
+        ``config.floor`` on the floor plane), or ``None`` when it cannot be placed (the motion
         state is then left as it was). ``T_odom_base``: odometry pose at the frame's stamp."""
-        prediction = self._predict(T_odom_base)
+        placed = self.place(features, features.stamp_ns, T_odom_base)
+        if placed is None:
+            return None
+        if self.config.floor:
+            placed = replace(placed, T_map_cam=self._on_floor(placed.T_map_cam))
+        self.accept(placed, features.stamp_ns, T_odom_base)
+        return placed
+
+    def place(
+        self, features: StereoFeatures, stamp_ns: int, T_odom_base: Matrix4 | None = None
+    ) -> Placement | None:
+        """The frame's placement from the motion state (steps 1-3 of the module docstring),
+        without accepting it, or ``None``."""
+        assert self._last_T is not None, "place needs a start, a relocalization or a pose"
+        prediction = self._predict(stamp_ns, T_odom_base)
         placed = self._place(
             features, prediction, odometry=T_odom_base is not None and self._last_odom is not None
         )
-        if placed is None:
-            return None
-        T_map_cam, matched_kp, matched_pt, method = placed
-        if self.config.floor:
-            T_map_cam = self._on_floor(T_map_cam)
+        return None if placed is None else replace(placed, prediction=prediction)
+
+    def accept(self, placed: Placement, stamp_ns: int, T_odom_base: Matrix4 | None = None) -> None:
+        """Take ``placed`` as the frame's pose: the motion model's velocity and interval are
+        updated from the last pose (none when there was none: lost before, or a start at a
+        pose; a relocalization right after a tracked frame keeps the motion since it)."""
+        T_map_cam = placed.T_map_cam
+        if self._last_T is not None and self._last_stamp_ns is not None:
+            self._velocity = invert_pose(self._last_T) @ T_map_cam
+            self._last_dt_ns = stamp_ns - self._last_stamp_ns
+        else:
+            self._velocity, self._last_dt_ns = None, None
         self._last_odom = T_odom_base
-        self._velocity = invert_pose(self._last_T) @ T_map_cam if self._last_T is not None else None
         self._last_T = T_map_cam
-        self._last_points = matched_pt
-        self._last_inliers = len(matched_pt)
+        self._last_stamp_ns = stamp_ns
+        self._last_points = placed.points
+        self._last_inliers = len(placed.points)
         self._frames_since_keyframe += 1
-        return T_map_cam, matched_kp, matched_pt, method
 
     def keyframe_inserted(self, kf: Keyframe, culled: list[int]) -> Matrix4:
         """The tracked frame became keyframe ``kf`` (local mapping done, ``culled`` keyframes
@@ -135,59 +225,86 @@ class Tracker:
             self._ref_kf = kf.rank
         return self._last_T
 
-    def _predict(self, T_odom_base: Matrix4 | None) -> Matrix4:
+    def _predict(self, stamp_ns: int, T_odom_base: Matrix4 | None) -> Matrix4:
         """Predicted ``T_map_cam``: the odometry's base_link motion since the last frame when
-        both stamps have an odometry pose, else the constant-velocity model."""
+        both stamps have an odometry pose, else the constant-velocity model scaled by the
+        frame interval."""
         assert self._last_T is not None
         if T_odom_base is not None and self._last_odom is not None:
             base_motion = invert_pose(self._last_odom) @ T_odom_base
             return self._last_T @ self.T_cam_base @ base_motion @ self.T_base_cam
-        if self._velocity is not None:
-            return self._last_T @ self._velocity
-        return self._last_T
+        if self._velocity is None or self._last_stamp_ns is None or not self._last_dt_ns:
+            return self._last_T
+        if stamp_ns - self._last_stamp_ns == self._last_dt_ns:
+            return self._last_T @ self._velocity  # a steady frame rate: the motion as it was
+        ratio = (stamp_ns - self._last_stamp_ns) / self._last_dt_ns
+        ratio = min(max(ratio, 0.0), MAX_INTERVAL_RATIO)
+        step = np.eye(4)
+        step[:3, :3] = rotvec_to_matrix(matrix_to_rotvec(self._velocity[:3, :3]) * ratio)
+        step[:3, 3] = self._velocity[:3, 3] * ratio
+        return self._last_T @ step
+
+    def _tick(self) -> int:
+        return self._timer() if self._timer is not None else 0
+
+    def _tock(self, stage: str, start: int) -> None:
+        if self._timer is not None:
+            self.stage_ns[stage] = self.stage_ns.get(stage, 0) + self._timer() - start
 
     def _place(
         self, features: StereoFeatures, prediction: Matrix4, *, odometry: bool
-    ) -> tuple[Matrix4, NDArray[np.int64], NDArray[np.int64], str] | None:
+    ) -> Placement | None:
         """Place the frame (see the module docstring); with ``odometry`` (the prediction is the
         wheel odometry's), a frame vision cannot place keeps the prediction and the map
         points found around it; ``None`` when it cannot be placed."""
-        local = self._local_points()
+        local = self._local_points(self._last_points)
         result = self._track_by_projection(features, local, prediction)
-        if result is not None and len(result[1]) >= 0.5 * self._last_inliers:
-            return (*result, "motion")
+        if (
+            result is not None
+            and len(result.points) >= self.config.motion_min_inlier_ratio * self._last_inliers
+        ):
+            return replace(result, method="motion")
         reference = self._track_reference(features, local, prediction)
-        if result is not None and (reference is None or len(reference[1]) <= len(result[1])):
-            return (*result, "motion")
-        result = reference
-        if result is not None:
-            return (*result, "keyframe")
+        if result is not None and (
+            reference is None or len(reference.points) <= len(result.points)
+        ):
+            return replace(result, method="motion")
+        if reference is not None:
+            return replace(reference, method="keyframe")
         if odometry:
             kp, pt = self._search_local(features, local, prediction, self.config.local_radius_px)
-            return prediction, kp, pt, "odometry"
+            return Placement(prediction, kp, pt, None, "odometry")
         return None
 
-    def _local_points(self) -> NDArray[np.int64]:
-        """Point ids of the local map: keyframes sharing the last frame's points, plus the last
-        two keyframes and their best covisible neighbours."""
-        votes: Counter[int] = Counter()
-        for pid in self._last_points:
-            votes.update(self._store.points.obs[int(pid)].keys())
-        last_kf = self._store.last_keyframe_id()
-        # The keyframe before the last one too: a keyframe placed by odometry alone may share
-        # no points with the map, and tracking must find the older points again.
-        for k in (last_kf, self._store.previous_keyframe_id(last_kf)):
-            if k is None:
-                continue
+    def _local_points(self, seed: NDArray[np.int64]) -> NDArray[np.int64]:
+        """Point ids of the local map around the points ``seed`` (the last frame's): the
+        ``local_map_keyframes`` keyframes with most votes, a keyframe getting a vote for each
+        seed point it observes and, for each anchor keyframe (:meth:`_anchors`), one vote and
+        its covisible neighbours as many as the points they share with it. The most voted
+        keyframe becomes the reference keyframe."""
+        votes = self._map.keyframe_votes(seed)
+        for k in self._anchors(votes):
             votes[k] += 1
-            for kf, shared in self._store.covisible(k, self.config.local_map_keyframes):
+            for kf, shared in self._map.covisible(k, self.config.local_map_keyframes):
                 votes[kf] += shared
         kfs = [kf for kf, _ in votes.most_common(self.config.local_map_keyframes)]
-        if kfs:
-            self._ref_kf = kfs[0]
-        ids = np.concatenate([self._store.keyframes[k].point_ids for k in kfs])
+        if not kfs:
+            return np.zeros(0, np.int64)
+        self._ref_kf = kfs[0]
+        ids = np.concatenate([self._map.keyframe_point_ids(k) for k in kfs])
         ids = np.unique(ids[ids >= 0])
-        return np.asarray(ids[~self._store.points.bad[ids]], dtype=np.int64)
+        return np.asarray(ids[~self._map.points.bad[ids]], dtype=np.int64)
+
+    def _anchors(self, votes: Counter[int]) -> list[int]:
+        """Keyframes whose covisible neighbours join the local map: while mapping the last two
+        keyframes (a keyframe placed by odometry alone may share no points with the map, and
+        tracking must find the older points again); in localization the most voted keyframe
+        (ORB-SLAM2's local map takes the neighbours of the keyframes the frame sees)."""
+        if self._store is None:
+            return [votes.most_common(1)[0][0]] if votes else []
+        last_kf = self._store.last_keyframe_id()
+        previous = self._store.previous_keyframe_id(last_kf)
+        return [last_kf] if previous is None else [last_kf, previous]
 
     def _search_local(
         self,
@@ -199,9 +316,10 @@ class Tracker:
         count_visible: bool = False,
     ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """Project the ``local`` points with ``T_map_cam`` and match them within
-        ``radius_px``: the matched keypoints and point ids (``count_visible``: count the frame
-        as one that should see the points in view)."""
-        pts = self._store.points
+        ``radius_px``: the matched keypoints and point ids (``count_visible``, while mapping:
+        count the frame as one that should see the points in view)."""
+        start = self._tick()
+        pts = self._map.points
         vis, matches = search_by_projection(
             features,
             invert_pose(T_map_cam),
@@ -210,13 +328,14 @@ class Tracker:
             min_distance_m=pts.min_dist[local],
             max_distance_m=pts.max_dist[local],
             descriptors=pts.desc[local],
-            scale_factor=self._store.scale_factor,
+            scale_factor=self._map.scale_factor,
             n_levels=self.config.n_levels,
             radius_px=radius_px,
         )
         ids = local[vis.index]
-        if count_visible:
-            pts.visible[ids] += 1
+        if count_visible and self._store is not None:
+            self._store.points.visible[ids] += 1
+        self._tock("projection_match", start)
         return matches.keypoints.astype(np.int64), ids[matches.rows]
 
     def _track_by_projection(
@@ -251,7 +370,7 @@ class Tracker:
         (KITTI every 3rd frame: a 1 m lateral offset keeps 250 of 258 inliers), so no single
         hypothesis is trusted: the competition picks the one the most points agree with."""
         c = self.config
-        pts = self._store.points
+        pts = self._map.points
         hypotheses = [prediction]
         candidates = nearest_two(features.descriptors, pts.desc[local])  # once for every ratio
         for ratio in c.reference_ratios:
@@ -259,9 +378,9 @@ class Tracker:
             if len(m) < c.min_matches:
                 continue
             kp, pt = m.rows.astype(np.int64), local[m.keypoints]
-            T_cam_map, good = self._optimize(features, kp, pt, invert_pose(prediction))
-            if np.count_nonzero(good) >= c.min_pnp_inliers:
-                hypotheses.append(invert_pose(T_cam_map))
+            fit = self._optimize(features, kp, pt, invert_pose(prediction))
+            if np.count_nonzero(fit.inliers) >= c.min_pnp_inliers:
+                hypotheses.append(invert_pose(fit.T_cam_map))
             guess = self._pnp_hypothesis(
                 features.keypoints_px[kp], pts.xyz[pt], iterations=c.reference_pnp_iterations
             )
@@ -282,15 +401,18 @@ class Tracker:
     def _keyframe_stereo_hypothesis(
         self, features: StereoFeatures, prediction: Matrix4
     ) -> Matrix4 | None:
-        """``T_map_cam`` from PnP RANSAC on the frame's descriptor matches to the last
-        keyframe's stereo keypoints at any depth (their positions from the keyframe's pose and
-        disparity), or ``None``.
+        """While mapping, ``T_map_cam`` from PnP RANSAC on the frame's descriptor matches to
+        the last keyframe's stereo keypoints at any depth (their positions from the keyframe's
+        pose and disparity), or ``None`` (always in localization: a loaded map keeps only the
+        keypoints with a point).
 
         The map holds only the points within ``max_point_depth_baselines``; outdoors most
         stereo matches lie beyond (KITTI's first frame: 172 of 962 within 40 baselines), and
         after a large motion the few near ones are too few for a hypothesis. Far points fix
         the rotation and, with the near ones, the translation well enough for the guided
         searches against the map to converge."""
+        if self._store is None:
+            return None
         keyframe = self._store.keyframes[self._store.last_keyframe_id()]
         kf = keyframe.features
         depth = disparity_depth_m(kf)
@@ -320,10 +442,35 @@ class Tracker:
             kp, pt = self._search_local(features, local, T_map_cam, radius)
             if len(kp) < self.config.min_pnp_inliers:
                 return None
-            T_cam_map, good = self._optimize(features, kp, pt, invert_pose(T_map_cam))
-            T_map_cam = invert_pose(T_cam_map)
-            n_good = int(np.count_nonzero(good))
+            fit = self._optimize(features, kp, pt, invert_pose(T_map_cam))
+            T_map_cam = invert_pose(fit.T_cam_map)
+            n_good = int(np.count_nonzero(fit.inliers))
         return T_map_cam, n_good
+
+    def _pnp(
+        self,
+        uv_px: NDArray[np.float32],
+        xyz_map: NDArray[np.float64],
+        *,
+        iterations: int,
+        guess: Matrix4 | None = None,
+    ) -> tuple[Matrix4, NDArray[np.intp]] | None:
+        """``T_map_cam`` of PnP with RANSAC (:func:`.pose_solver.pnp_ransac`: EPnP minimal
+        sets, or the iterative solver from ``guess``) on matched pixels (N, 2) and map
+        positions (N, 3, m) and its inliers (indices into the N), or ``None`` below
+        ``min_pnp_inliers`` inliers."""
+        start = self._tick()
+        found = pnp_ransac(
+            xyz_map,
+            uv_px,
+            self.calibration.K,
+            iterations=iterations,
+            reprojection_px=self.config.pnp_reprojection_px,
+            min_inliers=self.config.min_pnp_inliers,
+            guess=None if guess is None else invert_pose(guess),
+        )
+        self._tock("pnp", start)
+        return None if found is None else (invert_pose(found[0]), found[1])
 
     def _pnp_hypothesis(
         self,
@@ -333,41 +480,9 @@ class Tracker:
         iterations: int,
         guess: Matrix4 | None = None,
     ) -> Matrix4 | None:
-        """``T_map_cam`` of PnP with RANSAC (EPnP minimal sets, or the iterative solver from
-        ``guess``) on matched pixels (N, 2) and map positions (N, 3, m), or ``None`` below
-        ``min_pnp_inliers`` inliers."""
-        if guess is None:
-            rvec, tvec = np.zeros((3, 1)), np.zeros((3, 1))
-            flags = cv2.SOLVEPNP_EPNP
-        else:
-            T_cam_map = invert_pose(guess)
-            rvec = matrix_to_rotvec(T_cam_map[:3, :3]).reshape(3, 1)
-            tvec = T_cam_map[:3, 3].reshape(3, 1).copy()
-            flags = cv2.SOLVEPNP_ITERATIVE
-        # RANSAC draws from the thread's OpenCV RNG: seeded, a frame's pose does not depend on
-        # what ran before in this thread (other maps, earlier runs, test order)
-        cv2.setRNGSeed(0)
-        ok, rvec_out, tvec_out, inliers = cv2.solvePnPRansac(
-            np.asarray(xyz_map, dtype=np.float64),
-            np.asarray(uv_px, dtype=np.float64),
-            self.calibration.K,
-            None,
-            rvec=rvec,
-            tvec=tvec,
-            useExtrinsicGuess=guess is not None,
-            iterationsCount=iterations,
-            reprojectionError=self.config.pnp_reprojection_px,
-            confidence=0.999,
-            flags=flags,
-        )
-        if not ok or inliers is None or len(inliers) < self.config.min_pnp_inliers:
-            return None
-        T = np.eye(4)
-        T[:3, :3] = rotvec_to_matrix(np.asarray(rvec_out, dtype=np.float64).reshape(3))
-        T[:3, 3] = np.asarray(tvec_out, dtype=np.float64).reshape(3)
-        if not np.all(np.isfinite(T)):
-            return None
-        return invert_pose(T)
+        """The pose of :meth:`_pnp`, or ``None``."""
+        found = self._pnp(uv_px, xyz_map, iterations=iterations, guess=guess)
+        return None if found is None else found[0]
 
     def solve_pnp(
         self,
@@ -380,16 +495,16 @@ class Tracker:
         gate decides the inliers); ``T_map_cam`` or ``None``."""
         pose = self._pnp_hypothesis(
             features.keypoints_px[kp],
-            self._store.points.xyz[pt],
+            self._map.points.xyz[pt],
             iterations=self.config.pnp_iterations,
             guess=guess,
         )
         if pose is None:
             return None
-        T, good = self._optimize(features, kp, pt, invert_pose(pose))
-        if np.count_nonzero(good) < self.config.min_pnp_inliers:
+        fit = self._optimize(features, kp, pt, invert_pose(pose))
+        if np.count_nonzero(fit.inliers) < self.config.min_pnp_inliers:
             return None
-        return invert_pose(T)
+        return invert_pose(fit.T_cam_map)
 
     def _optimize(
         self,
@@ -397,18 +512,20 @@ class Tracker:
         kp: NDArray[np.int64],
         pt: NDArray[np.int64],
         T_cam_map: Matrix4,
-    ) -> tuple[Matrix4, NDArray[np.bool_]]:
+    ) -> PoseFit:
         """Motion-only bundle adjustment (:func:`.pose_solver.refine_pose`)."""
+        start = self._tick()
         fit = refine_pose(
             T_cam_map,
-            self._store.points.xyz[pt],
+            self._map.points.xyz[pt],
             features.keypoints_px[kp].astype(np.float64),
             close_right_x(features)[kp],
             features.octaves[kp],
             calibration=self.calibration,
-            scale_factor=self._store.scale_factor,
+            scale_factor=self._map.scale_factor,
         )
-        return fit.T_cam_map, fit.inliers
+        self._tock("pnp", start)
+        return fit
 
     def refine_with_local_map(
         self,
@@ -417,31 +534,65 @@ class Tracker:
         T_map_cam: Matrix4,
     ) -> Placement | None:
         """Search the ``local`` points around ``T_map_cam`` and refine the pose on the matches:
-        the pose, inlier keypoints and points (their found counts raised), or ``None`` below
+        the placement (while mapping, the inliers' found counts raised), or ``None`` below
         ``min_inliers``."""
         kp, pt = self._search_local(
             features, local, T_map_cam, self.config.local_radius_px, count_visible=True
         )
         if len(kp) < self.config.min_inliers:
             return None
-        T_cam_map, good = self._optimize(features, kp, pt, invert_pose(T_map_cam))
+        fit = self._optimize(features, kp, pt, invert_pose(T_map_cam))
+        good = fit.inliers
         if np.count_nonzero(good) < self.config.min_inliers:
             return None
         kp, pt = kp[good], pt[good]
-        self._store.points.found[pt] += 1
-        return invert_pose(T_cam_map), kp, pt
+        if self._store is not None:
+            self._store.points.found[pt] += 1
+        return Placement(invert_pose(fit.T_cam_map), kp, pt, fit)
 
-    def _min_observations(self) -> int:
-        """Keyframes a point needs to count as tracked (ORB-SLAM2's 3 observations, a stereo
-        observation counting 2; 2 while the map has at most 2 keyframes)."""
-        return 1 if self._store.n_keyframes <= 2 else 2
+    def relocalize(
+        self, features: StereoFeatures, candidates: list[PlaceCandidate]
+    ) -> list[Placement]:
+        """Relocalization (ORB-SLAM2's ``Relocalization``): for each place-index candidate
+        keyframe, EPnP RANSAC on its descriptor matches (``reference_pnp_iterations``) and
+        motion-only BA on the RANSAC inliers only (descriptor matches carry many outliers,
+        which would pull the robust refinement: KITTI's first odd frame in the even-frame map,
+        0.03 m from EPnP, went to 0.56 m refined on all matches), then the local map around
+        the candidate's points is searched and the pose refined
+        (:meth:`refine_with_local_map`). Every candidate that reaches ``min_inliers`` is
+        returned: choosing among them (support, agreement) is the caller's."""
+        placed: list[Placement] = []
+        for candidate in candidates:
+            kp = candidate.keypoints.astype(np.int64)
+            pt = candidate.points.astype(np.int64)
+            if len(kp) < self.config.min_matches:
+                continue
+            found = self._pnp(
+                features.keypoints_px[kp],
+                self._map.points.xyz[pt],
+                iterations=self.config.reference_pnp_iterations,
+            )
+            if found is None:
+                continue
+            pose, inliers = found
+            fit = self._optimize(features, kp[inliers], pt[inliers], invert_pose(pose))
+            if np.count_nonzero(fit.inliers) < self.config.min_pnp_inliers:
+                continue
+            local = self._local_points(np.unique(pt))
+            refined = self.refine_with_local_map(features, local, invert_pose(fit.T_cam_map))
+            if refined is not None:
+                placed.append(replace(refined, method="relocalization"))
+        return placed
 
-    def _tracked_in_keyframe(self, kf_id: int) -> int:
-        ids = self._store.keyframes[kf_id].point_ids
+    def _tracked_in_keyframe(self, store: MapStore, kf_id: int) -> int:
+        """Points of keyframe ``kf_id`` that count as tracked: observed by ORB-SLAM2's 3
+        keyframes, a stereo observation counting 2 (so 2 keyframes; 1 while the map has at
+        most 2 keyframes)."""
+        ids = store.keyframes[kf_id].point_ids
         ids = ids[ids >= 0]
-        ids = ids[~self._store.points.bad[ids]]
-        n_obs = self._store.n_observations(ids)
-        return int(np.count_nonzero(n_obs >= self._min_observations()))
+        ids = ids[~store.points.bad[ids]]
+        n_obs = store.n_observations(ids)
+        return int(np.count_nonzero(n_obs >= (1 if store.n_keyframes <= 2 else 2)))
 
     def need_keyframe(
         self,
@@ -457,10 +608,12 @@ class Tracker:
         be created) or ``max_frames_between_keyframes`` passed, and the camera moved enough
         since the last keyframe (unless tracking is starving)."""
         c = self.config
+        store = self._store
+        assert store is not None, "no keyframe decision in localization mode"
         if self._frames_since_keyframe < c.min_frames_between_keyframes:
             return False
         tracked = len(matched_pt)
-        ref_tracked = self._tracked_in_keyframe(self._ref_kf)
+        ref_tracked = self._tracked_in_keyframe(store, self._ref_kf)
         close = features.depth_m < c.close_depth_baselines * self.calibration.baseline_m
         is_matched = np.zeros(len(features), dtype=bool)
         is_matched[matched_kp] = True
@@ -470,7 +623,7 @@ class Tracker:
         starving = tracked < c.keyframe_min_tracked
         weak = tracked < c.keyframe_tracked_ratio * ref_tracked or need_close or starving
         timed_out = self._frames_since_keyframe >= c.max_frames_between_keyframes
-        last = self._store.keyframes[self._store.last_keyframe_id()].T_map_cam
+        last = store.keyframes[store.last_keyframe_id()].T_map_cam
         moved = invert_pose(last) @ T_map_cam
         far_enough = (
             float(np.linalg.norm(moved[:3, 3])) >= c.min_keyframe_distance_m

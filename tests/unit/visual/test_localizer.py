@@ -40,6 +40,19 @@ def run(loc: VisualLocalizer, xyz, desc, path: list[tuple[float, float, float]],
     return out
 
 
+def count_relocalizations(loc: VisualLocalizer) -> list[int]:
+    """The stamps of the frames ``loc`` tries to relocalize from now on (filled as it runs)."""
+    calls: list[int] = []
+    relocalize = loc._relocalize
+
+    def counted(features):  # type: ignore[no-untyped-def]
+        calls.append(features.stamp_ns)
+        return relocalize(features)
+
+    loc._relocalize = counted  # type: ignore[method-assign]
+    return calls
+
+
 def test_tracks_between_keyframes_accurately(corridor) -> None:
     visual_map, xyz, desc = corridor
     loc = VisualLocalizer(visual_map, name="map1")
@@ -121,7 +134,7 @@ def test_pose_jump_against_motion_model_is_refused(corridor) -> None:
     config = LocalizerConfig(max_jump_m=0.5)
     loc = VisualLocalizer(visual_map, name="m", config=config)
     run(loc, xyz, desc, [(5.0, 0.0, 0.0), (5.2, 0.0, 0.0)], seed=3000)
-    assert loc._velocity is not None
+    assert loc._tracker._velocity is not None
     # tracking predicts 5.4; the frame is at 9 m: the tracker must not accept a jump; the
     # relocalizer then finds the place afresh (a confirmed, independent solution)
     (estimate,) = run(loc, xyz, desc, [(9.0, 0.0, 0.0)], seed=3100)
@@ -199,14 +212,7 @@ def test_lost_map_relocalizes_at_the_interval_and_at_once_after_tracking(corrido
     visual_map, xyz, desc = corridor
     other_xyz, other_desc = world_points(seed=78)
     loc = VisualLocalizer(visual_map, name="m", config=LocalizerConfig(reloc_interval_s=0.3))
-    calls: list[int] = []
-    relocalize = loc._relocalize
-
-    def counted(features):  # type: ignore[no-untyped-def]
-        calls.append(features.stamp_ns)
-        return relocalize(features)
-
-    loc._relocalize = counted  # type: ignore[method-assign]
+    calls = count_relocalizations(loc)
 
     def frame(x: float, i: int, world: tuple) -> dict:  # type: ignore[type-arg]
         feats = observe(*world, base_pose(x, 0.0, 0.0) @ MOUNT, seed=3000 + i, stamp_ns=i * 10**8)
@@ -224,3 +230,22 @@ def test_lost_map_relocalizes_at_the_interval_and_at_once_after_tracking(corrido
     # tracking that fails right after a relocalization tries again at once
     assert not loc.update(11 * 10**8, frame(2.6, 11, unseen)).ok
     assert calls[-1] == 11 * 10**8
+
+
+def test_motion_model_scales_with_the_frame_interval(corridor) -> None:
+    # 0.3 m per 0.1 s, then a frame 0.3 s later at +0.9 m: the prediction must be scaled by
+    # the interval, or the tracked pose would lie 0.6 m beyond it (over max_jump_m) and the
+    # frame would go to relocalization
+    visual_map, xyz, desc = corridor
+    loc = VisualLocalizer(visual_map, name="m", config=LocalizerConfig(max_jump_m=0.35))
+    calls = count_relocalizations(loc)
+    estimates = []
+    for i, (x, stamp_s) in enumerate([(2.0, 0.0), (2.3, 0.1), (2.6, 0.2), (3.5, 0.5)]):
+        feats = observe(
+            xyz, desc, base_pose(x, 0.0, 0.0) @ MOUNT, seed=6000 + i, stamp_ns=round(stamp_s * 1e9)
+        )
+        estimates.append(loc.update(feats.stamp_ns, {STEREO_FEATURES: feats}))
+    assert all(e.ok for e in estimates)
+    assert abs(estimates[-1].pose.x - 3.5) < 0.05
+    assert calls == [0]  # only the first frame relocalized: the rest were tracked
+    assert loc._tracker.localization_only

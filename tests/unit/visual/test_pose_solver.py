@@ -1,12 +1,14 @@
-"""Motion-only pose refinement: convergence from a perturbed pose, outlier rejection."""
+"""Motion-only pose refinement: convergence from a perturbed pose, outlier rejection; the seeded
+PnP RANSAC."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from robotstack.localizers.visual.geometry3d import rotvec_to_matrix
 from robotstack.localizers.visual.matching import project
-from robotstack.localizers.visual.pose_solver import refine_pose
+from robotstack.localizers.visual.pose_solver import pnp_ransac, refine_pose
 from robotstack.stereo import StereoCalibration
 
 CALIB = StereoCalibration(640, 480, 400.0, 400.0, 320.0, 240.0, 0.12)
@@ -62,3 +64,27 @@ def test_points_behind_the_camera_are_outliers() -> None:
     fit = refine_pose(T, xyz, uv, right, octave, calibration=CALIB, scale_factor=1.2)
     assert not fit.inliers[:5].any()
     assert np.all(np.isinf(fit.chi2[:5]))
+
+
+def test_pnp_ransac_is_seeded_and_refuses_too_few_inliers() -> None:
+    T, xyz, clean, _, _ = scene(4)
+    rng = np.random.default_rng(5)
+    bad = rng.random(len(xyz)) < 0.4
+    uv = clean.copy()
+    uv[bad] += rng.uniform(-80, 80, (int(bad.sum()), 2))  # 40 % outliers
+    first = pnp_ransac(xyz, uv, CALIB.K, iterations=100, reprojection_px=3.0, min_inliers=10)
+    cv2.randu(np.zeros((50, 50)), 0.0, 1.0)  # moves the thread's RNG
+    again = pnp_ransac(xyz, uv, CALIB.K, iterations=100, reprojection_px=3.0, min_inliers=10)
+    assert first is not None and again is not None
+    assert np.array_equal(first[0], again[0])  # the same draws whatever ran before
+    assert np.array_equal(first[1], again[1])
+    assert np.linalg.norm(first[0][:3, 3] - T[:3, 3]) < 0.05
+    assert np.all(np.abs(uv - clean)[first[1]].max(axis=1) < 10)  # no gross outlier kept
+    guided = pnp_ransac(
+        xyz, uv, CALIB.K, iterations=100, reprojection_px=3.0, min_inliers=10, guess=perturbed(T)
+    )
+    assert guided is not None and np.linalg.norm(guided[0][:3, 3] - T[:3, 3]) < 0.05
+    assert (
+        pnp_ransac(xyz, uv, CALIB.K, iterations=100, reprojection_px=3.0, min_inliers=len(xyz))
+        is None
+    )
