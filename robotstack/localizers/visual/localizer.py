@@ -124,6 +124,7 @@ class LocalizerConfig:
             n_levels=self.n_levels,
             motion_radius_px=self.wide_radius_px,
             local_radius_px=self.narrow_radius_px,
+            local_octave_range=(-1, 0),
             min_inliers=self.min_inliers,
             pnp_reprojection_px=self.ransac_px,
             reference_pnp_iterations=self.reloc_pnp_iterations,

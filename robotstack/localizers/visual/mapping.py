@@ -54,6 +54,7 @@ _RANGES = {
     "max_point_depth_baselines": POSITIVE,
     "motion_radius_px": POSITIVE,
     "local_radius_px": POSITIVE,
+    "local_octave_range": Range(-2, 2, integer=True),
     "min_matches": Range(6, integer=True),
     "min_pnp_inliers": Range(6, integer=True),
     "min_inliers": Range(6, integer=True),
@@ -162,6 +163,7 @@ class MapperConfig:
     max_point_depth_baselines: float = 100.0
     motion_radius_px: float = 7.0
     local_radius_px: float = 3.0
+    local_octave_range: tuple[int, int] = (-1, 1)
     min_matches: int = 20
     min_pnp_inliers: int = 10
     min_inliers: int = 30

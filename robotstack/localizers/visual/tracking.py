@@ -39,7 +39,6 @@ radians, pixels, nanoseconds.
 
 from __future__ import annotations
 
-from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
@@ -80,6 +79,10 @@ if TYPE_CHECKING:  # the settings' type only: mapping imports this module
 
 #: The motion model extrapolates over at most this many last frame intervals.
 MAX_INTERVAL_RATIO = 3.0
+
+#: Rounds of the χ² gate in the motion model's pose optimisation (the local-map search and
+#: refinement that follow it drop what two rounds leave).
+MOTION_ROUNDS = 2
 
 
 @dataclass(frozen=True)
@@ -259,6 +262,8 @@ class Tracker:
         points found around it; ``None`` when it cannot be placed."""
         local = self._local_points(self._last_points)
         result = self._track_by_projection(features, local, prediction)
+        if self._store is None:  # localization: a failed motion model goes to relocalization
+            return None if result is None else replace(result, method="motion")
         if (
             result is not None
             and len(result.points) >= self.config.motion_min_inlier_ratio * self._last_inliers
@@ -277,17 +282,30 @@ class Tracker:
         return None
 
     def _local_points(self, seed: NDArray[np.int64]) -> NDArray[np.int64]:
-        """Point ids of the local map around the points ``seed`` (the last frame's): the
-        ``local_map_keyframes`` keyframes with most votes, a keyframe getting a vote for each
-        seed point it observes and, for each anchor keyframe (:meth:`_anchors`), one vote and
-        its covisible neighbours as many as the points they share with it. The most voted
-        keyframe becomes the reference keyframe."""
+        """Point ids of the local map around the points ``seed`` (ORB-SLAM2's
+        ``UpdateLocalKeyFrames``; a keyframe gets a vote for each seed point it observes, the
+        most voted becomes the reference keyframe):
+
+        - while mapping, the ``local_map_keyframes`` keyframes with most votes, each anchor
+          keyframe (the last two keyframes: one placed by odometry alone may share no points
+          with the map, and tracking must find the older points again) getting one vote more
+          and its covisible neighbours as many as the points they share with it;
+        - in localization, the ``local_map_keyframes`` most voted keyframes and the as many
+          best covisible neighbours of the reference keyframe (ORB-SLAM2 adds the neighbours
+          of every keyframe the frame sees; one keyframe's bounds the cost per frame)."""
         votes = self._map.keyframe_votes(seed)
-        for k in self._anchors(votes):
-            votes[k] += 1
-            for kf, shared in self._map.covisible(k, self.config.local_map_keyframes):
-                votes[kf] += shared
-        kfs = [kf for kf, _ in votes.most_common(self.config.local_map_keyframes)]
+        n = self.config.local_map_keyframes
+        if self._store is None:
+            kfs = [kf for kf, _ in votes.most_common(n)]
+            if kfs:
+                seen = set(kfs)
+                kfs += [kf for kf, _ in self._map.covisible(kfs[0], n) if kf not in seen]
+        else:
+            for k in self._mapping_anchors(self._store):
+                votes[k] += 1
+                for kf, shared in self._map.covisible(k, n):
+                    votes[kf] += shared
+            kfs = [kf for kf, _ in votes.most_common(n)]
         if not kfs:
             return np.zeros(0, np.int64)
         self._ref_kf = kfs[0]
@@ -295,15 +313,11 @@ class Tracker:
         ids = np.unique(ids[ids >= 0])
         return np.asarray(ids[~self._map.points.bad[ids]], dtype=np.int64)
 
-    def _anchors(self, votes: Counter[int]) -> list[int]:
-        """Keyframes whose covisible neighbours join the local map: while mapping the last two
-        keyframes (a keyframe placed by odometry alone may share no points with the map, and
-        tracking must find the older points again); in localization the most voted keyframe
-        (ORB-SLAM2's local map takes the neighbours of the keyframes the frame sees)."""
-        if self._store is None:
-            return [votes.most_common(1)[0][0]] if votes else []
-        last_kf = self._store.last_keyframe_id()
-        previous = self._store.previous_keyframe_id(last_kf)
+    @staticmethod
+    def _mapping_anchors(store: MapStore) -> list[int]:
+        """The last two keyframes (one while the map has one)."""
+        last_kf = store.last_keyframe_id()
+        previous = store.previous_keyframe_id(last_kf)
         return [last_kf] if previous is None else [last_kf, previous]
 
     def _search_local(
@@ -314,6 +328,7 @@ class Tracker:
         radius_px: float,
         *,
         count_visible: bool = False,
+        octave_range: tuple[int, int] = (-1, 1),
     ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """Project the ``local`` points with ``T_map_cam`` and match them within
         ``radius_px``: the matched keypoints and point ids (``count_visible``, while mapping:
@@ -331,6 +346,7 @@ class Tracker:
             scale_factor=self._map.scale_factor,
             n_levels=self.config.n_levels,
             radius_px=radius_px,
+            octave_range=octave_range,
         )
         ids = local[vis.index]
         if count_visible and self._store is not None:
@@ -344,6 +360,13 @@ class Tracker:
         local: NDArray[np.int64],
         prediction: Matrix4,
     ) -> Placement | None:
+        """ORB-SLAM2's ``TrackWithMotionModel`` then ``TrackLocalMap``: the ``local`` points
+        are matched around the prediction (``motion_radius_px``, twice that when fewer than
+        ``min_matches`` match) and the pose is optimised from the prediction on those matches
+        (motion-only BA, :data:`MOTION_ROUNDS` rounds of its χ² gate; no RANSAC: the
+        prediction is the initial guess and the gate drops the outliers). With
+        ``min_pnp_inliers`` inliers, the local map of the keyframes that observe them is
+        searched around that pose and the pose refined (:meth:`refine_with_local_map`)."""
         kp, pt = self._search_local(features, local, prediction, self.config.motion_radius_px)
         if len(kp) < self.config.min_matches:
             kp, pt = self._search_local(
@@ -351,10 +374,11 @@ class Tracker:
             )
         if len(kp) < self.config.min_matches:
             return None
-        pose = self.solve_pnp(features, kp, pt, prediction)
-        if pose is None:
+        fit = self._optimize(features, kp, pt, invert_pose(prediction), rounds=MOTION_ROUNDS)
+        if np.count_nonzero(fit.inliers) < self.config.min_pnp_inliers:
             return None
-        return self.refine_with_local_map(features, local, pose)
+        local = self._local_points(pt[fit.inliers])
+        return self.refine_with_local_map(features, local, invert_pose(fit.T_cam_map))
 
     def _track_reference(
         self, features: StereoFeatures, local: NDArray[np.int64], prediction: Matrix4
@@ -512,8 +536,11 @@ class Tracker:
         kp: NDArray[np.int64],
         pt: NDArray[np.int64],
         T_cam_map: Matrix4,
+        *,
+        rounds: int = 4,
     ) -> PoseFit:
-        """Motion-only bundle adjustment (:func:`.pose_solver.refine_pose`)."""
+        """Motion-only bundle adjustment (:func:`.pose_solver.refine_pose`, ``rounds`` of its
+        χ² gate)."""
         start = self._tick()
         fit = refine_pose(
             T_cam_map,
@@ -523,6 +550,7 @@ class Tracker:
             features.octaves[kp],
             calibration=self.calibration,
             scale_factor=self._map.scale_factor,
+            rounds=rounds,
         )
         self._tock("pnp", start)
         return fit
@@ -537,7 +565,12 @@ class Tracker:
         the placement (while mapping, the inliers' found counts raised), or ``None`` below
         ``min_inliers``."""
         kp, pt = self._search_local(
-            features, local, T_map_cam, self.config.local_radius_px, count_visible=True
+            features,
+            local,
+            T_map_cam,
+            self.config.local_radius_px,
+            count_visible=True,
+            octave_range=self.config.local_octave_range,
         )
         if len(kp) < self.config.min_inliers:
             return None
@@ -578,9 +611,14 @@ class Tracker:
             fit = self._optimize(features, kp[inliers], pt[inliers], invert_pose(pose))
             if np.count_nonzero(fit.inliers) < self.config.min_pnp_inliers:
                 continue
-            local = self._local_points(np.unique(pt))
+            local = self._local_points(np.unique(pt[inliers][fit.inliers]))
             refined = self.refine_with_local_map(features, local, invert_pose(fit.T_cam_map))
             if refined is not None:
+                again = self.refine_with_local_map(
+                    features, self._local_points(refined.points), refined.T_map_cam
+                )
+                if again is not None and len(again.points) >= len(refined.points):
+                    refined = again
                 placed.append(replace(refined, method="relocalization"))
         return placed
 
