@@ -2,10 +2,11 @@
 
 Per frame, the mapper's tracker in localization mode (:class:`.tracking.Tracker` on a
 :class:`.map_view.LoadedMapView`, ORB-SLAM2's ``InformOnlyTracking``): the constant-velocity
-motion model scaled by the frame interval, the projection search of the local map with PnP
-RANSAC and motion-only refinement (:mod:`.pose_solver`), the local-map search and refinement,
-the wide-baseline fallback when the motion model fails, and relocalization from the place
-index's candidate keyframes (:mod:`.place`). This module adds what a localizer answers for:
+motion model scaled by the frame interval, the projection search of the local map around the
+prediction with motion-only optimisation from it (no RANSAC, :mod:`.pose_solver`), the
+local-map search and refinement, and relocalization from the place index's candidate keyframes
+(:mod:`.place`) when that fails (no wide-baseline fallback, as ORB-SLAM2 in localization mode).
+This module adds what a localizer answers for:
 
 1. a pose is accepted when the tracker places the frame with ``min_inliers`` inliers, their
    RMS reprojection error is small, the pose stays within ``max_jump_m``/``max_jump_rad`` of
@@ -62,7 +63,7 @@ class LocalizerConfig:
       tracker's motion-model and local-map projection searches (its ``motion_radius_px`` and
       ``local_radius_px``).
     - ``ransac_px``: PnP RANSAC inlier threshold; ``reloc_pnp_iterations``: RANSAC iterations
-      of relocalization and the wide-baseline fallback.
+      of relocalization (tracking uses no RANSAC).
     - ``max_jump_m``/``max_jump_rad``: largest disagreement between a tracked pose and the
       motion-model prediction.
     - ``local_keyframes``: keyframes (by shared matches) whose points form the local map.
@@ -118,13 +119,15 @@ class LocalizerConfig:
         return LocalizerConfig(**values)
 
     def tracking(self) -> MapperConfig:
-        """The settings of the tracker in localization mode (the mapper's defaults for the
-        rest: PnP and fallback thresholds)."""
+        """The settings of the tracker in localization mode: ORB-SLAM2's motion model without
+        PnP RANSAC and its local-map search one level below the predicted one or at it (the
+        mapper's defaults for the rest: PnP thresholds of relocalization)."""
         return MapperConfig(
             n_levels=self.n_levels,
             motion_radius_px=self.wide_radius_px,
             local_radius_px=self.narrow_radius_px,
             local_octave_range=(-1, 0),
+            motion_pnp_ransac=False,
             min_inliers=self.min_inliers,
             pnp_reprojection_px=self.ransac_px,
             reference_pnp_iterations=self.reloc_pnp_iterations,

@@ -108,7 +108,13 @@ class MapperConfig:
       map search to accept a pose (ORB-SLAM2: 30); ``motion_min_inlier_ratio``: a motion-model
       pose keeping fewer than this fraction of the last frame's inliers is checked against the
       wide-baseline fallback (our addition: a missed turn looks like a sideways shift for far
-      points, and keeps about half).
+      points, and keeps about half; never in localization mode, where a failed motion model
+      goes to relocalization as in ORB-SLAM2); ``motion_pnp_ransac``: the motion model's pose
+      comes from PnP RANSAC on its guided matches before motion-only BA (our addition, kept
+      for the mapper: without it, as ORB-SLAM2 and the localizer, the KITTI excerpt's every
+      2nd frame built at 0.660 m keyframe ATE instead of 0.648 m).
+    - ``local_octave_range``: keypoint levels of the local-map search around each point's
+      predicted one (ORB-SLAM2: one below to at it, the localizer's; the mapper keeps ±1).
     - ``pnp_reprojection_px`` / ``pnp_iterations``: RANSAC gate (px) and iterations.
     - ``reference_ratios``, ``reference_radii_px``, ``reference_pnp_iterations``: the
       wide-baseline fallback (see :meth:`.tracking.Tracker._track_reference`): ratio tests of its
@@ -168,6 +174,7 @@ class MapperConfig:
     min_pnp_inliers: int = 10
     min_inliers: int = 30
     motion_min_inlier_ratio: float = 0.5
+    motion_pnp_ransac: bool = True
     pnp_reprojection_px: float = 3.0
     pnp_iterations: int = 100
     reference_ratios: tuple[float, ...] = (0.7, 0.8, 0.9)

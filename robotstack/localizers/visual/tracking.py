@@ -362,11 +362,13 @@ class Tracker:
     ) -> Placement | None:
         """ORB-SLAM2's ``TrackWithMotionModel`` then ``TrackLocalMap``: the ``local`` points
         are matched around the prediction (``motion_radius_px``, twice that when fewer than
-        ``min_matches`` match) and the pose is optimised from the prediction on those matches
-        (motion-only BA, :data:`MOTION_ROUNDS` rounds of its χ² gate; no RANSAC: the
-        prediction is the initial guess and the gate drops the outliers). With
-        ``min_pnp_inliers`` inliers, the local map of the keyframes that observe them is
-        searched around that pose and the pose refined (:meth:`refine_with_local_map`)."""
+        ``min_matches`` match) and the pose is solved on those matches: without
+        ``motion_pnp_ransac`` (localization, as ORB-SLAM2) by motion-only BA from the
+        prediction (:data:`MOTION_ROUNDS` rounds of its χ² gate drop the outliers), with it
+        (mapping) by PnP RANSAC from the prediction and motion-only BA (:meth:`solve_pnp`).
+        With ``min_pnp_inliers`` inliers, the local map of the keyframes that observe the
+        matches (BA: its inliers) is searched around that pose and the pose refined
+        (:meth:`refine_with_local_map`)."""
         kp, pt = self._search_local(features, local, prediction, self.config.motion_radius_px)
         if len(kp) < self.config.min_matches:
             kp, pt = self._search_local(
@@ -374,11 +376,17 @@ class Tracker:
             )
         if len(kp) < self.config.min_matches:
             return None
-        fit = self._optimize(features, kp, pt, invert_pose(prediction), rounds=MOTION_ROUNDS)
-        if np.count_nonzero(fit.inliers) < self.config.min_pnp_inliers:
-            return None
-        local = self._local_points(pt[fit.inliers])
-        return self.refine_with_local_map(features, local, invert_pose(fit.T_cam_map))
+        if self.config.motion_pnp_ransac:
+            pose = self.solve_pnp(features, kp, pt, prediction)
+            if pose is None:
+                return None
+            seed = pt
+        else:
+            fit = self._optimize(features, kp, pt, invert_pose(prediction), rounds=MOTION_ROUNDS)
+            if np.count_nonzero(fit.inliers) < self.config.min_pnp_inliers:
+                return None
+            pose, seed = invert_pose(fit.T_cam_map), pt[fit.inliers]
+        return self.refine_with_local_map(features, self._local_points(seed), pose)
 
     def _track_reference(
         self, features: StereoFeatures, local: NDArray[np.int64], prediction: Matrix4
