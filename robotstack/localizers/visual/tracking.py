@@ -366,9 +366,10 @@ class Tracker:
         ``motion_pnp_ransac`` (localization, as ORB-SLAM2) by motion-only BA from the
         prediction (:data:`MOTION_ROUNDS` rounds of its χ² gate drop the outliers), with it
         (mapping) by PnP RANSAC from the prediction and motion-only BA (:meth:`solve_pnp`).
-        With ``min_pnp_inliers`` inliers, the local map of the keyframes that observe the
-        matches (BA: its inliers) is searched around that pose and the pose refined
-        (:meth:`refine_with_local_map`)."""
+        With ``min_pnp_inliers`` inliers, the local map (without RANSAC: the one of the
+        keyframes that observe the inliers, ORB-SLAM2's ``UpdateLocalMap``; with it: ``local``,
+        measured better for the mapper on KITTI) is searched around that pose and the pose
+        refined (:meth:`refine_with_local_map`)."""
         kp, pt = self._search_local(features, local, prediction, self.config.motion_radius_px)
         if len(kp) < self.config.min_matches:
             kp, pt = self._search_local(
@@ -380,13 +381,12 @@ class Tracker:
             pose = self.solve_pnp(features, kp, pt, prediction)
             if pose is None:
                 return None
-            seed = pt
-        else:
-            fit = self._optimize(features, kp, pt, invert_pose(prediction), rounds=MOTION_ROUNDS)
-            if np.count_nonzero(fit.inliers) < self.config.min_pnp_inliers:
-                return None
-            pose, seed = invert_pose(fit.T_cam_map), pt[fit.inliers]
-        return self.refine_with_local_map(features, self._local_points(seed), pose)
+            return self.refine_with_local_map(features, local, pose)
+        fit = self._optimize(features, kp, pt, invert_pose(prediction), rounds=MOTION_ROUNDS)
+        if np.count_nonzero(fit.inliers) < self.config.min_pnp_inliers:
+            return None
+        local = self._local_points(pt[fit.inliers])
+        return self.refine_with_local_map(features, local, invert_pose(fit.T_cam_map))
 
     def _track_reference(
         self, features: StereoFeatures, local: NDArray[np.int64], prediction: Matrix4
