@@ -366,10 +366,13 @@ class Tracker:
         ``motion_pnp_ransac`` (localization, as ORB-SLAM2) by motion-only BA from the
         prediction (:data:`MOTION_ROUNDS` rounds of its χ² gate drop the outliers), with it
         (mapping) by PnP RANSAC from the prediction and motion-only BA (:meth:`solve_pnp`).
-        With ``min_pnp_inliers`` inliers, the local map (without RANSAC: the one of the
-        keyframes that observe the inliers, ORB-SLAM2's ``UpdateLocalMap``; with it: ``local``,
-        measured better for the mapper on KITTI) is searched around that pose and the pose
-        refined (:meth:`refine_with_local_map`)."""
+        With ``min_pnp_inliers`` inliers after RANSAC, ``min_inliers`` without it (from a
+        prediction 1 m off, KITTI's second frame after a relocalization without a velocity,
+        the optimisation kept 32 matches at a pose 0.7 m off that the local-map search then
+        confirmed), the local map (without RANSAC: the one of the keyframes that observe the
+        inliers, ORB-SLAM2's ``UpdateLocalMap``; with it: ``local``, measured better for the
+        mapper on KITTI) is searched around that pose and the pose refined
+        (:meth:`refine_with_local_map`)."""
         kp, pt = self._search_local(features, local, prediction, self.config.motion_radius_px)
         if len(kp) < self.config.min_matches:
             kp, pt = self._search_local(
@@ -383,8 +386,8 @@ class Tracker:
                 return None
             return self.refine_with_local_map(features, local, pose)
         fit = self._optimize(features, kp, pt, invert_pose(prediction), rounds=MOTION_ROUNDS)
-        if np.count_nonzero(fit.inliers) < self.config.min_pnp_inliers:
-            return None
+        if np.count_nonzero(fit.inliers) < self.config.min_inliers:
+            return None  # the prediction was off: relocalization checks a pose more strictly
         local = self._local_points(pt[fit.inliers])
         return self.refine_with_local_map(features, local, invert_pose(fit.T_cam_map))
 
