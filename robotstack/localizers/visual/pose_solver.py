@@ -181,9 +181,6 @@ def refine_pose(
         if np.array_equal(gated, use):
             break
         use = gated
-    # back onto SO(3): a tracked pose seeds the next frame's prediction, whose products with
-    # the velocity would otherwise double a rounding error frame after frame
-    T[:3, :3] = rotvec_to_matrix(matrix_to_rotvec(T[:3, :3]))
     chi2 = chi2_of(T)
     inliers = chi2 < threshold
     pc, iz, _, _ = _residuals(

@@ -385,7 +385,11 @@ class Tracker:
             if pose is None:
                 return None
             return self.refine_with_local_map(features, local, pose)
-        fit = self._optimize(features, kp, pt, invert_pose(prediction), rounds=MOTION_ROUNDS)
+        start = invert_pose(prediction)
+        # back onto SO(3): without RANSAC's fresh rotation each frame, the products of the last
+        # pose and the velocity would double a rounding error frame after frame
+        start[:3, :3] = rotvec_to_matrix(matrix_to_rotvec(start[:3, :3]))
+        fit = self._optimize(features, kp, pt, start, rounds=MOTION_ROUNDS)
         if np.count_nonzero(fit.inliers) < self.config.min_inliers:
             return None  # the prediction was off: relocalization checks a pose more strictly
         local = self._local_points(pt[fit.inliers])
