@@ -70,6 +70,20 @@ def test_tracks_between_keyframes_accurately(corridor) -> None:
     assert abs(loc.T_map_base[2, 3]) < 0.05
 
 
+def test_tracked_pose_stays_rigid_over_a_long_run(corridor) -> None:
+    """Every tracked frame starts from the last pose times the velocity (no RANSAC rotation
+    fresh each frame): the rotation must stay orthonormal, not drift by a rounding error
+    that doubles frame after frame (the map file refuses such poses, 1e-5)."""
+    visual_map, xyz, desc = corridor
+    loc = VisualLocalizer(visual_map, name="map1")
+    path = [(0.5 + 0.15 * i, 0.15, 0.04 + 0.002 * i) for i in range(120)]
+    estimates = run(loc, xyz, desc, path, seed=700)
+    assert all(e.ok for e in estimates)
+    assert loc.T_map_base is not None
+    R = loc.T_map_base[:3, :3]
+    assert np.abs(R @ R.T - np.eye(3)).max() < 1e-12
+
+
 def test_unrelated_map_is_lost_never_ok(corridor) -> None:
     visual_map, _, _ = corridor
     other_xyz, other_desc = world_points(seed=77)
