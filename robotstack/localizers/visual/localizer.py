@@ -375,7 +375,9 @@ class VisualLocalizer:
         if not candidates:
             return None, "no keyframe recognised"
         solutions: list[_Solution] = []
-        for placed in self._tracker.relocalize(features, candidates):
+        for placed in self._tracker.relocalize(
+            features, candidates, wanted_inliers=self._reloc_min_inliers
+        ):
             solution = self._solution(placed)
             if (
                 solution is not None

@@ -112,7 +112,8 @@ class MapperConfig:
       goes to relocalization as in ORB-SLAM2); ``motion_pnp_ransac``: the motion model's pose
       comes from PnP RANSAC on its guided matches before motion-only BA (our addition, kept
       for the mapper: without it, as ORB-SLAM2 and the localizer, the KITTI excerpt's every
-      2nd frame built at 0.660 m keyframe ATE instead of 0.648 m).
+      2nd frame built at 0.660 m keyframe ATE instead of 0.648 m, every 3rd at 0.842 instead
+      of 0.860 m; see docs/visual-mapping.md).
     - ``local_octave_range``: keypoint levels of the local-map search around each point's
       predicted one (ORB-SLAM2: one below to at it, the localizer's; the mapper keeps ±1).
     - ``pnp_reprojection_px`` / ``pnp_iterations``: RANSAC gate (px) and iterations.

@@ -599,7 +599,7 @@ class Tracker:
         return Placement(invert_pose(fit.T_cam_map), kp, pt, fit)
 
     def relocalize(
-        self, features: StereoFeatures, candidates: list[PlaceCandidate]
+        self, features: StereoFeatures, candidates: list[PlaceCandidate], *, wanted_inliers: int
     ) -> list[Placement]:
         """Relocalization (ORB-SLAM2's ``Relocalization``): for each place-index candidate
         keyframe, EPnP RANSAC on its descriptor matches (``reference_pnp_iterations``) and
@@ -607,8 +607,11 @@ class Tracker:
         which would pull the robust refinement: KITTI's first odd frame in the even-frame map,
         0.03 m from EPnP, went to 0.56 m refined on all matches), then the local map around
         the candidate's points is searched and the pose refined
-        (:meth:`refine_with_local_map`). Every candidate that reaches ``min_inliers`` is
-        returned: choosing among them (support, agreement) is the caller's."""
+        (:meth:`refine_with_local_map`); below ``wanted_inliers`` (what the caller will
+        accept), once more from the refined pose (as ORB-SLAM2 searches again below 50: at
+        HD720, KITTI's third odd frame in the even-frame map went from 49 to 50 inliers). Every
+        candidate that reaches ``min_inliers`` is returned: choosing among them (support,
+        agreement) is the caller's."""
         placed: list[Placement] = []
         for candidate in candidates:
             kp = candidate.keypoints.astype(np.int64)
@@ -628,12 +631,13 @@ class Tracker:
                 continue
             local = self._local_points(np.unique(pt[inliers][fit.inliers]))
             refined = self.refine_with_local_map(features, local, invert_pose(fit.T_cam_map))
-            if refined is not None:
+            if refined is not None and len(refined.points) < wanted_inliers:
                 again = self.refine_with_local_map(
                     features, self._local_points(refined.points), refined.T_map_cam
                 )
-                if again is not None and len(again.points) >= len(refined.points):
+                if again is not None and len(again.points) > len(refined.points):
                     refined = again
+            if refined is not None:
                 placed.append(replace(refined, method="relocalization"))
         return placed
 
