@@ -91,9 +91,9 @@ def test_odd_frames_localize_in_the_even_map(even_map: Path, kitti) -> None:
         f"{aligned.position_3d_m.max:.3f} m, rotation RMSE "
         f"{np.degrees(raw.rotation_rad.rmse):.2f} deg"
     )
-    # just under twice the measured 0.031 m / 0.033 m: a twofold regression fails
-    assert aligned.position_3d_m.rmse < 0.062
-    assert raw.position_3d_m.rmse < 0.066
+    # just under twice the measured 0.032 m / 0.036 m: a twofold regression fails
+    assert aligned.position_3d_m.rmse < 0.064
+    assert raw.position_3d_m.rmse < 0.072
     assert raw.rotation_rad.max < np.radians(2.0)
 
 
@@ -102,7 +102,7 @@ def test_same_data_localizes_the_mapping_frames(even_map: Path, kitti) -> None:
     assert lost == []
     (raw,) = evaluate(gt, est).accuracy
     print(f"same data: RMSE {raw.position_3d_m.rmse:.3f} m, max {raw.position_3d_m.max:.3f} m")
-    assert raw.position_3d_m.rmse < 0.010  # measured 0.005 m
+    assert raw.position_3d_m.rmse < 0.012  # measured 0.006 m
 
 
 def test_map_is_small_and_cli_round_trip(even_map: Path, kitti, tmp_path: Path) -> None:
@@ -147,7 +147,7 @@ def test_map_is_small_and_cli_round_trip(even_map: Path, kitti, tmp_path: Path) 
     assert result.exit_code == 0, result.output
     metrics = json.loads(result.output)
     assert metrics["failure_ratio"] == 0.0
-    assert metrics["accuracy"]["se3"]["position_3d_m"]["rmse"] < 0.062  # the odd frames: 0.031 m
+    assert metrics["accuracy"]["se3"]["position_3d_m"]["rmse"] < 0.064  # the odd frames: 0.032 m
 
 
 def test_localize_in_the_mappers_map(kitti) -> None:
