@@ -54,9 +54,11 @@ _RANGES = {
     "max_point_depth_baselines": POSITIVE,
     "motion_radius_px": POSITIVE,
     "local_radius_px": POSITIVE,
+    "local_octave_range": Range(-2, 2, integer=True),
     "min_matches": Range(6, integer=True),
     "min_pnp_inliers": Range(6, integer=True),
     "min_inliers": Range(6, integer=True),
+    "motion_min_inlier_ratio": Range(0.0, 1.0),
     "pnp_reprojection_px": POSITIVE,
     "pnp_iterations": Range(10, integer=True),
     "reference_ratios": Range(0.0, 1.0, low_open=True),
@@ -103,7 +105,17 @@ class MapperConfig:
       ``scale_factor ** octave``) after the motion prediction / after the first pose estimate.
     - ``min_matches``: matches needed to attempt PnP; ``min_pnp_inliers``: PnP inliers needed to
       go on to the local map search (ORB-SLAM2: 10); ``min_inliers``: inliers after the local
-      map search to accept a pose (ORB-SLAM2: 30).
+      map search to accept a pose (ORB-SLAM2: 30); ``motion_min_inlier_ratio``: a motion-model
+      pose keeping fewer than this fraction of the last frame's inliers is checked against the
+      wide-baseline fallback (our addition: a missed turn looks like a sideways shift for far
+      points, and keeps about half; never in localization mode, where a failed motion model
+      goes to relocalization as in ORB-SLAM2); ``motion_pnp_ransac``: the motion model's pose
+      comes from PnP RANSAC on its guided matches before motion-only BA (our addition, kept
+      for the mapper: without it, as ORB-SLAM2 and the localizer, the KITTI excerpt's every
+      2nd frame built at 0.660 m keyframe ATE instead of 0.648 m, every 3rd at 0.842 instead
+      of 0.860 m; see docs/visual-mapping.md).
+    - ``local_octave_range``: keypoint levels of the local-map search around each point's
+      predicted one (ORB-SLAM2: one below to at it, the localizer's; the mapper keeps ±1).
     - ``pnp_reprojection_px`` / ``pnp_iterations``: RANSAC gate (px) and iterations.
     - ``reference_ratios``, ``reference_radii_px``, ``reference_pnp_iterations``: the
       wide-baseline fallback (see :meth:`.tracking.Tracker._track_reference`): ratio tests of its
@@ -158,9 +170,12 @@ class MapperConfig:
     max_point_depth_baselines: float = 100.0
     motion_radius_px: float = 7.0
     local_radius_px: float = 3.0
+    local_octave_range: tuple[int, int] = (-1, 1)
     min_matches: int = 20
     min_pnp_inliers: int = 10
     min_inliers: int = 30
+    motion_min_inlier_ratio: float = 0.5
+    motion_pnp_ransac: bool = True
     pnp_reprojection_px: float = 3.0
     pnp_iterations: int = 100
     reference_ratios: tuple[float, ...] = (0.7, 0.8, 0.9)
@@ -345,7 +360,8 @@ class Mapper:
                 f"the local map and against the last keyframe (stamp {features.stamp_ns} ns)",
                 source=f"frame {features.sequence}",
             )
-        T_map_cam, matched_kp, matched_pt, method = tracked
+        T_map_cam, matched_kp, matched_pt = tracked.T_map_cam, tracked.keypoints, tracked.points
+        method = tracked.method
         culled: list[int] = []
         inserted = method == "odometry" or self._tracker.need_keyframe(
             features, T_map_cam, matched_kp, matched_pt
