@@ -91,6 +91,8 @@ class LocalMapper:
         self.n_fused = 0
         self.n_global_ba = 0
         self.n_triangulated = 0
+        # Point ids created by :meth:`triangulate` (True), grown as the store grows.
+        self._triangulated = np.zeros(0, dtype=bool)
 
     def insert_keyframe(
         self,
@@ -191,6 +193,27 @@ class LocalMapper:
             ids = np.concatenate(created)
             store.update_points(ids)
             self.n_triangulated += len(ids)
+            self._triangulated_mask()[ids] = True
+
+    def _triangulated_mask(self) -> NDArray[np.bool_]:
+        """Whether each point id of the store came from :meth:`triangulate`."""
+        grow = len(self._store.points) - len(self._triangulated)
+        if grow > 0:
+            self._triangulated = np.concatenate([self._triangulated, np.zeros(grow, bool)])
+        return self._triangulated
+
+    def bundle_points(self, ids: NDArray[np.int64]) -> NDArray[np.int64]:
+        """The points of ``ids`` that local bundle adjustment optimises: those observed by two
+        keyframes or more, a triangulated point (:meth:`triangulate`) only once a third
+        keyframe observes it. A point seen by one keyframe is fixed by its stereo depth
+        alone: leaving it out halves the problem and changes no pose. Two monocular
+        observations of a triangulated point only repeat the epipolar constraint of its
+        creation, and a wrong match along the epipolar line fits them exactly; in the window
+        they pulled the poses: on KITTI every 3rd frame keyframe ATE after Sim(3) 0.138 m,
+        0.091 m when they wait for a third view (0.093 m without triangulation)."""
+        n_obs = self._store.n_observations(ids)
+        two_view = self._triangulated_mask()[ids] & (n_obs < 3)
+        return ids[(n_obs >= 2) & ~two_view]
 
     def _budget_scale(self, kf: Keyframe) -> float:
         """Factor on the new-point budgets (``min_new_points``, ``max_new_points``): the
@@ -297,10 +320,7 @@ class LocalMapper:
         window = [kf_id] + [k for k, _ in self._store.covisible(kf_id, c.ba_window_keyframes - 1)]
         ids = np.concatenate([self._store.keyframes[k].point_ids for k in window])
         ids = np.unique(ids[ids >= 0])
-        ids = ids[~self._store.points.bad[ids]]
-        # Points seen by one keyframe only are fixed by their stereo depth alone: leaving them
-        # out halves the problem and changes no pose.
-        ids = ids[self._store.n_observations(ids) >= 2]
+        ids = self.bundle_points(ids[~self._store.points.bad[ids]])
         if len(ids) == 0:
             return
         outside: Counter[int] = Counter()

@@ -321,3 +321,37 @@ def test_local_mapper_triangulates_points_at_their_scene_positions() -> None:
         # optical axis): a few percent of the distance
         assert np.median(error / distance) < 0.08
         assert np.mean(error / distance < 0.15) > 0.8
+
+
+def test_local_bundle_adjustment_takes_triangulated_points_from_their_third_keyframe() -> None:
+    """Stereo points observed by two keyframes join local BA; the points triangulated between
+    those keyframes only once a third keyframe observes them (two monocular views repeat the
+    epipolar constraint they were made from)."""
+    rng = np.random.default_rng(12)
+    scene = make_scene(rng)
+    poses = arc_trajectory(3, 1.0, 0.1)
+    frames, mount = sequence(scene, poses, rng)
+    store = MapStore(n_levels=N_LEVELS)
+    store.scale_factor = SYN_SCALE
+    config = MapperConfig(triangulation_keyframes=10)
+    mapper = LocalMapper(store, config, calibration=SYN_CALIB, T_base_cam=mount, floor_z_m=0.0)
+    kf0 = store.add_keyframe(frames[0], poses[0] @ mount, None)
+    mapper.create_points(kf0, every_stereo_match=True)
+    kf1 = store.add_keyframe(frames[1], poses[1] @ mount, None)
+    seen = match_descriptors(
+        store.points.desc, frames[1].descriptors, max_hamming=HAMMING_LOW, ratio=0.8
+    )
+    for pid, kp in zip(seen.rows.tolist(), seen.keypoints.tolist(), strict=True):
+        store.add_observation(pid, kf1.rank, kp)
+    before = len(store.points)
+    mapper.triangulate(kf1.rank)
+    new = np.arange(before, len(store.points))
+    assert len(new) > 20
+    every = np.arange(len(store.points))
+    stereo_twice = np.unique(seen.rows)
+    chosen = mapper.bundle_points(every)
+    np.testing.assert_array_equal(chosen, stereo_twice)
+    kf2 = store.add_keyframe(frames[2], poses[2] @ mount, None)
+    store.add_observation(int(new[0]), kf2.rank, 0)
+    chosen = mapper.bundle_points(every)
+    np.testing.assert_array_equal(chosen, np.union1d(stereo_twice, new[:1]))
