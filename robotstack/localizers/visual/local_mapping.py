@@ -52,8 +52,10 @@ from robotstack.localizers.visual.model import (
     disparity_depth_m,
 )
 from robotstack.localizers.visual.triangulation import (
+    TriangulationChecks,
     View,
     median_depth_m,
+    stereo_cos_parallax,
     triangulate_pairs,
     wide_enough,
 )
@@ -159,12 +161,17 @@ class LocalMapper:
         matched under the epipolar constraint (:mod:`.epipolar_matching`) and triangulated
         (:func:`.triangulation.triangulate_pairs`: parallax, depth, reprojection, scale
         checks); each point kept is observed by both keyframes and is a recent point for
-        culling like the stereo ones."""
+        culling like the stereo ones. Two monocular rays need the parallax of a stereo match
+        at ``close_depth_baselines`` (1.6° at 35 baselines; ORB-SLAM2 takes 1.15°, cosine
+        0.9998): a triangulated point is then as well determined as the farthest stereo point
+        the tracker trusts as close (on KITTI every 3rd frame keyframe ATE after Sim(3) 0.090
+        → 0.069 m with 5 keyframes)."""
         c = self.config
         if c.triangulation_keyframes == 0:
             return
         store = self._store
         kf = store.keyframes[kf_id]
+        checks = TriangulationChecks(max_cos_parallax=stereo_cos_parallax(c.close_depth_baselines))
         created: list[NDArray[np.int64]] = []
         for k, _ in store.covisible(kf_id, c.triangulation_keyframes):
             other = store.keyframes[k]
@@ -181,7 +188,7 @@ class LocalMapper:
             rows1, rows2 = search_for_triangulation(
                 view1, kf.point_ids < 0, view2, other.point_ids < 0, ratio=c.triangulation_ratio
             )
-            tri = triangulate_pairs(view1, rows1, view2, rows2)
+            tri = triangulate_pairs(view1, rows1, view2, rows2, checks)
             keep = np.flatnonzero(tri.ok)
             if len(keep) == 0:
                 continue

@@ -179,7 +179,7 @@ class MapperConfig:
     ba_window_keyframes: int = 5
     ba_fixed_keyframes: int = 3
     ba_max_evaluations: int = 8
-    triangulation_keyframes: int = 0
+    triangulation_keyframes: int = 5
     triangulation_ratio: float = 0.8
     fuse_keyframes: int = 10
     fuse_radius_px: float = 3.0

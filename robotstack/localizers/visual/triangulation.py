@@ -70,6 +70,12 @@ class Triangulated:
     from_stereo: NDArray[np.bool_]
 
 
+def stereo_cos_parallax(depth_baselines: float) -> float:
+    """Cosine of the parallax of a stereo match at ``depth_baselines`` (depth in baselines):
+    ``cos(2 atan(1 / (2 depth_baselines)))``, the angle between the two eyes' rays."""
+    return float(np.cos(2.0 * np.arctan2(1.0, 2.0 * depth_baselines)))
+
+
 def _intrinsics(calibration: StereoCalibration) -> NDArray[np.float64]:
     c = calibration
     return np.array([[c.fx, 0.0, c.cx], [0.0, c.fy, c.cy], [0.0, 0.0, 1.0]])

@@ -287,7 +287,7 @@ def test_local_mapper_triangulates_points_at_their_scene_positions() -> None:
     scene = make_scene(rng)
     poses = arc_trajectory(2, 1.0, 0.1)
     frames, mount = sequence(scene, poses, rng)
-    for n_keyframes in (10, 0):  # ORB-SLAM2's 10; 0 (off) is the default
+    for n_keyframes in (10, 0):  # ORB-SLAM2's 10; 0 turns it off (the default is 5)
         store = MapStore(n_levels=N_LEVELS)
         store.scale_factor = SYN_SCALE
         config = MapperConfig(triangulation_keyframes=n_keyframes)
@@ -307,7 +307,9 @@ def test_local_mapper_triangulates_points_at_their_scene_positions() -> None:
         if n_keyframes == 0:
             assert len(new) == 0
             continue
-        assert len(new) > 20
+        # 1 m of mostly forward motion leaves few of them the 1.6° of parallax monocular
+        # rays need (the stereo parallax at 35 baselines)
+        assert len(new) >= 5
         assert all(set(store.points.obs[p]) == {0, 1} for p in new.tolist())
         source = np.array(
             [
@@ -355,3 +357,39 @@ def test_local_bundle_adjustment_takes_triangulated_points_from_their_third_keyf
     store.add_observation(int(new[0]), kf2.rank, 0)
     chosen = mapper.bundle_points(every)
     np.testing.assert_array_equal(chosen, np.union1d(stereo_twice, new[:1]))
+
+
+def test_local_mapper_asks_monocular_rays_for_the_parallax_of_a_close_stereo_match() -> None:
+    """Two monocular keyframes 1 m apart sharing 30 points at 5 m; their free keypoints at
+    20-25 m (2.3-2.9° of parallax) are triangulated, those at 36-40 m (1.2-1.6°: above
+    ORB-SLAM2's 1.15°, below the 1.6° of a stereo match at 35 baselines) are not."""
+    rng = np.random.default_rng(13)
+    anchors = points_ahead(rng, 30, (5.0, 5.0))
+    near = points_ahead(rng, 40, (20.0, 25.0))
+    far = points_ahead(rng, 40, (36.0, 40.0))
+    xyz = np.concatenate([anchors, near, far])
+    desc = rng.integers(0, 256, (len(xyz), 32), dtype=np.uint8)
+    T1, T2 = camera(0.0), camera(1.0)
+    v1, v2 = view_of(T1, xyz, descriptors=desc), view_of(T2, xyz, descriptors=desc)
+    parallax = np.degrees(
+        np.arccos(
+            np.einsum(
+                "ij,ij->i",
+                (xyz - T1[:3, 3]) / np.linalg.norm(xyz - T1[:3, 3], axis=1)[:, None],
+                (xyz - T2[:3, 3]) / np.linalg.norm(xyz - T2[:3, 3], axis=1)[:, None],
+            )
+        )
+    )
+    assert np.all((parallax[70:] > 1.15) & (parallax[70:] < 1.63)) and np.all(parallax[30:70] > 2.0)
+    store = MapStore(n_levels=8)
+    store.scale_factor = SCALE
+    config = MapperConfig(triangulation_keyframes=1)
+    mapper = LocalMapper(store, config, calibration=CALIB, T_base_cam=np.eye(4), floor_z_m=0.0)
+    kf0 = store.add_keyframe(v1.features, T1, None)
+    kf1 = store.add_keyframe(v2.features, T2, None)
+    shared = np.arange(30)
+    for pid, kp in zip(store.add_points(kf0, shared, anchors).tolist(), shared.tolist()):
+        store.add_observation(pid, kf1.rank, kp)
+    mapper.triangulate(kf1.rank)
+    made = np.flatnonzero(kf1.point_ids[30:] >= 0) + 30
+    assert len(made) >= 36 and np.all(made < 70)
