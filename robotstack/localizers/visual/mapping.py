@@ -125,8 +125,10 @@ class MapperConfig:
       keyframes held fixed around them; ``ba_max_evaluations``: solver budget per local BA.
     - ``triangulation_keyframes``: new points are also triangulated between a new keyframe
       and this many of its best covisible keyframes
-      (:meth:`.local_mapping.LocalMapper.triangulate`; ORB-SLAM2: 10; off, 0, by default: on
-      the KITTI excerpt it cost accuracy and CPU, see docs/visual-mapping.md);
+      (:meth:`.local_mapping.LocalMapper.triangulate`; ORB-SLAM2: 10; off, 0, by default:
+      with 5, KITTI's keyframe ATE is about that without it on all frames and every 2nd,
+      better on every 3rd, at about twice the CPU per frame, and one of the demo's four slam
+      maps got worse, see docs/visual-mapping.md);
       ``triangulation_ratio``: ratio test of that epipolar matching.
     - ``fuse_keyframes``/``fuse_radius_px``/``fuse_ratio``: point fusion with the best
       covisible keyframes (:meth:`.local_mapping.LocalMapper.fuse`; 0 turns it off), its
@@ -179,7 +181,7 @@ class MapperConfig:
     ba_window_keyframes: int = 5
     ba_fixed_keyframes: int = 3
     ba_max_evaluations: int = 8
-    triangulation_keyframes: int = 5
+    triangulation_keyframes: int = 0
     triangulation_ratio: float = 0.8
     fuse_keyframes: int = 10
     fuse_radius_px: float = 3.0

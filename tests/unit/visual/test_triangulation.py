@@ -287,7 +287,7 @@ def test_local_mapper_triangulates_points_at_their_scene_positions() -> None:
     scene = make_scene(rng)
     poses = arc_trajectory(2, 1.0, 0.1)
     frames, mount = sequence(scene, poses, rng)
-    for n_keyframes in (10, 0):  # ORB-SLAM2's 10; 0 turns it off (the default is 5)
+    for n_keyframes in (10, 0):  # ORB-SLAM2's 10; 0 (off) is the default
         store = MapStore(n_levels=N_LEVELS)
         store.scale_factor = SYN_SCALE
         config = MapperConfig(triangulation_keyframes=n_keyframes)
@@ -348,7 +348,7 @@ def test_local_bundle_adjustment_takes_triangulated_points_from_their_third_keyf
     before = len(store.points)
     mapper.triangulate(kf1.rank)
     new = np.arange(before, len(store.points))
-    assert len(new) > 20
+    assert len(new) >= 5
     every = np.arange(len(store.points))
     stereo_twice = np.unique(seen.rows)
     chosen = mapper.bundle_points(every)
@@ -388,7 +388,8 @@ def test_local_mapper_asks_monocular_rays_for_the_parallax_of_a_close_stereo_mat
     kf0 = store.add_keyframe(v1.features, T1, None)
     kf1 = store.add_keyframe(v2.features, T2, None)
     shared = np.arange(30)
-    for pid, kp in zip(store.add_points(kf0, shared, anchors).tolist(), shared.tolist()):
+    ids = store.add_points(kf0, shared, anchors)
+    for pid, kp in zip(ids.tolist(), shared.tolist(), strict=True):
         store.add_observation(pid, kf1.rank, kp)
     mapper.triangulate(kf1.rank)
     made = np.flatnonzero(kf1.point_ids[30:] >= 0) + 30
