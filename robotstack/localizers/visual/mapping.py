@@ -126,7 +126,7 @@ class MapperConfig:
     - ``triangulation_keyframes``: new points are also triangulated between a new keyframe
       and this many of its best covisible keyframes
       (:meth:`.local_mapping.LocalMapper.triangulate`; ORB-SLAM2: 10; off, 0, by default:
-      with 5, KITTI's keyframe ATE is about that without it on all frames and every 2nd,
+      with 5 or 10, KITTI's keyframe ATE is about that without it on all frames and every 2nd,
       better on every 3rd, at about twice the CPU per frame, and one of the demo's four slam
       maps got worse, see docs/visual-mapping.md);
       ``triangulation_ratio``: ratio test of that epipolar matching.
