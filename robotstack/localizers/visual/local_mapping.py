@@ -52,8 +52,10 @@ from robotstack.localizers.visual.model import (
     disparity_depth_m,
 )
 from robotstack.localizers.visual.triangulation import (
+    TriangulationChecks,
     View,
     median_depth_m,
+    stereo_cos_parallax,
     triangulate_pairs,
     wide_enough,
 )
@@ -91,6 +93,8 @@ class LocalMapper:
         self.n_fused = 0
         self.n_global_ba = 0
         self.n_triangulated = 0
+        # Point ids created by :meth:`triangulate` (True), grown as the store grows.
+        self._triangulated = np.zeros(0, dtype=bool)
 
     def insert_keyframe(
         self,
@@ -157,12 +161,17 @@ class LocalMapper:
         matched under the epipolar constraint (:mod:`.epipolar_matching`) and triangulated
         (:func:`.triangulation.triangulate_pairs`: parallax, depth, reprojection, scale
         checks); each point kept is observed by both keyframes and is a recent point for
-        culling like the stereo ones."""
+        culling like the stereo ones. Two monocular rays need the parallax of a stereo match
+        at ``close_depth_baselines`` (1.6° at 35 baselines; ORB-SLAM2 takes 1.15°, cosine
+        0.9998): a triangulated point is then as well determined as the farthest stereo point
+        the tracker trusts as close (on KITTI every 3rd frame keyframe ATE after Sim(3) 0.090
+        → 0.069 m with 5 keyframes)."""
         c = self.config
         if c.triangulation_keyframes == 0:
             return
         store = self._store
         kf = store.keyframes[kf_id]
+        checks = TriangulationChecks(max_cos_parallax=stereo_cos_parallax(c.close_depth_baselines))
         created: list[NDArray[np.int64]] = []
         for k, _ in store.covisible(kf_id, c.triangulation_keyframes):
             other = store.keyframes[k]
@@ -179,7 +188,7 @@ class LocalMapper:
             rows1, rows2 = search_for_triangulation(
                 view1, kf.point_ids < 0, view2, other.point_ids < 0, ratio=c.triangulation_ratio
             )
-            tri = triangulate_pairs(view1, rows1, view2, rows2)
+            tri = triangulate_pairs(view1, rows1, view2, rows2, checks)
             keep = np.flatnonzero(tri.ok)
             if len(keep) == 0:
                 continue
@@ -191,6 +200,27 @@ class LocalMapper:
             ids = np.concatenate(created)
             store.update_points(ids)
             self.n_triangulated += len(ids)
+            self._triangulated_mask()[ids] = True
+
+    def _triangulated_mask(self) -> NDArray[np.bool_]:
+        """Whether each point id of the store came from :meth:`triangulate`."""
+        grow = len(self._store.points) - len(self._triangulated)
+        if grow > 0:
+            self._triangulated = np.concatenate([self._triangulated, np.zeros(grow, bool)])
+        return self._triangulated
+
+    def bundle_points(self, ids: NDArray[np.int64]) -> NDArray[np.int64]:
+        """The points of ``ids`` that local bundle adjustment optimises: those observed by two
+        keyframes or more, a triangulated point (:meth:`triangulate`) only once a third
+        keyframe observes it. A point seen by one keyframe is fixed by its stereo depth
+        alone: leaving it out halves the problem and changes no pose. Two monocular
+        observations of a triangulated point only repeat the epipolar constraint of its
+        creation, and a wrong match along the epipolar line fits them exactly; in the window
+        they pulled the poses: on KITTI every 3rd frame keyframe ATE after Sim(3) 0.138 m,
+        0.091 m when they wait for a third view (0.093 m without triangulation)."""
+        n_obs = self._store.n_observations(ids)
+        two_view = self._triangulated_mask()[ids] & (n_obs < 3)
+        return ids[(n_obs >= 2) & ~two_view]
 
     def _budget_scale(self, kf: Keyframe) -> float:
         """Factor on the new-point budgets (``min_new_points``, ``max_new_points``): the
@@ -297,10 +327,7 @@ class LocalMapper:
         window = [kf_id] + [k for k, _ in self._store.covisible(kf_id, c.ba_window_keyframes - 1)]
         ids = np.concatenate([self._store.keyframes[k].point_ids for k in window])
         ids = np.unique(ids[ids >= 0])
-        ids = ids[~self._store.points.bad[ids]]
-        # Points seen by one keyframe only are fixed by their stereo depth alone: leaving them
-        # out halves the problem and changes no pose.
-        ids = ids[self._store.n_observations(ids) >= 2]
+        ids = self.bundle_points(ids[~self._store.points.bad[ids]])
         if len(ids) == 0:
             return
         outside: Counter[int] = Counter()
