@@ -7,7 +7,9 @@ drive noise, mapper with floor prior and loop closing), registers maps 2-4 to ma
 their spacing along the line and the median number of points a keyframe observes (the
 localizer asks a relocalization for ``reloc_support_fraction`` of it), the mapping rate
 (render + front end + mapper, CPU time of this process), the keyframe line's planar distance
-to the true route at the keyframes' stations (max, RMS), and for maps 2-4 the alignment
+to the true route at the keyframes' stations (max, RMS), the scale of the line against the route
+(least-squares similarity fit of the line to the true positions: above 1, the map is too small;
+the RMS left after that fit shows how much of the error is scale), and for maps 2-4 the alignment
 (relocalized / from the guess / inliers, residual RMS and max) and the aligned line's error.
 Nothing is cached.
 
@@ -24,6 +26,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from robotstack.evaluation import fit_similarity
 from robotstack.localizers.visual.align import AlignmentError
 from robotstack.localizers.visual.model import VisualMap
 from robotstack.localizers.visual.place import point_keyframe_matrix
@@ -33,16 +36,30 @@ from robotstack.runtime.demo.settings import DemoSettings, full, quick
 from robotstack.sim.world import load_world
 
 
-def line_error_m(visual_map: VisualMap, settings: DemoSettings) -> NDArray[np.float64]:
-    """Planar distance of each keyframe's base_link to the true pose at its station."""
+def true_line(visual_map: VisualMap, settings: DemoSettings) -> NDArray[np.float64]:
+    """(K, 2) true planar positions of the keyframes' base_link (the route at their stations)."""
     route = settings.route(load_world(settings.world))
     stations = map_stations_m(route.length_m, settings.map_spacing_m, route.closed)
     period_ns = round(settings.map_spacing_m / settings.speed_m_s * 1e9)
     truth = [
         route.pose_at(float(stations[round(int(s) / period_ns)])) for s in visual_map.kf_stamps_ns
     ]
-    xy = np.array([(p.x, p.y) for p in truth])
+    return np.array([(p.x, p.y) for p in truth])
+
+
+def line_error_m(visual_map: VisualMap, settings: DemoSettings) -> NDArray[np.float64]:
+    """Planar distance of each keyframe's base_link to the true pose at its station."""
+    xy = true_line(visual_map, settings)
     return np.asarray(np.hypot(*(visual_map.reference_line[:, :2] - xy).T))
+
+
+def line_scale(visual_map: VisualMap, settings: DemoSettings) -> tuple[float, float]:
+    """Scale of the similarity fit of the keyframe line to the true positions and the RMS (m)
+    of the residuals after it."""
+    line, xy = visual_map.reference_line[:, :2], true_line(visual_map, settings)
+    scale, rotation, offset = fit_similarity(line, xy, with_scale=True)
+    residual = xy - (scale * line @ rotation.T + offset)
+    return scale, float(np.sqrt(np.mean(np.sum(residual**2, axis=1))))
 
 
 def main() -> None:
@@ -65,12 +82,14 @@ def main() -> None:
         err = line_error_m(maps[c], settings)
         per_keyframe = np.diff(point_keyframe_matrix(maps[c]).tocsc().indptr)
         spacing = np.hypot(*np.diff(maps[c].reference_line[:, :2], axis=0).T)
+        scale, scaled_rms = line_scale(maps[c], settings)
         print(
             f"map {c}: {maps[c].n_keyframes} keyframes (spacing median {np.median(spacing):.2f} m, "
             f"max {spacing.max():.2f} m; median {np.median(per_keyframe):.0f} points observed per "
             f"keyframe, {maps[c].n_points} points), {frames[0]} frames, "
             f"{frames[0] / cpu:.1f} frames/s CPU (render + front end + mapper); line error "
-            f"max {err.max():.3f} m, RMS {np.sqrt(np.mean(err**2)):.3f} m",
+            f"max {err.max():.3f} m, RMS {np.sqrt(np.mean(err**2)):.3f} m; scale to the route "
+            f"{scale:.4f} (RMS {scaled_rms:.3f} m after it)",
             flush=True,
         )
     reference = maps[settings.conditions[0]]
