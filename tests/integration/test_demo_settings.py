@@ -4,11 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from robotstack.errors import InputError
-from robotstack.runtime.demo.maps import LOOP_OVERLAP_M, cache_key, map_stations_m
+from robotstack.runtime.demo.maps import cache_key, map_stations_m
 from robotstack.runtime.demo.runner import record_paths
 from robotstack.runtime.demo.settings import CHANGED_REGION_MIN_Y_M, full, quick
 from robotstack.sim.world import load_world
@@ -61,14 +60,11 @@ def test_cache_key_is_stable_and_covers_what_the_map_depends_on() -> None:
     assert key == cache_key(settings.replace(drives=(3,), camera_hz=4.0, window=20), 1)
 
 
-def test_map_stations_of_a_closed_route_run_past_its_start() -> None:
+def test_map_stations_do_not_repeat_the_start_of_a_closed_route() -> None:
     closed = map_stations_m(10.0, 0.3, closed=True)
-    assert closed[0] == 0.0
-    assert LOOP_OVERLAP_M - 0.3 < closed[-1] - 10.0 <= LOOP_OVERLAP_M + 0.2
-    assert np.all(np.abs(np.diff(closed) - closed[1]) < 1e-9)  # one step throughout
-    assert np.count_nonzero(np.isclose(closed, 10.0)) == 1  # the start once again, not twice
+    assert closed[0] == 0.0 and closed[-1] < 10.0
     open_ = map_stations_m(10.0, 0.3, closed=False)
-    assert open_[0] == 0.0 and open_[-1] == 10.0
+    assert open_[-1] == 10.0
     assert max(abs(d - 0.3) for d in (closed[1] - closed[0], open_[1] - open_[0])) < 0.05
 
 

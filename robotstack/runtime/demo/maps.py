@@ -82,25 +82,10 @@ def mount_of(settings: DemoSettings) -> NDArray[np.float64]:
     )
 
 
-#: A closed route's map-construction drive goes on this far (m) past its start, as a user
-#: closing a loop drives on past where they began: the loop closer accepts a loop only when
-#: the start is seen again over several keyframes (``LoopConfig.consistency_keyframes``);
-#: stopping just short of the start, only the last keyframe of the 49 m loop saw it and the
-#: loop stayed open.
-LOOP_OVERLAP_M = 3.0
-
-
 def map_stations_m(length_m: float, spacing_m: float, closed: bool) -> NDArray[np.float64]:
-    """Arc lengths of the map-construction frames: an open route from its start to its end, a
-    closed one once round and on for :data:`LOOP_OVERLAP_M` past its start (arc lengths past
-    ``length_m``: :meth:`~robotstack.sim.routes.Route.pose_at` wraps them)."""
+    """Arc lengths of the map-construction frames (a closed route does not repeat its start)."""
     count = max(2, int(np.ceil(length_m / spacing_m)) + (0 if closed else 1))
-    stations = np.linspace(0.0, length_m, count, endpoint=not closed)
-    if not closed:
-        return stations
-    step = length_m / count
-    overlap = length_m + step * np.arange(round(LOOP_OVERLAP_M / step) + 1)
-    return np.concatenate([stations, overlap])
+    return np.linspace(0.0, length_m, count, endpoint=not closed)
 
 
 def cache_key(settings: DemoSettings, condition_id: int) -> str:
@@ -115,13 +100,12 @@ def cache_key(settings: DemoSettings, condition_id: int) -> str:
         "closed": route.closed,
         "corner_radius_m": route.corner_radius_m,
         "spacing_m": settings.map_spacing_m,
-        "loop_overlap_m": LOOP_OVERLAP_M if route.closed else 0.0,
         "resolution": settings.resolution,
         "mount": mount_of(settings).round(9).tolist(),
         "seed": settings.map_seed,
         "frontend": dataclasses.asdict(FrontEndConfig()),
         "map_format": FORMAT_VERSION,
-        "builder": settings.mapper + "-v2",
+        "builder": settings.mapper + "-v1",
     }
     if settings.mapper == "slam":
         data["mapper_config"] = dataclasses.asdict(SLAM_CONFIG)
