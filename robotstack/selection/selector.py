@@ -83,6 +83,20 @@ class _Window:
         self.prev[present] = poses[present]
         self.has_prev = present | waiting
 
+    def spread(self, source: int, slot: int, steps: int, reference: _Window) -> None:
+        """Spread ``source``'s difference in ``slot``, which spans the last ``steps`` steps (a
+        gap whose window was kept, and this step), over those steps' slots in proportion to
+        ``reference``'s (the odometry's) differences in the same slots: evenly where the
+        reference did not move. The window's sum is unchanged; the gap's slots then leave the
+        window with their share of the motion instead of none, so the mean does not
+        overstate the motion while they leave (see ``docs/selection.md``)."""
+        slots = (slot - np.arange(min(steps, self.window))) % self.window
+        for mine, theirs in ((self.dist, reference.dist), (self.turn, reference.turn)):
+            weights = theirs[0, slots]
+            total = float(weights.sum())
+            share = weights / total if total > 0.0 else np.full(len(slots), 1.0 / len(slots))
+            mine[source, slots] = mine[source, slot] * share
+
     def means(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Eq. (1) per source: (mean displacement length m, mean |yaw change| rad); only
         meaningful where ``fill == window``."""
@@ -270,8 +284,10 @@ class MapSelector:
                 events[i].append(detail)
         present = np.array([s is InputState.OK for s in states], dtype=bool)
         late = np.array([s is InputState.LATE for s in states], dtype=bool)
-        keep = self._bridge(present, late, poses, odom_pose, events)
+        keep, spans = self._bridge(present, late, poses, odom_pose, events)
         self._maps.push(slot, present, poses, keep)
+        for i in np.flatnonzero(spans > 1).tolist():
+            self._maps.spread(i, slot, int(spans[i]), self._odom)
         no_pose = np.array([s in (InputState.LOST, InputState.INITIALIZING) for s in states])
         self._silent = no_pose & (self._maps.fill == 0)
 
@@ -345,18 +361,21 @@ class MapSelector:
         poses: NDArray[np.float64],
         odom_pose: Pose2D | None,
         events: list[list[str]],
-    ) -> NDArray[np.bool_]:
+    ) -> tuple[NDArray[np.bool_], NDArray[np.int64]]:
         """Which maps without a fresh pose keep their window at this step (late ones, and
         with ``bridge_gaps`` those missing for at most w/2 steps), and, for a map back from a
         gap whose window was kept (late steps only, or bridged), whether it goes on: only if
         its pose is within e_th of its last pose carried across the gap by the odometry's
         motion, else the window restarts (a relocalization elsewhere) and a compared valid map
         leaves M_pos (a late-only gap keeps a compared map's place, and its jump would
-        otherwise be selected when no other compared map is there to disagree)."""
+        otherwise be selected when no other compared map is there to disagree). Returns the
+        maps that keep their window and, per map, the steps its difference at this step spans
+        (the gap's and this one for a map that goes on after a gap, else 1)."""
         p = self.params
         moved = self._own_motion_error(present, poses, odom_pose)
         self._jump = np.where(present & (self._gap == 0), moved, np.nan)
         back = present & (self._gap > 0) & self._maps.has_prev
+        spans = np.ones(len(self.map_names), dtype=np.int64)
         for i in np.flatnonzero(back).tolist():
             e = float(moved[i])
             if math.isnan(e):
@@ -365,6 +384,7 @@ class MapSelector:
                 events[i].append(
                     f"back: e={e:.3f} m < e_th to its last pose carried by odometry, window kept"
                 )
+                spans[i] = self._gap[i] + 1
                 continue
             else:
                 text = f"back: e={e:.3f} m >= e_th to its last pose carried by odometry, "
@@ -382,7 +402,7 @@ class MapSelector:
         keep = ~present & (late & ~self._missed)
         if p.bridge_gaps:
             keep |= ~present & (2 * self._gap <= p.window)
-        return keep
+        return keep, spans
 
     def _own_motion_error(
         self, present: NDArray[np.bool_], poses: NDArray[np.float64], odom_pose: Pose2D | None

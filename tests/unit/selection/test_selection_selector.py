@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import replace
 
 import pytest
@@ -769,3 +770,65 @@ def test_a_jumped_map_that_wins_algorithm_1_on_v_is_not_selected() -> None:
     assert a.event is not None and a.event.startswith("jump: e=0.943 m")
     assert result.status is SelectionStatus.NO_VALID_MAP and result.pose is None
     assert b.valid is False and a.pending  # b known to disagree, a not confirmed
+
+
+def _stop_and_go(k: int) -> Pose2D:
+    """The reference path, but standing still at steps 21-23 (in the gap of the test below)."""
+    return path_pose(k - min(max(k - 20, 0), 3))
+
+
+@pytest.mark.parametrize(
+    ("kind", "truth"),
+    [("bridged", path_pose), ("late", path_pose), ("bridged", _stop_and_go)],
+    ids=["bridged", "late", "bridged-stop-and-go"],
+)
+def test_a_gap_whose_window_was_kept_does_not_raise_v_while_its_slots_leave_the_window(
+    kind: str, truth: Callable[[int], Pose2D]
+) -> None:
+    # "b" is "a" but for a gap from step 20. Its one difference across the gap is spread
+    # over the gap's slots as the odometry moved in them; in one slot it would leave the
+    # window after the gap's empty slots and overstate b's motion for as many steps (by up to
+    # 0.02 in v here); spread evenly it would not follow a stop inside the gap.
+    driver = Driver(NAMES, PARAMS)
+    frozen = map_estimate("b", 19, truth(19))
+    pairs = []
+    for k in range(36):
+        maps: dict[str, Pose2D | PoseEstimate | None] = {"a": truth(k), "c": truth(k)}
+        if kind == "bridged" and 20 <= k < 25:  # missing for w/2 steps
+            maps["b"] = None
+        elif kind == "late" and 20 <= k < 23:  # 0.1 s old, then late twice
+            maps["b"] = frozen
+        else:
+            maps["b"] = truth(k)
+        trace = driver.step(maps, odom=odom_estimate(k, truth(k))).trace
+        if k >= 25:
+            a, b = trace.maps["a"].v, trace.maps["b"].v
+            assert a is not None and b is not None
+            pairs.append((a, b))
+    # the chord over the gap is a little shorter than the arc the odometry adds up
+    assert max(abs(vb - va) for va, vb in pairs) < 3e-5
+
+
+def test_a_bridged_gap_of_the_right_map_does_not_decide_algorithm_1() -> None:
+    # "c" starts 0.15 m ahead of the truth and drifts 5 mm further per step from step 17 (v
+    # 0.001 once its window holds the drift), past e_th at step 27. "a" is right, LOST at
+    # steps 15-19, back near its carried pose and readmitted by Algorithm 2. At steps 25-29
+    # its gap's slots leave the window: held as no motion they would raise its v to 0.004-0.022
+    # and Algorithm 1 would remove it at step 27, leaving the wrong map selected.
+    driver = Driver(("a", "c"), PARAMS)
+
+    def ahead(k: int) -> Pose2D:
+        return path_pose(k) @ Pose2D(0.15 + 0.005 * max(k - 17, 0), 0.0, 0.0)
+
+    for k in range(35):
+        result = driver.step({"a": None if 15 <= k < 20 else path_pose(k), "c": ahead(k)})
+        if k == 20:
+            assert "alg2: within e_th" in (result.trace.maps["a"].event or "")
+    removals = [
+        (r.trace.step, name, m.event)
+        for r in driver.results
+        for name, m in r.trace.maps.items()
+        if m.event and m.event.startswith("alg1:")
+    ]
+    assert len(removals) == 1 and removals[0][:2] == (27, "c"), removals
+    assert result.trace.valid == ("a",) and result.selected == "a"
