@@ -52,17 +52,23 @@ def pnp_ransac(
     reprojection_px: float,
     min_inliers: int,
     guess: NDArray[np.float64] | None = None,
+    p3p: bool = False,
 ) -> tuple[NDArray[np.float64], NDArray[np.intp]] | None:
     """``T_cam_map`` (4x4) of PnP with RANSAC on map points (N, 3, m) and their pixels (N, 2),
-    and the RANSAC inliers (indices into the N): EPnP minimal sets, or from ``guess`` (a
-    ``T_cam_map``) the iterative solver; ``None`` when it fails or keeps fewer than
-    ``min_inliers`` inliers (``reprojection_px`` gate).
+    and the RANSAC inliers (indices into the N): EPnP minimal sets of 5, or with ``p3p`` P3P
+    minimal sets of 4 (EPnP on the inliers at the end), or from ``guess`` (a ``T_cam_map``)
+    the iterative solver; ``None`` when it fails or keeps fewer than ``min_inliers`` inliers
+    (``reprojection_px`` gate).
+
+    P3P costs about a third of EPnP per iteration, and at an inlier ratio ``w`` a draw of 4 is
+    all inliers with probability ``w**4`` against ``w**5``: at the same iteration limit it
+    finds a weak candidate's pose more often and stops sooner on a good one.
 
     RANSAC draws from the thread's OpenCV RNG, which is seeded here: a frame's pose does not
     depend on what ran before in the thread (other maps, earlier runs, test order)."""
     if guess is None:
         rvec, tvec = np.zeros((3, 1)), np.zeros((3, 1))
-        flags = cv2.SOLVEPNP_EPNP
+        flags = cv2.SOLVEPNP_P3P if p3p else cv2.SOLVEPNP_EPNP
     else:
         rvec = matrix_to_rotvec(guess[:3, :3]).reshape(3, 1)
         tvec = guess[:3, 3].reshape(3, 1).copy()

@@ -493,11 +493,12 @@ class Tracker:
         *,
         iterations: int,
         guess: Matrix4 | None = None,
+        p3p: bool = False,
     ) -> tuple[Matrix4, NDArray[np.intp]] | None:
         """``T_map_cam`` of PnP with RANSAC (:func:`.pose_solver.pnp_ransac`: EPnP minimal
-        sets, or the iterative solver from ``guess``) on matched pixels (N, 2) and map
-        positions (N, 3, m) and its inliers (indices into the N), or ``None`` below
-        ``min_pnp_inliers`` inliers."""
+        sets, with ``p3p`` P3P ones, or the iterative solver from ``guess``) on matched pixels
+        (N, 2) and map positions (N, 3, m) and its inliers (indices into the N), or ``None``
+        below ``min_pnp_inliers`` inliers."""
         start = self._tick()
         found = pnp_ransac(
             xyz_map,
@@ -507,6 +508,7 @@ class Tracker:
             reprojection_px=self.config.pnp_reprojection_px,
             min_inliers=self.config.min_pnp_inliers,
             guess=None if guess is None else invert_pose(guess),
+            p3p=p3p,
         )
         self._tock("pnp", start)
         return None if found is None else (invert_pose(found[0]), found[1])
@@ -622,6 +624,7 @@ class Tracker:
                 features.keypoints_px[kp],
                 self._map.points.xyz[pt],
                 iterations=self.config.reference_pnp_iterations,
+                p3p=True,
             )
             if found is None:
                 continue

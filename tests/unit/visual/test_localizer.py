@@ -15,6 +15,7 @@ from robotstack.estimate import Status
 from robotstack.geometry import Pose2D
 from robotstack.localizer_contract import LocalizerContext, LocalizerSpec
 from robotstack.localizers.visual import plugin as visual_plugin
+from robotstack.localizers.visual import tracking
 from robotstack.localizers.visual.localizer import (
     STEREO_FEATURES,
     LocalizerConfig,
@@ -103,6 +104,23 @@ def test_kidnapped_robot_relocalizes_without_a_wrong_pose(corridor) -> None:
     for e, (x, y, _) in zip(estimates, path, strict=True):
         assert e.ok, e.error
         assert math.hypot(e.pose.x - x, e.pose.y - y) < 0.1
+
+
+def test_relocalization_draws_p3p_minimal_sets(corridor, monkeypatch) -> None:
+    """Relocalization's RANSAC is P3P (4-point draws), tracking's is unchanged."""
+    visual_map, xyz, desc = corridor
+    seen: list[bool] = []
+    real = tracking.pnp_ransac
+
+    def spy(*args, p3p: bool = False, **kwargs):  # type: ignore[no-untyped-def]
+        seen.append(p3p)
+        return real(*args, p3p=p3p, **kwargs)
+
+    monkeypatch.setattr(tracking, "pnp_ransac", spy)
+    loc = VisualLocalizer(visual_map, name="m")
+    (estimate,) = run(loc, xyz, desc, [(30.0, -0.2, 0.3)], seed=1250)
+    assert estimate.ok, estimate.error
+    assert seen and all(seen)
 
 
 def test_outside_the_map_is_lost(corridor) -> None:

@@ -88,3 +88,22 @@ def test_pnp_ransac_is_seeded_and_refuses_too_few_inliers() -> None:
         pnp_ransac(xyz, uv, CALIB.K, iterations=100, reprojection_px=3.0, min_inliers=len(xyz))
         is None
     )
+
+
+def test_p3p_minimal_sets_find_weak_poses_more_often() -> None:
+    """At 35 % inliers and 100 iterations a draw of 4 is all inliers far more often than a
+    draw of 5: over 20 scenes P3P finds the pose in most, EPnP in a minority."""
+    found = {False: 0, True: 0}
+    for seed in range(20):
+        T, xyz, uv, _, _ = scene(seed, n=40)
+        rng = np.random.default_rng(100 + seed)
+        bad = rng.random(len(xyz)) > 0.35
+        uv = uv.copy()
+        uv[bad] = rng.uniform([0, 0], [640, 480], (int(bad.sum()), 2))
+        for p3p in (False, True):
+            got = pnp_ransac(
+                xyz, uv, CALIB.K, iterations=100, reprojection_px=3.0, min_inliers=8, p3p=p3p
+            )
+            found[p3p] += got is not None and np.linalg.norm(got[0][:3, 3] - T[:3, 3]) < 0.05
+    assert found[True] >= 14
+    assert found[False] <= 10
