@@ -13,8 +13,9 @@ This module adds what a localizer answers for:
    the motion model's prediction and its position standard deviation (from the refinement's
    information matrix) is below ``max_position_sigma_m``; otherwise the frame relocalizes;
 2. a relocalization is accepted only with ``reloc_min_inliers`` inliers (and a share of a
-   typical keyframe's points), a stricter position sigma, and when no other candidate
-   contradicts it (an ambiguous place is LOST, not a guess); while lost it is tried at most
+   typical keyframe's points) and a stricter position sigma; of those, the candidate with most
+   inliers (of as many, the smallest position sigma) is taken when no other one contradicts
+   it (an ambiguous place is LOST, not a guess); while lost it is tried at most
    every ``reloc_interval_s`` of frame time;
 3. frames of another calibration than the map's are LOST.
 
@@ -374,24 +375,25 @@ class VisualLocalizer:
         )
         if not candidates:
             return None, "no keyframe recognised"
-        solutions: list[_Solution] = []
+        ranked: list[tuple[int, float, _Solution]] = []
         for placed in self._tracker.relocalize(
             features, candidates, wanted_inliers=self._reloc_min_inliers
         ):
             solution = self._solution(placed)
-            if (
-                solution is not None
-                and solution.inliers >= self._reloc_min_inliers
-                and _position_sigma(self._planar_covariance(solution))
-                <= self.config.reloc_max_position_sigma_m
-            ):
-                solutions.append(solution)
-        if not solutions:
+            if solution is None or solution.inliers < self._reloc_min_inliers:
+                continue
+            sigma_m = _position_sigma(self._planar_covariance(solution))
+            if sigma_m <= self.config.reloc_max_position_sigma_m:
+                ranked.append((-solution.inliers, sigma_m, solution))
+        if not ranked:
             return None, (
                 f"no candidate reached {self._reloc_min_inliers} inliers with a position sigma "
                 f"of at most {self.config.reloc_max_position_sigma_m} m"
             )
-        solutions.sort(key=lambda s: -s.inliers)
+        # most inliers first; of as many, the better constrained (KITTI at VGA, third odd
+        # frame: two candidates of 103 inliers, sigma 0.038 m at 0.02 m error, 0.041 m at 0.09)
+        ranked.sort(key=lambda r: r[:2])
+        solutions = [r[2] for r in ranked]
         best = solutions[0]
         for other in solutions[1:]:
             if other.inliers >= 0.8 * best.inliers and not self._close(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -121,6 +122,32 @@ def test_relocalization_draws_p3p_minimal_sets(corridor, monkeypatch) -> None:
     (estimate,) = run(loc, xyz, desc, [(30.0, -0.2, 0.3)], seed=1250)
     assert estimate.ok, estimate.error
     assert seen and all(seen)
+
+
+def test_relocalization_of_as_many_inliers_takes_the_better_constrained(
+    corridor, monkeypatch
+) -> None:
+    """Two agreeing candidates with the same inliers: the one with the smaller position sigma
+    (larger information) wins, whichever the tracker returned first."""
+    visual_map, xyz, desc = corridor
+    loc = VisualLocalizer(visual_map, name="m")
+    feats = observe(xyz, desc, base_pose(30.0, -0.2, 0.3) @ MOUNT, seed=1260, stamp_ns=0)
+    real = loc._tracker.relocalize(feats, loc._place.candidates(feats.descriptors), wanted_inliers=0)
+    assert real and real[0].fit is not None
+    good = real[0]
+    shifted = good.T_map_cam.copy()
+    shifted[:3, 3] += [0.02, 0.0, 0.0]
+    weak = replace(
+        good,
+        T_map_cam=shifted,
+        fit=replace(good.fit, information=good.fit.information * 0.8),
+    )
+    monkeypatch.setattr(loc._tracker, "relocalize", lambda *a, **k: [weak, good])
+    estimate = loc.update(0, {STEREO_FEATURES: feats})
+    assert estimate.ok, estimate.error
+    assert loc.T_map_base is not None
+    expected = good.T_map_cam @ np.linalg.inv(MOUNT)
+    assert np.allclose(loc.T_map_base[:3, 3], expected[:3, 3])
 
 
 def test_outside_the_map_is_lost(corridor) -> None:
