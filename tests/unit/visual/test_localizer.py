@@ -132,7 +132,9 @@ def test_relocalization_of_as_many_inliers_takes_the_better_constrained(
     visual_map, xyz, desc = corridor
     loc = VisualLocalizer(visual_map, name="m")
     feats = observe(xyz, desc, base_pose(30.0, -0.2, 0.3) @ MOUNT, seed=1260, stamp_ns=0)
-    real = loc._tracker.relocalize(feats, loc._place.candidates(feats.descriptors), wanted_inliers=0)
+    real = loc._tracker.relocalize(
+        feats, loc._place.candidates(feats.descriptors), wanted_inliers=0
+    )
     assert real and real[0].fit is not None
     good = real[0]
     shifted = good.T_map_cam.copy()
