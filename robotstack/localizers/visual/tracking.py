@@ -18,7 +18,7 @@ frame in a map and, while mapping, decides whether it becomes a keyframe.
    lets several PnP hypotheses compete (the motion model's pose wins if it keeps more); with
    odometry, a frame vision cannot place keeps the odometry prediction.
 4. Relocalization (:meth:`Tracker.relocalize`) places a frame without a prediction from the
-   place index's candidate keyframes: EPnP RANSAC on each candidate's matches, then the same
+   place index's candidate keyframes: P3P RANSAC on each candidate's matches, then the same
    refinement and local-map search.
 5. Keyframe policy while mapping (ORB-SLAM2, stereo; :meth:`Tracker.need_keyframe`).
 
@@ -604,10 +604,12 @@ class Tracker:
         self, features: StereoFeatures, candidates: list[PlaceCandidate], *, wanted_inliers: int
     ) -> list[Placement]:
         """Relocalization (ORB-SLAM2's ``Relocalization``): for each place-index candidate
-        keyframe, EPnP RANSAC on its descriptor matches (``reference_pnp_iterations``) and
+        keyframe, PnP RANSAC on its descriptor matches (``reference_pnp_iterations``; P3P
+        minimal sets: against EPnP's sets of 5 at HD720 a failing candidate's 200 iterations
+        cost 3.5-4 ms instead of 11.5 ms, and a weak one's pose is drawn more often) and
         motion-only BA on the RANSAC inliers only (descriptor matches carry many outliers,
         which would pull the robust refinement: KITTI's first odd frame in the even-frame map,
-        0.03 m from EPnP, went to 0.56 m refined on all matches), then the local map around
+        0.03 m from RANSAC, went to 0.56 m refined on all matches), then the local map around
         the candidate's points is searched and the pose refined
         (:meth:`refine_with_local_map`); below ``wanted_inliers`` (what the caller will
         accept), once more from the refined pose (as ORB-SLAM2 searches again below 50: at
