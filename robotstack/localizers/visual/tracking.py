@@ -18,7 +18,7 @@ frame in a map and, while mapping, decides whether it becomes a keyframe.
    lets several PnP hypotheses compete (the motion model's pose wins if it keeps more); with
    odometry, a frame vision cannot place keeps the odometry prediction.
 4. Relocalization (:meth:`Tracker.relocalize`) places a frame without a prediction from the
-   place index's candidate keyframes: EPnP RANSAC on each candidate's matches, then the same
+   place index's candidate keyframes: P3P RANSAC on each candidate's matches, then the same
    refinement and local-map search.
 5. Keyframe policy while mapping (ORB-SLAM2, stereo; :meth:`Tracker.need_keyframe`).
 
@@ -493,11 +493,12 @@ class Tracker:
         *,
         iterations: int,
         guess: Matrix4 | None = None,
+        p3p: bool = False,
     ) -> tuple[Matrix4, NDArray[np.intp]] | None:
         """``T_map_cam`` of PnP with RANSAC (:func:`.pose_solver.pnp_ransac`: EPnP minimal
-        sets, or the iterative solver from ``guess``) on matched pixels (N, 2) and map
-        positions (N, 3, m) and its inliers (indices into the N), or ``None`` below
-        ``min_pnp_inliers`` inliers."""
+        sets, with ``p3p`` P3P ones, or the iterative solver from ``guess``) on matched pixels
+        (N, 2) and map positions (N, 3, m) and its inliers (indices into the N), or ``None``
+        below ``min_pnp_inliers`` inliers."""
         start = self._tick()
         found = pnp_ransac(
             xyz_map,
@@ -507,6 +508,7 @@ class Tracker:
             reprojection_px=self.config.pnp_reprojection_px,
             min_inliers=self.config.min_pnp_inliers,
             guess=None if guess is None else invert_pose(guess),
+            p3p=p3p,
         )
         self._tock("pnp", start)
         return None if found is None else (invert_pose(found[0]), found[1])
@@ -602,10 +604,12 @@ class Tracker:
         self, features: StereoFeatures, candidates: list[PlaceCandidate], *, wanted_inliers: int
     ) -> list[Placement]:
         """Relocalization (ORB-SLAM2's ``Relocalization``): for each place-index candidate
-        keyframe, EPnP RANSAC on its descriptor matches (``reference_pnp_iterations``) and
+        keyframe, PnP RANSAC on its descriptor matches (``reference_pnp_iterations``; P3P
+        minimal sets: against EPnP's sets of 5 at HD720 a failing candidate's 200 iterations
+        cost 3.5-4 ms instead of 11.5 ms, and a weak one's pose is drawn more often) and
         motion-only BA on the RANSAC inliers only (descriptor matches carry many outliers,
         which would pull the robust refinement: KITTI's first odd frame in the even-frame map,
-        0.03 m from EPnP, went to 0.56 m refined on all matches), then the local map around
+        0.03 m from RANSAC, went to 0.56 m refined on all matches), then the local map around
         the candidate's points is searched and the pose refined
         (:meth:`refine_with_local_map`); below ``wanted_inliers`` (what the caller will
         accept), once more from the refined pose (as ORB-SLAM2 searches again below 50: at
@@ -622,6 +626,7 @@ class Tracker:
                 features.keypoints_px[kp],
                 self._map.points.xyz[pt],
                 iterations=self.config.reference_pnp_iterations,
+                p3p=True,
             )
             if found is None:
                 continue
