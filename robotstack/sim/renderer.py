@@ -239,7 +239,7 @@ class StereoRenderer:
         sx = (shape[1] - 2) / surface.width_m
         sy = (shape[0] - 2) / surface.height_m
         cu, cv_ = R_cw @ surface.u * (step / sx), R_cw @ surface.v * (step / sy)
-        # Texel centre (x, y) lies at surface coordinates ((step x - 0.5) / sx, (step y - 0.5) / sy).
+        # texel centre (x, y) lies at surface coordinates ((step x - 0.5)/sx, (step y - 0.5)/sy)
         t = R_cw @ (surface.origin - centre) - (0.5 / step) * (cu + cv_)
         return np.asarray(self._K @ np.column_stack([cu, cv_, t]), dtype=np.float64)
 
