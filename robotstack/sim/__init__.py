@@ -7,4 +7,4 @@ See ``docs/sim.md``.
 
 #: Bumped whenever the renderer, textures or lighting change what a given world file and seed
 #: look like; include it in the cache key of anything derived from rendered images (maps).
-APPEARANCE_VERSION = 7
+APPEARANCE_VERSION = 6

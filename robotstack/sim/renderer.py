@@ -191,7 +191,7 @@ class StereoRenderer:
             )
             H = homographies.get((owner, level))
             if H is None:
-                H = self._homography(surface, levels[0].shape, level, R_cw, centre)
+                H = self._homography(surface, levels[level].shape, R_cw, centre)
                 homographies[(owner, level)] = H
             bw, bh = x1 - x0, y1 - y0
             shifted = H.copy()
@@ -221,26 +221,16 @@ class StereoRenderer:
         self,
         surface: Surface,
         shape: tuple[int, ...],
-        level: int,
         R_cw: NDArray[np.float64],
         centre: NDArray[np.float64],
     ) -> NDArray[np.float64]:
-        """Texel (x, y) of mip ``level`` of a framed texture whose full-size level has ``shape``
-        (one texel of frame on each side) on ``surface`` -> image pixel (homogeneous).
-
-        ``cv2.pyrDown`` centres texel x of a level on texel 2x of the level below, so texel x of
-        ``level`` is full-size texel ``2**level * x``, whose centre lies at surface coordinate
-        ``(2**level * x - 0.5) / sx`` (``sx`` full-size texels per m). Mapping a level by its own
-        size instead, as if it were a framed texture of ``(shape - 2) / 2**level`` texels, would
-        stretch it by about ``2**level / shape`` about the texture's corner and shift it by a
-        quarter texel: far surfaces, drawn from the coarse levels, would not lie where the near
-        ones do (a map built from them came out 0.1-0.2 % small)."""
-        step = float(2**level)
+        """Texel (x, y) of a framed texture level of ``shape`` (one texel of frame on each side)
+        on ``surface`` -> image pixel (homogeneous)."""
         sx = (shape[1] - 2) / surface.width_m
         sy = (shape[0] - 2) / surface.height_m
-        cu, cv_ = R_cw @ surface.u * (step / sx), R_cw @ surface.v * (step / sy)
-        # texel centre (x, y) lies at surface coordinates ((step x - 0.5)/sx, (step y - 0.5)/sy)
-        t = R_cw @ (surface.origin - centre) - (0.5 / step) * (cu + cv_)
+        cu, cv_ = R_cw @ surface.u / sx, R_cw @ surface.v / sy
+        # Texel centre (x, y) lies at surface coordinates ((x - 1 + 0.5) / sx, (y - 1 + 0.5) / sy).
+        t = R_cw @ (surface.origin - centre) - 0.5 * (cu + cv_)
         return np.asarray(self._K @ np.column_stack([cu, cv_, t]), dtype=np.float64)
 
     def sensor(

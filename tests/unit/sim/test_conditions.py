@@ -172,8 +172,7 @@ def test_mismatched_maps_lose_the_window_side_but_not_the_far_side(
                 )
                 # blinds open vs closed by day: the partition stands in the same place, its
                 # panels match; day vs night: it stands 2.2 m away, almost nothing matches
-                # (at most 0.11 of the matched inliers since the mip levels are registered)
-                limit = 0.6 if same_time else 0.15
+                limit = 0.6 if same_time else 0.1
                 assert window[i, j] < limit * window[j, j], (i, j, window)
 
 
