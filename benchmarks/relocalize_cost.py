@@ -19,13 +19,10 @@ import time
 
 import cv2
 import numpy as np
-from visual_localize import KITTI_DIR, MODES, resized_frames
+from visual_localize import MODES, posed_kitti_frames
 
-from robotstack.datasets.kitti import read_kitti_ground_truth
-from robotstack.evaluation import to_matrices
 from robotstack.localizers.visual.frontend import FrontEnd, FrontEndConfig
 from robotstack.localizers.visual.localizer import STEREO_FEATURES, VisualLocalizer
-from robotstack.localizers.visual.model import default_camera_mount
 from robotstack.localizers.visual.posed_map import map_from_posed_frames
 from robotstack.runtime.blas import single_threaded_blas
 
@@ -35,17 +32,10 @@ def main() -> None:
     parser.add_argument("--mode", choices=sorted(MODES), default="hd720")
     parser.add_argument("--repeats", type=int, default=3, help="passes over the odd frames")
     args = parser.parse_args()
-    if not (KITTI_DIR / "calib.txt").is_file():
-        raise SystemExit(f"KITTI data not found at {KITTI_DIR}")
+    frames, mount, T_map_cam = posed_kitti_frames(args.mode)
     cv2.setNumThreads(1)
     single_threaded_blas()
     front_end = FrontEnd(FrontEndConfig(n_features=1000 if args.mode == "vga" else 1500))
-    frames = resized_frames(args.mode)
-    mount = default_camera_mount(0.0)
-    gt = read_kitti_ground_truth(KITTI_DIR)
-    assert gt is not None
-    T_world_cam = to_matrices(gt)
-    T_map_cam = mount @ np.linalg.inv(T_world_cam[0]) @ T_world_cam
     even = [front_end.extract(f) for f in frames[0::2]]
     visual_map = map_from_posed_frames(even, list(T_map_cam[0::2]), T_base_cam=mount)
     odd = [front_end.extract(f) for f in frames[1::2]]

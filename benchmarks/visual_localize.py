@@ -34,6 +34,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from robotstack.clock import ManualClock
 from robotstack.datasets.kitti import KittiSource, read_kitti_ground_truth
@@ -70,6 +71,23 @@ def resized_frames(mode: str) -> list[StereoFrame]:
         right = np.asarray(cv2.resize(frame.right, size, interpolation=cv2.INTER_AREA), np.uint8)
         frames.append(StereoFrame(frame.stamp_ns, left, right, calib, frame.sequence))
     return frames
+
+
+def posed_kitti_frames(
+    mode: str,
+) -> tuple[list[StereoFrame], NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`resized_frames`, the camera mount (``T_base_cam``) and each frame's true
+    ``T_map_cam`` (4x4, m; the map frame is base_link at the first frame); exits when the KITTI
+    excerpt is absent."""
+    if not (KITTI_DIR / "calib.txt").is_file():
+        raise SystemExit(f"KITTI data not found at {KITTI_DIR}")
+    frames = resized_frames(mode)
+    mount = default_camera_mount(0.0)
+    gt = read_kitti_ground_truth(KITTI_DIR)
+    assert gt is not None
+    T_world_cam = to_matrices(gt)
+    T_map_cam: NDArray[np.float64] = mount @ np.linalg.inv(T_world_cam[0]) @ T_world_cam
+    return frames, mount, T_map_cam
 
 
 def sim_frames(
@@ -156,14 +174,7 @@ def main() -> None:
     mapping_front_end = FrontEnd(config)
     config = dataclasses.replace(config, first_level=args.first_level, stereo=not args.mono)
     if args.source == "kitti":
-        if not (KITTI_DIR / "calib.txt").is_file():
-            raise SystemExit(f"KITTI data not found at {KITTI_DIR}")
-        frames = resized_frames(args.mode)
-        mount = default_camera_mount(0.0)
-        gt = read_kitti_ground_truth(KITTI_DIR)
-        assert gt is not None
-        T_world_cam = to_matrices(gt)
-        T_map_cam = mount @ np.linalg.inv(T_world_cam[0]) @ T_world_cam
+        frames, mount, T_map_cam = posed_kitti_frames(args.mode)
         even = [mapping_front_end.extract(f) for f in frames[0::2]]
         maps = [map_from_posed_frames(even, list(T_map_cam[0::2]), T_base_cam=mount)]
         odd = frames[1::2]
