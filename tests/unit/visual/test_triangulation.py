@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 from visual_synthetic import CALIB as SYN_CALIB
-from visual_synthetic import N_LEVELS, arc_trajectory, make_scene, sequence
+from visual_synthetic import N_LEVELS, Scene, arc_trajectory, make_scene, sequence
 from visual_synthetic import SCALE as SYN_SCALE
 
 from robotstack.localizers.visual.epipolar_matching import search_for_triangulation
@@ -22,9 +22,9 @@ from robotstack.localizers.visual.geometry3d import (
     transform_points,
 )
 from robotstack.localizers.visual.local_mapping import LocalMapper
-from robotstack.localizers.visual.map_store import MapStore
+from robotstack.localizers.visual.map_store import Keyframe, MapStore
 from robotstack.localizers.visual.mapping import MapperConfig
-from robotstack.localizers.visual.matching import HAMMING_LOW, match_descriptors
+from robotstack.localizers.visual.matching import HAMMING_LOW, Matches, match_descriptors
 from robotstack.localizers.visual.model import StereoFeatures
 from robotstack.localizers.visual.triangulation import (
     View,
@@ -278,32 +278,54 @@ def test_epipolar_matcher_finds_true_pairs_and_not_twins_off_the_line() -> None:
     assert len(rows1) == 0
 
 
+@dataclasses.dataclass
+class _Triangulated:
+    """Two stereo keyframes of the synthetic scene 1 m apart, the first one's stereo points seen
+    again by the second (``seen``), then triangulated between them (``new``: the points made)."""
+
+    scene: Scene
+    store: MapStore
+    mapper: LocalMapper
+    kf1: Keyframe
+    seen: Matches
+    new: NDArray[np.intp]
+    frames: list[StereoFeatures]
+    poses: list[NDArray[np.float64]]
+    mount: NDArray[np.float64]
+
+
+def _triangulated(n_keyframes: int, n_poses: int) -> _Triangulated:
+    rng = np.random.default_rng(12)
+    scene = make_scene(rng)
+    poses = arc_trajectory(n_poses, 1.0, 0.1)
+    frames, mount = sequence(scene, poses, rng)
+    store = MapStore(n_levels=N_LEVELS)
+    store.scale_factor = SYN_SCALE
+    config = MapperConfig(triangulation_keyframes=n_keyframes)
+    mapper = LocalMapper(store, config, calibration=SYN_CALIB, T_base_cam=mount, floor_z_m=0.0)
+    kf0 = store.add_keyframe(frames[0], poses[0] @ mount, None)
+    mapper.create_points(kf0, every_stereo_match=True)
+    kf1 = store.add_keyframe(frames[1], poses[1] @ mount, None)
+    seen = match_descriptors(
+        store.points.desc, frames[1].descriptors, max_hamming=HAMMING_LOW, ratio=0.8
+    )
+    for pid, kp in zip(seen.rows.tolist(), seen.keypoints.tolist(), strict=True):
+        store.add_observation(pid, kf1.rank, kp)
+    before = len(store.points)
+    mapper.triangulate(kf1.rank)
+    new = np.arange(before, len(store.points))
+    return _Triangulated(scene, store, mapper, kf1, seen, new, frames, poses, mount)
+
+
 def test_local_mapper_triangulates_points_at_their_scene_positions() -> None:
     """Two keyframes 1 m apart in the synthetic hall, the second observing the first's stereo
     points: keypoints left without a point (beyond 12 m, 100 baselines) are triangulated, each
     new point observed by both keyframes and near the scene point its descriptor comes from;
     with ``triangulation_keyframes=0`` nothing is added."""
-    rng = np.random.default_rng(12)
-    scene = make_scene(rng)
-    poses = arc_trajectory(2, 1.0, 0.1)
-    frames, mount = sequence(scene, poses, rng)
     for n_keyframes in (10, 0):  # ORB-SLAM2's 10; 0 (off) is the default
-        store = MapStore(n_levels=N_LEVELS)
-        store.scale_factor = SYN_SCALE
-        config = MapperConfig(triangulation_keyframes=n_keyframes)
-        mapper = LocalMapper(store, config, calibration=SYN_CALIB, T_base_cam=mount, floor_z_m=0.0)
-        kf0 = store.add_keyframe(frames[0], poses[0] @ mount, None)
-        mapper.create_points(kf0, every_stereo_match=True)
-        kf1 = store.add_keyframe(frames[1], poses[1] @ mount, None)
-        seen = match_descriptors(
-            store.points.desc, frames[1].descriptors, max_hamming=HAMMING_LOW, ratio=0.8
-        )
-        for pid, kp in zip(seen.rows.tolist(), seen.keypoints.tolist(), strict=True):
-            store.add_observation(pid, kf1.rank, kp)
-        before = len(store.points)
-        mapper.triangulate(kf1.rank)
-        new = np.arange(before, len(store.points))
-        assert mapper.n_triangulated == len(new)
+        run = _triangulated(n_keyframes, 2)
+        scene, store, kf1, new = run.scene, run.store, run.kf1, run.new
+        assert run.mapper.n_triangulated == len(new)
         if n_keyframes == 0:
             assert len(new) == 0
             continue
@@ -329,31 +351,14 @@ def test_local_bundle_adjustment_takes_triangulated_points_from_their_third_keyf
     """Stereo points observed by two keyframes join local BA; the points triangulated between
     those keyframes only once a third keyframe observes them (two monocular views repeat the
     epipolar constraint they were made from)."""
-    rng = np.random.default_rng(12)
-    scene = make_scene(rng)
-    poses = arc_trajectory(3, 1.0, 0.1)
-    frames, mount = sequence(scene, poses, rng)
-    store = MapStore(n_levels=N_LEVELS)
-    store.scale_factor = SYN_SCALE
-    config = MapperConfig(triangulation_keyframes=10)
-    mapper = LocalMapper(store, config, calibration=SYN_CALIB, T_base_cam=mount, floor_z_m=0.0)
-    kf0 = store.add_keyframe(frames[0], poses[0] @ mount, None)
-    mapper.create_points(kf0, every_stereo_match=True)
-    kf1 = store.add_keyframe(frames[1], poses[1] @ mount, None)
-    seen = match_descriptors(
-        store.points.desc, frames[1].descriptors, max_hamming=HAMMING_LOW, ratio=0.8
-    )
-    for pid, kp in zip(seen.rows.tolist(), seen.keypoints.tolist(), strict=True):
-        store.add_observation(pid, kf1.rank, kp)
-    before = len(store.points)
-    mapper.triangulate(kf1.rank)
-    new = np.arange(before, len(store.points))
+    run = _triangulated(10, 3)
+    store, mapper, new = run.store, run.mapper, run.new
     assert len(new) >= 5
     every = np.arange(len(store.points))
-    stereo_twice = np.unique(seen.rows)
+    stereo_twice = np.unique(run.seen.rows)
     chosen = mapper.bundle_points(every)
     np.testing.assert_array_equal(chosen, stereo_twice)
-    kf2 = store.add_keyframe(frames[2], poses[2] @ mount, None)
+    kf2 = store.add_keyframe(run.frames[2], run.poses[2] @ run.mount, None)
     store.add_observation(int(new[0]), kf2.rank, 0)
     chosen = mapper.bundle_points(every)
     np.testing.assert_array_equal(chosen, np.union1d(stereo_twice, new[:1]))
